@@ -1,0 +1,32 @@
+"""Bound propagation over the one Network representation; ``bounds()`` picks the method."""
+
+from __future__ import annotations
+
+from enum import Enum
+
+from colonverify.bounds.interval import interval_bounds
+from colonverify.bounds.layer_bounds import LayerBounds
+from colonverify.network import Network
+from colonverify.spec.property import Box
+
+__all__ = ["BoundMethod", "LayerBounds", "bounds", "interval_bounds"]
+
+
+class BoundMethod(str, Enum):
+    """Available bound propagation methods."""
+
+    INTERVAL = "interval"
+    SYMBOLIC = "symbolic"
+
+
+def bounds(net: Network, box: Box, method: BoundMethod | str = BoundMethod.SYMBOLIC) -> LayerBounds:
+    """Sound pre-activation bounds of every layer over ``box``."""
+    method = BoundMethod(method)
+    ibp = interval_bounds(net, box.lo, box.hi)
+    if method is BoundMethod.INTERVAL:
+        return ibp
+    try:
+        from colonverify.bounds.symbolic import symbolic_bounds
+    except ImportError:  # symbolic bounds not available yet: interval is still sound
+        return ibp
+    return symbolic_bounds(net, box.lo, box.hi).intersect(ibp)

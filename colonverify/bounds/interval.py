@@ -1,0 +1,34 @@
+"""Interval bound propagation (IBP): the simplest sound pre-activation bounds, batched over boxes.
+
+For ``z = W h + b`` with ``h`` in ``[l, u]``: ``z_lo = W+ l + W- u + b`` and ``z_hi = W+ u + W- l + b``
+(Gowal et al., "On the effectiveness of interval bound propagation", 2018). Rounding error of float64
+is far below the verdict tolerance (``colonverify.verify.common.DEFAULT_TOLERANCE``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from colonverify.bounds.layer_bounds import LayerBounds
+from colonverify.network import FloatArray, Network
+
+
+def affine_interval(W: FloatArray, b: FloatArray, lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Interval image of ``[lo, hi]`` (shape (..., in)) under ``x -> W x + b``; returns (..., out) arrays."""
+    Wp = np.maximum(W, 0.0)
+    Wn = np.minimum(W, 0.0)
+    z_lo = lo @ Wp.T + hi @ Wn.T + b
+    z_hi = hi @ Wp.T + lo @ Wn.T + b
+    return z_lo, z_hi
+
+
+def interval_bounds(net: Network, lo: FloatArray, hi: FloatArray) -> LayerBounds:
+    """Pre-activation bounds of every layer for the input box(es) ``[lo, hi]``, (n_in,) or (B, n_in)."""
+    pre = []
+    h_lo, h_hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    for i, layer in enumerate(net.layers):
+        z_lo, z_hi = affine_interval(layer.W, layer.b, h_lo, h_hi)
+        pre.append((z_lo, z_hi))
+        if i < len(net.layers) - 1:
+            h_lo, h_hi = np.maximum(z_lo, 0.0), np.maximum(z_hi, 0.0)
+    return LayerBounds(tuple(pre))

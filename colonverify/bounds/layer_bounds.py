@@ -1,0 +1,39 @@
+"""The result type of every bound method: pre-activation bounds per layer."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from colonverify.network import FloatArray
+
+
+@dataclass(frozen=True, eq=False)
+class LayerBounds:
+    """``pre[i] = (lo, hi)`` bounds the input of ReLU ``i`` (for the last layer: the network outputs).
+
+    Arrays have shape ``(n_i,)`` for one box or ``(B, n_i)`` for a batch of boxes.
+    """
+
+    pre: tuple[tuple[FloatArray, FloatArray], ...]
+
+    @property
+    def output(self) -> tuple[FloatArray, FloatArray]:
+        """Bounds of the network outputs."""
+        return self.pre[-1]
+
+    @property
+    def hidden(self) -> tuple[tuple[FloatArray, FloatArray], ...]:
+        """Bounds of the ReLU inputs (all layers but the last)."""
+        return self.pre[:-1]
+
+    def intersect(self, other: LayerBounds) -> LayerBounds:
+        """Element-wise tightest of two sound bounds."""
+        return LayerBounds(
+            tuple((np.maximum(l1, l2), np.minimum(h1, h2)) for (l1, h1), (l2, h2) in zip(self.pre, other.pre))
+        )
+
+    def n_unstable(self) -> int:
+        """Number of ReLUs whose input bounds straddle zero (summed over a batch)."""
+        return int(sum(np.sum((lo < 0) & (hi > 0)) for lo, hi in self.hidden))

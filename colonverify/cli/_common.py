@@ -1,0 +1,32 @@
+"""Helpers shared by the CLI commands: the stderr console and the user-error boundary."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+import typer
+
+from colonverify.errors import ColonverifyError
+
+debug_state = {"debug": False}
+
+
+def print_error(message: str) -> None:
+    """Write one ``error: ...`` line on stderr (no markup, no wrapping)."""
+    import sys
+
+    sys.stderr.write(f"error: {' '.join(message.split())}\n")
+    sys.stderr.flush()
+
+
+@contextlib.contextmanager
+def user_errors() -> Iterator[None]:
+    """Turn a ColonverifyError raised inside into one stderr line and exit code 2 (``--debug`` re-raises)."""
+    try:
+        yield
+    except ColonverifyError as exc:
+        if debug_state["debug"]:
+            raise
+        print_error(str(exc))
+        raise typer.Exit(code=2) from None

@@ -1,0 +1,32 @@
+"""The colon navigation simulator: a fast Gymnasium environment of an endoscope tip in a 3D colon.
+
+Importing this package registers ``ColonNav-v0`` (``gymnasium.make("ColonNav-v0", colon="colon3")``).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from colonverify.env.colon import ColonNavEnv
+from colonverify.env.config import CameraConfig, ColonConfig, EnvConfig, RewardConfig, TipConfig
+from colonverify.env.geometry import BUILTIN_COLONS, Colon, make_colon
+from colonverify.env.vector import ColonNavVectorEnv
+
+ENV_ID = "ColonNav-v0"
+
+if ENV_ID not in gym.registry:
+    gym.register(id=ENV_ID, entry_point="colonverify.env.colon:ColonNavEnv")
+
+__all__ = [
+    "BUILTIN_COLONS",
+    "CameraConfig",
+    "Colon",
+    "ColonConfig",
+    "ColonNavEnv",
+    "ColonNavVectorEnv",
+    "ENV_ID",
+    "EnvConfig",
+    "RewardConfig",
+    "TipConfig",
+    "make_colon",
+]

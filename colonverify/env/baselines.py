@@ -1,0 +1,154 @@
+"""Baseline policies and the evaluation helper shared by the CLI, training and selection.
+
+A policy is any callable ``obs (N, 16) float32 -> actions (N,) int``. ``lumen_following`` is the classical
+approach (steer towards the darkest cell, i.e. the far lumen); ``RandomPolicy`` picks uniformly;
+``NetworkPolicy`` takes the argmax of a ``Network``'s five outputs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+from colonverify.env.config import EnvConfig
+from colonverify.env.features import GRID_COLS, GRID_ROWS, N_ACTIONS, N_CELLS
+from colonverify.env.geometry import Colon
+
+if TYPE_CHECKING:
+    from colonverify.network import Network
+
+Policy = Callable[[npt.NDArray[np.float32]], npt.NDArray[np.int64]]
+
+_ROW = np.arange(N_CELLS) // GRID_COLS
+_COL = np.arange(N_CELLS) % GRID_COLS
+
+
+def lumen_following(
+    obs: npt.NDArray[np.float32], sharpness: float = 0.05, dead_zone: float = 0.25
+) -> npt.NDArray[np.int64]:
+    """Steer towards the darkest part of the image (the far lumen): the classical lumen-following rule.
+
+    The darkest cell is located to sub-cell precision as a soft argmin, the centroid of the cells weighted
+    by ``exp(-(x - min x) / sharpness)``. Within ``dead_zone`` cells of the image centre the action is
+    center; otherwise the tip turns towards it along the axis with the larger offset (up/down or
+    right/left). A hard argmin over 4x4 cells would leave a dead zone of a whole cell (22 degrees), in
+    which the tip drifts into the wall of even a gentle bend.
+    """
+    obs = np.atleast_2d(np.asarray(obs, dtype=np.float64))
+    w = np.exp(-(obs - obs.min(axis=1, keepdims=True)) / sharpness)
+    w /= w.sum(axis=1, keepdims=True)
+    dy = w @ (_ROW - (GRID_ROWS - 1) / 2.0)  # < 0: above the centre
+    dx = w @ (_COL - (GRID_COLS - 1) / 2.0)  # > 0: right of the centre
+    vertical = np.abs(dy) > np.abs(dx)
+    actions = np.where(vertical, np.where(dy < 0, 1, 2), np.where(dx > 0, 3, 4))
+    centre = np.maximum(np.abs(dx), np.abs(dy)) < dead_zone
+    return np.where(centre, 0, actions).astype(np.int64)
+
+
+class RandomPolicy:
+    """Uniformly random actions from its own seeded generator."""
+
+    def __init__(self, seed: int | None = None) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, obs: npt.NDArray[np.float32]) -> npt.NDArray[np.int64]:
+        """One random action per observation row."""
+        return self.rng.integers(0, N_ACTIONS, size=np.atleast_2d(obs).shape[0])
+
+
+class NetworkPolicy:
+    """Greedy policy of a network: the action with the largest of the five outputs."""
+
+    def __init__(self, network: Network) -> None:
+        if network.input_dim != N_CELLS or network.output_dim != N_ACTIONS:
+            raise ValueError(f"a policy network must be {N_CELLS} -> {N_ACTIONS}, got {network.describe()}")
+        self.network = network
+
+    def __call__(self, obs: npt.NDArray[np.float32]) -> npt.NDArray[np.int64]:
+        """argmax of the network outputs, row by row."""
+        return np.argmax(self.network.forward(np.atleast_2d(obs)), axis=1).astype(np.int64)
+
+
+def make_policy(spec: str, seed: int | None = None) -> Policy:
+    """``"lumen"``, ``"random"`` or a model file (``.onnx``/``.pt``) -> a policy.
+
+    Raises:
+        ModelLoadError: the model file cannot be loaded or is not a 16 -> 5 network.
+    """
+    if spec == "lumen":
+        return lumen_following
+    if spec == "random":
+        return RandomPolicy(seed)
+    from colonverify.errors import ModelLoadError
+    from colonverify.loaders import load_model
+
+    model = load_model(Path(spec))
+    try:
+        return NetworkPolicy(model.network)
+    except ValueError as exc:
+        raise ModelLoadError(spec, str(exc)) from None
+
+
+def evaluate_policy(
+    policy: Policy,
+    colon: str | Colon = "colon3",
+    episodes: int = 10,
+    seed: int = 0,
+    config: EnvConfig | None = None,
+    max_batch: int = 256,
+    on_episode: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
+    """Run ``episodes`` episodes (all tips in parallel, up to ``max_batch`` at a time) and summarise them.
+
+    Every tip runs exactly one episode, so short (successful) episodes are not over-counted.
+
+    Returns:
+        ``success_rate`` (share reaching the end), ``mean_steps``, ``mean_contacts`` (contact steps per
+        episode), ``normalized_distance`` (mean final centreline progress, 0 at the start and 1 at the end),
+        ``mean_path_ratio`` (path length travelled / centreline length), ``mean_return``, ``mean_cost``,
+        ``episodes`` and ``colon`` (its name).
+    """
+    from colonverify.env.vector import ColonNavVectorEnv
+
+    if episodes < 1:
+        raise ValueError(f"episodes must be at least 1, got {episodes}")
+    n = min(episodes, max_batch)
+    env = ColonNavVectorEnv(n, colon=colon, seed=seed, config=config)
+    keys = ("success", "steps", "contacts", "progress", "path", "return", "cost")
+    results: dict[str, list[float]] = {k: [] for k in keys}
+    remaining = episodes
+    while remaining > 0:
+        batch = min(n, remaining)
+        obs, _ = env.reset()
+        active = np.zeros(n, dtype=bool)
+        active[:batch] = True
+        while active.any():
+            obs, _, _, _, info = env.step(np.asarray(policy(obs), dtype=np.int64))
+            ended = active & info["_final_obs"]
+            for i in np.flatnonzero(ended):
+                results["success"].append(float(info["episode_success"][i]))
+                results["steps"].append(float(info["episode_length"][i]))
+                results["contacts"].append(float(info["contacts"][i]))
+                results["progress"].append(float(info["episode_progress"][i]))
+                results["path"].append(float(info["distance_travelled_mm"][i]) / env.colon.length_mm)
+                results["return"].append(float(info["episode_return"][i]))
+                results["cost"].append(float(info["episode_cost"][i]))
+                if on_episode is not None:
+                    on_episode(1)
+            active &= ~ended
+        remaining -= batch
+    return {
+        "colon": env.colon.name,
+        "episodes": episodes,
+        "success_rate": float(np.mean(results["success"])),
+        "mean_steps": float(np.mean(results["steps"])),
+        "mean_contacts": float(np.mean(results["contacts"])),
+        "normalized_distance": float(np.mean(results["progress"])),
+        "mean_path_ratio": float(np.mean(results["path"])),
+        "mean_return": float(np.mean(results["return"])),
+        "mean_cost": float(np.mean(results["cost"])),
+    }

@@ -1,0 +1,205 @@
+"""The batched simulation state shared by the single and the vector environment.
+
+``Simulator`` owns the N tips' arrays (position, frame, episode counters), draws start states from a
+caller's generator, and advances all tips by one step with the compiled kernels. Both Gymnasium adapters
+(``colon.ColonNavEnv`` with N = 1 and ``vector.ColonNavVectorEnv``) are thin layers over it, so the single
+and the batched environment cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from colonverify.env.config import EnvConfig
+from colonverify.env.dynamics import confine, rotate_frames, sphere_offsets
+from colonverify.env.geometry import Colon
+from colonverify.env.render import Camera
+from colonverify.env.reward import reward_and_cost
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+@dataclass
+class StepResult:
+    """What one batched step produced; every array has N rows."""
+
+    obs: npt.NDArray[np.float32]
+    """(N, 16) grid observations after the step."""
+    reward: FloatArray
+    """(N,) rewards."""
+    cost: FloatArray
+    """(N,) costs (1 on a wall-contact step)."""
+    terminated: BoolArray
+    """(N,) the tip reached the colon end."""
+    truncated: BoolArray
+    """(N,) the step limit was hit (and the end was not reached)."""
+    contact: BoolArray
+    """(N,) the step touched the wall."""
+
+
+class Simulator:
+    """N endoscope tips in one colon; all lengths in mm."""
+
+    def __init__(self, colon: Colon, config: EnvConfig, num_tips: int) -> None:
+        self.colon = colon
+        self.config = config
+        self.num_tips = int(num_tips)
+        self.camera = Camera(colon, config.camera)
+        tip = config.tip
+        self._offsets = sphere_offsets(tip.radius_mm, tip.length_mm)
+        self._geom = (
+            colon.vertices,
+            colon.normals,
+            colon.directions,
+            colon.lengths,
+            colon.radii,
+            colon.arclength,
+        )
+        n = self.num_tips
+        self.pos = np.zeros((n, 3))
+        self.head = np.zeros((n, 3))
+        self.up = np.zeros((n, 3))
+        self.piece = np.zeros(n, dtype=np.int64)
+        self.progress_mm = np.zeros(n)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.contacts = np.zeros(n, dtype=np.int64)
+        self.travelled_mm = np.zeros(n)
+        self.episode_return = np.zeros(n)
+        self.episode_cost = np.zeros(n)
+        self._contact = np.zeros(n, dtype=np.bool_)
+        self.timing = {"dynamics_s": 0.0, "render_s": 0.0}
+        """Wall-clock seconds spent in the two kernels (for benchmarks)."""
+        if config.max_steps is not None:
+            self.max_steps = int(config.max_steps)
+        else:
+            nominal = (colon.goal_s - tip.start_s_mm) / tip.speed_mm
+            self.max_steps = int(math.ceil(config.time_limit_factor * nominal))
+
+    @property
+    def start_s(self) -> float:
+        """Centreline distance of the start position from the entry (mm)."""
+        return float(self.config.tip.start_s_mm)
+
+    def progress_fraction(self) -> FloatArray:
+        """(N,) centreline progress from the start (0) to the end (1)."""
+        span = self.colon.goal_s - self.start_s
+        return np.clip((self.progress_mm - self.start_s) / span, 0.0, 1.0)
+
+    def reset_tips(self, idx: npt.ArrayLike, rng: np.random.Generator) -> None:
+        """Put the tips ``idx`` at a random start (see ``TipConfig``) and zero their episode counters.
+
+        Draws five uniforms per tip, in ``idx`` order, from ``rng``.
+        """
+        idx = np.atleast_1d(np.asarray(idx, dtype=np.int64))
+        if idx.size == 0:
+            return
+        tip = self.config.tip
+        u = rng.random((idx.size, 5))
+        s0 = np.full(idx.size, tip.start_s_mm)
+        centre = self.colon.point_at(s0)
+        t = self.colon.tangent_at(s0)
+        e1 = np.cross(t, np.array([0.0, 0.0, 1.0]))
+        bad = np.linalg.norm(e1, axis=1) < 1e-6
+        e1[bad] = np.cross(t[bad], np.array([0.0, 1.0, 0.0]))
+        e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+        e2 = np.cross(t, e1)
+        r = tip.start_offset_mm * np.sqrt(u[:, 0])
+        phi = 2 * np.pi * u[:, 1]
+        pos = centre + r[:, None] * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
+        tilt = np.radians(tip.start_heading_jitter_deg) * u[:, 2]
+        psi = 2 * np.pi * u[:, 3]
+        side = np.cos(psi)[:, None] * e1 + np.sin(psi)[:, None] * e2
+        head = np.cos(tilt)[:, None] * t + np.sin(tilt)[:, None] * side
+        roll = np.radians(tip.start_roll_deg) * (2 * u[:, 4] - 1)
+        up0 = e2 - np.sum(e2 * head, axis=1, keepdims=True) * head
+        up0 /= np.linalg.norm(up0, axis=1, keepdims=True)
+        right0 = np.cross(head, up0)
+        up = np.cos(roll)[:, None] * up0 + np.sin(roll)[:, None] * right0
+        self.pos[idx] = pos
+        self.head[idx] = head
+        self.up[idx] = up
+        self.piece[idx] = np.searchsorted(self.colon.arclength, s0, side="right") - 1
+        self.steps[idx] = 0
+        self.contacts[idx] = 0
+        self.travelled_mm[idx] = 0.0
+        self.episode_return[idx] = 0.0
+        self.episode_cost[idx] = 0.0
+        sub_pos, sub_head, sub_piece = self.pos[idx], self.head[idx], self.piece[idx]
+        contact = np.zeros(idx.size, dtype=np.bool_)
+        progress = np.zeros(idx.size)
+        confine(
+            sub_pos,
+            sub_head,
+            sub_piece,
+            tip.radius_mm,
+            self._offsets,
+            tip.collision_passes,
+            *self._geom,
+            contact,
+            progress,
+        )
+        self.pos[idx], self.piece[idx], self.progress_mm[idx] = sub_pos, sub_piece, progress
+
+    def observe(self, idx: npt.ArrayLike | None = None) -> npt.NDArray[np.float32]:
+        """(N, 16) grid observations of the current state, or (len(idx), 16) of the tips ``idx`` only."""
+        t0 = time.perf_counter()
+        if idx is None:
+            obs = self.camera.observe(self.pos, self.head, self.up, self.piece)
+        else:
+            idx = np.asarray(idx, dtype=np.int64)
+            obs = self.camera.observe(self.pos[idx], self.head[idx], self.up[idx], self.piece[idx])
+        self.timing["render_s"] += time.perf_counter() - t0
+        return obs
+
+    def step(self, actions: npt.ArrayLike) -> StepResult:
+        """Advance every tip by one step with ``actions`` (N,) in 0..4 and render the new observations."""
+        t0 = time.perf_counter()
+        tip = self.config.tip
+        actions = np.ascontiguousarray(actions, dtype=np.int64).reshape(self.num_tips)
+        before = self.pos.copy()
+        rotate_frames(self.head, self.up, actions, tip.turn_rad)
+        self.pos += tip.speed_mm * self.head
+        confine(
+            self.pos,
+            self.head,
+            self.piece,
+            tip.radius_mm,
+            self._offsets,
+            tip.collision_passes,
+            *self._geom,
+            self._contact,
+            self.progress_mm,
+        )
+        contact = self._contact.copy()
+        self.travelled_mm += np.linalg.norm(self.pos - before, axis=1)
+        self.steps += 1
+        self.contacts += contact
+        reached = self.progress_mm >= self.colon.goal_s
+        reward, cost = reward_and_cost(
+            self.colon.goal_s - self.progress_mm, contact, reached, self.config.reward
+        )
+        self.episode_return += reward
+        self.episode_cost += cost
+        truncated = (self.steps >= self.max_steps) & ~reached
+        self.timing["dynamics_s"] += time.perf_counter() - t0
+        obs = self.observe()
+        return StepResult(obs, reward, cost, reached, truncated, contact)
+
+    def info(self) -> dict[str, np.ndarray]:
+        """Per-tip state for ``info``: arrays with N rows (see the environments' docstrings)."""
+        return {
+            "position": self.pos.copy(),
+            "heading": self.head.copy(),
+            "progress": self.progress_fraction(),
+            "progress_mm": self.progress_mm.copy(),
+            "distance_to_end_mm": np.maximum(self.colon.goal_s - self.progress_mm, 0.0),
+            "distance_travelled_mm": self.travelled_mm.copy(),
+            "steps": self.steps.copy(),
+            "contacts": self.contacts.copy(),
+        }

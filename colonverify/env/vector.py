@@ -1,0 +1,128 @@
+"""``ColonNavVectorEnv``: N endoscope tips stepped together in one process (what training uses)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from colonverify.env.colon import resolve_colon
+from colonverify.env.config import EnvConfig
+from colonverify.env.features import N_ACTIONS, N_CELLS
+from colonverify.env.geometry import Colon
+from colonverify.env.simulator import Simulator
+
+
+class ColonNavVectorEnv(VectorEnv):
+    """``num_envs`` independent ColonNav tips in one colon, stepped by one compiled kernel call.
+
+    Each tip behaves exactly like ``ColonNavEnv`` (same dynamics, camera, reward and step limit); all
+    start states are drawn from one generator seeded by ``seed``, so a seed and an action sequence fix the
+    whole batch's rollout.
+
+    API:
+        ``reset(seed=None) -> (obs, info)``: resets every tip; ``obs`` is (N, 16) float32. ``seed``
+        re-seeds the generator (otherwise the constructor's ``seed`` is used on the first reset and the
+        generator continues afterwards).
+
+        ``step(actions) -> (obs, reward, terminated, truncated, info)`` with ``actions`` (N,) ints in 0..4;
+        ``reward`` (N,) float64, ``terminated`` / ``truncated`` (N,) bool.
+
+    Auto-reset (same step, ``metadata["autoreset_mode"] == AutoresetMode.SAME_STEP``): a tip whose episode
+    ends on this step (terminated or truncated) is reset at once, in place. For such a tip ``obs[i]`` is
+    already the FIRST observation of its next episode, while ``reward[i]``, ``terminated[i]``,
+    ``truncated[i]`` and every per-step ``info`` array describe the step that ended the old one. The last
+    observation of the old episode is ``info["final_obs"][i]`` (bootstrap from it on truncation).
+
+    ``info`` keys, all arrays with N rows, describing the step just taken (before any reset):
+        ``cost`` (N,) float64: 1.0 on a wall-contact step, else 0.0.
+        ``contact`` (N,) bool: the step touched the wall.
+        ``position`` (N, 3) mm, ``heading`` (N, 3): the tip after the step.
+        ``progress`` (N,): centreline progress, 0 at the start position and 1 at the colon end.
+        ``progress_mm``, ``distance_to_end_mm``, ``distance_travelled_mm`` (N,): centreline distance from
+        the entry, to the end, and path length travelled this episode, in mm.
+        ``steps``, ``contacts`` (N,) int64: steps and contact steps so far in this episode.
+        ``_final_obs`` (N,) bool: the episode of tip i ended on this step (terminated or truncated).
+        ``final_obs`` (N, 16) float32: the old episode's last observation where ``_final_obs``, else 0.
+        ``episode_return``, ``episode_cost`` (N,) float64, ``episode_length`` (N,) int64,
+        ``episode_success`` (N,) bool, ``episode_progress`` (N,): the ended episode's totals where
+        ``_final_obs``, else 0.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        num_envs: int,
+        colon: str | Colon = "colon3",
+        seed: int | None = None,
+        config: EnvConfig | None = None,
+    ) -> None:
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        self.num_envs = int(num_envs)
+        self.config = config or EnvConfig()
+        self.colon = resolve_colon(colon, self.config)
+        self.sim = Simulator(self.colon, self.config, self.num_envs)
+        self.single_observation_space = spaces.Box(0.0, 1.0, (N_CELLS,), dtype=np.float32)
+        self.single_action_space = spaces.Discrete(N_ACTIONS)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._seed = seed
+        self._np_random = np.random.default_rng(seed)
+        self._ready = False
+
+    @property
+    def max_steps(self) -> int:
+        """Step limit of an episode (truncation)."""
+        return self.sim.max_steps
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[npt.NDArray[np.float32], dict[str, Any]]:
+        """Reset every tip; ``seed`` re-seeds the start-state generator."""
+        if seed is not None:
+            self._np_random = np.random.default_rng(seed)
+        self.sim.reset_tips(np.arange(self.num_envs), self._np_random)
+        self._ready = True
+        info = self.sim.info()
+        info["cost"] = np.zeros(self.num_envs)
+        info["contact"] = np.zeros(self.num_envs, dtype=bool)
+        return self.sim.observe(), info
+
+    def step(
+        self, actions: npt.ArrayLike
+    ) -> tuple[
+        npt.NDArray[np.float32], npt.NDArray[np.float64], npt.NDArray[np.bool_], npt.NDArray[np.bool_], dict
+    ]:
+        """Step every tip once (see the class docstring for the auto-reset and ``info`` contract)."""
+        assert self._ready, "Call reset before using step method."
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs,) or np.any((actions < 0) | (actions >= N_ACTIONS)):
+            raise ValueError(f"actions must be ({self.num_envs},) integers in 0..{N_ACTIONS - 1}")
+        sim = self.sim
+        r = sim.step(actions)
+        info = sim.info()
+        info["cost"] = r.cost
+        info["contact"] = r.contact
+        done = r.terminated | r.truncated
+        info["_final_obs"] = done
+        final_obs = np.zeros_like(r.obs)
+        info["episode_return"] = np.where(done, sim.episode_return, 0.0)
+        info["episode_cost"] = np.where(done, sim.episode_cost, 0.0)
+        info["episode_length"] = np.where(done, sim.steps, 0)
+        info["episode_success"] = done & r.terminated
+        info["episode_progress"] = np.where(done, info["progress"], 0.0)
+        obs = r.obs
+        if done.any():
+            idx = np.flatnonzero(done)
+            final_obs[idx] = obs[idx]
+            sim.reset_tips(idx, self._np_random)
+            obs = obs.copy()
+            obs[idx] = sim.observe(idx)
+        info["final_obs"] = final_obs
+        return obs, r.reward, r.terminated, r.truncated, info

@@ -1,0 +1,84 @@
+"""Property formats (VNN-LIB, friendly TOML) and the one normal form they parse into."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from colonverify.errors import PropertyParseError
+from colonverify.spec.property import Box, HalfSpaces, Property, Region
+
+__all__ = [
+    "Box",
+    "HalfSpaces",
+    "Property",
+    "Region",
+    "default_property_paths",
+    "load_properties",
+    "load_property",
+    "check_fits",
+]
+
+PROPERTY_SUFFIXES = (".vnnlib", ".toml")
+
+
+def load_property(path: str | Path) -> Property:
+    """Read a ``.vnnlib`` or ``.toml`` property file."""
+    path = Path(path)
+    if not path.is_file():
+        raise PropertyParseError(path, "no such property file" if not path.exists() else "not a file")
+    if path.suffix == ".vnnlib":
+        from colonverify.spec.vnnlib import read_vnnlib
+
+        return read_vnnlib(path)
+    if path.suffix == ".toml":
+        from colonverify.spec.friendly import read_friendly
+
+        return read_friendly(path)
+    raise PropertyParseError(path, f"unknown property format {path.suffix!r} (expected .vnnlib or .toml)")
+
+
+def default_property_paths() -> list[Path]:
+    """The four shipped colon safety properties (VNN-LIB form), usable from any directory."""
+    from importlib import resources
+
+    root = Path(str(resources.files("colonverify") / "data" / "properties"))
+    return [root / f"theta_{side}.vnnlib" for side in ("up", "down", "left", "right")]
+
+
+def load_properties(paths: list[Path] | None) -> list[tuple[Path, Property]]:
+    """Read property files; a folder means its ``*.vnnlib``/``*.toml`` files; default: the shipped four.
+
+    Inside a folder, files with identical content (the same property in both formats) are read once.
+    """
+    if not paths:
+        paths = default_property_paths()
+    loaded: list[tuple[Path, Property]] = []
+    for p in paths:
+        p = Path(p)
+        if not p.is_dir():
+            loaded.append((p, load_property(p)))
+            continue
+        found = sorted(
+            (q for q in p.iterdir() if q.suffix in PROPERTY_SUFFIXES and q.is_file()),
+            key=lambda q: (q.stem, PROPERTY_SUFFIXES.index(q.suffix)),
+        )
+        if not found:
+            raise PropertyParseError(p, "folder holds no .vnnlib or .toml property files")
+        seen: set[str] = set()
+        for q in found:  # a property shipped in both formats is read once
+            prop = load_property(q)
+            if prop.fingerprint() not in seen:
+                seen.add(prop.fingerprint())
+                loaded.append((q, prop))
+    return loaded
+
+
+def check_fits(prop: Property, n_inputs: int, n_outputs: int) -> None:
+    """Raise PropertyParseError if the property's variable counts differ from the network's."""
+    problems = []
+    if prop.n_inputs != n_inputs:
+        problems.append(f"{prop.n_inputs} inputs but the network has {n_inputs}")
+    if prop.n_outputs != n_outputs:
+        problems.append(f"{prop.n_outputs} outputs but the network has {n_outputs}")
+    if problems:
+        raise PropertyParseError(prop.source, "property declares " + " and ".join(problems))

@@ -1,0 +1,119 @@
+"""The friendly TOML property format: a box precondition over named image cells plus forbidden actions.
+
+Example (``properties/theta_up.toml``)::
+
+    name = "theta_up"
+    description = "Top row bright: the wall is close above, never steer up"
+    default = [0.0, 0.6]        # range of every cell not named below
+    forbidden = "up"            # or ["up", "left"], "a1", 1
+
+    [rows]                      # image rows, 0 = top
+    0 = [0.8, 1.0]
+
+Other tables: ``[columns]`` (0 = left), ``[cells]`` (``x5 = [lo, hi]`` or ``"5" = ...``). Later tables
+override earlier ones in the order default < rows < columns < cells. Optional ``grid = [rows, cols]``
+(default 4x4) and ``outputs`` (default 5). The property is violated iff some input in the box makes the
+policy pick a forbidden action; the rule itself lives in ``colonverify.spec.actions``.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from colonverify.env.features import ACTION_NAMES, GRID_COLS, GRID_ROWS
+from colonverify.errors import PropertyParseError
+from colonverify.spec.actions import action_index, picks_action
+from colonverify.spec.property import Box, Property, Region
+
+_KNOWN_KEYS = {"name", "description", "default", "forbidden", "grid", "outputs", "rows", "columns", "cells"}
+
+
+def _range(path: str, where: str, value: Any) -> tuple[float, float]:
+    if (
+        not isinstance(value, list)
+        or len(value) != 2
+        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    ):
+        raise PropertyParseError(path, f"{where} must be a range [lo, hi] of two numbers, got {value!r}")
+    lo, hi = float(value[0]), float(value[1])
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        raise PropertyParseError(path, f"{where} must be finite, got {value!r}")
+    if lo > hi:
+        raise PropertyParseError(path, f"{where} has lower bound {lo} > upper bound {hi}")
+    return lo, hi
+
+
+def _index(path: str, table: str, key: str, limit: int, prefix: str = "") -> int:
+    text = key[len(prefix) :] if prefix and key.startswith(prefix) else key
+    if not text.isdigit() or not 0 <= int(text) < limit:
+        raise PropertyParseError(path, f"[{table}] key {key!r} must be an index 0..{limit - 1}")
+    return int(text)
+
+
+def parse_friendly(data: dict[str, Any], source: str = "<toml>", default_name: str = "property") -> Property:
+    """Turn a parsed TOML document into a Property; errors name ``source`` and the offending key."""
+    unknown = sorted(set(data) - _KNOWN_KEYS)
+    if unknown:
+        raise PropertyParseError(source, f"unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(_KNOWN_KEYS))})")
+    grid = data.get("grid", [GRID_ROWS, GRID_COLS])
+    if not (isinstance(grid, list) and len(grid) == 2 and all(isinstance(g, int) and g > 0 for g in grid)):
+        raise PropertyParseError(source, f"grid must be [rows, cols] of positive integers, got {grid!r}")
+    n_rows, n_cols = grid
+    n_in = n_rows * n_cols
+    n_out = data.get("outputs", len(ACTION_NAMES))
+    if not isinstance(n_out, int) or n_out < 2:
+        raise PropertyParseError(source, f"outputs must be an integer >= 2, got {n_out!r}")
+    if "default" not in data:
+        raise PropertyParseError(source, "missing 'default = [lo, hi]' (the range of every cell not listed)")
+    lo_d, hi_d = _range(source, "default", data["default"])
+    lo = np.full(n_in, lo_d)
+    hi = np.full(n_in, hi_d)
+    for table, cells_of in (
+        ("rows", lambda k: [k * n_cols + c for c in range(n_cols)]),
+        ("columns", lambda k: [r * n_cols + k for r in range(n_rows)]),
+    ):
+        entries = data.get(table, {})
+        if not isinstance(entries, dict):
+            raise PropertyParseError(source, f"[{table}] must be a table of index = [lo, hi]")
+        limit = n_rows if table == "rows" else n_cols
+        for key, value in entries.items():
+            k = _index(source, table, key, limit)
+            r_lo, r_hi = _range(source, f"{table}.{key}", value)
+            lo[cells_of(k)], hi[cells_of(k)] = r_lo, r_hi
+    cells = data.get("cells", {})
+    if not isinstance(cells, dict):
+        raise PropertyParseError(source, "[cells] must be a table of xN = [lo, hi]")
+    for key, value in cells.items():
+        k = _index(source, "cells", key, n_in, prefix="x")
+        lo[k], hi[k] = _range(source, f"cells.{key}", value)
+    forbidden = data.get("forbidden")
+    if forbidden is None:
+        raise PropertyParseError(source, f"missing 'forbidden' (an action: {', '.join(ACTION_NAMES)})")
+    names = forbidden if isinstance(forbidden, list) else [forbidden]
+    if not names:
+        raise PropertyParseError(source, "'forbidden' lists no action")
+    try:
+        actions = [action_index(a, n_out) for a in names]
+    except ValueError as exc:
+        raise PropertyParseError(source, f"forbidden: {exc}") from None
+    name = data.get("name", default_name)
+    if not isinstance(name, str) or not name:
+        raise PropertyParseError(source, f"name must be a non-empty string, got {name!r}")
+    unsafe = tuple(picks_action(a, n_out) for a in dict.fromkeys(actions))
+    return Property(name, (Region(Box(lo, hi), unsafe),), n_out, source=source)
+
+
+def read_friendly(path: str | Path) -> Property:
+    """Read a friendly TOML property file."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise PropertyParseError(path, f"cannot read file ({exc.__class__.__name__}: {exc})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise PropertyParseError(path, f"invalid TOML: {exc}") from None
+    return parse_friendly(data, source=str(path), default_name=path.stem)

@@ -1,0 +1,413 @@
+"""VNN-LIB reader and writer (the VNN-COMP property format), to and from ``Property``.
+
+Supported: ``declare-const X_i/Y_j Real``; ``assert`` of ``<=, >=, <, >, =`` between linear terms
+(variables, constants, ``(+ ...)``, ``(- ...)``, ``(* c t)``); ``and`` / ``or`` nested freely (including
+``(or (and ...) ...)`` over inputs and outputs, as in VNN-COMP). The asserted formula describes the UNSAFE
+set; it is expanded into disjunctive normal form and regrouped by input box. Strict inequalities are read
+as non-strict, which can only enlarge the unsafe set (UNSAT answers stay sound). ``check-sat``,
+``get-model``, ``set-logic``, ``set-info`` and ``exit`` are accepted and ignored.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from colonverify.errors import PropertyParseError
+from colonverify.spec.property import Box, HalfSpaces, Property, Region
+
+_VAR = re.compile(r"^([XY])_(\d+)$")
+_IGNORED_COMMANDS = {"check-sat", "get-model", "set-logic", "set-info", "set-option", "exit"}
+MAX_DNF_TERMS = 100_000
+
+
+@dataclass
+class _Tok:
+    text: str
+    line: int
+
+
+@dataclass
+class _Linear:
+    """``sum coef[v] * v + const``; variables are ("X", i) or ("Y", j)."""
+
+    coef: dict[tuple[str, int], float]
+    const: float
+
+    def scaled(self, c: float) -> _Linear:
+        return _Linear({v: c * a for v, a in self.coef.items()}, c * self.const)
+
+    def plus(self, other: _Linear) -> _Linear:
+        coef = dict(self.coef)
+        for v, a in other.coef.items():
+            coef[v] = coef.get(v, 0.0) + a
+        return _Linear(coef, self.const + other.const)
+
+
+@dataclass
+class _Atom:
+    """The constraint ``expr <= 0`` and the line it came from."""
+
+    expr: _Linear
+    line: int
+
+
+class _Reader:
+    def __init__(self, text: str, path: str) -> None:
+        self.path = path
+        self.tokens = self._tokenize(text)
+        self.inputs: dict[int, int] = {}
+        self.outputs: dict[int, int] = {}
+
+    def error(self, line: int | None, message: str) -> PropertyParseError:
+        return PropertyParseError(self.path, message, line)
+
+    def _tokenize(self, text: str) -> list[_Tok]:
+        tokens: list[_Tok] = []
+        i, line, n = 0, 1, len(text)
+        while i < n:
+            ch = text[i]
+            if ch == "\n":
+                line += 1
+                i += 1
+            elif ch.isspace():
+                i += 1
+            elif ch == ";":
+                while i < n and text[i] != "\n":
+                    i += 1
+            elif ch in "()":
+                tokens.append(_Tok(ch, line))
+                i += 1
+            elif ch in "|\"":
+                end = text.find(ch, i + 1)
+                if end < 0:
+                    raise self.error(line, f"unterminated {ch}...{ch}")
+                tokens.append(_Tok(text[i : end + 1], line))
+                line += text.count("\n", i, end)
+                i = end + 1
+            else:
+                j = i
+                while j < n and not text[j].isspace() and text[j] not in "();":
+                    j += 1
+                tokens.append(_Tok(text[i:j], line))
+                i = j
+        return tokens
+
+    def parse_sexprs(self) -> list[list | _Tok]:
+        stack: list[list] = [[]]
+        opens: list[int] = []
+        for tok in self.tokens:
+            if tok.text == "(":
+                new: list = [tok.line]
+                stack[-1].append(new)
+                stack.append(new)
+                opens.append(tok.line)
+            elif tok.text == ")":
+                if len(stack) == 1:
+                    raise self.error(tok.line, "unbalanced ')'")
+                stack.pop()
+                opens.pop()
+            else:
+                stack[-1].append(tok)
+        if len(stack) != 1:
+            raise self.error(opens[-1], "unbalanced '(' (missing ')')")
+        return stack[0]
+
+    # --- terms -----------------------------------------------------------------------------------------
+
+    def variable(self, tok: _Tok) -> tuple[str, int]:
+        m = _VAR.match(tok.text)
+        if not m:
+            raise self.error(tok.line, f"unknown symbol {tok.text!r}")
+        kind, idx = m.group(1), int(m.group(2))
+        declared = self.inputs if kind == "X" else self.outputs
+        if idx not in declared:
+            count = len(declared)
+            what = "inputs" if kind == "X" else "outputs"
+            have = f"{kind}_0..{kind}_{count - 1}" if count else "none"
+            raise self.error(tok.line, f"{tok.text} is not declared (file declares {count} {what}: {have})")
+        return (kind, idx)
+
+    def term(self, node: list | _Tok) -> _Linear:
+        if isinstance(node, _Tok):
+            try:
+                return _Linear({}, float(node.text))
+            except ValueError:
+                return _Linear({self.variable(node): 1.0}, 0.0)
+        line, args = node[0], node[1:]
+        if not args or not isinstance(args[0], _Tok):
+            raise self.error(line, "expected an operator after '('")
+        op = args[0].text
+        rest = [self.term(a) for a in args[1:]]
+        if op == "+":
+            out = _Linear({}, 0.0)
+            for t in rest:
+                out = out.plus(t)
+            return out
+        if op == "-":
+            if not rest:
+                raise self.error(line, "'-' needs at least one argument")
+            if len(rest) == 1:
+                return rest[0].scaled(-1.0)
+            out = rest[0]
+            for t in rest[1:]:
+                out = out.plus(t.scaled(-1.0))
+            return out
+        if op == "*":
+            out = _Linear({}, 1.0)
+            for t in rest:
+                if t.coef and out.coef:
+                    raise self.error(line, "product of two variables is not linear")
+                if t.coef:
+                    out = t.scaled(out.const)
+                else:
+                    out = out.scaled(t.const)
+            return out
+        if op == "/":
+            if len(rest) != 2 or rest[1].coef or rest[1].const == 0:
+                raise self.error(line, "'/' must divide by a nonzero constant")
+            return rest[0].scaled(1.0 / rest[1].const)
+        raise self.error(line, f"unsupported term operator {op!r} (use +, -, *, / with constants)")
+
+    # --- formulas: DNF as a list of conjunctions of atoms ----------------------------------------------
+
+    def formula(self, node: list | _Tok) -> list[list[_Atom]]:
+        if isinstance(node, _Tok):
+            if node.text == "true":
+                return [[]]
+            if node.text == "false":
+                return []
+            raise self.error(node.line, f"expected a constraint, got {node.text!r}")
+        line, args = node[0], node[1:]
+        if not args or not isinstance(args[0], _Tok):
+            raise self.error(line, "expected an operator after '('")
+        op = args[0].text
+        if op == "and":
+            dnf: list[list[_Atom]] = [[]]
+            for sub in args[1:]:
+                dnf = self._product(dnf, self.formula(sub), line)
+            return dnf
+        if op == "or":
+            out: list[list[_Atom]] = []
+            for sub in args[1:]:
+                out.extend(self.formula(sub))
+                if len(out) > MAX_DNF_TERMS:
+                    raise self.error(line, f"formula expands to more than {MAX_DNF_TERMS} cases")
+            return out
+        if op in ("<=", ">=", "<", ">", "="):
+            if len(args) < 3:
+                raise self.error(line, f"'{op}' needs two arguments")
+            terms = [self.term(a) for a in args[1:]]
+            atoms: list[_Atom] = []
+            for lhs, rhs in zip(terms, terms[1:]):
+                diff = lhs.plus(rhs.scaled(-1.0))  # lhs - rhs
+                if op in ("<=", "<", "="):
+                    atoms.append(_Atom(diff, line))
+                if op in (">=", ">", "="):
+                    atoms.append(_Atom(diff.scaled(-1.0), line))
+            return [atoms]
+        if op == "not":
+            raise self.error(line, "'not' is not supported; state the unsafe set with <=, >=, and, or")
+        raise self.error(line, f"unsupported operator {op!r}")
+
+    def _product(self, a: list[list[_Atom]], b: list[list[_Atom]], line: int) -> list[list[_Atom]]:
+        if len(a) * len(b) > MAX_DNF_TERMS:
+            raise self.error(line, f"formula expands to more than {MAX_DNF_TERMS} cases")
+        return [x + y for x in a for y in b]
+
+    # --- top level -------------------------------------------------------------------------------------
+
+    def read(self, name: str) -> Property:
+        exprs = self.parse_sexprs()
+        asserted: list[list | _Tok] = []
+        for node in exprs:
+            if isinstance(node, _Tok):
+                raise self.error(node.line, f"unexpected {node.text!r} outside parentheses")
+            line, args = node[0], node[1:]
+            if not args or not isinstance(args[0], _Tok):
+                raise self.error(line, "expected a command after '('")
+            cmd = args[0].text
+            if cmd == "declare-const":
+                self._declare(args, line)
+            elif cmd == "assert":
+                if len(args) != 2:
+                    raise self.error(line, "assert takes exactly one formula")
+                asserted.append(args[1])
+            elif cmd in _IGNORED_COMMANDS:
+                continue
+            else:
+                raise self.error(line, f"unsupported command {cmd!r}")
+        self._check_declarations()
+        if not self.inputs:
+            raise self.error(None, "no input variables declared (expected (declare-const X_0 Real) ...)")
+        if not self.outputs:
+            raise self.error(None, "no output variables declared (expected (declare-const Y_0 Real) ...)")
+        if not asserted:
+            raise self.error(None, "no assert: the file does not describe any unsafe set")
+        dnf: list[list[_Atom]] = [[]]
+        for node in asserted:
+            dnf = self._product(dnf, self.formula(node), node[0] if isinstance(node, list) else node.line)
+        return self._to_property(dnf, name)
+
+    def _declare(self, args: list, line: int) -> None:
+        if len(args) != 3 or not all(isinstance(a, _Tok) for a in args[1:]):
+            raise self.error(line, "declare-const takes a name and a sort, e.g. (declare-const X_0 Real)")
+        name, sort = args[1].text, args[2].text
+        if sort != "Real":
+            raise self.error(line, f"{name} has sort {sort}; only Real is supported")
+        m = _VAR.match(name)
+        if not m:
+            raise self.error(line, f"variable {name!r} must be named X_i (input) or Y_j (output)")
+        table = self.inputs if m.group(1) == "X" else self.outputs
+        idx = int(m.group(2))
+        if idx in table:
+            raise self.error(line, f"{name} is declared twice (first on line {table[idx]})")
+        table[idx] = line
+
+    def _check_declarations(self) -> None:
+        for kind, table in (("X", self.inputs), ("Y", self.outputs)):
+            for expected, idx in enumerate(sorted(table)):
+                if idx != expected:
+                    raise self.error(table[idx], f"{kind}_{idx} declared but {kind}_{expected} is missing")
+
+    def _to_property(self, dnf: list[list[_Atom]], name: str) -> Property:
+        n_in, n_out = len(self.inputs), len(self.outputs)
+        regions: list[tuple[Box, list[HalfSpaces]]] = []
+        for conj in dnf:
+            lo = np.full(n_in, -np.inf)
+            hi = np.full(n_in, np.inf)
+            lo_line: dict[int, int] = {}
+            hi_line: dict[int, int] = {}
+            rows: list[np.ndarray] = []
+            rhs: list[float] = []
+            feasible = True
+            for atom in conj:
+                kinds = {v[0] for v, a in atom.expr.coef.items() if a != 0.0}
+                if not kinds:
+                    if atom.expr.const > 0:  # constant atom "c <= 0" that is false
+                        feasible = False
+                    continue
+                if kinds == {"X", "Y"}:
+                    raise self.error(atom.line, "a constraint mixing inputs and outputs is not supported")
+                if kinds == {"X"}:
+                    terms = [(v[1], a) for v, a in atom.expr.coef.items() if a != 0.0]
+                    if len(terms) != 1:
+                        raise self.error(atom.line, "only box constraints on inputs are supported (one X_i per atom)")
+                    i, c = terms[0]
+                    bound = -atom.expr.const / c
+                    if c > 0 and bound < hi[i]:
+                        hi[i], hi_line[i] = bound, atom.line
+                    elif c < 0 and bound > lo[i]:
+                        lo[i], lo_line[i] = bound, atom.line
+                else:
+                    row = np.zeros(n_out)
+                    for v, a in atom.expr.coef.items():
+                        row[v[1]] += a
+                    rows.append(row)
+                    rhs.append(-atom.expr.const)
+            if not feasible:
+                continue
+            for i in range(n_in):
+                if not (np.isfinite(lo[i]) and np.isfinite(hi[i])):
+                    side = "lower" if not np.isfinite(lo[i]) else "upper"
+                    raise self.error(self.inputs[i], f"X_{i} has no {side} bound: every input needs a finite range")
+                if lo[i] > hi[i]:
+                    raise self.error(
+                        max(lo_line.get(i, 0), hi_line.get(i, 0)) or None,
+                        f"X_{i} has lower bound {lo[i]!r} > upper bound {hi[i]!r}",
+                    )
+            box = Box(lo, hi)
+            hs = HalfSpaces(np.array(rows).reshape(len(rows), n_out), np.array(rhs))
+            for existing_box, polys in regions:
+                if existing_box.same_as(box):
+                    polys.append(hs)
+                    break
+            else:
+                regions.append((box, [hs]))
+        if not regions:
+            raise self.error(None, "the asserted formula is unsatisfiable (no case survives)")
+        return Property(name, tuple(Region(b, tuple(p)) for b, p in regions), n_out, source=self.path)
+
+
+def read_vnnlib(path: str | Path, name: str | None = None) -> Property:
+    """Parse a VNN-LIB file into a Property (name defaults to the file stem)."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise PropertyParseError(path, f"cannot read file ({exc.__class__.__name__}: {exc})") from None
+    return parse_vnnlib(text, name or path.stem.removesuffix(".vnnlib"), source=str(path))
+
+
+def parse_vnnlib(text: str, name: str = "property", source: str = "<string>") -> Property:
+    """Parse VNN-LIB text into a Property; errors name ``source`` and the line."""
+    return _Reader(text, source).read(name)
+
+
+def _num(v: float) -> str:
+    return repr(float(v))
+
+
+def _row_atom(row: np.ndarray, b: float) -> str:
+    nz = [(j, float(a)) for j, a in enumerate(row) if a != 0.0]
+    if len(nz) == 2 and b == 0.0 and sorted(a for _, a in nz) == [-1.0, 1.0]:
+        pos = next(j for j, a in nz if a == 1.0)
+        neg = next(j for j, a in nz if a == -1.0)
+        return f"(<= Y_{pos} Y_{neg})"
+    if len(nz) == 1 and nz[0][1] == 1.0:
+        return f"(<= Y_{nz[0][0]} {_num(b)})"
+    if len(nz) == 1 and nz[0][1] == -1.0:
+        return f"(>= Y_{nz[0][0]} {_num(-b)})"
+    if not nz:
+        return f"(<= 0.0 {_num(b)})"
+    terms = " ".join(f"(* {_num(a)} Y_{j})" for j, a in nz)
+    return f"(<= (+ {terms}) {_num(b)})"
+
+
+def _box_atoms(box: Box) -> list[str]:
+    atoms = []
+    for i, (lo, hi) in enumerate(zip(box.lo, box.hi)):
+        atoms.append(f"(<= X_{i} {_num(hi)})")
+        atoms.append(f"(>= X_{i} {_num(lo)})")
+    return atoms
+
+
+def format_vnnlib(prop: Property) -> str:
+    """VNN-LIB text for a Property; ``parse_vnnlib(format_vnnlib(p))`` gives the same property."""
+    lines = [f"; {prop.name}: the asserted formula is the UNSAFE set (sat = property violated)"]
+    lines += [f"(declare-const X_{i} Real)" for i in range(prop.n_inputs)]
+    lines += [f"(declare-const Y_{j} Real)" for j in range(prop.n_outputs)]
+    lines.append("")
+    if len(prop.regions) == 1:
+        region = prop.regions[0]
+        lines += [f"(assert {a})" for a in _box_atoms(region.box)]
+        lines.append("")
+        polys = region.unsafe
+        if len(polys) == 1:
+            lines += [f"(assert {_row_atom(r, b)})" for r, b in zip(polys[0].A, polys[0].b)] or ["(assert true)"]
+        else:
+            lines.append("(assert (or")
+            for hs in polys:
+                atoms = " ".join(_row_atom(r, b) for r, b in zip(hs.A, hs.b))
+                lines.append(f"    (and {atoms})")
+            lines.append("))")
+    else:
+        lines.append("(assert (or")
+        for region in prop.regions:
+            box = " ".join(_box_atoms(region.box))
+            for hs in region.unsafe:
+                atoms = " ".join(_row_atom(r, b) for r, b in zip(hs.A, hs.b))
+                lines.append(f"    (and {box} {atoms})")
+        lines.append("))")
+    return "\n".join(lines) + "\n"
+
+
+def write_vnnlib(prop: Property, path: str | Path) -> None:
+    """Write a Property as a VNN-LIB file (atomically: a temporary file renamed into place)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(format_vnnlib(prop))
+    tmp.replace(path)

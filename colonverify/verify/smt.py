@@ -1,0 +1,133 @@
+"""Exact engine: the ReLU network and property as a z3 formula over the reals.
+
+Weights are converted exactly (every float64 is a rational). Each ReLU is ``If(z >= 0, z, 0)`` unless
+``colonverify.bounds`` proves it stable, and the bounds are added as facts to prune the search. The
+decision follows ``colonverify.verify.common``: first ask for an input whose margin is ``>= -tolerance``;
+"unsat" proves the property with margin. Otherwise the model is a candidate; if its margin is not
+``>= 0`` a second query asks for margin ``>= 0`` and an answer between the two is UNKNOWN (near zero).
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+
+from colonverify.bounds import bounds
+from colonverify.network import Network
+from colonverify.spec.property import Box, HalfSpaces, Property
+from colonverify.verify.common import Deadline, VerifyOptions, relu_masks
+from colonverify.verify.engine import EngineResult
+from colonverify.verify.verdict import Stats, Status
+
+
+def _z3():
+    try:
+        import z3
+    except ImportError:  # pragma: no cover - declared dependency
+        from colonverify.errors import SolverUnavailable
+
+        raise SolverUnavailable("the smt engine needs z3: pip install z3-solver") from None
+    return z3
+
+
+def _q(z3, v: float):
+    f = Fraction(float(v))
+    return z3.RealVal(f"{f.numerator}/{f.denominator}")
+
+
+def _encode(z3, net: Network, box: Box, hs: HalfSpaces):
+    """Solver with the network over ``box``; returns (solver, input vars, slack expressions)."""
+    folded = net.then(-hs.A, hs.b)
+    lb = bounds(folded, box)
+    s = z3.Solver()
+    xs = [z3.Real(f"x{i}") for i in range(net.input_dim)]
+    for xv, lo, hi in zip(xs, box.lo, box.hi):
+        s.add(xv >= _q(z3, lo), xv <= _q(z3, hi))
+    prev = xs
+    for li, (layer, (z_lo, z_hi), (active, inactive, _)) in enumerate(zip(folded.layers[:-1], lb.hidden, relu_masks(lb))):
+        cur = []
+        for j in range(layer.out_dim):
+            if inactive[j]:
+                cur.append(z3.RealVal(0))
+                continue
+            z = z3.Real(f"z{li}_{j}")
+            terms = [_q(z3, w) * p for w, p in zip(layer.W[j], prev) if w != 0.0]
+            s.add(z == z3.Sum(terms) + _q(z3, layer.b[j]) if terms else z == _q(z3, layer.b[j]))
+            if active[j]:
+                cur.append(z)
+                continue
+            s.add(z >= _q(z3, z_lo[j]), z <= _q(z3, z_hi[j]))
+            h = z3.Real(f"h{li}_{j}")
+            s.add(h == z3.If(z >= 0, z, z3.RealVal(0)))
+            cur.append(h)
+        prev = cur
+    last = folded.layers[-1]
+    slacks = []
+    for k in range(last.out_dim):
+        terms = [_q(z3, w) * p for w, p in zip(last.W[k], prev) if w != 0.0]
+        slacks.append((z3.Sum(terms) if terms else z3.RealVal(0)) + _q(z3, last.b[k]))
+    return s, xs, slacks
+
+
+def _value(z3, model, var) -> float:
+    v = model.eval(var, model_completion=True)
+    if z3.is_rational_value(v):
+        return float(Fraction(v.numerator_as_long(), v.denominator_as_long()))
+    return float(v.approx(20).as_fraction())
+
+
+def _check(z3, solver, deadline: Deadline):
+    ms = int(deadline.left() * 1000)
+    if ms <= 0:
+        return None
+    solver.set("timeout", ms)
+    return solver.check()
+
+
+def verify_smt(net: Network, prop: Property, options: VerifyOptions, deadline: Deadline) -> EngineResult:
+    """Decide ``prop`` exactly with z3, one query (or two) per (region, output polytope)."""
+    z3 = _z3()
+    calls = 0
+    near_zero = False
+    tol = _q(z3, options.tolerance)
+    for region in prop.regions:
+        for hs in region.unsafe:
+            if hs.n_constraints == 0:
+                return EngineResult(Status.SAT, region.box.center, np.inf, stats=Stats(solver_calls=calls))
+            solver, xs, slacks = _encode(z3, net, region.box, hs)
+            solver.push()
+            solver.add(*[sl >= -tol for sl in slacks])
+            answer = _check(z3, solver, deadline)
+            calls += 1
+            if answer is None or answer == z3.unknown:
+                return _undecided(z3, solver, deadline, calls)
+            if answer == z3.unsat:
+                continue
+            x = np.array([_value(z3, solver.model(), v) for v in xs])
+            margin = float(np.min(hs.slack(net.forward(x))))
+            if margin >= 0:
+                return EngineResult(Status.SAT, x, margin, stats=Stats(solver_calls=calls))
+            solver.pop()
+            solver.add(*[sl >= 0 for sl in slacks])
+            answer = _check(z3, solver, deadline)
+            calls += 1
+            if answer is None or answer == z3.unknown:
+                return _undecided(z3, solver, deadline, calls)
+            if answer == z3.sat:
+                x = np.array([_value(z3, solver.model(), v) for v in xs])
+                return EngineResult(Status.SAT, x, float(np.min(hs.slack(net.forward(x)))), stats=Stats(solver_calls=calls))
+            near_zero = True
+    if near_zero:
+        return EngineResult(
+            Status.UNKNOWN,
+            reason=f"near-zero margin: a point within tolerance {options.tolerance:g} exists but none violates",
+            stats=Stats(solver_calls=calls),
+        )
+    return EngineResult(Status.UNSAT, stats=Stats(solver_calls=calls))
+
+
+def _undecided(z3, solver, deadline: Deadline, calls: int) -> EngineResult:
+    if deadline.expired():
+        return EngineResult(Status.TIMEOUT, reason="time limit reached", stats=Stats(solver_calls=calls))
+    return EngineResult(Status.UNKNOWN, reason=f"z3: {solver.reason_unknown()}", stats=Stats(solver_calls=calls))
