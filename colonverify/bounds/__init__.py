@@ -6,10 +6,11 @@ from enum import Enum
 
 from colonverify.bounds.interval import interval_bounds
 from colonverify.bounds.layer_bounds import LayerBounds
+from colonverify.bounds.symbolic import linear_output_bounds, symbolic_bounds
 from colonverify.network import Network
 from colonverify.spec.property import Box
 
-__all__ = ["BoundMethod", "LayerBounds", "bounds", "interval_bounds"]
+__all__ = ["BoundMethod", "LayerBounds", "bounds", "interval_bounds", "linear_output_bounds", "symbolic_bounds"]
 
 
 class BoundMethod(str, Enum):
@@ -20,13 +21,8 @@ class BoundMethod(str, Enum):
 
 
 def bounds(net: Network, box: Box, method: BoundMethod | str = BoundMethod.SYMBOLIC) -> LayerBounds:
-    """Sound pre-activation bounds of every layer over ``box``."""
+    """Sound pre-activation bounds of every layer over ``box`` (symbolic is never looser than interval)."""
     method = BoundMethod(method)
-    ibp = interval_bounds(net, box.lo, box.hi)
     if method is BoundMethod.INTERVAL:
-        return ibp
-    try:
-        from colonverify.bounds.symbolic import symbolic_bounds
-    except ImportError:  # symbolic bounds not available yet: interval is still sound
-        return ibp
-    return symbolic_bounds(net, box.lo, box.hi).intersect(ibp)
+        return interval_bounds(net, box.lo, box.hi)
+    return symbolic_bounds(net, box.lo, box.hi)

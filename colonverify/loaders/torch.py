@@ -8,6 +8,7 @@ Pickled modules are loaded with ``weights_only=False``: only open model files yo
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -122,7 +123,9 @@ def read_torch(path: str | Path) -> tuple[Network, Any]:
     path = Path(path)
     module: Any
     try:
-        module = torch.jit.load(str(path), map_location="cpu")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch.jit is deprecated but TorchScript files are still common
+            module = torch.jit.load(str(path), map_location="cpu")
     except Exception:
         try:
             obj = torch.load(str(path), map_location="cpu", weights_only=False)

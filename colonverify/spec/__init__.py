@@ -39,9 +39,7 @@ def load_property(path: str | Path) -> Property:
 
 def default_property_paths() -> list[Path]:
     """The four shipped colon safety properties (VNN-LIB form), usable from any directory."""
-    from importlib import resources
-
-    root = Path(str(resources.files("colonverify") / "data" / "properties"))
+    root = Path(__file__).resolve().parent.parent / "data" / "properties"
     return [root / f"theta_{side}.vnnlib" for side in ("up", "down", "left", "right")]
 
 

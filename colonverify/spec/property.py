@@ -19,7 +19,7 @@ from colonverify.network import FloatArray
 
 
 def _frozen(a: npt.ArrayLike, ndim: int) -> FloatArray:
-    arr = np.array(a, dtype=np.float64, copy=True)
+    arr = np.array(a, dtype=np.float64, copy=True) + 0.0  # + 0.0 turns -0.0 into 0.0 (stable hashes)
     if ndim == 2 and arr.size == 0:
         arr = arr.reshape(0, arr.shape[1] if arr.ndim == 2 else 0)
     arr.setflags(write=False)
@@ -81,8 +81,8 @@ class HalfSpaces:
     b: FloatArray
 
     def __post_init__(self) -> None:
-        A = np.array(self.A, dtype=np.float64, copy=True)
-        b = np.array(self.b, dtype=np.float64, copy=True).reshape(-1)
+        A = np.array(self.A, dtype=np.float64, copy=True) + 0.0
+        b = np.array(self.b, dtype=np.float64, copy=True).reshape(-1) + 0.0
         if A.ndim != 2 or A.shape[0] != b.shape[0]:
             raise ValueError(f"HalfSpaces needs A (k,m) and b (k,), got {A.shape} and {b.shape}")
         if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):

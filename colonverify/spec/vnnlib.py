@@ -317,7 +317,7 @@ class _Reader:
                 if lo[i] > hi[i]:
                     raise self.error(
                         max(lo_line.get(i, 0), hi_line.get(i, 0)) or None,
-                        f"X_{i} has lower bound {lo[i]!r} > upper bound {hi[i]!r}",
+                        f"X_{i} has lower bound {float(lo[i])!r} > upper bound {float(hi[i])!r}",
                     )
             box = Box(lo, hi)
             hs = HalfSpaces(np.array(rows).reshape(len(rows), n_out), np.array(rhs))

@@ -40,7 +40,7 @@ def _encode(z3, net: Network, box: Box, hs: HalfSpaces):
     """Solver with the network over ``box``; returns (solver, input vars, slack expressions)."""
     folded = net.then(-hs.A, hs.b)
     lb = bounds(folded, box)
-    s = z3.Solver()
+    s = z3.SolverFor("QF_LRA")
     xs = [z3.Real(f"x{i}") for i in range(net.input_dim)]
     for xv, lo, hi in zip(xs, box.lo, box.hi):
         s.add(xv >= _q(z3, lo), xv <= _q(z3, hi))
@@ -78,11 +78,21 @@ def _value(z3, model, var) -> float:
 
 
 def _check(z3, solver, deadline: Deadline):
+    """``solver.check()`` within the deadline; z3's own timeout is not always honoured, so a timer
+    interrupts the context as a backstop."""
+    import threading
+
     ms = int(deadline.left() * 1000)
     if ms <= 0:
         return None
     solver.set("timeout", ms)
-    return solver.check()
+    timer = threading.Timer(ms / 1000 + 0.5, solver.ctx.interrupt)
+    timer.daemon = True
+    timer.start()
+    try:
+        return solver.check()
+    finally:
+        timer.cancel()
 
 
 def verify_smt(net: Network, prop: Property, options: VerifyOptions, deadline: Deadline) -> EngineResult:
@@ -95,8 +105,8 @@ def verify_smt(net: Network, prop: Property, options: VerifyOptions, deadline: D
         for hs in region.unsafe:
             if hs.n_constraints == 0:
                 return EngineResult(Status.SAT, region.box.center, np.inf, stats=Stats(solver_calls=calls))
+            # Two fresh queries rather than push/pop: z3's push switches to a much slower incremental mode.
             solver, xs, slacks = _encode(z3, net, region.box, hs)
-            solver.push()
             solver.add(*[sl >= -tol for sl in slacks])
             answer = _check(z3, solver, deadline)
             calls += 1
@@ -108,7 +118,7 @@ def verify_smt(net: Network, prop: Property, options: VerifyOptions, deadline: D
             margin = float(np.min(hs.slack(net.forward(x))))
             if margin >= 0:
                 return EngineResult(Status.SAT, x, margin, stats=Stats(solver_calls=calls))
-            solver.pop()
+            solver, xs, slacks = _encode(z3, net, region.box, hs)
             solver.add(*[sl >= 0 for sl in slacks])
             answer = _check(z3, solver, deadline)
             calls += 1

@@ -1,0 +1,229 @@
+"""Symbolic (linear-relaxation) bounds by backward substitution, batched over many boxes.
+
+Every unstable ReLU ``h = max(z, 0)`` with ``l < 0 < u`` is enclosed by two lines: the triangle chord
+``h <= u (z - l) / (u - l)`` above and ``h >= a z`` below, with the adaptive slope ``a = 1`` if
+``u >= -l`` else ``0`` (Zhang et al., "Efficient neural network robustness certification with general
+activation functions" (CROWN), NeurIPS 2018; Singh et al., "An abstract domain for certifying neural
+networks" (DeepPoly), POPL 2019). The pre-activation bounds of layer ``i`` are found by substituting
+these lines backwards from layer ``i`` to the input, choosing the upper or lower line by the sign of each
+coefficient, and concretising the resulting linear function of ``x`` over the box. Each layer's bounds
+are intersected with interval propagation of the already-tightened previous layer, so the result is
+never looser than ``interval_bounds``.
+
+A batch of ``B`` boxes is one ``(B * rows, n) @ (n, m)`` matrix product per layer step. Upper and lower
+bounds share that product: the lower bound of ``c . z`` is minus the upper bound of ``-c . z``.
+Float64 rounding (relative ~1e-13 per step) is absorbed by the verdict tolerance
+(``colonverify.verify.common.DEFAULT_TOLERANCE`` = 1e-6).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from colonverify.bounds.interval import affine_interval
+from colonverify.bounds.layer_bounds import LayerBounds
+from colonverify.network import FloatArray, Network
+
+
+@dataclass(frozen=True, eq=False)
+class Relaxation:
+    """Linear bounds ``low_slope * z <= relu(z) <= up_slope * z + up_bias`` for one layer, shape (B, n)."""
+
+    up_slope: FloatArray
+    up_bias: FloatArray
+    low_slope: FloatArray
+
+
+@dataclass(frozen=True, eq=False)
+class LinearBounds:
+    """Output bounds as linear functions of the input: ``lower_coef x + lower_const <= y <= upper_coef x + upper_const``.
+
+    Coefficients have shape (B, m, n_in), constants (B, m); ``lower``/``upper`` are the concretised values
+    over each box, (B, m). The split engine uses the coefficients to choose which input to split and
+    where to look for counterexamples.
+    """
+
+    lower: FloatArray
+    upper: FloatArray
+    lower_coef: FloatArray
+    lower_const: FloatArray
+    upper_coef: FloatArray
+    upper_const: FloatArray
+
+
+def relu_relaxation(lo: FloatArray, hi: FloatArray) -> Relaxation:
+    """CROWN's ReLU relaxation for pre-activation bounds ``[lo, hi]`` (stable ReLUs are exact)."""
+    active = lo >= 0
+    unstable = (lo < 0) & (hi > 0)
+    width = np.where(unstable, hi - lo, 1.0)
+    chord = np.where(unstable, hi / width, 0.0)
+    up_slope = np.where(active, 1.0, chord)
+    up_bias = np.where(unstable, -chord * lo, 0.0)
+    low_slope = np.where(active, 1.0, np.where(unstable & (hi >= -lo), 1.0, 0.0))
+    return Relaxation(up_slope, up_bias, low_slope)
+
+
+def _upper_backward(
+    net: Network, upto: int, lam: FloatArray, const: FloatArray, relax: list[Relaxation], lo: FloatArray, hi: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Upper bounds of ``lam . h_{upto-1} + const`` over each box by backward substitution.
+
+    ``lam`` is (m, n) shared by the batch or (B, m, n) per box, on the input of layer ``upto - 1``'s
+    ReLU output (the network input if ``upto == 0``); ``const`` is (B, m). Returns
+    (values (B, m), coef on x (B, m, n_in), const (B, m)).
+    """
+    B = lo.shape[0]
+    const = np.array(np.broadcast_to(const, (B, lam.shape[-2])), dtype=np.float64)
+    for k in range(upto - 1, -1, -1):
+        r = relax[k]
+        pos = np.maximum(lam, 0.0)
+        neg = np.minimum(lam, 0.0)
+        # positive coefficients take the upper line, negative ones the lower line
+        lam_z = pos * r.up_slope[:, None, :] + neg * r.low_slope[:, None, :]
+        const += np.einsum("bmn,bn->bm", pos, r.up_bias) if pos.ndim == 3 else r.up_bias @ pos.T
+        prev = net.layers[k]
+        m = lam_z.shape[1]
+        const += (lam_z.reshape(B * m, -1) @ prev.b).reshape(B, m)
+        lam = (lam_z.reshape(B * m, -1) @ prev.W).reshape(B, m, prev.in_dim)
+    if lam.ndim == 2:
+        lam = np.broadcast_to(lam, (B, *lam.shape))
+    center = (lo + hi) / 2
+    radius = (hi - lo) / 2
+    values = const + np.einsum("bmn,bn->bm", lam, center) + np.einsum("bmn,bn->bm", np.abs(lam), radius)
+    return values, lam, const
+
+
+def _batch(lo: npt.ArrayLike, hi: npt.ArrayLike) -> tuple[FloatArray, FloatArray, bool]:
+    lo = np.asarray(lo, dtype=np.float64)
+    hi = np.asarray(hi, dtype=np.float64)
+    single = lo.ndim == 1
+    return np.atleast_2d(lo), np.atleast_2d(hi), single
+
+
+def _refine_unstable(
+    net: Network, i: int, relax: list[Relaxation], lo: FloatArray, hi: FloatArray, z_lo: FloatArray, z_hi: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Tighten layer ``i``'s bounds by backward substitution, only for the rows some box still finds unstable.
+
+    Stable neurons are relaxed exactly whatever their bounds, so only unstable rows are worth the
+    O(layers) backward pass. Each box takes its own unstable rows (padded with stable ones up to the
+    batch maximum), which makes the pass a few times cheaper than bounding every neuron.
+    """
+    unstable = (z_lo < 0) & (z_hi > 0)
+    n_rows = int(unstable.sum(axis=1).max(initial=0))
+    if n_rows == 0:
+        return z_lo, z_hi
+    layer = net.layers[i]
+    idx = np.argsort(~unstable, axis=1, kind="stable")[:, :n_rows]  # (B, n_rows): unstable rows first
+    W_sel = layer.W[idx]  # (B, n_rows, n_prev)
+    b_sel = layer.b[idx]
+    lam = np.concatenate([W_sel, -W_sel], axis=1)
+    const = np.concatenate([b_sel, -b_sel], axis=1)
+    up, _, _ = _upper_backward(net, i, lam, const, relax, lo, hi)
+    z_lo, z_hi = z_lo.copy(), z_hi.copy()
+    new_hi = np.minimum(np.take_along_axis(z_hi, idx, 1), up[:, :n_rows])
+    new_lo = np.maximum(np.take_along_axis(z_lo, idx, 1), -up[:, n_rows:])
+    np.put_along_axis(z_hi, idx, new_hi, 1)
+    np.put_along_axis(z_lo, idx, new_lo, 1)
+    return z_lo, z_hi
+
+
+def _hidden_bounds(
+    net: Network, lo: FloatArray, hi: FloatArray, backward: bool
+) -> tuple[list[tuple[FloatArray, FloatArray]], list[Relaxation]]:
+    """Pre-activation bounds and relaxations of every hidden layer, for a (B, n_in) batch.
+
+    Each layer's bounds are the tightest of three sound ones: interval propagation of the previous
+    layer's (tightened) bounds; symbolic intervals pushed forwards (Wang et al., "Efficient formal
+    safety analysis of neural networks" (Neurify), NeurIPS 2018), in which every neuron carries a lower
+    and an upper linear function of ``x`` stored as (n, B, n_in + 1), constant last, so a layer is one
+    (n', n) @ (n, B (n_in + 1)) product; and, when ``backward``, CROWN backward substitution for the rows
+    still unstable. Forward alone is much cheaper for narrow inputs but looser on deep networks.
+    """
+    B, n_in = lo.shape
+    center = (lo + hi) / 2
+    radius = (hi - lo) / 2
+    pre: list[tuple[FloatArray, FloatArray]] = []
+    relax: list[Relaxation] = []
+    h_lo, h_hi = lo, hi
+    eye = np.concatenate([np.eye(n_in), np.zeros((n_in, 1))], axis=1)
+    up = low = np.broadcast_to(eye[:, None, :], (n_in, B, n_in + 1))
+    for i in range(len(net.layers) - 1):
+        layer = net.layers[i]
+        z_lo, z_hi = affine_interval(layer.W, layer.b, h_lo, h_hi)
+        Wp = np.maximum(layer.W, 0.0)
+        Wn = np.minimum(layer.W, 0.0)
+        n_prev = layer.in_dim
+        flat_up = up.reshape(n_prev, -1)
+        flat_low = low.reshape(n_prev, -1)
+        up = (Wp @ flat_up + Wn @ flat_low).reshape(layer.out_dim, B, n_in + 1)
+        low = (Wp @ flat_low + Wn @ flat_up).reshape(layer.out_dim, B, n_in + 1)
+        up[:, :, -1] += layer.b[:, None]
+        low[:, :, -1] += layer.b[:, None]
+        if i > 0:  # layer 0 is affine in x: the interval image is already exact
+            u_val = np.einsum("nbk,bk->bn", up[:, :, :-1], center) + np.einsum("nbk,bk->bn", np.abs(up[:, :, :-1]), radius)
+            l_val = np.einsum("nbk,bk->bn", low[:, :, :-1], center) - np.einsum("nbk,bk->bn", np.abs(low[:, :, :-1]), radius)
+            z_hi = np.minimum(z_hi, u_val + up[:, :, -1].T)
+            z_lo = np.maximum(z_lo, l_val + low[:, :, -1].T)
+            if backward:
+                z_lo, z_hi = _refine_unstable(net, i, relax, lo, hi, z_lo, z_hi)
+        pre.append((z_lo, z_hi))
+        r = relu_relaxation(z_lo, z_hi)
+        relax.append(r)
+        up = up * r.up_slope.T[:, :, None]
+        up[:, :, -1] += r.up_bias.T
+        low = low * r.low_slope.T[:, :, None]
+        h_lo, h_hi = np.maximum(z_lo, 0.0), np.maximum(z_hi, 0.0)
+    return pre, relax
+
+
+def linear_output_bounds(
+    net: Network, lo: npt.ArrayLike, hi: npt.ArrayLike, intermediate: str = "backward"
+) -> tuple[LayerBounds, LinearBounds]:
+    """All pre-activation bounds plus the output bounds as linear functions of ``x``, for (B, n_in) boxes.
+
+    ``intermediate`` picks how hidden-layer bounds are found: ``"backward"`` (forward symbolic intervals
+    refined by CROWN on unstable rows, the default) or ``"forward"`` (symbolic intervals only: cheaper,
+    looser). The output layer is always bounded by backward substitution.
+    """
+    lo, hi, _ = _batch(lo, hi)
+    if intermediate not in ("forward", "backward"):
+        raise ValueError(f"intermediate must be forward or backward, got {intermediate!r}")
+    pre, relax = _hidden_bounds(net, lo, hi, backward=intermediate == "backward")
+    last = net.layers[-1]
+    m = last.out_dim
+    lam = np.vstack([last.W, -last.W])
+    const0 = np.concatenate([last.b, -last.b])[None, :]
+    up, coef, const = _upper_backward(net, len(net.layers) - 1, lam, const0, relax, lo, hi)
+    if pre:
+        h_lo, h_hi = np.maximum(pre[-1][0], 0.0), np.maximum(pre[-1][1], 0.0)
+    else:
+        h_lo, h_hi = lo, hi
+    i_lo, i_hi = affine_interval(last.W, last.b, h_lo, h_hi)
+    y_lo = np.maximum(i_lo, -up[:, m:])
+    y_hi = np.minimum(i_hi, up[:, :m])
+    pre.append((y_lo, y_hi))
+    linear = LinearBounds(
+        lower=y_lo,
+        upper=y_hi,
+        lower_coef=-coef[:, m:],
+        lower_const=-const[:, m:],
+        upper_coef=coef[:, :m],
+        upper_const=const[:, :m],
+    )
+    return LayerBounds(tuple(pre)), linear
+
+
+def symbolic_bounds(net: Network, lo: npt.ArrayLike, hi: npt.ArrayLike, intermediate: str = "backward") -> LayerBounds:
+    """Sound pre-activation bounds of every layer over the box(es) ``[lo, hi]`` ((n_in,) or (B, n_in)).
+
+    Never looser than ``interval_bounds`` on the same boxes; arrays come back with the input's batch shape.
+    """
+    lo2, hi2, single = _batch(lo, hi)
+    lb, _ = linear_output_bounds(net, lo2, hi2, intermediate)
+    if single:
+        return LayerBounds(tuple((l[0], h[0]) for l, h in lb.pre))
+    return lb

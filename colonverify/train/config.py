@@ -1,0 +1,126 @@
+"""Training configuration: frozen dataclasses with a docstring under each field (CleanRL's ``Args``).
+
+The defaults are tuned so that one ``colonverify train`` run on the hardest colon (colon3) trains in about
+a minute on one core and reaches at least 90% greedy success for most seeds (see ``benchmarks/train_bench.py``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+ALGOS = ("ppo", "lppo")
+LAGRANGE_METHODS = ("pid", "normalized", "adam")
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Proximal Policy Optimisation (Schulman et al. 2017) over the batched environment."""
+
+    num_envs: int = 32
+    """Tips stepped together in one ``ColonNavVectorEnv``; the policy forward is batched over all of them."""
+    num_steps: int = 128
+    """Steps per tip per rollout; one update consumes ``num_envs * num_steps`` transitions."""
+    learning_rate: float = 1e-3
+    """Adam learning rate of the actor and the critics."""
+    anneal_lr: bool = True
+    """Decay the learning rate linearly to 0 over the run."""
+    gamma: float = 0.99
+    """Discount factor of rewards and costs."""
+    gae_lambda: float = 0.95
+    """lambda of generalised advantage estimation (Schulman et al. 2016)."""
+    update_epochs: int = 4
+    """Passes over the rollout per update."""
+    num_minibatches: int = 4
+    """Minibatches per epoch."""
+    clip_coef: float = 0.2
+    """epsilon of the clipped surrogate: the ratio is clipped to [1 - epsilon, 1 + epsilon]."""
+    norm_adv: bool = True
+    """Standardise the reward advantages over the rollout (mean 0, std 1)."""
+    ent_coef: float = 0.01
+    """Weight of the entropy bonus."""
+    vf_coef: float = 0.5
+    """Weight of the value losses (reward critic and, for L-PPO, cost critic)."""
+    max_grad_norm: float = 0.5
+    """Global gradient-norm clip."""
+    target_kl: float | None = None
+    """Stop the epochs of an update early once the approximate KL exceeds this (None: never)."""
+
+
+@dataclass(frozen=True)
+class LagrangeConfig:
+    """The Lagrange multiplier of Lagrangian PPO: lambda >= 0 prices the episodic cost above ``cost_limit``.
+
+    The constraint signal is the error ``e = (J_c - d) / d`` of the mean episodic cost ``J_c`` against the
+    threshold ``d``, normalised by ``d`` so that the gains mean the same for d = 500 (the paper) and d = 25.
+    """
+
+    cost_limit: float = 500.0
+    """d: episodic cost threshold (the paper's 500 contact steps per episode)."""
+    method: str = "pid"
+    """``pid``: PID Lagrangian (Stooke, Achiam, Abbeel 2020) on e; ``normalized``: gradient ascent
+    ``lambda += lr * e``; ``adam``: OmniSafe's Adam step on ``-lambda * (J_c - d)`` (raw cost, moves about
+    ``lr`` per update whatever the violation; kept for comparison)."""
+    lambda_init: float = 0.0
+    """Initial multiplier."""
+    lambda_lr: float = 0.05
+    """Step size of ``normalized`` and ``adam``."""
+    kp: float = 0.5
+    """PID proportional gain on e."""
+    ki: float = 0.05
+    """PID integral gain (the integral of e is clamped at 0 from below)."""
+    kd: float = 0.1
+    """PID derivative gain on the rise of the smoothed cost (only rises push lambda up)."""
+    d_ema: float = 0.9
+    """Smoothing of the cost used by the derivative term."""
+    lambda_max: float = 100.0
+    """Upper clamp of lambda."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run: algorithm, colon, seed, budget, network and evaluation."""
+
+    algo: str = "lppo"
+    """``ppo`` or ``lppo`` (Lagrangian PPO: PPO plus a cost critic and the multiplier below)."""
+    colon: str = "colon3"
+    """Training colon: colon0..colon3 or random:SEED."""
+    seed: int = 0
+    """Seeds torch, numpy and the environment; same seed and config give a bit-identical policy."""
+    total_timesteps: int = 400_000
+    """Environment steps (transitions) of the run, rounded down to whole rollouts."""
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden widths of the actor and critics (ReLU MLPs 16 -> hidden -> 5 / 1)."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO hyperparameters."""
+    lagrange: LagrangeConfig = field(default_factory=LagrangeConfig)
+    """Multiplier settings (used by ``lppo`` only)."""
+    eval_episodes: int = 100
+    """Greedy (argmax) evaluation episodes after training, reported in the sidecar JSON."""
+    eval_seed: int = 1_000_000
+    """Start-state seed of the final evaluation (the same episodes for every policy of a pool)."""
+    eval_every: int = 0
+    """Also evaluate greedily every this many updates (0: never); the benchmark uses it."""
+    eval_every_episodes: int = 32
+    """Episodes of each periodic evaluation."""
+    torch_threads: int = 1
+    """torch intra-op threads (1 per process: the nets are tiny and the pool parallelises over processes)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict (tuples become lists)."""
+        d = asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> TrainConfig:
+        """Inverse of ``to_dict`` (unknown keys are ignored)."""
+        known = {f.name for f in fields(TrainConfig)}
+        kw = {k: v for k, v in d.items() if k in known}
+        if "hidden" in kw:
+            kw["hidden"] = tuple(kw["hidden"])
+        if isinstance(kw.get("ppo"), dict):
+            kw["ppo"] = PPOConfig(**kw["ppo"])
+        if isinstance(kw.get("lagrange"), dict):
+            kw["lagrange"] = LagrangeConfig(**kw["lagrange"])
+        return TrainConfig(**kw)

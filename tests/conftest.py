@@ -1,0 +1,21 @@
+"""Shared pytest fixtures (helpers live in tests/nets.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from nets import export_torch_onnx, torch_mlp
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def policy_onnx(tmp_path_factory) -> Path:
+    """A small 16-32-32-5 colon policy exported by torch."""
+    path = tmp_path_factory.mktemp("models") / "policy.onnx"
+    return export_torch_onnx(torch_mlp([16, 32, 32, 5], seed=3), path, 16)

@@ -1,0 +1,62 @@
+"""Test helpers: random ReLU networks, properties over them, and ONNX/torch model files."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from colonverify.network import Affine, Network
+from colonverify.spec.actions import picks_action
+from colonverify.spec.property import Box, Property, Region
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "benchmarks"
+
+
+def random_network(rng: np.random.Generator, sizes: list[int], scale: float = 1.0) -> Network:
+    """A ReLU MLP with He-scaled Gaussian weights and small biases."""
+    layers = []
+    for n_in, n_out in zip(sizes, sizes[1:]):
+        W = rng.normal(0.0, scale * np.sqrt(2.0 / n_in), (n_out, n_in))
+        b = rng.normal(0.0, 0.1, n_out)
+        layers.append(Affine(W, b))
+    return Network(tuple(layers))
+
+
+def random_box(rng: np.random.Generator, dim: int, width: float = 0.5) -> Box:
+    """A random box inside [-1, 1]^dim with sides up to ``width``."""
+    center = rng.uniform(-1, 1, dim)
+    half = rng.uniform(0.05, width, dim) / 2
+    return Box(center - half, center + half)
+
+
+def picks_property(box: Box, action: int, n_outputs: int, name: str = "p") -> Property:
+    """The property "the argmax is never ``action``" over ``box``."""
+    return Property(name, (Region(box, (picks_action(action, n_outputs),)),), n_outputs)
+
+
+def export_torch_onnx(module, path: Path, n_in: int, dynamic: bool = True) -> Path:
+    """Export a torch module with the (legacy) TorchScript ONNX exporter."""
+    import torch
+
+    kwargs = {"input_names": ["x"], "output_names": ["y"]}
+    if dynamic:
+        kwargs["dynamic_axes"] = {"x": {0: "N"}, "y": {0: "N"}}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(module, torch.zeros(1, n_in), str(path), dynamo=False, **kwargs)
+    return path
+
+
+def torch_mlp(sizes: list[int], seed: int = 0):
+    """A torch nn.Sequential of Linear/ReLU with seeded weights."""
+    import torch
+
+    torch.manual_seed(seed)
+    mods = []
+    for i, (a, b) in enumerate(zip(sizes, sizes[1:])):
+        mods.append(torch.nn.Linear(a, b))
+        if i < len(sizes) - 2:
+            mods.append(torch.nn.ReLU())
+    return torch.nn.Sequential(*mods).eval()
