@@ -1,10 +1,12 @@
 """Exact engine: the ReLU network and property as a z3 formula over the reals.
 
-Weights are converted exactly (every float64 is a rational). Each ReLU is ``If(z >= 0, z, 0)`` unless
-``colonverify.bounds`` proves it stable, and the bounds are added as facts to prune the search. The
-decision follows ``colonverify.verify.common``: first ask for an input whose margin is ``>= -tolerance``;
-"unsat" proves the property with margin. Otherwise the model is a candidate; if its margin is not
-``>= 0`` a second query asks for margin ``>= 0`` and an answer between the two is UNKNOWN (near zero).
+Weights are converted exactly (every float64 is a rational). Each ReLU is a phase literal ``a -> (z >= 0, h = z)``, ``not a -> (z <= 0, h = 0)`` plus its
+redundant triangle relaxation, unless
+``colonverify.verify.tighten`` (the bounds the MILP engine also uses) proves it stable, and the bounds are added as facts to prune the search. The
+decision follows ``colonverify.verify.common``: first ask for an input whose margin is ``>= +tolerance``
+(a robust counterexample); if there is none, ask for margin ``>= -tolerance``: "unsat" proves the
+property with margin, and a point in between is a candidate only if its float64 margin is ``>= 0``,
+else the answer is UNKNOWN (near-zero margin).
 """
 
 from __future__ import annotations
@@ -13,10 +15,11 @@ from fractions import Fraction
 
 import numpy as np
 
-from colonverify.bounds import bounds
+from colonverify.bounds import LayerBounds
 from colonverify.network import Network
 from colonverify.spec.property import Box, HalfSpaces, Property
 from colonverify.verify.common import Deadline, VerifyOptions, relu_masks
+from colonverify.verify.tighten import tightened_bounds
 from colonverify.verify.engine import EngineResult
 from colonverify.verify.verdict import Stats, Status
 
@@ -36,10 +39,12 @@ def _q(z3, v: float):
     return z3.RealVal(f"{f.numerator}/{f.denominator}")
 
 
-def _encode(z3, net: Network, box: Box, hs: HalfSpaces):
-    """Solver with the network over ``box``; returns (solver, input vars, slack expressions)."""
+def _encode(z3, net: Network, box: Box, hs: HalfSpaces, lb: LayerBounds):
+    """Solver with the network over ``box``; ``lb`` bounds ``net.then(-hs.A, hs.b)``.
+
+    Returns (solver, input vars, slack expressions).
+    """
     folded = net.then(-hs.A, hs.b)
-    lb = bounds(folded, box)
     s = z3.SolverFor("QF_LRA")
     xs = [z3.Real(f"x{i}") for i in range(net.input_dim)]
     for xv, lo, hi in zip(xs, box.lo, box.hi):
@@ -57,9 +62,13 @@ def _encode(z3, net: Network, box: Box, hs: HalfSpaces):
             if active[j]:
                 cur.append(z)
                 continue
-            s.add(z >= _q(z3, z_lo[j]), z <= _q(z3, z_hi[j]))
+            lo_j, hi_j = _q(z3, z_lo[j]), _q(z3, z_hi[j])
+            s.add(z >= lo_j, z <= hi_j)
             h = z3.Real(f"h{li}_{j}")
-            s.add(h == z3.If(z >= 0, z, z3.RealVal(0)))
+            active_phase = z3.Bool(f"a{li}_{j}")
+            s.add(z3.Implies(active_phase, z3.And(z >= 0, h == z)), z3.Implies(z3.Not(active_phase), z3.And(z <= 0, h == 0)))
+            # the triangle relaxation, redundant but it lets the LRA core prune without case splits
+            s.add(h >= 0, h >= z, h * (hi_j - lo_j) <= hi_j * (z - lo_j))
             cur.append(h)
         prev = cur
     last = folded.layers[-1]
@@ -105,28 +114,26 @@ def verify_smt(net: Network, prop: Property, options: VerifyOptions, deadline: D
         for hs in region.unsafe:
             if hs.n_constraints == 0:
                 return EngineResult(Status.SAT, region.box.center, np.inf, stats=Stats(solver_calls=calls))
-            # Two fresh queries rather than push/pop: z3's push switches to a much slower incremental mode.
-            solver, xs, slacks = _encode(z3, net, region.box, hs)
-            solver.add(*[sl >= -tol for sl in slacks])
-            answer = _check(z3, solver, deadline)
-            calls += 1
-            if answer is None or answer == z3.unknown:
-                return _undecided(z3, solver, deadline, calls)
-            if answer == z3.unsat:
-                continue
-            x = np.array([_value(z3, solver.model(), v) for v in xs])
-            margin = float(np.min(hs.slack(net.forward(x))))
+            # Query 1 asks for a violation deeper than the tolerance (robust to float replay); query 2 for
+            # any point within the tolerance. Fresh solvers rather than push/pop: z3's push switches to a
+            # much slower incremental mode.
+            lb = tightened_bounds(net.then(-hs.A, hs.b), region.box, deadline)
+            deep = None
+            for threshold in (tol, -tol):
+                solver, xs, slacks = _encode(z3, net, region.box, hs, lb)
+                solver.add(*[sl >= threshold for sl in slacks])
+                answer = _check(z3, solver, deadline)
+                calls += 1
+                if answer is None or answer == z3.unknown:
+                    return _undecided(z3, solver, deadline, calls)
+                if answer == z3.sat:
+                    deep = np.array([_value(z3, solver.model(), v) for v in xs])
+                    break
+            if deep is None:
+                continue  # safe by more than the tolerance
+            margin = float(np.min(hs.slack(net.forward(deep))))
             if margin >= 0:
-                return EngineResult(Status.SAT, x, margin, stats=Stats(solver_calls=calls))
-            solver, xs, slacks = _encode(z3, net, region.box, hs)
-            solver.add(*[sl >= 0 for sl in slacks])
-            answer = _check(z3, solver, deadline)
-            calls += 1
-            if answer is None or answer == z3.unknown:
-                return _undecided(z3, solver, deadline, calls)
-            if answer == z3.sat:
-                x = np.array([_value(z3, solver.model(), v) for v in xs])
-                return EngineResult(Status.SAT, x, float(np.min(hs.slack(net.forward(x)))), stats=Stats(solver_calls=calls))
+                return EngineResult(Status.SAT, deep, margin, stats=Stats(solver_calls=calls))
             near_zero = True
     if near_zero:
         return EngineResult(
