@@ -11,7 +11,7 @@ from colonverify.env.features import ACTION_NAMES
 from colonverify.verify.verdict import Status, Verdict
 
 STATUS_STYLE = {Status.SAT: "bold red", Status.UNSAT: "bold green", Status.TIMEOUT: "yellow", Status.UNKNOWN: "yellow"}
-STATUS_WORD = {Status.SAT: "violated (sat)", Status.UNSAT: "holds (unsat)", Status.TIMEOUT: "timeout", Status.UNKNOWN: "unknown"}
+STATUS_WORD = {Status.SAT: "violated", Status.UNSAT: "holds", Status.TIMEOUT: "timeout", Status.UNKNOWN: "unknown"}
 
 
 def result_json(name: str, path: str | Path | None, verdict: Verdict) -> dict[str, Any]:
@@ -26,8 +26,8 @@ def counterexample_summary(verdict: Verdict, n_outputs: int) -> str:
         return verdict.reason
     chosen = int(np.argmax(cex.y))
     action = ACTION_NAMES[chosen] if n_outputs == len(ACTION_NAMES) else f"y{chosen}"
-    xs = ", ".join(f"{v:.2f}" for v in cex.x[:6]) + (", …" if len(cex.x) > 6 else "")
-    return f"argmax={action} at x=[{xs}]"
+    xs = " ".join(f"{v:.2f}" for v in cex.x[:4]) + (" …" if len(cex.x) > 4 else "")
+    return f"picks {action} at x=[{xs}]"
 
 
 def format_margin(margin: float | None) -> str:

@@ -28,10 +28,30 @@ def _root(
 
 
 def main() -> None:
-    """Console-script entry point."""
-    app()
+    """Console-script entry point: usage errors become one ``error:`` line on stderr and exit code 2."""
+    import sys
+
+    from colonverify.cli._common import print_error
+
+    try:
+        code = app(standalone_mode=False)
+    except typer.Exit as exc:
+        code = exc.exit_code
+    except (typer.Abort, KeyboardInterrupt):
+        sys.stderr.write("interrupted: finished results are kept; re-run the same command to resume\n")
+        code = 130
+    except Exception as exc:
+        # Click's usage errors (vendored by recent Typer versions): one line instead of a help panel
+        if not (hasattr(exc, "format_message") and hasattr(exc, "exit_code")):
+            raise
+        message = exc.format_message()
+        if message:
+            print_error(message)
+        code = exc.exit_code
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 from colonverify.cli import check as _check  # noqa: E402,F401  (registers commands)
 from colonverify.cli.sim import sim_app  # noqa: E402
 app.add_typer(sim_app, name="sim")
+from colonverify.cli import train as _train  # noqa: E402,F401

@@ -73,10 +73,9 @@ def load_properties(paths: list[Path] | None) -> list[tuple[Path, Property]]:
 
 def check_fits(prop: Property, n_inputs: int, n_outputs: int) -> None:
     """Raise PropertyParseError if the property's variable counts differ from the network's."""
-    problems = []
-    if prop.n_inputs != n_inputs:
-        problems.append(f"{prop.n_inputs} inputs but the network has {n_inputs}")
-    if prop.n_outputs != n_outputs:
-        problems.append(f"{prop.n_outputs} outputs but the network has {n_outputs}")
-    if problems:
-        raise PropertyParseError(prop.source, "property declares " + " and ".join(problems))
+    if (prop.n_inputs, prop.n_outputs) != (n_inputs, n_outputs):
+        raise PropertyParseError(
+            prop.source,
+            f"property declares {prop.n_inputs} inputs and {prop.n_outputs} outputs, "
+            f"but the network has {n_inputs} inputs and {n_outputs} outputs",
+        )

@@ -40,6 +40,8 @@ class VerifyOptions:
     """Split engine: keep splitting after the verdict to measure the violation rate."""
     split_budget: float | None = None
     """``auto``: seconds given to the split engine before falling back (default: half the timeout)."""
+    exact_margin: bool = False
+    """MILP: solve to optimality so the margin is the exact maximum (slower); default stops once decided."""
 
 
 class Deadline:

@@ -45,6 +45,8 @@ class LinearModel:
     col_hi: list[float] = field(default_factory=list)
     integer: list[int] = field(default_factory=list)
     rows: list[tuple[dict[int, float], float, float]] = field(default_factory=list)
+    neurons: list[list[tuple[int, int, int | None]]] = field(default_factory=list)
+    """Per hidden layer, per neuron: (z column, h column, d column or None), to build MIP starts."""
 
     def add_col(self, lo: float, hi: float, integer: bool = False) -> int:
         """Append a column with bounds; returns its index."""
@@ -112,28 +114,48 @@ def encode_hidden(
     prev = [model.add_col(float(lo), float(hi)) for lo, hi in zip(box.lo, box.hi)]
     for layer, (z_lo, z_hi), (active, inactive, _) in zip(layers, lb.hidden, relu_masks(lb)):
         cur = []
+        cols: list[tuple[int, int, int | None]] = []
         for j in range(layer.out_dim):
             l, u = float(z_lo[j]), float(z_hi[j])
             z = model.add_col(l, u)
             model.add_row(model.affine_row(z, layer.W[j], prev), float(layer.b[j]), float(layer.b[j]))
+            d = None
             if inactive[j]:
-                cur.append(model.add_col(0.0, 0.0))
-                continue
-            if active[j]:
-                cur.append(z)
-                continue
-            h = model.add_col(0.0, u)
-            model.add_row({h: 1.0, z: -1.0}, 0.0, INF)  # h >= z
-            if exact:
-                d = model.add_col(0.0, 1.0, integer=True)
-                model.add_row({h: 1.0, z: -1.0, d: -l}, -INF, -l)  # h <= z - l (1 - d)
-                model.add_row({h: 1.0, d: -u}, -INF, 0.0)  # h <= u d
+                h = model.add_col(0.0, 0.0)
+            elif active[j]:
+                h = z
             else:
-                slope = u / (u - l)
-                model.add_row({h: 1.0, z: -slope}, -INF, -slope * l)  # h <= u (z - l) / (u - l)
+                h = model.add_col(0.0, u)
+                model.add_row({h: 1.0, z: -1.0}, 0.0, INF)  # h >= z
+                if exact:
+                    d = model.add_col(0.0, 1.0, integer=True)
+                    model.add_row({h: 1.0, z: -1.0, d: -l}, -INF, -l)  # h <= z - l (1 - d)
+                    model.add_row({h: 1.0, d: -u}, -INF, 0.0)  # h <= u d
+                else:
+                    slope = u / (u - l)
+                    model.add_row({h: 1.0, z: -slope}, -INF, -slope * l)  # h <= u (z - l) / (u - l)
             cur.append(h)
+            cols.append((z, h, d))
+        model.neurons.append(cols)
         prev = cur
     return prev
+
+
+def start_values(model: LinearModel, layers: tuple[Affine, ...], x: np.ndarray) -> np.ndarray:
+    """Column values of the exact encoding at input ``x`` (a feasible MIP start; extra columns left 0)."""
+    values = np.zeros(len(model.col_lo))
+    values[: len(x)] = x
+    h = np.asarray(x, dtype=np.float64)
+    for layer, cols in zip(layers, model.neurons):
+        z = layer.W @ h + layer.b
+        h = np.maximum(z, 0.0)
+        for j, (zc, hc, dc) in enumerate(cols):
+            values[zc] = z[j]
+            if hc != zc:
+                values[hc] = h[j] if model.col_hi[hc] > 0 else 0.0
+            if dc is not None:
+                values[dc] = 1.0 if z[j] > 0 else 0.0
+    return values
 
 
 def new_solver(time_limit: float, seed: int = 0):

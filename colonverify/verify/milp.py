@@ -21,18 +21,28 @@ from colonverify.bounds import LayerBounds
 from colonverify.network import Network
 from colonverify.spec.property import Box, HalfSpaces, Property
 from colonverify.verify.common import Deadline, VerifyOptions
-from colonverify.verify.encoding import INF, LinearModel, encode_hidden, highs, new_solver
+from colonverify.verify.encoding import INF, LinearModel, encode_hidden, highs, new_solver, start_values
 from colonverify.verify.engine import EngineResult
 from colonverify.verify.tighten import tightened_bounds
 from colonverify.verify.verdict import Stats, Status
 
 
 def solve_polytope(
-    net: Network, box: Box, hs: HalfSpaces, deadline: Deadline, seed: int = 0, lb: LayerBounds | None = None
+    net: Network,
+    box: Box,
+    hs: HalfSpaces,
+    deadline: Deadline,
+    seed: int = 0,
+    lb: LayerBounds | None = None,
+    decide: tuple[float, float] | None = None,
+    starts: np.ndarray | None = None,
 ) -> tuple[str, np.ndarray | None, float, float, int]:
     """Maximise the margin over one (box, polytope) pair.
 
-    ``lb`` (bounds of ``net.then(-hs.A, hs.b)`` over ``box``) is computed when not given.
+    ``lb`` (bounds of ``net.then(-hs.A, hs.b)`` over ``box``) is computed when not given. With
+    ``decide=(unsafe_at, safe_below)`` the search stops as soon as an input with margin ``>= unsafe_at``
+    is found or the bound on the margin drops below ``safe_below`` (the answer is then known; the margin
+    is not optimal). ``starts`` (K, n_in) are candidate inputs; the best one seeds HiGHS as a MIP start.
     Returns ``(state, x, primal, dual, nodes)``: ``state`` is ``"optimal"``, ``"timeout"`` or ``"error: ..."``;
     ``x`` the best input found (or None), ``primal`` its margin (``-inf`` if none), ``dual`` HiGHS's
     upper bound on the margin.
@@ -50,6 +60,23 @@ def solve_polytope(
         model.add_row(model.affine_row(t, last.W[k], last_hidden), -INF, float(last.b[k]))  # t <= slack_k
     h = new_solver(deadline.left(), seed)
     h.passModel(model.to_highs_lp({t: 1.0}, maximize=True))
+    if starts is not None and len(starts) and model.integer:
+        x0 = starts[int(np.argmax(np.min(folded.forward(starts), axis=1)))]
+        values = start_values(model, folded.layers[:-1], x0)
+        values[t] = float(np.min(folded.forward(x0)))
+        sol = hp.HighsSolution()
+        sol.col_value = values.tolist()
+        sol.value_valid = True
+        h.setSolution(sol)
+    if decide is not None and model.integer:
+        unsafe_at, safe_below = decide
+
+        def stop_when_decided(event) -> None:
+            out = event.data_out
+            if out.mip_primal_bound >= unsafe_at or out.mip_dual_bound < safe_below:
+                event.data_in.user_interrupt = True
+
+        h.cbMipInterrupt.subscribe(stop_when_decided)
     h.run()
     status = h.getModelStatus()
     info = h.getInfo()
@@ -67,6 +94,8 @@ def solve_polytope(
     dual = min(dual, t_upper)
     if status == hp.HighsModelStatus.kOptimal:
         state = "optimal"
+    elif status == hp.HighsModelStatus.kInterrupt:
+        state = "decided"
     elif status == hp.HighsModelStatus.kTimeLimit:
         state = "timeout"
     else:
@@ -75,11 +104,17 @@ def solve_polytope(
 
 
 def verify_milp(net: Network, prop: Property, options: VerifyOptions, deadline: Deadline) -> EngineResult:
-    """Decide ``prop`` exactly by one MILP per (region, output polytope); the margin is the max over all."""
+    """Decide ``prop`` exactly by one MILP per (region, output polytope).
+
+    The reported margin is certified: for SAT the counterexample's margin (violated by at least this), for
+    UNSAT the proved upper bound (safe by at least this). With ``options.exact_margin`` every MILP is solved
+    to optimality, so both equal the largest margin over the precondition.
+    """
     best_primal, best_x = -np.inf, None
     worst_dual = -np.inf
     nodes = calls = 0
     problem = ""
+    rng = np.random.default_rng(options.seed)  # MIP starts: the box centre and seeded random inputs
     for region in prop.regions:
         for hs in region.unsafe:
             if hs.n_constraints == 0:  # every output is unsafe: any input violates
@@ -88,7 +123,13 @@ def verify_milp(net: Network, prop: Property, options: VerifyOptions, deadline: 
                 problem = problem or "timeout"
                 worst_dual = np.inf
                 break
-            state, x, primal, dual, n = solve_polytope(net, region.box, hs, deadline, options.seed)
+            if best_primal >= options.tolerance and not options.exact_margin:
+                break  # already violated: the remaining polytopes cannot change the answer
+            decide = None if options.exact_margin else (options.tolerance, -options.tolerance)
+            starts = np.vstack([region.box.center, rng.uniform(region.box.lo, region.box.hi, (256, net.input_dim))])
+            state, x, primal, dual, n = solve_polytope(
+                net, region.box, hs, deadline, options.seed, decide=decide, starts=starts
+            )
             calls += 1
             nodes += n
             worst_dual = max(worst_dual, dual)
@@ -102,7 +143,7 @@ def verify_milp(net: Network, prop: Property, options: VerifyOptions, deadline: 
     if best_x is not None and best_primal >= 0:
         return EngineResult(Status.SAT, best_x, best_primal, stats=stats)
     if worst_dual < -options.tolerance:
-        return EngineResult(Status.UNSAT, margin=best_primal if best_x is not None else worst_dual, stats=stats)
+        return EngineResult(Status.UNSAT, margin=worst_dual, stats=stats)
     if problem == "timeout":
         return EngineResult(Status.TIMEOUT, margin=None, reason="time limit reached", stats=stats)
     if problem:

@@ -131,7 +131,7 @@ def test_dimension_mismatch_with_network(tmp_path):
     f = tmp_path / "p.vnnlib"
     f.write_text(HEADER + BOX + "(assert (<= Y_0 Y_1))\n")
     p = load_property(f)
-    with pytest.raises(PropertyParseError, match=r"p\.vnnlib: property declares 2 inputs but the network has 16"):
+    with pytest.raises(PropertyParseError, match=r"p\.vnnlib: property declares 2 inputs and 2 outputs, but the network has 16 inputs"):
         check_fits(p, 16, 2)
 
 

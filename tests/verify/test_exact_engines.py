@@ -41,7 +41,7 @@ def _random_case(seed: int):
 @pytest.mark.parametrize("seed", range(50))
 def test_milp_and_smt_agree_on_random_networks(seed):
     net, prop, rng = _random_case(seed)
-    milp = verify(net, prop, VerifyOptions(method="milp", timeout=30))
+    milp = verify(net, prop, VerifyOptions(method="milp", timeout=30, exact_margin=True))
     smt = verify(net, prop, VerifyOptions(method="smt", timeout=30))
     assert milp.status in (Status.SAT, Status.UNSAT)
     assert smt.status == milp.status, (milp, smt)
@@ -66,7 +66,8 @@ NEAR_ZERO_CASES = [("milp", seed) for seed in range(12)] + [("smt", seed) for se
 def test_near_zero_margins_never_give_a_wrong_unsat(method, seed):
     net, prop, _ = _random_case(seed)
     region = prop.regions[0]
-    best = verify(net, Property("p", (Region(region.box, region.unsafe[:1]),), prop.n_outputs), VerifyOptions(method="milp"))
+    one = Property("p", (Region(region.box, region.unsafe[:1]),), prop.n_outputs)
+    best = verify(net, one, VerifyOptions(method="milp", exact_margin=True))
     m_star = best.margin
     hs = region.unsafe[0]
     tol = VerifyOptions().tolerance
@@ -83,6 +84,18 @@ def test_near_zero_margins_never_give_a_wrong_unsat(method, seed):
         assert v.status in allowed, (delta, v)
         if v.status is Status.SAT:
             assert p.margin(v.counterexample.x, net.forward(v.counterexample.x)) >= 0
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_decision_mode_margins_are_certified(seed):
+    net, prop, rng = _random_case(seed)
+    exact = verify(net, prop, VerifyOptions(method="milp", exact_margin=True))
+    fast = verify(net, prop, VerifyOptions(method="milp"))
+    assert fast.status == exact.status
+    if fast.status is Status.SAT:
+        assert 0 <= fast.margin <= exact.margin + 1e-7  # a witness: violated by at least this
+    else:
+        assert exact.margin <= fast.margin + 1e-7 and fast.margin < 0  # a bound: safe by at least this
 
 
 @pytest.mark.skipif(not (SHARED / "test").is_dir(), reason="shared benchmarks not available")

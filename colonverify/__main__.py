@@ -1,0 +1,5 @@
+"""``python -m colonverify`` runs the command line."""
+
+from colonverify.cli import main
+
+main()
