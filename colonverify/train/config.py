@@ -1,7 +1,8 @@
 """Training configuration: frozen dataclasses with a docstring under each field (CleanRL's ``Args``).
 
 The defaults are tuned so that one ``colonverify train`` run on the hardest colon (colon3) trains in about
-a minute on one core and reaches at least 90% greedy success for most seeds (see ``benchmarks/train_bench.py``).
+a minute on one core and reaches at least 90% greedy success for most seeds
+(``benchmarks/train_bench.py``).
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ class TrainConfig:
     """Training colon: colon0..colon3 or random:SEED."""
     seed: int = 0
     """Seeds torch, numpy and the environment; same seed and config give a bit-identical policy."""
-    total_timesteps: int = 400_000
+    total_timesteps: int = 500_000
     """Environment steps (transitions) of the run, rounded down to whole rollouts."""
     hidden: tuple[int, ...] = (64, 64)
     """Hidden widths of the actor and critics (ReLU MLPs 16 -> hidden -> 5 / 1)."""

@@ -13,7 +13,8 @@ Multiplier updates, with the normalised error :math:`e = (J_c - d) / d`:
 * ``adam``: OmniSafe's Adam step on the loss :math:`-\lambda (J_c - d)`, then clamped. Adam normalises the
   gradient, so lambda moves by about ``lr`` per update whatever the violation (kept for comparison).
 * ``pid`` (default, Stooke, Achiam, Abbeel, "Responsive Safety in RL by PID Lagrangian Methods", ICML 2020):
-  :math:`I \leftarrow [I + e]_0`, :math:`\lambda = [K_p e + K_i I + K_d [\bar J_c - \bar J_c^{prev}]_0 / d]_0^{\lambda_{max}}`
+  :math:`I \leftarrow [I + e]_0`,
+  :math:`\lambda = [K_p e + K_i I + K_d [\bar J_c - \bar J_c^{prev}]_0 / d]_0^{\lambda_{max}}`
   where :math:`\bar J_c` is an exponential moving average of the cost. The proportional term reacts at once
   and lets lambda fall back as soon as the cost is under the limit, which damps the oscillation of the pure
   integral (gradient-ascent) multiplier.
@@ -27,7 +28,7 @@ from colonverify.train.config import LAGRANGE_METHODS, LagrangeConfig
 
 
 class Lagrange:
-    """The multiplier lambda >= 0, updated from the mean episodic cost (``update``) before each policy update."""
+    """The multiplier lambda >= 0, updated from the mean episodic cost before each policy update."""
 
     def __init__(self, config: LagrangeConfig) -> None:
         if config.method not in LAGRANGE_METHODS:

@@ -17,7 +17,7 @@ from colonverify.env.features import N_ACTIONS, N_CELLS
 def mlp(sizes: tuple[int, ...], out_std: float) -> nn.Sequential:
     """``Linear, ReLU, ..., Linear`` with orthogonal init (gain sqrt 2; ``out_std`` on the last layer)."""
     layers: list[nn.Module] = []
-    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
         last = i == len(sizes) - 2
         lin = nn.Linear(n_in, n_out)
         nn.init.orthogonal_(lin.weight, out_std if last else np.sqrt(2.0))
@@ -29,7 +29,7 @@ def mlp(sizes: tuple[int, ...], out_std: float) -> nn.Sequential:
 
 
 class ActorCritic(nn.Module):
-    """Actor (logits over the five actions), reward critic and, when ``cost_critic``, a separate cost critic."""
+    """Actor (logits over the five actions), reward critic and (``cost_critic``) a separate cost critic."""
 
     def __init__(self, hidden: tuple[int, ...] = (64, 64), cost_critic: bool = False) -> None:
         super().__init__()

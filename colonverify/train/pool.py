@@ -16,6 +16,7 @@ import multiprocessing as mp
 import os
 import queue as queue_mod
 import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -63,7 +64,9 @@ def is_finished(out: Path, name: str) -> bool:
     return (out / f"{name}.json").is_file() and (out / f"{name}.onnx").is_file()
 
 
-def train_one(config: TrainConfig, out: str | Path, progress: Callable[[int, int], None] | None = None) -> dict:
+def train_one(
+    config: TrainConfig, out: str | Path, progress: Callable[[int, int], None] | None = None
+) -> dict:
     """Train, export ``NAME.onnx``, evaluate it greedily, write ``NAME.json``; return the sidecar dict."""
     from colonverify.env.baselines import NetworkPolicy, evaluate_policy
     from colonverify.train.export import export_onnx, package_version, write_json_atomic
@@ -73,7 +76,9 @@ def train_one(config: TrainConfig, out: str | Path, progress: Callable[[int, int
     name = pool_name(config.algo, config.colon, config.seed)
     result = train(config, progress)
     net = export_onnx(result.agent.actor, out / f"{name}.onnx")
-    ev = evaluate_policy(NetworkPolicy(net), config.colon, episodes=config.eval_episodes, seed=config.eval_seed)
+    ev = evaluate_policy(
+        NetworkPolicy(net), config.colon, episodes=config.eval_episodes, seed=config.eval_seed
+    )
     curve = result.curve
     doc = {
         "name": name,
@@ -199,9 +204,15 @@ def _run_inline(cfg: TrainConfig, out: Path, bar: _Bar) -> SeedOutcome:
 
 def _run_processes(todo: list[TrainConfig], out: Path, n_workers: int, bar: _Bar) -> dict[int, SeedOutcome]:
     ctx = mp.get_context("spawn")
+    # One BLAS/OpenMP thread per worker, set before the children import numpy/torch: with the default
+    # (one thread per core) two workers on two cores fight over the cores and run no faster than one.
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     q = ctx.Queue()
     results: dict[int, SeedOutcome] = {}
     ex = cf.ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker, initargs=(q,))
+    main = threading.current_thread() is threading.main_thread()
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if main else None  # `kill` acts as Ctrl-C
     try:
         futures = {ex.submit(_worker, cfg, str(out)): cfg for cfg in todo}
         pending = set(futures)
@@ -214,7 +225,8 @@ def _run_processes(todo: list[TrainConfig], out: Path, n_workers: int, bar: _Bar
                 try:
                     results[cfg.seed] = SeedOutcome(cfg.seed, name, "trained", fut.result())
                 except Exception as exc:
-                    results[cfg.seed] = SeedOutcome(cfg.seed, name, "failed", error=f"{type(exc).__name__}: {exc}")
+                    msg = f"{type(exc).__name__}: {exc}"
+                    results[cfg.seed] = SeedOutcome(cfg.seed, name, "failed", error=msg)
                 bar.finish(cfg.seed)
     except BaseException:
         # Ctrl-C (or any failure of the parent): stop at once; finished seeds are already on disk.
@@ -222,8 +234,15 @@ def _run_processes(todo: list[TrainConfig], out: Path, n_workers: int, bar: _Bar
             proc.terminate()
         ex.shutdown(wait=False, cancel_futures=True)
         raise
+    finally:
+        if main:
+            signal.signal(signal.SIGTERM, old_term)
     ex.shutdown(wait=True)
     return results
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
 
 
 def _drain(q: Any, bar: _Bar) -> None:
@@ -298,5 +317,6 @@ class _Bar:
 
 
 def _steps_per_run(cfg: TrainConfig) -> int:
-    batch = cfg.ppo.num_envs * cfg.ppo.num_steps
+    num_steps = min(cfg.ppo.num_steps, max(1, cfg.total_timesteps // cfg.ppo.num_envs))
+    batch = cfg.ppo.num_envs * num_steps
     return max(1, cfg.total_timesteps // batch) * batch

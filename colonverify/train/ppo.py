@@ -34,7 +34,7 @@ class Rollout:
 
     ``dones[t]`` is True when the episode of a tip ended at step t (terminated or truncated), so that the
     value of the next observation is not bootstrapped across it. On truncation ``rewards[t]`` and
-    ``costs[t]`` already include ``gamma * V(final_obs)`` (resp. ``V_c``): the time limit is not a terminal state.
+    ``costs[t]`` already include ``gamma * V(final_obs)`` (resp. ``V_c``): a time limit is not terminal.
     """
 
     obs: torch.Tensor
@@ -77,7 +77,7 @@ def collect_rollout(
     gamma: float,
     generator: torch.Generator,
 ) -> Rollout:
-    """Step ``env`` (a ``ColonNavVectorEnv``, same-step auto-reset) ``num_steps`` times from ``obs`` with ``agent``."""
+    """Step ``env`` (``ColonNavVectorEnv``, same-step auto-reset) ``num_steps`` times from ``obs``."""
     n = env.num_envs
     shape = (num_steps, n)
     buf_obs = torch.zeros((num_steps, n, obs.shape[-1]))
@@ -152,7 +152,7 @@ def normalize(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
 def clipped_surrogate_loss(
     newlogprob: torch.Tensor, oldlogprob: torch.Tensor, advantages: torch.Tensor, clip_coef: float
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """PPO's clipped policy loss ``mean(max(-A r, -A clip(r, 1-eps, 1+eps)))``, plus approx-KL and clip fraction."""
+    """PPO's clipped loss ``mean(max(-A r, -A clip(r, 1-eps, 1+eps)))``; also approx-KL, clip fraction."""
     logratio = newlogprob - oldlogprob
     ratio = logratio.exp()
     pg_loss1 = -advantages * ratio
@@ -218,9 +218,9 @@ def ppo_update(
             nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
             optimizer.step()
         stats = {
-            "pg_loss": float(pg_loss),
-            "v_loss": float(v_loss),
-            "entropy": float(entropy_loss),
+            "pg_loss": pg_loss.item(),
+            "v_loss": v_loss.item(),
+            "entropy": entropy_loss.item(),
             "approx_kl": float(approx_kl),
             "clipfrac": float(clipfrac),
             "epochs": float(_epoch + 1),
@@ -245,7 +245,8 @@ class TrainResult:
     curve: dict[str, list[Any]]
     """Per update: ``update``, ``env_steps``, ``return``, ``cost``, ``success`` (mean over the episodes that
     ended in that rollout, carried forward when none did; None before the first), ``lambda`` and, with
-    ``eval_every``, ``eval_success`` (greedy success or None)."""
+    ``eval_every``, ``eval_success`` (greedy success or None); ``wall_s``: training time so far (evaluations
+    excluded; not written to the sidecar, which must be identical for identical runs)."""
 
 
 ProgressFn = Callable[[int, int], None]
@@ -258,7 +259,7 @@ def _seed_everything(seed: int) -> torch.Generator:
 
 
 def train(config: TrainConfig, progress: ProgressFn | None = None) -> TrainResult:
-    """Train one PPO / L-PPO policy; ``progress(env_steps_done, env_steps_total)`` is called after each update."""
+    """Train one PPO / L-PPO policy; ``progress(done, total)`` is called after each update."""
     from colonverify.env.vector import ColonNavVectorEnv
 
     if config.algo not in ("ppo", "lppo"):
@@ -273,9 +274,11 @@ def train(config: TrainConfig, progress: ProgressFn | None = None) -> TrainResul
     env = ColonNavVectorEnv(cfg.num_envs, colon=config.colon, seed=config.seed)
     obs = torch.from_numpy(env.reset(seed=config.seed)[0])
 
-    batch_size = cfg.num_envs * cfg.num_steps
+    # A budget below one rollout (smoke tests) shortens the rollout instead of overshooting the budget.
+    num_steps = min(cfg.num_steps, max(1, config.total_timesteps // cfg.num_envs))
+    batch_size = cfg.num_envs * num_steps
     num_updates = max(1, config.total_timesteps // batch_size)
-    keys = ("update", "env_steps", "return", "cost", "success", "lambda", "eval_success")
+    keys = ("update", "env_steps", "return", "cost", "success", "lambda", "eval_success", "wall_s")
     curve: dict[str, list[Any]] = {k: [] for k in keys}
     last = {"return": None, "cost": None, "success": None}
     env_time = eval_time = 0.0
@@ -283,7 +286,7 @@ def train(config: TrainConfig, progress: ProgressFn | None = None) -> TrainResul
     for update in range(1, num_updates + 1):
         if cfg.anneal_lr:
             optimizer.param_groups[0]["lr"] = cfg.learning_rate * (1.0 - (update - 1.0) / num_updates)
-        ro = collect_rollout(env, agent, obs, cfg.num_steps, cfg.gamma, generator)
+        ro = collect_rollout(env, agent, obs, num_steps, cfg.gamma, generator)
         obs = ro.next_obs
         env_time += ro.env_seconds
         if ro.episode_returns:
@@ -326,6 +329,7 @@ def train(config: TrainConfig, progress: ProgressFn | None = None) -> TrainResul
             eval_success = greedy_success(agent, config.colon, config.eval_every_episodes, config.eval_seed)
             eval_time += time.perf_counter() - t0
         curve["eval_success"].append(eval_success)
+        curve["wall_s"].append(time.perf_counter() - t_start - eval_time)
         if progress is not None:
             progress(update * batch_size, num_updates * batch_size)
     wall = time.perf_counter() - t_start - eval_time

@@ -1,0 +1,201 @@
+"""``colonverify train`` (pools of PPO / L-PPO policies) and ``colonverify eval`` (Table I, curves)."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from colonverify.cli import app
+from colonverify.cli._common import print_error, user_errors
+
+_DEFAULTS_DOC = "see colonverify/train/config.py"
+
+
+def _parse_hidden(spec: str) -> tuple[int, ...]:
+    from colonverify.errors import UsageError
+
+    try:
+        sizes = tuple(int(p) for p in spec.split(","))
+    except ValueError:
+        raise UsageError(f"--hidden must be comma-separated widths such as 64,64, got {spec!r}") from None
+    if not sizes or any(s < 1 for s in sizes):
+        raise UsageError(f"--hidden widths must be positive, got {spec!r}")
+    return sizes
+
+
+@app.command()
+def train(
+    algo: Annotated[str, typer.Option(help="ppo or lppo (Lagrangian PPO with a cost constraint).")] = "lppo",
+    colon: Annotated[str, typer.Option(help="Training colon: colon0..colon3 or random:SEED.")] = "colon3",
+    seeds: Annotated[str, typer.Option(help="Seeds, one policy each: 0-31, 0,3,5 or 7.")] = "0",
+    out: Annotated[Path, typer.Option(help="Pool folder (created; finished seeds are skipped).")] = Path(
+        "pool"
+    ),
+    workers: Annotated[
+        int | None, typer.Option(help="Training processes (default: number of cores).", min=1)
+    ] = None,
+    total_timesteps: Annotated[
+        int | None, typer.Option(help=f"Env steps per policy (default 500000; {_DEFAULTS_DOC}).", min=1)
+    ] = None,
+    hidden: Annotated[str, typer.Option(help="Hidden widths of the MLPs.")] = "64,64",
+    cost_limit: Annotated[float, typer.Option(help="L-PPO episodic cost threshold d (paper: 500).")] = 500.0,
+    lagrange: Annotated[
+        str, typer.Option(help="Multiplier update: pid (PID Lagrangian), normalized or adam.")
+    ] = "pid",
+    eval_episodes: Annotated[int, typer.Option(help="Greedy evaluation episodes per policy.", min=1)] = 100,
+    as_json: Annotated[bool, typer.Option("--json", help="Per-seed summary as JSON on stdout.")] = False,
+    no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bars on stderr.")] = False,
+) -> None:
+    """Train one policy per seed into a pool folder: NAME.onnx (the argmax policy's logits) + NAME.json.
+
+    Re-running the same command resumes: seeds whose NAME.onnx and NAME.json exist are skipped.
+    Exit code 0 when every seed is trained or skipped, 1 when some seed failed, 2 on bad input.
+    """
+    with user_errors():
+        from dataclasses import replace
+
+        from colonverify.env.geometry import make_colon
+        from colonverify.errors import UsageError
+        from colonverify.train.config import ALGOS, LAGRANGE_METHODS, LagrangeConfig, TrainConfig
+        from colonverify.train.pool import parse_seeds, run_pool
+
+        if algo not in ALGOS:
+            raise UsageError(f"--algo must be one of {', '.join(ALGOS)}, got {algo!r}")
+        if lagrange not in LAGRANGE_METHODS:
+            raise UsageError(f"--lagrange must be one of {', '.join(LAGRANGE_METHODS)}, got {lagrange!r}")
+        if cost_limit <= 0:
+            raise UsageError(f"--cost-limit must be positive, got {cost_limit}")
+        make_colon(colon)  # raises UsageError for an unknown colon
+        seed_list = parse_seeds(seeds)
+        if out.exists() and not out.is_dir():
+            raise UsageError(f"--out {out} is a file, expected a directory")
+        base = TrainConfig(
+            algo=algo,
+            colon=colon,
+            hidden=_parse_hidden(hidden),
+            lagrange=replace(LagrangeConfig(), cost_limit=cost_limit, method=lagrange),
+            eval_episodes=eval_episodes,
+        )
+        if total_timesteps is not None:
+            base = replace(base, total_timesteps=total_timesteps)
+        outcomes = run_pool(
+            base, seed_list, out, workers=workers or os.cpu_count() or 1,
+            show_progress=not no_progress, warn=lambda m: print_error(f"warning: {m}"),
+        )
+        summary = [_summary_row(o) for o in outcomes]
+        if as_json:
+            typer.echo(json.dumps(summary, indent=1))
+        else:
+            _print_rows(f"{algo} on {colon} -> {out}", summary, ("name", "status", "success_rate",
+                        "mean_contacts", "normalized_distance", "env_steps", "wall_time_s"))
+        failed = [o for o in outcomes if o.status == "failed"]
+        for o in failed:
+            print_error(f"{o.name}: {o.error}")
+    if failed:
+        raise typer.Exit(code=1)
+
+
+def _summary_row(outcome: Any) -> dict[str, Any]:
+    row: dict[str, Any] = {"name": outcome.name, "seed": outcome.seed, "status": outcome.status}
+    side = outcome.sidecar or {}
+    for key in ("algo", "colon", "success_rate", "mean_contacts", "mean_cost", "normalized_distance",
+                "env_steps", "wall_time_s"):
+        row[key] = side.get(key)
+    if outcome.error:
+        row["error"] = outcome.error
+    return row
+
+
+@app.command("eval")
+def eval_(
+    pool: Annotated[Path, typer.Argument(help="A pool folder (searched recursively) or one .onnx model.")],
+    colons: Annotated[str, typer.Option(help="Comma-separated colons.")] = "colon0,colon1,colon2,colon3",
+    episodes: Annotated[int, typer.Option(help="Episodes per model and colon.", min=1)] = 20,
+    seed: Annotated[int, typer.Option(help="Start-state seed (the same episodes for every model).")] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the rows as a JSON list on stdout.")] = False,
+    csv_path: Annotated[Path | None, typer.Option("--csv", help="Also write the rows as CSV.")] = None,
+    plot: Annotated[
+        Path | None, typer.Option(help="Also draw the learning curves (return and cost) into this PNG.")
+    ] = None,
+) -> None:
+    """Success rate, mean contacts and normalised distance of every model on every colon (greedy policy).
+
+    Rows have keys model, algo, colon, success_rate, mean_contacts, normalized_distance (and seed, episodes,
+    mean_path_ratio, mean_steps). The table also summarises each (algo, colon) as mean +- std over models.
+    """
+    with user_errors():
+        from colonverify.env.geometry import make_colon
+        from colonverify.errors import UsageError
+        from colonverify.train.evaluate import find_models, read_sidecar, summarize, write_csv
+
+        colon_list = [c.strip() for c in colons.split(",") if c.strip()]
+        if not colon_list:
+            raise UsageError("--colons is empty")
+        for c in colon_list:
+            make_colon(c)
+        models = find_models(pool)
+        if plot is not None:
+            from colonverify.train.curves import plot_curves
+
+            docs = [d for d in (read_sidecar(m) for m in models) if d and d.get("curve")]
+            if not docs:
+                raise UsageError(f"--plot: no sidecar JSON with a learning curve in {pool}")
+        rows = _eval_with_progress(models, colon_list, episodes, seed, quiet=as_json)
+        if csv_path is not None:
+            write_csv(rows, csv_path)
+        if plot is not None:
+            plot_curves(docs, plot)
+        if as_json:
+            typer.echo(json.dumps(rows, indent=1))
+        else:
+            keys = ("model", "algo", "colon", "success_rate", "mean_contacts", "normalized_distance")
+            if len(rows) <= 40:
+                _print_rows(f"{pool}: {episodes} episodes per colon", rows, keys)
+            _print_rows(
+                f"{pool}: mean +- std over models",
+                [_pm(r) for r in summarize(rows)],
+                ("algo", "colon", "models", "success_rate", "mean_contacts", "normalized_distance",
+                 "share_90"),
+            )
+            for path in (csv_path, plot):
+                if path is not None:
+                    typer.echo(f"wrote {path}")
+
+
+def _eval_with_progress(models: list[Path], colons: list[str], episodes: int, seed: int, quiet: bool) -> list:
+    from rich.console import Console
+    from rich.progress import Progress
+
+    from colonverify.train.evaluate import evaluate_models
+
+    with Progress(transient=True, console=Console(stderr=True), disable=quiet) as bar:
+        task = bar.add_task("evaluating", total=len(models) * len(colons))
+        return evaluate_models(models, colons, episodes, seed, on_done=lambda n: bar.advance(task, n))
+
+
+def _pm(entry: dict[str, Any]) -> dict[str, Any]:
+    out = dict(entry)
+    for key in ("success_rate", "mean_contacts", "normalized_distance"):
+        out[key] = f"{entry[key]:.3f} +- {entry[key + '_std']:.3f}"
+    return out
+
+
+def _print_rows(title: str, rows: list[dict[str, Any]], keys: tuple[str, ...]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    for key in keys:
+        left = key in ("model", "name", "algo", "colon", "status")
+        table.add_column(key, justify="left" if left else "right")
+    for row in rows:
+        cells = []
+        for key in keys:
+            v = row.get(key)
+            cells.append("-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v))
+        table.add_row(*cells)
+    Console().print(table)

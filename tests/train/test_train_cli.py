@@ -1,0 +1,91 @@
+"""``colonverify train`` / ``colonverify eval`` end to end through the Typer app (CleanRL-style tiny runs)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from colonverify.cli import app
+
+runner = CliRunner()
+TINY = ["--total-timesteps", "256", "--eval-episodes", "3", "--workers", "1", "--no-progress"]
+
+
+def _train(out, *extra):
+    return runner.invoke(app, ["train", "--colon", "colon0", "--out", str(out), *TINY, *extra])
+
+
+@pytest.fixture(scope="module")
+def pool(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pool")
+    for algo in ("ppo", "lppo"):
+        result = _train(root / algo, "--algo", algo, "--seeds", "0-1", "--json")
+        assert result.exit_code == 0, result.output
+    return root
+
+
+def test_train_writes_onnx_and_sidecar(pool):
+    files = sorted(p.name for p in (pool / "lppo").iterdir())
+    assert files == ["lppo_colon0_s000.json", "lppo_colon0_s000.onnx", "lppo_colon0_s001.json",
+                     "lppo_colon0_s001.onnx"]
+    side = json.loads((pool / "lppo" / "lppo_colon0_s001.json").read_text())
+    assert side["algo"] == "lppo" and side["seed"] == 1 and side["env_steps"] == 256
+    assert side["config"]["lagrange"]["cost_limit"] == 500.0
+
+
+def test_rerun_skips_finished_seeds(pool):
+    result = _train(pool / "ppo", "--algo", "ppo", "--seeds", "0-2", "--json")
+    assert result.exit_code == 0, result.output
+    statuses = [row["status"] for row in json.loads(result.stdout)]
+    assert statuses == ["skipped", "skipped", "trained"]
+
+
+def test_eval_json_rows_and_plot(pool, tmp_path):
+    png, csv = tmp_path / "curves.png", tmp_path / "rows.csv"
+    result = runner.invoke(app, ["eval", str(pool), "--colons", "colon0,colon1", "--episodes", "2", "--json",
+                                 "--plot", str(png), "--csv", str(csv)])
+    assert result.exit_code == 0, result.output
+    rows = json.loads(result.stdout)
+    assert len(rows) >= 8 and {r["algo"] for r in rows} == {"ppo", "lppo"}
+    for row in rows:
+        assert {"model", "algo", "colon", "success_rate", "mean_contacts", "normalized_distance"} <= set(row)
+    assert png.stat().st_size > 1000 and csv.read_text().startswith("model,algo,seed,colon")
+
+
+def test_eval_table_on_one_model(pool):
+    model = pool / "lppo" / "lppo_colon0_s000.onnx"
+    result = runner.invoke(app, ["eval", str(model), "--colons", "colon0", "--episodes", "2"])
+    assert result.exit_code == 0, result.output
+    assert "lppo_colon0_s000" in result.stdout and "mean +- std" in result.stdout
+
+
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--algo", "sac"], "--algo"),
+        (["--colon", "colon9"], "colon9"),
+        (["--seeds", "3-1"], "--seeds"),
+        (["--lagrange", "magic"], "--lagrange"),
+        (["--hidden", "64,x"], "--hidden"),
+        (["--cost-limit", "0"], "--cost-limit"),
+    ],
+)
+def test_train_bad_input_is_one_line_exit_2(tmp_path, args, fragment):
+    result = runner.invoke(app, ["train", "--out", str(tmp_path / "p"), *TINY, *args])
+    assert result.exit_code == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0]
+
+
+def test_train_out_is_a_file_exit_2(tmp_path):
+    f = tmp_path / "f.txt"
+    f.write_text("x")
+    result = runner.invoke(app, ["train", "--out", str(f), *TINY])
+    assert result.exit_code == 2 and "is a file" in result.stderr
+
+
+def test_eval_missing_pool_exit_2(tmp_path):
+    result = runner.invoke(app, ["eval", str(tmp_path / "nothing")])
+    assert result.exit_code == 2 and result.stderr.startswith("error: ")
