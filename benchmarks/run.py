@@ -42,7 +42,8 @@ def read_instances(path: Path) -> list[dict]:
         body = rows
     out = []
     for r in body:
-        def col(name: str) -> str | None:
+
+        def col(name: str, r: list[str] = r) -> str | None:
             i = idx.get(name)
             return r[i].strip() if i is not None and i < len(r) and r[i].strip() else None
 
@@ -64,7 +65,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("csv", type=Path)
     ap.add_argument("--engines", default="milp,split", help="comma-separated: auto, split, milp, smt")
-    ap.add_argument("--timeout", type=float, default=30.0, help="seconds per instance (capped by the CSV's timeout)")
+    ap.add_argument(
+        "--timeout", type=float, default=30.0, help="seconds per instance (capped by the CSV's timeout)"
+    )
     ap.add_argument("--limit", type=int, default=None, help="only the first N instances")
     ap.add_argument("--every", type=int, default=1, help="only every k-th instance (a spread-out subset)")
     ap.add_argument("--out", type=Path, default=None, help="per-instance CSV of results")
@@ -83,7 +86,11 @@ def main(argv: list[str] | None = None) -> int:
             v = verify(model, prop, VerifyOptions(method=engine, timeout=timeout, seed=args.seed))
             wall = time.perf_counter() - t0
             result = v.status.value
-            correct = None if inst["expected"] is None or result not in ("sat", "unsat") else result == inst["expected"]
+            correct = (
+                None
+                if inst["expected"] is None or result not in ("sat", "unsat")
+                else result == inst["expected"]
+            )
             rows.append(
                 {
                     "engine": engine,
@@ -133,7 +140,8 @@ def summary(rows: list[dict], engines: list[str], n: int) -> str:
         total = sum(r["seconds"] for r in mine)
         med = statistics.median(r["seconds"] for r in solved) if solved else float("nan")
         lines.append(
-            f"| {engine} | {len(solved)} | {correct} | {wrong} | {len(mine) - len(solved)} | {total:.1f} | {med:.2f} |"
+            f"| {engine} | {len(solved)} | {correct} | {wrong} | {len(mine) - len(solved)} "
+            f"| {total:.1f} | {med:.2f} |"
         )
     return "\n".join(lines)
 

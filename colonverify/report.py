@@ -10,8 +10,18 @@ import numpy as np
 from colonverify.env.features import ACTION_NAMES
 from colonverify.verify.verdict import Status, Verdict
 
-STATUS_STYLE = {Status.SAT: "bold red", Status.UNSAT: "bold green", Status.TIMEOUT: "yellow", Status.UNKNOWN: "yellow"}
-STATUS_WORD = {Status.SAT: "violated", Status.UNSAT: "holds", Status.TIMEOUT: "timeout", Status.UNKNOWN: "unknown"}
+STATUS_STYLE = {
+    Status.SAT: "bold red",
+    Status.UNSAT: "bold green",
+    Status.TIMEOUT: "yellow",
+    Status.UNKNOWN: "yellow",
+}
+STATUS_WORD = {
+    Status.SAT: "violated",
+    Status.UNSAT: "holds",
+    Status.TIMEOUT: "timeout",
+    Status.UNKNOWN: "unknown",
+}
 
 
 def result_json(name: str, path: str | Path | None, verdict: Verdict) -> dict[str, Any]:
@@ -38,7 +48,7 @@ def format_margin(margin: float | None) -> str:
 
 
 def vnncomp_result(verdict: Verdict) -> str:
-    """The VNN-COMP 2022+ result file: ``sat`` + ((X_i v) ... (Y_j v)), or ``unsat``/``timeout``/``unknown``."""
+    """The VNN-COMP 2022+ result file: ``sat`` + ((X_i v) ... (Y_j v)), else ``unsat``, ``timeout``..."""
     if verdict.status is not Status.SAT or verdict.counterexample is None:
         return f"{verdict.status.value}\n"
     cex = verdict.counterexample

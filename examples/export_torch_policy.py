@@ -20,7 +20,11 @@ def main(out: Path, seed: int = 0) -> Path:
     """Write the policy to ``out`` and return the path."""
     torch.manual_seed(seed)
     policy = torch.nn.Sequential(
-        torch.nn.Linear(16, 64), torch.nn.ReLU(), torch.nn.Linear(64, 64), torch.nn.ReLU(), torch.nn.Linear(64, 5)
+        torch.nn.Linear(16, 64),
+        torch.nn.ReLU(),
+        torch.nn.Linear(64, 64),
+        torch.nn.ReLU(),
+        torch.nn.Linear(64, 5),
     ).eval()
     out.parent.mkdir(parents=True, exist_ok=True)
     with warnings.catch_warnings():

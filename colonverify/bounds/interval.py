@@ -13,7 +13,9 @@ from colonverify.bounds.layer_bounds import LayerBounds
 from colonverify.network import FloatArray, Network
 
 
-def affine_interval(W: FloatArray, b: FloatArray, lo: FloatArray, hi: FloatArray) -> tuple[FloatArray, FloatArray]:
+def affine_interval(
+    W: FloatArray, b: FloatArray, lo: FloatArray, hi: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """Interval image of ``[lo, hi]`` (shape (..., in)) under ``x -> W x + b``; returns (..., out) arrays."""
     Wp = np.maximum(W, 0.0)
     Wn = np.minimum(W, 0.0)

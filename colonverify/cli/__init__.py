@@ -53,5 +53,6 @@ def main() -> None:
 
 from colonverify.cli import check as _check  # noqa: E402,F401  (registers commands)
 from colonverify.cli.sim import sim_app  # noqa: E402
+
 app.add_typer(sim_app, name="sim")
 from colonverify.cli import train as _train  # noqa: E402,F401

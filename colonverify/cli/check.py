@@ -16,18 +16,29 @@ METHODS = ("auto", "split", "milp", "smt")
 
 @app.command()
 def check(
-    model: Annotated[Path, typer.Argument(help="Policy model: .onnx, or .pt/.pth (TorchScript, nn.Sequential, state_dict).")],
+    model: Annotated[
+        Path,
+        typer.Argument(help="Policy model: .onnx, or .pt/.pth (TorchScript, nn.Sequential, state_dict)."),
+    ],
     prop: Annotated[
         list[Path] | None,
-        typer.Option("--property", "-p", help="Property file (.vnnlib/.toml) or folder; repeatable. Default: the four colon properties."),
+        typer.Option(
+            "--property",
+            "-p",
+            help="Property file (.vnnlib/.toml) or folder; repeatable. Default: the four colon properties.",
+        ),
     ] = None,
-    method: Annotated[str, typer.Option(help="Engine: auto (split, then exact MILP), split, milp or smt.")] = "auto",
+    method: Annotated[
+        str, typer.Option(help="Engine: auto (split, then exact MILP), split, milp or smt.")
+    ] = "auto",
     timeout: Annotated[float, typer.Option(help="Seconds per property.", min=0.0)] = 60.0,
     as_json: Annotated[bool, typer.Option("--json", help="Print the results as one JSON object.")] = False,
     result_file: Annotated[
         Path | None, typer.Option(help="Also write the VNN-COMP result file (needs exactly one property).")
     ] = None,
-    count: Annotated[bool, typer.Option("--count", help="Measure the violation rate (split engine).")] = False,
+    count: Annotated[
+        bool, typer.Option("--count", help="Measure the violation rate (split engine).")
+    ] = False,
     seed: Annotated[int, typer.Option(help="Seed for the engines' random choices.")] = 0,
 ) -> None:
     """Verify one model against safety properties.

@@ -78,7 +78,8 @@ class _Converter:
             listed = ", ".join(f"{n.op_type} ({n.name or 'unnamed'})" for n in unsupported)
             raise UnsupportedLayerError(
                 self.path,
-                f"unsupported ONNX operators: {listed}; supported: ReLU MLPs built from {', '.join(sorted(SUPPORTED_OPS))}",
+                f"unsupported ONNX operators: {listed}; "
+                f"supported: ReLU MLPs built from {', '.join(sorted(SUPPORTED_OPS))}",
             )
         init_names = set()
         for init in self.graph.initializer:
@@ -88,7 +89,9 @@ class _Converter:
         if len(real_inputs) != 1:
             raise ModelLoadError(self.path, f"expected exactly one graph input, found {len(real_inputs)}")
         if len(self.graph.output) != 1:
-            raise ModelLoadError(self.path, f"expected exactly one graph output, found {len(self.graph.output)}")
+            raise ModelLoadError(
+                self.path, f"expected exactly one graph output, found {len(self.graph.output)}"
+            )
         inp = real_inputs[0]
         dims = _static_shape(inp)
         shape = tuple(1 if d is None or d == 0 else d for d in dims)

@@ -72,7 +72,9 @@ def _modules_to_network(path: Path, modules: list[Any]) -> Network:
             unsupported.append(kind)
     if unsupported:
         raise UnsupportedLayerError(
-            path, f"unsupported layers: {', '.join(unsupported)}; supported: Linear, ReLU, Flatten, Identity, Dropout"
+            path,
+            f"unsupported layers: {', '.join(unsupported)}; "
+            "supported: Linear, ReLU, Flatten, Identity, Dropout",
         )
     if pending is None:
         raise ModelLoadError(path, "the model must end with a Linear layer (no trailing ReLU)")
@@ -137,7 +139,9 @@ def read_torch(path: str | Path) -> tuple[Network, Any]:
             sd = obj.get("state_dict", obj) if isinstance(obj.get("state_dict"), dict) else obj
             module = _state_dict_to_sequential(path, sd)
         else:
-            raise ModelLoadError(path, f"contains a {type(obj).__name__}, expected an nn.Module or a state_dict")
+            raise ModelLoadError(
+                path, f"contains a {type(obj).__name__}, expected an nn.Module or a state_dict"
+            ) from None
     module.eval()
     return _modules_to_network(path, _flatten_modules(path, module)), module
 

@@ -31,7 +31,9 @@ def action_index(name: str | int, n_outputs: int = len(ACTION_NAMES)) -> int:
         elif key.isdigit():
             idx = int(key)
         else:
-            raise ValueError(f"unknown action {name!r} (use one of {', '.join(ACTION_NAMES)} or a0..a{n_outputs - 1})")
+            raise ValueError(
+                f"unknown action {name!r} (use one of {', '.join(ACTION_NAMES)} or a0..a{n_outputs - 1})"
+            )
     if not 0 <= idx < n_outputs:
         raise ValueError(f"action {name!r} is outside the network's {n_outputs} outputs")
     return idx

@@ -18,11 +18,11 @@ policy pick a forbidden action; the rule itself lives in ``colonverify.spec.acti
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomllib
 
 from colonverify.env.features import ACTION_NAMES, GRID_COLS, GRID_ROWS
 from colonverify.errors import PropertyParseError
@@ -58,7 +58,9 @@ def parse_friendly(data: dict[str, Any], source: str = "<toml>", default_name: s
     """Turn a parsed TOML document into a Property; errors name ``source`` and the offending key."""
     unknown = sorted(set(data) - _KNOWN_KEYS)
     if unknown:
-        raise PropertyParseError(source, f"unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(_KNOWN_KEYS))})")
+        raise PropertyParseError(
+            source, f"unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(_KNOWN_KEYS))})"
+        )
     grid = data.get("grid", [GRID_ROWS, GRID_COLS])
     if not (isinstance(grid, list) and len(grid) == 2 and all(isinstance(g, int) and g > 0 for g in grid)):
         raise PropertyParseError(source, f"grid must be [rows, cols] of positive integers, got {grid!r}")

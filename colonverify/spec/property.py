@@ -139,7 +139,9 @@ class Property:
                 raise ValueError("all regions of a property must have the same input dimension")
             for hs in r.unsafe:
                 if hs.A.shape[1] != self.n_outputs:
-                    raise ValueError(f"output constraints have {hs.A.shape[1]} columns, expected {self.n_outputs}")
+                    raise ValueError(
+                        f"output constraints have {hs.A.shape[1]} columns, expected {self.n_outputs}"
+                    )
         object.__setattr__(self, "regions", regions)
 
     @property

@@ -81,7 +81,7 @@ class _Reader:
             elif ch in "()":
                 tokens.append(_Tok(ch, line))
                 i += 1
-            elif ch in "|\"":
+            elif ch in '|"':
                 end = text.find(ch, i + 1)
                 if end < 0:
                     raise self.error(line, f"unterminated {ch}...{ch}")
@@ -295,7 +295,9 @@ class _Reader:
                 if kinds == {"X"}:
                     terms = [(v[1], a) for v, a in atom.expr.coef.items() if a != 0.0]
                     if len(terms) != 1:
-                        raise self.error(atom.line, "only box constraints on inputs are supported (one X_i per atom)")
+                        raise self.error(
+                            atom.line, "only box constraints on inputs are supported (one X_i per atom)"
+                        )
                     i, c = terms[0]
                     bound = -atom.expr.const / c
                     if c > 0 and bound < hi[i]:
@@ -313,7 +315,9 @@ class _Reader:
             for i in range(n_in):
                 if not (np.isfinite(lo[i]) and np.isfinite(hi[i])):
                     side = "lower" if not np.isfinite(lo[i]) else "upper"
-                    raise self.error(self.inputs[i], f"X_{i} has no {side} bound: every input needs a finite range")
+                    raise self.error(
+                        self.inputs[i], f"X_{i} has no {side} bound: every input needs a finite range"
+                    )
                 if lo[i] > hi[i]:
                     raise self.error(
                         max(lo_line.get(i, 0), hi_line.get(i, 0)) or None,
@@ -387,7 +391,9 @@ def format_vnnlib(prop: Property) -> str:
         lines.append("")
         polys = region.unsafe
         if len(polys) == 1:
-            lines += [f"(assert {_row_atom(r, b)})" for r, b in zip(polys[0].A, polys[0].b)] or ["(assert true)"]
+            lines += [f"(assert {_row_atom(r, b)})" for r, b in zip(polys[0].A, polys[0].b)] or [
+                "(assert true)"
+            ]
         else:
             lines.append("(assert (or")
             for hs in polys:

@@ -42,15 +42,27 @@ def _finish(
     result: EngineResult, method: str, prop: Property, net: Network, replay, deadline: Deadline
 ) -> Verdict:
     if result.status is Status.SAT:
-        cex, why = (None, "engine gave no counterexample") if result.candidate is None else confirm(
-            prop, net, result.candidate, replay
+        cex, why = (
+            (None, "engine gave no counterexample")
+            if result.candidate is None
+            else confirm(prop, net, result.candidate, replay)
         )
         if cex is None:
-            return Verdict(Status.UNKNOWN, method, deadline.elapsed(), None, result.margin, f"unconfirmed: {why}",
-                           result.stats, result.violation)  # fmt: skip
-        return Verdict(Status.SAT, method, deadline.elapsed(), cex, cex.margin, "", result.stats, result.violation)
-    return Verdict(result.status, method, deadline.elapsed(), None, result.margin, result.reason, result.stats,
-                   result.violation)  # fmt: skip
+            status, reason, margin = Status.UNKNOWN, f"unconfirmed: {why}", result.margin
+        else:
+            status, reason, margin = Status.SAT, "", cex.margin
+    else:
+        cex, status, reason, margin = None, result.status, result.reason, result.margin
+    return Verdict(
+        status,
+        method,
+        deadline.elapsed(),
+        counterexample=cex,
+        margin=margin,
+        reason=reason,
+        stats=result.stats,
+        violation=result.violation,
+    )
 
 
 def verify(model: LoadedModel | Network, prop: Property, options: VerifyOptions | None = None) -> Verdict:

@@ -77,7 +77,9 @@ def relu_masks(layer_bounds: LayerBounds) -> list[tuple[np.ndarray, np.ndarray, 
 Replay = Callable[[np.ndarray], np.ndarray]
 
 
-def confirm(prop: Property, net: Network, x: FloatArray, replay: Replay | None) -> tuple[Counterexample | None, str]:
+def confirm(
+    prop: Property, net: Network, x: FloatArray, replay: Replay | None
+) -> tuple[Counterexample | None, str]:
     """Replay a candidate on the original model; return the Counterexample if it really violates ``prop``.
 
     The candidate is first clipped into the closest region box it belongs to (engines may overshoot a

@@ -43,7 +43,8 @@ def solve_polytope(
     ``decide=(unsafe_at, safe_below)`` the search stops as soon as an input with margin ``>= unsafe_at``
     is found or the bound on the margin drops below ``safe_below`` (the answer is then known; the margin
     is not optimal). ``starts`` (K, n_in) are candidate inputs; the best one seeds HiGHS as a MIP start.
-    Returns ``(state, x, primal, dual, nodes)``: ``state`` is ``"optimal"``, ``"timeout"`` or ``"error: ..."``;
+    Returns ``(state, x, primal, dual, nodes)``: ``state`` is ``"optimal"``, ``"decided"``, ``"timeout"``
+    or ``"error: ..."``;
     ``x`` the best input found (or None), ``primal`` its margin (``-inf`` if none), ``dual`` HiGHS's
     upper bound on the margin.
     """
@@ -126,7 +127,9 @@ def verify_milp(net: Network, prop: Property, options: VerifyOptions, deadline: 
             if best_primal >= options.tolerance and not options.exact_margin:
                 break  # already violated: the remaining polytopes cannot change the answer
             decide = None if options.exact_margin else (options.tolerance, -options.tolerance)
-            starts = np.vstack([region.box.center, rng.uniform(region.box.lo, region.box.hi, (256, net.input_dim))])
+            starts = np.vstack(
+                [region.box.center, rng.uniform(region.box.lo, region.box.hi, (256, net.input_dim))]
+            )
             state, x, primal, dual, n = solve_polytope(
                 net, region.box, hs, deadline, options.seed, decide=decide, starts=starts
             )
@@ -152,6 +155,7 @@ def verify_milp(net: Network, prop: Property, options: VerifyOptions, deadline: 
         Status.UNKNOWN,
         best_x,
         best_primal,
-        reason=f"near-zero margin: best {best_primal:.3g}, bound {worst_dual:.3g} within tolerance {options.tolerance:g}",
+        reason=f"near-zero margin: best {best_primal:.3g}, bound {worst_dual:.3g} "
+        f"within tolerance {options.tolerance:g}",
         stats=stats,
     )

@@ -1,8 +1,9 @@
 """Exact engine: the ReLU network and property as a z3 formula over the reals.
 
-Weights are converted exactly (every float64 is a rational). Each ReLU is a phase literal ``a -> (z >= 0, h = z)``, ``not a -> (z <= 0, h = 0)`` plus its
-redundant triangle relaxation, unless
-``colonverify.verify.tighten`` (the bounds the MILP engine also uses) proves it stable, and the bounds are added as facts to prune the search. The
+Weights are converted exactly (every float64 is a rational). Each ReLU is a phase literal
+``a -> (z >= 0, h = z)``, ``not a -> (z <= 0, h = 0)`` plus its redundant triangle relaxation, unless
+``colonverify.verify.tighten`` (the bounds the MILP engine also uses) proves it stable, and the bounds
+are added as facts to prune the search. The
 decision follows ``colonverify.verify.common``: first ask for an input whose margin is ``>= +tolerance``
 (a robust counterexample); if there is none, ask for margin ``>= -tolerance``: "unsat" proves the
 property with margin, and a point in between is a candidate only if its float64 margin is ``>= 0``,
@@ -19,8 +20,8 @@ from colonverify.bounds import LayerBounds
 from colonverify.network import Network
 from colonverify.spec.property import Box, HalfSpaces, Property
 from colonverify.verify.common import Deadline, VerifyOptions, relu_masks
-from colonverify.verify.tighten import tightened_bounds
 from colonverify.verify.engine import EngineResult
+from colonverify.verify.tighten import tightened_bounds
 from colonverify.verify.verdict import Stats, Status
 
 
@@ -50,7 +51,9 @@ def _encode(z3, net: Network, box: Box, hs: HalfSpaces, lb: LayerBounds):
     for xv, lo, hi in zip(xs, box.lo, box.hi):
         s.add(xv >= _q(z3, lo), xv <= _q(z3, hi))
     prev = xs
-    for li, (layer, (z_lo, z_hi), (active, inactive, _)) in enumerate(zip(folded.layers[:-1], lb.hidden, relu_masks(lb))):
+    for li, (layer, (z_lo, z_hi), (active, inactive, _)) in enumerate(
+        zip(folded.layers[:-1], lb.hidden, relu_masks(lb))
+    ):
         cur = []
         for j in range(layer.out_dim):
             if inactive[j]:
@@ -66,7 +69,10 @@ def _encode(z3, net: Network, box: Box, hs: HalfSpaces, lb: LayerBounds):
             s.add(z >= lo_j, z <= hi_j)
             h = z3.Real(f"h{li}_{j}")
             active_phase = z3.Bool(f"a{li}_{j}")
-            s.add(z3.Implies(active_phase, z3.And(z >= 0, h == z)), z3.Implies(z3.Not(active_phase), z3.And(z <= 0, h == 0)))
+            s.add(
+                z3.Implies(active_phase, z3.And(z >= 0, h == z)),
+                z3.Implies(z3.Not(active_phase), z3.And(z <= 0, h == 0)),
+            )
             # the triangle relaxation, redundant but it lets the LRA core prune without case splits
             s.add(h >= 0, h >= z, h * (hi_j - lo_j) <= hi_j * (z - lo_j))
             cur.append(h)
@@ -138,7 +144,7 @@ def verify_smt(net: Network, prop: Property, options: VerifyOptions, deadline: D
     if near_zero:
         return EngineResult(
             Status.UNKNOWN,
-            reason=f"near-zero margin: a point within tolerance {options.tolerance:g} exists but none violates",
+            reason=f"near-zero margin: a point within tolerance {options.tolerance:g} exists, none violates",
             stats=Stats(solver_calls=calls),
         )
     return EngineResult(Status.UNSAT, stats=Stats(solver_calls=calls))
@@ -147,4 +153,6 @@ def verify_smt(net: Network, prop: Property, options: VerifyOptions, deadline: D
 def _undecided(z3, solver, deadline: Deadline, calls: int) -> EngineResult:
     if deadline.expired():
         return EngineResult(Status.TIMEOUT, reason="time limit reached", stats=Stats(solver_calls=calls))
-    return EngineResult(Status.UNKNOWN, reason=f"z3: {solver.reason_unknown()}", stats=Stats(solver_calls=calls))
+    return EngineResult(
+        Status.UNKNOWN, reason=f"z3: {solver.reason_unknown()}", stats=Stats(solver_calls=calls)
+    )

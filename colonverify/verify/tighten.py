@@ -22,7 +22,7 @@ WIDEN = 1e-7
 
 
 def tightened_bounds(net: Network, box: Box, deadline: Deadline, share: float = 0.3) -> LayerBounds:
-    """Bounds of ``net`` over ``box``: symbolic/interval, then LP-tightened within ``share`` of the time left."""
+    """Bounds of ``net`` over ``box``: symbolic and interval, then LP-tightened in ``share`` of the time."""
     lb = bounds(net, box)
     budget = Deadline(deadline.left() * share)
     pre = [(np.array(lo, dtype=np.float64), np.array(hi, dtype=np.float64)) for lo, hi in lb.pre]
@@ -48,7 +48,9 @@ def tightened_bounds(net: Network, box: Box, deadline: Deadline, share: float = 
                 for c, w in zip(prev, layer.W[j]):
                     cost[c] += w
                 solver.changeColsCost(n_col, np.arange(n_col, dtype=np.int32), cost)
-                solver.changeObjectiveSense(hp.ObjSense.kMinimize if sense == "min" else hp.ObjSense.kMaximize)
+                solver.changeObjectiveSense(
+                    hp.ObjSense.kMinimize if sense == "min" else hp.ObjSense.kMaximize
+                )
                 solver.setOptionValue("time_limit", max(budget.left(), 1e-3))
                 solver.run()
                 if solver.getModelStatus() != hp.HighsModelStatus.kOptimal:

@@ -62,7 +62,12 @@ def test_json_output_and_exit_1(up_model, method):
     doc = json.loads(result.stdout)
     assert doc["model"] == str(up_model)
     statuses = {r["property"]: r["status"] for r in doc["results"]}
-    assert statuses == {"theta_up": "sat", "theta_down": "unsat", "theta_left": "unsat", "theta_right": "unsat"}
+    assert statuses == {
+        "theta_up": "sat",
+        "theta_down": "unsat",
+        "theta_left": "unsat",
+        "theta_right": "unsat",
+    }
     for r in doc["results"]:
         assert set(r) >= {"property", "path", "status", "counterexample", "method", "time_s", "margin"}
         assert isinstance(r["time_s"], float)
@@ -75,10 +80,17 @@ def test_json_output_and_exit_1(up_model, method):
 def test_result_file_vnncomp_format(up_model, tmp_path):
     props = __import__("colonverify.spec", fromlist=["x"]).default_property_paths()
     out = tmp_path / "res.txt"
-    result = runner.invoke(app, ["check", str(up_model), "-p", str(props[0]), "--result-file", str(out), "--method", "milp"])
+    result = runner.invoke(
+        app, ["check", str(up_model), "-p", str(props[0]), "--result-file", str(out), "--method", "milp"]
+    )
     assert result.exit_code == 1
     lines = out.read_text().splitlines()
-    assert lines[0] == "sat" and lines[1].startswith("((X_0 ") and lines[-1].startswith("(Y_4 ") and lines[-1].endswith("))")
+    assert (
+        lines[0] == "sat"
+        and lines[1].startswith("((X_0 ")
+        and lines[-1].startswith("(Y_4 ")
+        and lines[-1].endswith("))")
+    )
     out2 = tmp_path / "res2.txt"
     result = runner.invoke(app, ["check", str(up_model), "-p", str(props[1]), "--result-file", str(out2)])
     assert result.exit_code == 0 and out2.read_text() == "unsat\n"
@@ -91,16 +103,23 @@ def test_timeout_exit_3(tmp_path):
     prop = SHARED / "acasxu" / "vnnlib" / "prop_2.vnnlib"
     if not net.exists():
         pytest.skip("shared benchmarks not available")
-    result = runner.invoke(app, ["check", str(net), "-p", str(prop), "--method", "milp", "--timeout", "0.5", "--json"])
+    result = runner.invoke(
+        app, ["check", str(net), "-p", str(prop), "--method", "milp", "--timeout", "0.5", "--json"]
+    )
     assert result.exit_code == 3
     assert json.loads(result.stdout)["results"][0]["status"] == "timeout"
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "colonverify", *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "colonverify", *args], capture_output=True, text=True, timeout=120
+    )
 
 
-BAD_VNNLIB = "(declare-const X_0 Real)\n(declare-const Y_0 Real)\n(assert (<= X_0 1))\n(assert (>= X_0 0))\n(assert (<= Y_0 X_3))\n"
+BAD_VNNLIB = (
+    "(declare-const X_0 Real)\n(declare-const Y_0 Real)\n(assert (<= X_0 1))\n(assert (>= X_0 0))\n"
+    "(assert (<= Y_0 X_3))\n"
+)
 
 
 @pytest.mark.parametrize(
@@ -111,9 +130,15 @@ BAD_VNNLIB = "(declare-const X_0 Real)\n(declare-const Y_0 Real)\n(assert (<= X_
         (lambda d, m: [str(d / "model.txt")], "unknown model format '.txt'"),
         (lambda d, m: [str(m), "-p", str(d / "nope.vnnlib")], "nope.vnnlib: no such property file"),
         (lambda d, m: [str(m), "-p", str(d / "bad.vnnlib")], "bad.vnnlib:5: X_3 is not declared"),
-        (lambda d, m: [str(m), "-p", str(d / "small.vnnlib")], "small.vnnlib: property declares 1 inputs and 1 outputs"),
+        (
+            lambda d, m: [str(m), "-p", str(d / "small.vnnlib")],
+            "small.vnnlib: property declares 1 inputs and 1 outputs",
+        ),
         (lambda d, m: [str(m), "--method", "magic"], "--method must be one of"),
-        (lambda d, m: [str(m), "--result-file", str(d / "r.txt")], "--result-file needs exactly one property"),
+        (
+            lambda d, m: [str(m), "--result-file", str(d / "r.txt")],
+            "--result-file needs exactly one property",
+        ),
         (lambda d, m: [str(m), "--timeout", "-3"], "--timeout"),
     ],
 )

@@ -46,7 +46,13 @@ def test_gemm_all_attributes(tmp_path, rng):
         helper.make_node("Relu", ["z1"], ["h1"]),
         helper.make_node("Gemm", ["h1", "A2", "b2"], ["y"], alpha=1.5, name="g2"),
     ]
-    path = _save(tmp_path, nodes, {"W1": W1, "b1": rng.normal(size=6), "A2": A2, "b2": rng.normal(size=3)}, ["N", 4], ["N", 3])
+    path = _save(
+        tmp_path,
+        nodes,
+        {"W1": W1, "b1": rng.normal(size=6), "A2": A2, "b2": rng.normal(size=3)},
+        ["N", 4],
+        ["N", 3],
+    )
     _assert_matches_runtime(path, 4)
     assert load_model(path).network.describe() == "4-6-3"
 
@@ -92,11 +98,18 @@ def test_input_shapes(tmp_path, rng, in_shape):
         helper.make_node("Flatten", ["x"], ["f"], axis=0 if len(in_shape) == 1 else 1),
         helper.make_node("Gemm", ["f", "W", "b"], ["z"], transB=1),
         helper.make_node("Relu", ["z"], ["h"]),
-        helper.make_node("Constant", [], ["shape"], value=numpy_helper.from_array(np.array([-1, 5], dtype=np.int64))),
+        helper.make_node(
+            "Constant", [], ["shape"], value=numpy_helper.from_array(np.array([-1, 5], dtype=np.int64))
+        ),
         helper.make_node("Gemm", ["h", "W2", "b2"], ["o"], transB=1),
         helper.make_node("Reshape", ["o", "shape"], ["y"]),
     ]
-    inits = {"W": rng.normal(size=(7, 16)), "b": rng.normal(size=7), "W2": rng.normal(size=(5, 7)), "b2": rng.normal(size=5)}
+    inits = {
+        "W": rng.normal(size=(7, 16)),
+        "b": rng.normal(size=7),
+        "W2": rng.normal(size=(5, 7)),
+        "b2": rng.normal(size=5),
+    }
     path = _save(tmp_path, nodes, inits, in_shape, [1, 5])
     _assert_matches_runtime(path, 16)
 
@@ -171,4 +184,6 @@ def test_acasxu_old_ir_initializers_as_inputs():
 @pytest.mark.skipif(not (SHARED / "test").is_dir(), reason="shared benchmarks not available")
 @pytest.mark.parametrize("name", ["test_nano", "test_tiny", "test_small", "test_sat", "test_unsat"])
 def test_vnncomp_test_networks(name):
-    _assert_matches_runtime(SHARED / "test" / f"{name}.onnx", load_model(SHARED / "test" / f"{name}.onnx").network.input_dim)
+    _assert_matches_runtime(
+        SHARED / "test" / f"{name}.onnx", load_model(SHARED / "test" / f"{name}.onnx").network.input_dim
+    )

@@ -1,4 +1,4 @@
-"""Torch loader == torch on random inputs (TorchScript, pickled module, state_dict); clear errors otherwise."""
+"""Torch loader == torch on random inputs (TorchScript, pickled module, state_dict); clear errors else."""
 
 from __future__ import annotations
 
@@ -52,7 +52,9 @@ def test_nested_sequential_with_flatten_identity(tmp_path):
 
 
 def test_unsupported_layers_listed(tmp_path):
-    m = torch.nn.Sequential(torch.nn.Linear(16, 8), torch.nn.Tanh(), torch.nn.Linear(8, 5), torch.nn.Sigmoid())
+    m = torch.nn.Sequential(
+        torch.nn.Linear(16, 8), torch.nn.Tanh(), torch.nn.Linear(8, 5), torch.nn.Sigmoid()
+    )
     torch.save(m, tmp_path / "u.pt")
     with pytest.raises(UnsupportedLayerError, match="Tanh, Sigmoid"):
         load_model(tmp_path / "u.pt")

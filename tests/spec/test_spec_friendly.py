@@ -11,7 +11,12 @@ from colonverify.spec import default_property_paths, load_properties, load_prope
 from colonverify.spec.friendly import parse_friendly
 from colonverify.spec.vnnlib import parse_vnnlib
 
-SIDES = {"up": (row_cells(0), 1), "down": (row_cells(3), 2), "right": (column_cells(3), 3), "left": (column_cells(0), 4)}
+SIDES = {
+    "up": (row_cells(0), 1),
+    "down": (row_cells(3), 2),
+    "right": (column_cells(3), 3),
+    "left": (column_cells(0), 4),
+}
 
 
 @pytest.mark.parametrize("side", SIDES)
@@ -48,7 +53,12 @@ def test_folder_with_both_formats_reads_each_property_once():
 
 def test_cells_override_rows_and_multiple_forbidden_actions():
     p = parse_friendly(
-        {"default": [0, 0.5], "rows": {"1": [0.1, 0.2]}, "cells": {"x5": [0.3, 0.4]}, "forbidden": ["up", "a4"]}
+        {
+            "default": [0, 0.5],
+            "rows": {"1": [0.1, 0.2]},
+            "cells": {"x5": [0.3, 0.4]},
+            "forbidden": ["up", "a4"],
+        }
     )
     box = p.regions[0].box
     assert box.lo[4] == 0.1 and box.lo[5] == 0.3 and box.hi[0] == 0.5
@@ -56,7 +66,9 @@ def test_cells_override_rows_and_multiple_forbidden_actions():
 
 
 def test_equivalent_vnnlib_text():
-    lines = [f"(declare-const X_{i} Real)" for i in range(16)] + [f"(declare-const Y_{j} Real)" for j in range(5)]
+    lines = [f"(declare-const X_{i} Real)" for i in range(16)] + [
+        f"(declare-const Y_{j} Real)" for j in range(5)
+    ]
     lines += [f"(assert (>= X_{i} 0.0)) (assert (<= X_{i} 0.6))" for i in range(16)]
     lines += ["(assert (<= Y_0 Y_2)) (assert (<= Y_1 Y_2)) (assert (<= Y_3 Y_2)) (assert (<= Y_4 Y_2))"]
     a = parse_vnnlib("\n".join(lines))

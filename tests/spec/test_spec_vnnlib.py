@@ -11,7 +11,9 @@ from colonverify.spec import check_fits, load_property
 from colonverify.spec.property import Box, HalfSpaces, Property, Region
 from colonverify.spec.vnnlib import format_vnnlib, parse_vnnlib, read_vnnlib
 
-HEADER = "(declare-const X_0 Real)\n(declare-const X_1 Real)\n(declare-const Y_0 Real)\n(declare-const Y_1 Real)\n"
+HEADER = (
+    "(declare-const X_0 Real)\n(declare-const X_1 Real)\n(declare-const Y_0 Real)\n(declare-const Y_1 Real)\n"
+)
 BOX = "(assert (>= X_0 -1))\n(assert (<= X_0 1))\n(assert (>= X_1 0))\n(assert (<= X_1 2.5))\n"
 ACAS = SHARED / "acasxu" / "vnnlib"
 
@@ -75,7 +77,8 @@ def test_round_trip_random_properties():
             lo = rng.normal(size=n_in)
             box = Box(lo, lo + rng.uniform(0, 2, n_in))
             polys = tuple(
-                HalfSpaces(rng.normal(size=(k, n_out)), rng.normal(size=k)) for k in rng.integers(1, 4, rng.integers(1, 3))
+                HalfSpaces(rng.normal(size=(k, n_out)), rng.normal(size=k))
+                for k in rng.integers(1, 4, rng.integers(1, 3))
             )
             regions.append(Region(box, polys))
         p = Property("r", tuple(regions), int(n_out))
@@ -94,12 +97,18 @@ def test_error_undeclared_variable_names_line():
 
 
 def test_error_lower_above_upper():
-    e = _error(HEADER + "(assert (>= X_0 2))\n(assert (<= X_0 1))\n(assert (>= X_1 0))\n(assert (<= X_1 1))\n(assert (<= Y_0 0))\n")
+    e = _error(
+        HEADER
+        + "(assert (>= X_0 2))\n(assert (<= X_0 1))\n(assert (>= X_1 0))\n"
+        + "(assert (<= X_1 1))\n(assert (<= Y_0 0))\n"
+    )
     assert "lower bound 2.0 > upper bound 1.0" in str(e) and e.line in (5, 6)
 
 
 def test_error_unbounded_input():
-    e = _error(HEADER + "(assert (>= X_0 0))\n(assert (<= X_0 1))\n(assert (>= X_1 0))\n(assert (<= Y_0 0))\n")
+    e = _error(
+        HEADER + "(assert (>= X_0 0))\n(assert (<= X_0 1))\n(assert (>= X_1 0))\n(assert (<= Y_0 0))\n"
+    )
     assert "X_1 has no upper bound" in str(e) and e.line == 2
 
 
@@ -122,7 +131,9 @@ def test_error_messages(body, message):
 
 def test_error_declarations():
     assert "declared twice" in str(_error(HEADER + "(declare-const X_0 Real)\n"))
-    assert "X_1 is missing" in str(_error("(declare-const X_0 Real)\n(declare-const X_2 Real)\n(declare-const Y_0 Real)\n"))
+    assert "X_1 is missing" in str(
+        _error("(declare-const X_0 Real)\n(declare-const X_2 Real)\n(declare-const Y_0 Real)\n")
+    )
     assert "no assert" in str(_error(HEADER))
     assert "only Real" in str(_error("(declare-const X_0 Int)\n"))
 
@@ -131,10 +142,19 @@ def test_dimension_mismatch_with_network(tmp_path):
     f = tmp_path / "p.vnnlib"
     f.write_text(HEADER + BOX + "(assert (<= Y_0 Y_1))\n")
     p = load_property(f)
-    with pytest.raises(PropertyParseError, match=r"p\.vnnlib: property declares 2 inputs and 2 outputs, but the network has 16 inputs"):
+    with pytest.raises(
+        PropertyParseError,
+        match=r"p\.vnnlib: property declares 2 inputs and 2 outputs, but the network has 16 inputs",
+    ):
         check_fits(p, 16, 2)
 
 
 def test_comments_blank_lines_and_ignored_commands():
-    text = "; header\n\n(set-logic QF_LRA)\n" + HEADER + "\n; box\n" + BOX + "(assert (<= Y_0 Y_1)) ; trailing\n(check-sat)\n(get-model)\n"
+    text = (
+        "; header\n\n(set-logic QF_LRA)\n"
+        + HEADER
+        + "\n; box\n"
+        + BOX
+        + "(assert (<= Y_0 Y_1)) ; trailing\n(check-sat)\n(get-model)\n"
+    )
     assert len(parse_vnnlib(text).regions) == 1

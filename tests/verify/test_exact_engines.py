@@ -33,7 +33,9 @@ def _random_case(seed: int):
         prop = picks_property(box, int(rng.integers(sizes[-1])), sizes[-1])
     else:  # random polytopes, sometimes a disjunction of two
         ks = rng.integers(1, 3, size=int(rng.integers(1, 3)))
-        polys = tuple(HalfSpaces(rng.normal(size=(int(k), sizes[-1])), rng.normal(0, 0.5, int(k))) for k in ks)
+        polys = tuple(
+            HalfSpaces(rng.normal(size=(int(k), sizes[-1])), rng.normal(0, 0.5, int(k))) for k in ks
+        )
         prop = Property("rand", (Region(box, polys),), sizes[-1])
     return net, prop, rng
 
@@ -130,7 +132,7 @@ def test_failed_replay_is_unknown_never_sat(rng):
     box = random_box(rng, 2, width=2.0)
     # y_0 <= f(center)_0 + 10 holds on the Network near the centre, but this "runtime" answers 1e6
     prop = Property("p", (Region(box, (HalfSpaces([[1.0, 0, 0]], [net.forward(box.center)[0] + 10]),)),), 3)
-    liar = LoadedModel(path=None, network=net, _make_runtime=lambda: (lambda x: np.full((len(x), 3), 1e6)))
+    liar = LoadedModel(path=None, network=net, _make_runtime=lambda: lambda x: np.full((len(x), 3), 1e6))
     v = verify(liar, prop, VerifyOptions(method="milp"))
     assert v.status is Status.UNKNOWN and "unconfirmed" in v.reason
 
