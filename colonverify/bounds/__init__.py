@@ -10,7 +10,9 @@ from colonverify.bounds.symbolic import linear_output_bounds, symbolic_bounds
 from colonverify.network import Network
 from colonverify.spec.property import Box
 
-__all__ = ["BoundMethod", "LayerBounds", "bounds", "interval_bounds", "linear_output_bounds", "symbolic_bounds"]
+__all__ = [
+    "BoundMethod", "LayerBounds", "bounds", "interval_bounds", "linear_output_bounds", "symbolic_bounds",
+]  # fmt: skip
 
 
 class BoundMethod(str, Enum):

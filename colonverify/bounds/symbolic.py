@@ -39,7 +39,9 @@ class Relaxation:
 
 @dataclass(frozen=True, eq=False)
 class LinearBounds:
-    """Output bounds as linear functions of the input: ``lower_coef x + lower_const <= y <= upper_coef x + upper_const``.
+    """Output bounds as linear functions of the input.
+
+    ``lower_coef x + lower_const <= y <= upper_coef x + upper_const`` on each box.
 
     Coefficients have shape (B, m, n_in), constants (B, m); ``lower``/``upper`` are the concretised values
     over each box, (B, m). The split engine uses the coefficients to choose which input to split and
@@ -67,32 +69,30 @@ def relu_relaxation(lo: FloatArray, hi: FloatArray) -> Relaxation:
 
 
 def _upper_backward(
-    net: Network, upto: int, lam: FloatArray, const: FloatArray, relax: list[Relaxation], lo: FloatArray, hi: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Upper bounds of ``lam . h_{upto-1} + const`` over each box by backward substitution.
+    net: Network, upto: int, lam: FloatArray, const: FloatArray, box: np.ndarray, relax: list[Relaxation],
+    lo: FloatArray, hi: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:  # fmt: skip
+    """Upper bounds of ``R`` linear functions ``lam[r] . h + const[r]`` of layer ``upto - 1``'s ReLU output.
 
-    ``lam`` is (m, n) shared by the batch or (B, m, n) per box, on the input of layer ``upto - 1``'s
-    ReLU output (the network input if ``upto == 0``); ``const`` is (B, m). Returns
-    (values (B, m), coef on x (B, m, n_in), const (B, m)).
+    Row ``r`` belongs to box ``box[r]`` of the batch, so only the rows that matter are carried (no
+    padding to the batch's widest row set); ``h`` is the network input if ``upto == 0``. Returns
+    (values (R,), coefficients on x (R, n_in), constants (R,)).
     """
-    B = lo.shape[0]
-    const = np.array(np.broadcast_to(const, (B, lam.shape[-2])), dtype=np.float64)
+    const = np.array(const, dtype=np.float64)
     for k in range(upto - 1, -1, -1):
         r = relax[k]
+        up_slope = r.up_slope[box]
+        low_slope = r.low_slope[box]
         pos = np.maximum(lam, 0.0)
-        neg = np.minimum(lam, 0.0)
         # positive coefficients take the upper line, negative ones the lower line
-        lam_z = pos * r.up_slope[:, None, :] + neg * r.low_slope[:, None, :]
-        const += np.einsum("bmn,bn->bm", pos, r.up_bias) if pos.ndim == 3 else r.up_bias @ pos.T
+        lam_z = lam * low_slope + pos * (up_slope - low_slope)
+        const += np.einsum("rn,rn->r", pos, r.up_bias[box])
         prev = net.layers[k]
-        m = lam_z.shape[1]
-        const += (lam_z.reshape(B * m, -1) @ prev.b).reshape(B, m)
-        lam = (lam_z.reshape(B * m, -1) @ prev.W).reshape(B, m, prev.in_dim)
-    if lam.ndim == 2:
-        lam = np.broadcast_to(lam, (B, *lam.shape))
-    center = (lo + hi) / 2
-    radius = (hi - lo) / 2
-    values = const + np.einsum("bmn,bn->bm", lam, center) + np.einsum("bmn,bn->bm", np.abs(lam), radius)
+        const += lam_z @ prev.b
+        lam = lam_z @ prev.W
+    center = ((lo + hi) / 2)[box]
+    radius = ((hi - lo) / 2)[box]
+    values = const + np.einsum("rn,rn->r", lam, center) + np.einsum("rn,rn->r", np.abs(lam), radius)
     return values, lam, const
 
 
@@ -104,30 +104,26 @@ def _batch(lo: npt.ArrayLike, hi: npt.ArrayLike) -> tuple[FloatArray, FloatArray
 
 
 def _refine_unstable(
-    net: Network, i: int, relax: list[Relaxation], lo: FloatArray, hi: FloatArray, z_lo: FloatArray, z_hi: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """Tighten layer ``i``'s bounds by backward substitution, only for the rows some box still finds unstable.
+    net: Network, i: int, relax: list[Relaxation], lo: FloatArray, hi: FloatArray,
+    z_lo: FloatArray, z_hi: FloatArray,
+) -> tuple[FloatArray, FloatArray]:  # fmt: skip
+    """Tighten layer ``i``'s bounds by backward substitution, only for the (box, neuron) pairs still unstable.
 
-    Stable neurons are relaxed exactly whatever their bounds, so only unstable rows are worth the
-    O(layers) backward pass. Each box takes its own unstable rows (padded with stable ones up to the
-    batch maximum), which makes the pass a few times cheaper than bounding every neuron.
+    Stable neurons are relaxed exactly whatever their bounds, so only unstable ones are worth the
+    O(layers) backward pass; on small boxes they are a few percent of all neurons.
     """
-    unstable = (z_lo < 0) & (z_hi > 0)
-    n_rows = int(unstable.sum(axis=1).max(initial=0))
-    if n_rows == 0:
+    b_idx, n_idx = np.nonzero((z_lo < 0) & (z_hi > 0))
+    n_pairs = b_idx.size
+    if n_pairs == 0:
         return z_lo, z_hi
     layer = net.layers[i]
-    idx = np.argsort(~unstable, axis=1, kind="stable")[:, :n_rows]  # (B, n_rows): unstable rows first
-    W_sel = layer.W[idx]  # (B, n_rows, n_prev)
-    b_sel = layer.b[idx]
-    lam = np.concatenate([W_sel, -W_sel], axis=1)
-    const = np.concatenate([b_sel, -b_sel], axis=1)
-    up, _, _ = _upper_backward(net, i, lam, const, relax, lo, hi)
+    W_sel = layer.W[n_idx]
+    lam = np.concatenate([W_sel, -W_sel])
+    const = np.concatenate([layer.b[n_idx], -layer.b[n_idx]])
+    up, _, _ = _upper_backward(net, i, lam, const, np.concatenate([b_idx, b_idx]), relax, lo, hi)
     z_lo, z_hi = z_lo.copy(), z_hi.copy()
-    new_hi = np.minimum(np.take_along_axis(z_hi, idx, 1), up[:, :n_rows])
-    new_lo = np.maximum(np.take_along_axis(z_lo, idx, 1), -up[:, n_rows:])
-    np.put_along_axis(z_hi, idx, new_hi, 1)
-    np.put_along_axis(z_lo, idx, new_lo, 1)
+    z_hi[b_idx, n_idx] = np.minimum(z_hi[b_idx, n_idx], up[:n_pairs])
+    z_lo[b_idx, n_idx] = np.maximum(z_lo[b_idx, n_idx], -up[n_pairs:])
     return z_lo, z_hi
 
 
@@ -164,8 +160,9 @@ def _hidden_bounds(
         up[:, :, -1] += layer.b[:, None]
         low[:, :, -1] += layer.b[:, None]
         if i > 0:  # layer 0 is affine in x: the interval image is already exact
-            u_val = np.einsum("nbk,bk->bn", up[:, :, :-1], center) + np.einsum("nbk,bk->bn", np.abs(up[:, :, :-1]), radius)
-            l_val = np.einsum("nbk,bk->bn", low[:, :, :-1], center) - np.einsum("nbk,bk->bn", np.abs(low[:, :, :-1]), radius)
+            u_c, l_c = up[:, :, :-1], low[:, :, :-1]
+            u_val = np.einsum("nbk,bk->bn", u_c, center) + np.einsum("nbk,bk->bn", np.abs(u_c), radius)
+            l_val = np.einsum("nbk,bk->bn", l_c, center) - np.einsum("nbk,bk->bn", np.abs(l_c), radius)
             z_hi = np.minimum(z_hi, u_val + up[:, :, -1].T)
             z_lo = np.maximum(z_lo, l_val + low[:, :, -1].T)
             if backward:
@@ -195,9 +192,14 @@ def linear_output_bounds(
     pre, relax = _hidden_bounds(net, lo, hi, backward=intermediate == "backward")
     last = net.layers[-1]
     m = last.out_dim
-    lam = np.vstack([last.W, -last.W])
-    const0 = np.concatenate([last.b, -last.b])[None, :]
-    up, coef, const = _upper_backward(net, len(net.layers) - 1, lam, const0, relax, lo, hi)
+    B = lo.shape[0]
+    lam = np.tile(np.vstack([last.W, -last.W]), (B, 1))
+    const0 = np.tile(np.concatenate([last.b, -last.b]), B)
+    box = np.repeat(np.arange(B), 2 * m)
+    up, coef, const = _upper_backward(net, len(net.layers) - 1, lam, const0, box, relax, lo, hi)
+    up = up.reshape(B, 2 * m)
+    coef = coef.reshape(B, 2 * m, -1)
+    const = const.reshape(B, 2 * m)
     if pre:
         h_lo, h_hi = np.maximum(pre[-1][0], 0.0), np.maximum(pre[-1][1], 0.0)
     else:
@@ -217,7 +219,9 @@ def linear_output_bounds(
     return LayerBounds(tuple(pre)), linear
 
 
-def symbolic_bounds(net: Network, lo: npt.ArrayLike, hi: npt.ArrayLike, intermediate: str = "backward") -> LayerBounds:
+def symbolic_bounds(
+    net: Network, lo: npt.ArrayLike, hi: npt.ArrayLike, intermediate: str = "backward"
+) -> LayerBounds:
     """Sound pre-activation bounds of every layer over the box(es) ``[lo, hi]`` ((n_in,) or (B, n_in)).
 
     Never looser than ``interval_bounds`` on the same boxes; arrays come back with the input's batch shape.
@@ -225,5 +229,5 @@ def symbolic_bounds(net: Network, lo: npt.ArrayLike, hi: npt.ArrayLike, intermed
     lo2, hi2, single = _batch(lo, hi)
     lb, _ = linear_output_bounds(net, lo2, hi2, intermediate)
     if single:
-        return LayerBounds(tuple((l[0], h[0]) for l, h in lb.pre))
+        return LayerBounds(tuple((z_lo[0], z_hi[0]) for z_lo, z_hi in lb.pre))
     return lb

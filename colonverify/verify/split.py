@@ -1,0 +1,393 @@
+"""Complete input-splitting branch and bound on symbolic bounds (the default engine).
+
+Per property region, the output constraints of all its unsafe polytopes are folded into the network
+(``Network.then(-A, b)``: outputs are slacks ``s_k = b_k - A_k y``) and a queue of sub-boxes is bounded
+in large batches with ``colonverify.bounds.linear_output_bounds`` (CROWN-style). A box is
+
+- proved SAFE when every polytope has a slack whose upper bound is below ``-tolerance``;
+- proved UNSAFE (all of it) when some polytope has every slack's lower bound ``>= 0``;
+- otherwise bisected along the input with the largest ``|coefficient| x width`` in the linear upper
+  bound of its binding slack (the "smear" idea of Wang et al., ReluVal, USENIX Security 2018, and
+  Neurify's gradient-times-width rule; ``SplitConfig.split_rule="widest"`` is plain bisection).
+
+Falsification is cheap and early: random samples and projected gradient ascent at the root, and on
+each batch the box centres, the vertex maximising the binding slack's linear upper bound, and a few
+gradient steps from the best boxes (``colonverify.verify.attack``). The first point with margin
+``>= 0`` is returned as a candidate; the ``verify`` facade replays it on the original model.
+
+Bisection halves a box's volume over the non-degenerate inputs, so the precondition volume proved
+safe/unsafe is exact bookkeeping (ProVe's violation rate: Corsi, Marchesini, Farinelli, "Formal
+verification of neural networks for safety-critical tasks in deep reinforcement learning", UAI 2021).
+Input splitting converges only in the limit; boxes whose largest side has shrunk ``2**-40``-fold (or,
+with ``exact_fallback_depth``, are that deep) go to the exact MILP (``colonverify.verify.milp``), so the
+search always ends, and margins within the tolerance of zero end as UNKNOWN (``verify.common``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from colonverify.bounds.symbolic import linear_output_bounds
+from colonverify.network import FloatArray, Network
+from colonverify.spec.property import Box, HalfSpaces, Property, Region
+from colonverify.verify.attack import Groups, margins, pgd
+from colonverify.verify.common import Deadline, VerifyOptions
+from colonverify.verify.engine import EngineResult
+from colonverify.verify.verdict import Stats, Status
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    """Knobs of the split engine (defaults measured on ACAS Xu and colon policies, see README)."""
+
+    batch: int = 1024
+    """Boxes bounded per numpy call."""
+    split_rule: str = "mixed"
+    """``coef``: input with the largest |linear-bound coefficient| x width; ``widest``: largest relative
+    width; ``mixed``: ``coef`` on even depths, ``widest`` on odd ones (every side keeps shrinking)."""
+    intermediate: str = "backward"
+    """Hidden-layer bounds: ``backward`` (CROWN on unstable rows) or ``forward`` (symbolic intervals only)."""
+    root_samples: int = 2048
+    """Uniform random samples of each region before the search."""
+    pgd_points: int = 16
+    """Gradient-ascent starts per batch (the boxes with the best sampled margins)."""
+    pgd_steps: int = 12
+    """Gradient steps per start."""
+    min_rel_width: float = 2.0**-40
+    """A box whose every side is below this fraction of the region's goes to the exact engine."""
+    exact_fallback_depth: int | None = None
+    """If set, boxes this many bisections deep go to the exact engine instead of being split."""
+    count_resolution: float = 1e-3
+    """``--count`` stops once the undecided volume fraction is below this."""
+    count_max_depth: int = 60
+    """``--count`` leaves boxes deeper than this undecided."""
+
+
+@dataclass
+class _Tally:
+    """Volume bookkeeping and work counters of one property."""
+
+    safe: float = 0.0
+    unsafe: float = 0.0
+    near_zero: float = 0.0
+    boxes: int = 0
+    bound_evals: int = 0
+    splits: int = 0
+    exact_calls: int = 0
+    max_depth: int = 0
+    attack_points: int = 0
+    margin_upper: float = -np.inf
+    best_sampled: float = -np.inf
+
+
+@dataclass
+class _Found:
+    x: FloatArray
+    margin: float
+
+
+def _region_weights(prop: Property) -> list[float]:
+    """Each region's share of the precondition volume (over its non-degenerate inputs)."""
+    vols = []
+    for r in prop.regions:
+        w = r.box.hi - r.box.lo
+        vols.append(float(np.prod(w[w > 0])))
+    total = sum(vols)
+    return [v / total for v in vols]
+
+
+def _fold(region: Region, net: Network) -> tuple[Network, Groups, list[HalfSpaces]]:
+    """The network whose outputs are the slacks of every polytope of ``region``, and their columns."""
+    polys = [hs for hs in region.unsafe if hs.n_constraints > 0]
+    A = np.vstack([hs.A for hs in polys])
+    b = np.concatenate([hs.b for hs in polys])
+    groups, start = [], 0
+    for hs in polys:
+        groups.append(tuple(range(start, start + hs.n_constraints)))
+        start += hs.n_constraints
+    return net.then(-A, b), tuple(groups), polys
+
+
+class _RegionSearch:
+    """Branch and bound over one region's box; shares the tally and the deadline of the property."""
+
+    def __init__(
+        self, net: Network, region: Region, weight: float, options: VerifyOptions, config: SplitConfig,
+        deadline: Deadline, tally: _Tally, rng: np.random.Generator,
+    ) -> None:  # fmt: skip
+        self.net = net
+        self.box = region.box
+        self.folded, self.groups, self.polys = _fold(region, net)
+        self.weight = weight
+        self.tol = options.tolerance
+        self.count = options.count
+        self.cfg = config
+        self.deadline = deadline
+        self.tally = tally
+        self.rng = rng
+        self.root_width = np.where(region.box.hi > region.box.lo, region.box.hi - region.box.lo, 1.0)
+        self.degenerate = region.box.hi <= region.box.lo
+        self.found: _Found | None = None
+        self.undecided_exact = False  # a box the exact engine could not settle (time or near zero)
+        self.decided = 0.0  # volume fraction of the precondition proved safe or unsafe in this region
+
+    # ---- falsification -------------------------------------------------------------------------
+    def _offer(self, X: FloatArray, m: FloatArray, lo: FloatArray, hi: FloatArray) -> None:
+        """Keep the best violating point; push it deeper with a few more gradient steps."""
+        i = int(np.argmax(m))
+        if m[i] < 0 or (self.found is not None and self.found.margin >= m[i]):
+            return
+        x, mx = pgd(self.folded, self.groups, X[i : i + 1], lo[i : i + 1], hi[i : i + 1], self.cfg.pgd_steps)
+        self.tally.attack_points += self.cfg.pgd_steps
+        if mx[0] < m[i]:
+            x, mx = X[i : i + 1], m[i : i + 1]
+        self.found = _Found(x[0].copy(), float(mx[0]))
+
+    def root_attack(self) -> None:
+        """Random samples over the region, then gradient ascent from the best of them."""
+        lo, hi = self.box.lo, self.box.hi
+        n = self.cfg.root_samples
+        X = lo + self.rng.random((n, lo.size)) * (hi - lo)
+        X = np.vstack([self.box.center[None, :], X])
+        m, _ = margins(self.folded, self.groups, X)
+        top = np.argsort(-m)[: max(1, 4 * self.cfg.pgd_points)]
+        L = np.broadcast_to(lo, (top.size, lo.size))
+        H = np.broadcast_to(hi, (top.size, lo.size))
+        Xp, mp = pgd(self.folded, self.groups, X[top], L, H, 3 * self.cfg.pgd_steps)
+        self.tally.attack_points += n + 1 + top.size * 3 * self.cfg.pgd_steps
+        self.tally.best_sampled = max(self.tally.best_sampled, float(m.max()), float(mp.max()))
+        n_all = n + 1 + top.size
+        self._offer(np.vstack([X, Xp]), np.concatenate([m, mp]), np.broadcast_to(lo, (n_all, lo.size)),
+                    np.broadcast_to(hi, (n_all, lo.size)))  # fmt: skip
+
+    # ---- exact fallback ------------------------------------------------------------------------
+    def _exact(self, lo: FloatArray, hi: FloatArray) -> str:
+        """Settle one small box with the MILP: ``safe``, ``sat`` (candidate recorded) or ``undecided``."""
+        from colonverify.verify.milp import solve_polytope
+
+        box = Box(lo, hi)
+        verdict = "safe"
+        for hs in self.polys:
+            self.tally.exact_calls += 1
+            state, x, primal, dual, _ = solve_polytope(self.net, box, hs, self.deadline)
+            if x is not None and primal >= 0:
+                X = np.clip(np.asarray(x, dtype=np.float64), lo, hi)[None, :]
+                m, _ = margins(self.folded, self.groups, X)
+                self._offer(X, m, lo[None, :], hi[None, :])
+                if self.found is not None:
+                    return "sat"
+            if state != "optimal" or dual >= -self.tol:
+                verdict = "undecided"
+        return verdict
+
+    # ---- one batch -----------------------------------------------------------------------------
+    def _group_reduce(self, S: FloatArray) -> FloatArray:
+        """``max_p min_{k in p} S[:, k]`` per row."""
+        return np.max(np.stack([S[:, list(g)].min(axis=1) for g in self.groups], axis=1), axis=1)
+
+    def step(
+        self, lo: FloatArray, hi: FloatArray, depth: np.ndarray
+    ) -> tuple[FloatArray, FloatArray, np.ndarray]:
+        """Bound, falsify and prune one batch; return the children still to be searched."""
+        t = self.tally
+        t.boxes += lo.shape[0]
+        t.bound_evals += 1
+        t.max_depth = max(t.max_depth, int(depth.max()))
+        _, lin = linear_output_bounds(self.folded, lo, hi, self.cfg.intermediate)
+        ub, lb = lin.upper, lin.lower
+        poly_ub = np.stack([ub[:, list(g)].min(axis=1) for g in self.groups], axis=1)  # (B, P)
+        box_ub = poly_ub.max(axis=1)
+        box_lb = self._group_reduce(lb)
+        frac = self.weight * np.exp2(-depth.astype(np.float64))
+        # binding slack of the hardest polytope, and the vertex maximising its linear upper bound
+        p_star = poly_ub.argmax(axis=1)
+        k_star = np.empty(lo.shape[0], dtype=np.int64)
+        for p, g in enumerate(self.groups):
+            sel = p_star == p
+            if np.any(sel):
+                gi = np.array(g)
+                k_star[sel] = gi[ub[sel][:, gi].argmin(axis=1)]
+        rows = np.arange(lo.shape[0])
+        coef = lin.upper_coef[rows, k_star]  # (B, n_in)
+        vertex = np.where(coef > 0, hi, lo)
+        center = (lo + hi) / 2
+        if self.found is None:
+            X = np.vstack([center, vertex])
+            m, _ = margins(self.folded, self.groups, X)
+            t.attack_points += X.shape[0]
+            B = lo.shape[0]
+            m_box = np.maximum(m[:B], m[B:])
+            x_box = np.where((m[:B] >= m[B:])[:, None], center, vertex)
+            live = box_ub >= -self.tol
+            if np.any(live) and self.cfg.pgd_points > 0:
+                order = np.flatnonzero(live)[np.argsort(-m_box[live])][: self.cfg.pgd_points]
+                Xp, mp = pgd(self.folded, self.groups, x_box[order], lo[order], hi[order], self.cfg.pgd_steps)
+                t.attack_points += order.size * self.cfg.pgd_steps
+                better = mp > m_box[order]
+                m_box[order[better]] = mp[better]
+                x_box[order[better]] = Xp[better]
+            t.best_sampled = max(t.best_sampled, float(m_box.max()))
+            self._offer(x_box, m_box, lo, hi)
+        else:
+            m_box = np.full(lo.shape[0], -np.inf)
+        t.margin_upper = max(t.margin_upper, float(box_ub.max()))
+        safe = box_ub < -self.tol
+        unsafe = ~safe & (box_lb >= 0)
+        t.safe += float(frac[safe].sum())
+        t.unsafe += float(frac[unsafe].sum())
+        self.decided += float(frac[safe].sum() + frac[unsafe].sum())
+        open_ = ~safe & ~unsafe
+        if self.found is not None and not self.count:
+            return lo[:0], hi[:0], depth[:0]
+        # near zero: a sampled point is within the tolerance, so UNSAT can never be claimed there
+        near = open_ & (m_box >= -self.tol) & (m_box < 0)
+        if self.found is None and np.any(near):
+            t.near_zero += float(frac[near].sum())
+            open_ &= ~near
+        rel = (hi - lo) / self.root_width
+        rel[:, self.degenerate] = 0.0
+        too_small = open_ & (rel.max(axis=1) < self.cfg.min_rel_width)
+        if self.cfg.exact_fallback_depth is not None:
+            too_small |= open_ & (depth >= self.cfg.exact_fallback_depth)
+        if self.count and self.found is not None:
+            too_small |= open_ & (depth >= self.cfg.count_max_depth)
+        for i in np.flatnonzero(too_small):
+            if self.found is not None:  # counting only: leave it undecided
+                continue
+            outcome = self._exact(lo[i], hi[i])
+            if outcome == "safe":
+                t.safe += float(frac[i])
+                self.decided += float(frac[i])
+            elif outcome == "undecided":
+                self.undecided_exact = True
+            if self.found is not None and not self.count:
+                return lo[:0], hi[:0], depth[:0]
+        open_ &= ~too_small
+        idx = np.flatnonzero(open_)
+        if idx.size == 0:
+            return lo[:0], hi[:0], depth[:0]
+        lo, hi, depth, coef = lo[idx], hi[idx], depth[idx], coef[idx]
+        rel = (hi - lo) / self.root_width
+        if self.cfg.split_rule in ("coef", "mixed"):
+            score = np.abs(coef) * (hi - lo)
+            score = score / np.maximum(score.max(axis=1, keepdims=True), 1e-300) + 1e-9 * rel  # ties: widest
+            if self.cfg.split_rule == "mixed":  # every other level bisects the widest side
+                odd = depth % 2 == 1
+                score[odd] = rel[odd]
+        elif self.cfg.split_rule == "widest":
+            score = rel
+        else:
+            raise ValueError(f"unknown split_rule {self.cfg.split_rule!r}")
+        score[:, self.degenerate] = -np.inf
+        dim = score.argmax(axis=1)
+        r = np.arange(idx.size)
+        mid = (lo[r, dim] + hi[r, dim]) / 2
+        left_hi = hi.copy()
+        left_hi[r, dim] = mid
+        right_lo = lo.copy()
+        right_lo[r, dim] = mid
+        t.splits += idx.size
+        # most promising boxes (largest margin bound) last: the LIFO queue bounds them next
+        order = np.argsort(box_ub[idx], kind="stable")
+        n_in = lo.shape[1]
+        new_lo = np.stack([lo[order], right_lo[order]], axis=1).reshape(-1, n_in)
+        new_hi = np.stack([left_hi[order], hi[order]], axis=1).reshape(-1, n_in)
+        new_depth = np.repeat(depth[order] + 1, 2)
+        return new_lo, new_hi, new_depth
+
+    # ---- the search ----------------------------------------------------------------------------
+    def run(self) -> str:
+        """Search until proved, a candidate is found (unless counting) or time runs out."""
+        self.root_attack()
+        if self.found is not None and not self.count:
+            return "sat"
+        queue: list[tuple[FloatArray, FloatArray, np.ndarray]] = [
+            (self.box.lo[None, :].copy(), self.box.hi[None, :].copy(), np.zeros(1, dtype=np.int64))
+        ]
+        pending = 1
+        while pending:
+            if self.deadline.expired():
+                return "timeout"
+            counted = self.weight - self.decided <= self.cfg.count_resolution * self.weight
+            if self.count and self.found is not None and counted:
+                return "counted"
+            fifo = self.count and self.found is not None  # counting: refine evenly
+            lo, hi, depth = queue.pop(0) if fifo else queue.pop()
+            if lo.shape[0] > self.cfg.batch:
+                if fifo:
+                    queue.insert(0, (lo[self.cfg.batch :], hi[self.cfg.batch :], depth[self.cfg.batch :]))
+                    lo, hi, depth = lo[: self.cfg.batch], hi[: self.cfg.batch], depth[: self.cfg.batch]
+                else:
+                    queue.append((lo[: -self.cfg.batch], hi[: -self.cfg.batch], depth[: -self.cfg.batch]))
+                    lo, hi, depth = lo[-self.cfg.batch :], hi[-self.cfg.batch :], depth[-self.cfg.batch :]
+            pending -= lo.shape[0]
+            had = self.found is not None
+            c_lo, c_hi, c_depth = self.step(lo, hi, depth)
+            if self.found is not None and not had and not self.count:
+                return "sat"
+            if c_lo.shape[0]:
+                queue.append((c_lo, c_hi, c_depth))
+                pending += c_lo.shape[0]
+        return "done"
+
+
+def verify_split(
+    net: Network, prop: Property, options: VerifyOptions, deadline: Deadline,
+    config: SplitConfig | None = None,
+) -> EngineResult:  # fmt: skip
+    """Decide ``prop`` by input splitting; ``options.count`` also measures the violation rate."""
+    config = config or SplitConfig()
+    rng = np.random.default_rng(options.seed)
+    tally = _Tally()
+    weights = _region_weights(prop)
+    best: _Found | None = None
+    timed_out = undecided = False
+    for region, weight in zip(prop.regions, weights, strict=True):
+        if any(hs.n_constraints == 0 for hs in region.unsafe):  # every output is unsafe
+            best = best or _Found(region.box.center.copy(), float("inf"))
+            tally.unsafe += weight
+            if not options.count:
+                break
+            continue
+        search = _RegionSearch(net, region, weight, options, config, deadline, tally, rng)
+        outcome = search.run()
+        undecided |= search.undecided_exact
+        if search.found is not None and (best is None or search.found.margin > best.margin):
+            best = search.found
+        if outcome == "timeout":
+            timed_out = True
+            break
+        if best is not None and not options.count:
+            break
+    unsafe = min(tally.unsafe, 1.0)
+    safe = min(tally.safe, 1.0 - unsafe)
+    violation = {"unsafe": unsafe, "safe": safe, "undecided": max(0.0, 1.0 - unsafe - safe)}
+    stats = Stats(
+        boxes=tally.boxes,
+        bound_evals=tally.bound_evals,
+        solver_calls=tally.exact_calls,
+        nodes=tally.splits,
+        extra={
+            "max_depth": tally.max_depth,
+            "attack_points": tally.attack_points,
+            "margin_upper_bound": None if not np.isfinite(tally.margin_upper) else tally.margin_upper,
+            "best_sampled_margin": None if not np.isfinite(tally.best_sampled) else tally.best_sampled,
+        },
+    )
+    if best is not None:
+        return EngineResult(Status.SAT, best.x, best.margin, stats=stats, violation=violation)
+    if timed_out:
+        return EngineResult(Status.TIMEOUT, reason="time limit reached", stats=stats, violation=violation)
+    sampled = tally.best_sampled if np.isfinite(tally.best_sampled) else None
+    if tally.near_zero > 0 or undecided or tally.unsafe > 0:
+        if tally.near_zero > 0:
+            why = f"near-zero margin: a sampled input has margin {tally.best_sampled:.3g} (within tolerance)"
+        elif undecided:
+            why = "the exact engine could not settle a small box"
+        else:  # bounds say violated but no float64 point confirmed it: rounding at the boundary
+            why = "bounds prove a violation but no sampled input confirmed it"
+        return EngineResult(Status.UNKNOWN, margin=sampled, reason=why, stats=stats, violation=violation)
+    violation = {"unsafe": 0.0, "safe": 1.0, "undecided": 0.0}
+    return EngineResult(Status.UNSAT, margin=sampled, stats=stats, violation=violation)

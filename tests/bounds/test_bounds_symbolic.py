@@ -1,0 +1,96 @@
+"""Symbolic bounds are sound (sampled outputs lie inside) and never looser than interval bounds."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from nets import random_network
+
+from colonverify.bounds import bounds, interval_bounds, linear_output_bounds, symbolic_bounds
+from colonverify.spec.property import Box
+
+SLACK = 1e-9  # float64 rounding; far below the verdict tolerance of 1e-6
+
+
+@st.composite
+def cases(draw):
+    seed = draw(st.integers(0, 2**31 - 1))
+    depth = draw(st.integers(1, 4))
+    hidden = [draw(st.integers(1, 12)) for _ in range(depth)]
+    sizes = [draw(st.integers(1, 6)), *hidden, draw(st.integers(1, 4))]
+    rng = np.random.default_rng(seed)
+    net = random_network(rng, sizes, scale=draw(st.sampled_from([0.5, 1.0, 2.0])))
+    n_boxes = draw(st.integers(1, 5))
+    center = rng.uniform(-1, 1, (n_boxes, sizes[0]))
+    half = rng.uniform(0, draw(st.sampled_from([0.01, 0.3, 2.0])), (n_boxes, sizes[0]))
+    half[rng.random(half.shape) < 0.15] = 0.0  # some degenerate inputs
+    return net, center - half, center + half, rng
+
+
+@settings(max_examples=150, deadline=None)
+@given(cases(), st.sampled_from(["backward", "forward"]))
+def test_sampled_values_lie_inside_every_layer_bound(case, intermediate):
+    net, lo, hi, rng = case
+    lb = symbolic_bounds(net, lo, hi, intermediate)
+    x = lo[:, None, :] + rng.random((lo.shape[0], 300, lo.shape[1])) * (hi - lo)[:, None, :]
+    corners = np.where(rng.random((lo.shape[0], 20, lo.shape[1])) < 0.5, lo[:, None, :], hi[:, None, :])
+    h = np.concatenate([x, corners], axis=1)
+    for i, layer in enumerate(net.layers):
+        z = h @ layer.W.T + layer.b
+        z_lo, z_hi = lb.pre[i]
+        assert np.all(z >= z_lo[:, None, :] - SLACK)
+        assert np.all(z <= z_hi[:, None, :] + SLACK)
+        h = np.maximum(z, 0.0)
+
+
+@settings(max_examples=100, deadline=None)
+@given(cases(), st.sampled_from(["backward", "forward"]))
+def test_symbolic_is_never_looser_than_interval(case, intermediate):
+    net, lo, hi, _ = case
+    sym = symbolic_bounds(net, lo, hi, intermediate)
+    ibp = interval_bounds(net, lo, hi)
+    for (s_lo, s_hi), (i_lo, i_hi) in zip(sym.pre, ibp.pre, strict=True):
+        assert np.all(s_lo >= i_lo - SLACK)
+        assert np.all(s_hi <= i_hi + SLACK)
+
+
+@settings(max_examples=60, deadline=None)
+@given(cases())
+def test_linear_output_bounds_hold_pointwise(case):
+    """The linear functions themselves (not just their box extrema) enclose the outputs."""
+    net, lo, hi, rng = case
+    _, lin = linear_output_bounds(net, lo, hi)
+    x = lo[:, None, :] + rng.random((lo.shape[0], 200, lo.shape[1])) * (hi - lo)[:, None, :]
+    y = net.forward(x.reshape(-1, lo.shape[1])).reshape(lo.shape[0], 200, -1)
+    upper = np.einsum("bmn,bsn->bsm", lin.upper_coef, x) + lin.upper_const[:, None, :]
+    lower = np.einsum("bmn,bsn->bsm", lin.lower_coef, x) + lin.lower_const[:, None, :]
+    assert np.all(y <= upper + SLACK) and np.all(y >= lower - SLACK)
+
+
+def test_batch_equals_one_box_at_a_time(rng):
+    net = random_network(rng, [4, 10, 10, 3])
+    lo = rng.uniform(-1, 0, (6, 4))
+    hi = lo + rng.uniform(0, 1, (6, 4))
+    batch = symbolic_bounds(net, lo, hi)
+    for b in range(6):
+        single = symbolic_bounds(net, lo[b], hi[b])
+        for (bl, bh), (sl, sh) in zip(batch.pre, single.pre, strict=True):
+            np.testing.assert_allclose(bl[b], sl, atol=1e-12)
+            np.testing.assert_allclose(bh[b], sh, atol=1e-12)
+
+
+def test_symbolic_is_tighter_than_interval_on_a_deep_net(rng):
+    net = random_network(rng, [5, 30, 30, 30, 30, 5])
+    box = Box(np.full(5, -0.1), np.full(5, 0.1))
+    s_lo, s_hi = bounds(net, box).output
+    i_lo, i_hi = bounds(net, box, "interval").output
+    assert np.sum(s_hi - s_lo) < 0.5 * np.sum(i_hi - i_lo)
+
+
+def test_point_box_bounds_are_exact(rng):
+    net = random_network(rng, [3, 8, 8, 2])
+    x = rng.uniform(-1, 1, 3)
+    lo, hi = symbolic_bounds(net, x, x).output
+    np.testing.assert_allclose(lo, net.forward(x), atol=1e-12)
+    np.testing.assert_allclose(hi, net.forward(x), atol=1e-12)

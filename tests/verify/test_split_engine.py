@@ -1,0 +1,128 @@
+"""The split engine: volume bookkeeping, disjunctions, degenerate inputs, replay and time limits."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from nets import SHARED, picks_property, random_box, random_network
+
+from colonverify.loaders import load_model
+from colonverify.network import Affine, Network
+from colonverify.spec import load_property
+from colonverify.spec.property import Box, HalfSpaces, Property, Region
+from colonverify.verify import Status, VerifyOptions, verify
+from colonverify.verify.common import Deadline
+from colonverify.verify.split import SplitConfig, verify_split
+
+
+def _identity_net(n: int) -> Network:
+    """y = relu(x) - relu(-x) = x: the unsafe volume of a half-space is known exactly."""
+    W = np.vstack([np.eye(n), -np.eye(n)])
+    return Network((Affine(W, np.zeros(2 * n)), Affine(np.hstack([np.eye(n), -np.eye(n)]), np.zeros(n))))
+
+
+def test_count_bookkeeping_adds_up_and_matches_the_true_volume():
+    net = _identity_net(2)
+    box = Box(np.zeros(2), np.ones(2))
+    prop = Property("p", (Region(box, (HalfSpaces([[-1.0, 0.0]], [-0.3]),)),), 2)  # unsafe iff x0 >= 0.3
+    v = verify(net, prop, VerifyOptions(method="split", count=True, timeout=10))
+    assert v.status is Status.SAT
+    rate = v.violation
+    assert rate is not None and sum(rate.values()) == pytest.approx(1.0)
+    assert rate["unsafe"] <= 0.7 + 1e-9 and rate["safe"] <= 0.3 + 1e-9
+    assert rate["undecided"] <= 1e-3 + 1e-9
+    assert rate["unsafe"] == pytest.approx(0.7, abs=2e-3)
+
+
+def test_degenerate_inputs_do_not_zero_the_volume():
+    net = _identity_net(3)
+    box = Box(np.array([0.0, 0.5, 0.0]), np.array([1.0, 0.5, 1.0]))  # x1 fixed
+    prop = Property("p", (Region(box, (HalfSpaces([[-1.0, 0.0, 0.0]], [-0.5]),)),), 3)
+    v = verify(net, prop, VerifyOptions(method="split", count=True, timeout=10))
+    assert v.violation["unsafe"] == pytest.approx(0.5, abs=2e-3)
+    assert sum(v.violation.values()) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_count_adds_up_on_random_networks(seed):
+    rng = np.random.default_rng(seed)
+    net = random_network(rng, [3, 10, 10, 4])
+    prop = picks_property(random_box(rng, 3, width=1.5), seed % 4, 4)
+    v = verify(net, prop, VerifyOptions(method="split", count=True, timeout=3))
+    assert sum(v.violation.values()) == pytest.approx(1.0)
+    assert all(0.0 <= f <= 1.0 for f in v.violation.values())
+    if v.status is Status.UNSAT:
+        assert v.violation["safe"] == 1.0
+    # the unsafe fraction agrees with sampling within the undecided slack
+    x = rng.uniform(prop.regions[0].box.lo, prop.regions[0].box.hi, (20000, 3))
+    sampled = np.mean(np.argmax(net.forward(x), axis=1) == seed % 4)
+    assert v.violation["unsafe"] - 0.02 <= sampled <= v.violation["unsafe"] + v.violation["undecided"] + 0.02
+
+
+def test_violation_is_reported_without_count(rng):
+    net = random_network(rng, [3, 8, 3])
+    v = verify(net, picks_property(random_box(rng, 3), 0, 3), VerifyOptions(method="split"))
+    assert v.violation is not None and sum(v.violation.values()) == pytest.approx(1.0)
+
+
+def test_disjunctive_polytopes_and_two_regions(rng):
+    net = _identity_net(2)
+    far = HalfSpaces([[-1.0, 0.0]], [-5.0])  # x0 >= 5: unreachable
+    near = HalfSpaces([[1.0, 0.0], [0.0, 1.0]], [-0.9, -0.9])  # x <= -0.9: reachable only in region 2
+    r1 = Region(Box(np.zeros(2), np.ones(2)), (far, near))
+    r2 = Region(Box(-np.ones(2), np.zeros(2)), (far, near))
+    v = verify(net, Property("p", (r1, r2), 2), VerifyOptions(method="split"))
+    assert v.status is Status.SAT and np.all(v.counterexample.x <= -0.9)
+    v = verify(net, Property("p", (r1,), 2), VerifyOptions(method="split"))
+    assert v.status is Status.UNSAT
+
+
+@pytest.mark.parametrize("rule", ["coef", "widest", "mixed"])
+def test_every_split_rule_is_complete_on_small_nets(rule):
+    rng = np.random.default_rng(7)
+    for _ in range(6):
+        net = random_network(rng, [3, 8, 8, 3])
+        prop = picks_property(random_box(rng, 3), int(rng.integers(3)), 3)
+        ref = verify(net, prop, VerifyOptions(method="milp"))
+        r = verify_split(net, prop, VerifyOptions(), Deadline(20), SplitConfig(split_rule=rule))
+        assert (r.status is Status.SAT) == (ref.status is Status.SAT)
+
+
+def test_exact_fallback_gives_the_same_answers():
+    rng = np.random.default_rng(3)
+    for _ in range(6):
+        net = random_network(rng, [4, 10, 10, 3])
+        prop = picks_property(random_box(rng, 4), int(rng.integers(3)), 3)
+        ref = verify(net, prop, VerifyOptions(method="milp"))
+        r = verify_split(net, prop, VerifyOptions(), Deadline(20), SplitConfig(exact_fallback_depth=3))
+        assert r.status in (Status.SAT, Status.UNSAT)
+        assert (r.status is Status.SAT) == (ref.status is Status.SAT)
+
+
+def test_auto_is_the_default_and_decides(rng):
+    net = random_network(rng, [3, 8, 3])
+    v = verify(net, picks_property(random_box(rng, 3), 1, 3))
+    assert VerifyOptions().method == "auto"
+    assert v.status in (Status.SAT, Status.UNSAT) and v.method in ("split", "milp")
+
+
+@pytest.mark.skipif(not (SHARED / "acasxu").is_dir(), reason="shared benchmarks not available")
+def test_split_timeout_and_acas_sat_replayed_in_onnxruntime():
+    acas = SHARED / "acasxu"
+    model = load_model(acas / "onnx" / "ACASXU_run2a_1_9_batch_2000.onnx")
+    prop7 = load_property(acas / "vnnlib" / "prop_7.vnnlib")
+    v = verify(model, prop7, VerifyOptions(method="split", timeout=0.5))
+    assert v.status in (Status.TIMEOUT, Status.SAT) and v.time_s < 5
+    model = load_model(acas / "onnx" / "ACASXU_run2a_1_2_batch_2000.onnx")
+    prop = load_property(acas / "vnnlib" / "prop_2.vnnlib")
+    v = verify(model, prop, VerifyOptions(method="split", timeout=60))
+    assert v.status is Status.SAT  # VNN-COMP: sat; the witness is onnxruntime's output
+    np.testing.assert_allclose(v.counterexample.y, model.runtime(v.counterexample.x[None])[0])
+
+
+@pytest.mark.skipif(not (SHARED / "test").is_dir(), reason="shared benchmarks not available")
+@pytest.mark.parametrize("name", ["test_nano", "test_tiny", "test_small"])
+def test_vnncomp_toy_instances_hold(name):
+    model = load_model(SHARED / "test" / f"{name}.onnx")
+    prop = load_property(SHARED / "test" / f"{name}.vnnlib")
+    assert verify(model, prop, VerifyOptions(method="split", timeout=30)).status is Status.UNSAT
