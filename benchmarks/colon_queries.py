@@ -1,6 +1,8 @@
 """Median time per (model, property) query of the default engine on colon-policy-sized networks.
 
-Run: ``python benchmarks/colon_queries.py [--models 300] [--workers 2] [--method auto] [--arch 16-64-64-5]``.
+Run: ``python benchmarks/colon_queries.py [--models 300] [--workers 2] [--method auto] [--arch 16-64-64-5]``,
+or on trained policies: ``python benchmarks/colon_queries.py --onnx-dir out/pool --onnx-dir models/pool``
+(every ``*.onnx`` under the folders, recursively; ``--models N`` cycles through them to make an N-model pool).
 Models are random but policy-like: a 4x4 brightness grid in [0, 1] is passed through the ReLU layers
 (16 hidden units carry the grid itself, ``relu(x) = x`` on [0, 1]) and each action score prefers
 moving away from bright cells, plus random hidden features whose weight varies per model, so a pool
@@ -80,6 +82,17 @@ def _query(job: tuple[str, str, float]) -> dict:
     return {"model": Path(path).name, "queries": out}
 
 
+def _pool(paths: list[str], method: str, timeout: float, workers: int) -> tuple[list[dict], float]:
+    jobs = [(p, method, timeout) for p in paths]
+    t0 = time.perf_counter()
+    if workers > 1:
+        with get_context("fork").Pool(workers) as pool:
+            results = pool.map(_query, jobs, chunksize=4)
+    else:
+        results = [_query(j) for j in jobs]
+    return results, time.perf_counter() - t0
+
+
 def run(arch: list[int], n_models: int, workers: int, method: str, timeout: float) -> dict:
     """Export ``n_models`` policies of ``arch``, verify each against the 4 colon properties, summarise."""
     from colonverify.loaders.onnx import save_onnx
@@ -90,14 +103,38 @@ def run(arch: list[int], n_models: int, workers: int, method: str, timeout: floa
             p = Path(tmp) / f"policy_{seed:03d}.onnx"
             save_onnx(policy_like(arch, seed), p)
             paths.append(str(p))
-        jobs = [(p, method, timeout) for p in paths]
-        t0 = time.perf_counter()
-        if workers > 1:
-            with get_context("fork").Pool(workers) as pool:
-                results = pool.map(_query, jobs, chunksize=4)
-        else:
-            results = [_query(j) for j in jobs]
-        wall = time.perf_counter() - t0
+        results, wall = _pool(paths, method, timeout, workers)
+    return summarise("-".join(map(str, arch)), results, wall, method, workers)
+
+
+def run_folders(folders: list[str], n_models: int | None, workers: int, method: str, timeout: float) -> dict:
+    """Verify each trained ``*.onnx`` under ``folders`` (cycled to ``n_models``) against the 4 properties."""
+    found = sorted(str(p) for f in folders for p in Path(f).rglob("*.onnx"))
+    if not found:
+        raise SystemExit(f"no *.onnx under {folders}")
+    n = n_models or len(found)
+    paths = [found[i % len(found)] for i in range(n)]
+    results, wall = _pool(paths, method, timeout, workers)
+    out = summarise(f"trained ({len(found)} distinct)", results, wall, method, workers)
+    per_prop: dict[str, list[dict]] = {}
+    for res in results[: len(found)]:
+        for r in res["queries"]:
+            per_prop.setdefault(r["prop"], []).append(r)
+    out["per_property"] = {
+        name: {
+            "median_ms": round(float(np.median([r["ms"] for r in rs])), 2),
+            "p90_ms": round(float(np.percentile([r["ms"] for r in rs], 90)), 2),
+            "median_boxes": float(np.median([r["boxes"] for r in rs])),
+            "statuses": {s: sum(r["status"] == s for r in rs) for s in sorted({r["status"] for r in rs})},
+        }
+        for name, rs in per_prop.items()
+    }
+    return out
+
+
+def summarise(arch: str, results: list[dict], wall: float, method: str, workers: int) -> dict:
+    """Median / p90 / max ms, boxes, bound evaluations and verdict counts over every query."""
+    n_models = len(results)
     q = [r for res in results for r in res["queries"]]
     ms = np.array([r["ms"] for r in q])
     statuses: dict[str, int] = {}
@@ -105,7 +142,7 @@ def run(arch: list[int], n_models: int, workers: int, method: str, timeout: floa
         statuses[r["status"]] = statuses.get(r["status"], 0) + 1
     safe_models = sum(all(r["status"] == "unsat" for r in res["queries"]) for res in results)
     return {
-        "arch": "-".join(map(str, arch)),
+        "arch": arch,
         "models": n_models,
         "queries": len(q),
         "method": method,
@@ -125,16 +162,20 @@ def run(arch: list[int], n_models: int, workers: int, method: str, timeout: floa
 def main() -> None:
     """Command-line entry point."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--models", type=int, default=300)
+    ap.add_argument("--models", type=int, default=None, help="pool size (300; --onnx-dir: all files)")
+    ap.add_argument("--onnx-dir", action="append", help="folder of trained *.onnx policies (repeatable)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--method", default="auto")
     ap.add_argument("--timeout", type=float, default=60.0)
     ap.add_argument("--arch", action="append", help="e.g. 16-64-64-5 (repeatable)")
     args = ap.parse_args()
+    if args.onnx_dir:
+        print(json.dumps(run_folders(args.onnx_dir, args.models, args.workers, args.method, args.timeout)))
+        return
     archs = args.arch or ["16-64-64-5", "16-64-64-64-5"]
     for a in archs:
         arch = [int(v) for v in a.split("-")]
-        print(json.dumps(run(arch, args.models, args.workers, args.method, args.timeout)))
+        print(json.dumps(run(arch, args.models or 300, args.workers, args.method, args.timeout)))
 
 
 if __name__ == "__main__":

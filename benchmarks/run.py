@@ -70,11 +70,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--limit", type=int, default=None, help="only the first N instances")
     ap.add_argument("--every", type=int, default=1, help="only every k-th instance (a spread-out subset)")
+    ap.add_argument("--offset", type=int, default=0, help="start at instance k (with --every: shard k of N)")
     ap.add_argument("--out", type=Path, default=None, help="per-instance CSV of results")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
 
-    instances = read_instances(args.csv)[:: args.every][: args.limit]
+    instances = read_instances(args.csv)[args.offset :: args.every][: args.limit]
     engines = [e.strip() for e in args.engines.split(",") if e.strip()]
     rows = []
     for k, inst in enumerate(instances, 1):

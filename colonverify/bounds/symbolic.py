@@ -145,74 +145,130 @@ def _hidden_bounds(
     pre: list[tuple[FloatArray, FloatArray]] = []
     relax: list[Relaxation] = []
     h_lo, h_hi = lo, hi
-    eye = np.concatenate([np.eye(n_in), np.zeros((n_in, 1))], axis=1)
-    up = low = np.broadcast_to(eye[:, None, :], (n_in, B, n_in + 1))
-    for i in range(len(net.layers) - 1):
+    n_hidden = len(net.layers) - 1
+    up = low = np.empty(0)
+    for i in range(n_hidden):
         layer = net.layers[i]
         z_lo, z_hi = affine_interval(layer.W, layer.b, h_lo, h_hi)
-        Wp = np.maximum(layer.W, 0.0)
-        Wn = np.minimum(layer.W, 0.0)
-        n_prev = layer.in_dim
-        flat_up = up.reshape(n_prev, -1)
-        flat_low = low.reshape(n_prev, -1)
-        up = (Wp @ flat_up + Wn @ flat_low).reshape(layer.out_dim, B, n_in + 1)
-        low = (Wp @ flat_low + Wn @ flat_up).reshape(layer.out_dim, B, n_in + 1)
-        up[:, :, -1] += layer.b[:, None]
-        low[:, :, -1] += layer.b[:, None]
-        if i > 0:  # layer 0 is affine in x: the interval image is already exact
+        if i == 0:  # layer 0 is affine in x: the interval image is already exact
+            affine = np.concatenate([layer.W, layer.b[:, None]], axis=1)
+            up = low = np.broadcast_to(affine[:, None, :], (layer.out_dim, B, n_in + 1))
+        else:
+            Wp = np.maximum(layer.W, 0.0)
+            Wn = np.minimum(layer.W, 0.0)
+            n_prev = layer.in_dim
+            flat_up = up.reshape(n_prev, -1)
+            flat_low = low.reshape(n_prev, -1)
+            up = (Wp @ flat_up + Wn @ flat_low).reshape(layer.out_dim, B, n_in + 1)
+            low = (Wp @ flat_low + Wn @ flat_up).reshape(layer.out_dim, B, n_in + 1)
+            up[:, :, -1] += layer.b[:, None]
+            low[:, :, -1] += layer.b[:, None]
             u_c, l_c = up[:, :, :-1], low[:, :, :-1]
             u_val = np.einsum("nbk,bk->bn", u_c, center) + np.einsum("nbk,bk->bn", np.abs(u_c), radius)
             l_val = np.einsum("nbk,bk->bn", l_c, center) - np.einsum("nbk,bk->bn", np.abs(l_c), radius)
             z_hi = np.minimum(z_hi, u_val + up[:, :, -1].T)
             z_lo = np.maximum(z_lo, l_val + low[:, :, -1].T)
-            if backward:
+            # one layer behind the first hidden layer, CROWN substitutes the same lines as the forward
+            # symbolic intervals (upper line for positive weights, lower for negative): nothing to refine
+            if backward and i > 1:
                 z_lo, z_hi = _refine_unstable(net, i, relax, lo, hi, z_lo, z_hi)
         pre.append((z_lo, z_hi))
         r = relu_relaxation(z_lo, z_hi)
         relax.append(r)
-        up = up * r.up_slope.T[:, :, None]
-        up[:, :, -1] += r.up_bias.T
-        low = low * r.low_slope.T[:, :, None]
+        if i + 1 < n_hidden:  # the last hidden layer's symbolic intervals are not needed
+            up = up * r.up_slope.T[:, :, None]
+            up[:, :, -1] += r.up_bias.T
+            low = low * r.low_slope.T[:, :, None]
         h_lo, h_hi = np.maximum(z_lo, 0.0), np.maximum(z_hi, 0.0)
     return pre, relax
 
 
+def _output_backward(
+    net: Network, relax: list[Relaxation], lo: FloatArray, hi: FloatArray, lower: bool
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """CROWN upper bounds of the output rows ``W`` (and ``-W`` if ``lower``) on every box of the batch.
+
+    The same rows are bounded on every box, so the relaxations broadcast over a (B, R, n) block instead
+    of being gathered row by row as in ``_upper_backward``. Returns values (B, R), coefficients on x
+    (B, R, n_in) and constants (B, R), with R = m or 2m (upper rows first).
+    """
+    last = net.layers[-1]
+    B = lo.shape[0]
+    rows = np.vstack([last.W, -last.W]) if lower else last.W
+    cst = np.concatenate([last.b, -last.b]) if lower else last.b
+    R = rows.shape[0]
+    lam = np.broadcast_to(rows, (B, R, rows.shape[1]))
+    const = np.broadcast_to(cst, (B, R)).copy()
+    for k in range(len(net.layers) - 2, -1, -1):
+        r = relax[k]
+        pos = np.maximum(lam, 0.0)
+        # positive coefficients take the upper line, negative ones the lower line
+        lam_z = lam * r.low_slope[:, None, :] + pos * (r.up_slope - r.low_slope)[:, None, :]
+        const += np.matmul(pos, r.up_bias[:, :, None])[:, :, 0]
+        prev = net.layers[k]
+        flat = lam_z.reshape(B * R, -1)
+        const += (flat @ prev.b).reshape(B, R)
+        lam = (flat @ prev.W).reshape(B, R, -1)
+    center = ((lo + hi) / 2)[:, :, None]
+    radius = ((hi - lo) / 2)[:, :, None]
+    values = const + np.matmul(lam, center)[:, :, 0] + np.matmul(np.abs(lam), radius)[:, :, 0]
+    return values, lam, const
+
+
+CHUNK = 192
+"""Boxes per internal block of ``linear_output_bounds``: larger blocks fall out of cache (measured on
+16-64-64-5 nets: ~95 us/box at 128 boxes, ~145 us/box at 1024)."""
+
+
 def linear_output_bounds(
-    net: Network, lo: npt.ArrayLike, hi: npt.ArrayLike, intermediate: str = "backward"
-) -> tuple[LayerBounds, LinearBounds]:
+    net: Network, lo: npt.ArrayLike, hi: npt.ArrayLike, intermediate: str = "backward",
+    lower: bool = True,
+) -> tuple[LayerBounds, LinearBounds]:  # fmt: skip
     """All pre-activation bounds plus the output bounds as linear functions of ``x``, for (B, n_in) boxes.
 
     ``intermediate`` picks how hidden-layer bounds are found: ``"backward"`` (forward symbolic intervals
     refined by CROWN on unstable rows, the default) or ``"forward"`` (symbolic intervals only: cheaper,
-    looser). The output layer is always bounded by backward substitution.
+    looser). The output layer is always bounded by backward substitution. With ``lower=False`` the
+    output lower bounds are interval bounds only and ``lower_coef``/``lower_const`` are NaN (half the
+    output-layer work, for callers that only need upper bounds).
     """
     lo, hi, _ = _batch(lo, hi)
     if intermediate not in ("forward", "backward"):
         raise ValueError(f"intermediate must be forward or backward, got {intermediate!r}")
+    if lo.shape[0] > CHUNK:
+        parts = [
+            linear_output_bounds(net, lo[s : s + CHUNK], hi[s : s + CHUNK], intermediate, lower)
+            for s in range(0, lo.shape[0], CHUNK)
+        ]
+        pre = tuple(
+            (np.concatenate([p[0].pre[i][0] for p in parts]), np.concatenate([p[0].pre[i][1] for p in parts]))
+            for i in range(len(parts[0][0].pre))
+        )
+        fields = ("lower", "upper", "lower_coef", "lower_const", "upper_coef", "upper_const")
+        cat = {f: np.concatenate([getattr(p[1], f) for p in parts]) for f in fields}
+        return LayerBounds(pre), LinearBounds(**cat)
     pre, relax = _hidden_bounds(net, lo, hi, backward=intermediate == "backward")
     last = net.layers[-1]
     m = last.out_dim
-    B = lo.shape[0]
-    lam = np.tile(np.vstack([last.W, -last.W]), (B, 1))
-    const0 = np.tile(np.concatenate([last.b, -last.b]), B)
-    box = np.repeat(np.arange(B), 2 * m)
-    up, coef, const = _upper_backward(net, len(net.layers) - 1, lam, const0, box, relax, lo, hi)
-    up = up.reshape(B, 2 * m)
-    coef = coef.reshape(B, 2 * m, -1)
-    const = const.reshape(B, 2 * m)
+    up, coef, const = _output_backward(net, relax, lo, hi, lower)
     if pre:
         h_lo, h_hi = np.maximum(pre[-1][0], 0.0), np.maximum(pre[-1][1], 0.0)
     else:
         h_lo, h_hi = lo, hi
     i_lo, i_hi = affine_interval(last.W, last.b, h_lo, h_hi)
-    y_lo = np.maximum(i_lo, -up[:, m:])
     y_hi = np.minimum(i_hi, up[:, :m])
+    if lower:
+        y_lo = np.maximum(i_lo, -up[:, m:])
+        lower_coef, lower_const = -coef[:, m:], -const[:, m:]
+    else:
+        y_lo = i_lo
+        lower_coef, lower_const = np.full_like(coef, np.nan), np.full_like(const, np.nan)
     pre.append((y_lo, y_hi))
     linear = LinearBounds(
         lower=y_lo,
         upper=y_hi,
-        lower_coef=-coef[:, m:],
-        lower_const=-const[:, m:],
+        lower_coef=lower_coef,
+        lower_const=lower_const,
         upper_coef=coef[:, :m],
         upper_const=const[:, :m],
     )

@@ -213,27 +213,31 @@ class _RegionSearch:
         coef = lin.upper_coef[rows, k_star]  # (B, n_in)
         vertex = np.where(coef > 0, hi, lo)
         center = (lo + hi) / 2
-        if self.found is None:
-            X = np.vstack([center, vertex])
+        safe = box_ub < -self.tol
+        m_box = np.full(lo.shape[0], -np.inf)
+        if self.found is None and not np.all(safe):
+            # falsify only where the bounds leave room for a violation (proved boxes cannot hold one)
+            live_i = np.flatnonzero(~safe)
+            X = np.vstack([center[live_i], vertex[live_i]])
             m, _ = margins(self.folded, self.groups, X)
             t.attack_points += X.shape[0]
-            B = lo.shape[0]
-            m_box = np.maximum(m[:B], m[B:])
-            x_box = np.where((m[:B] >= m[B:])[:, None], center, vertex)
-            live = box_ub >= -self.tol
-            if np.any(live) and self.cfg.pgd_points > 0:
-                order = np.flatnonzero(live)[np.argsort(-m_box[live])][: self.cfg.pgd_points]
-                Xp, mp = pgd(self.folded, self.groups, x_box[order], lo[order], hi[order], self.cfg.pgd_steps)
+            L = live_i.size
+            m_live = np.maximum(m[:L], m[L:])
+            x_box = np.where((m[:L] >= m[L:])[:, None], center[live_i], vertex[live_i])
+            if self.cfg.pgd_points > 0:
+                order = np.argsort(-m_live)[: self.cfg.pgd_points]
+                Xp, mp = pgd(
+                    self.folded, self.groups, x_box[order], lo[live_i[order]], hi[live_i[order]],
+                    self.cfg.pgd_steps,
+                )  # fmt: skip
                 t.attack_points += order.size * self.cfg.pgd_steps
-                better = mp > m_box[order]
-                m_box[order[better]] = mp[better]
+                better = mp > m_live[order]
+                m_live[order[better]] = mp[better]
                 x_box[order[better]] = Xp[better]
-            t.best_sampled = max(t.best_sampled, float(m_box.max()))
-            self._offer(x_box, m_box, lo, hi)
-        else:
-            m_box = np.full(lo.shape[0], -np.inf)
+            m_box[live_i] = m_live
+            t.best_sampled = max(t.best_sampled, float(m_live.max()))
+            self._offer(x_box, m_live, lo[live_i], hi[live_i])
         t.margin_upper = max(t.margin_upper, float(box_ub.max()))
-        safe = box_ub < -self.tol
         unsafe = ~safe & (box_lb >= 0)
         t.safe += float(frac[safe].sum())
         t.unsafe += float(frac[unsafe].sum())
@@ -300,13 +304,21 @@ class _RegionSearch:
     # ---- the search ----------------------------------------------------------------------------
     def run(self) -> str:
         """Search until proved, a candidate is found (unless counting) or time runs out."""
+        # bound the root first: a property the root bounds prove needs no attack at all
+        root_lo, root_hi = self.box.lo[None, :].copy(), self.box.hi[None, :].copy()
+        c_lo, c_hi, c_depth = self.step(root_lo, root_hi, np.zeros(1, dtype=np.int64))
+        if self.found is not None and not self.count:
+            return "sat"
+        if c_lo.shape[0] == 0:
+            if self.found is None:  # the centre's margin, for the verdict's report
+                m, _ = margins(self.folded, self.groups, self.box.center[None, :])
+                self.tally.best_sampled = max(self.tally.best_sampled, float(m[0]))
+            return "done"
         self.root_attack()
         if self.found is not None and not self.count:
             return "sat"
-        queue: list[tuple[FloatArray, FloatArray, np.ndarray]] = [
-            (self.box.lo[None, :].copy(), self.box.hi[None, :].copy(), np.zeros(1, dtype=np.int64))
-        ]
-        pending = 1
+        queue: list[tuple[FloatArray, FloatArray, np.ndarray]] = [(c_lo, c_hi, c_depth)]
+        pending = c_lo.shape[0]
         while pending:
             if self.deadline.expired():
                 return "timeout"

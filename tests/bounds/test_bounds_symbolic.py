@@ -94,3 +94,29 @@ def test_point_box_bounds_are_exact(rng):
     lo, hi = symbolic_bounds(net, x, x).output
     np.testing.assert_allclose(lo, net.forward(x), atol=1e-12)
     np.testing.assert_allclose(hi, net.forward(x), atol=1e-12)
+
+
+def test_chunked_and_upper_only_bounds_match_the_one_block_reference(monkeypatch):
+    """Splitting a batch into cache-sized blocks, or skipping the lower rows, changes no bound.
+
+    (Up to BLAS blocking: a product's summation order depends on its size.)"""
+    import colonverify.bounds.symbolic as symbolic
+
+    rng = np.random.default_rng(7)
+    net = random_network(rng, [16, 64, 64, 5], scale=1.0)
+    center = rng.uniform(0, 1, (37, 16))
+    half = rng.uniform(0, 0.2, (37, 16))
+    lo, hi = center - half, center + half
+    monkeypatch.setattr(symbolic, "CHUNK", 10**9)
+    ref_lb, ref = linear_output_bounds(net, lo, hi)
+    monkeypatch.setattr(symbolic, "CHUNK", 8)
+    lb, lin = linear_output_bounds(net, lo, hi)
+    _, upper_only = linear_output_bounds(net, lo, hi, lower=False)
+    for (a_lo, a_hi), (b_lo, b_hi) in zip(ref_lb.pre, lb.pre, strict=True):
+        np.testing.assert_allclose(b_lo, a_lo, rtol=0, atol=SLACK)
+        np.testing.assert_allclose(b_hi, a_hi, rtol=0, atol=SLACK)
+    for field in ("lower", "upper", "lower_coef", "upper_coef", "upper_const"):
+        np.testing.assert_allclose(getattr(lin, field), getattr(ref, field), rtol=0, atol=SLACK)
+    np.testing.assert_allclose(upper_only.upper, ref.upper, rtol=0, atol=SLACK)
+    np.testing.assert_allclose(upper_only.upper_coef, ref.upper_coef, rtol=0, atol=SLACK)
+    assert np.all(upper_only.lower <= ref.lower + SLACK)  # interval lower bound: sound, looser

@@ -126,3 +126,15 @@ def test_vnncomp_toy_instances_hold(name):
     model = load_model(SHARED / "test" / f"{name}.onnx")
     prop = load_property(SHARED / "test" / f"{name}.vnnlib")
     assert verify(model, prop, VerifyOptions(method="split", timeout=30)).status is Status.UNSAT
+
+
+def test_a_property_the_root_bounds_prove_costs_one_bound_call_and_no_attack():
+    """Bound first: UNSAT on one box needs no sampling, and the reported margin is a real point's."""
+    net = _identity_net(2)
+    box = Box(np.zeros(2), np.ones(2))
+    prop = Property("p", (Region(box, (HalfSpaces([[-1.0, 0.0]], [-2.0]),)),), 2)  # unsafe iff x0 >= 2
+    v = verify(net, prop, VerifyOptions(method="split", timeout=10))
+    assert v.status is Status.UNSAT
+    assert v.stats.boxes == 1 and v.stats.bound_evals == 1
+    assert v.stats.extra["attack_points"] == 0
+    assert v.margin == pytest.approx(-1.5)  # the centre x0 = 0.5: slack 0.5 - 2
