@@ -15,13 +15,26 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 def test_export_torch_policy_then_check(tmp_path):
     out = tmp_path / "demo.onnx"
-    subprocess.run([sys.executable, str(EXAMPLES / "export_torch_policy.py"), str(out)], check=True, timeout=120)
+    subprocess.run(
+        [sys.executable, str(EXAMPLES / "export_torch_policy.py"), str(out)], check=True, timeout=120
+    )
     model = load_model(out)
     assert model.network.describe() == "16-64-64-5"
     x = np.random.default_rng(0).uniform(0, 1, (10, 16))
     np.testing.assert_allclose(model.network.forward(x), model.runtime(x), atol=1e-5)
     proc = subprocess.run(
-        [sys.executable, "-m", "colonverify", "check", str(out), "--method", "split", "--timeout", "2", "--json"],
+        [
+            sys.executable,
+            "-m",
+            "colonverify",
+            "check",
+            str(out),
+            "--method",
+            "split",
+            "--timeout",
+            "2",
+            "--json",
+        ],
         capture_output=True,
         text=True,
         timeout=120,

@@ -7,9 +7,16 @@ hold, 1 some property violated (or no safe model), 2 bad input or usage, 3 unkno
 
 from __future__ import annotations
 
-import typer
+import os
 
-from colonverify.cli._common import debug_state
+# The engines multiply many small matrices; multi-threaded BLAS only adds overhead there, and pools run
+# one worker process per core. Set before numpy is imported; an explicit user setting wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import typer  # noqa: E402
+
+from colonverify.cli._common import debug_state  # noqa: E402
 
 app = typer.Typer(
     name="colonverify",
@@ -51,8 +58,10 @@ def main() -> None:
     sys.exit(code if isinstance(code, int) else 0)
 
 
-from colonverify.cli import check as _check  # noqa: E402,F401  (registers commands)
+# Each module registers its commands on ``app`` when imported.
+from colonverify.cli import check as _check  # noqa: E402,F401
+from colonverify.cli import select as _select  # noqa: E402,F401
+from colonverify.cli import train as _train  # noqa: E402,F401
 from colonverify.cli.sim import sim_app  # noqa: E402
 
 app.add_typer(sim_app, name="sim")
-from colonverify.cli import train as _train  # noqa: E402,F401

@@ -49,6 +49,8 @@ def train(
     eval_episodes: Annotated[int, typer.Option(help="Greedy evaluation episodes per policy.", min=1)] = 100,
     as_json: Annotated[bool, typer.Option("--json", help="Per-seed summary as JSON on stdout.")] = False,
     no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bars on stderr.")] = False,
+    executor: Annotated[str, typer.Option(help="local (processes) or ray (colonverify[cluster]).")] = "local",
+    address: Annotated[str | None, typer.Option(help="Ray cluster address (default: a local Ray).")] = None,
 ) -> None:
     """Train one policy per seed into a pool folder: NAME.onnx (the argmax policy's logits) + NAME.json.
 
@@ -69,6 +71,12 @@ def train(
             raise UsageError(f"--lagrange must be one of {', '.join(LAGRANGE_METHODS)}, got {lagrange!r}")
         if cost_limit <= 0:
             raise UsageError(f"--cost-limit must be positive, got {cost_limit}")
+        if executor not in ("local", "ray"):
+            raise UsageError(f"--executor must be local or ray, got {executor!r}")
+        if executor == "ray":
+            from colonverify.select.run import import_ray
+
+            import_ray()
         make_colon(colon)  # raises UsageError for an unknown colon
         seed_list = parse_seeds(seeds)
         if out.exists() and not out.is_dir():
@@ -85,6 +93,7 @@ def train(
         outcomes = run_pool(
             base, seed_list, out, workers=workers or os.cpu_count() or 1,
             show_progress=not no_progress, warn=lambda m: print_error(f"warning: {m}"),
+            executor=executor, address=address,
         )
         summary = [_summary_row(o) for o in outcomes]
         if as_json:

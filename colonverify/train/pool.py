@@ -158,11 +158,15 @@ def run_pool(
     workers: int | None = None,
     show_progress: bool = True,
     warn: Callable[[str], None] | None = None,
+    executor: str = "local",
+    address: str | None = None,
 ) -> list[SeedOutcome]:
     """Train one policy per seed into ``out`` (skipping finished ones) with ``workers`` processes.
 
     ``workers=1`` trains in this process (no spawn start-up). Ctrl-C terminates the workers; finished seeds
-    stay, half-written files only ever exist as ``*.tmp``.
+    stay, half-written files only ever exist as ``*.tmp``. ``executor="ray"`` trains each seed as a Ray task
+    (on the cluster at ``address``, else a local Ray with ``workers`` CPUs); the task returns the model bytes
+    and the sidecar, and this process writes them, so cluster nodes need no shared file system.
     """
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} is a file, expected a directory")
@@ -182,7 +186,9 @@ def run_pool(
     if todo:
         n_workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
         with _Bar(todo, base, show_progress) as bar:
-            if n_workers == 1:
+            if executor == "ray":
+                outcomes.update(_run_ray(todo, out, n_workers, address, bar))
+            elif n_workers == 1:
                 for cfg in todo:
                     outcomes[cfg.seed] = _run_inline(cfg, out, bar)
             else:
@@ -238,6 +244,56 @@ def _run_processes(todo: list[TrainConfig], out: Path, n_workers: int, bar: _Bar
         if main:
             signal.signal(signal.SIGTERM, old_term)
     ex.shutdown(wait=True)
+    return results
+
+
+def _ray_train(config: TrainConfig) -> tuple[bytes, dict]:
+    import shutil
+    import tempfile
+
+    import torch
+
+    torch.set_num_threads(1)
+    tmp = Path(tempfile.mkdtemp(prefix="colonverify-train-"))
+    try:
+        doc = train_one(config, tmp)
+        return (tmp / f"{doc['name']}.onnx").read_bytes(), doc
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _run_ray(todo: list[TrainConfig], out: Path, n_workers: int, address: str | None, bar: _Bar) -> dict:
+    from colonverify.select.run import ray_session
+    from colonverify.train.export import write_json_atomic
+
+    ray, started = ray_session(n_workers, address)
+    results: dict[int, SeedOutcome] = {}
+    try:
+        remote = ray.remote(num_cpus=1)(_ray_train)
+        pending = {remote.remote(cfg): cfg for cfg in todo}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+            for ref in done:
+                cfg = pending.pop(ref)
+                name = pool_name(cfg.algo, cfg.colon, cfg.seed)
+                try:
+                    data, doc = ray.get(ref)
+                    tmp = out / f"{name}.onnx.tmp"
+                    tmp.write_bytes(data)
+                    tmp.replace(out / f"{name}.onnx")
+                    write_json_atomic(out / f"{name}.json", doc)  # last: marks the seed finished
+                    results[cfg.seed] = SeedOutcome(cfg.seed, name, "trained", doc)
+                except Exception as exc:
+                    msg = f"{type(exc).__name__}: {exc}"
+                    results[cfg.seed] = SeedOutcome(cfg.seed, name, "failed", error=msg)
+                bar.finish(cfg.seed)
+    except BaseException:
+        for ref in list(locals().get("pending", {})):
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        if started:
+            ray.shutdown()
     return results
 
 

@@ -69,12 +69,14 @@ def solve_polytope(
         sol.col_value = values.tolist()
         sol.value_valid = True
         h.setSolution(sol)
+    decided: list[bool] = []  # set by the callback: an interrupt that is ours, not a signal's
     if decide is not None and model.integer:
         unsafe_at, safe_below = decide
 
         def stop_when_decided(event) -> None:
             out = event.data_out
             if out.mip_primal_bound >= unsafe_at or out.mip_dual_bound < safe_below:
+                decided.append(True)
                 event.data_in.user_interrupt = True
 
         h.cbMipInterrupt.subscribe(stop_when_decided)
@@ -95,7 +97,7 @@ def solve_polytope(
     dual = min(dual, t_upper)
     if status == hp.HighsModelStatus.kOptimal:
         state = "optimal"
-    elif status == hp.HighsModelStatus.kInterrupt:
+    elif status == hp.HighsModelStatus.kInterrupt and decided:
         state = "decided"
     elif status == hp.HighsModelStatus.kTimeLimit:
         state = "timeout"

@@ -1,0 +1,349 @@
+"""``colonverify select POOL``: verify a pool, print Table II and rank the completely safe policies."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from colonverify.cli import app
+from colonverify.cli._common import print_error, user_errors
+
+METHODS = ("auto", "split", "milp", "smt")
+
+
+@app.command("select")
+def select(
+    pool: Annotated[
+        Path, typer.Argument(help="Pool folder: every *.onnx / *.pt / *.pth below it (or one model).")
+    ],
+    prop: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--property",
+            "-p",
+            help="Property file or folder; repeatable. Default: the four colon properties.",
+        ),
+    ] = None,
+    method: Annotated[
+        str, typer.Option(help="Engine: auto (split, then exact MILP), split, milp or smt.")
+    ] = "auto",
+    timeout: Annotated[float, typer.Option(help="Seconds per (model, property).", min=0.0)] = 60.0,
+    workers: Annotated[
+        int | None,
+        typer.Option(help="Worker processes (default: number of cores; 0: in this process).", min=0),
+    ] = None,
+    top: Annotated[
+        int | None, typer.Option(help="Keep only the N best safe models in the selection.", min=1)
+    ] = None,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print the selection as one JSON object on stdout.")
+    ] = False,
+    csv_path: Annotated[
+        Path | None, typer.Option("--csv", help="Also write one row per (model, property).")
+    ] = None,
+    report: Annotated[
+        Path | None, typer.Option(help="Write an HTML report (tables and figures) into this folder.")
+    ] = None,
+    export_safe: Annotated[
+        Path | None,
+        typer.Option(help="Copy the selected models, sidecars and certificates into this folder."),
+    ] = None,
+    store: Annotated[
+        Path | None, typer.Option(help="Results database (default: POOL/.colonverify/results.sqlite).")
+    ] = None,
+    rebuild: Annotated[
+        bool, typer.Option("--rebuild", help="Ignore stored results; verify everything again.")
+    ] = False,
+    count: Annotated[
+        bool, typer.Option("--count", help="Also measure violation rates (split engine; slower).")
+    ] = False,
+    seed: Annotated[int, typer.Option(help="Seed for the engines' random choices.")] = 0,
+    executor: Annotated[
+        str, typer.Option(help="local (worker processes) or ray (colonverify[cluster]).")
+    ] = "local",
+    address: Annotated[
+        str | None, typer.Option(help="Ray cluster address (default: start a local Ray).")
+    ] = None,
+    eval_csv: Annotated[
+        Path | None, typer.Option(help="`colonverify eval --csv` output to show as Table I in the report.")
+    ] = None,
+    no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bar on stderr.")] = False,
+) -> None:
+    """Verify every model of a pool against every property and select the completely safe ones.
+
+    Results are kept in a SQLite store, so a re-run only verifies new or changed models and an
+    interrupted run resumes. Exit code: 0 at least one model is completely safe, 1 none is, 2 bad input,
+    130 interrupted.
+    """
+    from colonverify.select import RunStats
+
+    stats = RunStats()
+    with user_errors():
+        from colonverify.errors import UsageError
+        from colonverify.select import discover, ranked_safe, select_pool
+        from colonverify.select.run import EXECUTORS, import_ray
+        from colonverify.spec import load_properties
+        from colonverify.verify import VerifyOptions
+
+        if method not in METHODS:
+            raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+        if executor not in EXECUTORS:
+            raise UsageError(f"--executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
+        if address is not None and executor != "ray":
+            raise UsageError("--address needs --executor ray")
+        if executor == "ray":
+            import_ray()
+        models = discover(pool)
+        props = load_properties(prop)
+        options = VerifyOptions(method=method, timeout=timeout, seed=seed, count=count)
+        n_workers = workers if workers is not None else os.cpu_count() or 1
+        db = _open_store(store, pool)
+        try:
+            with _Bar(disabled=no_progress or as_json) as bar:
+                results = select_pool(
+                    models,
+                    props,
+                    options,
+                    store=db,
+                    rebuild=rebuild,
+                    workers=n_workers,
+                    executor=executor,
+                    address=address,
+                    stats=stats,
+                    on_start=bar.start,
+                    on_done=lambda m, v: bar.advance(m),
+                )
+        except KeyboardInterrupt:
+            kept = db.count() if db is not None else 0
+            sys.stderr.write(f"interrupted: {kept} results kept; re-run to resume\n")
+            raise typer.Exit(code=130) from None
+        finally:
+            if db is not None:
+                db.close()
+        names = _property_names(props)
+        doc = _document(results, names, top, stats, db, options)
+        if csv_path is not None:
+            _write_csv(csv_path, results, pool)
+        if report is not None:
+            from colonverify.select.report import write_report
+
+            report_path = write_report(report, results, props, doc, eval_csv=eval_csv)
+        if export_safe is not None:
+            from colonverify.select.export import export_selected
+
+            export_selected(export_safe, ranked_safe(results)[: top or None], props, options)
+        if as_json:
+            typer.echo(json.dumps(doc, indent=1))
+        else:
+            _print_tables(results, doc, names, top)
+            for what, path in (
+                ("csv", csv_path),
+                ("report", report_path if report else None),
+                ("exported", export_safe),
+            ):
+                if path is not None:
+                    typer.echo(f"{what}: {path}")
+        for m in results:
+            for r in m.results:
+                if r["status"] == "error":
+                    print_error(f"{m.model.path} / {r['property']}: {r['reason']}")
+                    break
+    raise typer.Exit(code=0 if doc["selected"] else 1)
+
+
+def _open_store(store: Path | None, pool: Path) -> Any:
+    from colonverify.errors import UsageError
+    from colonverify.select import Store, default_store_path
+
+    path = store or default_store_path(pool)
+    try:
+        return Store(path)
+    except UsageError:
+        if store is not None:
+            raise
+        # a read-only pool (e.g. an installed package): keep the results in the user's cache instead
+        fallback = (
+            Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "colonverify" / "results.sqlite"
+        )
+        print_error(f"warning: cannot write {path}; storing results in {fallback}")
+        return Store(fallback)
+
+
+def _property_names(props: list) -> list[str]:
+    names: list[str] = []
+    for _, p in props:
+        if p.name not in names:
+            names.append(p.name)
+    return names
+
+
+def _document(results: list, names: list[str], top: int | None, stats: Any, db: Any, options: Any) -> dict:
+    from colonverify import __version__
+    from colonverify.select import selection_json
+
+    doc = selection_json(results, names, top)
+    doc["run"] = {
+        **stats.to_json(),
+        "store": None if db is None else str(db.path),
+        "method": options.method,
+        "timeout": options.timeout,
+        "count": options.count,
+        "version": __version__,
+    }
+    return doc
+
+
+def _write_csv(path: Path, results: list, pool: Path) -> None:
+    import csv
+    import io
+
+    from colonverify.report import write_atomic
+    from colonverify.select.ranking import violation_rate
+
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(
+        ["model", "group", "property", "status", "method", "time_s", "margin", "violation_rate", "model_safe"]
+    )
+    for m in results:
+        for r in m.results:
+            rate = violation_rate(r)
+            writer.writerow(
+                [
+                    m.model.rel,
+                    m.model.group,
+                    r["property"],
+                    r["status"],
+                    r["method"],
+                    f"{r['time_s']:.4f}",
+                    "" if r["margin"] is None else f"{r['margin']:.6g}",
+                    "" if rate is None else f"{rate:.6g}",
+                    int(m.safe),
+                ]
+            )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(path, buf.getvalue())
+
+
+class _Bar:
+    """A Rich progress bar with ETA on stderr, counting (model, property) pairs; no-op when disabled."""
+
+    def __init__(self, disabled: bool) -> None:
+        self.disabled = disabled or not sys.stderr.isatty()
+        self.progress: Any = None
+        self.task: Any = None
+
+    def __enter__(self) -> _Bar:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.progress is not None:
+            self.progress.stop()
+
+    def start(self, total: int) -> None:
+        """``total`` pairs are about to be verified."""
+        if self.disabled or total == 0:
+            return
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self.progress = Progress(
+            TextColumn("verifying"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            TextColumn("{task.description}"),
+            console=Console(stderr=True),
+        )
+        self.progress.start()
+        self.task = self.progress.add_task("", total=total)
+
+    def advance(self, model: Any) -> None:
+        """One pair of ``model`` finished."""
+        if self.progress is not None:
+            self.progress.update(self.task, advance=1, description=model.rel)
+
+
+def _fmt(v: Any, digits: int = 3) -> str:
+    if v is None:
+        return "-"
+    return f"{v:.{digits}f}" if isinstance(v, float) else str(v)
+
+
+def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from colonverify.select import ranked_safe
+    from colonverify.select.ranking import violation_rate
+
+    console = Console(width=None if sys.stdout.isatty() else 120)
+    run = doc["run"]
+    table = Table(
+        title=f"Table II: models violating each property (SAT count); {run['pairs']} pairs, "
+        f"{run['reused']} from the store, {run['verified']} verified in {run['wall_s']:.1f}s"
+    )
+    table.add_column("group")
+    for name in names:
+        table.add_column(name, justify="right")
+    for col in ("undecided", "completely safe", "total"):
+        table.add_column(col, justify="right")
+    for group, row in doc["table"].items():
+        table.add_row(
+            group,
+            *[str(row[n]) for n in names],
+            str(row["undecided"]),
+            f"[bold green]{row['safe']}[/]" if row["safe"] else "0",
+            str(row["total"]),
+        )
+    console.print(table)
+
+    safe = ranked_safe(results)
+    shown = safe[:top] if top else safe
+    ranked = Table(
+        title=f"Completely safe models, best first ({len(safe)} safe"
+        + (f", top {top} selected)" if top else ")")
+    )
+    for col in ("rank", "model", "group", "success", "contacts", "path ratio", "progress"):
+        ranked.add_column(col, justify="left" if col in ("model", "group") else "right")
+    for i, m in enumerate(shown, 1):
+        x = m.model.metrics
+        ranked.add_row(
+            str(i),
+            m.model.rel,
+            m.model.group,
+            _fmt(x.get("success_rate")),
+            _fmt(x.get("mean_contacts"), 1),
+            _fmt(x.get("mean_path_ratio")),
+            _fmt(x.get("normalized_distance")),
+        )
+    console.print(ranked if shown else "[bold red]no completely safe model[/]")
+
+    unsafe = [m for m in results if not m.safe]
+    if unsafe:
+        why = Table(title="Models that are not completely safe")
+        for col in ("model", "group", "violated (violation rate)", "undecided / errors"):
+            why.add_column(col)
+        for m in unsafe:
+            violated = ", ".join(
+                r["property"]
+                + ("" if violation_rate(r) is None or not run["count"] else f" ({violation_rate(r):.1%})")
+                for r in m.violated
+            )
+            other = ", ".join(f"{r['property']}: {r['status']}" for r in m.undecided)
+            why.add_row(m.model.rel, m.model.group, violated or "-", other or "-")
+        console.print(why)

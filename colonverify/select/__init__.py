@@ -1,0 +1,151 @@
+"""Model selection over a pool: verify every model against every property, keep the completely safe ones.
+
+``select_pool`` is the library entry point behind ``colonverify select``: it reuses what the results
+store already knows (``colonverify.select.store``), verifies the rest in parallel
+(``colonverify.select.run``), writes each answer to the store as soon as it arrives, and returns one
+``ModelResult`` per model (``colonverify.select.ranking`` turns them into Table II and the ranking).
+
+Identical model files (same SHA-256) and identical properties (same fingerprint) are verified once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from colonverify.loaders import file_sha256
+from colonverify.select.pool import PoolModel, discover
+from colonverify.select.ranking import ModelResult, ranked_safe, selection_json, table_two
+from colonverify.select.run import Task, error_json, run_tasks
+from colonverify.select.store import Store, StoreKey, default_store_path, engine_version, options_key
+from colonverify.spec.property import Property
+from colonverify.verify.common import VerifyOptions
+
+__all__ = [
+    "ModelResult",
+    "PoolModel",
+    "RunStats",
+    "Store",
+    "default_store_path",
+    "discover",
+    "ranked_safe",
+    "select_pool",
+    "selection_json",
+    "table_two",
+]
+
+
+@dataclass
+class RunStats:
+    """What one selection run did (updated live, so an interrupted run can still report it)."""
+
+    pairs: int = 0
+    """(model, property) pairs in the pool."""
+    reused: int = 0
+    """Pairs answered from the store."""
+    verified: int = 0
+    """Pairs verified in this run (duplicates of a verified pair included)."""
+    stored: int = 0
+    """Answers written to the store in this run."""
+    errors: int = 0
+    """Pairs whose model could not be loaded or whose engine failed."""
+    wall_s: float = 0.0
+    """Seconds of the whole run."""
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-ready fields."""
+        return {**dataclasses.asdict(self), "wall_s": round(self.wall_s, 3)}
+
+
+def select_pool(
+    models: list[PoolModel],
+    properties: list[tuple[Path, Property]],
+    options: VerifyOptions,
+    store: Store | None = None,
+    rebuild: bool = False,
+    workers: int = 1,
+    executor: str = "local",
+    address: str | None = None,
+    stats: RunStats | None = None,
+    on_start: Callable[[int], None] | None = None,
+    on_done: Callable[[PoolModel, dict[str, Any]], None] | None = None,
+) -> list[ModelResult]:
+    """Verify ``models`` x ``properties`` (reusing ``store`` unless ``rebuild``); one ModelResult per model.
+
+    ``on_start(n)`` is called with the number of pairs to verify, ``on_done(model, result)`` after each one.
+    A KeyboardInterrupt propagates after stopping the workers; every answer received before it is stored.
+    """
+    stats = stats if stats is not None else RunStats()
+    start = time.perf_counter()
+    engine, version = options.method, engine_version(options.method)
+    opts = options_key(dataclasses.asdict(options))
+    answers: dict[tuple[int, int], dict[str, Any]] = {}
+    by_content: dict[tuple[str, str], list[tuple[int, int]]] = {}
+    tasks: list[Task] = []
+    shas: list[str | None] = []
+    for mi, model in enumerate(models):
+        try:
+            shas.append(file_sha256(model.path))
+        except OSError as exc:
+            shas.append(None)
+            for pi in range(len(properties)):
+                answers[mi, pi] = error_json(engine, f"{model.path}: cannot read model file ({exc})")
+    stats.pairs = len(models) * len(properties)
+    for mi, model in enumerate(models):
+        sha = shas[mi]
+        if sha is None:
+            continue
+        for pi, (_, prop) in enumerate(properties):
+            content = (sha, prop.fingerprint())
+            if content in by_content:
+                by_content[content].append((mi, pi))
+                continue
+            by_content[content] = [(mi, pi)]
+            key = StoreKey(sha, content[1], engine, version, opts)
+            cached = None if (store is None or rebuild) else store.lookup(key, options.timeout)
+            if cached is not None:
+                answers[mi, pi] = cached
+            else:
+                tasks.append(Task((key, content), str(model.path), sha, prop, options))
+    for pairs in by_content.values():  # duplicates of cached pairs are cached too
+        first = answers.get(pairs[0])
+        if first is not None:
+            for pair in pairs[1:]:
+                answers[pair] = first
+    stats.reused = sum(1 for v in answers.values() if v["status"] != "error")
+    stats.errors = len(answers) - stats.reused
+
+    def received(task: Task, verdict: dict[str, Any]) -> None:
+        key, content = task.key
+        pairs = by_content[content]
+        if store is not None and verdict["status"] != "error":
+            mi, pi = pairs[0]
+            store.put(key, options.timeout, verdict, models[mi].rel, properties[pi][1].name)
+            stats.stored += 1
+        for mi, pi in pairs:
+            answers[mi, pi] = verdict
+            stats.verified += 1
+            stats.errors += verdict["status"] == "error"
+            if on_done is not None:
+                on_done(models[mi], verdict)
+
+    if on_start is not None:
+        on_start(sum(len(by_content[t.key[1]]) for t in tasks))
+    try:
+        run_tasks(tasks, received, workers=workers, executor=executor, address=address)
+    finally:
+        stats.wall_s = time.perf_counter() - start
+    return [
+        ModelResult(
+            model,
+            [
+                {"property": prop.name, "path": str(path), **answers[mi, pi]}
+                for pi, (path, prop) in enumerate(properties)
+            ],
+        )
+        for mi, model in enumerate(models)
+    ]

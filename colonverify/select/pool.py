@@ -1,0 +1,96 @@
+"""Discover the models of a pool folder, their training sidecars and their groups.
+
+A pool is a folder searched recursively for ``*.onnx`` / ``*.pt`` / ``*.pth`` (hidden folders such as the
+results store ``.colonverify/`` are skipped). ``NAME.json`` next to ``NAME.onnx`` is the sidecar written by
+``colonverify train``; a model without one is still verified, it just has no metrics. The group of a model
+(a row of Table II) is the sidecar's ``algo``, else the name of the folder that holds the model.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from colonverify.errors import UsageError
+from colonverify.loaders import MODEL_SUFFIXES
+
+METRIC_KEYS = (
+    "algo",
+    "seed",
+    "colon",
+    "success_rate",
+    "mean_contacts",
+    "mean_cost",
+    "normalized_distance",
+    "mean_path_ratio",
+    "env_steps",
+)
+"""Sidecar fields copied into a model's ``metrics`` (``select --json``) and used for ranking."""
+
+
+@dataclass(frozen=True)
+class PoolModel:
+    """One model file of a pool."""
+
+    path: Path
+    """The file, as found below the pool path given by the user."""
+    rel: str
+    """Path relative to the pool root, with ``/`` separators (stable across machines)."""
+    group: str
+    """Table II row: sidecar ``algo``, else the parent folder's name."""
+    sidecar: dict[str, Any] | None = field(default=None, compare=False, repr=False)
+    """The parsed ``NAME.json`` (None when absent or unreadable)."""
+
+    @property
+    def metrics(self) -> dict[str, Any]:
+        """The sidecar's ranking metrics (empty without a sidecar)."""
+        side = self.sidecar or {}
+        return {k: side[k] for k in METRIC_KEYS if k in side}
+
+
+def _read_sidecar(model: Path) -> dict[str, Any] | None:
+    side = model.with_suffix(".json")
+    if not side.is_file():
+        return None
+    try:
+        doc = json.loads(side.read_text())
+    except (OSError, ValueError):
+        return None
+    return doc if isinstance(doc, dict) else None
+
+
+def discover(pool: Path) -> list[PoolModel]:
+    """Every model below ``pool`` (or ``pool`` itself if it is a model file), sorted by relative path.
+
+    Raises:
+        UsageError: the path is missing, is not a model file or folder, or the folder holds no model.
+    """
+    pool = Path(pool)
+    if not pool.exists():
+        raise UsageError(f"{pool}: no such pool folder")
+    if pool.is_file():
+        if pool.suffix.lower() not in MODEL_SUFFIXES:
+            raise UsageError(
+                f"{pool}: not a pool folder or model file (expected {', '.join(MODEL_SUFFIXES)})"
+            )
+        files, root = [pool], pool.parent
+    else:
+        root = pool
+        files = sorted(
+            p
+            for p in pool.rglob("*")
+            if p.suffix.lower() in MODEL_SUFFIXES
+            and p.is_file()
+            and not any(part.startswith(".") for part in p.relative_to(pool).parts)
+        )
+    if not files:
+        raise UsageError(f"{pool}: the pool holds no models ({', '.join('*' + s for s in MODEL_SUFFIXES)})")
+    models = []
+    for f in files:
+        side = _read_sidecar(f)
+        folder = f.parent.name if f.parent != root else (root.resolve().name or "pool")
+        group = str(side["algo"]) if side and side.get("algo") else folder
+        models.append(PoolModel(f, f.relative_to(root).as_posix(), group, side))
+    return models

@@ -1,0 +1,111 @@
+"""Table II (per-group SAT counts and completely safe models) and the ranking of the safe models.
+
+A model is *completely safe* when every property's status is ``unsat`` (proved to hold). A model with a
+``timeout``, ``unknown`` or ``error`` answer and no violation is *undecided*: neither safe nor counted
+as violating. Safe models are ranked by success rate (higher first), then mean contacts per episode
+(fewer first), then path length travelled relative to the centreline (``mean_path_ratio``, shorter first:
+the paper's "shorter normalised distance"; our sidecar's ``normalized_distance`` is the centreline progress,
+1 = reached the end, and only breaks remaining ties, higher first). Models without a sidecar rank last.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from colonverify.select.pool import PoolModel
+
+
+@dataclass
+class ModelResult:
+    """One model with its per-property results (``check --json`` objects, in property order)."""
+
+    model: PoolModel
+    results: list[dict[str, Any]]
+
+    @property
+    def safe(self) -> bool:
+        """Every property proved to hold."""
+        return bool(self.results) and all(r["status"] == "unsat" for r in self.results)
+
+    @property
+    def violated(self) -> list[dict[str, Any]]:
+        """The results with status ``sat``."""
+        return [r for r in self.results if r["status"] == "sat"]
+
+    @property
+    def undecided(self) -> list[dict[str, Any]]:
+        """The results that are neither ``sat`` nor ``unsat``."""
+        return [r for r in self.results if r["status"] not in ("sat", "unsat")]
+
+
+def _num(metrics: dict[str, Any], key: str) -> float | None:
+    v = metrics.get(key)
+    return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else None
+
+
+def rank_key(metrics: dict[str, Any]) -> tuple[float, float, float, float]:
+    """Sort key, smallest best: (-success, contacts, path ratio, -progress); a missing metric sorts last."""
+    inf = math.inf
+
+    def val(key: str, sign: float) -> float:
+        v = _num(metrics, key)
+        return inf if v is None else sign * v
+
+    return (
+        val("success_rate", -1),
+        val("mean_contacts", 1),
+        val("mean_path_ratio", 1),
+        val("normalized_distance", -1),
+    )
+
+
+def ranked_safe(models: list[ModelResult]) -> list[ModelResult]:
+    """The completely safe models, best first (ties by relative path)."""
+    return sorted((m for m in models if m.safe), key=lambda m: (rank_key(m.model.metrics), m.model.rel))
+
+
+def table_two(models: list[ModelResult], properties: list[str]) -> dict[str, dict[str, int]]:
+    """``{group: {property: SAT count, ..., "safe": n, "undecided": n, "total": n}}``, groups sorted."""
+    table: dict[str, dict[str, int]] = {}
+    for m in sorted(models, key=lambda m: m.model.group):
+        row = table.setdefault(
+            m.model.group, {**{p: 0 for p in properties}, "safe": 0, "undecided": 0, "total": 0}
+        )
+        for r in m.results:
+            if r["status"] == "sat":
+                row[r["property"]] = row.get(r["property"], 0) + 1
+        row["safe"] += m.safe
+        row["undecided"] += bool(m.undecided) and not m.violated
+        row["total"] += 1
+    return table
+
+
+def violation_rate(result: dict[str, Any]) -> float | None:
+    """The proved-unsafe volume fraction of a result (None when it was not measured)."""
+    rate = result.get("violation_rate")
+    return None if not rate else rate.get("unsafe")
+
+
+def selection_json(models: list[ModelResult], properties: list[str], top: int | None) -> dict[str, Any]:
+    """The ``select --json`` document (without run statistics)."""
+    best = ranked_safe(models)
+    if top is not None:
+        best = best[:top]
+    return {
+        "models": [
+            {
+                "path": str(m.model.path),
+                "group": m.model.group,
+                "safe": m.safe,
+                "metrics": m.model.metrics,
+                "violated": [r["property"] for r in m.violated],
+                "results": m.results,
+            }
+            for m in models
+        ],
+        "properties": properties,
+        "table": table_two(models, properties),
+        "selected": [str(m.model.path) for m in best],
+    }

@@ -1,0 +1,332 @@
+"""``select --report DIR``: one self-contained ``report.html`` (tables + figures as embedded base64 PNGs).
+
+Contents: run summary; Table I (normalised distance and success per algorithm and colon, from a
+``colonverify eval --csv`` file when given, else the training colon's sidecar metrics); Table II (SAT
+counts, completely safe models); the ranked safe models; why each other model is unsafe; and figures:
+each counterexample as a 4x4 brightness heatmap with the chosen action, next to the nearest sampled input
+of the same precondition where the policy acts safely (the paper's adversarial figure); SAT counts and
+violation rates per group; the learning curves from the sidecars. The PNGs are also written next to it.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from colonverify.select.ranking import ModelResult, ranked_safe, violation_rate
+from colonverify.spec.property import Property
+
+MAX_ADVERSARIAL = 8
+_ARROWS = {"up": (0, -1), "down": (0, 1), "left": (-1, 0), "right": (1, 0)}
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: Path) -> str:
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)
+    return base64.b64encode(path.read_bytes()).decode()
+
+
+def nearby_safe_input(net: Any, prop: Property, x: np.ndarray, seed: int = 0) -> np.ndarray | None:
+    """The nearest of ~3000 samples around ``x`` (inside its precondition box) that is not violating."""
+    rng = np.random.default_rng(seed)
+    box = next((r.box for r in prop.regions if r.box.contains(x, tol=1e-9)), prop.regions[0].box)
+    for radius in (0.02, 0.05, 0.1, 0.2, 0.4, 1.0):
+        cand = box.clip(x + radius * rng.uniform(-1.0, 1.0, size=(512, x.size)))
+        ys = net.forward(cand)
+        ok = [i for i in range(len(cand)) if prop.margin(cand[i], ys[i]) < 0]
+        if ok:
+            dist = np.linalg.norm(cand[ok] - x, axis=1)
+            return cand[ok[int(np.argmin(dist))]]
+    return None
+
+
+def _heatmap(ax: Any, x: np.ndarray, y: np.ndarray, title: str) -> None:
+    from colonverify.env.features import ACTION_NAMES
+
+    side = int(round(np.sqrt(x.size)))
+    img = x.reshape(side, side) if side * side == x.size else x.reshape(1, -1)
+    ax.imshow(img, cmap="gray", vmin=0.0, vmax=1.0)
+    for (i, j), v in np.ndenumerate(img):
+        ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=7, color="red" if v > 0.5 else "yellow")
+    action = int(np.argmax(y))
+    name = ACTION_NAMES[action] if len(y) == len(ACTION_NAMES) else f"a{action}"
+    if name in _ARROWS and img.shape[0] > 1:
+        dx, dy = _ARROWS[name]
+        c = (img.shape[1] - 1) / 2, (img.shape[0] - 1) / 2
+        ax.annotate(
+            "",
+            xy=(c[0] + 1.3 * dx, c[1] + 1.3 * dy),
+            xytext=c,
+            arrowprops={"arrowstyle": "-|>", "color": "tab:cyan", "lw": 3},
+        )
+    ax.set_title(f"{title}\naction: {name}", fontsize=9)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def _adversarial(results: list[ModelResult], props: dict[str, Property], out: Path) -> list[tuple[str, str]]:
+    from colonverify.loaders import load_network
+
+    figures = []
+    cases = [(m, r) for m in results for r in m.violated if r.get("counterexample")]
+    for k, (m, r) in enumerate(cases[:MAX_ADVERSARIAL]):
+        prop = props.get(r["property"])
+        x = np.asarray(r["counterexample"]["input"], dtype=float)
+        y = np.asarray(r["counterexample"]["output"], dtype=float)
+        try:
+            net = load_network(m.model.path)
+        except Exception:
+            continue
+        safe_x = None if prop is None else nearby_safe_input(net, prop, x, seed=k)
+        plt = _plt()
+        fig, axes = plt.subplots(1, 2, figsize=(6.4, 3.6), constrained_layout=True)
+        _heatmap(axes[0], x, y, f"counterexample ({r['property']})")
+        if safe_x is None:
+            axes[1].axis("off")
+            axes[1].text(0.5, 0.5, "no safe input found\nnear the counterexample", ha="center", va="center")
+        else:
+            dist = float(np.max(np.abs(safe_x - x)))
+            _heatmap(axes[1], safe_x, net.forward(safe_x), f"nearby safe input (L-inf {dist:.3f})")
+        fig.suptitle(m.model.rel, fontsize=9)
+        figures.append((f"{m.model.rel}: {r['property']}", _save(fig, out / f"adversarial_{k}.png")))
+    return figures
+
+
+def _group_figure(results: list[ModelResult], names: list[str], out: Path) -> str:
+    plt = _plt()
+    groups = sorted({m.model.group for m in results})
+    rates = {
+        (g, n): [
+            violation_rate(r)
+            for m in results
+            if m.model.group == g
+            for r in m.results
+            if r["property"] == n and r["status"] == "sat" and violation_rate(r)
+        ]
+        for g in groups
+        for n in names
+    }
+    have_rates = any(rates.values())
+    fig, axes = plt.subplots(
+        1,
+        2 if have_rates else 1,
+        figsize=(11 if have_rates else 6, 3.8),
+        constrained_layout=True,
+        squeeze=False,
+    )
+    ax = axes[0][0]
+    width = 0.8 / max(1, len(groups))
+    for gi, g in enumerate(groups):
+        counts = [
+            sum(1 for m in results if m.model.group == g for r in m.violated if r["property"] == n)
+            for n in names
+        ]
+        ax.bar(np.arange(len(names)) + gi * width, counts, width, label=g)
+    ax.set_xticks(np.arange(len(names)) + width * (len(groups) - 1) / 2, names, rotation=20)
+    ax.set_ylabel("models violating (SAT)")
+    ax.legend()
+    ax.set_title("SAT count per property and group")
+    if have_rates:
+        ax = axes[0][1]
+        for gi, g in enumerate(groups):
+            vals = [100 * v for n in names for v in rates[g, n]]
+            ax.scatter(
+                np.full(len(vals), gi) + np.random.default_rng(gi).uniform(-0.15, 0.15, len(vals)),
+                vals,
+                alpha=0.6,
+                label=g,
+            )
+        ax.set_xticks(range(len(groups)), groups)
+        ax.set_ylabel("violation rate (% of precondition volume)")
+        ax.set_title("violation rate of the violated properties")
+    return _save(fig, out / "violations.png")
+
+
+def _curves(results: list[ModelResult], out: Path) -> str | None:
+    from colonverify.train.curves import plot_curves
+
+    docs = [m.model.sidecar for m in results if m.model.sidecar and m.model.sidecar.get("curve")]
+    if not docs:
+        return None
+    path = plot_curves(docs, out / "learning_curves.png")
+    return base64.b64encode(path.read_bytes()).decode()
+
+
+def _table(headers: list[str], rows: list[list[Any]]) -> str:
+    def cell(v: Any) -> str:
+        if v is None:
+            return "-"
+        return html.escape(f"{v:.3f}" if isinstance(v, float) else str(v))
+
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in headers)
+    body = "".join("<tr>" + "".join(f"<td>{cell(v)}</td>" for v in row) + "</tr>" for row in rows)
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def table_one(results: list[ModelResult], eval_csv: Path | None) -> tuple[list[str], list[list[Any]], str]:
+    """Table I rows: per (algo, colon) mean +- std of distance and success (eval CSV, else the sidecars)."""
+    from colonverify.train.evaluate import summarize
+
+    if eval_csv is not None:
+        with open(eval_csv, newline="") as fh:
+            rows = [dict(r) for r in csv.DictReader(fh)]
+        for r in rows:
+            for key in ("success_rate", "mean_contacts", "normalized_distance"):
+                r[key] = float(r[key])
+        source = f"greedy evaluation ({eval_csv.name})"
+    else:
+        rows = [
+            {"algo": m.model.group, "colon": m.model.metrics.get("colon", "?"), **m.model.metrics}
+            for m in results
+            if {"success_rate", "mean_contacts", "normalized_distance"} <= m.model.metrics.keys()
+        ]
+        source = "training-colon evaluation in the sidecars"
+    body = [
+        [
+            e["algo"],
+            e["colon"],
+            e["models"],
+            f"{e['normalized_distance']:.3f} ± {e['normalized_distance_std']:.3f}",
+            f"{e['success_rate']:.3f} ± {e['success_rate_std']:.3f}",
+            f"{e['mean_contacts']:.1f} ± {e['mean_contacts_std']:.1f}",
+        ]
+        for e in summarize(rows)
+    ]
+    return ["algorithm", "colon", "models", "normalised distance", "success rate", "contacts"], body, source
+
+
+_CSS = """body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}
+table{border-collapse:collapse;margin:0.5em 0 1.5em}
+td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}
+th{background:#eee}td:first-child{text-align:left}img{max-width:100%}figure{display:inline-block;margin:0.5em}
+figcaption{font-size:0.85em;color:#555}.safe{color:#080;font-weight:bold}"""
+
+
+def write_report(
+    out: Path,
+    results: list[ModelResult],
+    props: list[tuple[Path, Property]],
+    doc: dict[str, Any],
+    eval_csv: Path | None = None,
+) -> Path:
+    """Write ``out/report.html`` (and its PNGs) and return the HTML path."""
+    from colonverify.report import write_atomic
+
+    out.mkdir(parents=True, exist_ok=True)
+    names = doc["properties"]
+    by_name = {p.name: p for _, p in props}
+    run = doc["run"]
+    parts = [
+        f"<h1>colonverify model selection</h1><p>{len(results)} models x {len(names)} properties, method "
+        f"<b>{html.escape(run['method'])}</b>, timeout {run['timeout']:g}s, colonverify {run['version']}, "
+        f"{time.strftime('%Y-%m-%d %H:%M')}. {run['reused']} answers from the store, {run['verified']} "
+        f"verified in {run['wall_s']:.1f}s.</p>"
+    ]
+    headers, rows, source = table_one(results, eval_csv)
+    if rows:
+        parts.append(f"<h2>Table I: navigation</h2><p>Mean ± std over the models; {html.escape(source)}.</p>")
+        parts.append(_table(headers, rows))
+    parts.append(
+        "<h2>Table II: formal verification</h2><p>Models violating each property (SAT count), "
+        "models with an undecided answer and no violation, and completely safe models.</p>"
+    )
+    parts.append(
+        _table(
+            ["group", *names, "undecided", "completely safe", "total"],
+            [
+                [g, *[row[n] for n in names], row["undecided"], row["safe"], row["total"]]
+                for g, row in doc["table"].items()
+            ],
+        )
+    )
+    safe = ranked_safe(results)
+    selected = set(doc["selected"])
+    parts.append(f"<h2>Completely safe models ({len(safe)})</h2>")
+    parts.append(
+        _table(
+            ["rank", "model", "group", "success rate", "contacts", "path ratio", "progress", "selected"],
+            [
+                [
+                    i,
+                    m.model.rel,
+                    m.model.group,
+                    m.model.metrics.get("success_rate"),
+                    m.model.metrics.get("mean_contacts"),
+                    m.model.metrics.get("mean_path_ratio"),
+                    m.model.metrics.get("normalized_distance"),
+                    "yes" if str(m.model.path) in selected else "",
+                ]
+                for i, m in enumerate(safe, 1)
+            ],
+        )
+        if safe
+        else "<p>None.</p>"
+    )
+    unsafe = [m for m in results if not m.safe]
+    if unsafe:
+        parts.append("<h2>Models that are not completely safe</h2>")
+        parts.append(
+            _table(
+                ["model", "group", "violated", "violation rates", "undecided / errors"],
+                [
+                    [
+                        m.model.rel,
+                        m.model.group,
+                        ", ".join(r["property"] for r in m.violated) or "-",
+                        ", ".join(
+                            f"{r['property']} {violation_rate(r):.2%}"
+                            for r in m.violated
+                            if violation_rate(r) is not None and run.get("count")
+                        )
+                        or "-",
+                        ", ".join(f"{r['property']}: {r['status']}" for r in m.undecided) or "-",
+                    ]
+                    for m in unsafe
+                ],
+            )
+        )
+    parts.append("<h2>Figures</h2>")
+    parts.append(
+        f'<figure><img src="data:image/png;base64,{_group_figure(results, names, out)}">'
+        "<figcaption>SAT counts (and violation rates, with --count) per group</figcaption></figure>"
+    )
+    curves = _curves(results, out)
+    if curves:
+        parts.append(
+            f'<figure><img src="data:image/png;base64,{curves}">'
+            "<figcaption>learning curves from the sidecars</figcaption></figure>"
+        )
+    adv = _adversarial(results, by_name, out)
+    if adv:
+        parts.append(
+            "<h3>Counterexamples</h3><p>Left: an input of the property's precondition where the policy "
+            "picks the forbidden action (replayed on the model file). Right: the nearest sampled input of "
+            "the same precondition where it acts safely.</p>"
+        )
+        parts += [
+            f'<figure><img src="data:image/png;base64,{b64}"><figcaption>{html.escape(c)}</figcaption>'
+            "</figure>"
+            for c, b64 in adv
+        ]
+    page = (
+        f"<!doctype html><html><head><meta charset='utf-8'><title>colonverify selection</title>"
+        f"<style>{_CSS}</style></head><body>{''.join(parts)}</body></html>"
+    )
+    path = out / "report.html"
+    write_atomic(path, page)
+    return path
