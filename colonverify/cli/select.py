@@ -84,9 +84,10 @@ def select(
 
     stats = RunStats()
     with user_errors():
+        from colonverify.cluster import import_ray
         from colonverify.errors import UsageError
         from colonverify.select import discover, ranked_safe, select_pool
-        from colonverify.select.run import EXECUTORS, import_ray
+        from colonverify.select.run import EXECUTORS
         from colonverify.spec import load_properties
         from colonverify.verify import VerifyOptions
 

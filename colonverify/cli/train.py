@@ -74,7 +74,7 @@ def train(
         if executor not in ("local", "ray"):
             raise UsageError(f"--executor must be local or ray, got {executor!r}")
         if executor == "ray":
-            from colonverify.select.run import import_ray
+            from colonverify.cluster import import_ray
 
             import_ray()
         make_colon(colon)  # raises UsageError for an unknown colon

@@ -22,12 +22,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from colonverify.errors import SolverUnavailable
+from colonverify.cluster import THREAD_VARS, completed, ray_session
 from colonverify.spec.property import Property
 from colonverify.verify.common import VerifyOptions
 
 EXECUTORS = ("local", "ray")
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
 @dataclass(frozen=True)
@@ -91,7 +90,7 @@ def verify_task(model_path: str, model_sha256: str, prop: Property, options: Ver
 
 
 def _single_thread() -> None:
-    for var in _THREAD_VARS:
+    for var in THREAD_VARS:
         os.environ[var] = "1"
     try:
         import torch
@@ -155,8 +154,8 @@ def run_tasks(
 
 def _run_processes(tasks: list[Task], on_result: OnResult, workers: int) -> None:
     ctx = mp.get_context("spawn")
-    saved = {var: os.environ.get(var) for var in _THREAD_VARS}
-    for var in _THREAD_VARS:  # inherited by the children before they import numpy / onnxruntime
+    saved = {var: os.environ.get(var) for var in THREAD_VARS}
+    for var in THREAD_VARS:  # inherited by the children before they import numpy / onnxruntime
         os.environ[var] = "1"
     ex = cf.ProcessPoolExecutor(max(1, min(workers, len(tasks))), mp_context=ctx, initializer=_init_worker)
     try:
@@ -185,30 +184,6 @@ def _run_processes(tasks: list[Task], on_result: OnResult, workers: int) -> None
 # ---------------------------------------------------------------- Ray
 
 
-def import_ray() -> Any:
-    """``import ray`` or a SolverUnavailable naming the extra to install."""
-    try:
-        import ray
-    except ImportError:
-        raise SolverUnavailable(
-            "--executor ray needs Ray: pip install 'colonverify[cluster]' (or pip install ray)"
-        ) from None
-    return ray
-
-
-def ray_session(workers: int, address: str | None) -> tuple[Any, bool]:
-    """Connect to ``address`` (or start a local Ray with ``workers`` CPUs); returns (ray, started_here)."""
-    ray = import_ray()
-    if ray.is_initialized():
-        return ray, False
-    env = {"env_vars": {var: "1" for var in _THREAD_VARS}}
-    kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "runtime_env": env}
-    if address is None:
-        kwargs["num_cpus"] = workers
-    ray.init(address=address, **kwargs)
-    return ray, True
-
-
 def _ray_verify(suffix: str, data: bytes, model_sha256: str, prop: Property, options: VerifyOptions) -> dict:
     _single_thread()
     if model_sha256 not in _MODELS:
@@ -224,8 +199,7 @@ def _ray_verify(suffix: str, data: bytes, model_sha256: str, prop: Property, opt
 
 
 def _run_ray(tasks: list[Task], on_result: OnResult, workers: int, address: str | None) -> None:
-    ray, started = ray_session(workers, address)
-    try:
+    with ray_session(workers, address) as ray:
         remote = ray.remote(num_cpus=1, max_retries=1)(_ray_verify)
         blobs: dict[str, Any] = {}
         pending: dict[Any, Task] = {}
@@ -241,19 +215,9 @@ def _run_ray(tasks: list[Task], on_result: OnResult, workers: int, address: str 
                 continue
             ref = remote.remote(Path(t.model_path).suffix.lower(), blob, t.model_sha256, t.prop, t.options)
             pending[ref] = t
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
-            for ref in done:
-                task = pending.pop(ref)
-                try:
-                    answer = ray.get(ref)
-                except Exception as exc:
-                    answer = error_json(task.options.method, f"ray task failed: {type(exc).__name__}: {exc}")
-                on_result(task, answer)
-    except BaseException:
-        for ref in list(locals().get("pending", {})):
-            ray.cancel(ref, force=True)
-        raise
-    finally:
-        if started:
-            ray.shutdown()
+        for task, ref in completed(ray, pending):
+            try:
+                answer = ray.get(ref)
+            except Exception as exc:
+                answer = error_json(task.options.method, f"ray task failed: {type(exc).__name__}: {exc}")
+            on_result(task, answer)

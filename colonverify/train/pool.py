@@ -263,37 +263,26 @@ def _ray_train(config: TrainConfig) -> tuple[bytes, dict]:
 
 
 def _run_ray(todo: list[TrainConfig], out: Path, n_workers: int, address: str | None, bar: _Bar) -> dict:
-    from colonverify.select.run import ray_session
+    from colonverify.cluster import completed, ray_session
     from colonverify.train.export import write_json_atomic
 
-    ray, started = ray_session(n_workers, address)
     results: dict[int, SeedOutcome] = {}
-    try:
+    with ray_session(n_workers, address) as ray:
         remote = ray.remote(num_cpus=1)(_ray_train)
         pending = {remote.remote(cfg): cfg for cfg in todo}
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
-            for ref in done:
-                cfg = pending.pop(ref)
-                name = pool_name(cfg.algo, cfg.colon, cfg.seed)
-                try:
-                    data, doc = ray.get(ref)
-                    tmp = out / f"{name}.onnx.tmp"
-                    tmp.write_bytes(data)
-                    tmp.replace(out / f"{name}.onnx")
-                    write_json_atomic(out / f"{name}.json", doc)  # last: marks the seed finished
-                    results[cfg.seed] = SeedOutcome(cfg.seed, name, "trained", doc)
-                except Exception as exc:
-                    msg = f"{type(exc).__name__}: {exc}"
-                    results[cfg.seed] = SeedOutcome(cfg.seed, name, "failed", error=msg)
-                bar.finish(cfg.seed)
-    except BaseException:
-        for ref in list(locals().get("pending", {})):
-            ray.cancel(ref, force=True)
-        raise
-    finally:
-        if started:
-            ray.shutdown()
+        for cfg, ref in completed(ray, pending):
+            name = pool_name(cfg.algo, cfg.colon, cfg.seed)
+            try:
+                data, doc = ray.get(ref)
+                tmp = out / f"{name}.onnx.tmp"
+                tmp.write_bytes(data)
+                tmp.replace(out / f"{name}.onnx")
+                write_json_atomic(out / f"{name}.json", doc)  # last: marks the seed finished
+                results[cfg.seed] = SeedOutcome(cfg.seed, name, "trained", doc)
+            except Exception as exc:
+                msg = f"{type(exc).__name__}: {exc}"
+                results[cfg.seed] = SeedOutcome(cfg.seed, name, "failed", error=msg)
+            bar.finish(cfg.seed)
     return results
 
 
