@@ -106,6 +106,23 @@ def solve_polytope(
     return state, x, primal, dual, nodes
 
 
+def _start_points(net: Network, box: Box, hs: HalfSpaces, rng: np.random.Generator) -> np.ndarray:
+    """Candidate MIP starts: the box centre, seeded random inputs, and a short gradient ascent from the best.
+
+    A good start lets HiGHS stop at once on a violated property (decision mode) and prunes its tree.
+    """
+    from colonverify.verify.attack import margins, pgd
+
+    X = np.vstack([box.center, rng.uniform(box.lo, box.hi, (256, net.input_dim))])
+    folded = net.then(-hs.A, hs.b)
+    groups = (tuple(range(hs.n_constraints)),)
+    m, _ = margins(folded, groups, X)
+    top = X[np.argsort(-m)[:16]]
+    L, H = np.broadcast_to(box.lo, top.shape), np.broadcast_to(box.hi, top.shape)
+    climbed, _ = pgd(folded, groups, top, L, H, 20)
+    return np.vstack([X, climbed])
+
+
 def verify_milp(net: Network, prop: Property, options: VerifyOptions, deadline: Deadline) -> EngineResult:
     """Decide ``prop`` exactly by one MILP per (region, output polytope).
 
@@ -117,7 +134,7 @@ def verify_milp(net: Network, prop: Property, options: VerifyOptions, deadline: 
     worst_dual = -np.inf
     nodes = calls = 0
     problem = ""
-    rng = np.random.default_rng(options.seed)  # MIP starts: the box centre and seeded random inputs
+    rng = np.random.default_rng(options.seed)  # for the MIP starts
     for region in prop.regions:
         for hs in region.unsafe:
             if hs.n_constraints == 0:  # every output is unsafe: any input violates
@@ -129,9 +146,7 @@ def verify_milp(net: Network, prop: Property, options: VerifyOptions, deadline: 
             if best_primal >= options.tolerance and not options.exact_margin:
                 break  # already violated: the remaining polytopes cannot change the answer
             decide = None if options.exact_margin else (options.tolerance, -options.tolerance)
-            starts = np.vstack(
-                [region.box.center, rng.uniform(region.box.lo, region.box.hi, (256, net.input_dim))]
-            )
+            starts = _start_points(net, region.box, hs, rng)
             state, x, primal, dual, n = solve_polytope(
                 net, region.box, hs, deadline, options.seed, decide=decide, starts=starts
             )
