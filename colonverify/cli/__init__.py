@@ -7,16 +7,9 @@ hold, 1 some property violated (or no safe model), 2 bad input or usage, 3 unkno
 
 from __future__ import annotations
 
-import os
+import typer
 
-# The engines multiply many small matrices; multi-threaded BLAS only adds overhead there, and pools run
-# one worker process per core. Set before numpy is imported; an explicit user setting wins.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
-
-import typer  # noqa: E402
-
-from colonverify.cli._common import debug_state  # noqa: E402
+from colonverify.cli._common import debug_state
 
 app = typer.Typer(
     name="colonverify",
