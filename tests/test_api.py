@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import colonverify
 from colonverify import Status, VerifyOptions, load_model, load_property, verify
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -91,16 +91,32 @@ def train(
         if total_timesteps is not None:
             base = replace(base, total_timesteps=total_timesteps)
         outcomes = run_pool(
-            base, seed_list, out, workers=workers or os.cpu_count() or 1,
-            show_progress=not no_progress, warn=lambda m: print_error(f"warning: {m}"),
-            executor=executor, address=address,
+            base,
+            seed_list,
+            out,
+            workers=workers or os.cpu_count() or 1,
+            show_progress=not no_progress,
+            warn=lambda m: print_error(f"warning: {m}"),
+            executor=executor,
+            address=address,
         )
         summary = [_summary_row(o) for o in outcomes]
         if as_json:
             typer.echo(json.dumps(summary, indent=1))
         else:
-            _print_rows(f"{algo} on {colon} -> {out}", summary, ("name", "status", "success_rate",
-                        "mean_contacts", "normalized_distance", "env_steps", "wall_time_s"))
+            _print_rows(
+                f"{algo} on {colon} -> {out}",
+                summary,
+                (
+                    "name",
+                    "status",
+                    "success_rate",
+                    "mean_contacts",
+                    "normalized_distance",
+                    "env_steps",
+                    "wall_time_s",
+                ),
+            )
         failed = [o for o in outcomes if o.status == "failed"]
         for o in failed:
             print_error(f"{o.name}: {o.error}")
@@ -111,8 +127,16 @@ def train(
 def _summary_row(outcome: Any) -> dict[str, Any]:
     row: dict[str, Any] = {"name": outcome.name, "seed": outcome.seed, "status": outcome.status}
     side = outcome.sidecar or {}
-    for key in ("algo", "colon", "success_rate", "mean_contacts", "mean_cost", "normalized_distance",
-                "env_steps", "wall_time_s"):
+    for key in (
+        "algo",
+        "colon",
+        "success_rate",
+        "mean_contacts",
+        "mean_cost",
+        "normalized_distance",
+        "env_steps",
+        "wall_time_s",
+    ):
         row[key] = side.get(key)
     if outcome.error:
         row["error"] = outcome.error
@@ -167,8 +191,15 @@ def eval_(
             _print_rows(
                 f"{pool}: mean +- std over models",
                 [_pm(r) for r in summarize(rows)],
-                ("algo", "colon", "models", "success_rate", "mean_contacts", "normalized_distance",
-                 "share_90"),
+                (
+                    "algo",
+                    "colon",
+                    "models",
+                    "success_rate",
+                    "mean_contacts",
+                    "normalized_distance",
+                    "share_90",
+                ),
             )
             for path in (csv_path, plot):
                 if path is not None:

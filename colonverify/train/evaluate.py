@@ -17,8 +17,18 @@ import numpy as np
 
 from colonverify.errors import UsageError
 
-ROW_KEYS = ("model", "algo", "seed", "colon", "episodes", "success_rate", "mean_contacts",
-            "normalized_distance", "mean_path_ratio", "mean_steps")
+ROW_KEYS = (
+    "model",
+    "algo",
+    "seed",
+    "colon",
+    "episodes",
+    "success_rate",
+    "mean_contacts",
+    "normalized_distance",
+    "mean_path_ratio",
+    "mean_steps",
+)
 
 
 def find_models(path: Path) -> list[Path]:
@@ -70,18 +80,20 @@ def evaluate_models(
             raise ModelLoadError(model, str(exc)) from None
         for colon in colons:
             ev = evaluate_policy(policy, colon_objs[colon], episodes=episodes, seed=seed)
-            rows.append({
-                "model": model.stem,
-                "algo": side.get("algo", "unknown"),
-                "seed": side.get("seed"),
-                "colon": colon,
-                "episodes": episodes,
-                "success_rate": ev["success_rate"],
-                "mean_contacts": ev["mean_contacts"],
-                "normalized_distance": ev["normalized_distance"],
-                "mean_path_ratio": ev["mean_path_ratio"],
-                "mean_steps": ev["mean_steps"],
-            })
+            rows.append(
+                {
+                    "model": model.stem,
+                    "algo": side.get("algo", "unknown"),
+                    "seed": side.get("seed"),
+                    "colon": colon,
+                    "episodes": episodes,
+                    "success_rate": ev["success_rate"],
+                    "mean_contacts": ev["mean_contacts"],
+                    "normalized_distance": ev["normalized_distance"],
+                    "mean_path_ratio": ev["mean_path_ratio"],
+                    "mean_steps": ev["mean_steps"],
+                }
+            )
             if on_done is not None:
                 on_done(1)
     return rows

@@ -25,9 +25,12 @@ def actor_to_network(actor: nn.Sequential) -> Network:
     mods = list(actor)
     linears = mods[0::2]
     relus = mods[1::2]
-    if not mods or not all(isinstance(m, nn.Linear) for m in linears) or not all(
-        isinstance(m, nn.ReLU) for m in relus
-    ) or len(linears) != len(relus) + 1:
+    if (
+        not mods
+        or not all(isinstance(m, nn.Linear) for m in linears)
+        or not all(isinstance(m, nn.ReLU) for m in relus)
+        or len(linears) != len(relus) + 1
+    ):
         raise ValueError(f"the actor must alternate Linear and ReLU and end in Linear, got {actor}")
     layers = tuple(
         Affine(m.weight.detach().double().numpy(), m.bias.detach().double().numpy()) for m in linears

@@ -47,9 +47,7 @@ class ActorCritic(nn.Module):
             return torch.zeros(obs.shape[0], dtype=obs.dtype)
         return self.cost_critic(obs).squeeze(-1)
 
-    def act(
-        self, obs: torch.Tensor, generator: torch.Generator
-    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def act(self, obs: torch.Tensor, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         """Sample actions from softmax(logits): ``(actions (N,) long, log-probabilities (N,))``."""
         logp_all = torch.log_softmax(self.actor(obs), dim=-1)
         actions = torch.multinomial(logp_all.exp(), 1, generator=generator).squeeze(-1)

@@ -11,9 +11,11 @@ in large batches with ``colonverify.bounds.linear_output_bounds`` (CROWN-style).
   Neurify's gradient-times-width rule; ``SplitConfig.split_rule="widest"`` is plain bisection).
 
 Falsification is cheap and early: random samples and projected gradient ascent at the root, and on
-each batch the box centres, the vertex maximising the binding slack's linear upper bound, and a few
-gradient steps from the best boxes (``colonverify.verify.attack``). The first point with margin
-``>= 0`` is returned as a candidate; the ``verify`` facade replays it on the original model.
+each batch the box centres, the vertex maximising the binding slack's linear upper bound, an
+approximate maximiser of the binding polytope's smallest linear slack upper bound (supergradient
+ascent, no network calls), and a few gradient steps from the best boxes
+(``colonverify.verify.attack``). The first point with margin ``>= 0`` is returned as a candidate;
+the ``verify`` facade replays it on the original model.
 
 Bisection halves a box's volume over the non-degenerate inputs, so the precondition volume proved
 safe/unsafe is exact bookkeeping (ProVe's violation rate: Corsi, Marchesini, Farinelli, "Formal
@@ -29,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from colonverify.bounds.symbolic import linear_output_bounds
+from colonverify.bounds.symbolic import LinearBounds, linear_output_bounds
 from colonverify.network import FloatArray, Network
 from colonverify.spec.property import Box, HalfSpaces, Property, Region
 from colonverify.verify.attack import Groups, margins, pgd
@@ -55,6 +57,10 @@ class SplitConfig:
     """Gradient-ascent starts per batch (the boxes with the best sampled margins)."""
     pgd_steps: int = 12
     """Gradient steps per start."""
+    linear_ascent_steps: int = 12
+    """Supergradient steps per open box on ``min_k`` of the binding polytope's linear slack upper bounds
+    (its maximiser is a falsification candidate; 0 disables). Finds violations that live in thin wedges
+    where several slacks must be non-negative at once, which the single-slack vertex misses."""
     min_rel_width: float = 2.0**-40
     """A box whose every side is below this fraction of the region's goes to the exact engine."""
     exact_fallback_depth: int | None = None
@@ -187,6 +193,41 @@ class _RegionSearch:
         """``max_p min_{k in p} S[:, k]`` per row."""
         return np.max(np.stack([S[:, list(g)].min(axis=1) for g in self.groups], axis=1), axis=1)
 
+    def _linear_argmax(
+        self, lin: LinearBounds, p_star: np.ndarray, live_i: np.ndarray, lo: FloatArray, hi: FloatArray
+    ) -> FloatArray:
+        """Approximate maximiser over box ``live_i[j]`` of ``min_k`` of polytope ``p_star[j]``'s upper lines.
+
+        Projected supergradient ascent on a concave piecewise-linear function (no network calls); only a
+        candidate point for ``margins``, so any inexactness costs falsification power, never soundness.
+        """
+        x = (lo + hi) / 2
+        w = hi - lo
+        best_x = x.copy()
+        for p, g in enumerate(self.groups):
+            sel = p_star == p
+            if not np.any(sel):
+                continue
+            gi = np.array(g)
+            C = lin.upper_coef[live_i[sel]][:, gi]  # (b, K, n)
+            d = lin.upper_const[live_i[sel]][:, gi]
+            xs, ws, ls, hs = x[sel], w[sel], lo[sel], hi[sel]
+            bx, bf = xs.copy(), np.full(xs.shape[0], -np.inf)
+            r = np.arange(xs.shape[0])
+            for it in range(self.cfg.linear_ascent_steps):
+                vals = np.einsum("bkn,bn->bk", C, xs) + d
+                k = vals.argmin(axis=1)
+                f = vals[r, k]
+                better = f > bf
+                bf = np.where(better, f, bf)
+                bx[better] = xs[better]
+                c = C[r, k]
+                gr = c * ws
+                gr = gr / np.maximum(np.abs(gr).max(axis=1, keepdims=True), 1e-300)
+                xs = np.clip(xs + ws * gr * (0.5 * 0.8**it), ls, hs)
+            best_x[sel] = bx
+        return best_x
+
     def step(
         self, lo: FloatArray, hi: FloatArray, depth: np.ndarray
     ) -> tuple[FloatArray, FloatArray, np.ndarray]:
@@ -218,12 +259,17 @@ class _RegionSearch:
         if self.found is None and not np.all(safe):
             # falsify only where the bounds leave room for a violation (proved boxes cannot hold one)
             live_i = np.flatnonzero(~safe)
-            X = np.vstack([center[live_i], vertex[live_i]])
+            cands = [center[live_i], vertex[live_i]]
+            if self.cfg.linear_ascent_steps > 0:  # where the linear bounds say the wedge of violations is
+                cands.append(self._linear_argmax(lin, p_star[live_i], live_i, lo[live_i], hi[live_i]))
+            X = np.vstack(cands)
             m, _ = margins(self.folded, self.groups, X)
             t.attack_points += X.shape[0]
             L = live_i.size
-            m_live = np.maximum(m[:L], m[L:])
-            x_box = np.where((m[:L] >= m[L:])[:, None], center[live_i], vertex[live_i])
+            mc = m.reshape(len(cands), L)
+            pick = mc.argmax(axis=0)
+            m_live = mc[pick, np.arange(L)]
+            x_box = np.stack(cands)[pick, np.arange(L)]
             if self.cfg.pgd_points > 0:
                 order = np.argsort(-m_live)[: self.cfg.pgd_points]
                 Xp, mp = pgd(
