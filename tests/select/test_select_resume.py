@@ -16,9 +16,9 @@ from conftest import write_model
 N_MODELS = 30
 
 
-def _pool(tmp_path: Path) -> Path:
+def _pool(tmp_path: Path, n_models: int = N_MODELS) -> Path:
     pool = tmp_path / "pool"
-    for s in range(N_MODELS):
+    for s in range(n_models):
         write_model(pool / "g", f"m{s:02d}", s, safe=s % 3 == 0)
     return pool
 
@@ -87,7 +87,7 @@ def test_kill_then_resume(tmp_path: Path) -> None:
 
 
 def test_interrupt_prints_kept_count_and_exits_130(tmp_path: Path) -> None:
-    pool = _pool(tmp_path)
+    pool = _pool(tmp_path, n_models=4 * N_MODELS)  # long enough that the signal lands mid-run
     store = pool / ".colonverify" / "results.sqlite"
     proc = _start(pool)
     kept = _kill_after_first_rows(proc, store, signal.SIGINT)
