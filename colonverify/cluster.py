@@ -1,4 +1,4 @@
-"""Ray plumbing shared by ``select --executor ray`` and ``train --executor ray``.
+"""Worker plumbing shared by ``select`` and ``train``: local process pools and Ray.
 
 Only the driver writes results (the store, the pool folder); tasks return values. Ray is an optional
 extra (``pip install 'colonverify[cluster]'``) and is imported only here.
@@ -16,6 +16,13 @@ T = TypeVar("T")
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 """Thread-count variables set to 1 in worker processes (one worker per core)."""
+
+
+def stop_process_pool(ex: Any) -> None:
+    """Terminate a ``ProcessPoolExecutor``'s workers at once (Ctrl-C, a failure); queued tasks are dropped."""
+    for proc in list(getattr(ex, "_processes", {}).values()):
+        proc.terminate()
+    ex.shutdown(wait=False, cancel_futures=True)
 
 
 def import_ray() -> Any:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from colonverify.cluster import THREAD_VARS, completed, ray_session
+from colonverify.cluster import THREAD_VARS, completed, ray_session, stop_process_pool
 from colonverify.spec.property import Property
 from colonverify.verify.common import VerifyOptions
 
@@ -168,9 +168,7 @@ def _run_processes(tasks: list[Task], on_result: OnResult, workers: int) -> None
                 answer = error_json(task.options.method, f"worker failed: {type(exc).__name__}: {exc}")
             on_result(task, answer)
     except BaseException:
-        for proc in list(getattr(ex, "_processes", {}).values()):
-            proc.terminate()
-        ex.shutdown(wait=False, cancel_futures=True)
+        stop_process_pool(ex)
         raise
     finally:
         for var, value in saved.items():

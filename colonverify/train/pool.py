@@ -23,6 +23,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from colonverify.cluster import stop_process_pool
 from colonverify.errors import UsageError
 from colonverify.train.config import TrainConfig
 
@@ -236,9 +237,7 @@ def _run_processes(todo: list[TrainConfig], out: Path, n_workers: int, bar: _Bar
                 bar.finish(cfg.seed)
     except BaseException:
         # Ctrl-C (or any failure of the parent): stop at once; finished seeds are already on disk.
-        for proc in list(getattr(ex, "_processes", {}).values()):
-            proc.terminate()
-        ex.shutdown(wait=False, cancel_futures=True)
+        stop_process_pool(ex)
         raise
     finally:
         if main:
