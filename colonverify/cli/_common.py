@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+from pathlib import Path
+from typing import Annotated
 
 import typer
 
@@ -30,3 +32,27 @@ def user_errors() -> Iterator[None]:
             raise
         print_error(str(exc))
         raise typer.Exit(code=2) from None
+
+
+METHODS = ("auto", "split", "milp", "smt")
+
+PropertyOption = Annotated[
+    list[Path] | None,
+    typer.Option(
+        "--property",
+        "-p",
+        help="Property file (.vnnlib/.toml) or folder; repeatable. Default: the four colon properties.",
+    ),
+]
+"""``-p/--property``, shared by ``check`` and ``select``."""
+
+MethodOption = Annotated[str, typer.Option(help="Engine: auto (split, then exact MILP), split, milp or smt.")]
+"""``--method``, shared by ``check`` and ``select``."""
+
+
+def check_method(method: str) -> None:
+    """Raise UsageError unless ``method`` names an engine."""
+    from colonverify.errors import UsageError
+
+    if method not in METHODS:
+        raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")

@@ -9,9 +9,7 @@ from typing import Annotated
 import typer
 
 from colonverify.cli import app
-from colonverify.cli._common import user_errors
-
-METHODS = ("auto", "split", "milp", "smt")
+from colonverify.cli._common import MethodOption, PropertyOption, check_method, user_errors
 
 
 @app.command()
@@ -20,17 +18,8 @@ def check(
         Path,
         typer.Argument(help="Policy model: .onnx, or .pt/.pth (TorchScript, nn.Sequential, state_dict)."),
     ],
-    prop: Annotated[
-        list[Path] | None,
-        typer.Option(
-            "--property",
-            "-p",
-            help="Property file (.vnnlib/.toml) or folder; repeatable. Default: the four colon properties.",
-        ),
-    ] = None,
-    method: Annotated[
-        str, typer.Option(help="Engine: auto (split, then exact MILP), split, milp or smt.")
-    ] = "auto",
+    prop: PropertyOption = None,
+    method: MethodOption = "auto",
     timeout: Annotated[float, typer.Option(help="Seconds per property.", min=0.0)] = 60.0,
     as_json: Annotated[bool, typer.Option("--json", help="Print the results as one JSON object.")] = False,
     result_file: Annotated[
@@ -53,8 +42,7 @@ def check(
         from colonverify.spec import check_fits, load_properties
         from colonverify.verify import VerifyOptions, verify
 
-        if method not in METHODS:
-            raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+        check_method(method)
         loaded = load_model(model)
         props = load_properties(prop)
         for _, p in props:

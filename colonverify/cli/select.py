@@ -11,9 +11,7 @@ from typing import Annotated, Any
 import typer
 
 from colonverify.cli import app
-from colonverify.cli._common import print_error, user_errors
-
-METHODS = ("auto", "split", "milp", "smt")
+from colonverify.cli._common import MethodOption, PropertyOption, check_method, print_error, user_errors
 
 
 @app.command("select")
@@ -21,17 +19,8 @@ def select(
     pool: Annotated[
         Path, typer.Argument(help="Pool folder: every *.onnx / *.pt / *.pth below it (or one model).")
     ],
-    prop: Annotated[
-        list[Path] | None,
-        typer.Option(
-            "--property",
-            "-p",
-            help="Property file or folder; repeatable. Default: the four colon properties.",
-        ),
-    ] = None,
-    method: Annotated[
-        str, typer.Option(help="Engine: auto (split, then exact MILP), split, milp or smt.")
-    ] = "auto",
+    prop: PropertyOption = None,
+    method: MethodOption = "auto",
     timeout: Annotated[float, typer.Option(help="Seconds per (model, property).", min=0.0)] = 60.0,
     workers: Annotated[
         int | None,
@@ -91,8 +80,7 @@ def select(
         from colonverify.spec import load_properties
         from colonverify.verify import VerifyOptions
 
-        if method not in METHODS:
-            raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+        check_method(method)
         if executor not in EXECUTORS:
             raise UsageError(f"--executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
         if address is not None and executor != "ray":
