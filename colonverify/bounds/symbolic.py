@@ -54,6 +54,9 @@ class LinearBounds:
     lower_const: FloatArray
     upper_coef: FloatArray
     upper_const: FloatArray
+    influence: FloatArray
+    """(B, m, n_in): how much of each upper bound's looseness each input's width accounts for (see
+    ``_output_backward``); the split engine bisects the input with the largest share."""
 
 
 def relu_relaxation(lo: FloatArray, hi: FloatArray) -> Relaxation:
@@ -129,7 +132,7 @@ def _refine_unstable(
 
 def _hidden_bounds(
     net: Network, lo: FloatArray, hi: FloatArray, backward: bool
-) -> tuple[list[tuple[FloatArray, FloatArray]], list[Relaxation]]:
+) -> tuple[list[tuple[FloatArray, FloatArray]], list[Relaxation], list[FloatArray]]:
     """Pre-activation bounds and relaxations of every hidden layer, for a (B, n_in) batch.
 
     Each layer's bounds are the tightest of three sound ones: interval propagation of the previous
@@ -138,12 +141,16 @@ def _hidden_bounds(
     and an upper linear function of ``x`` stored as (n, B, n_in + 1), constant last, so a layer is one
     (n', n) @ (n, B (n_in + 1)) product; and, when ``backward``, CROWN backward substitution for the rows
     still unstable. Forward alone is much cheaper for narrow inputs but looser on deep networks.
+    Also returns, per layer, ``|coefficient| x width`` of each neuron's mean symbolic interval on each
+    input, (B, n, n_in): which inputs its pre-activation range comes from.
     """
     B, n_in = lo.shape
     center = (lo + hi) / 2
     radius = (hi - lo) / 2
     pre: list[tuple[FloatArray, FloatArray]] = []
     relax: list[Relaxation] = []
+    spread: list[FloatArray] = []
+    width = hi - lo
     h_lo, h_hi = lo, hi
     n_hidden = len(net.layers) - 1
     up = low = np.empty(0)
@@ -173,6 +180,7 @@ def _hidden_bounds(
             if backward and i > 1:
                 z_lo, z_hi = _refine_unstable(net, i, relax, lo, hi, z_lo, z_hi)
         pre.append((z_lo, z_hi))
+        spread.append(np.abs(up[:, :, :-1] + low[:, :, :-1]).transpose(1, 0, 2) * (width / 2)[:, None, :])
         r = relu_relaxation(z_lo, z_hi)
         relax.append(r)
         if i + 1 < n_hidden:  # the last hidden layer's symbolic intervals are not needed
@@ -180,17 +188,25 @@ def _hidden_bounds(
             up[:, :, -1] += r.up_bias.T
             low = low * r.low_slope.T[:, :, None]
         h_lo, h_hi = np.maximum(z_lo, 0.0), np.maximum(z_hi, 0.0)
-    return pre, relax
+    return pre, relax, spread
 
 
 def _output_backward(
-    net: Network, relax: list[Relaxation], lo: FloatArray, hi: FloatArray, lower: bool
-) -> tuple[FloatArray, FloatArray, FloatArray]:
+    net: Network, relax: list[Relaxation], lo: FloatArray, hi: FloatArray, lower: bool,
+    pre: list[tuple[FloatArray, FloatArray]], spread: list[FloatArray],
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:  # fmt: skip
     """CROWN upper bounds of the output rows ``W`` (and ``-W`` if ``lower``) on every box of the batch.
 
     The same rows are bounded on every box, so the relaxations broadcast over a (B, R, n) block instead
     of being gathered row by row as in ``_upper_backward``. Returns values (B, R), coefficients on x
     (B, R, n_in) and constants (B, R), with R = m or 2m (upper rows first).
+
+    The fourth result is the influence of each input on each upper row's looseness, (B, m, n_in): the
+    linear term's spread ``|coef| x width``, plus each unstable ReLU's relaxation gap (the chord's intercept
+    times its positive coefficient, or ``min(u, -l)`` times its negative one, for the lower line) shared out
+    among the inputs in proportion to that neuron's symbolic spread on each (``_hidden_bounds``). Splitting
+    the input that carries most of it tightens the bound most (a ReluVal/Neurify "smear" that also sees
+    the hidden layers, which ``|coef| x width`` alone misses when the bound is mostly intercepts).
     """
     last = net.layers[-1]
     B = lo.shape[0]
@@ -199,9 +215,17 @@ def _output_backward(
     R = rows.shape[0]
     lam = np.broadcast_to(rows, (B, R, rows.shape[1]))
     const = np.broadcast_to(cst, (B, R)).copy()
+    m = last.out_dim
+    gap_share = np.zeros((B, m, lo.shape[1]))
     for k in range(len(net.layers) - 2, -1, -1):
         r = relax[k]
         pos = np.maximum(lam, 0.0)
+        z_lo, z_hi = pre[k]
+        unstable = (z_lo < 0) & (z_hi > 0)
+        low_gap = np.where(unstable, np.minimum(z_hi, -z_lo), 0.0)
+        gap = pos[:, :m] * r.up_bias[:, None, :] + np.maximum(-lam[:, :m], 0.0) * low_gap[:, None, :]
+        share = spread[k] / np.maximum(spread[k].sum(axis=2, keepdims=True), 1e-300)  # (B, n_k, n_in)
+        gap_share += np.matmul(gap, share)
         # positive coefficients take the upper line, negative ones the lower line
         lam_z = lam * r.low_slope[:, None, :] + pos * (r.up_slope - r.low_slope)[:, None, :]
         const += np.matmul(pos, r.up_bias[:, :, None])[:, :, 0]
@@ -212,7 +236,8 @@ def _output_backward(
     center = ((lo + hi) / 2)[:, :, None]
     radius = ((hi - lo) / 2)[:, :, None]
     values = const + np.matmul(lam, center)[:, :, 0] + np.matmul(np.abs(lam), radius)[:, :, 0]
-    return values, lam, const
+    influence = np.abs(lam[:, :m]) * (hi - lo)[:, None, :] + gap_share
+    return values, lam, const, influence
 
 
 CHUNK = 192
@@ -244,13 +269,13 @@ def linear_output_bounds(
             (np.concatenate([p[0].pre[i][0] for p in parts]), np.concatenate([p[0].pre[i][1] for p in parts]))
             for i in range(len(parts[0][0].pre))
         )
-        fields = ("lower", "upper", "lower_coef", "lower_const", "upper_coef", "upper_const")
+        fields = ("lower", "upper", "lower_coef", "lower_const", "upper_coef", "upper_const", "influence")
         cat = {f: np.concatenate([getattr(p[1], f) for p in parts]) for f in fields}
         return LayerBounds(pre), LinearBounds(**cat)
-    pre, relax = _hidden_bounds(net, lo, hi, backward=intermediate == "backward")
+    pre, relax, spread = _hidden_bounds(net, lo, hi, backward=intermediate == "backward")
     last = net.layers[-1]
     m = last.out_dim
-    up, coef, const = _output_backward(net, relax, lo, hi, lower)
+    up, coef, const, influence = _output_backward(net, relax, lo, hi, lower, pre, spread)
     if pre:
         h_lo, h_hi = np.maximum(pre[-1][0], 0.0), np.maximum(pre[-1][1], 0.0)
     else:
@@ -271,6 +296,7 @@ def linear_output_bounds(
         lower_const=lower_const,
         upper_coef=coef[:, :m],
         upper_const=const[:, :m],
+        influence=influence,
     )
     return LayerBounds(tuple(pre)), linear
 

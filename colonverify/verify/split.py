@@ -4,11 +4,15 @@ Per property region, the output constraints of all its unsafe polytopes are fold
 (``Network.then(-A, b)``: outputs are slacks ``s_k = b_k - A_k y``) and a queue of sub-boxes is bounded
 in large batches with ``colonverify.bounds.linear_output_bounds`` (CROWN-style). A box is
 
-- proved SAFE when every polytope has a slack whose upper bound is below ``-tolerance``;
+- proved SAFE when every polytope has a slack whose upper bound is below ``-tolerance``, or, where
+  CROWN alone cannot show that, a non-negative combination of its slacks whose optimised bound is
+  (``colonverify.bounds.alpha``: alpha-CROWN slopes on the output rows);
 - proved UNSAFE (all of it) when some polytope has every slack's lower bound ``>= 0``;
-- otherwise bisected along the input with the largest ``|coefficient| x width`` in the linear upper
-  bound of its binding slack (the "smear" idea of Wang et al., ReluVal, USENIX Security 2018, and
-  Neurify's gradient-times-width rule; ``SplitConfig.split_rule="widest"`` is plain bisection).
+- otherwise bisected along the input that accounts for most of its binding slack's upper-bound
+  looseness: the linear term's ``|coefficient| x width`` (the "smear" of Wang et al., ReluVal, USENIX
+  Security 2018, and Neurify's gradient-times-width rule) plus every unstable hidden ReLU's relaxation
+  gap, shared among the inputs its range comes from (``LinearBounds.influence``; other rules in
+  ``SplitConfig.split_rule``).
 
 Falsification is cheap and early: random samples and projected gradient ascent at the root, and on
 each batch the box centres, the vertex maximising the binding slack's linear upper bound, an
@@ -31,6 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from colonverify.bounds.alpha import optimised_upper
+from colonverify.bounds.layer_bounds import LayerBounds
 from colonverify.bounds.symbolic import LinearBounds, linear_output_bounds
 from colonverify.network import FloatArray, Network
 from colonverify.spec.property import Box, HalfSpaces, Property, Region
@@ -46,9 +52,12 @@ class SplitConfig:
 
     batch: int = 1024
     """Boxes bounded per numpy call."""
-    split_rule: str = "mixed"
-    """``coef``: input with the largest |linear-bound coefficient| x width; ``widest``: largest relative
-    width; ``mixed``: ``coef`` on even depths, ``widest`` on odd ones (every side keeps shrinking)."""
+    split_rule: str = "influence"
+    """``influence``: input carrying the largest share of the binding slack's upper-bound looseness, the
+    linear term's ``|coefficient| x width`` plus the hidden ReLUs' relaxation gaps attributed to the inputs
+    their ranges come from (``LinearBounds.influence``); ``coef``: ``|coefficient| x width`` only;
+    ``widest``: largest relative width; ``mixed``: ``coef`` on even depths, ``widest`` on odd ones. On ACAS
+    Xu property 1, ``influence`` needs 40-120x fewer boxes than ``mixed`` (README)."""
     intermediate: str = "backward"
     """Hidden-layer bounds: ``backward`` (CROWN on unstable rows) or ``forward`` (symbolic intervals only)."""
     root_samples: int = 2048
@@ -61,6 +70,9 @@ class SplitConfig:
     """Supergradient steps per open box on ``min_k`` of the binding polytope's linear slack upper bounds
     (its maximiser is a falsification candidate; 0 disables). Finds violations that live in thin wedges
     where several slacks must be non-negative at once, which the single-slack vertex misses."""
+    alpha_steps: int = 20
+    """Gradient steps on the output rows' lower ReLU slopes and slack weights of every open box
+    (``colonverify.bounds.alpha``; 0: CROWN's adaptive slopes only)."""
     min_rel_width: float = 2.0**-40
     """A box whose every side is below this fraction of the region's goes to the exact engine."""
     exact_fallback_depth: int | None = None
@@ -84,6 +96,7 @@ class _Tally:
     exact_calls: int = 0
     max_depth: int = 0
     attack_points: int = 0
+    alpha_rows: int = 0
     margin_upper: float = -np.inf
     best_sampled: float = -np.inf
 
@@ -228,6 +241,24 @@ class _RegionSearch:
             best_x[sel] = bx
         return best_x
 
+    def _tighten(
+        self, pre: LayerBounds, lo: FloatArray, hi: FloatArray, ub: FloatArray, poly_ub: FloatArray
+    ) -> None:
+        """Lower ``poly_ub`` in place by optimised slopes and slack weights where CROWN alone cannot prove it."""
+        open_box = (poly_ub >= -self.tol).any(axis=1)
+        for p, g in enumerate(self.groups):
+            rows = np.flatnonzero(open_box & (poly_ub[:, p] >= -self.tol))
+            if rows.size == 0:
+                continue
+            gi = np.array(g)
+            weights = np.zeros((rows.size, ub.shape[1]))
+            weights[np.arange(rows.size), gi[ub[rows][:, gi].argmin(axis=1)]] = 1.0
+            mask = np.zeros_like(weights, dtype=bool)
+            mask[:, gi] = True
+            tight = optimised_upper(self.folded, pre, lo, hi, rows, weights, mask, self.cfg.alpha_steps)
+            poly_ub[rows, p] = np.minimum(poly_ub[rows, p], tight)
+            self.tally.alpha_rows += rows.size
+
     def step(
         self, lo: FloatArray, hi: FloatArray, depth: np.ndarray
     ) -> tuple[FloatArray, FloatArray, np.ndarray]:
@@ -236,9 +267,11 @@ class _RegionSearch:
         t.boxes += lo.shape[0]
         t.bound_evals += 1
         t.max_depth = max(t.max_depth, int(depth.max()))
-        _, lin = linear_output_bounds(self.folded, lo, hi, self.cfg.intermediate)
+        pre, lin = linear_output_bounds(self.folded, lo, hi, self.cfg.intermediate)
         ub, lb = lin.upper, lin.lower
         poly_ub = np.stack([ub[:, list(g)].min(axis=1) for g in self.groups], axis=1)  # (B, P)
+        if self.cfg.alpha_steps > 0:
+            self._tighten(pre, lo, hi, ub, poly_ub)
         box_ub = poly_ub.max(axis=1)
         box_lb = self._group_reduce(lb)
         frac = self.weight * np.exp2(-depth.astype(np.float64))
@@ -252,6 +285,7 @@ class _RegionSearch:
                 k_star[sel] = gi[ub[sel][:, gi].argmin(axis=1)]
         rows = np.arange(lo.shape[0])
         coef = lin.upper_coef[rows, k_star]  # (B, n_in)
+        influence = lin.influence[rows, k_star]
         vertex = np.where(coef > 0, hi, lo)
         center = (lo + hi) / 2
         safe = box_ub < -self.tol
@@ -318,7 +352,7 @@ class _RegionSearch:
         idx = np.flatnonzero(open_)
         if idx.size == 0:
             return lo[:0], hi[:0], depth[:0]
-        lo, hi, depth, coef = lo[idx], hi[idx], depth[idx], coef[idx]
+        lo, hi, depth, coef, influence = lo[idx], hi[idx], depth[idx], coef[idx], influence[idx]
         rel = (hi - lo) / self.root_width
         if self.cfg.split_rule in ("coef", "mixed"):
             score = np.abs(coef) * (hi - lo)
@@ -326,11 +360,14 @@ class _RegionSearch:
             if self.cfg.split_rule == "mixed":  # every other level bisects the widest side
                 odd = depth % 2 == 1
                 score[odd] = rel[odd]
+        elif self.cfg.split_rule == "influence":
+            score = influence / np.maximum(influence.max(axis=1, keepdims=True), 1e-300) + 1e-9 * rel
         elif self.cfg.split_rule == "widest":
             score = rel
         else:
             raise ValueError(f"unknown split_rule {self.cfg.split_rule!r}")
         score[:, self.degenerate] = -np.inf
+        score[rel < self.cfg.min_rel_width] = -np.inf  # a side at the exact engine's resolution is done
         dim = score.argmax(axis=1)
         r = np.arange(idx.size)
         mid = (lo[r, dim] + hi[r, dim]) / 2
@@ -430,6 +467,7 @@ def verify_split(
         extra={
             "max_depth": tally.max_depth,
             "attack_points": tally.attack_points,
+            "alpha_rows": tally.alpha_rows,
             "margin_upper_bound": None if not np.isfinite(tally.margin_upper) else tally.margin_upper,
             "best_sampled_margin": None if not np.isfinite(tally.best_sampled) else tally.best_sampled,
         },

@@ -1,0 +1,91 @@
+"""Optimised output bounds are sound for the slack combination they claim, and never looser than CROWN."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from nets import random_network
+
+from colonverify.bounds import linear_output_bounds
+from colonverify.bounds.alpha import optimised_upper
+
+SLACK = 1e-9
+
+
+@st.composite
+def cases(draw):
+    seed = draw(st.integers(0, 2**31 - 1))
+    depth = draw(st.integers(1, 4))
+    sizes = [draw(st.integers(1, 6)), *[draw(st.integers(2, 12)) for _ in range(depth)], draw(st.integers(1, 4))]
+    rng = np.random.default_rng(seed)
+    net = random_network(rng, sizes, scale=draw(st.sampled_from([0.5, 1.0, 2.0])))
+    n_boxes = draw(st.integers(1, 4))
+    center = rng.uniform(-1, 1, (n_boxes, sizes[0]))
+    half = rng.uniform(0, draw(st.sampled_from([0.05, 0.5, 2.0])), (n_boxes, sizes[0]))
+    return net, center - half, center + half, rng
+
+
+def _samples(rng, lo, hi, n=400):
+    x = lo[:, None, :] + rng.random((lo.shape[0], n, lo.shape[1])) * (hi - lo)[:, None, :]
+    corners = np.where(rng.random((lo.shape[0], 30, lo.shape[1])) < 0.5, lo[:, None, :], hi[:, None, :])
+    return np.concatenate([x, corners], axis=1)
+
+
+@settings(max_examples=120, deadline=None)
+@given(cases(), st.integers(0, 40))
+def test_optimised_bound_covers_the_smallest_masked_output(case, steps):
+    """``min_k y_k <= lambda . y <= U`` for the returned bound's ``lambda``, so it must cover ``min_k y_k``."""
+    net, lo, hi, rng = case
+    pre, lin = linear_output_bounds(net, lo, hi)
+    B, m = lin.upper.shape
+    mask = rng.random((B, m)) < 0.7
+    mask[np.arange(B), rng.integers(0, m, B)] = True
+    start = np.where(mask, lin.upper, np.inf).argmin(axis=1)
+    weights = np.zeros((B, m))
+    weights[np.arange(B), start] = 1.0
+    tight = optimised_upper(net, pre, lo, hi, np.arange(B), weights, mask, steps=steps)
+    y = net.forward(_samples(rng, lo, hi).reshape(-1, lo.shape[1])).reshape(B, -1, m)
+    smallest = np.where(mask[:, None, :], y, np.inf).min(axis=2).max(axis=1)
+    assert np.all(smallest <= tight + SLACK)
+    # the first iterate is CROWN with the starting weights, so the result is never looser
+    crown = optimised_upper(net, pre, lo, hi, np.arange(B), weights, mask, steps=0)
+    assert np.all(tight <= crown + SLACK)
+
+
+@settings(max_examples=60, deadline=None)
+@given(cases())
+def test_single_output_bound_is_sound_and_never_looser(case):
+    net, lo, hi, rng = case
+    pre, lin = linear_output_bounds(net, lo, hi)
+    B, m = lin.upper.shape
+    for k in range(m):
+        weights = np.zeros((B, m))
+        weights[:, k] = 1.0
+        tight = optimised_upper(net, pre, lo, hi, np.arange(B), weights, weights > 0, steps=30)
+        y = net.forward(_samples(rng, lo, hi).reshape(-1, lo.shape[1])).reshape(B, -1, m)
+        assert np.all(y[:, :, k].max(axis=1) <= tight + SLACK)
+        crown = optimised_upper(net, pre, lo, hi, np.arange(B), weights, weights > 0, steps=0)
+        assert np.all(tight <= crown + SLACK)
+
+
+def test_optimisation_tightens_a_loose_bound():
+    rng = np.random.default_rng(3)
+    net = random_network(rng, [5, 40, 40, 40, 1])
+    lo, hi = -np.ones((4, 5)), np.ones((4, 5))
+    pre, lin = linear_output_bounds(net, lo, hi)
+    tight = optimised_upper(net, pre, lo, hi, np.arange(4), np.ones((4, 1)), np.ones((4, 1), bool), steps=30)
+    assert np.all(tight < lin.upper[:, 0] - 1e-3)
+
+
+@settings(max_examples=60, deadline=None)
+@given(cases())
+def test_influence_is_non_negative_and_zero_on_degenerate_inputs(case):
+    net, lo, hi, rng = case
+    hi = hi.copy()
+    flat = rng.random(lo.shape) < 0.3
+    hi[flat] = lo[flat]
+    _, lin = linear_output_bounds(net, lo, hi)
+    assert lin.influence.shape == lin.upper_coef.shape
+    assert np.all(lin.influence >= 0)
+    assert np.all(lin.influence[np.broadcast_to(flat[:, None, :], lin.influence.shape)] == 0)
