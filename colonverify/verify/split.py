@@ -244,7 +244,7 @@ class _RegionSearch:
     def _tighten(
         self, pre: LayerBounds, lo: FloatArray, hi: FloatArray, ub: FloatArray, poly_ub: FloatArray
     ) -> None:
-        """Lower ``poly_ub`` in place by optimised slopes and slack weights where CROWN alone cannot prove it."""
+        """Lower ``poly_ub`` in place with optimised slopes and slack weights where CROWN cannot prove it."""
         open_box = (poly_ub >= -self.tol).any(axis=1)
         for p, g in enumerate(self.groups):
             rows = np.flatnonzero(open_box & (poly_ub[:, p] >= -self.tol))

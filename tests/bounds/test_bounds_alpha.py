@@ -17,7 +17,8 @@ SLACK = 1e-9
 def cases(draw):
     seed = draw(st.integers(0, 2**31 - 1))
     depth = draw(st.integers(1, 4))
-    sizes = [draw(st.integers(1, 6)), *[draw(st.integers(2, 12)) for _ in range(depth)], draw(st.integers(1, 4))]
+    hidden = [draw(st.integers(2, 12)) for _ in range(depth)]
+    sizes = [draw(st.integers(1, 6)), *hidden, draw(st.integers(1, 4))]
     rng = np.random.default_rng(seed)
     net = random_network(rng, sizes, scale=draw(st.sampled_from([0.5, 1.0, 2.0])))
     n_boxes = draw(st.integers(1, 4))
@@ -35,7 +36,7 @@ def _samples(rng, lo, hi, n=400):
 @settings(max_examples=120, deadline=None)
 @given(cases(), st.integers(0, 40))
 def test_optimised_bound_covers_the_smallest_masked_output(case, steps):
-    """``min_k y_k <= lambda . y <= U`` for the returned bound's ``lambda``, so it must cover ``min_k y_k``."""
+    """``min_k y_k <= lambda . y <= U`` for the bound's (unreturned) ``lambda``: it covers ``min_k y_k``."""
     net, lo, hi, rng = case
     pre, lin = linear_output_bounds(net, lo, hi)
     B, m = lin.upper.shape
