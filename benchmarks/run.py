@@ -6,6 +6,9 @@ resolved against the CSV's folder. ``expected`` is ``sat`` / ``unsat`` (``violat
 
     python benchmarks/run.py ../shared/benchmarks/acasxu/expected.csv --engines milp,split --timeout 30
     python benchmarks/run.py ../shared/benchmarks/test/expected.csv --engines milp,smt,split
+    python benchmarks/run.py ../shared/benchmarks/acasxu/expected.csv --engines split,milp --timeout 116 \
+        --engine-timeout milp=30 --every 2 --offset 0 --out out/acas_0.csv     # shard 0 of 2 (and 1)
+    python benchmarks/run.py ../shared/benchmarks/acasxu/expected.csv --summary out/acas_0.csv out/acas_1.csv
 
 Every engine runs in this process, one instance at a time, so the seconds are comparable; each row of
 ``--out`` records the verdict, seconds and the work counters of ``Stats``.
@@ -73,7 +76,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--offset", type=int, default=0, help="start at instance k (with --every: shard k of N)")
     ap.add_argument("--out", type=Path, default=None, help="per-instance CSV of results")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--engine-timeout", action="append", default=[], metavar="ENGINE=S",
+        help="cap one engine's seconds per instance (repeatable), e.g. milp=30",
+    )  # fmt: skip
+    ap.add_argument(
+        "--summary", type=Path, nargs="+", default=None, metavar="RESULTS",
+        help="no run: merge per-instance CSVs written by --out (e.g. shards) and print the tables",
+    )  # fmt: skip
     args = ap.parse_args(argv)
+    if args.summary:
+        return print_summary(args.csv, args.summary)
+    caps = {}
+    for item in args.engine_timeout:
+        name, _, secs = item.partition("=")
+        caps[name.strip()] = float(secs)
 
     instances = read_instances(args.csv)[args.offset :: args.every][: args.limit]
     engines = [e.strip() for e in args.engines.split(",") if e.strip()]
@@ -84,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
         timeout = min(args.timeout, inst["timeout"]) if inst["timeout"] else args.timeout
         for engine in engines:
             t0 = time.perf_counter()
-            v = verify(model, prop, VerifyOptions(method=engine, timeout=timeout, seed=args.seed))
+            secs = min(timeout, caps.get(engine, timeout))
+            v = verify(model, prop, VerifyOptions(method=engine, timeout=secs, seed=args.seed))
             wall = time.perf_counter() - t0
             result = v.status.value
             correct = (
@@ -101,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
                     "result": result,
                     "correct": "" if correct is None else int(correct),
                     "seconds": round(wall, 3),
-                    "timeout": timeout,
+                    "timeout": secs,
                     "boxes": v.stats.boxes,
                     "bound_evals": v.stats.bound_evals,
                     "solver_calls": v.stats.solver_calls,
@@ -122,6 +140,35 @@ def main(argv: list[str] | None = None) -> int:
             writer.writeheader()
             writer.writerows(rows)
     print(summary(rows, engines, len(instances)))
+    return 1 if any(r["correct"] == 0 for r in rows) else 0
+
+
+def print_summary(instances_csv: Path, results: list[Path]) -> int:
+    """Tables of merged ``--out`` files, plus the published tool times if ``instances_csv`` has them.
+
+    VNN-COMP result files such as ``acasxu/expected.csv`` carry one ``<tool>_s`` column per tool (empty
+    where it did not solve the instance); their totals are printed beside ours for comparison.
+    """
+    rows: list[dict] = []
+    for path in results:
+        with open(path, newline="") as fh:
+            rows.extend(csv.DictReader(fh))
+    for r in rows:
+        r["seconds"] = float(r["seconds"])
+        r["correct"] = int(r["correct"]) if r["correct"] != "" else None
+    engines = list(dict.fromkeys(r["engine"] for r in rows))
+    n = len({(r["onnx"], r["vnnlib"]) for r in rows})
+    print(summary(rows, engines, n))
+    with open(instances_csv, newline="") as fh:
+        published = list(csv.DictReader(fh))
+    tools = [c for c in (published[0] if published else {}) if c.endswith("_s") and c != "timeout_s"]
+    if tools:
+        print("\n| published tool (their machines) | solved | total s | median s (solved) |")
+        print("|---|---|---|---|")
+        for tool in tools:
+            times = [float(r[tool]) for r in published if r.get(tool, "").strip()]
+            med = statistics.median(times) if times else float("nan")
+            print(f"| {tool[:-2]} | {len(times)} | {sum(times):.1f} | {med:.2f} |")
     return 1 if any(r["correct"] == 0 for r in rows) else 0
 
 

@@ -37,7 +37,7 @@ import numpy as np
 
 from colonverify.bounds.alpha import optimised_upper
 from colonverify.bounds.layer_bounds import LayerBounds
-from colonverify.bounds.symbolic import LinearBounds, linear_output_bounds
+from colonverify.bounds.symbolic import linear_output_bounds
 from colonverify.network import FloatArray, Network
 from colonverify.spec.property import Box, HalfSpaces, Property, Region
 from colonverify.verify.attack import Groups, margins, pgd
@@ -67,9 +67,10 @@ class SplitConfig:
     pgd_steps: int = 12
     """Gradient steps per start."""
     linear_ascent_steps: int = 12
-    """Supergradient steps per open box on ``min_k`` of the binding polytope's linear slack upper bounds
-    (its maximiser is a falsification candidate; 0 disables). Finds violations that live in thin wedges
-    where several slacks must be non-negative at once, which the single-slack vertex misses."""
+    """Supergradient steps per open box on ``min_k`` of the binding polytope's linear slack upper bounds,
+    and again on its lower bounds (both maximisers are falsification candidates; 0 disables). Finds
+    violations that live in thin wedges where several slacks must be non-negative at once, which the
+    single-slack vertex misses (the lower lines halve the boxes on the hardest colon and ACAS SAT cases)."""
     alpha_steps: int = 20
     """Gradient steps on the output rows' lower ReLU slopes and slack weights of every open box
     (``colonverify.bounds.alpha``; 0: CROWN's adaptive slopes only)."""
@@ -207,12 +208,16 @@ class _RegionSearch:
         return np.max(np.stack([S[:, list(g)].min(axis=1) for g in self.groups], axis=1), axis=1)
 
     def _linear_argmax(
-        self, lin: LinearBounds, p_star: np.ndarray, live_i: np.ndarray, lo: FloatArray, hi: FloatArray
-    ) -> FloatArray:
-        """Approximate maximiser over box ``live_i[j]`` of ``min_k`` of polytope ``p_star[j]``'s upper lines.
+        self, coef: FloatArray, const: FloatArray, p_star: np.ndarray, live_i: np.ndarray, lo: FloatArray,
+        hi: FloatArray,
+    ) -> FloatArray:  # fmt: skip
+        """Approximate maximiser over box ``live_i[j]`` of ``min_k`` of polytope ``p_star[j]``'s lines.
 
-        Projected supergradient ascent on a concave piecewise-linear function (no network calls); only a
-        candidate point for ``margins``, so any inexactness costs falsification power, never soundness.
+        ``coef``/``const`` are the batch's linear upper or lower bounds of the slacks (``LinearBounds``):
+        the upper lines say where a violation can be, the lower lines where one must be if they are
+        non-negative. Projected supergradient ascent on a concave piecewise-linear function (no network
+        calls); only a candidate point for ``margins``, so any inexactness costs falsification power,
+        never soundness.
         """
         x = (lo + hi) / 2
         w = hi - lo
@@ -222,8 +227,8 @@ class _RegionSearch:
             if not np.any(sel):
                 continue
             gi = np.array(g)
-            C = lin.upper_coef[live_i[sel]][:, gi]  # (b, K, n)
-            d = lin.upper_const[live_i[sel]][:, gi]
+            C = coef[live_i[sel]][:, gi]  # (b, K, n)
+            d = const[live_i[sel]][:, gi]
             xs, ws, ls, hs = x[sel], w[sel], lo[sel], hi[sel]
             bx, bf = xs.copy(), np.full(xs.shape[0], -np.inf)
             r = np.arange(xs.shape[0])
@@ -295,7 +300,9 @@ class _RegionSearch:
             live_i = np.flatnonzero(~safe)
             cands = [center[live_i], vertex[live_i]]
             if self.cfg.linear_ascent_steps > 0:  # where the linear bounds say the wedge of violations is
-                cands.append(self._linear_argmax(lin, p_star[live_i], live_i, lo[live_i], hi[live_i]))
+                args = (p_star[live_i], live_i, lo[live_i], hi[live_i])
+                cands.append(self._linear_argmax(lin.upper_coef, lin.upper_const, *args))
+                cands.append(self._linear_argmax(lin.lower_coef, lin.lower_const, *args))
             X = np.vstack(cands)
             m, _ = margins(self.folded, self.groups, X)
             t.attack_points += X.shape[0]

@@ -77,14 +77,20 @@ def test_disjunctive_polytopes_and_two_regions(rng):
     assert v.status is Status.UNSAT
 
 
-@pytest.mark.parametrize("rule", ["coef", "widest", "mixed"])
-def test_every_split_rule_is_complete_on_small_nets(rule):
+@pytest.mark.parametrize(
+    "config",
+    [SplitConfig(split_rule=rule) for rule in ("influence", "coef", "widest", "mixed")]
+    + [SplitConfig(alpha_steps=0), SplitConfig(alpha_steps=60)],
+    ids=["influence", "coef", "widest", "mixed", "no-alpha", "alpha-60"],
+)
+def test_every_split_rule_and_slope_setting_is_complete_on_small_nets(config):
     rng = np.random.default_rng(7)
     for _ in range(6):
         net = random_network(rng, [3, 8, 8, 3])
         prop = picks_property(random_box(rng, 3), int(rng.integers(3)), 3)
         ref = verify(net, prop, VerifyOptions(method="milp"))
-        r = verify_split(net, prop, VerifyOptions(), Deadline(20), SplitConfig(split_rule=rule))
+        r = verify_split(net, prop, VerifyOptions(), Deadline(20), config)
+        assert r.status in (Status.SAT, Status.UNSAT)
         assert (r.status is Status.SAT) == (ref.status is Status.SAT)
 
 
@@ -118,6 +124,20 @@ def test_split_timeout_and_acas_sat_replayed_in_onnxruntime():
     v = verify(model, prop, VerifyOptions(method="split", timeout=60))
     assert v.status is Status.SAT  # VNN-COMP: sat; the witness is onnxruntime's output
     np.testing.assert_allclose(v.counterexample.y, model.runtime(v.counterexample.x[None])[0])
+
+
+@pytest.mark.skipif(not (SHARED / "acasxu").is_dir(), reason="shared benchmarks not available")
+@pytest.mark.parametrize(("net", "prop"), [("2_8", 1), ("4_2", 2)])
+def test_hard_acas_unsat_instances_are_proved(net, prop):
+    """Hard for the earlier |coef| x width split rule (over 30 s each); VNN-COMP: unsat."""
+    acas = SHARED / "acasxu"
+    model = load_model(acas / "onnx" / f"ACASXU_run2a_{net}_batch_2000.onnx")
+    v = verify(
+        model,
+        load_property(acas / "vnnlib" / f"prop_{prop}.vnnlib"),
+        VerifyOptions(method="split", timeout=100),
+    )
+    assert v.status is Status.UNSAT
 
 
 @pytest.mark.skipif(not (SHARED / "test").is_dir(), reason="shared benchmarks not available")

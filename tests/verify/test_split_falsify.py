@@ -33,10 +33,11 @@ def test_linear_ascent_finds_a_thin_wedge_at_the_root():
     plain = SplitConfig(root_samples=0, pgd_points=0)
     found = _run(plain)
     assert found.status is Status.SAT
-    # found while bounding the root box, from its three candidates (centre, vertex, linear ascent), then
+    # found while bounding the root box, from its four candidates (centre, vertex, ascent on the upper
+    # and on the lower lines), then
     # pushed deeper by the candidate's own gradient steps: no root attack, no split
     assert found.stats.boxes == 1 and found.stats.nodes == 0
-    assert found.stats.extra["attack_points"] == 3 + plain.pgd_steps
+    assert found.stats.extra["attack_points"] == 4 + plain.pgd_steps
     x = found.candidate
     assert x is not None and np.all(x >= 0) and np.all(x <= 1)
     assert x[0] - 2 * x[1] >= 0 and 2 * x[1] - x[0] >= -0.1 and x[0] >= 0.9
