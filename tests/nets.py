@@ -6,6 +6,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from hypothesis import strategies as st
 
 from colonverify.network import Affine, Network
 from colonverify.spec.actions import picks_action
@@ -22,6 +23,22 @@ def random_network(rng: np.random.Generator, sizes: list[int], scale: float = 1.
         b = rng.normal(0.0, 0.1, n_out)
         layers.append(Affine(W, b))
     return Network(tuple(layers))
+
+
+@st.composite
+def network_and_boxes(draw):
+    """A random small ReLU net, a batch of boxes (some sides degenerate) and an rng to sample them with."""
+    seed = draw(st.integers(0, 2**31 - 1))
+    depth = draw(st.integers(1, 4))
+    hidden = [draw(st.integers(1, 12)) for _ in range(depth)]
+    sizes = [draw(st.integers(1, 6)), *hidden, draw(st.integers(1, 4))]
+    rng = np.random.default_rng(seed)
+    net = random_network(rng, sizes, scale=draw(st.sampled_from([0.5, 1.0, 2.0])))
+    n_boxes = draw(st.integers(1, 5))
+    center = rng.uniform(-1, 1, (n_boxes, sizes[0]))
+    half = rng.uniform(0, draw(st.sampled_from([0.01, 0.3, 2.0])), (n_boxes, sizes[0]))
+    half[rng.random(half.shape) < 0.15] = 0.0  # some degenerate inputs
+    return net, center - half, center + half, rng
 
 
 def random_box(rng: np.random.Generator, dim: int, width: float = 0.5) -> Box:

@@ -5,26 +5,12 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from nets import random_network
+from nets import network_and_boxes, random_network
 
 from colonverify.bounds import linear_output_bounds
 from colonverify.bounds.alpha import optimised_upper
 
 SLACK = 1e-9
-
-
-@st.composite
-def cases(draw):
-    seed = draw(st.integers(0, 2**31 - 1))
-    depth = draw(st.integers(1, 4))
-    hidden = [draw(st.integers(2, 12)) for _ in range(depth)]
-    sizes = [draw(st.integers(1, 6)), *hidden, draw(st.integers(1, 4))]
-    rng = np.random.default_rng(seed)
-    net = random_network(rng, sizes, scale=draw(st.sampled_from([0.5, 1.0, 2.0])))
-    n_boxes = draw(st.integers(1, 4))
-    center = rng.uniform(-1, 1, (n_boxes, sizes[0]))
-    half = rng.uniform(0, draw(st.sampled_from([0.05, 0.5, 2.0])), (n_boxes, sizes[0]))
-    return net, center - half, center + half, rng
 
 
 def _samples(rng, lo, hi, n=400):
@@ -34,7 +20,7 @@ def _samples(rng, lo, hi, n=400):
 
 
 @settings(max_examples=120, deadline=None)
-@given(cases(), st.integers(0, 40))
+@given(network_and_boxes(), st.integers(0, 40))
 def test_optimised_bound_covers_the_smallest_masked_output(case, steps):
     """``min_k y_k <= lambda . y <= U`` for the bound's (unreturned) ``lambda``: it covers ``min_k y_k``."""
     net, lo, hi, rng = case
@@ -55,7 +41,7 @@ def test_optimised_bound_covers_the_smallest_masked_output(case, steps):
 
 
 @settings(max_examples=60, deadline=None)
-@given(cases())
+@given(network_and_boxes())
 def test_single_output_bound_is_sound_and_never_looser(case):
     net, lo, hi, rng = case
     pre, lin = linear_output_bounds(net, lo, hi)
@@ -80,7 +66,7 @@ def test_optimisation_tightens_a_loose_bound():
 
 
 @settings(max_examples=60, deadline=None)
-@given(cases())
+@given(network_and_boxes())
 def test_influence_is_non_negative_and_zero_on_degenerate_inputs(case):
     net, lo, hi, rng = case
     hi = hi.copy()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from nets import random_network
+from nets import network_and_boxes, random_network
 
 from colonverify.bounds import bounds, interval_bounds, linear_output_bounds, symbolic_bounds
 from colonverify.spec.property import Box
@@ -13,23 +13,8 @@ from colonverify.spec.property import Box
 SLACK = 1e-9  # float64 rounding; far below the verdict tolerance of 1e-6
 
 
-@st.composite
-def cases(draw):
-    seed = draw(st.integers(0, 2**31 - 1))
-    depth = draw(st.integers(1, 4))
-    hidden = [draw(st.integers(1, 12)) for _ in range(depth)]
-    sizes = [draw(st.integers(1, 6)), *hidden, draw(st.integers(1, 4))]
-    rng = np.random.default_rng(seed)
-    net = random_network(rng, sizes, scale=draw(st.sampled_from([0.5, 1.0, 2.0])))
-    n_boxes = draw(st.integers(1, 5))
-    center = rng.uniform(-1, 1, (n_boxes, sizes[0]))
-    half = rng.uniform(0, draw(st.sampled_from([0.01, 0.3, 2.0])), (n_boxes, sizes[0]))
-    half[rng.random(half.shape) < 0.15] = 0.0  # some degenerate inputs
-    return net, center - half, center + half, rng
-
-
 @settings(max_examples=150, deadline=None)
-@given(cases(), st.sampled_from(["backward", "forward"]))
+@given(network_and_boxes(), st.sampled_from(["backward", "forward"]))
 def test_sampled_values_lie_inside_every_layer_bound(case, intermediate):
     net, lo, hi, rng = case
     lb = symbolic_bounds(net, lo, hi, intermediate)
@@ -45,7 +30,7 @@ def test_sampled_values_lie_inside_every_layer_bound(case, intermediate):
 
 
 @settings(max_examples=100, deadline=None)
-@given(cases(), st.sampled_from(["backward", "forward"]))
+@given(network_and_boxes(), st.sampled_from(["backward", "forward"]))
 def test_symbolic_is_never_looser_than_interval(case, intermediate):
     net, lo, hi, _ = case
     sym = symbolic_bounds(net, lo, hi, intermediate)
@@ -56,7 +41,7 @@ def test_symbolic_is_never_looser_than_interval(case, intermediate):
 
 
 @settings(max_examples=60, deadline=None)
-@given(cases())
+@given(network_and_boxes())
 def test_linear_output_bounds_hold_pointwise(case):
     """The linear functions themselves (not just their box extrema) enclose the outputs."""
     net, lo, hi, rng = case
