@@ -85,12 +85,19 @@ def main(argv: list[str] | None = None) -> int:
         help="no run: merge per-instance CSVs written by --out (e.g. shards) and print the tables",
     )  # fmt: skip
     args = ap.parse_args(argv)
+    if args.summary or not args.csv.is_file():
+        missing = [str(p) for p in [args.csv, *(args.summary or [])] if not p.is_file()]
+        if missing:
+            ap.error(f"no such file: {', '.join(missing)}")
     if args.summary:
         return print_summary(args.csv, args.summary)
     caps = {}
     for item in args.engine_timeout:
         name, _, secs = item.partition("=")
-        caps[name.strip()] = float(secs)
+        try:
+            caps[name.strip()] = float(secs)
+        except ValueError:
+            ap.error(f"--engine-timeout wants ENGINE=SECONDS, got {item!r}")
 
     instances = read_instances(args.csv)[args.offset :: args.every][: args.limit]
     engines = [e.strip() for e in args.engines.split(",") if e.strip()]
