@@ -88,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.summary or not args.csv.is_file():
         missing = [str(p) for p in [args.csv, *(args.summary or [])] if not p.is_file()]
         if missing:
-            ap.error(f"no such file: {', '.join(missing)}")
+            print(f"error: {missing[0]}: no such file", file=sys.stderr)
+            return 2
     if args.summary:
         return print_summary(args.csv, args.summary)
     caps = {}
@@ -97,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             caps[name.strip()] = float(secs)
         except ValueError:
-            ap.error(f"--engine-timeout wants ENGINE=SECONDS, got {item!r}")
+            print(f"error: --engine-timeout wants ENGINE=SECONDS, got {item!r}", file=sys.stderr)
+            return 2
 
     instances = read_instances(args.csv)[args.offset :: args.every][: args.limit]
     engines = [e.strip() for e in args.engines.split(",") if e.strip()]
