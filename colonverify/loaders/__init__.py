@@ -1,7 +1,10 @@
 """Model loaders: the only code that imports onnx / torch. Each converts a file into a ``Network``.
 
-``load_model`` also keeps a handle on the original file's runtime (onnxruntime or torch) so that every
-counterexample can be replayed on the model exactly as deployed.
+A file is read once: its bytes are hashed, translated and handed to the runtime (onnxruntime / torch), so
+the hash, the Network the engines verify and the model every counterexample is replayed on all come from
+the same bytes, even if the file changes on disk meanwhile. Every translation proves itself at load time
+(``colonverify.loaders.selfcheck``): the Network and the runtime must agree on a few hundred points, or the
+model is refused.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import numpy as np
 
 from colonverify.errors import ModelLoadError
 from colonverify.network import Network
+from colonverify.rounding import RoundingModel
 
 MODEL_SUFFIXES = (".onnx", ".pt", ".pth")
 
@@ -23,23 +27,31 @@ Runtime = Callable[[np.ndarray], np.ndarray]
 
 @dataclass(eq=False)
 class LoadedModel:
-    """A model file converted to a Network, plus a lazily built runtime of the original file."""
+    """A model file converted to a Network, the arithmetic it is deployed in, and its runtime."""
 
     path: Path
     network: Network
     _make_runtime: Callable[[], Runtime] = field(repr=False)
+    rounding: RoundingModel | None = None
+    """The deployed arithmetic (``colonverify.rounding``); ``None`` means plain float64 layer by layer."""
+    digest: str = ""
+    """SHA-256 of the bytes the Network and the runtime were built from."""
     _runtime: Runtime | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.rounding is None:
+            self.rounding = RoundingModel.plain(self.network, "float64")
 
     @property
     def runtime(self) -> Runtime:
-        """``x (N, n_in) -> y (N, n_out)`` computed by onnxruntime / torch on the original file."""
+        """``x (N, n_in) -> y (N, n_out)`` computed by onnxruntime / torch on the original bytes."""
         if self._runtime is None:
             self._runtime = self._make_runtime()
         return self._runtime
 
     def sha256(self) -> str:
-        """Hash of the file's bytes."""
-        return file_sha256(self.path)
+        """Hash of the bytes that were verified (read once at load; never re-read from disk)."""
+        return self.digest
 
 
 def file_sha256(path: str | Path) -> str:
@@ -51,25 +63,61 @@ def file_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def load_model(path: str | Path) -> LoadedModel:
-    """Load ``.onnx`` (onnxruntime replay) or ``.pt``/``.pth`` (torch replay) into a LoadedModel."""
+def read_model_bytes(path: str | Path) -> bytes:
+    """The bytes of a model file, with the loaders' errors for a missing or unreadable one."""
     path = Path(path)
     if not path.exists():
         raise ModelLoadError(path, "no such model file")
     if not path.is_file():
         raise ModelLoadError(path, "not a file")
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise ModelLoadError(path, f"cannot read the file ({exc.strerror or exc})") from None
+
+
+def load_model(path: str | Path, data: bytes | None = None, self_check: bool = True) -> LoadedModel:
+    """Load ``.onnx`` (onnxruntime replay) or ``.pt``/``.pth`` (torch replay) into a LoadedModel.
+
+    ``data`` are the file's bytes when the caller already read them (``path`` then only names the file
+    and its format). ``self_check`` runs the differential check of the translation against the runtime.
+    """
+    path = Path(path)
     suffix = path.suffix.lower()
+    if suffix not in (".onnx", ".pt", ".pth"):
+        if data is None:
+            read_model_bytes(path)  # a missing file is reported as missing, whatever its name
+        raise ModelLoadError(path, f"unknown model format {suffix!r} (expected {', '.join(MODEL_SUFFIXES)})")
+    if data is None:
+        data = read_model_bytes(path)
+    digest = hashlib.sha256(data).hexdigest()
     if suffix == ".onnx":
         from colonverify.loaders.onnx import onnx_runtime, read_onnx
 
-        net, dims, dtype = read_onnx(path)
-        return LoadedModel(path, net, lambda: onnx_runtime(path, dims, dtype))
-    if suffix in (".pt", ".pth"):
+        translated = read_onnx(path, data)
+        model = LoadedModel(
+            path,
+            translated.network,
+            lambda: onnx_runtime(path, data, translated.input_dims, translated.input_dtype),
+            rounding=translated.rounding,
+            digest=digest,
+        )
+    else:
         from colonverify.loaders.torch import read_torch, torch_runtime
 
-        net, module = read_torch(path)
-        return LoadedModel(path, net, lambda: torch_runtime(module))
-    raise ModelLoadError(path, f"unknown model format {suffix!r} (expected {', '.join(MODEL_SUFFIXES)})")
+        translated, module = read_torch(path, data)
+        model = LoadedModel(
+            path,
+            translated.network,
+            lambda: torch_runtime(path, module),
+            rounding=translated.rounding,
+            digest=digest,
+        )
+    if self_check:
+        from colonverify.loaders.selfcheck import self_check as run_self_check
+
+        run_self_check(model)
+    return model
 
 
 def load_network(path: str | Path) -> Network:

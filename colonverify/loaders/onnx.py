@@ -16,7 +16,9 @@ from typing import Any
 import numpy as np
 
 from colonverify.errors import ModelLoadError, UnsupportedLayerError
+from colonverify.loaders.translation import Translation
 from colonverify.network import Affine, Network
+from colonverify.rounding import RoundingModel
 
 SUPPORTED_OPS = {
     "Gemm", "MatMul", "Add", "Sub", "Mul", "Div", "Relu", "Flatten", "Reshape", "Identity", "Constant",
@@ -352,21 +354,22 @@ class _Converter:
         raise self.fail(node, "constant folding of this operator is not supported")
 
 
-def read_onnx(path: str | Path) -> tuple[Network, list[int | None], np.dtype]:
-    """Convert an ONNX ReLU MLP into a Network; also returns the input's declared shape and dtype."""
+def read_onnx(path: str | Path, data: bytes | None = None) -> Translation:
+    """Convert an ONNX ReLU MLP (the file's ``data`` when given) into a Network and its arithmetic."""
     import onnx
 
     path = Path(path)
     try:
-        model = onnx.load(str(path))
+        model = onnx.load_from_string(data) if data is not None else onnx.load(str(path))
     except Exception as exc:  # onnx raises DecodeError, OSError, ValueError...
         raise ModelLoadError(path, f"not a readable ONNX model ({exc.__class__.__name__})") from None
     if not model.graph.node and not model.graph.input:
         raise ModelLoadError(path, "empty ONNX graph (is this really an ONNX model?)")
-    return _Converter(str(path), model).run()
+    net, dims, dtype = _Converter(str(path), model).run()
+    return Translation(net, RoundingModel.plain(net, "float32"), dims, dtype)
 
 
-def onnx_runtime(path: str | Path, input_dims: list[int | None], dtype: np.dtype):
+def onnx_runtime(path: str | Path, data: bytes, input_dims: list[int | None], dtype: np.dtype):
     """A function ``x (N, n_in) float64 -> y (N, n_out) float64`` that runs the file with onnxruntime."""
     import onnxruntime as ort
 
@@ -374,7 +377,7 @@ def onnx_runtime(path: str | Path, input_dims: list[int | None], dtype: np.dtype
     opts.intra_op_num_threads = 1
     opts.inter_op_num_threads = 1
     opts.log_severity_level = 3
-    session = ort.InferenceSession(str(path), sess_options=opts, providers=["CPUExecutionProvider"])
+    session = ort.InferenceSession(data, sess_options=opts, providers=["CPUExecutionProvider"])
     input_name = session.get_inputs()[0].name
     batch_dim = bool(input_dims) and input_dims[0] is None
     shape = [1 if d is None or d == 0 else d for d in input_dims]

@@ -8,6 +8,7 @@ Pickled modules are loaded with ``weights_only=False``: only open model files yo
 
 from __future__ import annotations
 
+import io
 import warnings
 from pathlib import Path
 from typing import Any
@@ -15,7 +16,9 @@ from typing import Any
 import numpy as np
 
 from colonverify.errors import ModelLoadError, UnsupportedLayerError
+from colonverify.loaders.translation import Translation
 from colonverify.network import Affine, Network
+from colonverify.rounding import RoundingModel
 
 _PASSTHROUGH = {"Flatten", "Identity", "Dropout"}
 
@@ -119,18 +122,20 @@ def _state_dict_to_sequential(path: Path, sd: dict[str, Any]) -> Any:
     return torch.nn.Sequential(*mods)
 
 
-def read_torch(path: str | Path) -> tuple[Network, Any]:
+def read_torch(path: str | Path, data: bytes | None = None) -> tuple[Translation, Any]:
     """Convert a .pt/.pth file into a Network; also returns the torch module used for replay."""
     torch = _torch()
     path = Path(path)
+    if data is None:
+        data = path.read_bytes()
     module: Any
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # torch.jit is deprecated but TorchScript files are still common
-            module = torch.jit.load(str(path), map_location="cpu")
+            module = torch.jit.load(io.BytesIO(data), map_location="cpu")
     except Exception:
         try:
-            obj = torch.load(str(path), map_location="cpu", weights_only=False)
+            obj = torch.load(io.BytesIO(data), map_location="cpu", weights_only=False)
         except Exception as exc:
             raise ModelLoadError(path, f"not a readable PyTorch file ({exc.__class__.__name__})") from None
         if isinstance(obj, torch.nn.Module):
@@ -143,10 +148,13 @@ def read_torch(path: str | Path) -> tuple[Network, Any]:
                 path, f"contains a {type(obj).__name__}, expected an nn.Module or a state_dict"
             ) from None
     module.eval()
-    return _modules_to_network(path, _flatten_modules(path, module)), module
+    net = _modules_to_network(path, _flatten_modules(path, module))
+    return Translation(
+        net, RoundingModel.plain(net, "float32"), [None, net.input_dim], np.dtype(np.float32)
+    ), module
 
 
-def torch_runtime(module: Any):
+def torch_runtime(path: Path, module: Any):
     """A function ``x (N, n_in) float64 -> y (N, n_out) float64`` running the torch module."""
     torch = _torch()
     try:
