@@ -83,7 +83,7 @@ class RoundingModel:
         m = np.maximum(np.abs(lo), np.abs(hi))
         e = self.input_u * m
         m = m + e
-        for i, (rl, (z_lo, z_hi)) in enumerate(zip(self.layers, pre)):
+        for i, (rl, (_z_lo, z_hi)) in enumerate(zip(self.layers, pre)):
             with np.errstate(over="ignore", invalid="ignore"):
                 e_z = rl.abs_W @ e + rl.gamma * (rl.abs_W @ m + rl.abs_b)
             e_z = np.where(np.isnan(e_z), np.inf, e_z)
