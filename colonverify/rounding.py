@@ -77,6 +77,7 @@ class RoundingModel:
 
         ``pre`` are sound pre-activation bounds of ``net`` on the box (``LayerBounds.pre``), used for the
         magnitudes of the exact hidden values and to find neurons whose error cannot pass the ReLU.
+        ``lo``/``hi`` may be one box ``(n,)`` or a batch ``(B, n)`` (with batched ``pre``).
         """
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
@@ -85,12 +86,12 @@ class RoundingModel:
         m = m + e
         for i, (rl, (_z_lo, z_hi)) in enumerate(zip(self.layers, pre)):
             with np.errstate(over="ignore", invalid="ignore"):
-                e_z = rl.abs_W @ e + rl.gamma * (rl.abs_W @ m + rl.abs_b)
+                e_z = e @ rl.abs_W.T + rl.gamma * (m @ rl.abs_W.T + rl.abs_b)
             e_z = np.where(np.isnan(e_z), np.inf, e_z)
             if i == len(self.layers) - 1:
                 return e_z
-            upper = np.maximum(np.asarray(z_hi, dtype=np.float64), 0.0)
-            dead = np.asarray(z_hi, dtype=np.float64) + e_z < 0  # runtime and exact value both clamp to 0
+            z_hi = np.asarray(z_hi, dtype=np.float64)
+            dead = z_hi + e_z < 0  # runtime and exact value both clamp to 0
             e = np.where(dead, 0.0, e_z)
-            m = upper + e  # magnitude of the runtime's value (second-order term included)
+            m = np.maximum(z_hi, 0.0) + e  # magnitude of the runtime's value (second-order term included)
         raise AssertionError("unreachable: a Network has at least one layer")

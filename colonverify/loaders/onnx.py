@@ -1,11 +1,11 @@
-"""ONNX model -> Network, and Network -> ONNX.
+"""ONNX model -> Network (through the shared affine tracer), and Network -> ONNX.
 
-The graph is evaluated symbolically: every tensor is held as an affine function of the current layer's
-input, stored as a stack ``T`` of shape ``(1 + d, *shape)`` where ``T[0]`` is the offset and ``T[1+i]`` the
-coefficient of input ``i``. Linear ops (MatMul/Gemm by constants, Mul/Div by constants, reshapes) act on
-the whole stack, constant additions on ``T[0]`` only, and a ``Relu`` closes one affine layer of the
-Network. Consecutive affine ops are therefore folded automatically. Symbolic batch dimensions are fixed
-to 1. Every unsupported operator is reported at once, with its node name.
+Nodes are visited in graph order. A node whose inputs are all constants is folded by the ONNX reference
+implementation of that very operator (``onnx.reference``), with the tensors' real types: ``Cast`` to an
+integer truncates, integer arithmetic stays integer, exactly as in onnxruntime. A node on an
+input-dependent tensor must be one of ``VARIABLE_OPS``, translated with its documented semantics
+(attributes, opset-specific inputs and modes included); anything else is refused, all such nodes listed
+at once with their names. Symbolic batch dimensions are fixed to 1.
 """
 
 from __future__ import annotations
@@ -16,27 +16,26 @@ from typing import Any
 import numpy as np
 
 from colonverify.errors import ModelLoadError, UnsupportedLayerError
+from colonverify.loaders.affine import AffineTracer, Sym, TranslationError
 from colonverify.loaders.translation import Translation
-from colonverify.network import Affine, Network
-from colonverify.rounding import RoundingModel
+from colonverify.network import Network
 
-SUPPORTED_OPS = {
-    "Gemm", "MatMul", "Add", "Sub", "Mul", "Div", "Relu", "Flatten", "Reshape", "Identity", "Constant",
-    "Neg", "Squeeze", "Unsqueeze", "Transpose", "Dropout",
-    # shape arithmetic on constants (PyTorch exports with dynamic batch emit these)
-    "Shape", "Gather", "Concat", "Cast", "Slice",
+VARIABLE_OPS = {
+    "Gemm", "MatMul", "Add", "Sub", "Mul", "Div", "Neg", "Sum",
+    "Relu", "LeakyRelu", "Clip", "Max",  # Clip(min=0), LeakyRelu(alpha=0) and Max(x, 0) are ReLUs
+    "Flatten", "Reshape", "Identity", "Dropout", "Transpose", "Squeeze", "Unsqueeze", "Expand",
+    "Gather", "Concat", "Slice", "Cast", "Shape", "Size", "BatchNormalization",
 }  # fmt: skip
+"""Operators translated on input-dependent tensors; constant-only nodes of any operator are folded."""
 
-
-class _Lin:
-    """A tensor that is an affine function of the current layer input: stack (1 + d, *shape)."""
-
-    def __init__(self, stack: np.ndarray) -> None:
-        self.stack = stack
-
-    @property
-    def shape(self) -> tuple[int, ...]:
-        return tuple(self.stack.shape[1:])
+_RANDOM_OPS = {
+    "RandomNormal",
+    "RandomNormalLike",
+    "RandomUniform",
+    "RandomUniformLike",
+    "Multinomial",
+    "Bernoulli",
+}
 
 
 def _attrs(node: Any) -> dict[str, Any]:
@@ -48,44 +47,49 @@ def _attrs(node: Any) -> dict[str, Any]:
 def _static_shape(value_info: Any) -> list[int | None]:
     dims = []
     for d in value_info.type.tensor_type.shape.dim:
-        dims.append(d.dim_value if d.HasField("dim_value") else None)
+        dims.append(d.dim_value if d.HasField("dim_value") and d.dim_value > 0 else None)
     return dims
 
 
-def _onnx_dtype(value_info: Any) -> np.dtype:
+def _elem_dtype(value_info: Any) -> np.dtype | None:
     import onnx
 
     elem = value_info.type.tensor_type.elem_type
-    return np.dtype(onnx.helper.tensor_dtype_to_np_dtype(elem))
+    try:
+        return np.dtype(onnx.helper.tensor_dtype_to_np_dtype(elem))
+    except Exception:  # undefined / exotic types (bfloat16, float8, strings)
+        return None
 
 
 class _Converter:
     def __init__(self, path: str, model: Any) -> None:
         self.path = path
+        self.model = model
         self.graph = model.graph
-        self.layers: list[Affine] = []
-        self.values: dict[str, np.ndarray | _Lin] = {}
-        self.layer_id: dict[int, int] = {}  # id(_Lin) -> index of the layer it belongs to
-        self.current_layer = 0
+        self.opset = next((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), 13)
+        self.values: dict[str, np.ndarray | Sym] = {}
+        self.tracer = AffineTracer()
+        self.last_use: dict[str, int] = {}
 
     def fail(self, node: Any, message: str) -> ModelLoadError:
         name = node.name or node.op_type
         return ModelLoadError(self.path, f"node {name!r} ({node.op_type}): {message}")
 
-    def run(self) -> tuple[Network, list[int | None], np.dtype]:
+    # ---- the walk ---------------------------------------------------------------------------------
+    def run(self) -> Translation:
         from onnx import numpy_helper
 
-        unsupported = [n for n in self.graph.node if n.op_type not in SUPPORTED_OPS]
-        if unsupported:
-            listed = ", ".join(f"{n.op_type} ({n.name or 'unnamed'})" for n in unsupported)
-            raise UnsupportedLayerError(
-                self.path,
-                f"unsupported ONNX operators: {listed}; "
-                f"supported: ReLU MLPs built from {', '.join(sorted(SUPPORTED_OPS))}",
-            )
+        for node in self.graph.node:
+            if node.domain not in ("", "ai.onnx"):
+                raise UnsupportedLayerError(
+                    self.path, f"node {node.name or node.op_type!r} uses the custom domain {node.domain!r}"
+                )
         init_names = set()
         for init in self.graph.initializer:
-            self.values[init.name] = numpy_helper.to_array(init).astype(np.float64)
+            try:
+                self.values[init.name] = numpy_helper.to_array(init)
+            except Exception as exc:
+                raise ModelLoadError(self.path, f"initializer {init.name!r} cannot be read ({exc})") from None
             init_names.add(init.name)
         real_inputs = [i for i in self.graph.input if i.name not in init_names]
         if len(real_inputs) != 1:
@@ -96,266 +100,414 @@ class _Converter:
             )
         inp = real_inputs[0]
         dims = _static_shape(inp)
-        shape = tuple(1 if d is None or d == 0 else d for d in dims)
-        n_in = int(np.prod(shape)) if shape else 1
-        stack = np.zeros((1 + n_in, *shape))
-        stack[1:] = np.eye(n_in).reshape(n_in, *shape)
-        self.values[inp.name] = self._new_lin(stack)
-        for node in self.graph.node:
-            outs = self._eval(node)
+        if sum(d is None for d in dims) > 1:
+            raise ModelLoadError(self.path, f"input {inp.name!r} has more than one symbolic dimension")
+        dtype = _elem_dtype(inp)
+        if dtype is None or dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
+            raise ModelLoadError(
+                self.path,
+                f"input {inp.name!r} has type {dtype or 'unknown'}: only float32 and float64 models are "
+                "verified (their rounding is bounded); export the model with a float32 input",
+            )
+        shape = tuple(1 if d is None else d for d in dims)
+        if int(np.prod(shape)) > 100_000:
+            raise ModelLoadError(self.path, f"input of shape {tuple(dims)} is too large for this verifier")
+        self._check_supported()
+        out_name = self.graph.output[0].name
+        for i, node in enumerate(self.graph.node):
+            for n in node.input:
+                self.last_use[n] = i
+        self.last_use[out_name] = len(self.graph.node)
+        try:
+            self.values[inp.name] = self.tracer.input(shape, dtype)
+        except TranslationError as exc:
+            raise ModelLoadError(self.path, str(exc)) from None
+        for i, node in enumerate(self.graph.node):
+            try:
+                outs = self._eval(i, node)
+            except TranslationError as exc:
+                raise self.fail(node, str(exc)) from None
+            except ModelLoadError:
+                raise
+            except (ValueError, IndexError, TypeError, KeyError, ArithmeticError) as exc:
+                raise self.fail(node, f"cannot be evaluated ({type(exc).__name__}: {exc})") from None
             for name, val in zip(node.output, outs):
                 if name:
                     self.values[name] = val
-        out_name = self.graph.output[0].name
         if out_name not in self.values:
             raise ModelLoadError(self.path, f"graph output {out_name!r} is never computed")
         out = self.values[out_name]
-        if not isinstance(out, _Lin):
+        if not isinstance(out, Sym):
             raise ModelLoadError(self.path, "the graph output does not depend on the input")
-        self._close_layer(out)
-        return Network(tuple(self.layers)), dims, _onnx_dtype(inp)
+        out_dtype = _elem_dtype(self.graph.output[0])
+        if out_dtype is not None and out_dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
+            raise ModelLoadError(
+                self.path, f"graph output has type {out_dtype}; only float outputs are verified"
+            )
+        try:
+            net, rounding = self.tracer.finish(out)
+        except (TranslationError, ValueError) as exc:
+            raise ModelLoadError(self.path, str(exc)) from None
+        return Translation(net, rounding, dims, dtype)
 
-    def _new_lin(self, stack: np.ndarray) -> _Lin:
-        lin = _Lin(stack)
-        self.layer_id[id(lin)] = self.current_layer
-        return lin
+    def _check_supported(self) -> None:
+        """List every operator that would act on an input-dependent tensor but is not translated."""
+        variable = {i.name for i in self.graph.input if i.name not in self.values}
+        bad = []
+        for node in self.graph.node:
+            if any(n in variable for n in node.input if n):
+                if node.op_type not in VARIABLE_OPS:
+                    bad.append(node)
+                if node.op_type not in ("Shape", "Size"):
+                    variable.update(o for o in node.output if o)
+        if bad:
+            listed = ", ".join(f"{n.op_type} ({n.name or 'unnamed'})" for n in bad)
+            raise UnsupportedLayerError(
+                self.path,
+                f"unsupported ONNX operators: {listed}; supported on the network's input: "
+                f"{', '.join(sorted(VARIABLE_OPS))}",
+            )
 
-    def _close_layer(self, lin: _Lin) -> None:
-        flat = lin.stack.reshape(lin.stack.shape[0], -1)
-        self.layers.append(Affine(flat[1:].T, flat[0]))
+    # ---- constants ------------------------------------------------------------------------------
+    def _fold(self, node: Any, ins: list[np.ndarray | None]) -> list[np.ndarray]:
+        """Evaluate a constant-only node with the ONNX reference implementation of its operator."""
+        import onnx
+        from onnx import helper
+        from onnx.reference import ReferenceEvaluator
 
-    def _const(self, node: Any, name: str) -> np.ndarray:
-        val = self.values.get(name)
-        if val is None:
-            raise self.fail(node, f"input {name!r} is not defined")
-        if isinstance(val, _Lin):
-            raise self.fail(node, "this operand must be a constant, but it depends on the network input")
-        return val
+        names = [f"i{k}" if n else "" for k, n in enumerate(node.input)]
+        feeds = {nm: v for nm, v in zip(names, ins) if nm}
+        inputs = [
+            helper.make_tensor_value_info(nm, helper.np_dtype_to_tensor_dtype(np.asarray(v).dtype), None)
+            for nm, v in feeds.items()
+        ]
+        outs = [f"o{k}" if n else "" for k, n in enumerate(node.output)]
+        clone = onnx.NodeProto()
+        clone.CopyFrom(node)
+        del clone.input[:]
+        clone.input.extend(names)
+        del clone.output[:]
+        clone.output.extend(outs)
+        graph = helper.make_graph(
+            [clone], "fold", inputs, [helper.make_value_info(o, onnx.TypeProto()) for o in outs if o]
+        )
+        model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", self.opset)])
+        try:
+            results = ReferenceEvaluator(model).run(None, {k: np.asarray(v) for k, v in feeds.items()})
+        except Exception as exc:
+            raise self.fail(node, f"cannot be evaluated on its constant inputs ({type(exc).__name__}: {exc})")
+        it = iter(results)
+        return [np.asarray(next(it)) if o else None for o in outs]
 
-    def _lin(self, node: Any, val: np.ndarray | _Lin) -> _Lin:
-        assert isinstance(val, _Lin)
-        if self.layer_id.get(id(val)) != self.current_layer:
-            raise self.fail(node, "uses a tensor from before a ReLU (skip connections are not supported)")
-        return val
+    def _const(self, node: Any, k: int) -> np.ndarray | None:
+        """Input ``k`` of ``node`` as a constant (``None`` when absent); a Sym there is refused."""
+        if k >= len(node.input) or not node.input[k]:
+            return None
+        v = self.values[node.input[k]]
+        if isinstance(v, Sym):
+            raise TranslationError(
+                f"input {k} ({node.input[k]!r}) must be a constant, but it depends on the input"
+            )
+        return v
 
-    def _same(self, lin: _Lin, stack: np.ndarray) -> _Lin:
-        return self._new_lin(stack)
+    def _ints(self, node: Any, k: int) -> list[int] | None:
+        c = self._const(node, k)
+        return None if c is None else [int(t) for t in np.asarray(c).reshape(-1)]
 
-    def _eval(self, node: Any) -> list[np.ndarray | _Lin]:
+    # ---- one node -------------------------------------------------------------------------------
+    def _eval(self, index: int, node: Any) -> list[np.ndarray | Sym | None]:
+        for n in node.input:
+            if n and n not in self.values:
+                raise self.fail(node, f"input {n!r} is not defined (the graph is not in topological order)")
+        ins = [self.values[n] if n else None for n in node.input]
+        if node.op_type in _RANDOM_OPS:
+            raise TranslationError("random operators cannot be verified")
+        if not any(isinstance(v, Sym) for v in ins):
+            if node.op_type == "Dropout":
+                self._dropout(node, ins, _attrs(node))
+            return self._fold(node, ins)
         op = node.op_type
         a = _attrs(node)
-        ins = [self.values.get(n) if n else None for n in node.input]
-        for n, v in zip(node.input, ins):
-            if n and v is None:
-                raise self.fail(node, f"input {n!r} is not defined")
-        variable = [isinstance(v, _Lin) for v in ins]
-        if op == "Constant":
-            from onnx import numpy_helper
-
-            if "value" in a:
-                return [numpy_helper.to_array(a["value"]).astype(np.float64)]
-            for key in ("value_float", "value_int", "value_floats", "value_ints"):
-                if key in a:
-                    return [np.array(a[key], dtype=np.float64)]
-            raise self.fail(node, "Constant without a supported value attribute")
-        if not any(variable):
-            return [self._fold_constant(node, op, ins, a)]
-        if op == "Relu":
-            lin = self._lin(node, ins[0])
-            self._close_layer(lin)
-            self.current_layer += 1
-            n = int(np.prod(lin.shape)) if lin.shape else 1
-            stack = np.zeros((1 + n, *lin.shape))
-            stack[1:] = np.eye(n).reshape(n, *lin.shape)
-            return [self._new_lin(stack)]
-        if op in ("Identity", "Dropout"):
-            return [ins[0]]
-        if op == "Shape":
-            shape = np.array(self._lin(node, ins[0]).shape, dtype=np.float64)
-            return [shape[a.get("start", 0) : a.get("end", None)]]
-        if op in ("Add", "Sub"):
-            if all(variable):
-                x, y = self._lin(node, ins[0]), self._lin(node, ins[1])
-                stack = x.stack + y.stack if op == "Add" else x.stack - y.stack
-                return [self._new_lin(stack)]
-            if variable[0]:
-                x, c = self._lin(node, ins[0]), self._const(node, node.input[1])
-                sign = 1.0 if op == "Add" else -1.0
-                return [self._add_const(node, x, sign * c)]
-            x, c = self._lin(node, ins[1]), self._const(node, node.input[0])
-            if op == "Add":
-                return [self._add_const(node, x, c)]
-            neg = self._new_lin(-x.stack)
-            return [self._add_const(node, neg, c)]
+        t = self.tracer
+        x = ins[0]
+        if op in ("Relu", "LeakyRelu", "Clip", "Max"):
+            self._relu_spelling(node, op, ins, a)
+            sym = next(v for v in ins if isinstance(v, Sym))
+            live = [
+                n
+                for n, v in self.values.items()
+                if isinstance(v, Sym) and self.last_use.get(n, -1) > index and v.layer == t.layer
+            ]
+            carry = [self.values[n] for n in live]
+            out, carried = t.relu(sym, carry)
+            for n, v in zip(live, carried):
+                self.values[n] = v
+            return [out]
+        if op == "Identity":
+            return [x]
+        if op == "Dropout":
+            return self._dropout(node, ins, a)
+        if op in ("Shape", "Size"):
+            shape = np.array(x.shape, dtype=np.int64)
+            if op == "Size":
+                return [np.array(int(np.prod(shape)), dtype=np.int64)]
+            start, end = a.get("start", 0), a.get("end", None)
+            return [shape[start:end]]
+        if op in ("Add", "Sub", "Sum"):
+            if op == "Sum":
+                first = next(k for k, v in enumerate(ins) if isinstance(v, Sym))
+                acc = ins[first]
+                for k, v in enumerate(ins):
+                    if k != first:
+                        acc = t.add(acc, v)
+                return [acc]
+            p, q = ins
+            if op == "Sub":
+                q = t.neg(q) if isinstance(q, Sym) else -np.asarray(q)
+            if isinstance(p, Sym):
+                return [t.add(p, q)]
+            return [t.add(q, p)]
+        if op == "Neg":
+            return [t.neg(x)]
         if op in ("Mul", "Div"):
-            if all(variable):
-                raise self.fail(node, "product of two input-dependent tensors is not linear")
-            if op == "Div" and not variable[0]:
-                raise self.fail(node, "division by an input-dependent tensor is not linear")
-            x = self._lin(node, ins[0] if variable[0] else ins[1])
-            c = self._const(node, node.input[1] if variable[0] else node.input[0])
+            p, q = ins
+            if isinstance(p, Sym) and isinstance(q, Sym):
+                raise TranslationError("product of two input-dependent tensors is not linear")
             if op == "Div":
-                if np.any(c == 0):
-                    raise self.fail(node, "division by zero")
-                c = 1.0 / c
-            return [self._scale(node, x, c)]
-        if op == "Neg":
-            return [self._new_lin(-self._lin(node, ins[0]).stack)]
+                if not isinstance(p, Sym):
+                    raise TranslationError("division by an input-dependent tensor is not linear")
+                self._float_const(q)
+                return [t.div(p, q)]
+            sym, c = (p, q) if isinstance(p, Sym) else (q, p)
+            self._float_const(c)
+            return [t.mul(sym, c)]
         if op == "MatMul":
-            if all(variable):
-                raise self.fail(node, "product of two input-dependent tensors is not linear")
-            if variable[0]:
-                x, w = self._lin(node, ins[0]), self._const(node, node.input[1])
-                if w.ndim == 1:
-                    w = w[:, None]
-                    out = np.matmul(x.stack, w)[..., 0]
-                else:
-                    out = np.matmul(x.stack, w)
-                return [self._new_lin(out)]
-            x, w = self._lin(node, ins[1]), self._const(node, node.input[0])
-            if len(x.shape) == 1:
-                return [self._new_lin(np.einsum("ij,bj->bi", w, x.stack))]
-            return [self._new_lin(np.matmul(w, x.stack))]
+            p, q = ins
+            if isinstance(p, Sym) and isinstance(q, Sym):
+                raise TranslationError("product of two input-dependent tensors is not linear")
+            if isinstance(p, Sym):
+                self._float_const(q)
+                return [t.matmul(p, q)]
+            self._float_const(p)
+            return [t.rmatmul(p, q)]
         if op == "Gemm":
-            return [self._gemm(node, ins, variable, a)]
+            return [self._gemm(node, ins, a)]
         if op == "Flatten":
-            x = self._lin(node, ins[0])
             axis = a.get("axis", 1)
-            shape = x.shape
-            axis = axis + len(shape) if axis < 0 else axis
-            rows = int(np.prod(shape[:axis])) if axis > 0 else 1
-            return [self._new_lin(x.stack.reshape(x.stack.shape[0], rows, -1))]
+            rank = len(x.shape)
+            if not -rank <= axis <= rank:
+                raise TranslationError(f"axis {axis} out of range for rank {rank}")
+            axis = axis + rank if axis < 0 else axis
+            rows = int(np.prod(x.shape[:axis])) if axis > 0 else 1
+            return [t.reshape(x, (rows, int(np.prod(x.shape[axis:])) if x.shape[axis:] else 1))]
         if op == "Reshape":
-            x = self._lin(node, ins[0])
-            target = [int(t) for t in self._const(node, node.input[1]).reshape(-1)]
-            shape = list(x.shape)
-            new = [shape[i] if t == 0 and not a.get("allowzero", 0) else t for i, t in enumerate(target)]
-            try:
-                return [self._new_lin(x.stack.reshape(x.stack.shape[0], *new))]
-            except ValueError:
-                raise self.fail(node, f"cannot reshape {tuple(shape)} to {tuple(target)}") from None
+            target = self._ints(node, 1) if self.opset >= 5 else list(a.get("shape", []))
+            if target is None:
+                raise TranslationError("Reshape needs a shape")
+            allowzero = a.get("allowzero", 0)
+            if target.count(-1) > 1 or any(v < -1 for v in target):
+                raise TranslationError(f"invalid Reshape target {target}")
+            if not allowzero:
+                if any(v == 0 and i >= len(x.shape) for i, v in enumerate(target)):
+                    raise TranslationError(f"Reshape target {target} copies a dimension that does not exist")
+                target = [x.shape[i] if v == 0 else v for i, v in enumerate(target)]
+            return [t.reshape(x, target)]
         if op == "Transpose":
-            x = self._lin(node, ins[0])
             perm = a.get("perm", list(reversed(range(len(x.shape)))))
-            return [self._new_lin(np.transpose(x.stack, [0] + [p + 1 for p in perm]))]
+            return [t.transpose(x, perm)]
         if op in ("Squeeze", "Unsqueeze"):
-            x = self._lin(node, ins[0])
             axes = a.get("axes")
-            if axes is None and len(node.input) > 1 and node.input[1]:
-                axes = [int(v) for v in self._const(node, node.input[1]).reshape(-1)]
-            shape = list(x.shape)
-            if op == "Squeeze":
-                if axes is None:
-                    new = [s for s in shape if s != 1]
-                else:
-                    axes = [ax + len(shape) if ax < 0 else ax for ax in axes]
-                    new = [s for i, s in enumerate(shape) if i not in axes]
-            else:
-                rank = len(shape) + len(axes)
-                axes = sorted(ax + rank if ax < 0 else ax for ax in axes)
-                new = shape[:]
-                for ax in axes:
-                    new.insert(ax, 1)
-            return [self._new_lin(x.stack.reshape(x.stack.shape[0], *new))]
-        raise self.fail(node, "cannot be applied to an input-dependent tensor")
-
-    def _add_const(self, node: Any, x: _Lin, c: np.ndarray) -> _Lin:
-        try:
-            offset = np.broadcast_to(x.stack[0] + c, x.shape) if c.size else x.stack[0]
-            if np.broadcast_shapes(x.shape, c.shape) != x.shape:
-                raise ValueError
-        except ValueError:
-            raise self.fail(node, f"constant of shape {c.shape} does not broadcast to {x.shape}") from None
-        stack = x.stack.copy()
-        stack[0] = offset
-        return self._new_lin(stack)
-
-    def _scale(self, node: Any, x: _Lin, c: np.ndarray) -> _Lin:
-        try:
-            if np.broadcast_shapes(x.shape, c.shape) != x.shape:
-                raise ValueError
-        except ValueError:
-            raise self.fail(node, f"constant of shape {c.shape} does not broadcast to {x.shape}") from None
-        return self._new_lin(x.stack * c)
-
-    def _gemm(self, node: Any, ins: list, variable: list[bool], a: dict[str, Any]) -> _Lin:
-        alpha, beta = float(a.get("alpha", 1.0)), float(a.get("beta", 1.0))
-        trans_a, trans_b = int(a.get("transA", 0)), int(a.get("transB", 0))
-        if variable[1] or (len(ins) > 2 and variable[2]) or not variable[0]:
-            raise self.fail(node, "only Gemm(input, constant B, constant C) is supported")
-        x = self._lin(node, ins[0])
-        if len(x.shape) != 2:
-            raise self.fail(node, f"Gemm needs a 2-D input, got shape {x.shape}")
-        B = self._const(node, node.input[1])
-        if trans_b:
-            B = B.T
-        A = np.swapaxes(x.stack, -1, -2) if trans_a else x.stack
-        out = alpha * np.matmul(A, B)
-        lin = self._new_lin(out)
-        if len(ins) > 2 and ins[2] is not None:
-            lin = self._add_const(node, lin, beta * self._const(node, node.input[2]))
-        return lin
-
-    def _fold_constant(self, node: Any, op: str, ins: list, a: dict[str, Any]) -> np.ndarray:
-        v = [np.asarray(x) for x in ins if x is not None]
-        if op == "Add":
-            return v[0] + v[1]
-        if op == "Sub":
-            return v[0] - v[1]
-        if op == "Mul":
-            return v[0] * v[1]
-        if op == "Div":
-            return v[0] / v[1]
-        if op == "Neg":
-            return -v[0]
-        if op == "MatMul":
-            return np.matmul(v[0], v[1])
-        if op in ("Identity", "Cast", "Dropout"):
-            return v[0]
-        if op == "Relu":
-            return np.maximum(v[0], 0)
-        if op == "Shape":
-            return np.array(v[0].shape, dtype=np.float64)
+            if axes is None and len(node.input) > 1:
+                axes = self._ints(node, 1)
+            return [self._squeeze(x, op, axes)]
+        if op == "Expand":
+            return [t.expand(x, self._ints(node, 1))]
         if op == "Gather":
-            axis = a.get("axis", 0)
-            return np.take(v[0], v[1].astype(np.int64), axis=axis)
+            idx = self._const(node, 1)
+            if not isinstance(x, Sym):
+                raise TranslationError("gather indices must be constants")
+            return [t.take(x, np.asarray(idx), a.get("axis", 0))]
         if op == "Concat":
-            return np.concatenate([np.atleast_1d(x) for x in v], axis=a.get("axis", 0))
-        if op == "Unsqueeze":
-            axes = a.get("axes") or [int(t) for t in v[1].reshape(-1)]
-            out = v[0]
-            for ax in sorted(axes):
-                out = np.expand_dims(out, ax)
-            return out
-        if op == "Squeeze":
-            axes = a.get("axes") or ([int(t) for t in v[1].reshape(-1)] if len(v) > 1 else None)
-            return np.squeeze(v[0], axis=tuple(axes) if axes else None)
-        if op == "Reshape":
-            return v[0].reshape([int(t) for t in v[1].reshape(-1)])
-        if op == "Flatten":
-            axis = a.get("axis", 1)
-            return v[0].reshape(int(np.prod(v[0].shape[:axis])), -1)
-        if op == "Transpose":
-            return np.transpose(v[0], a.get("perm"))
+            if "axis" not in a:
+                raise TranslationError("Concat needs an axis")
+            return [t.concat(ins, a["axis"])]
         if op == "Slice":
-            starts, ends = v[1].astype(int), v[2].astype(int)
-            axes = v[3].astype(int) if len(v) > 3 else range(len(starts))
-            steps = v[4].astype(int) if len(v) > 4 else [1] * len(starts)
-            sl = [slice(None)] * v[0].ndim
-            for s, e, ax, st in zip(starts, ends, axes, steps):
-                sl[ax] = slice(s, e, st)
-            return v[0][tuple(sl)]
-        if op == "Gemm":
-            A, B = v[0], v[1]
-            A = A.T if a.get("transA", 0) else A
-            B = B.T if a.get("transB", 0) else B
-            out = a.get("alpha", 1.0) * A @ B
-            return out + a.get("beta", 1.0) * v[2] if len(v) > 2 else out
-        raise self.fail(node, "constant folding of this operator is not supported")
+            return [self._slice(node, x, a)]
+        if op == "Cast":
+            import onnx
+
+            try:
+                target = np.dtype(onnx.helper.tensor_dtype_to_np_dtype(a["to"]))
+            except Exception:
+                raise TranslationError(f"cast to an unsupported type ({a.get('to')})") from None
+            return [t.cast(x, target)]
+        if op == "BatchNormalization":
+            return self._batchnorm(node, ins, a)
+        raise TranslationError("cannot be applied to an input-dependent tensor")
+
+    # ---- operator details -----------------------------------------------------------------------
+    def _float_const(self, c: np.ndarray) -> None:
+        if np.asarray(c).dtype.kind != "f":
+            raise TranslationError(
+                f"mixes the input with a {np.asarray(c).dtype} constant (ONNX needs one type)"
+            )
+
+    def _relu_spelling(self, node: Any, op: str, ins: list, a: dict[str, Any]) -> None:
+        """Only the spellings of ``max(x, 0)`` are ReLUs; anything else is refused."""
+        if op == "Relu":
+            return
+        if op == "LeakyRelu":
+            if float(a.get("alpha", 0.01)) != 0.0:
+                raise TranslationError("LeakyRelu with alpha != 0 is not a ReLU (not supported)")
+            return
+        if op == "Clip":
+            if self.opset < 11:
+                lo, hi = a.get("min", -np.inf), a.get("max", np.inf)
+            else:
+                c_lo, c_hi = self._const(node, 1), self._const(node, 2)
+                lo = -np.inf if c_lo is None else float(c_lo)
+                hi = np.inf if c_hi is None else float(c_hi)
+            if lo != 0.0 or hi != np.inf:
+                raise TranslationError(f"Clip to [{lo}, {hi}] is not a ReLU (only Clip(min=0) is supported)")
+            if not isinstance(ins[0], Sym):
+                raise TranslationError("Clip of a constant by an input-dependent bound is not supported")
+            return
+        syms = [v for v in ins if isinstance(v, Sym)]
+        consts = [v for v in ins if v is not None and not isinstance(v, Sym)]
+        if len(ins) != 2 or len(syms) != 1 or np.any(np.asarray(consts[0]) != 0):
+            raise TranslationError("only Max(x, 0) (a ReLU) is supported on input-dependent tensors")
+        c = np.asarray(consts[0])
+        if np.broadcast_shapes(c.shape, syms[0].shape) != syms[0].shape:
+            raise TranslationError("Max(x, 0) with a broadcasting zero tensor is not supported")
+
+    def _dropout(self, node: Any, ins: list, a: dict[str, Any]) -> list:
+        """Dropout is the identity only in inference mode; training mode (random masks) is refused."""
+        if self.opset < 7 and int(a.get("is_test", 0)) == 0:
+            raise TranslationError("Dropout in training mode (is_test=0) is random, not supported")
+        if self.opset >= 12:
+            mode = self._const(node, 2)
+            ratio = self._const(node, 1)
+            if mode is not None and bool(np.asarray(mode).reshape(-1)[0]):
+                if ratio is None or float(np.asarray(ratio).reshape(-1)[0]) != 0.0:
+                    raise TranslationError("Dropout with training_mode=True is random, not supported")
+        if len(node.output) > 1 and node.output[1] and self.last_use.get(node.output[1], -1) >= 0:
+            raise TranslationError("the Dropout mask output is used; not supported")
+        return [ins[0], None]
+
+    def _gemm(self, node: Any, ins: list, a: dict[str, Any]) -> Sym:
+        t = self.tracer
+        alpha, beta = float(a.get("alpha", 1.0)), float(a.get("beta", 1.0))
+        if (
+            isinstance(ins[1], Sym)
+            or (len(ins) > 2 and isinstance(ins[2], Sym))
+            or not isinstance(ins[0], Sym)
+        ):
+            raise TranslationError("only Gemm(input, constant B, constant C) is supported")
+        x = ins[0]
+        if len(x.shape) != 2:
+            raise TranslationError(f"Gemm needs a 2-D input, got shape {x.shape}")
+        B = np.asarray(self._const(node, 1))
+        self._float_const(B)
+        if B.ndim != 2:
+            raise TranslationError(f"Gemm needs a 2-D B, got shape {B.shape}")
+        if int(a.get("transA", 0)):
+            x = t.transpose(x, [1, 0])
+        if int(a.get("transB", 0)):
+            B = B.T
+        out = t.matmul(x, B)
+        if alpha != 1.0:
+            out = t.mul(out, np.asarray(alpha))
+        C = self._const(node, 2)
+        if C is not None:
+            self._float_const(C)
+            C = np.asarray(C, dtype=np.float64)
+            if beta != 1.0:
+                out = t.add(out, beta * C)
+                out.gamma += t._u(out.dtype)  # beta * C is rounded too
+            else:
+                out = t.add(out, C)
+        return out
+
+    def _squeeze(self, x: Sym, op: str, axes: list[int] | None) -> Sym:
+        shape = list(x.shape)
+        if op == "Squeeze":
+            if axes is None:
+                new = [s for s in shape if s != 1]
+            else:
+                rank = len(shape)
+                if any(not -rank <= ax < rank for ax in axes):
+                    raise TranslationError(f"Squeeze axes {axes} out of range for rank {rank}")
+                axes = [ax + rank if ax < 0 else ax for ax in axes]
+                if any(shape[ax] != 1 for ax in axes):
+                    raise TranslationError(f"Squeeze of a dimension that is not 1 (shape {tuple(shape)})")
+                new = [s for i, s in enumerate(shape) if i not in axes]
+        else:
+            if axes is None:
+                raise TranslationError("Unsqueeze needs axes")
+            rank = len(shape) + len(axes)
+            if any(not -rank <= ax < rank for ax in axes):
+                raise TranslationError(f"Unsqueeze axes {axes} out of range for rank {rank}")
+            norm = sorted(ax + rank if ax < 0 else ax for ax in axes)
+            if len(set(norm)) != len(norm):
+                raise TranslationError(f"Unsqueeze axes {axes} repeat")
+            new = shape[:]
+            for ax in norm:
+                new.insert(ax, 1)
+        return self.tracer.reshape(x, new)
+
+    def _slice(self, node: Any, x: Sym, a: dict[str, Any]) -> Sym:
+        rank = len(x.shape)
+        if self.opset < 10:
+            starts, ends = list(a.get("starts", [])), list(a.get("ends", []))
+            axes = list(a.get("axes", range(len(starts))))
+            steps = [1] * len(starts)
+        else:
+            starts, ends = self._ints(node, 1), self._ints(node, 2)
+            axes = self._ints(node, 3)
+            steps = self._ints(node, 4)
+            if starts is None or ends is None:
+                raise TranslationError("Slice needs starts and ends")
+            axes = list(range(len(starts))) if axes is None else axes
+            steps = [1] * len(starts) if steps is None else steps
+        if not len(starts) == len(ends) == len(axes) == len(steps):
+            raise TranslationError("Slice starts/ends/axes/steps have different lengths")
+        out = x
+        for s, e, ax, st in zip(starts, ends, axes, steps):
+            if not -rank <= ax < rank:
+                raise TranslationError(f"Slice axis {ax} out of range for rank {rank}")
+            out = self.tracer.slice(out, ax, s, e, st)
+        return out
+
+    def _batchnorm(self, node: Any, ins: list, a: dict[str, Any]) -> list:
+        """Inference-mode batch normalisation: ``(x - mean) / sqrt(var + eps) * scale + B`` per channel."""
+        if int(a.get("training_mode", 0)) or (self.opset < 7 and int(a.get("is_test", 0)) == 0):
+            raise TranslationError("BatchNormalization in training mode is not supported")
+        if len([o for o in node.output if o]) > 1:
+            raise TranslationError("BatchNormalization with running-statistics outputs is not supported")
+        x = ins[0]
+        if any(isinstance(v, Sym) for v in ins[1:]):
+            raise TranslationError("BatchNormalization parameters must be constants")
+        scale, bias, mean, var = (np.asarray(self._const(node, k), dtype=np.float64) for k in (1, 2, 3, 4))
+        eps = float(a.get("epsilon", 1e-5))
+        if len(x.shape) < 2:
+            raise TranslationError("BatchNormalization needs an input of rank >= 2 (N, C, ...)")
+        c = x.shape[1]
+        if any(p.shape != (c,) for p in (scale, bias, mean, var)):
+            raise TranslationError(f"BatchNormalization parameters do not have {c} channels")
+        if np.any(var + eps <= 0):
+            raise TranslationError("BatchNormalization variance + epsilon is not positive")
+        bshape = (c,) + (1,) * (len(x.shape) - 2)
+        t = self.tracer
+        u = t._u(x.dtype)
+        s = scale / np.sqrt(var + eps)
+        centred = t.add(x, (-mean).reshape(bshape))
+        # the runtime's sqrt and division of its float32 parameters round too: 3u on the factor
+        scaled = t.mul(centred, s.reshape(bshape), extra_u=3 * u)
+        return [t.add(scaled, bias.reshape(bshape))]
 
 
 def read_onnx(path: str | Path, data: bytes | None = None) -> Translation:
-    """Convert an ONNX ReLU MLP (the file's ``data`` when given) into a Network and its arithmetic."""
+    """Convert an ONNX ReLU network (the file's ``data`` when given) into a Network and its arithmetic."""
     import onnx
 
     path = Path(path)
@@ -365,33 +517,47 @@ def read_onnx(path: str | Path, data: bytes | None = None) -> Translation:
         raise ModelLoadError(path, f"not a readable ONNX model ({exc.__class__.__name__})") from None
     if not model.graph.node and not model.graph.input:
         raise ModelLoadError(path, "empty ONNX graph (is this really an ONNX model?)")
-    net, dims, dtype = _Converter(str(path), model).run()
-    return Translation(net, RoundingModel.plain(net, "float32"), dims, dtype)
+    return _Converter(str(path), model).run()
 
 
 def onnx_runtime(path: str | Path, data: bytes, input_dims: list[int | None], dtype: np.dtype):
-    """A function ``x (N, n_in) float64 -> y (N, n_out) float64`` that runs the file with onnxruntime."""
+    """A function ``x (N, n_in) float64 -> y (N, n_out) float64`` that runs the bytes with onnxruntime."""
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = 1
     opts.inter_op_num_threads = 1
     opts.log_severity_level = 3
-    session = ort.InferenceSession(data, sess_options=opts, providers=["CPUExecutionProvider"])
+    try:
+        session = ort.InferenceSession(data, sess_options=opts, providers=["CPUExecutionProvider"])
+    except Exception as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ModelLoadError(path, f"onnxruntime cannot load the model: {first[:200]}") from None
     input_name = session.get_inputs()[0].name
     batch_dim = bool(input_dims) and input_dims[0] is None
-    shape = [1 if d is None or d == 0 else d for d in input_dims]
+    shape = [1 if d is None else d for d in input_dims]
+    batched = [batch_dim and len(shape) == 2]
+
+    def one(xi: np.ndarray) -> np.ndarray:
+        (y,) = session.run(None, {input_name: xi.reshape(shape).astype(dtype)})
+        return np.asarray(y, dtype=np.float64).reshape(-1)
 
     def run(x: np.ndarray) -> np.ndarray:
         x = np.atleast_2d(np.asarray(x, dtype=np.float64))
-        if batch_dim and len(shape) == 2:
-            (y,) = session.run(None, {input_name: x.astype(dtype)})
-            return np.asarray(y, dtype=np.float64).reshape(len(x), -1)
-        rows = []
-        for xi in x:
-            (y,) = session.run(None, {input_name: xi.reshape(shape).astype(dtype)})
-            rows.append(np.asarray(y, dtype=np.float64).reshape(-1))
-        return np.array(rows)
+        try:
+            if batched[0]:
+                try:
+                    (y,) = session.run(None, {input_name: x.astype(dtype)})
+                    y = np.asarray(y, dtype=np.float64)
+                    if y.shape[0] == len(x):
+                        return y.reshape(len(x), -1)
+                except Exception:
+                    pass
+                batched[0] = False  # the graph fixes its batch somewhere: one row at a time
+            return np.array([one(xi) for xi in x])
+        except Exception as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ModelLoadError(path, f"onnxruntime cannot run the model: {first[:200]}") from None
 
     return run
 

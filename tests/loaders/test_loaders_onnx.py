@@ -148,15 +148,15 @@ def test_all_unsupported_ops_listed_at_once(tmp_path, rng):
     assert "Sigmoid (act1)" in msg and "Tanh (act2)" in msg and str(path) in msg
 
 
-def test_skip_connection_rejected(tmp_path, rng):
+def test_skip_connection_is_carried_through_the_relu(tmp_path, rng):
     nodes = [
         helper.make_node("Gemm", ["x", "W", "b"], ["z"], transB=1),
         helper.make_node("Relu", ["z"], ["h"]),
         helper.make_node("Add", ["h", "z"], ["y"], name="skip"),
     ]
     path = _save(tmp_path, nodes, {"W": rng.normal(size=(4, 4)), "b": np.zeros(4)}, [1, 4], [1, 4])
-    with pytest.raises(ModelLoadError, match="skip"):
-        load_model(path)
+    _assert_matches_runtime(path, 4)
+    assert load_model(path).network.describe() == "4-12-4"  # z carried as relu(z) - relu(-z)
 
 
 def test_nonlinear_product_rejected(tmp_path):

@@ -1,0 +1,353 @@
+"""Symbolic affine tracing: the one translator from a framework graph to a Network and its arithmetic.
+
+Every frontend (ONNX graphs, torch.fx graphs, TorchScript graphs) walks its graph in execution order
+and calls the operations of ``AffineTracer`` on the tensors that depend on the network input (``Sym``);
+constants stay numpy arrays, folded by the frontend with the framework's own semantics. A ``Sym`` holds
+an affine function of the current layer's input as a stack ``(1 + d, *shape)``: ``stack[0]`` the offset,
+``stack[1 + i]`` the coefficient of input ``i``. Beside it, ``abs`` is the same stack built from the
+absolute values of every operation's constants and ``gamma`` the sum of the operations' relative rounding
+factors: the chain the runtime evaluates in its own float32/float64 arithmetic, before any folding
+(``colonverify.rounding``). A ``relu`` closes one Network layer.
+
+Tensors still needed after a ReLU (skip connections, a branch computed later) are carried through it
+exactly: ``v = relu(v) - relu(-v)``, two extra neurons per carried value.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from colonverify.network import Affine, Network
+from colonverify.rounding import UNIT_ROUNDOFF, LayerRounding, RoundingModel, gamma
+
+FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+
+_CONST_OP = 2.0
+"""Roundings charged to an operation with a constant: its own, plus one because runtimes fold constant
+chains ahead of time in the model's dtype (onnxruntime turns ``x / c`` into ``x * fl(1/c)``)."""
+
+
+class TranslationError(Exception):
+    """A construct that cannot be translated exactly; the frontend adds the file and node name."""
+
+
+class Sym:
+    """A tensor that is an affine function of the current layer input (see the module docstring)."""
+
+    __slots__ = ("stack", "abs", "gamma", "dtype", "layer")
+
+    def __init__(
+        self, stack: np.ndarray, abs_: np.ndarray, gamma_: float, dtype: np.dtype, layer: int
+    ) -> None:
+        self.stack = stack
+        self.abs = abs_
+        self.gamma = float(gamma_)
+        self.dtype = np.dtype(dtype)
+        self.layer = layer
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """The tensor's shape (without the stack dimension)."""
+        return tuple(self.stack.shape[1:])
+
+    @property
+    def size(self) -> int:
+        """Number of elements."""
+        return int(np.prod(self.shape)) if self.shape else 1
+
+
+def _is_exact_scale(c: np.ndarray) -> bool:
+    """Multiplying by powers of two (and 0) rounds nothing (away from under/overflow)."""
+    mant, _ = np.frexp(np.asarray(c, dtype=np.float64))
+    return bool(np.all((mant == 0) | (np.abs(mant) == 0.5)))
+
+
+class AffineTracer:
+    """Builds a Network and its RoundingModel from calls in execution order."""
+
+    def __init__(self) -> None:
+        self.layers: list[Affine] = []
+        self.rounding: list[LayerRounding] = []
+        self.layer = 0
+        self.input_dtype: np.dtype | None = None
+
+    # ---- helpers --------------------------------------------------------------------------------
+    def _u(self, dtype: np.dtype) -> float:
+        return UNIT_ROUNDOFF[np.dtype(dtype).name]
+
+    def _check(self, *xs: Sym) -> None:
+        for x in xs:
+            if x.layer != self.layer:
+                raise TranslationError("uses a tensor from before a ReLU that was not carried (internal)")
+            if x.dtype not in FLOAT_DTYPES:
+                raise TranslationError(f"arithmetic in {x.dtype} is not supported (float32/float64 only)")
+
+    def _new(self, stack: np.ndarray, abs_: np.ndarray, g: float, dtype: np.dtype) -> Sym:
+        return Sym(stack, abs_, g, dtype, self.layer)
+
+    def constant(self, c: np.ndarray, like: Sym) -> Sym:
+        """A constant as a Sym of the current layer (zero coefficients), for concatenations."""
+        c = np.asarray(c, dtype=np.float64)
+        d = like.stack.shape[0] - 1
+        stack = np.zeros((1 + d, *c.shape))
+        stack[0] = c
+        return self._new(stack, np.abs(stack), 0.0, like.dtype)
+
+    # ---- graph boundary -------------------------------------------------------------------------
+    def input(self, shape: Sequence[int], dtype: np.dtype) -> Sym:
+        """The network input, of a concrete ``shape``; only float32/float64 inputs are accepted."""
+        dtype = np.dtype(dtype)
+        if dtype not in FLOAT_DTYPES:
+            raise TranslationError(
+                f"input of type {dtype} is not supported: only float32 and float64 models can be verified "
+                "in their own arithmetic (export the model with a float32 input)"
+            )
+        self.input_dtype = dtype
+        return self._identity(tuple(int(s) for s in shape), dtype)
+
+    def _identity(self, shape: tuple[int, ...], dtype: np.dtype) -> Sym:
+        n = int(np.prod(shape)) if shape else 1
+        stack = np.zeros((1 + n, *shape))
+        stack[1:] = np.eye(n).reshape(n, *shape)
+        return self._new(stack, np.abs(stack), 0.0, dtype)
+
+    def _close(self, rows: list[Sym]) -> None:
+        stacks = [r.stack.reshape(r.stack.shape[0], -1) for r in rows]
+        abses = [r.abs.reshape(r.abs.shape[0], -1) for r in rows]
+        S = np.concatenate(stacks, axis=1)
+        A = np.concatenate(abses, axis=1)
+        if not np.all(np.isfinite(S)):
+            raise TranslationError("the model has non-finite (NaN or infinite) weights or offsets")
+        self.layers.append(Affine(S[1:].T, S[0]))
+        self.rounding.append(LayerRounding(A[1:].T, A[0], max(r.gamma for r in rows)))
+
+    def relu(self, x: Sym, carry: Sequence[Sym] = ()) -> tuple[Sym, list[Sym]]:
+        """``max(x, 0)``, closing a layer; ``carry`` are other tensors still used later (returned anew)."""
+        self._check(x, *carry)
+        rows = [x]
+        for c in carry:
+            neg = self.neg(c)
+            rows += [c, neg]
+        self._close(rows)
+        self.layer += 1
+        width = sum(r.size for r in rows)
+        h = self._identity((width,), x.dtype)
+        out_stack = h.stack[:, : x.size].reshape(h.stack.shape[0], *x.shape)
+        out = self._new(out_stack, np.abs(out_stack), 0.0, x.dtype)
+        carried, start = [], x.size
+        for c in carry:
+            n = c.size
+            pos = h.stack[:, start : start + n]
+            neg = h.stack[:, start + n : start + 2 * n]
+            stack = (pos - neg).reshape(h.stack.shape[0], *c.shape)
+            abs_ = (np.abs(pos) + np.abs(neg)).reshape(stack.shape)
+            carried.append(self._new(stack, abs_, 0.0, c.dtype))
+            start += 2 * n
+        return out, carried
+
+    def finish(self, out: Sym) -> tuple[Network, RoundingModel]:
+        """Close the last layer; the Network and the arithmetic it is deployed in."""
+        self._check(out)
+        self._close([out])
+        dtype = self.input_dtype or np.dtype(np.float32)
+        u_in = 0.0 if dtype == np.float64 else self._u(dtype)
+        return Network(tuple(self.layers)), RoundingModel(dtype.name, u_in, tuple(self.rounding))
+
+    # ---- linear operations ----------------------------------------------------------------------
+    def neg(self, x: Sym) -> Sym:
+        """``-x`` (exact)."""
+        return self._new(-x.stack, x.abs, x.gamma, x.dtype)
+
+    def add(self, x: Sym, y: Sym | np.ndarray) -> Sym:
+        """``x + y`` with numpy broadcasting; ``y`` a Sym of the same layer or a constant."""
+        if isinstance(y, Sym):
+            self._check(x, y)
+            shape = np.broadcast_shapes(x.shape, y.shape)
+            d = x.stack.shape[0]
+            sx, sy = np.broadcast_to(x.stack, (d, *shape)), np.broadcast_to(y.stack, (d, *shape))
+            ax, ay = np.broadcast_to(x.abs, (d, *shape)), np.broadcast_to(y.abs, (d, *shape))
+            dtype = np.promote_types(x.dtype, y.dtype)
+            return self._new(sx + sy, ax + ay, max(x.gamma, y.gamma) + self._u(dtype), dtype)
+        self._check(x)
+        c = np.asarray(y, dtype=np.float64)
+        try:
+            shape = np.broadcast_shapes(x.shape, c.shape)
+        except ValueError:
+            raise TranslationError(f"constant of shape {c.shape} does not broadcast to {x.shape}") from None
+        d = x.stack.shape[0]
+        stack = np.array(np.broadcast_to(x.stack, (d, *shape)))
+        abs_ = np.array(np.broadcast_to(x.abs, (d, *shape)))
+        stack[0] = stack[0] + c
+        abs_[0] = abs_[0] + np.abs(c)
+        exact = not np.any(c)
+        return self._new(stack, abs_, x.gamma + (0.0 if exact else _CONST_OP * self._u(x.dtype)), x.dtype)
+
+    def mul(self, x: Sym, c: np.ndarray, extra_u: float = 0.0) -> Sym:
+        """``x * c`` for a constant ``c`` (broadcasting); ``extra_u``: relative error of ``c`` itself."""
+        self._check(x)
+        c = np.asarray(c, dtype=np.float64)
+        try:
+            shape = np.broadcast_shapes(x.shape, c.shape)
+        except ValueError:
+            raise TranslationError(f"constant of shape {c.shape} does not broadcast to {x.shape}") from None
+        d = x.stack.shape[0]
+        stack = np.broadcast_to(x.stack, (d, *shape)) * c
+        abs_ = np.broadcast_to(x.abs, (d, *shape)) * np.abs(c)
+        g = x.gamma + extra_u + (0.0 if _is_exact_scale(c) else _CONST_OP * self._u(x.dtype))
+        return self._new(stack, abs_, g, x.dtype)
+
+    def div(self, x: Sym, c: np.ndarray) -> Sym:
+        """``x / c`` for a constant ``c`` (one rounding, like the runtime's division)."""
+        c = np.asarray(c, dtype=np.float64)
+        if np.any(c == 0):
+            raise TranslationError("division by zero")
+        self._check(x)
+        inv = 1.0 / c
+        shape = np.broadcast_shapes(x.shape, c.shape)
+        d = x.stack.shape[0]
+        stack = np.broadcast_to(x.stack, (d, *shape)) / c
+        abs_ = np.broadcast_to(x.abs, (d, *shape)) * np.abs(inv)
+        g = x.gamma + (0.0 if _is_exact_scale(c) else _CONST_OP * self._u(x.dtype))
+        return self._new(stack, abs_, g, x.dtype)
+
+    def matmul(self, x: Sym, w: np.ndarray) -> Sym:
+        """``x @ w`` (numpy/ONNX MatMul semantics) for a constant ``w``."""
+        self._check(x)
+        w = np.asarray(w, dtype=np.float64)
+        if w.ndim == 0 or len(x.shape) == 0:
+            raise TranslationError("MatMul needs operands of rank >= 1")
+        k = w.shape[0] if w.ndim == 1 else w.shape[-2]
+        if x.shape[-1] != k:
+            raise TranslationError(f"MatMul shapes {x.shape} and {w.shape} do not match")
+        if w.ndim > 2 and w.ndim > len(x.shape):
+            x = self.reshape(x, (1,) * (w.ndim - len(x.shape)) + x.shape)
+        if len(x.shape) == 1 and w.ndim >= 2:
+            stack = np.matmul(x.stack[:, None, :], w)[..., 0, :] if w.ndim == 2 else None
+            if stack is None:
+                raise TranslationError("MatMul of a vector with a batched matrix is not supported")
+            abs_ = np.matmul(x.abs[:, None, :], np.abs(w))[..., 0, :]
+        else:
+            stack = np.matmul(x.stack, w)
+            abs_ = np.matmul(x.abs, np.abs(w))
+        return self._new(stack, abs_, x.gamma + gamma(k, self._u(x.dtype)), x.dtype)
+
+    def rmatmul(self, c: np.ndarray, x: Sym) -> Sym:
+        """``c @ x`` (numpy/ONNX MatMul semantics) for a constant ``c``."""
+        self._check(x)
+        c = np.asarray(c, dtype=np.float64)
+        if c.ndim == 0 or len(x.shape) == 0:
+            raise TranslationError("MatMul needs operands of rank >= 1")
+        k = c.shape[-1]
+        xk = x.shape[0] if len(x.shape) == 1 else x.shape[-2]
+        if xk != k:
+            raise TranslationError(f"MatMul shapes {c.shape} and {x.shape} do not match")
+        if len(x.shape) == 1:
+            if c.ndim == 1:
+                stack, abs_ = x.stack @ c, x.abs @ np.abs(c)
+            elif c.ndim == 2:
+                stack, abs_ = x.stack @ c.T, x.abs @ np.abs(c).T
+            else:
+                raise TranslationError("MatMul of a batched matrix with a vector is not supported")
+        else:
+            if c.ndim > len(x.shape):
+                x = self.reshape(x, (1,) * (c.ndim - len(x.shape)) + x.shape)
+            if c.ndim == 1:
+                stack = np.matmul(c[None, :], x.stack)[..., 0, :]
+                abs_ = np.matmul(np.abs(c)[None, :], x.abs)[..., 0, :]
+            else:
+                stack, abs_ = np.matmul(c, x.stack), np.matmul(np.abs(c), x.abs)
+        return self._new(stack, abs_, x.gamma + gamma(k, self._u(x.dtype)), x.dtype)
+
+    def cast(self, x: Sym, dtype: np.dtype) -> Sym:
+        """Conversion to float32/float64 (narrowing rounds once); any other type is refused."""
+        self._check(x)
+        dtype = np.dtype(dtype)
+        if dtype not in FLOAT_DTYPES:
+            raise TranslationError(f"cast of an input-dependent tensor to {dtype} is not supported")
+        g = x.gamma + (self._u(dtype) if dtype.itemsize < x.dtype.itemsize else 0.0)
+        return self._new(x.stack, x.abs, g, dtype)
+
+    # ---- exact rearrangements -------------------------------------------------------------------
+    def reshape(self, x: Sym, shape: Sequence[int]) -> Sym:
+        """Row-major reshape to a concrete ``shape`` (one ``-1`` allowed)."""
+        self._check(x)
+        d = x.stack.shape[0]
+        try:
+            return self._new(x.stack.reshape(d, *shape), x.abs.reshape(d, *shape), x.gamma, x.dtype)
+        except ValueError:
+            raise TranslationError(f"cannot reshape {x.shape} to {tuple(shape)}") from None
+
+    def transpose(self, x: Sym, perm: Sequence[int]) -> Sym:
+        """Permute the axes."""
+        self._check(x)
+        perm = [int(p) for p in perm]
+        if sorted(perm) != list(range(len(x.shape))):
+            raise TranslationError(f"perm {perm} is not a permutation of the {len(x.shape)} axes")
+        axes = [0] + [p + 1 for p in perm]
+        return self._new(np.transpose(x.stack, axes), np.transpose(x.abs, axes), x.gamma, x.dtype)
+
+    def take(self, x: Sym, indices: np.ndarray, axis: int) -> Sym:
+        """Gather along ``axis`` with integer ``indices`` (negative ones count from the end)."""
+        self._check(x)
+        axis = self._axis(x, axis)
+        n = x.shape[axis]
+        idx = np.asarray(indices)
+        if idx.dtype.kind not in "iu":
+            raise TranslationError("gather indices must be integers")
+        if np.any(idx < -n) or np.any(idx >= n):
+            raise TranslationError(f"gather index out of range for an axis of size {n}")
+        idx = np.where(idx < 0, idx + n, idx)
+        return self._new(
+            np.take(x.stack, idx, axis=axis + 1), np.take(x.abs, idx, axis=axis + 1), x.gamma, x.dtype
+        )
+
+    def slice(self, x: Sym, axis: int, start: int, stop: int, step: int) -> Sym:
+        """Python slicing ``[start:stop:step]`` along ``axis`` (clamped like ONNX Slice)."""
+        self._check(x)
+        if step == 0:
+            raise TranslationError("slice step must not be 0")
+        axis = self._axis(x, axis)
+        sl = [slice(None)] * (len(x.shape) + 1)
+        sl[axis + 1] = slice(start, stop, step)
+        return self._new(x.stack[tuple(sl)], x.abs[tuple(sl)], x.gamma, x.dtype)
+
+    def concat(self, xs: Sequence[Sym | np.ndarray], axis: int) -> Sym:
+        """Concatenate Syms and constants along ``axis``."""
+        like = next(v for v in xs if isinstance(v, Sym))
+        syms = [v if isinstance(v, Sym) else self.constant(v, like) for v in xs]
+        self._check(*syms)
+        rank = len(like.shape)
+        if any(len(s.shape) != rank for s in syms):
+            raise TranslationError("concatenated tensors have different ranks")
+        axis = self._axis(like, axis)
+        try:
+            stack = np.concatenate([s.stack for s in syms], axis=axis + 1)
+        except ValueError:
+            raise TranslationError("concatenated tensors have mismatched shapes") from None
+        abs_ = np.concatenate([s.abs for s in syms], axis=axis + 1)
+        dtype = np.result_type(*[s.dtype for s in syms])
+        return self._new(stack, abs_, max(s.gamma for s in syms), dtype)
+
+    def expand(self, x: Sym, shape: Sequence[int]) -> Sym:
+        """Broadcast to ``shape`` (numpy rules)."""
+        self._check(x)
+        try:
+            out = np.broadcast_shapes(x.shape, tuple(shape))
+        except ValueError:
+            raise TranslationError(f"cannot broadcast {x.shape} to {tuple(shape)}") from None
+        d = x.stack.shape[0]
+        return self._new(
+            np.array(np.broadcast_to(x.stack, (d, *out))),
+            np.array(np.broadcast_to(x.abs, (d, *out))),
+            x.gamma,
+            x.dtype,
+        )
+
+    def _axis(self, x: Sym, axis: int) -> int:
+        rank = len(x.shape)
+        a = int(axis)
+        if not -rank <= a < rank:
+            raise TranslationError(f"axis {axis} is out of range for a tensor of rank {rank}")
+        return a + rank if a < 0 else a

@@ -1,0 +1,267 @@
+"""Every operator the ONNX loader claims, against onnxruntime; exact dtype semantics; clear refusals."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+from onnx import TensorProto, helper, numpy_helper
+
+from colonverify.errors import ModelLoadError
+from colonverify.loaders import load_model
+from colonverify.loaders.onnx import VARIABLE_OPS
+
+N_IN = 6
+
+
+def _init(name: str, value, dtype=np.float32):
+    return numpy_helper.from_array(np.asarray(value, dtype=dtype), name)
+
+
+def _model(
+    tmp_path: Path, nodes, inits, in_shape=(1, N_IN), out_shape=None, opset=17, in_type=TensorProto.FLOAT
+):
+    graph = helper.make_graph(
+        nodes,
+        "g",
+        [helper.make_tensor_value_info("x", in_type, list(in_shape))],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, out_shape)],
+        initializer=inits,
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", opset)])
+    model.ir_version = 8
+    path = tmp_path / "m.onnx"
+    onnx.save(model, str(path))
+    return path
+
+
+def _agrees(path: Path, n_in: int = N_IN, seed: int = 0) -> None:
+    model = load_model(path)  # the self-check runs here too
+    x = np.random.default_rng(seed).uniform(-2, 2, (64, n_in)).astype(np.float32).astype(np.float64)
+    np.testing.assert_allclose(model.network.forward(x), model.runtime(x), rtol=1e-5, atol=1e-5)
+
+
+def _dense(rng, name: str, n_out: int, n_in: int, src: str, dst: str):
+    return (
+        [helper.make_node("Gemm", [src, f"{name}W", f"{name}b"], [dst], transB=1)],
+        [_init(f"{name}W", rng.normal(size=(n_out, n_in))), _init(f"{name}b", rng.normal(size=n_out))],
+    )
+
+
+def _case(op: str, rng):
+    """A graph exercising ``op`` on an input-dependent tensor: (nodes, inits, input shape)."""
+    nodes, inits = _dense(rng, "a", 8, N_IN, "x", "z")
+    shape = (1, N_IN)
+    width = 8
+    i64 = np.int64
+    if op in ("Gemm", "Identity"):
+        nodes.append(helper.make_node("Identity", ["z"], ["t"]))
+    elif op == "MatMul":
+        nodes.append(helper.make_node("MatMul", ["c", "z"], ["t0"]))
+        nodes.append(helper.make_node("MatMul", ["t0", "m"], ["t"]))
+        inits += [_init("c", rng.normal(size=(1, 1))), _init("m", rng.normal(size=(8, 8)))]
+    elif op in ("Add", "Sub", "Mul", "Div"):
+        nodes.append(helper.make_node(op, ["z", "k"], ["t0"]))
+        nodes.append(helper.make_node(op, ["k", "t0"] if op != "Div" else ["t0", "k"], ["t1"]))
+        nodes.append(helper.make_node("Add" if op != "Mul" else "Sub", ["t1", "z"], ["t"]))
+        inits.append(_init("k", rng.uniform(0.5, 2.0, size=8)))
+    elif op == "Neg":
+        nodes.append(helper.make_node("Neg", ["z"], ["t"]))
+    elif op == "Sum":
+        nodes.append(helper.make_node("Sum", ["z", "k", "z"], ["t"]))
+        inits.append(_init("k", rng.normal(size=8)))
+    elif op == "Relu":
+        nodes.append(helper.make_node("Relu", ["z"], ["t"]))
+    elif op == "LeakyRelu":
+        nodes.append(helper.make_node("LeakyRelu", ["z"], ["t"], alpha=0.0))
+    elif op == "Clip":
+        nodes.append(helper.make_node("Clip", ["z", "zero"], ["t"]))
+        inits.append(_init("zero", 0.0))
+    elif op == "Max":
+        nodes.append(helper.make_node("Max", ["z", "zero"], ["t"]))
+        inits.append(_init("zero", np.zeros(8)))
+    elif op == "Flatten":
+        nodes.append(helper.make_node("Flatten", ["z"], ["t"], axis=1))
+    elif op == "Reshape":
+        nodes.append(helper.make_node("Reshape", ["z", "s"], ["t0"]))
+        nodes.append(helper.make_node("Reshape", ["t0", "s2"], ["t"]))
+        inits += [_init("s", [2, 0, 4], i64), _init("s2", [1, -1], i64)]
+        nodes.insert(1, helper.make_node("Reshape", ["z", "s0"], ["z3"]))
+        nodes[2] = helper.make_node("Reshape", ["z3", "s"], ["t0"])
+        inits.append(_init("s0", [2, 1, 4], i64))
+    elif op == "Dropout":
+        nodes.append(helper.make_node("Dropout", ["z", "r", "mode"], ["t"]))
+        inits += [_init("r", 0.5), _init("mode", False, np.bool_)]
+    elif op == "Transpose":
+        nodes.append(helper.make_node("Transpose", ["z"], ["t0"], perm=[1, 0]))
+        nodes.append(helper.make_node("Transpose", ["t0"], ["t"]))
+    elif op in ("Squeeze", "Unsqueeze"):
+        nodes.append(helper.make_node("Unsqueeze", ["z", "ax"], ["t0"]))
+        nodes.append(helper.make_node("Squeeze", ["t0", "ax"], ["t"]))
+        inits.append(_init("ax", [-1], i64))
+    elif op == "Expand":
+        nodes.append(helper.make_node("Slice", ["z", "s0", "s1", "s2"], ["z1"]))
+        nodes.append(helper.make_node("Expand", ["z1", "shp"], ["t"]))
+        inits += [
+            _init("s0", [0], i64),
+            _init("s1", [1], i64),
+            _init("s2", [1], i64),
+            _init("shp", [1, 8], i64),
+        ]
+    elif op == "Gather":
+        nodes.append(helper.make_node("Gather", ["z", "idx"], ["t"], axis=1))
+        inits.append(_init("idx", [7, 0, -1, 3, 3, 2], i64))
+        width = 6
+    elif op == "Concat":
+        nodes.append(helper.make_node("Concat", ["z", "k", "z"], ["t"], axis=-1))
+        inits.append(_init("k", rng.normal(size=(1, 3))))
+        width = 19
+    elif op == "Slice":
+        nodes.append(helper.make_node("Slice", ["z", "st", "en", "ax", "sp"], ["t"]))
+        inits += [
+            _init("st", [-2], i64),
+            _init("en", [-100], i64),
+            _init("ax", [1], i64),
+            _init("sp", [-2], i64),
+        ]
+        width = 4
+    elif op == "Cast":
+        nodes.append(helper.make_node("Cast", ["z"], ["z64"], to=TensorProto.DOUBLE))
+        nodes.append(helper.make_node("Cast", ["z64"], ["t"], to=TensorProto.FLOAT))
+    elif op in ("Shape", "Size"):
+        nodes.append(helper.make_node("Shape", ["z"], ["sh"]))
+        nodes.append(helper.make_node("Size", ["z"], ["sz"]))
+        nodes.append(helper.make_node("Unsqueeze", ["sz", "zero"], ["sz1"]))
+        nodes.append(helper.make_node("Concat", ["one", "sz1"], ["target"], axis=0))
+        nodes.append(helper.make_node("Reshape", ["z", "target"], ["t"]))
+        inits += [_init("one", [1], i64), _init("zero", [0], i64)]
+    elif op == "BatchNormalization":
+        nodes.append(
+            helper.make_node("BatchNormalization", ["z", "sc", "bi", "mu", "var"], ["t"], epsilon=1e-3)
+        )
+        inits += [
+            _init("sc", rng.normal(size=8)),
+            _init("bi", rng.normal(size=8)),
+            _init("mu", rng.normal(size=8)),
+            _init("var", rng.uniform(0.1, 2.0, size=8)),
+        ]
+    else:
+        raise AssertionError(f"no test case for {op}")
+    more, w = _dense(rng, "o", 3, width, "h", "y")
+    flat = [helper.make_node("Flatten", ["t"], ["tf"], axis=1), helper.make_node("Relu", ["tf"], ["h"])]
+    return nodes + flat + more, inits + w, shape
+
+
+@pytest.mark.parametrize("op", sorted(VARIABLE_OPS))
+def test_every_claimed_operator_matches_onnxruntime(tmp_path, op):
+    rng = np.random.default_rng(abs(hash(op)) % 2**32)
+    nodes, inits, shape = _case(op, rng)
+    _agrees(_model(tmp_path, nodes, inits, shape))
+
+
+def test_cast_to_integer_in_a_constant_truncates_like_onnxruntime(tmp_path, rng):
+    # bias = Cast(Cast(-0.7 -> INT64) -> FLOAT) is 0 in onnxruntime, not -0.7
+    nodes = [
+        helper.make_node("Cast", ["b"], ["bi"], to=TensorProto.INT64),
+        helper.make_node("Cast", ["bi"], ["bf"], to=TensorProto.FLOAT),
+        helper.make_node("MatMul", ["x", "W"], ["z"]),
+        helper.make_node("Add", ["z", "bf"], ["y"]),
+    ]
+    path = _model(tmp_path, nodes, [_init("W", rng.normal(size=(N_IN, 2))), _init("b", [-0.7, 1.7])])
+    model = load_model(path)
+    np.testing.assert_allclose(model.network.layers[-1].b, [0.0, 1.0])
+    _agrees(path)
+
+
+def test_dropout_in_training_mode_is_refused(tmp_path, rng):
+    nodes = [
+        helper.make_node("Dropout", ["x", "r", "mode"], ["d"], name="drop"),
+        helper.make_node("MatMul", ["d", "W"], ["y"]),
+    ]
+    inits = [_init("W", rng.normal(size=(N_IN, 2))), _init("r", 0.5), _init("mode", True, np.bool_)]
+    with pytest.raises(ModelLoadError, match="training_mode"):
+        load_model(_model(tmp_path, nodes, inits))
+
+
+@pytest.mark.parametrize(
+    "in_type", [TensorProto.INT64, TensorProto.INT32, TensorProto.FLOAT16, TensorProto.BFLOAT16]
+)
+def test_non_float_inputs_are_refused(tmp_path, rng, in_type):
+    nodes = [
+        helper.make_node("Cast", ["x"], ["xf"], to=TensorProto.FLOAT),
+        helper.make_node("MatMul", ["xf", "W"], ["y"]),
+    ]
+    with pytest.raises(ModelLoadError, match="float32"):
+        load_model(_model(tmp_path, nodes, [_init("W", rng.normal(size=(N_IN, 2)))], in_type=in_type))
+
+
+def test_computing_in_float16_is_refused(tmp_path, rng):
+    nodes = [
+        helper.make_node("Cast", ["x"], ["xh"], to=TensorProto.FLOAT16),
+        helper.make_node("Cast", ["xh"], ["xf"], to=TensorProto.FLOAT),
+        helper.make_node("MatMul", ["xf", "W"], ["y"]),
+    ]
+    with pytest.raises(ModelLoadError, match="float16"):
+        load_model(_model(tmp_path, nodes, [_init("W", rng.normal(size=(N_IN, 2)))]))
+
+
+@pytest.mark.parametrize(
+    ("node", "match"),
+    [
+        (helper.make_node("LeakyRelu", ["x"], ["a"], alpha=0.1), "LeakyRelu"),
+        (helper.make_node("Clip", ["x", "lo", "hi"], ["a"]), "Clip"),
+        (helper.make_node("Max", ["x", "hi"], ["a"]), "Max"),
+    ],
+)
+def test_relu_lookalikes_are_refused(tmp_path, rng, node, match):
+    nodes = [node, helper.make_node("MatMul", ["a", "W"], ["y"])]
+    inits = [_init("W", rng.normal(size=(N_IN, 2))), _init("lo", 0.0), _init("hi", 6.0)]
+    with pytest.raises(ModelLoadError, match=match):
+        load_model(_model(tmp_path, nodes, inits))
+
+
+def test_skip_connections_and_branches_are_carried_through_relus(tmp_path, rng):
+    a, wa = _dense(rng, "a", 6, N_IN, "x", "z")
+    b, wb = _dense(rng, "b", 6, 6, "h", "z2")
+    nodes = a + [helper.make_node("Relu", ["z"], ["h"])] + b
+    nodes += [
+        helper.make_node("Relu", ["z2"], ["h2"]),
+        helper.make_node("Add", ["h2", "z"], ["s"]),  # pre-activation from two layers back
+        helper.make_node("Add", ["s", "x"], ["s2"]),  # and the raw input
+        helper.make_node("MatMul", ["s2", "W"], ["y"]),
+    ]
+    path = _model(tmp_path, nodes, wa + wb + [_init("W", rng.normal(size=(6, 3)))])
+    _agrees(path)
+
+
+def test_self_check_refuses_a_translation_that_differs_from_the_runtime(tmp_path, rng, monkeypatch):
+    from colonverify.loaders import affine
+
+    path = _model(
+        tmp_path,
+        [helper.make_node("Neg", ["x"], ["n"]), helper.make_node("MatMul", ["n", "W"], ["y"])],
+        [_init("W", rng.normal(size=(N_IN, 2)))],
+    )
+    monkeypatch.setattr(affine.AffineTracer, "neg", lambda self, x: x)  # a translation bug: Neg ignored
+    with pytest.raises(ModelLoadError, match="self-check failed"):
+        load_model(path)
+
+
+def test_model_that_onnxruntime_cannot_run_is_a_load_error(tmp_path, rng):
+    # the translation is fine but the declared output type contradicts the graph: onnxruntime refuses it
+    nodes = [helper.make_node("MatMul", ["x", "W"], ["y"])]
+    graph = helper.make_graph(
+        nodes,
+        "g",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, N_IN])],
+        [helper.make_tensor_value_info("y", TensorProto.DOUBLE, [1, 2])],
+        initializer=[_init("W", rng.normal(size=(N_IN, 2)))],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    path = tmp_path / "bad.onnx"
+    onnx.save(model, str(path))
+    with pytest.raises(ModelLoadError, match="onnxruntime"):
+        load_model(path)
