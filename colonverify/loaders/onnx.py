@@ -195,7 +195,10 @@ class _Converter:
         try:
             results = ReferenceEvaluator(model).run(None, {k: np.asarray(v) for k, v in feeds.items()})
         except Exception as exc:
-            raise self.fail(node, f"cannot be evaluated on its constant inputs ({type(exc).__name__}: {exc})")
+            why = (str(exc).strip().splitlines() or [""])[0][:200]
+            raise self.fail(
+                node, f"cannot be evaluated on its constant inputs ({type(exc).__name__}: {why})"
+            ) from None
         it = iter(results)
         return [np.asarray(next(it)) if o else None for o in outs]
 
