@@ -2,7 +2,8 @@
 
 Each sub-module registers its commands on ``app``; heavy dependencies are imported inside the
 command bodies so that ``colonverify --help`` stays instant. Exit codes: 0 success / all properties
-hold, 1 some property violated (or no safe model), 2 bad input or usage, 3 unknown or timeout.
+hold, 1 some property violated (or no safe model), 2 bad input or usage, 3 unknown or timeout,
+4 internal error (a bug: one ``internal error:`` line, ``--debug`` shows the traceback).
 """
 
 from __future__ import annotations
@@ -42,13 +43,24 @@ def main() -> None:
         code = 130
     except Exception as exc:
         # Click's usage errors (vendored by recent Typer versions): one line instead of a help panel
-        if not (hasattr(exc, "format_message") and hasattr(exc, "exit_code")):
+        if hasattr(exc, "format_message") and hasattr(exc, "exit_code"):
+            message = exc.format_message()
+            if message:
+                print_error(message)
+            code = exc.exit_code
+        elif debug_state["debug"]:
             raise
-        message = exc.format_message()
-        if message:
-            print_error(message)
-        code = exc.exit_code
+        else:  # a bug, not a verdict: its own exit code, never 1 ("violated")
+            detail = " ".join(str(exc).split())[:300]
+            sys.stderr.write(
+                f"internal error: {type(exc).__name__}: {detail} (run with --debug for the traceback)\n"
+            )
+            code = INTERNAL_ERROR
     sys.exit(code if isinstance(code, int) else 0)
+
+
+INTERNAL_ERROR = 4
+"""Exit code of an unexpected exception (a bug in colonverify, reported as such)."""
 
 
 # Each module registers its commands on ``app`` when imported.

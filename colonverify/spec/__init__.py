@@ -18,7 +18,7 @@ __all__ = [
     "check_fits",
 ]
 
-PROPERTY_SUFFIXES = (".vnnlib", ".toml")
+PROPERTY_SUFFIXES = (".vnnlib", ".vnnlib.gz", ".toml")
 
 
 def load_property(path: str | Path) -> Property:
@@ -26,15 +26,27 @@ def load_property(path: str | Path) -> Property:
     path = Path(path)
     if not path.is_file():
         raise PropertyParseError(path, "no such property file" if not path.exists() else "not a file")
-    if path.suffix == ".vnnlib":
+    suffix = property_suffix(path)
+    if suffix in (".vnnlib", ".vnnlib.gz"):
         from colonverify.spec.vnnlib import read_vnnlib
 
         return read_vnnlib(path)
-    if path.suffix == ".toml":
+    if suffix == ".toml":
         from colonverify.spec.friendly import read_friendly
 
         return read_friendly(path)
-    raise PropertyParseError(path, f"unknown property format {path.suffix!r} (expected .vnnlib or .toml)")
+    raise PropertyParseError(
+        path, f"unknown property format {path.suffix!r} (expected .vnnlib, .vnnlib.gz or .toml)"
+    )
+
+
+def property_suffix(path: Path) -> str:
+    """The format suffix of a property file, case-insensitive: ``.vnnlib``, ``.vnnlib.gz``, ``.toml``."""
+    name = path.name.lower()
+    for suffix in (".vnnlib.gz", ".vnnlib", ".toml"):
+        if name.endswith(suffix):
+            return suffix
+    return path.suffix.lower()
 
 
 def default_property_paths() -> list[Path]:
@@ -57,8 +69,8 @@ def load_properties(paths: list[Path] | None) -> list[tuple[Path, Property]]:
             loaded.append((p, load_property(p)))
             continue
         found = sorted(
-            (q for q in p.iterdir() if q.suffix in PROPERTY_SUFFIXES and q.is_file()),
-            key=lambda q: (q.stem, PROPERTY_SUFFIXES.index(q.suffix)),
+            (q for q in p.iterdir() if property_suffix(q) in PROPERTY_SUFFIXES and q.is_file()),
+            key=lambda q: (q.name[: -len(property_suffix(q))], PROPERTY_SUFFIXES.index(property_suffix(q))),
         )
         if not found:
             raise PropertyParseError(p, "folder holds no .vnnlib or .toml property files")

@@ -18,8 +18,8 @@ def action_index(name: str | int, n_outputs: int = len(ACTION_NAMES)) -> int:
     Raises:
         ValueError: for an unknown name or an index outside ``0..n_outputs-1``.
     """
-    if isinstance(name, bool):
-        raise ValueError(f"unknown action {name!r}")
+    if isinstance(name, bool) or not isinstance(name, (int, str)):
+        raise ValueError(f"unknown action {name!r} (an action is a name, a0..a{n_outputs - 1} or an index)")
     if isinstance(name, int):
         idx = name
     else:

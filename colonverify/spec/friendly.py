@@ -29,6 +29,8 @@ from colonverify.errors import PropertyParseError
 from colonverify.spec.actions import action_index, picks_action
 from colonverify.spec.property import Box, Property, Region
 
+MAX_INPUTS = 100_000
+MAX_OUTPUTS = 10_000
 _KNOWN_KEYS = {"name", "description", "default", "forbidden", "grid", "outputs", "rows", "columns", "cells"}
 
 
@@ -62,13 +64,21 @@ def parse_friendly(data: dict[str, Any], source: str = "<toml>", default_name: s
             source, f"unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(_KNOWN_KEYS))})"
         )
     grid = data.get("grid", [GRID_ROWS, GRID_COLS])
-    if not (isinstance(grid, list) and len(grid) == 2 and all(isinstance(g, int) and g > 0 for g in grid)):
+    if not (
+        isinstance(grid, list)
+        and len(grid) == 2
+        and all(isinstance(g, int) and not isinstance(g, bool) and g > 0 for g in grid)
+    ):
         raise PropertyParseError(source, f"grid must be [rows, cols] of positive integers, got {grid!r}")
     n_rows, n_cols = grid
     n_in = n_rows * n_cols
+    if n_in > MAX_INPUTS:
+        raise PropertyParseError(
+            source, f"grid {grid!r} has {n_in} cells; at most {MAX_INPUTS} are supported"
+        )
     n_out = data.get("outputs", len(ACTION_NAMES))
-    if not isinstance(n_out, int) or n_out < 2:
-        raise PropertyParseError(source, f"outputs must be an integer >= 2, got {n_out!r}")
+    if not isinstance(n_out, int) or isinstance(n_out, bool) or not 2 <= n_out <= MAX_OUTPUTS:
+        raise PropertyParseError(source, f"outputs must be an integer in 2..{MAX_OUTPUTS}, got {n_out!r}")
     if "default" not in data:
         raise PropertyParseError(source, "missing 'default = [lo, hi]' (the range of every cell not listed)")
     lo_d, hi_d = _range(source, "default", data["default"])
@@ -95,6 +105,8 @@ def parse_friendly(data: dict[str, Any], source: str = "<toml>", default_name: s
     forbidden = data.get("forbidden")
     if forbidden is None:
         raise PropertyParseError(source, f"missing 'forbidden' (an action: {', '.join(ACTION_NAMES)})")
+    if isinstance(forbidden, dict):
+        raise PropertyParseError(source, "forbidden must be an action or a list of actions, got a table")
     names = forbidden if isinstance(forbidden, list) else [forbidden]
     if not names:
         raise PropertyParseError(source, "'forbidden' lists no action")
@@ -113,9 +125,11 @@ def read_friendly(path: str | Path) -> Property:
     """Read a friendly TOML property file."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_bytes().decode("utf-8-sig"))
     except (OSError, UnicodeDecodeError) as exc:
-        raise PropertyParseError(path, f"cannot read file ({exc.__class__.__name__}: {exc})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise PropertyParseError(path, f"invalid TOML: {exc}") from None
+        raise PropertyParseError(path, f"cannot read file ({exc.__class__.__name__})") from None
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:
+        raise PropertyParseError(
+            path, f"invalid TOML: {str(exc).splitlines()[0] if str(exc) else 'too deep'}"
+        ) from None
     return parse_friendly(data, source=str(path), default_name=path.stem)

@@ -20,6 +20,12 @@ from colonverify.errors import PropertyParseError
 from colonverify.spec.property import Box, HalfSpaces, Property, Region
 
 _VAR = re.compile(r"^([XY])_(\d+)$")
+_NUMBER = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
+"""SMT-LIB decimals (and scientific notation, as VNN-COMP files use); no nan, inf, or ``0_6``."""
+MAX_ABS_CONSTANT = 1e15
+"""Larger constants are refused: they cannot be verified meaningfully in float64 arithmetic."""
+MAX_DEPTH = 200
+"""Deepest nesting of parentheses accepted (VNN-COMP files use fewer than 10)."""
 _IGNORED_COMMANDS = {"check-sat", "get-model", "set-logic", "set-info", "set-option", "exit"}
 MAX_DNF_TERMS = 100_000
 
@@ -105,6 +111,8 @@ class _Reader:
                 stack[-1].append(new)
                 stack.append(new)
                 opens.append(tok.line)
+                if len(opens) > MAX_DEPTH:
+                    raise self.error(tok.line, f"parentheses nested more than {MAX_DEPTH} deep")
             elif tok.text == ")":
                 if len(stack) == 1:
                     raise self.error(tok.line, "unbalanced ')'")
@@ -131,12 +139,19 @@ class _Reader:
             raise self.error(tok.line, f"{tok.text} is not declared (file declares {count} {what}: {have})")
         return (kind, idx)
 
+    def number(self, tok: _Tok) -> float:
+        value = float(tok.text)
+        if not abs(value) <= MAX_ABS_CONSTANT:
+            raise self.error(tok.line, f"constant {tok.text} is too large (|c| > {MAX_ABS_CONSTANT:g})")
+        return value
+
     def term(self, node: list | _Tok) -> _Linear:
         if isinstance(node, _Tok):
-            try:
-                return _Linear({}, float(node.text))
-            except ValueError:
-                return _Linear({self.variable(node): 1.0}, 0.0)
+            if _NUMBER.match(node.text):
+                return _Linear({}, self.number(node))
+            if node.text.lstrip("+-").lower() in ("nan", "inf", "infinity") or node.text[:1].isdigit():
+                raise self.error(node.line, f"{node.text!r} is not a finite decimal number")
+            return _Linear({self.variable(node): 1.0}, 0.0)
         line, args = node[0], node[1:]
         if not args or not isinstance(args[0], _Tok):
             raise self.error(line, "expected an operator after '('")
@@ -276,6 +291,7 @@ class _Reader:
     def _to_property(self, dnf: list[list[_Atom]], name: str) -> Property:
         n_in, n_out = len(self.inputs), len(self.outputs)
         regions: list[tuple[Box, list[HalfSpaces]]] = []
+        by_box: dict[bytes, int] = {}  # exact bounds -> index in regions (linear-time grouping)
         for conj in dnf:
             lo = np.full(n_in, -np.inf)
             hi = np.full(n_in, np.inf)
@@ -300,6 +316,8 @@ class _Reader:
                         )
                     i, c = terms[0]
                     bound = -atom.expr.const / c
+                    if not np.isfinite(bound):
+                        raise self.error(atom.line, f"the bound on X_{i} is not finite")
                     if c > 0 and bound < hi[i]:
                         hi[i], hi_line[i] = bound, atom.line
                     elif c < 0 and bound > lo[i]:
@@ -324,12 +342,15 @@ class _Reader:
                         f"X_{i} has lower bound {float(lo[i])!r} > upper bound {float(hi[i])!r}",
                     )
             box = Box(lo, hi)
-            hs = HalfSpaces(np.array(rows).reshape(len(rows), n_out), np.array(rhs))
-            for existing_box, polys in regions:
-                if existing_box.same_as(box):
-                    polys.append(hs)
-                    break
+            A = np.array(rows).reshape(len(rows), n_out)
+            if not (np.all(np.isfinite(A)) and np.all(np.isfinite(rhs))):
+                raise self.error(conj[0].line if conj else None, "an output constraint is not finite")
+            hs = HalfSpaces(A, np.array(rhs))
+            key = (lo + 0.0).tobytes() + (hi + 0.0).tobytes()  # + 0.0: -0.0 and 0.0 are one bound
+            if key in by_box:
+                regions[by_box[key]][1].append(hs)
             else:
+                by_box[key] = len(regions)
                 regions.append((box, [hs]))
         if not regions:
             raise self.error(None, "the asserted formula is unsatisfiable (no case survives)")
@@ -340,10 +361,19 @@ def read_vnnlib(path: str | Path, name: str | None = None) -> Property:
     """Parse a VNN-LIB file into a Property (name defaults to the file stem)."""
     path = Path(path)
     try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise PropertyParseError(path, f"cannot read file ({exc.__class__.__name__}: {exc})") from None
-    return parse_vnnlib(text, name or path.stem.removesuffix(".vnnlib"), source=str(path))
+        raw = path.read_bytes()
+        if path.suffix.lower() == ".gz":
+            import gzip
+
+            raw = gzip.decompress(raw)
+        text = raw.decode("utf-8-sig")  # a UTF-8 byte-order mark is not part of the formula
+    except (OSError, UnicodeDecodeError, EOFError) as exc:
+        raise PropertyParseError(path, f"cannot read file ({exc.__class__.__name__})") from None
+    stem = path.name
+    for suffix in (".gz", ".vnnlib"):
+        if stem.lower().endswith(suffix):
+            stem = stem[: -len(suffix)]
+    return parse_vnnlib(text, name or stem, source=str(path))
 
 
 def parse_vnnlib(text: str, name: str = "property", source: str = "<string>") -> Property:
