@@ -59,12 +59,11 @@ def vnncomp_result(verdict: Verdict) -> str:
     return "sat\n" + "\n".join(lines) + "\n"
 
 
-def write_atomic(path: str | Path, text: str) -> None:
-    """Write text to ``path`` through a temporary file, so that no half-written file appears."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+def write_atomic(path: str | Path, text: str | bytes) -> None:
+    """Write ``text`` to ``path`` whole or not at all (``colonverify.atomic.write_atomic``)."""
+    from colonverify.atomic import write_atomic as _write
+
+    _write(path, text)
 
 
 def exit_code(statuses: list[Status]) -> int:

@@ -58,6 +58,7 @@ def train(
     Exit code 0 when every seed is trained or skipped, 1 when some seed failed, 2 on bad input.
     """
     with user_errors():
+        import math
         from dataclasses import replace
 
         from colonverify.env.geometry import make_colon
@@ -69,8 +70,8 @@ def train(
             raise UsageError(f"--algo must be one of {', '.join(ALGOS)}, got {algo!r}")
         if lagrange not in LAGRANGE_METHODS:
             raise UsageError(f"--lagrange must be one of {', '.join(LAGRANGE_METHODS)}, got {lagrange!r}")
-        if cost_limit <= 0:
-            raise UsageError(f"--cost-limit must be positive, got {cost_limit}")
+        if not (math.isfinite(cost_limit) and cost_limit > 0):
+            raise UsageError(f"--cost-limit must be a positive finite number, got {cost_limit}")
         if executor not in ("local", "ray"):
             raise UsageError(f"--executor must be local or ray, got {executor!r}")
         if executor == "ray":

@@ -592,7 +592,6 @@ def save_onnx(net: Network, path: str | Path, input_name: str = "obs", output_na
     model = helper.make_model(graph, producer_name="colonverify", opset_imports=[helper.make_opsetid("", 13)])
     model.ir_version = 8
     onnx.checker.check_model(model)
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    onnx.save(model, str(tmp))
-    tmp.replace(path)
+    from colonverify.atomic import write_atomic
+
+    write_atomic(path, model.SerializeToString())

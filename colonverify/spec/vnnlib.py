@@ -443,7 +443,6 @@ def format_vnnlib(prop: Property) -> str:
 
 def write_vnnlib(prop: Property, path: str | Path) -> None:
     """Write a Property as a VNN-LIB file (atomically: a temporary file renamed into place)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(format_vnnlib(prop))
-    tmp.replace(path)
+    from colonverify.atomic import write_atomic
+
+    write_atomic(path, format_vnnlib(prop))

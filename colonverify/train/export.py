@@ -7,7 +7,6 @@ so the argmax, i.e. the chosen action, is the same and the verifier sees a plain
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -49,14 +48,13 @@ def export_onnx(actor: nn.Sequential, path: str | Path) -> Network:
 
 def write_json_atomic(path: str | Path, doc: dict[str, Any]) -> None:
     """Write ``doc`` as JSON through ``path.tmp``, fsync'ed, then renamed (no half-written sidecar)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        json.dump(doc, fh, indent=1, allow_nan=False)
-        fh.write("\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-    tmp.replace(path)
+    from colonverify.atomic import write_atomic
+
+    try:
+        text = json.dumps(doc, indent=1, allow_nan=False) + "\n"
+    except ValueError as exc:  # NaN/inf in a metric: refuse before writing anything
+        raise ValueError(f"{path}: {exc}") from None
+    write_atomic(path, text)
 
 
 def package_version() -> str:

@@ -1,8 +1,8 @@
 """Pools: one policy per seed, trained in parallel processes, resumable, with Rich progress on stderr.
 
-For each seed the pool directory gets ``NAME.onnx`` (written as ``NAME.onnx.tmp`` and renamed) and then,
-last, ``NAME.json`` (the sidecar, also written atomically). A seed is finished when both exist; re-running
-the same command skips finished seeds, so an interrupted pool resumes where it stopped.
+For each seed the pool directory gets ``NAME.onnx`` (written whole or not at all, ``colonverify.atomic``)
+and then, last, ``NAME.json`` (the sidecar, also written atomically). A seed is finished when both
+exist; re-running the same command skips finished seeds, so an interrupted pool resumes where it stopped.
 ``NAME = {algo}_{colon}_s{seed:03d}``.
 
 Processes use the ``spawn`` context (torch + fork can deadlock) and one torch thread each.
@@ -27,6 +27,9 @@ from colonverify.cluster import stop_process_pool
 from colonverify.errors import UsageError
 from colonverify.train.config import TrainConfig
 
+MAX_SEEDS = 100_000
+"""Most seeds one ``train`` command accepts (the paper's largest pool had 5000 policies)."""
+
 
 def parse_seeds(spec: str) -> list[int]:
     """``"0-31"``, ``"0,3,5"``, ``"7"`` or a mix (``"0-3,10"``) -> sorted unique seeds.
@@ -43,6 +46,8 @@ def parse_seeds(spec: str) -> list[int]:
                 lo, hi = int(lo_s), int(hi_s)
                 if hi < lo:
                     raise ValueError
+                if hi - lo >= MAX_SEEDS:
+                    raise UsageError(f"--seeds: {part!r} names more than {MAX_SEEDS} seeds")
                 seeds.update(range(lo, hi + 1))
             else:
                 seeds.add(int(part))
@@ -50,6 +55,8 @@ def parse_seeds(spec: str) -> list[int]:
             raise UsageError(
                 f"--seeds: cannot read {part!r} in {spec!r} (use e.g. 0-31, 0,3,5 or 7)"
             ) from None
+        if len(seeds) > MAX_SEEDS:
+            raise UsageError(f"--seeds: {spec!r} names more than {MAX_SEEDS} seeds")
     if any(s < 0 for s in seeds) or not seeds:
         raise UsageError(f"--seeds: seeds must be non-negative integers, got {spec!r}")
     return sorted(seeds)
@@ -262,6 +269,7 @@ def _ray_train(config: TrainConfig) -> tuple[bytes, dict]:
 
 
 def _run_ray(todo: list[TrainConfig], out: Path, n_workers: int, address: str | None, bar: _Bar) -> dict:
+    from colonverify.atomic import write_atomic
     from colonverify.cluster import completed, ray_session
     from colonverify.train.export import write_json_atomic
 
@@ -273,9 +281,7 @@ def _run_ray(todo: list[TrainConfig], out: Path, n_workers: int, address: str | 
             name = pool_name(cfg.algo, cfg.colon, cfg.seed)
             try:
                 data, doc = ray.get(ref)
-                tmp = out / f"{name}.onnx.tmp"
-                tmp.write_bytes(data)
-                tmp.replace(out / f"{name}.onnx")
+                write_atomic(out / f"{name}.onnx", data)
                 write_json_atomic(out / f"{name}.json", doc)  # last: marks the seed finished
                 results[cfg.seed] = SeedOutcome(cfg.seed, name, "trained", doc)
             except Exception as exc:

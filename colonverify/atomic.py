@@ -1,0 +1,53 @@
+"""Writing output files: checked before the work, written whole or not at all.
+
+Every file colonverify writes (reports, result files, models, sidecars, certificates, property files)
+goes through ``write_atomic``: the data lands in a uniquely named temporary file beside the target, is
+flushed to disk and renamed over it, so a reader (or a crash) never sees half a file, and a failure
+leaves no temporary file behind. ``check_output_path`` validates a target before long work starts, so a
+bad ``--report``/``--csv``/``--result-file`` fails in milliseconds with one clear line, not after it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+from colonverify.errors import UsageError
+
+
+def check_output_path(path: str | Path, option: str) -> Path:
+    """Raise UsageError unless ``path`` can be written as a file (missing parent folders are created)."""
+    path = Path(path)
+    if path.is_dir():
+        raise UsageError(f"{option} {path} is a directory, expected a file path")
+    parent = path.parent if str(path.parent) else Path(".")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{option} {path}: cannot create folder {parent} ({exc.strerror or exc})") from None
+    if not parent.is_dir():
+        raise UsageError(f"{option} {path}: {parent} is not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise UsageError(f"{option} {path}: not writable")
+    return path
+
+
+def write_atomic(path: str | Path, data: str | bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder, fsync'ed, then renamed."""
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    parent.mkdir(parents=True, exist_ok=True)
+    payload = data.encode("utf-8") if isinstance(data, str) else data
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(payload)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
