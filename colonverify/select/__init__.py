@@ -6,6 +6,9 @@ store already knows (``colonverify.select.store``), verifies the rest in paralle
 ``ModelResult`` per model (``colonverify.select.ranking`` turns them into Table II and the ranking).
 
 Identical model files (same SHA-256) and identical properties (same fingerprint) are verified once.
+Each model file is hashed once, at discovery; every worker answer carries the hash of the bytes it
+verified, and the store keeps the verdict under that hash. A file that changed after discovery thus never
+lends its new verdict to the old hash: its answers in this run are errors, and the next run re-hashes it.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from typing import Any
 from colonverify.loaders import file_sha256
 from colonverify.select.pool import PoolModel, discover
 from colonverify.select.ranking import ModelResult, ranked_safe, selection_json, table_two
-from colonverify.select.run import Task, error_json, run_tasks
+from colonverify.select.run import Answer, Task, error_json, run_tasks
 from colonverify.select.store import Store, StoreKey, default_store_path, engine_version, options_key
 from colonverify.spec.property import Property
 from colonverify.verify.common import VerifyOptions
@@ -119,13 +122,20 @@ def select_pool(
     stats.reused = sum(1 for v in answers.values() if v["status"] != "error")
     stats.errors = len(answers) - stats.reused
 
-    def received(task: Task, verdict: dict[str, Any]) -> None:
+    def received(task: Task, answer: Answer) -> None:
         key, content = task.key
         pairs = by_content[content]
-        if store is not None and verdict["status"] != "error":
+        verdict = answer.verdict
+        if store is not None and answer.model_sha256 is not None and verdict["status"] != "error":
+            # under the hash of the bytes the worker verified, which is the driver's unless the file changed
             mi, pi = pairs[0]
-            store.put(key, options.timeout, verdict, models[mi].rel, properties[pi][1].name)
+            verified = dataclasses.replace(key, model_sha256=answer.model_sha256)
+            store.put(verified, options.timeout, verdict, models[mi].rel, properties[pi][1].name)
             stats.stored += 1
+        if answer.model_sha256 is not None and answer.model_sha256 != key.model_sha256:
+            # the verdict is about other bytes than the ones hashed at discovery: not this run's answer
+            changed = f"{task.model_path}: model file changed during the run; run select again"
+            verdict = error_json(engine, changed)
         for mi, pi in pairs:
             answers[mi, pi] = verdict
             stats.verified += 1
@@ -146,6 +156,7 @@ def select_pool(
                 {"property": prop.name, "path": str(path), **answers[mi, pi]}
                 for pi, (path, prop) in enumerate(properties)
             ],
+            shas[mi],
         )
         for mi, model in enumerate(models)
     ]

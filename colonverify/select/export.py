@@ -1,14 +1,19 @@
 """``select --export-safe DIR``: copy the selected models for deployment, with verification certificates.
 
 For every selected model ``NAME.onnx`` the folder gets the model file, its sidecar ``NAME.json`` (when it
-has one) and ``NAME.certificate.json``: the model's SHA-256, the colonverify version, engine and options,
-and per property its name, content fingerprint, status (``unsat`` for every one), engine, margin and time.
+has one) and ``NAME.certificate.json``: the SHA-256 of the bytes that were verified, the colonverify
+version, engine and options, and per property its name, content fingerprint, status (``unsat`` for every
+one), engine, margin (with its bounds and the rounding bound when the engine gave them) and time.
 ``selection.json`` lists the exported models best first. Re-exporting overwrites the same files.
+
+Each model file is read once; the bytes written are those bytes, and only if they hash to the verified
+SHA-256: a file that changed after it was verified is refused before anything is written.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -19,16 +24,18 @@ from colonverify.select.ranking import ModelResult
 from colonverify.spec.property import Property
 from colonverify.verify.common import VerifyOptions
 
+MARGIN_KEYS = ("margin_lower", "margin_upper", "rounding_bound")
+"""Optional verdict fields copied into each certificate property (None when the verdict lacks them)."""
+
 
 def certificate(m: ModelResult, props: list[tuple[Path, Property]], options: VerifyOptions) -> dict[str, Any]:
-    """The certificate document of one model."""
+    """The certificate document of one model (``m.sha256`` is the hash of the bytes that were verified)."""
     from colonverify import __version__
-    from colonverify.loaders import file_sha256
 
     fingerprints = {p.name: p.fingerprint() for _, p in props}
     return {
         "model": m.model.path.name,
-        "sha256": file_sha256(m.model.path),
+        "sha256": m.sha256,
         "colonverify_version": __version__,
         "options": dataclasses.asdict(options),
         "verdict": "completely safe" if m.safe else "not safe",
@@ -40,6 +47,7 @@ def certificate(m: ModelResult, props: list[tuple[Path, Property]], options: Ver
                 "status": r["status"],
                 "engine": r["method"],
                 "margin": r["margin"],
+                **{k: r.get(k) for k in MARGIN_KEYS},
                 "time_s": r["time_s"],
             }
             for r in m.results
@@ -47,20 +55,43 @@ def certificate(m: ModelResult, props: list[tuple[Path, Property]], options: Ver
     }
 
 
+def verified_bytes(m: ModelResult) -> bytes:
+    """The model file's bytes, read once, if they are the bytes that were verified.
+
+    Raises:
+        UsageError: the file's bytes no longer hash to ``m.sha256`` (it changed after verification).
+        ModelLoadError: the file is missing or unreadable.
+    """
+    from colonverify.loaders import read_model_bytes
+
+    data = read_model_bytes(m.model.path)
+    digest = hashlib.sha256(data).hexdigest()
+    if m.sha256 is None or digest != m.sha256:
+        raise UsageError(
+            f"{m.model.path}: the file changed after it was verified (sha256 {digest[:12]}..., verified "
+            f"{(m.sha256 or 'none')[:12]}...); not exported, run select again"
+        )
+    return data
+
+
 def export_selected(
     out: Path, selected: list[ModelResult], props: list[tuple[Path, Property]], options: VerifyOptions
 ) -> Path:
-    """Copy ``selected`` (best first) into ``out`` with sidecars and certificates; returns ``out``."""
+    """Copy ``selected`` (best first) into ``out`` with sidecars and certificates; returns ``out``.
+
+    Every model's bytes are read and checked (``verified_bytes``) before anything is written.
+    """
     from colonverify.report import write_atomic
 
     if out.exists() and not out.is_dir():
         raise UsageError(f"--export-safe {out} is a file, expected a directory")
+    blobs = [verified_bytes(m) for m in selected]
     out.mkdir(parents=True, exist_ok=True)
     names: list[str] = []
-    for m in selected:
+    for m, data in zip(selected, blobs, strict=True):
         stem = m.model.rel.rsplit(".", 1)[0].replace("/", "__")  # unique even if two folders share a name
         target = out / f"{stem}{m.model.path.suffix}"
-        shutil.copyfile(m.model.path, target)
+        write_atomic(target, data)  # the bytes that were hashed, not a re-read of the file
         side = m.model.path.with_suffix(".json")
         if side.is_file():
             shutil.copyfile(side, out / f"{stem}.json")

@@ -23,6 +23,8 @@ class ModelResult:
 
     model: PoolModel
     results: list[dict[str, Any]]
+    sha256: str | None = None
+    """The file's SHA-256 at discovery (None: unreadable); every non-error result is about these bytes."""
 
     @property
     def safe(self) -> bool:
@@ -98,6 +100,7 @@ def selection_json(models: list[ModelResult], properties: list[str], top: int | 
             {
                 "path": str(m.model.path),
                 "group": m.model.group,
+                "sha256": m.sha256,
                 "safe": m.safe,
                 "metrics": m.model.metrics,
                 "violated": [r["property"] for r in m.violated],

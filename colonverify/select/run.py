@@ -1,28 +1,33 @@
 """Run (model, property) verification tasks: inline, in local worker processes, or on a Ray cluster.
 
-Workers only compute: each task returns the verdict JSON (``Verdict.to_json()``) or an error object, and
-the driver, which alone writes the results store, receives the answers one at a time as they finish.
+Workers only compute: each task returns the verdict JSON (``Verdict.to_json()``) or an error object,
+with the SHA-256 of the bytes that were actually verified, and the driver, which alone writes the results
+store, receives the answers one at a time as they finish. A worker reads the model file once and parses,
+verifies and replays those bytes, so the hash it returns is the hash of what the verdict is about, even if
+the file changed on disk after the driver hashed it (the driver then refuses the answer).
 A model that cannot be loaded gives an ``error`` answer for its tasks; the other tasks go on.
 
 Local workers use the ``spawn`` start method (fork after torch/onnxruntime initialisation can deadlock)
 and one BLAS/OpenMP/torch thread each, so ``--workers 2`` on two cores does not oversubscribe them.
-Ray tasks carry the model's bytes (one ``ray.put`` per model), so cluster nodes need no shared file system.
+Ray tasks carry the model's bytes (one ``ray.put`` per model), so cluster nodes need no shared file system;
+the node hashes the bytes it received.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import hashlib
 import multiprocessing as mp
 import os
 import signal
-import tempfile
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from colonverify.cluster import THREAD_VARS, completed, ray_session, stop_process_pool
+from colonverify.errors import ColonverifyError
+from colonverify.loaders import read_model_bytes
 from colonverify.spec.property import Property
 from colonverify.verify.common import VerifyOptions
 
@@ -54,39 +59,75 @@ def error_json(method: str, message: str) -> dict[str, Any]:
     }
 
 
-_MODELS: dict[str, Any] = {}  # per worker process: model sha256 -> LoadedModel (or the load error)
+@dataclass(frozen=True)
+class Answer:
+    """What a worker returns for one task."""
+
+    verdict: dict[str, Any]
+    """``Verdict.to_json()``, or ``error_json(...)``."""
+    model_sha256: str | None
+    """SHA-256 of the bytes that were loaded and verified; None when the file could not be read."""
 
 
-def _loaded(path: str, sha: str) -> Any:
-    from colonverify.errors import ColonverifyError
+_MODELS: dict[str, Any] = {}
+"""Per worker process: SHA-256 of the bytes a model was loaded from -> LoadedModel (or the load error)."""
+
+
+def _load_bytes(path: str, data: bytes) -> tuple[Any, str]:
+    """The cached model of ``data`` (loading it on a miss) and the SHA-256 of ``data``."""
     from colonverify.loaders import load_model
 
-    if sha not in _MODELS:
+    digest = hashlib.sha256(data).hexdigest()
+    if digest not in _MODELS:
         if len(_MODELS) > 64:
             _MODELS.clear()
         try:
-            _MODELS[sha] = load_model(path)
+            model = load_model(path, data=data)
+            assert model.sha256() == digest, "the loader verified other bytes than it was given"
+            _MODELS[digest] = model
         except ColonverifyError as exc:
-            _MODELS[sha] = str(exc)
+            _MODELS[digest] = str(exc)
         except Exception as exc:  # a corrupt file must fail its own tasks, not the pool
-            _MODELS[sha] = f"{path}: cannot load model ({type(exc).__name__}: {exc})"
-    return _MODELS[sha]
+            _MODELS[digest] = f"{path}: cannot load model ({type(exc).__name__}: {exc})"
+    return _MODELS[digest], digest
 
 
-def verify_task(model_path: str, model_sha256: str, prop: Property, options: VerifyOptions) -> dict[str, Any]:
-    """Verify one pair in this process; never raises for a bad model or a failing engine."""
-    from colonverify.errors import ColonverifyError
+def _loaded(path: str, sha: str) -> tuple[Any, str | None]:
+    """The model the driver hashed as ``sha``, from the cache, else from the file as it is now.
+
+    The cache is keyed by the hash of the bytes each model was built from, so a hit on ``sha`` is a model
+    of exactly those bytes. On a miss the file is read once and its own hash returned with the model: if
+    the file changed since the driver hashed it, that hash differs from ``sha`` and the driver sees it.
+    """
+    if sha in _MODELS:
+        return _MODELS[sha], sha
+    try:
+        data = read_model_bytes(path)
+    except ColonverifyError as exc:
+        return str(exc), None
+    return _load_bytes(path, data)
+
+
+def _verify_loaded(model: Any, sha: str | None, prop: Property, options: VerifyOptions) -> Answer:
     from colonverify.verify import verify
 
-    model = _loaded(model_path, model_sha256)
     if isinstance(model, str):
-        return error_json(options.method, model)
+        return Answer(error_json(options.method, model), sha)
     try:
-        return verify(model, prop, options).to_json()
+        return Answer(verify(model, prop, options).to_json(), sha)
     except ColonverifyError as exc:
-        return error_json(options.method, str(exc))
+        return Answer(error_json(options.method, str(exc)), sha)
     except Exception as exc:
-        return error_json(options.method, f"engine failed: {type(exc).__name__}: {exc}")
+        return Answer(error_json(options.method, f"engine failed: {type(exc).__name__}: {exc}"), sha)
+
+
+def verify_task(model_path: str, model_sha256: str, prop: Property, options: VerifyOptions) -> Answer:
+    """Verify one pair in this process; never raises for a bad model or a failing engine.
+
+    ``model_sha256`` is the driver's hash of the file; the answer carries the hash of the bytes verified.
+    """
+    model, sha = _loaded(model_path, model_sha256)
+    return _verify_loaded(model, sha, prop, options)
 
 
 def _single_thread() -> None:
@@ -118,7 +159,7 @@ def _raise_interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-OnResult = Callable[[Task, dict[str, Any]], None]
+OnResult = Callable[[Task, Answer], None]
 
 
 def run_tasks(
@@ -128,7 +169,7 @@ def run_tasks(
     executor: str = "local",
     address: str | None = None,
 ) -> None:
-    """Verify every task, calling ``on_result(task, verdict_json)`` in this process as each one finishes.
+    """Verify every task, calling ``on_result(task, answer)`` in this process as each one finishes.
 
     The local executor uses ``workers`` processes, even for one: HiGHS takes over SIGINT while it solves, so
     a MILP running in this process would swallow Ctrl-C. ``workers=0`` runs inline (library use and
@@ -165,7 +206,8 @@ def _run_processes(tasks: list[Task], on_result: OnResult, workers: int) -> None
             try:
                 answer = fut.result()
             except Exception as exc:  # a worker died (out of memory, segfault in a solver)
-                answer = error_json(task.options.method, f"worker failed: {type(exc).__name__}: {exc}")
+                failed = f"worker failed: {type(exc).__name__}: {exc}"
+                answer = Answer(error_json(task.options.method, failed), None)
             on_result(task, answer)
     except BaseException:
         stop_process_pool(ex)
@@ -182,18 +224,11 @@ def _run_processes(tasks: list[Task], on_result: OnResult, workers: int) -> None
 # ---------------------------------------------------------------- Ray
 
 
-def _ray_verify(suffix: str, data: bytes, model_sha256: str, prop: Property, options: VerifyOptions) -> dict:
+def _ray_verify(name: str, data: bytes, prop: Property, options: VerifyOptions) -> Answer:
+    """Verify one pair on a Ray node from the model's shipped bytes (``name``: format and messages only)."""
     _single_thread()
-    if model_sha256 not in _MODELS:
-        folder = Path(tempfile.gettempdir()) / "colonverify-ray"
-        folder.mkdir(exist_ok=True)
-        path = folder / f"{model_sha256}{suffix}"
-        if not path.exists():
-            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-            tmp.write_bytes(data)
-            tmp.replace(path)
-        _loaded(str(path), model_sha256)
-    return verify_task("", model_sha256, prop, options)
+    model, sha = _load_bytes(name, data)
+    return _verify_loaded(model, sha, prop, options)
 
 
 def _run_ray(tasks: list[Task], on_result: OnResult, workers: int, address: str | None) -> None:
@@ -202,20 +237,21 @@ def _run_ray(tasks: list[Task], on_result: OnResult, workers: int, address: str 
         blobs: dict[str, Any] = {}
         pending: dict[Any, Task] = {}
         for t in tasks:
-            if t.model_sha256 not in blobs:
+            if t.model_sha256 not in blobs:  # the file is read once; the worker hashes what it was sent
                 try:
-                    blobs[t.model_sha256] = ray.put(Path(t.model_path).read_bytes())
-                except OSError as exc:
-                    blobs[t.model_sha256] = f"{t.model_path}: cannot read model file ({exc})"
+                    blobs[t.model_sha256] = ray.put(read_model_bytes(t.model_path))
+                except ColonverifyError as exc:
+                    blobs[t.model_sha256] = str(exc)
             blob = blobs[t.model_sha256]
             if isinstance(blob, str):
-                on_result(t, error_json(t.options.method, blob))
+                on_result(t, Answer(error_json(t.options.method, blob), None))
                 continue
-            ref = remote.remote(Path(t.model_path).suffix.lower(), blob, t.model_sha256, t.prop, t.options)
-            pending[ref] = t
+            pending[remote.remote(t.model_path, blob, t.prop, t.options)] = t
         for task, ref in completed(ray, pending):
             try:
                 answer = ray.get(ref)
             except Exception as exc:
-                answer = error_json(task.options.method, f"ray task failed: {type(exc).__name__}: {exc}")
+                answer = Answer(
+                    error_json(task.options.method, f"ray task failed: {type(exc).__name__}: {exc}"), None
+                )
             on_result(task, answer)

@@ -1,7 +1,8 @@
 """The persistent results store: one SQLite row per verified (model, property, engine, options).
 
 The key is ``(model_sha256, property_fingerprint, engine, engine_version, options_json)``: the hash of the
-model file's bytes (so editing or retraining a model invalidates its rows), the property's content hash
+bytes the worker actually verified (so editing or retraining a model invalidates its rows, and a file that
+changed under a running ``select`` files its verdict under its new hash), the property's content hash
 (its name and file path do not matter), the requested method (``auto``, ``milp``, ...), the package version,
 and the options that change an answer other than the timeout (tolerance, seed, count, split budget,
 exact margin), as sorted JSON.

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
+from conftest import write_model
 from typer.testing import CliRunner
 
 from colonverify.cli import app
@@ -37,6 +38,25 @@ def test_select_with_ray_matches_local(ray_local, tiny_pool: Path) -> None:
     ]
     warm = json.loads(runner.invoke(app, ["select", str(tiny_pool), "--json", "--executor", "ray"]).stdout)
     assert warm["run"]["reused"] == 20 and warm["run"]["verified"] == 4  # only the broken file is retried
+
+
+@pytest.mark.slow
+def test_ray_model_swapped_during_select(ray_local, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import colonverify.select as select_mod
+
+    model = write_model(tmp_path / "pool" / "g", "m", 0)  # unsafe
+    safe = write_model(tmp_path / "blobs", "safe", 10, safe=True).read_bytes()
+    original = select_mod.run_tasks
+
+    def swap_then_run(*args, **kwargs):  # after the driver hashed the pool, before the bytes are shipped
+        model.write_bytes(safe)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(select_mod, "run_tasks", swap_then_run)
+    result = runner.invoke(app, ["select", str(tmp_path / "pool"), "--json", "--executor", "ray"])
+    assert result.exit_code == 1, result.output
+    (m,) = json.loads(result.stdout)["models"]
+    assert not m["safe"] and all("changed during the run" in r["reason"] for r in m["results"])
 
 
 @pytest.mark.slow

@@ -1,0 +1,146 @@
+"""A model file that changes during ``select`` or before ``--export-safe`` never gets a stale verdict.
+
+The swap is made by a hook that runs after the driver hashed the pool and before any worker loads a model
+(or after verification and before export), so there is no timing race.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sqlite3
+from pathlib import Path
+
+import pytest
+from conftest import write_model
+from typer.testing import CliRunner
+
+import colonverify.select as select_mod
+from colonverify.cli import app
+from colonverify.errors import UsageError
+from colonverify.select import discover, ranked_safe, run, select_pool
+from colonverify.select.export import certificate, export_selected
+from colonverify.spec import load_properties
+from colonverify.verify import VerifyOptions
+
+runner = CliRunner()
+CHANGED = "model file changed during the run; run select again"
+
+
+def sha(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def model_bytes(tmp_path: Path, name: str, seed: int, safe: bool) -> bytes:
+    return write_model(tmp_path / "blobs", name, seed, safe=safe).read_bytes()
+
+
+def stored_shas(store: Path) -> list[tuple[str, str]]:
+    with sqlite3.connect(store) as conn:
+        return conn.execute("SELECT model_sha256, status FROM results").fetchall()
+
+
+def select_json(pool: Path, store: Path, workers: int) -> tuple[int, dict, str]:
+    args = ["select", str(pool), "--json", "--workers", str(workers), "--store", str(store)]
+    result = runner.invoke(app, args)
+    assert result.exit_code in (0, 1), result.output
+    return result.exit_code, json.loads(result.stdout), result.stderr
+
+
+@pytest.mark.parametrize("workers", [0, 1], ids=["inline", "process"])
+def test_model_swapped_during_select_gets_no_stale_verdict(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, workers: int
+) -> None:
+    unsafe, safe = model_bytes(tmp_path, "unsafe", 0, False), model_bytes(tmp_path, "safe", 10, True)
+    model = tmp_path / "pool" / "g" / "m.onnx"
+    model.parent.mkdir(parents=True)
+    model.write_bytes(unsafe)
+    store = tmp_path / "results.sqlite"
+    original = select_mod.run_tasks
+
+    def swap_then_run(*args, **kwargs):  # the driver has hashed the unsafe bytes; no worker has loaded yet
+        model.write_bytes(safe)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(select_mod, "run_tasks", swap_then_run)
+    code, doc, err = select_json(model.parent.parent, store, workers)
+    monkeypatch.undo()
+    assert code == 1 and doc["selected"] == []
+    (m,) = doc["models"]
+    assert not m["safe"] and m["sha256"] == sha(unsafe)
+    assert all(r["status"] == "error" and r["reason"].endswith(CHANGED) for r in m["results"])
+    assert CHANGED in err
+    # nothing under the hash the driver computed; the safe bytes' verdicts only under their own hash
+    assert stored_shas(store) and all(row == (sha(safe), "unsat") for row in stored_shas(store))
+
+    code, doc, _ = select_json(model.parent.parent, store, workers)  # the file now holds the safe bytes
+    assert code == 0 and doc["models"][0]["sha256"] == sha(safe)
+    assert (doc["run"]["reused"], doc["run"]["verified"]) == (4, 0)
+
+    model.write_bytes(unsafe)  # swapped back: the old hash must not find the safe verdict
+    code, doc, _ = select_json(model.parent.parent, store, workers)
+    assert code == 1 and doc["run"]["verified"] == 4
+    assert doc["models"][0]["violated"] == ["theta_up", "theta_right"]
+
+
+def test_worker_cache_is_keyed_by_the_bytes_verified(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(run, "_MODELS", {})
+    unsafe, safe = model_bytes(tmp_path, "unsafe", 0, False), model_bytes(tmp_path, "safe", 10, True)
+    (prop,) = [p for _, p in load_properties(None) if p.name == "theta_up"]
+    options = VerifyOptions(method="milp", timeout=30.0)
+    path = tmp_path / "m.onnx"
+    path.write_bytes(safe)  # the driver hashed the unsafe bytes, the file now holds the safe ones
+    answer = run.verify_task(str(path), sha(unsafe), prop, options)
+    assert answer.model_sha256 == sha(safe) and answer.verdict["status"] == "unsat"
+    assert sha(unsafe) not in run._MODELS
+    other = tmp_path / "other.onnx"
+    other.write_bytes(unsafe)
+    answer = run.verify_task(str(other), sha(unsafe), prop, options)
+    assert answer.model_sha256 == sha(unsafe) and answer.verdict["status"] == "sat"
+    # the Ray worker hashes the bytes it was sent, not the name it was given
+    answer = run._ray_verify(str(other), safe, prop, options)
+    assert answer.model_sha256 == sha(safe) and answer.verdict["status"] == "unsat"
+
+
+def test_export_records_the_verified_hash_and_refuses_a_changed_file(tiny_pool: Path, tmp_path: Path) -> None:
+    props = load_properties(None)
+    options = VerifyOptions(timeout=30.0)
+    results = select_pool(discover(tiny_pool), props, options, workers=0)
+    best = ranked_safe(results)
+    model = tiny_pool / "lppo" / "lppo_s1.onnx"
+    verified = model.read_bytes()
+    (m,) = [m for m in best if m.model.path == model]
+    model.write_bytes(model_bytes(tmp_path, "unsafe", 0, False))
+    cert = certificate(m, props, options)
+    assert cert["sha256"] == sha(verified)  # not a re-hash of the file as it is now
+    assert all({"margin_lower", "margin_upper", "rounding_bound"} <= p.keys() for p in cert["properties"])
+    out = tmp_path / "deploy"
+    with pytest.raises(UsageError, match=r"lppo_s1\.onnx: the file changed after it was verified"):
+        export_selected(out, best, props, options)
+    assert not out.exists()  # refused before anything is written
+    model.write_bytes(verified)
+    export_selected(out, best, props, options)
+    assert (out / "lppo__lppo_s1.onnx").read_bytes() == verified
+    cert = json.loads((out / "lppo__lppo_s1.certificate.json").read_text())
+    assert cert["sha256"] == sha(verified)
+
+
+def test_export_of_a_changed_file_exits_2(
+    tiny_pool: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    model = tiny_pool / "lppo" / "lppo_s1.onnx"
+    unsafe = model_bytes(tmp_path, "unsafe", 0, False)
+    original = select_mod.select_pool
+
+    def verify_then_swap(*args, **kwargs):
+        results = original(*args, **kwargs)
+        model.write_bytes(unsafe)
+        return results
+
+    monkeypatch.setattr(select_mod, "select_pool", verify_then_swap)
+    out = tmp_path / "deploy"
+    result = runner.invoke(app, ["select", str(tiny_pool), "--workers", "0", "--export-safe", str(out)])
+    assert result.exit_code == 2, result.output
+    assert result.stderr.startswith("error: ") and len(result.stderr.strip().splitlines()) == 1
+    assert "lppo_s1.onnx: the file changed after it was verified" in result.stderr
+    assert not out.exists()
