@@ -51,6 +51,23 @@ def train(
     no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bars on stderr.")] = False,
     executor: Annotated[str, typer.Option(help="local (processes) or ray (colonverify[cluster]).")] = "local",
     address: Annotated[str | None, typer.Option(help="Ray cluster address (default: a local Ray).")] = None,
+    certify: Annotated[
+        bool,
+        typer.Option(
+            "--certify",
+            help="Verification-guided training: property loss, counterexamples, exact check, repair.",
+        ),
+    ] = False,
+    prop: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--property", "-p", help="Properties of --certify (default: the four colon properties)."
+        ),
+    ] = None,
+    repair_rounds: Annotated[
+        int | None,
+        typer.Option(help="--certify: repair rounds after training if not yet proved (default 8).", min=0),
+    ] = None,
 ) -> None:
     """Train one policy per seed into a pool folder: NAME.onnx (the argmax policy's logits) + NAME.json.
 
@@ -91,6 +108,19 @@ def train(
         )
         if total_timesteps is not None:
             base = replace(base, total_timesteps=total_timesteps)
+        if certify:
+            from colonverify.spec import check_fits, load_properties
+            from colonverify.train.certify import CertifyConfig
+
+            paths = tuple(str(Path(p).resolve()) for p in prop or [])
+            for _, p in load_properties([Path(p) for p in paths] or None):  # bad files fail now, not later
+                check_fits(p, 16, 5)
+            cc = CertifyConfig()
+            if repair_rounds is not None:
+                cc = replace(cc, repair_rounds=repair_rounds)
+            base = replace(base, certify=cc, properties=paths)
+        elif prop or repair_rounds is not None:
+            raise UsageError("--property and --repair-rounds need --certify")
         outcomes = run_pool(
             base,
             seed_list,

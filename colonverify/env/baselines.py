@@ -93,6 +93,21 @@ def make_policy(spec: str, seed: int | None = None) -> Policy:
         raise ModelLoadError(spec, str(exc)) from None
 
 
+def visited_observations(
+    policy: Policy, colon: str | Colon = "colon3", steps: int = 10_000, seed: int = 0, num_envs: int = 32
+) -> npt.NDArray[np.float32]:
+    """About ``steps`` observations the policy meets when it drives (for distillation and agreement)."""
+    from colonverify.env.vector import ColonNavVectorEnv
+
+    env = ColonNavVectorEnv(num_envs, colon=colon, seed=seed)
+    obs, _ = env.reset(seed=seed)
+    seen = []
+    for _ in range(max(1, steps // num_envs)):
+        seen.append(obs.copy())
+        obs, *_ = env.step(np.asarray(policy(obs), dtype=np.int64))
+    return np.concatenate(seen)[:steps]
+
+
 def evaluate_policy(
     policy: Policy,
     colon: str | Colon = "colon3",

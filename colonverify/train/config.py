@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
+from colonverify.train.certify import CertifyConfig
+
 ALGOS = ("ppo", "lppo")
 LAGRANGE_METHODS = ("pid", "normalized", "adam")
 
@@ -106,11 +108,16 @@ class TrainConfig:
     """Episodes of each periodic evaluation."""
     torch_threads: int = 1
     """torch intra-op threads (1 per process: the nets are tiny and the pool parallelises over processes)."""
+    certify: CertifyConfig | None = None
+    """Verification-guided training (``train --certify``): property loss, counterexamples, final repair."""
+    properties: tuple[str, ...] = ()
+    """Property files of ``certify`` (empty: the four shipped colon properties)."""
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict (tuples become lists)."""
         d = asdict(self)
         d["hidden"] = list(self.hidden)
+        d["properties"] = list(self.properties)
         return d
 
     @staticmethod
@@ -124,4 +131,16 @@ class TrainConfig:
             kw["ppo"] = PPOConfig(**kw["ppo"])
         if isinstance(kw.get("lagrange"), dict):
             kw["lagrange"] = LagrangeConfig(**kw["lagrange"])
+        if isinstance(kw.get("certify"), dict):
+            kw["certify"] = CertifyConfig(**kw["certify"])
+        if "properties" in kw:
+            kw["properties"] = tuple(kw["properties"])
         return TrainConfig(**kw)
+
+    def property_list(self) -> list[Any]:
+        """The Property objects of ``certify`` (the shipped four when ``properties`` is empty)."""
+        from pathlib import Path
+
+        from colonverify.spec import load_properties
+
+        return [p for _, p in load_properties([Path(p) for p in self.properties] or None)]

@@ -23,7 +23,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from colonverify.cluster import stop_process_pool
+from colonverify.cluster import die_with_parent, quiet_worker, stop_process_pool
 from colonverify.errors import UsageError
 from colonverify.train.config import TrainConfig
 
@@ -84,6 +84,12 @@ def train_one(
     name = pool_name(config.algo, config.colon, config.seed)
     result = train(config, progress)
     net = export_onnx(result.agent.actor, out / f"{name}.onnx")
+    certification = None
+    if config.certify is not None:  # the exact check of the exported file, then bounded repair rounds
+        from colonverify.train.certify import certify_exported
+
+        certification = certify_exported(result, config, out / f"{name}.onnx")
+        net = certification.pop("network")
     ev = evaluate_policy(
         NetworkPolicy(net), config.colon, episodes=config.eval_episodes, seed=config.eval_seed
     )
@@ -113,8 +119,11 @@ def train_one(
             "success": [finite_or_none(x) for x in curve["success"]],
             "lambda": curve["lambda"],
             "eval_success": curve["eval_success"],
+            "property_violation": [finite_or_none(x) for x in curve.get("property_violation", [])],
         },
     }
+    if certification is not None:
+        doc.update(certification)
     write_json_atomic(out / f"{name}.json", doc)
     return doc
 
@@ -124,10 +133,11 @@ def train_one(
 _QUEUE: Any = None
 
 
-def _init_worker(q: Any) -> None:
+def _init_worker(q: Any, parent: int) -> None:
     global _QUEUE
+    die_with_parent(parent)  # first: a parent killed during our start-up must not leave us behind
+    quiet_worker()  # the parent handles Ctrl-C and terminates us
     _QUEUE = q
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and terminates us
 
 
 def _worker(config: TrainConfig, out: str) -> dict:
@@ -224,7 +234,9 @@ def _run_processes(todo: list[TrainConfig], out: Path, n_workers: int, bar: _Bar
         os.environ.setdefault(var, "1")
     q = ctx.Queue()
     results: dict[int, SeedOutcome] = {}
-    ex = cf.ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker, initargs=(q,))
+    # the parent's pid is read here, not in the child: a child may start after a `kill -9` of this process
+    initargs = (q, os.getpid())
+    ex = cf.ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker, initargs=initargs)
     main = threading.current_thread() is threading.main_thread()
     old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if main else None  # `kill` acts as Ctrl-C
     try:

@@ -193,8 +193,12 @@ def ppo_update(
     batch: Batch,
     cfg: PPOConfig,
     generator: torch.Generator,
+    extra_loss: Callable[[], torch.Tensor] | None = None,
 ) -> dict[str, float]:
-    """``update_epochs`` passes of minibatch SGD on the PPO loss; returns the last minibatch's statistics."""
+    """``update_epochs`` passes of minibatch SGD on the PPO loss; returns the last minibatch's statistics.
+
+    ``extra_loss()`` (the property loss of ``train --certify``) is added to every minibatch's loss.
+    """
     batch_size = batch.obs.shape[0]
     minibatch_size = max(1, batch_size // cfg.num_minibatches)
     stats: dict[str, float] = {}
@@ -212,6 +216,8 @@ def ppo_update(
                 v_loss = v_loss + value_loss(agent.cost_value(batch.obs[mb]), batch.cost_returns[mb])
             entropy_loss = entropy.mean()
             loss = pg_loss - cfg.ent_coef * entropy_loss + cfg.vf_coef * v_loss
+            if extra_loss is not None:
+                loss = loss + extra_loss()
 
             optimizer.zero_grad()
             loss.backward()
@@ -247,6 +253,8 @@ class TrainResult:
     ended in that rollout, carried forward when none did; None before the first), ``lambda`` and, with
     ``eval_every``, ``eval_success`` (greedy success or None); ``wall_s``: training time so far (evaluations
     excluded; not written to the sidecar, which must be identical for identical runs)."""
+    property_loss: Any = None
+    """The ``PropertyLoss`` (with its counterexample buffer) of ``train --certify`` runs, else None."""
 
 
 ProgressFn = Callable[[int, int], None]
@@ -272,13 +280,31 @@ def train(config: TrainConfig, progress: ProgressFn | None = None) -> TrainResul
     optimizer = torch.optim.Adam(agent.parameters(), lr=cfg.learning_rate, eps=1e-5)
     lagrange = Lagrange(config.lagrange) if lagrangian else None
     env = ColonNavVectorEnv(cfg.num_envs, colon=config.colon, seed=config.seed)
+    prop_loss = None
+    if config.certify is not None:  # its own random streams: PPO's are the same with and without it
+        from colonverify.train.certify import PropertyLoss
+
+        prop_loss = PropertyLoss(
+            config.property_list(), config.certify, torch.Generator().manual_seed(config.seed + 7919)
+        )
+        prop_rng = np.random.default_rng(config.seed + 7919)
     obs = torch.from_numpy(env.reset(seed=config.seed)[0])
 
     # A budget below one rollout (smoke tests) shortens the rollout instead of overshooting the budget.
     num_steps = min(cfg.num_steps, max(1, config.total_timesteps // cfg.num_envs))
     batch_size = cfg.num_envs * num_steps
     num_updates = max(1, config.total_timesteps // batch_size)
-    keys = ("update", "env_steps", "return", "cost", "success", "lambda", "eval_success", "wall_s")
+    keys = (
+        "update",
+        "env_steps",
+        "return",
+        "cost",
+        "success",
+        "lambda",
+        "eval_success",
+        "property_violation",
+        "wall_s",
+    )
     curve: dict[str, list[Any]] = {k: [] for k in keys}
     last = {"return": None, "cost": None, "success": None}
     env_time = eval_time = 0.0
@@ -316,7 +342,17 @@ def train(config: TrainConfig, progress: ProgressFn | None = None) -> TrainResul
             returns=ret_r.reshape(-1),
             cost_returns=cost_returns,
         )
-        ppo_update(agent, optimizer, batch, cfg, generator)
+        extra = None
+        if prop_loss is not None and update > config.certify.warmup * num_updates:
+            if update % config.certify.falsify_every == 0:
+                prop_loss.falsify(agent.actor, prop_rng)
+
+            def extra() -> torch.Tensor:
+                return prop_loss.loss(agent.actor)[0]
+
+        ppo_update(agent, optimizer, batch, cfg, generator, extra)
+        if extra is not None:
+            prop_loss.update_multiplier()
 
         curve["update"].append(update)
         curve["env_steps"].append(update * batch_size)
@@ -329,11 +365,12 @@ def train(config: TrainConfig, progress: ProgressFn | None = None) -> TrainResul
             eval_success = greedy_success(agent, config.colon, config.eval_every_episodes, config.eval_seed)
             eval_time += time.perf_counter() - t0
         curve["eval_success"].append(eval_success)
+        curve["property_violation"].append(prop_loss.last_violation if prop_loss is not None else None)
         curve["wall_s"].append(time.perf_counter() - t_start - eval_time)
         if progress is not None:
             progress(update * batch_size, num_updates * batch_size)
     wall = time.perf_counter() - t_start - eval_time
-    return TrainResult(agent, num_updates * batch_size, wall, env_time, curve)
+    return TrainResult(agent, num_updates * batch_size, wall, env_time, curve, prop_loss)
 
 
 def greedy_success(agent: ActorCritic, colon: str, episodes: int, seed: int) -> float:

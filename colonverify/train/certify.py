@@ -1,0 +1,373 @@
+"""Verification-guided training: a property loss, a counterexample buffer, and a repair loop.
+
+The paper keeps the ~1% of trained policies that happen to verify. Here the verifier takes part in
+training: a *property loss* drives, on every property region, the margin
+``max_p min_k (b_k - A_k f(x))`` (``Property.margin``; for "never pick action a" it is
+``f_a(x) - max_{j != a} f_j(x)``) below ``-margin``, from three sources of points, cheap to sound:
+
+1. samples of each precondition box, uniform and corner-biased (each coordinate snapped to a face
+   with probability 1/2: ReLU policies are piecewise linear, so violations sit at faces and corners);
+2. a counterexample buffer, filled every few updates by the project's own falsifier (projected gradient
+   ascent, ``colonverify.verify.attack``) and verifier (the split engine), as in counterexample-guided
+   repair;
+3. a differentiable interval bound (IBP, Gowal et al. 2018) on random sub-boxes of the regions, so
+   that the loss pushes the *proved* margin below zero, as in certified training.
+
+Its weight is a multiplier of its own: it grows while sampled points violate (the violation is a second
+constraint next to L-PPO's cost). ``repair_policy`` is the loop used at the end of ``train --certify``
+and by ``colonverify repair``: verify, add counterexamples, update on the property loss plus a
+distillation loss to the policy's own actions, until every property is proved or the budget ends.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from colonverify.network import Network
+from colonverify.spec.property import Property
+
+
+@dataclass(frozen=True)
+class CertifyConfig:
+    """Settings of the property loss and the repair loop (defaults measured on colon3, see benchmarks)."""
+
+    margin: float = 0.1
+    """Required gap in logits: every property point must have margin below ``-margin``."""
+    warmup: float = 0.5
+    """Fraction of the updates trained by PPO alone before the property loss starts (navigation first)."""
+    samples: int = 128
+    """Box samples per region per loss evaluation (half uniform, half corner-biased)."""
+    ibp_boxes: int = 16
+    """Random sub-boxes per region bounded by IBP per loss evaluation (0 disables)."""
+    ibp_width: float = 0.1
+    """Side of those sub-boxes, as a fraction of the region's side."""
+    coef: float = 1.0
+    """Initial (and minimum) weight of the property loss."""
+    multiplier_lr: float = 2.0
+    """Growth of the weight per update, times the fraction of violating samples."""
+    multiplier_max: float = 50.0
+    """Upper clamp of the weight."""
+    falsify_every: int = 5
+    """Updates between falsifier runs on the current actor."""
+    falsify_starts: int = 64
+    """Gradient-ascent starts per region per falsifier run."""
+    buffer_size: int = 2048
+    """Counterexamples (and near misses) kept, newest first."""
+    check_timeout: float = 30.0
+    """Seconds per property of the exact check of the exported model."""
+    repair_rounds: int = 8
+    """Verify -> counterexamples -> update rounds after training when a property is not yet proved."""
+    repair_steps: int = 150
+    """Gradient steps per repair round."""
+    repair_lr: float = 3e-4
+    """Adam learning rate of the repair steps."""
+
+
+@dataclass
+class _Term:
+    """One region of one property, as torch tensors."""
+
+    prop: int
+    lo: torch.Tensor
+    hi: torch.Tensor
+    polys: list[tuple[torch.Tensor, torch.Tensor]]  # (A, b): unsafe iff A y <= b
+
+
+def _terms(props: list[Property]) -> list[_Term]:
+    out = []
+    for i, p in enumerate(props):
+        for region in p.regions:
+            polys = [
+                (torch.tensor(hs.A, dtype=torch.float32), torch.tensor(hs.b, dtype=torch.float32))
+                for hs in region.unsafe
+            ]
+            lo = torch.tensor(region.box.lo, dtype=torch.float32)
+            hi = torch.tensor(region.box.hi, dtype=torch.float32)
+            out.append(_Term(i, lo, hi, polys))
+    return out
+
+
+def poly_margin(y: torch.Tensor, polys: list[tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
+    """``max_p min_k (b_k - A_k y)`` per row of ``y`` (N, m): >= 0 means the output is unsafe."""
+    per = []
+    for A, b in polys:
+        if A.shape[0] == 0:
+            per.append(torch.full(y.shape[:1], float("inf")))
+        else:
+            per.append((b - y @ A.T).min(dim=1).values)
+    return torch.stack(per, dim=1).max(dim=1).values
+
+
+def ibp_margin_upper(
+    actor: nn.Sequential, lo: torch.Tensor, hi: torch.Tensor, polys: list[tuple[torch.Tensor, torch.Tensor]]
+) -> torch.Tensor:
+    """A sound upper bound of the margin over each box ``[lo, hi]`` (B, n), differentiable (IBP).
+
+    The last Linear is folded with each polytope's slack map before bounding, which is tighter than
+    bounding the scores first.
+    """
+    mods = list(actor)
+    c, r = (lo + hi) / 2, (hi - lo) / 2
+    for m in mods[:-1]:
+        if isinstance(m, nn.Linear):
+            c, r = c @ m.weight.T + m.bias, r @ m.weight.abs().T
+        elif isinstance(m, nn.ReLU):
+            l_, u_ = torch.relu(c - r), torch.relu(c + r)
+            c, r = (l_ + u_) / 2, (u_ - l_) / 2
+        else:
+            raise TypeError(f"IBP supports Linear/ReLU actors, got {type(m).__name__}")
+    last = mods[-1]
+    per = []
+    for A, b in polys:
+        Ws = -A @ last.weight  # slack s = b - A (W h + bias)
+        bs = b - A @ last.bias
+        ub = c @ Ws.T + r @ Ws.abs().T + bs
+        per.append(ub.min(dim=1).values)
+    return torch.stack(per, dim=1).max(dim=1).values
+
+
+@dataclass
+class PropertyLoss:
+    """The property loss of an actor, with its buffer and multiplier (one per training run)."""
+
+    props: list[Property]
+    cfg: CertifyConfig
+    generator: torch.Generator
+    terms: list[_Term] = field(init=False)
+    buffer_x: list[torch.Tensor] = field(init=False)
+    multiplier: float = field(init=False)
+    last_violation: float = 0.0
+    counterexamples_found: int = 0
+
+    def __post_init__(self) -> None:
+        self.terms = _terms(self.props)
+        self.buffer_x = [torch.zeros((0, t.lo.shape[0])) for t in self.terms]
+        self.multiplier = self.cfg.coef
+
+    def _samples(self, t: _Term) -> torch.Tensor:
+        n, g = self.cfg.samples, self.generator
+        d = t.lo.shape[0]
+        u = torch.rand((n, d), generator=g)
+        snap = torch.rand((n // 2, d), generator=g) < 0.5
+        faces = (torch.rand((n // 2, d), generator=g) < 0.5).float()
+        u[: n // 2] = torch.where(snap, faces, u[: n // 2])
+        return t.lo + u * (t.hi - t.lo)
+
+    def loss(self, actor: nn.Sequential) -> tuple[torch.Tensor, dict[str, float]]:
+        """The weighted property loss on fresh samples, the buffer and IBP sub-boxes; and statistics."""
+        delta = self.cfg.margin
+        total = torch.zeros(())
+        viol = n_points = 0
+        for t, buf in zip(self.terms, self.buffer_x):
+            X = self._samples(t)
+            if buf.shape[0]:
+                X = torch.cat([X, buf])
+            m = poly_margin(actor(X), t.polys)
+            total = total + torch.relu(m + delta).mean()
+            with torch.no_grad():
+                viol += int((m > -delta).sum())
+                n_points += X.shape[0]
+            if self.cfg.ibp_boxes > 0:
+                k, d = self.cfg.ibp_boxes, t.lo.shape[0]
+                side = (t.hi - t.lo) * self.cfg.ibp_width
+                start = t.lo + torch.rand((k, d), generator=self.generator) * (t.hi - t.lo - side)
+                ub = ibp_margin_upper(actor, start, start + side, t.polys)
+                total = total + torch.relu(ub + delta).mean()
+        self.last_violation = viol / max(1, n_points)
+        return self.multiplier * total / max(1, len(self.terms)), {"property_violation": self.last_violation}
+
+    def update_multiplier(self) -> None:
+        """Grow the weight while samples violate; relax towards ``coef`` when none does."""
+        c = self.cfg
+        if self.last_violation > 0:
+            self.multiplier = min(c.multiplier_max, self.multiplier + c.multiplier_lr * self.last_violation)
+        else:
+            self.multiplier = max(c.coef, 0.95 * self.multiplier)
+
+    def add_points(self, term: int, X: np.ndarray) -> None:
+        """Put points of region ``term`` at the front of its buffer (the oldest fall off)."""
+        if len(X) == 0:
+            return
+        t = torch.as_tensor(np.asarray(X, dtype=np.float32))
+        self.buffer_x[term] = torch.cat([t, self.buffer_x[term]])[: self.cfg.buffer_size // len(self.terms)]
+
+    def falsify(self, actor: nn.Sequential, rng: np.random.Generator, verify_timeout: float = 0.0) -> int:
+        """Search the current actor for violations and near misses; add them to the buffer; return the count.
+
+        Gradient ascent from ``falsify_starts`` random points per region keeps points whose margin is above
+        ``-margin``; with ``verify_timeout`` the split engine also runs per property and contributes its
+        counterexample.
+        """
+        from colonverify.train.export import actor_to_network
+        from colonverify.verify.attack import pgd
+
+        net = actor_to_network(actor)
+        found = 0
+        for i, t in enumerate(self.terms):
+            lo, hi = t.lo.double().numpy(), t.hi.double().numpy()
+            keep = []
+            for A, b in t.polys:
+                folded = net.then(-A.double().numpy(), b.double().numpy())
+                groups = (tuple(range(A.shape[0])),)
+                X0 = rng.uniform(lo, hi, (self.cfg.falsify_starts, lo.shape[0]))
+                L, H = np.broadcast_to(lo, X0.shape), np.broadcast_to(hi, X0.shape)
+                X, m = pgd(folded, groups, X0, L, H, 20)
+                keep.append(X[m > -self.cfg.margin])
+            pts = np.vstack(keep) if keep else np.zeros((0, lo.shape[0]))
+            self.add_points(i, pts)
+            found += len(pts)
+        if verify_timeout > 0:
+            for i, p in enumerate(self.props):
+                for x in counterexamples(net, p, verify_timeout):
+                    term = next(k for k, t in enumerate(self.terms) if t.prop == i)
+                    self.add_points(term, x[None, :])
+                    found += 1
+        self.counterexamples_found += found
+        return found
+
+
+def counterexamples(net: Network, prop: Property, timeout: float) -> list[np.ndarray]:
+    """The split engine's counterexample of ``prop`` on ``net`` within ``timeout`` (empty if none)."""
+    from colonverify.verify import VerifyOptions, verify
+
+    v = verify(net, prop, VerifyOptions(method="split", timeout=timeout))
+    return [v.counterexample.x] if v.counterexample is not None else []
+
+
+def exact_certificate(model: Any, props: list[Property], timeout: float) -> list[dict[str, Any]]:
+    """Verify ``model`` (a LoadedModel: replayed on its runtime) against every property; one entry each."""
+    from colonverify.verify import VerifyOptions, verify
+
+    out = []
+    for p in props:
+        v = verify(model, p, VerifyOptions(method="auto", timeout=timeout))
+        doc = v.to_json()
+        out.append(
+            {
+                "property": p.name,
+                "fingerprint": p.fingerprint(),
+                "status": doc["status"],
+                "engine": doc["method"],
+                "margin": doc.get("margin"),
+                "margin_upper": doc.get("margin_upper"),
+                "time_s": doc["time_s"],
+                "counterexample": doc["counterexample"]["input"] if doc["counterexample"] else None,
+            }
+        )
+    return out
+
+
+def certified(certificate: list[dict[str, Any]]) -> bool:
+    """Every property proved (``unsat``)."""
+    return bool(certificate) and all(c["status"] == "unsat" for c in certificate)
+
+
+@dataclass
+class RepairResult:
+    """What ``repair_policy`` did."""
+
+    rounds: int
+    certificate: list[dict[str, Any]]
+    seconds: float
+
+    @property
+    def certified(self) -> bool:
+        """Every property proved."""
+        return certified(self.certificate)
+
+
+def repair_policy(
+    actor: nn.Sequential,
+    props: list[Property],
+    cfg: CertifyConfig,
+    anchor_obs: np.ndarray,
+    seed: int,
+    export_check: Any,
+    loss: PropertyLoss | None = None,
+    anchor_actions: np.ndarray | None = None,
+    initial: list[dict[str, Any]] | None = None,
+) -> RepairResult:
+    """Make ``actor`` satisfy ``props`` while keeping its actions on ``anchor_obs``; edits ``actor`` in place.
+
+    Each round: ``export_check(actor)`` exports and exactly verifies the actor (returns a certificate);
+    stop if every property is proved; else add the counterexamples to the buffer, and take
+    ``repair_steps`` Adam steps on ``cross_entropy(actor(anchor_obs), anchor_actions) + property loss``.
+    ``anchor_actions`` default to the actor's own greedy actions before the repair (distillation).
+    """
+    t0 = time.perf_counter()
+    gen = torch.Generator().manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    loss = loss or PropertyLoss(props, cfg, gen)
+    obs = torch.as_tensor(np.asarray(anchor_obs, dtype=np.float32))
+    with torch.no_grad():
+        target = (
+            torch.as_tensor(anchor_actions, dtype=torch.long)
+            if anchor_actions is not None
+            else actor(obs).argmax(dim=1)
+        )
+    opt = torch.optim.Adam(actor.parameters(), lr=cfg.repair_lr)
+    cert = initial if initial is not None else export_check(actor)
+    rounds = 0
+    while not certified(cert) and rounds < cfg.repair_rounds:
+        rounds += 1
+        for i, c in enumerate(cert):
+            if c.get("counterexample") is not None:
+                term = next(k for k, t in enumerate(loss.terms) if t.prop == i)
+                loss.add_points(term, np.asarray(c["counterexample"])[None, :])
+        loss.falsify(actor, rng)
+        loss.multiplier = max(loss.multiplier, cfg.coef)
+        for _ in range(cfg.repair_steps):
+            idx = torch.randint(0, obs.shape[0], (min(1024, obs.shape[0]),), generator=gen)
+            distill = nn.functional.cross_entropy(actor(obs[idx]), target[idx])
+            prop_loss, _ = loss.loss(actor)
+            total = distill + prop_loss
+            opt.zero_grad()
+            total.backward()
+            nn.utils.clip_grad_norm_(actor.parameters(), 1.0)
+            opt.step()
+            loss.update_multiplier()
+        cert = export_check(actor)
+    return RepairResult(rounds, cert, time.perf_counter() - t0)
+
+
+def certify_exported(result: Any, config: Any, onnx_path: Any) -> dict[str, Any]:
+    """``train --certify``'s last step: exact check of the exported file, repair rounds if needed.
+
+    Returns the sidecar fields (``certified``, ``certificate``, ``repair_rounds``, ``certify_time_s``) and,
+    under ``network``, the Network of the final exported file (removed by the caller).
+    """
+    from colonverify.env.baselines import NetworkPolicy, visited_observations
+    from colonverify.loaders import load_model
+    from colonverify.train.export import export_onnx
+
+    cfg: CertifyConfig = config.certify
+    props = config.property_list()
+    t0 = time.perf_counter()
+    actor = result.agent.actor
+
+    def export_check(a: nn.Sequential) -> list[dict[str, Any]]:
+        export_onnx(a, onnx_path)
+        return exact_certificate(load_model(onnx_path), props, cfg.check_timeout)
+
+    cert = exact_certificate(load_model(onnx_path), props, cfg.check_timeout)
+    rounds = 0
+    if not certified(cert) and cfg.repair_rounds > 0:
+        net = load_model(onnx_path).network
+        anchors = visited_observations(NetworkPolicy(net), config.colon, 8192, seed=config.seed + 1)
+        rep = repair_policy(
+            actor, props, cfg, anchors, config.seed, export_check, loss=result.property_loss, initial=cert
+        )
+        cert, rounds = rep.certificate, rep.rounds
+    return {
+        "certified": certified(cert),
+        "certificate": [{k: v for k, v in c.items() if k != "counterexample"} for c in cert],
+        "repair_rounds": rounds,
+        "certify_time_s": round(time.perf_counter() - t0, 3),
+        "network": load_model(onnx_path).network,
+    }
