@@ -56,7 +56,7 @@ def test_unsupported_layers_listed(tmp_path):
         torch.nn.Linear(16, 8), torch.nn.Tanh(), torch.nn.Linear(8, 5), torch.nn.Sigmoid()
     )
     torch.save(m, tmp_path / "u.pt")
-    with pytest.raises(UnsupportedLayerError, match="Tanh, Sigmoid"):
+    with pytest.raises(UnsupportedLayerError, match=r"Tanh \(module '1'\); Sigmoid \(module '3'\)"):
         load_model(tmp_path / "u.pt")
 
 
@@ -70,10 +70,11 @@ class _TwoBranch(torch.nn.Module):
         return self.a(x) + self.b(x)
 
 
-def test_custom_module_rejected(tmp_path):
-    torch.save(_TwoBranch(), tmp_path / "c.pt")
-    with pytest.raises(UnsupportedLayerError, match="not an nn.Sequential"):
-        load_model(tmp_path / "c.pt")
+def test_two_branch_module_follows_forward(tmp_path):
+    torch.manual_seed(0)
+    m = _TwoBranch().eval()
+    torch.save(m, tmp_path / "c.pt")
+    assert _check(tmp_path / "c.pt", m).network.describe() == "16-5"
 
 
 def test_not_a_model(tmp_path):

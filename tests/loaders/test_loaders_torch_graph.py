@@ -1,0 +1,382 @@
+"""The torch loader translates what a model's forward computes (torch.fx / TorchScript graphs).
+
+Each wrapper below differs from the module tree it holds (a sign, a scale, an offset, a permutation,
+a skip connection, an unused child...): walking children instead of forward would verify the wrong
+function. Every model is saved pickled, scripted and traced; the Network must equal torch's output.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from colonverify.errors import ModelLoadError, UnsupportedLayerError
+from colonverify.loaders import load_model
+
+N_IN = 6
+
+
+def _mlp(sizes=(N_IN, 8, 4), seed=0):
+    torch.manual_seed(seed)
+    mods = []
+    for i, (a, b) in enumerate(zip(sizes, sizes[1:])):
+        mods.append(nn.Linear(a, b))
+        if i < len(sizes) - 2:
+            mods.append(nn.ReLU())
+    return nn.Sequential(*mods)
+
+
+class Negated(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.net = _mlp()
+
+    def forward(self, x):
+        return -self.net(x)
+
+
+class ScaledInput(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.net = _mlp()
+
+    def forward(self, x):
+        return self.net(2 * x)
+
+
+class Offset(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.net = _mlp()
+
+    def forward(self, x):
+        return self.net(x) + 1
+
+
+class CustomLinear(nn.Linear):
+    """A subclass whose forward is not nn.Linear's."""
+
+    def forward(self, x):
+        return torch.nn.functional.linear(x, self.weight, self.bias) * 0.5 - 0.25
+
+
+class Subclassed(nn.Module):
+    def __init__(self):
+        super().__init__()
+        torch.manual_seed(1)
+        self.a = CustomLinear(N_IN, 8)
+        self.b = nn.Linear(8, 3)
+
+    def forward(self, x):
+        return self.b(torch.relu(self.a(x)))
+
+
+class UnusedChild(nn.Module):
+    def __init__(self):
+        super().__init__()
+        torch.manual_seed(2)
+        self.unused = nn.Linear(N_IN, 5)
+        self.net = _mlp(seed=3)
+
+    def forward(self, x):
+        return self.net(x)
+
+
+class Permuted(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.net = _mlp(seed=4)
+        self.perm = [5, 3, 1, 0, 2, 4]
+
+    def forward(self, x):
+        return self.net(x[:, self.perm])
+
+
+class Skip(nn.Module):
+    def __init__(self):
+        super().__init__()
+        torch.manual_seed(5)
+        self.inp = nn.Linear(N_IN, 8)
+        self.w = nn.Linear(8, 8)
+        self.out = nn.Linear(8, 3)
+
+    def forward(self, x):
+        h = self.inp(x)
+        h = h + torch.relu(self.w(h))
+        return self.out(h)
+
+
+class Normed(nn.Module):
+    def __init__(self):
+        super().__init__()
+        torch.manual_seed(6)
+        self.bn = nn.BatchNorm1d(N_IN)
+        self.net = _mlp(seed=7)
+        with torch.no_grad():
+            self.bn.running_mean.uniform_(-1, 1)
+            self.bn.running_var.uniform_(0.5, 2)
+            self.bn.weight.uniform_(0.5, 1.5)
+            self.bn.bias.uniform_(-0.5, 0.5)
+
+    def forward(self, x):
+        return self.net(self.bn(x))
+
+
+class Clamped(nn.Module):
+    def __init__(self):
+        super().__init__()
+        torch.manual_seed(8)
+        self.a = nn.Linear(N_IN, 8)
+        self.b = nn.Linear(8, 3)
+
+    def forward(self, x):
+        return self.b(torch.clamp(self.a(x), min=0))
+
+
+class Reshaped(nn.Module):
+    """Flatten/view/slice/cat/transposes/divisions and a Dropout in eval mode."""
+
+    def __init__(self):
+        super().__init__()
+        torch.manual_seed(9)
+        self.a = nn.Linear(N_IN, 8)
+        self.drop = nn.Dropout(0.3)
+        self.b = nn.Linear(12, 3)
+
+    def forward(self, x):
+        h = self.drop(torch.relu(self.a(x)))
+        h = torch.cat([h, x[:, :4] / 3.0], dim=1).view(x.size(0), -1)
+        return (self.b(h).t() - 0.5).t().contiguous()
+
+
+class Tanh(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(N_IN, 4), nn.Tanh(), nn.Linear(4, 2))
+
+    def forward(self, x):
+        return self.net(x)
+
+
+class DataDependent(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.net = _mlp()
+
+    def forward(self, x):
+        if x.sum() > 0:
+            return self.net(x)
+        return -self.net(x)
+
+
+WRAPPERS = [Negated, ScaledInput, Offset, Subclassed, UnusedChild, Permuted, Skip, Normed, Clamped, Reshaped]
+
+
+def _save(module, path, how):
+    module = module.eval()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        if how == "pickle":
+            torch.save(module, path)
+        elif how == "script":
+            torch.jit.script(module).save(str(path))
+        else:
+            dtype = next(module.parameters()).dtype
+            torch.jit.trace(module, torch.zeros(2, N_IN, dtype=dtype)).save(str(path))
+    return path
+
+
+def _x(n=200):
+    return np.random.default_rng(0).uniform(-2, 2, (n, N_IN))
+
+
+@pytest.mark.parametrize("how", ["pickle", "script", "trace"])
+@pytest.mark.parametrize("cls", WRAPPERS, ids=lambda c: c.__name__)
+def test_forward_is_translated(tmp_path, cls, how):
+    module = cls().eval()
+    model = load_model(_save(module, tmp_path / "m.pt", how))
+    x = _x()
+    with torch.no_grad():
+        ref = module(torch.as_tensor(x, dtype=torch.float32)).double().numpy()
+    y = model.network.forward(x)
+    np.testing.assert_allclose(y, ref, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(model.runtime(x), ref, rtol=1e-6, atol=1e-6)
+    assert model.rounding.dtype == "float32"
+
+
+def test_negation_is_not_dropped(tmp_path):
+    """The bug this file guards against: -net(x) verified as net(x)."""
+    module = Negated().eval()
+    model = load_model(_save(module, tmp_path / "m.pt", "pickle"))
+    x = _x(20)
+    with torch.no_grad():
+        plain = module.net(torch.as_tensor(x, dtype=torch.float32)).numpy()
+    np.testing.assert_allclose(model.network.forward(x), -plain, atol=1e-5)
+
+
+def test_skip_carries_through_relu(tmp_path):
+    model = load_model(_save(Skip().eval(), tmp_path / "m.pt", "pickle"))
+    assert model.network.input_dim == N_IN and model.network.output_dim == 3
+
+
+@pytest.mark.parametrize("how", ["pickle", "script", "trace"])
+def test_float64_model_keeps_its_arithmetic(tmp_path, how):
+    module = Offset().double().eval()
+    model = load_model(_save(module, tmp_path / "m.pt", how))
+    x = _x()
+    with torch.no_grad():
+        ref = module(torch.as_tensor(x)).numpy()
+    np.testing.assert_allclose(model.network.forward(x), ref, rtol=1e-12, atol=1e-12)
+    assert model.rounding.dtype == "float64"
+
+
+@pytest.mark.parametrize("how", ["pickle", "script", "trace"])
+def test_tanh_refused_by_name(tmp_path, how):
+    with pytest.raises(UnsupportedLayerError, match="unsupported construct .*[Tt]anh"):
+        load_model(_save(Tanh(), tmp_path / "m.pt", how))
+
+
+@pytest.mark.parametrize("how", ["pickle", "script"])
+def test_data_dependent_control_flow_refused(tmp_path, how):
+    with pytest.raises(UnsupportedLayerError, match="cannot trace forward|control flow"):
+        load_model(_save(DataDependent(), tmp_path / "m.pt", how))
+
+
+@pytest.mark.parametrize("how", ["pickle", "script"])
+def test_training_mode_dropout_refused(tmp_path, how):
+    module = nn.Sequential(nn.Linear(N_IN, 4), nn.ReLU(), nn.Dropout(0.5), nn.Linear(4, 2)).train()
+    path = tmp_path / "m.pt"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.save(module, path) if how == "pickle" else torch.jit.script(module).save(str(path))
+    with pytest.raises(UnsupportedLayerError, match="training mode"):
+        load_model(path)
+
+
+def test_training_mode_batchnorm_refused(tmp_path):
+    module = nn.Sequential(nn.BatchNorm1d(N_IN), nn.Linear(N_IN, 2)).train()
+    torch.save(module, tmp_path / "m.pt")
+    with pytest.raises(UnsupportedLayerError, match="training mode"):
+        load_model(tmp_path / "m.pt")
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+def test_half_parameters_refused(tmp_path, dtype):
+    torch.save(_mlp().to(dtype), tmp_path / "m.pt")
+    with pytest.raises(UnsupportedLayerError, match="only float32 and float64"):
+        load_model(tmp_path / "m.pt")
+
+
+class _Product(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.a = nn.Linear(N_IN, 3)
+
+    def forward(self, x):
+        return self.a(x) * self.a(x)
+
+
+def test_product_of_inputs_refused(tmp_path):
+    torch.save(_Product(), tmp_path / "m.pt")
+    with pytest.raises(ModelLoadError, match="not linear"):
+        load_model(tmp_path / "m.pt")
+
+
+def test_inplace_relu_sequential(tmp_path):
+    torch.manual_seed(0)
+    module = nn.Sequential(nn.Linear(N_IN, 8), nn.ReLU(inplace=True), nn.Linear(8, 2)).eval()
+    for how in ("pickle", "script", "trace"):
+        model = load_model(_save(module, tmp_path / f"{how}.pt", how))
+        x = _x(50)
+        with torch.no_grad():
+            ref = module(torch.as_tensor(x, dtype=torch.float32)).numpy()
+        np.testing.assert_allclose(model.network.forward(x), ref, rtol=1e-5, atol=1e-5)
+
+
+def test_named_state_dict_in_key_order(tmp_path):
+    """Keys 'input', 'hidden', 'output' sorted alphabetically would put 'hidden' first."""
+    torch.manual_seed(0)
+    sd = {}
+    for name, (a, b) in zip(["input", "hidden", "output"], [(N_IN, 8), (8, 7), (7, 3)]):
+        lin = nn.Linear(a, b)
+        sd[f"{name}.weight"], sd[f"{name}.bias"] = lin.weight.detach(), lin.bias.detach()
+    torch.save(sd, tmp_path / "sd.pth")
+    model = load_model(tmp_path / "sd.pth")
+    assert model.network.describe() == f"{N_IN}-8-7-3"
+    x = _x(30)
+    h = x
+    for i, name in enumerate(["input", "hidden", "output"]):
+        h = h @ sd[f"{name}.weight"].double().numpy().T + sd[f"{name}.bias"].double().numpy()
+        h = np.maximum(h, 0) if i < 2 else h
+    np.testing.assert_allclose(model.network.forward(x), h, rtol=1e-6, atol=1e-6)
+
+
+def test_state_dict_misfit_bias(tmp_path):
+    torch.save({"fc.weight": torch.zeros(4, N_IN), "fc.bias": torch.zeros(3)}, tmp_path / "sd.pth")
+    with pytest.raises(ModelLoadError, match="does not fit"):
+        load_model(tmp_path / "sd.pth")
+
+
+def test_cli_refusal_is_one_error_line(tmp_path):
+    from typer.testing import CliRunner
+
+    from colonverify.cli import app
+
+    torch.save(Tanh(), tmp_path / "m.pt")
+    (tmp_path / "p.vnnlib").write_text(
+        "".join(f"(declare-const X_{i} Real)\n" for i in range(N_IN))
+        + "(declare-const Y_0 Real)\n(declare-const Y_1 Real)\n"
+        + "".join(f"(assert (>= X_{i} 0))\n(assert (<= X_{i} 1))\n" for i in range(N_IN))
+        + "(assert (>= Y_0 Y_1))\n"
+    )
+    result = CliRunner().invoke(
+        app, ["check", str(tmp_path / "m.pt"), "--property", str(tmp_path / "p.vnnlib")]
+    )
+    assert result.exit_code == 2, result.output
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert sum(ln.startswith("error:") for ln in lines) == 1, result.output
+
+
+class _FirstSample(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.a = nn.Linear(N_IN, 3)
+
+    def forward(self, x):
+        return self.a(x)[0]
+
+
+@pytest.mark.parametrize("how", ["pickle", "script", "trace"])
+def test_selecting_a_sample_refused(tmp_path, how):
+    with pytest.raises(ModelLoadError, match="without mixing or selecting samples"):
+        load_model(_save(_FirstSample(), tmp_path / "m.pt", how))
+
+
+class _TwoUnsupported(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.a = nn.Linear(N_IN, 3)
+
+    def forward(self, x):
+        return torch.sigmoid(self.a(torch.tanh(x)))
+
+
+@pytest.mark.parametrize("how", ["pickle", "script", "trace"])
+def test_all_unsupported_listed_at_once(tmp_path, how):
+    with pytest.raises(UnsupportedLayerError, match="unsupported constructs: .*tanh.*; .*sigmoid"):
+        load_model(_save(_TwoUnsupported(), tmp_path / "m.pt", how))
+
+
+def test_float64_checkpoint_state_dict(tmp_path):
+    module = _mlp().double().eval()
+    torch.save({"state_dict": module.state_dict(), "epoch": 3}, tmp_path / "ck.pth")
+    model = load_model(tmp_path / "ck.pth")
+    x = _x()
+    with torch.no_grad():
+        ref = module(torch.as_tensor(x)).numpy()
+    np.testing.assert_allclose(model.network.forward(x), ref, rtol=1e-12, atol=1e-12)
+    assert model.rounding.dtype == "float64"
