@@ -78,20 +78,69 @@ class RoundingModel:
         ``pre`` are sound pre-activation bounds of ``net`` on the box (``LayerBounds.pre``), used for the
         magnitudes of the exact hidden values and to find neurons whose error cannot pass the ReLU.
         ``lo``/``hi`` may be one box ``(n,)`` or a batch ``(B, n)`` (with batched ``pre``).
+
+        Two passes. Forward, a crude bound (errors through ``abs_W``) tells which neurons are on the same
+        side of zero in both arithmetics. Backward, each layer's *new* rounding error (``gamma`` times its
+        chain's magnitude) reaches the outputs through the exact network weights and the ReLU slopes
+        (0 or 1 where the side is known, the interval [0, 1] otherwise), carried as an interval matrix:
+        errors that cancel through the weights are not counted twice. The smaller of both is returned.
         """
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
+        single = lo.ndim == 1
+        lo2, hi2 = np.atleast_2d(lo), np.atleast_2d(hi)
+        pre2 = [(np.atleast_2d(a), np.atleast_2d(b)) for a, b in pre]
+        with np.errstate(over="ignore", invalid="ignore"):
+            crude, fresh, slopes = self._forward(lo2, hi2, pre2)
+            tight = self._backward(net, fresh, slopes)
+        out = np.minimum(crude, tight)
+        out = np.where(np.isnan(out), np.inf, out)
+        return out[0] if single else out
+
+    def _forward(
+        self, lo: FloatArray, hi: FloatArray, pre: list[tuple[FloatArray, FloatArray]]
+    ) -> tuple[FloatArray, list[FloatArray], list[tuple[FloatArray, FloatArray]]]:
+        """Crude output error, each layer's fresh rounding error (input cast first) and ReLU slope ranges."""
         m = np.maximum(np.abs(lo), np.abs(hi))
         e = self.input_u * m
+        fresh = [e]
         m = m + e
-        for i, (rl, (_z_lo, z_hi)) in enumerate(zip(self.layers, pre)):
-            with np.errstate(over="ignore", invalid="ignore"):
-                e_z = e @ rl.abs_W.T + rl.gamma * (m @ rl.abs_W.T + rl.abs_b)
+        slopes = []
+        for i, (rl, (z_lo, z_hi)) in enumerate(zip(self.layers, pre)):
+            new = rl.gamma * (m @ rl.abs_W.T + rl.abs_b)
+            fresh.append(new)
+            e_z = e @ rl.abs_W.T + new
             e_z = np.where(np.isnan(e_z), np.inf, e_z)
             if i == len(self.layers) - 1:
-                return e_z
-            z_hi = np.asarray(z_hi, dtype=np.float64)
+                return e_z, fresh, slopes
+            z_lo, z_hi = np.asarray(z_lo, dtype=np.float64), np.asarray(z_hi, dtype=np.float64)
             dead = z_hi + e_z < 0  # runtime and exact value both clamp to 0
+            alive = z_lo - e_z > 0  # both pass through unchanged
+            slopes.append((np.where(alive, 1.0, 0.0), np.where(dead, 0.0, 1.0)))
             e = np.where(dead, 0.0, e_z)
             m = np.maximum(z_hi, 0.0) + e  # magnitude of the runtime's value (second-order term included)
         raise AssertionError("unreachable: a Network has at least one layer")
+
+    def _backward(
+        self, net: Network, fresh: list[FloatArray], slopes: list[tuple[FloatArray, FloatArray]]
+    ) -> FloatArray:
+        """Sum over layers of |J_l| fresh_l, J_l the interval Jacobian from layer l's output to the outputs."""
+        B = fresh[0].shape[0]
+        n_out = net.output_dim
+        Gc = np.broadcast_to(np.eye(n_out), (B, n_out, n_out)).copy()
+        Gr = np.zeros_like(Gc)
+        total = fresh[-1].copy()  # the last layer's own rounding reaches the outputs directly
+        for k in range(len(net.layers) - 1, -1, -1):
+            W = net.layers[k].W
+            Gc, Gr = Gc @ W, Gr @ np.abs(W)  # through layer k: now w.r.t. layer k's input
+            if k > 0:
+                d_lo, d_hi = slopes[k - 1]  # the ReLU in front of layer k
+                lo_g, hi_g = Gc - Gr, Gc + Gr
+                d_lo, d_hi = d_lo[:, None, :], d_hi[:, None, :]
+                cands = (lo_g * d_lo, lo_g * d_hi, hi_g * d_lo, hi_g * d_hi)
+                g_lo = np.minimum(np.minimum(cands[0], cands[1]), np.minimum(cands[2], cands[3]))
+                g_hi = np.maximum(np.maximum(cands[0], cands[1]), np.maximum(cands[2], cands[3]))
+                Gc, Gr = (g_lo + g_hi) / 2, (g_hi - g_lo) / 2
+            bound = np.abs(Gc) + Gr
+            total = total + np.einsum("boj,bj->bo", bound, fresh[k])
+        return total

@@ -1,8 +1,10 @@
-"""``verify(model, property)``: run an engine, replay its counterexample, return a typed Verdict.
+"""``verify(model, property)``: run an engine, replay its best point, return a typed Verdict.
 
 Engines live in a plain registry (name -> function); each takes the one ``Network`` and ``Property``
-representation and returns an ``EngineResult``. This facade is the only place that turns a candidate
-into SAT, and only after replaying it on the original model file (``colonverify.verify.common.confirm``).
+representation and returns an ``EngineResult``. This facade is the only place that applies the
+soundness rules of ``colonverify.verify.common``: it widens the engines' tolerance by the model's
+rounding bound, replays every engine's best point on the original model file (a violation there is SAT,
+whatever the engine concluded), and claims UNSAT only with a proved margin beyond the widened tolerance.
 """
 
 from __future__ import annotations
@@ -13,9 +15,17 @@ from collections.abc import Callable
 from colonverify.errors import UsageError
 from colonverify.loaders import LoadedModel
 from colonverify.network import Network
+from colonverify.rounding import RoundingModel
 from colonverify.spec import check_fits
 from colonverify.spec.property import Property
-from colonverify.verify.common import Deadline, VerifyOptions, confirm
+from colonverify.verify.common import (
+    Deadline,
+    Replay,
+    VerifyOptions,
+    engine_options,
+    margin_rounding,
+    replay_point,
+)
 from colonverify.verify.engine import EngineResult
 from colonverify.verify.verdict import Counterexample, Method, Stats, Status, Verdict
 
@@ -39,20 +49,44 @@ def engine(name: str) -> EngineFn:
 
 
 def _finish(
-    result: EngineResult, method: str, prop: Property, net: Network, replay, deadline: Deadline
-) -> Verdict:
-    if result.status is Status.SAT:
-        cex, why = (
-            (None, "engine gave no counterexample")
-            if result.candidate is None
-            else confirm(prop, net, result.candidate, replay)
+    results: list[EngineResult], method: str, prop: Property, net: Network, replay: Replay | None,
+    options: VerifyOptions, rounding: float, dtype: str, deadline: Deadline,
+) -> Verdict:  # fmt: skip
+    """Apply the soundness rules to the engine results of one property (the last one decides).
+
+    ``rounding`` is the bound over each region box, already in the tolerance the exact engines got.
+    """
+    result = results[-1]
+    if result.rounding is not None:  # the split engine bounded it per box
+        rounding = result.rounding
+    uppers = [r.margin_upper for r in results if r.margin_upper is not None]
+    margin_upper = min(uppers) if uppers else None  # each is a proved bound: keep the tightest
+    witness = None  # the replayed point with the largest deployed margin
+    for r in results:
+        point = None if r.best_x is None else replay_point(prop, net, r.best_x, replay)
+        if point is not None and (witness is None or point[2] > witness[2]):
+            witness = point
+    margin_lower = None if witness is None else witness[2]
+    tolerance = options.tolerance + rounding
+    cex, reason, status = None, result.reason, result.status
+    if witness is not None and witness[2] >= 0:
+        cex, status, reason = Counterexample(*witness), Status.SAT, ""
+        if result.status is not Status.SAT:  # only the deployed arithmetic violates
+            exact = prop.margin(witness[0], net.forward(witness[0]))
+            reason = f"violated by the deployed model; the exact network's margin there is {exact:.3g}"
+    elif status is Status.SAT:
+        status = Status.UNKNOWN
+        reason = "unconfirmed: " + (
+            "engine gave no counterexample"
+            if margin_lower is None
+            else f"candidate does not violate the property on replay (margin {margin_lower:.3g})"
         )
-        if cex is None:
-            status, reason, margin = Status.UNKNOWN, f"unconfirmed: {why}", result.margin
-        else:
-            status, reason, margin = Status.SAT, "", cex.margin
-    else:
-        cex, status, reason, margin = None, result.status, result.reason, result.margin
+    elif status is Status.UNSAT and (margin_upper is None or margin_upper > -tolerance):
+        status, reason = Status.UNKNOWN, "the engine claimed unsat without a proved margin"  # guard
+    if status in (Status.UNKNOWN, Status.TIMEOUT) and margin_upper is not None:
+        if margin_upper < -options.tolerance:  # proved, but not by more than the rounding can take
+            reason = f"proved margin <= {margin_upper:.3g} but {dtype} rounding of the model may reach {rounding:.3g}"  # noqa: E501
+    margin = {Status.SAT: margin_lower, Status.UNSAT: margin_upper}.get(status)
     return Verdict(
         status,
         method,
@@ -62,36 +96,53 @@ def _finish(
         reason=reason,
         stats=result.stats,
         violation=result.violation,
+        margin_lower=margin_lower,
+        margin_upper=margin_upper,
+        rounding_bound=rounding,
     )
 
 
 def verify(model: LoadedModel | Network, prop: Property, options: VerifyOptions | None = None) -> Verdict:
     """Decide whether ``model`` violates ``prop``.
 
-    ``model`` is a LoadedModel (counterexamples replayed with onnxruntime/torch on its file) or a bare
-    Network (replayed on the Network itself). ``options.method`` is ``auto``, ``split``, ``milp`` or ``smt``.
+    ``model`` is a LoadedModel (points replayed with onnxruntime/torch on its file, rounding of its
+    deployed arithmetic) or a bare Network (replayed on the Network itself in float64).
+    ``options.method`` is ``auto``, ``split``, ``milp`` or ``smt``.
     """
     options = options or VerifyOptions()
     net = model.network if isinstance(model, LoadedModel) else model
     replay = model.runtime if isinstance(model, LoadedModel) else None
+    deployed = model.rounding if isinstance(model, LoadedModel) else None
+    deployed = deployed or RoundingModel.plain(net, "float64")
     check_fits(prop, net.input_dim, net.output_dim)
     deadline = Deadline(options.timeout)
+    rounding = margin_rounding(net, prop, deployed)
+    wide = engine_options(options, rounding)
     method = Method(options.method).value if options.method in {m.value for m in Method} else options.method
+
+    def finish(results: list[EngineResult], name: str) -> Verdict:
+        return _finish(results, name, prop, net, replay, options, rounding, deployed.dtype, deadline)
+
+    def split(budget: Deadline) -> EngineResult:
+        # bounds rounding per box itself (it shrinks with the boxes), so it gets the plain tolerance
+        return engine("split")(net, prop, options, budget, rounding=deployed)
+
+    if method == "split":
+        return finish([split(deadline)], method)
     if method != Method.AUTO.value:
-        return _finish(engine(method)(net, prop, options, deadline), method, prop, net, replay, deadline)
+        return finish([engine(method)(net, prop, wide, deadline)], method)
     budget = options.split_budget if options.split_budget is not None else options.timeout / 2
-    first = engine("split")(net, prop, options, Deadline(min(budget, options.timeout)))
-    verdict = _finish(first, "split", prop, net, replay, deadline)
+    first = split(Deadline(min(budget, options.timeout)))
+    verdict = finish([first], "split")
     if verdict.status in (Status.SAT, Status.UNSAT) or deadline.expired():
         return verdict
-    exact = engine("milp")(net, prop, options, deadline)
-    stats = Stats(
+    exact = engine("milp")(net, prop, wide, deadline)
+    exact.stats = Stats(
         boxes=first.stats.boxes + exact.stats.boxes,
         bound_evals=first.stats.bound_evals + exact.stats.bound_evals,
         solver_calls=first.stats.solver_calls + exact.stats.solver_calls,
         nodes=first.stats.nodes + exact.stats.nodes,
         extra={**first.stats.extra, **exact.stats.extra},
     )
-    exact.stats = stats
     exact.violation = exact.violation or first.violation
-    return _finish(exact, "milp", prop, net, replay, deadline)
+    return finish([first, exact], "milp")

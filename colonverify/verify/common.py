@@ -1,24 +1,28 @@
 """What every engine shares: options, tolerances, ReLU stability masks and counterexample replay.
 
 Soundness rules (one place, used by all engines):
-- UNSAT is claimed only when the largest property margin over the precondition is proved to be below
-  ``-tolerance``; answers inside ``[-tolerance, 0)`` stay UNKNOWN ("near-zero margin").
-- SAT is claimed only for a counterexample that, replayed on the original model file, gives a margin
-  ``>= 0`` (``confirm``); an engine's own float64 arithmetic is never enough.
+- UNSAT is claimed only when the largest property margin of the exact Network over the precondition is
+  proved to be below ``-(tolerance + rounding)``, where ``rounding`` (``margin_rounding``) bounds how far
+  the deployed model's floating-point arithmetic, and the engines' own float64, can move the margin;
+  answers inside that band stay UNKNOWN. The facade runs every engine with the widened tolerance
+  (``engine_options``).
+- SAT is claimed only for a point that, replayed on the original model file, gives a margin ``>= 0``
+  (``replay_point``); an engine's own float64 arithmetic is never enough.
 """
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from colonverify.bounds import LayerBounds
+from colonverify.bounds import LayerBounds, symbolic_bounds
 from colonverify.network import FloatArray, Network
+from colonverify.rounding import RoundingModel
 from colonverify.spec.property import Property
-from colonverify.verify.verdict import Counterexample
 
 DEFAULT_TOLERANCE = 1e-6
 """Absolute margin below which UNSAT is not claimed (covers float32 vs float64 and LP tolerances)."""
@@ -74,21 +78,47 @@ def relu_masks(layer_bounds: LayerBounds) -> list[tuple[np.ndarray, np.ndarray, 
     return out
 
 
+def margin_rounding(net: Network, prop: Property, deployed: RoundingModel) -> float:
+    """A bound on ``|margin of the deployed model - margin of net|`` at every input of the precondition.
+
+    Per region, ``e`` bounds the output error of the deployed arithmetic plus that of the engines'
+    float64 (so huge weights cannot fake a proof); a slack ``b_k - A_k y`` then moves by at most
+    ``|A_k| . e``, and the margin (a max of mins of slacks) by the largest of these. ``inf`` when the
+    arithmetic can overflow.
+    """
+    engines = RoundingModel.plain(net, "float64")
+    worst = 0.0
+    for region in prop.regions:
+        lo, hi = region.box.lo, region.box.hi
+        pre = list(symbolic_bounds(net, lo, hi).pre)
+        e = deployed.output_error(net, lo, hi, pre) + engines.output_error(net, lo, hi, pre)
+        for hs in region.unsafe:
+            if hs.n_constraints:
+                terms = np.where(hs.A != 0, np.abs(hs.A) * e[None, :], 0.0)  # no 0 * inf
+                worst = max(worst, float(np.max(terms.sum(axis=1))))
+    return worst
+
+
+def engine_options(options: VerifyOptions, rounding: float) -> VerifyOptions:
+    """``options`` with the tolerance widened by the rounding bound (capped: engines need a finite one)."""
+    return replace(options, tolerance=min(options.tolerance + rounding, sys.float_info.max))
+
+
 Replay = Callable[[np.ndarray], np.ndarray]
 
 
-def confirm(
+def replay_point(
     prop: Property, net: Network, x: FloatArray, replay: Replay | None
-) -> tuple[Counterexample | None, str]:
-    """Replay a candidate on the original model; return the Counterexample if it really violates ``prop``.
+) -> tuple[FloatArray, FloatArray, float] | None:
+    """Run one input on the original model: ``(x, y, margin)``, or ``None`` if ``x`` is malformed.
 
-    The candidate is first clipped into the closest region box it belongs to (engines may overshoot a
-    bound by solver tolerance). The output is the ORIGINAL runtime's (``replay``), or the float64
-    Network's when no runtime is given (library use on in-memory networks).
+    The input is first clipped into the closest region box (engines may overshoot a bound by solver
+    tolerance). The output is the ORIGINAL runtime's (``replay``), or the float64 Network's when no
+    runtime is given (library use on in-memory networks); ``margin >= 0`` makes it a counterexample.
     """
     x = np.asarray(x, dtype=np.float64).reshape(-1)
     if x.shape[0] != prop.n_inputs or not np.all(np.isfinite(x)):
-        return None, "candidate has the wrong size or is not finite"
+        return None
     best_x, best_gap = None, np.inf
     for region in prop.regions:
         gap = float(np.max(np.maximum(region.box.lo - x, 0) + np.maximum(x - region.box.hi, 0)))
@@ -97,7 +127,4 @@ def confirm(
     assert best_x is not None
     y = replay(best_x[None, :])[0] if replay is not None else net.forward(best_x)
     y = np.asarray(y, dtype=np.float64).reshape(-1)
-    margin = prop.margin(best_x, y)
-    if margin >= 0:
-        return Counterexample(best_x, y, float(margin)), ""
-    return None, f"candidate does not violate the property on replay (margin {margin:.3g})"
+    return best_x, y, float(prop.margin(best_x, y))

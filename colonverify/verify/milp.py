@@ -126,14 +126,16 @@ def _start_points(net: Network, box: Box, hs: HalfSpaces, rng: np.random.Generat
 def verify_milp(net: Network, prop: Property, options: VerifyOptions, deadline: Deadline) -> EngineResult:
     """Decide ``prop`` exactly by one MILP per (region, output polytope).
 
-    The reported margin is certified: for SAT the counterexample's margin (violated by at least this), for
-    UNSAT the proved upper bound (safe by at least this). With ``options.exact_margin`` every MILP is solved
-    to optimality, so both equal the largest margin over the precondition.
+    ``margin_upper`` is the largest HiGHS dual bound over the polytopes (``None`` if one was skipped or
+    failed); ``best_x`` the best primal point. With ``options.exact_margin`` every MILP is solved to
+    optimality, so the dual bound and the best point's margin both equal the largest margin over the
+    precondition (up to ``mip_rel_gap``).
     """
     best_primal, best_x = -np.inf, None
     worst_dual = -np.inf
     nodes = calls = 0
     problem = ""
+    complete = True  # every polytope got a valid dual bound
     rng = np.random.default_rng(options.seed)  # for the MIP starts
     for region in prop.regions:
         for hs in region.unsafe:
@@ -141,9 +143,10 @@ def verify_milp(net: Network, prop: Property, options: VerifyOptions, deadline: 
                 return EngineResult(Status.SAT, region.box.center, np.inf, stats=Stats(solver_calls=calls))
             if deadline.expired():
                 problem = problem or "timeout"
-                worst_dual = np.inf
+                complete = False
                 break
             if best_primal >= options.tolerance and not options.exact_margin:
+                complete = False
                 break  # already violated: the remaining polytopes cannot change the answer
             decide = None if options.exact_margin else (options.tolerance, -options.tolerance)
             starts = _start_points(net, region.box, hs, rng)
@@ -157,21 +160,23 @@ def verify_milp(net: Network, prop: Property, options: VerifyOptions, deadline: 
                 best_primal, best_x = primal, x
             if state.startswith("error"):
                 problem = f"HiGHS {state}"
+                complete = False
             elif state == "timeout":
                 problem = problem or "timeout"
-    stats = Stats(solver_calls=calls, nodes=nodes, extra={"margin_upper_bound": worst_dual})
+    stats = Stats(solver_calls=calls, nodes=nodes)
+    upper = worst_dual if complete else None
     if best_x is not None and best_primal >= 0:
-        return EngineResult(Status.SAT, best_x, best_primal, stats=stats)
-    if worst_dual < -options.tolerance:
-        return EngineResult(Status.UNSAT, margin=worst_dual, stats=stats)
+        return EngineResult(Status.SAT, best_x, upper, stats=stats)
+    if upper is not None and upper < -options.tolerance:
+        return EngineResult(Status.UNSAT, best_x, upper, stats=stats)
     if problem == "timeout":
-        return EngineResult(Status.TIMEOUT, margin=None, reason="time limit reached", stats=stats)
+        return EngineResult(Status.TIMEOUT, best_x, upper, reason="time limit reached", stats=stats)
     if problem:
-        return EngineResult(Status.UNKNOWN, margin=best_primal, reason=problem, stats=stats)
+        return EngineResult(Status.UNKNOWN, best_x, upper, reason=problem, stats=stats)
     return EngineResult(
         Status.UNKNOWN,
         best_x,
-        best_primal,
+        upper,
         reason=f"near-zero margin: best {best_primal:.3g}, bound {worst_dual:.3g} "
         f"within tolerance {options.tolerance:g}",
         stats=stats,

@@ -111,11 +111,18 @@ def _check(z3, solver, deadline: Deadline):
 
 
 def verify_smt(net: Network, prop: Property, options: VerifyOptions, deadline: Deadline) -> EngineResult:
-    """Decide ``prop`` exactly with z3, one query (or two) per (region, output polytope)."""
+    """Decide ``prop`` exactly with z3, one query (or two) per (region, output polytope).
+
+    ``margin_upper`` comes from the refuted queries: ``-tolerance`` where no point reaches
+    ``-tolerance``, ``+tolerance`` where none reaches ``+tolerance``; ``best_x`` is the model point with
+    the largest float64 margin.
+    """
     z3 = _z3()
     calls = 0
     near_zero = False
     tol = _q(z3, options.tolerance)
+    best_x, best_margin = None, -np.inf
+    upper = -np.inf
     for region in prop.regions:
         for hs in region.unsafe:
             if hs.n_constraints == 0:
@@ -124,35 +131,41 @@ def verify_smt(net: Network, prop: Property, options: VerifyOptions, deadline: D
             # any point within the tolerance. Fresh solvers rather than push/pop: z3's push switches to a
             # much slower incremental mode.
             lb = tightened_bounds(net.then(-hs.A, hs.b), region.box, deadline)
-            deep = None
-            for threshold in (tol, -tol):
+            point, refuted = None, None
+            for threshold, bound in ((tol, options.tolerance), (-tol, -options.tolerance)):
                 solver, xs, slacks = _encode(z3, net, region.box, hs, lb)
                 solver.add(*[sl >= threshold for sl in slacks])
                 answer = _check(z3, solver, deadline)
                 calls += 1
                 if answer is None or answer == z3.unknown:
-                    return _undecided(z3, solver, deadline, calls)
+                    return _undecided(z3, solver, deadline, calls, best_x)
                 if answer == z3.sat:
-                    deep = np.array([_value(z3, solver.model(), v) for v in xs])
+                    point = np.array([_value(z3, solver.model(), v) for v in xs])
                     break
-            if deep is None:
+                refuted = bound  # no point has margin >= threshold
+            upper = max(upper, np.inf if refuted is None else refuted)
+            if point is None:
                 continue  # safe by more than the tolerance
-            margin = float(np.min(hs.slack(net.forward(deep))))
+            margin = float(np.min(hs.slack(net.forward(point))))
+            if margin > best_margin:
+                best_x, best_margin = point, margin
             if margin >= 0:
-                return EngineResult(Status.SAT, deep, margin, stats=Stats(solver_calls=calls))
+                return EngineResult(Status.SAT, point, None, stats=Stats(solver_calls=calls))
             near_zero = True
     if near_zero:
         return EngineResult(
             Status.UNKNOWN,
+            best_x,
+            upper,
             reason=f"near-zero margin: a point within tolerance {options.tolerance:g} exists, none violates",
             stats=Stats(solver_calls=calls),
         )
-    return EngineResult(Status.UNSAT, stats=Stats(solver_calls=calls))
+    return EngineResult(Status.UNSAT, best_x, upper, stats=Stats(solver_calls=calls))
 
 
-def _undecided(z3, solver, deadline: Deadline, calls: int) -> EngineResult:
+def _undecided(z3, solver, deadline: Deadline, calls: int, best_x: np.ndarray | None) -> EngineResult:
     if deadline.expired():
-        return EngineResult(Status.TIMEOUT, reason="time limit reached", stats=Stats(solver_calls=calls))
+        return EngineResult(Status.TIMEOUT, best_x, None, "time limit reached", Stats(solver_calls=calls))
     return EngineResult(
-        Status.UNKNOWN, reason=f"z3: {solver.reason_unknown()}", stats=Stats(solver_calls=calls)
+        Status.UNKNOWN, best_x, reason=f"z3: {solver.reason_unknown()}", stats=Stats(solver_calls=calls)
     )

@@ -4,7 +4,9 @@ Per property region, the output constraints of all its unsafe polytopes are fold
 (``Network.then(-A, b)``: outputs are slacks ``s_k = b_k - A_k y``) and a queue of sub-boxes is bounded
 in large batches with ``colonverify.bounds.linear_output_bounds`` (CROWN-style). A box is
 
-- proved SAFE when every polytope has a slack whose upper bound is below ``-tolerance``, or, where
+- proved SAFE when every polytope has a slack whose upper bound is below ``-(tolerance + r)``, with
+  ``r`` the box's own rounding bound (``colonverify.rounding``: the deployed float32 and our float64,
+  tighter on smaller boxes), or, where
   CROWN alone cannot show that, a non-negative combination of its slacks whose optimised bound is
   (``colonverify.bounds.alpha``: alpha-CROWN slopes on the output rows);
 - proved UNSAFE (all of it) when some polytope has every slack's lower bound ``>= 0``;
@@ -36,9 +38,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from colonverify.bounds.alpha import optimised_upper
+from colonverify.bounds.interval import interval_bounds
 from colonverify.bounds.layer_bounds import LayerBounds
 from colonverify.bounds.symbolic import linear_output_bounds
 from colonverify.network import FloatArray, Network
+from colonverify.rounding import RoundingModel
 from colonverify.spec.property import Box, HalfSpaces, Property, Region
 from colonverify.verify.attack import Groups, margins, pgd
 from colonverify.verify.common import Deadline, VerifyOptions
@@ -98,8 +102,17 @@ class _Tally:
     max_depth: int = 0
     attack_points: int = 0
     alpha_rows: int = 0
-    margin_upper: float = -np.inf
     best_sampled: float = -np.inf
+    best_x: FloatArray | None = None
+    """The input with the largest float64 margin seen so far (``best_sampled``)."""
+
+    def sampled(self, X: FloatArray, m: FloatArray) -> None:
+        """Remember the best of the evaluated inputs ``X`` (N, n_in) with margins ``m`` (N,)."""
+        if m.size == 0:
+            return
+        i = int(np.argmax(m))
+        if m[i] > self.best_sampled:
+            self.best_sampled, self.best_x = float(m[i]), np.array(X[i], dtype=np.float64)
 
 
 @dataclass
@@ -135,13 +148,15 @@ class _RegionSearch:
 
     def __init__(
         self, net: Network, region: Region, weight: float, options: VerifyOptions, config: SplitConfig,
-        deadline: Deadline, tally: _Tally, rng: np.random.Generator,
+        deadline: Deadline, tally: _Tally, rng: np.random.Generator, rounding: RoundingModel,
     ) -> None:  # fmt: skip
         self.net = net
         self.box = region.box
         self.folded, self.groups, self.polys = _fold(region, net)
         self.weight = weight
         self.tol = options.tolerance
+        self.rounding = (rounding, RoundingModel.plain(net, "float64"))  # deployed, and our own float64
+        self.abs_A = np.abs(np.vstack([hs.A for hs in self.polys]))  # (K, n_out): slack error = |A| e
         self.count = options.count
         self.cfg = config
         self.deadline = deadline
@@ -152,6 +167,10 @@ class _RegionSearch:
         self.found: _Found | None = None
         self.undecided_exact = False  # a box the exact engine could not settle (time or near zero)
         self.decided = 0.0  # volume fraction of the precondition proved safe or unsafe in this region
+        self.root_upper = np.inf  # proved upper bound on the region's margin over the whole box
+        self.root_rounding = np.inf  # and the rounding bound of the whole box
+        self.leaf_upper = -np.inf  # the largest proved bound of the boxes that were not split further
+        self.leaf_deployed = -np.inf  # the largest of their bound plus rounding: the deployed model's bound
 
     # ---- falsification -------------------------------------------------------------------------
     def _offer(self, X: FloatArray, m: FloatArray, lo: FloatArray, hi: FloatArray) -> None:
@@ -177,30 +196,42 @@ class _RegionSearch:
         H = np.broadcast_to(hi, (top.size, lo.size))
         Xp, mp = pgd(self.folded, self.groups, X[top], L, H, 3 * self.cfg.pgd_steps)
         self.tally.attack_points += n + 1 + top.size * 3 * self.cfg.pgd_steps
-        self.tally.best_sampled = max(self.tally.best_sampled, float(m.max()), float(mp.max()))
+        self.tally.sampled(np.vstack([X[top], Xp]), np.concatenate([m[top], mp]))
         n_all = n + 1 + top.size
         self._offer(np.vstack([X, Xp]), np.concatenate([m, mp]), np.broadcast_to(lo, (n_all, lo.size)),
                     np.broadcast_to(hi, (n_all, lo.size)))  # fmt: skip
 
     # ---- exact fallback ------------------------------------------------------------------------
-    def _exact(self, lo: FloatArray, hi: FloatArray) -> str:
-        """Settle one small box with the MILP: ``safe``, ``sat`` (candidate recorded) or ``undecided``."""
+    def _margin_rounding(self, lo: FloatArray, hi: FloatArray, pre: LayerBounds) -> FloatArray:
+        """Per box (B,): how far rounding can move the margin (``verify.common.margin_rounding``)."""
+        e = sum(m.output_error(self.net, lo, hi, list(pre.pre)) for m in self.rounding)  # (B, n_out)
+        terms = np.where(self.abs_A[None] != 0, self.abs_A[None] * e[:, None, :], 0.0)  # no 0 * inf
+        return terms.sum(axis=2).max(axis=1)
+
+    def _exact(self, lo: FloatArray, hi: FloatArray, rounding: float) -> tuple[str, float]:
+        """Settle one small box with the MILP: ``safe``, ``sat`` (candidate recorded) or ``undecided``.
+
+        Also returns the MILP's upper bound on the box's margin (largest dual bound over the polytopes).
+        """
         from colonverify.verify.milp import solve_polytope
 
         box = Box(lo, hi)
-        verdict = "safe"
+        verdict, upper = "safe", -np.inf
         for hs in self.polys:
             self.tally.exact_calls += 1
             state, x, primal, dual, _ = solve_polytope(self.net, box, hs, self.deadline)
-            if x is not None and primal >= 0:
+            upper = max(upper, dual if not state.startswith("error") else np.inf)
+            if x is not None:
                 X = np.clip(np.asarray(x, dtype=np.float64), lo, hi)[None, :]
                 m, _ = margins(self.folded, self.groups, X)
-                self._offer(X, m, lo[None, :], hi[None, :])
-                if self.found is not None:
-                    return "sat"
-            if state != "optimal" or dual >= -self.tol:
+                self.tally.sampled(X, m)
+                if primal >= 0:
+                    self._offer(X, m, lo[None, :], hi[None, :])
+                    if self.found is not None:
+                        return "sat", upper
+            if state != "optimal" or dual >= -(self.tol + rounding):
                 verdict = "undecided"
-        return verdict
+        return verdict, upper
 
     # ---- one batch -----------------------------------------------------------------------------
     def _group_reduce(self, S: FloatArray) -> FloatArray:
@@ -247,12 +278,14 @@ class _RegionSearch:
         return best_x
 
     def _tighten(
-        self, pre: LayerBounds, lo: FloatArray, hi: FloatArray, ub: FloatArray, poly_ub: FloatArray
-    ) -> None:
-        """Lower ``poly_ub`` in place with optimised slopes and slack weights where CROWN cannot prove it."""
-        open_box = (poly_ub >= -self.tol).any(axis=1)
+        self, pre: LayerBounds, lo: FloatArray, hi: FloatArray, ub: FloatArray, poly_ub: FloatArray,
+        limit: FloatArray,
+    ) -> None:  # fmt: skip
+        """Lower ``poly_ub`` in place with optimised slopes and slack weights where CROWN cannot prove it
+        (``poly_ub >= limit``, per box)."""
+        open_box = (poly_ub >= limit[:, None]).any(axis=1)
         for p, g in enumerate(self.groups):
-            rows = np.flatnonzero(open_box & (poly_ub[:, p] >= -self.tol))
+            rows = np.flatnonzero(open_box & (poly_ub[:, p] >= limit))
             if rows.size == 0:
                 continue
             gi = np.array(g)
@@ -275,8 +308,11 @@ class _RegionSearch:
         pre, lin = linear_output_bounds(self.folded, lo, hi, self.cfg.intermediate)
         ub, lb = lin.upper, lin.lower
         poly_ub = np.stack([ub[:, list(g)].min(axis=1) for g in self.groups], axis=1)  # (B, P)
+        # a proof needs the margin below -tolerance in the deployed arithmetic: below -(tol + rounding)
+        r_box = self._margin_rounding(lo, hi, pre)
+        limit = -(self.tol + r_box)
         if self.cfg.alpha_steps > 0:
-            self._tighten(pre, lo, hi, ub, poly_ub)
+            self._tighten(pre, lo, hi, ub, poly_ub, limit)
         box_ub = poly_ub.max(axis=1)
         box_lb = self._group_reduce(lb)
         frac = self.weight * np.exp2(-depth.astype(np.float64))
@@ -293,8 +329,9 @@ class _RegionSearch:
         influence = lin.influence[rows, k_star]
         vertex = np.where(coef > 0, hi, lo)
         center = (lo + hi) / 2
-        safe = box_ub < -self.tol
+        safe = box_ub < limit
         m_box = np.full(lo.shape[0], -np.inf)
+        r_point = np.zeros(lo.shape[0])  # rounding bound at the box's best point: no sub-box gets below it
         if self.found is None and not np.all(safe):
             # falsify only where the bounds leave room for a violation (proved boxes cannot hold one)
             live_i = np.flatnonzero(~safe)
@@ -322,9 +359,12 @@ class _RegionSearch:
                 m_live[order[better]] = mp[better]
                 x_box[order[better]] = Xp[better]
             m_box[live_i] = m_live
-            t.best_sampled = max(t.best_sampled, float(m_live.max()))
+            r_point[live_i] = self._margin_rounding(x_box, x_box, interval_bounds(self.folded, x_box, x_box))
+            t.sampled(x_box, m_live)
             self._offer(x_box, m_live, lo[live_i], hi[live_i])
-        t.margin_upper = max(t.margin_upper, float(box_ub.max()))
+        if depth.max() == 0:  # the root box
+            self.root_upper, self.root_rounding = float(box_ub.max()), float(r_box.max())
+        leaf_ub = box_ub.copy()  # per box, the best proved bound (the exact engine may lower it)
         unsafe = ~safe & (box_lb >= 0)
         t.safe += float(frac[safe].sum())
         t.unsafe += float(frac[unsafe].sum())
@@ -333,7 +373,7 @@ class _RegionSearch:
         if self.found is not None and not self.count:
             return lo[:0], hi[:0], depth[:0]
         # near zero: a sampled point is within the tolerance, so UNSAT can never be claimed there
-        near = open_ & (m_box >= -self.tol) & (m_box < 0)
+        near = open_ & (m_box >= -(self.tol + r_point)) & (m_box < 0)
         if self.found is None and np.any(near):
             t.near_zero += float(frac[near].sum())
             open_ &= ~near
@@ -347,7 +387,8 @@ class _RegionSearch:
         for i in np.flatnonzero(too_small):
             if self.found is not None:  # counting only: leave it undecided
                 continue
-            outcome = self._exact(lo[i], hi[i])
+            outcome, exact_ub = self._exact(lo[i], hi[i], float(r_box[i]))
+            leaf_ub[i] = min(leaf_ub[i], exact_ub)
             if outcome == "safe":
                 t.safe += float(frac[i])
                 self.decided += float(frac[i])
@@ -356,6 +397,9 @@ class _RegionSearch:
             if self.found is not None and not self.count:
                 return lo[:0], hi[:0], depth[:0]
         open_ &= ~too_small
+        if np.any(~open_):  # boxes not split further: their bounds cover them for good
+            self.leaf_upper = max(self.leaf_upper, float(leaf_ub[~open_].max()))
+            self.leaf_deployed = max(self.leaf_deployed, float((leaf_ub + r_box)[~open_].max()))
         idx = np.flatnonzero(open_)
         if idx.size == 0:
             return lo[:0], hi[:0], depth[:0]
@@ -399,12 +443,14 @@ class _RegionSearch:
         c_lo, c_hi, c_depth = self.step(root_lo, root_hi, np.zeros(1, dtype=np.int64))
         if self.found is not None and not self.count:
             return "sat"
-        if c_lo.shape[0] == 0:
-            if self.found is None:  # the centre's margin, for the verdict's report
-                m, _ = margins(self.folded, self.groups, self.box.center[None, :])
-                self.tally.best_sampled = max(self.tally.best_sampled, float(m[0]))
+        if c_lo.shape[0] == 0 and self.root_upper < -(self.tol + self.root_rounding):  # proved at the root
+            m, _ = margins(self.folded, self.groups, self.box.center[None, :])
+            self.tally.sampled(self.box.center[None, :], m)  # the witness of the verdict's margin_lower
             return "done"
+        # also when the root is closed as near zero (a wide rounding bound): SAT may still be found
         self.root_attack()
+        if c_lo.shape[0] == 0:
+            return "sat" if self.found is not None and not self.count else "done"
         if self.found is not None and not self.count:
             return "sat"
         queue: list[tuple[FloatArray, FloatArray, np.ndarray]] = [(c_lo, c_hi, c_depth)]
@@ -435,26 +481,51 @@ class _RegionSearch:
         return "done"
 
 
+def _root_upper(net: Network, region: Region) -> float:
+    """A proved upper bound on ``region``'s margin from one bound call on its whole box."""
+    if any(hs.n_constraints == 0 for hs in region.unsafe):
+        return np.inf
+    folded, groups, _ = _fold(region, net)
+    _, lin = linear_output_bounds(folded, region.box.lo[None, :], region.box.hi[None, :])
+    return float(max(lin.upper[0, list(g)].min() for g in groups))
+
+
 def verify_split(
     net: Network, prop: Property, options: VerifyOptions, deadline: Deadline,
-    config: SplitConfig | None = None,
+    config: SplitConfig | None = None, rounding: RoundingModel | None = None,
 ) -> EngineResult:  # fmt: skip
-    """Decide ``prop`` by input splitting; ``options.count`` also measures the violation rate."""
+    """Decide ``prop`` by input splitting; ``options.count`` also measures the violation rate.
+
+    ``rounding`` is the deployed arithmetic (default: ``net`` itself in float64). Its error is bounded
+    per box, so it shrinks with the boxes: a box is proved safe when its bound is below
+    ``-(tolerance + its rounding bound)``. ``margin_upper`` is, per region, the largest proved bound over
+    the leaves of a completed search, or the root box's bound where the search stopped early (or never
+    started); the largest over regions. For a completed search the result's ``rounding`` is what the
+    rounding adds to it: ``margin_upper + rounding`` is the largest over the leaves (which cover the
+    precondition) of bound plus rounding bound, a proved bound on the deployed model's margin.
+    """
     config = config or SplitConfig()
     rng = np.random.default_rng(options.seed)
     tally = _Tally()
     weights = _region_weights(prop)
     best: _Found | None = None
     timed_out = undecided = False
-    for region, weight in zip(prop.regions, weights, strict=True):
+    deployed = rounding or RoundingModel.plain(net, "float64")
+    upper = [np.inf] * len(prop.regions)  # per region; unsearched regions get their root bound below
+    leaf_deployed: list[float | None] = [None] * len(prop.regions)
+    searched = [False] * len(prop.regions)
+    for r, (region, weight) in enumerate(zip(prop.regions, weights, strict=True)):
+        searched[r] = True
         if any(hs.n_constraints == 0 for hs in region.unsafe):  # every output is unsafe
             best = best or _Found(region.box.center.copy(), float("inf"))
             tally.unsafe += weight
             if not options.count:
                 break
             continue
-        search = _RegionSearch(net, region, weight, options, config, deadline, tally, rng)
+        search = _RegionSearch(net, region, weight, options, config, deadline, tally, rng, deployed)
         outcome = search.run()
+        upper[r] = search.leaf_upper if outcome == "done" else search.root_upper
+        leaf_deployed[r] = search.leaf_deployed if outcome == "done" else None
         undecided |= search.undecided_exact
         if search.found is not None and (best is None or search.found.margin > best.margin):
             best = search.found
@@ -463,6 +534,12 @@ def verify_split(
             break
         if best is not None and not options.count:
             break
+    for r, region in enumerate(prop.regions):
+        if not searched[r]:
+            upper[r] = _root_upper(net, region)
+    margin_upper = max(upper)
+    done = [v for v in leaf_deployed if v is not None]
+    covered = max(done) - margin_upper if len(done) == len(leaf_deployed) else None
     unsafe = min(tally.unsafe, 1.0)
     safe = min(tally.safe, 1.0 - unsafe)
     violation = {"unsafe": unsafe, "safe": safe, "undecided": max(0.0, 1.0 - unsafe - safe)}
@@ -475,22 +552,25 @@ def verify_split(
             "max_depth": tally.max_depth,
             "attack_points": tally.attack_points,
             "alpha_rows": tally.alpha_rows,
-            "margin_upper_bound": None if not np.isfinite(tally.margin_upper) else tally.margin_upper,
-            "best_sampled_margin": None if not np.isfinite(tally.best_sampled) else tally.best_sampled,
         },
     )
     if best is not None:
-        return EngineResult(Status.SAT, best.x, best.margin, stats=stats, violation=violation)
+        return EngineResult(Status.SAT, best.x, margin_upper, stats=stats, violation=violation)
     if timed_out:
-        return EngineResult(Status.TIMEOUT, reason="time limit reached", stats=stats, violation=violation)
-    sampled = tally.best_sampled if np.isfinite(tally.best_sampled) else None
-    if tally.near_zero > 0 or undecided or tally.unsafe > 0:
+        return EngineResult(
+            Status.TIMEOUT, tally.best_x, margin_upper, "time limit reached", stats, violation
+        )
+    # every proved leaf is below -(tol + its rounding), so margin_upper + covered < -tol (a guard)
+    beyond = covered is not None and margin_upper < -(options.tolerance + covered)
+    if tally.near_zero > 0 or undecided or tally.unsafe > 0 or not beyond:
         if tally.near_zero > 0:
             why = f"near-zero margin: a sampled input has margin {tally.best_sampled:.3g} (within tolerance)"
         elif undecided:
             why = "the exact engine could not settle a small box"
-        else:  # bounds say violated but no float64 point confirmed it: rounding at the boundary
+        elif tally.unsafe > 0:  # bounds say violated but no float64 point confirmed it
             why = "bounds prove a violation but no sampled input confirmed it"
-        return EngineResult(Status.UNKNOWN, margin=sampled, reason=why, stats=stats, violation=violation)
+        else:  # unreachable up to float rounding of the sum
+            why = "the proved margin is not below the tolerance plus the rounding bound"
+        return EngineResult(Status.UNKNOWN, tally.best_x, margin_upper, why, stats, violation, covered)
     violation = {"unsafe": 0.0, "safe": 1.0, "undecided": 0.0}
-    return EngineResult(Status.UNSAT, margin=sampled, stats=stats, violation=violation)
+    return EngineResult(Status.UNSAT, tally.best_x, margin_upper, "", stats, violation, covered)

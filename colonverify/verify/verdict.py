@@ -11,6 +11,21 @@ import numpy as np
 from colonverify.network import FloatArray
 
 
+def finite_or_none(v: Any) -> Any:
+    """``v`` as a plain JSON value: a non-finite float becomes ``None`` (JSON has no Infinity or NaN)."""
+    if isinstance(v, dict):
+        return {k: finite_or_none(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [finite_or_none(x) for x in v]
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return float(v) if np.isfinite(v) else None
+    return v
+
+
 class Status(str, Enum):
     """Answer to "does a violating input exist?" (VNN-LIB convention)."""
 
@@ -18,6 +33,7 @@ class Status(str, Enum):
     UNSAT = "unsat"  # holds: proved safe with margin beyond the tolerance
     TIMEOUT = "timeout"
     UNKNOWN = "unknown"  # undecided (near-zero margin, replay failure, incomplete method)
+    ERROR = "error"  # the pair could not be verified at all (model unreadable, engine failure): not an answer
 
     @property
     def holds(self) -> bool:
@@ -43,8 +59,8 @@ class Counterexample:
     margin: float  # property margin of (x, y): >= 0 means violated
 
     def to_json(self) -> dict[str, Any]:
-        """``{"input": [...], "output": [...]}``."""
-        return {"input": [float(v) for v in self.x], "output": [float(v) for v in self.y]}
+        """``{"input": [...], "output": [...]}`` (a non-finite output is ``null``)."""
+        return {"input": [finite_or_none(v) for v in self.x], "output": [finite_or_none(v) for v in self.y]}
 
 
 @dataclass(frozen=True)
@@ -62,9 +78,20 @@ class Stats:
 class Verdict:
     """The answer for one (model, property) pair.
 
-    ``margin`` is the largest property margin over the precondition, ``max_x min_k (b_k - A_k f(x))``:
-    positive means violated by that much, negative means safe by that much; ``None`` when the engine
-    does not compute it. ``violation`` is the volume fraction bookkeeping of the split engine
+    The property margin is ``max_x min_k (b_k - A_k f(x))`` over the precondition (largest over regions
+    and unsafe polytopes): ``>= 0`` means violated by that much, negative means safe by that much.
+
+    - ``margin_lower``: the DEPLOYED model's margin at a real input (the best point the engine found,
+      replayed on the original runtime); the deployed model's largest margin is at least this.
+    - ``margin_upper``: a proved upper bound on the margin of the exact (real-arithmetic) Network, from
+      the engine's bounds (split), dual bound (MILP) or refutation (SMT); ``None`` when not proved.
+    - ``rounding_bound``: what the deployed arithmetic (and the engines' own float64) can add to
+      ``margin_upper`` (``colonverify.rounding``): ``margin_upper + rounding_bound`` is a proved upper
+      bound on the deployed model's margin, and UNSAT needs it below ``-tolerance``.
+    - ``margin``: kept for compatibility: ``margin_lower`` for SAT (the counterexample's margin),
+      ``margin_upper`` for UNSAT, ``None`` otherwise.
+
+    ``violation`` is the volume fraction bookkeeping of the split engine
     (``{"unsafe": p, "safe": q, "undecided": r}``) when it was computed.
     """
 
@@ -76,26 +103,30 @@ class Verdict:
     reason: str = ""
     stats: Stats = field(default_factory=Stats)
     violation: dict[str, float] | None = None
+    margin_lower: float | None = None
+    margin_upper: float | None = None
+    rounding_bound: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
-        """JSON-ready fields (property name and path are added by the caller)."""
-
-        def num(v: float | None) -> float | None:
-            return None if v is None or not np.isfinite(v) else float(v)
-
-        return {
-            "status": self.status.value,
-            "counterexample": None if self.counterexample is None else self.counterexample.to_json(),
-            "method": self.method,
-            "time_s": round(float(self.time_s), 6),
-            "margin": num(self.margin),
-            "reason": self.reason,
-            "violation_rate": None if self.violation is None else dict(self.violation),
-            "stats": {
-                "boxes": self.stats.boxes,
-                "bound_evals": self.stats.bound_evals,
-                "solver_calls": self.stats.solver_calls,
-                "nodes": self.stats.nodes,
-                **self.stats.extra,
-            },
-        }
+        """JSON-ready fields (property name and path are added by the caller); never Infinity or NaN."""
+        return finite_or_none(
+            {
+                "status": self.status.value,
+                "counterexample": None if self.counterexample is None else self.counterexample.to_json(),
+                "method": self.method,
+                "time_s": round(float(self.time_s), 6),
+                "margin": self.margin,
+                "margin_lower": self.margin_lower,
+                "margin_upper": self.margin_upper,
+                "rounding_bound": self.rounding_bound,
+                "reason": self.reason,
+                "violation_rate": None if self.violation is None else dict(self.violation),
+                "stats": {
+                    "boxes": self.stats.boxes,
+                    "bound_evals": self.stats.bound_evals,
+                    "solver_calls": self.stats.solver_calls,
+                    "nodes": self.stats.nodes,
+                    **self.stats.extra,
+                },
+            }
+        )

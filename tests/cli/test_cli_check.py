@@ -71,6 +71,13 @@ def test_json_output_and_exit_1(up_model, method):
     for r in doc["results"]:
         assert set(r) >= {"property", "path", "status", "counterexample", "method", "time_s", "margin"}
         assert isinstance(r["time_s"], float)
+        assert r["rounding_bound"] >= 0
+        if r["status"] == "unsat":  # proved beyond the tolerance plus the float32 rounding (z3: strictly)
+            assert r["margin"] == r["margin_upper"] <= -(1e-6 + r["rounding_bound"])
+            assert r["margin_lower"] is None or r["margin_lower"] <= r["margin_upper"]
+        else:
+            assert r["margin"] == r["margin_lower"] >= 0
+    assert "Infinity" not in result.stdout and "NaN" not in result.stdout
     up = next(r for r in doc["results"] if r["property"] == "theta_up")
     x, y = np.array(up["counterexample"]["input"]), np.array(up["counterexample"]["output"])
     np.testing.assert_allclose(load_model(up_model).runtime(x[None])[0], y)  # the onnxruntime output

@@ -48,8 +48,10 @@ def test_split_agrees_with_milp_on_random_networks(seed):
     assert milp.status in DECIDED
     assert split.status == milp.status, (milp, split)
     _check_sat(net, prop, split)
-    if split.status is Status.UNSAT:  # the split engine's sampled margin is a lower bound of the optimum
-        assert split.margin is None or split.margin <= milp.margin + 1e-6
+    # a real point's margin never exceeds another engine's proved bound
+    assert milp.margin_lower <= split.margin_upper + 1e-9
+    if milp.margin_upper is not None:
+        assert split.margin_lower <= milp.margin_upper + 1e-6
 
 
 @pytest.mark.parametrize("seed", range(0, 60, 4))

@@ -149,7 +149,7 @@ def test_vnncomp_toy_instances_hold(name):
 
 
 def test_a_property_the_root_bounds_prove_costs_one_bound_call_and_no_attack():
-    """Bound first: UNSAT on one box needs no sampling, and the reported margin is a real point's."""
+    """Bound first: UNSAT on one box needs no sampling; margin is the proved bound (centre: the witness)."""
     net = _identity_net(2)
     box = Box(np.zeros(2), np.ones(2))
     prop = Property("p", (Region(box, (HalfSpaces([[-1.0, 0.0]], [-2.0]),)),), 2)  # unsafe iff x0 >= 2
@@ -157,4 +157,5 @@ def test_a_property_the_root_bounds_prove_costs_one_bound_call_and_no_attack():
     assert v.status is Status.UNSAT
     assert v.stats.boxes == 1 and v.stats.bound_evals == 1
     assert v.stats.extra["attack_points"] == 0
-    assert v.margin == pytest.approx(-1.5)  # the centre x0 = 0.5: slack 0.5 - 2
+    assert v.margin == v.margin_upper == pytest.approx(-1.0)  # proved: the slack x0 - 2 is <= -1 on the box
+    assert v.margin_lower == pytest.approx(-1.5)  # the witness, the centre x0 = 0.5: slack 0.5 - 2

@@ -38,7 +38,7 @@ def test_linear_ascent_finds_a_thin_wedge_at_the_root():
     # pushed deeper by the candidate's own gradient steps: no root attack, no split
     assert found.stats.boxes == 1 and found.stats.nodes == 0
     assert found.stats.extra["attack_points"] == 4 + plain.pgd_steps
-    x = found.candidate
+    x = found.best_x
     assert x is not None and np.all(x >= 0) and np.all(x <= 1)
     assert x[0] - 2 * x[1] >= 0 and 2 * x[1] - x[0] >= -0.1 and x[0] >= 0.9
     without = _run(SplitConfig(root_samples=0, pgd_points=0, linear_ascent_steps=0))
