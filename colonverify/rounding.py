@@ -124,7 +124,7 @@ class RoundingModel:
     def _backward(
         self, net: Network, fresh: list[FloatArray], slopes: list[tuple[FloatArray, FloatArray]]
     ) -> FloatArray:
-        """Sum over layers of |J_l| fresh_l, J_l the interval Jacobian from layer l's output to the outputs."""
+        """Sum over layers of |J_l| fresh_l; J_l: interval Jacobian from layer l's output to the outputs."""
         B = fresh[0].shape[0]
         n_out = net.output_dim
         Gc = np.broadcast_to(np.eye(n_out), (B, n_out, n_out)).copy()
