@@ -7,6 +7,11 @@ extra (``pip install 'colonverify[cluster]'``) and is imported only here.
 from __future__ import annotations
 
 import contextlib
+import os
+import signal
+import sys
+import threading
+import time
 from collections.abc import Iterator
 from typing import Any, TypeVar
 
@@ -16,6 +21,49 @@ T = TypeVar("T")
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 """Thread-count variables set to 1 in worker processes (one worker per core)."""
+
+
+PR_SET_PDEATHSIG = 1
+"""``prctl`` option (linux/prctl.h): the signal this process gets when its parent dies."""
+
+
+def die_with_parent(parent: int, poll_s: float = 0.5) -> None:
+    """In a worker process: exit now if ``parent`` (the driver's pid) is gone, and never outlive it.
+
+    ``parent`` must come from the driver (``initargs=(os.getpid(), ...)``): read with ``os.getppid()``
+    inside the child it would already be the reaper's pid when the driver died during the child's start-up
+    (``kill -9`` in the first second), and the worker would linger for good. On Linux the kernel also
+    kills the worker the moment the driver dies (``PR_SET_PDEATHSIG``); elsewhere, and as a fallback, a
+    daemon thread polls the parent pid. The driver's own start-up thread spawns the workers and lives until
+    they are shut down, so the death signal (sent when that thread exits) never fires early.
+    """
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent:  # after prctl: a parent that died before it is caught here
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent, poll_s), daemon=True).start()
+
+
+def _watch_parent(parent: int, poll_s: float) -> None:
+    while os.getppid() == parent:
+        time.sleep(poll_s)
+    os._exit(1)  # the driver was killed (kill -9): do not linger as an orphan
+
+
+def quiet_worker() -> None:
+    """In a worker process: ignore Ctrl-C (the driver stops the workers) and numpy's RuntimeWarnings.
+
+    Workers share the driver's stderr, where an overflow warning from an engine would land between the
+    driver's ``error:`` lines; a verdict never depends on those warnings.
+    """
+    import warnings
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    warnings.filterwarnings("ignore", category=RuntimeWarning)
 
 
 def stop_process_pool(ex: Any) -> None:

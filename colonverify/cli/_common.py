@@ -22,6 +22,63 @@ def print_error(message: str) -> None:
     sys.stderr.flush()
 
 
+def print_warning(message: str) -> None:
+    """Write one ``warning: ...`` line on stderr: something the user should know; the command goes on."""
+    import sys
+
+    sys.stderr.write(f"warning: {' '.join(message.split())}\n")
+    sys.stderr.flush()
+
+
+@contextlib.contextmanager
+def quiet_numpy() -> Iterator[None]:
+    """No numpy RuntimeWarnings (overflow in a forward pass, mean of an empty slice) on stderr.
+
+    A command's stderr carries ``error:`` / ``warning:`` lines only; a floating-point warning from inside a
+    computation tells the user nothing they can act on (the results say what went wrong).
+    """
+    import warnings
+
+    import numpy as np
+
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)
+        yield
+
+
+def check_output_dir(path: Path, option: str, create: bool = False) -> Path:
+    """Raise UsageError unless ``path`` is, or can be made, a writable folder (before the work starts).
+
+    A missing folder is created when ``create``; otherwise its nearest existing ancestor must be a
+    writable folder (checked by creating and removing a probe file, which is what holds for root and on
+    read-only mounts), and the folder is made only when the results are written.
+    """
+    import os
+    import tempfile
+
+    from colonverify.errors import UsageError
+
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{option} {path} is a file, expected a folder")
+    if create:
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UsageError(f"{option} {path}: cannot create the folder ({exc.strerror or exc})") from None
+    probe_in = path
+    while not probe_in.exists():
+        probe_in = probe_in.parent
+    if not probe_in.is_dir():
+        raise UsageError(f"{option} {path}: {probe_in} is a file, so the folder cannot be created")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".colonverify-", suffix=".probe", dir=probe_in)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise UsageError(f"{option} {path}: not writable ({exc.strerror or exc})") from None
+    return path
+
+
 @contextlib.contextmanager
 def user_errors() -> Iterator[None]:
     """Turn a ColonverifyError raised inside into one stderr line and exit code 2 (``--debug`` re-raises)."""

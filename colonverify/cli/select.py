@@ -11,7 +11,15 @@ from typing import Annotated, Any
 import typer
 
 from colonverify.cli import app
-from colonverify.cli._common import MethodOption, PropertyOption, check_method, print_error, user_errors
+from colonverify.cli._common import (
+    MethodOption,
+    PropertyOption,
+    check_method,
+    check_output_dir,
+    print_warning,
+    quiet_numpy,
+    user_errors,
+)
 
 
 @app.command("select")
@@ -66,16 +74,18 @@ def select(
     """Verify every model of a pool against every property and select the completely safe ones.
 
     Results are kept in a SQLite store, so a re-run only verifies new or changed models and an
-    interrupted run resumes. Exit code: 0 at least one model is completely safe, 1 none is, 2 bad input,
-    130 interrupted.
+    interrupted run resumes. Exit code: 0 at least one model is completely safe, 1 none is, 2 bad input
+    (a pool none of whose models could be verified included), 130 interrupted.
     """
     from colonverify.select import RunStats
 
     stats = RunStats()
-    with user_errors():
+    with user_errors(), quiet_numpy():
+        from colonverify.atomic import check_output_path
         from colonverify.cluster import import_ray
         from colonverify.errors import UsageError
         from colonverify.select import discover, ranked_safe, select_pool
+        from colonverify.select.report import read_eval_csv, report_paths
         from colonverify.select.run import EXECUTORS
         from colonverify.spec import load_properties
         from colonverify.verify import VerifyOptions
@@ -87,8 +97,21 @@ def select(
             raise UsageError("--address needs --executor ray")
         if executor == "ray":
             import_ray()
+        # every output is checked before the work, so a bad path fails in milliseconds, not after it
+        if csv_path is not None:
+            check_output_path(csv_path, "--csv")
+        if report is not None:
+            html_path, folder = report_paths(report)
+            if folder is None:
+                check_output_path(html_path, "--report")
+            else:
+                check_output_dir(folder, "--report")
+        if export_safe is not None:
+            check_output_dir(export_safe, "--export-safe")
+        if eval_csv is not None:
+            read_eval_csv(eval_csv)
         models = discover(pool)
-        props = load_properties(prop)
+        props = _unique_properties(load_properties(prop))
         options = VerifyOptions(method=method, timeout=timeout, seed=seed, count=count)
         n_workers = workers if workers is not None else os.cpu_count() or 1
         db = _open_store(store, pool)
@@ -114,18 +137,25 @@ def select(
         finally:
             if db is not None:
                 db.close()
+        broken = [m for m in results if m.broken]
+        if broken and len(broken) == len(results):  # nothing was verified: bad input, not "no safe model"
+            first = broken[0].errors[0]
+            raise UsageError(
+                f"{pool}: no model of the pool could be verified ({len(results)} tried); first problem: "
+                f"{first.get('reason') or 'unknown error'}"
+            )
         names = _property_names(props)
         doc = _document(results, names, top, stats, db, options)
+        if export_safe is not None:  # first: it refuses (exit 2) a model file changed since it was verified
+            from colonverify.select.export import export_selected
+
+            export_selected(export_safe, ranked_safe(results)[: top or None], props, options)
         if csv_path is not None:
             _write_csv(csv_path, results, pool)
         if report is not None:
             from colonverify.select.report import write_report
 
             report_path = write_report(report, results, props, doc, eval_csv=eval_csv)
-        if export_safe is not None:
-            from colonverify.select.export import export_selected
-
-            export_selected(export_safe, ranked_safe(results)[: top or None], props, options)
         if as_json:
             typer.echo(json.dumps(doc, indent=1))
         else:
@@ -137,30 +167,41 @@ def select(
             ):
                 if path is not None:
                     typer.echo(f"{what}: {path}")
-        for m in results:
-            for r in m.results:
-                if r["status"] == "error":
-                    print_error(f"{m.model.path} / {r['property']}: {r['reason']}")
-                    break
+        for m in results:  # not fatal (the other models were verified): one warning per model
+            if m.errors:
+                r = m.errors[0]
+                what = "could not be verified" if m.broken else f"could not be verified on {r['property']}"
+                print_warning(f"{m.model.path} {what}: {r.get('reason') or 'unknown error'}")
     raise typer.Exit(code=0 if doc["selected"] else 1)
 
 
 def _open_store(store: Path | None, pool: Path) -> Any:
+    """The results store: ``--store`` or the pool's own; never silently somewhere else (exit 2 instead)."""
+    from colonverify.atomic import check_output_path
     from colonverify.errors import UsageError
     from colonverify.select import Store, default_store_path
 
-    path = store or default_store_path(pool)
-    try:
-        return Store(path)
-    except UsageError:
-        if store is not None:
-            raise
-        # a read-only pool (e.g. an installed package): keep the results in the user's cache instead
-        fallback = (
-            Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "colonverify" / "results.sqlite"
-        )
-        print_error(f"warning: cannot write {path}; storing results in {fallback}")
-        return Store(fallback)
+    if store is not None:
+        path = check_output_path(store, "--store")
+    else:
+        path = default_store_path(pool)
+        try:
+            check_output_path(path, "the results store")
+        except UsageError as exc:  # e.g. a read-only pool: the user says where results go
+            raise UsageError(f"{exc}; pass --store PATH to keep the results elsewhere") from None
+    return Store(path, warn=print_warning)
+
+
+def _unique_properties(props: list) -> list:
+    """Each property once: the same content given twice (``theta_up.vnnlib`` and ``theta_up.toml``) or
+    under two names counts once in Table II; the first occurrence is kept."""
+    seen: set[str] = set()
+    unique = []
+    for path, p in props:
+        if p.fingerprint() not in seen:
+            seen.add(p.fingerprint())
+            unique.append((path, p))
+    return unique
 
 
 def _property_names(props: list) -> list[str]:
@@ -191,13 +232,24 @@ def _write_csv(path: Path, results: list, pool: Path) -> None:
     import csv
     import io
 
-    from colonverify.report import write_atomic
+    from colonverify.atomic import write_atomic
     from colonverify.select.ranking import violation_rate
 
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(
-        ["model", "group", "property", "status", "method", "time_s", "margin", "violation_rate", "model_safe"]
+        [
+            "model",
+            "group",
+            "property",
+            "status",
+            "method",
+            "time_s",
+            "margin",
+            "violation_rate",
+            "model_safe",
+            "reason",
+        ]
     )
     for m in results:
         for r in m.results:
@@ -213,9 +265,9 @@ def _write_csv(path: Path, results: list, pool: Path) -> None:
                     "" if r["margin"] is None else f"{r['margin']:.6g}",
                     "" if rate is None else f"{rate:.6g}",
                     int(m.safe),
+                    r.get("reason") or "",
                 ]
             )
-    path.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(path, buf.getvalue())
 
 
@@ -289,13 +341,14 @@ def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -
     table.add_column("group")
     for name in names:
         table.add_column(name, justify="right")
-    for col in ("undecided", "completely safe", "total"):
+    for col in ("undecided", "errors", "completely safe", "total"):
         table.add_column(col, justify="right")
     for group, row in doc["table"].items():
         table.add_row(
             group,
             *[str(row[n]) for n in names],
             str(row["undecided"]),
+            f"[bold red]{row['errors']}[/]" if row["errors"] else "0",
             f"[bold green]{row['safe']}[/]" if row["safe"] else "0",
             str(row["total"]),
         )
@@ -333,6 +386,6 @@ def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -
                 + ("" if violation_rate(r) is None or not run["count"] else f" ({violation_rate(r):.1%})")
                 for r in m.violated
             )
-            other = ", ".join(f"{r['property']}: {r['status']}" for r in m.undecided)
+            other = ", ".join(f"{r['property']}: {r['status']}" for r in m.undecided + m.errors)
             why.add_row(m.model.rel, m.model.group, violated or "-", other or "-")
         console.print(why)

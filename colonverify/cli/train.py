@@ -10,7 +10,7 @@ from typing import Annotated, Any
 import typer
 
 from colonverify.cli import app
-from colonverify.cli._common import print_error, user_errors
+from colonverify.cli._common import check_output_dir, print_error, print_warning, quiet_numpy, user_errors
 
 _DEFAULTS_DOC = "see colonverify/train/config.py"
 
@@ -74,7 +74,7 @@ def train(
     Re-running the same command resumes: seeds whose NAME.onnx and NAME.json exist are skipped.
     Exit code 0 when every seed is trained or skipped, 1 when some seed failed, 2 on bad input.
     """
-    with user_errors():
+    with user_errors(), quiet_numpy():
         import math
         from dataclasses import replace
 
@@ -97,8 +97,7 @@ def train(
             import_ray()
         make_colon(colon)  # raises UsageError for an unknown colon
         seed_list = parse_seeds(seeds)
-        if out.exists() and not out.is_dir():
-            raise UsageError(f"--out {out} is a file, expected a directory")
+        check_output_dir(out, "--out", create=True)  # before any training: not after the first policy
         base = TrainConfig(
             algo=algo,
             colon=colon,
@@ -127,7 +126,7 @@ def train(
             out,
             workers=workers or os.cpu_count() or 1,
             show_progress=not no_progress,
-            warn=lambda m: print_error(f"warning: {m}"),
+            warn=print_warning,
             executor=executor,
             address=address,
         )
@@ -191,7 +190,8 @@ def eval_(
     Rows have keys model, algo, colon, success_rate, mean_contacts, normalized_distance (and seed, episodes,
     mean_path_ratio, mean_steps). The table also summarises each (algo, colon) as mean +- std over models.
     """
-    with user_errors():
+    with user_errors(), quiet_numpy():
+        from colonverify.atomic import check_output_path
         from colonverify.env.geometry import make_colon
         from colonverify.errors import UsageError
         from colonverify.train.evaluate import find_models, read_sidecar, summarize, write_csv
@@ -201,6 +201,9 @@ def eval_(
             raise UsageError("--colons is empty")
         for c in colon_list:
             make_colon(c)
+        for option, path in (("--csv", csv_path), ("--plot", plot)):
+            if path is not None:  # before the episodes are run
+                check_output_path(path, option)
         models = find_models(pool)
         if plot is not None:
             from colonverify.train.curves import plot_curves

@@ -27,6 +27,10 @@ from colonverify.select.run import Answer, Task, error_json, run_tasks
 from colonverify.select.store import Store, StoreKey, default_store_path, engine_version, options_key
 from colonverify.spec.property import Property
 from colonverify.verify.common import VerifyOptions
+from colonverify.verify.verdict import Status
+
+ERROR = Status.ERROR.value
+"""The status of a pair that could not be verified (not an answer: never stored, never safe)."""
 
 __all__ = [
     "ModelResult",
@@ -119,19 +123,20 @@ def select_pool(
         if first is not None:
             for pair in pairs[1:]:
                 answers[pair] = first
-    stats.reused = sum(1 for v in answers.values() if v["status"] != "error")
+    stats.reused = sum(1 for v in answers.values() if v["status"] != ERROR)
     stats.errors = len(answers) - stats.reused
 
     def received(task: Task, answer: Answer) -> None:
         key, content = task.key
         pairs = by_content[content]
         verdict = answer.verdict
-        if store is not None and answer.model_sha256 is not None and verdict["status"] != "error":
+        if store is not None and answer.model_sha256 is not None and verdict["status"] != ERROR:
             # under the hash of the bytes the worker verified, which is the driver's unless the file changed
             mi, pi = pairs[0]
             verified = dataclasses.replace(key, model_sha256=answer.model_sha256)
-            store.put(verified, options.timeout, verdict, models[mi].rel, properties[pi][1].name)
-            stats.stored += 1
+            stats.stored += store.put(
+                verified, options.timeout, verdict, models[mi].rel, properties[pi][1].name
+            )
         if answer.model_sha256 is not None and answer.model_sha256 != key.model_sha256:
             # the verdict is about other bytes than the ones hashed at discovery: not this run's answer
             changed = f"{task.model_path}: model file changed during the run; run select again"
@@ -139,7 +144,7 @@ def select_pool(
         for mi, pi in pairs:
             answers[mi, pi] = verdict
             stats.verified += 1
-            stats.errors += verdict["status"] == "error"
+            stats.errors += verdict["status"] == ERROR
             if on_done is not None:
                 on_done(models[mi], verdict)
 

@@ -6,6 +6,11 @@ version, engine and options, and per property its name, content fingerprint, sta
 one), engine, margin (with its bounds and the rounding bound when the engine gave them) and time.
 ``selection.json`` lists the exported models best first. Re-exporting overwrites the same files.
 
+``NAME`` is the model's path relative to the pool with ``/`` replaced by ``__`` (``lppo/s1.onnx`` becomes
+``lppo__s1.onnx``). Where two models would get the same file name (``a/b.onnx`` and a file literally
+named ``a__b.onnx``, ``m.onnx`` next to ``m.pt``, names that differ only in case), each of them gets a
+short hash of its relative path appended (``a__b-1f2e3d4c.onnx``), so no export overwrites another.
+
 Each model file is read once; the bytes written are those bytes, and only if they hash to the verified
 SHA-256: a file that changed after it was verified is refused before anything is written.
 """
@@ -15,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import shutil
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +79,30 @@ def verified_bytes(m: ModelResult) -> bytes:
     return data
 
 
+def _files(stem: str, m: ModelResult) -> list[str]:
+    return [f"{stem}{m.model.path.suffix}", f"{stem}.json", f"{stem}.certificate.json"]
+
+
+def target_stems(selected: list[ModelResult]) -> list[str]:
+    """One file stem per model, unique (case-insensitively) across every file the export writes."""
+    stems = [m.model.rel.rsplit(".", 1)[0].replace("/", "__") for m in selected]
+    for length in (8, 16, 64):
+        taken = Counter(
+            ["selection.json"] + [n.casefold() for s, m in zip(stems, selected) for n in _files(s, m)]
+        )
+        clash = [
+            i
+            for i, (s, m) in enumerate(zip(stems, selected))
+            if any(taken[n.casefold()] > 1 for n in _files(s, m))
+        ]
+        if not clash:
+            return stems
+        for i in clash:
+            plain = selected[i].model.rel.rsplit(".", 1)[0].replace("/", "__")
+            stems[i] = f"{plain}-{hashlib.sha256(selected[i].model.rel.encode()).hexdigest()[:length]}"
+    raise UsageError("--export-safe: cannot give the selected models distinct file names")  # pragma: no cover
+
+
 def export_selected(
     out: Path, selected: list[ModelResult], props: list[tuple[Path, Property]], options: VerifyOptions
 ) -> Path:
@@ -81,20 +110,20 @@ def export_selected(
 
     Every model's bytes are read and checked (``verified_bytes``) before anything is written.
     """
-    from colonverify.report import write_atomic
+    from colonverify.atomic import write_atomic
 
     if out.exists() and not out.is_dir():
         raise UsageError(f"--export-safe {out} is a file, expected a directory")
     blobs = [verified_bytes(m) for m in selected]
+    stems = target_stems(selected)
     out.mkdir(parents=True, exist_ok=True)
     names: list[str] = []
-    for m, data in zip(selected, blobs, strict=True):
-        stem = m.model.rel.rsplit(".", 1)[0].replace("/", "__")  # unique even if two folders share a name
+    for m, data, stem in zip(selected, blobs, stems, strict=True):
         target = out / f"{stem}{m.model.path.suffix}"
         write_atomic(target, data)  # the bytes that were hashed, not a re-read of the file
         side = m.model.path.with_suffix(".json")
         if side.is_file():
-            shutil.copyfile(side, out / f"{stem}.json")
+            write_atomic(out / f"{stem}.json", side.read_bytes())
         write_atomic(out / f"{stem}.certificate.json", json.dumps(certificate(m, props, options), indent=1))
         names.append(target.name)
     write_atomic(out / "selection.json", json.dumps({"selected": names}, indent=1))

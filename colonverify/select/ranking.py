@@ -1,8 +1,12 @@
 """Table II (per-group SAT counts and completely safe models) and the ranking of the safe models.
 
 A model is *completely safe* when every property's status is ``unsat`` (proved to hold). A model with a
-``timeout``, ``unknown`` or ``error`` answer and no violation is *undecided*: neither safe nor counted
-as violating. Safe models are ranked by success rate (higher first), then mean contacts per episode
+``timeout`` or ``unknown`` answer and no violation is *undecided*. An ``error`` (``Status.ERROR``: the
+model could not be loaded, the engine failed) is not an answer: a model with one and no violation counts
+in its own Table II column, ``errors``; a model whose every pair is an error is *broken*. Each model
+is in exactly one of: violating (some ``sat``), errors, undecided, safe.
+
+Safe models are ranked by success rate (higher first), then mean contacts per episode
 (fewer first), then path length travelled relative to the centreline (``mean_path_ratio``, shorter first:
 the paper's "shorter normalised distance"; our sidecar's ``normalized_distance`` is the centreline progress,
 1 = reached the end, and only breaks remaining ties, higher first). Models without a sidecar rank last.
@@ -15,6 +19,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from colonverify.select.pool import PoolModel
+from colonverify.verify.verdict import Status
+
+SAT, UNSAT, ERROR = Status.SAT.value, Status.UNSAT.value, Status.ERROR.value
 
 
 @dataclass
@@ -29,17 +36,27 @@ class ModelResult:
     @property
     def safe(self) -> bool:
         """Every property proved to hold."""
-        return bool(self.results) and all(r["status"] == "unsat" for r in self.results)
+        return bool(self.results) and all(r["status"] == UNSAT for r in self.results)
 
     @property
     def violated(self) -> list[dict[str, Any]]:
         """The results with status ``sat``."""
-        return [r for r in self.results if r["status"] == "sat"]
+        return [r for r in self.results if r["status"] == SAT]
 
     @property
     def undecided(self) -> list[dict[str, Any]]:
-        """The results that are neither ``sat`` nor ``unsat``."""
-        return [r for r in self.results if r["status"] not in ("sat", "unsat")]
+        """The answers that decide nothing (``timeout``, ``unknown``); errors are not among them."""
+        return [r for r in self.results if r["status"] not in (SAT, UNSAT, ERROR)]
+
+    @property
+    def errors(self) -> list[dict[str, Any]]:
+        """The pairs that could not be verified (status ``error``)."""
+        return [r for r in self.results if r["status"] == ERROR]
+
+    @property
+    def broken(self) -> bool:
+        """Nothing about this model was verified: every pair is an error."""
+        return bool(self.results) and all(r["status"] == ERROR for r in self.results)
 
 
 def _num(metrics: dict[str, Any], key: str) -> float | None:
@@ -69,17 +86,21 @@ def ranked_safe(models: list[ModelResult]) -> list[ModelResult]:
 
 
 def table_two(models: list[ModelResult], properties: list[str]) -> dict[str, dict[str, int]]:
-    """``{group: {property: SAT count, ..., "safe": n, "undecided": n, "total": n}}``, groups sorted."""
+    """``{group: {property: SAT count, ..., "safe", "undecided", "errors", "total": n}}``, groups sorted.
+
+    A model counts at most once per property name (a property given twice, e.g. in both formats).
+    """
     table: dict[str, dict[str, int]] = {}
     for m in sorted(models, key=lambda m: m.model.group):
         row = table.setdefault(
-            m.model.group, {**{p: 0 for p in properties}, "safe": 0, "undecided": 0, "total": 0}
+            m.model.group,
+            {**{p: 0 for p in properties}, "safe": 0, "undecided": 0, "errors": 0, "total": 0},
         )
-        for r in m.results:
-            if r["status"] == "sat":
-                row[r["property"]] = row.get(r["property"], 0) + 1
+        for name in dict.fromkeys(r["property"] for r in m.violated):
+            row[name] = row.get(name, 0) + 1
         row["safe"] += m.safe
-        row["undecided"] += bool(m.undecided) and not m.violated
+        row["errors"] += bool(m.errors) and not m.violated
+        row["undecided"] += bool(m.undecided) and not m.violated and not m.errors
         row["total"] += 1
     return table
 
@@ -102,6 +123,7 @@ def selection_json(models: list[ModelResult], properties: list[str], top: int | 
                 "group": m.model.group,
                 "sha256": m.sha256,
                 "safe": m.safe,
+                "broken": m.broken,
                 "metrics": m.model.metrics,
                 "violated": [r["property"] for r in m.violated],
                 "results": m.results,

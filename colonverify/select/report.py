@@ -6,6 +6,9 @@ counts, completely safe models); the ranked safe models; why each other model is
 each counterexample as a 4x4 brightness heatmap with the chosen action, next to the nearest sampled input
 of the same precondition where the policy acts safely (the paper's adversarial figure); SAT counts and
 violation rates per group; the learning curves from the sidecars. The PNGs are also written next to it.
+
+``--report`` names a folder (``DIR/report.html`` + PNGs); a path ending in ``.html`` or an existing file
+is the HTML file itself, overwritten whole, with the figures only embedded. Every file is written atomically.
 """
 
 from __future__ import annotations
@@ -13,6 +16,8 @@ from __future__ import annotations
 import base64
 import csv
 import html
+import io
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -35,10 +40,22 @@ def _plt() -> Any:
     return plt
 
 
-def _save(fig: Any, path: Path) -> str:
-    fig.savefig(path, dpi=110)
+def report_paths(out: Path) -> tuple[Path, Path | None]:
+    """``(html file, folder for the PNGs or None)`` of a ``--report`` target (module docstring)."""
+    if out.is_file() or out.suffix.lower() in (".html", ".htm"):
+        return out, None
+    return out / "report.html", out
+
+
+def _save(fig: Any, folder: Path | None, name: str) -> str:
+    from colonverify.atomic import write_atomic
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
     _plt().close(fig)
-    return base64.b64encode(path.read_bytes()).decode()
+    if folder is not None:
+        write_atomic(folder / name, buf.getvalue())
+    return base64.b64encode(buf.getvalue()).decode()
 
 
 def nearby_safe_input(net: Any, prop: Property, x: np.ndarray, seed: int = 0) -> np.ndarray | None:
@@ -79,7 +96,9 @@ def _heatmap(ax: Any, x: np.ndarray, y: np.ndarray, title: str) -> None:
     ax.set_yticks([])
 
 
-def _adversarial(results: list[ModelResult], props: dict[str, Property], out: Path) -> list[tuple[str, str]]:
+def _adversarial(
+    results: list[ModelResult], props: dict[str, Property], out: Path | None
+) -> list[tuple[str, str]]:
     from colonverify.loaders import load_network
 
     figures = []
@@ -103,11 +122,11 @@ def _adversarial(results: list[ModelResult], props: dict[str, Property], out: Pa
             dist = float(np.max(np.abs(safe_x - x)))
             _heatmap(axes[1], safe_x, net.forward(safe_x), f"nearby safe input (L-inf {dist:.3f})")
         fig.suptitle(m.model.rel, fontsize=9)
-        figures.append((f"{m.model.rel}: {r['property']}", _save(fig, out / f"adversarial_{k}.png")))
+        figures.append((f"{m.model.rel}: {r['property']}", _save(fig, out, f"adversarial_{k}.png")))
     return figures
 
 
-def _group_figure(results: list[ModelResult], names: list[str], out: Path) -> str:
+def _group_figure(results: list[ModelResult], names: list[str], out: Path | None) -> str:
     plt = _plt()
     groups = sorted({m.model.group for m in results})
     rates = {
@@ -154,17 +173,21 @@ def _group_figure(results: list[ModelResult], names: list[str], out: Path) -> st
         ax.set_xticks(range(len(groups)), groups)
         ax.set_ylabel("violation rate (% of precondition volume)")
         ax.set_title("violation rate of the violated properties")
-    return _save(fig, out / "violations.png")
+    return _save(fig, out, "violations.png")
 
 
-def _curves(results: list[ModelResult], out: Path) -> str | None:
+def _curves(results: list[ModelResult], out: Path | None) -> str | None:
+    from colonverify.atomic import write_atomic
     from colonverify.train.curves import plot_curves
 
     docs = [m.model.sidecar for m in results if m.model.sidecar and m.model.sidecar.get("curve")]
     if not docs:
         return None
-    path = plot_curves(docs, out / "learning_curves.png")
-    return base64.b64encode(path.read_bytes()).decode()
+    with tempfile.TemporaryDirectory(prefix="colonverify-report-") as tmp:  # plot_curves writes a file
+        data = plot_curves(docs, Path(tmp) / "learning_curves.png").read_bytes()
+    if out is not None:
+        write_atomic(out / "learning_curves.png", data)
+    return base64.b64encode(data).decode()
 
 
 def _table(headers: list[str], rows: list[list[Any]]) -> str:
@@ -178,16 +201,52 @@ def _table(headers: list[str], rows: list[list[Any]]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
+EVAL_KEYS = ("algo", "colon", "success_rate", "mean_contacts", "normalized_distance")
+"""Columns of a ``colonverify eval --csv`` file that Table I needs."""
+
+
+def read_eval_csv(path: Path) -> list[dict[str, Any]]:
+    """The rows of a ``colonverify eval --csv`` file, numbers parsed.
+
+    Raises:
+        UsageError: the file is missing or unreadable, lacks a column of ``EVAL_KEYS`` or has a non-number.
+    """
+    from colonverify.errors import UsageError
+
+    try:
+        with open(path, newline="") as fh:
+            reader = csv.DictReader(fh)
+            rows = [dict(r) for r in reader]
+            header = reader.fieldnames or []
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise UsageError(
+            f"--eval-csv {path}: cannot read ({getattr(exc, 'strerror', None) or exc})"
+        ) from None
+    missing = [k for k in EVAL_KEYS if k not in header]
+    if missing:
+        raise UsageError(
+            f"--eval-csv {path}: no column {', '.join(missing)} (write it with colonverify eval --csv)"
+        )
+    for i, r in enumerate(rows, 2):
+        missing = [k for k in EVAL_KEYS if r.get(k) in (None, "")]
+        if missing:
+            raise UsageError(
+                f"--eval-csv {path}:{i}: no {', '.join(missing)} (write it with colonverify eval --csv)"
+            )
+        for key in EVAL_KEYS[2:]:
+            try:
+                r[key] = float(r[key])
+            except ValueError:
+                raise UsageError(f"--eval-csv {path}:{i}: {key} {r[key]!r} is not a number") from None
+    return rows
+
+
 def table_one(results: list[ModelResult], eval_csv: Path | None) -> tuple[list[str], list[list[Any]], str]:
     """Table I rows: per (algo, colon) mean +- std of distance and success (eval CSV, else the sidecars)."""
     from colonverify.train.evaluate import summarize
 
     if eval_csv is not None:
-        with open(eval_csv, newline="") as fh:
-            rows = [dict(r) for r in csv.DictReader(fh)]
-        for r in rows:
-            for key in ("success_rate", "mean_contacts", "normalized_distance"):
-                r[key] = float(r[key])
+        rows = read_eval_csv(eval_csv)
         source = f"greedy evaluation ({eval_csv.name})"
     else:
         rows = [
@@ -224,10 +283,11 @@ def write_report(
     doc: dict[str, Any],
     eval_csv: Path | None = None,
 ) -> Path:
-    """Write ``out/report.html`` (and its PNGs) and return the HTML path."""
-    from colonverify.report import write_atomic
+    """Write ``out/report.html`` and its PNGs (or the HTML file ``out``); return the HTML path."""
+    from colonverify.atomic import write_atomic
 
-    out.mkdir(parents=True, exist_ok=True)
+    path, folder = report_paths(out)  # folder None: the figures are embedded only
+    path.parent.mkdir(parents=True, exist_ok=True)
     names = doc["properties"]
     by_name = {p.name: p for _, p in props}
     run = doc["run"]
@@ -243,13 +303,14 @@ def write_report(
         parts.append(_table(headers, rows))
     parts.append(
         "<h2>Table II: formal verification</h2><p>Models violating each property (SAT count), "
-        "models with an undecided answer and no violation, and completely safe models.</p>"
+        "models with an undecided answer and no violation, models that could not be verified (errors), "
+        "and completely safe models.</p>"
     )
     parts.append(
         _table(
-            ["group", *names, "undecided", "completely safe", "total"],
+            ["group", *names, "undecided", "errors", "completely safe", "total"],
             [
-                [g, *[row[n] for n in names], row["undecided"], row["safe"], row["total"]]
+                [g, *[row[n] for n in names], row["undecided"], row["errors"], row["safe"], row["total"]]
                 for g, row in doc["table"].items()
             ],
         )
@@ -294,7 +355,11 @@ def write_report(
                             if violation_rate(r) is not None and run.get("count")
                         )
                         or "-",
-                        ", ".join(f"{r['property']}: {r['status']}" for r in m.undecided) or "-",
+                        ", ".join(
+                            [f"{r['property']}: {r['status']}" for r in m.undecided]
+                            + [f"{r['property']}: error ({r.get('reason') or '?'})" for r in m.errors]
+                        )
+                        or "-",
                     ]
                     for m in unsafe
                 ],
@@ -302,16 +367,16 @@ def write_report(
         )
     parts.append("<h2>Figures</h2>")
     parts.append(
-        f'<figure><img src="data:image/png;base64,{_group_figure(results, names, out)}">'
+        f'<figure><img src="data:image/png;base64,{_group_figure(results, names, folder)}">'
         "<figcaption>SAT counts (and violation rates, with --count) per group</figcaption></figure>"
     )
-    curves = _curves(results, out)
+    curves = _curves(results, folder)
     if curves:
         parts.append(
             f'<figure><img src="data:image/png;base64,{curves}">'
             "<figcaption>learning curves from the sidecars</figcaption></figure>"
         )
-    adv = _adversarial(results, by_name, out)
+    adv = _adversarial(results, by_name, folder)
     if adv:
         parts.append(
             "<h3>Counterexamples</h3><p>Left: an input of the property's precondition where the policy "
@@ -327,6 +392,5 @@ def write_report(
         f"<!doctype html><html><head><meta charset='utf-8'><title>colonverify selection</title>"
         f"<style>{_CSS}</style></head><body>{''.join(parts)}</body></html>"
     )
-    path = out / "report.html"
     write_atomic(path, page)
     return path

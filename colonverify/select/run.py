@@ -25,11 +25,19 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from colonverify.cluster import THREAD_VARS, completed, ray_session, stop_process_pool
+from colonverify.cluster import (
+    THREAD_VARS,
+    completed,
+    die_with_parent,
+    quiet_worker,
+    ray_session,
+    stop_process_pool,
+)
 from colonverify.errors import ColonverifyError
 from colonverify.loaders import read_model_bytes
 from colonverify.spec.property import Property
 from colonverify.verify.common import VerifyOptions
+from colonverify.verify.verdict import Status
 
 EXECUTORS = ("local", "ray")
 
@@ -46,9 +54,9 @@ class Task:
 
 
 def error_json(method: str, message: str) -> dict[str, Any]:
-    """The verdict-shaped object of a task that could not run (status ``error``)."""
+    """The verdict-shaped object of a task that could not run (status ``error``: ``Status.ERROR``)."""
     return {
-        "status": "error",
+        "status": Status.ERROR.value,
         "counterexample": None,
         "method": method,
         "time_s": 0.0,
@@ -141,18 +149,10 @@ def _single_thread() -> None:
         pass
 
 
-def _exit_with_parent(parent: int) -> None:
-    import time
-
-    while os.getppid() == parent:
-        time.sleep(1.0)
-    os._exit(1)  # the driver was killed (kill -9): do not linger as an orphan
-
-
-def _init_worker() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the driver handles Ctrl-C and terminates workers
+def _init_worker(parent: int) -> None:
+    die_with_parent(parent)  # first: a driver killed during our start-up must not leave us behind
+    quiet_worker()
     _single_thread()
-    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:
@@ -198,7 +198,12 @@ def _run_processes(tasks: list[Task], on_result: OnResult, workers: int) -> None
     saved = {var: os.environ.get(var) for var in THREAD_VARS}
     for var in THREAD_VARS:  # inherited by the children before they import numpy / onnxruntime
         os.environ[var] = "1"
-    ex = cf.ProcessPoolExecutor(max(1, min(workers, len(tasks))), mp_context=ctx, initializer=_init_worker)
+    ex = cf.ProcessPoolExecutor(
+        max(1, min(workers, len(tasks))),
+        mp_context=ctx,
+        initializer=_init_worker,
+        initargs=(os.getpid(),),  # the driver's pid, read here: the child may start after our death
+    )
     try:
         futures = {ex.submit(verify_task, t.model_path, t.model_sha256, t.prop, t.options): t for t in tasks}
         for fut in cf.as_completed(futures):

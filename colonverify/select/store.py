@@ -14,6 +14,14 @@ The timeout is kept out of the key and stored in its own column. Reuse rule (``S
   large as the new one; a larger timeout re-runs it and replaces the row;
 - load errors are never stored (a re-run retries them; they cost milliseconds).
 
+A store that cannot be read is never trusted and never silently replaced elsewhere: a file that is not
+an SQLite database, fails SQLite's ``quick_check`` (truncated, overwritten) or has another schema is moved
+aside to ``results.sqlite.corrupt-<timestamp>`` (its ``-wal``/``-shm`` files with it), a fresh store is
+started in its place, and one warning says so; if it cannot be moved, opening fails with a UsageError.
+A stored verdict that is not valid JSON is treated as missing (verified again and replaced), with one
+warning per store. A store that breaks during the run (disk full, corrupted under us) stops being used,
+with one warning; the run itself goes on.
+
 Durability: WAL journal mode and one transaction per finished result, so a killed run (Ctrl-C, ``kill``,
 ``kill -9``) keeps every result it finished, and ``INSERT OR REPLACE`` on the primary key means a re-run
 never creates duplicates. Only the driver process writes; several drivers on the same file are serialised
@@ -23,16 +31,41 @@ by SQLite's locking (``busy_timeout``).
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
 import time
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from colonverify.errors import UsageError
+from colonverify.verify.verdict import Status
 
 SCHEMA_VERSION = 1
-DECIDED = ("sat", "unsat")
+DECIDED = (Status.SAT.value, Status.UNSAT.value)
+STORED = {s.value for s in Status if s is not Status.ERROR}
+"""Statuses a stored verdict may have (errors are never stored)."""
+COLUMNS = (
+    "model_sha256",
+    "property_fingerprint",
+    "engine",
+    "engine_version",
+    "options_json",
+    "timeout",
+    "status",
+    "verdict_json",
+    "margin",
+    "violation_rate",
+    "time_s",
+    "model_path",
+    "property_name",
+    "created_at",
+)
+"""The columns of ``results``, in order; a store with other columns has another schema."""
+_CORRUPT = (11, 26)
+"""SQLITE_CORRUPT, SQLITE_NOTADB: the file is damaged or is not a database (primary result codes)."""
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS results (
@@ -79,25 +112,129 @@ def engine_version(method: str) -> str:
     return f"colonverify {__version__} {method}"
 
 
-class Store:
-    """An open results database (use as a context manager, or call ``close``)."""
+def _is_corruption(exc: sqlite3.Error) -> bool:
+    """The error says the file is damaged or no database (not: locked, read-only, missing folder)."""
+    code = getattr(exc, "sqlite_errorcode", None)
+    if code is not None:
+        return code & 0xFF in _CORRUPT
+    return type(exc) is sqlite3.DatabaseError
 
-    def __init__(self, path: str | Path) -> None:
+
+def _warn(message: str) -> None:
+    warnings.warn(message, stacklevel=3)
+
+
+class Store:
+    """An open results database (use as a context manager, or call ``close``).
+
+    ``warn`` receives one-line messages about a store that was rebuilt, unreadable rows and a store that
+    broke during the run (default: ``warnings.warn``; the CLI prints them as ``warning:`` lines).
+    """
+
+    def __init__(self, path: str | Path, warn: Callable[[str], None] | None = None) -> None:
         self.path = Path(path)
+        self.warn = warn or _warn
+        self.broken = False
+        """Set when the store failed during the run: nothing more is looked up or written."""
+        self._warned: set[str] = set()
+        if self.path.is_dir():
+            raise UsageError(
+                f"{self.path}: the results store is a directory, expected a file; pass --store FILE"
+            )
+        problem = self._open()
+        if problem is None:
+            return
+        aside = self._move_aside()
+        self.warn(f"{self.path}: {problem}; moved it to {aside.name} and started a fresh store")
+        problem = self._open()
+        if problem is not None:
+            self.conn.close()
+            raise UsageError(
+                f"{self.path}: cannot start a fresh results store ({problem}); pass --store PATH"
+            )
+
+    def _open(self) -> str | None:
+        """Connect and create the tables; returns why the file is unusable (None: ready) or raises."""
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self.conn = sqlite3.connect(str(self.path), timeout=60.0, isolation_level=None)
-            self.conn.execute("PRAGMA journal_mode=WAL")
-            self.conn.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable against process kills
-            self.conn.execute("PRAGMA busy_timeout=60000")
-            self.conn.executescript(_SCHEMA)
-            self.conn.execute(
-                "INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),)
-            )
         except (OSError, sqlite3.Error) as exc:
             raise UsageError(
                 f"{self.path}: cannot open the results store ({exc}); pass --store PATH"
             ) from None
+        try:
+            self.conn.execute("PRAGMA busy_timeout=60000")
+            self.conn.execute("PRAGMA journal_mode=WAL")
+            self.conn.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable against process kills
+            check = [row[0] for row in self.conn.execute("PRAGMA quick_check")]
+            if check != ["ok"]:
+                self.conn.close()
+                return f"the results store is damaged (SQLite quick_check: {'; '.join(map(str, check[:2]))})"
+            problem = self._schema_problem()
+            if problem is not None:
+                self.conn.close()
+                return problem
+            self.conn.executescript(_SCHEMA)
+            self.conn.execute(
+                "INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),)
+            )
+        except sqlite3.Error as exc:
+            self.conn.close()
+            if _is_corruption(exc):
+                return f"not a readable results store ({exc})"
+            raise UsageError(
+                f"{self.path}: cannot open the results store ({exc}); pass --store PATH"
+            ) from None
+        return None
+
+    def _schema_problem(self) -> str | None:
+        tables = {row[0] for row in self.conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        if "results" in tables:
+            columns = tuple(row[1] for row in self.conn.execute("PRAGMA table_info(results)"))
+            if columns != COLUMNS:
+                return f"the results table has another schema (columns {', '.join(columns) or 'none'})"
+        if "meta" in tables:
+            try:
+                row = self.conn.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+            except sqlite3.OperationalError as exc:  # a meta table without those columns
+                return f"the meta table has another schema ({exc})"
+            if row is not None and str(row[0]) != str(SCHEMA_VERSION):
+                return f"schema version {row[0]}, this colonverify reads version {SCHEMA_VERSION}"
+        return None
+
+    def _move_aside(self) -> Path:
+        """Rename the unusable file (and its WAL/SHM files) to ``NAME.corrupt-<timestamp>``."""
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        aside = self.path.with_name(f"{self.path.name}.corrupt-{stamp}")
+        n = 1
+        while aside.exists():
+            aside = self.path.with_name(f"{self.path.name}.corrupt-{stamp}-{n}")
+            n += 1
+        try:
+            os.replace(self.path, aside)
+            for suffix in ("-wal", "-shm"):
+                side = self.path.with_name(self.path.name + suffix)
+                if side.exists():
+                    os.replace(side, aside.with_name(aside.name + suffix))
+        except OSError as exc:
+            raise UsageError(
+                f"{self.path}: the results store is unreadable and cannot be moved aside "
+                f"({exc.strerror or exc}); remove it or pass --store PATH"
+            ) from None
+        return aside
+
+    def _warn_once(self, kind: str, message: str) -> None:
+        if kind not in self._warned:
+            self._warned.add(kind)
+            self.warn(message)
+
+    def _fail(self, exc: sqlite3.Error, doing: str) -> None:
+        self.broken = True
+        self._warn_once(
+            "broken",
+            f"{self.path}: the results store failed while {doing} ({exc}); results of this run "
+            "are not stored from here on",
+        )
 
     def __enter__(self) -> Store:
         return self
@@ -110,19 +247,46 @@ class Store:
         self.conn.close()
 
     def lookup(self, key: StoreKey, timeout: float) -> dict[str, Any] | None:
-        """The stored verdict JSON for ``key`` if it may be reused at ``timeout`` (module docstring)."""
-        row = self.conn.execute(
-            "SELECT status, timeout, verdict_json FROM results WHERE model_sha256=?"
-            " AND property_fingerprint=?"
-            " AND engine=? AND engine_version=? AND options_json=?",
-            (key.model_sha256, key.property_fingerprint, key.engine, key.engine_version, key.options_json),
-        ).fetchone()
+        """The stored verdict JSON for ``key`` if it may be reused at ``timeout`` (module docstring).
+
+        A row whose verdict is not valid verdict JSON is a miss: the pair is verified again and replaced.
+        """
+        if self.broken:
+            return None
+        try:
+            row = self.conn.execute(
+                "SELECT status, timeout, verdict_json FROM results WHERE model_sha256=?"
+                " AND property_fingerprint=?"
+                " AND engine=? AND engine_version=? AND options_json=?",
+                (
+                    key.model_sha256,
+                    key.property_fingerprint,
+                    key.engine,
+                    key.engine_version,
+                    key.options_json,
+                ),
+            ).fetchone()
+        except sqlite3.Error as exc:
+            self._fail(exc, "reading")
+            return None
         if row is None:
             return None
-        status, stored_timeout, verdict = row
+        status, stored_timeout, verdict_json = row
+        try:
+            verdict = json.loads(verdict_json)
+            valid = isinstance(verdict, dict) and verdict.get("status") in STORED
+            valid = valid and verdict["status"] == status and isinstance(stored_timeout, (int, float))
+        except (TypeError, ValueError):
+            valid = False
+        if not valid:
+            self._warn_once(
+                "row",
+                f"{self.path}: unreadable stored verdicts (invalid JSON) are verified again and replaced",
+            )
+            return None
         if status not in DECIDED and stored_timeout < timeout:
             return None
-        return json.loads(verdict)
+        return verdict
 
     def put(
         self,
@@ -131,36 +295,44 @@ class Store:
         verdict: dict[str, Any],
         model_path: str = "",
         property_name: str = "",
-    ) -> None:
-        """Insert or replace one verdict, in its own transaction (errors are not stored)."""
-        if verdict["status"] == "error":
-            return
+    ) -> bool:
+        """Insert or replace one verdict, in its own transaction; False when not stored (errors never are)."""
+        if verdict["status"] not in STORED or self.broken:
+            return False
         rate = (verdict.get("violation_rate") or {}).get("unsafe")
-        with self.conn:
-            self.conn.execute("BEGIN IMMEDIATE")
-            self.conn.execute(
-                "INSERT OR REPLACE INTO results VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
-                (
-                    key.model_sha256,
-                    key.property_fingerprint,
-                    key.engine,
-                    key.engine_version,
-                    key.options_json,
-                    float(timeout),
-                    verdict["status"],
-                    json.dumps(verdict),
-                    verdict.get("margin"),
-                    rate,
-                    float(verdict.get("time_s") or 0.0),
-                    model_path,
-                    property_name,
-                    time.time(),
-                ),
-            )
+        try:
+            with self.conn:
+                self.conn.execute("BEGIN IMMEDIATE")
+                self.conn.execute(
+                    "INSERT OR REPLACE INTO results VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+                    (
+                        key.model_sha256,
+                        key.property_fingerprint,
+                        key.engine,
+                        key.engine_version,
+                        key.options_json,
+                        float(timeout),
+                        verdict["status"],
+                        json.dumps(verdict),
+                        verdict.get("margin"),
+                        rate,
+                        float(verdict.get("time_s") or 0.0),
+                        model_path,
+                        property_name,
+                        time.time(),
+                    ),
+                )
+        except sqlite3.Error as exc:
+            self._fail(exc, "writing")
+            return False
+        return True
 
     def count(self) -> int:
-        """Number of stored rows."""
-        return int(self.conn.execute("SELECT COUNT(*) FROM results").fetchone()[0])
+        """Number of stored rows (0 when the store is unreadable)."""
+        try:
+            return int(self.conn.execute("SELECT COUNT(*) FROM results").fetchone()[0])
+        except sqlite3.Error:
+            return 0
 
 
 def default_store_path(pool: Path) -> Path:

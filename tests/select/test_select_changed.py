@@ -55,6 +55,8 @@ def test_model_swapped_during_select_gets_no_stale_verdict(
     model = tmp_path / "pool" / "g" / "m.onnx"
     model.parent.mkdir(parents=True)
     model.write_bytes(unsafe)
+    # a second, untouched (unsafe) model: a pool whose every model is broken is bad input (exit 2)
+    other = sha(write_model(model.parent, "other", 1, safe=False).read_bytes())
     store = tmp_path / "results.sqlite"
     original = select_mod.run_tasks
 
@@ -62,25 +64,29 @@ def test_model_swapped_during_select_gets_no_stale_verdict(
         model.write_bytes(safe)
         return original(*args, **kwargs)
 
+    def mine(doc: dict) -> dict:
+        return next(m for m in doc["models"] if m["path"] == str(model))
+
     monkeypatch.setattr(select_mod, "run_tasks", swap_then_run)
     code, doc, err = select_json(model.parent.parent, store, workers)
     monkeypatch.undo()
     assert code == 1 and doc["selected"] == []
-    (m,) = doc["models"]
-    assert not m["safe"] and m["sha256"] == sha(unsafe)
+    m = mine(doc)
+    assert not m["safe"] and m["sha256"] == sha(unsafe) and m["broken"]
     assert all(r["status"] == "error" and r["reason"].endswith(CHANGED) for r in m["results"])
-    assert CHANGED in err
+    assert CHANGED in err and "warning: " in err and "error: " not in err
     # nothing under the hash the driver computed; the safe bytes' verdicts only under their own hash
-    assert stored_shas(store) and all(row == (sha(safe), "unsat") for row in stored_shas(store))
+    rows = [row for row in stored_shas(store) if row[0] != other]
+    assert rows and all(row == (sha(safe), "unsat") for row in rows)
 
     code, doc, _ = select_json(model.parent.parent, store, workers)  # the file now holds the safe bytes
-    assert code == 0 and doc["models"][0]["sha256"] == sha(safe)
-    assert (doc["run"]["reused"], doc["run"]["verified"]) == (4, 0)
+    assert code == 0 and mine(doc)["sha256"] == sha(safe)
+    assert (doc["run"]["reused"], doc["run"]["verified"]) == (8, 0)
 
     model.write_bytes(unsafe)  # swapped back: the old hash must not find the safe verdict
     code, doc, _ = select_json(model.parent.parent, store, workers)
     assert code == 1 and doc["run"]["verified"] == 4
-    assert doc["models"][0]["violated"] == ["theta_up", "theta_right"]
+    assert mine(doc)["violated"] == ["theta_up", "theta_right"]
 
 
 def test_worker_cache_is_keyed_by_the_bytes_verified(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

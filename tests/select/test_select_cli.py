@@ -30,8 +30,8 @@ def test_json_table_and_ranking(tiny_pool: Path) -> None:
     assert code == 0
     assert doc["properties"] == PROPS
     assert doc["table"] == {
-        "extra": {**dict.fromkeys(PROPS, 0), "safe": 1, "undecided": 0, "total": 1},
-        "lppo": {**dict.fromkeys(PROPS, 0), "safe": 2, "undecided": 0, "total": 2},
+        "extra": {**dict.fromkeys(PROPS, 0), "safe": 1, "undecided": 0, "errors": 0, "total": 1},
+        "lppo": {**dict.fromkeys(PROPS, 0), "safe": 2, "undecided": 0, "errors": 0, "total": 2},
         "ppo": {
             "theta_up": 2,
             "theta_down": 1,
@@ -39,6 +39,7 @@ def test_json_table_and_ranking(tiny_pool: Path) -> None:
             "theta_right": 2,
             "safe": 0,
             "undecided": 0,
+            "errors": 0,
             "total": 2,
         },
     }
@@ -92,8 +93,11 @@ def test_bad_model_is_reported_and_the_rest_verified(tiny_pool: Path) -> None:
     assert len(bad) == 2
     for m in bad:
         assert not m["safe"] and all(r["status"] == "error" and r["reason"] for r in m["results"])
-    assert doc["table"]["ppo"]["undecided"] == 2 and doc["table"]["ppo"]["total"] == 4
-    assert len(doc["selected"]) == 3
+    assert doc["table"]["ppo"]["errors"] == 2 and doc["table"]["ppo"]["undecided"] == 0
+    assert doc["table"]["ppo"]["total"] == 4 and len(doc["selected"]) == 3
+    # not fatal: one warning line per broken model, no error line, exit 0
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 2 and all(line.startswith("warning: ") for line in lines)
     assert "broken.onnx" in result.stderr
     # errors are not stored: a re-run tries the broken files again, the rest comes from the store
     _, again = select(str(tiny_pool))

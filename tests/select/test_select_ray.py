@@ -45,6 +45,7 @@ def test_ray_model_swapped_during_select(ray_local, tmp_path: Path, monkeypatch:
     import colonverify.select as select_mod
 
     model = write_model(tmp_path / "pool" / "g", "m", 0)  # unsafe
+    write_model(tmp_path / "pool" / "g", "other", 1)  # untouched: an all-broken pool would exit 2
     safe = write_model(tmp_path / "blobs", "safe", 10, safe=True).read_bytes()
     original = select_mod.run_tasks
 
@@ -55,7 +56,7 @@ def test_ray_model_swapped_during_select(ray_local, tmp_path: Path, monkeypatch:
     monkeypatch.setattr(select_mod, "run_tasks", swap_then_run)
     result = runner.invoke(app, ["select", str(tmp_path / "pool"), "--json", "--executor", "ray"])
     assert result.exit_code == 1, result.output
-    (m,) = json.loads(result.stdout)["models"]
+    m = next(m for m in json.loads(result.stdout)["models"] if m["path"] == str(model))
     assert not m["safe"] and all("changed during the run" in r["reason"] for r in m["results"])
 
 

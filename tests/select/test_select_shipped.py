@@ -29,7 +29,7 @@ def expected_table(rows: list[dict[str, str]], group_of: dict[str, str]) -> dict
         by_model.setdefault(r["model"], []).append(r)
     for model, rs in by_model.items():
         row = table.setdefault(
-            group_of[model], {**dict.fromkeys(PROPS, 0), "safe": 0, "undecided": 0, "total": 0}
+            group_of[model], {**dict.fromkeys(PROPS, 0), "safe": 0, "undecided": 0, "errors": 0, "total": 0}
         )
         for r in rs:
             row[r["property"]] += r["expected"] == "sat"

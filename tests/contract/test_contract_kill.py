@@ -1,0 +1,96 @@
+"""``kill -9`` of ``select`` / ``train``: no worker outlives the driver, and a re-run loses nothing finished.
+
+The driver is started with a unique tag in its environment, which every process it starts inherits
+(the workers and multiprocessing's resource tracker); after the kill, ``/proc`` must hold no live process
+with that tag within a few seconds. Kill points are reached by polling with a deadline, never by sleeping
+a fixed time: "start-up" is the moment the driver has its first child (a worker that may not have run its
+initializer yet: the case where the worker used to record the reaper as its parent and live on for good),
+"mid-run" is after the first results are on disk.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from contract_helpers import (
+    children_of,
+    cli,
+    kill9_and_check_no_orphans,
+    start_tagged,
+    tagged_pids,
+    tiny_model,
+    wait_until,
+)
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+
+N_MODELS = 30
+
+
+def _rows(store: Path) -> int:
+    try:
+        with sqlite3.connect(f"file:{store}?mode=ro", uri=True, timeout=5) as conn:
+            return conn.execute("SELECT COUNT(*) FROM results").fetchone()[0]
+    except sqlite3.Error:  # not created yet
+        return 0
+
+
+@pytest.mark.parametrize("point", ["start-up", "mid-run"])
+def test_select_kill9_leaves_no_orphans_and_resumes(tmp_path: Path, point: str) -> None:
+    pool = tmp_path / "pool"
+    for s in range(N_MODELS):
+        tiny_model(pool / "g" / f"m{s:02d}.onnx", s, safe=s % 3 == 0)
+    store = pool / ".colonverify" / "results.sqlite"
+    args = ["select", str(pool), "--workers", "2", "--method", "milp", "--no-progress"]
+    proc, tag = start_tagged(args, tmp_path / "home", tmp_path)
+    if point == "start-up":
+        wait_until(lambda: children_of(proc.pid) or proc.poll() is not None, 30, "the first worker")
+    else:
+        wait_until(lambda: _rows(store) >= 3 or proc.poll() is not None, 30, "the first stored results")
+    assert proc.poll() is None, "the run ended before the kill point"
+    kill9_and_check_no_orphans(proc, tag)
+    kept = _rows(store)
+    assert kept < N_MODELS * 4
+    again = cli([*args, "--json"], tmp_path / "home", tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert "warning" not in again.stderr  # the killed run's store is whole: not rebuilt
+    doc = json.loads(again.stdout)
+    assert doc["run"]["reused"] == kept and doc["run"]["verified"] == N_MODELS * 4 - kept
+    assert len(doc["selected"]) == 10 and _rows(store) == N_MODELS * 4
+
+
+@pytest.mark.parametrize("point", ["start-up", "mid-run"])
+def test_train_kill9_leaves_no_orphans_and_resumes(tmp_path: Path, point: str) -> None:
+    out = tmp_path / "pool"
+    args = ["train", "--colon", "colon0", "--seeds", "0-1", "--workers", "2", "--out", str(out)]
+    args += ["--total-timesteps", "64", "--eval-episodes", "1", "--no-progress"]
+    proc, tag = start_tagged(args, tmp_path / "home", tmp_path)
+    if point == "start-up":
+        wait_until(lambda: children_of(proc.pid) or proc.poll() is not None, 30, "the first worker")
+    else:  # both workers and the resource tracker are up: training is under way
+        wait_until(lambda: len(tagged_pids(tag)) >= 4 or proc.poll() is not None, 30, "two workers")
+    assert proc.poll() is None, "the run ended before the kill point"
+    kill9_and_check_no_orphans(proc, tag)
+    if point == "start-up":
+        return  # the resume path is the same; one re-run (below) keeps the test short
+    finished = {p.stem for p in out.glob("*.json")}
+    again = cli([*args, "--json"], tmp_path / "home", tmp_path)
+    assert again.returncode == 0, again.stderr
+    summary = {row["name"]: row["status"] for row in json.loads(again.stdout)}
+    assert set(summary) == {"lppo_colon0_s000", "lppo_colon0_s001"}
+    assert all(summary[name] == "skipped" for name in finished)  # nothing finished is lost or redone
+    assert all((out / f"{name}.onnx").is_file() and (out / f"{name}.json").is_file() for name in summary)
+
+
+def test_a_worker_whose_parent_is_already_gone_exits_at_once(tmp_path: Path) -> None:
+    """The initializer's check: the pid handed over by the driver is not this process's parent any more."""
+    code = "import os; from colonverify.cluster import die_with_parent; die_with_parent(os.getppid() + 10**6)"
+    proc = subprocess.run(
+        [sys.executable, "-c", code + "; print('lingered')"], capture_output=True, text=True
+    )
+    assert proc.returncode == 1 and "lingered" not in proc.stdout
