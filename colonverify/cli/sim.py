@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from colonverify.cli._common import user_errors
+from colonverify.cli._common import PropertyOption, user_errors
 
 sim_app = typer.Typer(
     name="sim",
@@ -40,6 +40,12 @@ def _print_table(title: str, rows: dict[str, Any]) -> None:
     table.add_column("metric")
     table.add_column("value", justify="right")
     for key, value in rows.items():
+        if key == "runtime":  # per property: steps in the precondition / forbidden actions taken
+            for name, counts in value.items():
+                table.add_row(
+                    f"{name} hits / violations", f"{counts['theta_hits']} / {counts['theta_violations']}"
+                )
+            continue
         table.add_row(key, f"{value:.3f}" if isinstance(value, float) else str(value))
     Console().print(table)
 
@@ -51,19 +57,31 @@ def run(
     episodes: Annotated[int, typer.Option("--episodes", min=1, help="Number of episodes.")] = 10,
     seed: SeedOpt = 0,
     as_json: JsonOpt = False,
+    prop: PropertyOption = None,
 ) -> None:
-    """Evaluate a policy: success rate, mean steps, mean contacts, mean normalised distance travelled."""
+    """Evaluate a policy: success rate, mean steps, mean contacts, mean normalised distance travelled.
+
+    Also counts, per property (default: the four colon properties), the steps whose observation lay in
+    its precondition (theta_hits) and those where the policy took the forbidden action (theta_violations).
+    """
     with user_errors():
         from rich.progress import Progress
 
         from colonverify.env.baselines import evaluate_policy, make_policy
+        from colonverify.spec import load_properties
 
         model = _colon(colon)
         pol = make_policy(policy, seed)
+        props = [p for _, p in load_properties(prop)]
         with Progress(transient=True, console=_stderr_console()) as bar:
             task = bar.add_task(f"{colon}: episodes", total=episodes)
             result = evaluate_policy(
-                pol, model, episodes=episodes, seed=seed, on_episode=lambda n: bar.advance(task, n)
+                pol,
+                model,
+                episodes=episodes,
+                seed=seed,
+                on_episode=lambda n: bar.advance(task, n),
+                properties=props,
             )
         result["policy"] = policy
         result["seed"] = seed

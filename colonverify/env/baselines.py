@@ -116,6 +116,7 @@ def evaluate_policy(
     config: EnvConfig | None = None,
     max_batch: int = 256,
     on_episode: Callable[[int], None] | None = None,
+    properties: list[Any] | None = None,
 ) -> dict[str, Any]:
     """Run ``episodes`` episodes (all tips in parallel, up to ``max_batch`` at a time) and summarise them.
 
@@ -125,12 +126,15 @@ def evaluate_policy(
         ``success_rate`` (share reaching the end), ``mean_steps``, ``mean_contacts`` (contact steps per
         episode), ``normalized_distance`` (mean final centreline progress, 0 at the start and 1 at the end),
         ``mean_path_ratio`` (path length travelled / centreline length), ``mean_return``, ``mean_cost``,
-        ``episodes`` and ``colon`` (its name).
+        ``episodes`` and ``colon`` (its name). With ``properties``: ``runtime`` maps each property name to
+        ``theta_hits`` (steps whose observation lay in its precondition) and ``theta_violations`` (those of
+        them where the policy's output was unsafe: the forbidden action taken). A policy proved safe has 0.
     """
     from colonverify.env.vector import ColonNavVectorEnv
 
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
+    monitor = RuntimeMonitor(properties) if properties else None
     n = min(episodes, max_batch)
     env = ColonNavVectorEnv(n, colon=colon, seed=seed, config=config)
     keys = ("success", "steps", "contacts", "progress", "path", "return", "cost")
@@ -142,7 +146,10 @@ def evaluate_policy(
         active = np.zeros(n, dtype=bool)
         active[:batch] = True
         while active.any():
-            obs, _, _, _, info = env.step(np.asarray(policy(obs), dtype=np.int64))
+            actions = np.asarray(policy(obs), dtype=np.int64)
+            if monitor is not None:
+                monitor.observe(obs[active], actions[active], policy)
+            obs, _, _, _, info = env.step(actions)
             ended = active & info["_final_obs"]
             for i in np.flatnonzero(ended):
                 results["success"].append(float(info["episode_success"][i]))
@@ -166,4 +173,43 @@ def evaluate_policy(
         "mean_path_ratio": float(np.mean(results["path"])),
         "mean_return": float(np.mean(results["return"])),
         "mean_cost": float(np.mean(results["cost"])),
+        **({"runtime": monitor.summary()} if monitor is not None else {}),
     }
+
+
+class RuntimeMonitor:
+    """Counts, along real trajectories, the steps inside each property's precondition and its violations.
+
+    A step violates when the observation lies in a region box and the policy's output lies in one of the
+    region's unsafe polytopes (``Property.margin >= 0``). The output is the network's scores when the
+    policy has a network (``NetworkPolicy``), else a one-hot of the action taken, so that "picks action a"
+    means exactly "took action a" for scripted baselines too.
+    """
+
+    def __init__(self, properties: list[Any]) -> None:
+        self.properties = list(properties)
+        self.hits = {p.name: 0 for p in self.properties}
+        self.violations = {p.name: 0 for p in self.properties}
+
+    def observe(self, obs: np.ndarray, actions: np.ndarray, policy: Policy) -> None:
+        """Account one batch of steps (observations and the actions taken)."""
+        obs = np.asarray(obs, dtype=np.float64)
+        if isinstance(policy, NetworkPolicy):
+            scores = policy.network.forward(obs)
+        else:
+            scores = np.eye(N_ACTIONS)[actions]
+        for p in self.properties:
+            hit = np.zeros(len(obs), dtype=bool)
+            bad = np.zeros(len(obs), dtype=bool)
+            for region in p.regions:
+                inside = np.all((obs >= region.box.lo) & (obs <= region.box.hi), axis=1)
+                hit |= inside
+                for hs in region.unsafe:
+                    unsafe = np.all(scores @ hs.A.T <= hs.b, axis=1) if hs.n_constraints else True
+                    bad |= inside & unsafe
+            self.hits[p.name] += int(hit.sum())
+            self.violations[p.name] += int(bad.sum())
+
+    def summary(self) -> dict[str, dict[str, int]]:
+        """``{property: {"theta_hits": n, "theta_violations": k}}``."""
+        return {n: {"theta_hits": self.hits[n], "theta_violations": self.violations[n]} for n in self.hits}

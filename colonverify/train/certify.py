@@ -65,7 +65,7 @@ class CertifyConfig:
     """Verify -> counterexamples -> update rounds after training when a property is not yet proved."""
     repair_steps: int = 150
     """Gradient steps per repair round."""
-    repair_lr: float = 3e-4
+    repair_lr: float = 1e-3
     """Adam learning rate of the repair steps."""
 
 
@@ -166,18 +166,25 @@ class PropertyLoss:
         viol = n_points = 0
         for t, buf in zip(self.terms, self.buffer_x):
             X = self._samples(t)
-            if buf.shape[0]:
-                X = torch.cat([X, buf])
             m = poly_margin(actor(X), t.polys)
             total = total + torch.relu(m + delta).mean()
             with torch.no_grad():
                 viol += int((m > -delta).sum())
                 n_points += X.shape[0]
+            if buf.shape[0]:  # counterexamples weigh as much as all the samples together
+                mb = poly_margin(actor(buf), t.polys)
+                total = total + torch.relu(mb + delta).mean()
             if self.cfg.ibp_boxes > 0:
                 k, d = self.cfg.ibp_boxes, t.lo.shape[0]
                 side = (t.hi - t.lo) * self.cfg.ibp_width
                 start = t.lo + torch.rand((k, d), generator=self.generator) * (t.hi - t.lo - side)
-                ub = ibp_margin_upper(actor, start, start + side, t.polys)
+                lo_b, hi_b = start, start + side
+                if buf.shape[0]:  # and a small box around each of the newest counterexamples
+                    near = buf[:k]
+                    r = (t.hi - t.lo) * self.cfg.ibp_width / 4
+                    lo_b = torch.cat([lo_b, torch.maximum(near - r, t.lo)])
+                    hi_b = torch.cat([hi_b, torch.minimum(near + r, t.hi)])
+                ub = ibp_margin_upper(actor, lo_b, hi_b, t.polys)
                 total = total + torch.relu(ub + delta).mean()
         self.last_violation = viol / max(1, n_points)
         return self.multiplier * total / max(1, len(self.terms)), {"property_violation": self.last_violation}
@@ -196,6 +203,14 @@ class PropertyLoss:
             return
         t = torch.as_tensor(np.asarray(X, dtype=np.float32))
         self.buffer_x[term] = torch.cat([t, self.buffer_x[term]])[: self.cfg.buffer_size // len(self.terms)]
+
+    def add_neighbourhood(self, term: int, x: np.ndarray, rng: np.random.Generator, n: int = 32) -> None:
+        """A counterexample and ``n`` jittered copies around it (a violation is rarely a single point)."""
+        t = self.terms[term]
+        lo, hi = t.lo.double().numpy(), t.hi.double().numpy()
+        r = (hi - lo) * self.cfg.ibp_width / 2
+        X = np.clip(x + rng.uniform(-r, r, (n, x.shape[0])), lo, hi)
+        self.add_points(term, np.vstack([x[None, :], X]))
 
     def falsify(self, actor: nn.Sequential, rng: np.random.Generator, verify_timeout: float = 0.0) -> int:
         """Search the current actor for violations and near misses; add them to the buffer; return the count.
@@ -316,12 +331,13 @@ def repair_policy(
     rounds = 0
     while not certified(cert) and rounds < cfg.repair_rounds:
         rounds += 1
-        for i, c in enumerate(cert):
+        loss.falsify(actor, rng)
+        for i, c in enumerate(cert):  # last, so they sit at the front of the buffer (and get IBP boxes)
             if c.get("counterexample") is not None:
                 term = next(k for k, t in enumerate(loss.terms) if t.prop == i)
-                loss.add_points(term, np.asarray(c["counterexample"])[None, :])
-        loss.falsify(actor, rng)
-        loss.multiplier = max(loss.multiplier, cfg.coef)
+                loss.add_neighbourhood(term, np.asarray(c["counterexample"]), rng)
+        # a penalty method: every round the exact check still fails doubles the property loss's weight
+        loss.multiplier = min(cfg.multiplier_max, max(loss.multiplier, cfg.coef) * 2.0 ** min(rounds, 6))
         for _ in range(cfg.repair_steps):
             idx = torch.randint(0, obs.shape[0], (min(1024, obs.shape[0]),), generator=gen)
             distill = nn.functional.cross_entropy(actor(obs[idx]), target[idx])
@@ -331,7 +347,6 @@ def repair_policy(
             total.backward()
             nn.utils.clip_grad_norm_(actor.parameters(), 1.0)
             opt.step()
-            loss.update_multiplier()
         cert = export_check(actor)
     return RepairResult(rounds, cert, time.perf_counter() - t0)
 

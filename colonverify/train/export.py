@@ -10,6 +10,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from torch import nn
 
 from colonverify.network import Affine, Network
@@ -35,6 +36,22 @@ def actor_to_network(actor: nn.Sequential) -> Network:
         Affine(m.weight.detach().double().numpy(), m.bias.detach().double().numpy()) for m in linears
     )
     return Network(layers)
+
+
+def network_to_actor(net: Network) -> nn.Sequential:
+    """The inverse of ``actor_to_network``: a float32 ``Linear, ReLU, ..., Linear`` Sequential."""
+    import torch
+
+    mods: list[nn.Module] = []
+    for i, layer in enumerate(net.layers):
+        lin = nn.Linear(layer.in_dim, layer.out_dim)
+        with torch.no_grad():
+            lin.weight.copy_(torch.tensor(np.array(layer.W), dtype=torch.float32))
+            lin.bias.copy_(torch.tensor(np.array(layer.b), dtype=torch.float32))
+        mods.append(lin)
+        if i < len(net.layers) - 1:
+            mods.append(nn.ReLU())
+    return nn.Sequential(*mods)
 
 
 def export_onnx(actor: nn.Sequential, path: str | Path) -> Network:

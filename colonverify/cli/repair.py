@@ -1,0 +1,64 @@
+"""``colonverify repair MODEL -o OUT``: a proved-safe copy of a policy that keeps its behaviour."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from colonverify.cli import app
+from colonverify.cli._common import PropertyOption, user_errors
+
+
+@app.command()
+def repair(
+    model: Annotated[
+        Path, typer.Argument(help="Policy to repair: .onnx or .pt/.pth (a 16 -> 5 ReLU network).")
+    ],
+    output: Annotated[
+        Path, typer.Option("--output", "-o", help="Repaired policy (.onnx) + OUT.json sidecar.")
+    ],
+    prop: PropertyOption = None,
+    colon: Annotated[str, typer.Option(help="Colon whose visited states the repair must keep.")] = "colon3",
+    rounds: Annotated[
+        int, typer.Option(help="Verify -> counterexamples -> update rounds at most.", min=1)
+    ] = 20,
+    timeout: Annotated[float, typer.Option(help="Seconds per property of each exact check.", min=0.1)] = 30.0,
+    episodes: Annotated[int, typer.Option(help="Episodes of the before/after evaluation.", min=1)] = 50,
+    seed: Annotated[int, typer.Option(help="Seed of every random choice.", min=0)] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as one JSON object.")] = False,
+) -> None:
+    """Repair a policy until every property is proved (exit 0), or the budget ends (exit 1, best attempt
+    written and marked unverified). Exit 2 on bad input."""
+    with user_errors():
+        import math
+
+        from colonverify.atomic import check_output_path
+        from colonverify.env.geometry import make_colon
+        from colonverify.errors import UsageError
+        from colonverify.spec import check_fits, load_properties
+        from colonverify.train.repair import repair_model
+
+        if output.suffix.lower() != ".onnx":
+            raise UsageError(f"--output {output} must end in .onnx (the repaired policy is written as ONNX)")
+        if not math.isfinite(timeout):
+            raise UsageError(f"--timeout must be finite, got {timeout}")
+        check_output_path(output, "--output")
+        make_colon(colon)
+        props = [p for _, p in load_properties(prop)]
+        for p in props:
+            check_fits(p, 16, 5)
+        doc = repair_model(model, output, props, colon, seed, episodes, rounds, timeout)
+    if as_json:
+        typer.echo(json.dumps(doc, indent=1))
+    else:
+        state = "verified" if doc["verified"] else "NOT verified (best attempt written)"
+        typer.echo(
+            f"{doc['output']}: {state} after {doc['rounds']} rounds; action agreement {doc['agreement']:.3f} "
+            f"on {doc['agreement_states']} visited states; success {doc['before']['success_rate']:.2f} -> "
+            f"{doc['after']['success_rate']:.2f}, contacts {doc['before']['mean_contacts']:.1f} -> "
+            f"{doc['after']['mean_contacts']:.1f} ({doc['time_s']:.1f} s)"
+        )
+    raise typer.Exit(code=0 if doc["verified"] else 1)
