@@ -70,8 +70,27 @@ class RoundingModel:
         )
         return RoundingModel(dtype, u if dtype != "float64" else 0.0, layers)
 
+    def plus(self, other: RoundingModel) -> RoundingModel:
+        """One model bounding the sum of both errors (e.g. the deployed float32 plus our own float64).
+
+        Per layer the larger absolute chain and the sum of the relative factors: to first order the
+        forward error bound of the result is at least the sum of the two bounds, at the cost of one.
+        """
+        if len(self.layers) != len(other.layers):
+            raise ValueError("rounding models of different depths cannot be combined")
+        layers = tuple(
+            LayerRounding(np.maximum(a.abs_W, b.abs_W), np.maximum(a.abs_b, b.abs_b), a.gamma + b.gamma)
+            for a, b in zip(self.layers, other.layers)
+        )
+        return RoundingModel(self.dtype, self.input_u + other.input_u, layers)
+
     def output_error(
-        self, net: Network, lo: npt.ArrayLike, hi: npt.ArrayLike, pre: list[tuple[FloatArray, FloatArray]]
+        self,
+        net: Network,
+        lo: npt.ArrayLike,
+        hi: npt.ArrayLike,
+        pre: list[tuple[FloatArray, FloatArray]],
+        tight: bool = True,
     ) -> FloatArray:
         """Per output, a bound on ``|runtime(x) - net(x)|`` for every ``x`` in ``[lo, hi]``.
 
@@ -83,7 +102,8 @@ class RoundingModel:
         side of zero in both arithmetics. Backward, each layer's *new* rounding error (``gamma`` times its
         chain's magnitude) reaches the outputs through the exact network weights and the ReLU slopes
         (0 or 1 where the side is known, the interval [0, 1] otherwise), carried as an interval matrix:
-        errors that cancel through the weights are not counted twice. The smaller of both is returned.
+        errors that cancel through the weights are not counted twice. The smaller of both is returned
+        (``tight=False``: the forward bound alone, a few times cheaper).
         """
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
@@ -92,8 +112,7 @@ class RoundingModel:
         pre2 = [(np.atleast_2d(a), np.atleast_2d(b)) for a, b in pre]
         with np.errstate(over="ignore", invalid="ignore"):
             crude, fresh, slopes = self._forward(lo2, hi2, pre2)
-            tight = self._backward(net, fresh, slopes)
-        out = np.minimum(crude, tight)
+            out = np.minimum(crude, self._backward(net, fresh, slopes)) if tight else crude
         out = np.where(np.isnan(out), np.inf, out)
         return out[0] if single else out
 
@@ -133,14 +152,13 @@ class RoundingModel:
         for k in range(len(net.layers) - 1, -1, -1):
             W = net.layers[k].W
             Gc, Gr = Gc @ W, Gr @ np.abs(W)  # through layer k: now w.r.t. layer k's input
-            if k > 0:
-                d_lo, d_hi = slopes[k - 1]  # the ReLU in front of layer k
-                lo_g, hi_g = Gc - Gr, Gc + Gr
-                d_lo, d_hi = d_lo[:, None, :], d_hi[:, None, :]
-                cands = (lo_g * d_lo, lo_g * d_hi, hi_g * d_lo, hi_g * d_hi)
-                g_lo = np.minimum(np.minimum(cands[0], cands[1]), np.minimum(cands[2], cands[3]))
-                g_hi = np.maximum(np.maximum(cands[0], cands[1]), np.maximum(cands[2], cands[3]))
-                Gc, Gr = (g_lo + g_hi) / 2, (g_hi - g_lo) / 2
+            if k > 0:  # the ReLU in front of layer k: slope 1 (kept), 0 (dropped) or anywhere in [0, 1]
+                d_lo, d_hi = slopes[k - 1]
+                free = ((d_lo == 0) & (d_hi == 1))[:, None, :]
+                g_lo = np.where(free, np.minimum(Gc - Gr, 0.0), Gc - Gr)
+                g_hi = np.where(free, np.maximum(Gc + Gr, 0.0), Gc + Gr)
+                keep = d_hi[:, None, :]  # 0 where the neuron is off in both arithmetics
+                Gc, Gr = (g_lo + g_hi) / 2 * keep, (g_hi - g_lo) / 2 * keep
             bound = np.abs(Gc) + Gr
             total = total + np.einsum("boj,bj->bo", bound, fresh[k])
         return total

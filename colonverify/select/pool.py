@@ -3,7 +3,8 @@
 A pool is a folder searched recursively for ``*.onnx`` / ``*.pt`` / ``*.pth`` (hidden folders such as the
 results store ``.colonverify/`` are skipped). ``NAME.json`` next to ``NAME.onnx`` is the sidecar written by
 ``colonverify train``; a model without one is still verified, it just has no metrics. The group of a model
-(a row of Table II) is the sidecar's ``algo``, else the name of the folder that holds the model.
+(a row of Table II) is the sidecar's ``algo`` (``lppo+certify`` for ``train --certify`` policies), else the
+name of the folder that holds the model.
 """
 
 from __future__ import annotations
@@ -91,6 +92,14 @@ def discover(pool: Path) -> list[PoolModel]:
     for f in files:
         side = _read_sidecar(f)
         folder = f.parent.name if f.parent != root else (root.resolve().name or "pool")
-        group = str(side["algo"]) if side and side.get("algo") else folder
+        group = group_of(side, folder)
         models.append(PoolModel(f, f.relative_to(root).as_posix(), group, side))
     return models
+
+
+def group_of(side: dict | None, folder: str) -> str:
+    """Table II row of a model: its algorithm (``+certify`` when verification-guided), else its folder."""
+    if not side or not side.get("algo"):
+        return folder
+    certify = isinstance(side.get("config"), dict) and side["config"].get("certify") is not None
+    return f"{side['algo']}+certify" if certify else str(side["algo"])

@@ -102,6 +102,17 @@ def _finish(
     )
 
 
+def _exact(
+    name: str, net: Network, prop: Property, options: VerifyOptions, deadline: Deadline
+) -> EngineResult:
+    """An exact engine, in a child process killed just after the deadline (``verify.isolate``)."""
+    if name not in ("milp", "smt"):
+        return engine(name)(net, prop, options, deadline)
+    from colonverify.verify.isolate import run_isolated
+
+    return run_isolated(name, net, prop, options, deadline)
+
+
 def verify(model: LoadedModel | Network, prop: Property, options: VerifyOptions | None = None) -> Verdict:
     """Decide whether ``model`` violates ``prop``.
 
@@ -130,13 +141,13 @@ def verify(model: LoadedModel | Network, prop: Property, options: VerifyOptions 
     if method == "split":
         return finish([split(deadline)], method)
     if method != Method.AUTO.value:
-        return finish([engine(method)(net, prop, wide, deadline)], method)
+        return finish([_exact(method, net, prop, wide, deadline)], method)
     budget = options.split_budget if options.split_budget is not None else options.timeout / 2
     first = split(Deadline(min(budget, options.timeout)))
     verdict = finish([first], "split")
     if verdict.status in (Status.SAT, Status.UNSAT) or deadline.expired():
         return verdict
-    exact = engine("milp")(net, prop, wide, deadline)
+    exact = _exact("milp", net, prop, wide, deadline)
     exact.stats = Stats(
         boxes=first.stats.boxes + exact.stats.boxes,
         bound_evals=first.stats.bound_evals + exact.stats.bound_evals,

@@ -86,12 +86,12 @@ def margin_rounding(net: Network, prop: Property, deployed: RoundingModel) -> fl
     ``|A_k| . e``, and the margin (a max of mins of slacks) by the largest of these. ``inf`` when the
     arithmetic can overflow.
     """
-    engines = RoundingModel.plain(net, "float64")
+    both = deployed.plus(RoundingModel.plain(net, "float64"))
     worst = 0.0
     for region in prop.regions:
         lo, hi = region.box.lo, region.box.hi
         pre = list(symbolic_bounds(net, lo, hi).pre)
-        e = deployed.output_error(net, lo, hi, pre) + engines.output_error(net, lo, hi, pre)
+        e = both.output_error(net, lo, hi, pre)
         for hs in region.unsafe:
             if hs.n_constraints:
                 terms = np.where(hs.A != 0, np.abs(hs.A) * e[None, :], 0.0)  # no 0 * inf

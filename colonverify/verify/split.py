@@ -33,6 +33,7 @@ search always ends, and margins within the tolerance of zero end as UNKNOWN (``v
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -155,7 +156,7 @@ class _RegionSearch:
         self.folded, self.groups, self.polys = _fold(region, net)
         self.weight = weight
         self.tol = options.tolerance
-        self.rounding = (rounding, RoundingModel.plain(net, "float64"))  # deployed, and our own float64
+        self.rounding = rounding.plus(RoundingModel.plain(net, "float64"))  # deployed plus our own float64
         self.abs_A = np.abs(np.vstack([hs.A for hs in self.polys]))  # (K, n_out): slack error = |A| e
         self.count = options.count
         self.cfg = config
@@ -202,9 +203,29 @@ class _RegionSearch:
                     np.broadcast_to(hi, (n_all, lo.size)))  # fmt: skip
 
     # ---- exact fallback ------------------------------------------------------------------------
-    def _margin_rounding(self, lo: FloatArray, hi: FloatArray, pre: LayerBounds) -> FloatArray:
-        """Per box (B,): how far rounding can move the margin (``verify.common.margin_rounding``)."""
-        e = sum(m.output_error(self.net, lo, hi, list(pre.pre)) for m in self.rounding)  # (B, n_out)
+    def _margin_rounding(
+        self, lo: FloatArray, hi: FloatArray, pre: LayerBounds, decides: FloatArray | None = None
+    ) -> FloatArray:
+        """Per box (B,): how far rounding can move the margin (``verify.common.margin_rounding``).
+
+        The cheap forward bound first; the tight backward bound only where the cheap one decides the
+        outcome: ``decides`` is the margin value the rounding is compared with (a box's upper bound or a
+        sampled margin, below ``-tol``), so boxes where ``decides + cheap < -tol`` need nothing more.
+        """
+        pre_l = list(pre.pre)
+        r = self._slack_rounding(self.rounding.output_error(self.net, lo, hi, pre_l, tight=False))
+        redo = (
+            np.ones(len(r), dtype=bool)
+            if decides is None
+            else (decides < -self.tol) & (decides + r >= -self.tol)
+        )
+        if np.any(redo):
+            sub_pre = [(a[redo], b[redo]) for a, b in pre_l]
+            e_t = self.rounding.output_error(self.net, lo[redo], hi[redo], sub_pre)
+            r[redo] = np.minimum(r[redo], self._slack_rounding(e_t))
+        return r
+
+    def _slack_rounding(self, e: FloatArray) -> FloatArray:
         terms = np.where(self.abs_A[None] != 0, self.abs_A[None] * e[:, None, :], 0.0)  # no 0 * inf
         return terms.sum(axis=2).max(axis=1)
 
@@ -309,11 +330,16 @@ class _RegionSearch:
         ub, lb = lin.upper, lin.lower
         poly_ub = np.stack([ub[:, list(g)].min(axis=1) for g in self.groups], axis=1)  # (B, P)
         # a proof needs the margin below -tolerance in the deployed arithmetic: below -(tol + rounding)
-        r_box = self._margin_rounding(lo, hi, pre)
+        r_box = self._margin_rounding(lo, hi, pre, decides=np.full(lo.shape[0], np.inf))  # cheap bound
         limit = -(self.tol + r_box)
         if self.cfg.alpha_steps > 0:
             self._tighten(pre, lo, hi, ub, poly_ub, limit)
         box_ub = poly_ub.max(axis=1)
+        close = (box_ub < -self.tol) & (box_ub >= limit)  # the cheap rounding bound alone blocks the proof
+        if np.any(close):
+            sub_pre = LayerBounds(tuple((a[close], b[close]) for a, b in pre.pre))
+            r_box[close] = self._margin_rounding(lo[close], hi[close], sub_pre)
+            limit = -(self.tol + r_box)
         box_lb = self._group_reduce(lb)
         frac = self.weight * np.exp2(-depth.astype(np.float64))
         # binding slack of the hardest polytope, and the vertex maximising its linear upper bound
@@ -359,7 +385,9 @@ class _RegionSearch:
                 m_live[order[better]] = mp[better]
                 x_box[order[better]] = Xp[better]
             m_box[live_i] = m_live
-            r_point[live_i] = self._margin_rounding(x_box, x_box, interval_bounds(self.folded, x_box, x_box))
+            r_point[live_i] = self._margin_rounding(
+                x_box, x_box, interval_bounds(self.folded, x_box, x_box), decides=m_live
+            )
             t.sampled(x_box, m_live)
             self._offer(x_box, m_live, lo[live_i], hi[live_i])
         if depth.max() == 0:  # the root box
@@ -372,11 +400,11 @@ class _RegionSearch:
         open_ = ~safe & ~unsafe
         if self.found is not None and not self.count:
             return lo[:0], hi[:0], depth[:0]
-        # near zero: a sampled point is within the tolerance, so UNSAT can never be claimed there
+        # near zero: a sampled point is within the tolerance (plus its rounding bound), so UNSAT can never
+        # be claimed. The box stays in the search, since it may still hold a violation, but behind the rest.
         near = open_ & (m_box >= -(self.tol + r_point)) & (m_box < 0)
         if self.found is None and np.any(near):
             t.near_zero += float(frac[near].sum())
-            open_ &= ~near
         rel = (hi - lo) / self.root_width
         rel[:, self.degenerate] = 0.0
         too_small = open_ & (rel.max(axis=1) < self.cfg.min_rel_width)
@@ -403,6 +431,7 @@ class _RegionSearch:
         idx = np.flatnonzero(open_)
         if idx.size == 0:
             return lo[:0], hi[:0], depth[:0]
+        near_open = near[idx]
         lo, hi, depth, coef, influence = lo[idx], hi[idx], depth[idx], coef[idx], influence[idx]
         rel = (hi - lo) / self.root_width
         if self.cfg.split_rule in ("coef", "mixed"):
@@ -427,8 +456,9 @@ class _RegionSearch:
         right_lo = lo.copy()
         right_lo[r, dim] = mid
         t.splits += idx.size
-        # most promising boxes (largest margin bound) last: the LIFO queue bounds them next
-        order = np.argsort(box_ub[idx], kind="stable")
+        # most promising boxes (largest margin bound) last: the LIFO queue bounds them next; near-zero boxes
+        # (unprovable, searched only for a violation) first, so they are bounded after the others
+        order = np.lexsort((box_ub[idx], ~near_open))
         n_in = lo.shape[1]
         new_lo = np.stack([lo[order], right_lo[order]], axis=1).reshape(-1, n_in)
         new_hi = np.stack([left_hi[order], hi[order]], axis=1).reshape(-1, n_in)
@@ -455,6 +485,7 @@ class _RegionSearch:
             return "sat"
         queue: list[tuple[FloatArray, FloatArray, np.ndarray]] = [(c_lo, c_hi, c_depth)]
         pending = c_lo.shape[0]
+        per_box = 0.0
         while pending:
             if self.deadline.expired():
                 return "timeout"
@@ -463,16 +494,23 @@ class _RegionSearch:
                 return "counted"
             fifo = self.count and self.found is not None  # counting: refine evenly
             lo, hi, depth = queue.pop(0) if fifo else queue.pop()
-            if lo.shape[0] > self.cfg.batch:
+            # near the deadline, a batch no larger than the time left allows (measured seconds per box)
+            size = self.cfg.batch
+            if per_box > 0:
+                size = int(min(size, max(8, self.deadline.left() / per_box)))
+            if lo.shape[0] > size:
                 if fifo:
-                    queue.insert(0, (lo[self.cfg.batch :], hi[self.cfg.batch :], depth[self.cfg.batch :]))
-                    lo, hi, depth = lo[: self.cfg.batch], hi[: self.cfg.batch], depth[: self.cfg.batch]
+                    queue.insert(0, (lo[size:], hi[size:], depth[size:]))
+                    lo, hi, depth = lo[:size], hi[:size], depth[:size]
                 else:
-                    queue.append((lo[: -self.cfg.batch], hi[: -self.cfg.batch], depth[: -self.cfg.batch]))
-                    lo, hi, depth = lo[-self.cfg.batch :], hi[-self.cfg.batch :], depth[-self.cfg.batch :]
+                    queue.append((lo[:-size], hi[:-size], depth[:-size]))
+                    lo, hi, depth = lo[-size:], hi[-size:], depth[-size:]
             pending -= lo.shape[0]
             had = self.found is not None
+            t_step = time.perf_counter()
             c_lo, c_hi, c_depth = self.step(lo, hi, depth)
+            seconds = (time.perf_counter() - t_step) / lo.shape[0]
+            per_box = seconds if per_box == 0 else max(seconds, 0.8 * per_box)  # pessimistic average
             if self.found is not None and not had and not self.count:
                 return "sat"
             if c_lo.shape[0]:

@@ -41,7 +41,7 @@ def expected_table(rows: list[dict[str, str]], group_of: dict[str, str]) -> dict
 def test_expected_csv_is_complete_and_decided() -> None:
     rows = expected_rows()
     models = sorted(p.relative_to(MODELS).as_posix() for p in (MODELS / "pool").rglob("*.onnx"))
-    assert len(models) == 16
+    assert len(models) == 24  # 8 PPO, 8 L-PPO, 8 L-PPO --certify
     assert sorted({r["model"] for r in rows}) == models
     assert Counter((r["model"], r["property"]) for r in rows) == Counter(
         {(m, p): 1 for m in models for p in PROPS}
