@@ -1,0 +1,45 @@
+"""Every engine returns within its timeout plus a small documented slack, even on a query it cannot finish."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from colonverify.network import Affine, Network
+from colonverify.spec.vnnlib import parse_vnnlib
+from colonverify.verify import VerifyOptions, verify
+from colonverify.verify.isolate import KILL_SLACK
+
+TIMEOUT = 2.0
+SLACK = KILL_SLACK + 1.5  # the kill, plus process start and the replay of the best point
+
+
+def _wide_network() -> Network:
+    rng = np.random.default_rng(0)
+    sizes = [16, 512, 512, 512, 5]
+    return Network(
+        tuple(
+            Affine(rng.normal(size=(b, a)) / np.sqrt(a), rng.normal(size=b) * 0.1)
+            for a, b in zip(sizes, sizes[1:])
+        )
+    )
+
+
+def _hard_property():
+    """A gap the network comes close to but (almost surely) never reaches: no engine settles it in 2 s."""
+    decl = "".join(f"(declare-const X_{i} Real)\n" for i in range(16))
+    decl += "".join(f"(declare-const Y_{j} Real)\n" for j in range(5))
+    box = "".join(f"(assert (>= X_{i} 0.0))\n(assert (<= X_{i} 1.0))\n" for i in range(16))
+    return parse_vnnlib(decl + box + "(assert (>= (- Y_0 Y_1) 3.0))\n", "hard")
+
+
+@pytest.mark.parametrize("method", ["split", "milp", "smt", "auto"])
+def test_engine_returns_within_timeout_plus_slack(method):
+    net, prop = _wide_network(), _hard_property()
+    t0 = time.perf_counter()
+    v = verify(net, prop, VerifyOptions(method=method, timeout=TIMEOUT))
+    elapsed = time.perf_counter() - t0
+    assert elapsed < TIMEOUT + SLACK, (method, elapsed, v.status, v.reason)
+    assert v.status.value in ("timeout", "unknown", "unsat", "sat")
