@@ -28,7 +28,7 @@ def check(
     count: Annotated[
         bool, typer.Option("--count", help="Measure the violation rate (split engine).")
     ] = False,
-    seed: Annotated[int, typer.Option(help="Seed for the engines' random choices.")] = 0,
+    seed: Annotated[int, typer.Option(help="Seed for the engines' random choices.", min=0)] = 0,
 ) -> None:
     """Verify one model against safety properties.
 
@@ -36,6 +36,9 @@ def check(
     unknown or timed out (and none is violated).
     """
     with user_errors():
+        import math
+
+        from colonverify.atomic import check_output_path
         from colonverify.errors import UsageError
         from colonverify.loaders import load_model
         from colonverify.report import exit_code, result_json, vnncomp_result, write_atomic
@@ -43,10 +46,14 @@ def check(
         from colonverify.verify import VerifyOptions, verify
 
         check_method(method)
+        if not math.isfinite(timeout) or timeout <= 0:
+            raise UsageError(f"--timeout must be a positive number of seconds, got {timeout}")
+        if result_file is not None:
+            check_output_path(result_file, "--result-file")
         loaded = load_model(model)
         props = load_properties(prop)
         for _, p in props:
-            check_fits(p, loaded.network.input_dim, loaded.network.output_dim)
+            check_fits(p, loaded.network.input_dim, loaded.network.output_dim, model)
         if result_file is not None and len(props) != 1:
             raise UsageError(f"--result-file needs exactly one property, got {len(props)} (pick one with -p)")
         options = VerifyOptions(method=method, timeout=timeout, seed=seed, count=count)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -59,7 +60,7 @@ def select(
     count: Annotated[
         bool, typer.Option("--count", help="Also measure violation rates (split engine; slower).")
     ] = False,
-    seed: Annotated[int, typer.Option(help="Seed for the engines' random choices.")] = 0,
+    seed: Annotated[int, typer.Option(help="Seed for the engines' random choices.", min=0)] = 0,
     executor: Annotated[
         str, typer.Option(help="local (worker processes) or ray (colonverify[cluster]).")
     ] = "local",
@@ -97,6 +98,8 @@ def select(
             raise UsageError("--address needs --executor ray")
         if executor == "ray":
             import_ray()
+        if not math.isfinite(timeout) or timeout <= 0:
+            raise UsageError(f"--timeout must be a positive number of seconds, got {timeout}")
         # every output is checked before the work, so a bad path fails in milliseconds, not after it
         if csv_path is not None:
             check_output_path(csv_path, "--csv")

@@ -83,11 +83,12 @@ def load_properties(paths: list[Path] | None) -> list[tuple[Path, Property]]:
     return loaded
 
 
-def check_fits(prop: Property, n_inputs: int, n_outputs: int) -> None:
+def check_fits(prop: Property, n_inputs: int, n_outputs: int, model: str | Path | None = None) -> None:
     """Raise PropertyParseError if the property's variable counts differ from the network's."""
     if (prop.n_inputs, prop.n_outputs) != (n_inputs, n_outputs):
+        which = f"the network {model}" if model is not None else "the network"
         raise PropertyParseError(
             prop.source,
             f"property declares {prop.n_inputs} inputs and {prop.n_outputs} outputs, "
-            f"but the network has {n_inputs} inputs and {n_outputs} outputs",
+            f"but {which} has {n_inputs} inputs and {n_outputs} outputs",
         )
