@@ -67,6 +67,9 @@ class CertifyConfig:
     """Gradient steps per repair round."""
     repair_lr: float = 1e-3
     """Adam learning rate of the repair steps."""
+    polish_rounds: int = 0
+    """After a repair is proved: rounds of distillation under a light property loss, each kept only if
+    the exact check still proves it (raises the agreement with the original actions)."""
 
 
 @dataclass
@@ -132,6 +135,99 @@ def ibp_margin_upper(
     return torch.stack(per, dim=1).max(dim=1).values
 
 
+def crown_margin_upper(
+    actor: nn.Sequential,
+    lo: torch.Tensor,
+    hi: torch.Tensor,
+    polys: list[tuple[torch.Tensor, torch.Tensor]],
+    smear: bool = False,
+) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+    """A sound, differentiable upper bound of the margin over each box (B, n): CROWN-IBP.
+
+    Intermediate pre-activation bounds come from IBP; the margin's slack rows are then bounded by one
+    backward linear relaxation through every ReLU (chord above an unstable neuron where the coefficient
+    is positive, slope 0 or 1 below it where negative), maximised over the box in closed form. Much
+    tighter than IBP alone on trained networks (Zhang et al., "Towards stable and efficient training of
+    verifiably robust neural networks", ICLR 2020). ``smear``: also return, per box and input, the binding
+    row's ``|coefficient| x width`` (where to split the box to tighten the bound).
+    """
+    mods = list(actor)
+    linears = [m for m in mods if isinstance(m, nn.Linear)]
+    c, r = (lo + hi) / 2, (hi - lo) / 2
+    bounds = []  # (l, u) of each hidden pre-activation
+    for lin in linears[:-1]:
+        zc, zr = c @ lin.weight.T + lin.bias, r @ lin.weight.abs().T
+        bounds.append((zc - zr, zc + zr))
+        l_, u_ = torch.relu(zc - zr), torch.relu(zc + zr)
+        c, r = (l_ + u_) / 2, (u_ - l_) / 2
+    c0, r0 = (lo + hi) / 2, (hi - lo) / 2
+    per, smears = [], []
+    last = linears[-1]
+    for A, b in polys:
+        # rows: slack_k = b_k - A_k (W h + bias); coefficients (B, K, width)
+        lam = (-A @ last.weight).expand(lo.shape[0], -1, -1)
+        const = (b - A @ last.bias).expand(lo.shape[0], -1)
+        for i in range(len(linears) - 2, -1, -1):
+            l_, u_ = bounds[i]
+            unstable = (l_ < 0) & (u_ > 0)
+            slope_up = torch.where(unstable, u_ / (u_ - l_).clamp_min(1e-12), (l_ >= 0).float())
+            icpt_up = torch.where(unstable, -slope_up * l_, torch.zeros_like(l_))
+            slope_lo = torch.where(unstable, (u_ > -l_).float(), (l_ >= 0).float())
+            pos = lam.clamp_min(0)
+            neg = lam.clamp_max(0)
+            const = const + (pos * icpt_up[:, None, :]).sum(-1)
+            lam = pos * slope_up[:, None, :] + neg * slope_lo[:, None, :]
+            lin = linears[i]
+            const = const + lam @ lin.bias
+            lam = lam @ lin.weight
+        ub = (lam @ c0[:, :, None]).squeeze(-1) + (lam.abs() @ r0[:, :, None]).squeeze(-1) + const
+        best, k = ub.min(dim=1)
+        per.append(best)
+        if smear:
+            smears.append(lam[torch.arange(lam.shape[0]), k].abs() * r0)
+    stacked = torch.stack(per, dim=1)
+    value, p_star = stacked.max(dim=1)
+    if not smear:
+        return value
+    return value, torch.stack(smears, dim=1)[torch.arange(lo.shape[0]), p_star]
+
+
+def frontier_boxes(
+    actor: nn.Sequential, term: _Term, margin: float, max_boxes: int = 1024
+) -> tuple[torch.Tensor, torch.Tensor, bool]:
+    """Sub-boxes of a region whose CROWN bound is not yet below ``-margin`` (input splitting in torch).
+
+    Bisects the open boxes along the input with the largest smear, until every box is bounded below
+    ``-margin`` (returns no box, and ``True``: the actor provably satisfies the region with that margin)
+    or ``max_boxes`` boxes have been bounded (returns the open ones, ``False``).
+    """
+    lo, hi = term.lo[None, :], term.hi[None, :]
+    open_lo, open_hi = [], []
+    bounded = 0
+    with torch.no_grad():
+        while lo.shape[0]:
+            ub, sm = crown_margin_upper(actor, lo, hi, term.polys, smear=True)
+            bounded += lo.shape[0]
+            keep = ub > -margin
+            lo, hi, sm = lo[keep], hi[keep], sm[keep]
+            if lo.shape[0] == 0:
+                break
+            if bounded + 2 * lo.shape[0] > max_boxes:
+                open_lo.append(lo)
+                open_hi.append(hi)
+                break
+            dim = sm.argmax(dim=1)
+            rows = torch.arange(lo.shape[0])
+            mid = (lo[rows, dim] + hi[rows, dim]) / 2
+            left_hi, right_lo = hi.clone(), lo.clone()
+            left_hi[rows, dim] = mid
+            right_lo[rows, dim] = mid
+            lo, hi = torch.cat([lo, right_lo]), torch.cat([left_hi, hi])
+    if not open_lo:
+        return term.lo[None, :][:0], term.hi[None, :][:0], True
+    return torch.cat(open_lo), torch.cat(open_hi), False
+
+
 @dataclass
 class PropertyLoss:
     """The property loss of an actor, with its buffer and multiplier (one per training run)."""
@@ -148,7 +244,17 @@ class PropertyLoss:
     def __post_init__(self) -> None:
         self.terms = _terms(self.props)
         self.buffer_x = [torch.zeros((0, t.lo.shape[0])) for t in self.terms]
+        self.frontier = [(t.lo[None, :][:0], t.hi[None, :][:0]) for t in self.terms]
         self.multiplier = self.cfg.coef
+
+    def refresh_frontier(self, actor: nn.Sequential, max_boxes: int = 4096) -> bool:
+        """Recompute, per region, the sub-boxes CROWN cannot yet bound below ``-margin``; all proved?"""
+        done = True
+        for i, t in enumerate(self.terms):
+            lo, hi, ok = frontier_boxes(actor, t, self.cfg.margin, max_boxes)
+            self.frontier[i] = (lo, hi)
+            done &= ok
+        return done
 
     def _samples(self, t: _Term) -> torch.Tensor:
         n, g = self.cfg.samples, self.generator
@@ -174,6 +280,11 @@ class PropertyLoss:
             if buf.shape[0]:  # counterexamples weigh as much as all the samples together
                 mb = poly_margin(actor(buf), t.polys)
                 total = total + torch.relu(mb + delta).mean()
+            f_lo, f_hi = self.frontier[self.terms.index(t)]
+            if f_lo.shape[0]:  # the boxes the bound cannot prove yet: push their proved margin down
+                pick = torch.randint(0, f_lo.shape[0], (min(256, f_lo.shape[0]),), generator=self.generator)
+                ub = crown_margin_upper(actor, f_lo[pick], f_hi[pick], t.polys)
+                total = total + torch.relu(ub + delta).mean()
             if self.cfg.ibp_boxes > 0:
                 k, d = self.cfg.ibp_boxes, t.lo.shape[0]
                 side = (t.hi - t.lo) * self.cfg.ibp_width
@@ -184,7 +295,7 @@ class PropertyLoss:
                     r = (t.hi - t.lo) * self.cfg.ibp_width / 4
                     lo_b = torch.cat([lo_b, torch.maximum(near - r, t.lo)])
                     hi_b = torch.cat([hi_b, torch.minimum(near + r, t.hi)])
-                ub = ibp_margin_upper(actor, lo_b, hi_b, t.polys)
+                ub = crown_margin_upper(actor, lo_b, hi_b, t.polys)
                 total = total + torch.relu(ub + delta).mean()
         self.last_violation = viol / max(1, n_points)
         return self.multiplier * total / max(1, len(self.terms)), {"property_violation": self.last_violation}
@@ -332,23 +443,48 @@ def repair_policy(
     while not certified(cert) and rounds < cfg.repair_rounds:
         rounds += 1
         loss.falsify(actor, rng)
+        loss.refresh_frontier(actor)
         for i, c in enumerate(cert):  # last, so they sit at the front of the buffer (and get IBP boxes)
             if c.get("counterexample") is not None:
                 term = next(k for k, t in enumerate(loss.terms) if t.prop == i)
                 loss.add_neighbourhood(term, np.asarray(c["counterexample"]), rng)
         # a penalty method: every round the exact check still fails doubles the property loss's weight
         loss.multiplier = min(cfg.multiplier_max, max(loss.multiplier, cfg.coef) * 2.0 ** min(rounds, 6))
-        for _ in range(cfg.repair_steps):
-            idx = torch.randint(0, obs.shape[0], (min(1024, obs.shape[0]),), generator=gen)
-            distill = nn.functional.cross_entropy(actor(obs[idx]), target[idx])
-            prop_loss, _ = loss.loss(actor)
-            total = distill + prop_loss
-            opt.zero_grad()
-            total.backward()
-            nn.utils.clip_grad_norm_(actor.parameters(), 1.0)
-            opt.step()
+        _steps(actor, opt, loss, obs, target, gen, cfg.repair_steps)
         cert = export_check(actor)
+    # polish: with a proof in hand, pull the actions back towards the targets under a light property loss,
+    # and keep the result only if it is still proved (else the last proved weights are restored)
+    for _ in range(cfg.polish_rounds if certified(cert) and rounds > 0 else 0):
+        saved = {k: v.clone() for k, v in actor.state_dict().items()}
+        loss.multiplier = cfg.coef
+        _steps(actor, opt, loss, obs, target, gen, cfg.repair_steps)
+        polished = export_check(actor)
+        if not certified(polished):
+            actor.load_state_dict(saved)
+            export_check(actor)  # the exported file is the proved one again
+            break
+        cert = polished
     return RepairResult(rounds, cert, time.perf_counter() - t0)
+
+
+def _steps(
+    actor: nn.Sequential,
+    opt: torch.optim.Optimizer,
+    loss: PropertyLoss,
+    obs: torch.Tensor,
+    target: torch.Tensor,
+    gen: torch.Generator,
+    steps: int,
+) -> None:
+    """``steps`` Adam steps on distillation (cross-entropy to ``target`` actions) plus the property loss."""
+    for _ in range(steps):
+        idx = torch.randint(0, obs.shape[0], (min(1024, obs.shape[0]),), generator=gen)
+        distill = nn.functional.cross_entropy(actor(obs[idx]), target[idx])
+        prop_loss, _ = loss.loss(actor)
+        opt.zero_grad()
+        (distill + prop_loss).backward()
+        nn.utils.clip_grad_norm_(actor.parameters(), 1.0)
+        opt.step()
 
 
 def certify_exported(result: Any, config: Any, onnx_path: Any) -> dict[str, Any]:
