@@ -170,22 +170,15 @@ class AffineTracer:
             ax, ay = np.broadcast_to(x.abs, (d, *shape)), np.broadcast_to(y.abs, (d, *shape))
             dtype = np.promote_types(x.dtype, y.dtype)
             return self._new(sx + sy, ax + ay, max(x.gamma, y.gamma) + self._u(dtype), dtype)
-        self._check(x)
-        c = np.asarray(y, dtype=np.float64)
-        try:
-            shape = np.broadcast_shapes(x.shape, c.shape)
-        except ValueError:
-            raise TranslationError(f"constant of shape {c.shape} does not broadcast to {x.shape}") from None
-        d = x.stack.shape[0]
-        stack = np.array(np.broadcast_to(x.stack, (d, *shape)))
-        abs_ = np.array(np.broadcast_to(x.abs, (d, *shape)))
+        c, stack, abs_ = self._with_constant(x, y)
+        stack, abs_ = np.array(stack), np.array(abs_)
         stack[0] = stack[0] + c
         abs_[0] = abs_[0] + np.abs(c)
         exact = not np.any(c)
         return self._new(stack, abs_, x.gamma + (0.0 if exact else _CONST_OP * self._u(x.dtype)), x.dtype)
 
-    def mul(self, x: Sym, c: np.ndarray, extra_u: float = 0.0) -> Sym:
-        """``x * c`` for a constant ``c`` (broadcasting); ``extra_u``: relative error of ``c`` itself."""
+    def _with_constant(self, x: Sym, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``c`` as float64 and ``x``'s stacks broadcast to the common shape (read-only views)."""
         self._check(x)
         c = np.asarray(c, dtype=np.float64)
         try:
@@ -193,8 +186,12 @@ class AffineTracer:
         except ValueError:
             raise TranslationError(f"constant of shape {c.shape} does not broadcast to {x.shape}") from None
         d = x.stack.shape[0]
-        stack = np.broadcast_to(x.stack, (d, *shape)) * c
-        abs_ = np.broadcast_to(x.abs, (d, *shape)) * np.abs(c)
+        return c, np.broadcast_to(x.stack, (d, *shape)), np.broadcast_to(x.abs, (d, *shape))
+
+    def mul(self, x: Sym, c: np.ndarray, extra_u: float = 0.0) -> Sym:
+        """``x * c`` for a constant ``c`` (broadcasting); ``extra_u``: relative error of ``c`` itself."""
+        c, stack, abs_ = self._with_constant(x, c)
+        stack, abs_ = stack * c, abs_ * np.abs(c)
         g = x.gamma + extra_u + (0.0 if _is_exact_scale(c) else _CONST_OP * self._u(x.dtype))
         return self._new(stack, abs_, g, x.dtype)
 
@@ -203,12 +200,8 @@ class AffineTracer:
         c = np.asarray(c, dtype=np.float64)
         if np.any(c == 0):
             raise TranslationError("division by zero")
-        self._check(x)
-        inv = 1.0 / c
-        shape = np.broadcast_shapes(x.shape, c.shape)
-        d = x.stack.shape[0]
-        stack = np.broadcast_to(x.stack, (d, *shape)) / c
-        abs_ = np.broadcast_to(x.abs, (d, *shape)) * np.abs(inv)
+        c, stack, abs_ = self._with_constant(x, c)
+        stack, abs_ = stack / c, abs_ * np.abs(1.0 / c)
         g = x.gamma + (0.0 if _is_exact_scale(c) else _CONST_OP * self._u(x.dtype))
         return self._new(stack, abs_, g, x.dtype)
 
