@@ -87,6 +87,9 @@ class SplitConfig:
     """``--count`` stops once the undecided volume fraction is below this."""
     count_max_depth: int = 60
     """``--count`` leaves boxes deeper than this undecided."""
+    near_zero_depth: int = 16
+    """Near-zero boxes (a sampled margin within the tolerance plus rounding: the property can no longer be
+    proved) are still searched for a violation, down to this many bisections below the first of them."""
 
 
 @dataclass
@@ -170,6 +173,7 @@ class _RegionSearch:
         self.decided = 0.0  # volume fraction of the precondition proved safe or unsafe in this region
         self.root_upper = np.inf  # proved upper bound on the region's margin over the whole box
         self.root_rounding = np.inf  # and the rounding bound of the whole box
+        self.near_depth: int | None = None  # depth of the first near-zero box
         self.leaf_upper = -np.inf  # the largest proved bound of the boxes that were not split further
         self.leaf_deployed = -np.inf  # the largest of their bound plus rounding: the deployed model's bound
 
@@ -405,6 +409,11 @@ class _RegionSearch:
         near = open_ & (m_box >= -(self.tol + r_point)) & (m_box < 0)
         if self.found is None and np.any(near):
             t.near_zero += float(frac[near].sum())
+            if self.near_depth is None:
+                self.near_depth = int(depth[near].min())
+            # the hunt for a violation in unprovable boxes is bounded: this many bisections deeper
+            too_deep = near & (depth >= self.near_depth + self.cfg.near_zero_depth)
+            open_ &= ~too_deep
         rel = (hi - lo) / self.root_width
         rel[:, self.degenerate] = 0.0
         too_small = open_ & (rel.max(axis=1) < self.cfg.min_rel_width)

@@ -81,10 +81,12 @@ def test_split_agrees_with_milp_near_the_boundary(seed):
     ]:
         moved = HalfSpaces(hs.A, hs.b - m_star - delta)
         shifted = Property("shifted", (Region(region.box, (moved,)),), prop.n_outputs)
-        milp = verify(net, shifted, VerifyOptions(method="milp", timeout=30))
+        # within the tolerance no engine may answer UNSAT; waiting for a timeout there proves nothing more
+        budget = 30 if Status.UNSAT in allowed or Status.SAT in allowed and len(allowed) == 1 else 5
+        milp = verify(net, shifted, VerifyOptions(method="milp", timeout=budget))
         # pure input splitting cannot prove a 1e-4 margin in 16 dimensions in test time: auto's MILP does
         method = "split" if net.input_dim <= 8 else "auto"
-        split = verify(net, shifted, VerifyOptions(method=method, timeout=30, split_budget=1.0))
+        split = verify(net, shifted, VerifyOptions(method=method, timeout=budget, split_budget=1.0))
         assert split.status in allowed, (delta, split)
         assert milp.status in allowed, (delta, milp)
         _check_sat(net, shifted, split)
