@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from colonverify.cli import app
-from colonverify.cli._common import MethodOption, PropertyOption, check_method, user_errors
+from colonverify.cli._common import MethodOption, PropertyOption, check_method, quiet_numpy, user_errors
 
 
 @app.command()
@@ -35,7 +35,7 @@ def check(
     Exit code: 0 every property holds, 1 some property is violated, 2 bad input, 3 some answer is
     unknown or timed out (and none is violated).
     """
-    with user_errors():
+    with user_errors(), quiet_numpy():
         import math
 
         from colonverify.atomic import check_output_path

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from colonverify.cli import app
-from colonverify.cli._common import PropertyOption, user_errors
+from colonverify.cli._common import PropertyOption, quiet_numpy, user_errors
 
 
 @app.command()
@@ -32,7 +32,7 @@ def repair(
 ) -> None:
     """Repair a policy until every property is proved (exit 0), or the budget ends (exit 1, best attempt
     written and marked unverified). Exit 2 on bad input."""
-    with user_errors():
+    with user_errors(), quiet_numpy():
         import math
 
         from colonverify.atomic import check_output_path

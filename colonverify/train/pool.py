@@ -194,8 +194,16 @@ def run_pool(
     for seed in seeds:
         cfg = replace(base, seed=seed)
         name = pool_name(cfg.algo, cfg.colon, seed)
+        side = None
         if is_finished(out, name):
-            side = json.loads((out / f"{name}.json").read_text())
+            try:
+                side = json.loads((out / f"{name}.json").read_text())
+            except (OSError, ValueError):  # a damaged sidecar: the seed is not finished, train it again
+                if warn is not None:
+                    warn(f"{name}.json is unreadable; training {name} again")
+            if not isinstance(side, dict):
+                side = None
+        if side is not None:
             if warn is not None and side.get("config") != json.loads(json.dumps(cfg.to_dict())):
                 warn(f"{name} exists with a different config; kept as is (use another --out to retrain)")
             outcomes[seed] = SeedOutcome(seed, name, "skipped", side)

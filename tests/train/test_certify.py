@@ -167,3 +167,17 @@ def test_train_certify_end_to_end(tmp_path):
 def test_train_property_options_need_certify(tmp_path):
     result = CliRunner().invoke(app, ["train", "--out", str(tmp_path), "-p", "properties/theta_up.toml"])
     assert result.exit_code == 2
+
+
+def test_a_damaged_sidecar_means_the_seed_is_trained_again(tmp_path):
+    from colonverify.train.config import TrainConfig
+    from colonverify.train.pool import run_pool
+
+    base = TrainConfig(algo="ppo", total_timesteps=256, eval_episodes=1)
+    first = run_pool(base, [0], tmp_path, workers=1, show_progress=False)
+    assert first[0].status == "trained"
+    (tmp_path / f"{first[0].name}.json").write_text("{not json")
+    warnings: list[str] = []
+    again = run_pool(base, [0], tmp_path, workers=1, show_progress=False, warn=warnings.append)
+    assert again[0].status == "trained" and any("unreadable" in w for w in warnings)
+    assert json.loads((tmp_path / f"{first[0].name}.json").read_text())["seed"] == 0
