@@ -181,6 +181,8 @@ def crown_margin_upper(
             const = const + lam @ lin.bias
             lam = lam @ lin.weight
         ub = (lam @ c0[:, :, None]).squeeze(-1) + (lam.abs() @ r0[:, :, None]).squeeze(-1) + const
+        Ws = -A @ last.weight  # and IBP's bound of the same rows: CROWN-IBP is not always tighter
+        ub = torch.minimum(ub, c @ Ws.T + r @ Ws.abs().T + (b - A @ last.bias))
         best, k = ub.min(dim=1)
         per.append(best)
         if smear:

@@ -21,7 +21,9 @@ from colonverify.train.certify import (
     CertifyConfig,
     PropertyLoss,
     certified,
+    crown_margin_upper,
     exact_certificate,
+    frontier_boxes,
     ibp_margin_upper,
     poly_margin,
     repair_policy,
@@ -87,8 +89,13 @@ def test_ibp_bound_is_never_below_the_exact_optimum(seed, width):
     ub = ibp_margin_upper(
         actor, torch.tensor(lo[None], dtype=torch.float32), torch.tensor(hi[None], dtype=torch.float32), polys
     )
+    crown = crown_margin_upper(
+        actor, torch.tensor(lo[None], dtype=torch.float32), torch.tensor(hi[None], dtype=torch.float32), polys
+    )
     assert exact.margin_upper is not None
     assert float(ub[0]) >= exact.margin_lower - 1e-4  # the bound covers the best point of the box
+    assert float(crown[0]) >= exact.margin_lower - 1e-4  # so does CROWN
+    assert float(crown[0]) <= float(ub[0]) + 1e-4  # and it is never looser than IBP
     # and the sampled margins of the box never exceed it
     X = torch.tensor(rng.uniform(lo, hi, (256, 16)), dtype=torch.float32)
     assert float(poly_margin(actor(X), polys).max()) <= float(ub[0]) + 1e-4
@@ -181,3 +188,15 @@ def test_a_damaged_sidecar_means_the_seed_is_trained_again(tmp_path):
     again = run_pool(base, [0], tmp_path, workers=1, show_progress=False, warn=warnings.append)
     assert again[0].status == "trained" and any("unreadable" in w for w in warnings)
     assert json.loads((tmp_path / f"{first[0].name}.json").read_text())["seed"] == 0
+
+
+def test_an_empty_frontier_is_a_proof():
+    from colonverify.train.certify import _terms
+
+    actor = network_to_actor(_constant_policy(0))
+    for term in _terms(PROPS):
+        lo, hi, proved = frontier_boxes(actor, term, 0.5)
+        assert proved and lo.shape == (0, 16)
+    bad = network_to_actor(_constant_policy(1))
+    lo, hi, proved = frontier_boxes(bad, _terms(PROPS)[0], 0.0, max_boxes=64)
+    assert not proved and lo.shape[0] > 0
