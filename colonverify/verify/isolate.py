@@ -38,6 +38,17 @@ def _context() -> Any:
     return _CTX
 
 
+def _ray_driver() -> bool:
+    """A Ray driver must not fork: the child would share its sockets and threads with the cluster."""
+    import sys
+
+    ray = sys.modules.get("ray")
+    try:
+        return bool(ray is not None and ray.is_initialized())
+    except Exception:  # pragma: no cover - a half-imported ray
+        return True
+
+
 def _die_with(requester: int) -> None:
     """Never outlive the process that asked for this run (our parent is the fork server, not it)."""
     import contextlib
@@ -86,7 +97,7 @@ def run_isolated(
     if seconds <= 0:
         return EngineResult(Status.TIMEOUT, reason="time limit reached")
     ctx = _context()
-    if ctx is None:  # pragma: no cover - no fork on this platform: in process, the engine's own limits only
+    if ctx is None or _ray_driver():  # in process, with the engine's own limits only: no fork here
         from colonverify.verify import engine
 
         return engine(name)(net, prop, options, deadline)
