@@ -125,18 +125,28 @@ def render(
     ),
     seed: SeedOpt = 0,
     frames: Annotated[int, typer.Option("--frames", min=1, max=8, help="Endoscope frames to show.")] = 4,
+    prop: PropertyOption = None,
 ) -> None:
-    """Run one episode and draw the colon, the tip's trajectory, contact points and endoscope frames."""
+    """Run one episode and draw the colon, the tip's trajectory, contact points and endoscope frames.
+
+    Steps decided inside a property's precondition are circled, and those that took the forbidden
+    action (runtime violations; default properties: the four colon ones) are crossed.
+    """
     with user_errors():
         from colonverify.env.baselines import make_policy
         from colonverify.env.plot import plot_run, record_episode
+        from colonverify.spec import load_properties
 
-        run_ = record_episode(make_policy(policy, seed), _colon(colon), seed=seed, n_frames=frames)
+        props = [p for _, p in load_properties(prop)]
+        run_ = record_episode(
+            make_policy(policy, seed), _colon(colon), seed=seed, n_frames=frames, properties=props
+        )
         out.parent.mkdir(parents=True, exist_ok=True)
         plot_run(run_, out, title=f"{policy} on {colon} (seed {seed})")
         typer.echo(
             f"success: {run_.success}  steps: {run_.steps}  contacts: {run_.contacts}  "
-            f"distance travelled / centreline length: {run_.path_ratio:.3f}  progress: {run_.progress:.3f}"
+            f"distance travelled / centreline length: {run_.path_ratio:.3f}  progress: {run_.progress:.3f}  "
+            f"theta hits: {int(run_.theta_hit.sum())}  theta violations: {int(run_.theta_violation.sum())}"
         )
         typer.echo(f"wrote {out}")
 

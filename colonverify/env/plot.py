@@ -37,14 +37,29 @@ class EpisodeRecord:
     """Final centreline progress (0 start, 1 end)."""
     frames: list[tuple[int, FloatArray, FloatArray]] = field(default_factory=list)
     """``(step, image (H, W), grid (4, 4))`` endoscope frames at evenly spaced steps."""
+    theta_hit: npt.NDArray[np.bool_] | None = None
+    """(T+1,) whether the observation the step was decided on lay in some property's precondition."""
+    theta_violation: npt.NDArray[np.bool_] | None = None
+    """(T+1,) whether that step took a forbidden action (``RuntimeMonitor``'s rule)."""
 
 
 def record_episode(
-    policy: Policy, colon: Colon, seed: int = 0, n_frames: int = 4, config: EnvConfig | None = None
+    policy: Policy,
+    colon: Colon,
+    seed: int = 0,
+    n_frames: int = 4,
+    config: EnvConfig | None = None,
+    properties: list | None = None,
 ) -> EpisodeRecord:
-    """Run one episode of ``policy`` and keep the trajectory plus ``n_frames`` high-resolution frames."""
+    """Run one episode of ``policy`` and keep the trajectory plus ``n_frames`` high-resolution frames.
+
+    With ``properties``, also which steps were decided in a precondition and which violated it.
+    """
+    from colonverify.env.baselines import RuntimeMonitor
     from colonverify.env.colon import ColonNavEnv
 
+    monitor = RuntimeMonitor(properties) if properties else None
+    hits, violations = [False], [False]
     env = ColonNavEnv(colon, config=config)
     obs, info = env.reset(seed=seed)
     sim = env.sim
@@ -52,6 +67,11 @@ def record_episode(
     contact = [False]
     while True:
         action = int(np.asarray(policy(obs[None]))[0])
+        if monitor is not None:
+            before_h, before_v = sum(monitor.hits.values()), sum(monitor.violations.values())
+            monitor.observe(obs[None], np.array([action]), policy)
+            hits.append(sum(monitor.hits.values()) > before_h)
+            violations.append(sum(monitor.violations.values()) > before_v)
         obs, _, terminated, truncated, info = env.step(action)
         states.append(
             (sim.pos[0].copy(), sim.head[0].copy(), sim.up[0].copy(), int(sim.piece[0]), obs.copy())
@@ -74,6 +94,8 @@ def record_episode(
         path_ratio=float(info["distance_travelled_mm"]) / env.colon.length_mm,
         progress=float(info["progress"]),
         frames=frames,
+        theta_hit=np.array(hits) if monitor is not None else None,
+        theta_violation=np.array(violations) if monitor is not None else None,
     )
 
 
@@ -112,6 +134,14 @@ def plot_run(record: EpisodeRecord, out: str | Path, title: str = "") -> Path:
         ax.scatter(
             p[hit, 0], p[hit, 1], s=10, color="tab:red", zorder=3, label=f"contacts ({record.contacts})"
         )
+        if record.theta_hit is not None:  # steps decided inside a property's precondition, and violations
+            # the flag of step t belongs to the position it started from: positions[t - 1]
+            inside = np.flatnonzero(record.theta_hit[1:])
+            bad = np.flatnonzero(record.theta_violation[1:])
+            ax.scatter(p[inside, 0], p[inside, 1], s=14, facecolors="none", edgecolors="tab:orange",
+                       zorder=3, label=f"in a precondition ({inside.size})")  # fmt: skip
+            ax.scatter(p[bad, 0], p[bad, 1], s=60, marker="x", color="black", zorder=5,
+                       label=f"forbidden action taken ({bad.size})")  # fmt: skip
         ax.scatter(
             [goal[axes[0]]], [goal[axes[1]]], marker="*", s=140, color="tab:green", zorder=4, label="end"
         )

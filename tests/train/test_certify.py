@@ -200,3 +200,17 @@ def test_an_empty_frontier_is_a_proof():
     bad = network_to_actor(_constant_policy(1))
     lo, hi, proved = frontier_boxes(bad, _terms(PROPS)[0], 0.0, max_boxes=64)
     assert not proved and lo.shape[0] > 0
+
+
+def test_render_marks_the_runtime_violations(tmp_path):
+    from colonverify.env.geometry import make_colon
+    from colonverify.env.plot import plot_run, record_episode
+
+    theta_down = [p for p in PROPS if p.name == "theta_down"]
+    colon, policy = make_colon("colon3"), NetworkPolicy(_constant_policy(2))
+    for seed in range(8):  # the start state decides whether the tip meets a bright bottom row
+        rec = record_episode(policy, colon, seed=seed, n_frames=1, properties=theta_down)
+        if rec.theta_hit.any():
+            break
+    assert rec.theta_hit.shape == rec.contact.shape and rec.theta_violation.sum() == rec.theta_hit.sum() > 0
+    assert plot_run(rec, tmp_path / "run.png").stat().st_size > 0
