@@ -276,6 +276,45 @@ th{background:#eee}td:first-child{text-align:left}img{max-width:100%}figure{disp
 figcaption{font-size:0.85em;color:#555}.safe{color:#080;font-weight:bold}"""
 
 
+def _certificates(results: list[ModelResult]) -> str:
+    """Per model with a training sidecar: its own certificate (``train --certify``) and the runtime
+    violations measured along its evaluation episodes, next to this run's verdicts."""
+    rows = []
+    for m in results:
+        side = m.model.sidecar or {}
+        runtime = side.get("runtime") or {}
+        cert = {c.get("property"): c for c in side.get("certificate") or []}
+        if not runtime and not cert:
+            continue
+        for r in m.results:
+            name = r["property"]
+            c = cert.get(name, {})
+            rt = runtime.get(name, {})
+            rows.append(
+                [
+                    m.model.rel,
+                    "yes" if side.get("certified") else ("no" if "certified" in side else ""),
+                    name,
+                    r["status"],
+                    c.get("status", ""),
+                    c.get("margin_upper", c.get("margin")),
+                    rt.get("theta_hits", ""),
+                    rt.get("theta_violations", ""),
+                ]
+            )
+    if not rows:
+        return ""
+    headers = ["model", "certified in training", "property", "verdict (this run)", "training certificate",
+               "certified margin", "runtime hits", "runtime violations"]  # fmt: skip
+    intro = (
+        "<h2>Certificates and runtime violations</h2><p>The training certificate is the exact check of the "
+        "exported file at the end of <code>train --certify</code>; runtime hits / violations count the "
+        "evaluation steps whose observation lay in the property's precondition / took the forbidden action "
+        "(a proved-safe policy has 0 violations).</p>"
+    )
+    return intro + _table(headers, rows)
+
+
 def write_report(
     out: Path,
     results: list[ModelResult],
@@ -338,6 +377,7 @@ def write_report(
         if safe
         else "<p>None.</p>"
     )
+    parts.append(_certificates(results))
     unsafe = [m for m in results if not m.safe]
     if unsafe:
         parts.append("<h2>Models that are not completely safe</h2>")

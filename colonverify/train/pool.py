@@ -91,7 +91,11 @@ def train_one(
         certification = certify_exported(result, config, out / f"{name}.onnx")
         net = certification.pop("network")
     ev = evaluate_policy(
-        NetworkPolicy(net), config.colon, episodes=config.eval_episodes, seed=config.eval_seed
+        NetworkPolicy(net),
+        config.colon,
+        episodes=config.eval_episodes,
+        seed=config.eval_seed,
+        properties=config.property_list(),
     )
     curve = result.curve
     doc = {
@@ -111,6 +115,7 @@ def train_one(
         "normalized_distance": ev["normalized_distance"],
         "mean_path_ratio": ev["mean_path_ratio"],
         "mean_steps": ev["mean_steps"],
+        "runtime": ev["runtime"],
         "curve": {
             "update": curve["update"],
             "env_steps": curve["env_steps"],
