@@ -42,7 +42,9 @@ def train(
         int | None, typer.Option(help=f"Env steps per policy (default 500000; {_DEFAULTS_DOC}).", min=1)
     ] = None,
     hidden: Annotated[str, typer.Option(help="Hidden widths of the MLPs.")] = "64,64",
-    cost_limit: Annotated[float, typer.Option(help="L-PPO episodic cost threshold d (paper: 500).")] = 500.0,
+    cost_limit: Annotated[
+        float, typer.Option(help="L-PPO episodic cost threshold d (default 25 binds here; the paper's: 500).")
+    ] = 25.0,
     lagrange: Annotated[
         str, typer.Option(help="Multiplier update: pid (PID Lagrangian), normalized or adam.")
     ] = "pid",

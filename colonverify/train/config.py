@@ -58,8 +58,12 @@ class LagrangeConfig:
     threshold ``d``, normalised by ``d`` so that the gains mean the same for d = 500 (the paper) and d = 25.
     """
 
-    cost_limit: float = 500.0
-    """d: episodic cost threshold (the paper's 500 contact steps per episode)."""
+    cost_limit: float = 25.0
+    """d: episodic cost threshold (contact steps per episode). The paper's d = 500 never binds in this
+    simulator (PPO's own episodic cost is ~130, lambda stays ~0); measured on colon3 (2 seeds, 100 greedy
+    episodes each): d = 500: 120-141 contacts, lambda 0-0.2; d = 50: 47-53, lambda ~13; d = 25: 42-49,
+    lambda ~30; d = 10: 38-72 and 98-100% success, lambda near its clamp. Success was 99-100% for d >= 25.
+    ``--cost-limit 500`` reproduces the paper (``examples/reproduce.sh`` passes it)."""
     method: str = "pid"
     """``pid``: PID Lagrangian (Stooke, Achiam, Abbeel 2020) on e; ``normalized``: gradient ascent
     ``lambda += lr * e``; ``adam``: OmniSafe's Adam step on ``-lambda * (J_c - d)`` (raw cost, moves about

@@ -32,7 +32,7 @@ def test_train_writes_onnx_and_sidecar(pool):
                      "lppo_colon0_s001.onnx"]
     side = json.loads((pool / "lppo" / "lppo_colon0_s001.json").read_text())
     assert side["algo"] == "lppo" and side["seed"] == 1 and side["env_steps"] == 256
-    assert side["config"]["lagrange"]["cost_limit"] == 500.0
+    assert side["config"]["lagrange"]["cost_limit"] == 25.0
 
 
 def test_rerun_skips_finished_seeds(pool):
