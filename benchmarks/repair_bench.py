@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -31,9 +32,8 @@ def main(argv: list[str] | None = None) -> int:
         out = args.out / model.parent.name / model.name
         cmd = [sys.executable, "-m", "colonverify", "repair", str(model), "-o", str(out), "--json"]
         cmd += ["--episodes", str(args.episodes)]
-        proc = subprocess.run(
-            cmd, capture_output=True, text=True, env={"OPENBLAS_NUM_THREADS": "1", **_env()}
-        )
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
         if proc.returncode not in (0, 1):
             return {"model": str(model), "error": proc.stderr.strip().splitlines()[-1:]}
         return json.loads(proc.stdout)
@@ -65,12 +65,6 @@ def main(argv: list[str] | None = None) -> int:
             f"{100 * change:+.1f} points, median {secs:.0f} s per policy"
         )
     return 0
-
-
-def _env() -> dict[str, str]:
-    import os
-
-    return dict(os.environ)
 
 
 if __name__ == "__main__":

@@ -37,19 +37,37 @@ def die_with_parent(parent: int, poll_s: float = 0.5) -> None:
     daemon thread polls the parent pid. The driver's own start-up thread spawns the workers and lives until
     they are shut down, so the death signal (sent when that thread exits) never fires early.
     """
+    _kill_me_with_parent()
+    if os.getppid() != parent:  # after prctl: a parent that died before it is caught here
+        os._exit(1)
+    threading.Thread(target=_watch, args=(lambda: os.getppid() == parent, poll_s), daemon=True).start()
+
+
+def die_with_process(pid: int, poll_s: float = 0.5) -> None:
+    """In a child whose parent is not ``pid`` (a fork server's child): never outlive process ``pid``."""
+    _kill_me_with_parent()
+
+    def alive() -> bool:
+        try:
+            os.kill(pid, 0)
+        except OSError:
+            return False
+        return True
+
+    threading.Thread(target=_watch, args=(alive, poll_s), daemon=True).start()
+
+
+def _kill_me_with_parent() -> None:
     if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):
             import ctypes
 
             libc = ctypes.CDLL(None, use_errno=True)
             libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
-    if os.getppid() != parent:  # after prctl: a parent that died before it is caught here
-        os._exit(1)
-    threading.Thread(target=_watch_parent, args=(parent, poll_s), daemon=True).start()
 
 
-def _watch_parent(parent: int, poll_s: float) -> None:
-    while os.getppid() == parent:
+def _watch(alive, poll_s: float) -> None:  # noqa: ANN001 - a zero-argument predicate
+    while alive():
         time.sleep(poll_s)
     os._exit(1)  # the driver was killed (kill -9): do not linger as an orphan
 

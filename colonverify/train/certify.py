@@ -31,45 +31,7 @@ from torch import nn
 
 from colonverify.network import Network
 from colonverify.spec.property import Property
-
-
-@dataclass(frozen=True)
-class CertifyConfig:
-    """Settings of the property loss and the repair loop (defaults measured on colon3, see benchmarks)."""
-
-    margin: float = 0.1
-    """Required gap in logits: every property point must have margin below ``-margin``."""
-    warmup: float = 0.5
-    """Fraction of the updates trained by PPO alone before the property loss starts (navigation first)."""
-    samples: int = 128
-    """Box samples per region per loss evaluation (half uniform, half corner-biased)."""
-    ibp_boxes: int = 16
-    """Random sub-boxes per region bounded by IBP per loss evaluation (0 disables)."""
-    ibp_width: float = 0.1
-    """Side of those sub-boxes, as a fraction of the region's side."""
-    coef: float = 1.0
-    """Initial (and minimum) weight of the property loss."""
-    multiplier_lr: float = 2.0
-    """Growth of the weight per update, times the fraction of violating samples."""
-    multiplier_max: float = 50.0
-    """Upper clamp of the weight."""
-    falsify_every: int = 5
-    """Updates between falsifier runs on the current actor."""
-    falsify_starts: int = 64
-    """Gradient-ascent starts per region per falsifier run."""
-    buffer_size: int = 2048
-    """Counterexamples (and near misses) kept, newest first."""
-    check_timeout: float = 30.0
-    """Seconds per property of the exact check of the exported model."""
-    repair_rounds: int = 8
-    """Verify -> counterexamples -> update rounds after training when a property is not yet proved."""
-    repair_steps: int = 150
-    """Gradient steps per repair round."""
-    repair_lr: float = 1e-3
-    """Adam learning rate of the repair steps."""
-    polish_rounds: int = 0
-    """After a repair is proved: rounds of distillation under a light property loss, each kept only if
-    the exact check still proves it (raises the agreement with the original actions)."""
+from colonverify.train.config import CertifyConfig
 
 
 @dataclass
@@ -115,24 +77,33 @@ def ibp_margin_upper(
     The last Linear is folded with each polytope's slack map before bounding, which is tighter than
     bounding the scores first.
     """
-    mods = list(actor)
-    c, r = (lo + hi) / 2, (hi - lo) / 2
-    for m in mods[:-1]:
-        if isinstance(m, nn.Linear):
-            c, r = c @ m.weight.T + m.bias, r @ m.weight.abs().T
-        elif isinstance(m, nn.ReLU):
-            l_, u_ = torch.relu(c - r), torch.relu(c + r)
-            c, r = (l_ + u_) / 2, (u_ - l_) / 2
-        else:
-            raise TypeError(f"IBP supports Linear/ReLU actors, got {type(m).__name__}")
-    last = mods[-1]
-    per = []
-    for A, b in polys:
-        Ws = -A @ last.weight  # slack s = b - A (W h + bias)
-        bs = b - A @ last.bias
-        ub = c @ Ws.T + r @ Ws.abs().T + bs
-        per.append(ub.min(dim=1).values)
+    linears, c, r, _ = _ibp_hidden(actor, lo, hi)
+    per = [_ibp_slack_upper(linears[-1], c, r, A, b).min(dim=1).values for A, b in polys]
     return torch.stack(per, dim=1).max(dim=1).values
+
+
+def _ibp_hidden(
+    actor: nn.Sequential, lo: torch.Tensor, hi: torch.Tensor
+) -> tuple[list[nn.Linear], torch.Tensor, torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]]]:
+    """IBP through the hidden layers: the Linears, the last hidden layer's centre and radius, and every
+    hidden pre-activation's (lower, upper) bounds."""
+    linears = [m for m in actor if isinstance(m, nn.Linear)]
+    if any(not isinstance(m, (nn.Linear, nn.ReLU)) for m in actor):
+        raise TypeError("the bounds support Linear/ReLU actors only")
+    c, r = (lo + hi) / 2, (hi - lo) / 2
+    bounds = []
+    for lin in linears[:-1]:
+        zc, zr = c @ lin.weight.T + lin.bias, r @ lin.weight.abs().T
+        bounds.append((zc - zr, zc + zr))
+        l_, u_ = torch.relu(zc - zr), torch.relu(zc + zr)
+        c, r = (l_ + u_) / 2, (u_ - l_) / 2
+    return linears, c, r, bounds
+
+
+def _ibp_slack_upper(last: nn.Linear, c: torch.Tensor, r: torch.Tensor, A: torch.Tensor, b: torch.Tensor):
+    """IBP upper bounds (B, K) of the slacks ``b - A (W h + bias)``, folded into the last layer first."""
+    Ws = -A @ last.weight
+    return c @ Ws.T + r @ Ws.abs().T + (b - A @ last.bias)
 
 
 def crown_margin_upper(
@@ -151,15 +122,7 @@ def crown_margin_upper(
     verifiably robust neural networks", ICLR 2020). ``smear``: also return, per box and input, the binding
     row's ``|coefficient| x width`` (where to split the box to tighten the bound).
     """
-    mods = list(actor)
-    linears = [m for m in mods if isinstance(m, nn.Linear)]
-    c, r = (lo + hi) / 2, (hi - lo) / 2
-    bounds = []  # (l, u) of each hidden pre-activation
-    for lin in linears[:-1]:
-        zc, zr = c @ lin.weight.T + lin.bias, r @ lin.weight.abs().T
-        bounds.append((zc - zr, zc + zr))
-        l_, u_ = torch.relu(zc - zr), torch.relu(zc + zr)
-        c, r = (l_ + u_) / 2, (u_ - l_) / 2
+    linears, c, r, bounds = _ibp_hidden(actor, lo, hi)
     c0, r0 = (lo + hi) / 2, (hi - lo) / 2
     per, smears = [], []
     last = linears[-1]
@@ -181,8 +144,7 @@ def crown_margin_upper(
             const = const + lam @ lin.bias
             lam = lam @ lin.weight
         ub = (lam @ c0[:, :, None]).squeeze(-1) + (lam.abs() @ r0[:, :, None]).squeeze(-1) + const
-        Ws = -A @ last.weight  # and IBP's bound of the same rows: CROWN-IBP is not always tighter
-        ub = torch.minimum(ub, c @ Ws.T + r @ Ws.abs().T + (b - A @ last.bias))
+        ub = torch.minimum(ub, _ibp_slack_upper(last, c, r, A, b))  # CROWN-IBP is not always tighter
         best, k = ub.min(dim=1)
         per.append(best)
         if smear:
@@ -272,7 +234,7 @@ class PropertyLoss:
         delta = self.cfg.margin
         total = torch.zeros(())
         viol = n_points = 0
-        for t, buf in zip(self.terms, self.buffer_x):
+        for t, buf, (f_lo, f_hi) in zip(self.terms, self.buffer_x, self.frontier):
             X = self._samples(t)
             m = poly_margin(actor(X), t.polys)
             total = total + torch.relu(m + delta).mean()
@@ -282,7 +244,6 @@ class PropertyLoss:
             if buf.shape[0]:  # counterexamples weigh as much as all the samples together
                 mb = poly_margin(actor(buf), t.polys)
                 total = total + torch.relu(mb + delta).mean()
-            f_lo, f_hi = self.frontier[self.terms.index(t)]
             if f_lo.shape[0]:  # the boxes the bound cannot prove yet: push their proved margin down
                 pick = torch.randint(0, f_lo.shape[0], (min(256, f_lo.shape[0]),), generator=self.generator)
                 ub = crown_margin_upper(actor, f_lo[pick], f_hi[pick], t.polys)
@@ -316,6 +277,16 @@ class PropertyLoss:
             return
         t = torch.as_tensor(np.asarray(X, dtype=np.float32))
         self.buffer_x[term] = torch.cat([t, self.buffer_x[term]])[: self.cfg.buffer_size // len(self.terms)]
+
+    def term_of(self, prop: int, x: np.ndarray) -> int:
+        """The region of property ``prop`` whose box holds ``x`` (the nearest one, up to clipping)."""
+        xt = torch.as_tensor(np.asarray(x, dtype=np.float32))
+        cands = [k for k, t in enumerate(self.terms) if t.prop == prop]
+        gaps = [
+            float((torch.relu(self.terms[k].lo - xt) + torch.relu(xt - self.terms[k].hi)).max())
+            for k in cands
+        ]
+        return cands[int(np.argmin(gaps))]
 
     def add_neighbourhood(self, term: int, x: np.ndarray, rng: np.random.Generator, n: int = 32) -> None:
         """A counterexample and ``n`` jittered copies around it (a violation is rarely a single point)."""
@@ -353,8 +324,7 @@ class PropertyLoss:
         if verify_timeout > 0:
             for i, p in enumerate(self.props):
                 for x in counterexamples(net, p, verify_timeout):
-                    term = next(k for k, t in enumerate(self.terms) if t.prop == i)
-                    self.add_points(term, x[None, :])
+                    self.add_points(self.term_of(i, x), x[None, :])
                     found += 1
         self.counterexamples_found += found
         return found
@@ -448,8 +418,8 @@ def repair_policy(
         loss.refresh_frontier(actor)
         for i, c in enumerate(cert):  # last, so they sit at the front of the buffer (and get IBP boxes)
             if c.get("counterexample") is not None:
-                term = next(k for k, t in enumerate(loss.terms) if t.prop == i)
-                loss.add_neighbourhood(term, np.asarray(c["counterexample"]), rng)
+                x = np.asarray(c["counterexample"])
+                loss.add_neighbourhood(loss.term_of(i, x), x, rng)
         # a penalty method: every round the exact check still fails doubles the property loss's weight
         loss.multiplier = min(cfg.multiplier_max, max(loss.multiplier, cfg.coef) * 2.0 ** min(rounds, 6))
         _steps(actor, opt, loss, obs, target, gen, cfg.repair_steps)

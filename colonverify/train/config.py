@@ -10,8 +10,6 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-from colonverify.train.certify import CertifyConfig
-
 ALGOS = ("ppo", "lppo")
 LAGRANGE_METHODS = ("pid", "normalized", "adam")
 
@@ -82,6 +80,46 @@ class LagrangeConfig:
     """Smoothing of the cost used by the derivative term."""
     lambda_max: float = 100.0
     """Upper clamp of lambda."""
+
+
+@dataclass(frozen=True)
+class CertifyConfig:
+    """Settings of the property loss and the repair loop (defaults measured on colon3, see benchmarks)."""
+
+    margin: float = 0.1
+    """Required gap in logits: every property point must have margin below ``-margin``."""
+    warmup: float = 0.5
+    """Fraction of the updates trained by PPO alone before the property loss starts (navigation first)."""
+    samples: int = 128
+    """Box samples per region per loss evaluation (half uniform, half corner-biased)."""
+    ibp_boxes: int = 16
+    """Random sub-boxes per region bounded per loss evaluation (by CROWN-IBP: ``crown_margin_upper``; the
+    name is kept so that earlier sidecars still load; 0 disables)."""
+    ibp_width: float = 0.1
+    """Side of those sub-boxes, as a fraction of the region's side."""
+    coef: float = 1.0
+    """Initial (and minimum) weight of the property loss."""
+    multiplier_lr: float = 2.0
+    """Growth of the weight per update, times the fraction of violating samples."""
+    multiplier_max: float = 50.0
+    """Upper clamp of the weight."""
+    falsify_every: int = 5
+    """Updates between falsifier runs on the current actor."""
+    falsify_starts: int = 64
+    """Gradient-ascent starts per region per falsifier run."""
+    buffer_size: int = 2048
+    """Counterexamples (and near misses) kept, newest first."""
+    check_timeout: float = 30.0
+    """Seconds per property of the exact check of the exported model."""
+    repair_rounds: int = 8
+    """Verify -> counterexamples -> update rounds after training when a property is not yet proved."""
+    repair_steps: int = 150
+    """Gradient steps per repair round."""
+    repair_lr: float = 1e-3
+    """Adam learning rate of the repair steps."""
+    polish_rounds: int = 0
+    """After a repair is proved: rounds of distillation under a light property loss, each kept only if
+    the exact check still proves it (raises the agreement with the original actions)."""
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,7 @@ best attempt is always written; its sidecar says whether it is verified.
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -96,7 +97,5 @@ def repair_model(
         "original_sha256": original.sha256(),
         "time_s": round(time.perf_counter() - t0, 3),
     }
-    import json
-
     write_atomic(output.with_suffix(".json"), json.dumps(doc, indent=1, allow_nan=False) + "\n")
     return doc

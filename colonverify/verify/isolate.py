@@ -49,36 +49,13 @@ def _ray_driver() -> bool:
         return True
 
 
-def _die_with(requester: int) -> None:
-    """Never outlive the process that asked for this run (our parent is the fork server, not it)."""
-    import contextlib
-    import signal
-    import sys
-    import time
-
-    if sys.platform.startswith("linux"):  # the fork server exits with its owner; so do we
-        with contextlib.suppress(OSError, AttributeError):
-            import ctypes
-
-            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
-
-    def watch() -> None:
-        while True:
-            try:
-                os.kill(requester, 0)
-            except OSError:
-                os._exit(1)
-            time.sleep(0.5)
-
-    threading.Thread(target=watch, daemon=True).start()
-
-
 def _child(
     conn: Any, requester: int, name: str, net: Network, prop: Property, options: VerifyOptions, seconds: float
 ) -> None:
+    from colonverify.cluster import die_with_process
     from colonverify.verify import engine
 
-    _die_with(requester)
+    die_with_process(requester)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     try:
         result = engine(name)(net, prop, options, Deadline(seconds))
