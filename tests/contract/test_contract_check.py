@@ -243,3 +243,20 @@ def test_internal_errors_get_their_own_exit_code(capsys, monkeypatch):
     code, lines, _ = run(["check", str(MODEL), "-p", str(THETA_UP)], capsys)
     assert code == 4
     assert len(lines) == 1 and lines[0].startswith("internal error: RuntimeError: something broke")
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["{model}", "-o", "{tmp}/out.txt"], ".onnx"),
+        (["{tmp}/none.onnx", "-o", "{tmp}/out.onnx"], "none.onnx"),
+        (["{model}", "-o", "{tmp}/out.onnx", "--colon", "colon9"], "colon9"),
+        (["{model}", "-o", "{tmp}/out.onnx", "--timeout", "inf"], "timeout"),
+        (["{model}", "-o", "{tmp}"], "--output"),
+    ],
+)
+def test_repair_bad_input(tmp_path, capsys, args, needle):
+    args = [a.replace("{tmp}", str(tmp_path)).replace("{model}", str(MODEL)) for a in args]
+    code, lines, _ = run(["repair", *args], capsys)
+    assert_contract(code, lines, needle)
+    assert not [p for p in tmp_path.rglob("*.onnx")]
