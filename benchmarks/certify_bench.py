@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         base = replace(TrainConfig(total_timesteps=args.steps), **SETTINGS[name])
         out = args.out / name.replace("+", "_")
         t0 = time.perf_counter()
-        outcomes = run_pool(base, seeds, out, workers=args.workers, show_progress=False)
+        outcomes = run_pool(base, seeds, out, workers=args.workers, show_progress=False, population=1)
         wall = time.perf_counter() - t0
         rows[name] = []
         for seed in seeds:

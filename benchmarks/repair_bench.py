@@ -25,13 +25,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("out/repair"))
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--method", default="patch", choices=["patch", "finetune"])
     args = ap.parse_args(argv)
     models = sorted(m for pool in args.pools for m in pool.glob("*.onnx"))
 
     def repair(model: Path) -> dict:
         out = args.out / model.parent.name / model.name
         cmd = [sys.executable, "-m", "colonverify", "repair", str(model), "-o", str(out), "--json"]
-        cmd += ["--episodes", str(args.episodes)]
+        cmd += ["--episodes", str(args.episodes), "--method", args.method]
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
         proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
         if proc.returncode not in (0, 1):
@@ -42,16 +43,18 @@ def main(argv: list[str] | None = None) -> int:
         docs = list(ex.map(repair, models))
     ok = [d for d in docs if "error" not in d]
     print(
-        "| model | verified | rounds | agreement | success before -> after | contacts before -> after | s |"
+        "| model | verified | method | rounds | hidden | agreement | success before -> after "
+        "| contacts before -> after | s |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for d in docs:
         if "error" in d:
             print(f"| {d['model']} | error: {d['error']} |")
             continue
         b, a = d["before"], d["after"]
         print(
-            f"| {Path(d['model']).name} | {d['verified']} | {d['rounds']} | {d['agreement']:.3f} "
+            f"| {Path(d['model']).name} | {d['verified']} | {d['method']} | {d['rounds']} "
+            f"| {'-'.join(map(str, d['hidden']))} | {d['agreement']:.3f} "
             f"| {b['success_rate']:.2f} -> {a['success_rate']:.2f} "
             f"| {b['mean_contacts']:.0f} -> {a['mean_contacts']:.0f} | {d['time_s']:.0f} |"
         )

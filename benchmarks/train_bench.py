@@ -40,8 +40,15 @@ def ours(algo: str, seed: int, steps: int, eval_every: int) -> dict[str, Any]:
 
     from colonverify.train.ppo import train
 
-    cfg = replace(TrainConfig(), algo=algo, colon=COLON, seed=seed, total_timesteps=steps,
-                  eval_every=eval_every, eval_every_episodes=32)
+    cfg = replace(
+        TrainConfig(),
+        algo=algo,
+        colon=COLON,
+        seed=seed,
+        total_timesteps=steps,
+        eval_every=eval_every,
+        eval_every_episodes=32,
+    )
     res = train(cfg)
     c = res.curve
     hit = next((i for i, s in enumerate(c["eval_success"]) if s is not None and s >= 0.9), None)
@@ -102,10 +109,15 @@ def sb3(seed: int, steps: int, eval_every: int) -> dict[str, Any] | None:
             done = term | trunc
             infos = [{} for _ in range(self.num_envs)]
             for i in np.flatnonzero(done):
-                infos[i] = {"terminal_observation": info["final_obs"][i],
-                            "TimeLimit.truncated": bool(trunc[i] and not term[i]),
-                            "episode": {"r": float(info["episode_return"][i]),
-                                        "l": int(info["episode_length"][i]), "t": 0.0}}
+                infos[i] = {
+                    "terminal_observation": info["final_obs"][i],
+                    "TimeLimit.truncated": bool(trunc[i] and not term[i]),
+                    "episode": {
+                        "r": float(info["episode_return"][i]),
+                        "l": int(info["episode_length"][i]),
+                        "t": 0.0,
+                    },
+                }
             return obs, rew.astype(np.float32), done, infos
 
         def close(self) -> None:
@@ -140,8 +152,9 @@ def sb3(seed: int, steps: int, eval_every: int) -> dict[str, Any] | None:
             if self.rollouts and self.rollouts % eval_every == 0 and self.hit is None:
                 t = time.perf_counter()
                 train_s = t - self.t0 - self.eval_s
-                succ = evaluate_policy(lambda o: self.model.predict(o, deterministic=True)[0], COLON,
-                                       episodes=32, seed=EVAL_SEED)["success_rate"]
+                succ = evaluate_policy(
+                    lambda o: self.model.predict(o, deterministic=True)[0], COLON, episodes=32, seed=EVAL_SEED
+                )["success_rate"]
                 self.eval_s += time.perf_counter() - t
                 if succ >= 0.9:
                     self.hit = (self.num_timesteps, train_s)
@@ -151,18 +164,30 @@ def sb3(seed: int, steps: int, eval_every: int) -> dict[str, Any] | None:
         return p.learning_rate * frac
 
     model = PPO(
-        "MlpPolicy", env, learning_rate=schedule, n_steps=p.num_steps,
-        batch_size=p.num_envs * p.num_steps // p.num_minibatches, n_epochs=p.update_epochs, gamma=p.gamma,
-        gae_lambda=p.gae_lambda, clip_range=p.clip_coef, ent_coef=p.ent_coef, vf_coef=p.vf_coef,
-        max_grad_norm=p.max_grad_norm, seed=seed, device="cpu", verbose=0,
+        "MlpPolicy",
+        env,
+        learning_rate=schedule,
+        n_steps=p.num_steps,
+        batch_size=p.num_envs * p.num_steps // p.num_minibatches,
+        n_epochs=p.update_epochs,
+        gamma=p.gamma,
+        gae_lambda=p.gae_lambda,
+        clip_range=p.clip_coef,
+        ent_coef=p.ent_coef,
+        vf_coef=p.vf_coef,
+        max_grad_norm=p.max_grad_norm,
+        seed=seed,
+        device="cpu",
+        verbose=0,
         policy_kwargs={"net_arch": {"pi": [64, 64], "vf": [64, 64]}, "activation_fn": torch.nn.ReLU},
     )
     probe = Probe()
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps, callback=probe)
     wall = time.perf_counter() - t0 - probe.eval_s
-    final = evaluate_policy(lambda o: model.predict(o, deterministic=True)[0], COLON, episodes=100,
-                            seed=EVAL_SEED)
+    final = evaluate_policy(
+        lambda o: model.predict(o, deterministic=True)[0], COLON, episodes=100, seed=EVAL_SEED
+    )
     return {
         "learner": "sb3-ppo",
         "seed": seed,
@@ -198,12 +223,25 @@ def main() -> None:
             else:
                 rows.append(row)
                 print(json.dumps(row), flush=True)
-    cols = ("learner", "seed", "env_steps", "wall_s", "env_share", "steps_per_s", "steps_to_90",
-            "wall_to_90_s", "final_success", "final_contacts")
+    cols = (
+        "learner",
+        "seed",
+        "env_steps",
+        "wall_s",
+        "env_share",
+        "steps_per_s",
+        "steps_to_90",
+        "wall_to_90_s",
+        "final_success",
+        "final_contacts",
+    )
     print(" | ".join(cols))
     for r in rows:
-        print(" | ".join("-" if r[c] is None else f"{r[c]:.3g}" if isinstance(r[c], float) else str(r[c])
-                         for c in cols))
+        print(
+            " | ".join(
+                "-" if r[c] is None else f"{r[c]:.3g}" if isinstance(r[c], float) else str(r[c]) for c in cols
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -17,6 +17,19 @@ from colonverify.network import Affine, Network  # noqa: E402
 from colonverify.spec import load_properties, load_property  # noqa: E402
 from colonverify.verify import Status, Verdict, VerifyOptions, verify  # noqa: E402
 
+
+def _register_env_if_gymnasium_is_loaded() -> None:
+    """Register ``ColonNav-v0`` when gymnasium is already imported (free then). Without it,
+    ``gymnasium.make("colonverify.env:ColonNav-v0")`` imports and registers the environment itself
+    (Gymnasium's ``module:EnvId`` form), so ``import colonverify`` never pays for importing gymnasium."""
+    import sys
+
+    if "gymnasium" in sys.modules:
+        import colonverify.env  # noqa: F401  (registers on import)
+
+
+_register_env_if_gymnasium_is_loaded()
+
 __all__ = [
     "Affine",
     "Network",

@@ -1,7 +1,7 @@
-"""Worker plumbing shared by ``select`` and ``train``: local process pools and Ray.
+"""Process plumbing under ``colonverify.executor`` (and the engine children of ``verify/isolate.py``).
 
-Only the driver writes results (the store, the pool folder); tasks return values. Ray is an optional
-extra (``pip install 'colonverify[cluster]'``) and is imported only here.
+Workers that die with their driver and ignore Ctrl-C, stopping a process pool at once, and the Ray
+session. Ray is an optional extra (``pip install 'colonverify[cluster]'``) and is imported only here.
 """
 
 from __future__ import annotations

@@ -95,4 +95,3 @@ def optimised_upper(
         e = np.exp(theta - theta.max(axis=1, keepdims=True))
         lam = e / e.sum(axis=1, keepdims=True)
     return best
-

@@ -16,8 +16,18 @@ from colonverify.cli._common import MethodOption, PropertyOption, check_method, 
 def check(
     model: Annotated[
         Path,
-        typer.Argument(help="Policy model: .onnx, or .pt/.pth (TorchScript, nn.Sequential, state_dict)."),
+        typer.Argument(
+            help="Policy model: .onnx, .pt/.pth (TorchScript, nn.Sequential, state_dict) or an SB3 model.zip."
+        ),
     ],
+    properties: Annotated[
+        list[Path] | None,
+        typer.Argument(
+            help="Property files (.vnnlib/.vnnlib.gz/.toml) or folders, as in VNN-COMP's "
+            "`check net.onnx prop.vnnlib`; the same as -p.",
+            show_default=False,
+        ),
+    ] = None,
     prop: PropertyOption = None,
     method: MethodOption = "auto",
     timeout: Annotated[float, typer.Option(help="Seconds per property.", min=0.0)] = 60.0,
@@ -51,7 +61,7 @@ def check(
         if result_file is not None:
             check_output_path(result_file, "--result-file")
         loaded = load_model(model)
-        props = load_properties(prop)
+        props = load_properties([*(properties or []), *(prop or [])] or None)
         for _, p in props:
             check_fits(p, loaded.network.input_dim, loaded.network.output_dim, model)
         if result_file is not None and len(props) != 1:

@@ -15,7 +15,7 @@ from colonverify.cli._common import PropertyOption, quiet_numpy, user_errors
 @app.command()
 def repair(
     model: Annotated[
-        Path, typer.Argument(help="Policy to repair: .onnx or .pt/.pth (a 16 -> 5 ReLU network).")
+        Path, typer.Argument(help="Policy to repair: .onnx, .pt/.pth or SB3 .zip (a 16 -> 5 ReLU network).")
     ],
     output: Annotated[
         Path, typer.Option("--output", "-o", help="Repaired policy (.onnx) + OUT.json sidecar.")
@@ -28,6 +28,16 @@ def repair(
     timeout: Annotated[float, typer.Option(help="Seconds per property of each exact check.", min=0.1)] = 30.0,
     episodes: Annotated[int, typer.Option(help="Episodes of the before/after evaluation.", min=1)] = 50,
     seed: Annotated[int, typer.Option(help="Seed of every random choice.", min=0)] = 0,
+    method: Annotated[
+        str,
+        typer.Option(
+            help="patch: add a local patch on each violated box (the original's scores are kept exactly "
+            "outside them); finetune: retrain the weights, same architecture."
+        ),
+    ] = "patch",
+    band: Annotated[
+        float, typer.Option(help="patch: L1 width around a box over which its patch fades out.", min=1e-6)
+    ] = 0.01,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as one JSON object.")] = False,
 ) -> None:
     """Repair a policy until every property is proved (exit 0), or the budget ends (exit 1, best attempt
@@ -39,25 +49,30 @@ def repair(
         from colonverify.env.geometry import make_colon
         from colonverify.errors import UsageError
         from colonverify.spec import check_fits, load_properties
-        from colonverify.train.repair import repair_model
+        from colonverify.train.repair import METHODS, repair_model
 
         if output.suffix.lower() != ".onnx":
             raise UsageError(f"--output {output} must end in .onnx (the repaired policy is written as ONNX)")
         if not math.isfinite(timeout):
             raise UsageError(f"--timeout must be finite, got {timeout}")
+        if method not in METHODS:
+            raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+        if not math.isfinite(band):
+            raise UsageError(f"--band must be finite, got {band}")
         check_output_path(output, "--output")
         make_colon(colon)
         props = [p for _, p in load_properties(prop)]
         for p in props:
             check_fits(p, 16, 5)
-        doc = repair_model(model, output, props, colon, seed, episodes, rounds, timeout)
+        doc = repair_model(model, output, props, colon, seed, episodes, rounds, timeout, method, band)
     if as_json:
         typer.echo(json.dumps(doc, indent=1))
     else:
         state = "verified" if doc["verified"] else "NOT verified (best attempt written)"
         typer.echo(
-            f"{doc['output']}: {state} after {doc['rounds']} rounds; action agreement {doc['agreement']:.3f} "
-            f"on {doc['agreement_states']} visited states; success {doc['before']['success_rate']:.2f} -> "
+            f"{doc['output']}: {state} by {doc['method']} after {doc['rounds']} rounds; action agreement "
+            f"{doc['agreement']:.3f} on {doc['agreement_states']} visited states; success "
+            f"{doc['before']['success_rate']:.2f} -> "
             f"{doc['after']['success_rate']:.2f}, contacts {doc['before']['mean_contacts']:.1f} -> "
             f"{doc['after']['mean_contacts']:.1f} ({doc['time_s']:.1f} s)"
         )

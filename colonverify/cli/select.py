@@ -85,15 +85,15 @@ def select(
         from colonverify.atomic import check_output_path
         from colonverify.cluster import import_ray
         from colonverify.errors import UsageError
+        from colonverify.executor import BACKENDS, Display
         from colonverify.select import discover, ranked_safe, select_pool
         from colonverify.select.report import read_eval_csv, report_paths
-        from colonverify.select.run import EXECUTORS
         from colonverify.spec import load_properties
         from colonverify.verify import VerifyOptions
 
         check_method(method)
-        if executor not in EXECUTORS:
-            raise UsageError(f"--executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
+        if executor not in BACKENDS:
+            raise UsageError(f"--executor must be one of {', '.join(BACKENDS)}, got {executor!r}")
         if address is not None and executor != "ray":
             raise UsageError("--address needs --executor ray")
         if executor == "ray":
@@ -119,7 +119,8 @@ def select(
         n_workers = workers if workers is not None else os.cpu_count() or 1
         db = _open_store(store, pool)
         try:
-            with _Bar(disabled=no_progress or as_json) as bar:
+            shown = not (no_progress or as_json) and sys.stderr.isatty()
+            with Display("verifying", enabled=shown, count=True) as bar:
                 results = select_pool(
                     models,
                     props,
@@ -131,7 +132,7 @@ def select(
                     address=address,
                     stats=stats,
                     on_start=bar.start,
-                    on_done=lambda m, v: bar.advance(m),
+                    on_done=lambda m, v: bar.advance(1, note=m.rel),
                 )
         except KeyboardInterrupt:
             kept = db.count() if db is not None else 0
@@ -272,54 +273,6 @@ def _write_csv(path: Path, results: list, pool: Path) -> None:
                 ]
             )
     write_atomic(path, buf.getvalue())
-
-
-class _Bar:
-    """A Rich progress bar with ETA on stderr, counting (model, property) pairs; no-op when disabled."""
-
-    def __init__(self, disabled: bool) -> None:
-        self.disabled = disabled or not sys.stderr.isatty()
-        self.progress: Any = None
-        self.task: Any = None
-
-    def __enter__(self) -> _Bar:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        if self.progress is not None:
-            self.progress.stop()
-
-    def start(self, total: int) -> None:
-        """``total`` pairs are about to be verified."""
-        if self.disabled or total == 0:
-            return
-        from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
-        self.progress = Progress(
-            TextColumn("verifying"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            TextColumn("ETA"),
-            TimeRemainingColumn(),
-            TextColumn("{task.description}"),
-            console=Console(stderr=True),
-        )
-        self.progress.start()
-        self.task = self.progress.add_task("", total=total)
-
-    def advance(self, model: Any) -> None:
-        """One pair of ``model`` finished."""
-        if self.progress is not None:
-            self.progress.update(self.task, advance=1, description=model.rel)
 
 
 def _fmt(v: Any, digits: int = 3) -> str:

@@ -20,7 +20,7 @@ ColonOpt = Annotated[
     str, typer.Option("--colon", help="colon0..colon3 (increasing difficulty) or random:SEED.")
 ]
 PolicyOpt = Annotated[
-    str, typer.Option("--policy", help="lumen (lumen-following), random, or a MODEL.onnx/.pt file.")
+    str, typer.Option("--policy", help="lumen (lumen-following), random, or a MODEL.onnx/.pt/.zip file.")
 ]
 SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the start states (and of the random policy).")]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout instead of a table.")]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -11,6 +12,7 @@ import typer
 
 from colonverify.cli import app
 from colonverify.cli._common import check_output_dir, print_error, print_warning, quiet_numpy, user_errors
+from colonverify.train.pool import DEFAULT_POPULATION  # no torch: the pool module imports it lazily
 
 _DEFAULTS_DOC = "see colonverify/train/config.py"
 
@@ -51,6 +53,10 @@ def train(
     eval_episodes: Annotated[int, typer.Option(help="Greedy evaluation episodes per policy.", min=1)] = 100,
     as_json: Annotated[bool, typer.Option("--json", help="Per-seed summary as JSON on stdout.")] = False,
     no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bars on stderr.")] = False,
+    population: Annotated[
+        str, typer.Option(help="Seeds trained together as one batched learner (a job): K or auto.")
+    ] = str(DEFAULT_POPULATION),
+    device: Annotated[str, typer.Option(help="Where the learner runs: cpu or cuda.")] = "cpu",
     executor: Annotated[str, typer.Option(help="local (processes) or ray (colonverify[cluster]).")] = "local",
     address: Annotated[str | None, typer.Option(help="Ray cluster address (default: a local Ray).")] = None,
     certify: Annotated[
@@ -73,8 +79,10 @@ def train(
 ) -> None:
     """Train one policy per seed into a pool folder: NAME.onnx (the argmax policy's logits) + NAME.json.
 
-    Re-running the same command resumes: seeds whose NAME.onnx and NAME.json exist are skipped.
-    Exit code 0 when every seed is trained or skipped, 1 when some seed failed, 2 on bad input.
+    Seeds are trained in groups of --population members, one group per worker at a time. Re-running the
+    same command resumes: seeds whose NAME.onnx and NAME.json exist are skipped (also within a group).
+    Exit code 0 when every seed is trained or skipped, 1 when some seed failed, 2 on bad input,
+    130 interrupted (Ctrl-C or SIGTERM; finished policies are kept).
     """
     with user_errors(), quiet_numpy():
         import math
@@ -82,8 +90,9 @@ def train(
 
         from colonverify.env.geometry import make_colon
         from colonverify.errors import UsageError
+        from colonverify.executor import BACKENDS
         from colonverify.train.config import ALGOS, LAGRANGE_METHODS, LagrangeConfig, TrainConfig
-        from colonverify.train.pool import parse_seeds, run_pool
+        from colonverify.train.pool import check_device, parse_population, parse_seeds, run_pool
 
         if algo not in ALGOS:
             raise UsageError(f"--algo must be one of {', '.join(ALGOS)}, got {algo!r}")
@@ -91,8 +100,10 @@ def train(
             raise UsageError(f"--lagrange must be one of {', '.join(LAGRANGE_METHODS)}, got {lagrange!r}")
         if not (math.isfinite(cost_limit) and cost_limit > 0):
             raise UsageError(f"--cost-limit must be a positive finite number, got {cost_limit}")
-        if executor not in ("local", "ray"):
-            raise UsageError(f"--executor must be local or ray, got {executor!r}")
+        if executor not in BACKENDS:
+            raise UsageError(f"--executor must be one of {', '.join(BACKENDS)}, got {executor!r}")
+        members = parse_population(population)
+        check_device(device, available=executor == "local")  # a Ray cluster's nodes may have GPUs we lack
         if executor == "ray":
             from colonverify.cluster import import_ray
 
@@ -122,16 +133,22 @@ def train(
             base = replace(base, certify=cc, properties=paths)
         elif prop or repair_rounds is not None:
             raise UsageError("--property and --repair-rounds need --certify")
-        outcomes = run_pool(
-            base,
-            seed_list,
-            out,
-            workers=workers or os.cpu_count() or 1,
-            show_progress=not no_progress,
-            warn=print_warning,
-            executor=executor,
-            address=address,
-        )
+        try:
+            outcomes = run_pool(
+                base,
+                seed_list,
+                out,
+                workers=workers or os.cpu_count() or 1,
+                show_progress=not no_progress,
+                warn=print_warning,
+                executor=executor,
+                address=address,
+                population=members,
+                device=device,
+            )
+        except KeyboardInterrupt:  # here, not in main(): Typer turns it into a silent exit 130
+            sys.stderr.write("interrupted: finished results are kept; re-run the same command to resume\n")
+            raise typer.Exit(code=130) from None
         summary = [_summary_row(o) for o in outcomes]
         if as_json:
             typer.echo(json.dumps(summary, indent=1))

@@ -11,6 +11,10 @@ Actions rotate the (heading ``h``, up ``u``) frame about the camera's own axes, 
 0 center: none; 1 up: about ``right`` towards ``u``; 2 down: away from ``u``; 3 right: about ``u``
 towards ``right``; 4 left: away from ``right``. The frame turns about the front sphere's centre (the
 camera end), so on a turn the rear of the capsule swings out by about 1.2 mm per step.
+
+``advance`` is the whole step of a batch in one compiled call (steer, move, confine, reward, counters).
+Helpers that work on one tip take scalars and are inlined; a call between compiled functions with array
+arguments costs atomic reference-count updates per array, so those happen once per batch, not per tip.
 """
 
 from __future__ import annotations
@@ -22,41 +26,48 @@ import numpy as np
 import numpy.typing as npt
 
 from colonverify.env.render import locate, radius_at
+from colonverify.env.reward import step_reward
 
 FloatArray = npt.NDArray[np.float64]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def rotate_frame(h0, h1, h2, u0, u1, u2, a, c, s):  # noqa: ANN001, ANN201 - numba kernel
+    """One (heading, up) frame turned by action ``a`` (c, s: cosine, sine of the turn), re-orthonormalised."""
+    if a == 1 or a == 2:
+        sg = s if a == 1 else -s
+        n0, n1, n2 = c * h0 + sg * u0, c * h1 + sg * u1, c * h2 + sg * u2
+        u0, u1, u2 = c * u0 - sg * h0, c * u1 - sg * h1, c * u2 - sg * h2
+        h0, h1, h2 = n0, n1, n2
+    elif a == 3 or a == 4:
+        sg = s if a == 3 else -s
+        r0 = h1 * u2 - h2 * u1
+        r1 = h2 * u0 - h0 * u2
+        r2 = h0 * u1 - h1 * u0
+        h0, h1, h2 = c * h0 + sg * r0, c * h1 + sg * r1, c * h2 + sg * r2
+    # Re-orthonormalise so rounding never accumulates.
+    nh = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
+    h0, h1, h2 = h0 / nh, h1 / nh, h2 / nh
+    dot = u0 * h0 + u1 * h1 + u2 * h2
+    u0, u1, u2 = u0 - dot * h0, u1 - dot * h1, u2 - dot * h2
+    nu = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+    return h0, h1, h2, u0 / nu, u1 / nu, u2 / nu
+
+
+@numba.njit(cache=True, error_model="numpy")
 def rotate_frames(head, up, actions, turn):  # noqa: ANN001, ANN201 - numba kernel
     """Rotate the N (heading, up) frames in place by one steering step each (see the module docstring)."""
     c = math.cos(turn)
     s = math.sin(turn)
     for i in range(head.shape[0]):
-        a = actions[i]
-        h0, h1, h2 = head[i, 0], head[i, 1], head[i, 2]
-        u0, u1, u2 = up[i, 0], up[i, 1], up[i, 2]
-        if a == 1 or a == 2:
-            sg = s if a == 1 else -s
-            n0, n1, n2 = c * h0 + sg * u0, c * h1 + sg * u1, c * h2 + sg * u2
-            u0, u1, u2 = c * u0 - sg * h0, c * u1 - sg * h1, c * u2 - sg * h2
-            h0, h1, h2 = n0, n1, n2
-        elif a == 3 or a == 4:
-            sg = s if a == 3 else -s
-            r0 = h1 * u2 - h2 * u1
-            r1 = h2 * u0 - h0 * u2
-            r2 = h0 * u1 - h1 * u0
-            h0, h1, h2 = c * h0 + sg * r0, c * h1 + sg * r1, c * h2 + sg * r2
-        # Re-orthonormalise so rounding never accumulates.
-        nh = math.sqrt(h0 * h0 + h1 * h1 + h2 * h2)
-        h0, h1, h2 = h0 / nh, h1 / nh, h2 / nh
-        dot = u0 * h0 + u1 * h1 + u2 * h2
-        u0, u1, u2 = u0 - dot * h0, u1 - dot * h1, u2 - dot * h2
-        nu = math.sqrt(u0 * u0 + u1 * u1 + u2 * u2)
+        h0, h1, h2, u0, u1, u2 = rotate_frame(
+            head[i, 0], head[i, 1], head[i, 2], up[i, 0], up[i, 1], up[i, 2], actions[i], c, s
+        )
         head[i, 0], head[i, 1], head[i, 2] = h0, h1, h2
-        up[i, 0], up[i, 1], up[i, 2] = u0 / nu, u1 / nu, u2 / nu
+        up[i, 0], up[i, 1], up[i, 2] = u0, u1, u2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def confine(pos, head, piece, tip_radius, sphere_offsets, passes, V, Nm, U, L, R, S, contact, progress):  # noqa: ANN001, ANN201, E501
     """Project each capsule back inside the lumen; set contact (N,) bool, progress (N,) mm and piece (N,)."""
     M = L.shape[0]
@@ -100,6 +111,83 @@ def confine(pos, head, piece, tip_radius, sphere_offsets, passes, V, Nm, U, L, R
         piece[i] = k
         contact[i] = touched
         progress[i] = S[k] + min(max(a, 0.0), L[k])
+
+
+@numba.njit(cache=True, error_model="numpy")
+def advance(
+    actions,
+    pos,
+    head,
+    up,
+    piece,
+    progress,
+    steps,
+    contacts,
+    travelled,
+    episode_return,
+    episode_cost,
+    turn,
+    speed,
+    tip_radius,
+    sphere_offsets,
+    passes,
+    V,
+    Nm,
+    U,
+    L,
+    R,
+    S,
+    goal_s,
+    max_steps,
+    goal_reward,
+    contact_penalty,
+    distance_coef,
+    reward,
+    cost,
+    contact,
+    reached,
+    truncated,
+):  # noqa: ANN001, ANN201 - numba kernel
+    """One step of N tips: steer, move ``speed`` along the heading, confine, and book the step.
+
+    Updates the state arrays (pos .. episode_cost) in place and writes the step's (N,) ``reward``,
+    ``cost``, ``contact``, ``reached`` (the end) and ``truncated`` (the step limit, end not reached), with
+    the reward of ``reward.step_reward``. Returns False, and changes nothing, when an action is outside
+    0..4. Each tip's row depends only on that tip's state and action.
+    """
+    for i in range(actions.shape[0]):
+        if actions[i] < 0 or actions[i] > 4:
+            return False  # nothing changed
+    c = math.cos(turn)
+    s = math.sin(turn)
+    before = pos.copy()
+    for i in range(pos.shape[0]):
+        h0, h1, h2, u0, u1, u2 = rotate_frame(
+            head[i, 0], head[i, 1], head[i, 2], up[i, 0], up[i, 1], up[i, 2], actions[i], c, s
+        )
+        head[i, 0], head[i, 1], head[i, 2] = h0, h1, h2
+        up[i, 0], up[i, 1], up[i, 2] = u0, u1, u2
+        pos[i, 0] += speed * h0
+        pos[i, 1] += speed * h1
+        pos[i, 2] += speed * h2
+    # One call for the batch: a call between compiled functions costs atomic reference counts per array.
+    confine(pos, head, piece, tip_radius, sphere_offsets, passes, V, Nm, U, L, R, S, contact, progress)
+    for i in range(pos.shape[0]):
+        m0, m1, m2 = pos[i, 0] - before[i, 0], pos[i, 1] - before[i, 1], pos[i, 2] - before[i, 2]
+        travelled[i] += math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
+        steps[i] += 1
+        touched = contact[i]
+        contacts[i] += touched
+        prog = progress[i]
+        end = prog >= goal_s
+        r, cst = step_reward(goal_s - prog, touched, end, goal_reward, contact_penalty, distance_coef)
+        reward[i] = r
+        cost[i] = cst
+        reached[i] = end
+        truncated[i] = (steps[i] >= max_steps) and not end
+        episode_return[i] += r
+        episode_cost[i] += cst
+    return True
 
 
 def sphere_offsets(tip_radius: float, tip_length: float, n: int = 3) -> FloatArray:

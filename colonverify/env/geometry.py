@@ -128,6 +128,8 @@ class Colon:
     """(M,) piece lengths in mm (derived)."""
     directions: FloatArray = field(init=False, repr=False)
     """(M, 3) unit piece axis directions (derived)."""
+    slopes: FloatArray = field(init=False, repr=False)
+    """(M,) radius change per mm of axis in each piece, ``(radii[k+1] - radii[k]) / lengths[k]`` (derived)."""
 
     def __post_init__(self) -> None:
         for attr in ("vertices", "normals", "radii", "arclength"):
@@ -136,6 +138,7 @@ class Colon:
         lengths = np.linalg.norm(seg, axis=1)
         object.__setattr__(self, "lengths", _frozen(lengths))
         object.__setattr__(self, "directions", _frozen(seg / lengths[:, None]))
+        object.__setattr__(self, "slopes", _frozen((self.radii[1:] - self.radii[:-1]) / lengths))
 
     @property
     def n_pieces(self) -> int:

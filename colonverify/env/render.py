@@ -10,6 +10,16 @@ with the ray back to the camera has brightness ``min(1, (exposure_mm / d)^2 cos(
 inverse-square, exposure-normalised). A ray that meets no wall within ``CameraConfig.max_pieces`` is dark.
 The 4x4 observation is the mean brightness of the rays in each cell, row-major from the top-left, with
 "up" in the image being the camera's up vector.
+
+Speed: all rays of one frame start in the same piece and nearly all walk forward one piece at a time, so
+``shade_batch`` advances them as a wavefront: pass ``p`` takes every live ray through piece ``k0 + p`` in
+a branch-free loop (``wavefront_lane``) that LLVM vectorises (AVX2: four rays per instruction), then
+shades and drops the rays that finished. A ray that leaves through the back plane or meets a degenerate
+quadratic goes on alone in the scalar ``trace_from``. Ray by ray, both evaluate the same floating-point
+expressions as the one-ray walk ``trace`` (no fastmath: no reassociation, no fused multiply-adds), so
+observations are bit-identical to it (``tests/env/test_render_wavefront.py``) and to the simulator before
+this design (``tests/env/test_simulator_golden.py``). The per-ray helpers are inlined: a call between
+compiled functions updates each array argument's reference count atomically, which costs more than a ray.
 """
 
 from __future__ import annotations
@@ -27,7 +37,7 @@ from colonverify.env.geometry import Colon
 FloatArray = npt.NDArray[np.float64]
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def locate(x0, x1, x2, hint, V, Nm, U, L):  # noqa: ANN001, ANN201 - numba kernel
     """Piece holding point x near piece ``hint``: returns (piece, axial coordinate, rho, perp vector)."""
     M = L.shape[0]
@@ -77,20 +87,22 @@ def locate(x0, x1, x2, hint, V, Nm, U, L):  # noqa: ANN001, ANN201 - numba kerne
     return k, a, math.sqrt(q0 * q0 + q1 * q1 + q2 * q2), q0, q1, q2
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def radius_at(k, a, L, R):  # noqa: ANN001, ANN201 - numba kernel
     """Lumen radius in piece k at axial coordinate a (clamped to the piece)."""
     f = min(max(a / L[k], 0.0), 1.0)
     return R[k] + (R[k + 1] - R[k]) * f
 
 
-@numba.njit(cache=True)
-def trace(o0, o1, o2, d0, d1, d2, k, V, Nm, U, L, R, max_pieces):  # noqa: ANN001, ANN201 - numba kernel
-    """First wall hit of the unit ray o + t d starting inside piece k: returns (hit, t, cos_incidence)."""
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def trace_from(o0, o1, o2, d0, d1, d2, k, t, n_pieces, V, Nm, U, L, R, G):  # noqa: ANN001, ANN201 - kernel
+    """Continue the unit ray o + t d from distance ``t`` in piece ``k`` for at most ``n_pieces`` pieces.
+
+    Returns (hit, t, cos_incidence); ``G`` holds the pieces' radius slopes (``Colon.slopes``).
+    """
     M = L.shape[0]
-    t = 0.0
     inf = 1e300
-    for _ in range(max_pieces):
+    for _ in range(n_pieces):
         u0, u1, u2 = U[k, 0], U[k, 1], U[k, 2]
         w0 = o0 - V[k, 0]
         w1 = o1 - V[k, 1]
@@ -103,7 +115,7 @@ def trace(o0, o1, o2, d0, d1, d2, k, V, Nm, U, L, R, max_pieces):  # noqa: ANN00
         e0 = d0 - ad * u0
         e1 = d1 - ad * u1
         e2 = d2 - ad * u2
-        g = (R[k + 1] - R[k]) / L[k]
+        g = G[k]
         rr = R[k] + g * a0
         A = e0 * e0 + e1 * e1 + e2 * e2 - g * g * ad * ad
         B = q0 * e0 + q1 * e1 + q2 * e2 - g * ad * rr
@@ -144,17 +156,7 @@ def trace(o0, o1, o2, d0, d1, d2, k, V, Nm, U, L, R, max_pieces):  # noqa: ANN00
         if t_wall <= t_front and t_wall <= t_back:
             if t_wall >= inf:
                 return False, 0.0, 0.0
-            p0 = w0 + t_wall * d0
-            p1 = w1 + t_wall * d1
-            p2 = w2 + t_wall * d2
-            a = p0 * u0 + p1 * u1 + p2 * u2
-            ra = R[k] + g * a
-            n0 = p0 - a * u0 - g * ra * u0
-            n1 = p1 - a * u1 - g * ra * u1
-            n2 = p2 - a * u2 - g * ra * u2
-            nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-            c = (d0 * n0 + d1 * n1 + d2 * n2) / nn if nn > 0.0 else 1.0
-            return True, t_wall, max(c, 0.0)
+            return True, t_wall, wall_cosine(w0, w1, w2, d0, d1, d2, t_wall, u0, u1, u2, R[k], g)
         if t_front < t_back:
             t = t_front
             k += 1
@@ -168,34 +170,199 @@ def trace(o0, o1, o2, d0, d1, d2, k, V, Nm, U, L, R, max_pieces):  # noqa: ANN00
     return False, 0.0, 0.0
 
 
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def wall_cosine(w0, w1, w2, d0, d1, d2, t, u0, u1, u2, r0, g):  # noqa: ANN001, ANN201 - numba kernel
+    """cos(incidence) of a wall hit at o + t d in a piece (w = o - its first vertex, u axis, r0, g slope)."""
+    p0 = w0 + t * d0
+    p1 = w1 + t * d1
+    p2 = w2 + t * d2
+    a = p0 * u0 + p1 * u1 + p2 * u2
+    ra = r0 + g * a
+    n0 = p0 - a * u0 - g * ra * u0
+    n1 = p1 - a * u1 - g * ra * u1
+    n2 = p2 - a * u2 - g * ra * u2
+    nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    c = (d0 * n0 + d1 * n1 + d2 * n2) / nn if nn > 0.0 else 1.0
+    return max(c, 0.0)
+
+
 @numba.njit(cache=True)
-def shade_rays(
-    pos, head, up, hint, cam_offset, ray_x, ray_y, exposure2, min_d, max_pieces, V, Nm, U, L, R, out
+def trace(o0, o1, o2, d0, d1, d2, k, V, Nm, U, L, R, max_pieces):  # noqa: ANN001, ANN201 - numba kernel
+    """First wall hit of the unit ray o + t d starting inside piece k: returns (hit, t, cos_incidence)."""
+    G = (R[1:] - R[:-1]) / L
+    return trace_from(o0, o1, o2, d0, d1, d2, k, 0.0, max_pieces, V, Nm, U, L, R, G)
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def brightness(hit, t, c, exposure2, min_d2):  # noqa: ANN001, ANN201 - numba kernel
+    """Shaded brightness of a ray that met the wall at distance t with cos(incidence) c (0 if no hit)."""
+    if hit:
+        return min(exposure2 * c / max(t * t, min_d2), 1.0)
+    return 0.0
+
+
+# Outcomes of one ray in one piece of the wavefront (``shade_batch``).
+ON = 0
+"""On into the next piece."""
+WALL = 1
+"""Meets the wall in this piece."""
+DARK = 2
+"""Meets nothing within reach."""
+ALONE = 3
+"""Leaves through the back plane or meets a degenerate quadratic: finished alone by ``trace_from``."""
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def wavefront_lane(d0, d1, d2, t, u0, u1, u2, q0, q1, q2, g, rr, C, f0, f1, f2, num_f, b0, b1, b2, num_b):  # noqa: ANN001, ANN201, E501
+    """One ray's step through one piece: (outcome, distance), the expressions of ``trace_from``.
+
+    The distance is where the ray hits the wall (``WALL``) or enters the next piece (``ON``); for ``ALONE``
+    it is the ray's ``t`` on entering this piece, where ``trace_from`` takes over.
+
+    The piece's camera-only terms (q, rr, C, num_f, num_b) come precomputed. Every branch of
+    ``trace_from`` is a select here, so a loop over rays vectorises. (Skipping the back-plane division in
+    passes where no ray needs it was measured slower: the loop is bound by instruction count, not by
+    the divider, and the check costs more than the division.)
+    """
+    inf = 1e300
+    ad = d0 * u0 + d1 * u1 + d2 * u2
+    e0 = d0 - ad * u0
+    e1 = d1 - ad * u1
+    e2 = d2 - ad * u2
+    A = e0 * e0 + e1 * e1 + e2 * e2 - g * g * ad * ad
+    B = q0 * e0 + q1 * e1 + q2 * e2 - g * ad * rr
+    disc = B * B - A * C
+    sq = math.sqrt(disc if disc >= 0.0 else 0.0)
+    root_a = (-B - sq) / A
+    root_b = (-B + sq) / A
+    lo = min(root_a, root_b)
+    hi = max(root_a, root_b)
+    t_wall = lo if lo > t else (hi if hi > t else inf)
+    t_wall = t_wall if disc >= 0.0 else inf
+    ledge = (A * t + 2.0 * B) * t + C > 0.0
+    t_wall = t if ledge else t_wall
+    den = d0 * f0 + d1 * f1 + d2 * f2
+    t_front = max(num_f / den, t) if den > 1e-12 else inf
+    den_b = d0 * b0 + d1 * b1 + d2 * b2
+    t_back = max(num_b / den_b, t) if den_b < -1e-12 else inf
+    wall = (t_wall <= t_front) & (t_wall <= t_back)
+    outcome = (WALL if t_wall < inf else DARK) if wall else (ON if t_front < t_back else ALONE)
+    outcome = outcome if (ledge | (abs(A) > 1e-12)) else ALONE  # |A| ~ 0: the linear case, left to trace_from
+    reached = t_wall if wall else t_front
+    return outcome, (t if outcome == ALONE else reached)  # ALONE restarts this piece from t
+
+
+@numba.njit(cache=True, error_model="numpy")
+def shade_batch(
+    pos, head, up, hint, cam_offset, ray_x, ray_y, exposure2, min_d, max_pieces, V, Nm, U, L, R, G, out
 ):  # noqa: ANN001, ANN201, E501
-    """Brightness of each camera ray (ray_x, ray_y: image-plane coordinates at unit focal length) into out."""
-    h0, h1, h2 = head[0], head[1], head[2]
-    u0, u1, u2 = up[0], up[1], up[2]
-    r0 = h1 * u2 - h2 * u1
-    r1 = h2 * u0 - h0 * u2
-    r2 = h0 * u1 - h1 * u0
-    o0 = pos[0] + cam_offset * h0
-    o1 = pos[1] + cam_offset * h1
-    o2 = pos[2] + cam_offset * h2
-    k = locate(o0, o1, o2, hint, V, Nm, U, L)[0]
+    """Brightness out (N, n_rays) of each camera ray (ray_x, ray_y: image-plane coordinates at unit focal
+    length) of N tips.
+
+    Per tip the rays advance as a wavefront (see the module docstring): ``D0..D2`` (directions), ``T``
+    (distance so far) and ``ID`` (ray index) hold the live rays, compacted after each pass, and
+    ``ST`` / ``TN`` receive each live ray's outcome and distance in the pass's piece (``wavefront_lane``).
+    Rays that must go ``ALONE`` are queued in ``E*`` and finished by ``trace_from`` after the wavefront.
+    """
+    M = L.shape[0]
+    n_rays = ray_x.shape[0]
     min_d2 = min_d * min_d
-    for j in range(ray_x.shape[0]):
-        d0 = h0 + ray_x[j] * r0 + ray_y[j] * u0
-        d1 = h1 + ray_x[j] * r1 + ray_y[j] * u1
-        d2 = h2 + ray_x[j] * r2 + ray_y[j] * u2
-        inv = 1.0 / math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        hit, t, c = trace(o0, o1, o2, d0 * inv, d1 * inv, d2 * inv, k, V, Nm, U, L, R, max_pieces)
-        if hit:
-            out[j] = min(exposure2 * c / max(t * t, min_d2), 1.0)
-        else:
-            out[j] = 0.0
+    rays = np.empty((9, n_rays))
+    D0, D1, D2, T, TN = rays[0], rays[1], rays[2], rays[3], rays[4]
+    E0, E1, E2, ET = rays[5], rays[6], rays[7], rays[8]
+    slots = np.empty((5, n_rays), dtype=np.int64)
+    ST, ID, EJ, EK, EN = slots[0], slots[1], slots[2], slots[3], slots[4]
+    for i in range(pos.shape[0]):
+        h0, h1, h2 = head[i, 0], head[i, 1], head[i, 2]
+        v0, v1, v2 = up[i, 0], up[i, 1], up[i, 2]
+        r0 = h1 * v2 - h2 * v1
+        r1 = h2 * v0 - h0 * v2
+        r2 = h0 * v1 - h1 * v0
+        o0 = pos[i, 0] + cam_offset * h0
+        o1 = pos[i, 1] + cam_offset * h1
+        o2 = pos[i, 2] + cam_offset * h2
+        k = locate(o0, o1, o2, hint[i], V, Nm, U, L)[0]
+        for j in range(n_rays):
+            d0 = h0 + ray_x[j] * r0 + ray_y[j] * v0
+            d1 = h1 + ray_x[j] * r1 + ray_y[j] * v1
+            d2 = h2 + ray_x[j] * r2 + ray_y[j] * v2
+            inv = 1.0 / math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            D0[j] = d0 * inv
+            D1[j] = d1 * inv
+            D2[j] = d2 * inv
+            T[j] = 0.0
+            ID[j] = j
+        n_live = n_rays
+        n_alone = 0
+        for step in range(max_pieces):
+            if n_live == 0:
+                break
+            # What depends on the camera and the piece only, shared by every ray of the pass.
+            u0, u1, u2 = U[k, 0], U[k, 1], U[k, 2]
+            w0 = o0 - V[k, 0]
+            w1 = o1 - V[k, 1]
+            w2 = o2 - V[k, 2]
+            a0 = w0 * u0 + w1 * u1 + w2 * u2
+            q0 = w0 - a0 * u0
+            q1 = w1 - a0 * u1
+            q2 = w2 - a0 * u2
+            g = G[k]
+            rr = R[k] + g * a0
+            C = q0 * q0 + q1 * q1 + q2 * q2 - rr * rr
+            f0, f1, f2 = Nm[k + 1, 0], Nm[k + 1, 1], Nm[k + 1, 2]
+            b0, b1, b2 = Nm[k, 0], Nm[k, 1], Nm[k, 2]
+            num_f = (V[k + 1, 0] - o0) * f0 + (V[k + 1, 1] - o1) * f1 + (V[k + 1, 2] - o2) * f2
+            num_b = (V[k, 0] - o0) * b0 + (V[k, 1] - o1) * b1 + (V[k, 2] - o2) * b2
+            n_on = 0
+            for m in range(n_live):  # vectorised (AVX2: 4 rays per instruction)
+                ST[m], TN[m] = wavefront_lane(
+                    D0[m], D1[m], D2[m], T[m], u0, u1, u2, q0, q1, q2, g, rr, C,
+                    f0, f1, f2, num_f, b0, b1, b2, num_b,
+                )  # fmt: skip
+                n_on += ST[m] == ON
+            far_cap = k + 1 >= M
+            if n_on == n_live and not far_cap:  # every ray goes on (a third of the passes down a lumen)
+                T, TN = TN, T
+                k += 1
+                continue
+            n_keep = 0
+            for m in range(n_live):
+                st = ST[m]
+                j = ID[m]
+                d0 = D0[m]
+                d1 = D1[m]
+                d2 = D2[m]
+                if st == WALL:
+                    c = wall_cosine(w0, w1, w2, d0, d1, d2, TN[m], u0, u1, u2, R[k], g)
+                    out[i, j] = brightness(True, TN[m], c, exposure2, min_d2)
+                elif st == ON:
+                    if far_cap:
+                        c = max(d0 * f0 + d1 * f1 + d2 * f2, 0.0)
+                        out[i, j] = brightness(True, TN[m], c, exposure2, min_d2)
+                        st = WALL
+                elif st == DARK:
+                    out[i, j] = 0.0
+                else:
+                    EJ[n_alone], EK[n_alone], EN[n_alone] = j, k, max_pieces - step
+                    E0[n_alone], E1[n_alone], E2[n_alone], ET[n_alone] = d0, d1, d2, TN[m]
+                    n_alone += 1
+                # Compaction without a branch: every ray is copied, only live ones advance the slot.
+                ID[n_keep] = j
+                D0[n_keep] = d0
+                D1[n_keep] = d1
+                D2[n_keep] = d2
+                T[n_keep] = TN[m]
+                n_keep += st == ON
+            n_live = n_keep
+            k += 1
+        for m in range(n_live):  # still going after max_pieces pieces: dark
+            out[i, ID[m]] = 0.0
+        for m in range(n_alone):
+            hit, th, c = trace_from(o0, o1, o2, E0[m], E1[m], E2[m], EK[m], ET[m], EN[m], V, Nm, U, L, R, G)
+            out[i, EJ[m]] = brightness(hit, th, c, exposure2, min_d2)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def observe_batch(
     pos,
     head,
@@ -214,35 +381,21 @@ def observe_batch(
     U,
     L,
     R,
+    G,
     obs,
 ):  # noqa: ANN001, ANN201, E501
     """Grid observation obs (N, n_cells) float32 of N tips: mean ray brightness per cell."""
     n_rays = ray_x.shape[0]
     per_cell = n_rays // n_cells
-    buf = np.empty(n_rays)
+    buf = np.empty((pos.shape[0], n_rays))
+    shade_batch(
+        pos, head, up, hint, cam_offset, ray_x, ray_y, exposure2, min_d, max_pieces, V, Nm, U, L, R, G, buf
+    )
     for i in range(pos.shape[0]):
-        shade_rays(
-            pos[i],
-            head[i],
-            up[i],
-            hint[i],
-            cam_offset,
-            ray_x,
-            ray_y,
-            exposure2,
-            min_d,
-            max_pieces,
-            V,
-            Nm,
-            U,
-            L,
-            R,
-            buf,
-        )
         for c in range(n_cells):
             obs[i, c] = 0.0
-        for j in range(n_rays):
-            obs[i, ray_cell[j]] += buf[j]
+        for j in range(n_rays):  # accumulated in float32, ray by ray, as the observation always was
+            obs[i, ray_cell[j]] += buf[i, j]
         for c in range(n_cells):
             obs[i, c] = obs[i, c] / per_cell
 
@@ -268,7 +421,14 @@ class Camera:
         cols = np.arange(n * n) % n // self.config.rays_per_cell
         self.ray_cell = np.ascontiguousarray(rows * GRID_COLS + cols, dtype=np.int64)
         self.n_cells = GRID_ROWS * GRID_COLS
-        self.geometry = (colon.vertices, colon.normals, colon.directions, colon.lengths, colon.radii)
+        self.geometry = (
+            colon.vertices,
+            colon.normals,
+            colon.directions,
+            colon.lengths,
+            colon.radii,
+            colon.slopes,
+        )
 
     def observe(
         self, pos: FloatArray, head: FloatArray, up: FloatArray, piece: npt.NDArray[np.int64]
@@ -308,12 +468,12 @@ class Camera:
         cfg = self.config
         n = size or cfg.image_px
         rx, ry = ray_grid(n, cfg.fov_deg)
-        out = np.empty(n * n)
-        shade_rays(
-            np.asarray(pos, float),
-            np.asarray(head, float),
-            np.asarray(up, float),
-            int(piece),
+        out = np.empty((1, n * n))
+        shade_batch(
+            np.asarray(pos, float)[None],
+            np.asarray(head, float)[None],
+            np.asarray(up, float)[None],
+            np.array([int(piece)]),
             cfg.offset_mm,
             rx,
             ry,

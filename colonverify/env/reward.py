@@ -13,10 +13,31 @@ Reaching the end takes precedence over a contact on the same step.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
 from colonverify.env.config import RewardConfig
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def step_reward(distance_to_end_mm, contact, reached, goal_reward, contact_penalty, distance_coef):  # noqa: ANN001, ANN201, E501
+    """(reward, cost) of one step; the table above, compiled (the simulator's step kernel inlines it)."""
+    if reached:
+        reward = goal_reward
+    elif contact:
+        reward = -contact_penalty
+    else:
+        reward = -distance_coef * (max(distance_to_end_mm, 0.0) / 1000.0)
+    return reward, 1.0 if contact else 0.0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _reward_batch(distance, contact, reached, goal_reward, contact_penalty, distance_coef, reward, cost):  # noqa: ANN001, ANN201, E501
+    for i in range(distance.shape[0]):
+        reward[i], cost[i] = step_reward(
+            distance[i], contact[i], reached[i], goal_reward, contact_penalty, distance_coef
+        )
 
 
 def reward_and_cost(
@@ -33,9 +54,18 @@ def reward_and_cost(
         reached: (N,) whether the tip reached the end on this step.
         config: the reward constants.
     """
-    d_m = np.maximum(np.asarray(distance_to_end_mm, dtype=np.float64), 0.0) / 1000.0
-    contact = np.asarray(contact, dtype=bool)
-    reached = np.asarray(reached, dtype=bool)
-    reward = np.where(contact, -config.contact_penalty, -config.distance_coef * d_m)
-    reward = np.where(reached, config.goal_reward, reward)
-    return reward, contact.astype(np.float64)
+    distance = np.ascontiguousarray(distance_to_end_mm, dtype=np.float64).reshape(-1)
+    contact = np.ascontiguousarray(contact, dtype=np.bool_).reshape(-1)
+    reached = np.ascontiguousarray(reached, dtype=np.bool_).reshape(-1)
+    reward, cost = np.empty(distance.shape[0]), np.empty(distance.shape[0])
+    _reward_batch(
+        distance,
+        contact,
+        reached,
+        float(config.goal_reward),
+        float(config.contact_penalty),
+        float(config.distance_coef),
+        reward,
+        cost,
+    )
+    return reward, cost

@@ -12,14 +12,15 @@ import math
 import time
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
 from colonverify.env.config import EnvConfig
-from colonverify.env.dynamics import confine, rotate_frames, sphere_offsets
+from colonverify.env.dynamics import advance, confine, sphere_offsets
+from colonverify.env.features import N_ACTIONS
 from colonverify.env.geometry import Colon
 from colonverify.env.render import Camera
-from colonverify.env.reward import reward_and_cost
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -72,7 +73,6 @@ class Simulator:
         self.travelled_mm = np.zeros(n)
         self.episode_return = np.zeros(n)
         self.episode_cost = np.zeros(n)
-        self._contact = np.zeros(n, dtype=np.bool_)
         self.timing = {"dynamics_s": 0.0, "render_s": 0.0}
         """Wall-clock seconds spent in the two kernels (for benchmarks)."""
         if config.max_steps is not None:
@@ -158,48 +158,79 @@ class Simulator:
         return obs
 
     def step(self, actions: npt.ArrayLike) -> StepResult:
-        """Advance every tip by one step with ``actions`` (N,) in 0..4 and render the new observations."""
+        """Advance every tip by one step with ``actions`` (N,) in 0..4 and render the new observations.
+
+        One compiled call steers, moves and confines every tip and books the step (``dynamics.advance``,
+        rewards from ``reward.step_reward``), a second renders (``render.observe_batch``).
+
+        Raises:
+            ValueError: an action is outside 0..4 (nothing has moved then).
+        """
         t0 = time.perf_counter()
-        tip = self.config.tip
-        actions = np.ascontiguousarray(actions, dtype=np.int64).reshape(self.num_tips)
-        before = self.pos.copy()
-        rotate_frames(self.head, self.up, actions, tip.turn_rad)
-        self.pos += tip.speed_mm * self.head
-        confine(
+        tip, rw = self.config.tip, self.config.reward
+        n = self.num_tips
+        actions = np.ascontiguousarray(actions, dtype=np.int64).reshape(n)
+        reward, cost = np.empty(n), np.empty(n)
+        contact, reached, truncated = (np.empty(n, dtype=np.bool_) for _ in range(3))
+        valid = advance(
+            actions,
             self.pos,
             self.head,
+            self.up,
             self.piece,
+            self.progress_mm,
+            self.steps,
+            self.contacts,
+            self.travelled_mm,
+            self.episode_return,
+            self.episode_cost,
+            tip.turn_rad,
+            tip.speed_mm,
             tip.radius_mm,
             self._offsets,
             tip.collision_passes,
             *self._geom,
-            self._contact,
-            self.progress_mm,
+            self.colon.goal_s,
+            self.max_steps,
+            rw.goal_reward,
+            rw.contact_penalty,
+            rw.distance_coef,
+            reward,
+            cost,
+            contact,
+            reached,
+            truncated,
         )
-        contact = self._contact.copy()
-        self.travelled_mm += np.linalg.norm(self.pos - before, axis=1)
-        self.steps += 1
-        self.contacts += contact
-        reached = self.progress_mm >= self.colon.goal_s
-        reward, cost = reward_and_cost(
-            self.colon.goal_s - self.progress_mm, contact, reached, self.config.reward
-        )
-        self.episode_return += reward
-        self.episode_cost += cost
-        truncated = (self.steps >= self.max_steps) & ~reached
+        if not valid:
+            raise ValueError(f"actions must be ({n},) integers in 0..{N_ACTIONS - 1}")
         self.timing["dynamics_s"] += time.perf_counter() - t0
         obs = self.observe()
         return StepResult(obs, reward, cost, reached, truncated, contact)
 
     def info(self) -> dict[str, np.ndarray]:
         """Per-tip state for ``info``: arrays with N rows (see the environments' docstrings)."""
+        n = self.num_tips
+        progress, to_end = np.empty(n), np.empty(n)
+        _progress(self.progress_mm, self.start_s, self.colon.goal_s, progress, to_end)
         return {
             "position": self.pos.copy(),
             "heading": self.head.copy(),
-            "progress": self.progress_fraction(),
+            "progress": progress,
             "progress_mm": self.progress_mm.copy(),
-            "distance_to_end_mm": np.maximum(self.colon.goal_s - self.progress_mm, 0.0),
+            "distance_to_end_mm": to_end,
             "distance_travelled_mm": self.travelled_mm.copy(),
             "steps": self.steps.copy(),
             "contacts": self.contacts.copy(),
         }
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _progress(progress_mm, start_s, goal_s, progress, to_end):  # noqa: ANN001, ANN201 - numba kernel
+    """``progress_fraction()`` and the distance to the end, ``max(goal - progress_mm, 0)``, into (N,) arrays.
+
+    One compiled call instead of six numpy ones (``np.clip`` alone costs more than a tip's dynamics).
+    """
+    span = goal_s - start_s
+    for i in range(progress_mm.shape[0]):
+        progress[i] = min(max((progress_mm[i] - start_s) / span, 0.0), 1.0)
+        to_end[i] = max(goal_s - progress_mm[i], 0.0)

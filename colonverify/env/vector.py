@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numba
 import numpy as np
 import numpy.typing as npt
 from gymnasium import spaces
@@ -102,27 +103,83 @@ class ColonNavVectorEnv(VectorEnv):
         """Step every tip once (see the class docstring for the auto-reset and ``info`` contract)."""
         assert self._ready, "Call reset before using step method."
         actions = np.asarray(actions)
-        if actions.shape != (self.num_envs,) or np.any((actions < 0) | (actions >= N_ACTIONS)):
+        if actions.shape != (self.num_envs,) or (
+            actions.dtype.kind not in "iu" and np.any((actions < 0) | (actions >= N_ACTIONS))
+        ):
             raise ValueError(f"actions must be ({self.num_envs},) integers in 0..{N_ACTIONS - 1}")
         sim = self.sim
-        r = sim.step(actions)
+        r = sim.step(actions)  # integer actions outside 0..4 raise here, before anything moves
         info = sim.info()
         info["cost"] = r.cost
         info["contact"] = r.contact
-        done = r.terminated | r.truncated
+        n = self.num_envs
+        done, success = np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
+        final_obs = np.empty_like(r.obs)
+        ret, cost, progress = np.empty(n), np.empty(n), np.empty(n)
+        length = np.empty(n, dtype=np.int64)
+        n_done = _episode_end(
+            r.terminated,
+            r.truncated,
+            r.obs,
+            sim.episode_return,
+            sim.episode_cost,
+            sim.steps,
+            info["progress"],
+            done,
+            final_obs,
+            ret,
+            cost,
+            length,
+            success,
+            progress,
+        )
         info["_final_obs"] = done
-        final_obs = np.zeros_like(r.obs)
-        info["episode_return"] = np.where(done, sim.episode_return, 0.0)
-        info["episode_cost"] = np.where(done, sim.episode_cost, 0.0)
-        info["episode_length"] = np.where(done, sim.steps, 0)
-        info["episode_success"] = done & r.terminated
-        info["episode_progress"] = np.where(done, info["progress"], 0.0)
+        info["episode_return"] = ret
+        info["episode_cost"] = cost
+        info["episode_length"] = length
+        info["episode_success"] = success
+        info["episode_progress"] = progress
         obs = r.obs
-        if done.any():
+        if n_done:
             idx = np.flatnonzero(done)
-            final_obs[idx] = obs[idx]
             sim.reset_tips(idx, self._np_random)
-            obs = obs.copy()
-            obs[idx] = sim.observe(idx)
+            obs[idx] = sim.observe(idx)  # r.obs is this step's own array; final_obs holds copies
         info["final_obs"] = final_obs
         return obs, r.reward, r.terminated, r.truncated, info
+
+
+@numba.njit(cache=True)
+def _episode_end(
+    terminated,
+    truncated,
+    obs,
+    episode_return,
+    episode_cost,
+    steps,
+    progress,
+    done,
+    final_obs,
+    ret,
+    cost,
+    length,
+    success,
+    prog,
+):  # noqa: ANN001, ANN201 - numba kernel
+    """Fill the step's ``_final_obs`` mask, ``final_obs`` and ended episodes' totals (0 elsewhere).
+
+    Returns the number of ended episodes. One compiled call for what would be a dozen small numpy ones;
+    the outputs are allocated by the caller (returning arrays from a compiled function costs more).
+    """
+    n_done = 0
+    for i in range(obs.shape[0]):
+        d = terminated[i] or truncated[i]
+        done[i] = d
+        n_done += d
+        for c in range(obs.shape[1]):
+            final_obs[i, c] = obs[i, c] if d else 0.0
+        ret[i] = episode_return[i] if d else 0.0
+        cost[i] = episode_cost[i] if d else 0.0
+        length[i] = steps[i] if d else 0
+        success[i] = d and terminated[i]
+        prog[i] = progress[i] if d else 0.0
+    return n_done

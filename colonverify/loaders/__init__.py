@@ -1,5 +1,7 @@
 """Model loaders: the only code that imports onnx / torch. Each converts a file into a ``Network``.
 
+Formats: ``.onnx``, ``.pt``/``.pth`` (``colonverify.loaders.torch``) and Stable-Baselines3 ``model.zip``
+(``colonverify.loaders.sb3``: PPO/A2C/DQN ``MlpPolicy`` with ReLU, read without unpickling).
 A file is read once: its bytes are hashed, translated and handed to the runtime (onnxruntime / torch), so
 the hash, the Network the engines verify and the model every counterexample is replayed on all come from
 the same bytes, even if the file changes on disk meanwhile. Every translation proves itself at load time
@@ -20,7 +22,7 @@ from colonverify.errors import ModelLoadError
 from colonverify.network import Network
 from colonverify.rounding import RoundingModel
 
-MODEL_SUFFIXES = (".onnx", ".pt", ".pth")
+MODEL_SUFFIXES = (".onnx", ".pt", ".pth", ".zip")
 
 Runtime = Callable[[np.ndarray], np.ndarray]
 
@@ -77,14 +79,14 @@ def read_model_bytes(path: str | Path) -> bytes:
 
 
 def load_model(path: str | Path, data: bytes | None = None, self_check: bool = True) -> LoadedModel:
-    """Load ``.onnx`` (onnxruntime replay) or ``.pt``/``.pth`` (torch replay) into a LoadedModel.
+    """Load ``.onnx`` (onnxruntime replay), ``.pt``/``.pth`` or an SB3 ``.zip`` (torch replay).
 
     ``data`` are the file's bytes when the caller already read them (``path`` then only names the file
     and its format). ``self_check`` runs the differential check of the translation against the runtime.
     """
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix not in (".onnx", ".pt", ".pth"):
+    if suffix not in MODEL_SUFFIXES:
         if data is None:
             read_model_bytes(path)  # a missing file is reported as missing, whatever its name
         raise ModelLoadError(path, f"unknown model format {suffix!r} (expected {', '.join(MODEL_SUFFIXES)})")
@@ -99,6 +101,17 @@ def load_model(path: str | Path, data: bytes | None = None, self_check: bool = T
             path,
             translated.network,
             lambda: onnx_runtime(path, data, translated.input_dims, translated.input_dtype),
+            rounding=translated.rounding,
+            digest=digest,
+        )
+    elif suffix == ".zip":
+        from colonverify.loaders.sb3 import read_sb3, sb3_runtime
+
+        translated, layers = read_sb3(path, data)
+        model = LoadedModel(
+            path,
+            translated.network,
+            lambda: sb3_runtime(layers),
             rounding=translated.rounding,
             digest=digest,
         )

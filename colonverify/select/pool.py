@@ -1,10 +1,12 @@
 """Discover the models of a pool folder, their training sidecars and their groups.
 
-A pool is a folder searched recursively for ``*.onnx`` / ``*.pt`` / ``*.pth`` (hidden folders such as the
-results store ``.colonverify/`` are skipped). ``NAME.json`` next to ``NAME.onnx`` is the sidecar written by
-``colonverify train``; a model without one is still verified, it just has no metrics. The group of a model
-(a row of Table II) is the sidecar's ``algo`` (``lppo+certify`` for ``train --certify`` policies), else the
-name of the folder that holds the model.
+The pool rule, the one ``select`` and ``eval`` both use (``pool_files``): a pool is either one model file
+(``*.onnx`` / ``*.pt`` / ``*.pth`` / SB3 ``*.zip``) or a folder searched recursively for such files,
+skipping hidden files and folders (such as the results store ``.colonverify/``), sorted by path.
+``NAME.json`` next to ``NAME.onnx`` is the sidecar written by ``colonverify train`` (``read_sidecar``); a
+model without one is still verified, it just has no metrics. The group of a model (a row of Table II) is
+the sidecar's ``algo`` (``lppo+certify`` for ``train --certify`` policies), else the name of the folder
+that holds the model.
 """
 
 from __future__ import annotations
@@ -51,8 +53,9 @@ class PoolModel:
         return {k: side[k] for k in METRIC_KEYS if k in side}
 
 
-def _read_sidecar(model: Path) -> dict[str, Any] | None:
-    side = model.with_suffix(".json")
+def read_sidecar(model: Path) -> dict[str, Any] | None:
+    """``NAME.json`` next to model ``NAME.*`` as a dict (None when absent, unreadable or not an object)."""
+    side = Path(model).with_suffix(".json")
     if not side.is_file():
         return None
     try:
@@ -62,8 +65,11 @@ def _read_sidecar(model: Path) -> dict[str, Any] | None:
     return doc if isinstance(doc, dict) else None
 
 
-def discover(pool: Path) -> list[PoolModel]:
-    """Every model below ``pool`` (or ``pool`` itself if it is a model file), sorted by relative path.
+def pool_files(pool: Path) -> tuple[list[Path], Path]:
+    """The model files of a pool and the folder their relative paths start from (see the module doc).
+
+    Returns ``([pool], pool.parent)`` for a model file, else every model below the folder (hidden parts
+    skipped), sorted, and the folder itself.
 
     Raises:
         UsageError: the path is missing, is not a model file or folder, or the folder holds no model.
@@ -76,21 +82,29 @@ def discover(pool: Path) -> list[PoolModel]:
             raise UsageError(
                 f"{pool}: not a pool folder or model file (expected {', '.join(MODEL_SUFFIXES)})"
             )
-        files, root = [pool], pool.parent
-    else:
-        root = pool
-        files = sorted(
-            p
-            for p in pool.rglob("*")
-            if p.suffix.lower() in MODEL_SUFFIXES
-            and p.is_file()
-            and not any(part.startswith(".") for part in p.relative_to(pool).parts)
-        )
+        return [pool], pool.parent
+    files = sorted(
+        p
+        for p in pool.rglob("*")
+        if p.suffix.lower() in MODEL_SUFFIXES
+        and p.is_file()
+        and not any(part.startswith(".") for part in p.relative_to(pool).parts)
+    )
     if not files:
         raise UsageError(f"{pool}: the pool holds no models ({', '.join('*' + s for s in MODEL_SUFFIXES)})")
+    return files, pool
+
+
+def discover(pool: Path) -> list[PoolModel]:
+    """Every model of ``pool`` (``pool_files``) with its relative path, sidecar and group.
+
+    Raises:
+        UsageError: the path is missing, is not a model file or folder, or the folder holds no model.
+    """
+    files, root = pool_files(pool)
     models = []
     for f in files:
-        side = _read_sidecar(f)
+        side = read_sidecar(f)
         folder = f.parent.name if f.parent != root else (root.resolve().name or "pool")
         group = group_of(side, folder)
         models.append(PoolModel(f, f.relative_to(root).as_posix(), group, side))

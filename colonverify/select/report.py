@@ -5,7 +5,8 @@ Contents: run summary; Table I (normalised distance and success per algorithm an
 counts, completely safe models); the ranked safe models; why each other model is unsafe; and figures:
 each counterexample as a 4x4 brightness heatmap with the chosen action, next to the nearest sampled input
 of the same precondition where the policy acts safely (the paper's adversarial figure); SAT counts and
-violation rates per group; the learning curves from the sidecars. The PNGs are also written next to it.
+violation rates per group; the learning curves from the sidecars. The PNGs, ``table1.csv`` and
+``table2.csv`` are also written next to it.
 
 ``--report`` names a folder (``DIR/report.html`` + PNGs); a path ending in ``.html`` or an existing file
 is the HTML file itself, overwritten whole, with the figures only embedded. Every file is written atomically.
@@ -205,6 +206,14 @@ EVAL_KEYS = ("algo", "colon", "success_rate", "mean_contacts", "normalized_dista
 """Columns of a ``colonverify eval --csv`` file that Table I needs."""
 
 
+def _csv_text(headers: list[str], rows: list[list[Any]]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(headers)
+    w.writerows(rows)
+    return buf.getvalue()
+
+
 def read_eval_csv(path: Path) -> list[dict[str, Any]]:
     """The rows of a ``colonverify eval --csv`` file, numbers parsed.
 
@@ -337,6 +346,15 @@ def write_report(
         f"verified in {run['wall_s']:.1f}s.</p>"
     ]
     headers, rows, source = table_one(results, eval_csv)
+    t2_headers = ["group", *names, "undecided", "errors", "completely safe", "total"]
+    t2_rows = [
+        [g, *[row[n] for n in names], row["undecided"], row["errors"], row["safe"], row["total"]]
+        for g, row in doc["table"].items()
+    ]
+    if folder is not None:  # the tables as CSV too, for papers and diffs
+        if rows:
+            write_atomic(folder / "table1.csv", _csv_text(headers, rows))
+        write_atomic(folder / "table2.csv", _csv_text(t2_headers, t2_rows))
     if rows:
         parts.append(f"<h2>Table I: navigation</h2><p>Mean ± std over the models; {html.escape(source)}.</p>")
         parts.append(_table(headers, rows))
@@ -345,15 +363,7 @@ def write_report(
         "models with an undecided answer and no violation, models that could not be verified (errors), "
         "and completely safe models.</p>"
     )
-    parts.append(
-        _table(
-            ["group", *names, "undecided", "errors", "completely safe", "total"],
-            [
-                [g, *[row[n] for n in names], row["undecided"], row["errors"], row["safe"], row["total"]]
-                for g, row in doc["table"].items()
-            ],
-        )
-    )
+    parts.append(_table(t2_headers, t2_rows))
     safe = ranked_safe(results)
     selected = set(doc["selected"])
     parts.append(f"<h2>Completely safe models ({len(safe)})</h2>")

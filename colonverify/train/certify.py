@@ -16,7 +16,7 @@ training: a *property loss* drives, on every property region, the margin
 Its weight is a multiplier of its own: it grows while sampled points violate (the violation is a second
 constraint next to L-PPO's cost). ``repair_policy`` is the loop used at the end of ``train --certify``
 and by ``colonverify repair``: verify, add counterexamples, update on the property loss plus a
-distillation loss to the policy's own actions, until every property is proved or the budget ends.
+distillation loss to the policy's own scores, until every property is proved or the budget ends.
 """
 
 from __future__ import annotations
@@ -388,15 +388,14 @@ def repair_policy(
     seed: int,
     export_check: Any,
     loss: PropertyLoss | None = None,
-    anchor_actions: np.ndarray | None = None,
     initial: list[dict[str, Any]] | None = None,
 ) -> RepairResult:
-    """Make ``actor`` satisfy ``props`` while keeping its actions on ``anchor_obs``; edits ``actor`` in place.
+    """Make ``actor`` satisfy ``props`` while keeping its scores on ``anchor_obs``; edits ``actor`` in place.
 
     Each round: ``export_check(actor)`` exports and exactly verifies the actor (returns a certificate);
     stop if every property is proved; else add the counterexamples to the buffer, and take
-    ``repair_steps`` Adam steps on ``cross_entropy(actor(anchor_obs), anchor_actions) + property loss``.
-    ``anchor_actions`` default to the actor's own greedy actions before the repair (distillation).
+    ``repair_steps`` Adam steps on a distillation loss to the actor's own scores before the repair
+    (``logit_distillation``) plus the property loss.
     """
     t0 = time.perf_counter()
     gen = torch.Generator().manual_seed(seed)
@@ -404,11 +403,7 @@ def repair_policy(
     loss = loss or PropertyLoss(props, cfg, gen)
     obs = torch.as_tensor(np.asarray(anchor_obs, dtype=np.float32))
     with torch.no_grad():
-        target = (
-            torch.as_tensor(anchor_actions, dtype=torch.long)
-            if anchor_actions is not None
-            else actor(obs).argmax(dim=1)
-        )
+        target = actor(obs).clone()
     opt = torch.optim.Adam(actor.parameters(), lr=cfg.repair_lr)
     cert = initial if initial is not None else export_check(actor)
     rounds = 0
@@ -439,6 +434,15 @@ def repair_policy(
     return RepairResult(rounds, cert, time.perf_counter() - t0)
 
 
+def logit_distillation(scores: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Squared distance between centred score vectors (N, m): zero exactly when the scores match up to a
+    constant, so it pulls nothing while the policy is unchanged. Measured against cross-entropy to the
+    target's actions (which keeps sharpening every decision and moves the near-ties): action agreement
+    after a repair 0.946 vs 0.882 on ``lppo_colon3_s000`` (benchmarks/README.md)."""
+    d = (scores - scores.mean(dim=1, keepdim=True)) - (target - target.mean(dim=1, keepdim=True))
+    return d.pow(2).sum(dim=1).mean()
+
+
 def _steps(
     actor: nn.Sequential,
     opt: torch.optim.Optimizer,
@@ -448,10 +452,10 @@ def _steps(
     gen: torch.Generator,
     steps: int,
 ) -> None:
-    """``steps`` Adam steps on distillation (cross-entropy to ``target`` actions) plus the property loss."""
+    """``steps`` Adam steps on distillation to the ``target`` scores plus the property loss."""
     for _ in range(steps):
         idx = torch.randint(0, obs.shape[0], (min(1024, obs.shape[0]),), generator=gen)
-        distill = nn.functional.cross_entropy(actor(obs[idx]), target[idx])
+        distill = logit_distillation(actor(obs[idx]), target[idx])
         prop_loss, _ = loss.loss(actor)
         opt.zero_grad()
         (distill + prop_loss).backward()
@@ -487,10 +491,35 @@ def certify_exported(result: Any, config: Any, onnx_path: Any) -> dict[str, Any]
             actor, props, cfg, anchors, config.seed, export_check, loss=result.property_loss, initial=cert
         )
         cert, rounds = rep.certificate, rep.rounds
+    patched = False
+    if not certified(cert) and cfg.patch_fallback:
+        cert, patched = _patch_exported(onnx_path, props, cert, cfg.check_timeout)
     return {
         "certified": certified(cert),
         "certificate": [{k: v for k, v in c.items() if k != "counterexample"} for c in cert],
         "repair_rounds": rounds,
+        "patched": patched,
         "certify_time_s": round(time.perf_counter() - t0, 3),
         "network": load_model(onnx_path).network,
     }
+
+
+def _patch_exported(
+    onnx_path: Any, props: list[Property], cert: list[dict[str, Any]], timeout: float
+) -> tuple[list[dict[str, Any]], bool]:
+    """Replace the exported file by its locally patched version if the exact check proves that one."""
+    from colonverify.loaders import load_model
+    from colonverify.loaders.onnx import save_onnx
+    from colonverify.train.patch import patch_until_proved
+
+    net = load_model(onnx_path).network
+
+    def write_check(candidate: Network) -> list[dict[str, Any]]:
+        save_onnx(candidate, onnx_path)
+        return exact_certificate(load_model(onnx_path), props, timeout)
+
+    _, patched, _, _ = patch_until_proved(net, props, cert, write_check)
+    if certified(patched):
+        return patched, True
+    save_onnx(net, onnx_path)  # not proved either: the unpatched policy stays, marked uncertified
+    return cert, False

@@ -117,6 +117,10 @@ class CertifyConfig:
     """Gradient steps per repair round."""
     repair_lr: float = 1e-3
     """Adam learning rate of the repair steps."""
+    patch_fallback: bool = True
+    """A policy still not proved after the repair rounds gets local patches on the violated boxes
+    (``colonverify.train.patch``: the same scores elsewhere, proved inside); the sidecar says
+    ``patched: true``."""
     polish_rounds: int = 0
     """After a repair is proved: rounds of distillation under a light property loss, each kept only if
     the exact check still proves it (raises the agreement with the original actions)."""

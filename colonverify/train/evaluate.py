@@ -9,14 +9,11 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from colonverify.errors import UsageError
 
 ROW_KEYS = (
     "model",
@@ -33,28 +30,24 @@ ROW_KEYS = (
 
 
 def find_models(path: Path) -> list[Path]:
-    """``path`` itself if it is a model file, else every ``*.onnx`` below the folder (sorted).
+    """The model files of a pool folder or the one model file ``path``: the rule ``select`` uses too.
+
+    (``colonverify.select.pool.pool_files``: ``*.onnx`` / ``*.pt`` / ``*.pth`` below the folder, hidden
+    files and folders skipped, sorted.)
 
     Raises:
-        UsageError: the path does not exist or holds no ONNX model.
+        UsageError: the path does not exist, is not a model file or folder, or the folder holds no model.
     """
-    if not path.exists():
-        raise UsageError(f"{path}: no such pool folder or model file")
-    if path.is_file():
-        return [path]
-    models = sorted(p for p in path.rglob("*.onnx") if p.is_file())
-    if not models:
-        raise UsageError(f"{path}: no .onnx models in this folder")
-    return models
+    from colonverify.select.pool import pool_files
+
+    return pool_files(path)[0]
 
 
 def read_sidecar(model: Path) -> dict[str, Any] | None:
-    """The ``NAME.json`` next to ``NAME.onnx`` (None when absent or unreadable)."""
-    side = model.with_suffix(".json")
-    try:
-        return json.loads(side.read_text())
-    except (OSError, ValueError):
-        return None
+    """The ``NAME.json`` next to the model as a dict (None when absent, unreadable or not an object)."""
+    from colonverify.select.pool import read_sidecar as read
+
+    return read(model)
 
 
 def evaluate_models(

@@ -1,29 +1,26 @@
-"""Pools: one policy per seed, trained in parallel processes, resumable, with Rich progress on stderr.
+"""Pools: one policy per seed, trained in groups (populations) on the shared executor, resumable.
 
 For each seed the pool directory gets ``NAME.onnx`` (written whole or not at all, ``colonverify.atomic``)
-and then, last, ``NAME.json`` (the sidecar, also written atomically). A seed is finished when both
-exist; re-running the same command skips finished seeds, so an interrupted pool resumes where it stopped.
-``NAME = {algo}_{colon}_s{seed:03d}``.
+and then, last, ``NAME.json`` (the sidecar, also written atomically). A seed (a *member*) is finished when
+both exist and the sidecar reads as a JSON object; re-running the same command skips finished members, so
+an interrupted pool resumes where it stopped. ``NAME = {algo}_{colon}_s{seed:03d}``.
 
-Processes use the ``spawn`` context (torch + fork can deadlock) and one torch thread each.
+The unfinished seeds are cut, in seed order, into groups of ``population`` members; each group is one job
+of ``colonverify.executor`` (this process, ``--workers`` processes or Ray) and runs ``train_members``: one
+member alone on the CPU is trained by ``colonverify.train.ppo.train``, a larger group (or any group on
+CUDA) by the batched learner ``colonverify.train.population.train_population``. A group writes each member
+as soon as that member is finished, so a group killed half-way keeps its finished members.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import json
-import multiprocessing as mp
 import os
-import queue as queue_mod
-import signal
-import threading
-import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from colonverify.cluster import die_with_parent, quiet_worker, stop_process_pool
 from colonverify.errors import UsageError
 from colonverify.train.config import TrainConfig
 
@@ -72,17 +69,94 @@ def is_finished(out: Path, name: str) -> bool:
     return (out / f"{name}.json").is_file() and (out / f"{name}.onnx").is_file()
 
 
+DEFAULT_POPULATION: int | str = "auto"
+"""Members per group when ``--population`` is not given (an int or ``"auto"``); the CLI's default too."""
+
+DEVICES = ("cpu", "cuda")
+"""Values of ``--device``: where the learner's tensors live (the simulator always runs on the CPU)."""
+
+UNSTORED_CURVE_KEYS = ("wall_s",)
+"""``TrainResult.curve`` keys kept out of the sidecar: cumulative wall time (``wall_time_s`` has it)."""
+
+
+def parse_population(spec: str) -> int | str:
+    """``--population``: ``"auto"`` or a positive integer K.
+
+    Raises:
+        UsageError: anything else.
+    """
+    text = spec.strip().lower()
+    if text == "auto":
+        return "auto"
+    try:
+        k = int(text)
+    except ValueError:
+        k = 0
+    if k < 1:
+        raise UsageError(f"--population must be a positive integer or auto, got {spec!r}")
+    return k
+
+
+def check_device(device: str, available: bool = True) -> str:
+    """``device`` if it names one of ``DEVICES`` (and, with ``available``, torch can use it here).
+
+    Raises:
+        UsageError: an unknown device, or CUDA without a CUDA device (checked only when ``available``).
+    """
+    if device not in DEVICES:
+        raise UsageError(f"--device must be one of {', '.join(DEVICES)}, got {device!r}")
+    if device == "cuda" and available:
+        import torch
+
+        if not torch.cuda.is_available():
+            raise UsageError("--device cuda: torch sees no CUDA device on this machine (use --device cpu)")
+    return device
+
+
+def population_size(population: int | str, n_seeds: int, workers: int | None = None) -> int:
+    """Members per group for ``n_seeds`` seeds to train: K, or what ``auto`` picks.
+
+    ``auto`` asks ``colonverify.train.population.auto_population(n_seeds, workers)`` (``workers``: the
+    processes that each run a population; default the core count); without the population learner it
+    is 1. K is capped at ``n_seeds``.
+
+    Raises:
+        UsageError: ``population`` is neither a positive int nor ``"auto"``.
+    """
+    if population == "auto":
+        try:
+            from colonverify.train.population import auto_population
+        except ImportError:
+            k = 1
+        else:
+            k = int(auto_population(n_seeds, max(1, workers or os.cpu_count() or 1)))
+    elif isinstance(population, int) and not isinstance(population, bool) and population >= 1:
+        k = population
+    else:
+        raise UsageError(f"--population must be a positive integer or auto, got {population!r}")
+    return max(1, min(k, n_seeds))
+
+
 def train_one(
     config: TrainConfig, out: str | Path, progress: Callable[[int, int], None] | None = None
 ) -> dict:
-    """Train, export ``NAME.onnx``, evaluate it greedily, write ``NAME.json``; return the sidecar dict."""
+    """Train one policy alone (``ppo.train``), then ``finish_member``; return the sidecar dict."""
+    from colonverify.train.ppo import train
+
+    return finish_member(train(config, progress), config, out)
+
+
+def finish_member(result: Any, config: TrainConfig, out: str | Path) -> dict:
+    """Export ``NAME.onnx``, certify it (``config.certify``), evaluate it greedily, write ``NAME.json``.
+
+    ``result`` is a ``TrainResult`` (of ``ppo.train`` or one member of ``train_population``). The sidecar
+    is written last and atomically: it marks the member finished. Returns the sidecar dict.
+    """
     from colonverify.env.baselines import NetworkPolicy, evaluate_policy
     from colonverify.train.export import export_onnx, package_version, write_json_atomic
-    from colonverify.train.ppo import finite_or_none, train
 
     out = Path(out)
     name = pool_name(config.algo, config.colon, config.seed)
-    result = train(config, progress)
     net = export_onnx(result.agent.actor, out / f"{name}.onnx")
     certification = None
     if config.certify is not None:  # the exact check of the exported file, then bounded repair rounds
@@ -97,7 +171,6 @@ def train_one(
         seed=config.eval_seed,
         properties=config.property_list(),
     )
-    curve = result.curve
     doc = {
         "name": name,
         "algo": config.algo,
@@ -116,16 +189,7 @@ def train_one(
         "mean_path_ratio": ev["mean_path_ratio"],
         "mean_steps": ev["mean_steps"],
         "runtime": ev["runtime"],
-        "curve": {
-            "update": curve["update"],
-            "env_steps": curve["env_steps"],
-            "return": [finite_or_none(x) for x in curve["return"]],
-            "cost": [finite_or_none(x) for x in curve["cost"]],
-            "success": [finite_or_none(x) for x in curve["success"]],
-            "lambda": curve["lambda"],
-            "eval_success": curve["eval_success"],
-            "property_violation": [finite_or_none(x) for x in curve.get("property_violation", [])],
-        },
+        "curve": sidecar_curve(result.curve),
     }
     if certification is not None:
         doc.update(certification)
@@ -133,29 +197,31 @@ def train_one(
     return doc
 
 
-# ---------------------------------------------------------------- worker processes
+def sidecar_curve(curve: dict[str, Any]) -> dict[str, Any]:
+    """Every key of a ``TrainResult.curve`` but ``UNSTORED_CURVE_KEYS``, JSON-safe.
 
-_QUEUE: Any = None
+    Floats go through ``finite_or_none`` (NaN / inf become null), numpy scalars become Python numbers and
+    ints stay ints, so diagnostics a learner adds to its curve reach the sidecar without a change here.
+    """
+    return {
+        key: [_json_number(x) for x in values] if isinstance(values, (list, tuple)) else _json_number(values)
+        for key, values in curve.items()
+        if key not in UNSTORED_CURVE_KEYS
+    }
 
 
-def _init_worker(q: Any, parent: int) -> None:
-    global _QUEUE
-    die_with_parent(parent)  # first: a parent killed during our start-up must not leave us behind
-    quiet_worker()  # the parent handles Ctrl-C and terminates us
-    _QUEUE = q
+def _json_number(x: Any) -> Any:
+    import numpy as np
 
+    from colonverify.train.ppo import finite_or_none
 
-def _worker(config: TrainConfig, out: str) -> dict:
-    seed = config.seed
-    last = [0.0]
-
-    def progress(done: int, total: int) -> None:
-        now = time.monotonic()
-        if done == total or now - last[0] > 0.2:
-            last[0] = now
-            _QUEUE.put((seed, done, total))
-
-    return train_one(config, out, progress)
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return finite_or_none(float(x))
+    return x
 
 
 @dataclass
@@ -174,6 +240,69 @@ class SeedOutcome:
     """The failure message."""
 
 
+Progress = Callable[[str, int, int], None]
+"""``progress(channel, done, total)``: ``channel`` is ``seed N``; ``colonverify.executor.report`` is one."""
+
+
+def train_members(
+    configs: Sequence[TrainConfig], out: str | Path, progress: Progress | None = None, device: str = "cpu"
+) -> list[SeedOutcome]:
+    """Train one group of members together, then ``finish_member`` each one; one outcome per config.
+
+    A single member on the CPU is trained by ``ppo.train``; otherwise the group is one population
+    (``train_population(configs, progress, device)``, whose ``progress(done, total)`` counts each member's
+    env steps, so every member's channel shows it). A member whose export, certification or evaluation
+    fails is ``failed`` and the others go on; a failure of the training itself raises (the whole group).
+    """
+    out = Path(out)
+    configs = list(configs)
+
+    def channel(cfg: TrainConfig) -> str:
+        return f"seed {cfg.seed}"
+
+    if len(configs) == 1 and device == "cpu":
+        from colonverify.train.ppo import train
+
+        (cfg,) = configs
+        solo = None if progress is None else (lambda done, total: progress(channel(cfg), done, total))
+        results = [train(cfg, solo)]
+    else:
+        from colonverify.train.population import train_population
+
+        def together(done: int, total: int) -> None:
+            for cfg in configs:
+                progress(channel(cfg), done, total)
+
+        results = train_population(configs, progress=None if progress is None else together, device=device)
+        if len(results) != len(configs):
+            raise RuntimeError(f"train_population returned {len(results)} results for {len(configs)} members")
+    outcomes = []
+    for cfg, result in zip(configs, results):
+        name = pool_name(cfg.algo, cfg.colon, cfg.seed)
+        try:
+            outcomes.append(SeedOutcome(cfg.seed, name, "trained", finish_member(result, cfg, out)))
+        except Exception as exc:  # one member's export or evaluation must not lose the others
+            outcomes.append(SeedOutcome(cfg.seed, name, "failed", error=f"{type(exc).__name__}: {exc}"))
+    return outcomes
+
+
+def _ray_train_members(configs: Sequence[TrainConfig], device: str) -> tuple[list[SeedOutcome], dict]:
+    """A group on a Ray node: train into a temporary folder; return the outcomes and each ONNX's bytes.
+
+    The driver writes the files, so cluster nodes need no shared file system.
+    """
+    import shutil
+    import tempfile
+
+    tmp = Path(tempfile.mkdtemp(prefix="colonverify-train-"))
+    try:
+        outcomes = train_members(configs, tmp, None, device)
+        files = {o.name: (tmp / f"{o.name}.onnx").read_bytes() for o in outcomes if o.status == "trained"}
+        return outcomes, files
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def run_pool(
     base: TrainConfig,
     seeds: list[int],
@@ -183,16 +312,25 @@ def run_pool(
     warn: Callable[[str], None] | None = None,
     executor: str = "local",
     address: str | None = None,
+    population: int | str = DEFAULT_POPULATION,
+    device: str = "cpu",
 ) -> list[SeedOutcome]:
     """Train one policy per seed into ``out`` (skipping finished ones) with ``workers`` processes.
 
-    ``workers=1`` trains in this process (no spawn start-up). Ctrl-C terminates the workers; finished seeds
-    stay, half-written files only ever exist as ``*.tmp``. ``executor="ray"`` trains each seed as a Ray task
-    (on the cluster at ``address``, else a local Ray with ``workers`` CPUs); the task returns the model bytes
-    and the sidecar, and this process writes them, so cluster nodes need no shared file system.
+    The unfinished seeds are trained in groups of ``population`` (an int K or ``"auto"``:
+    ``population_size``) members, one group per job of ``colonverify.executor``; the learner's tensors
+    live on ``device``. ``workers=1`` trains in this process (no spawn start-up). Ctrl-C or SIGTERM stops
+    the workers (KeyboardInterrupt propagates); finished members stay, half-written files only ever exist
+    as ``*.tmp``. ``executor="ray"`` trains each group as a Ray task (on the cluster at ``address``, else
+    a local Ray with ``workers`` CPUs); the task returns the model bytes and the sidecars, and this
+    process writes them, so cluster nodes need no shared file system.
     """
+    from colonverify.executor import Display, Failure, Job, report, run_jobs
+
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} is a file, expected a directory")
+    check_device(device, available=False)
+    population_size(population, 1)  # a bad value fails before anything is written
     out.mkdir(parents=True, exist_ok=True)
     outcomes: dict[int, SeedOutcome] = {}
     todo: list[TrainConfig] = []
@@ -214,181 +352,65 @@ def run_pool(
             outcomes[seed] = SeedOutcome(seed, name, "skipped", side)
         else:
             todo.append(cfg)
-    if todo:
-        n_workers = max(1, min(workers or os.cpu_count() or 1, len(todo)))
-        with _Bar(todo, base, show_progress) as bar:
-            if executor == "ray":
-                outcomes.update(_run_ray(todo, out, n_workers, address, bar))
-            elif n_workers == 1:
-                for cfg in todo:
-                    outcomes[cfg.seed] = _run_inline(cfg, out, bar)
-            else:
-                outcomes.update(_run_processes(todo, out, n_workers, bar))
-    return [outcomes[s] for s in seeds]
+    if not todo:
+        return [outcomes[s] for s in seeds]
+    if population == "auto" and base.certify is not None:
+        k = 1  # the property loss's gradient sums are not order-stable across K: keep --certify exact
+    else:
+        k = population_size(population, len(todo), workers)
+    groups = [tuple(todo[i : i + k]) for i in range(0, len(todo), k)]
+    jobs = [
+        Job(
+            group,
+            train_members,
+            (group, str(out), report, device),
+            remote=(_ray_train_members, (group, device)),
+        )
+        for group in groups
+    ]
+    n_workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
+    steps = _steps_per_run(base)
 
+    def received(job: Job, value: Any) -> None:
+        if isinstance(value, tuple):  # from Ray: this process writes the files
+            from colonverify.atomic import write_atomic
+            from colonverify.train.export import write_json_atomic
 
-def _run_inline(cfg: TrainConfig, out: Path, bar: _Bar) -> SeedOutcome:
-    name = pool_name(cfg.algo, cfg.colon, cfg.seed)
-    try:
-        doc = train_one(cfg, out, lambda d, t: bar.update(cfg.seed, d, t))
-    except (KeyboardInterrupt, SystemExit):
-        raise
-    except Exception as exc:  # one bad seed must not lose the others
-        return SeedOutcome(cfg.seed, name, "failed", error=f"{type(exc).__name__}: {exc}")
-    bar.finish(cfg.seed)
-    return SeedOutcome(cfg.seed, name, "trained", doc)
-
-
-def _run_processes(todo: list[TrainConfig], out: Path, n_workers: int, bar: _Bar) -> dict[int, SeedOutcome]:
-    ctx = mp.get_context("spawn")
-    # One BLAS/OpenMP thread per worker, set before the children import numpy/torch: with the default
-    # (one thread per core) two workers on two cores fight over the cores and run no faster than one.
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
-    q = ctx.Queue()
-    results: dict[int, SeedOutcome] = {}
-    # the parent's pid is read here, not in the child: a child may start after a `kill -9` of this process
-    initargs = (q, os.getpid())
-    ex = cf.ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker, initargs=initargs)
-    main = threading.current_thread() is threading.main_thread()
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if main else None  # `kill` acts as Ctrl-C
-    try:
-        futures = {ex.submit(_worker, cfg, str(out)): cfg for cfg in todo}
-        pending = set(futures)
-        while pending:
-            done, pending = cf.wait(pending, timeout=0.1, return_when=cf.FIRST_COMPLETED)
-            _drain(q, bar)
-            for fut in done:
-                cfg = futures[fut]
-                name = pool_name(cfg.algo, cfg.colon, cfg.seed)
+            members, files = value
+            for i, o in enumerate(members):
+                if o.status != "trained":
+                    continue
                 try:
-                    results[cfg.seed] = SeedOutcome(cfg.seed, name, "trained", fut.result())
-                except Exception as exc:
-                    msg = f"{type(exc).__name__}: {exc}"
-                    results[cfg.seed] = SeedOutcome(cfg.seed, name, "failed", error=msg)
-                bar.finish(cfg.seed)
-    except BaseException:
-        # Ctrl-C (or any failure of the parent): stop at once; finished seeds are already on disk.
-        stop_process_pool(ex)
-        raise
-    finally:
-        if main:
-            signal.signal(signal.SIGTERM, old_term)
-    ex.shutdown(wait=True)
-    return results
+                    write_atomic(out / f"{o.name}.onnx", files[o.name])
+                    write_json_atomic(out / f"{o.name}.json", o.sidecar)  # last: marks the member finished
+                except Exception as exc:  # e.g. a full disk: this member failed, the others are kept
+                    members[i] = SeedOutcome(o.seed, o.name, "failed", error=f"{type(exc).__name__}: {exc}")
+        else:
+            members = value
+        for o in members:
+            outcomes[o.seed] = o
+            bar.finish(f"seed {o.seed}", steps)
 
-
-def _ray_train(config: TrainConfig) -> tuple[bytes, dict]:
-    import shutil
-    import tempfile
-
-    import torch
-
-    torch.set_num_threads(1)
-    tmp = Path(tempfile.mkdtemp(prefix="colonverify-train-"))
-    try:
-        doc = train_one(config, tmp)
-        return (tmp / f"{doc['name']}.onnx").read_bytes(), doc
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
-def _run_ray(todo: list[TrainConfig], out: Path, n_workers: int, address: str | None, bar: _Bar) -> dict:
-    from colonverify.atomic import write_atomic
-    from colonverify.cluster import completed, ray_session
-    from colonverify.train.export import write_json_atomic
-
-    results: dict[int, SeedOutcome] = {}
-    with ray_session(n_workers, address) as ray:
-        remote = ray.remote(num_cpus=1)(_ray_train)
-        pending = {remote.remote(cfg): cfg for cfg in todo}
-        for cfg, ref in completed(ray, pending):
+    def failed(job: Job, failure: Failure) -> None:
+        group = job.key
+        where = "" if len(group) == 1 else f" (population of seeds {', '.join(str(c.seed) for c in group)})"
+        for cfg in group:
             name = pool_name(cfg.algo, cfg.colon, cfg.seed)
-            try:
-                data, doc = ray.get(ref)
-                write_atomic(out / f"{name}.onnx", data)
-                write_json_atomic(out / f"{name}.json", doc)  # last: marks the seed finished
-                results[cfg.seed] = SeedOutcome(cfg.seed, name, "trained", doc)
-            except Exception as exc:
-                msg = f"{type(exc).__name__}: {exc}"
-                results[cfg.seed] = SeedOutcome(cfg.seed, name, "failed", error=msg)
-            bar.finish(cfg.seed)
-    return results
+            outcomes[cfg.seed] = SeedOutcome(cfg.seed, name, "failed", error=failure.message + where)
+            bar.finish(f"seed {cfg.seed}", steps)
 
-
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
-def _drain(q: Any, bar: _Bar) -> None:
-    while True:
-        try:
-            seed, done, total = q.get_nowait()
-        except queue_mod.Empty:
-            return
-        bar.update(seed, done, total)
-
-
-class _Bar:
-    """Overall and per-seed Rich progress bars on stderr (a no-op when disabled)."""
-
-    def __init__(self, todo: list[TrainConfig], base: TrainConfig, enabled: bool) -> None:
-        self.enabled = enabled
-        self.total_per_seed = _steps_per_run(base)
-        self.done: dict[int, int] = {}
-        self.tasks: dict[int, Any] = {}
-        self.n = len(todo)
-        self.progress: Any = None
-        self.overall: Any = None
-        self.label = f"{base.algo} on {base.colon}"
-
-    def __enter__(self) -> _Bar:
-        if self.enabled:
-            from rich.console import Console
-            from rich.progress import (
-                BarColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-
-            self.progress = Progress(
-                TextColumn("{task.description}"),
-                BarColumn(),
-                TextColumn("{task.percentage:>5.1f}%"),
-                TimeElapsedColumn(),
-                TextColumn("ETA"),
-                TimeRemainingColumn(),
-                console=Console(stderr=True),
-            )
-            self.progress.start()
-            self.overall = self.progress.add_task(
-                f"{self.label}: {self.n} policies", total=self.n * self.total_per_seed
-            )
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        if self.progress is not None:
-            self.progress.stop()
-
-    def update(self, seed: int, done: int, total: int) -> None:
-        """Seed ``seed`` has ``done`` of ``total`` env steps."""
-        if self.progress is None:
-            return
-        if seed not in self.tasks:
-            self.tasks[seed] = self.progress.add_task(f"  seed {seed}", total=total)
-        self.progress.update(self.tasks[seed], completed=done)
-        delta = done - self.done.get(seed, 0)
-        self.done[seed] = done
-        self.progress.advance(self.overall, delta)
-
-    def finish(self, seed: int) -> None:
-        """Seed ``seed`` is done: drop its bar, count it as complete overall."""
-        if self.progress is None:
-            return
-        self.update(seed, self.total_per_seed, self.total_per_seed)
-        self.progress.remove_task(self.tasks.pop(seed))
+    label = f"{base.algo} on {base.colon}: {len(todo)} policies"
+    with Display(label, total=len(todo) * steps, enabled=show_progress) as bar:
+        run_jobs(
+            jobs,
+            received,
+            failed,
+            workers=0 if executor == "local" and n_workers == 1 else n_workers,
+            backend=executor,
+            address=address,
+            display=bar,
+        )
+    return [outcomes[s] for s in seeds]
 
 
 def _steps_per_run(cfg: TrainConfig) -> int:

@@ -144,29 +144,62 @@ def compute_gae(
     return advantages, advantages + values
 
 
-def normalize(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
-    """(x - mean) / (std + eps)."""
-    return (x - x.mean()) / (x.std() + eps)
+def _mean(x: torch.Tensor, dim: int | None) -> torch.Tensor:
+    return x.mean() if dim is None else x.mean(dim)
+
+
+def normalize(x: torch.Tensor, eps: float = 1e-8, dim: int | None = None) -> torch.Tensor:
+    """(x - mean) / (std + eps), over all of ``x`` or along ``dim`` (population: one row per member)."""
+    if dim is None:
+        return (x - x.mean()) / (x.std() + eps)
+    return (x - x.mean(dim, keepdim=True)) / (x.std(dim, keepdim=True) + eps)
 
 
 def clipped_surrogate_loss(
-    newlogprob: torch.Tensor, oldlogprob: torch.Tensor, advantages: torch.Tensor, clip_coef: float
+    newlogprob: torch.Tensor,
+    oldlogprob: torch.Tensor,
+    advantages: torch.Tensor,
+    clip_coef: float,
+    dim: int | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """PPO's clipped loss ``mean(max(-A r, -A clip(r, 1-eps, 1+eps)))``; also approx-KL, clip fraction."""
+    """PPO's clipped loss ``mean(max(-A r, -A clip(r, 1-eps, 1+eps)))``; also approx-KL, clip fraction.
+
+    The means are over everything, or along ``dim`` (one loss per population member).
+    """
     logratio = newlogprob - oldlogprob
     ratio = logratio.exp()
     pg_loss1 = -advantages * ratio
     pg_loss2 = -advantages * torch.clamp(ratio, 1 - clip_coef, 1 + clip_coef)
-    pg_loss = torch.max(pg_loss1, pg_loss2).mean()
+    pg_loss = _mean(torch.max(pg_loss1, pg_loss2), dim)
     with torch.no_grad():
-        approx_kl = ((ratio - 1) - logratio).mean()  # the unbiased low-variance estimator (Schulman's k3)
-        clipfrac = ((ratio - 1.0).abs() > clip_coef).float().mean()
+        approx_kl = _mean((ratio - 1) - logratio, dim)  # the unbiased low-variance estimator (Schulman's k3)
+        clipfrac = _mean(((ratio - 1.0).abs() > clip_coef).float(), dim)
     return pg_loss, approx_kl, clipfrac
 
 
-def value_loss(newvalue: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
-    """0.5 * mean((V(s) - G)^2)."""
-    return 0.5 * ((newvalue - returns) ** 2).mean()
+def value_loss(newvalue: torch.Tensor, returns: torch.Tensor, dim: int | None = None) -> torch.Tensor:
+    """0.5 * mean((V(s) - G)^2) (over everything, or along ``dim``)."""
+    return 0.5 * _mean((newvalue - returns) ** 2, dim)
+
+
+def explained_variance(values: np.ndarray, returns: np.ndarray) -> float | None:
+    """CleanRL's ``1 - Var[G - V] / Var[G]`` of the rollout's value predictions (None when Var[G] = 0)."""
+    var_y = float(np.var(returns))
+    return None if var_y == 0 else float(1.0 - np.var(returns - values) / var_y)
+
+
+DIAGNOSTICS = (
+    "policy_loss",
+    "value_loss",
+    "entropy",
+    "approx_kl",
+    "clip_fraction",
+    "explained_variance",
+    "sps",
+)
+"""CleanRL's training diagnostics, one value per update in the curves of ``train`` and ``train_population``:
+the first five are means over every minibatch the update took (``value_loss`` includes the cost critic's),
+``explained_variance`` is that of the rollout's reward values, ``sps`` env steps per training second."""
 
 
 @dataclass
@@ -195,13 +228,18 @@ def ppo_update(
     generator: torch.Generator,
     extra_loss: Callable[[], torch.Tensor] | None = None,
 ) -> dict[str, float]:
-    """``update_epochs`` passes of minibatch SGD on the PPO loss; returns the last minibatch's statistics.
+    """``update_epochs`` passes of minibatch SGD on the PPO loss; returns the last minibatch's statistics
+    (``pg_loss``, ``v_loss``, ``entropy``, ``approx_kl``, ``clipfrac``, ``epochs``) and the means over every
+    minibatch (``policy_loss``, ``value_loss``, ``entropy_mean``, ``approx_kl_mean``, ``clip_fraction``).
 
     ``extra_loss()`` (the property loss of ``train --certify``) is added to every minibatch's loss.
     """
     batch_size = batch.obs.shape[0]
     minibatch_size = max(1, batch_size // cfg.num_minibatches)
     stats: dict[str, float] = {}
+    sums = {"policy_loss": 0.0, "value_loss": 0.0, "entropy_mean": 0.0, "approx_kl_mean": 0.0}
+    sums["clip_fraction"] = 0.0
+    n_minibatches = 0
     for _epoch in range(cfg.update_epochs):
         order = torch.randperm(batch_size, generator=generator)
         for start in range(0, batch_size, minibatch_size):
@@ -223,6 +261,12 @@ def ppo_update(
             loss.backward()
             nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
             optimizer.step()
+            n_minibatches += 1
+            sums["policy_loss"] += pg_loss.item()
+            sums["value_loss"] += v_loss.item()
+            sums["entropy_mean"] += entropy_loss.item()
+            sums["approx_kl_mean"] += float(approx_kl)
+            sums["clip_fraction"] += float(clipfrac)
         stats = {
             "pg_loss": pg_loss.item(),
             "v_loss": v_loss.item(),
@@ -233,6 +277,7 @@ def ppo_update(
         }
         if cfg.target_kl is not None and float(approx_kl) > cfg.target_kl:
             break
+    stats.update({k: v / max(1, n_minibatches) for k, v in sums.items()})
     return stats
 
 
@@ -252,7 +297,8 @@ class TrainResult:
     """Per update: ``update``, ``env_steps``, ``return``, ``cost``, ``success`` (mean over the episodes that
     ended in that rollout, carried forward when none did; None before the first), ``lambda`` and, with
     ``eval_every``, ``eval_success`` (greedy success or None); ``wall_s``: training time so far (evaluations
-    excluded; not written to the sidecar, which must be identical for identical runs)."""
+    excluded; not written to the sidecar, which must be identical for identical runs); and the
+    ``DIAGNOSTICS`` (``sps`` is a timing too)."""
     property_loss: Any = None
     """The ``PropertyLoss`` (with its counterexample buffer) of ``train --certify`` runs, else None."""
 
@@ -304,6 +350,7 @@ def train(config: TrainConfig, progress: ProgressFn | None = None) -> TrainResul
         "eval_success",
         "property_violation",
         "wall_s",
+        *DIAGNOSTICS,
     )
     curve: dict[str, list[Any]] = {k: [] for k in keys}
     last = {"return": None, "cost": None, "success": None}
@@ -350,7 +397,7 @@ def train(config: TrainConfig, progress: ProgressFn | None = None) -> TrainResul
             def extra() -> torch.Tensor:
                 return prop_loss.loss(agent.actor)[0]
 
-        ppo_update(agent, optimizer, batch, cfg, generator, extra)
+        stats = ppo_update(agent, optimizer, batch, cfg, generator, extra)
         if extra is not None:
             prop_loss.update_multiplier()
 
@@ -367,6 +414,13 @@ def train(config: TrainConfig, progress: ProgressFn | None = None) -> TrainResul
         curve["eval_success"].append(eval_success)
         curve["property_violation"].append(prop_loss.last_violation if prop_loss is not None else None)
         curve["wall_s"].append(time.perf_counter() - t_start - eval_time)
+        curve["policy_loss"].append(stats["policy_loss"])
+        curve["value_loss"].append(stats["value_loss"])
+        curve["entropy"].append(stats["entropy_mean"])
+        curve["approx_kl"].append(stats["approx_kl_mean"])
+        curve["clip_fraction"].append(stats["clip_fraction"])
+        curve["explained_variance"].append(explained_variance(ro.values.numpy(), ret_r.numpy()))
+        curve["sps"].append(update * batch_size / max(curve["wall_s"][-1], 1e-9))
         if progress is not None:
             progress(update * batch_size, num_updates * batch_size)
     wall = time.perf_counter() - t_start - eval_time

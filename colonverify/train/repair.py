@@ -1,11 +1,17 @@
 """``colonverify repair``: make an existing policy provably satisfy the properties, keeping its behaviour.
 
-The policy (any file the loaders accept) becomes a float32 Linear/ReLU actor. The repair loop of
-``colonverify.train.certify.repair_policy`` then alternates an exact check of the exported candidate
-with updates on a distillation loss to the ORIGINAL policy's actions (on states the original visits in
-the simulator, plus precondition samples where the original is already safe) and the property loss
-(counterexamples, box samples, IBP sub-boxes), until every property is proved or the budget ends. The
-best attempt is always written; its sidecar says whether it is verified.
+Two methods, both ending in the exact check of the written file:
+
+- ``patch`` (default): add a local patch per violated region (``colonverify.train.patch``): the repaired
+  policy computes exactly the original's scores outside a thin band around the violated boxes, and lowers
+  the forbidden score inside them. Behaviour elsewhere is kept by construction; the network gets wider.
+- ``finetune``: keep the architecture and retrain the weights: the repair loop of
+  ``colonverify.train.certify.repair_policy`` alternates an exact check of the exported candidate with
+  updates on a distillation loss to the original's scores (on states the original visits in the
+  simulator, plus precondition samples where the original is already safe) and the property loss.
+
+A patch the exact check does not prove (e.g. a property whose unsafe set no shift can leave) falls back to
+fine-tuning. The best attempt is always written; its sidecar says whether it is verified and how.
 """
 
 from __future__ import annotations
@@ -18,8 +24,12 @@ from typing import Any
 
 import numpy as np
 
+from colonverify.network import Network
 from colonverify.spec.property import Property
 from colonverify.train.certify import CertifyConfig, certified, exact_certificate, repair_policy
+from colonverify.train.patch import BAND, patch_until_proved
+
+METHODS = ("patch", "finetune")
 
 
 def _metrics(ev: dict[str, Any]) -> dict[str, Any]:
@@ -36,6 +46,8 @@ def repair_model(
     episodes: int = 50,
     rounds: int = 20,
     check_timeout: float = 30.0,
+    method: str = "patch",
+    band: float = BAND,
 ) -> dict[str, Any]:
     """Repair ``model_path`` into ``output`` (ONNX) and its sidecar; return the ``--json`` document."""
     import torch
@@ -44,8 +56,11 @@ def repair_model(
     from colonverify.env.baselines import NetworkPolicy, evaluate_policy, visited_observations
     from colonverify.errors import ModelLoadError
     from colonverify.loaders import load_model
+    from colonverify.loaders.onnx import save_onnx
     from colonverify.train.export import actor_to_network, export_onnx, network_to_actor
 
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     t0 = time.perf_counter()
     torch.manual_seed(seed)
     original = load_model(model_path)
@@ -53,32 +68,44 @@ def repair_model(
         policy = NetworkPolicy(original.network)
     except ValueError as exc:
         raise ModelLoadError(model_path, str(exc)) from None
-    cfg = replace(CertifyConfig(), repair_rounds=rounds, check_timeout=check_timeout, margin=0.05)
     before = evaluate_policy(policy, colon, episodes=episodes, seed=seed, properties=props)
-    anchors = visited_observations(policy, colon, 10_000, seed=seed)
     held_out = visited_observations(policy, colon, 10_000, seed=seed + 10_007)
-    rng = np.random.default_rng(seed)
-    safe_samples = []  # precondition points where the original is already safe keep its action there
-    for p in props:
-        for region in p.regions:
-            X = rng.uniform(region.box.lo, region.box.hi, (512, region.box.dim))
-            Y = original.network.forward(X)
-            ok = np.array([p.margin(x, y) < 0 for x, y in zip(X, Y)])
-            safe_samples.append(X[ok])
-    anchor_obs = np.vstack([anchors, *safe_samples])
-    anchor_actions = np.argmax(original.network.forward(anchor_obs), axis=1)
-    actor = network_to_actor(original.network)
 
-    def export_check(a: Any) -> list[dict[str, Any]]:
-        export_onnx(a, output)
+    def write_check(net: Network) -> list[dict[str, Any]]:
+        save_onnx(net, output)
         return exact_certificate(load_model(output), props, check_timeout)
 
     initial = exact_certificate(original, props, check_timeout)
-    export_onnx(actor, output)
-    result = repair_policy(
-        actor, props, cfg, anchor_obs, seed, export_check, anchor_actions=anchor_actions, initial=initial
-    )
-    repaired = actor_to_network(actor)
+    used, rounds_used, n_patches = method, 0, 0
+    repaired, cert = original.network, initial
+    if method == "patch":
+        repaired, cert, rounds_used, n_patches = patch_until_proved(
+            original.network, props, initial, write_check, band
+        )
+        if not certified(cert):
+            used = "finetune"  # the patch was not proved: retrain the weights instead
+    if used == "finetune":
+        cfg = replace(CertifyConfig(), repair_rounds=rounds, check_timeout=check_timeout, margin=0.05)
+        anchors = visited_observations(policy, colon, 10_000, seed=seed)
+        rng = np.random.default_rng(seed)
+        safe_samples = []  # precondition points where the original is already safe keep its scores there
+        for p in props:
+            for region in p.regions:
+                X = rng.uniform(region.box.lo, region.box.hi, (512, region.box.dim))
+                Y = original.network.forward(X)
+                ok = np.array([p.margin(x, y) < 0 for x, y in zip(X, Y)])
+                safe_samples.append(X[ok])
+        actor = network_to_actor(original.network)
+
+        def export_check(a: Any) -> list[dict[str, Any]]:
+            export_onnx(a, output)
+            return exact_certificate(load_model(output), props, check_timeout)
+
+        export_onnx(actor, output)
+        result = repair_policy(
+            actor, props, cfg, np.vstack([anchors, *safe_samples]), seed, export_check, initial=initial
+        )
+        repaired, cert, rounds_used = actor_to_network(actor), result.certificate, result.rounds
     agreement = float(
         np.mean(np.argmax(repaired.forward(held_out), 1) == np.argmax(original.network.forward(held_out), 1))
     )
@@ -86,11 +113,15 @@ def repair_model(
     doc = {
         "model": str(model_path),
         "output": str(output),
-        "verified": certified(result.certificate),
-        "results": [{k: v for k, v in c.items() if k != "counterexample"} for c in result.certificate],
+        "verified": certified(cert),
+        "method": used,
+        "results": [{k: v for k, v in c.items() if k != "counterexample"} for c in cert],
         "agreement": agreement,
         "agreement_states": int(len(held_out)),
-        "rounds": result.rounds,
+        "rounds": rounds_used,
+        "patches": n_patches if used == "patch" else 0,
+        "band": band if used == "patch" else None,
+        "hidden": list(repaired.hidden_sizes),
         "colon": colon,
         "before": _metrics(before),
         "after": _metrics(after),

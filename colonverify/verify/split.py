@@ -126,13 +126,19 @@ class _Found:
 
 
 def _region_weights(prop: Property) -> list[float]:
-    """Each region's share of the precondition volume (over its non-degenerate inputs)."""
-    vols = []
+    """Each region's share of the precondition volume (over its non-degenerate inputs).
+
+    Computed from log-volumes: a product of hundreds of widths (784 pixels of an image) underflows to 0
+    in floating point, while the shares stay well defined.
+    """
+    logs = []
     for r in prop.regions:
         w = r.box.hi - r.box.lo
-        vols.append(float(np.prod(w[w > 0])))
-    total = sum(vols)
-    return [v / total for v in vols]
+        logs.append(float(np.sum(np.log(w[w > 0]))))
+    top = max(logs)
+    rel = [float(np.exp(v - top)) for v in logs]
+    total = sum(rel)
+    return [v / total for v in rel]
 
 
 def _fold(region: Region, net: Network) -> tuple[Network, Groups, list[HalfSpaces]]:

@@ -11,15 +11,18 @@ initializer yet: the case where the worker used to record the reaper as its pare
 from __future__ import annotations
 
 import json
+import signal
 import sqlite3
 import subprocess
 import sys
+import uuid
 from pathlib import Path
 
 import pytest
 from contract_helpers import (
     children_of,
     cli,
+    env_for,
     kill9_and_check_no_orphans,
     start_tagged,
     tagged_pids,
@@ -85,6 +88,45 @@ def test_train_kill9_leaves_no_orphans_and_resumes(tmp_path: Path, point: str) -
     assert set(summary) == {"lppo_colon0_s000", "lppo_colon0_s001"}
     assert all(summary[name] == "skipped" for name in finished)  # nothing finished is lost or redone
     assert all((out / f"{name}.onnx").is_file() and (out / f"{name}.json").is_file() for name in summary)
+
+
+@pytest.mark.parametrize(
+    "workers, sig", [("1", signal.SIGTERM), ("2", signal.SIGINT)], ids=["inline-term", "processes-int"]
+)
+def test_train_interrupt_exits_130_keeps_finished_and_resumes(tmp_path: Path, workers: str, sig: int) -> None:
+    """Ctrl-C or ``kill`` (SIGTERM) of ``train``, inline or in processes: the shared executor's semantics."""
+    out = tmp_path / "pool"
+    args = ["train", "--colon", "colon0", "--seeds", "0-7", "--workers", workers, "--out", str(out)]
+    args += ["--total-timesteps", "256", "--eval-episodes", "1", "--no-progress"]
+    tag = uuid.uuid4().hex
+    (tmp_path / "home").mkdir()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "colonverify", *args],
+        cwd=tmp_path,
+        env=env_for(tmp_path / "home", tag),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        wait_until(lambda: list(out.glob("*.json")) or proc.poll() is not None, 60, "the first policy")
+        assert proc.poll() is None, "the run ended before the interrupt"
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "interrupted: finished results are kept; re-run the same command to resume" in err
+    assert "Traceback" not in err
+    wait_until(lambda: not tagged_pids(tag), 5, "the workers to exit", poll=0.05)
+    finished = {p.stem for p in out.glob("*.json")}
+    assert finished and not list(out.glob("*.tmp"))
+    again = cli([*args, "--json"], tmp_path / "home", tmp_path, timeout=120)
+    assert again.returncode == 0, again.stderr
+    summary = {row["name"]: row["status"] for row in json.loads(again.stdout)}
+    assert all(summary[name] == "skipped" for name in finished) and len(summary) == 8
+    assert sum(status == "trained" for status in summary.values()) == 8 - len(finished)
 
 
 def test_a_worker_whose_parent_is_already_gone_exits_at_once(tmp_path: Path) -> None:

@@ -230,6 +230,9 @@ TRAIN_BAD = {
     "out-is-a-file": ["--out", "{tmp}/afile"],
     "out-under-a-file": ["--out", "{tmp}/afile/pool"],
     "out-read-only-place": ["--out", "/proc/colonverify-probe/pool"],
+    "population-zero": ["--population", "0"],
+    "population-word": ["--population", "all"],
+    "device-unknown": ["--device", "tpu"],
 }
 
 

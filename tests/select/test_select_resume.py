@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from conftest import write_model
 
 N_MODELS = 30
@@ -86,10 +87,11 @@ def test_kill_then_resume(tmp_path: Path) -> None:
         assert distinct == total
 
 
-def test_interrupt_prints_kept_count_and_exits_130(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "kill"])
+def test_interrupt_prints_kept_count_and_exits_130(tmp_path: Path, sig: int) -> None:
     pool = _pool(tmp_path, n_models=4 * N_MODELS)  # long enough that the signal lands mid-run
     store = pool / ".colonverify" / "results.sqlite"
     proc = _start(pool)
-    kept = _kill_after_first_rows(proc, store, signal.SIGINT)
+    kept = _kill_after_first_rows(proc, store, sig)
     assert proc.returncode == 130
     assert f"interrupted: {kept} results kept; re-run to resume" in proc.stderr.read()

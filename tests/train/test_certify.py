@@ -117,7 +117,7 @@ def test_repair_of_a_small_unsafe_network_ends_verified_by_milp():
         return exact_certificate(actor_to_network(a), theta_up, 20)
 
     cfg = CertifyConfig(repair_rounds=15, repair_steps=150, margin=0.2)
-    result = repair_policy(actor, theta_up, cfg, anchors, 0, check, anchor_actions=target)
+    result = repair_policy(actor, theta_up, cfg, anchors, 0, check)
     assert result.certified, result.certificate
     repaired = actor_to_network(actor)
     assert verify(repaired, theta_up[0], VerifyOptions(method="milp")).status.value == "unsat"
@@ -161,7 +161,8 @@ def test_train_certify_end_to_end(tmp_path):
     )
     assert result.exit_code == 0, result.output
     doc = json.loads((tmp_path / "lppo_colon3_s000.json").read_text())
-    assert isinstance(doc["certified"], bool)
+    assert doc["certified"], doc["certificate"]  # by training, repair rounds or, at worst, a local patch
+    assert isinstance(doc["patched"], bool)
     assert [c["property"] for c in doc["certificate"]] == [
         "theta_up",
         "theta_down",

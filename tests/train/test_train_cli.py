@@ -28,8 +28,12 @@ def pool(tmp_path_factory):
 
 def test_train_writes_onnx_and_sidecar(pool):
     files = sorted(p.name for p in (pool / "lppo").iterdir())
-    assert files == ["lppo_colon0_s000.json", "lppo_colon0_s000.onnx", "lppo_colon0_s001.json",
-                     "lppo_colon0_s001.onnx"]
+    assert files == [
+        "lppo_colon0_s000.json",
+        "lppo_colon0_s000.onnx",
+        "lppo_colon0_s001.json",
+        "lppo_colon0_s001.onnx",
+    ]
     side = json.loads((pool / "lppo" / "lppo_colon0_s001.json").read_text())
     assert side["algo"] == "lppo" and side["seed"] == 1 and side["env_steps"] == 256
     assert side["config"]["lagrange"]["cost_limit"] == 25.0
@@ -44,8 +48,22 @@ def test_rerun_skips_finished_seeds(pool):
 
 def test_eval_json_rows_and_plot(pool, tmp_path):
     png, csv = tmp_path / "curves.png", tmp_path / "rows.csv"
-    result = runner.invoke(app, ["eval", str(pool), "--colons", "colon0,colon1", "--episodes", "2", "--json",
-                                 "--plot", str(png), "--csv", str(csv)])
+    result = runner.invoke(
+        app,
+        [
+            "eval",
+            str(pool),
+            "--colons",
+            "colon0,colon1",
+            "--episodes",
+            "2",
+            "--json",
+            "--plot",
+            str(png),
+            "--csv",
+            str(csv),
+        ],
+    )
     assert result.exit_code == 0, result.output
     rows = json.loads(result.stdout)
     assert len(rows) >= 8 and {r["algo"] for r in rows} == {"ppo", "lppo"}
@@ -70,6 +88,9 @@ def test_eval_table_on_one_model(pool):
         (["--lagrange", "magic"], "--lagrange"),
         (["--hidden", "64,x"], "--hidden"),
         (["--cost-limit", "0"], "--cost-limit"),
+        (["--population", "0"], "--population"),
+        (["--population", "many"], "--population"),
+        (["--device", "tpu"], "--device"),
     ],
 )
 def test_train_bad_input_is_one_line_exit_2(tmp_path, args, fragment):
@@ -89,3 +110,73 @@ def test_train_out_is_a_file_exit_2(tmp_path):
 def test_eval_missing_pool_exit_2(tmp_path):
     result = runner.invoke(app, ["eval", str(tmp_path / "nothing")])
     assert result.exit_code == 2 and result.stderr.startswith("error: ")
+
+
+def test_train_device_cuda_without_a_gpu_exit_2(tmp_path):
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a CUDA device")
+    result = runner.invoke(app, ["train", "--out", str(tmp_path / "p"), *TINY, "--device", "cuda"])
+    assert result.exit_code == 2 and not (tmp_path / "p").exists()
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: --device cuda")
+
+
+def test_train_population_groups_end_to_end(tmp_path, monkeypatch):
+    """``--population 2``: seeds 0-2 train as a group of two and a group of one; a re-run skips them."""
+    import sys
+    import types
+
+    from colonverify.train.ppo import train
+
+    calls = []
+
+    def train_population(configs, progress=None, device="cpu"):  # stand-in for the batched learner
+        calls.append([c.seed for c in configs])
+        return [train(c) for c in configs]
+
+    module = types.ModuleType("colonverify.train.population")
+    module.train_population = train_population
+    monkeypatch.setitem(sys.modules, "colonverify.train.population", module)
+    out = tmp_path / "pool"
+    result = _train(out, "--algo", "ppo", "--seeds", "0-2", "--population", "2", "--json")
+    assert result.exit_code == 0, result.output
+    assert [r["status"] for r in json.loads(result.stdout)] == ["trained"] * 3 and calls == [[0, 1]]
+    assert len(list(out.glob("*.onnx"))) == len(list(out.glob("*.json"))) == 3
+    again = _train(out, "--algo", "ppo", "--seeds", "0-3", "--population", "auto", "--json")
+    assert [r["status"] for r in json.loads(again.stdout)] == ["skipped"] * 3 + ["trained"]
+
+
+def test_train_help_shows_the_population_default():
+    from colonverify.train.pool import DEFAULT_POPULATION
+
+    result = runner.invoke(app, ["train", "--help"], env={"COLUMNS": "200"})
+    assert "--population" in result.stdout and "--device" in result.stdout
+    line = next(l for l in result.stdout.splitlines() if "--population " in l and "K or auto" in l)
+    assert f"[default: {DEFAULT_POPULATION}]" in line
+
+
+def test_real_population_cli_writes_the_same_policies_as_solo_training(tmp_path):
+    """``--population 3`` through the real batched learner: every ONNX byte-identical to ``--population 1``,
+    and the sidecars carry CleanRL's diagnostics."""
+    solo, pop = tmp_path / "solo", tmp_path / "pop"
+    for out, k in ((solo, "1"), (pop, "3")):
+        args = ("--algo", "lppo", "--seeds", "0-2", "--population", k, "--total-timesteps", "8192")
+        result = _train(out, *args)
+        assert result.exit_code == 0, result.output
+    names = sorted(p.name for p in solo.glob("*.onnx"))
+    assert names == sorted(p.name for p in pop.glob("*.onnx")) and len(names) == 3
+    for name in names:
+        assert (solo / name).read_bytes() == (pop / name).read_bytes(), name
+    curve = json.loads((pop / names[0]).with_suffix(".json").read_text())["curve"]
+    for key in (
+        "policy_loss",
+        "value_loss",
+        "entropy",
+        "approx_kl",
+        "clip_fraction",
+        "explained_variance",
+        "sps",
+    ):
+        assert len(curve[key]) == len(curve["update"]), key

@@ -35,8 +35,12 @@ def test_gae_matches_hand_computation_on_tiny_rollout():
     dones = [0.0, 1.0, 0.0, 0.0, 0.0]  # the first episode ends after step 1
     next_value, gamma, lam = 0.7, 0.9, 0.8
     adv, ret = compute_gae(
-        torch.tensor(rewards)[:, None], torch.tensor(values)[:, None], torch.tensor(dones)[:, None],
-        torch.tensor([next_value]), gamma, lam,
+        torch.tensor(rewards)[:, None],
+        torch.tensor(values)[:, None],
+        torch.tensor(dones)[:, None],
+        torch.tensor([next_value]),
+        gamma,
+        lam,
     )
     expected = _gae_by_hand(rewards, values, dones, next_value, gamma, lam)
     assert torch.allclose(adv[:, 0], torch.tensor(expected), atol=1e-6)

@@ -12,9 +12,20 @@ from colonverify.train.config import PPOConfig, TrainConfig
 from colonverify.train.pool import is_finished, parse_seeds, pool_name, run_pool, train_one
 
 TINY = TrainConfig(
-    algo="lppo", colon="colon0", total_timesteps=512, eval_episodes=3,
+    algo="lppo",
+    colon="colon0",
+    total_timesteps=512,
+    eval_episodes=3,
     ppo=PPOConfig(num_envs=8, num_steps=32, update_epochs=2, num_minibatches=2),
 )
+
+
+TIMINGS = ("sps",)
+"""Curve keys that are timings (steps per second): equal runs differ there and only there."""
+
+
+def untimed(curve: dict) -> dict:
+    return {k: v for k, v in curve.items() if k not in TIMINGS}
 
 
 def test_parse_seeds_forms():
@@ -46,7 +57,8 @@ def test_same_seed_and_config_give_identical_onnx(tmp_path, algo):
     train_one(replace(cfg, seed=4), c)
     name = pool_name(algo, "colon0", 3)
     assert (a / f"{name}.onnx").read_bytes() == (b / f"{name}.onnx").read_bytes()
-    assert doc_a["curve"] == doc_b["curve"] and doc_a["success_rate"] == doc_b["success_rate"]
+    assert untimed(doc_a["curve"]) == untimed(doc_b["curve"])
+    assert doc_a["success_rate"] == doc_b["success_rate"]
     other = (c / f"{pool_name(algo, 'colon0', 4)}.onnx").read_bytes()
     assert other != (a / f"{name}.onnx").read_bytes()
 
@@ -54,8 +66,21 @@ def test_same_seed_and_config_give_identical_onnx(tmp_path, algo):
 def test_sidecar_keys_and_types(tmp_path):
     doc = train_one(TINY, tmp_path)
     side = json.loads((tmp_path / f"{doc['name']}.json").read_text())
-    required = {"name", "algo", "seed", "colon", "config", "version", "env_steps", "wall_time_s",
-                "success_rate", "mean_contacts", "mean_cost", "normalized_distance", "curve"}
+    required = {
+        "name",
+        "algo",
+        "seed",
+        "colon",
+        "config",
+        "version",
+        "env_steps",
+        "wall_time_s",
+        "success_rate",
+        "mean_contacts",
+        "mean_cost",
+        "normalized_distance",
+        "curve",
+    }
     assert required <= set(side)
     assert side["env_steps"] == 512 and side["algo"] == "lppo" and side["seed"] == 0
     assert set(side["curve"]) >= {"update", "return", "cost"}

@@ -43,3 +43,28 @@ def test_engine_returns_within_timeout_plus_slack(method):
     elapsed = time.perf_counter() - t0
     assert elapsed < TIMEOUT + SLACK, (method, elapsed, v.status, v.reason)
     assert v.status.value in ("timeout", "unknown", "unsat", "sat")
+
+
+def test_split_on_784_inputs_with_many_zero_width_pixels_does_not_divide_by_zero():
+    """A box of 784 widths underflows to volume 0.0: region shares come from log-volumes instead."""
+    from colonverify.network import Affine, Network
+    from colonverify.spec.property import Box, HalfSpaces, Property, Region
+    from colonverify.verify.split import _region_weights
+
+    rng = np.random.default_rng(0)
+    net = Network(
+        (Affine(rng.normal(size=(8, 784)) * 0.05, np.zeros(8)), Affine(rng.normal(size=(2, 8)), np.zeros(2)))
+    )
+    x0 = rng.uniform(0, 1, 784)
+    lo, hi = np.clip(x0 - 0.01, 0, 1), np.clip(x0 + 0.01, 0, 1)
+    lo[:100] = hi[:100] = 0.0  # pixels at the bound: width 0
+    regions = (
+        Region(Box(lo, hi), (HalfSpaces(np.array([[-1.0, 1.0]]), np.array([0.0])),)),
+        Region(Box(lo, np.minimum(hi + 0.01, 1)), (HalfSpaces(np.array([[-1.0, 1.0]]), np.array([0.0])),)),
+    )
+    prop = Property("p", regions, 2)
+    w = _region_weights(prop)
+    assert np.isclose(sum(w), 1.0) and all(np.isfinite(w))
+    split = verify(net, prop, VerifyOptions(method="split", timeout=20))
+    milp = verify(net, prop, VerifyOptions(method="milp", timeout=20))
+    assert split.status.value == milp.status.value == "unsat"

@@ -1,0 +1,133 @@
+"""``PopulationVectorEnv``: K members' tip batches stepped by one ``Simulator`` (population training).
+
+Each member is what a solo ``ColonNavVectorEnv(num_envs, seed=seed_k)`` would be, bit for bit: the same
+start-state generator, drawn in the same order of calls, and per-tip simulation that does not depend on
+which other tips share the batch. Stepping all K x N tips in one kernel call amortises the per-call cost.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from colonverify.env.colon import resolve_colon
+from colonverify.env.config import EnvConfig
+from colonverify.env.features import N_ACTIONS, N_CELLS
+from colonverify.env.geometry import Colon
+from colonverify.env.simulator import Simulator
+
+
+class PopulationVectorEnv:
+    """``len(seeds)`` members x ``num_envs`` tips in one colon, stepped by one compiled kernel call.
+
+    Member k owns the Simulator rows ``k * num_envs .. (k + 1) * num_envs - 1`` and its own generator
+    ``np.random.default_rng(seeds[k])``; every reset of member k's tips draws from it in the order a solo
+    ``ColonNavVectorEnv(num_envs, colon, seeds[k])`` would, so member k's observations, rewards and
+    ``info`` equal that env's (``tests/train/test_population.py``).
+
+    API (shapes are (K, N, ...): member first, then tip):
+        ``reset(seeds=None) -> (obs, info)``: resets every tip; ``obs`` is (K, N, 16) float32;
+        ``seeds`` (one per member) re-seeds the generators, as ``ColonNavVectorEnv.reset(seed=)``.
+
+        ``step(actions) -> (obs, reward, terminated, truncated, info)`` with ``actions`` (K, N) ints in
+        0..4; ``reward`` (K, N) float64, ``terminated`` / ``truncated`` (K, N) bool.
+
+    Auto-reset and ``info`` keys are those of ``ColonNavVectorEnv`` (same step; ``info["final_obs"]``
+    holds the old episode's last observation), with every array shaped (K, N, ...).
+    """
+
+    def __init__(
+        self,
+        seeds: Sequence[int | None],
+        num_envs: int,
+        colon: str | Colon = "colon3",
+        config: EnvConfig | None = None,
+    ) -> None:
+        if len(seeds) < 1:
+            raise ValueError("a population needs at least one member seed")
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        self.num_members = len(seeds)
+        self.num_envs = int(num_envs)
+        self.config = config or EnvConfig()
+        self.colon = resolve_colon(colon, self.config)
+        self.sim = Simulator(self.colon, self.config, self.num_members * self.num_envs)
+        self._seeds = list(seeds)
+        self._rngs = [np.random.default_rng(s) for s in self._seeds]
+        self._ready = False
+
+    @property
+    def max_steps(self) -> int:
+        """Step limit of an episode (truncation)."""
+        return self.sim.max_steps
+
+    def _shape(self, x: np.ndarray) -> np.ndarray:
+        return x.reshape(self.num_members, self.num_envs, *x.shape[1:])
+
+    def reset(
+        self, *, seeds: Sequence[int | None] | None = None
+    ) -> tuple[npt.NDArray[np.float32], dict[str, Any]]:
+        """Reset every tip of every member; ``seeds`` re-seeds the members' start-state generators."""
+        if seeds is not None:
+            if len(seeds) != self.num_members:
+                raise ValueError(f"reset needs {self.num_members} seeds, got {len(seeds)}")
+            self._rngs = [np.random.default_rng(s) for s in seeds]
+        n = self.num_envs
+        for k, rng in enumerate(self._rngs):
+            self.sim.reset_tips(np.arange(k * n, (k + 1) * n), rng)
+        self._ready = True
+        info = {key: self._shape(v) for key, v in self.sim.info().items()}
+        info["cost"] = np.zeros((self.num_members, n))
+        info["contact"] = np.zeros((self.num_members, n), dtype=bool)
+        return self._shape(self.sim.observe()), info
+
+    def step(
+        self, actions: npt.ArrayLike
+    ) -> tuple[
+        npt.NDArray[np.float32], npt.NDArray[np.float64], npt.NDArray[np.bool_], npt.NDArray[np.bool_], dict
+    ]:
+        """Step every tip once (the contract of ``ColonNavVectorEnv.step``, arrays shaped (K, N, ...))."""
+        assert self._ready, "Call reset before using step method."
+        k_, n = self.num_members, self.num_envs
+        actions = np.asarray(actions)
+        if actions.shape != (k_, n) or np.any((actions < 0) | (actions >= N_ACTIONS)):
+            raise ValueError(f"actions must be ({k_}, {n}) integers in 0..{N_ACTIONS - 1}")
+        sim = self.sim
+        r = sim.step(actions.reshape(-1))
+        info = sim.info()
+        info["cost"] = r.cost
+        info["contact"] = r.contact
+        done = r.terminated | r.truncated
+        info["_final_obs"] = done
+        info["episode_return"] = np.where(done, sim.episode_return, 0.0)
+        info["episode_cost"] = np.where(done, sim.episode_cost, 0.0)
+        info["episode_length"] = np.where(done, sim.steps, 0)
+        info["episode_success"] = done & r.terminated
+        info["episode_progress"] = np.where(done, info["progress"], 0.0)
+        final_obs = np.zeros_like(r.obs)
+        obs = r.obs
+        if done.any():
+            idx = np.flatnonzero(done)
+            final_obs[idx] = obs[idx]
+            member = idx // n
+            for k in np.unique(member):  # each member's tips from its own generator, in tip order
+                sim.reset_tips(idx[member == k], self._rngs[k])
+            obs = obs.copy()
+            obs[idx] = sim.observe(idx)
+        info["final_obs"] = final_obs
+        info = {key: self._shape(v) for key, v in info.items()}
+        return (
+            self._shape(obs),
+            self._shape(r.reward),
+            self._shape(r.terminated),
+            self._shape(r.truncated),
+            info,
+        )
+
+    @property
+    def observation_shape(self) -> tuple[int, int, int]:
+        """(K, N, 16)."""
+        return (self.num_members, self.num_envs, N_CELLS)

@@ -1,0 +1,379 @@
+"""One task executor for ``select`` and ``train``: this process, local worker processes, or a Ray cluster.
+
+A ``Job`` is a picklable function with its arguments. ``run_jobs`` runs every job and hands each result,
+or its ``Failure``, to the caller's callback in this process as soon as that job finishes, so the caller
+can persist it at once (the select store, a pool's sidecar): an interrupted run keeps everything that
+finished, and the same command run again resumes from there.
+
+Backends:
+
+- inline (``workers=0``): in this process, one job after another.
+- local processes (``workers=N``, N >= 1): ``spawn`` workers (fork after torch / onnxruntime have started
+  threads can deadlock) with one BLAS / OpenMP / torch thread each (``THREAD_VARS``), so N workers on N
+  cores do not oversubscribe them; workers ignore Ctrl-C and never outlive the driver
+  (``colonverify.cluster.die_with_parent``).
+- ray: each job is a Ray task (one CPU) on the cluster at ``address``, else on a local Ray with ``workers``
+  CPUs. A job may name another function for Ray (``Job.remote``): one that returns what a local worker
+  would have written to disk, since cluster nodes share no file system with the driver. ``Shared``
+  arguments (a model's bytes) are loaded once in the driver and put into the object store once.
+
+Interrupts: while jobs run, SIGTERM is turned into KeyboardInterrupt (``kill`` acts as Ctrl-C) on every
+backend. Either stops the workers at once (running jobs are killed or cancelled, queued ones dropped) and
+the KeyboardInterrupt propagates to the caller, whose callbacks have already kept every finished result.
+
+Failures: a job that raises an Exception, or whose worker process dies, goes to ``on_failure``; the other
+jobs go on.
+
+Progress: ``Display`` is the one Rich progress display (an overall bar and one sub-bar per channel). A
+job reports progress of its own by calling ``report(channel, done, total)``: in a worker process the
+call travels through a queue to the driver's display, inline it goes straight to it, on Ray it is dropped.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing as mp
+import os
+import queue as queue_mod
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from colonverify.cluster import THREAD_VARS, die_with_parent, quiet_worker, stop_process_pool
+
+BACKENDS = ("local", "ray")
+"""Values of ``--executor``: local (this process or worker processes) and ray."""
+
+REPORT_EVERY_S = 0.2
+"""Least seconds between two progress reports of one channel (the last, ``done == total``, always goes)."""
+
+
+@dataclass(frozen=True)
+class Shared:
+    """A large argument of many Ray jobs: ``load()`` runs once per ``key`` in the driver, its value is put
+    into the object store once and the job gets the value. A ``load`` that raises fails each job using it."""
+
+    key: Any
+    load: Callable[[], Any]
+
+
+@dataclass(frozen=True)
+class Job:
+    """One unit of work: ``fn(*args)`` in a worker (module-level ``fn``, picklable ``args``)."""
+
+    key: Any
+    """The caller's handle on the job (not sent to the worker)."""
+    fn: Callable[..., Any]
+    args: tuple[Any, ...] = ()
+    remote: tuple[Callable[..., Any], tuple[Any, ...]] | None = None
+    """On Ray, ``(fn, args)`` to run instead; ``args`` may hold ``Shared`` values."""
+
+
+@dataclass(frozen=True)
+class Failure:
+    """A job that raised, or whose worker died."""
+
+    error: BaseException
+    """The exception (``BrokenProcessPool`` for a dead worker, Ray's error for a failed Ray task)."""
+    backend: str
+    """Where the job ran: ``inline``, ``process`` or ``ray``."""
+
+    @property
+    def message(self) -> str:
+        """``Type: message`` of the error."""
+        return f"{type(self.error).__name__}: {self.error}"
+
+
+OnResult = Callable[[Job, Any], None]
+OnFailure = Callable[[Job, Failure], None]
+
+
+def run_jobs(
+    jobs: Sequence[Job],
+    on_result: OnResult,
+    on_failure: OnFailure,
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    display: Display | None = None,
+) -> None:
+    """Run every job, calling ``on_result(job, value)`` or ``on_failure(job, failure)`` here as each ends.
+
+    ``workers=0`` runs the jobs inline, ``workers=N`` in N local processes (at most one per job), and with
+    ``backend="ray"`` it is the CPU count of a local Ray. ``display`` receives the jobs' ``report`` calls.
+    An exception raised by a callback stops the run like an interrupt and propagates.
+
+    Raises:
+        KeyboardInterrupt: Ctrl-C or SIGTERM, after the workers were stopped.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r} (one of {', '.join(BACKENDS)})")
+    if not jobs:
+        return
+    main = threading.current_thread() is threading.main_thread()
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if main else None
+    try:
+        if backend == "ray":
+            _run_ray(jobs, on_result, on_failure, workers, address)
+        elif workers <= 0:
+            _run_inline(jobs, on_result, on_failure, display)
+        else:
+            _run_processes(jobs, on_result, on_failure, workers, display)
+    finally:
+        if main:
+            signal.signal(signal.SIGTERM, old_term)
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+# ---------------------------------------------------------------- progress reports from inside a job
+
+_SINK: Callable[[str, int, int], None] | None = None
+"""Where ``report`` sends: the display (inline), the driver's queue (worker process) or nowhere."""
+_LAST: dict[str, float] = {}
+
+
+def report(channel: str, done: int, total: int) -> None:
+    """From inside a job: channel ``channel`` (e.g. ``seed 3``) has done ``done`` of ``total`` units.
+
+    Rate-limited to one report per ``REPORT_EVERY_S`` and channel; a no-op outside ``run_jobs``.
+    """
+    sink = _SINK
+    if sink is None:
+        return
+    now = time.monotonic()
+    if done < total and now - _LAST.get(channel, -REPORT_EVERY_S) < REPORT_EVERY_S:
+        return
+    _LAST[channel] = now
+    sink(channel, done, total)
+
+
+def single_thread() -> None:
+    """One BLAS / OpenMP / torch thread in this process (numpy and torch read the variables at import)."""
+    for var in THREAD_VARS:
+        os.environ[var] = "1"
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+
+
+def _init_worker(parent: int, reports: Any) -> None:
+    global _SINK
+    die_with_parent(parent)  # first: a driver killed during our start-up must not leave us behind
+    quiet_worker()
+    single_thread()
+    _SINK = lambda channel, done, total: reports.put((channel, done, total))  # noqa: E731
+
+
+# ---------------------------------------------------------------- backends
+
+
+def _run_inline(
+    jobs: Sequence[Job], on_result: OnResult, on_failure: OnFailure, display: Display | None
+) -> None:
+    global _SINK
+    saved = _SINK
+    _SINK = display.update if display is not None else None
+    _LAST.clear()
+    try:
+        for job in jobs:
+            try:
+                value = job.fn(*job.args)
+            except Exception as exc:  # one bad job must not lose the others
+                on_failure(job, Failure(exc, "inline"))
+                continue
+            on_result(job, value)
+    finally:
+        _SINK = saved
+
+
+def _run_processes(
+    jobs: Sequence[Job], on_result: OnResult, on_failure: OnFailure, workers: int, display: Display | None
+) -> None:
+    ctx = mp.get_context("spawn")
+    reports = ctx.Queue()
+    saved = {var: os.environ.get(var) for var in THREAD_VARS}
+    for var in THREAD_VARS:  # inherited by the children before they import numpy / torch / onnxruntime
+        os.environ[var] = "1"
+    ex = cf.ProcessPoolExecutor(
+        max(1, min(workers, len(jobs))),
+        mp_context=ctx,
+        initializer=_init_worker,
+        initargs=(os.getpid(), reports),  # the driver's pid, read here: the child may start after our death
+    )
+    try:
+        futures = {ex.submit(job.fn, *job.args): job for job in jobs}
+        pending = set(futures)
+        while pending:
+            done, pending = cf.wait(pending, timeout=0.1, return_when=cf.FIRST_COMPLETED)
+            _drain(reports, display)
+            for fut in done:
+                job = futures[fut]
+                try:
+                    value = fut.result()
+                except Exception as exc:  # raised by the job, or its worker died (out of memory, a segfault)
+                    on_failure(job, Failure(exc, "process"))
+                    continue
+                on_result(job, value)
+    except BaseException:
+        stop_process_pool(ex)  # Ctrl-C, SIGTERM or a failing callback: stop at once
+        raise
+    finally:
+        for var, value in saved.items():
+            if value is None:
+                os.environ.pop(var, None)
+            else:
+                os.environ[var] = value
+    ex.shutdown(wait=True)
+    _drain(reports, display)  # the workers have exited, so their queue is flushed: the last reports
+
+
+def _drain(reports: Any, display: Display | None) -> None:
+    while True:
+        try:
+            channel, done, total = reports.get_nowait()
+        except queue_mod.Empty:
+            return
+        if display is not None:
+            display.update(channel, done, total)
+
+
+def _ray_call(fn: Callable[..., Any], *args: Any) -> Any:
+    """A job on a Ray node: one thread, then ``fn(*args)`` (Ray resolved the ``Shared`` references)."""
+    single_thread()
+    return fn(*args)
+
+
+def _run_ray(
+    jobs: Sequence[Job], on_result: OnResult, on_failure: OnFailure, workers: int, address: str | None
+) -> None:
+    from colonverify.cluster import completed, ray_session
+
+    with ray_session(max(1, workers), address) as ray:
+        remote = ray.remote(num_cpus=1, max_retries=1)(_ray_call)
+        shared: dict[Any, Any] = {}
+        pending: dict[Any, Job] = {}
+        for job in jobs:
+            fn, args = job.remote if job.remote is not None else (job.fn, job.args)
+            try:
+                refs = tuple(_put(ray, shared, a) for a in args)
+            except Exception as exc:  # a Shared value that cannot be loaded: this job fails, the rest go on
+                on_failure(job, Failure(exc, "ray"))
+                continue
+            pending[remote.remote(fn, *refs)] = job
+        for job, ref in completed(ray, pending):
+            try:
+                value = ray.get(ref)
+            except Exception as exc:
+                on_failure(job, Failure(exc, "ray"))
+                continue
+            on_result(job, value)
+
+
+def _put(ray: Any, shared: dict[Any, Any], arg: Any) -> Any:
+    if not isinstance(arg, Shared):
+        return arg
+    if arg.key not in shared:
+        try:
+            shared[arg.key] = ray.put(arg.load())
+        except Exception as exc:
+            shared[arg.key] = exc  # loaded once: every job of this key fails with the same error
+    value = shared[arg.key]
+    if isinstance(value, Exception):
+        raise value
+    return value
+
+
+# ---------------------------------------------------------------- the display
+
+
+class Display:
+    """The Rich progress display on stderr: one overall bar and a sub-bar per live channel.
+
+    Use as a context manager. ``advance`` moves the overall bar; ``update(channel, done, total)`` (what
+    jobs ``report``) draws a channel's sub-bar and moves the overall bar by the channel's progress;
+    ``finish(channel, credit)`` removes the sub-bar and counts the channel as ``credit`` units overall.
+    ``count=True`` shows ``M/N`` instead of a percentage. Disabled, every method is a no-op.
+    """
+
+    def __init__(self, description: str, total: int | None = None, enabled: bool = True, count: bool = False):
+        self.description = description
+        self.total = total
+        self.enabled = enabled
+        self.count = count
+        self.progress: Any = None
+        self.overall: Any = None
+        self.bars: dict[str, Any] = {}
+        self.done: dict[str, int] = {}
+        self.finished: set[str] = set()
+
+    def __enter__(self) -> Display:
+        if self.total is not None:
+            self.start(self.total)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.progress is not None:
+            self.progress.stop()
+
+    def start(self, total: int) -> None:
+        """Show the overall bar with ``total`` units (nothing is shown for 0)."""
+        if not self.enabled or total <= 0 or self.progress is not None:
+            return
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        amount = MofNCompleteColumn() if self.count else TextColumn("{task.percentage:>5.1f}%")
+        self.progress = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            amount,
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            TextColumn("{task.fields[note]}"),
+            console=Console(stderr=True),
+        )
+        self.progress.start()
+        self.overall = self.progress.add_task(self.description, total=total, note="")
+
+    def advance(self, units: int = 1, note: str | None = None) -> None:
+        """``units`` more are done overall; ``note`` (e.g. the model just finished) is shown after the bar."""
+        if self.progress is None:
+            return
+        fields = {} if note is None else {"note": note}
+        self.progress.update(self.overall, advance=units, **fields)
+
+    def update(self, channel: str, done: int, total: int) -> None:
+        """Channel ``channel`` has done ``done`` of ``total`` units (reports after ``finish`` are ignored)."""
+        if self.progress is None or channel in self.finished:
+            return
+        if channel not in self.bars:
+            self.bars[channel] = self.progress.add_task(f"  {channel}", total=total, note="")
+        self.progress.update(self.bars[channel], completed=done, total=total)
+        self.progress.advance(self.overall, done - self.done.get(channel, 0))
+        self.done[channel] = done
+
+    def finish(self, channel: str, credit: int | None = None) -> None:
+        """Channel ``channel`` is done: drop its sub-bar; it counts ``credit`` units overall (if given)."""
+        self.finished.add(channel)
+        if self.progress is None:
+            return
+        if credit is not None:
+            self.progress.advance(self.overall, credit - self.done.get(channel, 0))
+            self.done[channel] = credit
+        bar = self.bars.pop(channel, None)
+        if bar is not None:
+            self.progress.remove_task(bar)

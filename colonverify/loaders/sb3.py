@@ -1,0 +1,429 @@
+"""Stable-Baselines3 ``model.zip`` -> Network, without unpickling anything.
+
+A file written by ``model.save(path)`` of PPO, A2C or DQN with an ``MlpPolicy`` over a flat ``Box``
+observation space and a ``Discrete`` action space is read. The deterministic action SB3 takes
+(``predict(deterministic=True)``) is the argmax of the network this loader builds:
+
+* PPO / A2C (``ActorCriticPolicy``): ``action_net(policy_net(flatten(obs)))``: the logits of the
+  categorical distribution. ``policy_net`` is ``Linear, act, Linear, act, ...`` (an activation after
+  every layer), ``net_arch`` a list or ``dict(pi=..., vf=...)``; the value branch is ignored.
+* DQN (``DQNPolicy``): ``q_net(flatten(obs))``, ``Linear, act, ..., Linear``: the Q-values; the target
+  network is ignored.
+
+SB3 feeds a ``Box`` observation to the network as ``obs.float()``; it divides by 255 only for image
+spaces (3-D ``uint8`` boxes), which are refused, so ``normalize_images`` plays no part here.
+
+The archive's ``data`` member is JSON in which every value that is not plain JSON (the policy class,
+the spaces, ``policy_kwargs``) is a cloudpickle, which runs arbitrary code when loaded. None is ever
+unpickled: the loader reads only the readable copies SB3 writes next to each pickle (the class's module
+and method names, the space's shape and dtype, ``str(activation_fn)``) and ``policy.pth`` with
+``torch.load(..., weights_only=True)``. Those readable fields are taken at their word (a hand-edited
+file could make them disagree with the pickles, which SB3's own ``load`` would use); everything they
+imply is checked against the tensors that are actually there, and every tensor of ``policy.pth`` must be
+accounted for. Members are read with size limits (no zip bombs).
+
+``VecNormalize`` statistics live in a separate file (``vec_normalize.pkl``, not in model.zip) and are
+not applied: the network is verified on the inputs it is given. A policy trained behind ``VecNormalize``
+sees normalized observations, so its properties must be stated in normalized coordinates (or train it
+without ``VecNormalize``); nothing in model.zip says whether it was used.
+
+The runtime replay (self-check, counterexamples) runs ``torch.nn.functional.linear`` and ``relu`` in
+float32 over the very tensors of ``policy.pth``, which is what SB3's ``nn.Linear`` / ``nn.ReLU`` compute.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from colonverify.errors import ModelLoadError, UnsupportedLayerError
+from colonverify.loaders.translation import Translation
+from colonverify.network import Affine, Network
+from colonverify.rounding import RoundingModel
+
+MAX_DATA_BYTES = 32 << 20
+"""Largest ``data`` JSON member read (SB3 writes tens of kB)."""
+MAX_POLICY_BYTES = 256 << 20
+"""Largest ``policy.pth`` member read (a 64-64 MLP policy is about 40 kB)."""
+
+RELU = "torch.nn.modules.activation.ReLU"
+FLATTEN = "stable_baselines3.common.torch_layers.FlattenExtractor"
+FIX_RELU = "train with policy_kwargs=dict(activation_fn=torch.nn.ReLU)"
+_SAVE = "a Stable-Baselines3 model.zip is written by model.save(path)"
+
+
+@dataclass(frozen=True)
+class _Policy:
+    """Where the deterministic action's network lives in one SB3 policy class's state dict."""
+
+    algos: str
+    """The algorithms that use the class (for messages)."""
+    default_activation: str
+    """``activation_fn`` when ``policy_kwargs`` does not set it."""
+    hidden: str
+    """Prefix of the ``Linear, act, Linear, act, ...`` Sequential."""
+    head: str | None
+    """The output Linear after it (``None``: the Sequential's last Linear is the output, no act after it)."""
+    extractors: tuple[str, ...]
+    """Prefixes of features extractors (the default flatten has no parameters)."""
+    ignored: tuple[str, ...]
+    """Prefixes of parts that do not take part in the action (value branch, target network)."""
+
+
+_POLICIES = {
+    ("stable_baselines3.common.policies", "ActorCriticPolicy"): _Policy(
+        "PPO/A2C",
+        "torch.nn.modules.activation.Tanh",
+        "mlp_extractor.policy_net.",
+        "action_net",
+        ("features_extractor.", "pi_features_extractor.", "vf_features_extractor."),
+        ("mlp_extractor.value_net.", "value_net."),
+    ),
+    ("stable_baselines3.dqn.policies", "DQNPolicy"): _Policy(
+        "DQN", RELU, "q_net.q_net.", None, ("q_net.features_extractor.",), ("q_net_target.",)
+    ),
+}
+_REFUSED_POLICIES = {
+    "ActorCriticCnnPolicy": "a CnnPolicy (image features extractor NatureCNN)",
+    "CnnPolicy": "a CnnPolicy (image features extractor NatureCNN)",
+    "MultiInputActorCriticPolicy": "a MultiInputPolicy (dict observations)",
+    "MultiInputPolicy": "a MultiInputPolicy (dict observations)",
+}
+_FIX_POLICY = (
+    "colonverify reads PPO, A2C and DQN 'MlpPolicy' models over a flat Box observation (or export the "
+    "policy network to ONNX)"
+)
+
+_CLASS = re.compile(r"^<class '([\w.]+)'>$")
+_SPACE = re.compile(r"^<class '(?:gymnasium|gym)\.spaces\.\w+\.(\w+)'>$")
+_INIT = re.compile(r"^<function ([\w.]+)\.__init__ at ")
+
+
+def _torch() -> Any:
+    import torch
+
+    return torch
+
+
+def _short(qualified: str) -> str:
+    return qualified.rsplit(".", 1)[-1]
+
+
+def _size(n: int) -> str:
+    return f"{n >> 20} MiB" if n >= 1 << 20 else f"{n >> 10} KiB"
+
+
+def _member(path: Path, archive: zipfile.ZipFile, name: str, limit: int) -> bytes:
+    """One archive member's bytes, refusing a missing, oversized or damaged one."""
+    try:
+        info = archive.getinfo(name)
+    except KeyError:
+        names = ", ".join(repr(n) for n in archive.namelist()[:8]) or "none"
+        raise ModelLoadError(
+            path,
+            f"the archive has no {name!r} member (it holds {names}): not a Stable-Baselines3 model; {_SAVE}",
+        ) from None
+    if info.file_size > limit:
+        raise ModelLoadError(
+            path, f"member {name!r} unpacks to {info.file_size} bytes, over the {_size(limit)} allowed"
+        )
+    try:
+        with archive.open(info) as fh:
+            blob = fh.read(limit + 1)  # the declared size may lie: never unpack more than the limit
+    except Exception as exc:  # zipfile raises BadZipFile, zlib.error, EOFError, NotImplementedError, ...
+        raise ModelLoadError(
+            path,
+            f"member {name!r} cannot be unpacked ({type(exc).__name__}): the archive is damaged; {_SAVE}",
+        ) from None
+    if len(blob) > limit:
+        raise ModelLoadError(path, f"member {name!r} unpacks to more than the {_size(limit)} allowed")
+    return blob
+
+
+def _read_archive(path: Path, data: bytes) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The ``data`` JSON and the ``policy.pth`` state dict of a model.zip."""
+    try:
+        archive = zipfile.ZipFile(io.BytesIO(data))
+    except Exception as exc:  # BadZipFile, or a damaged central directory (ValueError, OSError, ...)
+        raise ModelLoadError(path, f"not a zip archive ({type(exc).__name__}); {_SAVE}") from None
+    with archive:
+        raw = _member(path, archive, "data", MAX_DATA_BYTES)
+        weights = _member(path, archive, "policy.pth", MAX_POLICY_BYTES)
+    try:
+        meta = json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        where = f" (line {exc.lineno}, column {exc.colno})" if isinstance(exc, json.JSONDecodeError) else ""
+        raise ModelLoadError(
+            path, f"member 'data' is not valid JSON{where}: the archive is damaged; {_SAVE}"
+        ) from None
+    if not isinstance(meta, dict):
+        kind = type(meta).__name__
+        raise ModelLoadError(path, f"member 'data' holds a JSON {kind}, not an object; {_SAVE}")
+    torch = _torch()
+    try:
+        state = torch.load(io.BytesIO(weights), map_location="cpu", weights_only=True)
+    except Exception as exc:  # UnpicklingError for anything but tensors, RuntimeError for a damaged file
+        raise ModelLoadError(
+            path, f"member 'policy.pth' is not a weights-only PyTorch state dict ({type(exc).__name__})"
+        ) from None
+    if not isinstance(state, dict) or not all(isinstance(k, str) for k in state):
+        raise ModelLoadError(path, f"member 'policy.pth' holds a {type(state).__name__}, not a state dict")
+    return meta, state
+
+
+def _field(meta: dict[str, Any], key: str) -> dict[str, Any]:
+    value = meta.get(key)
+    return value if isinstance(value, dict) else {}
+
+
+def _policy_class(meta: dict[str, Any]) -> tuple[str, str]:
+    """``(module, class name)`` of the saved policy class, from its readable fields."""
+    cls = _field(meta, "policy_class")
+    module = cls.get("__module__")
+    init = cls.get("__init__")
+    match = _INIT.match(init) if isinstance(init, str) else None
+    name = _short(match.group(1)) if match else "?"
+    return (module if isinstance(module, str) else "?"), name
+
+
+def _check_policy(meta: dict[str, Any]) -> tuple[_Policy | None, list[str]]:
+    module, name = _policy_class(meta)
+    policy = _POLICIES.get((module, name))
+    if policy is not None:
+        return policy, []
+    family = module.split(".")[1] if module.startswith("stable_baselines3.") else ""
+    if family and name in _REFUSED_POLICIES:
+        what = _REFUSED_POLICIES[name]
+    elif family in ("sac", "td3", "ddpg"):
+        what = f"a continuous-action {family.upper()} policy (colonverify verifies discrete actions)"
+    else:
+        what = f"policy class {module}.{name}, which is not a PPO/A2C/DQN MlpPolicy"
+    return None, [f"the model is {what}; {_FIX_POLICY}"]
+
+
+def _check_spaces(meta: dict[str, Any]) -> tuple[int | None, int | None, list[str]]:
+    """Observation width and number of actions, or what is wrong with the spaces."""
+    problems: list[str] = []
+    obs, act = _field(meta, "observation_space"), _field(meta, "action_space")
+    obs_match = _SPACE.match(str(obs.get(":type:", "")))
+    n_in = None
+    if obs_match is None:
+        problems.append("the observation space is not a Gymnasium space the file describes readably")
+    elif obs_match.group(1) != "Box":
+        kind = obs_match.group(1)
+        how = "MultiInputPolicy" if kind == "Dict" else "one-hot encoded by SB3"
+        problems.append(
+            f"the observation space is {kind} ({how}); colonverify verifies policies on a flat Box "
+            "observation"
+        )
+    else:
+        shape = obs.get("_shape", obs.get("shape"))
+        dtype = obs.get("dtype")
+        if not isinstance(shape, list) or not all(isinstance(d, int) and d > 0 for d in shape):
+            problems.append(f"the Box observation space has no readable shape ({shape!r})")
+        elif len(shape) == 3 and dtype == "uint8":
+            problems.append(
+                f"the observation space is an image Box{tuple(shape)} of uint8 (CnnPolicy); colonverify "
+                "verifies MLP policies on flat vector observations"
+            )
+        elif len(shape) != 1:
+            problems.append(
+                f"the observation space Box{tuple(shape)} is not flat; wrap the env in "
+                "gymnasium.wrappers.FlattenObservation before training"
+            )
+        else:
+            n_in = shape[0]
+    act_match = _SPACE.match(str(act.get(":type:", "")))
+    n_out = None
+    if act_match is None or act_match.group(1) != "Discrete":
+        kind = act_match.group(1) if act_match else "not readable"
+        problems.append(f"the action space is {kind}; colonverify verifies Discrete-action policies")
+    else:
+        try:
+            n_out, start = int(str(act.get("n"))), int(str(act.get("start", 0)))
+        except ValueError:
+            problems.append(f"the Discrete action space has no readable size (n={act.get('n')!r})")
+        else:
+            if start != 0:
+                problems.append(f"the Discrete action space starts at {start}; SB3 supports start=0 only")
+                n_out = None
+    return n_in, n_out, problems
+
+
+def _kwargs(meta: dict[str, Any]) -> dict[str, Any]:
+    return _field(meta, "policy_kwargs")
+
+
+def _check_kwargs(policy: _Policy, meta: dict[str, Any]) -> list[str]:
+    problems = []
+    kwargs = _kwargs(meta)
+    act = kwargs.get("activation_fn")
+    if act is None:
+        activation, default = policy.default_activation, True
+    else:
+        match = _CLASS.match(act) if isinstance(act, str) else None
+        if match is None:
+            return [f"activation_fn {act!r} is not a torch activation class; {FIX_RELU}"]
+        activation, default = match.group(1), False
+    if activation != RELU:
+        why = f" (SB3's default for {policy.algos} MlpPolicy)" if default else ""
+        problems.append(
+            f"the policy uses {_short(activation)} activations{why}; colonverify verifies ReLU networks: "
+            + FIX_RELU
+        )
+    extractor = kwargs.get("features_extractor_class")
+    if extractor is not None:
+        match = _CLASS.match(extractor) if isinstance(extractor, str) else None
+        if match is None or match.group(1) != FLATTEN:
+            name = _short(match.group(1)) if match else repr(extractor)
+            problems.append(
+                f"the policy uses the features extractor {name}; colonverify reads only the default "
+                "FlattenExtractor (an MLP on the flat observation)"
+            )
+    return problems
+
+
+def _linear(path: Path, name: str, params: dict[str, Any]) -> tuple[Any, Any]:
+    """The (weight, bias) of one Linear layer, refusing anything a float32 ReLU MLP cannot hold."""
+    torch = _torch()
+    if set(params) != {"weight", "bias"}:
+        has = ", ".join(sorted(params))
+        raise UnsupportedLayerError(
+            path, f"policy.pth: {name!r} has {has}, expected a Linear layer (weight, bias)"
+        )
+    W, b = params["weight"], params["bias"]
+    for leaf, t in (("weight", W), ("bias", b)):
+        if not isinstance(t, torch.Tensor) or t.layout != torch.strided or t.is_quantized:
+            raise ModelLoadError(path, f"policy.pth: {name}.{leaf} is not a dense tensor")
+        if t.dtype != torch.float32:
+            raise ModelLoadError(
+                path, f"policy.pth: {name}.{leaf} is {str(t.dtype).removeprefix('torch.')}, SB3 saves float32"
+            )
+        if not bool(torch.isfinite(t).all()):
+            raise ModelLoadError(path, f"policy.pth: {name}.{leaf} contains NaN or infinite values")
+    if W.ndim != 2 or tuple(b.shape) != (W.shape[0],):
+        shapes = f"weight {tuple(W.shape)} and bias {tuple(b.shape)}"
+        raise ModelLoadError(path, f"policy.pth: {name} has {shapes}, not a Linear layer")
+    return W.detach().clone().contiguous(), b.detach().clone().contiguous()
+
+
+def _layers(path: Path, policy: _Policy, state: dict[str, Any]) -> list[tuple[Any, Any]]:
+    """The Linear layers of the action network, in order; every other tensor must be known and ignored."""
+    hidden: dict[int, dict[str, Any]] = {}
+    head: dict[str, Any] = {}
+    extractor, shared, unexpected = [], [], []
+    for key, value in state.items():
+        if key.startswith(policy.extractors):
+            extractor.append(key)
+        elif key.startswith("mlp_extractor.shared_net."):
+            shared.append(key)
+        elif key.startswith(policy.ignored):
+            continue
+        elif key.startswith(policy.hidden):
+            index, _, leaf = key[len(policy.hidden) :].partition(".")
+            if not index.isdigit() or "." in leaf:
+                unexpected.append(key)
+            else:
+                hidden.setdefault(int(index), {})[leaf] = value
+        elif policy.head is not None and key.startswith(policy.head + "."):
+            head[key[len(policy.head) + 1 :]] = value
+        else:
+            unexpected.append(key)
+    if extractor:
+        raise UnsupportedLayerError(
+            path,
+            f"the policy's features extractor has parameters ({', '.join(extractor[:3])}): a CNN or custom "
+            "extractor; colonverify reads only the default FlattenExtractor (an MLP on the flat observation)",
+        )
+    if shared:
+        raise UnsupportedLayerError(
+            path,
+            "the policy has layers shared by the actor and the critic (mlp_extractor.shared_net, SB3 < 1.8); "
+            "re-save it with a current SB3 or export the policy network to ONNX",
+        )
+    indices = sorted(hidden)
+    expected = list(range(0, 2 * len(indices), 2))  # Linear, act, Linear, act: Linears at 0, 2, 4, ...
+    if indices != expected:
+        unexpected += [f"{policy.hidden}{i}" for i in indices if i not in expected]
+    if unexpected:
+        raise UnsupportedLayerError(
+            path,
+            f"policy.pth holds tensors an {policy.algos} MlpPolicy does not have: {', '.join(unexpected[:6])}"
+            + (f" and {len(unexpected) - 6} more" if len(unexpected) > 6 else ""),
+        )
+    layers = [_linear(path, f"{policy.hidden}{i}", hidden[i]) for i in indices]
+    if policy.head is not None:
+        if not head:
+            raise ModelLoadError(path, f"policy.pth has no {policy.head} (the action logits layer)")
+        layers.append(_linear(path, policy.head, head))
+    if not layers:
+        raise ModelLoadError(path, f"policy.pth has no {policy.hidden}* layers (the Q-network)")
+    return layers
+
+
+def _net_arch(policy: _Policy, meta: dict[str, Any]) -> list[int] | None:
+    """The hidden widths ``policy_kwargs["net_arch"]`` asks for (``None``: not stated readably)."""
+    arch = _kwargs(meta).get("net_arch")
+    if isinstance(arch, dict) and policy.head is not None:
+        arch = arch.get("pi")
+    if isinstance(arch, list) and all(isinstance(w, int) for w in arch):
+        return arch
+    return None
+
+
+def read_sb3(path: str | Path, data: bytes | None = None) -> tuple[Translation, list[tuple[Any, Any]]]:
+    """Translate an SB3 ``model.zip`` into a Network; also returns the float32 (weight, bias) for replay."""
+    path = Path(path)
+    if data is None:
+        data = path.read_bytes()
+    meta, state = _read_archive(path, data)
+    policy, problems = _check_policy(meta)  # a refused class says why; its spaces would only repeat it
+    n_in, n_out, space_problems = _check_spaces(meta)
+    if policy is not None:
+        problems = space_problems + _check_kwargs(policy, meta)
+    if problems:
+        raise UnsupportedLayerError(path, "; ".join(problems))
+    assert policy is not None and n_in is not None and n_out is not None
+    layers = _layers(path, policy, state)
+    widths = [int(W.shape[0]) for W, _ in layers]
+    inputs = [int(W.shape[1]) for W, _ in layers]
+    if inputs != [n_in, *widths[:-1]] or widths[-1] != n_out:
+        chain = "-".join(str(d) for d in (inputs[0], *widths))
+        raise ModelLoadError(
+            path,
+            f"policy.pth's layers ({chain}) do not map the {n_in} observations to the {n_out} actions the "
+            "file's spaces declare",
+        )
+    arch = _net_arch(policy, meta)
+    if arch is not None and arch != widths[:-1]:
+        raise ModelLoadError(
+            path, f"policy.pth's hidden layers {widths[:-1]} are not the net_arch {arch} of policy_kwargs"
+        )
+    net = Network(tuple(Affine(W.double().numpy(), b.double().numpy()) for W, b in layers))
+    rounding = RoundingModel.plain(net, "float32")  # one float32 addmm per layer, as nn.Linear runs it
+    return Translation(net, rounding, [None, n_in], np.dtype(np.float32)), layers
+
+
+def sb3_runtime(layers: list[tuple[Any, Any]]) -> Callable[[np.ndarray], np.ndarray]:
+    """``x (N, n_in) -> action scores (N, n_actions)``: the policy's Linear/ReLU chain in float32 torch."""
+    torch = _torch()
+    linear, relu = torch.nn.functional.linear, torch.relu
+
+    def run(x: np.ndarray) -> np.ndarray:
+        h = torch.as_tensor(np.atleast_2d(np.asarray(x, dtype=np.float64)), dtype=torch.float32)
+        with torch.no_grad():
+            for i, (W, b) in enumerate(layers):
+                h = linear(h, W, b)
+                if i < len(layers) - 1:
+                    h = relu(h)
+        return h.double().numpy()
+
+    return run

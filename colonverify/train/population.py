@@ -1,0 +1,763 @@
+"""Population training: K seeds of one PPO / L-PPO config trained as one batched computation.
+
+The K members' actors and critics are stacked, ``weights[i]`` (K, out, in), and every layer is one batched
+product over the members (``bmm``; the critics' one-output heads run member by member, see
+``StackedMLP``); the K x N tips share one ``PopulationVectorEnv``. Everything that is per run in ``train``
+stays per member: the torch generator (initialisation, action sampling, minibatch permutation), the
+start-state generator, advantage normalisation, the gradient-norm clip, Adam's moments and step count,
+the learning-rate schedule, early stopping by ``target_kl``, the Lagrange multiplier and (``certify``) the
+property loss with its counterexample buffer.
+
+**Member independence.** No operation mixes members: slice k of every batched kernel is computed as the
+unbatched kernel computes member k (forward and backward in ``nn.Linear``'s order of products; reductions
+along one member's row; a single-row subset, the time-limit bootstrap, through member k's own unbatched
+layers), and the random streams are drawn in ``train``'s order. So on CPU with ``torch_threads=1`` (the
+default), member s of any population is **bit-identical** to ``train(replace(config, seed=s))``, whatever
+K, the member's position and the other seeds (``tests/train/test_population.py``: parameters and curves,
+with truncations, moving multipliers and early stopping exercised; K = 2, 3, 5). With ``certify`` the
+property loss's gradient reaches the stacked weights through a member view and is added to the PPO
+gradient in autograd's order, which is not guaranteed to be ``train``'s: what is guaranteed and tested is
+same K => bit-identical whatever the other seeds, and ``train`` to float tolerance (bit-identical in the
+runs measured). On CUDA nothing mixes members either, but equality with the CPU ``train`` is not claimed.
+
+**Speed** (``benchmarks/population_bench.py``, 2-core machine shared with other jobs, 1 thread): per
+policy, a population of 32 is 1.4-2.3x faster than ``train`` for L-PPO and 2.3-3x for PPO. Not the 8x
+hoped for: ``train`` is largely compute-bound, not call-bound. In a profile of ``ppo_update`` (16
+minibatch passes over 3 MLPs) 41% of the time is matrix products (89 of 216 ms) at 35-45 GFLOP/s, the
+rate the batched products reach too; batching removes the calls around them, not their FLOPs (an update
+costs ~63 ms per member in a population, ~120 ms in ``train``), and the simulator (~15% of the time)
+gains little from more tips. A GPU learner (``device="cuda"``) removes the products' cost; unmeasured here.
+
+Why ``bmm`` and not ``torch.func`` (``stack_module_state`` + ``functional_call`` + ``vmap``): measured
+(K = 32, 16-64-64-5 actor + two 16-64-64-1 critics, 1 thread): rollout forward of 32 tips 0.36 ms with
+bmm vs 0.92 ms with vmap; one minibatch gradient, 32 rows 4.9 vs 8.2 ms, 1024 rows 117 vs 128 ms.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from colonverify.env.features import N_ACTIONS
+from colonverify.train.config import ALGOS, TrainConfig
+from colonverify.train.lagrangian import Lagrange
+from colonverify.train.policy import ActorCritic
+from colonverify.train.ppo import (
+    DIAGNOSTICS,
+    TrainResult,
+    clipped_surrogate_loss,
+    compute_gae,
+    explained_variance,
+    greedy_success,
+    normalize,
+    value_loss,
+)
+
+SWEET_SPOT = 32
+"""Members per population that ``auto_population`` aims for. Measured sweep (L-PPO on colon3, 16k steps
+per policy, per-policy speed-up over ``train``, noisy shared machine): K = 1: 0.6-1.1x, 4: 1.1-1.9x,
+8: 1.3-2.2x, 16: 1.4-1.5x, 32: 1.4-2.3x, 64: 1.6x; PPO K = 32: 2.3-3.0x. Flat from 16-32 on."""
+
+
+def auto_population(n_seeds: int, cores: int) -> int:
+    """Members per population for ``n_seeds`` seeds on ``cores`` worker processes.
+
+    Enough members to give every core one population, capped at ``SWEET_SPOT`` (beyond it the per-policy
+    time no longer falls, and a killed population loses more work), never more than the seeds.
+    """
+    if n_seeds < 1:
+        return 1
+    per_core = math.ceil(n_seeds / max(1, cores))
+    return max(1, min(SWEET_SPOT, per_core))
+
+
+def check_population(configs: Sequence[TrainConfig]) -> TrainConfig:
+    """The shared config of a population; ValueError unless the configs differ in ``seed`` only."""
+    if not configs:
+        raise ValueError("a population needs at least one config")
+    ref = configs[0]
+    for i, c in enumerate(configs[1:], start=1):
+        for f in fields(TrainConfig):
+            if f.name != "seed" and getattr(c, f.name) != getattr(ref, f.name):
+                raise ValueError(
+                    f"population members may differ only in seed, but {f.name!r} of member {i} is "
+                    f"{getattr(c, f.name)!r} and of member 0 {getattr(ref, f.name)!r}"
+                )
+    if ref.algo not in ALGOS:
+        raise ValueError(f"unknown algo {ref.algo!r}")
+    return ref
+
+
+def _device(device: str) -> torch.device:
+    try:
+        dev = torch.device(device)
+    except RuntimeError as e:
+        raise ValueError(f"unknown device {device!r} (expected 'cpu' or 'cuda')") from e
+    if dev.type not in ("cpu", "cuda"):
+        raise ValueError(f"unknown device {device!r} (expected 'cpu' or 'cuda')")
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device 'cuda' requested but torch.cuda.is_available() is False; use device='cpu'")
+    return dev
+
+
+def _bcast(x: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """(K,) -> (K, 1, ...) broadcastable against ``like`` (K, ...)."""
+    return x.view(x.shape[0], *([1] * (like.dim() - 1)))
+
+
+def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(K, B, in) @ (K, out, in)^T + (K, out): slice k equals ``nn.functional.linear`` bit for bit."""
+    return x.bmm(w.transpose(1, 2)).add_(b.unsqueeze(1))
+
+
+class _StackedLinear(torch.autograd.Function):
+    """``x @ W^T + b`` per member, forward and backward computed as ``nn.Linear`` (``addmm``) computes them.
+
+    The forward equals ``addmm`` slice by slice (and ``bmm`` then ``+ b`` is faster here than ``baddbmm``:
+    0.78 vs 1.13 ms for 4 x 1024 x 64 x 64). Autograd's own ``bmm`` backward forms the weight gradient as
+    ``x^T @ grad`` where ``addmm``'s forms ``grad^T @ x``; the two products round differently, so this one
+    keeps ``addmm``'s: ``grad_x = grad @ W``, ``grad_W = grad^T @ x``, ``grad_b = sum_rows(grad)``.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        # (the ctx-style forward: ``setup_context`` would make every call bind the signature by inspect)
+        ctx.save_for_backward(x, w)
+        return _linear(x, w, b)
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        x, w = ctx.saved_tensors
+        grad_x = grad.bmm(w) if ctx.needs_input_grad[0] else None
+        grad_w = grad.transpose(1, 2).bmm(x) if ctx.needs_input_grad[1] else None
+        grad_b = grad.sum(1) if ctx.needs_input_grad[2] else None
+        return grad_x, grad_w, grad_b
+
+
+class StackedMLP:
+    """K copies of one ``policy.mlp`` ReLU MLP: ``weights[i]`` (K, out, in), ``biases[i]`` (K, out)."""
+
+    def __init__(self, modules: Sequence[nn.Sequential], device: torch.device) -> None:
+        linears = [[m for m in seq if isinstance(m, nn.Linear)] for seq in modules]
+        self.template = copy.deepcopy(modules[0]).requires_grad_(False)
+        self.weights = [
+            torch.stack([ls[i].weight.detach() for ls in linears]).to(device).requires_grad_()
+            for i in range(len(linears[0]))
+        ]
+        self.biases = [
+            torch.stack([ls[i].bias.detach() for ls in linears]).to(device).requires_grad_()
+            for i in range(len(linears[0]))
+        ]
+
+    def parameters(self) -> list[torch.Tensor]:
+        """The stacked tensors in ``nn.Sequential.parameters()`` order (weight, bias per layer)."""
+        return [p for wb in zip(self.weights, self.biases) for p in wb]
+
+    def narrow(self, start: int, stop: int) -> StackedMLP:
+        """Members ``start..stop-1`` as a StackedMLP of new leaf tensors sharing this one's storage."""
+        out = copy.copy(self)
+        out.weights = [w[start:stop].detach().requires_grad_() for w in self.weights]
+        out.biases = [b[start:stop].detach().requires_grad_() for b in self.biases]
+        return out
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        """(K, B, in) -> (K, B, out): member k's rows through member k's layers.
+
+        A one-output layer (the critics' heads) runs member by member: ``nn.Linear`` computes it as a
+        matrix-vector product, which no batched product reproduces bit for bit.
+        """
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            if w.shape[1] == 1:  # unbind, not x[k]: its backward stacks instead of adding K zero-padded grads
+                x = torch.stack(
+                    [nn.functional.linear(*m) for m in zip(x.unbind(0), w.unbind(0), b.unbind(0))]
+                )
+            elif torch.is_grad_enabled():
+                x = _StackedLinear.apply(x, w, b)
+            else:
+                x = _linear(x, w, b)
+            if i < last:
+                x = torch.relu_(x)
+        return x
+
+    def member_forward(self, k: int, x: torch.Tensor) -> torch.Tensor:
+        """(B, in) -> (B, out) through member k alone, exactly as its ``nn.Sequential`` would."""
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            x = nn.functional.linear(x, w[k], b[k])
+            if i < last:
+                x = torch.relu(x)
+        return x
+
+    def member_params(self, k: int, prefix: str = "") -> dict[str, torch.Tensor]:
+        """Member k's weights as views (gradients reach the stacked tensors), named as in the template."""
+        names = [n for n, _ in self.template.named_parameters()]
+        return {prefix + n: p[k] for n, p in zip(names, self.parameters())}
+
+    def member(self, k: int) -> nn.Sequential:
+        """A detached CPU ``nn.Sequential`` copy of member k."""
+        seq = copy.deepcopy(self.template).cpu()
+        with torch.no_grad():
+            for dst, src in zip(seq.parameters(), self.parameters()):
+                dst.copy_(src[k].detach().cpu())
+        return seq.requires_grad_(True)
+
+
+class StackedActorCritic:
+    """K ``ActorCritic``s as stacked MLPs; every method takes and returns (K, B, ...) tensors."""
+
+    def __init__(self, agents: Sequence[ActorCritic], device: torch.device) -> None:
+        self.actor = StackedMLP([a.actor for a in agents], device)
+        self.critic = StackedMLP([a.critic for a in agents], device)
+        self.cost_critic = (
+            StackedMLP([a.cost_critic for a in agents], device) if agents[0].cost_critic is not None else None
+        )
+        self.num_members = len(agents)
+        self.hidden = tuple(m.out_features for m in agents[0].actor if isinstance(m, nn.Linear))[:-1]
+
+    def parameters(self) -> list[torch.Tensor]:
+        """Stacked tensors in ``ActorCritic.parameters()`` order."""
+        nets = [self.actor, self.critic] + ([self.cost_critic] if self.cost_critic is not None else [])
+        return [p for net in nets for p in net.parameters()]
+
+    def narrow(self, start: int, stop: int) -> StackedActorCritic:
+        """Members ``start..stop-1`` on new leaf tensors (their ``.grad`` is that chunk's gradient)."""
+        out = copy.copy(self)
+        out.actor = self.actor.narrow(start, stop)
+        out.critic = self.critic.narrow(start, stop)
+        out.cost_critic = self.cost_critic.narrow(start, stop) if self.cost_critic is not None else None
+        out.num_members = stop - start
+        return out
+
+    def value(self, obs: torch.Tensor) -> torch.Tensor:
+        """V(s), (K, B)."""
+        return self.critic(obs).squeeze(-1)
+
+    def cost_value(self, obs: torch.Tensor) -> torch.Tensor:
+        """V_c(s), (K, B); zeros without a cost critic."""
+        if self.cost_critic is None:
+            return torch.zeros(obs.shape[:2], dtype=obs.dtype, device=obs.device)
+        return self.cost_critic(obs).squeeze(-1)
+
+    def act(self, obs: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Sample from softmax(logits) given Exp(1) ``noise`` (K, B, 5): ``argmax(p / noise)``.
+
+        That is how ``torch.multinomial(p, 1, generator=g)`` samples (it draws the noise from ``g``), so
+        with noise drawn from member k's generator the actions equal ``ActorCritic.act``'s.
+        """
+        logp_all = torch.log_softmax(self.actor(obs), dim=-1)
+        actions = (logp_all.exp() / noise).argmax(-1)
+        return actions, logp_all.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+
+    def evaluate(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(log pi(a|s) (K, B), entropy (K, B))``."""
+        logp_all = torch.log_softmax(self.actor(obs), dim=-1)
+        entropy = -(logp_all.exp() * logp_all).sum(-1)
+        return logp_all.gather(-1, actions.unsqueeze(-1)).squeeze(-1), entropy
+
+    def member_value(self, k: int, obs: torch.Tensor) -> torch.Tensor:
+        """V(s) of member k alone on (B, 16) rows."""
+        return self.critic.member_forward(k, obs).squeeze(-1)
+
+    def member_cost_value(self, k: int, obs: torch.Tensor) -> torch.Tensor:
+        """V_c(s) of member k alone (zeros without a cost critic)."""
+        if self.cost_critic is None:
+            return torch.zeros(obs.shape[0], dtype=obs.dtype, device=obs.device)
+        return self.cost_critic.member_forward(k, obs).squeeze(-1)
+
+    def member_agent(self, k: int) -> ActorCritic:
+        """Member k as an ordinary CPU ``ActorCritic`` (exports with ``export_onnx(agent.actor, path)``)."""
+        with torch.random.fork_rng(devices=[]):  # the throw-away initialisation leaves torch's RNG alone
+            agent = ActorCritic(self.hidden, cost_critic=self.cost_critic is not None)
+        agent.actor = self.actor.member(k)
+        agent.critic = self.critic.member(k)
+        if self.cost_critic is not None:
+            agent.cost_critic = self.cost_critic.member(k)
+        return agent
+
+
+class StackedAdam:
+    """Adam on stacked (K, ...) tensors that equals K separate ``torch.optim.Adam`` (CPU path) bit for bit.
+
+    Adam is elementwise, so one update of the stacked tensors is K updates, except for the step count
+    (bias correction), kept per member so that a member can sit out steps (``target_kl`` early stopping):
+    ``step(active)`` leaves the inactive members' parameters, moments and count untouched.
+    """
+
+    def __init__(
+        self,
+        params: list[torch.Tensor],
+        lr: float,
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+    ) -> None:
+        self.params = params
+        self.lr = lr
+        self.betas = betas
+        self.eps = eps
+        self.num_members = params[0].shape[0]
+        self.steps = [0] * self.num_members
+        self.exp_avg = [torch.zeros_like(p, memory_format=torch.preserve_format) for p in params]
+        self.exp_avg_sq = [torch.zeros_like(p, memory_format=torch.preserve_format) for p in params]
+
+    @torch.no_grad()
+    def step(self, grads: Sequence[torch.Tensor | None], active: Sequence[bool] | None = None) -> None:
+        """One Adam step with ``grads`` (one per parameter, None: skip) of the members in ``active``."""
+        n = self.num_members
+        live = [True] * n if active is None else list(active)
+        idle = [k for k in range(n) if not live[k]]
+        if len(idle) == n:
+            return
+        beta1, beta2 = self.betas
+        for k in range(n):
+            self.steps[k] += live[k]
+        steps = [float(max(1, s)) for s in self.steps]  # an idle member's result is discarded below
+        dev = self.params[0].device
+        neg_step_size = torch.tensor([-(self.lr / (1 - beta1**s)) for s in steps], device=dev)
+        bc2_sqrt = torch.tensor([(1 - beta2**s) ** 0.5 for s in steps], device=dev)
+        idle_t = torch.tensor(idle, dtype=torch.long, device=dev)
+        for p, g, m, v in zip(self.params, grads, self.exp_avg, self.exp_avg_sq):
+            if g is None:
+                continue
+            keep = [t[idle_t].clone() for t in (p, m, v)] if idle else []
+            # torch.optim.Adam's single-tensor step, with the per-member scalars broadcast over each slice
+            m.lerp_(g, 1 - beta1)
+            v.mul_(beta2).addcmul_(g, g, value=1 - beta2)
+            denom = (v.sqrt() / _bcast(bc2_sqrt, v)).add_(self.eps)
+            p.add_(_bcast(neg_step_size, p) * m / denom)
+            for t, old in zip((p, m, v), keep):
+                t[idle_t] = old
+
+
+def clip_grad_norm_per_member(grads: Sequence[torch.Tensor], max_norm: float) -> torch.Tensor:
+    """``nn.utils.clip_grad_norm_`` applied to each member's own gradient (rows of the stacked grads).
+
+    Returns the (K,) pre-clip norms; member k's clip equals ``clip_grad_norm_`` of its parameters alone.
+    """
+    n = grads[0].shape[0]
+    norms = torch.stack([torch.linalg.vector_norm(g.reshape(n, -1), dim=1) for g in grads], dim=1)
+    total_norm = torch.linalg.vector_norm(norms, dim=1)
+    clip_coef = max_norm / (total_norm + 1e-6)
+    clip_coef_clamped = torch.clamp(clip_coef, max=1.0)
+    for g in grads:
+        g.mul_(_bcast(clip_coef_clamped, g))
+    return total_norm
+
+
+@dataclass
+class PopulationRollout:
+    """``num_steps`` transitions of every member's tips; tensors are (T, K, N) unless noted."""
+
+    obs: torch.Tensor
+    """(T, K, N, 16)."""
+    actions: torch.Tensor
+    logprobs: torch.Tensor
+    rewards: torch.Tensor
+    """Rewards plus the truncation bootstrap (as ``ppo.Rollout``)."""
+    costs: torch.Tensor
+    dones: torch.Tensor
+    values: torch.Tensor
+    cost_values: torch.Tensor
+    next_obs: torch.Tensor
+    """(K, N, 16)."""
+    next_value: torch.Tensor
+    """(K, N)."""
+    next_cost_value: torch.Tensor
+    episode_returns: list[list[float]] = field(default_factory=list)
+    """Per member: the returns of the episodes that ended during the rollout."""
+    episode_costs: list[list[float]] = field(default_factory=list)
+    episode_success: list[list[bool]] = field(default_factory=list)
+    env_seconds: float = 0.0
+
+
+def collect_population_rollout(
+    env: Any,
+    agent: StackedActorCritic,
+    obs: torch.Tensor,
+    num_steps: int,
+    gamma: float,
+    generators: Sequence[torch.Generator],
+) -> PopulationRollout:
+    """``ppo.collect_rollout`` for K members at once (``env`` a ``PopulationVectorEnv``)."""
+    k_, n = env.num_members, env.num_envs
+    dev = obs.device
+    shape = (num_steps, k_, n)
+    # member k's sampling noise for the whole rollout, drawn as its T multinomial calls would draw it
+    noise = torch.stack(
+        [torch.empty((num_steps, n, N_ACTIONS)).exponential_(1, generator=g) for g in generators],
+        dim=1,
+    ).to(dev)
+    out = PopulationRollout(
+        torch.zeros((*shape, obs.shape[-1]), device=dev),
+        torch.zeros(shape, dtype=torch.long, device=dev),
+        *(torch.zeros(shape, device=dev) for _ in range(6)),
+        obs,
+        obs,
+        obs,
+        [[] for _ in range(k_)],
+        [[] for _ in range(k_)],
+        [[] for _ in range(k_)],
+    )
+    with torch.inference_mode():
+        for t in range(num_steps):
+            out.obs[t] = obs
+            action, logprob = agent.act(obs, noise[t])
+            out.values[t] = agent.value(obs)
+            out.cost_values[t] = agent.cost_value(obs)
+            out.actions[t] = action
+            out.logprobs[t] = logprob
+            t0 = time.perf_counter()
+            next_obs, reward, terminated, truncated, info = env.step(action.cpu().numpy())
+            out.env_seconds += time.perf_counter() - t0
+            reward = torch.from_numpy(reward).float().to(dev)
+            cost = torch.from_numpy(info["cost"]).float().to(dev)
+            cut = truncated & ~terminated
+            for k in np.flatnonzero(cut.any(axis=1)):  # through member k's own layers: rows as in `train`
+                final = torch.from_numpy(info["final_obs"][k][cut[k]]).to(dev)
+                idx = torch.from_numpy(np.flatnonzero(cut[k])).to(dev)
+                reward[k, idx] += gamma * agent.member_value(k, final)
+                cost[k, idx] += gamma * agent.member_cost_value(k, final)
+            out.rewards[t] = reward
+            out.costs[t] = cost
+            done = terminated | truncated
+            out.dones[t] = torch.from_numpy(done).float().to(dev)
+            for k, i in zip(*np.nonzero(done)):
+                out.episode_returns[k].append(float(info["episode_return"][k, i]))
+                out.episode_costs[k].append(float(info["episode_cost"][k, i]))
+                out.episode_success[k].append(bool(info["episode_success"][k, i]))
+            obs = torch.from_numpy(next_obs).to(dev)
+        out.next_obs = obs
+        out.next_value = agent.value(obs)
+        out.next_cost_value = agent.cost_value(obs)
+    return out
+
+
+@dataclass
+class PopulationBatch:
+    """A flattened rollout per member: (K, B, ...) with B = T * N in ``train``'s (t-major) order."""
+
+    obs: torch.Tensor
+    actions: torch.Tensor
+    logprobs: torch.Tensor
+    advantages: torch.Tensor
+    returns: torch.Tensor
+    cost_returns: torch.Tensor | None = None
+
+    def permuted(self, order: torch.Tensor) -> PopulationBatch:
+        """Member k's rows in the order ``order[k]`` (K, B)."""
+        obs_idx = order.unsqueeze(-1).expand(*order.shape, self.obs.shape[-1])
+        return PopulationBatch(
+            self.obs.gather(1, obs_idx),
+            *(
+                None if x is None else x.gather(1, order)
+                for x in (self.actions, self.logprobs, self.advantages, self.returns, self.cost_returns)
+            ),
+        )
+
+    def rows(self, a: int, b: int, start: int, stop: int) -> PopulationBatch:
+        """Members ``a..b-1``, rows ``start..stop-1`` (views)."""
+        return PopulationBatch(
+            *(
+                None if x is None else x[a:b, start:stop]
+                for x in (
+                    self.obs,
+                    self.actions,
+                    self.logprobs,
+                    self.advantages,
+                    self.returns,
+                    self.cost_returns,
+                )
+            )
+        )
+
+
+def _members_first(x: torch.Tensor) -> torch.Tensor:
+    """(T, K, N, ...) -> (K, T * N, ...), contiguous, each member's rows in ``train``'s order."""
+    return x.transpose(0, 1).reshape(x.shape[1], x.shape[0] * x.shape[2], *x.shape[3:])
+
+
+UPDATE_CHUNK = 8
+"""Members per forward/backward pass of a minibatch on CPU (a GPU takes all). The products are
+compute-bound at 1024 rows and the activations of many members overflow the cache: measured per member
+and update (4096 rows, 16 minibatches, L-PPO, 1 thread): 1 member per pass 110 ms, 2: 77, 4: 66, 8: 63,
+16: 66, 32: 106 (``ppo_update`` alone: 120 ms)."""
+
+ExtraLoss = Callable[[dict[str, torch.Tensor]], torch.Tensor]
+"""A member's extra loss term (``certify``'s property loss), given its actor's weights by parameter name
+(views of the stacked tensors, gradients flow back)."""
+
+
+def population_update(
+    agent: StackedActorCritic,
+    optimizer: StackedAdam,
+    batch: PopulationBatch,
+    cfg: Any,
+    generators: Sequence[torch.Generator],
+    extra_losses: Sequence[ExtraLoss | None] | None = None,
+    chunk: int = UPDATE_CHUNK,
+) -> list[dict[str, float]]:
+    """``ppo.ppo_update`` for K members at once; one statistics dict per member (the means' keys).
+
+    Member k's minibatch permutation comes from ``generators[k]``, its loss is its own mean, its gradient
+    is clipped by its own norm, and once its ``target_kl`` stops it, it draws no more permutations, takes
+    no more Adam steps and evaluates no more ``extra_losses[k]``. Each minibatch runs through the members
+    ``chunk`` at a time (a member's gradient never depends on its chunk: nothing mixes members).
+    """
+    k_, batch_size = batch.actions.shape
+    dev = batch.obs.device
+    minibatch_size = max(1, batch_size // cfg.num_minibatches)
+    active = [True] * k_
+    extras = list(extra_losses) if extra_losses is not None else [None] * k_
+    grads = [torch.zeros_like(p) for p in agent.parameters()]
+    names = ("policy_loss", "value_loss", "entropy_mean", "approx_kl_mean", "clip_fraction")
+    sums = torch.zeros((k_, len(names)), dtype=torch.float64)
+    counts = [0] * k_
+    last = torch.zeros((k_, len(names)))
+    epochs = [0] * k_
+    for epoch in range(cfg.update_epochs):
+        if not any(active):
+            break
+        order = torch.stack(
+            [
+                torch.randperm(batch_size, generator=g) if active[k] else torch.arange(batch_size)
+                for k, g in enumerate(generators)
+            ]
+        ).to(dev)
+        shuffled = batch.permuted(order)  # one gather per epoch: the minibatches are then plain slices
+        for start in range(0, batch_size, minibatch_size):
+            stop = start + minibatch_size
+            for a in range(0, k_, chunk):
+                b = min(k_, a + chunk)
+                if not any(active[a:b]):
+                    continue
+                sub = agent.narrow(a, b)
+                mb = shuffled.rows(a, b, start, stop)
+                newlogprob, entropy = sub.evaluate(mb.obs, mb.actions)
+                pg_loss, approx_kl, clipfrac = clipped_surrogate_loss(
+                    newlogprob, mb.logprobs, mb.advantages, cfg.clip_coef, dim=1
+                )
+                v_loss = value_loss(sub.value(mb.obs), mb.returns, dim=1)
+                if mb.cost_returns is not None:
+                    v_loss = v_loss + value_loss(sub.cost_value(mb.obs), mb.cost_returns, dim=1)
+                entropy_loss = entropy.mean(1)
+                loss = pg_loss - cfg.ent_coef * entropy_loss + cfg.vf_coef * v_loss
+                total = loss.sum()  # d total / d member k's weights = d loss_k / d member k's weights
+                for k in range(a, b):
+                    if extras[k] is not None and active[k]:
+                        total = total + extras[k](sub.actor.member_params(k - a))
+                total.backward()
+                for g, p in zip(grads, sub.parameters()):
+                    g[a:b] = p.grad
+                last[a:b] = torch.stack(
+                    [pg_loss.detach(), v_loss.detach(), entropy_loss.detach(), approx_kl, clipfrac], dim=1
+                ).cpu()
+            clip_grad_norm_per_member(grads, cfg.max_grad_norm)
+            optimizer.step(grads, active)
+            live = torch.tensor(active)
+            sums[live] += last.double()[live]
+            counts = [c + a for c, a in zip(counts, active)]
+        kl = last[:, 3].tolist()
+        for k in range(k_):
+            if active[k]:
+                epochs[k] = epoch + 1
+                if cfg.target_kl is not None and kl[k] > cfg.target_kl:
+                    active[k] = False
+    means = (sums / torch.tensor([max(1, c) for c in counts], dtype=torch.float64)[:, None]).tolist()
+    return [{"epochs": float(epochs[k]), **dict(zip(names, means[k]))} for k in range(k_)]
+
+
+class _PropertyTerm(nn.Module):
+    """``PropertyLoss.loss(actor)`` as a module, so that ``functional_call`` hands it a member's weights."""
+
+    def __init__(self, actor: nn.Sequential, prop_loss: Any) -> None:
+        super().__init__()
+        self.actor = actor
+        self.prop_loss = prop_loss
+
+    def forward(self) -> torch.Tensor:
+        return self.prop_loss.loss(self.actor)[0]
+
+
+def train_population(
+    configs: Sequence[TrainConfig],
+    progress: Callable[[int, int], None] | None = None,
+    device: str = "cpu",
+) -> list[TrainResult]:
+    """Train one PPO / L-PPO policy per config, all at once; the configs may differ only in ``seed``.
+
+    Returns one ``TrainResult`` per config, in order, as ``train`` would (an ordinary CPU ``ActorCritic``,
+    the same curve keys). ``wall_time_s`` and ``env_time_s`` are each member's share (the population's
+    time / K), so ``env_steps / wall_time_s`` (the curve's ``sps``) is the population's throughput.
+    ``progress(done, total)`` counts one member's env steps (all members advance together). ``device``:
+    ``"cpu"`` or ``"cuda"`` for the learner (the simulator stays on the CPU).
+    """
+    from colonverify.env.population import PopulationVectorEnv
+
+    config = check_population(configs)
+    dev = _device(device)
+    if config.certify is not None and dev.type != "cpu":
+        raise ValueError("certify (the property loss) runs on the CPU only; use device='cpu'")
+    seeds = [c.seed for c in configs]
+    k_ = len(seeds)
+    torch.set_num_threads(config.torch_threads)
+    cfg = config.ppo
+    lagrangian = config.algo == "lppo"
+    members = []
+    for s in seeds:  # `train`'s initialisation, seed by seed
+        torch.manual_seed(s)
+        np.random.seed(s % 2**32)
+        members.append(ActorCritic(config.hidden, cost_critic=lagrangian))
+    generators = [torch.Generator().manual_seed(s) for s in seeds]
+    agent = StackedActorCritic(members, dev)
+    optimizer = StackedAdam(agent.parameters(), lr=cfg.learning_rate, eps=1e-5)
+    lagranges = [Lagrange(config.lagrange) for _ in seeds] if lagrangian else None
+    env = PopulationVectorEnv(seeds, cfg.num_envs, colon=config.colon)
+    prop_losses: list[Any] | None = None
+    if config.certify is not None:
+        from colonverify.train.certify import PropertyLoss
+
+        props = config.property_list()
+        prop_losses = [
+            PropertyLoss(props, config.certify, torch.Generator().manual_seed(s + 7919)) for s in seeds
+        ]
+        prop_rngs = [np.random.default_rng(s + 7919) for s in seeds]
+        terms = [_PropertyTerm(agent.actor.template, p) for p in prop_losses]
+    obs = torch.from_numpy(env.reset(seeds=seeds)[0]).to(dev)
+    chunk = UPDATE_CHUNK if dev.type == "cpu" else k_  # a GPU wants the whole population per pass
+
+    num_steps = min(cfg.num_steps, max(1, config.total_timesteps // cfg.num_envs))
+    batch_size = cfg.num_envs * num_steps
+    num_updates = max(1, config.total_timesteps // batch_size)
+    keys = (
+        "update",
+        "env_steps",
+        "return",
+        "cost",
+        "success",
+        "lambda",
+        "eval_success",
+        "property_violation",
+        "wall_s",
+        *DIAGNOSTICS,
+    )
+    curves: list[dict[str, list[Any]]] = [{key: [] for key in keys} for _ in seeds]
+    lasts: list[dict[str, float | None]] = [{"return": None, "cost": None, "success": None} for _ in seeds]
+    env_time = eval_time = 0.0
+    t_start = time.perf_counter()
+    for update in range(1, num_updates + 1):
+        if cfg.anneal_lr:
+            optimizer.lr = cfg.learning_rate * (1.0 - (update - 1.0) / num_updates)
+        ro = collect_population_rollout(env, agent, obs, num_steps, cfg.gamma, generators)
+        obs = ro.next_obs
+        env_time += ro.env_seconds
+        for k in range(k_):
+            if ro.episode_returns[k]:
+                lasts[k] = {
+                    "return": float(np.mean(ro.episode_returns[k])),
+                    "cost": float(np.mean(ro.episode_costs[k])),
+                    "success": float(np.mean(ro.episode_success[k])),
+                }
+
+        adv_r, ret_r = compute_gae(ro.rewards, ro.values, ro.dones, ro.next_value, cfg.gamma, cfg.gae_lambda)
+        adv_r_k = _members_first(adv_r)
+        advantages = normalize(adv_r_k, dim=1) if cfg.norm_adv else adv_r_k
+        cost_returns = None
+        if lagranges is not None:
+            adv_c, ret_c = compute_gae(
+                ro.costs, ro.cost_values, ro.dones, ro.next_cost_value, cfg.gamma, cfg.gae_lambda
+            )
+            for k, lag in enumerate(lagranges):
+                if ro.episode_costs[k]:
+                    lag.update(float(np.mean(ro.episode_costs[k])))
+            adv_c_k = _members_first(adv_c)
+            lam = torch.tensor([lag.lambda_ for lag in lagranges], device=dev).unsqueeze(1)
+            one_plus = torch.tensor([1.0 + lag.lambda_ for lag in lagranges], device=dev).unsqueeze(1)
+            # lagrangian_advantages, with each member's own lambda
+            advantages = (advantages - lam * (adv_c_k - adv_c_k.mean(1, keepdim=True))) / one_plus
+            cost_returns = _members_first(ret_c)
+
+        batch = PopulationBatch(
+            obs=_members_first(ro.obs),
+            actions=_members_first(ro.actions),
+            logprobs=_members_first(ro.logprobs),
+            advantages=advantages,
+            returns=_members_first(ret_r),
+            cost_returns=cost_returns,
+        )
+        extras: list[ExtraLoss | None] = [None] * k_
+        if prop_losses is not None and update > config.certify.warmup * num_updates:
+            for k, p in enumerate(prop_losses):
+                if update % config.certify.falsify_every == 0:
+                    p.falsify(agent.actor.member(k), prop_rngs[k])
+                extras[k] = _member_term(terms[k])
+
+        stats = population_update(agent, optimizer, batch, cfg, generators, extras, chunk)
+        if prop_losses is not None and extras[0] is not None:
+            for p in prop_losses:
+                p.update_multiplier()
+
+        wall_share = (time.perf_counter() - t_start - eval_time) / k_
+        values_np, returns_np = ro.values.cpu().numpy(), ret_r.cpu().numpy()
+        for k in range(k_):
+            c = curves[k]
+            c["update"].append(update)
+            c["env_steps"].append(update * batch_size)
+            for key in ("return", "cost", "success"):
+                c[key].append(lasts[k][key])
+            c["lambda"].append(lagranges[k].lambda_ if lagranges is not None else 0.0)
+            c["property_violation"].append(prop_losses[k].last_violation if prop_losses is not None else None)
+            c["wall_s"].append(wall_share)
+            c["policy_loss"].append(stats[k]["policy_loss"])
+            c["value_loss"].append(stats[k]["value_loss"])
+            c["entropy"].append(stats[k]["entropy_mean"])
+            c["approx_kl"].append(stats[k]["approx_kl_mean"])
+            c["clip_fraction"].append(stats[k]["clip_fraction"])
+            c["explained_variance"].append(
+                explained_variance(
+                    np.ascontiguousarray(values_np[:, k]), np.ascontiguousarray(returns_np[:, k])
+                )
+            )
+            c["sps"].append(update * batch_size / max(wall_share, 1e-9))
+        if config.eval_every and (update % config.eval_every == 0 or update == num_updates):
+            t0 = time.perf_counter()
+            for k in range(k_):
+                curves[k]["eval_success"].append(
+                    greedy_success(
+                        agent.member_agent(k), config.colon, config.eval_every_episodes, config.eval_seed
+                    )
+                )
+            eval_time += time.perf_counter() - t0
+        else:
+            for c in curves:
+                c["eval_success"].append(None)
+        if progress is not None:
+            progress(update * batch_size, num_updates * batch_size)
+    wall = time.perf_counter() - t_start - eval_time
+    return [
+        TrainResult(
+            agent.member_agent(k),
+            num_updates * batch_size,
+            wall / k_,
+            env_time / k_,
+            curves[k],
+            prop_losses[k] if prop_losses is not None else None,
+        )
+        for k in range(k_)
+    ]
+
+
+def _member_term(term: _PropertyTerm) -> ExtraLoss:
+    """A member's property loss on given actor weights (its gradient reaches the stacked weights)."""
+
+    def extra(params: dict[str, torch.Tensor]) -> torch.Tensor:
+        return torch.func.functional_call(term, {"actor." + n: p for n, p in params.items()}, ())
+
+    return extra
