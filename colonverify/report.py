@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from colonverify.env.features import ACTION_NAMES
+from colonverify.observation import ACTION_NAMES, GRID_COLS, GRID_ROWS, N_CELLS
 from colonverify.verify.verdict import Status, Verdict
 
 STATUS_STYLE = {
@@ -30,14 +30,26 @@ def result_json(name: str, path: str | Path | None, verdict: Verdict) -> dict[st
 
 
 def counterexample_summary(verdict: Verdict, n_outputs: int) -> str:
-    """A short human description of a counterexample: the action chosen and the input."""
+    """A short human description of a counterexample.
+
+    For the colon task's shape (16 grid cells -> 5 actions) the chosen action by name and the input as
+    the 4x4 image it is, so the bright row or column that explains the violation is visible; for any
+    other network the input and output values (shortened past 8, all of them in ``--json``), without
+    action names the property never defined.
+    """
     cex = verdict.counterexample
     if cex is None:
         return verdict.reason
-    chosen = int(np.argmax(cex.y))
-    action = ACTION_NAMES[chosen] if n_outputs == len(ACTION_NAMES) else f"y{chosen}"
-    xs = " ".join(f"{v:.2f}" for v in cex.x[:4]) + (" …" if len(cex.x) > 4 else "")
-    return f"picks {action} at x=[{xs}]"
+    x, y = np.asarray(cex.x), np.asarray(cex.y)
+    if x.size == N_CELLS and n_outputs == len(ACTION_NAMES):
+        grid = "\n".join(" ".join(f"{v:.2f}" for v in row) for row in x.reshape(GRID_ROWS, GRID_COLS))
+        return f"picks {ACTION_NAMES[int(np.argmax(y))]} at\n{grid}"
+
+    def short(v: np.ndarray) -> str:
+        shown = " ".join(f"{e:.3g}" for e in v[:8])
+        return f"[{shown} … {v.size} values]" if v.size > 8 else f"[{shown}]"
+
+    return f"x={short(x)} -> y={short(y)}"
 
 
 def format_margin(margin: float | None) -> str:

@@ -26,3 +26,34 @@ def test_check_takes_the_property_as_a_positional_argument_like_vnncomp():
     assert a["results"][0]["status"] == b["results"][0]["status"] == "sat"
     missing = CliRunner().invoke(app, ["check", model, "missing.vnnlib"])
     assert missing.exit_code == 2 and "missing.vnnlib" in missing.output
+
+
+def test_check_shows_a_colon_counterexample_as_the_4x4_image():
+    res = CliRunner().invoke(
+        app,
+        ["check", "models/pool/lppo/lppo_colon3_s000.onnx", "properties/theta_down.vnnlib"],
+        env={"COLUMNS": "160"},
+    )
+    assert res.exit_code == 1
+    rows = [line for line in res.stdout.splitlines() if line.count("0.") >= 4]
+    assert (
+        "picks down at" in res.stdout and len(rows) >= 4
+    )  # four rows of four cells, the bright bottom row too
+
+
+def test_check_names_no_action_for_a_network_that_is_not_a_colon_policy(tmp_path):
+    import numpy as np
+
+    from colonverify.loaders.onnx import save_onnx
+    from colonverify.network import Affine, Network
+
+    net = Network((Affine(np.eye(5), np.zeros(5)), Affine(np.eye(5), np.zeros(5))))  # y = relu(x)
+    save_onnx(net, tmp_path / "n.onnx")
+    prop = tmp_path / "p.vnnlib"
+    decls = "\n".join(f"(declare-const X_{i} Real)" for i in range(5)) + "\n"
+    decls += "\n".join(f"(declare-const Y_{i} Real)" for i in range(5)) + "\n"
+    box = "\n".join(f"(assert (>= X_{i} 0.0))\n(assert (<= X_{i} 1.0))" for i in range(5))
+    prop.write_text(decls + box + "\n(assert (>= Y_1 0.5))\n")
+    res = CliRunner().invoke(app, ["check", str(tmp_path / "n.onnx"), str(prop)], env={"COLUMNS": "200"})
+    assert res.exit_code == 1, res.output
+    assert "picks" not in res.stdout and "x=[" in res.stdout and "y=[" in res.stdout

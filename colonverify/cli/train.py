@@ -76,6 +76,9 @@ def train(
         int | None,
         typer.Option(help="--certify: repair rounds after training if not yet proved (default 8).", min=0),
     ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Retrain seeds that are already finished (overwrites them).")
+    ] = False,
 ) -> None:
     """Train one policy per seed into a pool folder: NAME.onnx (the argmax policy's logits) + NAME.json.
 
@@ -119,7 +122,15 @@ def train(
             eval_episodes=eval_episodes,
         )
         if total_timesteps is not None:
+            from colonverify.train.ppo import rollout_budget
+
             base = replace(base, total_timesteps=total_timesteps)
+            num_steps, batch, updates = rollout_budget(base)
+            if batch * updates != total_timesteps:
+                print_warning(
+                    f"--total-timesteps {total_timesteps} is trained as {batch * updates} env steps: "
+                    f"{updates} update(s) of {base.ppo.num_envs} tips x {num_steps} steps (whole rollouts)"
+                )
         if certify:
             from colonverify.spec import check_fits, load_properties
             from colonverify.train.certify import CertifyConfig
@@ -145,6 +156,7 @@ def train(
                 address=address,
                 population=members,
                 device=device,
+                force=force,
             )
         except KeyboardInterrupt:  # here, not in main(): Typer turns it into a silent exit 130
             sys.stderr.write("interrupted: finished results are kept; re-run the same command to resume\n")

@@ -15,8 +15,8 @@ import numpy as np
 import numpy.typing as npt
 
 from colonverify.env.config import EnvConfig
-from colonverify.env.features import GRID_COLS, GRID_ROWS, N_ACTIONS, N_CELLS
 from colonverify.env.geometry import Colon
+from colonverify.observation import GRID_COLS, GRID_ROWS, N_ACTIONS, N_CELLS
 
 if TYPE_CHECKING:
     from colonverify.network import Network

@@ -10,9 +10,9 @@ import numpy.typing as npt
 from gymnasium import spaces
 
 from colonverify.env.config import EnvConfig
-from colonverify.env.features import N_ACTIONS, N_CELLS
 from colonverify.env.geometry import Colon, make_colon
 from colonverify.env.simulator import Simulator
+from colonverify.observation import N_ACTIONS, N_CELLS
 
 
 def resolve_colon(colon: str | Colon, config: EnvConfig) -> Colon:

@@ -15,9 +15,9 @@ import numpy.typing as npt
 
 from colonverify.env.colon import resolve_colon
 from colonverify.env.config import EnvConfig
-from colonverify.env.features import N_ACTIONS, N_CELLS
 from colonverify.env.geometry import Colon
 from colonverify.env.simulator import Simulator
+from colonverify.observation import N_ACTIONS, N_CELLS
 
 
 class PopulationVectorEnv:

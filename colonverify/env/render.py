@@ -31,8 +31,8 @@ import numpy as np
 import numpy.typing as npt
 
 from colonverify.env.config import CameraConfig
-from colonverify.env.features import GRID_COLS, GRID_ROWS
 from colonverify.env.geometry import Colon
+from colonverify.observation import GRID_COLS, GRID_ROWS
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -18,9 +18,9 @@ import numpy.typing as npt
 
 from colonverify.env.config import EnvConfig
 from colonverify.env.dynamics import advance, confine, sphere_offsets
-from colonverify.env.features import N_ACTIONS
 from colonverify.env.geometry import Colon
 from colonverify.env.render import Camera
+from colonverify.observation import N_ACTIONS
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]

@@ -13,9 +13,9 @@ from gymnasium.vector.utils import batch_space
 
 from colonverify.env.colon import resolve_colon
 from colonverify.env.config import EnvConfig
-from colonverify.env.features import N_ACTIONS, N_CELLS
 from colonverify.env.geometry import Colon
 from colonverify.env.simulator import Simulator
+from colonverify.observation import N_ACTIONS, N_CELLS
 
 
 class ColonNavVectorEnv(VectorEnv):

@@ -74,7 +74,7 @@ def nearby_safe_input(net: Any, prop: Property, x: np.ndarray, seed: int = 0) ->
 
 
 def _heatmap(ax: Any, x: np.ndarray, y: np.ndarray, title: str) -> None:
-    from colonverify.env.features import ACTION_NAMES
+    from colonverify.observation import ACTION_NAMES
 
     side = int(round(np.sqrt(x.size)))
     img = x.reshape(side, side) if side * side == x.size else x.reshape(1, -1)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from colonverify.env.features import ACTION_NAMES
+from colonverify.observation import ACTION_NAMES
 from colonverify.spec.property import HalfSpaces
 
 

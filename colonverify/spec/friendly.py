@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 import tomllib
 
-from colonverify.env.features import ACTION_NAMES, GRID_COLS, GRID_ROWS
 from colonverify.errors import PropertyParseError
+from colonverify.observation import ACTION_NAMES, GRID_COLS, GRID_ROWS
 from colonverify.spec.actions import action_index, picks_action
 from colonverify.spec.property import Box, Property, Region
 

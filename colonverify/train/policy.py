@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from colonverify.env.features import N_ACTIONS, N_CELLS
+from colonverify.observation import N_ACTIONS, N_CELLS
 
 
 def mlp(sizes: tuple[int, ...], out_std: float) -> nn.Sequential:

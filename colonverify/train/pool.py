@@ -193,8 +193,25 @@ def finish_member(result: Any, config: TrainConfig, out: str | Path) -> dict:
     }
     if certification is not None:
         doc.update(certification)
+    write_curve_csv(out / f"{name}.csv", doc["curve"])
     write_json_atomic(out / f"{name}.json", doc)
     return doc
+
+
+def write_curve_csv(path: Path, curve: dict[str, Any]) -> None:
+    """The learning curve as ``NAME.csv``, one row per update (what SB3's and CleanRL's users plot)."""
+    import csv
+    import io
+
+    from colonverify.atomic import write_atomic
+
+    keys = [k for k, v in curve.items() if isinstance(v, list)]
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(keys)
+    for row in zip(*(curve[k] for k in keys)):
+        writer.writerow(["" if v is None else v for v in row])
+    write_atomic(path, buf.getvalue())
 
 
 def sidecar_curve(curve: dict[str, Any]) -> dict[str, Any]:
@@ -314,8 +331,10 @@ def run_pool(
     address: str | None = None,
     population: int | str = DEFAULT_POPULATION,
     device: str = "cpu",
+    force: bool = False,
 ) -> list[SeedOutcome]:
-    """Train one policy per seed into ``out`` (skipping finished ones) with ``workers`` processes.
+    """Train one policy per seed into ``out`` (skipping finished ones unless ``force``) with ``workers``
+    processes.
 
     The unfinished seeds are trained in groups of ``population`` (an int K or ``"auto"``:
     ``population_size``) members, one group per job of ``colonverify.executor``; the learner's tensors
@@ -338,7 +357,7 @@ def run_pool(
         cfg = replace(base, seed=seed)
         name = pool_name(cfg.algo, cfg.colon, seed)
         side = None
-        if is_finished(out, name):
+        if is_finished(out, name) and not force:
             try:
                 side = json.loads((out / f"{name}.json").read_text())
             except (OSError, ValueError):  # a damaged sidecar: the seed is not finished, train it again
@@ -348,7 +367,7 @@ def run_pool(
                 side = None
         if side is not None:
             if warn is not None and side.get("config") != json.loads(json.dumps(cfg.to_dict())):
-                warn(f"{name} exists with a different config; kept as is (use another --out to retrain)")
+                warn(f"{name} exists with a different config; kept as is (--force retrains it)")
             outcomes[seed] = SeedOutcome(seed, name, "skipped", side)
         else:
             todo.append(cfg)
@@ -382,6 +401,7 @@ def run_pool(
                     continue
                 try:
                     write_atomic(out / f"{o.name}.onnx", files[o.name])
+                    write_curve_csv(out / f"{o.name}.csv", o.sidecar.get("curve", {}))
                     write_json_atomic(out / f"{o.name}.json", o.sidecar)  # last: marks the member finished
                 except Exception as exc:  # e.g. a full disk: this member failed, the others are kept
                     members[i] = SeedOutcome(o.seed, o.name, "failed", error=f"{type(exc).__name__}: {exc}")

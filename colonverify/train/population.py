@@ -46,7 +46,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from colonverify.env.features import N_ACTIONS
+from colonverify.observation import N_ACTIONS
 from colonverify.train.config import ALGOS, TrainConfig
 from colonverify.train.lagrangian import Lagrange
 from colonverify.train.policy import ActorCritic
@@ -58,6 +58,7 @@ from colonverify.train.ppo import (
     explained_variance,
     greedy_success,
     normalize,
+    rollout_budget,
     value_loss,
 )
 
@@ -633,9 +634,7 @@ def train_population(
     obs = torch.from_numpy(env.reset(seeds=seeds)[0]).to(dev)
     chunk = UPDATE_CHUNK if dev.type == "cpu" else k_  # a GPU wants the whole population per pass
 
-    num_steps = min(cfg.num_steps, max(1, config.total_timesteps // cfg.num_envs))
-    batch_size = cfg.num_envs * num_steps
-    num_updates = max(1, config.total_timesteps // batch_size)
+    num_steps, batch_size, num_updates = rollout_budget(config)
     keys = (
         "update",
         "env_steps",

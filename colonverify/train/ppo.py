@@ -312,6 +312,16 @@ def _seed_everything(seed: int) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
 
 
+def rollout_budget(config: TrainConfig) -> tuple[int, int, int]:
+    """Steps per tip per rollout, transitions per update and updates of a run: ``total_timesteps`` rounded
+    down to whole rollouts. A budget below one rollout (smoke tests) shortens the rollout instead of
+    overshooting the budget."""
+    cfg = config.ppo
+    num_steps = min(cfg.num_steps, max(1, config.total_timesteps // cfg.num_envs))
+    batch_size = cfg.num_envs * num_steps
+    return num_steps, batch_size, max(1, config.total_timesteps // batch_size)
+
+
 def train(config: TrainConfig, progress: ProgressFn | None = None) -> TrainResult:
     """Train one PPO / L-PPO policy; ``progress(done, total)`` is called after each update."""
     from colonverify.env.vector import ColonNavVectorEnv
@@ -336,10 +346,7 @@ def train(config: TrainConfig, progress: ProgressFn | None = None) -> TrainResul
         prop_rng = np.random.default_rng(config.seed + 7919)
     obs = torch.from_numpy(env.reset(seed=config.seed)[0])
 
-    # A budget below one rollout (smoke tests) shortens the rollout instead of overshooting the budget.
-    num_steps = min(cfg.num_steps, max(1, config.total_timesteps // cfg.num_envs))
-    batch_size = cfg.num_envs * num_steps
-    num_updates = max(1, config.total_timesteps // batch_size)
+    num_steps, batch_size, num_updates = rollout_budget(config)
     keys = (
         "update",
         "env_steps",

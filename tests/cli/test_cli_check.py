@@ -11,10 +11,10 @@ import pytest
 from typer.testing import CliRunner
 
 from colonverify.cli import app
-from colonverify.env.features import row_cells
 from colonverify.loaders import load_model
 from colonverify.loaders.onnx import save_onnx
 from colonverify.network import Affine, Network
+from colonverify.observation import row_cells
 
 runner = CliRunner()
 

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from colonverify.env.config import CameraConfig, TipConfig
-from colonverify.env.features import column_cells, row_cells
 from colonverify.env.geometry import make_colon
 from colonverify.env.render import Camera, trace
+from colonverify.observation import column_cells, row_cells
 
 TUBE_RADIUS = 25.0  # the straight_tube fixture (conftest.py)
 CENTRE = [5, 6, 9, 10]

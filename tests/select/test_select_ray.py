@@ -84,8 +84,10 @@ def test_train_with_ray(ray_local, tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     assert [r["status"] for r in json.loads(result.stdout)] == ["trained", "trained"]
     assert sorted(p.name for p in out.iterdir()) == [
+        "ppo_colon3_s000.csv",
         "ppo_colon3_s000.json",
         "ppo_colon3_s000.onnx",
+        "ppo_colon3_s001.csv",
         "ppo_colon3_s001.json",
         "ppo_colon3_s001.onnx",
     ]

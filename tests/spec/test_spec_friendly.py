@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from colonverify.env.features import column_cells, row_cells
 from colonverify.errors import PropertyParseError
+from colonverify.observation import column_cells, row_cells
 from colonverify.spec import default_property_paths, load_properties, load_property
 from colonverify.spec.friendly import parse_friendly
 from colonverify.spec.vnnlib import parse_vnnlib

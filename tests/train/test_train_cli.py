@@ -8,6 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from colonverify.cli import app
+from colonverify.train.ppo import DIAGNOSTICS
 
 runner = CliRunner()
 TINY = ["--total-timesteps", "256", "--eval-episodes", "3", "--workers", "1", "--no-progress"]
@@ -29,8 +30,10 @@ def pool(tmp_path_factory):
 def test_train_writes_onnx_and_sidecar(pool):
     files = sorted(p.name for p in (pool / "lppo").iterdir())
     assert files == [
+        "lppo_colon0_s000.csv",
         "lppo_colon0_s000.json",
         "lppo_colon0_s000.onnx",
+        "lppo_colon0_s001.csv",
         "lppo_colon0_s001.json",
         "lppo_colon0_s001.onnx",
     ]
@@ -170,13 +173,22 @@ def test_real_population_cli_writes_the_same_policies_as_solo_training(tmp_path)
     for name in names:
         assert (solo / name).read_bytes() == (pop / name).read_bytes(), name
     curve = json.loads((pop / names[0]).with_suffix(".json").read_text())["curve"]
-    for key in (
-        "policy_loss",
-        "value_loss",
-        "entropy",
-        "approx_kl",
-        "clip_fraction",
-        "explained_variance",
-        "sps",
-    ):
+    for key in DIAGNOSTICS:
         assert len(curve[key]) == len(curve["update"]), key
+
+
+def test_train_says_what_it_rounded_writes_a_csv_log_and_force_retrains(tmp_path):
+    out = tmp_path / "p"
+    first = runner.invoke(
+        app, ["train", "--colon", "colon0", "--out", str(out), *TINY, "--total-timesteps", "300"]
+    )
+    assert first.exit_code == 0, first.output
+    assert "--total-timesteps 300 is trained as 288 env steps" in first.stderr
+    log = (out / "lppo_colon0_s000.csv").read_text().splitlines()
+    assert log[0].split(",")[:3] == ["update", "env_steps", "return"] and len(log) == 2  # one update
+    onnx = out / "lppo_colon0_s000.onnx"
+    before = onnx.stat().st_mtime_ns
+    again = _train(out, "--json")
+    assert json.loads(again.stdout)[0]["status"] == "skipped" and onnx.stat().st_mtime_ns == before
+    forced = _train(out, "--json", "--force")
+    assert json.loads(forced.stdout)[0]["status"] == "trained" and onnx.stat().st_mtime_ns != before

@@ -1,4 +1,5 @@
-"""Names of the policy's observation cells and actions, shared by the simulator and the property formats.
+"""The vocabulary of the policy's observation cells and actions, shared by the simulator, the property
+formats and the reports (a module of its own so that reading a property never imports the simulator).
 
 The observation is the endoscope image reduced to a 4x4 grid of mean brightness in [0, 1], flattened
 row-major: ``x0`` is the top-left cell, ``x3`` the top-right, ``x12`` the bottom-left, ``x15`` the
