@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import numpy as np
 import pytest
 from nets import export_torch_onnx, torch_mlp
+
+# A suite started in the background of a non-interactive shell inherits SIGINT ignored, and so would every
+# process the interrupt tests start (an ignored disposition survives exec). A handler does not: restore
+# Python's own, so that Ctrl-C reaches the drivers those tests interrupt however the suite was launched.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture
