@@ -111,3 +111,23 @@ def test_train_certify_falls_back_to_a_patch_when_repair_rounds_do_not_prove(tmp
     assert patched and certified(new_cert)
     for p in props:  # the file on disk is the proved one
         assert verify(load_model(path), p, VerifyOptions(method="milp")).status.value == "unsat"
+
+
+@pytest.mark.parametrize("args", [["--method", "bogus"], ["--band", "nan"]])
+def test_repair_bad_method_or_band_is_one_line_exit_2(tmp_path, args):
+    import subprocess
+    import sys
+
+    out = tmp_path / "r.onnx"
+    cmd = [
+        sys.executable,
+        "-m",
+        "colonverify",
+        "repair",
+        "models/pool/lppo/lppo_colon3_s000.onnx",
+        "-o",
+        str(out),
+    ]
+    res = subprocess.run([*cmd, *args], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and not out.exists()
+    assert len(res.stderr.strip().splitlines()) == 1 and res.stderr.startswith("error:"), res.stderr
