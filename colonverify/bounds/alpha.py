@@ -5,7 +5,7 @@ the upper bound it yields is a piecewise-smooth function of those slopes; gradie
 tightens it (Xu et al., "Fast and complete: enabling complete neural network verification with rapid
 and massively parallel incomplete verifiers" (alpha-CROWN), ICLR 2021). Here only the output rows are
 optimised, with the hidden-layer bounds held fixed: one row per box is a backward pass of a single
-vector, so 20 steps cost a fraction of computing the hidden bounds themselves.
+vector, so its steps cost a fraction of computing the hidden bounds themselves.
 
 A polytope ``{s_k >= 0 for all k}`` is empty on a box if some ``lambda >= 0`` (summing to 1) has
 ``sup lambda . s < 0`` there, which is never harder to show than a single ``s_k < 0`` (``lambda`` a unit
@@ -24,10 +24,13 @@ from colonverify.bounds.layer_bounds import LayerBounds
 from colonverify.bounds.relu import relu_relaxation
 from colonverify.network import FloatArray, Network
 
+WEIGHT_FLOOR = 0.1
+"""Smallest starting weight of an admissible output in the optimised ``lambda`` (see ``optimised_upper``)."""
+
 
 def optimised_upper(
     net: Network, pre: LayerBounds, lo: FloatArray, hi: FloatArray, box: np.ndarray, weights: FloatArray,
-    mask: np.ndarray, steps: int = 20, lr: float = 0.25,
+    mask: np.ndarray, steps: int = 10, lr: float = 0.25,
 ) -> FloatArray:  # fmt: skip
     """Upper bounds of ``min over lambda`` of ``sup lambda . y``, one per row, on box ``box[r]`` of the batch.
 
@@ -43,7 +46,10 @@ def optimised_upper(
     hidden = pre.pre[:-1]
     lo_k = [z_lo[box] for z_lo, _ in hidden]
     hi_k = [z_hi[box] for _, z_hi in hidden]
-    theta = np.where(mask, np.log(np.maximum(weights, 1e-3)), -np.inf)
+    # the first iterate is ``weights`` itself; the softmax parameters start from weights floored at
+    # WEIGHT_FLOOR, so the other admissible outputs can enter within a few steps (a one-hot start with a
+    # 1e-3 floor needed ~10 of them: median 36% of the final gain after 5 steps, 96% after 10)
+    theta = np.where(mask, np.log(np.maximum(weights, WEIGHT_FLOOR)), -np.inf)
     dom = Domains(
         lo_k, hi_k, [np.zeros(z.shape, dtype=np.int8) for z in lo_k],
         [relu_relaxation(z_lo, z_hi).low_slope for z_lo, z_hi in zip(lo_k, hi_k)],

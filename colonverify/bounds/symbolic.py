@@ -88,23 +88,40 @@ def _refine_unstable(
     """Tighten layer ``i``'s bounds by backward substitution, only for the (box, neuron) pairs still unstable.
 
     Stable neurons are relaxed exactly whatever their bounds, so only unstable ones are worth the
-    O(layers) backward pass; on small boxes they are a few percent of all neurons. Each row carries
-    its own box's relaxations (no padding to the batch's widest row set).
+    O(layers) backward pass; on small boxes they are a few percent of all neurons. Each box's rows
+    (``+W_j`` and ``-W_j`` of its unstable neurons) are padded to the batch's largest count and share
+    the box's relaxations (``ReluRelaxation.backward``'s (B, R, n) form): no per-row copy of the
+    relaxations, 1.4-1.5x faster on 16-64-64-64-5 batches. When padding would more than double the rows,
+    each row instead carries its own box's relaxations.
     """
     b_idx, n_idx = np.nonzero((z_lo < 0) & (z_hi > 0))
     n_pairs = b_idx.size
     if n_pairs == 0:
         return z_lo, z_hi
     layer = net.layers[i]
-    W_sel = layer.W[n_idx]
-    lam = np.concatenate([W_sel, -W_sel])
-    const = np.concatenate([layer.b[n_idx], -layer.b[n_idx]])
-    box = np.concatenate([b_idx, b_idx])
-    sub = substitute(net, i, [r.take(box) for r in relax[:i]], lam, const)
-    up = box_upper(sub.coef, sub.const, lo[box], hi[box])
+    B = lo.shape[0]
+    counts = np.bincount(b_idx, minlength=B)
+    R = int(counts.max())
     z_lo, z_hi = z_lo.copy(), z_hi.copy()
-    z_hi[b_idx, n_idx] = np.minimum(z_hi[b_idx, n_idx], up[:n_pairs])
-    z_lo[b_idx, n_idx] = np.maximum(z_lo[b_idx, n_idx], -up[n_pairs:])
+    if B * R <= 2 * n_pairs:  # rows grouped by box (np.nonzero lists them box by box)
+        pos = np.arange(n_pairs) - np.repeat(np.cumsum(counts) - counts, counts)
+        rows = np.zeros((B, 2 * R, layer.in_dim))
+        const = np.zeros((B, 2 * R))
+        rows[b_idx, pos], rows[b_idx, R + pos] = layer.W[n_idx], -layer.W[n_idx]
+        const[b_idx, pos], const[b_idx, R + pos] = layer.b[n_idx], -layer.b[n_idx]
+        sub = substitute(net, i, relax[:i], rows, const)
+        up = box_upper(sub.coef, sub.const, lo, hi)
+        up_hi, up_lo = up[b_idx, pos], up[b_idx, R + pos]
+    else:
+        W_sel = layer.W[n_idx]
+        lam = np.concatenate([W_sel, -W_sel])
+        const = np.concatenate([layer.b[n_idx], -layer.b[n_idx]])
+        box = np.concatenate([b_idx, b_idx])
+        sub = substitute(net, i, [r.take(box) for r in relax[:i]], lam, const)
+        up = box_upper(sub.coef, sub.const, lo[box], hi[box])
+        up_hi, up_lo = up[:n_pairs], up[n_pairs:]
+    z_hi[b_idx, n_idx] = np.minimum(z_hi[b_idx, n_idx], up_hi)
+    z_lo[b_idx, n_idx] = np.maximum(z_lo[b_idx, n_idx], -up_lo)
     return z_lo, z_hi
 
 
@@ -117,7 +134,6 @@ def _hidden_bounds(
     ``backward``, CROWN's for the rows still unstable. With ``spread``, also returns each layer's
     ``SymbolicInterval.spread`` (B, n, n_in).
     """
-    B = lo.shape[0]
     center = (lo + hi) / 2
     radius = (hi - lo) / 2
     pre: list[tuple[FloatArray, FloatArray]] = []
@@ -130,7 +146,7 @@ def _hidden_bounds(
         layer = net.layers[i]
         z_lo, z_hi = affine_interval(layer.W, layer.b, h_lo, h_hi)
         if sym is None:  # layer 0 is affine in x: the interval image is already exact
-            sym = SymbolicInterval.first(layer, B)
+            sym = SymbolicInterval.first(layer)
         else:
             sym = sym.affine(layer)
             s_lo, s_hi = sym.bounds(center, radius)

@@ -76,11 +76,17 @@ class SplitConfig:
     and again on its lower bounds (both maximisers are falsification candidates; 0 disables). Finds
     violations that live in thin wedges where several slacks must be non-negative at once, which the
     single-slack vertex misses (the lower lines halve the boxes on the hardest colon and ACAS SAT cases)."""
-    alpha_steps: int = 20
+    alpha_steps: int = 10
     """Gradient steps on the output rows' lower ReLU slopes and slack weights of every open box
-    (``colonverify.bounds.alpha``; 0: CROWN's adaptive slopes only)."""
+    (``colonverify.bounds.alpha``; 0: CROWN's adaptive slopes only). 10 rather than 20: 26% less time on
+    the shipped policies and their perturbed copies, 16% on 16-64-64-64-5 (``benchmarks/README.md``)."""
     min_rel_width: float = 2.0**-40
     """A box whose every side is below this fraction of the region's goes to the exact engine."""
+    min_batch: int = 64
+    """While fewer boxes are open, each is split along several inputs at once (``_bisect``): 2 to 5
+    batches fewer per query on the shipped policies, where a batch's fixed cost dominates."""
+    max_fan_out: int = 6
+    """At most this many halvings of one box at once (``2**6`` children)."""
     exact_fallback_depth: int | None = None
     """If set, boxes this many bisections deep go to the exact engine instead of being split."""
     count_resolution: float = 1e-3
@@ -504,23 +510,42 @@ class _RegionSearch:
     def _bisect(
         self, b: _Batch, idx: np.ndarray, near: np.ndarray
     ) -> tuple[FloatArray, FloatArray, np.ndarray]:
-        """Halve each open box ``idx`` along its best-scored input; the children in queue order."""
-        dim = self._split_scores(b, idx).argmax(axis=1)
-        lo, hi, depth = b.lo[idx], b.hi[idx], b.depth[idx]
+        """Split each open box ``idx`` along its best-scored inputs; the children in queue order.
+
+        Each box is halved ``d`` times at once (``2**d`` children, ``depth + d``), ``d`` the smallest
+        number of halvings that makes at least ``SplitConfig.min_batch`` children (1 once that many boxes
+        are open). Early in a search, when few boxes are open, this skips levels that would each cost a
+        whole batch (alpha steps, attacks) for a handful of boxes.
+        """
+        scores = self._split_scores(b, idx)
+        want = int(np.ceil(np.log2(max(self.cfg.min_batch / idx.size, 1.0))))
+        d = max(1, min(want, self.cfg.max_fan_out))
+        # greedy: the best-scored input, then its score halved (a halving halves its width, and the
+        # |coefficient| x width part of its share with it), and again; an input may be chosen twice
+        dims = np.empty((idx.size, d), dtype=np.int64)
         r = np.arange(idx.size)
-        mid = (lo[r, dim] + hi[r, dim]) / 2
-        left_hi = hi.copy()
-        left_hi[r, dim] = mid
-        right_lo = lo.copy()
-        right_lo[r, dim] = mid
-        self.tally.splits += idx.size
+        for j in range(d):
+            dims[:, j] = scores.argmax(axis=1)
+            scores[r, dims[:, j]] /= 2
         # most promising boxes (largest margin bound) last: the LIFO queue bounds them next; near-zero boxes
         # (unprovable, searched only for a violation) first, so they are bounded after the others
         order = np.lexsort((b.box_ub[idx], ~near[idx]))
-        n_in = lo.shape[1]
-        new_lo = np.stack([lo[order], right_lo[order]], axis=1).reshape(-1, n_in)
-        new_hi = np.stack([left_hi[order], hi[order]], axis=1).reshape(-1, n_in)
-        return new_lo, new_hi, np.repeat(depth[order] + 1, 2)
+        lo, hi, depth, dims = b.lo[idx][order], b.hi[idx][order], b.depth[idx][order], dims[order]
+        r = np.arange(idx.size)
+        for j in range(d):  # each halving doubles every box, children kept next to their siblings
+            dim = dims[:, j]
+            mid = (lo[r, dim] + hi[r, dim]) / 2
+            left_hi = hi.copy()
+            left_hi[r, dim] = mid
+            right_lo = lo.copy()
+            right_lo[r, dim] = mid
+            n_in = lo.shape[1]
+            lo = np.stack([lo, right_lo], axis=1).reshape(-1, n_in)
+            hi = np.stack([left_hi, hi], axis=1).reshape(-1, n_in)
+            dims = np.repeat(dims, 2, axis=0)
+            r = np.arange(lo.shape[0])
+        self.tally.splits += idx.size * (2**d - 1)
+        return lo, hi, np.repeat(depth + d, 2**d)
 
     def step(
         self, lo: FloatArray, hi: FloatArray, depth: np.ndarray

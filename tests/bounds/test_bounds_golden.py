@@ -142,7 +142,7 @@ def _record(net: Network, lo: np.ndarray, hi: np.ndarray, mask: np.ndarray) -> d
     weights = np.zeros(mask.shape)
     weights[np.arange(mask.shape[0]), start] = 1.0
     rows = np.arange(lo.shape[0])
-    out["alpha/20"] = optimised_upper(net, pre, lo, hi, rows, weights, mask)
+    out["alpha/20"] = optimised_upper(net, pre, lo, hi, rows, weights, mask, steps=20)
     out["alpha/0"] = optimised_upper(net, pre, lo, hi, rows, weights, mask, steps=0)
     # rows in another order, some twice: each row is bounded on its own box
     order = np.random.default_rng(lo.shape[0]).permutation(
