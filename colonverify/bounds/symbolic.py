@@ -81,6 +81,11 @@ def _batch(lo: npt.ArrayLike, hi: npt.ArrayLike) -> tuple[FloatArray, FloatArray
     return np.atleast_2d(lo), np.atleast_2d(hi), single
 
 
+REFINE_ELEMENTS = 1 << 23
+"""Coefficients (float64) in one block of ``_refine_unstable``'s rows, 64 MiB: wide networks are refined
+block by block instead of in one (boxes x rows x width) array of many GiB."""
+
+
 def _refine_unstable(
     net: Network, i: int, relax: list[ReluRelaxation], lo: FloatArray, hi: FloatArray,
     z_lo: FloatArray, z_hi: FloatArray,
@@ -92,7 +97,8 @@ def _refine_unstable(
     (``+W_j`` and ``-W_j`` of its unstable neurons) are padded to the batch's largest count and share
     the box's relaxations (``ReluRelaxation.backward``'s (B, R, n) form): no per-row copy of the
     relaxations, 1.4-1.5x faster on 16-64-64-64-5 batches. When padding would more than double the rows,
-    each row instead carries its own box's relaxations.
+    each row instead carries its own box's relaxations. Either way in blocks of at most
+    ``REFINE_ELEMENTS`` coefficients.
     """
     b_idx, n_idx = np.nonzero((z_lo < 0) & (z_hi > 0))
     n_pairs = b_idx.size
@@ -102,24 +108,36 @@ def _refine_unstable(
     B = lo.shape[0]
     counts = np.bincount(b_idx, minlength=B)
     R = int(counts.max())
+    widest = max(net.layers[k].in_dim for k in range(i + 1))
     z_lo, z_hi = z_lo.copy(), z_hi.copy()
     if B * R <= 2 * n_pairs:  # rows grouped by box (np.nonzero lists them box by box)
         pos = np.arange(n_pairs) - np.repeat(np.cumsum(counts) - counts, counts)
-        rows = np.zeros((B, 2 * R, layer.in_dim))
-        const = np.zeros((B, 2 * R))
-        rows[b_idx, pos], rows[b_idx, R + pos] = layer.W[n_idx], -layer.W[n_idx]
-        const[b_idx, pos], const[b_idx, R + pos] = layer.b[n_idx], -layer.b[n_idx]
-        sub = substitute(net, i, relax[:i], rows, const)
-        up = box_upper(sub.coef, sub.const, lo, hi)
-        up_hi, up_lo = up[b_idx, pos], up[b_idx, R + pos]
+        up_hi, up_lo = np.empty(n_pairs), np.empty(n_pairs)
+        step = max(1, REFINE_ELEMENTS // (2 * R * widest))  # boxes per block: bounded memory
+        for start in range(0, B, step):
+            blk = slice(start, min(start + step, B))
+            sel = (b_idx >= blk.start) & (b_idx < blk.stop)
+            bb, pp, nn = b_idx[sel] - blk.start, pos[sel], n_idx[sel]
+            rows = np.zeros((blk.stop - blk.start, 2 * R, layer.in_dim))
+            const = np.zeros((blk.stop - blk.start, 2 * R))
+            rows[bb, pp], rows[bb, R + pp] = layer.W[nn], -layer.W[nn]
+            const[bb, pp], const[bb, R + pp] = layer.b[nn], -layer.b[nn]
+            sub = substitute(net, i, [r.take(blk) for r in relax[:i]], rows, const)
+            up = box_upper(sub.coef, sub.const, lo[blk], hi[blk])
+            up_hi[sel], up_lo[sel] = up[bb, pp], up[bb, R + pp]
     else:
-        W_sel = layer.W[n_idx]
-        lam = np.concatenate([W_sel, -W_sel])
-        const = np.concatenate([layer.b[n_idx], -layer.b[n_idx]])
-        box = np.concatenate([b_idx, b_idx])
-        sub = substitute(net, i, [r.take(box) for r in relax[:i]], lam, const)
-        up = box_upper(sub.coef, sub.const, lo[box], hi[box])
-        up_hi, up_lo = up[:n_pairs], up[n_pairs:]
+        up_hi, up_lo = np.empty(n_pairs), np.empty(n_pairs)
+        step = max(1, REFINE_ELEMENTS // (2 * widest))  # pairs per block
+        for start in range(0, n_pairs, step):
+            blk = slice(start, min(start + step, n_pairs))
+            W_sel = layer.W[n_idx[blk]]
+            lam = np.concatenate([W_sel, -W_sel])
+            const = np.concatenate([layer.b[n_idx[blk]], -layer.b[n_idx[blk]]])
+            box = np.concatenate([b_idx[blk], b_idx[blk]])
+            sub = substitute(net, i, [r.take(box) for r in relax[:i]], lam, const)
+            up = box_upper(sub.coef, sub.const, lo[box], hi[box])
+            m = blk.stop - blk.start
+            up_hi[blk], up_lo[blk] = up[:m], up[m:]
     z_hi[b_idx, n_idx] = np.minimum(z_hi[b_idx, n_idx], up_hi)
     z_lo[b_idx, n_idx] = np.maximum(z_lo[b_idx, n_idx], -up_lo)
     return z_lo, z_hi
@@ -210,11 +228,15 @@ def linear_output_bounds(
     lo, hi, _ = _batch(lo, hi)
     if intermediate not in ("forward", "backward"):
         raise ValueError(f"intermediate must be forward or backward, got {intermediate!r}")
-    if lo.shape[0] > CHUNK:
+    # a block's forward symbolic intervals are (width, boxes, n_in + 1): fewer boxes per block on wide
+    # networks with many inputs, so that one array stays within REFINE_ELEMENTS coefficients
+    widest = max(layer.out_dim for layer in net.layers)
+    chunk = max(1, min(CHUNK, REFINE_ELEMENTS // (widest * (lo.shape[1] + 1))))
+    if lo.shape[0] > chunk:
         return _concat(
             [
-                linear_output_bounds(net, lo[s : s + CHUNK], hi[s : s + CHUNK], intermediate, lower, trace)
-                for s in range(0, lo.shape[0], CHUNK)
+                linear_output_bounds(net, lo[s : s + chunk], hi[s : s + chunk], intermediate, lower, trace)
+                for s in range(0, lo.shape[0], chunk)
             ]
         )
     pre, relax, spread = _hidden_bounds(net, lo, hi, intermediate == "backward", spread=trace)

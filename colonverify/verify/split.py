@@ -50,6 +50,9 @@ from colonverify.verify.count import region_weights
 from colonverify.verify.engine import EngineResult
 from colonverify.verify.verdict import Stats, Status
 
+BATCH_ELEMENTS = 1 << 26
+"""Most float64 entries of a batch's per-box branching data (hidden neurons x inputs per box): 512 MiB."""
+
 
 @dataclass(frozen=True)
 class SplitConfig:
@@ -223,6 +226,10 @@ class _RegionSearch:
         self.near_depth: int | None = None  # depth of the first near-zero box
         self.leaf_upper = -np.inf  # the largest proved bound of the boxes that were not split further
         self.leaf_deployed = -np.inf  # the largest of their bound plus rounding: the deployed model's bound
+        # a batch keeps (boxes, hidden neurons, inputs) arrays for branching: fewer boxes on wide networks
+        # with many inputs (784-1024-1024-10: 32 boxes, 0.5 GiB, instead of 13 GiB at the full batch)
+        per_box_elements = sum(net.hidden_sizes) * net.input_dim
+        self.batch = max(8, min(config.batch, BATCH_ELEMENTS // max(per_box_elements, 1)))
 
     # ---- falsification -------------------------------------------------------------------------
     def _offer(self, X: FloatArray, m: FloatArray, lo: FloatArray, hi: FloatArray) -> None:
@@ -609,7 +616,7 @@ class _RegionSearch:
             fifo = self.count and self.found is not None  # counting: refine evenly
             lo, hi, depth = queue.pop(0) if fifo else queue.pop()
             # near the deadline, a batch no larger than the time left allows (measured seconds per box)
-            size = self.cfg.batch
+            size = self.batch
             if per_box > 0:
                 size = int(min(size, max(8, self.deadline.left() / per_box)))
             if lo.shape[0] > size:

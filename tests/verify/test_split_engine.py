@@ -97,6 +97,61 @@ def test_every_split_rule_and_slope_setting_is_complete_on_small_nets(config):
         assert (r.status is Status.SAT) == (ref.status is Status.SAT)
 
 
+def _tile_volume(lo: np.ndarray, hi: np.ndarray) -> float:
+    return float(np.prod(hi - lo, axis=1).sum())
+
+
+@pytest.mark.parametrize("open_boxes", [1, 3, 64])
+def test_fan_out_children_tile_each_box_exactly(open_boxes):
+    """Several halvings at once (``min_batch``): ``2**d`` children per box at ``depth + d``, no gap, no
+    overlap."""
+    import importlib
+
+    split = importlib.import_module("colonverify.verify.split")
+    rng = np.random.default_rng(open_boxes)
+    net = random_network(rng, [5, 12, 12, 3])
+    prop = picks_property(random_box(rng, 5, width=1.0), 1, 3)
+    region = prop.regions[0]
+    search = split._RegionSearch(
+        net, region, 1.0, VerifyOptions(), SplitConfig(min_batch=64), Deadline(10), split._Tally(), rng,
+        split.RoundingModel.plain(net, "float64"),
+    )  # fmt: skip
+    c = rng.uniform(region.box.lo, region.box.hi, (open_boxes, 5))
+    lo, hi = np.maximum(c - 0.2, region.box.lo), np.minimum(c + 0.2, region.box.hi)
+    b = search._bound(lo, hi, np.zeros(open_boxes, dtype=np.int64))
+    idx = np.arange(open_boxes)
+    c_lo, c_hi, c_depth = search._bisect(b, idx, np.zeros(open_boxes, dtype=bool))
+    d = max(1, int(np.ceil(np.log2(64 / open_boxes))))
+    assert c_lo.shape == (open_boxes * 2**d, 5)
+    assert np.all(c_depth == d)
+    parents = []
+    for j in range(open_boxes):  # each parent's children are contiguous (queue order), fill it exactly
+        kids = slice(j * 2**d, (j + 1) * 2**d)
+        k_lo, k_hi = c_lo[kids], c_hi[kids]
+        same = np.all(lo == k_lo.min(axis=0), axis=1) & np.all(hi == k_hi.max(axis=0), axis=1)
+        match = np.flatnonzero(same)
+        assert match.size >= 1
+        i = int(match[0])
+        parents.append(i)
+        assert _tile_volume(k_lo, k_hi) == pytest.approx(float(np.prod(hi[i] - lo[i])))
+        centres = (k_lo + k_hi) / 2  # no overlap: each child's centre lies in that child only
+        inside = np.all((centres[:, None] >= k_lo[None]) & (centres[:, None] <= k_hi[None]), axis=2)
+        assert np.array_equal(inside, np.eye(2**d, dtype=bool))
+    assert sorted(parents) == list(range(open_boxes))
+
+
+def test_fan_out_gives_the_answers_of_plain_bisection():
+    rng = np.random.default_rng(11)
+    for _ in range(6):
+        net = random_network(rng, [4, 10, 10, 3])
+        prop = picks_property(random_box(rng, 4), int(rng.integers(3)), 3)
+        ref = verify(net, prop, VerifyOptions(method="milp"))
+        for cfg in (SplitConfig(min_batch=1), SplitConfig(min_batch=256, max_fan_out=8)):
+            r = verify_split(net, prop, VerifyOptions(), Deadline(20), cfg)
+            assert r.status in (Status.SAT, Status.UNSAT)
+            assert (r.status is Status.SAT) == (ref.status is Status.SAT)
+
+
 def test_exact_fallback_gives_the_same_answers():
     rng = np.random.default_rng(3)
     for _ in range(6):
@@ -163,3 +218,22 @@ def test_a_property_the_root_bounds_prove_costs_one_bound_call_and_no_attack():
     assert v.stats.extra["attack_points"] == 0
     assert v.margin == v.margin_upper == pytest.approx(-1.0)  # proved: the slack x0 - 2 is <= -1 on the box
     assert v.margin_lower == pytest.approx(-1.5)  # the witness, the centre x0 = 0.5: slack 0.5 - 2
+
+
+def test_batch_shrinks_on_wide_networks_with_many_inputs():
+    """A batch keeps (boxes, hidden neurons, inputs) branching data: bounded, so 784-input nets fit."""
+    import importlib
+
+    split = importlib.import_module("colonverify.verify.split")
+    for sizes, expect_full in (([16, 64, 64, 5], True), ([784, 1024, 1024, 10], False)):
+        net = Network(
+            tuple(Affine(np.zeros((b, a)), np.zeros(b)) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+        )
+        prop = picks_property(Box(np.zeros(sizes[0]), np.ones(sizes[0])), 0, sizes[-1])
+        search = split._RegionSearch(
+            net, prop.regions[0], 1.0, VerifyOptions(), SplitConfig(), Deadline(1), split._Tally(),
+            np.random.default_rng(0), split.RoundingModel.plain(net, "float64"),
+        )  # fmt: skip
+        per_box = sum(sizes[1:-1]) * sizes[0]
+        assert (search.batch == SplitConfig().batch) is expect_full
+        assert search.batch * per_box <= max(split.BATCH_ELEMENTS, 8 * per_box)
