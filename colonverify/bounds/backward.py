@@ -26,12 +26,19 @@ coefficient ``mu_j < 0``, ``sign_j z_hat_j`` for a multiplier, ``s_hat`` for ``l
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 from colonverify.bounds.relu import ReluRelaxation, relu_relaxation, unstable
 from colonverify.bounds.substitution import relaxed_forward, substitute
 from colonverify.network import Affine, FloatArray, Network
+
+
+class Expiring(Protocol):
+    """Anything with ``expired()`` (``verify.common.Deadline``): the optimisers stop when it says so."""
+
+    def expired(self) -> bool: ...
 
 
 @dataclass(eq=False)
@@ -156,6 +163,7 @@ class _Adam:
 def optimise(
     net: Network, dom: Domains, x_lo: FloatArray, x_hi: FloatArray, steps: int = 20,
     lr_alpha: float = 0.1, lr_beta: float = 0.05, lr_theta: float = 0.5, restore_best: bool = True,
+    deadline: Expiring | None = None,
 ) -> tuple[FloatArray, FloatArray, BackwardResult]:  # fmt: skip
     """Minimise every domain's bound over ``alpha`` in [0, 1], ``beta >= 0`` and ``lambda``, in place.
 
@@ -163,6 +171,7 @@ def optimise(
     bound seen (the most promising falsification candidate) and the last backward pass. With
     ``restore_best``, ``dom``'s parameters end at the best iterate of each domain, so children start
     from there (otherwise at the last one: less bookkeeping for callers that only want the bound).
+    With ``deadline``, stops after the step during which it expired (the bounds so far stand).
     """
     n_hidden = len(dom.lo)
     opt_a = [_Adam(a.shape, lr_alpha) for a in dom.alpha]
@@ -177,6 +186,8 @@ def optimise(
     dom.lam = None
     candidate = result.x_star
     for t in range(1, steps + 1):
+        if deadline is not None and deadline.expired():
+            break
         improved = result.bound < best
         best = np.where(improved, result.bound, best)
         if restore_best:
@@ -203,8 +214,13 @@ def optimise(
     return best, candidate, result
 
 
+INTERMEDIATE_BLOCK = 128
+"""Unstable neurons whose bounds ``tighten_intermediate`` optimises together (2 x 128 objectives)."""
+
+
 def tighten_intermediate(
     net: Network, dom: Domains, x_lo: FloatArray, x_hi: FloatArray, steps: int = 20, first: int = 1,
+    deadline: Expiring | None = None,
 ) -> int:  # fmt: skip
     """Optimise the bounds of every unstable pre-activation of layers ``first..`` of each domain, in place.
 
@@ -212,30 +228,36 @@ def tighten_intermediate(
     the upper bound and ``-W_j`` for the lower), bounded by the same backward routine over the layers
     before it, with their split constraints, so the bound holds on the domain. Layers go in order, each
     using the tightened bounds of the previous ones. Bounds only shrink (intersected with the old ones).
-    Returns the number of rows optimised.
+    Returns the number of rows optimised. With ``deadline``, stops once it has expired (the bounds
+    tightened so far stand; the rest keep their old values).
     """
     n_hidden = len(dom.lo)
     rows_done = 0
     for k in range(max(first, 1), n_hidden):
         lo, hi = dom.lo[k], dom.hi[k]
-        d_idx, j_idx = np.nonzero((lo < 0) & (hi > 0) & (dom.sign[k] == 0))
-        if d_idx.size == 0:
-            continue
-        R = d_idx.size
-        W, b = net.layers[k].W[j_idx], net.layers[k].b[j_idx]
-        # one output per row: the sub-network's last layer stacks every row's +W_j and -W_j
-        last = Affine(np.vstack([W, -W]), np.concatenate([b, -b]))
-        sub = Network((*net.layers[:k], last))
-        pick = np.concatenate([d_idx, d_idx])
-        rows = Domains(
-            [a[pick] for a in dom.lo[:k]], [a[pick] for a in dom.hi[:k]], [a[pick] for a in dom.sign[:k]],
-            [a[pick] for a in dom.alpha[:k]], [a[pick] for a in dom.beta[:k]],
-            np.where(np.eye(2 * R, dtype=bool), 0.0, -np.inf),
-        )  # fmt: skip
-        box_lo = x_lo[pick] if x_lo.shape[0] > 1 else x_lo
-        box_hi = x_hi[pick] if x_hi.shape[0] > 1 else x_hi
-        best, _, _ = optimise(sub, rows, box_lo, box_hi, steps=steps)
-        dom.hi[k][d_idx, j_idx] = np.minimum(hi[d_idx, j_idx], best[:R])
-        dom.lo[k][d_idx, j_idx] = np.maximum(lo[d_idx, j_idx], -best[R:])
-        rows_done += 2 * R
+        d_all, j_all = np.nonzero((lo < 0) & (hi > 0) & (dom.sign[k] == 0))
+        # blocks of rows: each block's lambda is (2 R, 2 R), so one block for all rows would cost time and
+        # memory quadratic in the unstable count (a 2048-wide layer: 4000 x 4000 per step)
+        for start in range(0, d_all.size, INTERMEDIATE_BLOCK):
+            if deadline is not None and deadline.expired():
+                return rows_done
+            block = slice(start, start + INTERMEDIATE_BLOCK)
+            d_idx, j_idx = d_all[block], j_all[block]
+            R = d_idx.size
+            W, b = net.layers[k].W[j_idx], net.layers[k].b[j_idx]
+            # one output per row: the sub-network's last layer stacks every row's +W_j and -W_j
+            last = Affine(np.vstack([W, -W]), np.concatenate([b, -b]))
+            sub = Network((*net.layers[:k], last))
+            pick = np.concatenate([d_idx, d_idx])
+            rows = Domains(
+                [a[pick] for a in dom.lo[:k]], [a[pick] for a in dom.hi[:k]], [a[pick] for a in dom.sign[:k]],
+                [a[pick] for a in dom.alpha[:k]], [a[pick] for a in dom.beta[:k]],
+                np.where(np.eye(2 * R, dtype=bool), 0.0, -np.inf),
+            )  # fmt: skip
+            box_lo = x_lo[pick] if x_lo.shape[0] > 1 else x_lo
+            box_hi = x_hi[pick] if x_hi.shape[0] > 1 else x_hi
+            best, _, _ = optimise(sub, rows, box_lo, box_hi, steps=steps, deadline=deadline)
+            dom.hi[k][d_idx, j_idx] = np.minimum(hi[d_idx, j_idx], best[:R])
+            dom.lo[k][d_idx, j_idx] = np.maximum(lo[d_idx, j_idx], -best[R:])
+            rows_done += 2 * R
     return rows_done

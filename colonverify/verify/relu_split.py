@@ -210,13 +210,15 @@ def _solve_pair(
         return _Pair("unsat", root_upper, best_x, best_m)
     m = folded.output_dim
     dom = _root_domain(pre, m)
-    bound, cand, last = optimise(folded, dom, x_lo, x_hi, steps=2 * config.steps)
+    bound, cand, last = optimise(folded, dom, x_lo, x_hi, steps=2 * config.steps, deadline=deadline)
     tally.domains += 1
     consider(np.vstack([cand, last.x_star]))
     upper = min(root_upper, float(bound[0]))
     if upper >= -tol and config.intermediate_steps and len(pre) > 1:  # tighter hidden bounds, once
-        tally.intermediate_rows += tighten_intermediate(folded, dom, x_lo, x_hi, config.intermediate_steps)
-        bound, cand, last = optimise(folded, dom, x_lo, x_hi, steps=2 * config.steps)
+        tally.intermediate_rows += tighten_intermediate(
+            folded, dom, x_lo, x_hi, config.intermediate_steps, deadline=deadline
+        )
+        bound, cand, last = optimise(folded, dom, x_lo, x_hi, steps=2 * config.steps, deadline=deadline)
         consider(np.vstack([cand, last.x_star]))
         upper = min(upper, float(bound[0]))
     if best_m >= tol:
@@ -277,7 +279,7 @@ def _solve_pair(
         tally.splits += len(parent)
         tally.batches += 1
         empty = _infeasible(kids)
-        bound, cand, last = optimise(folded, kids, x_lo, x_hi, steps=config.steps)
+        bound, cand, last = optimise(folded, kids, x_lo, x_hi, steps=config.steps, deadline=deadline)
         tally.domains += len(kids)
         consider(np.vstack([cand, last.x_star]))
         parent_bound = np.concatenate([open_bound[now], open_bound[now]])

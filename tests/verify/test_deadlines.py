@@ -17,9 +17,8 @@ TIMEOUT = 2.0
 SLACK = KILL_SLACK + 1.5  # the kill, plus process start and the replay of the best point
 
 
-def _wide_network() -> Network:
+def _wide_network(sizes: tuple[int, ...] = (16, 512, 512, 512, 5)) -> Network:
     rng = np.random.default_rng(0)
-    sizes = [16, 512, 512, 512, 5]
     return Network(
         tuple(
             Affine(rng.normal(size=(b, a)) / np.sqrt(a), rng.normal(size=b) * 0.1)
@@ -36,7 +35,9 @@ def _hard_property():
     return parse_vnnlib(decl + box + "(assert (>= (- Y_0 Y_1) 3.0))\n", "hard")
 
 
-@pytest.mark.parametrize("method", fast_and_slow(["split", "milp", "smt", "auto"], fast={"split"}))
+@pytest.mark.parametrize(
+    "method", fast_and_slow(["split", "relu-split", "milp", "smt", "auto"], fast={"split", "relu-split"})
+)
 def test_engine_returns_within_timeout_plus_slack(method):
     net, prop = _wide_network(), _hard_property()
     t0 = time.perf_counter()
@@ -44,6 +45,17 @@ def test_engine_returns_within_timeout_plus_slack(method):
     elapsed = time.perf_counter() - t0
     assert elapsed < TIMEOUT + SLACK, (method, elapsed, v.status, v.reason)
     assert v.status.value in ("timeout", "unknown", "unsat", "sat")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["relu-split", "auto"])
+def test_a_2048_wide_layer_keeps_the_deadline(method):
+    """relu-split's root tightens every unstable neuron's bounds: in blocks, each checking the deadline
+    (one block of all ~4000 objectives took 99 s against a 10 s timeout, with 2.5 GB)."""
+    net, prop = _wide_network((16, 2048, 2048, 5)), _hard_property()
+    t0 = time.perf_counter()
+    v = verify(net, prop, VerifyOptions(method=method, timeout=TIMEOUT))
+    assert time.perf_counter() - t0 < TIMEOUT + SLACK, (method, v.status, v.reason)
 
 
 def test_split_on_784_inputs_with_many_zero_width_pixels_does_not_divide_by_zero():
