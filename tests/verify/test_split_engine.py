@@ -140,25 +140,22 @@ def test_fan_out_children_tile_each_box_exactly(open_boxes):
     assert sorted(parents) == list(range(open_boxes))
 
 
-def test_fan_out_gives_the_answers_of_plain_bisection():
-    rng = np.random.default_rng(11)
-    for _ in range(6):
-        net = random_network(rng, [4, 10, 10, 3])
-        prop = picks_property(random_box(rng, 4), int(rng.integers(3)), 3)
-        ref = verify(net, prop, VerifyOptions(method="milp"))
-        for cfg in (SplitConfig(min_batch=1), SplitConfig(min_batch=256, max_fan_out=8)):
-            r = verify_split(net, prop, VerifyOptions(), Deadline(20), cfg)
-            assert r.status in (Status.SAT, Status.UNSAT)
-            assert (r.status is Status.SAT) == (ref.status is Status.SAT)
-
-
-def test_exact_fallback_gives_the_same_answers():
+@pytest.mark.parametrize(
+    "config",
+    [
+        SplitConfig(exact_fallback_depth=3),
+        SplitConfig(min_batch=1),
+        SplitConfig(min_batch=256, max_fan_out=8),
+    ],
+    ids=["exact-fallback", "plain-bisection", "wide-fan-out"],
+)
+def test_search_settings_give_the_milp_answers(config):
     rng = np.random.default_rng(3)
     for _ in range(6):
         net = random_network(rng, [4, 10, 10, 3])
         prop = picks_property(random_box(rng, 4), int(rng.integers(3)), 3)
         ref = verify(net, prop, VerifyOptions(method="milp"))
-        r = verify_split(net, prop, VerifyOptions(), Deadline(20), SplitConfig(exact_fallback_depth=3))
+        r = verify_split(net, prop, VerifyOptions(), Deadline(20), config)
         assert r.status in (Status.SAT, Status.UNSAT)
         assert (r.status is Status.SAT) == (ref.status is Status.SAT)
 
