@@ -142,7 +142,8 @@ SPLIT_MIN_UNSTABLE_PER_INPUT = 3
 
 
 def first_engine(net: Network, prop: Property) -> str:
-    """The engine ``auto`` runs first (within half the timeout, before the exact MILP).
+    """The engine ``auto`` runs first (``split`` for half the timeout, ``relu-split`` for all of it, then the
+    exact MILP on what is left).
 
     Input splitting wins when there are few inputs and the root box leaves many ReLUs unstable (the
     shipped colon pool: 16 inputs, 53-111 unstable, 12.1 s for its 96 queries against 33.0 s by ReLU
@@ -199,8 +200,14 @@ def verify(
         return finish([split(deadline)], method)
     if method != Method.AUTO.value:
         return finish([_exact(method, net, prop, wide, deadline)], method)
-    budget = options.split_budget if options.split_budget is not None else options.timeout / 2
     name = first_engine(net, prop)
+    # input splitting converges only in the limit, so it gets half the time and the MILP the rest; ReLU
+    # splitting hands itself to the MILP past ``max_domains`` open domains and keeps the whole budget
+    # (random 64-128-128-5 at 20 s: 7/8 decided alone, 6/8 when the MILP took half; the MILP alone 4/8)
+    if options.split_budget is not None:
+        budget = options.split_budget
+    else:
+        budget = options.timeout / 2 if name == "split" else options.timeout
     if name == "split":
         first = split(Deadline(min(budget, options.timeout)))
     else:

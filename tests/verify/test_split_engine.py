@@ -234,3 +234,27 @@ def test_batch_shrinks_on_wide_networks_with_many_inputs():
         per_box = sum(sizes[1:-1]) * sizes[0]
         assert (search.batch == SplitConfig().batch) is expect_full
         assert search.batch * per_box <= max(split.BATCH_ELEMENTS, 8 * per_box)
+
+
+@pytest.mark.parametrize("first, share", [("split", 0.5), ("relu-split", 1.0)])
+def test_auto_gives_its_first_engine_its_share_of_the_timeout(monkeypatch, first, share):
+    """Input splitting gets half the timeout before the MILP; ReLU splitting, which hands itself to the
+    MILP past ``max_domains``, all of it."""
+    import importlib
+
+    facade = importlib.import_module("colonverify.verify")
+    module = importlib.import_module(f"colonverify.verify.{first.replace('-', '_')}")
+    name = "verify_split" if first == "split" else "verify_relu_split"
+    real = getattr(module, name)
+    budgets = []
+
+    def spy(net, prop, options, deadline, *args, **kwargs):
+        budgets.append(deadline.left())
+        return real(net, prop, options, deadline, *args, **kwargs)
+
+    monkeypatch.setattr(module, name, spy)
+    monkeypatch.setattr(facade, "first_engine", lambda net, prop: first)
+    rng = np.random.default_rng(1)
+    net = random_network(rng, [3, 8, 3])
+    verify(net, picks_property(random_box(rng, 3), 0, 3), VerifyOptions(method="auto", timeout=8.0))
+    assert budgets and budgets[0] == pytest.approx(8.0 * share, abs=0.5)
