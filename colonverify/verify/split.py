@@ -86,8 +86,9 @@ class SplitConfig:
     min_rel_width: float = 2.0**-40
     """A box whose every side is below this fraction of the region's goes to the exact engine."""
     min_batch: int = 64
-    """While fewer boxes are open, each is split along several inputs at once (``_bisect``): 2 to 5
-    batches fewer per query on the shipped policies, where a batch's fixed cost dominates."""
+    """While fewer boxes are open, each is split along several inputs at once (``_bisect``): about 3 bound
+    batches per query on the shipped policies' perturbed copies instead of about 8, where a batch's fixed
+    cost dominates (7.6 s -> 5.2 s on 120 queries)."""
     max_fan_out: int = 6
     """At most this many halvings of one box at once (``2**6`` children)."""
     exact_fallback_depth: int | None = None
@@ -227,7 +228,7 @@ class _RegionSearch:
         self.leaf_upper = -np.inf  # the largest proved bound of the boxes that were not split further
         self.leaf_deployed = -np.inf  # the largest of their bound plus rounding: the deployed model's bound
         # a batch keeps (boxes, hidden neurons, inputs) arrays for branching: fewer boxes on wide networks
-        # with many inputs (784-1024-1024-10: 32 boxes, 0.5 GiB, instead of 13 GiB at the full batch)
+        # with many inputs (784-1024-1024-10: 41 boxes, 0.5 GiB, instead of 13 GiB at the full batch)
         per_box_elements = sum(net.hidden_sizes) * net.input_dim
         self.batch = max(8, min(config.batch, BATCH_ELEMENTS // max(per_box_elements, 1)))
 
