@@ -20,39 +20,26 @@ from colonverify.network import Affine, FloatArray
 
 @dataclass(frozen=True, eq=False)
 class SymbolicInterval:
-    """``low . [x, 1] <= z <= up . [x, 1]`` per neuron and box: arrays (n, B, n_in + 1).
-
-    Until a ReLU makes them depend on the box, the functions are the same for every box and are kept
-    once, with a batch axis of 1 (``shared``): the first layer is the layer itself and the second is
-    its product with the first, so a 16-64-64-5 policy's symbolic pass costs no per-box product at all.
-    """
+    """``low . [x, 1] <= z <= up . [x, 1]`` per neuron and box: arrays (n, B, n_in + 1)."""
 
     up: FloatArray
     low: FloatArray
 
-    @property
-    def shared(self) -> bool:
-        """The same functions for every box (batch axis of length 1)."""
-        return self.up.shape[1] == 1
-
     @staticmethod
-    def first(layer: Affine) -> SymbolicInterval:
+    def first(layer: Affine, n_boxes: int) -> SymbolicInterval:
         """The first layer's pre-activations: affine in ``x``, so both functions are the layer itself."""
-        affine = np.concatenate([layer.W, layer.b[:, None]], axis=1)[:, None, :]
-        return SymbolicInterval(affine, affine)
+        affine = np.concatenate([layer.W, layer.b[:, None]], axis=1)
+        both = np.broadcast_to(affine[:, None, :], (layer.out_dim, n_boxes, layer.in_dim + 1))
+        return SymbolicInterval(both, both)
 
     def affine(self, layer: Affine) -> SymbolicInterval:
         """The affine rule: the functions of ``W h + b`` from those of ``h``.
 
         In centre/radius form, ``W c + |W| r`` and ``W c - |W| r`` with ``c``, ``r`` the functions'
         mean and half-difference: two products instead of four (the positive-weights/negative-weights
-        rule, rearranged). When both functions are one (``up is low``), one product.
+        rule, rearranged).
         """
         shape = (layer.out_dim, *self.up.shape[1:])
-        if self.up is self.low:
-            up = (layer.W @ self.up.reshape(layer.in_dim, -1)).reshape(shape)
-            up[:, :, -1] += layer.b[:, None]
-            return SymbolicInterval(up, up)
         c = ((self.up + self.low) / 2).reshape(layer.in_dim, -1)
         r = ((self.up - self.low) / 2).reshape(layer.in_dim, -1)
         mid = (layer.W @ c).reshape(shape)
@@ -63,8 +50,7 @@ class SymbolicInterval:
     def relu(self, relax: ReluRelaxation) -> SymbolicInterval:
         """The ReLU rule: the upper function through the upper line, the lower through the lower line.
 
-        (Sound because the lower line's slope is non-negative and the upper line's too.) The lines
-        differ per box, so the result is per box even when ``self`` is ``shared``.
+        (Sound because the lower line's slope is non-negative and the upper line's too.)
         """
         up = self.up * relax.up_slope.T[:, :, None]
         up[:, :, -1] += relax.up_bias.T
@@ -73,11 +59,6 @@ class SymbolicInterval:
 
     def bounds(self, center: FloatArray, radius: FloatArray) -> tuple[FloatArray, FloatArray]:
         """The functions' extrema over each box (centre, radius: (B, n_in)), as (B, n) lower and upper."""
-        if self.shared:
-            u_c, l_c = self.up[:, 0, :-1], self.low[:, 0, :-1]
-            u_val = center @ u_c.T + radius @ np.abs(u_c).T
-            l_val = center @ l_c.T - radius @ np.abs(l_c).T
-            return l_val + self.low[:, 0, -1], u_val + self.up[:, 0, -1]
         u_c, l_c = self.up[:, :, :-1], self.low[:, :, :-1]
         u_val = np.einsum("nbk,bk->bn", u_c, center) + np.einsum("nbk,bk->bn", np.abs(u_c), radius)
         l_val = np.einsum("nbk,bk->bn", l_c, center) - np.einsum("nbk,bk->bn", np.abs(l_c), radius)

@@ -116,7 +116,7 @@ def _refine_unstable(
         step = max(1, REFINE_ELEMENTS // (2 * R * widest))  # boxes per block: bounded memory
         for start in range(0, B, step):
             blk = slice(start, min(start + step, B))
-            sel = (b_idx >= blk.start) & (b_idx < blk.stop)
+            sel = slice(*np.searchsorted(b_idx, [blk.start, blk.stop]))  # pairs come box by box
             bb, pp, nn = b_idx[sel] - blk.start, pos[sel], n_idx[sel]
             rows = np.zeros((blk.stop - blk.start, 2 * R, layer.in_dim))
             const = np.zeros((blk.stop - blk.start, 2 * R))
@@ -164,7 +164,7 @@ def _hidden_bounds(
         layer = net.layers[i]
         z_lo, z_hi = affine_interval(layer.W, layer.b, h_lo, h_hi)
         if sym is None:  # layer 0 is affine in x: the interval image is already exact
-            sym = SymbolicInterval.first(layer)
+            sym = SymbolicInterval.first(layer, lo.shape[0])
         else:
             sym = sym.affine(layer)
             s_lo, s_hi = sym.bounds(center, radius)
