@@ -17,6 +17,8 @@ Every iterate is a sound bound, so the smallest one seen is returned; the gradie
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from colonverify.bounds.backward import Domains, optimise
@@ -43,19 +45,47 @@ def optimised_upper(
     The optimiser is beta-CROWN's (``bounds/backward.py``) on domains without split constraints: each
     row is a domain whose hidden bounds are its box's.
     """
+    return optimise_rows(net, pre, lo, hi, box, weights, mask, steps, lr)[0]
+
+
+def optimise_rows(
+    net: Network, pre: LayerBounds, lo: FloatArray, hi: FloatArray, box: np.ndarray, weights: FloatArray,
+    mask: np.ndarray, steps: int = 10, lr: float = 0.25, start: Slopes | None = None,
+) -> tuple[FloatArray, Slopes]:  # fmt: skip
+    """``optimised_upper``, also returning the slopes and ``lambda`` parameters of each row's best iterate.
+
+    ``start`` (rows of the same shapes) replaces the first iterate: a parent box's optimised slopes
+    handed to its children, which then need fewer steps (any slopes in [0, 1] and any ``theta`` give a
+    sound bound, so a warm start changes only how fast the bound falls).
+    """
     hidden = pre.pre[:-1]
     lo_k = [z_lo[box] for z_lo, _ in hidden]
     hi_k = [z_hi[box] for _, z_hi in hidden]
-    # the first iterate is ``weights`` itself; the softmax parameters start from weights floored at
-    # WEIGHT_FLOOR, so the other admissible outputs can enter within a few steps (a one-hot start with a
-    # 1e-3 floor needed ~10 of them: median 36% of the final gain after 5 steps, 96% after 10)
-    theta = np.where(mask, np.log(np.maximum(weights, WEIGHT_FLOOR)), -np.inf)
+    if start is None:
+        # the first iterate is ``weights`` itself; the softmax parameters start from weights floored at
+        # WEIGHT_FLOOR, so the other admissible outputs can enter within a few steps (a one-hot start with a
+        # 1e-3 floor needed ~10 of them: median 36% of the final gain after 5 steps, 96% after 10)
+        theta = np.where(mask, np.log(np.maximum(weights, WEIGHT_FLOOR)), -np.inf)
+        alpha = [relu_relaxation(z_lo, z_hi).low_slope for z_lo, z_hi in zip(lo_k, hi_k)]
+        lam: FloatArray | None = weights
+    else:
+        theta = np.where(mask, start.theta.astype(np.float64), -np.inf)
+        alpha = [np.clip(a.astype(np.float64), 0.0, 1.0) for a in start.alpha]
+        lam = None
     dom = Domains(
-        lo_k, hi_k, [np.zeros(z.shape, dtype=np.int8) for z in lo_k],
-        [relu_relaxation(z_lo, z_hi).low_slope for z_lo, z_hi in zip(lo_k, hi_k)],
-        [np.zeros(z.shape) for z in lo_k], theta, weights,
+        lo_k, hi_k, [np.zeros(z.shape, dtype=np.int8) for z in lo_k], alpha,
+        [np.zeros(z.shape) for z in lo_k], theta, lam,
     )  # fmt: skip
     best, _, _ = optimise(
-        net, dom, lo[box], hi[box], steps, lr_alpha=lr, lr_beta=0.0, lr_theta=4 * lr, restore_best=False
+        net, dom, lo[box], hi[box], steps, lr_alpha=lr, lr_beta=0.0, lr_theta=4 * lr, restore_best=True
     )
-    return best
+    return best, Slopes(dom.alpha, dom.theta)
+
+
+@dataclass(frozen=True, eq=False)
+class Slopes:
+    """Per row, the lower ReLU slopes of every hidden layer (R, n_k) and the ``lambda`` softmax parameters
+    (R, m) of an optimised bound: what a child box inherits from its parent."""
+
+    alpha: list[FloatArray]
+    theta: FloatArray

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from colonverify.bounds import BoundMethod, LayerBounds, LinearBounds, compute_bounds, interval_bounds
-from colonverify.bounds.alpha import optimised_upper
+from colonverify.bounds.alpha import Slopes, optimise_rows
 from colonverify.network import FloatArray, Network
 from colonverify.properties.property import Box, HalfSpaces, Property, Region
 from colonverify.rounding import RoundingModel
@@ -52,6 +52,9 @@ from colonverify.verify.verdict import Stats, Status
 
 BATCH_ELEMENTS = 1 << 26
 """Most float64 entries of a batch's per-box branching data (hidden neurons x inputs per box): 512 MiB."""
+WARM_ELEMENTS = 1 << 12
+"""Most slopes a queued box keeps for its children (polytopes x hidden neurons); wider networks start
+every box's alpha cold, so that a long queue of boxes cannot hold gigabytes of slopes."""
 
 
 @dataclass(frozen=True)
@@ -83,6 +86,9 @@ class SplitConfig:
     """Gradient steps on the output rows' lower ReLU slopes and slack weights of every open box
     (``colonverify.bounds.alpha``; 0: CROWN's adaptive slopes only). 10 rather than 20: 26% less time on
     the shipped policies and their perturbed copies, 16% on 16-64-64-64-5 (``benchmarks/README.md``)."""
+    alpha_warm_steps: int = 5
+    """Steps for a box that starts from its parent's optimised slopes and weights (``WARM_ELEMENTS``)
+    instead of CROWN's: most of the parent's optimum still holds after a bisection."""
     min_rel_width: float = 2.0**-40
     """A box whose every side is below this fraction of the region's goes to the exact engine."""
     min_batch: int = 64
@@ -178,6 +184,47 @@ def _fold(region: Region, net: Network) -> tuple[Network, Groups, list[HalfSpace
 
 
 @dataclass(frozen=True, eq=False)
+class _Warm:
+    """Per queued box and polytope, the optimised alpha slopes and ``lambda`` parameters it inherits
+    (float32: any slope in [0, 1] is sound, only the starting point of the optimiser is stored)."""
+
+    alpha: list[np.ndarray]
+    """Per hidden layer (B, P, n_k)."""
+    theta: np.ndarray
+    """(B, P, m); ``-inf`` outside each polytope's slacks."""
+    have: np.ndarray
+    """(B, P): which rows hold optimised values (the rest start cold)."""
+
+    @staticmethod
+    def empty(n_boxes: int, n_polys: int, hidden: tuple[int, ...], n_out: int) -> _Warm:
+        return _Warm(
+            [np.zeros((n_boxes, n_polys, n), dtype=np.float32) for n in hidden],
+            np.zeros((n_boxes, n_polys, n_out), dtype=np.float32),
+            np.zeros((n_boxes, n_polys), dtype=bool),
+        )
+
+    def take(self, idx: np.ndarray | slice) -> _Warm:
+        return _Warm([a[idx] for a in self.alpha], self.theta[idx], self.have[idx])
+
+
+@dataclass(frozen=True, eq=False)
+class _Open:
+    """Boxes still to bound (B, n_in), their bisection depths and the slopes they inherit (or None)."""
+
+    lo: FloatArray
+    hi: FloatArray
+    depth: np.ndarray
+    warm: _Warm | None = None
+
+    def __len__(self) -> int:
+        return int(self.lo.shape[0])
+
+    def take(self, idx: slice) -> _Open:
+        warm = None if self.warm is None else self.warm.take(idx)
+        return _Open(self.lo[idx], self.hi[idx], self.depth[idx], warm)
+
+
+@dataclass(frozen=True, eq=False)
 class _Batch:
     """One batch of boxes (B, n_in) and what bounding it found, per box."""
 
@@ -196,6 +243,8 @@ class _Batch:
     p_star: np.ndarray
     """The binding polytope (largest upper bound) and, ``k_star``, its binding slack (smallest)."""
     k_star: np.ndarray
+    warm: _Warm | None
+    """The slopes of this batch's alpha-optimised rows, for its children."""
 
 
 class _RegionSearch:
@@ -231,6 +280,7 @@ class _RegionSearch:
         # with many inputs (784-1024-1024-10: 41 boxes, 0.5 GiB, instead of 13 GiB at the full batch)
         per_box_elements = sum(net.hidden_sizes) * net.input_dim
         self.batch = max(8, min(config.batch, BATCH_ELEMENTS // max(per_box_elements, 1)))
+        self.keep_warm = 0 < len(self.groups) * sum(net.hidden_sizes) <= WARM_ELEMENTS
 
     # ---- falsification -------------------------------------------------------------------------
     def _offer(self, X: FloatArray, m: FloatArray, lo: FloatArray, hi: FloatArray) -> None:
@@ -359,26 +409,53 @@ class _RegionSearch:
 
     def _tighten(
         self, pre: LayerBounds, lo: FloatArray, hi: FloatArray, ub: FloatArray, poly_ub: FloatArray,
-        limit: FloatArray,
-    ) -> None:  # fmt: skip
+        limit: FloatArray, start: _Warm | None,
+    ) -> _Warm | None:  # fmt: skip
         """Lower ``poly_ub`` in place with optimised slopes and slack weights where CROWN cannot prove it
-        (``poly_ub >= limit``, per box)."""
-        open_box = (poly_ub >= limit[:, None]).any(axis=1)
-        for p, g in enumerate(self.groups):
-            rows = np.flatnonzero(open_box & (poly_ub[:, p] >= limit))
-            if rows.size == 0:
-                continue
-            gi = np.array(g)
-            weights = np.zeros((rows.size, ub.shape[1]))
-            weights[np.arange(rows.size), gi[ub[rows][:, gi].argmin(axis=1)]] = 1.0
-            mask = np.zeros_like(weights, dtype=bool)
-            mask[:, gi] = True
-            tight = optimised_upper(self.folded, pre, lo, hi, rows, weights, mask, self.cfg.alpha_steps)
-            poly_ub[rows, p] = np.minimum(poly_ub[rows, p], tight)
-            self.tally.alpha_rows += rows.size
+        (``poly_ub >= limit``, per box); returns the optimised rows' slopes (``start``'s elsewhere).
 
-    def _bound(self, lo: FloatArray, hi: FloatArray, depth: np.ndarray) -> _Batch:
+        Rows whose ``start`` holds their parent's slopes begin there and take ``alpha_warm_steps``; the
+        others begin at CROWN's slopes and take ``alpha_steps``.
+        """
+        open_box = (poly_ub >= limit[:, None]).any(axis=1)
+        warm = None
+        if self.keep_warm:  # a copy: ``start`` may be a view of boxes still queued
+            base = start or _Warm.empty(len(lo), len(self.groups), self.net.hidden_sizes, ub.shape[1])
+            warm = _Warm([a.copy() for a in base.alpha], base.theta.copy(), base.have.copy())
+        for p, g in enumerate(self.groups):
+            rows_p = np.flatnonzero(open_box & (poly_ub[:, p] >= limit))
+            if rows_p.size == 0:
+                continue
+            has = np.zeros(rows_p.size, dtype=bool) if start is None else start.have[rows_p, p]
+            gi = np.array(g)
+            for inherit in (False, True):
+                rows = rows_p[has == inherit]
+                if rows.size == 0:
+                    continue
+                weights = np.zeros((rows.size, ub.shape[1]))
+                weights[np.arange(rows.size), gi[ub[rows][:, gi].argmin(axis=1)]] = 1.0
+                mask = np.zeros_like(weights, dtype=bool)
+                mask[:, gi] = True
+                begin, steps = None, self.cfg.alpha_steps
+                if inherit:
+                    assert start is not None
+                    begin = Slopes([a[rows, p] for a in start.alpha], start.theta[rows, p])
+                    steps = self.cfg.alpha_warm_steps
+                tight, slopes = optimise_rows(
+                    self.folded, pre, lo, hi, rows, weights, mask, steps, start=begin
+                )
+                poly_ub[rows, p] = np.minimum(poly_ub[rows, p], tight)
+                self.tally.alpha_rows += rows.size
+                if warm is not None:
+                    for k, a in enumerate(slopes.alpha):
+                        warm.alpha[k][rows, p] = a
+                    warm.theta[rows, p] = slopes.theta
+                    warm.have[rows, p] = True
+        return warm
+
+    def _bound(self, boxes: _Open) -> _Batch:
         """Bound a batch: per box the margin's proved upper and lower bounds, rounding and binding slack."""
+        lo, hi, depth = boxes.lo, boxes.hi, boxes.depth
         method = BoundMethod.CROWN if self.cfg.intermediate == "backward" else BoundMethod.FORWARD
         found = compute_bounds(self.folded, lo, hi, method, trace=self.cfg.split_rule == "influence")
         pre, lin = found.layers, found.linear
@@ -387,8 +464,9 @@ class _RegionSearch:
         poly_ub = np.stack([ub[:, list(g)].min(axis=1) for g in self.groups], axis=1)  # (B, P)
         # a proof needs the margin below -tolerance in the deployed arithmetic: below -(tol + rounding)
         r_box = self._margin_rounding(lo, hi, pre, decides=np.full(lo.shape[0], np.inf))  # cheap bound
+        warm = None
         if self.cfg.alpha_steps > 0:
-            self._tighten(pre, lo, hi, ub, poly_ub, -(self.tol + r_box))
+            warm = self._tighten(pre, lo, hi, ub, poly_ub, -(self.tol + r_box), boxes.warm)
         box_ub = poly_ub.max(axis=1)
         close = (box_ub < -self.tol) & (box_ub >= -(self.tol + r_box))  # the cheap rounding bound blocks it
         if np.any(close):
@@ -404,7 +482,7 @@ class _RegionSearch:
                 k_star[sel] = gi[ub[sel][:, gi].argmin(axis=1)]
         frac = self.weight * np.exp2(-depth.astype(np.float64))
         return _Batch(
-            lo, hi, depth, frac, pre, lin, box_ub, self._group_reduce(lin.lower), r_box, p_star, k_star
+            lo, hi, depth, frac, pre, lin, box_ub, self._group_reduce(lin.lower), r_box, p_star, k_star, warm
         )
 
     def _falsify(self, b: _Batch, safe: np.ndarray) -> tuple[FloatArray, FloatArray]:
@@ -515,15 +593,13 @@ class _RegionSearch:
         score[rel < self.cfg.min_rel_width] = -np.inf  # a side at the exact engine's resolution is done
         return score
 
-    def _bisect(
-        self, b: _Batch, idx: np.ndarray, near: np.ndarray
-    ) -> tuple[FloatArray, FloatArray, np.ndarray]:
+    def _bisect(self, b: _Batch, idx: np.ndarray, near: np.ndarray) -> _Open:
         """Split each open box ``idx`` along its best-scored inputs; the children in queue order.
 
         Each box is halved ``d`` times at once (``2**d`` children, ``depth + d``), ``d`` the smallest
         number of halvings that makes at least ``SplitConfig.min_batch`` children (1 once that many boxes
         are open). Early in a search, when few boxes are open, this skips levels that would each cost a
-        whole batch (alpha steps, attacks) for a handful of boxes.
+        whole batch (alpha steps, attacks) for a handful of boxes. Children inherit their parent's slopes.
         """
         scores = self._split_scores(b, idx)
         want = int(np.ceil(np.log2(max(self.cfg.min_batch / idx.size, 1.0))))
@@ -538,7 +614,8 @@ class _RegionSearch:
         # most promising boxes (largest margin bound) last: the LIFO queue bounds them next; near-zero boxes
         # (unprovable, searched only for a violation) first, so they are bounded after the others
         order = np.lexsort((b.box_ub[idx], ~near[idx]))
-        lo, hi, depth, dims = b.lo[idx][order], b.hi[idx][order], b.depth[idx][order], dims[order]
+        parents = idx[order]
+        lo, hi, depth, dims = b.lo[parents], b.hi[parents], b.depth[parents], dims[order]
         r = np.arange(idx.size)
         for j in range(d):  # each halving doubles every box, children kept next to their siblings
             dim = dims[:, j]
@@ -553,18 +630,18 @@ class _RegionSearch:
             dims = np.repeat(dims, 2, axis=0)
             r = np.arange(lo.shape[0])
         self.tally.splits += idx.size * (2**d - 1)
-        return lo, hi, np.repeat(depth + d, 2**d)
+        warm = None if b.warm is None else b.warm.take(np.repeat(parents, 2**d))
+        return _Open(lo, hi, np.repeat(depth + d, 2**d), warm)
 
-    def step(
-        self, lo: FloatArray, hi: FloatArray, depth: np.ndarray
-    ) -> tuple[FloatArray, FloatArray, np.ndarray]:
+    def step(self, boxes: _Open) -> _Open:
         """Bound, falsify and prune one batch; return the children still to be searched."""
+        lo, depth = boxes.lo, boxes.depth
         t = self.tally
         t.boxes += lo.shape[0]
         t.bound_evals += 1
         t.max_depth = max(t.max_depth, int(depth.max()))
-        none = lo[:0], hi[:0], depth[:0]
-        b = self._bound(lo, hi, depth)
+        none = boxes.take(slice(0, 0))
+        b = self._bound(boxes)
         safe = b.box_ub < -(self.tol + b.r_box)
         m_box, r_point = self._falsify(b, safe)
         if depth.max() == 0:  # the root box
@@ -591,22 +668,22 @@ class _RegionSearch:
     def run(self) -> str:
         """Search until proved, a candidate is found (unless counting) or time runs out."""
         # bound the root first: a property the root bounds prove needs no attack at all
-        root_lo, root_hi = self.box.lo[None, :].copy(), self.box.hi[None, :].copy()
-        c_lo, c_hi, c_depth = self.step(root_lo, root_hi, np.zeros(1, dtype=np.int64))
+        root = _Open(self.box.lo[None, :].copy(), self.box.hi[None, :].copy(), np.zeros(1, dtype=np.int64))
+        children = self.step(root)
         if self.found is not None and not self.count:
             return "sat"
-        if c_lo.shape[0] == 0 and self.root_upper < -(self.tol + self.root_rounding):  # proved at the root
+        if len(children) == 0 and self.root_upper < -(self.tol + self.root_rounding):  # proved at the root
             m, _ = margins(self.folded, self.groups, self.box.center[None, :])
             self.tally.sampled(self.box.center[None, :], m)  # the witness of the verdict's margin_lower
             return "done"
         # also when the root is closed as near zero (a wide rounding bound): SAT may still be found
         self.root_attack()
-        if c_lo.shape[0] == 0:
+        if len(children) == 0:
             return "sat" if self.found is not None and not self.count else "done"
         if self.found is not None and not self.count:
             return "sat"
-        queue: list[tuple[FloatArray, FloatArray, np.ndarray]] = [(c_lo, c_hi, c_depth)]
-        pending = c_lo.shape[0]
+        queue: list[_Open] = [children]
+        pending = len(children)
         per_box = 0.0
         while pending:
             if self.deadline.expired():
@@ -615,29 +692,29 @@ class _RegionSearch:
             if self.count and self.found is not None and counted:
                 return "counted"
             fifo = self.count and self.found is not None  # counting: refine evenly
-            lo, hi, depth = queue.pop(0) if fifo else queue.pop()
+            boxes = queue.pop(0) if fifo else queue.pop()
             # near the deadline, a batch no larger than the time left allows (measured seconds per box)
             size = self.batch
             if per_box > 0:
                 size = int(min(size, max(8, self.deadline.left() / per_box)))
-            if lo.shape[0] > size:
+            if len(boxes) > size:
                 if fifo:
-                    queue.insert(0, (lo[size:], hi[size:], depth[size:]))
-                    lo, hi, depth = lo[:size], hi[:size], depth[:size]
+                    queue.insert(0, boxes.take(slice(size, None)))
+                    boxes = boxes.take(slice(0, size))
                 else:
-                    queue.append((lo[:-size], hi[:-size], depth[:-size]))
-                    lo, hi, depth = lo[-size:], hi[-size:], depth[-size:]
-            pending -= lo.shape[0]
+                    queue.append(boxes.take(slice(0, -size)))
+                    boxes = boxes.take(slice(-size, None))
+            pending -= len(boxes)
             had = self.found is not None
             t_step = time.perf_counter()
-            c_lo, c_hi, c_depth = self.step(lo, hi, depth)
-            seconds = (time.perf_counter() - t_step) / lo.shape[0]
+            children = self.step(boxes)
+            seconds = (time.perf_counter() - t_step) / len(boxes)
             per_box = seconds if per_box == 0 else max(seconds, 0.8 * per_box)  # pessimistic average
             if self.found is not None and not had and not self.count:
                 return "sat"
-            if c_lo.shape[0]:
-                queue.append((c_lo, c_hi, c_depth))
-                pending += c_lo.shape[0]
+            if len(children):
+                queue.append(children)
+                pending += len(children)
         return "done"
 
 

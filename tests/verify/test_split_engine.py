@@ -118,9 +118,10 @@ def test_fan_out_children_tile_each_box_exactly(open_boxes):
     )  # fmt: skip
     c = rng.uniform(region.box.lo, region.box.hi, (open_boxes, 5))
     lo, hi = np.maximum(c - 0.2, region.box.lo), np.minimum(c + 0.2, region.box.hi)
-    b = search._bound(lo, hi, np.zeros(open_boxes, dtype=np.int64))
+    b = search._bound(split._Open(lo, hi, np.zeros(open_boxes, dtype=np.int64)))
     idx = np.arange(open_boxes)
-    c_lo, c_hi, c_depth = search._bisect(b, idx, np.zeros(open_boxes, dtype=bool))
+    kids_of = search._bisect(b, idx, np.zeros(open_boxes, dtype=bool))
+    c_lo, c_hi, c_depth = kids_of.lo, kids_of.hi, kids_of.depth
     d = max(1, int(np.ceil(np.log2(64 / open_boxes))))
     assert c_lo.shape == (open_boxes * 2**d, 5)
     assert np.all(c_depth == d)
@@ -137,6 +138,11 @@ def test_fan_out_children_tile_each_box_exactly(open_boxes):
         centres = (k_lo + k_hi) / 2  # no overlap: each child's centre lies in that child only
         inside = np.all((centres[:, None] >= k_lo[None]) & (centres[:, None] <= k_hi[None]), axis=2)
         assert np.array_equal(inside, np.eye(2**d, dtype=bool))
+        if b.warm is not None:  # every child starts from its own parent's optimised slopes
+            for a_parent, a_kids in zip(b.warm.alpha, kids_of.warm.alpha, strict=True):
+                assert np.array_equal(a_kids[kids], np.broadcast_to(a_parent[i], a_kids[kids].shape))
+            have = kids_of.warm.have[kids]
+            assert np.array_equal(have, np.broadcast_to(b.warm.have[i], have.shape))
     assert sorted(parents) == list(range(open_boxes))
 
 
