@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from nets import network_and_boxes, random_network
 
 from colonverify.bounds import linear_output_bounds
-from colonverify.bounds.alpha import optimised_upper
+from colonverify.bounds.alpha import Slopes, optimise_rows, optimised_upper
 from colonverify.verify.split import influence
 
 SLACK = 1e-9
@@ -39,6 +39,29 @@ def test_optimised_bound_covers_the_smallest_masked_output(case, steps):
     # the first iterate is CROWN with the starting weights, so the result is never looser
     crown = optimised_upper(net, pre, lo, hi, np.arange(B), weights, mask, steps=0)
     assert np.all(tight <= crown + SLACK)
+
+
+@settings(max_examples=40, deadline=None)
+@given(network_and_boxes(), st.integers(0, 8))
+def test_a_warm_start_from_any_slopes_and_weights_is_sound(case, steps):
+    """A child box starting from its parent's slopes (here: arbitrary ones in [0, 1], arbitrary weights)
+    still gets an upper bound of ``min_k y_k`` over its masked outputs; the slopes it returns stay in [0, 1]
+    and restart the optimiser where it stopped (its first iterate is no worse than that result)."""
+    net, lo, hi, rng = case
+    pre, lin = linear_output_bounds(net, lo, hi)
+    B, m = lin.upper.shape
+    mask = rng.random((B, m)) < 0.7
+    mask[np.arange(B), rng.integers(0, m, B)] = True
+    weights = np.where(mask, 1.0, 0.0) / mask.sum(axis=1, keepdims=True)
+    hidden = [z_lo.shape[1] for z_lo, _ in pre.pre[:-1]]
+    start = Slopes([rng.random((B, n)).astype(np.float32) for n in hidden], rng.normal(size=(B, m)))
+    tight, slopes = optimise_rows(net, pre, lo, hi, np.arange(B), weights, mask, steps, start=start)
+    y = net.forward(_samples(rng, lo, hi).reshape(-1, lo.shape[1])).reshape(B, -1, m)
+    smallest = np.where(mask[:, None, :], y, np.inf).min(axis=2).max(axis=1)
+    assert np.all(smallest <= tight + SLACK)
+    assert all(np.all((a >= 0) & (a <= 1)) for a in slopes.alpha)
+    again, _ = optimise_rows(net, pre, lo, hi, np.arange(B), weights, mask, 0, start=slopes)
+    assert np.all(again <= tight + SLACK)
 
 
 @settings(max_examples=30, deadline=None)
