@@ -183,6 +183,7 @@ def test_install_tool_installs_this_checkout(state: Path, fake_python: Path) -> 
     assert run.returncode == 0, run.stderr
     calls = (fake_python.parent / "fake.log").read_text().splitlines()
     assert f"-m pip install -e {ROOT}" in calls
+    assert f"-m compileall -q {ROOT}/colonverify" in calls  # instances start without compiling
     assert calls[-1] == "-m colonverify --version"
 
 
