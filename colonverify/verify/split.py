@@ -11,9 +11,10 @@ in large batches with ``colonverify.bounds.compute_bounds`` (CROWN). A box is
   (``colonverify.bounds.alpha``: alpha-CROWN slopes on the output rows);
 - proved UNSAFE (all of it) when some polytope has every slack's lower bound ``>= 0``;
 - otherwise bisected along the input that accounts for most of its bound's looseness (the binding
-  slack's upper bound, or the combination of slacks alpha optimised): the linear term's ``|coefficient| x width`` (the "smear" of Wang et al., ReluVal, USENIX
-  Security 2018, and Neurify's gradient-times-width rule) plus every unstable hidden ReLU's relaxation
-  gap, shared among the inputs its range comes from (``influence`` below, from the data the bound pass
+  slack's upper bound, or the combination of slacks alpha optimised): the linear term's
+  ``|coefficient| x width`` (the "smear" of Wang et al., ReluVal, USENIX Security 2018, and Neurify's
+  gradient-times-width rule) plus every unstable hidden ReLU's relaxation gap, shared among the inputs
+  its range comes from (``influence`` below, from the data the bound pass
   keeps with ``compute_bounds(..., trace=True)``; other rules in
   ``SplitConfig.split_rule``).
 
@@ -427,7 +428,12 @@ class _RegionSearch:
         open_box = (poly_ub >= limit[:, None]).any(axis=1)
         warm = None
         if self.keep_warm:  # a copy: ``start`` may be a view of boxes still queued
-            base = start or _Warm.empty(len(lo), len(self.groups), self.net.hidden_sizes, ub.shape[1])
+            n_out = ub.shape[1]
+            base = (
+                start
+                if start is not None
+                else _Warm.empty(len(lo), len(self.groups), self.net.hidden_sizes, n_out)
+            )
             warm = _Warm([a.copy() for a in base.alpha], base.theta.copy(), base.have.copy())
         for p, g in enumerate(self.groups):
             rows_p = np.flatnonzero(open_box & (poly_ub[:, p] >= limit))
