@@ -689,7 +689,11 @@ class _RegionSearch:
         """Search until proved, a candidate is found (unless counting) or time runs out."""
         # bound the root first: a property the root bounds prove needs no attack at all
         root = _Open(self.box.lo[None, :].copy(), self.box.hi[None, :].copy(), np.zeros(1, dtype=np.int64))
+        t_root = time.perf_counter()
         children = self.step(root)
+        # seconds per box, first from the root alone (pessimistic: a batch shares its fixed costs), so that
+        # the first batch of children already fits the time left (16-512-512-512-5: 64 of them took 1 s)
+        per_box = time.perf_counter() - t_root
         if self.found is not None and not self.count:
             return "sat"
         if len(children) == 0 and self.root_upper < -(self.tol + self.root_rounding):  # proved at the root
@@ -704,7 +708,6 @@ class _RegionSearch:
             return "sat"
         queue: list[_Open] = [children]
         pending = len(children)
-        per_box = 0.0
         while pending:
             if self.deadline.expired():
                 return "timeout"
@@ -714,9 +717,7 @@ class _RegionSearch:
             fifo = self.count and self.found is not None  # counting: refine evenly
             boxes = queue.pop(0) if fifo else queue.pop()
             # near the deadline, a batch no larger than the time left allows (measured seconds per box)
-            size = self.batch
-            if per_box > 0:
-                size = int(min(size, max(8, self.deadline.left() / per_box)))
+            size = int(min(self.batch, max(8, self.deadline.left() / max(per_box, 1e-9))))
             if len(boxes) > size:
                 if fifo:
                     queue.insert(0, boxes.take(slice(size, None)))
@@ -729,7 +730,7 @@ class _RegionSearch:
             t_step = time.perf_counter()
             children = self.step(boxes)
             seconds = (time.perf_counter() - t_step) / len(boxes)
-            per_box = seconds if per_box == 0 else max(seconds, 0.8 * per_box)  # pessimistic average
+            per_box = max(seconds, 0.8 * per_box)  # pessimistic average
             if self.found is not None and not had and not self.count:
                 return "sat"
             if len(children):
