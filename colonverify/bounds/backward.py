@@ -103,7 +103,8 @@ class BackwardResult:
     grad_theta: FloatArray
 
 
-def _lambda(theta: FloatArray) -> FloatArray:
+def lambda_weights(theta: FloatArray) -> FloatArray:
+    """``lambda = softmax(theta)`` per row (``-inf`` entries get weight 0)."""
     e = np.exp(theta - theta.max(axis=1, keepdims=True))
     return e / e.sum(axis=1, keepdims=True)
 
@@ -122,7 +123,7 @@ def _bound(
     """One backward substitution with ``relax`` (and ``sign * beta`` on ``z`` where ``split``), the bound
     at the maximising vertex, and the gradients from the relaxed forward pass of that vertex."""
     last = net.layers[-1]
-    lam = _lambda(dom.theta) if dom.lam is None else dom.lam
+    lam = lambda_weights(dom.theta) if dom.lam is None else dom.lam
     z_terms = [s * b for s, b in zip(dom.sign, dom.beta)] if split else None
     sub = substitute(net, len(relax), relax, lam @ last.W, lam @ last.b, z_terms, keep=True)
     x_star = np.where(sub.coef >= 0, x_hi, x_lo)

@@ -42,6 +42,7 @@ import numpy as np
 
 from colonverify.bounds import BoundMethod, LayerBounds, LinearBounds, compute_bounds, interval_bounds
 from colonverify.bounds.alpha import Slopes, optimise_rows
+from colonverify.bounds.backward import lambda_weights
 from colonverify.network import FloatArray, Network
 from colonverify.properties.property import Box, HalfSpaces, Property, Region
 from colonverify.rounding import RoundingModel
@@ -210,9 +211,7 @@ class _Warm:
 
     def weights(self, idx: np.ndarray, poly: np.ndarray) -> tuple[FloatArray, np.ndarray]:
         """``lambda`` (softmax of ``theta``) of box ``idx[j]``, polytope ``poly[j]`` (J, m), and ``have``."""
-        theta = self.theta[idx, poly].astype(np.float64)
-        e = np.exp(theta - theta.max(axis=1, keepdims=True))
-        return e / e.sum(axis=1, keepdims=True), self.have[idx, poly]
+        return lambda_weights(self.theta[idx, poly].astype(np.float64)), self.have[idx, poly]
 
 
 @dataclass(frozen=True, eq=False)
