@@ -11,6 +11,8 @@ candidate: the ``verify`` facade replays it on the original model.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from colonverify.network import FloatArray, Network
@@ -18,13 +20,32 @@ from colonverify.network import FloatArray, Network
 Groups = tuple[tuple[int, ...], ...]
 
 
+@lru_cache(maxsize=64)
+def _columns(groups: Groups) -> tuple[np.ndarray, np.ndarray]:
+    """The groups as one padded (P, K_max) column array (short groups repeat their last column) and a
+    flat (P,) flag of whether there is only one group: ``_reduce`` then needs one ``min`` per call."""
+    width = max(len(g) for g in groups)
+    cols = np.array([list(g) + [g[-1]] * (width - len(g)) for g in groups], dtype=np.int64)
+    return cols, np.array(len(groups) == 1)
+
+
 def _reduce(S: FloatArray, groups: Groups) -> tuple[FloatArray, np.ndarray]:
-    """``max_p min_{k in p}`` of the slacks ``S`` (N, K) per row, and the binding slack's column."""
-    per_group = np.stack([S[:, list(g)].min(axis=1) for g in groups], axis=1)
-    arg_in = [np.array(g)[S[:, list(g)].argmin(axis=1)] for g in groups]
+    """``max_p min_{k in p}`` of the slacks ``S`` (N, K) per row, and the binding slack's column.
+
+    Repeating a column of a group does not change its minimum, so every group is one row of a padded
+    column array (``_columns``) and the whole reduction is two gathers (PGD calls it every step).
+    """
+    cols, single = _columns(groups)
+    r = np.arange(S.shape[0])
+    if single:
+        arg = S[:, cols[0]].argmin(axis=1)
+        binding = cols[0][arg]
+        return S[r, binding], binding
+    per = S[:, cols]  # (N, P, K_max)
+    arg = per.argmin(axis=2)  # (N, P)
+    per_group = np.take_along_axis(per, arg[:, :, None], axis=2)[:, :, 0]
     best = per_group.argmax(axis=1)
-    cols = np.stack(arg_in, axis=1)[np.arange(len(S)), best]
-    return per_group.max(axis=1), cols
+    return per_group[r, best], cols[best, arg[r, best]]
 
 
 def margins(folded: Network, groups: Groups, X: FloatArray) -> tuple[FloatArray, np.ndarray]:

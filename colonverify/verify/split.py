@@ -209,6 +209,14 @@ class _Warm:
     def take(self, idx: np.ndarray | slice) -> _Warm:
         return _Warm([a[idx] for a in self.alpha], self.theta[idx], self.have[idx])
 
+    @staticmethod
+    def concat(parts: list[_Warm]) -> _Warm:
+        return _Warm(
+            [np.concatenate([p.alpha[k] for p in parts]) for k in range(len(parts[0].alpha))],
+            np.concatenate([p.theta for p in parts]),
+            np.concatenate([p.have for p in parts]),
+        )
+
     def weights(self, idx: np.ndarray, poly: np.ndarray) -> tuple[FloatArray, np.ndarray]:
         """``lambda`` (softmax of ``theta``) of box ``idx[j]``, polytope ``poly[j]`` (J, m), and ``have``."""
         return lambda_weights(self.theta[idx, poly].astype(np.float64)), self.have[idx, poly]
@@ -229,6 +237,18 @@ class _Open:
     def take(self, idx: slice) -> _Open:
         warm = None if self.warm is None else self.warm.take(idx)
         return _Open(self.lo[idx], self.hi[idx], self.depth[idx], warm)
+
+    @staticmethod
+    def concat(parts: list[_Open]) -> _Open:
+        """One batch of the boxes of ``parts``, in order (their inherited slopes too, where all have them)."""
+        if len(parts) == 1:
+            return parts[0]
+        warms = [p.warm for p in parts]
+        warm = None if any(w is None for w in warms) else _Warm.concat([w for w in warms if w is not None])
+        return _Open(
+            np.concatenate([p.lo for p in parts]), np.concatenate([p.hi for p in parts]),
+            np.concatenate([p.depth for p in parts]), warm,
+        )  # fmt: skip
 
 
 @dataclass(frozen=True, eq=False)
@@ -376,43 +396,47 @@ class _RegionSearch:
         return np.max(np.stack([S[:, list(g)].min(axis=1) for g in self.groups], axis=1), axis=1)
 
     def _linear_argmax(
-        self, coef: FloatArray, const: FloatArray, p_star: np.ndarray, live_i: np.ndarray, lo: FloatArray,
-        hi: FloatArray,
-    ) -> FloatArray:  # fmt: skip
-        """Approximate maximiser over box ``live_i[j]`` of ``min_k`` of polytope ``p_star[j]``'s lines.
+        self, lines: list[tuple[FloatArray, FloatArray]], p_star: np.ndarray, live_i: np.ndarray,
+        lo: FloatArray, hi: FloatArray,
+    ) -> list[FloatArray]:  # fmt: skip
+        """Per ``(coef, const)`` of ``lines``, an approximate maximiser over box ``live_i[j]`` of ``min_k`` of
+        polytope ``p_star[j]``'s lines.
 
-        ``coef``/``const`` are the batch's linear upper or lower bounds of the slacks (``LinearBounds``):
+        Each ``(coef, const)`` is the batch's linear upper or lower bounds of the slacks (``LinearBounds``):
         the upper lines say where a violation can be, the lower lines where one must be if they are
         non-negative. Projected supergradient ascent on a concave piecewise-linear function (no network
-        calls); only a candidate point for ``margins``, so any inexactness costs falsification power,
-        never soundness.
+        calls), every set of lines in one stacked array (one numpy call per step for all of them); only a
+        candidate point for ``margins``, so any inexactness costs falsification power, never soundness.
         """
-        x = (lo + hi) / 2
-        w = hi - lo
+        n_sets = len(lines)
+        x = np.tile((lo + hi) / 2, (n_sets, 1))
+        w = np.tile(hi - lo, (n_sets, 1))
+        lo_all, hi_all = np.tile(lo, (n_sets, 1)), np.tile(hi, (n_sets, 1))
         best_x = x.copy()
+        L = live_i.size
         for p, g in enumerate(self.groups):
-            sel = p_star == p
-            if not np.any(sel):
+            sel1 = np.flatnonzero(p_star == p)
+            if sel1.size == 0:
                 continue
+            sel = np.concatenate([sel1 + j * L for j in range(n_sets)])
             gi = np.array(g)
-            C = coef[live_i[sel]][:, gi]  # (b, K, n)
-            d = const[live_i[sel]][:, gi]
-            xs, ws, ls, hs = x[sel], w[sel], lo[sel], hi[sel]
+            C = np.concatenate([coef[live_i[sel1]][:, gi] for coef, _ in lines])  # (b, K, n)
+            d = np.concatenate([const[live_i[sel1]][:, gi] for _, const in lines])
+            xs, ws, ls, hs = x[sel], w[sel], lo_all[sel], hi_all[sel]
             bx, bf = xs.copy(), np.full(xs.shape[0], -np.inf)
             r = np.arange(xs.shape[0])
             for it in range(self.cfg.linear_ascent_steps):
-                vals = np.einsum("bkn,bn->bk", C, xs) + d
+                vals = np.matmul(C, xs[:, :, None])[:, :, 0] + d
                 k = vals.argmin(axis=1)
                 f = vals[r, k]
                 better = f > bf
                 bf = np.where(better, f, bf)
                 bx[better] = xs[better]
-                c = C[r, k]
-                gr = c * ws
-                gr = gr / np.maximum(np.abs(gr).max(axis=1, keepdims=True), 1e-300)
+                gr = C[r, k] * ws
+                gr /= np.maximum(np.abs(gr).max(axis=1, keepdims=True), 1e-300)
                 xs = np.clip(xs + ws * gr * (0.5 * 0.8**it), ls, hs)
             best_x[sel] = bx
-        return best_x
+        return [best_x[j * L : (j + 1) * L] for j in range(n_sets)]
 
     def _tighten(
         self, pre: LayerBounds, lo: FloatArray, hi: FloatArray, ub: FloatArray, poly_ub: FloatArray,
@@ -515,9 +539,8 @@ class _RegionSearch:
         coef = lin.upper_coef[live_i, b.k_star[live_i]]
         cands = [(lo[live_i] + hi[live_i]) / 2, np.where(coef > 0, hi[live_i], lo[live_i])]
         if self.cfg.linear_ascent_steps > 0:  # where the linear bounds say the wedge of violations is
-            args = (b.p_star[live_i], live_i, lo[live_i], hi[live_i])
-            cands.append(self._linear_argmax(lin.upper_coef, lin.upper_const, *args))
-            cands.append(self._linear_argmax(lin.lower_coef, lin.lower_const, *args))
+            lines = [(lin.upper_coef, lin.upper_const), (lin.lower_coef, lin.lower_const)]
+            cands += self._linear_argmax(lines, b.p_star[live_i], live_i, lo[live_i], hi[live_i])
         X = np.vstack(cands)
         m, _ = margins(self.folded, self.groups, X)
         t.attack_points += X.shape[0]
@@ -714,9 +737,16 @@ class _RegionSearch:
             if self.count and self.found is not None and counted:
                 return "counted"
             fifo = self.count and self.found is not None  # counting: refine evenly
-            boxes = queue.pop(0) if fifo else queue.pop()
             # near the deadline, a batch no larger than the time left allows (measured seconds per box)
             size = int(min(self.batch, max(8, self.deadline.left() / max(per_box, 1e-9))))
+            # a full batch from the queue's end (or front): children of one step are often far fewer
+            # than a batch, and a batch's fixed costs (attacks, alpha steps) then dominate
+            parts = [queue.pop(0) if fifo else queue.pop()]
+            n_parts = len(parts[0])
+            while queue and n_parts < size:
+                parts.append(queue.pop(0) if fifo else queue.pop())
+                n_parts += len(parts[-1])
+            boxes = _Open.concat(parts if fifo else parts[::-1])
             if len(boxes) > size:
                 if fifo:
                     queue.insert(0, boxes.take(slice(size, None)))

@@ -264,3 +264,32 @@ def test_auto_gives_its_first_engine_its_share_of_the_timeout(monkeypatch, first
     net = random_network(rng, [3, 8, 3])
     verify(net, picks_property(random_box(rng, 3), 0, 3), VerifyOptions(method="auto", timeout=8.0))
     assert budgets and budgets[0] == pytest.approx(8.0 * share, abs=0.5)
+
+
+def test_a_batch_takes_queued_boxes_up_to_the_batch_size(monkeypatch):
+    """Children of one step are often far fewer than a batch: the search pops several queue entries, so
+    a batch is smaller than ``SplitConfig.batch`` only when it holds every box still queued."""
+    import importlib
+
+    split = importlib.import_module("colonverify.verify.split")
+    rng = np.random.default_rng(11)
+    net = random_network(rng, [5, 24, 24, 3])
+    prop = picks_property(random_box(rng, 5, width=1.0), 1, 3)
+    steps: list[tuple[int, int]] = []
+    real_step = split._RegionSearch.step
+
+    def step(self, boxes):
+        children = real_step(self, boxes)
+        steps.append((len(boxes), len(children)))
+        return children
+
+    monkeypatch.setattr(split._RegionSearch, "step", step)
+    config = SplitConfig(batch=8, min_batch=1, alpha_steps=0)
+    result = verify_split(net, prop, VerifyOptions(timeout=60), Deadline(60), config)
+    assert result.status in (Status.UNSAT, Status.SAT)
+    assert len(steps) > 4, "the query should need several batches"
+    pending = steps[0][1]  # the root's children
+    for size, children in steps[1:]:
+        assert size == min(config.batch, pending)
+        pending += children - size
+    assert max(size for size, _ in steps[1:]) == config.batch

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from nets import picks_property, random_box, random_network
 
 from colonverify.network import Affine, Network
@@ -59,3 +61,30 @@ def test_linear_ascent_does_not_change_verdicts():
         assert on.status is off.status, trial
         statuses.add(on.status)
     assert {Status.SAT, Status.UNSAT} <= statuses
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    sizes=st.lists(st.integers(1, 4), min_size=1, max_size=4),
+    seed=st.integers(0, 2**16),
+)
+def test_the_margin_reduction_is_max_over_polytopes_of_min_over_slacks(sizes, seed):
+    """``attack._reduce`` (one padded gather for every polytope) against the definition, ties included:
+    the first minimising slack of the first maximising polytope."""
+    from colonverify.verify.attack import _reduce
+
+    rng = np.random.default_rng(seed)
+    K = sum(sizes)
+    perm = rng.permutation(K)  # polytopes' columns need not be contiguous or sorted
+    groups, start = [], 0
+    for n in sizes:
+        groups.append(tuple(int(c) for c in perm[start : start + n]))
+        start += n
+    S = rng.integers(-2, 3, (30, K)).astype(float)  # small integers: many ties
+    margin, cols = _reduce(S, tuple(groups))
+    for i in range(S.shape[0]):
+        per = [min(S[i, list(g)]) for g in groups]
+        best = int(np.argmax(per))
+        g = groups[best]
+        assert margin[i] == max(per)
+        assert cols[i] == g[int(np.argmin(S[i, list(g)]))]
