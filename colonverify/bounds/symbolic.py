@@ -84,6 +84,12 @@ def _batch(lo: npt.ArrayLike, hi: npt.ArrayLike) -> tuple[FloatArray, FloatArray
 REFINE_ELEMENTS = 1 << 23
 """Coefficients (float64) in one block of ``_refine_unstable``'s rows, 64 MiB: wide networks are refined
 block by block instead of in one (boxes x rows x width) array of many GiB."""
+REFINE_BLOCK = 1 << 16
+"""Coefficients per block of ``_refine_unstable`` when boxes share their relaxations (512 KiB, a core's
+L2 here): the block's arrays stay in cache through the backward passes. Against whole 192-box chunks:
+16-64-64-64-5 queries -20 to -30% CPU, 16-128-128-128-5 +37% boxes per second (``benchmarks/README.md``)."""
+REFINE_UNPADDED = 1 << 14
+"""The same when each row carries its own box's relaxations (smaller: those rows copy them; ACAS Xu -8%)."""
 
 
 def _refine_unstable(
@@ -97,8 +103,8 @@ def _refine_unstable(
     (``+W_j`` and ``-W_j`` of its unstable neurons) are padded to the batch's largest count and share
     the box's relaxations (``ReluRelaxation.backward``'s (B, R, n) form): no per-row copy of the
     relaxations, 1.4-1.5x faster on 16-64-64-64-5 batches. When padding would more than double the rows,
-    each row instead carries its own box's relaxations. Either way in blocks of at most
-    ``REFINE_ELEMENTS`` coefficients.
+    each row instead carries its own box's relaxations. Either way in cache-sized blocks
+    (``REFINE_BLOCK``, ``REFINE_UNPADDED``; never over ``REFINE_ELEMENTS`` coefficients).
     """
     b_idx, n_idx = np.nonzero((z_lo < 0) & (z_hi > 0))
     n_pairs = b_idx.size
@@ -113,7 +119,7 @@ def _refine_unstable(
     if B * R <= 2 * n_pairs:  # rows grouped by box (np.nonzero lists them box by box)
         pos = np.arange(n_pairs) - np.repeat(np.cumsum(counts) - counts, counts)
         up_hi, up_lo = np.empty(n_pairs), np.empty(n_pairs)
-        step = max(1, REFINE_ELEMENTS // (2 * R * widest))  # boxes per block: bounded memory
+        step = max(1, min(REFINE_ELEMENTS, REFINE_BLOCK) // (2 * R * widest))  # boxes per block
         for start in range(0, B, step):
             blk = slice(start, min(start + step, B))
             sel = slice(*np.searchsorted(b_idx, [blk.start, blk.stop]))  # pairs come box by box
@@ -127,7 +133,7 @@ def _refine_unstable(
             up_hi[sel], up_lo[sel] = up[bb, pp], up[bb, R + pp]
     else:
         up_hi, up_lo = np.empty(n_pairs), np.empty(n_pairs)
-        step = max(1, REFINE_ELEMENTS // (2 * widest))  # pairs per block
+        step = max(1, min(REFINE_ELEMENTS, REFINE_UNPADDED) // (2 * widest))  # pairs per block
         for start in range(0, n_pairs, step):
             blk = slice(start, min(start + step, n_pairs))
             W_sel = layer.W[n_idx[blk]]

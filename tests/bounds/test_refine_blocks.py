@@ -28,6 +28,8 @@ def test_blocked_refinement_equals_one_block(monkeypatch, widths):
     rng = np.random.default_rng(5)
     net = random_network(rng, [6, 20, 20, 20, 20, 3])
     lo, hi = _boxes(rng, 6, widths)
+    for name in ("REFINE_BLOCK", "REFINE_UNPADDED"):  # the cache-sized blocks as large as memory allows
+        monkeypatch.setattr(symbolic, name, symbolic.REFINE_ELEMENTS)
     whole = linear_output_bounds(net, lo, hi)
     monkeypatch.setattr(symbolic, "REFINE_ELEMENTS", 64)  # a block of one box or a few rows
     blocked = linear_output_bounds(net, lo, hi)
