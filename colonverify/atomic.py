@@ -53,6 +53,7 @@ def write_atomic(path: str | Path, data: str | bytes) -> None:
             fh.write(payload)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, _file_mode(path))  # mkstemp's is 0600: give the file the mode a plain open() would
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
@@ -60,6 +61,16 @@ def write_atomic(path: str | Path, data: str | bytes) -> None:
         raise
     finally:
         IN_FLIGHT.discard(tmp)
+
+
+def _file_mode(path: Path) -> int:
+    """The mode ``path`` keeps if it exists, else the umask's default for a new file (0666 less umask)."""
+    try:
+        return path.stat().st_mode & 0o777
+    except OSError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
 
 
 IN_FLIGHT: set[str] = set()

@@ -42,3 +42,17 @@ def test_check_output_path_refuses_directories_and_read_only_folders(tmp_path):
             check_output_path(ro / "r.csv", "--csv")
     finally:
         ro.chmod(0o700)
+
+
+def test_write_atomic_gives_a_new_file_the_umask_mode_and_keeps_an_old_files_mode(tmp_path):
+    """A temporary file from mkstemp is 0600; a result file read by another user must not be."""
+    old = os.umask(0o022)
+    try:
+        target = tmp_path / "result.txt"
+        write_atomic(target, "x")
+        assert target.stat().st_mode & 0o777 == 0o644
+        target.chmod(0o640)
+        write_atomic(target, "y")
+        assert target.stat().st_mode & 0o777 == 0o640
+    finally:
+        os.umask(old)

@@ -1114,9 +1114,9 @@ def _input_width(path: Path, module: Any, dtype: np.dtype) -> int:
         for attr in ("in_features", "num_features") if kind in ("Linear", "BatchNorm1d") else ():
             if isinstance(getattr(m, attr, None), int):
                 candidates.append(getattr(m, attr))
-    for _, p in module.named_parameters():
-        if p.ndim == 2:
-            candidates.append(int(p.shape[1]))
+    matrices = [p for _, p in module.named_parameters() if p.ndim == 2]
+    candidates += [int(p.shape[1]) for p in matrices]  # nn.Linear's (out, in) and F.linear
+    candidates += [int(p.shape[0]) for p in matrices]  # raw ``x @ W`` with W of shape (in, out)
     tried, last = [], ""
     for n in dict.fromkeys(candidates):
         try:
@@ -1167,6 +1167,12 @@ def _translate_state_dict(path: Path, sd: dict[str, Any]) -> tuple[Translation, 
     for key, value in sd.items():
         if not isinstance(value, torch.Tensor):
             raise ModelLoadError(path, f"state_dict entry {key!r} is not a tensor")
+        if value.dtype not in (torch.float32, torch.float64):  # as ``_check_dtypes`` says of a module's
+            raise UnsupportedLayerError(
+                path,
+                f"parameter {key!r} is {str(value.dtype).removeprefix('torch.')}: only float32 and float64 "
+                "models can be verified in their own arithmetic (convert with model.float() before saving)",
+            )
         prefix, _, leaf = key.rpartition(".")
         groups.setdefault(prefix, {})[leaf] = value
     layers = []
@@ -1190,6 +1196,10 @@ def _translate_state_dict(path: Path, sd: dict[str, Any]) -> tuple[Translation, 
         layers.append((prefix, W, b))
     if not layers:
         raise ModelLoadError(path, "empty state_dict")
+    if len({t.dtype for _, W, b in layers for t in (W, b) if t is not None}) > 1:
+        raise UnsupportedLayerError(  # a Linear would silently cast its bias to the weight's dtype
+            path, "the model mixes float32 and float64 parameters; convert it to one dtype"
+        )
     mods = []
     for i, (_, W, b) in enumerate(layers):
         lin = torch.nn.Linear(W.shape[1], W.shape[0], bias=b is not None, dtype=W.dtype)

@@ -174,9 +174,24 @@ def _n_unstable(dom: Domains) -> np.ndarray:
     return sum(np.sum((lo < 0) & (hi > 0), axis=1) for lo, hi in zip(dom.lo, dom.hi))
 
 
+def _attack(
+    net: Network, box: Box, hs: HalfSpaces, config: ReluSplitConfig, rng: np.random.Generator
+) -> FloatArray:
+    """The root's falsification candidates for one pair: the centre, random samples, and gradient ascent
+    from the best of them (``attack.pgd``)."""
+    folded = net.then(-hs.A, hs.b)
+    groups = (tuple(range(hs.n_constraints)),)
+    starts = np.vstack([box.center, rng.uniform(box.lo, box.hi, (config.attack_samples, box.dim))])
+    m0, _ = margins(folded, groups, starts)
+    top = starts[np.argsort(-m0)[:16]]
+    L, H = np.broadcast_to(box.lo, top.shape), np.broadcast_to(box.hi, top.shape)
+    climbed, _ = pgd(folded, groups, top, L, H, 30)
+    return np.vstack([starts, climbed])
+
+
 def _solve_pair(
     net: Network, box: Box, hs: HalfSpaces, options: VerifyOptions, deadline: Deadline,
-    config: ReluSplitConfig, tally: _Tally, rng: np.random.Generator,
+    config: ReluSplitConfig, tally: _Tally, rng: np.random.Generator, attacked: FloatArray,
 ) -> _Pair:  # fmt: skip
     from colonverify.verify.milp import solve_polytope
 
@@ -193,16 +208,11 @@ def _solve_pair(
         if m[i] > best_m:
             best_x, best_m = X[i].copy(), float(m[i])
 
-    # root: bounds, falsification, optimised bound
+    # root: bounds, falsification (done for every pair before any search), optimised bound
     lb, _ = linear_output_bounds(folded, x_lo, x_hi)
     pre = [(z_lo[0], z_hi[0]) for z_lo, z_hi in lb.hidden]
     out_hi = lb.output[1][0]
-    starts = np.vstack([box.center, rng.uniform(box.lo, box.hi, (config.attack_samples, box.dim))])
-    m0, _ = margins(folded, groups, starts)
-    top = starts[np.argsort(-m0)[:16]]
-    L, H = np.broadcast_to(box.lo, top.shape), np.broadcast_to(box.hi, top.shape)
-    climbed, _ = pgd(folded, groups, top, L, H, 30)
-    consider(np.vstack([starts, climbed]))
+    consider(attacked)
     root_upper = float(np.min(out_hi))  # interval/CROWN bound of the smallest slack
     if best_m >= tol:
         return _Pair("sat", root_upper, best_x, best_m)
@@ -335,10 +345,20 @@ def verify_relu_split(
     for box, hs in pairs:
         if hs.n_constraints == 0:
             return EngineResult(Status.SAT, box.center, np.inf)
+    # every pair's cheap attack first: a violated disjunct must not wait behind another one's search
+    # (a 64-256-256-5 robustness query: its one violated polytope of four was never reached in 10 s)
+    attacked = [_attack(net, box, hs, config, rng) for box, hs in pairs]
+    for (_, hs), X in zip(pairs, attacked, strict=True):
+        m, _ = margins(net.then(-hs.A, hs.b), (tuple(range(hs.n_constraints)),), X)
+        if m.max() >= options.tolerance:
+            x = X[int(np.argmax(m))]
+            uppers = [_root_upper(net, b, h) for b, h in pairs]
+            return EngineResult(Status.SAT, x, max(uppers), stats=Stats())
+    for (box, hs), X in zip(pairs, attacked, strict=True):
         if status in (Status.SAT, Status.TIMEOUT):  # decided or out of time: the root bound only
             uppers.append(_root_upper(net, box, hs))
             continue
-        pair = _solve_pair(net, box, hs, options, deadline, config, tally, rng)
+        pair = _solve_pair(net, box, hs, options, deadline, config, tally, rng, X)
         if pair.best_x is not None and pair.best_margin > best_m:
             best_x, best_m = pair.best_x, pair.best_margin
         uppers.append(pair.upper if pair.upper is not None else _root_upper(net, box, hs))

@@ -46,7 +46,7 @@ from colonverify.bounds.backward import lambda_weights
 from colonverify.network import FloatArray, Network
 from colonverify.properties.property import Box, HalfSpaces, Property, Region
 from colonverify.rounding import RoundingModel
-from colonverify.verify.attack import Groups, margins, pgd
+from colonverify.verify.attack import Groups, margins, pgd, piece_ascent
 from colonverify.verify.common import Deadline, VerifyOptions
 from colonverify.verify.count import region_weights
 from colonverify.verify.engine import EngineResult
@@ -106,6 +106,17 @@ class SplitConfig:
     """``--count`` stops once the undecided volume fraction is below this."""
     count_max_depth: int = 60
     """``--count`` leaves boxes deeper than this undecided."""
+    piece_ascent_after: int | None = 1024
+    """Once this many boxes are bounded with no violation found, the best points sampled so far are
+    climbed exactly, linear piece by linear piece (``attack.piece_ascent``: one small LP per piece; None
+    disables). On the select benchmark's pool, 7 of 1200 queries are violated only in a sliver near a
+    corner of the box that sign-gradient steps stall short of; input splitting found them after
+    11k-25k boxes (3-14 s each, 16% of the pool's time), the LP ascent from the root's best points finds
+    them in 2-9 LPs (10-50 ms). Not at the root: most searches end in fewer boxes than it costs."""
+    piece_ascent_starts: int = 4
+    """Points climbed (the best distinct ones sampled so far)."""
+    piece_ascent_rounds: int = 8
+    """Pieces climbed at most from each point."""
     near_zero_depth: int = 16
     """Near-zero boxes (a sampled margin within the tolerance plus rounding: the property can no longer be
     proved) are still searched for a violation, down to this many bisections below the first of them."""
@@ -308,6 +319,9 @@ class _RegionSearch:
         per_box_elements = sum(net.hidden_sizes) * net.input_dim
         self.batch = max(8, min(config.batch, BATCH_ELEMENTS // max(per_box_elements, 1)))
         self.keep_warm = 0 < len(self.groups) * sum(net.hidden_sizes) <= WARM_ELEMENTS
+        self.elite_x = np.empty((0, net.input_dim))  # the best distinct points sampled (piece ascent starts)
+        self.elite_m = np.empty(0)
+        self.climbed = False
 
     # ---- falsification -------------------------------------------------------------------------
     def _offer(self, X: FloatArray, m: FloatArray, lo: FloatArray, hi: FloatArray) -> None:
@@ -320,6 +334,33 @@ class _RegionSearch:
         if mx[0] < m[i]:
             x, mx = X[i : i + 1], m[i : i + 1]
         self.found = _Found(x[0].copy(), float(mx[0]))
+
+    def _remember(self, X: FloatArray, m: FloatArray) -> None:
+        """Keep the ``piece_ascent_starts`` best distinct points of ``X`` (N, n_in) and those kept so far."""
+        k = self.cfg.piece_ascent_starts
+        if self.cfg.piece_ascent_after is None or k <= 0 or m.size == 0:
+            return
+        top = np.argsort(-m, kind="stable")[: 4 * k]
+        X_all = np.vstack([self.elite_x, X[top]])
+        m_all = np.concatenate([self.elite_m, m[top]])
+        _, first = np.unique(X_all, axis=0, return_index=True)
+        keep = first[np.argsort(-m_all[first], kind="stable")[:k]]
+        self.elite_x, self.elite_m = X_all[keep], m_all[keep]
+
+    def climb(self) -> None:
+        """Exact ascent over linear pieces from the best points sampled so far (``attack.piece_ascent``)."""
+        self.climbed = True
+        if self.elite_m.size == 0:
+            return
+        lo, hi = self.box.lo, self.box.hi
+        seconds = self.deadline.left() / 10  # a falsification heuristic: never most of the time left
+        X, m = piece_ascent(
+            self.folded, self.groups, self.elite_x, lo, hi, self.cfg.piece_ascent_rounds, seconds
+        )
+        self.tally.attack_points += X.shape[0] * self.cfg.piece_ascent_rounds
+        self.tally.sampled(X, m)
+        n = X.shape[0]
+        self._offer(X, m, np.broadcast_to(lo, (n, lo.size)), np.broadcast_to(hi, (n, lo.size)))
 
     def root_attack(self) -> None:
         """Random samples over the region, then gradient ascent from the best of them."""
@@ -334,6 +375,7 @@ class _RegionSearch:
         Xp, mp = pgd(self.folded, self.groups, X[top], L, H, 3 * self.cfg.pgd_steps)
         self.tally.attack_points += n + 1 + top.size * 3 * self.cfg.pgd_steps
         self.tally.sampled(np.vstack([X[top], Xp]), np.concatenate([m[top], mp]))
+        self._remember(np.vstack([X[top], Xp]), np.concatenate([m[top], mp]))
         n_all = n + 1 + top.size
         self._offer(np.vstack([X, Xp]), np.concatenate([m, mp]), np.broadcast_to(lo, (n_all, lo.size)),
                     np.broadcast_to(hi, (n_all, lo.size)))  # fmt: skip
@@ -562,6 +604,7 @@ class _RegionSearch:
             x_box, x_box, interval_bounds(self.folded, x_box, x_box), decides=m_live
         )
         t.sampled(x_box, m_live)
+        self._remember(x_box, m_live)
         self._offer(x_box, m_live, lo[live_i], hi[live_i])
         return m_box, r_point
 
@@ -762,6 +805,11 @@ class _RegionSearch:
             per_box = max(seconds, 0.8 * per_box)  # pessimistic average
             if self.found is not None and not had and not self.count:
                 return "sat"
+            after = self.cfg.piece_ascent_after
+            if not self.climbed and self.found is None and after is not None and self.tally.boxes >= after:
+                self.climb()
+                if self.found is not None and not self.count:
+                    return "sat"
             if len(children):
                 queue.append(children)
                 pending += len(children)

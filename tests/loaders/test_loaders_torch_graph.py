@@ -380,3 +380,46 @@ def test_float64_checkpoint_state_dict(tmp_path):
         ref = module(torch.as_tensor(x)).numpy()
     np.testing.assert_allclose(model.network.forward(x), ref, rtol=1e-12, atol=1e-12)
     assert model.rounding.dtype == "float64"
+
+
+@pytest.mark.parametrize("dtype", [torch.int32, torch.int64, torch.uint8, torch.bool])
+def test_integer_state_dict_refused(tmp_path, dtype):
+    """A state_dict's tensors are checked as a module's parameters are (they once reached torch and
+    ended in an internal error)."""
+    torch.save({k: v.to(dtype) for k, v in _mlp().state_dict().items()}, tmp_path / "sd.pt")
+    with pytest.raises(UnsupportedLayerError, match="only float32 and float64"):
+        load_model(tmp_path / "sd.pt")
+
+
+def test_state_dict_mixing_dtypes_within_a_layer_refused(tmp_path):
+    sd = _mlp().state_dict()
+    sd["0.bias"] = sd["0.bias"].double()  # nn.Linear would silently round it to float32
+    torch.save(sd, tmp_path / "sd.pt")
+    with pytest.raises(UnsupportedLayerError, match="mixes float32 and float64"):
+        load_model(tmp_path / "sd.pt")
+
+
+class _RawMatmul(nn.Module):
+    """``x @ W`` with raw (in, out) parameters: no Linear says the input width."""
+
+    def __init__(self):
+        super().__init__()
+        g = torch.Generator().manual_seed(3)
+        self.w1 = nn.Parameter(torch.randn(N_IN, 7, generator=g))
+        self.w2 = nn.Parameter(torch.randn(7, 3, generator=g))
+
+    def forward(self, x):
+        return torch.relu(x @ self.w1 - 0.3) @ self.w2
+
+
+@pytest.mark.parametrize("how", ["pickle", "script"])
+def test_raw_matmul_parameters_give_the_input_width(tmp_path, how):
+    module = _RawMatmul().eval()
+    path = tmp_path / "m.pt"
+    torch.save(module, path) if how == "pickle" else torch.jit.script(module).save(str(path))
+    model = load_model(path)
+    assert model.network.input_dim == N_IN
+    x = np.random.default_rng(0).uniform(-1, 1, (5, N_IN))
+    with torch.no_grad():
+        expected = module(torch.tensor(x, dtype=torch.float32)).numpy()
+    np.testing.assert_allclose(model.network.forward(x), expected, rtol=1e-4, atol=1e-4)

@@ -183,3 +183,33 @@ def test_check_relu_split_gives_the_shipped_verdicts():
         key = next(k for k in expected if k[0].endswith(Path(model).name) and k[1] == r["property"])
         want = expected[key]
         assert r["status"] == (want.get("status") or want.get("expected")), (r, want)
+
+
+def test_every_disjunct_is_attacked_before_any_is_searched():
+    """A violated polytope must not wait behind another one's search: the cheap attack runs on every
+    (region, polytope) pair first. A 64-256-256-5 robustness query whose first disjuncts are hard: ReLU
+    splitting used to spend its whole budget on them (timeout at 10 s); now no domain is bounded."""
+    from colonverify.network import Affine
+    from colonverify.properties.property import Box
+    from colonverify.verify.relu_split import verify_relu_split
+
+    rng = np.random.default_rng(7)
+    sizes = [64, 256, 256, 5]
+    layers = tuple(
+        Affine(rng.standard_normal((o, i)) * 1.4 / np.sqrt(i), rng.standard_normal(o) * 0.14)
+        for i, o in zip(sizes[:-1], sizes[1:], strict=True)
+    )
+    net = Network(layers)
+    x0 = np.random.default_rng(1).uniform(0.2, 0.8, 64)
+    c = int(np.argmax(net.forward(x0)))
+    polys = []
+    for j in range(5):
+        if j != c:  # y_j >= y_c
+            A = np.zeros((1, 5))
+            A[0, c], A[0, j] = 1.0, -1.0
+            polys.append(HalfSpaces(A, np.zeros(1)))
+    prop = Property("robust", (Region(Box(x0 - 0.1, x0 + 0.1), tuple(polys)),), 5)
+    result = verify_relu_split(net, prop, VerifyOptions(timeout=10), Deadline(10))
+    assert result.status is Status.SAT
+    assert result.stats.boxes == 0
+    assert prop.margin(result.best_x, net.forward(result.best_x)) >= 0

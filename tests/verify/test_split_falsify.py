@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from nets import picks_property, random_box, random_network
 
+from colonverify.loaders import load_model, load_network
 from colonverify.network import Affine, Network
+from colonverify.properties import load_properties
 from colonverify.properties.property import Box, HalfSpaces, Property, Region
 from colonverify.verify import Status, VerifyOptions, verify
 from colonverify.verify.common import Deadline
@@ -88,3 +92,79 @@ def test_the_margin_reduction_is_max_over_polytopes_of_min_over_slacks(sizes, se
         g = groups[best]
         assert margin[i] == max(per)
         assert cols[i] == g[int(np.argmin(S[i, list(g)]))]
+
+
+def test_piece_ascent_climbs_to_the_exact_optimum_of_a_linear_piece():
+    """On the identity net every input of [0, 1]^2 lies on one linear piece, so one LP reaches the wedge's
+    best point (the largest smallest slack), from anywhere in the box."""
+    from colonverify.verify.attack import margins, piece_ascent
+    from colonverify.verify.split import _fold
+
+    region = _wedge().regions[0]
+    folded, groups, _ = _fold(region, _identity_net(2))
+    starts = np.array([[0.1, 0.9], [0.5, 0.5], [0.0, 0.0]])
+    before, _ = margins(folded, groups, starts)
+    X, m = piece_ascent(folded, groups, starts, region.box.lo, region.box.hi, rounds=3, seconds=10)
+    assert np.all(before < 0) and np.all(m >= 0)
+    # the optimum of min(x0 - 2 x1, 2 x1 - x0 + 0.1, x0 - 0.9) over the box is 0.05 (x0 = 1, x1 = 0.475)
+    np.testing.assert_allclose(m, 0.05, atol=1e-7)
+    again, _ = margins(folded, groups, X)
+    np.testing.assert_allclose(again, m)
+    assert np.all((X >= 0) & (X <= 1))
+
+
+def test_piece_ascent_never_passes_the_exact_maximum_and_never_falls(rng):
+    """On random networks (many pieces) the climb only moves up, stays in the box, and cannot beat the
+    MILP's optimum of the margin."""
+    from colonverify.verify.attack import margins, piece_ascent
+    from colonverify.verify.common import Deadline as Budget
+    from colonverify.verify.milp import solve_polytope
+    from colonverify.verify.split import _fold
+
+    for trial in range(6):
+        net = random_network(rng, [4, 10, 10, 3])
+        prop = picks_property(random_box(rng, 4), int(rng.integers(3)), 3)
+        region = prop.regions[0]
+        folded, groups, polys = _fold(region, net)
+        starts = rng.uniform(region.box.lo, region.box.hi, (3, 4))
+        before, _ = margins(folded, groups, starts)
+        X, m = piece_ascent(folded, groups, starts, region.box.lo, region.box.hi, rounds=6, seconds=10)
+        assert np.all(m >= before - 1e-12), trial
+        assert np.all((X >= region.box.lo) & (X <= region.box.hi)), trial
+        state, _, _, dual, _ = solve_polytope(net, region.box, polys[0], Budget(30))
+        assert state == "optimal"
+        assert np.all(m <= dual + 1e-6), trial
+
+
+SLIVER = Path(__file__).parents[1] / "data" / "sliver_sat_16-64-64-5.onnx"
+"""A perturbed copy of a shipped policy (``benchmarks/select_bench.py``'s pool, copy 113) that violates
+``theta_down`` only in a sliver near a corner of the box (largest margin about 0.008)."""
+
+
+def test_piece_ascent_reaches_a_sliver_that_gradient_steps_stall_short_of():
+    from colonverify.verify.attack import margins, pgd, piece_ascent
+    from colonverify.verify.split import _fold
+
+    net = load_network(SLIVER)
+    region = dict((p.name, p) for _, p in load_properties(None))["theta_down"].regions[0]
+    folded, groups, _ = _fold(region, net)
+    lo, hi = region.box.lo, region.box.hi
+    rng = np.random.default_rng(0)
+    X = rng.uniform(lo, hi, (2048, lo.size))
+    m, _ = margins(folded, groups, X)
+    top = X[np.argsort(-m)[:64]]
+    L, H = np.broadcast_to(lo, top.shape), np.broadcast_to(hi, top.shape)
+    Xp, mp = pgd(folded, groups, top, L, H, 100)
+    assert mp.max() < 0  # sign-gradient ascent stalls below the sliver
+    _, mc = piece_ascent(folded, groups, Xp[np.argsort(-mp)[:4]], lo, hi, rounds=8, seconds=30)
+    assert mc.max() >= 0
+
+
+def test_the_search_climbs_pieces_once_it_has_bounded_enough_boxes():
+    """The sliver's query is found after about ``piece_ascent_after`` boxes (input splitting alone needed
+    over 10000), and the counterexample replays on the file in onnxruntime."""
+    model = load_model(SLIVER)
+    prop = dict((p.name, p) for _, p in load_properties(None))["theta_down"]
+    verdict = verify(model, prop, VerifyOptions(method="split", timeout=60))
+    assert verdict.status is Status.SAT and verdict.counterexample is not None
+    assert verdict.stats.boxes < 2 * SplitConfig().piece_ascent_after
