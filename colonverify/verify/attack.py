@@ -15,22 +15,24 @@ point found here is only a candidate: the ``verify`` facade replays it on the or
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from colonverify.network import FloatArray, Network
+from colonverify.properties.property import Box
+
+if TYPE_CHECKING:
+    from colonverify.verify.common import Deadline
 
 Groups = tuple[tuple[int, ...], ...]
 
 
 @lru_cache(maxsize=64)
-def _columns(groups: Groups) -> tuple[np.ndarray, np.ndarray]:
-    """The groups as one padded (P, K_max) column array (short groups repeat their last column) and a
-    flat (P,) flag of whether there is only one group: ``_reduce`` then needs one ``min`` per call."""
+def _columns(groups: Groups) -> np.ndarray:
+    """The groups as one padded (P, K_max) column array (short groups repeat their last column)."""
     width = max(len(g) for g in groups)
-    cols = np.array([list(g) + [g[-1]] * (width - len(g)) for g in groups], dtype=np.int64)
-    return cols, np.array(len(groups) == 1)
+    return np.array([list(g) + [g[-1]] * (width - len(g)) for g in groups], dtype=np.int64)
 
 
 def _reduce(S: FloatArray, groups: Groups) -> tuple[FloatArray, np.ndarray]:
@@ -39,11 +41,10 @@ def _reduce(S: FloatArray, groups: Groups) -> tuple[FloatArray, np.ndarray]:
     Repeating a column of a group does not change its minimum, so every group is one row of a padded
     column array (``_columns``) and the whole reduction is two gathers (PGD calls it every step).
     """
-    cols, single = _columns(groups)
+    cols = _columns(groups)
     r = np.arange(S.shape[0])
-    if single:
-        arg = S[:, cols[0]].argmin(axis=1)
-        binding = cols[0][arg]
+    if cols.shape[0] == 1:
+        binding = cols[0][S[:, cols[0]].argmin(axis=1)]
         return S[r, binding], binding
     per = S[:, cols]  # (N, P, K_max)
     arg = per.argmin(axis=2)  # (N, P)
@@ -102,19 +103,34 @@ def pgd(
     return best_x, best_m
 
 
+def sample_and_climb(
+    folded: Network, groups: Groups, lo: FloatArray, hi: FloatArray, rng: np.random.Generator, samples: int,
+    starts: int, steps: int,
+) -> tuple[FloatArray, FloatArray]:  # fmt: skip
+    """The box centre, ``samples`` uniform random inputs, and ``steps`` of ``pgd`` from the best ``starts``
+    of them: the candidates (N, n_in) and their margins (the engines' cheap first attack)."""
+    X = np.vstack([(lo + hi) / 2, rng.uniform(lo, hi, (samples, lo.size))])
+    m, _ = margins(folded, groups, X)
+    top = np.argsort(-m)[:starts]
+    L, H = np.broadcast_to(lo, (top.size, lo.size)), np.broadcast_to(hi, (top.size, lo.size))
+    climbed, m_climbed = pgd(folded, groups, X[top], L, H, steps)
+    return np.vstack([X, climbed]), np.concatenate([m, m_climbed])
+
+
 PIECE_LP_ELEMENTS = 1 << 22
 """``piece_ascent`` builds a dense (hidden neurons x inputs) LP matrix; larger networks skip it."""
 
 
 def _piece_lp(
-    folded: Network, group: tuple[int, ...], x0: FloatArray, lo: FloatArray, hi: FloatArray, solver: Any,
-    seconds: float,
-) -> FloatArray | None:  # fmt: skip
+    folded: Network, group: tuple[int, ...], x0: FloatArray, box: Box, solver: Any, deadline: Deadline
+) -> FloatArray | None:
     """The maximiser of ``min_{k in group} s_k(x)`` over the box and the linear piece of ``x0`` (every
-    ReLU's phase as at ``x0``), or None if HiGHS finds none in ``seconds``.
+    ReLU's phase as at ``x0``), or None if HiGHS finds none in time.
 
-    On the piece the network is affine, ``s = S x + c``; each phase is one inequality on ``x``. So the
-    LP is ``max t  s.t.  t <= S_k x + c_k (k in group), phases, lo <= x <= hi``.
+    On the piece the network is one affine map ``s = S x + c`` and each phase one inequality on ``x``,
+    so this is an LP in the inputs alone, ``max t  s.t.  t <= S_k x + c_k (k in group), phases, box``:
+    17 columns on a colon policy, ~2 ms (the MILP engine's encoding of the same piece, with a column per
+    neuron built row by row, took 4x longer per climb).
     """
     from colonverify.verify.encoding import highs
 
@@ -133,19 +149,16 @@ def _piece_lp(
     cols = list(group)
     S, c = (last.W @ W_x)[cols], (last.W @ b_x + last.b)[cols]
     phases = np.vstack(rows)
-    A = np.vstack(
-        [np.hstack([phases, np.zeros((phases.shape[0], 1))]), np.hstack([-S, np.ones((len(cols), 1))])]
-    )
-    b = np.concatenate([*rhs, c])
+    A = np.block([[phases, np.zeros((phases.shape[0], 1))], [-S, np.ones((len(cols), 1))]])
+    r_idx, c_idx = np.nonzero(A)
     lp = hp.HighsLp()
     lp.num_col_, lp.num_row_ = n + 1, A.shape[0]
-    lp.col_cost_ = np.concatenate([np.zeros(n), [1.0]])
     lp.sense_ = hp.ObjSense.kMaximize
-    lp.col_lower_ = np.concatenate([lo, [-hp.kHighsInf]])
-    lp.col_upper_ = np.concatenate([hi, [hp.kHighsInf]])
+    lp.col_cost_ = np.concatenate([np.zeros(n), [1.0]])
+    lp.col_lower_ = np.concatenate([box.lo, [-hp.kHighsInf]])
+    lp.col_upper_ = np.concatenate([box.hi, [hp.kHighsInf]])
     lp.row_lower_ = np.full(A.shape[0], -hp.kHighsInf)
-    lp.row_upper_ = b
-    r_idx, c_idx = np.nonzero(A)
+    lp.row_upper_ = np.concatenate([*rhs, c])
     lp.a_matrix_.format_ = hp.MatrixFormat.kRowwise
     lp.a_matrix_.start_ = np.concatenate([[0], np.cumsum(np.bincount(r_idx, minlength=A.shape[0]))]).astype(
         np.int32
@@ -153,12 +166,12 @@ def _piece_lp(
     lp.a_matrix_.index_ = c_idx.astype(np.int32)
     lp.a_matrix_.value_ = A[r_idx, c_idx]
     lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = n + 1, A.shape[0]
-    solver.setOptionValue("time_limit", max(seconds, 1e-3))
+    solver.setOptionValue("time_limit", max(deadline.left(), 1e-3))
     solver.passModel(lp)
     solver.run()
     if solver.getModelStatus() != hp.HighsModelStatus.kOptimal:
         return None
-    return np.clip(np.asarray(solver.getSolution().col_value[:n], dtype=np.float64), lo, hi)
+    return box.clip(np.asarray(solver.getSolution().col_value[:n], dtype=np.float64))
 
 
 def piece_ascent(
@@ -173,38 +186,40 @@ def piece_ascent(
     point and margin per row. ``seconds`` bounds the whole call (networks too large for a dense LP,
     ``PIECE_LP_ELEMENTS``, get their points back unchanged).
     """
-    import time
-
+    from colonverify.verify.common import Deadline
     from colonverify.verify.encoding import new_solver
 
-    end = time.perf_counter() + seconds
-    best_x = np.clip(X, lo, hi)
-    best_m, _ = margins(folded, groups, best_x)
-    if sum(folded.hidden_sizes) * folded.input_dim > PIECE_LP_ELEMENTS or np.all(best_m >= 0):
+    deadline = Deadline(seconds)
+    box = Box(lo, hi)
+    best_x = box.clip(X)
+    best_m, binding = margins(folded, groups, best_x)
+    if sum(folded.hidden_sizes) * folded.input_dim > PIECE_LP_ELEMENTS:
         return best_x, best_m
-    solver = new_solver(seconds)  # one HiGHS instance, each LP passed into it in turn
-    # a point on a piece's boundary (a ReLU input exactly 0, as at a box corner with zero biases) may sit
+    group_of = {c: g for g in groups for c in g}
+    solver = new_solver(seconds)  # one quiet HiGHS instance, each piece's LP passed into it in turn
+    # a start on a piece's boundary (a ReLU input exactly 0, as at a box corner with zero biases) may sit
     # on a piece of one point; a nudge towards the box centre moves it into a full-dimensional piece
-    centre = (lo + hi) / 2
+    centre = box.center
     for i in range(best_x.shape[0]):
-        x, m = best_x[i], best_m[i]
-        for r in range(rounds if m < 0 else 0):
-            left = end - time.perf_counter()
-            if left <= 0:
+        x, m, col = best_x[i], best_m[i], int(binding[i])
+        probe = x + 1e-6 * (centre - x)  # the point whose ReLU phases define the next LP's piece
+        for _ in range(rounds if m < 0 else 0):
+            if deadline.expired():
                 return best_x, best_m
-            per_group = [min(folded.forward(x[None])[0, list(g)]) for g in groups]
-            inside = x + 1e-6 * (centre - x) if r == 0 else x
-            x_lp = _piece_lp(folded, groups[int(np.argmax(per_group))], inside, lo, hi, solver, left)
+            x_lp = _piece_lp(folded, group_of[col], probe, box, solver, deadline)
             if x_lp is None:
                 break
-            x_next = np.clip(x_lp + 0.01 * (x_lp - x), lo, hi)  # over the boundary the LP stopped at
-            x_pgd, m_pgd = pgd(folded, groups, x_next[None], lo[None], hi[None], 4)
+            # the LP's optimum lies on its piece's boundary, where some ReLU input is 0 up to rounding: its
+            # phases there are arbitrary, so the next piece is the one just past it, along the LP's move
+            x_next = box.clip(x_lp + 0.01 * (x_lp - x))
+            x_pgd, _ = pgd(folded, groups, x_next[None], lo[None], hi[None], 4)
             cands = np.vstack([x_lp[None], x_pgd])
-            m_c, _ = margins(folded, groups, cands)
+            m_c, cols = margins(folded, groups, cands)
             j = int(np.argmax(m_c))
             if not m_c[j] > m:
                 break
-            x, m = cands[j], float(m_c[j])
+            x, m, col = cands[j], float(m_c[j]), int(cols[j])
+            probe = x_next if j == 0 else x
             best_x[i], best_m[i] = x, m
             if m >= 0:
                 break

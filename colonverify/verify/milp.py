@@ -111,16 +111,11 @@ def _start_points(net: Network, box: Box, hs: HalfSpaces, rng: np.random.Generat
 
     A good start lets HiGHS stop at once on a violated property (decision mode) and prunes its tree.
     """
-    from colonverify.verify.attack import margins, pgd
+    from colonverify.verify.attack import sample_and_climb
 
-    X = np.vstack([box.center, rng.uniform(box.lo, box.hi, (256, net.input_dim))])
-    folded = net.then(-hs.A, hs.b)
     groups = (tuple(range(hs.n_constraints)),)
-    m, _ = margins(folded, groups, X)
-    top = X[np.argsort(-m)[:16]]
-    L, H = np.broadcast_to(box.lo, top.shape), np.broadcast_to(box.hi, top.shape)
-    climbed, _ = pgd(folded, groups, top, L, H, 20)
-    return np.vstack([X, climbed])
+    X, _ = sample_and_climb(net.then(-hs.A, hs.b), groups, box.lo, box.hi, rng, 256, 16, 20)
+    return X
 
 
 def verify_milp(net: Network, prop: Property, options: VerifyOptions, deadline: Deadline) -> EngineResult:

@@ -36,7 +36,7 @@ from colonverify.bounds.layer_bounds import LayerBounds
 from colonverify.bounds.symbolic import linear_output_bounds
 from colonverify.network import FloatArray, Network
 from colonverify.properties.property import Box, HalfSpaces, Property
-from colonverify.verify.attack import margins, pgd
+from colonverify.verify.attack import margins, sample_and_climb
 from colonverify.verify.common import Deadline, VerifyOptions
 from colonverify.verify.engine import EngineResult
 from colonverify.verify.verdict import Stats, Status
@@ -172,21 +172,6 @@ def _root_domain(pre: list[tuple[FloatArray, FloatArray]], m: int) -> Domains:
 
 def _n_unstable(dom: Domains) -> np.ndarray:
     return sum(np.sum((lo < 0) & (hi > 0), axis=1) for lo, hi in zip(dom.lo, dom.hi))
-
-
-def _attack(
-    net: Network, box: Box, hs: HalfSpaces, config: ReluSplitConfig, rng: np.random.Generator
-) -> FloatArray:
-    """The root's falsification candidates for one pair: the centre, random samples, and gradient ascent
-    from the best of them (``attack.pgd``)."""
-    folded = net.then(-hs.A, hs.b)
-    groups = (tuple(range(hs.n_constraints)),)
-    starts = np.vstack([box.center, rng.uniform(box.lo, box.hi, (config.attack_samples, box.dim))])
-    m0, _ = margins(folded, groups, starts)
-    top = starts[np.argsort(-m0)[:16]]
-    L, H = np.broadcast_to(box.lo, top.shape), np.broadcast_to(box.hi, top.shape)
-    climbed, _ = pgd(folded, groups, top, L, H, 30)
-    return np.vstack([starts, climbed])
 
 
 def _solve_pair(
@@ -347,14 +332,18 @@ def verify_relu_split(
             return EngineResult(Status.SAT, box.center, np.inf)
     # every pair's cheap attack first: a violated disjunct must not wait behind another one's search
     # (a 64-256-256-5 robustness query: its one violated polytope of four was never reached in 10 s)
-    attacked = [_attack(net, box, hs, config, rng) for box, hs in pairs]
-    for (_, hs), X in zip(pairs, attacked, strict=True):
-        m, _ = margins(net.then(-hs.A, hs.b), (tuple(range(hs.n_constraints)),), X)
+    attacked = [
+        sample_and_climb(
+            net.then(-hs.A, hs.b), (tuple(range(hs.n_constraints)),), box.lo, box.hi, rng,
+            config.attack_samples, 16, 30,
+        )
+        for box, hs in pairs
+    ]  # fmt: skip
+    for X, m in attacked:
         if m.max() >= options.tolerance:
-            x = X[int(np.argmax(m))]
             uppers = [_root_upper(net, b, h) for b, h in pairs]
-            return EngineResult(Status.SAT, x, max(uppers), stats=Stats())
-    for (box, hs), X in zip(pairs, attacked, strict=True):
+            return EngineResult(Status.SAT, X[int(np.argmax(m))], max(uppers), stats=Stats())
+    for (box, hs), (X, _) in zip(pairs, attacked, strict=True):
         if status in (Status.SAT, Status.TIMEOUT):  # decided or out of time: the root bound only
             uppers.append(_root_upper(net, box, hs))
             continue
