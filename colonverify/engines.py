@@ -37,7 +37,7 @@ ENGINES: dict[str, EngineInfo] = {
 """Engines by name, in the order help lists them."""
 
 AUTO = "auto"
-AUTO_SUMMARY = "split (half the timeout) or relu-split, picked from the inputs and root bounds; then milp"
+AUTO_SUMMARY = "split (80% of the timeout) or relu-split, picked from the inputs and root bounds; then milp"
 
 METHODS: tuple[str, ...] = (AUTO, *ENGINES)
 """Every ``--method`` value: ``auto`` followed by the engines."""

@@ -9,6 +9,7 @@ whatever the engine concluded), and claims UNSAT only with a proved margin beyon
 
 from __future__ import annotations
 
+import functools
 import importlib
 import os
 from collections.abc import Callable
@@ -141,9 +142,18 @@ SPLIT_MIN_UNSTABLE_PER_INPUT = 3
 """... and only when the root box leaves at least this many unstable ReLUs per such input."""
 
 
+SPLIT_MILP_SHARE = 0.2
+"""``auto`` after ``split``: the share of the timeout kept for the exact MILP. Where ``auto`` picks input
+splitting (few inputs, many unstable ReLUs) the MILP rarely settles what splitting left. Random policy-like
+16-64-64-5 networks (``benchmarks/colon_queries.py``), 100 models x 4 properties at 60 s: 8 of 400 timed
+out with half the time for each engine, 3 of 400 with 80% for input splitting. Of the 21 queries ``auto``
+left undecided at 10 s, input splitting alone settled 19 within 60 s (4.6-52 s); ReLU splitting alone
+timed out on the other two at 60 s (input splitting needs 89 s and 165 s for them)."""
+
+
 def first_engine(net: Network, prop: Property) -> str:
-    """The engine ``auto`` runs first (``split`` for half the timeout, ``relu-split`` for all of it, then the
-    exact MILP on what is left).
+    """The engine ``auto`` runs first (``split`` for 80% of the timeout, ``relu-split`` for all of it, then
+    the exact MILP on what is left).
 
     Input splitting wins when there are few inputs and the root box leaves many ReLUs unstable (the
     shipped colon pool: 16 inputs, 53-111 unstable, 12.1 s for its 96 queries against 33.0 s by ReLU
@@ -185,12 +195,22 @@ def verify(
     deployed = deployed or RoundingModel.plain(net, "float64")
     check_fits(prop, net.input_dim, net.output_dim)
     deadline = Deadline(options.timeout)
-    rounding = margin_rounding(net, prop, deployed)
-    wide = engine_options(options, rounding)
     method = Method(options.method).value if options.method in {m.value for m in Method} else options.method
 
+    @functools.cache
+    def rounding() -> float:
+        # over each whole region box: needed by the exact engines (their widened tolerance) and by verdicts
+        # whose engine did not bound rounding per box itself (an input-splitting proof does, so most
+        # queries of a pool never pay for it)
+        return margin_rounding(net, prop, deployed)
+
+    def wide() -> VerifyOptions:
+        return engine_options(options, rounding())
+
     def finish(results: list[EngineResult], name: str) -> Verdict:
-        return _finish(results, name, prop, net, replay, options, rounding, deployed.dtype, deadline)
+        own = results[-1].rounding
+        bound = own if own is not None else rounding()
+        return _finish(results, name, prop, net, replay, options, bound, deployed.dtype, deadline)
 
     def split(budget: Deadline) -> EngineResult:
         # bounds rounding per box itself (it shrinks with the boxes), so it gets the plain tolerance
@@ -199,23 +219,24 @@ def verify(
     if method == "split":
         return finish([split(deadline)], method)
     if method != Method.AUTO.value:
-        return finish([_exact(method, net, prop, wide, deadline)], method)
+        return finish([_exact(method, net, prop, wide(), deadline)], method)
     name = first_engine(net, prop)
-    # input splitting converges only in the limit, so it gets half the time and the MILP the rest; ReLU
-    # splitting hands itself to the MILP past ``max_domains`` open domains and keeps the whole budget
-    # (random 64-128-128-5 at 20 s: 7/8 decided alone, 6/8 when the MILP took half; the MILP alone 4/8)
+    # input splitting is complete by itself (its smallest boxes go to the MILP), so the MILP after it is a
+    # last resort and gets SPLIT_MILP_SHARE of the time; ReLU splitting hands itself to the MILP past
+    # ``max_domains`` open domains and keeps the whole budget (random 64-128-128-5 at 20 s: 7/8 decided
+    # alone, 6/8 when the MILP took half; the MILP alone 4/8)
     if options.split_budget is not None:
         budget = options.split_budget
     else:
-        budget = options.timeout / 2 if name == "split" else options.timeout
+        budget = options.timeout * (1.0 - SPLIT_MILP_SHARE) if name == "split" else options.timeout
     if name == "split":
         first = split(Deadline(min(budget, options.timeout)))
     else:
-        first = engine(name)(net, prop, wide, Deadline(min(budget, options.timeout)))
+        first = engine(name)(net, prop, wide(), Deadline(min(budget, options.timeout)))
     verdict = finish([first], name)
     if verdict.status in (Status.SAT, Status.UNSAT) or deadline.expired():
         return verdict
-    exact = _exact("milp", net, prop, wide, deadline)
+    exact = _exact("milp", net, prop, wide(), deadline)
     exact.stats = Stats(
         boxes=first.stats.boxes + exact.stats.boxes,
         bound_evals=first.stats.bound_evals + exact.stats.bound_evals,

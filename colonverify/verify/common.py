@@ -43,7 +43,7 @@ class VerifyOptions:
     count: bool = False
     """Split engine: keep splitting after the verdict to measure the violation rate."""
     split_budget: float | None = None
-    """``auto``: seconds given to its first engine before the MILP (default: half the timeout for ``split``,
+    """``auto``: seconds given to its first engine before the MILP (default: 80% of the timeout for ``split``,
     all of it for ``relu-split``, which falls back to the MILP by itself)."""
     exact_margin: bool = False
     """MILP: solve to optimality so the margin is the exact maximum (slower); default stops once decided."""

@@ -3,16 +3,20 @@
 HiGHS and z3 honour their time limits only between their own steps: one LP of a wide network, z3's
 preprocessing or a presolve can run far past the deadline, and neither can be interrupted from Python.
 The facade therefore runs ``milp`` and ``smt`` in a forked child process (it starts in milliseconds, with
-the engines already imported) and kills it ``KILL_SLACK`` seconds after the deadline.
+the engines already imported) and kills it ``KILL_SLACK`` seconds after the deadline. The child is a plain
+``os.fork`` rather than a ``multiprocessing.Process``: the caller may itself be a daemonic pool worker (a
+user's ``multiprocessing.Pool``), which ``multiprocessing`` forbids to have children; the child dies with
+its parent (``cluster.die_with_process``), which is what that rule protects.
 A killed run is a TIMEOUT; a child that dies otherwise is an UNKNOWN with the reason. Results come back
 pickled (``EngineResult`` is plain data).
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
-import threading
+import signal
+import sys
+from multiprocessing.connection import Pipe
 from typing import Any
 
 from colonverify.network import Network
@@ -24,24 +28,15 @@ from colonverify.verify.verdict import Stats, Status
 KILL_SLACK = 1.0
 """Seconds a child may run past its deadline (its own time limit should stop it first) before the kill."""
 
-_CTX: Any = None
-_LOCK = threading.Lock()
 
-
-def _context() -> Any:
-    global _CTX
-    with _LOCK:
-        if _CTX is None:
-            # fork: the child starts in milliseconds with the engines already imported, and (unlike spawn or
-            # a fork server) never re-runs the user's __main__ module
-            _CTX = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-    return _CTX
+def _can_fork() -> bool:
+    # fork: the child starts in milliseconds with the engines already imported, and (unlike spawn or a fork
+    # server) never re-runs the user's __main__ module
+    return hasattr(os, "fork") and sys.platform != "win32"
 
 
 def _ray_driver() -> bool:
     """A Ray driver must not fork: the child would share its sockets and threads with the cluster."""
-    import sys
-
     ray = sys.modules.get("ray")
     try:
         return bool(ray is not None and ray.is_initialized())
@@ -66,6 +61,38 @@ def _child(
         conn.close()
 
 
+def _fork(target: Any, args: tuple) -> int:
+    """Run ``target(*args)`` in a forked child and return its pid; the child never returns to the caller."""
+    for stream in (sys.stdout, sys.stderr):  # the child must not flush the parent's pending output again
+        try:
+            stream.flush()
+        except Exception:  # pragma: no cover - a closed or replaced stream
+            pass
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - runs in the child (coverage does not follow os._exit)
+        code = 1
+        try:
+            target(*args)
+            code = 0
+        finally:
+            os._exit(code)  # no atexit handlers, no buffered output of the parent's: this process is a copy
+    return pid
+
+
+def _reap(pid: int, kill: bool) -> int | None:
+    """Kill (if asked) and wait for child ``pid``; its exit code, or ``None`` if it could not be reaped."""
+    if kill:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    try:
+        _, status = os.waitpid(pid, 0)
+    except ChildProcessError:
+        return None
+    return os.waitstatus_to_exitcode(status)
+
+
 def run_isolated(
     name: str, net: Network, prop: Property, options: VerifyOptions, deadline: Deadline
 ) -> EngineResult:
@@ -73,19 +100,18 @@ def run_isolated(
     seconds = deadline.left()
     if seconds <= 0:
         return EngineResult(Status.TIMEOUT, reason="time limit reached")
-    ctx = _context()
-    if ctx is None or _ray_driver():  # in process, with the engine's own limits only: no fork here
+    if not _can_fork() or _ray_driver():  # in process, with the engine's own limits only: no fork here
         from colonverify.verify import engine
 
         return engine(name)(net, prop, options, deadline)
-    parent, child = ctx.Pipe(duplex=False)
-    args = (child, os.getpid(), name, net, prop, options, seconds)
-    proc = ctx.Process(target=_child, args=args, daemon=True)
-    proc.start()
+    parent, child = Pipe(duplex=False)
+    pid = _fork(_child, (child, os.getpid(), name, net, prop, options, seconds))
     child.close()
+    finished = False
     try:
         if parent.poll(seconds + KILL_SLACK):
             kind, payload = parent.recv()
+            finished = True
             if kind == "ok":
                 return payload
             return EngineResult(Status.UNKNOWN, reason=f"{name} engine failed: {payload}")
@@ -95,9 +121,11 @@ def run_isolated(
             stats=Stats(extra={"killed": True}),
         )
     except EOFError:
-        return EngineResult(Status.UNKNOWN, reason=f"{name} engine process died (exit code {proc.exitcode})")
+        code = _reap(pid, kill=False)
+        pid = 0
+        return EngineResult(Status.UNKNOWN, reason=f"{name} engine process died (exit code {code})")
     finally:
-        if proc.is_alive():
-            proc.kill()
-        proc.join(timeout=5)
+        if pid:
+            # a child that has sent its result exits by itself; one that has not is killed
+            _reap(pid, kill=not finished)
         parent.close()

@@ -81,3 +81,30 @@ def test_split_on_784_inputs_with_many_zero_width_pixels_does_not_divide_by_zero
     split = verify(net, prop, VerifyOptions(method="split", timeout=20))
     milp = verify(net, prop, VerifyOptions(method="milp", timeout=20))
     assert split.status.value == milp.status.value == "unsat"
+
+
+def _verify_small_in_worker(method: str) -> tuple[str, str]:
+    rng = np.random.default_rng(3)
+    net = Network(
+        (Affine(rng.normal(size=(8, 4)), rng.normal(size=8)), Affine(rng.normal(size=(2, 8)), np.zeros(2)))
+    )
+    decl = (
+        "".join(f"(declare-const X_{i} Real)\n" for i in range(4))
+        + "(declare-const Y_0 Real)\n(declare-const Y_1 Real)\n"
+    )
+    box = "".join(f"(assert (>= X_{i} 0.0))\n(assert (<= X_{i} 1.0))\n" for i in range(4))
+    prop = parse_vnnlib(decl + box + "(assert (>= Y_1 Y_0))\n", "p")
+    v = verify(net, prop, VerifyOptions(method=method, timeout=20))
+    return v.status.value, v.reason
+
+
+@pytest.mark.parametrize("method", fast_and_slow(["milp", "smt"], fast={"milp"}))
+def test_exact_engines_run_inside_a_daemonic_pool_worker(method):
+    """A user's multiprocessing.Pool worker is daemonic and may not start a multiprocessing child; the
+    killable engine child is a plain fork and still runs there (it crashed with an AssertionError)."""
+    import multiprocessing as mp
+
+    with mp.get_context("fork").Pool(1) as pool:
+        status, reason = pool.apply(_verify_small_in_worker, (method,))
+    assert status in ("sat", "unsat"), reason
+    assert status == _verify_small_in_worker(method)[0]  # the same verdict as in the main process

@@ -242,10 +242,10 @@ def test_batch_shrinks_on_wide_networks_with_many_inputs():
         assert search.batch * per_box <= max(split.BATCH_ELEMENTS, 8 * per_box)
 
 
-@pytest.mark.parametrize("first, share", [("split", 0.5), ("relu-split", 1.0)])
+@pytest.mark.parametrize("first, share", [("split", 0.8), ("relu-split", 1.0)])
 def test_auto_gives_its_first_engine_its_share_of_the_timeout(monkeypatch, first, share):
-    """Input splitting gets half the timeout before the MILP; ReLU splitting, which hands itself to the
-    MILP past ``max_domains``, all of it."""
+    """Input splitting gets 80% of the timeout before the MILP (``SPLIT_MILP_SHARE``); ReLU splitting,
+    which hands itself to the MILP past ``max_domains``, all of it."""
     import importlib
 
     facade = importlib.import_module("colonverify.verify")
@@ -264,6 +264,28 @@ def test_auto_gives_its_first_engine_its_share_of_the_timeout(monkeypatch, first
     net = random_network(rng, [3, 8, 3])
     verify(net, picks_property(random_box(rng, 3), 0, 3), VerifyOptions(method="auto", timeout=8.0))
     assert budgets and budgets[0] == pytest.approx(8.0 * share, abs=0.5)
+
+
+def test_the_whole_box_rounding_bound_is_computed_only_when_a_verdict_needs_it(monkeypatch):
+    """An input-splitting proof bounds rounding per box, so the facade's whole-box bound (a symbolic pass
+    per region) is skipped; the exact engines need it for their widened tolerance."""
+    import importlib
+
+    facade = importlib.import_module("colonverify.verify")
+    real = facade.margin_rounding
+    calls = []
+    monkeypatch.setattr(facade, "margin_rounding", lambda *a: calls.append(1) or real(*a))
+    net = Network((Affine(np.eye(2), np.zeros(2)), Affine(np.array([[1.0, -1.0]]), np.zeros(1))))
+    prop = Property(
+        "y<=1.5",
+        (Region(Box(np.zeros(2), np.ones(2)), (HalfSpaces(np.array([[-1.0]]), np.array([-1.5])),)),),
+        1,
+    )
+    split = verify(net, prop, VerifyOptions(method="split"))
+    assert split.status is Status.UNSAT and not calls and split.rounding_bound is not None
+    milp = verify(net, prop, VerifyOptions(method="milp"))
+    assert milp.status is Status.UNSAT and len(calls) == 1
+    assert milp.rounding_bound == pytest.approx(real(net, prop, facade.RoundingModel.plain(net, "float64")))
 
 
 def test_a_batch_takes_queued_boxes_up_to_the_batch_size(monkeypatch):
