@@ -180,8 +180,10 @@ def influence(
         low_gap = np.where((z_lo < 0) & (z_hi > 0), np.minimum(z_hi, -z_lo), 0.0)
         up_gap = trace.relax[k].up_bias[pick]
         gap = np.maximum(mu, 0.0) * up_gap[:, None, :] + np.maximum(-mu, 0.0) * low_gap[:, None, :]
-        share = spread / np.maximum(spread.sum(axis=2, keepdims=True), 1e-300)  # (B, n_k, n_in)
-        gap_share += np.matmul(gap, share)
+        # each neuron's gap shared out in proportion to its spread over the inputs: dividing the (B, m, n_k)
+        # gaps by the spread's sums rather than the (B, n_k, n_in) spread itself (one pass less, same sum)
+        total = np.maximum(spread.sum(axis=2), 1e-300)  # (B, n_k)
+        gap_share += np.matmul(gap / total[:, None, :], spread)
     return np.abs(coef) * (hi - lo)[pick][:, None, :] + gap_share
 
 
