@@ -72,6 +72,7 @@ def test_interrupt_stops_the_workers_at_once_and_keeps_what_finished(
         if proc.poll() is None:
             proc.kill()
     assert time.monotonic() - start < 15  # not after the 60 s jobs
-    assert proc.returncode == 130 and "interrupted" in proc.stderr.read()
+    err = proc.stderr.read()
+    assert proc.returncode == 130 and "interrupted" in err, (proc.returncode, err[-2000:])
     assert out.read_text() == "0\n"  # the finished job was delivered before the interrupt
     wait_until(lambda: not any(_live(p) for p in workers_seen), 5, "the workers to exit")
