@@ -29,12 +29,6 @@ KILL_SLACK = 1.0
 """Seconds a child may run past its deadline (its own time limit should stop it first) before the kill."""
 
 
-def _can_fork() -> bool:
-    # fork: the child starts in milliseconds with the engines already imported, and (unlike spawn or a fork
-    # server) never re-runs the user's __main__ module
-    return hasattr(os, "fork") and sys.platform != "win32"
-
-
 def _ray_driver() -> bool:
     """A Ray driver must not fork: the child would share its sockets and threads with the cluster."""
     ray = sys.modules.get("ray")
@@ -79,13 +73,12 @@ def _fork(target: Any, args: tuple) -> int:
     return pid
 
 
-def _reap(pid: int, kill: bool) -> int | None:
-    """Kill (if asked) and wait for child ``pid``; its exit code, or ``None`` if it could not be reaped."""
-    if kill:
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+def _kill_and_reap(pid: int) -> int | None:
+    """Kill child ``pid`` (a no-op once it has exited) and wait for it: its exit code, or ``None``."""
+    try:
+        os.kill(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
     try:
         _, status = os.waitpid(pid, 0)
     except ChildProcessError:
@@ -100,32 +93,31 @@ def run_isolated(
     seconds = deadline.left()
     if seconds <= 0:
         return EngineResult(Status.TIMEOUT, reason="time limit reached")
-    if not _can_fork() or _ray_driver():  # in process, with the engine's own limits only: no fork here
+    # fork: the child starts in milliseconds with the engines already imported, and (unlike spawn or a fork
+    # server) never re-runs the user's __main__ module
+    if not hasattr(os, "fork") or _ray_driver():  # in process, with the engine's own limits only
         from colonverify.verify import engine
 
         return engine(name)(net, prop, options, deadline)
     parent, child = Pipe(duplex=False)
     pid = _fork(_child, (child, os.getpid(), name, net, prop, options, seconds))
     child.close()
-    finished = False
     try:
-        if parent.poll(seconds + KILL_SLACK):
-            kind, payload = parent.recv()
-            finished = True
-            if kind == "ok":
-                return payload
-            return EngineResult(Status.UNKNOWN, reason=f"{name} engine failed: {payload}")
+        message = parent.recv() if parent.poll(seconds + KILL_SLACK) else None
+    except EOFError:  # the child died without a word
+        message = ("died", None)
+    finally:  # a child that has answered is exiting anyway; one that has not is killed (Ctrl-C included)
+        code = _kill_and_reap(pid)
+        parent.close()
+    if message is None:
         return EngineResult(
             Status.TIMEOUT,
             reason=f"time limit reached ({name} stopped {KILL_SLACK:g} s after the deadline)",
             stats=Stats(extra={"killed": True}),
         )
-    except EOFError:
-        code = _reap(pid, kill=False)
-        pid = 0
+    kind, payload = message
+    if kind == "ok":
+        return payload
+    if kind == "died":
         return EngineResult(Status.UNKNOWN, reason=f"{name} engine process died (exit code {code})")
-    finally:
-        if pid:
-            # a child that has sent its result exits by itself; one that has not is killed
-            _reap(pid, kill=not finished)
-        parent.close()
+    return EngineResult(Status.UNKNOWN, reason=f"{name} engine failed: {payload}")

@@ -108,3 +108,30 @@ def test_exact_engines_run_inside_a_daemonic_pool_worker(method):
         status, reason = pool.apply(_verify_small_in_worker, (method,))
     assert status in ("sat", "unsat"), reason
     assert status == _verify_small_in_worker(method)[0]  # the same verdict as in the main process
+
+
+@pytest.mark.parametrize("how", ["dies", "raises"])
+def test_an_exact_engine_child_that_dies_or_raises_is_an_unknown_with_the_reason(monkeypatch, how):
+    """The forked child's failures never become a verdict: a crash (here exit code 3) or an exception is
+    an UNKNOWN naming it."""
+    import importlib
+    import os
+
+    facade = importlib.import_module("colonverify.verify")
+    from colonverify.verify.common import Deadline
+    from colonverify.verify.isolate import run_isolated
+
+    def broken(name):
+        def run(*args):
+            if how == "dies":
+                os._exit(3)
+            raise RuntimeError("solver exploded")
+
+        return run
+
+    monkeypatch.setattr(facade, "engine", broken)
+    net, prop = _wide_network((16, 8, 5)), _hard_property()
+    result = run_isolated("milp", net, prop, VerifyOptions(), Deadline(10))
+    assert result.status.value == "unknown"
+    expected = "process died (exit code 3)" if how == "dies" else "failed: RuntimeError: solver exploded"
+    assert expected in result.reason
