@@ -15,6 +15,13 @@ where ``m_in`` bounds the magnitude of the layer's exact input on the box and ``
 bound holds for any summation order (BLAS blocking, FMA), so it covers whatever kernel the runtime picks.
 A ReLU never increases an error, and a neuron proved inactive with room to spare (``hi + e <= 0``)
 passes no error at all.
+
+Relative factors assume no under- or overflow. A product in the subnormal range may lose up to the
+smallest subnormal number absolutely (``fl(a b) = a b (1 + d) + t``, Higham 2.2), which later constants
+can amplify without limit (``x * 2**-140 * 2**140``): each layer adds its chain's ``tiny`` to the error.
+Overflow has no bound at all: each layer records how large, relative to the dtype's largest finite
+number, any intermediate value of its chain can be per unit of input magnitude (``peak``), and a box on
+which some value can reach half of it gets an infinite error bound (nothing is proved there).
 """
 
 from __future__ import annotations
@@ -28,6 +35,10 @@ from colonverify.network import FloatArray, Network
 
 UNIT_ROUNDOFF = {"float32": 2.0**-24, "float64": 2.0**-53}
 """Unit roundoff ``u`` of the dtypes whose rounding is bounded (round to nearest)."""
+SUBNORMAL = {"float32": 2.0**-149, "float64": 2.0**-1074}
+"""The smallest subnormal number: at least the absolute error of a rounded result below the normal range."""
+FLOAT_MAX = {"float32": float(np.finfo(np.float32).max), "float64": float(np.finfo(np.float64).max)}
+"""The largest finite number: a value beyond it is infinite, and no error bound holds."""
 
 
 def gamma(k: int, u: float) -> float:
@@ -48,6 +59,12 @@ class LayerRounding:
     """(out,): the chain's absolute offsets."""
     gamma: float
     """Sum of the chain's relative error factors."""
+    tiny: FloatArray | float = 0.0
+    """(out,) or a scalar: the absolute error underflow can add in the chain (see the module docstring)."""
+    peak: tuple[float, float] = (0.0, 0.0)
+    """Over every intermediate value of the chain, the largest offset magnitude and the largest sum of
+    coefficient magnitudes, each over the dtype's largest finite number: an intermediate value is at most
+    ``(peak[0] + peak[1] max(m_in))`` times that number."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,16 +76,22 @@ class RoundingModel:
     input_u: float
     """Relative rounding of the input cast (the runtime receives ``x`` in ``dtype``)."""
     layers: tuple[LayerRounding, ...]
+    input_tiny: float = 0.0
+    """Absolute rounding of the input cast (a value below the dtype's normal range)."""
 
     @staticmethod
     def plain(net: Network, dtype: str = "float64") -> RoundingModel:
         """A runtime that evaluates ``net`` as written, layer by layer, in ``dtype``."""
-        u = UNIT_ROUNDOFF[dtype]
-        layers = tuple(
-            LayerRounding(np.abs(layer.W), np.abs(layer.b), gamma(layer.in_dim + 1, u))
-            for layer in net.layers
-        )
-        return RoundingModel(dtype, u if dtype != "float64" else 0.0, layers)
+        u, eta, top = UNIT_ROUNDOFF[dtype], SUBNORMAL[dtype], FLOAT_MAX[dtype]
+        layers = []
+        for layer in net.layers:
+            abs_W, abs_b = np.abs(layer.W), np.abs(layer.b)
+            with np.errstate(over="ignore"):  # an infinite peak: every box may overflow
+                peak = (float(abs_b.max(initial=0.0)) / top, float(abs_W.sum(axis=1).max(initial=0.0)) / top)
+            g = gamma(layer.in_dim + 1, u)
+            layers.append(LayerRounding(abs_W, abs_b, g, 2 * layer.in_dim * eta, peak))
+        cast = dtype != "float64"
+        return RoundingModel(dtype, u if cast else 0.0, tuple(layers), eta if cast else 0.0)
 
     def plus(self, other: RoundingModel) -> RoundingModel:
         """One model bounding the sum of both errors (e.g. the deployed float32 plus our own float64).
@@ -79,10 +102,18 @@ class RoundingModel:
         if len(self.layers) != len(other.layers):
             raise ValueError("rounding models of different depths cannot be combined")
         layers = tuple(
-            LayerRounding(np.maximum(a.abs_W, b.abs_W), np.maximum(a.abs_b, b.abs_b), a.gamma + b.gamma)
+            LayerRounding(
+                np.maximum(a.abs_W, b.abs_W),
+                np.maximum(a.abs_b, b.abs_b),
+                a.gamma + b.gamma,
+                np.asarray(a.tiny) + np.asarray(b.tiny),
+                (max(a.peak[0], b.peak[0]), max(a.peak[1], b.peak[1])),
+            )  # fmt: skip
             for a, b in zip(self.layers, other.layers)
         )
-        return RoundingModel(self.dtype, self.input_u + other.input_u, layers)
+        return RoundingModel(
+            self.dtype, self.input_u + other.input_u, layers, self.input_tiny + other.input_tiny
+        )
 
     def output_error(
         self,
@@ -121,12 +152,15 @@ class RoundingModel:
     ) -> tuple[FloatArray, list[FloatArray], list[tuple[FloatArray, FloatArray]]]:
         """Crude output error, each layer's fresh rounding error (input cast first) and ReLU slope ranges."""
         m = np.maximum(np.abs(lo), np.abs(hi))
-        e = self.input_u * m
+        e = self.input_u * m + self.input_tiny
+        e[m.max(axis=1, initial=0.0) >= FLOAT_MAX[self.dtype] / 2] = np.inf  # the input cast may overflow
         fresh = [e]
         m = m + e
         slopes = []
         for i, (rl, (z_lo, z_hi)) in enumerate(zip(self.layers, pre)):
-            new = rl.gamma * (m @ rl.abs_W.T + rl.abs_b)
+            new = rl.gamma * (m @ rl.abs_W.T + rl.abs_b) + rl.tiny
+            overflow = rl.peak[0] + rl.peak[1] * m.max(axis=1, initial=0.0) >= 0.5
+            new[overflow] = np.inf
             fresh.append(new)
             e_z = e @ rl.abs_W.T + new
             e_z = np.where(np.isnan(e_z), np.inf, e_z)

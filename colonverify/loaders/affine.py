@@ -5,9 +5,12 @@ and calls the operations of ``AffineTracer`` on the tensors that depend on the n
 constants stay numpy arrays, folded by the frontend with the framework's own semantics. A ``Sym`` holds
 an affine function of the current layer's input as a stack ``(1 + d, *shape)``: ``stack[0]`` the offset,
 ``stack[1 + i]`` the coefficient of input ``i``. Beside it, ``abs`` is the same stack built from the
-absolute values of every operation's constants and ``gamma`` the sum of the operations' relative rounding
-factors: the chain the runtime evaluates in its own float32/float64 arithmetic, before any folding
-(``colonverify.rounding``). A ``relu`` closes one Network layer.
+absolute values of every operation's constants, ``gamma`` the sum of the operations' relative rounding
+factors and ``tiny`` the absolute error results in the subnormal range can add (each multiplication's,
+amplified by the constants after it): the chain the runtime evaluates in its own float32/float64
+arithmetic, before any folding (``colonverify.rounding``). The tracer also keeps, per layer, how close
+any intermediate value of the chain can come to the dtype's largest finite number (``peak``), so that
+a chain that may overflow is never called exact. A ``relu`` closes one Network layer.
 
 Tensors still needed after a ReLU (skip connections, a branch computed later) are carried through it
 exactly: ``v = relu(v) - relu(-v)``, two extra neurons per carried value.
@@ -20,7 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from colonverify.network import Affine, Network
-from colonverify.rounding import UNIT_ROUNDOFF, LayerRounding, RoundingModel, gamma
+from colonverify.rounding import FLOAT_MAX, SUBNORMAL, UNIT_ROUNDOFF, LayerRounding, RoundingModel, gamma
 
 FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 
@@ -36,14 +39,17 @@ class TranslationError(Exception):
 class Sym:
     """A tensor that is an affine function of the current layer input (see the module docstring)."""
 
-    __slots__ = ("stack", "abs", "gamma", "dtype", "layer")
+    __slots__ = ("stack", "abs", "gamma", "tiny", "dtype", "layer")
 
     def __init__(
-        self, stack: np.ndarray, abs_: np.ndarray, gamma_: float, dtype: np.dtype, layer: int
-    ) -> None:
+        self, stack: np.ndarray, abs_: np.ndarray, gamma_: float, dtype: np.dtype, layer: int,
+        tiny: np.ndarray | None = None,
+    ) -> None:  # fmt: skip
         self.stack = stack
         self.abs = abs_
         self.gamma = float(gamma_)
+        self.tiny = np.zeros(stack.shape[1:]) if tiny is None else np.broadcast_to(tiny, stack.shape[1:])
+        """Per element, the absolute error underflow can have added in this layer's chain."""
         self.dtype = np.dtype(dtype)
         self.layer = layer
 
@@ -59,7 +65,8 @@ class Sym:
 
 
 def _is_exact_scale(c: np.ndarray) -> bool:
-    """Multiplying by powers of two (and 0) rounds nothing (away from under/overflow)."""
+    """Multiplying by powers of two (and 0) rounds nothing away from under/overflow (``Sym.tiny`` and the
+    tracer's ``peak`` account for those)."""
     mant, _ = np.frexp(np.asarray(c, dtype=np.float64))
     return bool(np.all((mant == 0) | (np.abs(mant) == 0.5)))
 
@@ -72,6 +79,7 @@ class AffineTracer:
         self.rounding: list[LayerRounding] = []
         self.layer = 0
         self.input_dtype: np.dtype | None = None
+        self._peak = (0.0, 0.0)  # this layer's (offset, coefficient) magnitudes over the dtype's maximum
 
     # ---- helpers --------------------------------------------------------------------------------
     def _u(self, dtype: np.dtype) -> float:
@@ -84,8 +92,21 @@ class AffineTracer:
             if x.dtype not in FLOAT_DTYPES:
                 raise TranslationError(f"arithmetic in {x.dtype} is not supported (float32/float64 only)")
 
-    def _new(self, stack: np.ndarray, abs_: np.ndarray, g: float, dtype: np.dtype) -> Sym:
-        return Sym(stack, abs_, g, dtype, self.layer)
+    def _eta(self, dtype: np.dtype) -> float:
+        return SUBNORMAL[np.dtype(dtype).name]
+
+    def _new(
+        self, stack: np.ndarray, abs_: np.ndarray, g: float, dtype: np.dtype, tiny: np.ndarray | None = None
+    ) -> Sym:
+        """A new tensor of this layer; its magnitudes raise the layer's ``peak`` (overflow check)."""
+        dtype = np.dtype(dtype)
+        if dtype in FLOAT_DTYPES and abs_.size:
+            top = float(FLOAT_MAX[dtype.name])
+            with np.errstate(over="ignore", invalid="ignore"):
+                off = float(np.max(abs_[0])) / top
+                coef = float(np.max(abs_[1:].sum(axis=0))) / top if abs_.shape[0] > 1 else 0.0
+            self._peak = (max(self._peak[0], off), max(self._peak[1], coef))
+        return Sym(stack, abs_, g, dtype, self.layer, tiny)
 
     def constant(self, c: np.ndarray, like: Sym) -> Sym:
         """A constant as a Sym of the current layer (zero coefficients), for concatenations."""
@@ -93,7 +114,7 @@ class AffineTracer:
         d = like.stack.shape[0] - 1
         stack = np.zeros((1 + d, *c.shape))
         stack[0] = c
-        return self._new(stack, np.abs(stack), 0.0, like.dtype)
+        return Sym(stack, np.abs(stack), 0.0, like.dtype, self.layer)
 
     # ---- graph boundary -------------------------------------------------------------------------
     def input(self, shape: Sequence[int], dtype: np.dtype) -> Sym:
@@ -118,10 +139,13 @@ class AffineTracer:
         abses = [r.abs.reshape(r.abs.shape[0], -1) for r in rows]
         S = np.concatenate(stacks, axis=1)
         A = np.concatenate(abses, axis=1)
+        tiny = np.concatenate([np.asarray(r.tiny, dtype=np.float64).reshape(-1) for r in rows])
         if not np.all(np.isfinite(S)):
             raise TranslationError("the model has non-finite (NaN or infinite) weights or offsets")
         self.layers.append(Affine(S[1:].T, S[0]))
-        self.rounding.append(LayerRounding(A[1:].T, A[0], max(r.gamma for r in rows)))
+        peak = self._peak if np.all(np.isfinite(self._peak)) else (np.inf, np.inf)
+        self.rounding.append(LayerRounding(A[1:].T, A[0], max(r.gamma for r in rows), tiny, peak))
+        self._peak = (0.0, 0.0)
 
     def relu(self, x: Sym, carry: Sequence[Sym] = ()) -> tuple[Sym, list[Sym]]:
         """``max(x, 0)``, closing a layer; ``carry`` are other tensors still used later (returned anew)."""
@@ -153,12 +177,13 @@ class AffineTracer:
         self._close([out])
         dtype = self.input_dtype or np.dtype(np.float32)
         u_in = 0.0 if dtype == np.float64 else self._u(dtype)
-        return Network(tuple(self.layers)), RoundingModel(dtype.name, u_in, tuple(self.rounding))
+        tiny_in = 0.0 if dtype == np.float64 else self._eta(dtype)
+        return Network(tuple(self.layers)), RoundingModel(dtype.name, u_in, tuple(self.rounding), tiny_in)
 
     # ---- linear operations ----------------------------------------------------------------------
     def neg(self, x: Sym) -> Sym:
         """``-x`` (exact)."""
-        return self._new(-x.stack, x.abs, x.gamma, x.dtype)
+        return self._new(-x.stack, x.abs, x.gamma, x.dtype, x.tiny)
 
     def add(self, x: Sym, y: Sym | np.ndarray) -> Sym:
         """``x + y`` with numpy broadcasting; ``y`` a Sym of the same layer or a constant."""
@@ -169,13 +194,15 @@ class AffineTracer:
             sx, sy = np.broadcast_to(x.stack, (d, *shape)), np.broadcast_to(y.stack, (d, *shape))
             ax, ay = np.broadcast_to(x.abs, (d, *shape)), np.broadcast_to(y.abs, (d, *shape))
             dtype = np.promote_types(x.dtype, y.dtype)
-            return self._new(sx + sy, ax + ay, max(x.gamma, y.gamma) + self._u(dtype), dtype)
+            tiny = x.tiny + y.tiny  # a sum in the subnormal range is exact
+            return self._new(sx + sy, ax + ay, max(x.gamma, y.gamma) + self._u(dtype), dtype, tiny)
         c, stack, abs_ = self._with_constant(x, y)
         stack, abs_ = np.array(stack), np.array(abs_)
         stack[0] = stack[0] + c
         abs_[0] = abs_[0] + np.abs(c)
         exact = not np.any(c)
-        return self._new(stack, abs_, x.gamma + (0.0 if exact else _CONST_OP * self._u(x.dtype)), x.dtype)
+        g = x.gamma + (0.0 if exact else _CONST_OP * self._u(x.dtype))
+        return self._new(stack, abs_, g, x.dtype, np.broadcast_to(x.tiny, stack.shape[1:]))
 
     def _with_constant(self, x: Sym, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``c`` as float64 and ``x``'s stacks broadcast to the common shape (read-only views)."""
@@ -193,7 +220,9 @@ class AffineTracer:
         c, stack, abs_ = self._with_constant(x, c)
         stack, abs_ = stack * c, abs_ * np.abs(c)
         g = x.gamma + extra_u + (0.0 if _is_exact_scale(c) else _CONST_OP * self._u(x.dtype))
-        return self._new(stack, abs_, g, x.dtype)
+        # even a power of two loses digits when the product is subnormal (x * 2**-140 * 2**140 != x)
+        tiny = x.tiny * np.abs(c) + np.where(c != 0, _CONST_OP * self._eta(x.dtype), 0.0)
+        return self._new(stack, abs_, g, x.dtype, tiny)
 
     def div(self, x: Sym, c: np.ndarray) -> Sym:
         """``x / c`` for a constant ``c`` (one rounding, like the runtime's division)."""
@@ -203,7 +232,8 @@ class AffineTracer:
         c, stack, abs_ = self._with_constant(x, c)
         stack, abs_ = stack / c, abs_ * np.abs(1.0 / c)
         g = x.gamma + (0.0 if _is_exact_scale(c) else _CONST_OP * self._u(x.dtype))
-        return self._new(stack, abs_, g, x.dtype)
+        tiny = x.tiny * np.abs(1.0 / c) + _CONST_OP * self._eta(x.dtype)
+        return self._new(stack, abs_, g, x.dtype, tiny)
 
     def matmul(self, x: Sym, w: np.ndarray) -> Sym:
         """``x @ w`` (numpy/ONNX MatMul semantics) for a constant ``w``."""
@@ -224,7 +254,8 @@ class AffineTracer:
         else:
             stack = np.matmul(x.stack, w)
             abs_ = np.matmul(x.abs, np.abs(w))
-        return self._new(stack, abs_, x.gamma + gamma(k, self._u(x.dtype)), x.dtype)
+        tiny = np.matmul(x.tiny, np.abs(w)) + 2 * k * self._eta(x.dtype)  # each product may underflow
+        return self._new(stack, abs_, x.gamma + gamma(k, self._u(x.dtype)), x.dtype, tiny)
 
     def rmatmul(self, c: np.ndarray, x: Sym) -> Sym:
         """``c @ x`` (numpy/ONNX MatMul semantics) for a constant ``c``."""
@@ -238,9 +269,9 @@ class AffineTracer:
             raise TranslationError(f"MatMul shapes {c.shape} and {x.shape} do not match")
         if len(x.shape) == 1:
             if c.ndim == 1:
-                stack, abs_ = x.stack @ c, x.abs @ np.abs(c)
+                stack, abs_, tiny = x.stack @ c, x.abs @ np.abs(c), x.tiny @ np.abs(c)
             elif c.ndim == 2:
-                stack, abs_ = x.stack @ c.T, x.abs @ np.abs(c).T
+                stack, abs_, tiny = x.stack @ c.T, x.abs @ np.abs(c).T, np.abs(c) @ x.tiny
             else:
                 raise TranslationError("MatMul of a batched matrix with a vector is not supported")
         else:
@@ -249,9 +280,12 @@ class AffineTracer:
             if c.ndim == 1:
                 stack = np.matmul(c[None, :], x.stack)[..., 0, :]
                 abs_ = np.matmul(np.abs(c)[None, :], x.abs)[..., 0, :]
+                tiny = np.matmul(np.abs(c)[None, :], x.tiny)[..., 0, :]
             else:
                 stack, abs_ = np.matmul(c, x.stack), np.matmul(np.abs(c), x.abs)
-        return self._new(stack, abs_, x.gamma + gamma(k, self._u(x.dtype)), x.dtype)
+                tiny = np.matmul(np.abs(c), x.tiny)
+        tiny = tiny + 2 * k * self._eta(x.dtype)  # each product may underflow
+        return self._new(stack, abs_, x.gamma + gamma(k, self._u(x.dtype)), x.dtype, tiny)
 
     def cast(self, x: Sym, dtype: np.dtype) -> Sym:
         """Conversion to float32/float64 (narrowing rounds once); any other type is refused."""
@@ -259,8 +293,9 @@ class AffineTracer:
         dtype = np.dtype(dtype)
         if dtype not in FLOAT_DTYPES:
             raise TranslationError(f"cast of an input-dependent tensor to {dtype} is not supported")
-        g = x.gamma + (self._u(dtype) if dtype.itemsize < x.dtype.itemsize else 0.0)
-        return self._new(x.stack, x.abs, g, dtype)
+        narrow = dtype.itemsize < x.dtype.itemsize
+        g = x.gamma + (self._u(dtype) if narrow else 0.0)
+        return self._new(x.stack, x.abs, g, dtype, x.tiny + (self._eta(dtype) if narrow else 0.0))
 
     # ---- exact rearrangements -------------------------------------------------------------------
     def reshape(self, x: Sym, shape: Sequence[int]) -> Sym:
@@ -268,9 +303,10 @@ class AffineTracer:
         self._check(x)
         d = x.stack.shape[0]
         try:
-            return self._new(x.stack.reshape(d, *shape), x.abs.reshape(d, *shape), x.gamma, x.dtype)
+            stack, abs_ = x.stack.reshape(d, *shape), x.abs.reshape(d, *shape)
         except ValueError:
             raise TranslationError(f"cannot reshape {x.shape} to {tuple(shape)}") from None
+        return self._new(stack, abs_, x.gamma, x.dtype, np.reshape(x.tiny, stack.shape[1:]))
 
     def transpose(self, x: Sym, perm: Sequence[int]) -> Sym:
         """Permute the axes."""
@@ -279,7 +315,8 @@ class AffineTracer:
         if sorted(perm) != list(range(len(x.shape))):
             raise TranslationError(f"perm {perm} is not a permutation of the {len(x.shape)} axes")
         axes = [0] + [p + 1 for p in perm]
-        return self._new(np.transpose(x.stack, axes), np.transpose(x.abs, axes), x.gamma, x.dtype)
+        stack, abs_ = np.transpose(x.stack, axes), np.transpose(x.abs, axes)
+        return self._new(stack, abs_, x.gamma, x.dtype, np.transpose(x.tiny, perm))
 
     def take(self, x: Sym, indices: np.ndarray, axis: int) -> Sym:
         """Gather along ``axis`` with integer ``indices`` (negative ones count from the end)."""
@@ -293,8 +330,9 @@ class AffineTracer:
             raise TranslationError(f"gather index out of range for an axis of size {n}")
         idx = np.where(idx < 0, idx + n, idx)
         return self._new(
-            np.take(x.stack, idx, axis=axis + 1), np.take(x.abs, idx, axis=axis + 1), x.gamma, x.dtype
-        )
+            np.take(x.stack, idx, axis=axis + 1), np.take(x.abs, idx, axis=axis + 1), x.gamma, x.dtype,
+            np.take(x.tiny, idx, axis=axis),
+        )  # fmt: skip
 
     def slice(self, x: Sym, axis: int, start: int, stop: int, step: int) -> Sym:
         """Python slicing ``[start:stop:step]`` along ``axis`` (clamped like ONNX Slice)."""
@@ -304,7 +342,7 @@ class AffineTracer:
         axis = self._axis(x, axis)
         sl = [slice(None)] * (len(x.shape) + 1)
         sl[axis + 1] = slice(start, stop, step)
-        return self._new(x.stack[tuple(sl)], x.abs[tuple(sl)], x.gamma, x.dtype)
+        return self._new(x.stack[tuple(sl)], x.abs[tuple(sl)], x.gamma, x.dtype, x.tiny[tuple(sl[1:])])
 
     def concat(self, xs: Sequence[Sym | np.ndarray], axis: int) -> Sym:
         """Concatenate Syms and constants along ``axis``."""
@@ -320,8 +358,9 @@ class AffineTracer:
         except ValueError:
             raise TranslationError("concatenated tensors have mismatched shapes") from None
         abs_ = np.concatenate([s.abs for s in syms], axis=axis + 1)
+        tiny = np.concatenate([s.tiny for s in syms], axis=axis)
         dtype = np.result_type(*[s.dtype for s in syms])
-        return self._new(stack, abs_, max(s.gamma for s in syms), dtype)
+        return self._new(stack, abs_, max(s.gamma for s in syms), dtype, tiny)
 
     def expand(self, x: Sym, shape: Sequence[int]) -> Sym:
         """Broadcast to ``shape`` (numpy rules)."""
@@ -336,6 +375,7 @@ class AffineTracer:
             np.array(np.broadcast_to(x.abs, (d, *out))),
             x.gamma,
             x.dtype,
+            np.broadcast_to(x.tiny, out),
         )
 
     def _axis(self, x: Sym, axis: int) -> int:

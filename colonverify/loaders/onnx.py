@@ -1,8 +1,10 @@
 """ONNX model -> Network (through the shared affine tracer), and Network -> ONNX.
 
-Nodes are visited in graph order. A node whose inputs are all constants is folded by the ONNX reference
-implementation of that very operator (``onnx.reference``), with the tensors' real types: ``Cast`` to an
-integer truncates, integer arithmetic stays integer, exactly as in onnxruntime. A node on an
+Nodes are visited in graph order. A node whose inputs are all constants takes the value onnxruntime
+itself computes for it (every such tensor fetched in one run of the model, on a zero input): the
+runtime's own kernels and types, so ``Cast`` to an integer truncates, integer arithmetic stays integer
+and ``Tanh(c)`` is the runtime's float32, not numpy's (``onnx.reference`` differs from onnxruntime in the
+last bit of Tanh, Exp, Erf..., which a later scale can magnify). A node on an
 input-dependent tensor must be one of ``VARIABLE_OPS``, translated with its documented semantics
 (attributes, opset-specific inputs and modes included); anything else is refused, all such nodes listed
 at once with their names. Symbolic batch dimensions are fixed to 1.
@@ -82,6 +84,8 @@ class _Converter:
         self.values: dict[str, np.ndarray | Sym] = {}
         self.tracer = AffineTracer()
         self.last_use: dict[str, int] = {}
+        self.feed: tuple[str, tuple[int, ...], np.dtype] | None = None  # the input onnxruntime is run on
+        self.runtime_constants: dict[str, np.ndarray] | None = None
 
     def fail(self, node: Any, message: str) -> ModelLoadError:
         name = node.name or node.op_type
@@ -122,6 +126,7 @@ class _Converter:
         shape = tuple(1 if d is None else d for d in dims)
         if int(np.prod(shape)) > 100_000:
             raise ModelLoadError(self.path, f"input of shape {tuple(dims)} is too large for this verifier")
+        self.feed = (inp.name, shape, dtype)
         self._check_supported()
         out_name = self.graph.output[0].name
         for i, node in enumerate(self.graph.node):
@@ -160,6 +165,14 @@ class _Converter:
             raise ModelLoadError(self.path, str(exc)) from None
         return Translation(net, rounding, dims, dtype)
 
+    def _variable_names(self) -> set[str]:
+        """The tensors that depend on the input's values (a Shape or Size of one does not)."""
+        variable = {i.name for i in self.graph.input if i.name not in self.values}
+        for node in self.graph.node:
+            if any(n in variable for n in node.input if n) and node.op_type not in ("Shape", "Size"):
+                variable.update(o for o in node.output if o)
+        return variable
+
     def _check_supported(self) -> None:
         """List every operator that would act on an input-dependent tensor but is not translated."""
         variable = {i.name for i in self.graph.input if i.name not in self.values}
@@ -179,42 +192,49 @@ class _Converter:
             )
 
     # ---- constants ------------------------------------------------------------------------------
-    def _fold(self, node: Any, ins: list[np.ndarray | None]) -> list[np.ndarray]:
-        """Evaluate a constant-only node with the ONNX reference implementation of its operator."""
+    def _fold(self, node: Any, ins: list[np.ndarray | None]) -> list[np.ndarray | None]:
+        """A constant-only node's outputs: as onnxruntime computes them (``Constant`` nodes decoded)."""
         if node.op_type == "Constant":
             value = _constant_value(node)
             if value is not None:
                 return [value]
-        import onnx
-        from onnx import helper
-        from onnx.reference import ReferenceEvaluator
-
-        names = [f"i{k}" if n else "" for k, n in enumerate(node.input)]
-        feeds = {nm: v for nm, v in zip(names, ins) if nm}
-        inputs = [
-            helper.make_tensor_value_info(nm, helper.np_dtype_to_tensor_dtype(np.asarray(v).dtype), None)
-            for nm, v in feeds.items()
-        ]
-        outs = [f"o{k}" if n else "" for k, n in enumerate(node.output)]
-        clone = onnx.NodeProto()
-        clone.CopyFrom(node)
-        del clone.input[:]
-        clone.input.extend(names)
-        del clone.output[:]
-        clone.output.extend(outs)
-        graph = helper.make_graph(
-            [clone], "fold", inputs, [helper.make_value_info(o, onnx.TypeProto()) for o in outs if o]
-        )
-        model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", self.opset)])
+        if self.runtime_constants is None:
+            self.runtime_constants = self._run_constants()
         try:
-            results = ReferenceEvaluator(model).run(None, {k: np.asarray(v) for k, v in feeds.items()})
+            return [np.asarray(self.runtime_constants[o]) if o else None for o in node.output]
+        except KeyError:
+            raise self.fail(node, "onnxruntime computes no value for it") from None
+
+    def _run_constants(self) -> dict[str, np.ndarray]:
+        """Every output of a constant-only node, from one onnxruntime run of the model (on a zero input:
+        they do not depend on its values), so that folded constants are the runtime's, bit for bit."""
+        import onnx
+        import onnxruntime as ort
+        from onnx import helper
+
+        assert self.feed is not None
+        variable = self._variable_names()
+        names = [
+            o for node in self.graph.node if not any(n in variable for n in node.input if n)
+            for o in node.output if o
+        ]  # fmt: skip
+        model = onnx.ModelProto()
+        model.CopyFrom(self.model)
+        have = {o.name for o in model.graph.output}
+        model.graph.output.extend(helper.make_value_info(o, onnx.TypeProto()) for o in names if o not in have)
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = opts.inter_op_num_threads = 1
+        opts.log_severity_level = 3
+        name, shape, dtype = self.feed
+        try:
+            session = ort.InferenceSession(
+                model.SerializeToString(), sess_options=opts, providers=["CPUExecutionProvider"]
+            )
+            values = session.run(names, {name: np.zeros(shape, dtype=dtype)})
         except Exception as exc:
-            why = (str(exc).strip().splitlines() or [""])[0][:200]
-            raise self.fail(
-                node, f"cannot be evaluated on its constant inputs ({type(exc).__name__}: {why})"
-            ) from None
-        it = iter(results)
-        return [np.asarray(next(it)) if o else None for o in outs]
+            why = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+            raise ModelLoadError(self.path, f"onnxruntime cannot evaluate its constants: {why}") from None
+        return {o: np.asarray(v) for o, v in zip(names, values)}
 
     def _const(self, node: Any, k: int) -> np.ndarray | None:
         """Input ``k`` of ``node`` as a constant (``None`` when absent); a Sym there is refused."""

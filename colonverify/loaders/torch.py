@@ -1105,6 +1105,42 @@ def _check_dtypes(path: Path, module: Any) -> np.dtype:
     return np.dtype(np.float64) if dtypes == {torch.float64} else np.dtype(np.float32)
 
 
+_HOOK_DICTS = ("_forward_hooks", "_forward_pre_hooks")
+
+
+def _check_hooks(path: Path, module: Any) -> None:
+    """Refuse forward hooks: ``module(x)`` runs them, but neither fx nor a TorchScript graph shows them.
+
+    A hook may rewrite any layer's input or output (pickled with the module), so the translated forward
+    would not be what the file computes. TorchScript compiles a submodule's hooks into its parent's
+    graph (translated like the rest); only the root's are run outside it.
+    """
+    torch = _torch()
+    if isinstance(module, torch.jit.ScriptModule):
+        c = module._c
+        hooks = [("the model", h) for h in (*c._get_forward_hooks(), *c._get_forward_pre_hooks())]
+    else:
+        hooks = [
+            (f"module {name!r}" if name else "the model", h)
+            for name, m in module.named_modules()
+            for attr in _HOOK_DICTS
+            for h in (getattr(m, attr, None) or {}).values()
+        ]
+        glob = torch.nn.modules.module
+        hooks += [("every module", h) for d in ("_global_forward_hooks", "_global_forward_pre_hooks")
+                  for h in getattr(glob, d, {}).values()]  # fmt: skip
+        if type(module).__call__ is not torch.nn.Module.__call__:
+            hooks.append(("the model", type(module).__call__))
+    if hooks:
+        where, h = hooks[0]
+        name = getattr(h, "__name__", type(h).__name__)
+        raise UnsupportedLayerError(
+            path,
+            f"{where} has a forward hook or call override ({name}) that is not part of forward(): remove it "
+            "(or fold it into forward) before saving",
+        )
+
+
 def _input_width(path: Path, module: Any, dtype: np.dtype) -> int:
     """The feature width the model accepts: the first Linear/BatchNorm's width that a dry run confirms."""
     torch = _torch()
@@ -1114,7 +1150,9 @@ def _input_width(path: Path, module: Any, dtype: np.dtype) -> int:
         for attr in ("in_features", "num_features") if kind in ("Linear", "BatchNorm1d") else ():
             if isinstance(getattr(m, attr, None), int):
                 candidates.append(getattr(m, attr))
-    matrices = [p for _, p in module.named_parameters() if p.ndim == 2]
+    tensors = [p for _, p in module.named_parameters()]
+    tensors += [b for _, b in module.named_buffers() if b is not None]  # weights kept as buffers too
+    matrices = [p for p in tensors if p.ndim == 2 and p.dtype.is_floating_point]
     candidates += [int(p.shape[1]) for p in matrices]  # nn.Linear's (out, in) and F.linear
     candidates += [int(p.shape[0]) for p in matrices]  # raw ``x @ W`` with W of shape (in, out)
     tried, last = [], ""
@@ -1139,6 +1177,7 @@ def _input_width(path: Path, module: Any, dtype: np.dtype) -> int:
 def _translate_module(path: Path, module: Any) -> Translation:
     """A pickled nn.Module: translate its forward as captured by torch.fx."""
     torch = _torch()
+    _check_hooks(path, module)
     dtype = _check_dtypes(path, module)
     try:
         with warnings.catch_warnings():
@@ -1155,6 +1194,7 @@ def _translate_module(path: Path, module: Any) -> Translation:
 
 def _translate_script(path: Path, module: Any) -> Translation:
     """A TorchScript module: translate its inlined graph."""
+    _check_hooks(path, module)
     dtype = _check_dtypes(path, module)
     width = _input_width(path, module, dtype)
     return _JitFrontend(path).run(module, width, dtype)
@@ -1243,16 +1283,13 @@ def read_torch(path: str | Path, data: bytes | None = None) -> tuple[Translation
 def torch_runtime(path: Path, module: Any) -> Callable[[np.ndarray], np.ndarray]:
     """A function ``x (N, n_in) float64 -> y (N, n_out) float64`` running the torch module."""
     torch = _torch()
-    try:
-        dtype = next(module.parameters()).dtype
-    except StopIteration:
-        dtype = torch.float32
+    dtype = getattr(torch, _check_dtypes(path, module).name)  # the dtype the translation was made for
 
     def run(x: np.ndarray) -> np.ndarray:
         x = np.atleast_2d(np.asarray(x, dtype=np.float64))
         try:
-            with torch.no_grad():
-                y = module(torch.as_tensor(x, dtype=dtype))
+            with torch.no_grad():  # a copy: a forward that writes into its input must not change ``x``
+                y = module(torch.tensor(x, dtype=dtype))
         except Exception as exc:  # the file's own code failing on a batch is the file's problem
             raise ModelLoadError(
                 path, f"forward() fails on a batch of {len(x)} inputs ({type(exc).__name__})"

@@ -19,7 +19,7 @@ import numpy as np
 from colonverify.errors import PropertyParseError
 from colonverify.properties.property import Box, HalfSpaces, Property, Region
 
-_VAR = re.compile(r"^([XY])_(\d+)$")
+_VAR = re.compile(r"^([XY])_(0|[1-9][0-9]*)$")  # X_01 is another symbol, not X_1
 _NUMBER = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
 """SMT-LIB decimals (and scientific notation, as VNN-COMP files use); no nan, inf, or ``0_6``."""
 MAX_ABS_CONSTANT = 1e15

@@ -85,7 +85,8 @@ def _finish(
         status, reason = Status.UNKNOWN, "the engine claimed unsat without a proved margin"  # guard
     if status in (Status.UNKNOWN, Status.TIMEOUT) and margin_upper is not None:
         if margin_upper < -options.tolerance:  # proved, but not by more than the rounding can take
-            reason = f"proved margin <= {margin_upper:.3g} but {dtype} rounding of the model may reach {rounding:.3g}"  # noqa: E501
+            reach = f"may reach {rounding:.3g}" if np.isfinite(rounding) else "is unbounded (it may overflow)"
+            reason = f"proved margin <= {margin_upper:.3g} but {dtype} rounding of the model {reach}"
     margin = {Status.SAT: margin_lower, Status.UNSAT: margin_upper}.get(status)
     return Verdict(
         status,

@@ -148,7 +148,7 @@ def _piece_lp(
     last = folded.layers[-1]
     cols = list(group)
     S, c = (last.W @ W_x)[cols], (last.W @ b_x + last.b)[cols]
-    phases = np.vstack(rows)
+    phases = np.vstack(rows) if rows else np.zeros((0, n))  # no hidden layer: one piece, the box
     A = np.block([[phases, np.zeros((phases.shape[0], 1))], [-S, np.ones((len(cols), 1))]])
     r_idx, c_idx = np.nonzero(A)
     lp = hp.HighsLp()

@@ -175,6 +175,32 @@ def test_cast_to_integer_in_a_constant_truncates_like_onnxruntime(tmp_path, rng)
     _agrees(path)
 
 
+def test_constants_are_folded_by_onnxruntime_itself(tmp_path, rng):
+    """(Tanh(c) - 1) * 2^16: onnxruntime's float32 Tanh(8.470603) is 1.0000001, numpy's (the ONNX reference
+    evaluator's) 0.99999988; the scale makes the last bit worth 0.016 of bias. The folded bias is the
+    runtime's."""
+    c = np.float32(8.470603)
+    nodes = [
+        helper.make_node("Tanh", ["c"], ["t"]),
+        helper.make_node("Sub", ["t", "one"], ["d"]),
+        helper.make_node("Mul", ["d", "scale"], ["bias"]),
+        helper.make_node("MatMul", ["x", "W"], ["z"]),
+        helper.make_node("Add", ["z", "bias"], ["y"]),
+    ]
+    inits = [
+        _init("c", [c]),
+        _init("one", [1.0]),
+        _init("scale", [2.0**16]),
+        _init("W", rng.normal(size=(N_IN, 1))),
+    ]
+    path = _model(tmp_path, nodes, inits)
+    model = load_model(path)
+    t = model.runtime(np.zeros((1, N_IN)))[0, 0]  # the output at x = 0 is the bias
+    assert t == pytest.approx((np.float32(1.0000001) - np.float32(1.0)) * 2.0**16, rel=1e-6)
+    assert model.network.layers[-1].b[0] == t
+    _agrees(path)
+
+
 def test_dropout_in_training_mode_is_refused(tmp_path, rng):
     nodes = [
         helper.make_node("Dropout", ["x", "r", "mode"], ["d"], name="drop"),

@@ -423,3 +423,86 @@ def test_raw_matmul_parameters_give_the_input_width(tmp_path, how):
     with torch.no_grad():
         expected = module(torch.tensor(x, dtype=torch.float32)).numpy()
     np.testing.assert_allclose(model.network.forward(x), expected, rtol=1e-4, atol=1e-4)
+
+
+def _bump_hook(module, inputs, output):
+    """A forward hook that adds a local ReLU bump at x = 0.75 (pickled with the module)."""
+    x = inputs[0]
+    return output + 100 * torch.relu(0.01 - (x - 0.75).abs().sum(dim=1, keepdim=True))
+
+
+@pytest.mark.parametrize("where", ["root", "child", "global"])
+def test_forward_hooks_are_refused(tmp_path, where):
+    """``module(x)`` runs hooks that fx does not see: translating without them verifies another function."""
+    module = _mlp((2, 4, 1)).eval()
+    target = module if where == "root" else module[0]
+    handle = None
+    if where == "global":
+        handle = torch.nn.modules.module.register_module_forward_hook(lambda m, i, o: o)
+    else:
+        target.register_forward_hook(_bump_hook)
+    try:
+        torch.save(module, tmp_path / "m.pt")
+        with pytest.raises(UnsupportedLayerError, match="forward hook"):
+            load_model(tmp_path / "m.pt")
+    finally:
+        if handle is not None:
+            handle.remove()
+
+
+def test_torchscript_root_hook_is_refused(tmp_path):
+    from typing import Tuple  # noqa: UP035 -- TorchScript reads the annotation
+
+    def double(module, inputs: Tuple[torch.Tensor], output: torch.Tensor):  # noqa: UP006
+        return output * 2
+
+    module = _mlp().eval()
+    module.register_forward_hook(double)
+    torch.jit.script(module).save(str(tmp_path / "m.pt"))
+    with pytest.raises(UnsupportedLayerError, match="forward hook"):
+        load_model(tmp_path / "m.pt")
+
+
+class _BufferLinear(nn.Module):
+    """y = W x + b with W, b float64 buffers and no parameters at all."""
+
+    def __init__(self):
+        super().__init__()
+        self.register_buffer("W", torch.tensor([[1e6]], dtype=torch.float64))
+        self.register_buffer("b", torch.tensor([-1e5], dtype=torch.float64))
+
+    def forward(self, x):
+        return x @ self.W.T + self.b
+
+
+@pytest.mark.parametrize("how", ["pickle", "script"])
+def test_buffer_only_float64_model_is_run_in_the_dtype_it_was_translated_for(tmp_path, how):
+    """The replay runtime feeds the dtype the translation assumed (parameters and buffers alike): float32
+    inputs would make 1e6 x - 1e5 reach 0.0015 at x = 0.1, where float64 gives 0."""
+    module = _BufferLinear().eval()
+    model = load_model(_save(module, tmp_path / "m.pt", how))
+    assert model.rounding.dtype == "float64"
+    x = np.array([[0.1]])
+    with torch.no_grad():
+        ref = module(torch.tensor(x)).numpy()
+    np.testing.assert_array_equal(model.runtime(x), ref)
+
+
+class _HalvesItsInput(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.l = nn.Linear(1, 1).double()
+        with torch.no_grad():
+            self.l.weight.fill_(1.0)
+            self.l.bias.fill_(0.0)
+
+    def forward(self, x):
+        x.mul_(0.5)
+        return self.l(x)
+
+
+def test_a_forward_that_writes_into_its_input_leaves_the_caller_s_array_alone(tmp_path):
+    module = _HalvesItsInput().eval()
+    model = load_model(_save(module, tmp_path / "m.pt", "pickle"))
+    x = np.array([[1.0]])
+    assert model.runtime(x)[0, 0] == 0.5 and x[0, 0] == 1.0

@@ -122,6 +122,7 @@ def test_error_unbounded_input():
         ("(assert (<= (+ X_0 X_1) 0))", "only box constraints"),
         ("(assert (not (<= Y_0 0)))", "'not' is not supported"),
         ("(assert (<= Y_0 foo))", "unknown symbol 'foo'"),
+        ("(assert (<= Y_01 0))", "unknown symbol 'Y_01'"),  # another symbol, not Y_1
         ("(frobnicate)", "unsupported command"),
     ],
 )
@@ -136,6 +137,7 @@ def test_error_declarations():
     )
     assert "no assert" in str(_error(HEADER))
     assert "only Real" in str(_error("(declare-const X_0 Int)\n"))
+    assert "must be named X_i" in str(_error("(declare-const X_00 Real)\n"))
 
 
 def test_dimension_mismatch_with_network(tmp_path):

@@ -113,6 +113,17 @@ def test_piece_ascent_climbs_to_the_exact_optimum_of_a_linear_piece():
     assert np.all((X >= 0) & (X <= 1))
 
 
+def test_piece_ascent_on_a_network_without_hidden_layers():
+    """An affine network is one piece (no ReLU phases to encode): the LP alone reaches the optimum."""
+    from colonverify.verify.attack import piece_ascent
+    from colonverify.verify.split import _fold
+
+    region = _wedge().regions[0]
+    folded, groups, _ = _fold(region, Network((Affine(np.eye(2), np.zeros(2)),)))
+    X, m = piece_ascent(folded, groups, np.array([[0.1, 0.9]]), region.box.lo, region.box.hi, 3, 10)
+    np.testing.assert_allclose(m, 0.05, atol=1e-7)
+
+
 def test_piece_ascent_never_passes_the_exact_maximum_and_never_falls(rng):
     """On random networks (many pieces) the climb only moves up, stays in the box, and cannot beat the
     MILP's optimum of the margin."""
