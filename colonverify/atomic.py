@@ -17,22 +17,36 @@ from pathlib import Path
 from colonverify.errors import UsageError
 
 
-def check_output_path(path: str | Path, option: str) -> Path:
-    """Raise UsageError unless ``path`` can be written as a file (missing parent folders are created)."""
+def check_output_path(path: str | Path, option: str, create: bool = True) -> Path:
+    """Raise UsageError unless ``path`` can be written as a regular file.
+
+    Missing parent folders are created when ``create``; otherwise only their nearest existing ancestor is
+    checked (and ``write_atomic`` makes them when the file is written), so a run that fails on bad input
+    leaves no empty folders behind. A target that exists and is not a regular file (a FIFO, a device, a
+    socket) is refused: renaming a file over it would destroy it.
+    """
     path = Path(path)
     if path.is_dir():
         raise UsageError(f"{option} {path} is a directory, expected a file path")
+    if path.exists() and not path.is_file():
+        raise UsageError(f"{option} {path}: not a regular file (refusing to replace it)")
     parent = path.parent if str(path.parent) else Path(".")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"{option} {path}: cannot create folder {parent} ({exc.strerror or exc})") from None
-    if not parent.is_dir():
-        raise UsageError(f"{option} {path}: {parent} is not a folder")
-    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
+    if create:
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UsageError(
+                f"{option} {path}: cannot create folder {parent} ({exc.strerror or exc})"
+            ) from None
+    existing = parent
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise UsageError(f"{option} {path}: {existing} is not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
         raise UsageError(f"{option} {path}: not writable")
     try:  # the only reliable test (read-only mounts, quotas): create and remove a probe file
-        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=parent)
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=existing)
         os.close(fd)
         os.unlink(probe)
     except OSError as exc:
@@ -41,8 +55,14 @@ def check_output_path(path: str | Path, option: str) -> Path:
 
 
 def write_atomic(path: str | Path, data: str | bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder, fsync'ed, then renamed."""
+    """Write ``data`` to ``path`` through a temporary file in the same folder, fsync'ed, then renamed.
+
+    Missing parent folders are created. A ``path`` that exists and is not a regular file is refused
+    (UsageError) rather than replaced.
+    """
     path = Path(path)
+    if path.exists() and not path.is_file():  # a FIFO or a device: the rename would replace it
+        raise UsageError(f"{path}: not a regular file (refusing to replace it)")
     parent = path.parent if str(path.parent) else Path(".")
     parent.mkdir(parents=True, exist_ok=True)
     payload = data.encode("utf-8") if isinstance(data, str) else data

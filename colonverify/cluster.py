@@ -109,11 +109,34 @@ def import_ray() -> Any:
     return ray
 
 
+REACH_TIMEOUT_S = 5.0
+"""How long ``--address host:port`` may take to accept a TCP connection before the run is refused."""
+
+
+def check_reachable(address: str, timeout: float = REACH_TIMEOUT_S) -> None:
+    """UsageError unless ``host:port`` (or ``ray://host:port``) accepts a connection: Ray itself retries an
+    unreachable cluster for a minute or more, logging on stderr. ``auto`` and other forms are left to Ray."""
+    import socket
+
+    from colonverify.errors import UsageError
+
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isascii() or not port.isdigit() or not host:
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except (OSError, ValueError, OverflowError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc) or type(exc).__name__
+        raise UsageError(f"--address {address}: no Ray cluster reachable there ({why})") from None
+
+
 @contextlib.contextmanager
 def ray_session(workers: int, address: str | None) -> Iterator[Any]:
     """Connect to ``address`` (or start a local Ray with ``workers`` CPUs); shut down what we started."""
     ray = import_ray()
     started = False
+    if address is not None and not ray.is_initialized():
+        check_reachable(address)
     if not ray.is_initialized():
         env = {"env_vars": {var: "1" for var in THREAD_VARS}}
         kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "runtime_env": env}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated
@@ -14,6 +15,10 @@ from colonverify.errors import ColonverifyError
 
 debug_state = {"debug": False}
 
+MAX_PROCESSES = max(256, 4 * (os.cpu_count() or 1))
+"""The most worker processes ``--workers`` / ``--jobs`` accept: more is a typo, not a plan (``--jobs``
+splits a query into pieces per process, so 10**20 of them would never finish even splitting)."""
+
 
 def print_error(message: str) -> None:
     """Write one ``error: ...`` line on stderr (no markup, no wrapping)."""
@@ -21,6 +26,13 @@ def print_error(message: str) -> None:
 
     sys.stderr.write(f"error: {' '.join(message.split())}\n")
     sys.stderr.flush()
+
+
+def plain(text: object) -> str:
+    """``text`` escaped for Rich markup, so a name or path such as ``a[/b].onnx`` is shown, not parsed."""
+    from rich.markup import escape
+
+    return escape(str(text))
 
 
 def print_warning(message: str) -> None:
@@ -54,13 +66,13 @@ def check_output_dir(path: Path, option: str, create: bool = False) -> Path:
     writable folder (checked by creating and removing a probe file, which is what holds for root and on
     read-only mounts), and the folder is made only when the results are written.
     """
-    import os
     import tempfile
 
     from colonverify.errors import UsageError
 
     if path.exists() and not path.is_dir():
-        raise UsageError(f"{option} {path} is a file, expected a folder")
+        what = "a file" if path.is_file() else "not a folder"
+        raise UsageError(f"{option} {path} is {what}, expected a folder")
     if create:
         try:
             path.mkdir(parents=True, exist_ok=True)

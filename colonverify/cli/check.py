@@ -9,7 +9,15 @@ from typing import Annotated
 import typer
 
 from colonverify.cli import app
-from colonverify.cli._common import MethodOption, PropertyOption, check_method, quiet_numpy, user_errors
+from colonverify.cli._common import (
+    MAX_PROCESSES,
+    MethodOption,
+    PropertyOption,
+    check_method,
+    plain,
+    quiet_numpy,
+    user_errors,
+)
 
 
 @app.command()
@@ -67,6 +75,7 @@ def check(
             help="Worker processes per query: a query not decided within a short first try is split "
             "into pieces decided on N cores (default 1: in this process).",
             min=1,
+            max=MAX_PROCESSES,
         ),
     ] = 1,
 ) -> None:
@@ -93,7 +102,7 @@ def check(
             raise UsageError(f"--timeout must be a positive number of seconds, got {timeout}")
         counting = count_options(count, count_method, count_timeout, timeout, seed)
         if result_file is not None:
-            check_output_path(result_file, "--result-file")
+            check_output_path(result_file, "--result-file", create=False)  # folders: when it is written
         loaded = load_model(model)
         # default: the shipped four for the model's input size (16: 4x4, 64: properties/grid8/)
         props = load_properties(
@@ -134,7 +143,7 @@ def _progress(items: list, quiet: bool):
     with Progress(transient=True) as progress:
         task = progress.add_task("verifying", total=len(items))
         for item in items:
-            progress.update(task, description=f"verifying {item[1].name}")
+            progress.update(task, description=f"verifying {plain(item[1].name)}")
             yield item
             progress.advance(task)
 
@@ -156,7 +165,7 @@ def _rates(loaded, results: list, counting, quiet: bool) -> list:
         disable=quiet,
     ) as progress:
         for _path, p, v in results:
-            task = progress.add_task(f"counting {p.name}", total=1.0)
+            task = progress.add_task(f"counting {plain(p.name)}", total=1.0)
             rate = measure_rate(
                 loaded, p, v.status, counting, lambda f, t=task: progress.update(t, completed=f)
             )
@@ -172,7 +181,7 @@ def _print_table(model: str, network, results: list, rates: list | None) -> None
     from colonverify.report import STATUS_STYLE, STATUS_WORD, counterexample_summary, format_margin
     from colonverify.verify.count import format_rate
 
-    table = Table(title=f"{model}  ({network.describe()})")
+    table = Table(title=plain(f"{model}  ({network.describe()})"))
     columns = ["property", "verdict", "engine", "time", "margin", "counterexample / note"]
     if rates is not None:
         columns.insert(5, "violation rate")
@@ -180,14 +189,14 @@ def _print_table(model: str, network, results: list, rates: list | None) -> None
         table.add_column(col)
     for i, (_path, p, v) in enumerate(results):
         row = [
-            p.name,
+            plain(p.name),
             f"[{STATUS_STYLE[v.status]}]{STATUS_WORD[v.status]}[/]",
-            v.method,
+            plain(v.method),
             f"{v.time_s:.2f}s",
             format_margin(v.margin),
-            counterexample_summary(v, network.output_dim),
+            plain(counterexample_summary(v, network.output_dim)),  # a note may quote a path or a name
         ]
         if rates is not None:
-            row.insert(5, format_rate(rates[i]))
+            row.insert(5, plain(format_rate(rates[i])))
         table.add_row(*row)
     Console().print(table)

@@ -13,10 +13,12 @@ import typer
 
 from colonverify.cli import app
 from colonverify.cli._common import (
+    MAX_PROCESSES,
     MethodOption,
     PropertyOption,
     check_method,
     check_output_dir,
+    plain,
     print_warning,
     quiet_numpy,
     user_errors,
@@ -35,7 +37,9 @@ def select(
     ] = 60.0,
     workers: Annotated[
         int | None,
-        typer.Option(help="Worker processes (default: number of cores; 0: in this process).", min=0),
+        typer.Option(
+            help="Worker processes (default: number of cores; 0: in this process).", min=0, max=MAX_PROCESSES
+        ),
     ] = None,
     jobs: Annotated[
         int,
@@ -44,6 +48,7 @@ def select(
             help="Processes per hard query when fewer pairs are left to verify than --workers (e.g. one new "
             "model in a verified pool): the idle cores split it, as check --jobs (default 1: off).",
             min=1,
+            max=MAX_PROCESSES,
         ),
     ] = 1,
     top: Annotated[
@@ -108,7 +113,7 @@ def select(
     with user_errors(), quiet_numpy():
         from colonverify.atomic import check_output_path
         from colonverify.cluster import import_ray
-        from colonverify.errors import UsageError
+        from colonverify.errors import ColonverifyError, UsageError
         from colonverify.executor import BACKENDS, Display
         from colonverify.paths import display_path
         from colonverify.properties import load_properties
@@ -129,11 +134,13 @@ def select(
         counting = count_options(count, count_method, count_timeout, timeout, seed)
         # every output is checked before the work, so a bad path fails in milliseconds, not after it
         if csv_path is not None:
-            check_output_path(csv_path, "--csv")
+            check_output_path(csv_path, "--csv", create=False)
         if report is not None:
+            if report.is_file() and report.suffix.lower() not in (".html", ".htm"):  # not ours to overwrite
+                raise UsageError(f"--report {report} is a file, expected a folder (or an .html file)")
             html_path, folder = report_paths(report)
             if folder is None:
-                check_output_path(html_path, "--report")
+                check_output_path(html_path, "--report", create=False)
             else:
                 check_output_dir(folder, "--report")
         if export_safe is not None:
@@ -148,7 +155,7 @@ def select(
             props = _unique_properties(props)
         options = VerifyOptions(method=method, timeout=timeout, seed=seed)
         n_workers = workers if workers is not None else os.cpu_count() or 1
-        db = _open_store(store, pool)
+        db, created = _open_store(store, pool)
         try:
             shown = not (no_progress or as_json) and sys.stderr.isatty()
             with Display("verifying", enabled=shown, count=True) as bar:
@@ -163,7 +170,7 @@ def select(
                     address=address,
                     stats=stats,
                     on_start=bar.start,
-                    on_done=lambda m, v: bar.advance(1, note=m.rel),
+                    on_done=lambda m, v: bar.advance(1, note=plain(m.rel)),
                     count=counting,
                     jobs=jobs,
                 )
@@ -171,11 +178,18 @@ def select(
             kept = db.count() if db is not None else 0
             sys.stderr.write(f"interrupted: {kept} results kept; re-run to resume\n")
             raise typer.Exit(code=130) from None
+        except ColonverifyError:
+            if stats.stored == 0:
+                db.close()
+                _remove_created(created)
+            raise
         finally:
             if db is not None:
                 db.close()
         broken = [m for m in results if m.broken]
         if broken and len(broken) == len(results):  # nothing was verified: bad input, not "no safe model"
+            if stats.stored == 0:  # errors are never stored: a store this run made holds nothing
+                _remove_created(created)
             first = broken[0].errors[0]
             raise UsageError(
                 f"{pool}: no model of the pool could be verified ({len(results)} tried); first problem: "
@@ -212,21 +226,49 @@ def select(
     raise typer.Exit(code=0 if doc["selected"] else 1)
 
 
-def _open_store(store: Path | None, pool: Path) -> Any:
-    """The results store: ``--store`` or the pool's own; never silently somewhere else (exit 2 instead)."""
+def _open_store(store: Path | None, pool: Path) -> tuple[Any, list[Path]]:
+    """The results store: ``--store`` or the pool's own; never silently somewhere else (exit 2 instead).
+
+    Also returns the paths that opening it created (the file, its missing folders; deepest first), so a
+    run that fails on bad input before storing anything can remove them again (``_remove_created``).
+    """
     from colonverify.atomic import check_output_path
-    from colonverify.errors import UsageError
+    from colonverify.errors import ColonverifyError, UsageError
     from colonverify.select import Store, default_store_path
 
     if store is not None:
-        path = check_output_path(store, "--store")
+        path = check_output_path(store, "--store", create=False)
     else:
         path = default_store_path(pool)
         try:
-            check_output_path(path, "the results store")
+            check_output_path(path, "the results store", create=False)
         except UsageError as exc:  # e.g. a read-only pool: the user says where results go
             raise UsageError(f"{exc}; pass --store PATH to keep the results elsewhere") from None
-    return Store(path, warn=print_warning)
+    created = []
+    missing = path
+    while not os.path.lexists(missing) and missing != missing.parent:
+        created.append(missing)
+        missing = missing.parent
+    try:
+        # the pool's own store is colonverify's file: whatever it holds may be moved aside and rebuilt
+        return Store(path, warn=print_warning, owned=store is None), created
+    except ColonverifyError:
+        _remove_created(created)
+        raise
+
+
+def _remove_created(created: list[Path]) -> None:
+    """Remove a store file this run created (with its WAL/SHM files), then its folders if left empty."""
+    import contextlib
+
+    if created:
+        store = created[0]
+        for side in (store, store.with_name(store.name + "-wal"), store.with_name(store.name + "-shm")):
+            with contextlib.suppress(OSError):
+                side.unlink()
+    for folder in created[1:]:
+        with contextlib.suppress(OSError):
+            folder.rmdir()
 
 
 def _default_selection(pool: Path, models: list) -> tuple[list, list]:
@@ -396,12 +438,12 @@ def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -
     )
     table.add_column("group")
     for name in names:
-        table.add_column(name, justify="right")
+        table.add_column(plain(name), justify="right")
     for col in ("undecided", "errors", "safe", "total"):
         table.add_column(col, justify="right")
     for group, row in doc["table"].items():
         table.add_row(
-            group,
+            plain(group),
             *[str(row[n]) for n in names],
             str(row["undecided"]),
             f"[bold red]{row['errors']}[/]" if row["errors"] else "0",
@@ -427,8 +469,8 @@ def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -
         x = m.model.metrics
         ranked.add_row(
             str(i),
-            display_path(m.model.path),
-            m.model.group,
+            plain(display_path(m.model.path)),
+            plain(m.model.group),
             *(_fmt(x.get(k), 1 if k == "mean_contacts" else 3) for k in metrics),
         )
     console.print(ranked if shown else "[bold red]no safe model[/]")
@@ -443,15 +485,14 @@ def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -
             why.add_column(col, overflow="fold" if col == "model" else "ellipsis")
         for m in unsafe:
             row = [
-                display_path(m.model.path),
-                m.model.group,
-                ", ".join(r["property"] for r in m.violated) or "-",
-                ", ".join(f"{r['property']}: {r['status']}" for r in m.undecided + m.errors) or "-",
+                plain(display_path(m.model.path)),
+                plain(m.model.group),
+                plain(", ".join(r["property"] for r in m.violated) or "-"),
+                plain(", ".join(f"{r['property']}: {r['status']}" for r in m.undecided + m.errors) or "-"),
             ]
             if run["count"]:
                 rated = [r for r in m.violated + m.undecided if r.get("violation_rate")]
-                row.insert(
-                    3, "\n".join(f"{r['property']}: {format_rate(r['violation_rate'], ', ')}" for r in rated)
-                )
+                rates = "\n".join(f"{r['property']}: {format_rate(r['violation_rate'], ', ')}" for r in rated)
+                row.insert(3, plain(rates))
             why.add_row(*row)
         console.print(why)

@@ -15,6 +15,7 @@ from colonverify.cli._common import (
     PropertyOption,
     model_or_alias,
     one_colon,
+    plain,
     user_errors,
 )
 from colonverify.cli._help import CliTyper
@@ -97,18 +98,19 @@ def _print_table(title: str, rows: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=title)
+    table = Table(title=plain(title))
     table.add_column("metric")
     table.add_column("value", justify="right")
     for key, value in rows.items():
         if key == "runtime":  # per property: steps in the precondition / forbidden actions taken
             for name, counts in value.items():
                 table.add_row(
-                    f"{name} hits / violations", f"{counts['theta_hits']} / {counts['theta_violations']}"
+                    plain(f"{name} hits / violations"),
+                    f"{counts['theta_hits']} / {counts['theta_violations']}",
                 )
             continue
         label = METRIC_LABELS.get(key, key)
-        table.add_row(label, f"{value:.3f}" if isinstance(value, float) else str(value))
+        table.add_row(plain(label), f"{value:.3f}" if isinstance(value, float) else plain(value))
     Console().print(table)
 
 

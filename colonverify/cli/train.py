@@ -12,12 +12,14 @@ import typer
 
 from colonverify.cli import app
 from colonverify.cli._common import (
+    MAX_PROCESSES,
     METRIC_LABELS,
     ColonsAliasOption,
     ColonsOption,
     check_output_dir,
     colon_list,
     one_colon,
+    plain,
     print_error,
     print_warning,
     quiet_numpy,
@@ -55,7 +57,10 @@ def train(
         Path, typer.Option(metavar="DIR", help="Pool folder (created; finished seeds are skipped).")
     ] = Path("pool"),
     workers: Annotated[
-        int | None, typer.Option(metavar="N", help="Training processes (default: number of cores).", min=1)
+        int | None,
+        typer.Option(
+            metavar="N", help="Training processes (default: number of cores).", min=1, max=MAX_PROCESSES
+        ),
     ] = None,
     total_timesteps: Annotated[
         int | None,
@@ -305,7 +310,7 @@ def eval_(
         curves = curves if curves_alias is None else curves_alias
         for option, path in (("--csv", csv_path), (curves_option, curves), ("--eval-plot", eval_plot)):
             if path is not None:  # before the episodes are run
-                check_output_path(path, option)
+                check_output_path(path, option, create=False)  # folders: when it is written
         models = find_models(pool)
         if curves is not None:
             sidecars = {m: read_sidecar(m) for m in models}
@@ -372,7 +377,7 @@ def _print_rows(title: str, rows: list[dict[str, Any]], keys: tuple[str, ...]) -
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=title)
+    table = Table(title=plain(title))
     for key in keys:
         left = key in ("model", "name", "algo", "colon", "status")
         table.add_column(METRIC_LABELS.get(key, key), justify="left" if left else "right")
@@ -380,6 +385,6 @@ def _print_rows(title: str, rows: list[dict[str, Any]], keys: tuple[str, ...]) -
         cells = []
         for key in keys:
             v = row.get(key)
-            cells.append("-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v))
+            cells.append("-" if v is None else f"{v:.3f}" if isinstance(v, float) else plain(v))
         table.add_row(*cells)
     Console().print(table)

@@ -12,6 +12,7 @@ at once with their names. Symbolic batch dimensions are fixed to 1.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +51,17 @@ def _static_shape(value_info: Any) -> list[int | None]:
     for d in value_info.type.tensor_type.shape.dim:
         dims.append(d.dim_value if d.HasField("dim_value") and d.dim_value > 0 else None)
     return dims
+
+
+def _conflicts(declared: list[int | None], shape: tuple[int, ...]) -> bool:
+    """Whether a declared shape (``None``: symbolic) cannot describe a computed one (batch fixed to 1)."""
+    if len(declared) == len(shape):
+        return any(
+            d is not None and d != s and not (i == 0 and s == 1)
+            for i, (d, s) in enumerate(zip(declared, shape))
+        )
+    static = [d for d in declared if d is not None]
+    return len(static) == len(declared) and math.prod(static) != math.prod(shape)
 
 
 def _elem_dtype(value_info: Any) -> np.dtype | None:
@@ -100,6 +112,12 @@ class _Converter:
                 )
         init_names = set()
         for init in self.graph.initializer:
+            if init.data_location == 1:  # TensorProto.EXTERNAL: the weights live in another file
+                raise ModelLoadError(
+                    self.path,
+                    f"initializer {init.name!r} is stored in an external data file; colonverify verifies "
+                    "a model as one file: save it with onnx.save(model, path, save_as_external_data=False)",
+                )
             try:
                 self.values[init.name] = to_array(init)
             except Exception as exc:
@@ -124,7 +142,9 @@ class _Converter:
                 "verified (their rounding is bounded); export the model with a float32 input",
             )
         shape = tuple(1 if d is None else d for d in dims)
-        if int(np.prod(shape)) > 100_000:
+        if any(d < 1 for d in shape):
+            raise ModelLoadError(self.path, f"input {inp.name!r} has an empty dimension: shape {tuple(dims)}")
+        if math.prod(shape) > 100_000:  # Python integers: a dimension of 2**62 must not wrap around
             raise ModelLoadError(self.path, f"input of shape {tuple(dims)} is too large for this verifier")
         self.feed = (inp.name, shape, dtype)
         self._check_supported()
@@ -154,6 +174,12 @@ class _Converter:
         out = self.values[out_name]
         if not isinstance(out, Sym):
             raise ModelLoadError(self.path, "the graph output does not depend on the input")
+        declared = _static_shape(self.graph.output[0])
+        if declared and _conflicts(declared, out.shape):
+            shown = ", ".join("N" if d is None else str(d) for d in declared)
+            raise ModelLoadError(
+                self.path, f"graph output is declared with shape ({shown}) but computes shape {out.shape}"
+            )
         out_dtype = _elem_dtype(self.graph.output[0])
         if out_dtype is not None and out_dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
             raise ModelLoadError(

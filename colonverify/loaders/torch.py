@@ -1091,6 +1091,8 @@ def _check_dtypes(path: Path, module: Any) -> np.dtype:
     found: list[tuple[str, Any]] = list(module.named_parameters())
     found += [(n, b) for n, b in module.named_buffers() if b is not None and b.dtype.is_floating_point]
     for name, t in found:
+        if t.layout != torch.strided:
+            raise UnsupportedLayerError(path, f"parameter {name!r} is {t.layout}: save dense tensors")
         if t.dtype not in (torch.float32, torch.float64):
             raise UnsupportedLayerError(
                 path,
@@ -1207,6 +1209,10 @@ def _translate_state_dict(path: Path, sd: dict[str, Any]) -> tuple[Translation, 
     for key, value in sd.items():
         if not isinstance(value, torch.Tensor):
             raise ModelLoadError(path, f"state_dict entry {key!r} is not a tensor")
+        if value.layout != torch.strided:
+            raise UnsupportedLayerError(path, f"state_dict entry {key!r} is {value.layout}: save it dense")
+        if value.numel() == 0:
+            raise ModelLoadError(path, f"state_dict entry {key!r} is empty (shape {tuple(value.shape)})")
         if value.dtype not in (torch.float32, torch.float64):  # as ``_check_dtypes`` says of a module's
             raise UnsupportedLayerError(
                 path,

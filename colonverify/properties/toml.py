@@ -30,6 +30,7 @@ from colonverify.errors import PropertyParseError
 from colonverify.observation import ACTION_NAMES, GRID_COLS, GRID_ROWS
 from colonverify.properties.actions import action_index, picks_action
 from colonverify.properties.property import Box, Property, Region
+from colonverify.properties.vnnlib import MAX_ABS_CONSTANT
 
 MAX_INPUTS = 100_000
 MAX_OUTPUTS = 10_000
@@ -46,6 +47,8 @@ def _range(path: str, where: str, value: Any) -> tuple[float, float]:
     lo, hi = float(value[0]), float(value[1])
     if not (np.isfinite(lo) and np.isfinite(hi)):
         raise PropertyParseError(path, f"{where} must be finite, got {value!r}")
+    if max(abs(lo), abs(hi)) > MAX_ABS_CONSTANT:  # as in VNN-LIB files
+        raise PropertyParseError(path, f"{where} is too large (|bound| > {MAX_ABS_CONSTANT:g}): {value!r}")
     if lo > hi:
         raise PropertyParseError(path, f"{where} has lower bound {lo} > upper bound {hi}")
     return lo, hi
@@ -53,7 +56,7 @@ def _range(path: str, where: str, value: Any) -> tuple[float, float]:
 
 def _index(path: str, table: str, key: str, limit: int, prefix: str = "") -> int:
     text = key[len(prefix) :] if prefix and key.startswith(prefix) else key
-    if not text.isdigit() or not 0 <= int(text) < limit:
+    if not (text.isascii() and text.isdigit()) or not 0 <= int(text) < limit:  # no "²" or "①"
         raise PropertyParseError(path, f"[{table}] key {key!r} must be an index 0..{limit - 1}")
     return int(text)
 
@@ -123,6 +126,8 @@ def parse_toml(data: dict[str, Any], source: str = "<toml>", default_name: str =
     name = data.get("name", default_name)
     if not isinstance(name, str) or not name:
         raise PropertyParseError(source, f"name must be a non-empty string, got {name!r}")
+    if not isinstance(data.get("description", ""), str):
+        raise PropertyParseError(source, f"description must be a string, got {data['description']!r}")
     unsafe = tuple(picks_action(a, n_out) for a in dict.fromkeys(actions))
     return Property(name, (Region(Box(lo, hi), unsafe),), n_out, source=source)
 

@@ -10,9 +10,12 @@ as non-strict, which can only enlarge the unsafe set (UNSAT answers stay sound).
 
 from __future__ import annotations
 
+import gc
 import re
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -20,18 +23,25 @@ from colonverify.errors import PropertyParseError
 from colonverify.properties.property import Box, HalfSpaces, Property, Region
 
 _VAR = re.compile(r"^([XY])_(0|[1-9][0-9]*)$")  # X_01 is another symbol, not X_1
-_NUMBER = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
+_NUMBER = re.compile(r"^[+-]?([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][+-]?[0-9]+)?$")
 """SMT-LIB decimals (and scientific notation, as VNN-COMP files use); no nan, inf, or ``0_6``."""
+_TOKEN = re.compile(r';[^\n]*|[()]|\|[^|]*\||"[^"]*"|[|"]|[^\s();|"][^\s();]*')
+"""A comment, a parenthesis, a quoted symbol or string, an unterminated quote, or a plain token."""
 MAX_ABS_CONSTANT = 1e15
 """Larger constants are refused: they cannot be verified meaningfully in float64 arithmetic."""
 MAX_DEPTH = 200
 """Deepest nesting of parentheses accepted (VNN-COMP files use fewer than 10)."""
 _IGNORED_COMMANDS = {"check-sat", "get-model", "set-logic", "set-info", "set-option", "exit"}
+MAX_TEXT_BYTES = 64 << 20
+"""Largest property text read (plain or decompressed); the largest VNN-COMP files are about 10 MB."""
 MAX_DNF_TERMS = 100_000
+"""Most cases (conjunctions) the formula may expand to."""
+MAX_DNF_ATOMS = 1_000_000
+"""Most constraints over all cases together: beyond it a 2 KB file of nested ``or``s could take gigabytes
+(16 two-way ``or``s under an ``and`` are 65536 cases of 48 constraints with the box)."""
 
 
-@dataclass
-class _Tok:
+class _Tok(NamedTuple):
     text: str
     line: int
 
@@ -72,34 +82,20 @@ class _Reader:
         return PropertyParseError(self.path, message, line)
 
     def _tokenize(self, text: str) -> list[_Tok]:
+        """Parentheses, ``|quoted|`` / ``"string"`` symbols and plain tokens, with their lines (``;`` starts a
+        comment), by one regular expression."""
         tokens: list[_Tok] = []
-        i, line, n = 0, 1, len(text)
-        while i < n:
-            ch = text[i]
-            if ch == "\n":
-                line += 1
-                i += 1
-            elif ch.isspace():
-                i += 1
-            elif ch == ";":
-                while i < n and text[i] != "\n":
-                    i += 1
-            elif ch in "()":
-                tokens.append(_Tok(ch, line))
-                i += 1
-            elif ch in '|"':
-                end = text.find(ch, i + 1)
-                if end < 0:
-                    raise self.error(line, f"unterminated {ch}...{ch}")
-                tokens.append(_Tok(text[i : end + 1], line))
-                line += text.count("\n", i, end)
-                i = end + 1
-            else:
-                j = i
-                while j < n and not text[j].isspace() and text[j] not in "();":
-                    j += 1
-                tokens.append(_Tok(text[i:j], line))
-                i = j
+        line, pos = 1, 0
+        for m in _TOKEN.finditer(text):
+            start = m.start()
+            line += text.count("\n", pos, start)
+            pos = start
+            tok = m.group()
+            if tok[0] == ";":
+                continue
+            if tok in ("|", '"'):
+                raise self.error(line, f"unterminated {tok}...{tok}")
+            tokens.append(_Tok(tok, line))
         return tokens
 
     def parse_sexprs(self) -> list[list | _Tok]:
@@ -229,8 +225,16 @@ class _Reader:
         raise self.error(line, f"unsupported operator {op!r}")
 
     def _product(self, a: list[list[_Atom]], b: list[list[_Atom]], line: int) -> list[list[_Atom]]:
+        """The DNF of ``a and b``; ``a``'s lists may be reused (every list here is the formula's own)."""
         if len(a) * len(b) > MAX_DNF_TERMS:
             raise self.error(line, f"formula expands to more than {MAX_DNF_TERMS} cases")
+        atoms = len(b) * sum(len(x) for x in a) + len(a) * sum(len(y) for y in b)
+        if atoms > MAX_DNF_ATOMS:
+            raise self.error(line, f"formula expands to more than {MAX_DNF_ATOMS} constraints")
+        if len(b) == 1:  # a conjunction of one more case (every top-level assert): extend in place, so
+            for x in a:  # n asserts cost O(n), not the O(n^2) of copying the conjunction each time
+                x.extend(b[0])
+            return a
         return [x + y for x in a for y in b]
 
     # --- top level -------------------------------------------------------------------------------------
@@ -361,12 +365,15 @@ def read_vnnlib(path: str | Path, name: str | None = None) -> Property:
     """Parse a VNN-LIB file into a Property (name defaults to the file stem)."""
     path = Path(path)
     try:
-        raw = path.read_bytes()
+        with path.open("rb") as f:
+            raw = f.read(MAX_TEXT_BYTES + 1)
         if path.suffix.lower() == ".gz":
-            import gzip
-
-            raw = gzip.decompress(raw)
+            raw = _gunzip(raw, path)
+        if len(raw) > MAX_TEXT_BYTES:
+            raise PropertyParseError(path, f"larger than {MAX_TEXT_BYTES >> 20} MiB of text")
         text = raw.decode("utf-8-sig")  # a UTF-8 byte-order mark is not part of the formula
+    except zlib.error:
+        raise PropertyParseError(path, "damaged gzip data (cannot decompress)") from None
     except (OSError, UnicodeDecodeError, EOFError) as exc:
         raise PropertyParseError(path, f"cannot read file ({exc.__class__.__name__})") from None
     stem = path.name
@@ -376,9 +383,35 @@ def read_vnnlib(path: str | Path, name: str | None = None) -> Property:
     return parse_vnnlib(text, name or stem, source=str(path))
 
 
+def _gunzip(raw: bytes, path: Path) -> bytes:
+    """The decompressed bytes, stopping past ``MAX_TEXT_BYTES`` (a 600 KB file may inflate to 600 MB)."""
+    out, total = [], 0
+    while raw:
+        d = zlib.decompressobj(wbits=31)  # one gzip member (``gzip`` files may hold several)
+        chunk = d.decompress(raw, MAX_TEXT_BYTES + 1 - total)
+        out.append(chunk)
+        total += len(chunk)
+        if total > MAX_TEXT_BYTES or d.unconsumed_tail:
+            raise PropertyParseError(path, f"decompresses to more than {MAX_TEXT_BYTES >> 20} MiB of text")
+        if not d.eof:
+            raise EOFError("compressed file ended before the end-of-stream marker")
+        raw = d.unused_data
+    return b"".join(out)
+
+
 def parse_vnnlib(text: str, name: str = "property", source: str = "<string>") -> Property:
-    """Parse VNN-LIB text into a Property; errors name ``source`` and the line."""
-    return _Reader(text, source).read(name)
+    """Parse VNN-LIB text into a Property; errors name ``source`` and the line.
+
+    The cyclic garbage collector is paused meanwhile: parsing creates millions of small objects that are
+    never garbage, and its repeated scans of them took a third of the time of a 14 MB file (22 s -> 15 s).
+    """
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        return _Reader(text, source).read(name)
+    finally:
+        if enabled:
+            gc.enable()
 
 
 def _num(v: float) -> str:

@@ -14,10 +14,14 @@ The timeout is kept out of the key and stored in its own column. Reuse rule (``S
   large as the new one; a larger timeout re-runs it and replaces the row;
 - load errors are never stored (a re-run retries them; they cost milliseconds).
 
-A store that cannot be read is never trusted and never silently replaced elsewhere: a file that is not
-an SQLite database, fails SQLite's ``quick_check`` (truncated, overwritten) or has another schema is moved
-aside to ``results.sqlite.corrupt-<timestamp>`` (its ``-wal``/``-shm`` files with it), a fresh store is
-started in its place, and one warning says so; if it cannot be moved, opening fails with a UsageError.
+A store that cannot be read is never trusted and never silently replaced elsewhere: an SQLite database
+that fails SQLite's ``quick_check`` (truncated, overwritten) or has another schema is moved aside to
+``results.sqlite.corrupt-<timestamp>`` (its ``-wal``/``-shm`` files with it), a fresh store is started in
+its place, and one warning says so; if it cannot be moved, opening fails with a UsageError. A file that is
+not an SQLite database at all (no ``SQLite format 3`` header) is refused with a UsageError and left as it
+is, since a mistyped ``--store`` may name a model or the user's notes; only the pool's own store
+(``owned``: ``POOL/.colonverify/results.sqlite``, a file colonverify made) is moved aside then too. An
+empty file is a new store.
 A stored verdict that is not valid JSON is treated as missing (verified again and replaced), with one
 warning per store. A store that breaks during the run (disk full, corrupted under us) stops being used,
 with one warning; the run itself goes on.
@@ -71,6 +75,8 @@ COLUMNS = (
     "created_at",
 )
 """The columns of ``results``, in order; a store with other columns has another schema."""
+SQLITE_HEADER = b"SQLite format 3\x00"
+"""The first 16 bytes of every SQLite 3 database file."""
 _CORRUPT = (11, 26)
 """SQLITE_CORRUPT, SQLITE_NOTADB: the file is damaged or is not a database (primary result codes)."""
 
@@ -149,6 +155,16 @@ def _is_corruption(exc: sqlite3.Error) -> bool:
     return type(exc) is sqlite3.DatabaseError
 
 
+def _looks_like_sqlite(path: Path) -> bool:
+    """True if ``path`` is missing, empty or starts with the SQLite header (or cannot be read here)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(len(SQLITE_HEADER))
+    except OSError:  # missing (a new store), or unreadable: opening it says why
+        return True
+    return head == b"" or head == SQLITE_HEADER
+
+
 def _warn(message: str) -> None:
     warnings.warn(message, stacklevel=3)
 
@@ -158,9 +174,13 @@ class Store:
 
     ``warn`` receives one-line messages about a store that was rebuilt, unreadable rows and a store that
     broke during the run (default: ``warnings.warn``; the CLI prints them as ``warning:`` lines).
+    ``owned`` says the file is colonverify's own (the pool's default store), so even one that is no SQLite
+    database is moved aside and rebuilt; a file the user named is then refused instead (module docstring).
     """
 
-    def __init__(self, path: str | Path, warn: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self, path: str | Path, warn: Callable[[str], None] | None = None, owned: bool = False
+    ) -> None:
         self.path = Path(path)
         self.warn = warn or _warn
         self.broken = False
@@ -169,6 +189,13 @@ class Store:
         if self.path.is_dir():
             raise UsageError(
                 f"{self.path}: the results store is a directory, expected a file; pass --store FILE"
+            )
+        if self.path.exists() and not self.path.is_file():
+            raise UsageError(f"{self.path}: the results store is not a regular file; pass --store FILE")
+        if not owned and not _looks_like_sqlite(self.path):
+            raise UsageError(
+                f"{self.path}: not an SQLite database, so not a results store (left as it is); "
+                "pass --store with a new path"
             )
         problem = self._open()
         if problem is None:

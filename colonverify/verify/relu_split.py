@@ -332,25 +332,33 @@ def verify_relu_split(
             return EngineResult(Status.SAT, box.center, np.inf)
     # every pair's cheap attack first: a violated disjunct must not wait behind another one's search
     # (a 64-256-256-5 robustness query: its one violated polytope of four was never reached in 10 s)
+    # (thousands of polytopes: once time is up, the pairs left are neither attacked nor bounded)
+    none = (np.empty((0, net.input_dim)), np.full(1, -np.inf))
     attacked = [
-        sample_and_climb(
+        none if deadline.expired() else sample_and_climb(
             net.then(-hs.A, hs.b), (tuple(range(hs.n_constraints)),), box.lo, box.hi, rng,
             config.attack_samples, 16, 30,
         )
         for box, hs in pairs
     ]  # fmt: skip
+
+    def root_upper(box: Box, hs: HalfSpaces) -> float:
+        return np.inf if deadline.expired() else _root_upper(net, box, hs)
+
     for X, m in attacked:
         if m.max() >= options.tolerance:
-            uppers = [_root_upper(net, b, h) for b, h in pairs]
+            uppers = [root_upper(b, h) for b, h in pairs]
             return EngineResult(Status.SAT, X[int(np.argmax(m))], max(uppers), stats=Stats())
     for (box, hs), (X, _) in zip(pairs, attacked, strict=True):
-        if status in (Status.SAT, Status.TIMEOUT):  # decided or out of time: the root bound only
-            uppers.append(_root_upper(net, box, hs))
+        if status in (Status.SAT, Status.TIMEOUT) or deadline.expired():  # the root bound only
+            if status is not Status.SAT and deadline.expired():
+                status, reason = Status.TIMEOUT, "time limit reached"
+            uppers.append(root_upper(box, hs))
             continue
         pair = _solve_pair(net, box, hs, options, deadline, config, tally, rng, X)
         if pair.best_x is not None and pair.best_margin > best_m:
             best_x, best_m = pair.best_x, pair.best_margin
-        uppers.append(pair.upper if pair.upper is not None else _root_upper(net, box, hs))
+        uppers.append(pair.upper if pair.upper is not None else root_upper(box, hs))
         if pair.status == "sat":
             status = Status.SAT
         elif pair.status == "timeout":

@@ -503,6 +503,8 @@ class _RegionSearch:
             )
             warm = _Warm([a.copy() for a in base.alpha], base.theta.copy(), base.have.copy())
         for p, g in enumerate(self.groups):
+            if self.deadline.expired():  # thousands of polytopes: the rest keep CROWN's (sound) bounds
+                break
             rows_p = np.flatnonzero(open_box & (poly_ub[:, p] >= limit))
             if rows_p.size == 0:
                 continue

@@ -166,6 +166,35 @@ def test_nonlinear_product_rejected(tmp_path):
         load_model(path)
 
 
+def test_input_dimension_too_large_is_refused(tmp_path):
+    path = tmp_path / "m.onnx"
+    save_onnx(random_network(np.random.default_rng(0), [16, 8, 5]), path)
+    model = onnx.load(str(path))
+    model.graph.input[0].type.tensor_type.shape.dim[0].dim_value = 2**62  # 2**66 elements: int64 wraps
+    onnx.save(model, str(path))
+    with pytest.raises(ModelLoadError, match="too large"):
+        load_model(path)
+
+
+def test_declared_output_shape_that_is_not_computed_is_refused(tmp_path):
+    path = tmp_path / "m.onnx"
+    save_onnx(random_network(np.random.default_rng(0), [16, 8, 5]), path)
+    model = onnx.load(str(path))
+    model.graph.output[0].type.tensor_type.shape.dim[1].dim_value = 7  # computes 5 scores
+    onnx.save(model, str(path))
+    with pytest.raises(ModelLoadError, match=r"declared with shape \(N, 7\) but computes shape \(1, 5\)"):
+        load_model(path)
+
+
+def test_external_weights_are_refused_with_the_fix(tmp_path):
+    path = tmp_path / "m.onnx"
+    save_onnx(random_network(np.random.default_rng(0), [16, 8, 5]), path)
+    model = onnx.load(str(path))
+    onnx.save(model, str(path), save_as_external_data=True, all_tensors_to_one_file=True, size_threshold=0)
+    with pytest.raises(ModelLoadError, match="external data file.*save_as_external_data=False"):
+        load_model(path)
+
+
 def test_garbage_file(tmp_path):
     path = tmp_path / "bad.onnx"
     path.write_bytes(b"this is not a protobuf \x00\x01\x02")

@@ -321,6 +321,17 @@ def test_state_dict_misfit_bias(tmp_path):
         load_model(tmp_path / "sd.pth")
 
 
+@pytest.mark.parametrize(
+    "entry, match",
+    [(torch.zeros(4, N_IN).to_sparse(), "sparse"), (torch.zeros(4, 0), "empty")],
+    ids=["sparse", "zero-width"],
+)
+def test_state_dict_sparse_or_empty_weight_refused(tmp_path, entry, match):
+    torch.save({"fc.weight": entry, "fc.bias": torch.zeros(4)}, tmp_path / "sd.pth")
+    with pytest.raises(ModelLoadError, match=match):
+        load_model(tmp_path / "sd.pth")
+
+
 def test_cli_refusal_is_one_error_line(tmp_path):
     from typer.testing import CliRunner
 

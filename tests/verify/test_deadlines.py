@@ -135,3 +135,25 @@ def test_an_exact_engine_child_that_dies_or_raises_is_an_unknown_with_the_reason
     assert result.status.value == "unknown"
     expected = "process died (exit code 3)" if how == "dies" else "failed: RuntimeError: solver exploded"
     assert expected in result.reason
+
+
+def _many_polytopes(n_or: int = 12):
+    """A 1.6 KB file whose ``and`` of ``n_or`` two-way ``or``s is 2**n_or polytopes of n_or constraints."""
+    decl = "".join(f"(declare-const X_{i} Real)\n" for i in range(16))
+    decl += "".join(f"(declare-const Y_{j} Real)\n" for j in range(5))
+    box = "".join(f"(assert (>= X_{i} 0.0))\n(assert (<= X_{i} 1.0))\n" for i in range(16))
+    ors = " ".join(f"(or (>= Y_1 (+ Y_0 {k + 3})) (>= Y_2 (+ Y_0 {k + 3})))" for k in range(n_or))
+    return parse_vnnlib(decl + box + f"(assert (and {ors}))\n", "many")
+
+
+@pytest.mark.parametrize(
+    "method", fast_and_slow(["split", "relu-split", "milp", "auto"], fast={"relu-split"})
+)
+def test_thousands_of_polytopes_keep_the_deadline(method):
+    """Per-polytope loops (alpha per polytope, relu-split's attack and root bound of every pair) check
+    the deadline: 4096 polytopes took minutes against a 5 s timeout."""
+    net, prop = _wide_network((16, 64, 64, 5)), _many_polytopes()
+    assert len(prop.regions[0].unsafe) == 4096
+    t0 = time.perf_counter()
+    v = verify(net, prop, VerifyOptions(method=method, timeout=TIMEOUT))
+    assert time.perf_counter() - t0 < TIMEOUT + SLACK, (method, v.status, v.reason)
