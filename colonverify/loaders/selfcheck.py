@@ -8,6 +8,10 @@ of the deployed arithmetic at that point (``colonverify.rounding``, the same bou
 plus 1e-9 relative. A larger gap is a translation bug, or arithmetic the rounding model does not cover;
 either way no verdict about that file could be trusted, so the model is refused. This is the backstop
 for every present and future translation mistake.
+
+The load-time points cannot know where a property looks: a construct mistranslated only for ``x0 < -20``
+passes them. ``check_on_property`` repeats the check on each property's own boxes (their centres,
+corners and uniform points) before any engine runs on it.
 """
 
 from __future__ import annotations
@@ -20,9 +24,12 @@ from colonverify.errors import ModelLoadError
 
 if TYPE_CHECKING:
     from colonverify.loaders import LoadedModel
+    from colonverify.properties.property import Property
 
 POINTS = 256
 """Inputs checked per model (about 10 ms on a 16-64-64-5 policy)."""
+BOX_POINTS = 96
+"""Inputs checked per property, over all its regions (at least 4 per region, at most 64 regions)."""
 SLACK = 2.0
 """Allowed multiple of the rounding bound."""
 
@@ -52,10 +59,38 @@ def _pre_activations(model: LoadedModel, X: np.ndarray) -> list[tuple[np.ndarray
     return pre
 
 
-def self_check(model: LoadedModel, extra: np.ndarray | None = None, seed: int = 0) -> float:
-    """Refuse (ModelLoadError) a model whose Network and runtime disagree; returns the worst ratio seen."""
+def box_points(prop: Property, rng: np.random.Generator) -> np.ndarray:
+    """Points of ``prop``'s region boxes: each centre, random corners and uniform points, float32-rounded."""
+    regions = prop.regions[:64]
+    per = max(4, BOX_POINTS // len(regions))
+    parts = []
+    for region in regions:
+        lo, hi = region.box.lo, region.box.hi
+        corners = np.where(rng.random((per // 2, lo.size)) < 0.5, lo, hi)
+        parts += [region.box.center[None, :], corners, rng.uniform(lo, hi, (per - per // 2 - 1, lo.size))]
+    return np.vstack(parts).astype(np.float32).astype(np.float64)
+
+
+def check_on_property(model: LoadedModel, prop: Property, seed: int = 0) -> float:
+    """``self_check`` on ``prop``'s own boxes only (ModelLoadError naming the property on a mismatch)."""
+    try:
+        return self_check(model, box_points(prop, np.random.default_rng(seed)), seed, standard=False)
+    except ModelLoadError as exc:
+        raise ModelLoadError(model.path, f"on the boxes of property {prop.name!r}: {exc.detail}") from None
+
+
+def self_check(
+    model: LoadedModel, extra: np.ndarray | None = None, seed: int = 0, standard: bool = True
+) -> float:
+    """Refuse (ModelLoadError) a model whose Network and runtime disagree; returns the worst ratio seen.
+
+    The points are ``probe_points`` plus ``extra`` (only ``extra`` when not ``standard``).
+    """
     net = model.network
-    X = probe_points(net.input_dim, np.random.default_rng(seed), extra)
+    if standard or extra is None:
+        X = probe_points(net.input_dim, np.random.default_rng(seed), extra)
+    else:
+        X = np.asarray(extra, dtype=np.float64).reshape(-1, net.input_dim)
     with np.errstate(all="ignore"):
         ours = net.forward(X)
         theirs = np.asarray(model.runtime(X), dtype=np.float64)
@@ -66,13 +101,14 @@ def self_check(model: LoadedModel, extra: np.ndarray | None = None, seed: int = 
             f"the translation {net.output_dim}: the file's computation is not what was translated",
         )
     finite = np.isfinite(ours)
-    if not np.all(np.isfinite(theirs)[finite]):
-        raise ModelLoadError(model.path, "the runtime produces non-finite outputs on finite inputs")
     assert model.rounding is not None
     with np.errstate(all="ignore"):
         bound = model.rounding.output_error(net, X, X, _pre_activations(model, X))
         allowed = SLACK * bound + 1e-9 * (1.0 + np.abs(theirs))
         gap = np.abs(ours - theirs)
+    # an infinite runtime output is the runtime's overflow only where the rounding model says it may overflow
+    if np.any(finite & ~np.isfinite(theirs) & np.isfinite(bound)):
+        raise ModelLoadError(model.path, "the runtime produces non-finite outputs on finite inputs")
     bad = finite & ~(gap <= allowed)
     if np.any(bad):
         i, j = np.argwhere(bad)[0]

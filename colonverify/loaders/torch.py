@@ -115,6 +115,18 @@ def _map_leaves(v: Any, fn: Callable[[Any], Any]) -> Any:
     return fn(v)
 
 
+_RANDOM = {
+    "rand", "randn", "randint", "rand_like", "randn_like", "randint_like", "randperm", "normal", "bernoulli",
+    "multinomial", "poisson", "uniform", "exponential", "random", "geometric", "cauchy", "log_normal",
+}  # fmt: skip
+"""Random operators (their in-place ``_`` forms too): the runtime draws new values on every call, so a
+value folded once at translation would verify one draw, not the model."""
+
+
+def _random_op(name: str) -> bool:
+    return name.removeprefix("aten::").rstrip("_") in _RANDOM
+
+
 def _as_int(v: Any) -> int:
     torch = _torch()
     if isinstance(v, torch.Tensor):
@@ -350,7 +362,11 @@ class _Ops:
         """The input itself."""
         return input
 
-    contiguous = detach = clone = identity
+    contiguous = detach = identity  # the same tensor in torch too: an in-place change shows through both
+
+    def clone(self, input: Any, *args: Any, **kwargs: Any) -> Any:
+        """A copy: a new tensor, which later in-place operations on ``input`` leave as it was."""
+        return self.tracer.reshape(input, input.shape) if isinstance(input, Sym) else input
 
     @_viewing
     def reshape(self, input: Any, shape: Any) -> Sym:
@@ -562,13 +578,12 @@ class _Frontend(_Ops):
                 if k in (key, out_key) or self.last_use.get(k, -1) <= self.pos:
                     continue
                 for leaf in _leaves(v):
-                    if (
-                        isinstance(leaf, Sym)
-                        and leaf is not old
-                        and self._base.get(id(leaf), id(leaf)) == base
-                    ):
+                    # another name for the same tensor (``h.detach()``, ``nn.Identity``, ``.to(same dtype)``
+                    # return it, sharing its storage) or a view of it, still used: it would change too
+                    if isinstance(leaf, Sym) and self._base.get(id(leaf), id(leaf)) == base:
                         raise _Unsupported(
-                            "unsupported construct in-place operation on a tensor whose view is used later"
+                            "unsupported construct in-place operation on a tensor whose view or alias is "
+                            "used later"
                         )
         if key is not None:
             self.env[key] = result
@@ -696,7 +711,7 @@ def _fx_tables() -> tuple[dict[Any, Callable], dict[str, Callable], dict[type, C
         "permute": shape_args(op("permute")), "expand": shape_args(op("expand")),
         "__getitem__": op("getitem"), "t": op("t"), "transpose": op("transpose"),
         "unsqueeze": op("unsqueeze"), "squeeze": op("squeeze"), "select": op("select"),
-        "contiguous": op("identity"), "detach": op("identity"), "clone": op("identity"), "to": to,
+        "contiguous": op("identity"), "detach": op("identity"), "clone": op("clone"), "to": to,
         "float": as_type(torch.float32), "double": as_type(torch.float64), "half": as_type(torch.float16),
         "bfloat16": as_type(torch.bfloat16), "type_as": type_as,
     }  # fmt: skip
@@ -819,6 +834,10 @@ class _FxFrontend(_Frontend):
             for part in node.target.split("."):
                 obj = getattr(obj, part)
             return obj.detach().clone() if isinstance(obj, torch.Tensor) else obj
+        if node.op in ("call_function", "call_method"):
+            name = node.target if isinstance(node.target, str) else getattr(node.target, "__name__", "")
+            if _random_op(name):
+                raise _Unsupported(f"unsupported construct random operator {name} (a new draw on every call)")
         symbolic = any(isinstance(v, Sym) for v in _leaves([args, kwargs]))
         if node.op == "call_module":
             mod = self.module.get_submodule(node.target)
@@ -965,6 +984,12 @@ class _JitFrontend(_Frontend):
             self.pos = pos
             values = [self.env.get(v.unique(), POISON) for v in node.inputs()]
             kind = node.kind()
+            if kind.startswith("aten::") and _random_op(kind):
+                err = _Unsupported(f"unsupported construct random operator {kind} (a new draw on every call)")
+                self.errors.append((self._where(node), err))
+                for out in node.outputs():
+                    self.env[out.unique()] = POISON
+                continue
             if kind == "prim::If":
                 cond = values[0]
                 if isinstance(cond, (Sym, _Poison)):
@@ -1176,10 +1201,68 @@ def _input_width(path: Path, module: Any, dtype: np.dtype) -> int:
     )
 
 
+def _check_random_calls(path: Path, module: Any, width: int, dtype: np.dtype) -> None:
+    """Refuse a forward that draws random numbers (``torch.rand(1) < 0.02``): fx bakes the one draw made
+    while tracing into the graph as a constant. Found by running forward once under a function mode that
+    sees every torch call, factories included (the caller's random generator is left as it was)."""
+    torch = _torch()
+    from torch.overrides import TorchFunctionMode
+
+    class Calls(TorchFunctionMode):
+        def __init__(self) -> None:
+            super().__init__()
+            self.random: list[str] = []
+
+        def __torch_function__(self, func, types, args=(), kwargs=None):  # noqa: ANN001, ANN204
+            name = getattr(func, "__name__", "")
+            if _random_op(name):
+                self.random.append(name)
+            return func(*args, **(kwargs or {}))
+
+    calls = Calls()
+    try:
+        with torch.no_grad(), torch.random.fork_rng(), warnings.catch_warnings(), calls:
+            warnings.simplefilter("ignore")
+            module(torch.zeros(2, width, dtype=getattr(torch, dtype.name)))
+    except Exception:  # noqa: BLE001 -- a failing forward is reported by the translation itself
+        return
+    if calls.random:
+        raise UnsupportedLayerError(
+            path, f"forward() calls the random operator {calls.random[0]} (a new draw on every call): it "
+            "cannot be verified",
+        )  # fmt: skip
+
+
+def _check_augmented_assignments(path: Path, module: Any) -> None:
+    """Refuse ``h += t`` in a user-written forward: torch.fx records it as an out-of-place ``h + t``, while
+    eager torch adds into ``h`` in place, changing every alias of it (``g = h; g += t`` changes ``h``)."""
+    import ast
+    import inspect
+    import textwrap
+
+    for m in module.modules():
+        cls = type(m)
+        if cls.__module__.startswith("torch."):
+            continue
+        try:
+            tree = ast.parse(textwrap.dedent(inspect.getsource(cls.forward)))
+        except (OSError, TypeError, SyntaxError):  # no source (the runtime self-check remains)
+            continue
+        for node in ast.walk(tree):
+            if isinstance(node, ast.AugAssign):
+                raise UnsupportedLayerError(
+                    path,
+                    f"{cls.__name__}.forward uses an augmented assignment ({ast.unparse(node)}), which "
+                    "torch.fx records as out-of-place while torch runs it in place: write it as h = h + t "
+                    "(or save the model as TorchScript)",
+                )
+
+
 def _translate_module(path: Path, module: Any) -> Translation:
     """A pickled nn.Module: translate its forward as captured by torch.fx."""
     torch = _torch()
     _check_hooks(path, module)
+    _check_augmented_assignments(path, module)
     dtype = _check_dtypes(path, module)
     try:
         with warnings.catch_warnings():
@@ -1191,6 +1274,7 @@ def _translate_module(path: Path, module: Any) -> Translation:
             path, f"cannot trace forward(): {first}; make it a straight-line function or export to ONNX"
         ) from None
     width = _input_width(path, module, dtype)
+    _check_random_calls(path, module, width, dtype)
     return _FxFrontend(path).run(module, gm, width, dtype)
 
 

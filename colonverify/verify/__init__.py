@@ -187,6 +187,8 @@ def verify(
 
     Raises:
         TypeError: ``model`` or ``prop`` is none of these.
+        ModelLoadError: the LoadedModel's translation and its runtime disagree on ``prop``'s boxes
+            (``loaders.selfcheck.check_on_property``): nothing about that file could be trusted there.
     """
     model, prop = _model_argument(model), _property_argument(prop)
     options = options or VerifyOptions()
@@ -196,6 +198,10 @@ def verify(
     deployed = deployed or RoundingModel.plain(net, "float64")
     check_fits(prop, net.input_dim, net.output_dim)
     deadline = Deadline(options.timeout)
+    if isinstance(model, LoadedModel) and model.rounding is not None:
+        from colonverify.loaders.selfcheck import check_on_property
+
+        check_on_property(model, prop, options.seed)  # the translation, checked where this property looks
     method = Method(options.method).value if options.method in {m.value for m in Method} else options.method
 
     @functools.cache

@@ -517,3 +517,62 @@ def test_a_forward_that_writes_into_its_input_leaves_the_caller_s_array_alone(tm
     model = load_model(_save(module, tmp_path / "m.pt", "pickle"))
     x = np.array([[1.0]])
     assert model.runtime(x)[0, 0] == 0.5 and x[0, 0] == 1.0
+
+
+class _AliasThenInplace(nn.Module):
+    """g aliases h (detach shares its storage); relu_ then changes both: torch returns fc(relu(h))."""
+
+    def __init__(self, alias: str):
+        super().__init__()
+        self.fc1, self.fc2, self.fc3, self.alias = nn.Linear(N_IN, 4), nn.Linear(4, 2), nn.Linear(4, 2), alias
+
+    def forward(self, x):
+        h = self.fc1(x)
+        g = h.clone() if self.alias == "clone" else h.detach()
+        torch.relu_(h)
+        return self.fc2(g) + self.fc3(h)
+
+
+@pytest.mark.parametrize("how", ["pickle", "script"])
+def test_an_alias_changed_by_a_later_in_place_op_is_refused_and_a_clone_is_not(tmp_path, how):
+    with pytest.raises(UnsupportedLayerError, match="view or alias is used later"):
+        load_model(_save(_AliasThenInplace("detach").eval(), tmp_path / "a.pt", how))
+    module = _AliasThenInplace("clone").eval()
+    model = load_model(_save(module, tmp_path / "c.pt", how))
+    x = _x()
+    with torch.no_grad():
+        ref = module(torch.as_tensor(x, dtype=torch.float32)).double().numpy()
+    np.testing.assert_allclose(model.network.forward(x), ref, rtol=1e-5, atol=1e-5)
+
+
+class _RareNoise(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.fc = nn.Linear(N_IN, 1)
+
+    def forward(self, x):
+        return self.fc(x) + (torch.rand(1) < 0.02).float() * 100.0
+
+
+@pytest.mark.parametrize("how", ["pickle", "script"])
+def test_random_operators_in_forward_are_refused(tmp_path, how):
+    """fx bakes the one draw made while tracing into a constant: verifying it would verify one call."""
+    with pytest.raises(UnsupportedLayerError, match="random operator"):
+        load_model(_save(_RareNoise().eval(), tmp_path / "m.pt", how))
+
+
+class _AugAssign(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.fc = nn.Linear(N_IN, 2)
+
+    def forward(self, x):
+        h = self.fc(x)
+        g = h
+        g += 1.0  # in place on h as well in eager torch; fx records g = g + 1.0
+        return h
+
+
+def test_augmented_assignment_in_a_pickled_forward_is_refused(tmp_path):
+    with pytest.raises(UnsupportedLayerError, match=r"augmented assignment \(g \+= 1\.0\)"):
+        load_model(_save(_AugAssign().eval(), tmp_path / "m.pt", "pickle"))

@@ -7,6 +7,7 @@ import pytest
 from nets import SHARED, picks_property, random_box, random_network
 from suite import fast_and_slow
 
+from colonverify.errors import ModelLoadError
 from colonverify.loaders import LoadedModel, load_model
 from colonverify.properties import load_property
 from colonverify.properties.property import HalfSpaces, Property, Region
@@ -137,7 +138,14 @@ def test_failed_replay_is_unknown_never_sat(rng):
     # y_0 <= f(center)_0 + 10 holds on the Network near the centre, but this "runtime" answers 1e6
     prop = Property("p", (Region(box, (HalfSpaces([[1.0, 0, 0]], [net.forward(box.center)[0] + 10]),)),), 3)
     liar = LoadedModel(path=None, network=net, _make_runtime=lambda: lambda x: np.full((len(x), 3), 1e6))
-    v = verify(liar, prop, VerifyOptions(method="milp"))
+    with pytest.raises(ModelLoadError, match="self-check failed"):  # the property-box check sees it first
+        verify(liar, prop, VerifyOptions(method="milp"))
+
+    def replay_liar(x: np.ndarray) -> np.ndarray:  # honest on the check's batches, lies on single points
+        return net.forward(x) if len(x) > 1 else np.full((len(x), 3), 1e6)
+
+    sly = LoadedModel(path=None, network=net, _make_runtime=lambda: replay_liar)
+    v = verify(sly, prop, VerifyOptions(method="milp"))
     assert v.status is Status.UNKNOWN and "unconfirmed" in v.reason
 
 

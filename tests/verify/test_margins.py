@@ -255,3 +255,24 @@ def test_a_float64_to_float32_cast_that_overflows_has_no_rounding_bound(tmp_path
     prop = load_property(_write(tmp_path / "p.vnnlib", _one_input_vnnlib(0.0, 1e9, 1, "(>= Y_0 2e9)")))
     assert margin_rounding(loaded.network, prop, loaded.rounding) == np.inf
     assert verify(loaded, prop, VerifyOptions(method="split")).status is not Status.UNSAT
+
+
+def test_a_translation_wrong_only_inside_the_property_box_is_refused_there(tmp_path):
+    """The load-time self-check probes [0, 1]^n, [-10, 10]^n and corners; a runtime that departs from the
+    translation only for x0 < -20 passes it, and a property over x0 in [-21, -20.5] would verify the
+    wrong function. ``verify`` repeats the check on the property's own boxes first."""
+    from colonverify.errors import ModelLoadError
+    from colonverify.loaders import LoadedModel
+
+    net = random_network(np.random.default_rng(3), [2, 8, 2])
+
+    def runtime(x: np.ndarray) -> np.ndarray:
+        x = np.atleast_2d(x)
+        return net.forward(x) + 5.0 * np.maximum(-20.0 - x[:, :1], 0.0)
+
+    model = LoadedModel(tmp_path / "m.onnx", net, lambda: runtime)
+    far = Property("far", (Region(Box([-21.0, 0.0], [-20.5, 1.0]), (HalfSpaces([[1.0, -1.0]], [0.0]),)),), 2)
+    with pytest.raises(ModelLoadError, match="on the boxes of property 'far': self-check failed"):
+        verify(model, far, VerifyOptions(method="split"))
+    near = Property("near", (Region(Box([0.0, 0.0], [1.0, 1.0]), (HalfSpaces([[1.0, -1.0]], [0.0]),)),), 2)
+    assert verify(model, near, VerifyOptions(method="split")).status in (Status.SAT, Status.UNSAT)
