@@ -12,9 +12,27 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 
 from colonverify.errors import UsageError
+
+INPUT_SUFFIXES = (".onnx", ".pt", ".pth", ".zip", ".json", ".vnnlib", ".gz", ".toml")
+"""Files a command reads from the folders it is given (models, sidecars, properties)."""
+
+
+def refuse_inputs(path: str | Path, option: str, inputs: Sequence[str | Path]) -> None:
+    """UsageError if writing ``path`` would overwrite one of the command's own inputs: a file it was given,
+    or a model, sidecar or property file inside a folder it was given (``eval M.onnx --csv M.onnx``)."""
+    target = Path(path)
+    if not target.exists() or target.is_dir():
+        return
+    resolved = target.resolve()
+    for given in inputs:
+        source = Path(given).resolve()
+        inside = source.is_dir() and source in resolved.parents and resolved.suffix.lower() in INPUT_SUFFIXES
+        if resolved == source or inside:
+            raise UsageError(f"{option} {path} is one of this command's inputs; write to another path")
 
 
 def check_output_path(path: str | Path, option: str, create: bool = True) -> Path:

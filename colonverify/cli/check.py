@@ -87,7 +87,7 @@ def check(
     with user_errors(), quiet_numpy():
         import math
 
-        from colonverify.atomic import check_output_path
+        from colonverify.atomic import check_output_path, refuse_inputs
         from colonverify.errors import UsageError
         from colonverify.loaders import load_model
         from colonverify.paths import display_path
@@ -103,6 +103,7 @@ def check(
         counting = count_options(count, count_method, count_timeout, timeout, seed)
         if result_file is not None:
             check_output_path(result_file, "--result-file", create=False)  # folders: when it is written
+            refuse_inputs(result_file, "--result-file", [model, *(properties or []), *(prop or [])])
         loaded = load_model(model)
         # default: the shipped four for the model's input size (16: 4x4, 64: properties/grid8/)
         props = load_properties(

@@ -56,7 +56,7 @@ def repair(
     with user_errors(), quiet_numpy():
         import math
 
-        from colonverify.atomic import check_output_path
+        from colonverify.atomic import check_output_path, refuse_inputs
         from colonverify.errors import UsageError
         from colonverify.properties import check_fits, load_properties
         from colonverify.train.repair import METHODS, repair_model
@@ -69,8 +69,14 @@ def repair(
             raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
         if not math.isfinite(band):
             raise UsageError(f"--band must be finite, got {band}")
+        refuse_inputs(output, "--output", [model, *(prop or [])])
         check_output_path(output, "--output")
         one_colon(colon)
+        from colonverify.loaders import load_model
+
+        n_in = load_model(model).network.input_dim
+        if n_in != 16:  # the repair loop runs the 4x4 simulator and its shipped properties
+            raise UsageError(f"{model}: repair works on 4x4 policies (16 inputs); this one has {n_in}")
         props = [p for _, p in load_properties(prop)]
         for p in props:
             check_fits(p, 16, 5)

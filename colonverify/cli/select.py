@@ -111,7 +111,7 @@ def select(
 
     stats = RunStats()
     with user_errors(), quiet_numpy():
-        from colonverify.atomic import check_output_path
+        from colonverify.atomic import check_output_path, refuse_inputs
         from colonverify.cluster import import_ray
         from colonverify.errors import ColonverifyError, UsageError
         from colonverify.executor import BACKENDS, Display
@@ -135,12 +135,14 @@ def select(
         # every output is checked before the work, so a bad path fails in milliseconds, not after it
         if csv_path is not None:
             check_output_path(csv_path, "--csv", create=False)
+            refuse_inputs(csv_path, "--csv", [pool, *(prop or [])])
         if report is not None:
             if report.is_file() and report.suffix.lower() not in (".html", ".htm"):  # not ours to overwrite
                 raise UsageError(f"--report {report} is a file, expected a folder (or an .html file)")
             html_path, folder = report_paths(report)
             if folder is None:
                 check_output_path(html_path, "--report", create=False)
+                refuse_inputs(html_path, "--report", [pool, *(prop or [])])
             else:
                 check_output_dir(folder, "--report")
         if export_safe is not None:

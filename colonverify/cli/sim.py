@@ -35,7 +35,14 @@ PolicyArg = Annotated[
     ),
 ]
 SeedOpt = Annotated[
-    int, typer.Option("--seed", metavar="N", help="Seed of the start states (and of the random policy).")
+    int,
+    typer.Option(
+        "--seed",
+        metavar="N",
+        min=0,
+        max=2**32 - 1,
+        help="Seed of the start states (and of the random policy).",
+    ),
 ]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout instead of a table.")]
 GridOpt = Annotated[
@@ -118,7 +125,9 @@ def _print_table(title: str, rows: dict[str, Any]) -> None:
 def run(
     policy: PolicyArg = None,
     colon: ColonOption = "colon3",
-    episodes: Annotated[int, typer.Option("--episodes", metavar="N", min=1, help="Number of episodes.")] = 10,
+    episodes: Annotated[
+        int, typer.Option("--episodes", metavar="N", min=1, max=10**6, help="Number of episodes.")
+    ] = 10,
     seed: SeedOpt = 0,
     as_json: JsonOpt = False,
     prop: PropertyOption = None,
@@ -162,7 +171,9 @@ def run(
 
 @sim_app.command("bench")
 def bench(
-    envs: Annotated[int, typer.Option("--envs", metavar="N", min=1, help="Tips stepped together.")] = 64,
+    envs: Annotated[
+        int, typer.Option("--envs", metavar="N", min=1, max=2**16, help="Tips stepped together.")
+    ] = 64,
     steps: Annotated[int, typer.Option("--steps", metavar="N", min=1, help="Batched steps to time.")] = 2000,
     colon: ColonOption = "colon3",
     seed: SeedOpt = 0,
@@ -217,8 +228,11 @@ def render(
     with user_errors():
         from colonverify.env.baselines import make_policy
         from colonverify.env.plot import plot_run, record_episode
+        from colonverify.errors import UsageError
         from colonverify.paths import display_path
 
+        if out.suffix.lower() not in (".png", ".pdf", ".svg"):  # what matplotlib writes
+            raise UsageError(f"--out {out} must end in .png, .pdf or .svg")
         policy = model_or_alias(policy, policy_alias, "lumen")
         colon_model = _colon(one_colon(colon))
         pol = make_policy(policy, seed)

@@ -161,6 +161,10 @@ def train(
             import_ray()
         one_colon(colon)  # raises UsageError for an unknown colon or a list
         seed_list = parse_seeds(seeds)
+        from colonverify.properties import check_fits, load_properties
+
+        if not certify:  # each policy is checked against this grid's shipped properties when it is saved
+            load_properties(None, grid * grid, model=f"--grid {grid}")
         check_output_dir(out, "--out", create=True)  # before any training: not after the first policy
         base = TrainConfig(
             algo=algo,
@@ -181,8 +185,6 @@ def train(
                     f"{updates} update(s) of {base.ppo.num_envs} tips x {num_steps} steps (whole rollouts)"
                 )
         if certify:
-            from colonverify.properties import check_fits, load_properties
-
             paths = tuple(str(Path(p).resolve()) for p in prop or [])
             n_in = base.n_inputs  # bad files (or no shipped properties for this grid) fail now, not later
             for _, p in load_properties([Path(p) for p in paths] or None, n_in, model=f"--grid {grid}"):
@@ -265,9 +267,14 @@ def eval_(
         Path, typer.Argument(metavar="POOL", help="A pool folder (searched recursively) or one .onnx model.")
     ],
     colon: ColonsOption = None,
-    episodes: Annotated[int, typer.Option(metavar="N", help="Episodes per model and colon.", min=1)] = 20,
+    episodes: Annotated[
+        int, typer.Option(metavar="N", help="Episodes per model and colon.", min=1, max=10**6)
+    ] = 20,
     seed: Annotated[
-        int, typer.Option(metavar="N", help="Start-state seed (the same episodes for every model).")
+        int,
+        typer.Option(
+            metavar="N", help="Start-state seed (the same episodes for every model).", min=0, max=2**32 - 1
+        ),
     ] = 0,
     as_json: Annotated[bool, typer.Option("--json", help="Print the rows as a JSON list on stdout.")] = False,
     csv_path: Annotated[
@@ -298,7 +305,7 @@ def eval_(
     training curves of the sidecars (--plot is its old name, still accepted).
     """
     with user_errors(), quiet_numpy():
-        from colonverify.atomic import check_output_path
+        from colonverify.atomic import check_output_path, refuse_inputs
         from colonverify.errors import UsageError
         from colonverify.paths import display_path
         from colonverify.train.evaluate import find_models, read_sidecar, summarize, write_csv
@@ -308,9 +315,13 @@ def eval_(
             raise UsageError("--plot is the old name of --curves: give one of them")
         curves_option = "--curves" if curves_alias is None else "--plot"
         curves = curves if curves_alias is None else curves_alias
-        for option, path in (("--csv", csv_path), (curves_option, curves), ("--eval-plot", eval_plot)):
+        outputs = [("--csv", csv_path), (curves_option, curves), ("--eval-plot", eval_plot)]
+        for i, (option, path) in enumerate(outputs):
             if path is not None:  # before the episodes are run
                 check_output_path(path, option, create=False)  # folders: when it is written
+                refuse_inputs(path, option, [pool])
+                if any(q is not None and Path(q).resolve() == Path(path).resolve() for _, q in outputs[:i]):
+                    raise UsageError(f"{option} {path} is also another output of this command")
         models = find_models(pool)
         if curves is not None:
             sidecars = {m: read_sidecar(m) for m in models}

@@ -28,6 +28,10 @@ MAX_SEEDS = 100_000
 """Most seeds one ``train`` command accepts (the paper's largest pool had 5000 policies)."""
 
 
+MAX_SEED = 2**32 - 1
+"""Largest seed (numpy's and torch's generators both take it)."""
+
+
 def parse_seeds(spec: str) -> list[int]:
     """``"0-31"``, ``"0,3,5"``, ``"7"`` or a mix (``"0-3,10"``) -> sorted unique seeds.
 
@@ -56,6 +60,8 @@ def parse_seeds(spec: str) -> list[int]:
             raise UsageError(f"--seeds: {spec!r} names more than {MAX_SEEDS} seeds")
     if any(s < 0 for s in seeds) or not seeds:
         raise UsageError(f"--seeds: seeds must be non-negative integers, got {spec!r}")
+    if max(seeds) > MAX_SEED:
+        raise UsageError(f"--seeds: seeds must be at most {MAX_SEED}, got {spec!r}")
     return sorted(seeds)
 
 
