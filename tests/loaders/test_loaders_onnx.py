@@ -166,23 +166,29 @@ def test_nonlinear_product_rejected(tmp_path):
         load_model(path)
 
 
-def test_input_dimension_too_large_is_refused(tmp_path):
-    path = tmp_path / "m.onnx"
-    save_onnx(random_network(np.random.default_rng(0), [16, 8, 5]), path)
-    model = onnx.load(str(path))
+def _huge_input(model) -> None:
     model.graph.input[0].type.tensor_type.shape.dim[0].dim_value = 2**62  # 2**66 elements: int64 wraps
-    onnx.save(model, str(path))
-    with pytest.raises(ModelLoadError, match="too large"):
-        load_model(path)
 
 
-def test_declared_output_shape_that_is_not_computed_is_refused(tmp_path):
+def _seven_outputs(model) -> None:
+    model.graph.output[0].type.tensor_type.shape.dim[1].dim_value = 7  # the graph computes 5 scores
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (_huge_input, "too large"),
+        (_seven_outputs, r"declared with shape \(N, 7\) but computes shape \(1, 5\)"),
+    ],
+    ids=["input-too-large", "output-not-computed"],
+)
+def test_declared_shapes_that_cannot_be_verified_are_refused(tmp_path, edit, match):
     path = tmp_path / "m.onnx"
     save_onnx(random_network(np.random.default_rng(0), [16, 8, 5]), path)
     model = onnx.load(str(path))
-    model.graph.output[0].type.tensor_type.shape.dim[1].dim_value = 7  # computes 5 scores
+    edit(model)
     onnx.save(model, str(path))
-    with pytest.raises(ModelLoadError, match=r"declared with shape \(N, 7\) but computes shape \(1, 5\)"):
+    with pytest.raises(ModelLoadError, match=match):
         load_model(path)
 
 
