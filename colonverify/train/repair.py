@@ -50,7 +50,27 @@ def repair_model(
     method: str = "patch",
     band: float = BAND,
 ) -> dict[str, Any]:
-    """Repair ``model_path`` into ``output`` (ONNX) and its sidecar; return the ``--json`` document."""
+    """Repair ``model_path`` into ``output`` (ONNX) and its sidecar; return the ``--json`` document.
+
+    Candidates are written and checked in a hidden file next to ``output``; only the final one is moved
+    onto ``output``, after the old sidecar is removed and before the new one is written, so an interrupted
+    run leaves the previous output (or none) and never a sidecar that vouches for other bytes.
+    """
+    work = output.with_name(f".{output.stem}.candidate.onnx")
+    try:
+        return _repair(
+            model_path, output, work, props, colon, seed, episodes, rounds, check_timeout, method, band
+        )
+    finally:
+        work.unlink(missing_ok=True)
+
+
+def _repair(
+    model_path: Path, output: Path, work: Path, props: list[Property], colon: str, seed: int, episodes: int,
+    rounds: int, check_timeout: float, method: str, band: float,
+) -> dict[str, Any]:  # fmt: skip
+    import os
+
     import torch
 
     from colonverify.atomic import write_atomic
@@ -73,8 +93,8 @@ def repair_model(
     held_out = visited_observations(policy, colon, 10_000, seed=seed + 10_007)
 
     def write_check(net: Network) -> list[dict[str, Any]]:
-        save_onnx(net, output)
-        return exact_certificate(load_model(output), props, check_timeout)
+        save_onnx(net, work)
+        return exact_certificate(load_model(work), props, check_timeout)
 
     initial = exact_certificate(original, props, check_timeout)
     used, rounds_used, n_patches = method, 0, 0
@@ -99,10 +119,10 @@ def repair_model(
         actor = network_to_actor(original.network)
 
         def export_check(a: Any) -> list[dict[str, Any]]:
-            export_onnx(a, output)
-            return exact_certificate(load_model(output), props, check_timeout)
+            export_onnx(a, work)
+            return exact_certificate(load_model(work), props, check_timeout)
 
-        export_onnx(actor, output)
+        export_onnx(actor, work)
         result = repair_policy(
             actor, props, cfg, np.vstack([anchors, *safe_samples]), seed, export_check, initial=initial
         )
@@ -129,5 +149,8 @@ def repair_model(
         "original_sha256": original.sha256(),
         "time_s": round(time.perf_counter() - t0, 3),
     }
-    write_atomic(output.with_suffix(".json"), json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    sidecar = output.with_suffix(".json")  # ``work`` holds the last candidate checked, the one of ``cert``
+    sidecar.unlink(missing_ok=True)  # from here on no sidecar vouches for bytes it was not written for
+    os.replace(work, output)
+    write_atomic(sidecar, json.dumps(doc, indent=1, allow_nan=False) + "\n")
     return doc

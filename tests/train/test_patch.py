@@ -96,6 +96,34 @@ def test_repair_command_patches_an_unsafe_onnx_and_keeps_every_far_action(tmp_pa
     assert doc["agreement"] >= 0.9
 
 
+def test_an_interrupted_repair_leaves_the_previous_output_and_its_sidecar(tmp_path, monkeypatch):
+    """Candidates are checked in a hidden file: Ctrl-C during the run must not put an unverified candidate
+    under a sidecar that says ``verified`` (it did: the candidates were written onto ``--output``)."""
+    import colonverify.train.repair as repair
+
+    rng = np.random.default_rng(11)
+    src = tmp_path / "unsafe.onnx"
+    save_onnx(_unsafe(random_network(rng, [16, 16, 16, 5]), 3), src)
+    out = tmp_path / "fixed.onnx"
+    out.write_bytes(b"the verified policy of an earlier run")
+    out.with_suffix(".json").write_text('{"verified": true}\n')
+    calls = []
+
+    def interrupted(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:  # the first candidate has been written and is being checked
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    real = repair.exact_certificate
+    monkeypatch.setattr(repair, "exact_certificate", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        repair.repair_model(src, out, [p for _, p in load_properties(None)], episodes=2, check_timeout=20)
+    assert out.read_bytes() == b"the verified policy of an earlier run"
+    assert out.with_suffix(".json").read_text() == '{"verified": true}\n'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fixed.json", "fixed.onnx", "unsafe.onnx"]
+
+
 def test_train_certify_falls_back_to_a_patch_when_repair_rounds_do_not_prove(tmp_path):
     from colonverify.loaders import load_model
     from colonverify.train.certify import _patch_exported, certified, exact_certificate
