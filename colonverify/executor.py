@@ -126,7 +126,7 @@ def run_jobs(
     if not jobs:
         return
     main = threading.current_thread() is threading.main_thread()
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupt) if main else None
+    old_term = signal.signal(signal.SIGTERM, raise_interrupt) if main else None
     try:
         if backend == "ray":
             _run_ray(jobs, on_result, on_failure, workers, address)
@@ -139,7 +139,8 @@ def run_jobs(
             signal.signal(signal.SIGTERM, old_term)
 
 
-def _raise_interrupt(signum: int, frame: Any) -> None:
+def raise_interrupt(signum: int, frame: Any) -> None:
+    """A SIGTERM handler: ``kill`` stops the work as Ctrl-C does (finished results are kept)."""
     raise KeyboardInterrupt
 
 

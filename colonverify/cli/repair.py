@@ -80,7 +80,19 @@ def repair(
         props = [p for _, p in load_properties(prop)]
         for p in props:
             check_fits(p, 16, 5)
-        doc = repair_model(model, output, props, colon, seed, episodes, rounds, timeout, method, band)
+        import signal
+        import sys
+
+        from colonverify.executor import raise_interrupt
+
+        old_term = signal.signal(signal.SIGTERM, raise_interrupt)  # ``kill`` acts as Ctrl-C
+        try:
+            doc = repair_model(model, output, props, colon, seed, episodes, rounds, timeout, method, band)
+        except KeyboardInterrupt:  # here, not in main(): Typer turns it into a silent exit 130
+            sys.stderr.write(f"interrupted: {output} is as it was before this run\n")
+            raise typer.Exit(code=130) from None
+        finally:
+            signal.signal(signal.SIGTERM, old_term)
     if as_json:
         typer.echo(json.dumps(doc, indent=1))
     else:
