@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import signal
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -72,17 +74,9 @@ def repair(
         refuse_inputs(output, "--output", [model, *(prop or [])])
         check_output_path(output, "--output")
         one_colon(colon)
-        from colonverify.loaders import load_model
-
-        n_in = load_model(model).network.input_dim
-        if n_in != 16:  # the repair loop runs the 4x4 simulator and its shipped properties
-            raise UsageError(f"{model}: repair works on 4x4 policies (16 inputs); this one has {n_in}")
         props = [p for _, p in load_properties(prop)]
         for p in props:
             check_fits(p, 16, 5)
-        import signal
-        import sys
-
         from colonverify.executor import raise_interrupt
 
         old_term = signal.signal(signal.SIGTERM, raise_interrupt)  # ``kill`` acts as Ctrl-C

@@ -85,6 +85,9 @@ def _repair(
     t0 = time.perf_counter()
     torch.manual_seed(seed)
     original = load_model(model_path)
+    if original.network.input_dim != 16:  # the repair loop runs the 4x4 simulator and its properties
+        n_in = original.network.input_dim
+        raise ModelLoadError(model_path, f"repair works on 4x4 policies (16 inputs); this one has {n_in}")
     try:
         policy = NetworkPolicy(original.network)
     except ValueError as exc:

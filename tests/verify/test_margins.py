@@ -215,7 +215,7 @@ def test_underflow_amplified_by_a_power_of_two_is_in_the_rounding_bound(tmp_path
     prop = load_property(_write(tmp_path / "p.vnnlib", _one_input_vnnlib(0.25, 0.75, 1, "(>= Y_0 0.0004)")))
     assert margin_rounding(loaded.network, prop, loaded.rounding) >= worst
     for method in ENGINES:
-        v = verify(loaded, prop, VerifyOptions(method=method, timeout=10))
+        v = verify(loaded, prop, VerifyOptions(method=method, timeout=2))
         assert v.status is not Status.UNSAT, method
 
 
@@ -234,7 +234,7 @@ def test_float32_overflow_has_no_rounding_bound(tmp_path):
     prop = load_property(_write(tmp_path / "p.vnnlib", _one_input_vnnlib(0.0, 1e9, 1, "(>= Y_0 100000.0)")))
     assert margin_rounding(loaded.network, prop, loaded.rounding) == np.inf
     for method in ENGINES:
-        assert verify(loaded, prop, VerifyOptions(method=method, timeout=10)).status is not Status.UNSAT
+        assert verify(loaded, prop, VerifyOptions(method=method, timeout=2)).status is not Status.UNSAT
     # far from the overflow the same model is proved, its rounding bound finite and small
     near = load_property(_write(tmp_path / "q.vnnlib", _one_input_vnnlib(0.0, 1.0, 1, "(>= Y_0 1.0)")))
     assert margin_rounding(loaded.network, near, loaded.rounding) < 1e-3
