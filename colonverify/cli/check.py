@@ -68,6 +68,15 @@ def check(
         ),
     ] = "auto",
     seed: Annotated[int, typer.Option(help="Seed for the engines' random choices.", min=0)] = 0,
+    certificate: Annotated[
+        Path | None,
+        typer.Option(
+            "--certificate",
+            metavar="DIR",
+            help="Write the checked certificate of every property that holds to DIR/<property>.cert.npz "
+            "(re-check one with `colonverify check-proof`).",
+        ),
+    ] = None,
     jobs: Annotated[
         int,
         typer.Option(
@@ -101,6 +110,8 @@ def check(
         if not math.isfinite(timeout) or timeout <= 0:
             raise UsageError(f"--timeout must be a positive number of seconds, got {timeout}")
         counting = count_options(count, count_method, count_timeout, timeout, seed)
+        if certificate is not None and certificate.exists() and not certificate.is_dir():
+            raise UsageError(f"--certificate {certificate} is not a folder")
         if result_file is not None:
             check_output_path(result_file, "--result-file", create=False)  # folders: when it is written
             refuse_inputs(result_file, "--result-file", [model, *(properties or []), *(prop or [])])
@@ -120,6 +131,10 @@ def check(
         rates = [None] * len(results) if counting is None else _rates(loaded, results, counting, as_json)
         if result_file is not None:
             write_atomic(result_file, vnncomp_result(results[0][2]))
+        if certificate is not None:
+            for _path, p, v in results:
+                if v.status.holds and v.certificate is not None:
+                    write_atomic(certificate / f"{p.name}.cert.npz", v.certificate.to_bytes())
         if as_json:
             doc = {
                 "model": display_path(model),

@@ -13,6 +13,7 @@ import functools
 import importlib
 import os
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -21,6 +22,7 @@ from colonverify.engines import ENGINES, METHODS
 from colonverify.errors import UsageError
 from colonverify.loaders import LoadedModel
 from colonverify.network import Network
+from colonverify.proof import Certificate, CheckReport, check, make_certificate
 from colonverify.properties import check_fits
 from colonverify.properties.property import Property
 from colonverify.rounding import RoundingModel
@@ -50,7 +52,8 @@ def engine(name: str) -> EngineFn:
 
 def _finish(
     results: list[EngineResult], method: str, prop: Property, net: Network, replay: Replay | None,
-    options: VerifyOptions, rounding: float, dtype: str, deadline: Deadline,
+    options: VerifyOptions, rounding: float, deployed: RoundingModel, deadline: Deadline,
+    model_sha256: str = "",
 ) -> Verdict:  # fmt: skip
     """Apply the soundness rules to the engine results of one property (the last one decides).
 
@@ -83,10 +86,13 @@ def _finish(
         )
     elif status is Status.UNSAT and (margin_upper is None or margin_upper > -tolerance):
         status, reason = Status.UNKNOWN, "the engine claimed unsat without a proved margin"  # guard
+    certificate = checked = None
+    if status is Status.UNSAT:
+        status, reason, certificate, checked = _checked(result, method, prop, net, deployed, model_sha256)
     if status in (Status.UNKNOWN, Status.TIMEOUT) and margin_upper is not None:
         if margin_upper < -options.tolerance:  # proved, but not by more than the rounding can take
             reach = f"may reach {rounding:.3g}" if np.isfinite(rounding) else "is unbounded (it may overflow)"
-            reason = f"proved margin <= {margin_upper:.3g} but {dtype} rounding of the model {reach}"
+            reason = f"proved margin <= {margin_upper:.3g} but {deployed.dtype} rounding of the model {reach}"
     margin = {Status.SAT: margin_lower, Status.UNSAT: margin_upper}.get(status)
     return Verdict(
         status,
@@ -100,7 +106,28 @@ def _finish(
         margin_lower=margin_lower,
         margin_upper=margin_upper,
         rounding_bound=rounding,
+        certificate=certificate,
+        checked=checked,
     )
+
+
+def _checked(
+    result: EngineResult, method: str, prop: Property, net: Network, deployed: RoundingModel,
+    model_sha256: str,
+) -> tuple[Status, str, Certificate | None, CheckReport | None]:  # fmt: skip
+    """UNSAT only once the independent checker accepted the engine's certificate; else UNKNOWN, why."""
+    if result.proof is None:
+        if method == "split":
+            why = "split proved part of it with the exact MILP, whose infeasibility is not a checked proof"
+        else:
+            why = f"{method} found no violation, but its answer is not a checked proof"
+        return Status.UNKNOWN, f"not proved: {why}", None, None
+    cert = make_certificate(net, deployed, prop, result.proof, method, model_sha256)
+    report = check(net, deployed, prop, cert)
+    if not report.accepted:
+        why = f"not proved: the checker rejected the certificate ({report.reason})"
+        return Status.UNKNOWN, why, cert, report
+    return Status.UNSAT, "", cert, report
 
 
 def _exact(
@@ -194,6 +221,7 @@ def verify(
     options = options or VerifyOptions()
     net = model.network if isinstance(model, LoadedModel) else model
     replay = model.runtime if isinstance(model, LoadedModel) else None
+    sha = model.sha256() if isinstance(model, LoadedModel) else ""
     deployed = model.rounding if isinstance(model, LoadedModel) else None
     deployed = deployed or RoundingModel.plain(net, "float64")
     check_fits(prop, net.input_dim, net.output_dim)
@@ -217,7 +245,32 @@ def verify(
     def finish(results: list[EngineResult], name: str) -> Verdict:
         own = results[-1].rounding
         bound = own if own is not None else rounding()
-        return _finish(results, name, prop, net, replay, options, bound, deployed.dtype, deadline)
+        verdict = _finish(results, name, prop, net, replay, options, bound, deployed, deadline, sha)
+        if verdict.status is not Status.UNKNOWN or results[-1].status is not Status.UNSAT or name == "split":
+            return verdict
+        # an engine without certificates found no violation: a holds needs input splitting's checked proof
+        if deadline.expired():
+            return verdict
+        proved = split(deadline)
+        if proved.status is not Status.UNSAT:
+            return replace(
+                verdict, reason=f"{verdict.reason}; input splitting did not prove it in the time left"
+            )
+        again = _finish([proved], "split", prop, net, replay, options, proved.rounding or bound, deployed,
+                        deadline, sha)  # fmt: skip
+        if again.status is not Status.UNSAT:
+            return verdict
+        # the engine asked for keeps its own margin (the MILP's optimum with exact_margin); the checked
+        # bound is the certificate's (``checked.worst``)
+        upper = verdict.margin_upper if verdict.margin_upper is not None else again.margin_upper
+        return replace(
+            again,
+            method=name,
+            margin=upper,
+            margin_upper=upper,
+            rounding_bound=verdict.rounding_bound,
+            time_s=deadline.elapsed(),
+        )
 
     def split(budget: Deadline) -> EngineResult:
         # bounds rounding per box itself (it shrinks with the boxes), so it gets the plain tolerance

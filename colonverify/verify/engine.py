@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from colonverify.network import FloatArray
+from colonverify.proof.certificate import RegionProof
 from colonverify.verify.verdict import Stats, Status
 
 
@@ -28,3 +29,6 @@ class EngineResult:
     """Where the engine bounded rounding itself (split, per box): what rounding adds to ``margin_upper``
     (their sum bounds the deployed model's margin); ``None``: the facade's bound over each region box,
     already in the tolerance the engine was given."""
+    proof: list[RegionProof] | None = None
+    """With UNSAT from an engine that writes certificates (split): per property region, its leaves and
+    their proofs, for the independent checker (``colonverify.proof``); ``None``: no certificate."""

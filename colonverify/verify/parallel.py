@@ -48,7 +48,10 @@ from colonverify.errors import ColonverifyError
 from colonverify.executor import Failure, Job, run_jobs
 from colonverify.loaders import LoadedModel, read_model_bytes
 from colonverify.network import Network
+from colonverify.proof.certificate import Certificate, RegionProof
+from colonverify.proof.checker import CheckReport
 from colonverify.properties.property import Box, Property, Region
+from colonverify.rounding import RoundingModel
 from colonverify.verify.common import Deadline, VerifyOptions, replay_point
 from colonverify.verify.verdict import Counterexample, Stats, Status, Verdict
 
@@ -205,9 +208,48 @@ def _confirmed(prop: Property, model: LoadedModel | Network, verdict: Verdict) -
     return None if point is None or point[2] < 0 else Counterexample(*point)
 
 
+def _joined_certificate(
+    prop: Property, model: LoadedModel | Network, done: list[Verdict], tiles: list[Property] | None
+) -> tuple[Certificate | None, CheckReport | None]:
+    """One certificate for ``prop`` from its pieces' (each piece a sub-box of one region), checked anew:
+    the checker itself sees that the pieces' leaves tile every region."""
+    from colonverify.proof import check, make_certificate
+
+    if tiles is None or len(tiles) != len(done) or any(v.certificate is None for v in done):
+        return None, None
+    by_region: list[list[RegionProof]] = [[] for _ in prop.regions]
+    for tile, v in zip(tiles, done, strict=True):
+        index = next(i for i, r in enumerate(prop.regions) if r.unsafe is tile.regions[0].unsafe)
+        by_region[index].extend(v.certificate.regions)  # type: ignore[union-attr]
+    joined = []
+    for parts in by_region:
+        if not parts:
+            return None, None
+        joined.append(
+            RegionProof(
+                np.concatenate([p.lo for p in parts]),
+                np.concatenate([p.hi for p in parts]),
+                tuple(np.concatenate([p.lam[j] for p in parts]) for j in range(len(parts[0].lam))),
+                tuple(
+                    tuple(
+                        np.concatenate([p.alpha[j][k] for p in parts]) for k in range(len(parts[0].alpha[j]))
+                    )
+                    for j, per in enumerate(parts[0].alpha)
+                ),
+            )  # fmt: skip
+        )
+    net = model.network if isinstance(model, LoadedModel) else model
+    deployed = model.rounding if isinstance(model, LoadedModel) else None
+    deployed = deployed or RoundingModel.plain(net, "float64")
+    sha = model.sha256() if isinstance(model, LoadedModel) else ""
+    engine = done[0].certificate.engine  # type: ignore[union-attr]
+    cert = make_certificate(net, deployed, prop, joined, engine, sha)
+    return cert, check(net, deployed, prop, cert)
+
+
 def combine(
     prop: Property, model: LoadedModel | Network, first: Verdict, pieces: list[Verdict | None],
-    failures: dict[int, str], jobs: int, deadline: Deadline,
+    failures: dict[int, str], jobs: int, deadline: Deadline, tiles: list[Property] | None = None,
 ) -> Verdict:  # fmt: skip
     """The query's verdict from its first try and its pieces' verdicts (None: no verdict).
 
@@ -237,8 +279,17 @@ def combine(
     if done and len(done) == len(pieces) and all(v.status is Status.UNSAT for v in done):
         upper = max(v.margin_upper for v in done if v.margin_upper is not None)
         deployed = max(v.margin_upper + v.rounding_bound for v in done if v.margin_upper is not None)
+        cert, report = _joined_certificate(prop, model, done, tiles)
+        if report is not None and report.accepted:
+            return Verdict(
+                Status.UNSAT, method, deadline.elapsed(), margin=upper, stats=stats,
+                margin_lower=margin_lower, margin_upper=upper, rounding_bound=deployed - upper,
+                certificate=cert, checked=report,
+            )  # fmt: skip
+        why = "the checker rejected the pieces' joined certificate" if report else "no joined certificate"
         return Verdict(
-            Status.UNSAT, method, deadline.elapsed(), margin=upper, stats=stats, margin_lower=margin_lower,
+            Status.UNKNOWN, method, deadline.elapsed(), reason=f"not proved: every piece holds, but {why}"
+            + (f" ({report.reason})" if report else ""), stats=stats, margin_lower=margin_lower,
             margin_upper=upper, rounding_bound=deployed - upper,
         )  # fmt: skip
     open_ = [v for v in done if v.status is not Status.UNSAT]
@@ -321,4 +372,4 @@ def verify_parallel(
             run_jobs(work, finished, failed, workers=jobs)
     except _Stop:
         pass  # the workers were stopped: a confirmed counterexample, or past the deadline
-    return combine(prop, model, first, results, failures, jobs, deadline)
+    return combine(prop, model, first, results, failures, jobs, deadline, pieces)

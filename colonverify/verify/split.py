@@ -44,6 +44,7 @@ from colonverify.bounds import BoundMethod, LayerBounds, LinearBounds, compute_b
 from colonverify.bounds.alpha import Slopes, optimise_rows
 from colonverify.bounds.backward import lambda_weights
 from colonverify.network import FloatArray, Network
+from colonverify.proof.certificate import RegionProof
 from colonverify.properties.property import Box, HalfSpaces, Property, Region
 from colonverify.rounding import RoundingModel
 from colonverify.verify.attack import Groups, margins, pgd, piece_ascent
@@ -285,6 +286,31 @@ class _Batch:
     k_star: np.ndarray
     warm: _Warm | None
     """The slopes of this batch's alpha-optimised rows, for its children."""
+    proofs: _Proofs
+    """Per box and polytope, what proves it empty (for the certificate of the boxes proved safe)."""
+
+
+@dataclass(frozen=True, eq=False)
+class _Proofs:
+    """Per box and polytope of one batch: CROWN's per-slack bounds and the alpha-optimised rows' proof.
+
+    A box's certificate entry for polytope ``p`` is CROWN's binding slack (``lambda`` a unit vector,
+    adaptive slopes) where that alone proves it, else the optimised ``lambda`` and slopes."""
+
+    crown: FloatArray
+    """(B, P): the smallest CROWN slack bound of each polytope."""
+    lam: list[FloatArray]
+    """Per polytope (B, k_p): optimised ``lambda`` (NaN where no row was optimised)."""
+    alpha: list[list[FloatArray]]
+    """Per polytope, per hidden layer (B, n_k): optimised lower slopes (NaN where none)."""
+
+    @staticmethod
+    def empty(crown: FloatArray, groups: Groups, hidden: tuple[int, ...]) -> _Proofs:
+        B = crown.shape[0]
+        return _Proofs(
+            crown, [np.full((B, len(g)), np.nan) for g in groups],
+            [[np.full((B, n), np.nan) for n in hidden] for _ in groups],
+        )  # fmt: skip
 
 
 class _RegionSearch:
@@ -324,6 +350,9 @@ class _RegionSearch:
         self.elite_x = np.empty((0, net.input_dim))  # the best distinct points sampled (piece ascent starts)
         self.elite_m = np.empty(0)
         self.climbed = False
+        self.leaves: list[tuple[FloatArray, FloatArray, list[FloatArray], list[list[FloatArray]]]] = []
+        """Per batch, the boxes proved safe and their proof per polytope (``lambda``, slopes)."""
+        self.uncertified = False  # a box the exact engine proved safe (its infeasibility is no certificate)
 
     # ---- falsification -------------------------------------------------------------------------
     def _offer(self, X: FloatArray, m: FloatArray, lo: FloatArray, hi: FloatArray) -> None:
@@ -484,7 +513,7 @@ class _RegionSearch:
 
     def _tighten(
         self, pre: LayerBounds, lo: FloatArray, hi: FloatArray, ub: FloatArray, poly_ub: FloatArray,
-        limit: FloatArray, start: _Warm | None,
+        limit: FloatArray, start: _Warm | None, proofs: _Proofs,
     ) -> _Warm | None:  # fmt: skip
         """Lower ``poly_ub`` in place with optimised slopes and slack weights where CROWN cannot prove it
         (``poly_ub >= limit``, per box); returns the optimised rows' slopes (``start``'s elsewhere).
@@ -528,6 +557,9 @@ class _RegionSearch:
                 )
                 poly_ub[rows, p] = np.minimum(poly_ub[rows, p], tight)
                 self.tally.alpha_rows += rows.size
+                proofs.lam[p][rows] = lambda_weights(slopes.theta)[:, gi]
+                for k, a in enumerate(slopes.alpha):
+                    proofs.alpha[p][k][rows] = a
                 if warm is not None:
                     for k, a in enumerate(slopes.alpha):
                         warm.alpha[k][rows, p] = a
@@ -547,8 +579,9 @@ class _RegionSearch:
         # a proof needs the margin below -tolerance in the deployed arithmetic: below -(tol + rounding)
         r_box = self._margin_rounding(lo, hi, pre, decides=np.full(lo.shape[0], np.inf))  # cheap bound
         warm = None
+        proofs = _Proofs.empty(poly_ub.copy(), self.groups, self.net.hidden_sizes)
         if self.cfg.alpha_steps > 0:
-            warm = self._tighten(pre, lo, hi, ub, poly_ub, -(self.tol + r_box), boxes.warm)
+            warm = self._tighten(pre, lo, hi, ub, poly_ub, -(self.tol + r_box), boxes.warm, proofs)
         box_ub = poly_ub.max(axis=1)
         close = (box_ub < -self.tol) & (box_ub >= -(self.tol + r_box))  # the cheap rounding bound blocks it
         if np.any(close):
@@ -564,8 +597,9 @@ class _RegionSearch:
                 k_star[sel] = gi[ub[sel][:, gi].argmin(axis=1)]
         frac = self.weight * np.exp2(-depth.astype(np.float64))
         return _Batch(
-            lo, hi, depth, frac, pre, lin, box_ub, self._group_reduce(lin.lower), r_box, p_star, k_star, warm
-        )
+            lo, hi, depth, frac, pre, lin, box_ub, self._group_reduce(lin.lower), r_box, p_star, k_star, warm,
+            proofs,
+        )  # fmt: skip
 
     def _falsify(self, b: _Batch, safe: np.ndarray) -> tuple[FloatArray, FloatArray]:
         """Look for a violation in the boxes not proved safe; returns per box the best margin found and its
@@ -646,6 +680,7 @@ class _RegionSearch:
             outcome, exact_ub = self._exact(b.lo[i], b.hi[i], float(b.r_box[i]))
             leaf_ub[i] = min(leaf_ub[i], exact_ub)
             if outcome == "safe":
+                self.uncertified = True
                 self.tally.safe += float(b.frac[i])
                 self.decided += float(b.frac[i])
             elif outcome == "undecided":
@@ -722,6 +757,37 @@ class _RegionSearch:
         warm = None if b.warm is None else b.warm.take(np.repeat(parents, 2**d))
         return _Open(lo, hi, np.repeat(depth + d, 2**d), warm)
 
+    def _record(self, b: _Batch, safe: np.ndarray) -> None:
+        """Keep the boxes proved safe with their proof per polytope, for the certificate."""
+        idx = np.flatnonzero(safe)
+        if idx.size == 0:
+            return
+        lams, alphas = [], []
+        by_crown = b.proofs.crown[idx] < -(self.tol + b.r_box[idx, None])  # (n, P)
+        ub = b.lin.upper[idx]
+        for p, g in enumerate(self.groups):
+            gi = np.array(g)
+            unit = np.zeros((idx.size, gi.size))
+            unit[np.arange(idx.size), ub[:, gi].argmin(axis=1)] = 1.0
+            crown = by_crown[:, p]
+            lams.append(np.where(crown[:, None], unit, b.proofs.lam[p][idx]))
+            alphas.append([np.where(crown[:, None], np.nan, a[idx]) for a in b.proofs.alpha[p]])
+        self.leaves.append((b.lo[idx].copy(), b.hi[idx].copy(), lams, alphas))
+
+    def proof(self) -> RegionProof:
+        """The region's leaves and their proofs, for the checker (``colonverify.proof``)."""
+        n_polys, hidden = len(self.groups), self.net.hidden_sizes
+        cat = lambda arrays, width: np.concatenate(arrays) if arrays else np.empty((0, width))  # noqa: E731
+        return RegionProof(
+            cat([lf[0] for lf in self.leaves], self.net.input_dim),
+            cat([lf[1] for lf in self.leaves], self.net.input_dim),
+            tuple(cat([lf[2][p] for lf in self.leaves], len(self.groups[p])) for p in range(n_polys)),
+            tuple(
+                tuple(cat([lf[3][p][k] for lf in self.leaves], n) for k, n in enumerate(hidden))
+                for p in range(n_polys)
+            ),
+        )
+
     def step(self, boxes: _Open) -> _Open:
         """Bound, falsify and prune one batch; return the children still to be searched."""
         lo, depth = boxes.lo, boxes.depth
@@ -735,6 +801,7 @@ class _RegionSearch:
         m_box, r_point = self._falsify(b, safe)
         if depth.max() == 0:  # the root box
             self.root_upper, self.root_rounding = float(b.box_ub.max()), float(b.r_box.max())
+        self._record(b, safe)
         unsafe = ~safe & (b.box_lb >= 0)
         t.safe += float(b.frac[safe].sum())
         t.unsafe += float(b.frac[unsafe].sum())
@@ -854,6 +921,7 @@ def verify_split(
     upper = [np.inf] * len(prop.regions)  # per region; unsearched regions get their root bound below
     leaf_deployed: list[float | None] = [None] * len(prop.regions)
     searched = [False] * len(prop.regions)
+    proofs: list[RegionProof | None] = [None] * len(prop.regions)
     for r, (region, weight) in enumerate(zip(prop.regions, weights, strict=True)):
         searched[r] = True
         if any(hs.n_constraints == 0 for hs in region.unsafe):  # every output is unsafe
@@ -867,6 +935,8 @@ def verify_split(
         upper[r] = search.leaf_upper if outcome == "done" else search.root_upper
         leaf_deployed[r] = search.leaf_deployed if outcome == "done" else None
         undecided |= search.undecided_exact
+        if outcome == "done" and not search.uncertified:
+            proofs[r] = search.proof()
         if search.found is not None and (best is None or search.found.margin > best.margin):
             best = search.found
         if outcome == "timeout":
@@ -913,4 +983,6 @@ def verify_split(
             why = "the proved margin is not below the tolerance plus the rounding bound"
         return EngineResult(Status.UNKNOWN, tally.best_x, margin_upper, why, stats, violation, covered)
     violation = {"violated": 0.0, "holds": 1.0, "undecided": 0.0}
-    return EngineResult(Status.UNSAT, tally.best_x, margin_upper, "", stats, violation, covered)
+    done_proofs = [pr for pr in proofs if pr is not None]
+    proof = done_proofs if len(done_proofs) == len(proofs) else None
+    return EngineResult(Status.UNSAT, tally.best_x, margin_upper, "", stats, violation, covered, proof)

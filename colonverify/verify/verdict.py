@@ -10,6 +10,8 @@ import numpy as np
 
 from colonverify.engines import METHODS
 from colonverify.network import FloatArray
+from colonverify.proof.certificate import Certificate
+from colonverify.proof.checker import CheckReport
 
 
 def finite_or_none(v: Any) -> Any:
@@ -102,6 +104,11 @@ class Verdict:
     margin_lower: float | None = None
     margin_upper: float | None = None
     rounding_bound: float = 0.0
+    certificate: Certificate | None = field(default=None, repr=False)
+    """For UNSAT: the certificate the independent checker accepted (``colonverify.proof``); a "holds"
+    never stands without one."""
+    checked: CheckReport | None = None
+    """What the checker said of ``certificate``."""
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready fields (property name and path are added by the caller); never Infinity or NaN."""
@@ -117,6 +124,14 @@ class Verdict:
                 "rounding_bound": self.rounding_bound,
                 "reason": self.reason,
                 "violation_rate": None if self.violation is None else dict(self.violation),
+                "proof": None
+                if self.checked is None or self.certificate is None
+                else {
+                    "checked": self.checked.accepted,
+                    "engine": self.certificate.engine,
+                    "leaves": self.checked.leaves,
+                    "certified_margin": self.checked.worst,
+                },
                 "stats": {
                     "boxes": self.stats.boxes,
                     "bound_evals": self.stats.bound_evals,

@@ -9,6 +9,7 @@ from nets import picks_property, random_network
 
 from colonverify.properties.actions import picks_action
 from colonverify.properties.property import Box, Property, Region
+from colonverify.verify import VerifyOptions, verify
 from colonverify.verify.common import Deadline
 from colonverify.verify.parallel import combine, partition, piece_seed
 from colonverify.verify.verdict import Counterexample, Status, Verdict
@@ -93,13 +94,35 @@ def _verdict(status: Status, upper: float | None = None, rounding: float = 0.0, 
 FIRST = Verdict(Status.TIMEOUT, "split", 0.5, reason="time limit reached")
 
 
+def _safe_case():
+    """A property NET satisfies (its least picked action over the box), in two pieces, each proved."""
+    xs = np.random.default_rng(1).uniform(0, 1, (4000, 4))
+    action = int(np.argmin(np.bincount(np.argmax(NET.forward(xs), axis=1), minlength=3)))
+    prop = picks_property(Box(np.full(4, 0.4), np.full(4, 0.45)), action, 3)
+    tiles = partition(prop, 2)
+    pieces = [verify(NET, t, VerifyOptions(method="split")) for t in tiles]
+    return prop, tiles, pieces
+
+
 def test_unsat_needs_every_piece_unsat_and_keeps_the_deployed_bound() -> None:
+    prop, tiles, pieces = _safe_case()
+    assert [p.status for p in pieces] == [Status.UNSAT, Status.UNSAT]
+    v = combine(prop, NET, FIRST, pieces, {}, 2, Deadline(10), tiles)
+    assert v.status is Status.UNSAT and v.margin_upper == max(p.margin_upper for p in pieces)
+    assert v.checked.accepted and v.certificate.n_leaves == sum(p.certificate.n_leaves for p in pieces)
+    deployed = max(p.margin_upper + p.rounding_bound for p in pieces)
+    assert np.isclose(
+        v.margin_upper + v.rounding_bound, deployed
+    )  # the largest bound plus rounding of a piece
+    assert v.stats.extra["pieces"] == 2 and v.stats.extra["pieces_proved"] == 2
+    # without the pieces' certificates, or with one piece's proof alone, nothing is proved
+    assert combine(
+        prop, NET, FIRST, [_verdict(Status.UNSAT, -1.0)] * 2, {}, 2, Deadline(10), tiles
+    ).status is (Status.UNKNOWN)
+    v = combine(prop, NET, FIRST, [pieces[0], pieces[0]], {}, 2, Deadline(10), tiles)
+    assert v.status is Status.UNKNOWN and "rejected" in v.reason
     prop = picks_property(BOX, 0, 3)
     pieces = [_verdict(Status.UNSAT, -1.0, 0.5), _verdict(Status.UNSAT, -0.2, 0.01)]
-    v = combine(prop, NET, FIRST, pieces, {}, 2, Deadline(10))
-    assert v.status is Status.UNSAT and v.margin_upper == -0.2
-    assert np.isclose(v.margin_upper + v.rounding_bound, -0.19)  # the largest bound plus rounding of a piece
-    assert v.stats.extra["pieces"] == 2 and v.stats.extra["pieces_proved"] == 2
     for other in (Status.UNKNOWN, Status.TIMEOUT):
         v = combine(prop, NET, FIRST, [pieces[0], _verdict(other)], {}, 2, Deadline(10))
         assert v.status is other and "1 of 2 pieces undecided" in v.reason

@@ -1,0 +1,121 @@
+"""A "holds" certificate: what an engine hands the independent checker, and its file format.
+
+A certificate is about one network (with the arithmetic it is deployed in) and one property, named by
+digests the checker computes itself (``checker.network_digest``, ``checker.property_digest``). Per
+property region it lists leaf boxes that must tile the region's box, and per leaf and unsafe polytope
+the proof that the polytope is empty there: non-negative weights ``lam`` over the polytope's rows (a
+row combination ``lam . (b - A y)`` the bound shows negative) and the lower ReLU slopes of every hidden
+layer (NaN: CROWN's adaptive slope). Any slopes in [0, 1] and any weights give a sound bound, so the
+checker trusts none of these numbers: it re-derives every bound from the network, the box and them.
+
+The file is a NumPy ``.npz`` (no pickles) with a JSON header; this module reads and writes it and
+imports nothing from colonverify, so it belongs to the checker's small trusted base.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "colonverify-certificate/1"
+"""The header's ``format``: files of another format are refused."""
+
+
+class CertificateError(ValueError):
+    """A certificate file cannot be read (not a certificate, truncated, wrong shapes)."""
+
+
+@dataclass(frozen=True, eq=False)
+class RegionProof:
+    """One region's leaves: boxes ``lo``/``hi`` (L, n); per polytope ``lam`` (L, k_p) and per hidden
+    layer the lower slopes ``alpha`` (L, n_k), NaN where CROWN's adaptive slope is meant."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    lam: tuple[np.ndarray, ...]
+    alpha: tuple[tuple[np.ndarray, ...], ...]
+
+    @property
+    def n_leaves(self) -> int:
+        """Number of leaf boxes."""
+        return int(self.lo.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class Certificate:
+    """A proof that a network (``network`` digest) satisfies a property (``property`` digest)."""
+
+    network: str
+    property: str
+    engine: str
+    regions: tuple[RegionProof, ...]
+    model_sha256: str = ""
+    """SHA-256 of the model file's bytes the network was read from (informational: the checker binds
+    the proof to the network's digest, which the file's translation must reproduce)."""
+
+    @property
+    def n_leaves(self) -> int:
+        """Leaves over all regions."""
+        return sum(r.n_leaves for r in self.regions)
+
+    def to_bytes(self) -> bytes:
+        """The certificate as the bytes of one compressed ``.npz`` file."""
+        arrays: dict[str, np.ndarray] = {}
+        shape = []
+        for i, r in enumerate(self.regions):
+            arrays[f"r{i}_lo"], arrays[f"r{i}_hi"] = r.lo, r.hi
+            for p, (lam, alphas) in enumerate(zip(r.lam, r.alpha, strict=True)):
+                arrays[f"r{i}_p{p}_lam"] = lam
+                for k, a in enumerate(alphas):
+                    arrays[f"r{i}_p{p}_a{k}"] = a.astype(np.float64)
+            shape.append([len(r.lam), len(r.alpha[0]) if r.alpha else 0])
+        header = {
+            "format": FORMAT, "network": self.network, "property": self.property, "engine": self.engine,
+            "model_sha256": self.model_sha256, "regions": shape, "leaves": self.n_leaves,
+        }  # fmt: skip
+        arrays["header"] = np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, **arrays)
+        return buffer.getvalue()
+
+    def save(self, path: str | Path) -> None:
+        """Write the certificate file (``to_bytes``)."""
+        Path(path).write_bytes(self.to_bytes())
+
+    @staticmethod
+    def load(path: str | Path) -> Certificate:
+        """Read a certificate file; raises ``CertificateError`` naming what is wrong."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                header = json.loads(bytes(z["header"]).decode())
+                if not isinstance(header, dict) or header.get("format") != FORMAT:
+                    raise CertificateError(f"not a {FORMAT} file")
+                regions = []
+                for i, (n_polys, n_hidden) in enumerate(header["regions"]):
+                    lam = tuple(np.asarray(z[f"r{i}_p{p}_lam"], dtype=np.float64) for p in range(n_polys))
+                    alpha = tuple(
+                        tuple(np.asarray(z[f"r{i}_p{p}_a{k}"], dtype=np.float64) for k in range(n_hidden))
+                        for p in range(n_polys)
+                    )
+                    lo = np.asarray(z[f"r{i}_lo"], dtype=np.float64)
+                    regions.append(RegionProof(lo, np.asarray(z[f"r{i}_hi"], dtype=np.float64), lam, alpha))
+                return Certificate(
+                    str(header["network"]), str(header["property"]), str(header["engine"]),
+                    tuple(regions), str(header.get("model_sha256", "")),
+                )  # fmt: skip
+        except CertificateError:
+            raise
+        except (zipfile.BadZipFile, EOFError):
+            raise CertificateError("not a certificate file (not a NumPy .npz archive)") from None
+        except ValueError as e:
+            if "pickle" in str(e):  # np.load's answer to any file that is no .npy/.npz
+                raise CertificateError("not a certificate file (not a NumPy .npz archive)") from None
+            raise CertificateError(f"not a readable certificate (ValueError: {str(e)[:120]})") from None
+        except (OSError, KeyError, TypeError) as e:
+            why = str(e).split(".")[0][:120]
+            raise CertificateError(f"not a readable certificate ({type(e).__name__}: {why})") from None

@@ -1,0 +1,376 @@
+"""The independent checker: a "holds" stands only if this module accepts its certificate.
+
+It re-derives everything from the network's weights, the deployed arithmetic's description, the
+property and the certificate, and trusts no number an engine computed. It imports nothing from the rest
+of colonverify (only NumPy and the certificate's file format), so a wrong "holds" needs a bug here, in
+the few hundred lines of this package, or in the model file's translation.
+
+What it checks, per region of the property:
+
+1. **Coverage.** The leaf boxes tile the region's box: the checker rebuilds the bisection tree, each
+   node split at the midpoint of one input, every leaf inside one child and both children non-empty,
+   down to nodes that are exactly one leaf.
+2. **Each leaf's bound.** Per unsafe polytope ``{y : A y <= b}``, with the certificate's weights
+   ``lam >= 0``: an upper bound of ``lam . (b - A f(x))`` over the leaf by backward substitution
+   (CROWN: the chord above each unstable ReLU, the certificate's slope in [0, 1] below), on hidden
+   bounds the checker computes itself (interval propagation, then CROWN for the rows it leaves
+   unstable). Every matrix product carries Higham's bound ``gamma_n |A| |B|`` on its own float64
+   rounding, times a bound on the magnitude of what it multiplies, so each bound is proved over the
+   reals, whatever order BLAS sums in.
+3. **The deployed arithmetic.** The runtime's float32 (or float64) error on the leaf, by the forward
+   error bound ``e_out <= |W|_chain e_in + gamma (|W|_chain m_in + |b|_chain) + tiny`` over the chain
+   the model file evaluates per layer; a leaf where a value may overflow is rejected.
+4. ``bound + |lam A| e_out < 0`` on every leaf and polytope: no input of the region is unsafe for the
+   deployed model.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from colonverify.proof.certificate import Certificate, RegionProof
+
+U = 2.0**-53
+"""Unit roundoff of the checker's own float64 arithmetic."""
+FLOAT_MAX = {"float32": float(np.finfo(np.float32).max), "float64": float(np.finfo(np.float64).max)}
+CHUNK_ELEMENTS = 1 << 22
+"""Most float64 coefficients of one batch of leaves' backward pass (32 MiB)."""
+
+Layers = Sequence[tuple[np.ndarray, np.ndarray]]
+Regions = Sequence[tuple[np.ndarray, np.ndarray, Sequence[tuple[np.ndarray, np.ndarray]]]]
+
+
+class Rejected(Exception):
+    """The certificate does not prove the property; the message says where it fails."""
+
+
+@dataclass(frozen=True)
+class CheckReport:
+    """The checker's answer: ``accepted``, why not, leaves checked, and the largest proved margin bound."""
+
+    accepted: bool
+    reason: str
+    leaves: int
+    worst: float
+
+
+def _gamma(n: int) -> float:
+    """A generous ``gamma_n`` (n-term dot product): also covers rounding in the error terms themselves."""
+    return 2.0 * (n + 2) * U / (1.0 - 2.0 * (n + 2) * U)
+
+
+def _digest(parts: list[Any]) -> str:
+    h = hashlib.sha256()
+    for p in parts:
+        if isinstance(p, np.ndarray):
+            a = np.ascontiguousarray(p, dtype=np.float64) + 0.0
+            h.update(f"a{a.shape}".encode())
+            h.update(a.tobytes())
+        else:
+            h.update(f"s{p!r};".encode())
+    return h.hexdigest()
+
+
+def network_digest(layers: Layers, deployed: Any) -> str:
+    """SHA-256 of the weights and of the deployed arithmetic's description (what a proof is about)."""
+    parts: list[Any] = ["net", len(layers)]
+    for W, b in layers:
+        parts += [np.asarray(W), np.asarray(b)]
+    parts += [deployed.dtype, float(deployed.input_u), float(deployed.input_tiny)]
+    for rl in deployed.layers:
+        parts += [np.asarray(rl.abs_W), np.asarray(rl.abs_b), float(rl.gamma), np.asarray(rl.tiny, float)]
+        parts += [float(rl.peak[0]), float(rl.peak[1])]
+    return _digest(parts)
+
+
+def property_digest(n_outputs: int, regions: Regions) -> str:
+    """SHA-256 of a property's regions (boxes and unsafe polytopes)."""
+    parts: list[Any] = ["prop", n_outputs, len(regions)]
+    for lo, hi, polys in regions:
+        parts += [np.asarray(lo), np.asarray(hi), len(polys)]
+        for A, b in polys:
+            parts += [np.asarray(A), np.asarray(b)]
+    return _digest(parts)
+
+
+def _affine_interval(
+    W: np.ndarray, b: np.ndarray, l: np.ndarray, h: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Proved bounds of ``W v + b`` for ``l <= v <= h`` (B, n)."""
+    Wp, Wn = np.maximum(W, 0.0), np.minimum(W, 0.0)
+    up = h @ Wp.T + l @ Wn.T + b
+    low = l @ Wp.T + h @ Wn.T + b
+    err = _gamma(2 * W.shape[1] + 1) * (np.maximum(np.abs(l), np.abs(h)) @ np.abs(W).T + np.abs(b))
+    err = err + 4 * U * (np.abs(up) + np.abs(low)) + 1e-300
+    return low - err, up + err
+
+
+@dataclass
+class _Relax:
+    """One hidden layer (B, n): proved bounds ``zl <= z <= zh`` and ``low z <= relu(z) <= up z + t``."""
+
+    zl: np.ndarray
+    zh: np.ndarray
+    up: np.ndarray
+    t: np.ndarray
+    low: np.ndarray
+
+    @property
+    def free(self) -> np.ndarray:
+        """Unstable neurons (the only ones whose lower slope is a choice)."""
+        return (self.zl < 0) & (self.zh > 0)
+
+    @property
+    def zmag(self) -> np.ndarray:
+        """Bounds ``|z|``."""
+        return np.maximum(np.abs(self.zl), np.abs(self.zh))
+
+    @property
+    def amag(self) -> np.ndarray:
+        """Bounds ``relu(z)`` (which is never negative)."""
+        return np.maximum(self.zh, 0.0)
+
+    def with_slopes(self, alpha: np.ndarray) -> _Relax:
+        """The same lines with the lower slopes of unstable neurons set to ``alpha`` (NaN: unchanged)."""
+        low = np.where(self.free & ~np.isnan(alpha), alpha, self.low)
+        return _Relax(self.zl, self.zh, self.up, self.t, low)
+
+
+def _relax(zl: np.ndarray, zh: np.ndarray) -> _Relax:
+    """CROWN's lines: the chord above an unstable neuron, slope 1 below if ``zh >= -zl`` else 0."""
+    active, inactive = zl >= 0, zh <= 0
+    free = ~active & ~inactive
+    s = np.clip(np.where(free, zh / np.where(free, zh - zl, 1.0), 0.0), 0.0, 1.0)
+    # the line s z + t is above relu at both ends of [zl, zh], hence (relu is convex) on all of it
+    t = np.where(free, np.maximum(-s * zl, (1.0 - s) * zh) * (1 + 8 * U) + 1e-300, 0.0)
+    up = np.where(active, 1.0, s)
+    low = np.where(active, 1.0, np.where(free & (zh >= -zl), 1.0, 0.0))
+    return _Relax(zl, zh, up, t, low)
+
+
+def _upper(
+    layers: Layers, top: int, lam: np.ndarray, const: np.ndarray, relax: list[_Relax], lo: np.ndarray,
+    hi: np.ndarray, fresh: list[np.ndarray] | None = None,
+) -> np.ndarray:  # fmt: skip
+    """Proved upper bound of ``lam . z_top + const`` over each box (lam (B, R, n_top), const (B, R)).
+
+    With ``fresh``, of the deployed computation: each ``z_j`` (and the input) carries its own rounding
+    error ``|eps_j| <= fresh[j + 1]`` (``fresh[0]``), which reaches the bound through ``|lam|``; ``relax``
+    must then be sound for the deployed values."""
+    err = np.zeros_like(const)
+    xmag = np.maximum(np.abs(lo), np.abs(hi))
+    for j in range(top, -1, -1):
+        W, b = layers[j]
+        n_in = W.shape[1]
+        mag = xmag if j == 0 else relax[j - 1].amag  # bounds |a_{j-1}|, what lam W multiplies
+        abs_lam = np.abs(lam)
+        if fresh is not None:
+            err = err + np.einsum("brn,bn->br", abs_lam, fresh[j + 1])
+        const = const + lam @ b
+        err = err + _gamma(b.size) * (abs_lam @ np.abs(b)) + 2 * U * np.abs(const)
+        err = err + _gamma(n_in) * np.einsum("brn,bn->br", abs_lam, mag @ np.abs(W).T)
+        lam = lam @ W
+        if j == 0:
+            break
+        r = relax[j - 1]
+        pos, neg = np.maximum(lam, 0.0), np.minimum(lam, 0.0)
+        coef = pos * r.up[:, None, :] + neg * r.low[:, None, :]
+        offset = np.einsum("brn,bn->br", pos, r.t)
+        const = const + offset
+        err = err + _gamma(n_in) * offset + 2 * U * np.abs(const)
+        err = err + 2 * U * np.einsum("brn,bn->br", np.abs(coef), r.zmag)
+        lam = coef
+    pos, neg = np.maximum(lam, 0.0), np.minimum(lam, 0.0)
+    conc = np.einsum("brn,bn->br", pos, hi) + np.einsum("brn,bn->br", neg, lo)
+    err = err + _gamma(2 * lo.shape[1]) * np.einsum("brn,bn->br", np.abs(lam), xmag)
+    if fresh is not None:
+        err = err + np.einsum("brn,bn->br", np.abs(lam), fresh[0])
+    total = const + conc
+    return total + (err * (1 + 1e-6) + 8 * U * (np.abs(const) + np.abs(conc)) + 1e-300)
+
+
+def _row_interval(
+    W: np.ndarray, b: np.ndarray, c: np.ndarray, const: np.ndarray, h_lo: np.ndarray, h_hi: np.ndarray,
+    fresh: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """Interval bound of ``c . (W h + b + eps) + const`` on ``[h_lo, h_hi]``, ``|eps| <= fresh`` (B,)."""
+    v = c @ W
+    cb = c @ b
+    up = (np.maximum(v, 0.0) * h_hi + np.minimum(v, 0.0) * h_lo).sum(axis=1) + cb + const
+    hmag = np.maximum(np.abs(h_lo), np.abs(h_hi))
+    err = _gamma(W.shape[0]) * ((np.abs(c) @ np.abs(W)) * hmag).sum(axis=1) + _gamma(b.size) * (
+        np.abs(c) @ np.abs(b)
+    )
+    err = err + _gamma(2 * W.shape[1]) * (np.abs(v) * hmag).sum(axis=1) + (np.abs(c) * fresh).sum(axis=1)
+    return up + err * (1 + 1e-6) + 8 * U * (np.abs(up) + np.abs(cb) + np.abs(const)) + 1e-300
+
+
+def _hidden(layers: Layers, lo: np.ndarray, hi: np.ndarray) -> list[_Relax]:
+    """Each hidden layer's proved bounds on the boxes and CROWN's lines on them."""
+    relax: list[_Relax] = []
+    a_lo, a_hi = lo, hi
+    for k in range(len(layers) - 1):
+        W, b = layers[k]
+        zl, zh = _affine_interval(W, b, a_lo, a_hi)
+        if k > 0:  # CROWN on the rows interval propagation leaves unstable in some box of the batch
+            rows = np.flatnonzero(np.any((zl < 0) & (zh > 0), axis=0))
+            if rows.size:
+                eye = np.zeros((2 * rows.size, W.shape[0]))
+                eye[np.arange(rows.size), rows] = 1.0
+                eye[rows.size + np.arange(rows.size), rows] = -1.0
+                lam = np.broadcast_to(eye, (lo.shape[0], *eye.shape))
+                up = _upper(layers, k, lam, np.zeros((lo.shape[0], 2 * rows.size)), relax, lo, hi)
+                zh[:, rows] = np.minimum(zh[:, rows], up[:, : rows.size])
+                zl[:, rows] = np.maximum(zl[:, rows], -up[:, rows.size :])
+        relax.append(_relax(zl, zh))
+        a_lo, a_hi = np.maximum(zl, 0.0), np.maximum(zh, 0.0)
+    return relax
+
+
+def _deployed(deployed: Any, lo: np.ndarray, hi: np.ndarray, relax: list[_Relax]) -> tuple[list, list]:
+    """Per box: each step's own rounding error (the input cast, then every layer's chain) and each hidden
+    pre-activation's total error (runtime against exact value); inf where a value may overflow."""
+    top = FLOAT_MAX[deployed.dtype]
+    m = np.maximum(np.abs(lo), np.abs(hi))
+    e = deployed.input_u * m + deployed.input_tiny
+    e[m.max(axis=1) >= top / 2] = np.inf
+    fresh, total = [e * (1 + 1e-9)], []
+    m = m + e
+    for i, rl in enumerate(deployed.layers):
+        abs_W = np.asarray(rl.abs_W, dtype=np.float64)
+        new = rl.gamma * (m @ abs_W.T + np.asarray(rl.abs_b, dtype=np.float64)) + rl.tiny
+        new[rl.peak[0] + rl.peak[1] * m.max(axis=1) >= 0.5] = np.inf
+        fresh.append(np.where(np.isnan(new), np.inf, new) * (1 + 1e-9))
+        if i == len(deployed.layers) - 1:
+            return fresh, total
+        e_z = e @ abs_W.T + fresh[-1]
+        e_z = np.where(np.isnan(e_z), np.inf, e_z) * (1 + 1e-9)
+        total.append(e_z)
+        dead = relax[i].zh + e_z < 0  # exact and runtime value both below 0: both give 0
+        e = np.where(dead, 0.0, e_z)
+        m = relax[i].amag + e
+    raise Rejected("the deployed arithmetic has no layers")
+
+
+def _coverage(box_lo: np.ndarray, box_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+    """Raise unless the leaves [lo, hi] (L, n) tile the box by midpoint bisections."""
+    if np.any(lo < box_lo) or np.any(hi > box_hi) or np.any(lo > hi):
+        raise Rejected("a leaf box is empty or leaves the region's box")
+    stack = [(box_lo, box_hi, np.arange(lo.shape[0]))]
+    while stack:
+        n_lo, n_hi, idx = stack.pop()
+        if idx.size == 0:
+            where = ((n_lo + n_hi) / 2).round(6).tolist()
+            raise Rejected(f"part of the region is covered by no leaf (in the box around {where})")
+        if idx.size == 1 and np.array_equal(lo[idx[0]], n_lo) and np.array_equal(hi[idx[0]], n_hi):
+            continue
+        mid = (n_lo + n_hi) / 2
+        left, right = hi[idx] <= mid, lo[idx] >= mid
+        ok = (left | right).all(axis=0) & (n_lo < mid) & (mid < n_hi) & left.any(axis=0) & ~left.all(axis=0)
+        dims = np.flatnonzero(ok)
+        if dims.size == 0:
+            one_side = ((left.all(axis=0) | right.all(axis=0)) & (n_lo < mid) & (mid < n_hi)).any()
+            where = ((n_lo + n_hi) / 2).round(6).tolist()
+            if one_side or idx.size == 1:
+                raise Rejected(f"part of the region is covered by no leaf (in the box around {where})")
+            raise Rejected(f"leaf boxes overlap or do not follow midpoint bisections (around {where})")
+        d = int(dims[0])
+        go_left = left[:, d]
+        l_hi, r_lo = n_hi.copy(), n_lo.copy()
+        l_hi[d] = r_lo[d] = mid[d]
+        stack += [(n_lo, l_hi, idx[go_left]), (r_lo, n_hi, idx[~go_left])]
+
+
+def _check_region(layers: Layers, deployed: Any, lo_r, hi_r, polys, proof: RegionProof) -> float:
+    """The largest proved deployed bound over the region's leaves (raises ``Rejected`` if one is >= 0)."""
+    n_in, hidden = lo_r.size, [W.shape[0] for W, _ in layers[:-1]]
+    L = proof.n_leaves
+    if proof.lo.shape != (L, n_in) or proof.hi.shape != (L, n_in) or L == 0:
+        raise Rejected(f"leaf boxes must be (leaves, {n_in}) arrays")
+    if len(proof.lam) != len(polys) or len(proof.alpha) != len(polys):
+        raise Rejected(f"a proof per unsafe polytope is needed ({len(polys)}), got {len(proof.lam)}")
+    for (A, _), lam, alphas in zip(polys, proof.lam, proof.alpha):
+        if A.shape[0] == 0:
+            raise Rejected("an unsafe set is the whole output space")
+        if lam.shape != (L, A.shape[0]) or not np.all(np.isfinite(lam)) or np.any(lam < 0):
+            raise Rejected("row weights must be finite, non-negative, one row per leaf")
+        if len(alphas) != len(hidden) or any(a.shape != (L, n) for a, n in zip(alphas, hidden)):
+            raise Rejected("slopes must give every hidden neuron of every leaf")
+        if any(np.any((a < 0) | (a > 1)) for a in alphas):  # NaN compares false: adaptive
+            raise Rejected("a lower ReLU slope outside [0, 1]")
+    _coverage(np.asarray(lo_r, float), np.asarray(hi_r, float), proof.lo, proof.hi)
+    widest = max(W.shape[0] * W.shape[1] for W, _ in layers)
+    step = max(1, CHUNK_ELEMENTS // (2 * widest))
+    worst = -np.inf
+    for s in range(0, L, step):
+        sl = slice(s, min(s + step, L))
+        lo, hi = proof.lo[sl], proof.hi[sl]
+        base = _hidden(layers, lo, hi)
+        if len(deployed.layers) != len(layers):
+            raise Rejected("the deployed arithmetic does not describe this network's layers")
+        fresh, total = _deployed(deployed, lo, hi, base)
+        finite = np.all(np.isfinite(np.concatenate(fresh, axis=1)), axis=1)
+        fresh = [np.where(finite[:, None], f, 0.0) for f in fresh]
+        # the deployed pre-activations lie within their error of the exact ones: the lines must hold there
+        wide = [_relax(np.where(finite[:, None], r.zl - e, -1.0), np.where(finite[:, None], r.zh + e, 1.0))
+                for r, e in zip(base, total)]  # fmt: skip
+        W_L, b_L = layers[-1]
+        h_lo, h_hi = (np.maximum(wide[-1].zl, 0.0), wide[-1].amag) if wide else (lo - fresh[0], hi + fresh[0])
+        y_lo, y_hi = _affine_interval(W_L, b_L, h_lo, h_hi)
+        ymag = np.maximum(np.abs(y_lo), np.abs(y_hi)) + fresh[-1]
+        for (A, b), lam_all, alphas in zip(polys, proof.lam, proof.alpha):
+            lam = lam_all[sl]
+            relax = [r.with_slopes(a[sl]) for r, a in zip(wide, alphas)]
+            c = -(lam @ A)  # the row: lam . (b - A y) = c . y + lam . b
+            const = lam @ b
+            slack = _gamma(A.shape[0]) * ((lam @ np.abs(A)) * ymag).sum(axis=1)
+            slack += _gamma(A.shape[0]) * (lam @ np.abs(b)) + 4 * U * np.abs(const)
+            ub = _upper(layers, len(layers) - 1, c[:, None, :], const[:, None], relax, lo, hi, fresh)[:, 0]
+            ub = np.minimum(ub, _row_interval(W_L, b_L, c, const, h_lo, h_hi, fresh[-1]))
+            total_ub = ub + slack
+            total_ub = np.where(finite, total_ub + 4 * U * np.abs(total_ub), np.inf)
+            bad = ~(total_ub < 0)
+            if np.any(bad):
+                i = s + int(np.flatnonzero(bad)[0])
+                why = (
+                    "a value may overflow there"
+                    if not finite[bad][0]
+                    else f"its bound is {total_ub[bad][0]:.3g}"
+                )
+                raise Rejected(f"leaf {i} is not proved: {why}, not below 0")
+            worst = max(worst, float(total_ub.max()))
+    return worst
+
+
+def check_certificate(
+    layers: Layers, deployed: Any, n_outputs: int, regions: Regions, cert: Certificate
+) -> CheckReport:
+    """Check ``cert`` against the network ``layers`` (float64 ``(W, b)`` pairs, a ReLU between), its
+    deployed arithmetic ``deployed`` (``dtype``, ``input_u``, ``input_tiny``, per layer ``abs_W``,
+    ``abs_b``, ``gamma``, ``tiny``, ``peak``) and the property ``regions`` (box, unsafe ``(A, b)``)."""
+    layers = [(np.asarray(W, dtype=np.float64), np.asarray(b, dtype=np.float64)) for W, b in layers]
+    try:
+        if cert.network != network_digest(layers, deployed):
+            raise Rejected("the certificate is for another network")
+        if cert.property != property_digest(n_outputs, regions):
+            raise Rejected("the certificate is for another property")
+        if len(cert.regions) != len(regions):
+            raise Rejected(f"the property has {len(regions)} regions, the certificate {len(cert.regions)}")
+        worst = -np.inf
+        for (lo, hi, polys), proof in zip(regions, cert.regions):
+            polys = [(np.asarray(A, float), np.asarray(b, float)) for A, b in polys]
+            with np.errstate(over="ignore", invalid="ignore"):
+                worst = max(
+                    worst,
+                    _check_region(
+                        layers, deployed, np.asarray(lo, float), np.asarray(hi, float), polys, proof
+                    ),
+                )
+        return CheckReport(True, "", cert.n_leaves, worst)
+    except Rejected as e:
+        return CheckReport(False, str(e), cert.n_leaves, np.inf)
