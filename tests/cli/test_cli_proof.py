@@ -1,4 +1,4 @@
-"""``check --certificate DIR`` writes one checked certificate per holds; ``check-proof`` re-checks one alone."""
+"""``check --certificate DIR`` writes a checked certificate per holds; ``check-proof`` re-checks one."""
 
 from __future__ import annotations
 
