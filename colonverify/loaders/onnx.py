@@ -8,6 +8,11 @@ last bit of Tanh, Exp, Erf..., which a later scale can magnify). A node on an
 input-dependent tensor must be one of ``VARIABLE_OPS``, translated with its documented semantics
 (attributes, opset-specific inputs and modes included); anything else is refused, all such nodes listed
 at once with their names. Symbolic batch dimensions are fixed to 1.
+
+A subgraph (``If``, ``Loop``, ``Scan``) reads values of the enclosing graphs by name, without listing
+them in ``node.input``: those names count as the node's inputs, so control flow on the input is refused,
+never folded. Model-local functions are inlined (onnx's inliner: onnxruntime inlines them too) and the
+result translated. The opset imports must name each domain once, the default one at a known opset.
 """
 
 from __future__ import annotations
@@ -31,6 +36,21 @@ VARIABLE_OPS = {
     "Gather", "Concat", "Slice", "Cast", "Shape", "Size", "BatchNormalization",
 }  # fmt: skip
 """Operators translated on input-dependent tensors; constant-only nodes of any operator are folded."""
+
+MAX_OPSET = 28
+"""The newest default-domain opset this loader knows: every change of a ``VARIABLE_OPS`` operator up to
+it is read (onnx 1.24's schemas; onnxruntime 1.32 runs up to 28). A newer opset may redefine one."""
+
+_DEFAULT_DOMAINS = ("", "ai.onnx")
+
+_RUNTIME_DOMAINS = frozenset({
+    "", "ai.onnx.ml", "ai.onnx.preview.training", "ai.onnx.training", "com.microsoft",
+    "com.microsoft.nchwc", "com.microsoft.experimental", "com.microsoft.dml", "com.ms.internal.nhwc",
+    "com.microsoft.extensions", "org.pytorch.aten",
+})  # fmt: skip
+"""Domains where onnxruntime has operators of its own. It runs its own kernel for a node there even
+when a model-local function of that name exists (seen for ``com.microsoft.Gelu``, ``ai.onnx.ml`` and
+standard operators), where onnx's inliner would substitute the function's body."""
 
 _RANDOM_OPS = {
     "RandomNormal",
@@ -87,12 +107,75 @@ def _constant_value(node: Any) -> np.ndarray | None:
     return None
 
 
+def _domain(name: str) -> str:
+    """A domain's canonical name: ``"ai.onnx"`` is the default domain ``""``."""
+    return "" if name == "ai.onnx" else name
+
+
+def _subgraphs(node: Any) -> list[Any]:
+    """The graphs among a node's attributes (``then_branch``, ``body``...)."""
+    graphs = []
+    for a in node.attribute:
+        if a.HasField("g"):
+            graphs.append(a.g)
+        graphs.extend(a.graphs)
+    return graphs
+
+
+def _outer_names(graph: Any) -> set[str]:
+    """The names a subgraph reads from its enclosing scopes: those its nodes (their subgraphs included)
+    read, or it returns, that it does not define itself (an inner definition shadows an outer one)."""
+    local = {v.name for v in graph.input} | {t.name for t in graph.initializer}
+    local |= {t.values.name for t in graph.sparse_initializer}
+    local |= {o for n in graph.node for o in n.output if o}
+    read = {v.name for v in graph.output}
+    for n in graph.node:
+        read.update(i for i in n.input if i)
+        read |= _implicit_inputs(n)
+    return read - local
+
+
+def _implicit_inputs(node: Any) -> set[str]:
+    """The outer-scope names a node's subgraphs read: inputs of the node that ``node.input`` omits."""
+    names: set[str] = set()
+    for graph in _subgraphs(node):
+        names |= _outer_names(graph)
+    return names
+
+
+def _all_nodes(graph: Any) -> list[Any]:
+    """A graph's nodes and those of its subgraphs, recursively."""
+    nodes = []
+    for node in graph.node:
+        nodes.append(node)
+        for sub in _subgraphs(node):
+            nodes.extend(_all_nodes(sub))
+    return nodes
+
+
+def _runtime_domains() -> frozenset[str]:
+    """``_RUNTIME_DOMAINS`` and every domain the installed onnxruntime registers operators in."""
+    try:
+        from onnxruntime.capi import onnxruntime_pybind11_state as ort_c
+
+        found = {_domain(d.domain) for d in ort_c.get_all_operator_schema()}
+        found |= {_domain(d.domain) for d in ort_c.get_all_opkernel_def()}
+    except Exception:  # a build that does not expose its registry: the known list alone
+        found = set()
+    return _RUNTIME_DOMAINS | found
+
+
+def _first_line(exc: Exception) -> str:
+    return (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+
+
 class _Converter:
     def __init__(self, path: str, model: Any) -> None:
         self.path = path
         self.model = model
         self.graph = model.graph
-        self.opset = next((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), 13)
+        self.opset = 0  # the default domain's, set by run()
+        self.implicit: list[list[str]] = []  # per node of the graph: what its subgraphs read from it
         self.values: dict[str, np.ndarray | Sym] = {}
         self.tracer = AffineTracer()
         self.last_use: dict[str, int] = {}
@@ -103,13 +186,100 @@ class _Converter:
         name = node.name or node.op_type
         return ModelLoadError(self.path, f"node {name!r} ({node.op_type}): {message}")
 
+    # ---- opsets, functions, domains ---------------------------------------------------------------
+    def _opsets(self, entries: Any, owner: str) -> dict[str, int]:
+        """Each imported domain's opset; a domain imported twice is refused.
+
+        onnxruntime 1.32 keeps the last entry of a domain (an opset-13 then an opset-9 import of ``""``
+        runs ``Slice`` by its opset-9 attributes; ``"ai.onnx"`` is the same domain), but that is its
+        implementation, not the ONNX standard, which does not say which entry applies: a reader taking
+        the first one sees another network. So no entry is chosen here.
+        """
+        versions: dict[str, int] = {}
+        for o in entries:
+            domain = _domain(o.domain)
+            if domain in versions:
+                shown = f"domain {o.domain!r}" if domain else "default ONNX domain"
+                raise ModelLoadError(
+                    self.path,
+                    f"{owner} imports the {shown} twice (opsets {versions[domain]} and {o.version}); "
+                    "the ONNX standard does not say which applies (onnxruntime takes the last): keep one",
+                )
+            versions[domain] = int(o.version)
+        return versions
+
+    def _default_opset(self) -> int:
+        """The default domain's opset, which must be one this loader knows."""
+        versions = self._opsets(self.model.opset_import, "the model")
+        if "" not in versions:
+            raise ModelLoadError(self.path, "the model imports no opset of the default ONNX domain")
+        version = versions[""]
+        if not 1 <= version <= MAX_OPSET:
+            raise ModelLoadError(
+                self.path,
+                f"the model uses opset {version} of the default ONNX domain; this loader knows opsets "
+                f"1 to {MAX_OPSET}: export it at one of those",
+            )
+        return version
+
+    def _inline_functions(self) -> None:
+        """Replace every call of a model-local function by the function's body (as onnxruntime runs it),
+        or refuse the model where that would not be what onnxruntime runs."""
+        functions = list(self.model.functions)
+        if not functions:
+            return
+        own = [f for f in functions if _domain(f.domain) in _runtime_domains()]
+        if own:
+            listed = ", ".join(f"{f.domain or '(default)'}.{f.name}" for f in own)
+            raise UnsupportedLayerError(
+                self.path,
+                f"model-local functions {listed} are declared in a domain where onnxruntime runs its own "
+                "operators (it would run those, not the function): give them a domain of their own",
+            )
+        for f in functions:
+            self._opsets(f.opset_import, f"function {f.domain}.{f.name}")
+        try:
+            from onnx.inliner import inline_local_functions
+        except ImportError:
+            raise ModelLoadError(
+                self.path, "reading model-local functions needs onnx >= 1.16: pip install -U onnx"
+            ) from None
+        try:
+            model = inline_local_functions(self.model)
+        except Exception as exc:
+            raise ModelLoadError(self.path, f"its functions cannot be inlined ({_first_line(exc)})") from None
+        local = {(f.domain, f.name) for f in functions}
+        left = sorted(
+            {f"{n.domain}.{n.op_type}" for n in _all_nodes(model.graph) if (n.domain, n.op_type) in local}
+        )
+        if left:
+            raise UnsupportedLayerError(
+                self.path,
+                f"model-local functions {', '.join(left)} cannot be inlined (their opset imports differ "
+                "from the model's), so they are not translated",
+            )
+        self.model, self.graph = model, model.graph
+
+    def _check_domains(self) -> None:
+        """List every node outside the default domain (contrib and custom operators are not translated)."""
+        bad = [n for n in self.graph.node if n.domain not in _DEFAULT_DOMAINS]
+        if bad:
+            listed = ", ".join(f"{n.name or n.op_type!r} ({n.domain}.{n.op_type})" for n in bad)
+            raise UnsupportedLayerError(
+                self.path, f"nodes outside the default ONNX domain are not translated: {listed}"
+            )
+
+    def _reads(self, index: int, node: Any) -> list[str]:
+        """Every tensor node ``index`` reads: its inputs and the outer names its subgraphs read."""
+        return [n for n in node.input if n] + self.implicit[index]
+
     # ---- the walk ---------------------------------------------------------------------------------
     def run(self) -> Translation:
-        for node in self.graph.node:
-            if node.domain not in ("", "ai.onnx"):
-                raise UnsupportedLayerError(
-                    self.path, f"node {node.name or node.op_type!r} uses the custom domain {node.domain!r}"
-                )
+        self._default_opset()
+        self._inline_functions()
+        self.opset = self._default_opset()  # the inliner keeps the imports; checked again all the same
+        self._check_domains()
+        self.implicit = [sorted(_implicit_inputs(node)) for node in self.graph.node]
         init_names = set()
         for init in self.graph.initializer:
             if init.data_location == 1:  # TensorProto.EXTERNAL: the weights live in another file
@@ -150,7 +320,7 @@ class _Converter:
         self._check_supported()
         out_name = self.graph.output[0].name
         for i, node in enumerate(self.graph.node):
-            for n in node.input:
+            for n in self._reads(i, node):
                 self.last_use[n] = i
         self.last_use[out_name] = len(self.graph.node)
         try:
@@ -194,8 +364,8 @@ class _Converter:
     def _variable_names(self) -> set[str]:
         """The tensors that depend on the input's values (a Shape or Size of one does not)."""
         variable = {i.name for i in self.graph.input if i.name not in self.values}
-        for node in self.graph.node:
-            if any(n in variable for n in node.input if n) and node.op_type not in ("Shape", "Size"):
+        for i, node in enumerate(self.graph.node):
+            if any(n in variable for n in self._reads(i, node)) and node.op_type not in ("Shape", "Size"):
                 variable.update(o for o in node.output if o)
         return variable
 
@@ -203,14 +373,15 @@ class _Converter:
         """List every operator that would act on an input-dependent tensor but is not translated."""
         variable = {i.name for i in self.graph.input if i.name not in self.values}
         bad = []
-        for node in self.graph.node:
-            if any(n in variable for n in node.input if n):
+        for i, node in enumerate(self.graph.node):
+            if any(n in variable for n in self._reads(i, node)):
                 if node.op_type not in VARIABLE_OPS:
-                    bad.append(node)
+                    inner = [n for n in self.implicit[i] if n in variable]
+                    bad.append((node, f"; its subgraph reads {', '.join(map(repr, inner))}" if inner else ""))
                 if node.op_type not in ("Shape", "Size"):
                     variable.update(o for o in node.output if o)
         if bad:
-            listed = ", ".join(f"{n.op_type} ({n.name or 'unnamed'})" for n in bad)
+            listed = ", ".join(f"{n.op_type} ({n.name or 'unnamed'}{why})" for n, why in bad)
             raise UnsupportedLayerError(
                 self.path,
                 f"unsupported ONNX operators: {listed}; supported on the network's input: "
@@ -241,7 +412,8 @@ class _Converter:
         assert self.feed is not None
         variable = self._variable_names()
         names = [
-            o for node in self.graph.node if not any(n in variable for n in node.input if n)
+            o for i, node in enumerate(self.graph.node)
+            if not any(n in variable for n in self._reads(i, node))
             for o in node.output if o
         ]  # fmt: skip
         model = onnx.ModelProto()
@@ -283,6 +455,11 @@ class _Converter:
             if n and n not in self.values:
                 raise self.fail(node, f"input {n!r} is not defined (the graph is not in topological order)")
         ins = [self.values[n] if n else None for n in node.input]
+        for n in self.implicit[index]:  # _check_supported refused these already; kept as an invariant
+            if n not in self.values:
+                raise self.fail(node, f"its subgraph reads {n!r}, which is not defined before it")
+            if isinstance(self.values[n], Sym):
+                raise TranslationError(f"its subgraph reads the input-dependent tensor {n!r}")
         if node.op_type in _RANDOM_OPS:
             raise TranslationError("random operators cannot be verified")
         if not any(isinstance(v, Sym) for v in ins):
@@ -316,6 +493,8 @@ class _Converter:
                 return [np.array(int(np.prod(shape)), dtype=np.int64)]
             start, end = a.get("start", 0), a.get("end", None)
             return [shape[start:end]]
+        if op in ("Add", "Sub", "Mul", "Div") and self.opset < 7 and a.get("broadcast", 0):
+            raise TranslationError("legacy broadcasting (broadcast=1 before opset 7) is not supported")
         if op in ("Add", "Sub", "Sum"):
             if op == "Sum":
                 first = next(k for k, v in enumerate(ins) if isinstance(v, Sym))
