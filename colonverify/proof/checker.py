@@ -27,6 +27,7 @@ What it checks, per region of the property:
 from __future__ import annotations
 
 import hashlib
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -57,6 +58,7 @@ class CheckReport:
     reason: str
     leaves: int
     worst: float
+    seconds: float = 0.0
 
 
 def _gamma(n: int) -> float:
@@ -174,7 +176,8 @@ def _upper(
         const = const + lam @ b
         err = err + _gamma(b.size) * (abs_lam @ np.abs(b)) + 2 * U * np.abs(const)
         err = err + _gamma(n_in) * np.einsum("brn,bn->br", abs_lam, mag @ np.abs(W).T)
-        lam = lam @ W
+        B, R, n = lam.shape
+        lam = (lam.reshape(B * R, n) @ W).reshape(B, R, n_in)  # one GEMM for the whole batch
         if j == 0:
             break
         r = relax[j - 1]
@@ -210,23 +213,87 @@ def _row_interval(
     return up + err * (1 + 1e-6) + 8 * U * (np.abs(up) + np.abs(cb) + np.abs(const)) + 1e-300
 
 
-def _hidden(layers: Layers, lo: np.ndarray, hi: np.ndarray) -> list[_Relax]:
-    """Each hidden layer's proved bounds on the boxes and CROWN's lines on them."""
+def _concretise(A: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Proved upper bound of ``A x + c`` over each box (A (n, B, n_in), c (B, n))."""
+    mid = (lo + hi) / 2  # x = mid + d with |d| <= rad, rad covering the rounding of mid and of itself
+    rad = (hi - lo) / 2 + 2 * U * (np.abs(lo) + np.abs(hi))
+    abs_A = np.abs(A)
+    val = np.einsum("nbk,bk->bn", A, mid) + np.einsum("nbk,bk->bn", abs_A, rad) + c
+    err = _gamma(2 * lo.shape[1] + 1) * (np.einsum("nbk,bk->bn", abs_A, np.abs(mid) + rad) + np.abs(c))
+    return val + err * (1 + 1e-6) + 4 * U * np.abs(val) + 1e-300
+
+
+class _Symbolic:
+    """Forward symbolic intervals (Neurify's): per box, linear functions ``L(x) <= z <= U(x)`` of the
+    input, as coefficients (n, B, n_in) (neuron-major: one matrix product per layer for all boxes) and
+    constants (B, n) that already hold their rounding."""
+
+    def __init__(self, W: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
+        B = lo.shape[0]
+        self.xmag = np.maximum(np.abs(lo), np.abs(hi))
+        self.A_u = np.broadcast_to(W[:, None, :], (W.shape[0], B, W.shape[1]))
+        self.A_l = self.A_u
+        self.c_u = np.broadcast_to(b, (B, b.size)).copy()
+        self.c_l = self.c_u.copy()
+
+    def through(self, r: _Relax, W: np.ndarray, b: np.ndarray) -> None:
+        """The functions of ``W relu(z) + b``, through the lines ``r`` of ``relu(z)``."""
+        su, sl = self.A_u * r.up.T[:, :, None], self.A_l * r.low.T[:, :, None]  # h <= up U + t, h >= low L
+        cu, cl = self.c_u * r.up + r.t, self.c_l * r.low
+        # |error| of each new coefficient times |x|, and of each new constant (sums of n products, then
+        # the half sum and half difference below)
+        mag = np.einsum("nbk,bk->bn", np.abs(su) + np.abs(sl), self.xmag) + np.abs(cu) + np.abs(cl)
+        err = _gamma(W.shape[1] + 6) * (mag @ np.abs(W).T) + _gamma(2) * np.abs(b)
+        n, B, k = su.shape
+        m = W.shape[0]
+        # U' = W+ su + W- sl and L' = W+ sl + W- su from two products: U' + L' = W (su + sl) and
+        # U' - L' = |W| (su - sl)
+        total = (W @ (su + sl).reshape(n, B * k)).reshape(m, B, k)
+        spread = (np.abs(W) @ (su - sl).reshape(n, B * k)).reshape(m, B, k)
+        self.A_u, self.A_l = (total + spread) / 2, (total - spread) / 2
+        c_total, c_spread = (cu + cl) @ W.T, (cu - cl) @ np.abs(W).T
+        self.c_u = (c_total + c_spread) / 2 + b + err
+        self.c_l = (c_total - c_spread) / 2 + b - err
+
+    def bounds(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Proved bounds of the pre-activations over each box."""
+        up = _concretise(self.A_u, self.c_u, lo, hi)
+        return -_concretise(-self.A_l, -self.c_l, lo, hi), up
+
+
+def _hidden(layers: Layers, lo: np.ndarray, hi: np.ndarray, refine: bool = True) -> list[_Relax]:
+    """Each hidden layer's proved bounds on the boxes and CROWN's lines on them: the tightest of interval
+    propagation, forward symbolic intervals and (``refine``, two ReLU layers deep or more) CROWN's
+    backward substitution of the rows still unstable."""
     relax: list[_Relax] = []
     a_lo, a_hi = lo, hi
+    sym: _Symbolic | None = None
     for k in range(len(layers) - 1):
         W, b = layers[k]
         zl, zh = _affine_interval(W, b, a_lo, a_hi)
-        if k > 0:  # CROWN on the rows interval propagation leaves unstable in some box of the batch
-            rows = np.flatnonzero(np.any((zl < 0) & (zh > 0), axis=0))
-            if rows.size:
-                eye = np.zeros((2 * rows.size, W.shape[0]))
-                eye[np.arange(rows.size), rows] = 1.0
-                eye[rows.size + np.arange(rows.size), rows] = -1.0
-                lam = np.broadcast_to(eye, (lo.shape[0], *eye.shape))
-                up = _upper(layers, k, lam, np.zeros((lo.shape[0], 2 * rows.size)), relax, lo, hi)
-                zh[:, rows] = np.minimum(zh[:, rows], up[:, : rows.size])
-                zl[:, rows] = np.maximum(zl[:, rows], -up[:, rows.size :])
+        if sym is None:
+            sym = _Symbolic(W, b, lo, hi)
+        else:
+            sym.through(relax[-1], W, b)
+            s_lo, s_hi = sym.bounds(lo, hi)
+            zl, zh = np.maximum(zl, s_lo), np.minimum(zh, s_hi)
+        # one ReLU layer deep, CROWN substitutes the same lines as the symbolic intervals: nothing to gain
+        if k > 1 and refine:  # CROWN on each box's rows still unstable
+            free = (zl < 0) & (zh > 0)
+            counts = free.sum(axis=1)
+            R = int(counts.max(initial=0))
+            if R:
+                B = lo.shape[0]
+                which = np.argsort(~free, axis=1, kind="stable")[:, :R]  # each box's unstable neurons first
+                used = np.arange(R)[None, :] < counts[:, None]
+                rows = np.zeros((B, 2 * R, W.shape[0]))
+                bi, ri = np.nonzero(used)
+                rows[bi, ri, which[bi, ri]] = 1.0
+                rows[bi, R + ri, which[bi, ri]] = -1.0
+                up = _upper(layers, k, rows, np.zeros((B, 2 * R)), relax, lo, hi)
+                sel = (bi, which[bi, ri])
+                zh[sel] = np.minimum(zh[sel], up[bi, ri])
+                zl[sel] = np.maximum(zl[sel], -up[bi, R + ri])
         relax.append(_relax(zl, zh))
         a_lo, a_hi = np.maximum(zl, 0.0), np.maximum(zh, 0.0)
     return relax
@@ -304,47 +371,59 @@ def _check_region(layers: Layers, deployed: Any, lo_r, hi_r, polys, proof: Regio
         if any(np.any((a < 0) | (a > 1)) for a in alphas):  # NaN compares false: adaptive
             raise Rejected("a lower ReLU slope outside [0, 1]")
     _coverage(np.asarray(lo_r, float), np.asarray(hi_r, float), proof.lo, proof.hi)
+    if len(deployed.layers) != len(layers):
+        raise Rejected("the deployed arithmetic does not describe this network's layers")
     widest = max(W.shape[0] * W.shape[1] for W, _ in layers)
     step = max(1, CHUNK_ELEMENTS // (2 * widest))
-    worst = -np.inf
-    for s in range(0, L, step):
-        sl = slice(s, min(s + step, L))
-        lo, hi = proof.lo[sl], proof.hi[sl]
-        base = _hidden(layers, lo, hi)
-        if len(deployed.layers) != len(layers):
-            raise Rejected("the deployed arithmetic does not describe this network's layers")
-        fresh, total = _deployed(deployed, lo, hi, base)
-        finite = np.all(np.isfinite(np.concatenate(fresh, axis=1)), axis=1)
-        fresh = [np.where(finite[:, None], f, 0.0) for f in fresh]
-        # the deployed pre-activations lie within their error of the exact ones: the lines must hold there
-        wide = [_relax(np.where(finite[:, None], r.zl - e, -1.0), np.where(finite[:, None], r.zh + e, 1.0))
-                for r, e in zip(base, total)]  # fmt: skip
-        W_L, b_L = layers[-1]
-        h_lo, h_hi = (np.maximum(wide[-1].zl, 0.0), wide[-1].amag) if wide else (lo - fresh[0], hi + fresh[0])
-        y_lo, y_hi = _affine_interval(W_L, b_L, h_lo, h_hi)
-        ymag = np.maximum(np.abs(y_lo), np.abs(y_hi)) + fresh[-1]
-        for (A, b), lam_all, alphas in zip(polys, proof.lam, proof.alpha):
-            lam = lam_all[sl]
-            relax = [r.with_slopes(a[sl]) for r, a in zip(wide, alphas)]
-            c = -(lam @ A)  # the row: lam . (b - A y) = c . y + lam . b
-            const = lam @ b
-            slack = _gamma(A.shape[0]) * ((lam @ np.abs(A)) * ymag).sum(axis=1)
-            slack += _gamma(A.shape[0]) * (lam @ np.abs(b)) + 4 * U * np.abs(const)
-            ub = _upper(layers, len(layers) - 1, c[:, None, :], const[:, None], relax, lo, hi, fresh)[:, 0]
-            ub = np.minimum(ub, _row_interval(W_L, b_L, c, const, h_lo, h_hi, fresh[-1]))
-            total_ub = ub + slack
-            total_ub = np.where(finite, total_ub + 4 * U * np.abs(total_ub), np.inf)
-            bad = ~(total_ub < 0)
-            if np.any(bad):
-                i = s + int(np.flatnonzero(bad)[0])
-                why = (
-                    "a value may overflow there"
-                    if not finite[bad][0]
-                    else f"its bound is {total_ub[bad][0]:.3g}"
-                )
-                raise Rejected(f"leaf {i} is not proved: {why}, not below 0")
-            worst = max(worst, float(total_ub.max()))
-    return worst
+    bounds = np.empty((L, len(polys)))
+    # interval hidden bounds first (cheap); CROWN on the hidden rows only for the leaves that need it
+    todo = np.arange(L)
+    for refine in (False, True):
+        for s in range(0, todo.size, step):
+            idx = todo[s : s + step]
+            bounds[idx] = _leaf_bounds(layers, deployed, proof, idx, polys, refine)
+        todo = np.flatnonzero(~np.all(bounds < 0, axis=1))
+        if todo.size == 0 or len(layers) < 4:  # CROWN refines from the third hidden layer on
+            break
+    if todo.size:
+        i, p = int(todo[0]), int(np.argmax(bounds[todo[0]]))
+        why = (
+            "a value may overflow there"
+            if not np.isfinite(bounds[i, p])
+            else f"its bound is {bounds[i, p]:.3g}"
+        )
+        raise Rejected(f"leaf {i} is not proved for unsafe set {p}: {why}, not below 0")
+    return float(bounds.max(axis=1).max())
+
+
+def _leaf_bounds(
+    layers: Layers, deployed: Any, proof: RegionProof, idx: np.ndarray, polys, refine: bool
+) -> np.ndarray:
+    """Per leaf ``idx`` and polytope, the proved upper bound of ``lam . (b - A y)`` for the deployed model."""
+    lo, hi = proof.lo[idx], proof.hi[idx]
+    base = _hidden(layers, lo, hi, refine)
+    fresh, total = _deployed(deployed, lo, hi, base)
+    finite = np.all(np.isfinite(np.concatenate(fresh, axis=1)), axis=1)
+    fresh = [np.where(finite[:, None], f, 0.0) for f in fresh]
+    # the deployed pre-activations lie within their error of the exact ones: the lines must hold there
+    wide = [_relax(np.where(finite[:, None], r.zl - e, -1.0), np.where(finite[:, None], r.zh + e, 1.0))
+            for r, e in zip(base, total)]  # fmt: skip
+    W_L, b_L = layers[-1]
+    h_lo, h_hi = (np.maximum(wide[-1].zl, 0.0), wide[-1].amag) if wide else (lo - fresh[0], hi + fresh[0])
+    y_lo, y_hi = _affine_interval(W_L, b_L, h_lo, h_hi)
+    ymag = np.maximum(np.abs(y_lo), np.abs(y_hi)) + fresh[-1]
+    out = np.empty((idx.size, len(polys)))
+    for p, ((A, b), lam_all, alphas) in enumerate(zip(polys, proof.lam, proof.alpha)):
+        lam = lam_all[idx]
+        relax = [r.with_slopes(a[idx]) for r, a in zip(wide, alphas)]
+        c = -(lam @ A)  # the row: lam . (b - A y) = c . y + lam . b
+        const = lam @ b
+        slack = _gamma(A.shape[0]) * ((lam @ np.abs(A)) * ymag).sum(axis=1)
+        slack += _gamma(A.shape[0]) * (lam @ np.abs(b)) + 4 * U * np.abs(const)
+        ub = _upper(layers, len(layers) - 1, c[:, None, :], const[:, None], relax, lo, hi, fresh)[:, 0]
+        ub = np.minimum(ub, _row_interval(W_L, b_L, c, const, h_lo, h_hi, fresh[-1])) + slack
+        out[:, p] = np.where(finite & ~np.isnan(ub), ub + 4 * U * np.abs(ub), np.inf)
+    return out
 
 
 def check_certificate(
@@ -354,6 +433,7 @@ def check_certificate(
     deployed arithmetic ``deployed`` (``dtype``, ``input_u``, ``input_tiny``, per layer ``abs_W``,
     ``abs_b``, ``gamma``, ``tiny``, ``peak``) and the property ``regions`` (box, unsafe ``(A, b)``)."""
     layers = [(np.asarray(W, dtype=np.float64), np.asarray(b, dtype=np.float64)) for W, b in layers]
+    start = time.perf_counter()
     try:
         if cert.network != network_digest(layers, deployed):
             raise Rejected("the certificate is for another network")
@@ -371,6 +451,6 @@ def check_certificate(
                         layers, deployed, np.asarray(lo, float), np.asarray(hi, float), polys, proof
                     ),
                 )
-        return CheckReport(True, "", cert.n_leaves, worst)
+        return CheckReport(True, "", cert.n_leaves, worst, time.perf_counter() - start)
     except Rejected as e:
-        return CheckReport(False, str(e), cert.n_leaves, np.inf)
+        return CheckReport(False, str(e), cert.n_leaves, np.inf, time.perf_counter() - start)

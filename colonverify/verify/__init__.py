@@ -86,13 +86,13 @@ def _finish(
         )
     elif status is Status.UNSAT and (margin_upper is None or margin_upper > -tolerance):
         status, reason = Status.UNKNOWN, "the engine claimed unsat without a proved margin"  # guard
-    certificate = checked = None
-    if status is Status.UNSAT:
-        status, reason, certificate, checked = _checked(result, method, prop, net, deployed, model_sha256)
     if status in (Status.UNKNOWN, Status.TIMEOUT) and margin_upper is not None:
         if margin_upper < -options.tolerance:  # proved, but not by more than the rounding can take
             reach = f"may reach {rounding:.3g}" if np.isfinite(rounding) else "is unbounded (it may overflow)"
             reason = f"proved margin <= {margin_upper:.3g} but {deployed.dtype} rounding of the model {reach}"
+    certificate = checked = None
+    if status is Status.UNSAT:  # a holds stands only once the independent checker accepted its proof
+        status, reason, certificate, checked = _checked(result, method, prop, net, deployed, model_sha256)
     margin = {Status.SAT: margin_lower, Status.UNSAT: margin_upper}.get(status)
     return Verdict(
         status,

@@ -131,6 +131,7 @@ class Verdict:
                     "engine": self.certificate.engine,
                     "leaves": self.checked.leaves,
                     "certified_margin": self.checked.worst,
+                    "check_s": round(self.checked.seconds, 6),
                 },
                 "stats": {
                     "boxes": self.stats.boxes,
