@@ -83,7 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     holds = [r for r in rows if r["status"] == "unsat"]
     wrong = [
         r for r in rows
-        if r["expected"] in ("sat", "unsat") and r["status"] in ("sat", "unsat") and r["status"] != r["expected"]
+        if r["expected"] in ("sat", "unsat")
+        and r["status"] in ("sat", "unsat")
+        and r["status"] != r["expected"]
     ]  # fmt: skip
     decided = sum(r["status"] in ("sat", "unsat") for r in rows)
     check = sum(r["check_s"] for r in rows)
@@ -96,9 +98,8 @@ def main(argv: list[str] | None = None) -> int:
         sizes = [r["bytes"] / 1024 for r in holds]
         leaves = [r["leaves"] for r in holds]
         print(f"certificates: leaves median {statistics.median(leaves):.0f}, max {max(leaves)}")
-        print(
-            f"sizes: median {statistics.median(sizes):.1f} KiB, max {max(sizes):.1f} KiB, all {sum(sizes):.0f} KiB"
-        )
+        med, top, every = statistics.median(sizes), max(sizes), sum(sizes)
+        print(f"sizes: median {med:.1f} KiB, max {top:.1f} KiB, all {every:.0f} KiB")
     rejected = [r for r in rows if r["reason"].startswith("not proved")]
     for r in rejected:
         print(f"not proved: {r['model']} {r['property']}: {r['reason']}")
