@@ -66,6 +66,16 @@ def _gamma(n: int) -> float:
     return 2.0 * (n + 2) * U / (1.0 - 2.0 * (n + 2) * U)
 
 
+def _up(v: np.ndarray) -> np.ndarray:
+    """``v`` moved up past the rounding of the one operation that made it."""
+    return v + 2 * U * np.abs(v) + 1e-300
+
+
+def _down(v: np.ndarray) -> np.ndarray:
+    """``v`` moved down past the rounding of the one operation that made it."""
+    return v - 2 * U * np.abs(v) - 1e-300
+
+
 def _digest(parts: list[Any]) -> str:
     h = hashlib.sha256()
     for p in parts:
@@ -175,7 +185,7 @@ def _upper(
             err = err + np.einsum("brn,bn->br", abs_lam, fresh[j + 1])
         const = const + lam @ b
         err = err + _gamma(b.size) * (abs_lam @ np.abs(b)) + 2 * U * np.abs(const)
-        err = err + _gamma(n_in) * np.einsum("brn,bn->br", abs_lam, mag @ np.abs(W).T)
+        err = err + _gamma(W.shape[0]) * np.einsum("brn,bn->br", abs_lam, mag @ np.abs(W).T)
         B, R, n = lam.shape
         lam = (lam.reshape(B * R, n) @ W).reshape(B, R, n_in)  # one GEMM for the whole batch
         if j == 0:
@@ -406,10 +416,15 @@ def _leaf_bounds(
     finite = np.all(np.isfinite(np.concatenate(fresh, axis=1)), axis=1)
     fresh = [np.where(finite[:, None], f, 0.0) for f in fresh]
     # the deployed pre-activations lie within their error of the exact ones: the lines must hold there
-    wide = [_relax(np.where(finite[:, None], r.zl - e, -1.0), np.where(finite[:, None], r.zh + e, 1.0))
-            for r, e in zip(base, total)]  # fmt: skip
+    ok = finite[:, None]
+    wide = [
+        _relax(np.where(ok, _down(r.zl - e), -1.0), np.where(ok, _up(r.zh + e), 1.0))
+        for r, e in zip(base, total)
+    ]
     W_L, b_L = layers[-1]
-    h_lo, h_hi = (np.maximum(wide[-1].zl, 0.0), wide[-1].amag) if wide else (lo - fresh[0], hi + fresh[0])
+    h_lo, h_hi = (
+        (np.maximum(wide[-1].zl, 0.0), wide[-1].amag) if wide else (_down(lo - fresh[0]), _up(hi + fresh[0]))
+    )
     y_lo, y_hi = _affine_interval(W_L, b_L, h_lo, h_hi)
     ymag = np.maximum(np.abs(y_lo), np.abs(y_hi)) + fresh[-1]
     out = np.empty((idx.size, len(polys)))
