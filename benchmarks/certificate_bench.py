@@ -34,9 +34,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def pool_instances(folder: Path) -> list[tuple[Path, Path, str | None]]:
-    """Every model below ``folder`` against the four shipped properties (no expected answer)."""
-    props = sorted((ROOT / "properties").glob("theta_*.vnnlib"))
-    return [(m, p, None) for m in sorted(folder.rglob("*.onnx")) for p in props]
+    """Every model below ``folder`` against the four shipped properties of its input size (16: 4x4 grid,
+    64: ``properties/grid8/``), no expected answer."""
+    out = []
+    for m in sorted(folder.rglob("*.onnx")):
+        grid = "grid8/" if load_model(m).network.input_dim == 64 else ""
+        out += [(m, p, None) for p in sorted((ROOT / "properties").glob(f"{grid}theta_*.vnnlib"))]
+    return out
 
 
 def csv_instances(path: Path) -> list[tuple[Path, Path, str | None]]:

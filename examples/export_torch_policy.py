@@ -1,22 +1,26 @@
-"""Save a PyTorch policy the two ways colonverify reads it: ``policy.pt`` (the module) and ``policy.onnx``.
+"""Save a PyTorch policy the usual way, ``torch.save(module)``: the file ``colonverify export`` takes.
 
 This is how a policy trained elsewhere enters colonverify. Here it is a seeded, untrained 16-64-64-5
 Linear/ReLU network; put your own trained module in its place (16 inputs: the 4x4 brightness grid,
 5 outputs: the scores of center, up, down, right, left). Run from the repository root:
 
-    python examples/export_torch_policy.py            # writes out/policy.pt and out/policy.onnx
-    colonverify check out/policy.pt                   # the four colon properties
+    python examples/export_torch_policy.py                 # writes out/policy.pt
+    colonverify export out/policy.pt -o out/policy.onnx    # what module(x) computes, as ONNX
+    colonverify check out/policy.onnx                      # the four colon properties
     colonverify check out/policy.onnx -p examples/my_prop.toml
 
-``policy.pt`` is ``torch.save(module)``: colonverify translates the module's ``forward`` (``torch.fx``)
-and loads the pickle with ``weights_only=False``, so open only files you trust; a ``state_dict`` of
-Linear layers or a TorchScript file works too. ``policy.onnx`` is for tools that read ONNX.
+``policy.pt`` is a pickle: what it computes lives in the Python code of its classes, not in the file, so
+``colonverify check`` refuses it and names the fix, ``colonverify export``. The export loads the pickle
+(``weights_only=False``: export only files you trust), runs ``module(x)`` in eval mode under
+``torch.no_grad()`` through the TorchScript tracer, checks the written ONNX file against ``module(x)``
+and writes it; that file is what is verified (and what to deploy). A ``state_dict`` goes the same way
+with its activation stated, ``--activation relu``; a TorchScript file (``torch.jit.save``) is checked as
+it is. From Python: ``colonverify.loaders.export.export_onnx("out/policy.pt", "out/policy.onnx")``.
 """
 
 from __future__ import annotations
 
 import sys
-import warnings
 from pathlib import Path
 
 import torch
@@ -34,26 +38,14 @@ def make_policy(seed: int = 1) -> torch.nn.Module:
     ).eval()
 
 
-def main(out_dir: Path, seed: int = 1) -> tuple[Path, Path]:
-    """Write ``out_dir/policy.pt`` and ``out_dir/policy.onnx``; return their paths."""
+def main(out_dir: Path, seed: int = 1) -> Path:
+    """Write ``out_dir/policy.pt`` (the pickled module); return its path."""
     policy = make_policy(seed)
     out_dir.mkdir(parents=True, exist_ok=True)
-    pt, onnx = out_dir / "policy.pt", out_dir / "policy.onnx"
+    pt = out_dir / "policy.pt"
     torch.save(policy, pt)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the TorchScript exporter is deprecated but needs no extra package
-        torch.onnx.export(
-            policy,
-            torch.zeros(1, 16),
-            str(onnx),
-            dynamo=False,
-            input_names=["obs"],
-            output_names=["scores"],
-            dynamic_axes={"obs": {0: "N"}, "scores": {0: "N"}},
-        )
-    return pt, onnx
+    return pt
 
 
 if __name__ == "__main__":
-    for path in main(Path(sys.argv[1]) if len(sys.argv) > 1 else Path("out")):
-        print(f"wrote {path}")
+    print(f"wrote {main(Path(sys.argv[1]) if len(sys.argv) > 1 else Path('out'))}")

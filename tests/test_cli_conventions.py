@@ -101,7 +101,8 @@ def _help(*command: str) -> str:
     return res.stdout
 
 
-COMMANDS = [(), ("check",), ("select",), ("repair",), ("train",), ("eval",), ("sim",)]
+COMMANDS = [(), ("check",), ("check-proof",), ("export",), ("select",), ("repair",), ("train",), ("eval",)]
+COMMANDS += [("sim",)]
 COMMANDS += [("sim", "run"), ("sim", "bench"), ("sim", "render")]
 
 

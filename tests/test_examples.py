@@ -31,8 +31,9 @@ def _colonverify(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
 
 
 @pytest.mark.slow  # ~10-20 s: torch export and two property proofs in subprocesses
-def test_export_torch_policy_writes_the_files_the_readme_checks(tmp_path):
-    """``python examples/export_torch_policy.py``, then ``colonverify check out/policy.pt ...`` there."""
+def test_export_torch_policy_writes_the_file_the_readme_exports_and_checks(tmp_path):
+    """``python examples/export_torch_policy.py``, ``colonverify export out/policy.pt -o out/policy.onnx``,
+    then ``colonverify check out/policy.onnx ...`` there (``check out/policy.pt`` names the export)."""
     (tmp_path / "examples").mkdir()
     (tmp_path / "examples" / "my_prop.toml").write_bytes((EXAMPLES / "my_prop.toml").read_bytes())
     made = subprocess.run(
@@ -43,18 +44,32 @@ def test_export_torch_policy_writes_the_files_the_readme_checks(tmp_path):
         cwd=tmp_path,
     )
     assert made.returncode == 0, made.stderr
-    assert made.stdout.split() == ["wrote", "out/policy.pt", "wrote", "out/policy.onnx"]
-    pt, onnx = load_model(tmp_path / "out" / "policy.pt"), load_model(tmp_path / "out" / "policy.onnx")
-    assert pt.network.describe() == onnx.network.describe() == "16-64-64-5"
+    assert made.stdout.split() == ["wrote", "out/policy.pt"]
+    refused = _colonverify("check", "out/policy.pt", cwd=tmp_path)
+    assert refused.returncode == 2 and refused.stdout == ""
+    assert refused.stderr.strip().endswith("colonverify export out/policy.pt -o out/policy.onnx")
+    exported = _colonverify("export", "out/policy.pt", "-o", "out/policy.onnx", cwd=tmp_path)
+    assert exported.returncode == 0, exported.stderr
+    onnx = load_model(tmp_path / "out" / "policy.onnx")
+    assert onnx.network.describe() == "16-64-64-5"
+    sys.path.insert(0, str(EXAMPLES))
+    try:
+        from export_torch_policy import make_policy
+    finally:
+        sys.path.remove(str(EXAMPLES))
+    import torch
+
     x = np.random.default_rng(0).uniform(0, 1, (10, 16))
-    np.testing.assert_allclose(pt.network.forward(x), onnx.runtime(x), atol=1e-5)
+    with torch.no_grad():
+        expected = make_policy()(torch.tensor(x, dtype=torch.float32)).numpy()
+    np.testing.assert_allclose(onnx.network.forward(x), expected, atol=1e-5)
     theta_up = str(default_property_paths()[0])
     checked = _colonverify(
-        "check", "out/policy.pt", "-p", theta_up, "-p", "examples/my_prop.toml", "--json", cwd=tmp_path
+        "check", "out/policy.onnx", "-p", theta_up, "-p", "examples/my_prop.toml", "--json", cwd=tmp_path
     )
     assert checked.returncode == 0, checked.stdout + checked.stderr  # both hold for this policy
     doc = json.loads(checked.stdout)
-    assert doc["model"] == "out/policy.pt"
+    assert doc["model"] == "out/policy.onnx"
     assert [(r["property"], r["status"]) for r in doc["results"]] == [
         ("theta_up", "unsat"),
         ("centre_bright", "unsat"),

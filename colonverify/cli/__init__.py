@@ -81,6 +81,7 @@ INTERNAL_ERROR = 4
 
 # Each module registers its commands on ``app`` when imported.
 from colonverify.cli import check as _check  # noqa: E402,F401
+from colonverify.cli import export as _export  # noqa: E402,F401
 from colonverify.cli import proof as _proof  # noqa: E402,F401
 from colonverify.cli import repair as _repair  # noqa: E402,F401
 from colonverify.cli import select as _select  # noqa: E402,F401

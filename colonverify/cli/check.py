@@ -25,7 +25,8 @@ def check(
     model: Annotated[
         Path,
         typer.Argument(
-            help="Policy model: .onnx, .pt/.pth (TorchScript, nn.Sequential, state_dict) or an SB3 model.zip."
+            help="Policy model: .onnx, TorchScript .pt/.pth or an SB3 model.zip (a pickled module or a "
+            "state_dict: `colonverify export` it first)."
         ),
     ],
     properties: Annotated[

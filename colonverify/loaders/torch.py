@@ -1,29 +1,32 @@
-"""PyTorch model files -> Network, by translating what the file computes.
+"""TorchScript model files -> Network, by translating what the file computes.
 
-Three kinds of file are read, each through the shared symbolic tracer (``colonverify.loaders.affine``):
+A verdict must be about a closed artifact: a file whose bytes alone fix the computation. Of the PyTorch
+files, that is a TorchScript file (``torch.jit.save``, scripted or traced): its inlined graph is
+translated node by node through the shared symbolic tracer (``colonverify.loaders.affine``);
+``prim::If`` on constants (shape checks, ``self.training``) takes the branch the runtime takes.
 
-* a pickled ``nn.Module`` (``torch.save(model)``): its ``forward`` is captured with ``torch.fx`` and the
-  fx graph is translated node by node. A ``forward`` that fx cannot trace (data-dependent control flow)
-  is refused. Pickles are loaded with ``weights_only=False``: only open model files you trust.
-* a TorchScript file (``torch.jit.save``, scripted or traced): its inlined graph is translated node by
-  node; ``prim::If`` on constants (shape checks, ``self.training``) takes the branch the runtime takes.
-* a ``state_dict`` (a dict of tensors, optionally under ``"state_dict"``): Linear layers in key order
-  (the dict's insertion order), a ReLU between consecutive ones.
+Two other kinds of ``.pt`` file are refused, each with the fix (``colonverify export``, which writes an
+ONNX file checked against the model, ``colonverify.loaders.export``):
 
-Both graph frontends share one set of operator rules (``_Ops``), named after the aten operators.
-Constants stay torch tensors and are folded by torch itself, so they hold the values the runtime uses;
-operations on input-dependent tensors (``Sym``) go to the tracer. The network input is one sample
-``(1, n)`` of the ``(N, n)`` batch the runtime receives; ``n`` is the width the model's first layer
-accepts. Every construct that cannot be translated exactly is reported at once, with where it is.
+* a pickled ``nn.Module`` (``torch.save(model)``): what it computes lives in the Python code of its
+  classes, not in the file. It is recognised without being unpickled (``weights_only=True``).
+* a ``state_dict`` (a dict of tensors, optionally under ``"state_dict"``): it does not state the
+  activation between its layers.
+
+The operator rules (``_Ops``) are named after the aten operators. Constants stay torch tensors and are
+folded by torch itself, so they hold the values the runtime uses; operations on input-dependent tensors
+(``Sym``) go to the tracer. The network input is one sample ``(1, n)`` of the ``(N, n)`` batch the runtime
+receives; ``n`` is the width the model's first layer accepts. Every construct that cannot be translated
+exactly is reported at once, with where it is.
 """
 
 from __future__ import annotations
 
-import builtins
 import functools
 import io
 import operator
 import re
+import shlex
 import warnings
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -86,10 +89,6 @@ def _np_dtype(dtype: Any) -> np.dtype:
 
 def _torch_of(sym: Sym) -> Any:
     return getattr(_torch(), sym.dtype.name)
-
-
-def _is_sym(v: Any) -> bool:
-    return isinstance(v, Sym)
 
 
 def _leaves(v: Any) -> Iterable[Any]:
@@ -157,7 +156,7 @@ def _viewing(rule: Callable) -> Callable:
 
 
 class _Ops:
-    """Operator rules shared by the fx and TorchScript frontends (aten names and argument order).
+    """Operator rules of the TorchScript frontend (aten names and argument order).
 
     ``x`` arguments may be a ``Sym`` or a constant (a torch tensor or Python number); rules are only
     called when at least one tensor operand is a ``Sym``.
@@ -496,40 +495,9 @@ class _Ops:
         dtype = _np_dtype(dtype)
         return x if dtype == x.dtype else self.tracer.cast(x, dtype)
 
-    # ---- Python indexing (fx) -------------------------------------------------------------------
-    def getitem(self, x: Sym, idx: Any) -> Sym:
-        """``x[idx]`` with ints, slices, None, Ellipsis and at most one integer list/tensor index."""
-        torch = _torch()
-        items = list(idx) if isinstance(idx, tuple) else [idx]
-        if sum(i is Ellipsis for i in items) > 1:
-            raise TranslationError("an index can have only one Ellipsis")
-        consumed = sum(i is not None and i is not Ellipsis for i in items)
-        if Ellipsis in items:
-            k = items.index(Ellipsis)
-            items[k : k + 1] = [builtins.slice(None)] * (len(x.shape) - consumed)
-        if sum(isinstance(i, (list, torch.Tensor, np.ndarray)) for i in items) > 1:
-            raise _Unsupported("unsupported construct indexing with several index tensors")
-        axis = 0
-        for item in items:
-            if item is None:
-                x = self.unsqueeze(x, axis)
-                axis += 1
-            elif isinstance(item, builtins.slice):
-                x = self.slice(x, axis, item.start, item.stop, 1 if item.step is None else item.step)
-                axis += 1
-            elif isinstance(item, (list, torch.Tensor, np.ndarray)):
-                if isinstance(item, torch.Tensor) and item.ndim == 0 and not item.dtype.is_floating_point:
-                    x = self.select(x, axis, item)
-                    continue
-                x = self._take(x, item, self.tracer._axis(x, axis))
-                axis += np.asarray(item).ndim if not isinstance(item, torch.Tensor) else item.ndim
-            else:
-                x = self.select(x, axis, item)
-        return x
-
 
 class _Frontend(_Ops):
-    """State shared by the two graph walkers: values, liveness, aliasing and collected errors."""
+    """The graph walker's state: values, liveness, aliasing and collected errors."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -630,277 +598,6 @@ class _Frontend(_Ops):
         except ValueError as exc:
             raise ModelLoadError(self.path, str(exc)) from None
         return Translation(net, rounding, [None, width], self.tracer.input_dtype)
-
-
-# ---- torch.fx (pickled modules) ---------------------------------------------------------------
-
-
-def _fx_tables() -> tuple[dict[Any, Callable], dict[str, Callable], dict[type, Callable]]:
-    """fx call_function targets, call_method names and leaf modules -> rules (Python signatures)."""
-    torch = _torch()
-    F = torch.nn.functional
-    nn = torch.nn
-
-    def relu(f, input, inplace=False):  # noqa: ANN001, ANN202
-        return f.relu(input), bool(inplace)
-
-    def dropout(f, input, p=0.5, training=True, inplace=False):  # noqa: ANN001, ANN202
-        return f.dropout(input, p, training)
-
-    def bn(
-        f, input, running_mean, running_var, weight=None, bias=None, training=False, momentum=0.1, eps=1e-5
-    ):  # noqa: ANN001, ANN202, E501
-        return f.batch_norm(input, weight, bias, running_mean, running_var, training, momentum, eps)
-
-    def flatten(f, input, start_dim=0, end_dim=-1):  # noqa: ANN001, ANN202
-        return f.flatten(input, start_dim, end_dim)
-
-    def clamp(f, input, min=None, max=None):  # noqa: ANN001, ANN202
-        return f.clamp(input, min, max)
-
-    def shape_args(rule):  # noqa: ANN001, ANN202
-        def bound(f, input, *shape, **kwargs):  # noqa: ANN001, ANN202
-            shape = shape[0] if len(shape) == 1 and isinstance(shape[0], (list, tuple)) else shape
-            return rule(f, input, list(shape), **kwargs)
-
-        return bound
-
-    def to(f, input, *args, **kwargs):  # noqa: ANN001, ANN202
-        dtypes = [a for a in [*args, kwargs.get("dtype")] if isinstance(a, torch.dtype)]
-        dtypes += [a.dtype for a in args if isinstance(a, torch.Tensor)]
-        dtypes += [a.dtype for a in args if isinstance(a, Sym)]
-        return f.to(input, dtypes[0]) if dtypes else input
-
-    def as_type(dtype):  # noqa: ANN001, ANN202
-        return lambda f, input, *a, **k: f.to(input, dtype)
-
-    def inplace(rule):  # noqa: ANN001, ANN202
-        return lambda f, *a, **k: (rule(f, *a, **k), True)
-
-    def op(name):  # noqa: ANN001, ANN202
-        return lambda f, *a, **k: getattr(f, name)(*a, **k)
-
-    functions: dict[Any, Callable] = {
-        torch.relu: relu, F.relu: relu, torch.relu_: inplace(op("relu")), F.relu_: inplace(op("relu")),
-        operator.add: op("add"), torch.add: op("add"), operator.sub: op("sub"), torch.sub: op("sub"),
-        torch.subtract: op("sub"), torch.rsub: op("rsub"), operator.mul: op("mul"), torch.mul: op("mul"),
-        torch.multiply: op("mul"), operator.truediv: op("div"), torch.div: op("div"),
-        torch.true_divide: op("div"), torch.divide: op("div"), operator.neg: op("neg"), torch.neg: op("neg"),
-        torch.negative: op("neg"), operator.pos: op("identity"),
-        operator.iadd: inplace(op("add")), operator.isub: inplace(op("sub")),
-        operator.imul: inplace(op("mul")), operator.itruediv: inplace(op("div")),
-        operator.getitem: op("getitem"), torch.cat: op("cat"), torch.concat: op("cat"),
-        torch.concatenate: op("cat"), torch.flatten: flatten, torch.reshape: op("reshape"),
-        operator.matmul: op("matmul"), torch.matmul: op("matmul"), torch.mm: op("matmul"),
-        F.linear: op("linear"), torch.addmm: op("addmm"), torch.clamp: clamp, torch.clip: clamp,
-        torch.clamp_min: op("clamp_min"), F.dropout: dropout, F.alpha_dropout: dropout,
-        F.batch_norm: bn, torch.t: op("t"), torch.transpose: op("transpose"), torch.permute: op("permute"),
-        torch.unsqueeze: op("unsqueeze"), torch.squeeze: op("squeeze"), torch.select: op("select"),
-    }  # fmt: skip
-
-    def type_as(f, input, other):  # noqa: ANN001, ANN202
-        return f.to(input, getattr(torch, other.dtype.name) if isinstance(other, Sym) else other.dtype)
-
-    methods: dict[str, Callable] = {
-        "relu": relu, "relu_": inplace(op("relu")), "add": op("add"), "add_": inplace(op("add")),
-        "sub": op("sub"), "sub_": inplace(op("sub")), "mul": op("mul"), "mul_": inplace(op("mul")),
-        "div": op("div"), "div_": inplace(op("div")), "neg": op("neg"), "neg_": inplace(op("neg")),
-        "matmul": op("matmul"), "mm": op("matmul"), "clamp": clamp, "clamp_min": op("clamp_min"),
-        "clamp_": lambda f, *a, **k: (clamp(f, *a, **k), True), "flatten": flatten,
-        "view": shape_args(op("reshape")), "reshape": shape_args(op("reshape")),
-        "permute": shape_args(op("permute")), "expand": shape_args(op("expand")),
-        "__getitem__": op("getitem"), "t": op("t"), "transpose": op("transpose"),
-        "unsqueeze": op("unsqueeze"), "squeeze": op("squeeze"), "select": op("select"),
-        "contiguous": op("identity"), "detach": op("identity"), "clone": op("clone"), "to": to,
-        "float": as_type(torch.float32), "double": as_type(torch.float64), "half": as_type(torch.float16),
-        "bfloat16": as_type(torch.bfloat16), "type_as": type_as,
-    }  # fmt: skip
-
-    def linear_mod(f, m, x):  # noqa: ANN001, ANN202
-        return f.linear(x, m.weight, m.bias)
-
-    def relu_mod(f, m, x):  # noqa: ANN001, ANN202
-        return f.relu(x), bool(m.inplace)
-
-    def bn_mod(f, m, x):  # noqa: ANN001, ANN202
-        return f.batch_norm(x, m.weight, m.bias, m.running_mean, m.running_var, m.training, m.momentum, m.eps)
-
-    def dropout_mod(f, m, x):  # noqa: ANN001, ANN202
-        return f.dropout(x, m.p, m.training)
-
-    modules: dict[type, Callable] = {
-        nn.Linear: linear_mod, nn.ReLU: relu_mod, nn.BatchNorm1d: bn_mod, nn.Dropout: dropout_mod,
-        nn.AlphaDropout: dropout_mod, nn.Identity: lambda f, m, x: x,
-        nn.Flatten: lambda f, m, x: f.flatten(x, m.start_dim, m.end_dim),
-    }  # fmt: skip
-    return functions, methods, modules
-
-
-_FX_METADATA = {"size", "dim", "numel"}
-_FX_ATTRS = {"shape", "dtype", "ndim", "device"}
-
-
-def _fx_is_metadata(node: Any) -> bool:
-    if node.op == "call_method":
-        return node.target in _FX_METADATA
-    if node.op == "call_function" and node.target is builtins.getattr:
-        return len(node.args) > 1 and node.args[1] in _FX_ATTRS
-    return node.op == "call_function" and node.target is _torch().numel
-
-
-class _FxFrontend(_Frontend):
-    """Translates a ``torch.fx`` graph of a module's forward."""
-
-    def run(self, module: Any, gm: Any, width: int, dtype: np.dtype) -> Translation:
-        torch = _torch()
-        self.module = gm
-        self.functions, self.methods, self.modules = _fx_tables()
-        nodes = list(gm.graph.nodes)
-        for i, node in enumerate(nodes):
-            if _fx_is_metadata(node):
-                continue
-            for inp in node.all_input_nodes:
-                self.last_use[inp] = i
-        placeholders = [n for n in nodes if n.op == "placeholder" and not n.args]
-        if len(placeholders) != 1:
-            raise ModelLoadError(
-                self.path, f"forward() takes {len(placeholders)} tensor arguments; expected exactly one"
-            )
-        out: Any = None
-        for i, node in enumerate(nodes):
-            self.pos = i
-            if node.op == "placeholder":
-                self.env[node] = self.tracer.input((1, width), dtype) if not node.args else node.args[0]
-                continue
-            if node.op == "output":
-                out = self._arg(node.args[0])
-                break
-            args, kwargs = self._arg(node.args), self._arg(node.kwargs)
-            if any(isinstance(v, _Poison) for v in _leaves([args, kwargs])):
-                unknown = self._unknown(node)
-                if unknown:  # list every unsupported construct at once
-                    self.errors.append((self._where(node), _Unsupported(f"unsupported construct {unknown}")))
-                self.env[node] = POISON
-                continue
-            try:
-                with torch.no_grad():
-                    self.env[node] = self._eval(node, args, kwargs)
-            except TranslationError as exc:
-                self.errors.append((self._where(node), exc))
-                self.env[node] = POISON
-            except Exception as exc:  # torch errors while folding constants
-                self.errors.append((self._where(node), TranslationError(f"{type(exc).__name__}: {exc}")))
-                self.env[node] = POISON
-        return self._finish(out, width)
-
-    def _unknown(self, node: Any) -> str | None:
-        """The name of the construct if this frontend has no rule for it."""
-        if node.op == "call_module":
-            mod = self.module.get_submodule(node.target)
-            return None if type(mod) in self.modules else type(mod).__name__
-        if node.op == "call_function" and node.target not in self.functions:
-            return None if node.target is builtins.getattr else self._function_name(node.target)
-        if node.op == "call_method" and node.target not in self.methods and node.target not in _FX_METADATA:
-            return f"Tensor.{node.target}"
-        return None
-
-    @staticmethod
-    def _function_name(fn: Any) -> str:
-        name = getattr(fn, "__name__", str(fn))
-        mod = getattr(fn, "__module__", None) or ""
-        return f"{mod}.{name}" if mod else name
-
-    def _where(self, node: Any) -> str:
-        if node.op == "call_module":
-            return f"module {node.target!r}"
-        return f"node {node.name!r}"
-
-    def _arg(self, a: Any) -> Any:
-        fx = _torch().fx
-        if isinstance(a, fx.Node):
-            return self.env[a]
-        if isinstance(a, (list, tuple)):
-            return type(a)(self._arg(i) for i in a)
-        if isinstance(a, dict):
-            return {k: self._arg(v) for k, v in a.items()}
-        if isinstance(a, slice):
-            return slice(self._arg(a.start), self._arg(a.stop), self._arg(a.step))
-        return a
-
-    def _eval(self, node: Any, args: tuple, kwargs: dict) -> Any:
-        torch = _torch()
-        if node.op == "get_attr":
-            obj: Any = self.module
-            for part in node.target.split("."):
-                obj = getattr(obj, part)
-            return obj.detach().clone() if isinstance(obj, torch.Tensor) else obj
-        if node.op in ("call_function", "call_method"):
-            name = node.target if isinstance(node.target, str) else getattr(node.target, "__name__", "")
-            if _random_op(name):
-                raise _Unsupported(f"unsupported construct random operator {name} (a new draw on every call)")
-        symbolic = any(isinstance(v, Sym) for v in _leaves([args, kwargs]))
-        if node.op == "call_module":
-            mod = self.module.get_submodule(node.target)
-            if not symbolic:
-                return mod(*args, **kwargs)
-            rule = self.modules.get(type(mod))
-            if rule is None:
-                raise _Unsupported(f"unsupported construct {type(mod).__name__}")
-            return self._apply(node, rule(self, mod, *args, **kwargs), args)
-        if node.op == "call_function":
-            if node.target is builtins.getattr and isinstance(args[0], Sym):
-                return self._attr(args[0], args[1])
-            if not symbolic:
-                return node.target(*args, **kwargs)
-            rule = self.functions.get(node.target)
-            if rule is None:
-                raise _Unsupported(f"unsupported construct {self._function_name(node.target)}")
-            return self._apply(node, rule(self, *args, **kwargs), args)
-        if node.op == "call_method":
-            name = node.target
-            if not isinstance(args[0], Sym):
-                if not symbolic:
-                    return getattr(args[0], name)(*args[1:], **kwargs)
-            elif name in _FX_METADATA:
-                return self._metadata(args[0], name, *args[1:], **kwargs)
-            rule = self.methods.get(name)
-            if rule is None:
-                raise _Unsupported(f"unsupported construct Tensor.{name}")
-            return self._apply(node, rule(self, *args, **kwargs), args)
-        raise _Unsupported(f"unsupported construct fx {node.op}")
-
-    def _apply(self, node: Any, result: Any, args: tuple) -> Any:
-        inplace = False
-        if isinstance(result, tuple) and len(result) == 2 and isinstance(result[1], bool):
-            result, inplace = result
-        src = args[0] if args else None
-        if inplace:
-            first = node.args[0] if node.args else None
-            self._inplace(first, src, result, node)
-        return result
-
-    def _metadata(self, x: Sym, name: str, *args: Any, **kwargs: Any) -> Any:
-        torch = _torch()
-        if name == "size":
-            dim = args[0] if args else kwargs.get("dim")
-            return torch.Size(x.shape) if dim is None else x.shape[self.tracer._axis(x, dim)]
-        if name == "dim":
-            return len(x.shape)
-        return x.size
-
-    def _attr(self, x: Sym, name: str) -> Any:
-        torch = _torch()
-        if name == "shape":
-            return torch.Size(x.shape)
-        if name == "dtype":
-            return getattr(torch, x.dtype.name)
-        if name == "ndim":
-            return len(x.shape)
-        if name == "device":
-            return torch.device("cpu")
-        if name == "T":
-            return self.numpy_T(x)
-        raise _Unsupported(f"unsupported construct Tensor.{name}")
 
 
 # ---- TorchScript ------------------------------------------------------------------------------
@@ -1136,11 +833,13 @@ _HOOK_DICTS = ("_forward_hooks", "_forward_pre_hooks")
 
 
 def _check_hooks(path: Path, module: Any) -> None:
-    """Refuse forward hooks: ``module(x)`` runs them, but neither fx nor a TorchScript graph shows them.
+    """Refuse forward hooks and ``__call__`` overrides: ``module(x)`` runs them outside ``forward``.
 
-    A hook may rewrite any layer's input or output (pickled with the module), so the translated forward
-    would not be what the file computes. TorchScript compiles a submodule's hooks into its parent's
-    graph (translated like the rest); only the root's are run outside it.
+    A hook may rewrite any layer's input or output, so what is translated (a TorchScript graph) or
+    exported (``colonverify export`` of a pickled module) would rest on state kept beside the model's
+    forward: a TorchScript root's hooks are run outside its graph (a submodule's are compiled into its
+    parent's graph and translated like the rest); a pickled module's hooks are pickled callables, and a
+    global hook is not in the file at all.
     """
     torch = _torch()
     if isinstance(module, torch.jit.ScriptModule):
@@ -1201,83 +900,6 @@ def _input_width(path: Path, module: Any, dtype: np.dtype) -> int:
     )
 
 
-def _check_random_calls(path: Path, module: Any, width: int, dtype: np.dtype) -> None:
-    """Refuse a forward that draws random numbers (``torch.rand(1) < 0.02``): fx bakes the one draw made
-    while tracing into the graph as a constant. Found by running forward once under a function mode that
-    sees every torch call, factories included (the caller's random generator is left as it was)."""
-    torch = _torch()
-    from torch.overrides import TorchFunctionMode
-
-    class Calls(TorchFunctionMode):
-        def __init__(self) -> None:
-            super().__init__()
-            self.random: list[str] = []
-
-        def __torch_function__(self, func, types, args=(), kwargs=None):  # noqa: ANN001, ANN204
-            name = getattr(func, "__name__", "")
-            if _random_op(name):
-                self.random.append(name)
-            return func(*args, **(kwargs or {}))
-
-    calls = Calls()
-    try:
-        with torch.no_grad(), torch.random.fork_rng(), warnings.catch_warnings(), calls:
-            warnings.simplefilter("ignore")
-            module(torch.zeros(2, width, dtype=getattr(torch, dtype.name)))
-    except Exception:  # noqa: BLE001 -- a failing forward is reported by the translation itself
-        return
-    if calls.random:
-        raise UnsupportedLayerError(
-            path, f"forward() calls the random operator {calls.random[0]} (a new draw on every call): it "
-            "cannot be verified",
-        )  # fmt: skip
-
-
-def _check_augmented_assignments(path: Path, module: Any) -> None:
-    """Refuse ``h += t`` in a user-written forward: torch.fx records it as an out-of-place ``h + t``, while
-    eager torch adds into ``h`` in place, changing every alias of it (``g = h; g += t`` changes ``h``)."""
-    import ast
-    import inspect
-    import textwrap
-
-    for m in module.modules():
-        cls = type(m)
-        if cls.__module__.startswith("torch."):
-            continue
-        try:
-            tree = ast.parse(textwrap.dedent(inspect.getsource(cls.forward)))
-        except (OSError, TypeError, SyntaxError):  # no source (the runtime self-check remains)
-            continue
-        for node in ast.walk(tree):
-            if isinstance(node, ast.AugAssign):
-                raise UnsupportedLayerError(
-                    path,
-                    f"{cls.__name__}.forward uses an augmented assignment ({ast.unparse(node)}), which "
-                    "torch.fx records as out-of-place while torch runs it in place: write it as h = h + t "
-                    "(or save the model as TorchScript)",
-                )
-
-
-def _translate_module(path: Path, module: Any) -> Translation:
-    """A pickled nn.Module: translate its forward as captured by torch.fx."""
-    torch = _torch()
-    _check_hooks(path, module)
-    _check_augmented_assignments(path, module)
-    dtype = _check_dtypes(path, module)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            gm = torch.fx.symbolic_trace(module)
-    except Exception as exc:
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise UnsupportedLayerError(
-            path, f"cannot trace forward(): {first}; make it a straight-line function or export to ONNX"
-        ) from None
-    width = _input_width(path, module, dtype)
-    _check_random_calls(path, module, width, dtype)
-    return _FxFrontend(path).run(module, gm, width, dtype)
-
-
 def _translate_script(path: Path, module: Any) -> Translation:
     """A TorchScript module: translate its inlined graph."""
     _check_hooks(path, module)
@@ -1286,64 +908,55 @@ def _translate_script(path: Path, module: Any) -> Translation:
     return _JitFrontend(path).run(module, width, dtype)
 
 
-def _translate_state_dict(path: Path, sd: dict[str, Any]) -> tuple[Translation, Any]:
-    """Linear layers in the dict's key order, a ReLU between consecutive ones; the replay Sequential."""
+def state_dict_of(obj: Any) -> dict[str, Any] | None:
+    """The tensors of a ``state_dict`` (a dict of tensors by name, or a checkpoint with one under
+    ``"state_dict"``), or ``None`` when ``obj`` is not one."""
     torch = _torch()
-    groups: dict[str, dict[str, Any]] = {}
-    for key, value in sd.items():
-        if not isinstance(value, torch.Tensor):
-            raise ModelLoadError(path, f"state_dict entry {key!r} is not a tensor")
-        if value.layout != torch.strided:
-            raise UnsupportedLayerError(path, f"state_dict entry {key!r} is {value.layout}: save it dense")
-        if value.numel() == 0:
-            raise ModelLoadError(path, f"state_dict entry {key!r} is empty (shape {tuple(value.shape)})")
-        if value.dtype not in (torch.float32, torch.float64):  # as ``_check_dtypes`` says of a module's
-            raise UnsupportedLayerError(
-                path,
-                f"parameter {key!r} is {str(value.dtype).removeprefix('torch.')}: only float32 and float64 "
-                "models can be verified in their own arithmetic (convert with model.float() before saving)",
-            )
-        prefix, _, leaf = key.rpartition(".")
-        groups.setdefault(prefix, {})[leaf] = value
-    layers = []
-    for prefix, params in groups.items():
-        W, b = params.get("weight"), params.get("bias")
-        if set(params) - {"weight", "bias"} or W is None or W.ndim != 2:
-            raise UnsupportedLayerError(
-                path,
-                f"state_dict group {prefix!r} ({', '.join(params)}) is not a Linear layer (weight, bias)",
-            )
-        if b is not None and tuple(b.shape) != (W.shape[0],):
-            raise ModelLoadError(
-                path, f"layer {prefix!r}: bias of shape {tuple(b.shape)} does not fit weight {tuple(W.shape)}"
-            )
-        if layers and layers[-1][1].shape[0] != W.shape[1]:
-            raise ModelLoadError(
-                path,
-                f"layer {prefix!r} takes {W.shape[1]} inputs but layer {layers[-1][0]!r} gives "
-                f"{layers[-1][1].shape[0]} outputs (layers are taken in key order)",
-            )
-        layers.append((prefix, W, b))
-    if not layers:
-        raise ModelLoadError(path, "empty state_dict")
-    if len({t.dtype for _, W, b in layers for t in (W, b) if t is not None}) > 1:
-        raise UnsupportedLayerError(  # a Linear would silently cast its bias to the weight's dtype
-            path, "the model mixes float32 and float64 parameters; convert it to one dtype"
-        )
-    mods = []
-    for i, (_, W, b) in enumerate(layers):
-        lin = torch.nn.Linear(W.shape[1], W.shape[0], bias=b is not None, dtype=W.dtype)
-        with torch.no_grad():
-            lin.weight.copy_(W)
-            if b is not None:
-                lin.bias.copy_(b)
-        mods += [lin, torch.nn.ReLU()] if i < len(layers) - 1 else [lin]
-    module = torch.nn.Sequential(*mods).eval()
-    return _translate_module(path, module), module
+    if not isinstance(obj, dict) or not obj or not all(isinstance(k, str) for k in obj):
+        return None
+    sd = obj["state_dict"] if isinstance(obj.get("state_dict"), dict) else obj
+    if not sd or not any(isinstance(v, torch.Tensor) for v in sd.values()):
+        return None
+    return sd
+
+
+def _pickled_classes(data: bytes, exc: Exception) -> list[str]:
+    """The classes a pickle that ``weights_only=True`` refused would build, read without unpickling it."""
+    torch = _torch()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            names = list(torch.serialization.get_unsafe_globals_in_checkpoint(io.BytesIO(data)))
+    except Exception:  # noqa: BLE001 -- the legacy (non-zip) format: the refusal names the first one
+        names = re.findall(r"GLOBAL ([\w.]+) was not an allowed global", str(exc))
+    return list(dict.fromkeys(name.rpartition(".")[2] for name in names))
+
+
+def _export_fix(path: Path, activation: str | None = None) -> str:
+    """The command that turns ``path`` into a closed artifact."""
+    onnx = path.with_suffix(".onnx")
+    command = f"colonverify export {shlex.quote(str(path))} -o {shlex.quote(str(onnx))}"
+    return command + (f" --activation {activation}" if activation else "")
+
+
+def not_closed_state_dict(path: Path) -> ModelLoadError:
+    """The refusal of a ``state_dict``: the file does not say what runs between its layers."""
+    return ModelLoadError(
+        path,
+        "a state_dict (weights by name) is not a closed artifact: it does not state the activation between "
+        "its layers, so no verdict can be about what it computes; export it with the activation the network "
+        f"uses, then check the ONNX file: {_export_fix(path, 'relu')}",
+    )
 
 
 def read_torch(path: str | Path, data: bytes | None = None) -> tuple[Translation, Any]:
-    """Translate a .pt/.pth file into a Network; also returns the torch module used for replay."""
+    """Translate a TorchScript .pt/.pth file into a Network; also returns the module used for replay.
+
+    Only closed artifacts are read, files whose bytes alone fix the computation. A pickled ``nn.Module``
+    (``torch.save(module)``) is refused without unpickling it: what it computes lives in the Python code
+    of its classes, which a later import may change. A ``state_dict`` is refused: it does not state the
+    activation between its layers. Both refusals give the fix, ``colonverify export`` (to ONNX).
+    """
     torch = _torch()
     path = Path(path)
     if data is None:
@@ -1357,21 +970,30 @@ def read_torch(path: str | Path, data: bytes | None = None) -> tuple[Translation
     if script is not None:
         return _translate_script(path, script), script
     try:
-        obj = torch.load(io.BytesIO(data), map_location="cpu", weights_only=False)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "Detected pickle protocol 4" on a plain pickle
+            obj = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as exc:
+        classes = _pickled_classes(data, exc)
+        if classes:
+            raise ModelLoadError(
+                path,
+                f"a pickled module (torch.save(module); classes {', '.join(classes[:4])}) is not a closed "
+                "artifact: what it computes lives in Python code, not in this file; export what module(x) "
+                f"computes, then check the ONNX file: {_export_fix(path)}",
+            ) from None
         raise ModelLoadError(path, f"not a readable PyTorch file ({exc.__class__.__name__})") from None
-    if isinstance(obj, torch.jit.ScriptModule):
-        return _translate_script(path, obj), obj
-    if isinstance(obj, torch.nn.Module):
-        return _translate_module(path, obj), obj
-    if isinstance(obj, dict) and obj and all(isinstance(k, str) for k in obj):
-        sd = obj["state_dict"] if isinstance(obj.get("state_dict"), dict) else obj
-        return _translate_state_dict(path, sd)
-    raise ModelLoadError(path, f"contains a {type(obj).__name__}, expected an nn.Module or a state_dict")
+    if state_dict_of(obj) is not None:
+        raise not_closed_state_dict(path)
+    raise ModelLoadError(
+        path,
+        f"contains a {type(obj).__name__}, expected a TorchScript model (torch.jit.save; a pickled module or "
+        f"a state_dict goes through colonverify export first)",
+    )
 
 
 def torch_runtime(path: Path, module: Any) -> Callable[[np.ndarray], np.ndarray]:
-    """A function ``x (N, n_in) float64 -> y (N, n_out) float64`` running the torch module."""
+    """A function ``x (N, n_in) float64 -> y (N, n_out) float64`` running the TorchScript module."""
     torch = _torch()
     dtype = getattr(torch, _check_dtypes(path, module).name)  # the dtype the translation was made for
 

@@ -152,6 +152,29 @@ def test_torch_files(tmp_path, capsys):
     for path in (misfit, other, garbage):
         code, lines, _ = run(["check", str(path)], capsys)
         assert_contract(code, lines, path.name)
+    code, lines, _ = run(
+        ["export", str(misfit), "-o", str(tmp_path / "misfit.onnx"), "--activation", "relu"], capsys
+    )
+    assert_contract(code, lines, "misfit.pt")
+    assert "does not fit" in lines[0] and not (tmp_path / "misfit.onnx").exists()
+
+
+@pytest.mark.parametrize("kind", ["module", "state_dict"])
+def test_torch_files_that_are_not_closed_artifacts(tmp_path, capsys, kind):
+    """A pickled module (its computation is Python code) and a state_dict (its activation is not stated):
+    refused with the fix, ``colonverify export``, in the one error line."""
+    import torch
+
+    torch.manual_seed(0)
+    module = torch.nn.Sequential(torch.nn.Linear(16, 8), torch.nn.ReLU(), torch.nn.Linear(8, 5))
+    path = tmp_path / f"{kind}.pt"
+    torch.save(module if kind == "module" else module.state_dict(), path)
+    code, lines, out = run(["check", str(path), "-p", str(THETA_UP)], capsys)
+    assert_contract(code, lines, f"{path}: ")
+    assert out == "" and "not a closed artifact" in lines[0]
+    fix = f"colonverify export {path} -o {tmp_path / kind}.onnx"
+    assert lines[0].endswith(fix if kind == "module" else f"{fix} --activation relu"), lines[0]
+    assert not [p for p in tmp_path.iterdir() if p != path]
 
 
 HEADER = "".join(f"(declare-const X_{i} Real)\n" for i in range(16)) + "".join(

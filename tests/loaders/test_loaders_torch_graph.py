@@ -1,8 +1,10 @@
-"""The torch loader translates what a model's forward computes (torch.fx / TorchScript graphs).
+"""What a model's forward computes is what is verified: TorchScript graphs, and pickled modules exported.
 
 Each wrapper below differs from the module tree it holds (a sign, a scale, an offset, a permutation,
 a skip connection, an unused child...): walking children instead of forward would verify the wrong
-function. Every model is saved pickled, scripted and traced; the Network must equal torch's output.
+function. Every model is saved scripted and traced (read by the TorchScript loader) and pickled, then
+exported to ONNX (``colonverify export``: traced as deployment runs it, read by the ONNX loader); the
+Network must equal torch's output.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from torch import nn
 
 from colonverify.errors import ModelLoadError, UnsupportedLayerError
 from colonverify.loaders import load_model
+from colonverify.loaders.export import export_onnx
 
 N_IN = 6
 
@@ -177,12 +180,14 @@ WRAPPERS = [Negated, ScaledInput, Offset, Subclassed, UnusedChild, Permuted, Ski
 
 
 def _save(module, path, how):
+    """The model file ``how`` gives: TorchScript (script, trace), or the ONNX export of a pickle (export)."""
     module = module.eval()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        if how == "pickle":
+        if how == "export":
             torch.save(module, path)
-        elif how == "script":
+            return export_onnx(path, path.with_suffix(".onnx"))
+        if how == "script":
             torch.jit.script(module).save(str(path))
         else:
             dtype = next(module.parameters()).dtype
@@ -194,7 +199,7 @@ def _x(n=200):
     return np.random.default_rng(0).uniform(-2, 2, (n, N_IN))
 
 
-@pytest.mark.parametrize("how", ["pickle", "script", "trace"])
+@pytest.mark.parametrize("how", ["export", "script", "trace"])
 @pytest.mark.parametrize("cls", WRAPPERS, ids=lambda c: c.__name__)
 def test_forward_is_translated(tmp_path, cls, how):
     module = cls().eval()
@@ -211,7 +216,7 @@ def test_forward_is_translated(tmp_path, cls, how):
 def test_negation_is_not_dropped(tmp_path):
     """The bug this file guards against: -net(x) verified as net(x)."""
     module = Negated().eval()
-    model = load_model(_save(module, tmp_path / "m.pt", "pickle"))
+    model = load_model(_save(module, tmp_path / "m.pt", "export"))
     x = _x(20)
     with torch.no_grad():
         plain = module.net(torch.as_tensor(x, dtype=torch.float32)).numpy()
@@ -219,11 +224,11 @@ def test_negation_is_not_dropped(tmp_path):
 
 
 def test_skip_carries_through_relu(tmp_path):
-    model = load_model(_save(Skip().eval(), tmp_path / "m.pt", "pickle"))
+    model = load_model(_save(Skip().eval(), tmp_path / "m.pt", "export"))
     assert model.network.input_dim == N_IN and model.network.output_dim == 3
 
 
-@pytest.mark.parametrize("how", ["pickle", "script", "trace"])
+@pytest.mark.parametrize("how", ["export", "script", "trace"])
 def test_float64_model_keeps_its_arithmetic(tmp_path, how):
     module = Offset().double().eval()
     model = load_model(_save(module, tmp_path / "m.pt", how))
@@ -234,41 +239,58 @@ def test_float64_model_keeps_its_arithmetic(tmp_path, how):
     assert model.rounding.dtype == "float64"
 
 
-@pytest.mark.parametrize("how", ["pickle", "script", "trace"])
+@pytest.mark.parametrize("how", ["export", "script", "trace"])
 def test_tanh_refused_by_name(tmp_path, how):
-    with pytest.raises(UnsupportedLayerError, match="unsupported construct .*[Tt]anh"):
+    with pytest.raises(UnsupportedLayerError, match="unsupported (construct|ONNX operators?):? .*[Tt]anh"):
         load_model(_save(Tanh(), tmp_path / "m.pt", how))
 
 
-@pytest.mark.parametrize("how", ["pickle", "script"])
+@pytest.mark.parametrize("how", ["export", "script"])
 def test_data_dependent_control_flow_refused(tmp_path, how):
-    with pytest.raises(UnsupportedLayerError, match="cannot trace forward|control flow"):
+    with pytest.raises(UnsupportedLayerError, match="data-dependent control flow|control flow that depends"):
         load_model(_save(DataDependent(), tmp_path / "m.pt", how))
+    assert not (tmp_path / "m.onnx").exists()
 
 
-@pytest.mark.parametrize("how", ["pickle", "script"])
-def test_training_mode_dropout_refused(tmp_path, how):
+def test_training_mode_dropout_in_torchscript_refused(tmp_path):
+    """A TorchScript graph keeps the mode it was scripted in: training-mode Dropout is random."""
     module = nn.Sequential(nn.Linear(N_IN, 4), nn.ReLU(), nn.Dropout(0.5), nn.Linear(4, 2)).train()
-    path = tmp_path / "m.pt"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        torch.save(module, path) if how == "pickle" else torch.jit.script(module).save(str(path))
-    with pytest.raises(UnsupportedLayerError, match="training mode"):
-        load_model(path)
-
-
-def test_training_mode_batchnorm_refused(tmp_path):
-    module = nn.Sequential(nn.BatchNorm1d(N_IN), nn.Linear(N_IN, 2)).train()
-    torch.save(module, tmp_path / "m.pt")
+        torch.jit.script(module).save(str(tmp_path / "m.pt"))
     with pytest.raises(UnsupportedLayerError, match="training mode"):
         load_model(tmp_path / "m.pt")
+
+
+@pytest.mark.parametrize("layer", ["dropout", "batchnorm"])
+def test_a_module_saved_in_training_mode_is_exported_as_deployed_in_eval_mode(tmp_path, layer):
+    torch.manual_seed(0)
+    first = nn.Dropout(0.5) if layer == "dropout" else nn.BatchNorm1d(N_IN)
+    module = nn.Sequential(first, nn.Linear(N_IN, 4), nn.ReLU(), nn.Linear(4, 2))
+    if layer == "batchnorm":
+        with torch.no_grad():
+            first.running_mean.uniform_(-1, 1)
+            first.running_var.uniform_(0.5, 2)
+    torch.save(module.train(), tmp_path / "m.pt")
+    model = load_model(export_onnx(tmp_path / "m.pt", tmp_path / "m.onnx"))
+    x = _x()
+    with torch.no_grad():
+        ref = module.eval()(torch.as_tensor(x, dtype=torch.float32)).double().numpy()
+    np.testing.assert_allclose(model.runtime(x), ref, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(model.network.forward(x), ref, rtol=1e-5, atol=1e-5)
+
+
+def test_batchnorm_without_running_statistics_is_refused(tmp_path):
+    """Even in eval mode it normalises with the batch's statistics: one row's action depends on the others."""
+    module = nn.Sequential(nn.BatchNorm1d(N_IN, track_running_stats=False), nn.Linear(N_IN, 2))
+    with pytest.raises(UnsupportedLayerError, match="no running statistics"):
+        _save(module, tmp_path / "m.pt", "export")
 
 
 @pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
 def test_half_parameters_refused(tmp_path, dtype):
-    torch.save(_mlp().to(dtype), tmp_path / "m.pt")
     with pytest.raises(UnsupportedLayerError, match="only float32 and float64"):
-        load_model(tmp_path / "m.pt")
+        _save(_mlp().to(dtype), tmp_path / "m.pt", "export")
 
 
 class _Product(nn.Module):
@@ -280,21 +302,27 @@ class _Product(nn.Module):
         return self.a(x) * self.a(x)
 
 
-def test_product_of_inputs_refused(tmp_path):
-    torch.save(_Product(), tmp_path / "m.pt")
+@pytest.mark.parametrize("how", ["export", "script"])
+def test_product_of_inputs_refused(tmp_path, how):
     with pytest.raises(ModelLoadError, match="not linear"):
-        load_model(tmp_path / "m.pt")
+        load_model(_save(_Product(), tmp_path / "m.pt", how))
 
 
 def test_inplace_relu_sequential(tmp_path):
     torch.manual_seed(0)
     module = nn.Sequential(nn.Linear(N_IN, 8), nn.ReLU(inplace=True), nn.Linear(8, 2)).eval()
-    for how in ("pickle", "script", "trace"):
+    for how in ("export", "script", "trace"):
         model = load_model(_save(module, tmp_path / f"{how}.pt", how))
         x = _x(50)
         with torch.no_grad():
             ref = module(torch.as_tensor(x, dtype=torch.float32)).numpy()
         np.testing.assert_allclose(model.network.forward(x), ref, rtol=1e-5, atol=1e-5)
+
+
+def _export_sd(sd, path, activation="relu"):
+    """``torch.save(sd, path)``, then ``colonverify export path -o path.onnx --activation relu``."""
+    torch.save(sd, path)
+    return export_onnx(path, path.with_suffix(".onnx"), activation)
 
 
 def test_named_state_dict_in_key_order(tmp_path):
@@ -304,8 +332,7 @@ def test_named_state_dict_in_key_order(tmp_path):
     for name, (a, b) in zip(["input", "hidden", "output"], [(N_IN, 8), (8, 7), (7, 3)]):
         lin = nn.Linear(a, b)
         sd[f"{name}.weight"], sd[f"{name}.bias"] = lin.weight.detach(), lin.bias.detach()
-    torch.save(sd, tmp_path / "sd.pth")
-    model = load_model(tmp_path / "sd.pth")
+    model = load_model(_export_sd(sd, tmp_path / "sd.pth"))
     assert model.network.describe() == f"{N_IN}-8-7-3"
     x = _x(30)
     h = x
@@ -316,9 +343,9 @@ def test_named_state_dict_in_key_order(tmp_path):
 
 
 def test_state_dict_misfit_bias(tmp_path):
-    torch.save({"fc.weight": torch.zeros(4, N_IN), "fc.bias": torch.zeros(3)}, tmp_path / "sd.pth")
     with pytest.raises(ModelLoadError, match="does not fit"):
-        load_model(tmp_path / "sd.pth")
+        _export_sd({"fc.weight": torch.zeros(4, N_IN), "fc.bias": torch.zeros(3)}, tmp_path / "sd.pth")
+    assert not (tmp_path / "sd.onnx").exists()
 
 
 @pytest.mark.parametrize(
@@ -327,9 +354,8 @@ def test_state_dict_misfit_bias(tmp_path):
     ids=["sparse", "zero-width"],
 )
 def test_state_dict_sparse_or_empty_weight_refused(tmp_path, entry, match):
-    torch.save({"fc.weight": entry, "fc.bias": torch.zeros(4)}, tmp_path / "sd.pth")
     with pytest.raises(ModelLoadError, match=match):
-        load_model(tmp_path / "sd.pth")
+        _export_sd({"fc.weight": entry, "fc.bias": torch.zeros(4)}, tmp_path / "sd.pth")
 
 
 def test_cli_refusal_is_one_error_line(tmp_path):
@@ -350,6 +376,15 @@ def test_cli_refusal_is_one_error_line(tmp_path):
     assert result.exit_code == 2, result.output
     lines = [ln for ln in result.output.splitlines() if ln.strip()]
     assert sum(ln.startswith("error:") for ln in lines) == 1, result.output
+    assert "colonverify export" in result.output
+    exported = CliRunner().invoke(app, ["export", str(tmp_path / "m.pt"), "-o", str(tmp_path / "m.onnx")])
+    assert exported.exit_code == 0, exported.output
+    result = CliRunner().invoke(
+        app, ["check", str(tmp_path / "m.onnx"), "--property", str(tmp_path / "p.vnnlib")]
+    )
+    assert result.exit_code == 2 and "Tanh" in result.output, result.output
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert sum(ln.startswith("error:") for ln in lines) == 1, result.output
 
 
 class _FirstSample(nn.Module):
@@ -361,9 +396,9 @@ class _FirstSample(nn.Module):
         return self.a(x)[0]
 
 
-@pytest.mark.parametrize("how", ["pickle", "script", "trace"])
+@pytest.mark.parametrize("how", ["export", "script", "trace"])
 def test_selecting_a_sample_refused(tmp_path, how):
-    with pytest.raises(ModelLoadError, match="without mixing or selecting samples"):
+    with pytest.raises(ModelLoadError, match="without mixing or selecting samples|not 512 rows"):
         load_model(_save(_FirstSample(), tmp_path / "m.pt", how))
 
 
@@ -376,16 +411,16 @@ class _TwoUnsupported(nn.Module):
         return torch.sigmoid(self.a(torch.tanh(x)))
 
 
-@pytest.mark.parametrize("how", ["pickle", "script", "trace"])
+@pytest.mark.parametrize("how", ["export", "script", "trace"])
 def test_all_unsupported_listed_at_once(tmp_path, how):
-    with pytest.raises(UnsupportedLayerError, match="unsupported constructs: .*tanh.*; .*sigmoid"):
+    match = "unsupported constructs: .*tanh.*; .*sigmoid|unsupported ONNX operators: Tanh .*, Sigmoid"
+    with pytest.raises(UnsupportedLayerError, match=match):
         load_model(_save(_TwoUnsupported(), tmp_path / "m.pt", how))
 
 
 def test_float64_checkpoint_state_dict(tmp_path):
     module = _mlp().double().eval()
-    torch.save({"state_dict": module.state_dict(), "epoch": 3}, tmp_path / "ck.pth")
-    model = load_model(tmp_path / "ck.pth")
+    model = load_model(_export_sd({"state_dict": module.state_dict(), "epoch": 3}, tmp_path / "ck.pth"))
     x = _x()
     with torch.no_grad():
         ref = module(torch.as_tensor(x)).numpy()
@@ -397,17 +432,15 @@ def test_float64_checkpoint_state_dict(tmp_path):
 def test_integer_state_dict_refused(tmp_path, dtype):
     """A state_dict's tensors are checked as a module's parameters are (they once reached torch and
     ended in an internal error)."""
-    torch.save({k: v.to(dtype) for k, v in _mlp().state_dict().items()}, tmp_path / "sd.pt")
     with pytest.raises(UnsupportedLayerError, match="only float32 and float64"):
-        load_model(tmp_path / "sd.pt")
+        _export_sd({k: v.to(dtype) for k, v in _mlp().state_dict().items()}, tmp_path / "sd.pt")
 
 
 def test_state_dict_mixing_dtypes_within_a_layer_refused(tmp_path):
     sd = _mlp().state_dict()
     sd["0.bias"] = sd["0.bias"].double()  # nn.Linear would silently round it to float32
-    torch.save(sd, tmp_path / "sd.pt")
     with pytest.raises(UnsupportedLayerError, match="mixes float32 and float64"):
-        load_model(tmp_path / "sd.pt")
+        _export_sd(sd, tmp_path / "sd.pt")
 
 
 class _RawMatmul(nn.Module):
@@ -423,12 +456,10 @@ class _RawMatmul(nn.Module):
         return torch.relu(x @ self.w1 - 0.3) @ self.w2
 
 
-@pytest.mark.parametrize("how", ["pickle", "script"])
+@pytest.mark.parametrize("how", ["export", "script"])
 def test_raw_matmul_parameters_give_the_input_width(tmp_path, how):
     module = _RawMatmul().eval()
-    path = tmp_path / "m.pt"
-    torch.save(module, path) if how == "pickle" else torch.jit.script(module).save(str(path))
-    model = load_model(path)
+    model = load_model(_save(module, tmp_path / "m.pt", how))
     assert model.network.input_dim == N_IN
     x = np.random.default_rng(0).uniform(-1, 1, (5, N_IN))
     with torch.no_grad():
@@ -444,7 +475,7 @@ def _bump_hook(module, inputs, output):
 
 @pytest.mark.parametrize("where", ["root", "child", "global"])
 def test_forward_hooks_are_refused(tmp_path, where):
-    """``module(x)`` runs hooks that fx does not see: translating without them verifies another function."""
+    """``module(x)`` runs hooks outside forward: pickled callables, or (global) not in the file at all."""
     module = _mlp((2, 4, 1)).eval()
     target = module if where == "root" else module[0]
     handle = None
@@ -453,9 +484,9 @@ def test_forward_hooks_are_refused(tmp_path, where):
     else:
         target.register_forward_hook(_bump_hook)
     try:
-        torch.save(module, tmp_path / "m.pt")
         with pytest.raises(UnsupportedLayerError, match="forward hook"):
-            load_model(tmp_path / "m.pt")
+            _save(module, tmp_path / "m.pt", "export")
+        assert not (tmp_path / "m.onnx").exists()
     finally:
         if handle is not None:
             handle.remove()
@@ -486,7 +517,7 @@ class _BufferLinear(nn.Module):
         return x @ self.W.T + self.b
 
 
-@pytest.mark.parametrize("how", ["pickle", "script"])
+@pytest.mark.parametrize("how", ["export", "script"])
 def test_buffer_only_float64_model_is_run_in_the_dtype_it_was_translated_for(tmp_path, how):
     """The replay runtime feeds the dtype the translation assumed (parameters and buffers alike): float32
     inputs would make 1e6 x - 1e5 reach 0.0015 at x = 0.1, where float64 gives 0."""
@@ -514,9 +545,15 @@ class _HalvesItsInput(nn.Module):
 
 def test_a_forward_that_writes_into_its_input_leaves_the_caller_s_array_alone(tmp_path):
     module = _HalvesItsInput().eval()
-    model = load_model(_save(module, tmp_path / "m.pt", "pickle"))
+    model = load_model(_save(module, tmp_path / "m.pt", "script"))
     x = np.array([[1.0]])
     assert model.runtime(x)[0, 0] == 0.5 and x[0, 0] == 1.0
+
+
+def test_a_forward_that_writes_into_its_input_is_not_exported(tmp_path):
+    """An ONNX graph cannot change its caller's tensor as module(x) does: the tracer warns, export refuses."""
+    with pytest.raises(UnsupportedLayerError, match="trace cannot capture .*mutation"):
+        _save(_HalvesItsInput().eval(), tmp_path / "m.pt", "export")
 
 
 class _AliasThenInplace(nn.Module):
@@ -533,10 +570,13 @@ class _AliasThenInplace(nn.Module):
         return self.fc2(g) + self.fc3(h)
 
 
-@pytest.mark.parametrize("how", ["pickle", "script"])
+@pytest.mark.parametrize("how", ["export", "script"])
 def test_an_alias_changed_by_a_later_in_place_op_is_refused_and_a_clone_is_not(tmp_path, how):
-    with pytest.raises(UnsupportedLayerError, match="view or alias is used later"):
+    """The ONNX exporter gets the detach alias wrong (fc2 of h before relu_): its self-check refuses it."""
+    match = "view or alias is used later" if how == "script" else "differ by up to"
+    with pytest.raises(UnsupportedLayerError, match=match):
         load_model(_save(_AliasThenInplace("detach").eval(), tmp_path / "a.pt", how))
+    assert not (tmp_path / "a.onnx").exists()
     module = _AliasThenInplace("clone").eval()
     model = load_model(_save(module, tmp_path / "c.pt", how))
     x = _x()
@@ -554,9 +594,9 @@ class _RareNoise(nn.Module):
         return self.fc(x) + (torch.rand(1) < 0.02).float() * 100.0
 
 
-@pytest.mark.parametrize("how", ["pickle", "script"])
+@pytest.mark.parametrize("how", ["export", "script"])
 def test_random_operators_in_forward_are_refused(tmp_path, how):
-    """fx bakes the one draw made while tracing into a constant: verifying it would verify one call."""
+    """A trace bakes the one draw made while tracing into a constant: verifying it would verify one call."""
     with pytest.raises(UnsupportedLayerError, match="random operator"):
         load_model(_save(_RareNoise().eval(), tmp_path / "m.pt", how))
 
@@ -569,10 +609,16 @@ class _AugAssign(nn.Module):
     def forward(self, x):
         h = self.fc(x)
         g = h
-        g += 1.0  # in place on h as well in eager torch; fx records g = g + 1.0
+        g += 1.0  # in place on h as well in eager torch (torch.fx recorded g = g + 1.0)
         return h
 
 
-def test_augmented_assignment_in_a_pickled_forward_is_refused(tmp_path):
-    with pytest.raises(UnsupportedLayerError, match=r"augmented assignment \(g \+= 1\.0\)"):
-        load_model(_save(_AugAssign().eval(), tmp_path / "m.pt", "pickle"))
+@pytest.mark.parametrize("how", ["export", "script", "trace"])
+def test_augmented_assignment_in_forward_is_in_place_as_in_eager_torch(tmp_path, how):
+    module = _AugAssign().eval()
+    model = load_model(_save(module, tmp_path / "m.pt", how))
+    x = _x()
+    with torch.no_grad():
+        ref = module(torch.as_tensor(x, dtype=torch.float32)).double().numpy()
+    np.testing.assert_allclose(model.network.forward(x), ref, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(model.runtime(x), ref, rtol=1e-6, atol=1e-6)
