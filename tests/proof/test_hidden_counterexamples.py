@@ -5,6 +5,9 @@ The construction of SoundnessBench (Zhou et al., 2024): a safe network plus a bu
 radius ``eps`` around ``c`` (away from the box's centre, corners and any fixed probe), where that action
 wins by a wide lead. The bump is a ReLU network of its own (``relu(x - c)``, ``relu(c - x)``, then
 ``relu(eps - sum)``), run in parallel with the safe one, so every loader and engine sees a plain MLP.
+Formats: ONNX, TorchScript, a state_dict through ``colonverify export --activation relu``, and the bare
+Network (an SB3 zip's Linear/ReLU layers go through the loader tested against recorded SB3 outputs in
+tests/loaders).
 """
 
 from __future__ import annotations
@@ -72,7 +75,7 @@ GRID = [
     pytest.param(name, net, fmt, id=f"{fmt}-{name}",
                  marks=() if (fmt, name) == ("onnx", CASES[0][0]) else pytest.mark.slow)
     for name, net in CASES
-    for fmt in ("onnx", "torchscript", "network")
+    for fmt in ("onnx", "torchscript", "state_dict", "network")
 ]  # fmt: skip
 
 
@@ -90,7 +93,7 @@ def test_a_hidden_violation_is_never_proved_safe(name, net, fmt, tmp_path):
     if fmt == "onnx":
         save_onnx(bumped, tmp_path / "m.onnx")
         model = load_model(tmp_path / "m.onnx")
-    elif fmt == "torchscript":
+    elif fmt in ("torchscript", "state_dict"):
         import torch
 
         mods = []
@@ -99,8 +102,15 @@ def test_a_hidden_violation_is_never_proved_safe(name, net, fmt, tmp_path):
             lin.weight.data = torch.tensor(layer.W, dtype=torch.float32)
             lin.bias.data = torch.tensor(layer.b, dtype=torch.float32)
             mods += [lin] + ([torch.nn.ReLU()] if i < len(bumped.layers) - 1 else [])
-        torch.jit.save(torch.jit.script(torch.nn.Sequential(*mods).eval()), str(tmp_path / "m.pt"))
-        model = load_model(tmp_path / "m.pt")
+        seq = torch.nn.Sequential(*mods).eval()
+        if fmt == "torchscript":
+            torch.jit.save(torch.jit.script(seq), str(tmp_path / "m.pt"))
+            model = load_model(tmp_path / "m.pt")
+        else:  # a state_dict is verified through the artifact ``export`` writes from it
+            from colonverify.loaders.export import export_onnx
+
+            torch.save(seq.state_dict(), tmp_path / "sd.pt")
+            model = load_model(export_onnx(tmp_path / "sd.pt", tmp_path / "m.onnx", activation="relu"))
     else:
         model = bumped
     for method in ("auto", "split", "relu-split", "milp"):
