@@ -1,10 +1,14 @@
 """``select --export-safe DIR``: copy the selected models for deployment, with verification certificates.
 
 For every selected model ``NAME.onnx`` the folder gets the model file, its sidecar ``NAME.json`` (when it
-has one) and ``NAME.certificate.json``: the SHA-256 of the bytes that were verified, the colonverify
+has one), ``NAME.certificate.json``: the SHA-256 of the bytes that were verified, the colonverify
 version, engine and options, ``safe`` (true: every property holds), and per property its name, content
 fingerprint, status (``unsat`` for every one), engine, margin (with its bounds and the rounding bound when
-the engine gave them) and time.
+the engine gave them), time and proof file; and per property the checked proof ``NAME.PROPERTY.cert.npz``
+(``colonverify check-proof NAME.PROPERTY.cert.npz NAME.onnx PROPERTY-FILE`` re-checks it without any
+engine). The store keeps verdicts, not proofs: each selected model is proved again from its verified bytes
+(the same seed and options give the same proof), and a model whose proof cannot be reproduced within the
+timeout is not exported.
 ``selection.json`` lists the exported models best first. Re-exporting overwrites the same files.
 
 ``NAME`` is the model's path relative to the pool with ``/`` replaced by ``__`` (``lppo/s1.onnx`` becomes
@@ -34,7 +38,10 @@ MARGIN_KEYS = ("margin_lower", "margin_upper", "rounding_bound")
 """Optional verdict fields copied into each certificate property (None when the verdict lacks them)."""
 
 
-def certificate(m: ModelResult, props: list[tuple[Path, Property]], options: VerifyOptions) -> dict[str, Any]:
+def certificate(
+    m: ModelResult, props: list[tuple[Path, Property]], options: VerifyOptions,
+    proofs: dict[str, str] | None = None,
+) -> dict[str, Any]:  # fmt: skip
     """The certificate document of one model (``m.sha256`` is the hash of the bytes that were verified)."""
     from colonverify import __version__
 
@@ -55,6 +62,7 @@ def certificate(m: ModelResult, props: list[tuple[Path, Property]], options: Ver
                 "margin": r["margin"],
                 **{k: r.get(k) for k in MARGIN_KEYS},
                 "time_s": r["time_s"],
+                "proof_file": None if proofs is None else proofs.get(r["property"]),
             }
             for r in m.results
         ],
@@ -81,7 +89,28 @@ def verified_bytes(m: ModelResult) -> bytes:
 
 
 def _files(stem: str, m: ModelResult) -> list[str]:
-    return [f"{stem}{m.model.path.suffix}", f"{stem}.json", f"{stem}.certificate.json"]
+    proofs = [f"{stem}.{r['property']}.cert.npz" for r in m.results]
+    return [f"{stem}{m.model.path.suffix}", f"{stem}.json", f"{stem}.certificate.json", *proofs]
+
+
+def _proofs(
+    m: ModelResult, data: bytes, props: list[tuple[Path, Property]], options: VerifyOptions
+) -> dict[str, bytes]:
+    """Per property, the checked certificate of a selected model, proved again from its verified bytes."""
+    from colonverify.loaders import load_model
+    from colonverify.verify import verify
+
+    model = load_model(m.model.path, data=data)
+    out = {}
+    for _, prop in props:
+        v = verify(model, prop, options)
+        if not v.status.holds or v.certificate is None:
+            raise UsageError(
+                f"{m.model.path}: {prop.name} could not be proved again for its certificate "
+                f"({v.status.value}: {v.reason or 'no proof'}); not exported"
+            )
+        out[prop.name] = v.certificate.to_bytes()
+    return out
 
 
 def target_stems(selected: list[ModelResult]) -> list[str]:
@@ -117,15 +146,21 @@ def export_selected(
         raise UsageError(f"--export-safe {out} is a file, expected a directory")
     blobs = [verified_bytes(m) for m in selected]
     stems = target_stems(selected)
+    proofs = [_proofs(m, data, props, options) for m, data in zip(selected, blobs, strict=True)]
     out.mkdir(parents=True, exist_ok=True)
     names: list[str] = []
-    for m, data, stem in zip(selected, blobs, stems, strict=True):
+    for m, data, stem, proof in zip(selected, blobs, stems, proofs, strict=True):
         target = out / f"{stem}{m.model.path.suffix}"
         write_atomic(target, data)  # the bytes that were hashed, not a re-read of the file
         side = m.model.path.with_suffix(".json")
         if side.is_file():
             write_atomic(out / f"{stem}.json", side.read_bytes())
-        write_atomic(out / f"{stem}.certificate.json", json.dumps(certificate(m, props, options), indent=1))
+        files = {}
+        for name, cert in proof.items():
+            files[name] = f"{stem}.{name}.cert.npz"
+            write_atomic(out / files[name], cert)
+        doc = certificate(m, props, options, files)
+        write_atomic(out / f"{stem}.certificate.json", json.dumps(doc, indent=1))
         names.append(target.name)
     write_atomic(out / "selection.json", json.dumps({"selected": names}, indent=1))
     return out

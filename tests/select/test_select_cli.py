@@ -167,7 +167,8 @@ def test_terminal_tables_csv_report_export(
     assert "Table II" in page and "Table I" in page and page.count("data:image/png;base64,") >= 2
     assert "Counterexamples" in page
     deployed = sorted(p.name for p in (out / "deploy").iterdir())
-    assert deployed == [
+    proofs = [f"lppo__lppo_s{i}.theta_{n}.cert.npz" for i in (0, 1) for n in ("down", "left", "right", "up")]
+    assert deployed == sorted([
         "lppo__lppo_s0.certificate.json",
         "lppo__lppo_s0.json",
         "lppo__lppo_s0.onnx",
@@ -175,10 +176,19 @@ def test_terminal_tables_csv_report_export(
         "lppo__lppo_s1.json",
         "lppo__lppo_s1.onnx",
         "selection.json",
-    ]
+        *proofs,
+    ])  # fmt: skip
     cert = json.loads((out / "deploy" / "lppo__lppo_s1.certificate.json").read_text())
     assert cert["safe"] is True and len(cert["properties"]) == 4
     assert all(p["status"] == "unsat" and len(p["fingerprint"]) == 64 for p in cert["properties"])
+    assert {p["proof_file"] for p in cert["properties"]} == {f for f in proofs if "_s1." in f}
+    # a reviewer re-checks a shipped proof with the checker alone
+    source = next(p["source"] for p in cert["properties"] if p["name"] == "theta_up")
+    again = runner.invoke(
+        app, ["check-proof", str(out / "deploy" / "lppo__lppo_s1.theta_up.cert.npz"),
+              str(out / "deploy" / "lppo__lppo_s1.onnx"), source],
+    )  # fmt: skip
+    assert again.exit_code == 0 and again.stdout.startswith("accepted"), again.output
     assert json.loads((out / "deploy" / "selection.json").read_text())["selected"][0] == "lppo__lppo_s1.onnx"
 
 
