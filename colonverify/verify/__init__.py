@@ -252,14 +252,14 @@ def verify(
         if deadline.expired():
             return verdict
         proved = split(deadline)
-        if proved.status is not Status.UNSAT:
-            return replace(
-                verdict, reason=f"{verdict.reason}; input splitting did not prove it in the time left"
-            )
-        again = _finish([proved], "split", prop, net, replay, options, proved.rounding or bound, deployed,
-                        deadline, sha)  # fmt: skip
+        again = _finish(
+            [proved], "split", prop, net, replay, options, proved.rounding or bound, deployed, deadline, sha
+        )
+        if again.status is Status.SAT:  # input splitting found the violation the engine missed
+            return again
         if again.status is not Status.UNSAT:
-            return verdict
+            why = f"{verdict.reason}; input splitting did not prove it in the time left"
+            return replace(verdict, reason=why)
         # the engine asked for keeps its own margin (the MILP's optimum with exact_margin); the checked
         # bound is the certificate's (``checked.worst``)
         upper = verdict.margin_upper if verdict.margin_upper is not None else again.margin_upper
