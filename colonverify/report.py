@@ -51,23 +51,30 @@ def counterexample_summary(verdict: Verdict, n_outputs: int) -> str:
     For the colon task's shape (16 or 64 grid cells -> 5 actions) the chosen action by name and the
     input as the 4x4 or 8x8 image it is, so the bright row or column that explains the violation is
     visible (8x8 with one decimal); for any other network the input and output values (shortened past 8,
-    all of them in ``--json``), without action names the property never defined.
+    all of them in ``--json``), without action names the property never defined. A counterexample on an
+    exact tie (margin 0: the forbidden action's score equals the best other score) says "tie", and names
+    the tied actions where there are names.
     """
     cex = verdict.counterexample
     if cex is None:
         return verdict.reason
     x, y = np.asarray(cex.x), np.asarray(cex.y)
+    tie = cex.margin == 0  # on the boundary: the forbidden score equals the best other one, to the bit
     side = grid_side(x.size)
     if side in COLON_GRIDS and n_outputs == len(ACTION_NAMES):  # a colon policy's image, 4x4 or 8x8
         digits = 2 if side <= 4 else 1
         grid = "\n".join(" ".join(f"{v:.{digits}f}" for v in row) for row in x.reshape(side, side))
-        return f"picks {ACTION_NAMES[int(np.argmax(y))]} at\n{grid}"
+        top = np.flatnonzero(y == np.max(y))
+        if len(top) > 1:  # argmax would name whichever comes first: say which scores tie
+            return f"tie of {' and '.join(ACTION_NAMES[int(a)] for a in top)} at\n{grid}"
+        pick = f"picks {ACTION_NAMES[int(top[0])]}" + (" (a tie: margin 0)" if tie else "")
+        return f"{pick} at\n{grid}"
 
     def short(v: np.ndarray) -> str:
         shown = " ".join(f"{e:.3g}" for e in v[:8])
         return f"[{shown} … {v.size} values]" if v.size > 8 else f"[{shown}]"
 
-    return f"x={short(x)} -> y={short(y)}"
+    return f"x={short(x)} -> y={short(y)}" + (" (a tie: margin 0)" if tie else "")
 
 
 def format_margin(margin: float | None) -> str:

@@ -393,10 +393,11 @@ def _agree(path: Path, module: Any, onnx_bytes: bytes, x: np.ndarray, ref: np.nd
     """Refuse unless onnxruntime on ``onnx_bytes`` computes ``ref = module(x)``, batched and row by row."""
     import onnxruntime as ort
 
+    ort.set_default_logger_severity(4)  # its errors reach us as exceptions (one error: line), not as logs
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = 1
     opts.inter_op_num_threads = 1
-    opts.log_severity_level = 3
+    opts.log_severity_level = 4  # 3 still prints ERROR lines
     np_dtype = np.float64 if tdtype == _torch().float64 else np.float32
     try:
         session = ort.InferenceSession(onnx_bytes, sess_options=opts, providers=["CPUExecutionProvider"])

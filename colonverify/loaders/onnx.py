@@ -420,9 +420,10 @@ class _Converter:
         model.CopyFrom(self.model)
         have = {o.name for o in model.graph.output}
         model.graph.output.extend(helper.make_value_info(o, onnx.TypeProto()) for o in names if o not in have)
+        ort.set_default_logger_severity(4)  # its errors reach us as exceptions (one error: line), not as logs
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = opts.inter_op_num_threads = 1
-        opts.log_severity_level = 3
+        opts.log_severity_level = 4  # 3 still prints ERROR lines, e.g. a failed batched run we retry by rows
         name, shape, dtype = self.feed
         try:
             session = ort.InferenceSession(
@@ -767,10 +768,11 @@ def onnx_runtime(path: str | Path, data: bytes, input_dims: list[int | None], dt
     """A function ``x (N, n_in) float64 -> y (N, n_out) float64`` that runs the bytes with onnxruntime."""
     import onnxruntime as ort
 
+    ort.set_default_logger_severity(4)  # its errors reach us as exceptions (one error: line), not as logs
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = 1
     opts.inter_op_num_threads = 1
-    opts.log_severity_level = 3
+    opts.log_severity_level = 4  # 3 still prints ERROR lines, e.g. a failed batched run we retry by rows
     try:
         session = ort.InferenceSession(data, sess_options=opts, providers=["CPUExecutionProvider"])
     except Exception as exc:

@@ -5,7 +5,9 @@ Supported: ``declare-const X_i/Y_j Real``; ``assert`` of ``<=, >=, <, >, =`` bet
 ``(or (and ...) ...)`` over inputs and outputs, as in VNN-COMP). The asserted formula describes the UNSAFE
 set; it is expanded into disjunctive normal form and regrouped by input box. Strict inequalities are read
 as non-strict, which can only enlarge the unsafe set (UNSAT answers stay sound). ``check-sat``,
-``get-model``, ``set-logic``, ``set-info`` and ``exit`` are accepted and ignored.
+``get-model``, ``set-logic``, ``set-info`` and ``exit`` are accepted and ignored. An empty ``(or)`` and a
+case whose input box is empty (some lower bound above its upper bound) are errors, not dropped: either would
+make the property hold for no reason of the network's.
 """
 
 from __future__ import annotations
@@ -202,6 +204,8 @@ class _Reader:
                 dnf = self._product(dnf, self.formula(sub), line)
             return dnf
         if op == "or":
+            if len(args) == 1:  # false: as the whole formula the unsafe set is empty, so anything "holds"
+                raise self.error(line, "empty (or): a disjunction of nothing states no unsafe input")
             out: list[list[_Atom]] = []
             for sub in args[1:]:
                 out.extend(self.formula(sub))

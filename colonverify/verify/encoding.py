@@ -9,7 +9,9 @@ and, unless stable, a post-activation column ``h``:
 - unstable, relaxed: ``h >= z, h >= 0, h <= u (z - l) / (u - l)``, the triangle relaxation (Ehlers,
   "Formal verification of piece-wise linear feed-forward neural networks", ATVA 2017).
 
-Used by the MILP engine (exact) and by LP bound tightening (relaxed).
+Used by the MILP engine (exact) and by LP bound tightening (relaxed). HiGHS gets the model scaled
+(``LinearModel.compile``): a policy net's weights and bounds span more than its matrix tolerances keep
+(a score ``1e-10 g`` with ``g`` up to ``1e11`` was once answered "infeasible").
 """
 
 from __future__ import annotations
@@ -35,6 +37,103 @@ def highs():
 
         raise SolverUnavailable("the milp engine needs HiGHS: pip install highspy") from None
     return highspy
+
+
+KEEP = 1e-11
+"""A scaled coefficient (rows and columns scaled as ``LinearModel.compile`` does) below this is not passed
+to HiGHS, which would drop it silently at ``small_matrix_value`` (``1e-12`` in ``new_solver``, the least it
+takes). Its term moves its row by at most ``|a'|`` (scaled columns lie in [-1, 1]), so the row is relaxed
+by that much instead."""
+FEASIBILITY = 1e-9
+"""HiGHS's primal, dual and MIP feasibility tolerances (``new_solver``). With rows and columns scaled to at
+most 1 they are relative: a row holds to ``1e-9`` of its largest term."""
+RELAX_LIMIT = FEASIBILITY
+"""A row whose relaxation by the dropped terms exceeds this is beyond what the solver resolves: the model is
+ill-conditioned (``Compiled.numerics``), and no "infeasible" or dual bound of it is used."""
+
+
+def _pow2_at_least(v: np.ndarray) -> np.ndarray:
+    """The least power of two ``>= v`` (1 where ``v`` is 0 or not finite): dividing by it is exact."""
+    v = np.asarray(v, dtype=np.float64)
+    ok = np.isfinite(v) & (v > 0)
+    mant, exp = np.frexp(np.where(ok, v, 1.0))  # v = mant * 2**exp, mant in [0.5, 1)
+    exp = np.where(mant == 0.5, exp - 1, exp)  # v a power of two already
+    return np.where(ok, np.ldexp(1.0, exp), 1.0)
+
+
+@dataclass(frozen=True)
+class Compiled:
+    """A LinearModel as HiGHS gets it: every column divided by ``col_scale``, every row by ``row_scale``.
+
+    Both scales are powers of two, so the scaled model means exactly what the original does (barring
+    underflow); HiGHS's ``x'`` is ``x / col_scale``, its objective value times ``obj_scale`` is the
+    original objective. Without this, a weight of ``1e-10`` on a neuron that reaches ``1e11`` is a
+    coefficient HiGHS drops (``|a| <= small_matrix_value``), though its term moves the row by 10.
+    """
+
+    col_scale: np.ndarray
+    row_scale: np.ndarray
+    lp: object
+    """The ``highspy.HighsLp``."""
+    obj_scale: float
+    relaxed: int
+    """Rows relaxed by dropped terms (each below ``KEEP`` of its row's largest)."""
+    numerics: str
+    """Why the solver cannot resolve the model ("" when it can): its answers then bound nothing."""
+    coo: tuple[np.ndarray, np.ndarray, np.ndarray]
+    """The original (unscaled) rows as ``(row, col, value)``, for ``lower_bound``."""
+    row_lo: np.ndarray
+    row_hi: np.ndarray
+    col_lo: np.ndarray
+    col_hi: np.ndarray
+
+    def to_solver(self, values: np.ndarray) -> np.ndarray:
+        """Original column values in HiGHS's scaled units."""
+        return np.asarray(values, dtype=np.float64) / self.col_scale
+
+    def from_solver(self, values: np.ndarray | list[float]) -> np.ndarray:
+        """HiGHS's column values in the original units."""
+        return np.asarray(values, dtype=np.float64) * self.col_scale
+
+    def scaled_cost(self, cost: np.ndarray) -> tuple[np.ndarray, float]:
+        """HiGHS's cost vector for the original ``cost``, normalised to a largest entry in (0.5, 1], and
+        that normalisation (objective values times it are the original objective)."""
+        c = np.asarray(cost, dtype=np.float64) * self.col_scale
+        scale = float(_pow2_at_least(np.max(np.abs(c), initial=0.0)))
+        return c / scale, scale
+
+    def lower_bound(self, cost: np.ndarray, row_dual: np.ndarray) -> float:
+        """A bound ``<= min cost . x`` over the model (continuous columns), from any row multipliers.
+
+        For every ``y``: ``cost . x = y . (A x) + (cost - A^T y) . x``, and each term is bounded below by the
+        row and column bounds (Neumaier and Shcherbina, "Safe bounds in linear and mixed-integer linear
+        programming", Math. Program. 2004). It uses the ORIGINAL (unscaled) coefficients, so it holds whatever
+        HiGHS's tolerances, scaling or dropped terms did to the ``y`` it found; float64 rounding is covered
+        by an explicit error term. ``-inf`` when a column the bound needs is unbounded.
+        """
+        r, c, v = self.coo
+        row_lo, row_hi, col_lo, col_hi = self.row_lo, self.row_hi, self.col_lo, self.col_hi
+        n_col, n_row = col_lo.size, row_lo.size
+        y = np.array(row_dual, dtype=np.float64)
+        y = np.where((y > 0) & ~np.isfinite(row_lo), 0.0, y)  # a multiplier whose row side is open: drop it
+        y = np.where((y < 0) & ~np.isfinite(row_hi), 0.0, y)
+        y = np.where(np.isfinite(y), y, 0.0)
+        rows_part = np.where(y > 0, y * np.where(np.isfinite(row_lo), row_lo, 0.0), 0.0) + np.where(
+            y < 0, y * np.where(np.isfinite(row_hi), row_hi, 0.0), 0.0
+        )
+        reduced = np.asarray(cost, dtype=np.float64) - np.bincount(c, weights=v * y[r], minlength=n_col)
+        side = np.where(reduced > 0, col_lo, col_hi)
+        if np.any((reduced != 0) & ~np.isfinite(side)):
+            return -INF
+        cols_part = np.where(reduced != 0, reduced * np.where(np.isfinite(side), side, 0.0), 0.0)
+        value = float(np.sum(rows_part) + np.sum(cols_part))
+        # float64 rounding of the sums and of ``reduced``: gamma_n times the magnitudes involved
+        reach = np.maximum(np.abs(col_lo), np.abs(col_hi))
+        reach = np.where(np.isfinite(reach), reach, 0.0)
+        size = np.sum(np.abs(rows_part)) + np.sum(np.abs(cols_part))
+        size += float(np.bincount(c, weights=np.abs(v * y[r]), minlength=n_col) @ reach)
+        n = n_row + n_col + (int(np.bincount(c, minlength=n_col).max(initial=0)) if n_col else 0) + 4
+        return value - 2.0 * n * np.finfo(np.float64).eps * size
 
 
 @dataclass
@@ -68,40 +167,80 @@ class LinearModel:
                 coeffs[i] = coeffs.get(i, 0.0) - float(w)
         return coeffs
 
-    def to_highs_lp(self, cost: dict[int, float], maximize: bool):
-        """A ``highspy.HighsLp`` with the given objective."""
+    def matrix(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rows as coordinate arrays ``(row, col, value)`` of the original (unscaled) coefficients."""
+        r = np.fromiter((i for i, (c, _, _) in enumerate(self.rows) for _ in c), dtype=np.int64)
+        col = np.fromiter((j for c, _, _ in self.rows for j in c), dtype=np.int64)
+        val = np.fromiter((v for c, _, _ in self.rows for v in c.values()), dtype=np.float64)
+        return r, col, val
+
+    def compile(self, cost: dict[int, float], maximize: bool) -> Compiled:
+        """The scaled ``highspy.HighsLp`` with the given objective, and how to read HiGHS's answers back.
+
+        Columns are scaled to ``|x'| <= 1`` by their bounds (unbounded ones keep scale 1), then rows to a
+        largest ``|a'|`` in (0.5, 1]. Terms under ``KEEP`` are dropped here, not silently by HiGHS, and
+        their row relaxed by their largest contribution; see ``Compiled.numerics``.
+        """
         hp = highs()
         lp = hp.HighsLp()
-        n_col = len(self.col_lo)
+        n_col, n_row = len(self.col_lo), len(self.rows)
+        col_lo, col_hi = np.array(self.col_lo, dtype=np.float64), np.array(self.col_hi, dtype=np.float64)
+        col_scale = _pow2_at_least(np.maximum(np.abs(col_lo), np.abs(col_hi)))
+        coo = r, c, v = self.matrix()
+        orig_lo = np.array([row[1] for row in self.rows], dtype=np.float64)
+        orig_hi = np.array([row[2] for row in self.rows], dtype=np.float64)
+        nonzero = v != 0.0
+        v = v * col_scale[c]
+        row_max = np.zeros(n_row)
+        np.maximum.at(row_max, r, np.abs(v))
+        row_scale = _pow2_at_least(row_max)
+        v = v / row_scale[r]
+        row_lo, row_hi = orig_lo / row_scale, orig_hi / row_scale
+        lost = (np.abs(v) < KEEP) & nonzero
+        numerics = ""
+        relaxed = 0
+        if lost.any():
+            reach = np.maximum(np.abs(col_lo), np.abs(col_hi))[c] / col_scale[c]  # <= 1, inf if unbounded
+            slack = np.zeros(n_row)
+            np.add.at(slack, r[lost], np.where(np.isfinite(reach[lost]), np.abs(v[lost]) * reach[lost], INF))
+            relaxed = int(np.count_nonzero(slack))
+            row_lo, row_hi = row_lo - slack, row_hi + slack
+            worst = int(np.argmax(slack))
+            if slack[worst] > RELAX_LIMIT:
+                numerics = (
+                    f"row {worst} has terms below {KEEP:g} of its largest that move it by up to "
+                    f"{slack[worst]:.3g} of it, beyond the solver's tolerance {FEASIBILITY:g}"
+                )
+            r, c, v = r[~lost], c[~lost], v[~lost]
+        c_full = np.zeros(n_col)
+        for i, w in cost.items():
+            c_full[i] += w
+        compiled_cost = c_full * col_scale
+        obj_scale = float(_pow2_at_least(np.max(np.abs(compiled_cost), initial=0.0)))
         lp.num_col_ = n_col
-        lp.num_row_ = len(self.rows)
-        c = np.zeros(n_col)
-        for i, v in cost.items():
-            c[i] = v
-        lp.col_cost_ = c
+        lp.num_row_ = n_row
+        lp.col_cost_ = compiled_cost / obj_scale
         inf = hp.kHighsInf
-        lp.col_lower_ = np.array([max(v, -inf) for v in self.col_lo])
-        lp.col_upper_ = np.array([min(v, inf) for v in self.col_hi])
-        lp.row_lower_ = np.array([max(r[1], -inf) for r in self.rows])
-        lp.row_upper_ = np.array([min(r[2], inf) for r in self.rows])
+        lp.col_lower_ = np.maximum(col_lo / col_scale, -inf)
+        lp.col_upper_ = np.minimum(col_hi / col_scale, inf)
+        lp.row_lower_ = np.maximum(row_lo, -inf)
+        lp.row_upper_ = np.minimum(row_hi, inf)
         lp.sense_ = hp.ObjSense.kMaximize if maximize else hp.ObjSense.kMinimize
-        starts, index, value = [0], [], []
-        for coeffs, _, _ in self.rows:
-            index.extend(coeffs.keys())
-            value.extend(coeffs.values())
-            starts.append(len(index))
+        starts = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=n_row))])  # ``r`` is sorted
         lp.a_matrix_.format_ = hp.MatrixFormat.kRowwise
-        lp.a_matrix_.start_ = np.array(starts, dtype=np.int32)
-        lp.a_matrix_.index_ = np.array(index, dtype=np.int32)
-        lp.a_matrix_.value_ = np.array(value)
+        lp.a_matrix_.start_ = starts.astype(np.int32)
+        lp.a_matrix_.index_ = c.astype(np.int32)
+        lp.a_matrix_.value_ = v
         lp.a_matrix_.num_col_ = n_col
-        lp.a_matrix_.num_row_ = len(self.rows)
+        lp.a_matrix_.num_row_ = n_row
         if self.integer:
             integrality = [hp.HighsVarType.kContinuous] * n_col
             for d in self.integer:
                 integrality[d] = hp.HighsVarType.kInteger
             lp.integrality_ = integrality
-        return lp
+        return Compiled(
+            col_scale, row_scale, lp, obj_scale, relaxed, numerics, coo, orig_lo, orig_hi, col_lo, col_hi
+        )
 
 
 def encode_hidden(
@@ -178,9 +317,16 @@ def new_solver(time_limit: float, seed: int = 0):
         ("threads", 1),
         ("random_seed", int(seed) % (2**31 - 1)),
         ("time_limit", max(float(time_limit), 1e-3)),
-        ("mip_feasibility_tolerance", 1e-9),
-        ("primal_feasibility_tolerance", 1e-9),
-        ("dual_feasibility_tolerance", 1e-9),
+        # HiGHS deletes |a| <= small_matrix_value from the matrix without a word (default 1e-9): 1e-12 is the
+        # least it accepts, and ``LinearModel.compile`` passes nothing below KEEP (1e-11) of a scaled row, so
+        # nothing is lost here. Above large_matrix_value it refuses the model (kError, an answer of none):
+        # compiled rows stay <= 1, and unscaled callers (attack's piece LP) get no more than the default.
+        ("small_matrix_value", 1e-12),
+        ("large_matrix_value", 1e15),
+        # relative tolerances on scaled rows (``FEASIBILITY``): a row holds to 1e-9 of its largest term
+        ("mip_feasibility_tolerance", FEASIBILITY),
+        ("primal_feasibility_tolerance", FEASIBILITY),
+        ("dual_feasibility_tolerance", FEASIBILITY),
         ("mip_rel_gap", 1e-6),
         ("mip_abs_gap", 1e-9),
     ):

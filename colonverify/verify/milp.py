@@ -11,6 +11,9 @@ robustness of neural networks with mixed integer programming", ICLR 2019), stabl
 ``colonverify.bounds`` on the property-folded network, tightened by LP (``colonverify.verify.tighten``). The
 optimum ``t*`` is the property margin: the answer is UNSAT when HiGHS's dual bound is below
 ``-tolerance`` for every polytope, and SAT candidates are the maximisers (replayed by the caller).
+HiGHS solves the model scaled (``encoding.LinearModel.compile``), so no weight is lost to its matrix
+tolerances; a model it still cannot resolve (``Compiled.numerics``) is an ``error: ill-conditioned``
+state, an UNKNOWN with the reason, never "infeasible".
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from colonverify.bounds import LayerBounds
+from colonverify.bounds.interval import affine_interval
 from colonverify.network import Network
 from colonverify.properties.property import Box, HalfSpaces, Property
 from colonverify.verify.common import Deadline, VerifyOptions
@@ -53,29 +57,42 @@ def solve_polytope(
     if lb is None:
         lb = tightened_bounds(folded, box, deadline)
     t_upper = float(np.min(lb.output[1]))
+    # a floor on t below every slack's lower bound changes no input's margin and gives t a scale
+    # (``compile``: an unbounded t's coefficient would be lost among slacks of 1e12)
+    last = folded.layers[-1]
+    if lb.hidden:
+        z_lo, z_hi = lb.hidden[-1]
+        floor, _ = affine_interval(last.W, last.b, np.maximum(z_lo, 0.0), np.maximum(z_hi, 0.0))
+    else:
+        floor, _ = affine_interval(last.W, last.b, box.lo, box.hi)
+    t_lower = float(np.min(np.maximum(floor, lb.output[0])))
+    t_lower = t_lower - abs(t_lower) - 1.0 if np.isfinite(t_lower) and t_lower <= t_upper else -INF
     model = LinearModel()
     last_hidden = encode_hidden(model, folded.layers[:-1], box, lb, exact=True)
-    last = folded.layers[-1]
-    t = model.add_col(-INF, t_upper)
+    t = model.add_col(t_lower, t_upper)
     for k in range(last.out_dim):
         model.add_row(model.affine_row(t, last.W[k], last_hidden), -INF, float(last.b[k]))  # t <= slack_k
+    compiled = model.compile({t: 1.0}, maximize=True)
+    unit = compiled.obj_scale  # HiGHS's objective values times this are margins
     h = new_solver(deadline.left(), seed)
-    h.passModel(model.to_highs_lp({t: 1.0}, maximize=True))
+    h.passModel(compiled.lp)
     if starts is not None and len(starts) and model.integer:
         x0 = starts[int(np.argmax(np.min(folded.forward(starts), axis=1)))]
         values = start_values(model, folded.layers[:-1], x0)
         values[t] = float(np.min(folded.forward(x0)))
         sol = hp.HighsSolution()
-        sol.col_value = values.tolist()
+        sol.col_value = compiled.to_solver(values).tolist()
         sol.value_valid = True
         h.setSolution(sol)
     decided: list[bool] = []  # set by the callback: an interrupt that is ours, not a signal's
     if decide is not None and model.integer:
         unsafe_at, safe_below = decide
+        if compiled.numerics:
+            safe_below = -INF  # its dual bound means nothing: stop only on a candidate
 
         def stop_when_decided(event) -> None:
             out = event.data_out
-            if out.mip_primal_bound >= unsafe_at or out.mip_dual_bound < safe_below:
+            if out.mip_primal_bound * unit >= unsafe_at or out.mip_dual_bound * unit < safe_below:
                 decided.append(True)
                 event.data_in.user_interrupt = True
 
@@ -84,10 +101,10 @@ def solve_polytope(
     status = h.getModelStatus()
     info = h.getInfo()
     has_solution = info.primal_solution_status == hp.kSolutionStatusFeasible
-    x = np.array(h.getSolution().col_value[: net.input_dim]) if has_solution else None
-    primal = float(info.objective_function_value) if has_solution else -np.inf
+    x = compiled.from_solver(h.getSolution().col_value)[: net.input_dim] if has_solution else None
+    primal = float(info.objective_function_value) * unit if has_solution else -np.inf
     if model.integer:
-        dual = float(info.mip_dual_bound)
+        dual = float(info.mip_dual_bound) * unit
         nodes = int(info.mip_node_count)
     else:  # no unstable ReLU: a plain LP, exact up to LP tolerances
         dual = primal if status == hp.HighsModelStatus.kOptimal else t_upper
@@ -95,6 +112,8 @@ def solve_polytope(
     if not np.isfinite(dual):
         dual = t_upper
     dual = min(dual, t_upper)
+    if compiled.numerics:  # neither its "infeasible" nor its dual bound is an answer; a candidate still is
+        return f"error: ill-conditioned: {compiled.numerics}", x, primal, t_upper, nodes
     if status == hp.HighsModelStatus.kOptimal:
         state = "optimal"
     elif status == hp.HighsModelStatus.kInterrupt and decided:

@@ -171,7 +171,12 @@ def _root_domain(pre: list[tuple[FloatArray, FloatArray]], m: int) -> Domains:
 
 
 def _n_unstable(dom: Domains) -> np.ndarray:
-    return sum(np.sum((lo < 0) & (hi > 0), axis=1) for lo, hi in zip(dom.lo, dom.hi))
+    """Unstable ReLUs per domain: an array of ``len(dom)`` counts, zeros when the network has no hidden
+    layer (one affine map: the root is already the exact LP leaf)."""
+    count = np.zeros(len(dom), dtype=np.int64)
+    for lo, hi in zip(dom.lo, dom.hi):
+        count += np.sum((lo < 0) & (hi > 0), axis=1)
+    return count
 
 
 def _solve_pair(

@@ -3,7 +3,10 @@
 Weights are converted exactly (every float64 is a rational). Each ReLU is a phase literal
 ``a -> (z >= 0, h = z)``, ``not a -> (z <= 0, h = 0)`` plus its redundant triangle relaxation, unless
 ``colonverify.verify.tighten`` (the bounds the MILP engine also uses) proves it stable, and the bounds
-are added as facts to prune the search. The
+are added as facts to prune the search. Those bounds come from a floating-point LP: tightening does not
+take HiGHS's optimum but re-derives each bound from its multipliers over the original coefficients
+(``Compiled.lower_bound``), so a solver tolerance or a matrix term lost in the solver loosens a bound
+instead of cutting off real inputs (what is left is float64 rounding, as in every engine's bounds). The
 decision follows ``colonverify.verify.common``: first ask for an input whose margin is ``>= +tolerance``
 (a robust counterexample); if there is none, ask for margin ``>= -tolerance``: "unsat" proves the
 property with margin, and a point in between is a candidate only if its float64 margin is ``>= 0``,

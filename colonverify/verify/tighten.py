@@ -2,9 +2,12 @@
 
 Layer by layer, each still-unstable neuron's bounds are minimised and maximised over the LP relaxation
 of the layers before it (Tjeng et al. 2019 "LP" bounds; Ehlers 2017). Tighter bounds mean fewer unstable
-ReLUs and smaller big-M constants for the exact engines, which share this step. Every LP optimum is
-widened by ``1e-7 (1 + |v|)`` to absorb HiGHS's feasibility tolerances, so the result stays sound; a
-neuron whose LP does not finish keeps its previous bounds.
+ReLUs and smaller big-M constants for the exact engines, which share this step (the SMT engine takes them
+as facts, so they must hold). HiGHS's optimum is not used as the bound: its tolerances, and any
+term its matrix lost, can put it past the true one (an input ``X_0`` in ``[0, 1e10]`` under a weight of
+``1e-10`` once made a live neuron look dead). Its row multipliers are used instead, in the safe bound of
+``Compiled.lower_bound`` over the ORIGINAL coefficients, which holds for any multipliers; a neuron whose
+LP does not finish keeps its previous bounds.
 """
 
 from __future__ import annotations
@@ -17,8 +20,6 @@ from colonverify.network import Network
 from colonverify.properties.property import Box
 from colonverify.verify.common import Deadline
 from colonverify.verify.encoding import LinearModel, encode_hidden, highs, new_solver
-
-WIDEN = 1e-7
 
 
 def tightened_bounds(net: Network, box: Box, deadline: Deadline, share: float = 0.3) -> LayerBounds:
@@ -36,30 +37,40 @@ def tightened_bounds(net: Network, box: Box, deadline: Deadline, share: float = 
             break
         model = LinearModel()
         prev = encode_hidden(model, net.layers[:l], box, LayerBounds(tuple(pre[: l + 1])), exact=False)
+        compiled = model.compile({}, maximize=False)
         solver = new_solver(budget.left())
-        solver.passModel(model.to_highs_lp({}, maximize=False))
+        solver.passModel(compiled.lp)
         n_col = len(model.col_lo)
         layer = net.layers[l]
         for j in unstable:
-            for sense in ("min", "max"):
+            for sign in (1.0, -1.0):  # min of W_j h, then min of -W_j h (its max)
                 if budget.expired():
                     break
                 cost = np.zeros(n_col)
                 for c, w in zip(prev, layer.W[j]):
-                    cost[c] += w
-                solver.changeColsCost(n_col, np.arange(n_col, dtype=np.int32), cost)
-                solver.changeObjectiveSense(
-                    hp.ObjSense.kMinimize if sense == "min" else hp.ObjSense.kMaximize
-                )
+                    cost[c] += sign * w
+                scaled, unit = compiled.scaled_cost(cost)
+                solver.changeColsCost(n_col, np.arange(n_col, dtype=np.int32), scaled)
+                solver.changeObjectiveSense(hp.ObjSense.kMinimize)
                 solver.setOptionValue("time_limit", max(budget.left(), 1e-3))
                 solver.run()
                 if solver.getModelStatus() != hp.HighsModelStatus.kOptimal:
                     continue
-                v = float(solver.getInfo().objective_function_value) + float(layer.b[j])
-                if sense == "min":
-                    lo[j] = max(lo[j], v - WIDEN * (1 + abs(v)))
+                solution = solver.getSolution()
+                if not solution.dual_valid:
+                    continue
+                # HiGHS's multipliers of the scaled rows, in the original rows' units (either sign
+                # convention gives a valid bound: take the better)
+                y = np.asarray(solution.row_dual, dtype=np.float64) * unit / compiled.row_scale
+                v = max(compiled.lower_bound(cost, y), compiled.lower_bound(cost, -y))
+                if not np.isfinite(v):
+                    continue
+                b_j = sign * float(layer.b[j])
+                v = v + b_j - 4 * np.finfo(np.float64).eps * (abs(v) + abs(b_j))  # with its rounding
+                if sign > 0:
+                    lo[j] = max(lo[j], v)
                 else:
-                    hi[j] = min(hi[j], v + WIDEN * (1 + abs(v)))
+                    hi[j] = min(hi[j], -v)
         # later layers: keep the tighter of their own bounds and the interval image of the new ones
         for k in range(l + 1, len(net.layers)):
             h_lo, h_hi = np.maximum(pre[k - 1][0], 0.0), np.maximum(pre[k - 1][1], 0.0)

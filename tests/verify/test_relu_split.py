@@ -213,3 +213,36 @@ def test_every_disjunct_is_attacked_before_any_is_searched():
     assert result.status is Status.SAT
     assert result.stats.boxes == 0
     assert prop.margin(result.best_x, net.forward(result.best_x)) >= 0
+
+
+def _linear_policy(gap: float) -> Network:
+    """16-5, no hidden ReLU: up scores 0, center ``X_4 - 0.3 + gap``, down ``0.3 - X_4 + gap``, the rest -10.
+
+    Up wins over both only at ``X_4 = 0.3`` and only if ``gap <= 0``: a tie at ``gap = 0`` (margin exactly
+    0), safe by ``gap`` above it. No single output constraint decides it: each slack alone reaches 0.3.
+    """
+    from colonverify.network import Affine
+
+    W, b = np.zeros((5, 16)), np.array([gap - 0.3, 0.0, 0.3 + gap, -10.0, -10.0])
+    W[0, 4], W[2, 4] = 1.0, -1.0
+    return Network((Affine(W, b),))
+
+
+@pytest.mark.parametrize("method", ["relu-split", "auto"])
+def test_a_network_without_hidden_relu_is_decided(method, tmp_path):
+    """Before: ``TypeError: 'int' object is not subscriptable`` (CLI exit 4) once the root bound did not
+    decide: the unstable-ReLU count of a network with no hidden layer was a plain 0."""
+    from colonverify.loaders.onnx import save_onnx
+    from colonverify.properties import load_property
+
+    theta_up = load_property(ROOT / "properties" / "theta_up.vnnlib")
+    tie = verify(_linear_policy(0.0), theta_up, VerifyOptions(method=method, timeout=20))
+    assert tie.status is Status.SAT and tie.counterexample.margin == 0.0, tie
+    safe = verify(_linear_policy(1e-3), theta_up, VerifyOptions(method=method, timeout=20))
+    assert safe.status is Status.UNSAT, safe
+    assert -1e-3 - 1e-9 <= safe.margin_upper < 0  # a proved bound on the largest margin, -1e-3
+    model = tmp_path / "linear.onnx"
+    save_onnx(_linear_policy(0.0), model)
+    args = ["check", str(model), "-p", str(ROOT / "properties" / "theta_up.vnnlib"), "--method", method]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 1, res.output  # violated, not a crash (4)
