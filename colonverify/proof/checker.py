@@ -310,8 +310,9 @@ def _hidden(layers: Layers, lo: np.ndarray, hi: np.ndarray, refine: bool = True)
 
 
 def _deployed(deployed: Any, lo: np.ndarray, hi: np.ndarray, relax: list[_Relax]) -> tuple[list, list]:
-    """Per box: each step's own rounding error (the input cast, then every layer's chain) and each hidden
-    pre-activation's total error (runtime against exact value); inf where a value may overflow."""
+    """Per box: each step's own rounding error (the input cast, then every layer's chain) and each
+    pre-activation's total error (runtime against exact value, hidden layers then the outputs), by the
+    forward error bound; inf where a value may overflow."""
     top = FLOAT_MAX[deployed.dtype]
     m = np.maximum(np.abs(lo), np.abs(hi))
     e = deployed.input_u * m + deployed.input_tiny
@@ -323,15 +324,41 @@ def _deployed(deployed: Any, lo: np.ndarray, hi: np.ndarray, relax: list[_Relax]
         new = rl.gamma * (m @ abs_W.T + np.asarray(rl.abs_b, dtype=np.float64)) + rl.tiny
         new[rl.peak[0] + rl.peak[1] * m.max(axis=1) >= 0.5] = np.inf
         fresh.append(np.where(np.isnan(new), np.inf, new) * (1 + 1e-9))
-        if i == len(deployed.layers) - 1:
-            return fresh, total
         e_z = e @ abs_W.T + fresh[-1]
         e_z = np.where(np.isnan(e_z), np.inf, e_z) * (1 + 1e-9)
         total.append(e_z)
+        if i == len(deployed.layers) - 1:
+            return fresh, total
         dead = relax[i].zh + e_z < 0  # exact and runtime value both below 0: both give 0
         e = np.where(dead, 0.0, e_z)
         m = relax[i].amag + e
     raise Rejected("the deployed arithmetic has no layers")
+
+
+def _output_error(layers: Layers, fresh: list, total: list, base: list[_Relax]) -> np.ndarray:
+    """Per box and output, ``|runtime(x) - f(x)|`` bounded by each step's own error carried to the outputs
+    through an interval Jacobian: the weights, and per ReLU the slope of the secant between the exact and
+    the runtime value (1 where both are positive, 0 where both are negative, else anywhere in [0, 1])."""
+    B, m = fresh[-1].shape
+    Gc = np.broadcast_to(np.eye(m), (B, m, m)).copy()
+    Gr = np.zeros_like(Gc)
+    err = fresh[-1].copy()
+    for k in range(len(layers) - 1, -1, -1):
+        W = layers[k][0]
+        absW = np.abs(W)
+        rounding = _gamma(W.shape[0]) * ((np.abs(Gc) + Gr) @ absW)
+        Gc, Gr = Gc @ W, Gr @ absW + rounding
+        if k > 0:  # the ReLU in front of layer k
+            r, e = base[k - 1], total[k - 1]
+            alive = (r.zl - e > 0)[:, None, :]
+            dead = (r.zh + e < 0)[:, None, :]
+            g_lo, g_hi = Gc - Gr, Gc + Gr
+            g_lo = np.where(alive, g_lo, np.minimum(g_lo, 0.0))
+            g_hi = np.where(alive, g_hi, np.maximum(g_hi, 0.0))
+            g_lo, g_hi = np.where(dead, 0.0, g_lo), np.where(dead, 0.0, g_hi)
+            Gc, Gr = (g_lo + g_hi) / 2, (g_hi - g_lo) / 2 + 2 * U * (np.abs(g_lo) + np.abs(g_hi))
+        err = err + np.einsum("bon,bn->bo", np.abs(Gc) + Gr, fresh[k])
+    return err * (1 + 1e-9)
 
 
 def _coverage(box_lo: np.ndarray, box_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
@@ -415,6 +442,13 @@ def _leaf_bounds(
     fresh, total = _deployed(deployed, lo, hi, base)
     finite = np.all(np.isfinite(np.concatenate(fresh, axis=1)), axis=1)
     fresh = [np.where(finite[:, None], f, 0.0) for f in fresh]
+    total = [np.where(finite[:, None], e, 0.0) for e in total]
+    # two proved bounds of the deployed margin, the smaller kept: (1) every step's rounding carried
+    # through the bound's own backward pass, on lines that hold for the runtime's values (good for shallow
+    # nets); (2) the exact network's bound plus the output error (deep nets, whose forward error bound
+    # widens the lines too much)
+    e_out = np.minimum(total[-1], _output_error(layers, fresh, total, base))
+    total = total[:-1]
     # the deployed pre-activations lie within their error of the exact ones: the lines must hold there
     ok = finite[:, None]
     wide = [
@@ -436,7 +470,14 @@ def _leaf_bounds(
         slack = _gamma(A.shape[0]) * ((lam @ np.abs(A)) * ymag).sum(axis=1)
         slack += _gamma(A.shape[0]) * (lam @ np.abs(b)) + 4 * U * np.abs(const)
         ub = _upper(layers, len(layers) - 1, c[:, None, :], const[:, None], relax, lo, hi, fresh)[:, 0]
-        ub = np.minimum(ub, _row_interval(W_L, b_L, c, const, h_lo, h_hi, fresh[-1])) + slack
+        ub = np.minimum(ub, _row_interval(W_L, b_L, c, const, h_lo, h_hi, fresh[-1]))
+        exact = [r.with_slopes(a[idx]) for r, a in zip(base, alphas)]
+        ub_exact = _upper(layers, len(layers) - 1, c[:, None, :], const[:, None], exact, lo, hi)[:, 0]
+        e_lo, e_hi = (np.maximum(base[-1].zl, 0.0), base[-1].amag) if base else (lo, hi)
+        zero = np.zeros_like(fresh[-1])
+        ub_exact = np.minimum(ub_exact, _row_interval(W_L, b_L, c, const, e_lo, e_hi, zero))
+        moved = (np.abs(c) + _gamma(A.shape[0]) * (lam @ np.abs(A))) * e_out  # |c_true| |y' - y|
+        ub = np.minimum(ub, _up(ub_exact + moved.sum(axis=1))) + slack
         out[:, p] = np.where(finite & ~np.isnan(ub), ub + 4 * U * np.abs(ub), np.inf)
     return out
 
