@@ -151,3 +151,24 @@ def test_export_of_a_changed_file_exits_2(
     assert result.stderr.startswith("error: ") and len(result.stderr.strip().splitlines()) == 1
     assert "lppo_s1.onnx: the file changed after it was verified" in result.stderr
     assert not out.exists()
+
+
+def test_a_pickled_module_in_a_pool_gets_no_verdict_only_the_export_fix(tmp_path: Path) -> None:
+    """Issue 25 case 5: a pickled module's computation lives in its Python class, not in the stored
+    bytes, so no verdict about it is ever stored or reused; select names the fix instead."""
+    import torch
+
+    pool = tmp_path / "pool"
+    pool.mkdir()
+    write_model(pool, "safe", 1, safe=True)
+    module = torch.nn.Sequential(torch.nn.Linear(16, 8), torch.nn.ReLU(), torch.nn.Linear(8, 5))
+    torch.save(module, pool / "pickled.pt")
+    result = runner.invoke(app, ["select", str(pool), "--json", "--workers", "0"])
+    doc = json.loads(result.stdout)
+    rows = {m["path"].rsplit("/", 1)[-1]: m for m in doc["models"]}
+    pickled = rows["pickled.pt"]
+    assert not pickled["safe"]
+    assert all(r["status"] == "error" and "colonverify export" in r["reason"] for r in pickled["results"])
+    store = pool / ".colonverify" / "results.sqlite"
+    assert all(status != "error" for _, status in stored_shas(store))  # errors are never stored
+    assert len(stored_shas(store)) == 4  # the ONNX model's four verdicts only
