@@ -221,7 +221,7 @@ INTERMEDIATE_BLOCK = 128
 
 def tighten_intermediate(
     net: Network, dom: Domains, x_lo: FloatArray, x_hi: FloatArray, steps: int = 20, first: int = 1,
-    deadline: Expiring | None = None,
+    deadline: Expiring | None = None, record: list | None = None,
 ) -> int:  # fmt: skip
     """Optimise the bounds of every unstable pre-activation of layers ``first..`` of each domain, in place.
 
@@ -230,7 +230,9 @@ def tighten_intermediate(
     before it, with their split constraints, so the bound holds on the domain. Layers go in order, each
     using the tightened bounds of the previous ones. Bounds only shrink (intersected with the old ones).
     Returns the number of rows optimised. With ``deadline``, stops once it has expired (the bounds
-    tightened so far stand; the rest keep their old values).
+    tightened so far stand; the rest keep their old values). ``record`` (one domain) receives, per block,
+    ``(k, neurons, sides, slopes)``: what a certificate needs to re-derive those bounds (the rows'
+    neuron, +1 for an upper / -1 for a lower bound, and their optimised lower slopes of layers ``< k``).
     """
     n_hidden = len(dom.lo)
     rows_done = 0
@@ -260,5 +262,8 @@ def tighten_intermediate(
             best, _, _ = optimise(sub, rows, box_lo, box_hi, steps=steps, deadline=deadline)
             dom.hi[k][d_idx, j_idx] = np.minimum(hi[d_idx, j_idx], best[:R])
             dom.lo[k][d_idx, j_idx] = np.maximum(lo[d_idx, j_idx], -best[R:])
+            if record is not None:
+                sides = np.concatenate([np.ones(R), -np.ones(R)])
+                record.append((k, np.concatenate([j_idx, j_idx]), sides, [a.copy() for a in rows.alpha]))
             rows_done += 2 * R
     return rows_done

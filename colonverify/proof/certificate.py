@@ -32,13 +32,28 @@ class CertificateError(ValueError):
 
 @dataclass(frozen=True, eq=False)
 class RegionProof:
-    """One region's leaves: boxes ``lo``/``hi`` (L, n); per polytope ``lam`` (L, k_p) and per hidden
-    layer the lower slopes ``alpha`` (L, n_k), NaN where CROWN's adaptive slope is meant."""
+    """Leaves covering one property region, for all its unsafe polytopes or for those in ``polys``.
+
+    A leaf is a box ``lo``/``hi`` (L, n) and, with ``sign``, a phase per hidden neuron (per hidden layer
+    (L, n_k): +1 ``z >= 0``, -1 ``z <= 0``, 0 free); its domain is the inputs of the box with those
+    phases. Per polytope: ``lam`` (L, k_p), per hidden layer the lower slopes ``alpha`` (L, n_k; NaN:
+    CROWN's adaptive slope) and, with phases, the multipliers ``beta`` (L, n_k) of the phase constraints.
+    """
 
     lo: np.ndarray
     hi: np.ndarray
     lam: tuple[np.ndarray, ...]
     alpha: tuple[tuple[np.ndarray, ...], ...]
+    region: int = -1
+    """The property region covered (-1: the one at this proof's position in the certificate)."""
+    polys: tuple[int, ...] | None = None
+    """The region's unsafe polytopes proved empty here, in the order of ``lam`` (None: all of them)."""
+    sign: tuple[np.ndarray, ...] | None = None
+    beta: tuple[tuple[np.ndarray, ...], ...] | None = None
+    rows: tuple[tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]], ...] | None = None
+    """Optimised bounds of hidden neurons shared by every leaf: per hidden layer ``k`` the neurons
+    (R,), the sides (R,: +1 an upper bound, -1 a lower one) and per layer before ``k`` the lower slopes
+    (R, n_i) with which the checker re-derives each (any slopes give a sound bound)."""
 
     @property
     def n_leaves(self) -> int:
@@ -73,7 +88,22 @@ class Certificate:
                 arrays[f"r{i}_p{p}_lam"] = lam
                 for k, a in enumerate(alphas):
                     arrays[f"r{i}_p{p}_a{k}"] = a.astype(np.float64)
-            shape.append([len(r.lam), len(r.alpha[0]) if r.alpha else 0])
+                for k, b in enumerate(r.beta[p] if r.beta is not None else ()):
+                    arrays[f"r{i}_p{p}_b{k}"] = b.astype(np.float64)
+            for k, sg in enumerate(r.sign or ()):
+                arrays[f"r{i}_s{k}"] = sg.astype(np.int8)
+            for k, (neurons, sides, slopes) in enumerate(r.rows or ()):
+                arrays[f"r{i}_rn{k}"], arrays[f"r{i}_rs{k}"] = (
+                    neurons.astype(np.int64),
+                    sides.astype(np.float64),
+                )
+                for j, a in enumerate(slopes):
+                    arrays[f"r{i}_ra{k}_{j}"] = a.astype(np.float64)
+            shape.append({
+                "polys": len(r.lam), "hidden": len(r.alpha[0]) if r.alpha else 0, "region": r.region,
+                "of": None if r.polys is None else list(r.polys), "phases": r.sign is not None,
+                "rows": r.rows is not None,
+            })  # fmt: skip
         header = {
             "format": FORMAT, "network": self.network, "property": self.property, "engine": self.engine,
             "model_sha256": self.model_sha256, "regions": shape, "leaves": self.n_leaves,
@@ -96,14 +126,31 @@ class Certificate:
                 if not isinstance(header, dict) or header.get("format") != FORMAT:
                     raise CertificateError(f"not a {FORMAT} file")
                 regions = []
-                for i, (n_polys, n_hidden) in enumerate(header["regions"]):
+                for i, info in enumerate(header["regions"]):
+                    n_polys, n_hidden = int(info["polys"]), int(info["hidden"])
+
+                    def per_poly(tag: str, i: int = i, n_polys: int = n_polys, n_hidden: int = n_hidden):
+                        arr = lambda key: np.asarray(z[key], dtype=np.float64)  # noqa: E731
+                        return tuple(
+                            tuple(arr(f"r{i}_p{p}_{tag}{k}") for k in range(n_hidden)) for p in range(n_polys)
+                        )
+
                     lam = tuple(np.asarray(z[f"r{i}_p{p}_lam"], dtype=np.float64) for p in range(n_polys))
-                    alpha = tuple(
-                        tuple(np.asarray(z[f"r{i}_p{p}_a{k}"], dtype=np.float64) for k in range(n_hidden))
-                        for p in range(n_polys)
+                    phases = bool(info["phases"])
+                    sign = tuple(np.asarray(z[f"r{i}_s{k}"], dtype=np.int8) for k in range(n_hidden * phases))
+                    regions.append(
+                        RegionProof(
+                            np.asarray(z[f"r{i}_lo"], dtype=np.float64),
+                            np.asarray(z[f"r{i}_hi"], dtype=np.float64),
+                            lam,
+                            per_poly("a"),
+                            int(info["region"]),
+                            None if info["of"] is None else tuple(int(p) for p in info["of"]),
+                            sign if phases else None,
+                            per_poly("b") if phases else None,
+                            _rows(z, i, n_hidden) if info.get("rows") else None,
+                        )  # fmt: skip
                     )
-                    lo = np.asarray(z[f"r{i}_lo"], dtype=np.float64)
-                    regions.append(RegionProof(lo, np.asarray(z[f"r{i}_hi"], dtype=np.float64), lam, alpha))
                 return Certificate(
                     str(header["network"]), str(header["property"]), str(header["engine"]),
                     tuple(regions), str(header.get("model_sha256", "")),
@@ -119,3 +166,15 @@ class Certificate:
         except (OSError, KeyError, TypeError) as e:
             why = str(e).split(".")[0][:120]
             raise CertificateError(f"not a readable certificate ({type(e).__name__}: {why})") from None
+
+
+def _rows(z: np.lib.npyio.NpzFile, i: int, n_hidden: int) -> tuple:
+    """Region ``i``'s optimised hidden rows per hidden layer: neurons, sides, slopes of the layers before."""
+    return tuple(
+        (
+            np.asarray(z[f"r{i}_rn{k}"], dtype=np.int64),
+            np.asarray(z[f"r{i}_rs{k}"], dtype=np.float64),
+            tuple(np.asarray(z[f"r{i}_ra{k}_{j}"], dtype=np.float64) for j in range(k)),
+        )  # fmt: skip
+        for k in range(n_hidden)
+    )

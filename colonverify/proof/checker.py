@@ -147,6 +147,10 @@ class _Relax:
         """Bounds ``relu(z)`` (which is never negative)."""
         return np.maximum(self.zh, 0.0)
 
+    def take(self, idx: np.ndarray) -> _Relax:
+        """The lines of the boxes ``idx``."""
+        return _Relax(self.zl[idx], self.zh[idx], self.up[idx], self.t[idx], self.low[idx])
+
     def with_slopes(self, alpha: np.ndarray) -> _Relax:
         """The same lines with the lower slopes of unstable neurons set to ``alpha`` (NaN: unchanged)."""
         low = np.where(self.free & ~np.isnan(alpha), alpha, self.low)
@@ -167,13 +171,15 @@ def _relax(zl: np.ndarray, zh: np.ndarray) -> _Relax:
 
 def _upper(
     layers: Layers, top: int, lam: np.ndarray, const: np.ndarray, relax: list[_Relax], lo: np.ndarray,
-    hi: np.ndarray, fresh: list[np.ndarray] | None = None,
+    hi: np.ndarray, fresh: list[np.ndarray] | None = None, beta: list[np.ndarray] | None = None,
 ) -> np.ndarray:  # fmt: skip
     """Proved upper bound of ``lam . z_top + const`` over each box (lam (B, R, n_top), const (B, R)).
 
     With ``fresh``, of the deployed computation: each ``z_j`` (and the input) carries its own rounding
     error ``|eps_j| <= fresh[j + 1]`` (``fresh[0]``), which reaches the bound through ``|lam|``; ``relax``
-    must then be sound for the deployed values."""
+    must then be sound for the deployed values. With ``beta`` (per hidden layer (B, n_k), the multiplier
+    times the phase), ``beta . z_k`` is added at each hidden layer: on a leaf's domain each phase
+    constraint makes it non-negative, so the bound still holds there (beta-CROWN)."""
     err = np.zeros_like(const)
     xmag = np.maximum(np.abs(lo), np.abs(hi))
     for j in range(top, -1, -1):
@@ -196,7 +202,9 @@ def _upper(
         offset = np.einsum("brn,bn->br", pos, r.t)
         const = const + offset
         err = err + _gamma(n_in) * offset + 2 * U * np.abs(const)
-        err = err + 2 * U * np.einsum("brn,bn->br", np.abs(coef), r.zmag)
+        if beta is not None:
+            coef = coef + beta[j - 1][:, None, :]
+        err = err + 4 * U * np.einsum("brn,bn->br", np.abs(coef), r.zmag)
         lam = coef
     pos, neg = np.maximum(lam, 0.0), np.minimum(lam, 0.0)
     conc = np.einsum("brn,bn->br", pos, hi) + np.einsum("brn,bn->br", neg, lo)
@@ -271,10 +279,16 @@ class _Symbolic:
         return -_concretise(-self.A_l, -self.c_l, lo, hi), up
 
 
-def _hidden(layers: Layers, lo: np.ndarray, hi: np.ndarray, refine: bool = True) -> list[_Relax]:
+def _hidden(
+    layers: Layers, lo: np.ndarray, hi: np.ndarray, refine: bool = True, sign: list[np.ndarray] | None = None,
+    rows: tuple | None = None,
+) -> list[_Relax]:  # fmt: skip
     """Each hidden layer's proved bounds on the boxes and CROWN's lines on them: the tightest of interval
     propagation, forward symbolic intervals and (``refine``, two ReLU layers deep or more) CROWN's
     backward substitution of the rows still unstable."""
+    # with phases: the box's own bounds first (the certificate's rows were optimised there), then each
+    # leaf's domain within them
+    root = _hidden(layers, lo, hi, refine, None, rows) if sign is not None and rows is not None else None
     relax: list[_Relax] = []
     a_lo, a_hi = lo, hi
     sym: _Symbolic | None = None
@@ -304,9 +318,36 @@ def _hidden(layers: Layers, lo: np.ndarray, hi: np.ndarray, refine: bool = True)
                 sel = (bi, which[bi, ri])
                 zh[sel] = np.minimum(zh[sel], up[bi, ri])
                 zl[sel] = np.maximum(zl[sel], -up[bi, R + ri])
+        if root is not None:
+            zl, zh = np.maximum(zl, root[k].zl), np.minimum(zh, root[k].zh)
+        elif rows is not None and rows[k][0].size:  # the certificate's optimised rows, re-derived
+            zl, zh = _optimised_rows(layers, k, rows[k], relax, lo, hi, zl, zh)
+        if sign is not None:  # on the leaf's domain a phase clamps its neuron's bounds at 0
+            zl = np.where(sign[k] > 0, np.maximum(zl, 0.0), zl)
+            zh = np.where(sign[k] < 0, np.minimum(zh, 0.0), zh)
         relax.append(_relax(zl, zh))
         a_lo, a_hi = np.maximum(zl, 0.0), np.maximum(zh, 0.0)
     return relax
+
+
+def _optimised_rows(
+    layers: Layers, k: int, rows: tuple, relax: list[_Relax], lo: np.ndarray, hi: np.ndarray, zl: np.ndarray,
+    zh: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Layer ``k``'s bounds intersected with each certificate row's: the bound of ``side * z_j`` by a
+    backward pass with the row's own lower slopes for the layers before (any slopes are sound)."""
+    neurons, sides, slopes = rows
+    B, R = lo.shape[0], neurons.size
+    box, rr = np.repeat(np.arange(B), R), np.tile(np.arange(R), B)
+    lam = np.zeros((B * R, 1, layers[k][0].shape[0]))
+    lam[np.arange(B * R), 0, neurons[rr]] = sides[rr]
+    lines = [relax[i].take(box).with_slopes(slopes[i][rr]) for i in range(k)]
+    up = _upper(layers, k, lam, np.zeros((B * R, 1)), lines, lo[box], hi[box])[:, 0].reshape(B, R)
+    zl, zh = zl.copy(), zh.copy()
+    top, bottom = sides > 0, sides < 0
+    zh[:, neurons[top]] = np.minimum(zh[:, neurons[top]], up[:, top])
+    zl[:, neurons[bottom]] = np.maximum(zl[:, neurons[bottom]], -up[:, bottom])
+    return zl, zh
 
 
 def _deployed(deployed: Any, lo: np.ndarray, hi: np.ndarray, relax: list[_Relax]) -> tuple[list, list]:
@@ -361,33 +402,54 @@ def _output_error(layers: Layers, fresh: list, total: list, base: list[_Relax]) 
     return err * (1 + 1e-9)
 
 
-def _coverage(box_lo: np.ndarray, box_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
-    """Raise unless the leaves [lo, hi] (L, n) tile the box by midpoint bisections."""
+def _coverage(
+    box_lo: np.ndarray, box_hi: np.ndarray, lo: np.ndarray, hi: np.ndarray, sign: np.ndarray
+) -> None:
+    """Raise unless the leaves (boxes ``lo``/``hi`` (L, n), phases ``sign`` (L, N)) cover the box: the
+    checker rebuilds the tree, each node split at the midpoint of one input or on the phase of one neuron
+    (``z >= 0`` or ``z <= 0``: together every input), every leaf inside one child, both children
+    non-empty, down to nodes that are exactly one leaf."""
     if np.any(lo < box_lo) or np.any(hi > box_hi) or np.any(lo > hi):
         raise Rejected("a leaf box is empty or leaves the region's box")
-    stack = [(box_lo, box_hi, np.arange(lo.shape[0]))]
+    if np.any(np.abs(sign) > 1):
+        raise Rejected("a phase is not +1, -1 or 0")
+    stack = [(box_lo, box_hi, np.zeros(sign.shape[1], dtype=np.int8), np.arange(lo.shape[0]))]
     while stack:
-        n_lo, n_hi, idx = stack.pop()
+        n_lo, n_hi, n_sign, idx = stack.pop()
+        where = ((n_lo + n_hi) / 2).round(6).tolist()
         if idx.size == 0:
-            where = ((n_lo + n_hi) / 2).round(6).tolist()
             raise Rejected(f"part of the region is covered by no leaf (in the box around {where})")
         if idx.size == 1 and np.array_equal(lo[idx[0]], n_lo) and np.array_equal(hi[idx[0]], n_hi):
-            continue
+            if np.array_equal(sign[idx[0]], n_sign):
+                continue
         mid = (n_lo + n_hi) / 2
         left, right = hi[idx] <= mid, lo[idx] >= mid
         ok = (left | right).all(axis=0) & (n_lo < mid) & (mid < n_hi) & left.any(axis=0) & ~left.all(axis=0)
         dims = np.flatnonzero(ok)
-        if dims.size == 0:
+        if dims.size:
+            d = int(dims[0])
+            go_left = left[:, d]
+            l_hi, r_lo = n_hi.copy(), n_lo.copy()
+            l_hi[d] = r_lo[d] = mid[d]
+            stack += [(n_lo, l_hi, n_sign, idx[go_left]), (r_lo, n_hi, n_sign, idx[~go_left])]
+            continue
+        s_idx = sign[idx]
+        free = (
+            (n_sign == 0) & np.all(s_idx != 0, axis=0) & np.any(s_idx > 0, axis=0) & np.any(s_idx < 0, axis=0)
+        )
+        neurons = np.flatnonzero(free)
+        if neurons.size == 0:
             one_side = ((left.all(axis=0) | right.all(axis=0)) & (n_lo < mid) & (mid < n_hi)).any()
-            where = ((n_lo + n_hi) / 2).round(6).tolist()
             if one_side or idx.size == 1:
                 raise Rejected(f"part of the region is covered by no leaf (in the box around {where})")
-            raise Rejected(f"leaf boxes overlap or do not follow midpoint bisections (around {where})")
-        d = int(dims[0])
-        go_left = left[:, d]
-        l_hi, r_lo = n_hi.copy(), n_lo.copy()
-        l_hi[d] = r_lo[d] = mid[d]
-        stack += [(n_lo, l_hi, idx[go_left]), (r_lo, n_hi, idx[~go_left])]
+            raise Rejected(
+                f"leaf domains overlap or do not follow bisections or phase splits (around {where})"
+            )
+        j = int(neurons[0])
+        for phase in (1, -1):
+            child = n_sign.copy()
+            child[j] = phase
+            stack.append((n_lo, n_hi, child, idx[s_idx[:, j] == phase]))
 
 
 def _check_region(layers: Layers, deployed: Any, lo_r, hi_r, polys, proof: RegionProof) -> float:
@@ -407,7 +469,32 @@ def _check_region(layers: Layers, deployed: Any, lo_r, hi_r, polys, proof: Regio
             raise Rejected("slopes must give every hidden neuron of every leaf")
         if any(np.any((a < 0) | (a > 1)) for a in alphas):  # NaN compares false: adaptive
             raise Rejected("a lower ReLU slope outside [0, 1]")
-    _coverage(np.asarray(lo_r, float), np.asarray(hi_r, float), proof.lo, proof.hi)
+    if (proof.sign is None) != (proof.beta is None):
+        raise Rejected("phases and their multipliers come together")
+    if proof.sign is not None and proof.beta is not None:
+        if len(proof.sign) != len(hidden) or any(sg.shape != (L, n) for sg, n in zip(proof.sign, hidden)):
+            raise Rejected("phases must give every hidden neuron of every leaf")
+        for betas in proof.beta:
+            if len(betas) != len(hidden) or any(bt.shape != (L, n) for bt, n in zip(betas, hidden)):
+                raise Rejected("multipliers must give every hidden neuron of every leaf")
+            if not all(np.all(np.isfinite(bt)) and np.all(bt >= 0) for bt in betas):
+                raise Rejected("a phase multiplier is negative or not finite")
+        if len(proof.beta) != len(polys):
+            raise Rejected("multipliers per unsafe polytope are needed")
+    if proof.rows is not None:
+        if len(proof.rows) != len(hidden):
+            raise Rejected("optimised rows must be given per hidden layer")
+        for k, (neurons, sides, slopes) in enumerate(proof.rows):
+            R = neurons.shape[0] if neurons.ndim == 1 else -1
+            if R < 0 or sides.shape != (R,) or np.any(np.abs(sides) != 1) or len(slopes) != k:
+                raise Rejected(f"optimised rows of hidden layer {k} are malformed")
+            if R and (neurons.min() < 0 or neurons.max() >= hidden[k]):
+                raise Rejected(f"an optimised row names no neuron of hidden layer {k}")
+            for i, a in enumerate(slopes):
+                if a.shape != (R, hidden[i]) or np.any((a < 0) | (a > 1)):
+                    raise Rejected(f"an optimised row's slopes of layer {i} are malformed or outside [0, 1]")
+    phases = np.concatenate(proof.sign, axis=1) if proof.sign else np.zeros((L, 0), dtype=np.int8)
+    _coverage(np.asarray(lo_r, float), np.asarray(hi_r, float), proof.lo, proof.hi, phases)
     if len(deployed.layers) != len(layers):
         raise Rejected("the deployed arithmetic does not describe this network's layers")
     widest = max(W.shape[0] * W.shape[1] for W, _ in layers)
@@ -438,7 +525,11 @@ def _leaf_bounds(
 ) -> np.ndarray:
     """Per leaf ``idx`` and polytope, the proved upper bound of ``lam . (b - A y)`` for the deployed model."""
     lo, hi = proof.lo[idx], proof.hi[idx]
-    base = _hidden(layers, lo, hi, refine)
+    sign = None if proof.sign is None else [np.asarray(sg[idx], dtype=np.float64) for sg in proof.sign]
+    base = _hidden(layers, lo, hi, refine, sign, proof.rows)
+    empty = np.zeros(idx.size, dtype=bool)  # the phases leave no input: nothing to prove there
+    for r in base:
+        empty |= np.any(r.zl > r.zh, axis=1)
     fresh, total = _deployed(deployed, lo, hi, base)
     finite = np.all(np.isfinite(np.concatenate(fresh, axis=1)), axis=1)
     fresh = [np.where(finite[:, None], f, 0.0) for f in fresh]
@@ -472,13 +563,19 @@ def _leaf_bounds(
         ub = _upper(layers, len(layers) - 1, c[:, None, :], const[:, None], relax, lo, hi, fresh)[:, 0]
         ub = np.minimum(ub, _row_interval(W_L, b_L, c, const, h_lo, h_hi, fresh[-1]))
         exact = [r.with_slopes(a[idx]) for r, a in zip(base, alphas)]
-        ub_exact = _upper(layers, len(layers) - 1, c[:, None, :], const[:, None], exact, lo, hi)[:, 0]
+        beta = None if sign is None or proof.beta is None else [
+            sg * bt[idx] for sg, bt in zip(sign, proof.beta[p])
+        ]  # fmt: skip
+        ub_exact = _upper(layers, len(layers) - 1, c[:, None, :], const[:, None], exact, lo, hi, None, beta)[
+            :, 0
+        ]
         e_lo, e_hi = (np.maximum(base[-1].zl, 0.0), base[-1].amag) if base else (lo, hi)
         zero = np.zeros_like(fresh[-1])
         ub_exact = np.minimum(ub_exact, _row_interval(W_L, b_L, c, const, e_lo, e_hi, zero))
         moved = (np.abs(c) + _gamma(A.shape[0]) * (lam @ np.abs(A))) * e_out  # |c_true| |y' - y|
         ub = np.minimum(ub, _up(ub_exact + moved.sum(axis=1))) + slack
         out[:, p] = np.where(finite & ~np.isnan(ub), ub + 4 * U * np.abs(ub), np.inf)
+    out[empty] = -np.inf
     return out
 
 
@@ -495,18 +592,25 @@ def check_certificate(
             raise Rejected("the certificate is for another network")
         if cert.property != property_digest(n_outputs, regions):
             raise Rejected("the certificate is for another property")
-        if len(cert.regions) != len(regions):
-            raise Rejected(f"the property has {len(regions)} regions, the certificate {len(cert.regions)}")
         worst = -np.inf
-        for (lo, hi, polys), proof in zip(regions, cert.regions):
-            polys = [(np.asarray(A, float), np.asarray(b, float)) for A, b in polys]
+        covered: list[set[int]] = [set() for _ in regions]
+        for i, proof in enumerate(cert.regions):
+            r = proof.region if proof.region >= 0 else i
+            if r >= len(regions):
+                raise Rejected(f"a proof names region {r}; the property has {len(regions)}")
+            lo, hi, all_polys = regions[r]
+            which = list(range(len(all_polys))) if proof.polys is None else list(proof.polys)
+            if any(not 0 <= p < len(all_polys) for p in which) or len(set(which)) != len(which):
+                raise Rejected(f"a proof names unsafe sets {which} of region {r}, which has {len(all_polys)}")
+            polys = [(np.asarray(all_polys[p][0], float), np.asarray(all_polys[p][1], float)) for p in which]
             with np.errstate(over="ignore", invalid="ignore"):
-                worst = max(
-                    worst,
-                    _check_region(
-                        layers, deployed, np.asarray(lo, float), np.asarray(hi, float), polys, proof
-                    ),
-                )
+                lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+                worst = max(worst, _check_region(layers, deployed, lo, hi, polys, proof))
+            covered[r] |= set(which)
+        for r, (_, _, all_polys) in enumerate(regions):
+            if covered[r] != set(range(len(all_polys))):
+                missing = sorted(set(range(len(all_polys))) - covered[r])
+                raise Rejected(f"region {r}: no proof for unsafe set(s) {missing}")
         return CheckReport(True, "", cert.n_leaves, worst, time.perf_counter() - start)
     except Rejected as e:
         return CheckReport(False, str(e), cert.n_leaves, np.inf, time.perf_counter() - start)

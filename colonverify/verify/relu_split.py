@@ -30,11 +30,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from colonverify.bounds.backward import Domains, backward, optimise, tighten_intermediate
+from colonverify.bounds.backward import Domains, backward, lambda_weights, optimise, tighten_intermediate
 from colonverify.bounds.interval import affine_interval
 from colonverify.bounds.layer_bounds import LayerBounds
 from colonverify.bounds.symbolic import linear_output_bounds
 from colonverify.network import FloatArray, Network
+from colonverify.proof.certificate import RegionProof
 from colonverify.properties.property import Box, HalfSpaces, Property
 from colonverify.verify.attack import margins, sample_and_climb
 from colonverify.verify.common import Deadline, VerifyOptions
@@ -72,6 +73,56 @@ class _Pair:
     upper: float | None
     best_x: FloatArray | None
     best_margin: float
+    leaves: list[_Leaves] | None = None
+    """With "unsat": the closed domains, for the certificate (None: some were closed by an LP or the
+    MILP, whose answers are no checked proof)."""
+    rows: list | None = None
+    """The root's optimised hidden rows (``tighten_intermediate``'s ``record``)."""
+
+
+@dataclass(frozen=True, eq=False)
+class _Leaves:
+    """Closed domains of one pair: per hidden layer their phases, slopes and multipliers, and ``lambda``."""
+
+    sign: list[np.ndarray]
+    alpha: list[FloatArray]
+    beta: list[FloatArray]
+    lam: FloatArray
+
+    @staticmethod
+    def of(dom: Domains, idx: np.ndarray) -> _Leaves:
+        return _Leaves(
+            [dom.sign[k][idx].copy() for k in range(len(dom.lo))], [a[idx].copy() for a in dom.alpha],
+            [b[idx].copy() for b in dom.beta], lambda_weights(dom.theta[idx]),
+        )  # fmt: skip
+
+
+def _pair_proof(
+    box: Box, parts: list[_Leaves], region: int, poly: int, tightened: list, hidden: tuple[int, ...]
+) -> RegionProof:
+    """The pair's closed domains as one proof for the checker (every leaf on the pair's whole box), with
+    the root's optimised hidden rows (per hidden layer: neurons, sides, slopes of the layers before)."""
+
+    def joined(field: str) -> tuple[np.ndarray, ...]:
+        return tuple(np.concatenate(x) for x in zip(*[getattr(p, field) for p in parts]))
+
+    n = sum(len(p.lam) for p in parts)
+    sign = tuple(c.astype(np.int8) for c in joined("sign"))
+    lam = (np.concatenate([p.lam for p in parts]),)
+    box_lo, box_hi = np.tile(box.lo, (n, 1)), np.tile(box.hi, (n, 1))
+    rows = []
+    for k in range(len(hidden)):
+        blocks = [t for t in tightened if t[0] == k]
+        if not blocks:
+            rows.append(
+                (np.zeros(0, dtype=np.int64), np.zeros(0), tuple(np.zeros((0, n)) for n in hidden[:k]))
+            )
+            continue
+        slopes = tuple(np.concatenate([t[3][i] for t in blocks]) for i in range(k))
+        rows.append((np.concatenate([t[1] for t in blocks]), np.concatenate([t[2] for t in blocks]), slopes))
+    return RegionProof(
+        box_lo, box_hi, lam, (joined("alpha"),), region, (poly,), sign, (joined("beta"),), tuple(rows)
+    )
 
 
 class _Tally:
@@ -206,17 +257,22 @@ def _solve_pair(
     root_upper = float(np.min(out_hi))  # interval/CROWN bound of the smallest slack
     if best_m >= tol:
         return _Pair("sat", root_upper, best_x, best_m)
-    if root_upper < -tol:
-        return _Pair("unsat", root_upper, best_x, best_m)
     m = folded.output_dim
     dom = _root_domain(pre, m)
+    tightened: list = []  # the root's optimised hidden rows, which every domain's bounds start from
+    if root_upper < -tol:  # CROWN's bound of the smallest slack: that slack alone, adaptive slopes
+        unit = _Leaves.of(dom, np.array([0]))
+        lam = np.zeros((1, m))
+        lam[0, int(np.argmin(out_hi))] = 1.0
+        nan = [np.full_like(a, np.nan) for a in unit.alpha]
+        return _Pair("unsat", root_upper, best_x, best_m, [_Leaves(unit.sign, nan, unit.beta, lam)])
     bound, cand, last = optimise(folded, dom, x_lo, x_hi, steps=2 * config.steps, deadline=deadline)
     tally.domains += 1
     consider(np.vstack([cand, last.x_star]))
     upper = min(root_upper, float(bound[0]))
     if upper >= -tol and config.intermediate_steps and len(pre) > 1:  # tighter hidden bounds, once
         tally.intermediate_rows += tighten_intermediate(
-            folded, dom, x_lo, x_hi, config.intermediate_steps, deadline=deadline
+            folded, dom, x_lo, x_hi, config.intermediate_steps, deadline=deadline, record=tightened
         )
         bound, cand, last = optimise(folded, dom, x_lo, x_hi, steps=2 * config.steps, deadline=deadline)
         consider(np.vstack([cand, last.x_star]))
@@ -224,8 +280,9 @@ def _solve_pair(
     if best_m >= tol:
         return _Pair("sat", upper, best_x, best_m)
     if upper < -tol:
-        return _Pair("unsat", upper, best_x, best_m)
+        return _Pair("unsat", upper, best_x, best_m, [_Leaves.of(dom, np.array([0]))], tightened)
     open_dom, open_bound, open_mu = dom, np.array([upper]), last.mu
+    leaves: list[_Leaves] | None = []
     closed_upper = -np.inf
     undecided = False
 
@@ -249,7 +306,7 @@ def _solve_pair(
             return _Pair("sat", upper, best_x, best_m)
         if value is None:
             return _Pair("undecided", upper, best_x, best_m)
-        return _Pair("unsat" if value < -tol else "undecided", min(upper, value), best_x, best_m)
+        return _Pair("unsat" if value < -tol else "undecided", min(upper, value), best_x, best_m, None)
 
     while len(open_dom):
         if best_m >= tol:
@@ -266,7 +323,7 @@ def _solve_pair(
             if best_m >= tol:
                 return _Pair("sat", upper, best_x, best_m)
             if state in ("optimal", "decided") and dual < -tol:
-                return _Pair("unsat", max(closed_upper, dual), best_x, best_m)
+                return _Pair("unsat", max(closed_upper, dual), best_x, best_m, None)
             if state == "timeout":
                 return _Pair("timeout", max(closed_upper, float(open_bound.max())), best_x, best_m)
             return _Pair("undecided", upper, best_x, best_m)
@@ -288,6 +345,8 @@ def _solve_pair(
         closed = (~empty) & ~keep
         if closed.any():
             closed_upper = max(closed_upper, float(bound[closed].max()))
+        if leaves is not None and (closed.any() or empty.any()):
+            leaves.append(_Leaves.of(kids, np.flatnonzero(closed | empty)))
         exact = keep & (_n_unstable(kids) == 0)
         for i in np.nonzero(exact)[0]:
             value = exact_leaf(kids, int(i))
@@ -295,6 +354,7 @@ def _solve_pair(
                 continue  # stays open with its bound; the deadline or the fallback ends it
             keep[i] = False
             bound[i] = value
+            leaves = None  # closed by an LP: no checked proof
             if value >= -tol:
                 undecided = True  # an exact margin in [-tol, tol): undecidable at this tolerance
             closed_upper = max(closed_upper, value)
@@ -308,7 +368,7 @@ def _solve_pair(
     final = closed_upper if np.isfinite(closed_upper) else upper
     if undecided:
         return _Pair("undecided", final, best_x, best_m)
-    return _Pair("unsat", final, best_x, best_m)
+    return _Pair("unsat", final, best_x, best_m, leaves, tightened)
 
 
 def _root_upper(net: Network, box: Box, hs: HalfSpaces) -> float:
@@ -332,6 +392,8 @@ def verify_relu_split(
     status = Status.UNSAT
     reason = ""
     pairs = [(region.box, hs) for region in prop.regions for hs in region.unsafe]
+    where = [(r, p) for r, region in enumerate(prop.regions) for p in range(len(region.unsafe))]
+    proofs: list[RegionProof] | None = []
     for box, hs in pairs:
         if hs.n_constraints == 0:
             return EngineResult(Status.SAT, box.center, np.inf)
@@ -361,6 +423,12 @@ def verify_relu_split(
             uppers.append(root_upper(box, hs))
             continue
         pair = _solve_pair(net, box, hs, options, deadline, config, tally, rng, X)
+        if pair.status == "unsat" and proofs is not None:
+            r, p = where[len(uppers)]
+            if pair.leaves is None:
+                proofs = None
+            else:
+                proofs = [*proofs, _pair_proof(box, pair.leaves, r, p, pair.rows or [], net.hidden_sizes)]
         if pair.best_x is not None and pair.best_margin > best_m:
             best_x, best_m = pair.best_x, pair.best_margin
         uppers.append(pair.upper if pair.upper is not None else root_upper(box, hs))
@@ -380,4 +448,5 @@ def verify_relu_split(
     )  # fmt: skip
     if status is Status.UNSAT and margin_upper >= -options.tolerance:
         status, reason = Status.UNKNOWN, "no proved bound below the tolerance"
-    return EngineResult(status, best_x, margin_upper, reason=reason, stats=stats)
+    proof = proofs if status is Status.UNSAT else None
+    return EngineResult(status, best_x, margin_upper, reason=reason, stats=stats, proof=proof)
