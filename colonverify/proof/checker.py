@@ -310,11 +310,11 @@ def _hidden(
                 B = lo.shape[0]
                 which = np.argsort(~free, axis=1, kind="stable")[:, :R]  # each box's unstable neurons first
                 used = np.arange(R)[None, :] < counts[:, None]
-                rows = np.zeros((B, 2 * R, W.shape[0]))
+                unit = np.zeros((B, 2 * R, W.shape[0]))
                 bi, ri = np.nonzero(used)
-                rows[bi, ri, which[bi, ri]] = 1.0
-                rows[bi, R + ri, which[bi, ri]] = -1.0
-                up = _upper(layers, k, rows, np.zeros((B, 2 * R)), relax, lo, hi)
+                unit[bi, ri, which[bi, ri]] = 1.0
+                unit[bi, R + ri, which[bi, ri]] = -1.0
+                up = _upper(layers, k, unit, np.zeros((B, 2 * R)), relax, lo, hi)
                 sel = (bi, which[bi, ri])
                 zh[sel] = np.minimum(zh[sel], up[bi, ri])
                 zl[sel] = np.maximum(zl[sel], -up[bi, R + ri])
@@ -614,3 +614,6 @@ def check_certificate(
         return CheckReport(True, "", cert.n_leaves, worst, time.perf_counter() - start)
     except Rejected as e:
         return CheckReport(False, str(e), cert.n_leaves, np.inf, time.perf_counter() - start)
+    except (ValueError, TypeError, IndexError, KeyError, AttributeError) as e:  # arrays of the wrong make
+        why = f"the certificate is malformed ({type(e).__name__}: {e})"
+        return CheckReport(False, why, cert.n_leaves, np.inf, time.perf_counter() - start)

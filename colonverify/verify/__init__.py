@@ -248,18 +248,25 @@ def verify(
         verdict = _finish(results, name, prop, net, replay, options, bound, deployed, deadline, sha)
         if verdict.status is not Status.UNKNOWN or results[-1].status is not Status.UNSAT or name == "split":
             return verdict
-        # an engine without certificates found no violation: a holds needs input splitting's checked proof
-        if deadline.expired():
-            return verdict
-        proved = split(deadline)
-        again = _finish(
-            [proved], "split", prop, net, replay, options, proved.rounding or bound, deployed, deadline, sha
-        )
-        if again.status is Status.SAT:  # input splitting found the violation the engine missed
+        # no violation found, but no checked proof: a holds needs a certifying engine's proof, in the time
+        # left (the one auto would pick first, then the other)
+        order = ["split", "relu-split"] if first_engine(net, prop) == "split" else ["relu-split", "split"]
+        certifiers = [c for c in order if c != name]
+        again = verdict
+        for i, certifier in enumerate(certifiers):
+            if deadline.expired():
+                break
+            budget = Deadline(deadline.left() / (len(certifiers) - i))
+            proved = split(budget) if certifier == "split" else engine(certifier)(net, prop, wide(), budget)
+            own = proved.rounding if proved.rounding is not None else rounding()
+            again = _finish([proved], certifier, prop, net, replay, options, own, deployed, deadline, sha)
+            if again.status in (Status.SAT, Status.UNSAT):  # SAT: the violation the engine missed
+                break
+        if again.status is Status.SAT:
             return again
         if again.status is not Status.UNSAT:
-            why = f"{verdict.reason}; input splitting did not prove it in the time left"
-            return replace(verdict, reason=why)
+            why = f"{verdict.reason}; no certifying engine proved it in the time left"
+            return replace(verdict, reason=why, time_s=deadline.elapsed())
         # the engine asked for keeps its own margin (the MILP's optimum with exact_margin); the checked
         # bound is the certificate's (``checked.worst``)
         upper = verdict.margin_upper if verdict.margin_upper is not None else again.margin_upper

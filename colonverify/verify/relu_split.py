@@ -97,6 +97,62 @@ class _Leaves:
         )  # fmt: skip
 
 
+def _lp_dual(folded: Network, dom: Domains, i: int, box: Box) -> float | None:
+    """Domain ``i`` with every ReLU's phase fixed is one LP in the inputs, ``max t  s.t.  t <= s_k(x),
+    the split phases, the box``. Its optimal dual multipliers are the domain's ``lambda`` (on the slacks)
+    and ``beta`` (on the split phases), written into ``dom``: with them the backward bound is the LP's
+    optimum (strong duality), so the checker can re-derive it. Returns that optimum, or None."""
+    from colonverify.verify.encoding import highs
+
+    hp = highs()
+    n = box.dim
+    rows, rhs, where = [], [], []
+    W_x, b_x = np.eye(n), np.zeros(n)
+    for k, layer in enumerate(folded.layers[:-1]):
+        W_z, b_z = layer.W @ W_x, layer.W @ b_x + layer.b
+        sign = dom.sign[k][i]
+        active = (sign > 0) | ((sign == 0) & (dom.lo[k][i] >= 0))
+        for j in np.flatnonzero(sign != 0):  # sign z_j >= 0  as  -sign (W_z x + b_z) <= 0
+            rows.append(-sign[j] * W_z[j])
+            rhs.append(sign[j] * b_z[j])
+            where.append((k, int(j)))
+        W_x, b_x = W_z * active[:, None], b_z * active
+    last = folded.layers[-1]
+    S, c = last.W @ W_x, last.W @ b_x + last.b
+    m = S.shape[0]
+    phases = np.array(rows).reshape(len(rows), n)
+    A = np.block([[phases, np.zeros((len(rows), 1))], [-S, np.ones((m, 1))]])
+    r_idx, c_idx = np.nonzero(A)
+    lp = hp.HighsLp()
+    lp.num_col_, lp.num_row_ = n + 1, A.shape[0]
+    lp.sense_ = hp.ObjSense.kMaximize
+    lp.col_cost_ = np.concatenate([np.zeros(n), [1.0]])
+    lp.col_lower_ = np.concatenate([box.lo, [-hp.kHighsInf]])
+    lp.col_upper_ = np.concatenate([box.hi, [hp.kHighsInf]])
+    lp.row_lower_ = np.full(A.shape[0], -hp.kHighsInf)
+    lp.row_upper_ = np.concatenate([np.array(rhs, dtype=np.float64).reshape(-1), c])
+    lp.a_matrix_.format_ = hp.MatrixFormat.kRowwise
+    counts = np.bincount(r_idx, minlength=A.shape[0])
+    lp.a_matrix_.start_ = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+    lp.a_matrix_.index_ = c_idx.astype(np.int32)
+    lp.a_matrix_.value_ = A[r_idx, c_idx]
+    lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = n + 1, A.shape[0]
+    solver = hp.Highs()
+    solver.setOptionValue("output_flag", False)
+    solver.passModel(lp)
+    solver.run()
+    if solver.getModelStatus() != hp.HighsModelStatus.kOptimal:
+        return None
+    duals = np.abs(np.asarray(solver.getSolution().row_dual, dtype=np.float64))
+    lam = duals[len(rows) :]
+    if lam.sum() <= 0:
+        return None
+    dom.theta[i] = np.where(lam > 0, np.log(np.maximum(lam / lam.sum(), 1e-300)), -np.inf)
+    for (k, j), y in zip(where, duals[: len(rows)], strict=True):
+        dom.beta[k][i, j] = y / lam.sum()
+    return float(solver.getInfo().objective_function_value)
+
+
 def _pair_proof(
     box: Box, parts: list[_Leaves], region: int, poly: int, tightened: list, hidden: tuple[int, ...]
 ) -> RegionProof:
@@ -349,6 +405,13 @@ def _solve_pair(
             leaves.append(_Leaves.of(kids, np.flatnonzero(closed | empty)))
         exact = keep & (_n_unstable(kids) == 0)
         for i in np.nonzero(exact)[0]:
+            dual = _lp_dual(folded, kids, int(i), box)  # every phase fixed: the domain is one LP
+            if dual is not None and dual < -tol:  # closed by its multipliers: a checked proof
+                keep[i], bound[i] = False, dual
+                closed_upper = max(closed_upper, dual)
+                if leaves is not None:
+                    leaves.append(_Leaves.of(kids, np.array([i])))
+                continue
             value = exact_leaf(kids, int(i))
             if value is None:
                 continue  # stays open with its bound; the deadline or the fallback ends it

@@ -22,7 +22,10 @@ def select(*args: str) -> tuple[int, dict]:
 
 
 def strip_times(obj: dict) -> dict:
-    return {k: v for k, v in obj.items() if k not in ("time_s", "stats")}
+    out = {k: v for k, v in obj.items() if k not in ("time_s", "stats")}
+    if out.get("proof"):  # the checker's seconds vary too
+        out["proof"] = {k: v for k, v in out["proof"].items() if k != "check_s"}
+    return out
 
 
 def test_json_table_and_ranking(tiny_pool: Path) -> None:

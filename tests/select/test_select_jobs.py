@@ -51,7 +51,7 @@ def test_one_hard_pair_on_two_workers_is_split_and_gets_the_same_verdict(tmp_pat
 
     pool = tmp_path / "pool"
     pool.mkdir()
-    save_onnx(policy_like([16, 64, 64, 64, 5], 2), pool / "hard.onnx")  # theta_up: unsat in 1-3 s
+    save_onnx(policy_like([16, 64, 64, 64, 5], 8), pool / "hard.onnx")  # theta_up: unsat after a 0.7 s search
     (one,) = _results(pool, tmp_path / "one.sqlite", "--workers", "2")
     (two,) = _results(pool, tmp_path / "two.sqlite", "--workers", "2", "--jobs", "2")
     assert one["status"] == two["status"] == "unsat"
