@@ -102,7 +102,7 @@ def _lp_dual(folded: Network, dom: Domains, i: int, box: Box) -> float | None:
     the split phases, the box``. Its optimal dual multipliers are the domain's ``lambda`` (on the slacks)
     and ``beta`` (on the split phases), written into ``dom``: with them the backward bound is the LP's
     optimum (strong duality), so the checker can re-derive it. Returns that optimum, or None."""
-    from colonverify.verify.encoding import highs
+    from colonverify.verify.encoding import highs, new_solver
 
     hp = highs()
     n = box.dim
@@ -137,8 +137,9 @@ def _lp_dual(folded: Network, dom: Domains, i: int, box: Box) -> float | None:
     lp.a_matrix_.index_ = c_idx.astype(np.int32)
     lp.a_matrix_.value_ = A[r_idx, c_idx]
     lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = n + 1, A.shape[0]
-    solver = hp.Highs()
-    solver.setOptionValue("output_flag", False)
+    # one thread, as every HiGHS of this process: a HiGHS thread pool started here would be broken in
+    # the exact engines' forked children ("Not Set")
+    solver = new_solver(60.0)
     solver.passModel(lp)
     solver.run()
     if solver.getModelStatus() != hp.HighsModelStatus.kOptimal:
