@@ -303,21 +303,7 @@ def _hidden(
             zl, zh = np.maximum(zl, s_lo), np.minimum(zh, s_hi)
         # one ReLU layer deep, CROWN substitutes the same lines as the symbolic intervals: nothing to gain
         if k > 1 and refine:  # CROWN on each box's rows still unstable
-            free = (zl < 0) & (zh > 0)
-            counts = free.sum(axis=1)
-            R = int(counts.max(initial=0))
-            if R:
-                B = lo.shape[0]
-                which = np.argsort(~free, axis=1, kind="stable")[:, :R]  # each box's unstable neurons first
-                used = np.arange(R)[None, :] < counts[:, None]
-                unit = np.zeros((B, 2 * R, W.shape[0]))
-                bi, ri = np.nonzero(used)
-                unit[bi, ri, which[bi, ri]] = 1.0
-                unit[bi, R + ri, which[bi, ri]] = -1.0
-                up = _upper(layers, k, unit, np.zeros((B, 2 * R)), relax, lo, hi)
-                sel = (bi, which[bi, ri])
-                zh[sel] = np.minimum(zh[sel], up[bi, ri])
-                zl[sel] = np.maximum(zl[sel], -up[bi, R + ri])
+            zl, zh = _refine(layers, k, relax, lo, hi, zl, zh)
         if root is not None:
             zl, zh = np.maximum(zl, root[k].zl), np.minimum(zh, root[k].zh)
         elif rows is not None and rows[k][0].size:  # the certificate's optimised rows, re-derived
@@ -328,6 +314,44 @@ def _hidden(
         relax.append(_relax(zl, zh))
         a_lo, a_hi = np.maximum(zl, 0.0), np.maximum(zh, 0.0)
     return relax
+
+
+REFINE_BLOCK = 1 << 16
+"""Coefficients per block of ``_refine``'s backward passes (512 KiB: the block stays in a core's cache)."""
+
+
+def _refine(
+    layers: Layers, k: int, relax: list[_Relax], lo: np.ndarray, hi: np.ndarray, zl: np.ndarray,
+    zh: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Layer ``k``'s bounds tightened by CROWN on each box's unstable rows, boxes with as many unstable
+    neurons side by side (each block pads its rows to its own largest count) in cache-sized blocks."""
+    free = (zl < 0) & (zh > 0)
+    counts = free.sum(axis=1)
+    widest = max(W.shape[1] for W, _ in layers[: k + 1])
+    order = np.argsort(counts, kind="stable")
+    zl, zh = zl.copy(), zh.copy()
+    start = 0
+    while start < order.size:
+        stop = start + 1
+        while stop < order.size and (stop - start + 1) * 2 * counts[order[stop]] * widest <= REFINE_BLOCK:
+            stop += 1
+        blk = order[start:stop]
+        start = stop
+        R = int(counts[blk].max(initial=0))
+        if R == 0:
+            continue
+        B = blk.size
+        which = np.argsort(~free[blk], axis=1, kind="stable")[:, :R]  # each box's unstable neurons first
+        bi, ri = np.nonzero(np.arange(R)[None, :] < counts[blk][:, None])
+        unit = np.zeros((B, 2 * R, layers[k][0].shape[0]))
+        unit[bi, ri, which[bi, ri]] = 1.0
+        unit[bi, R + ri, which[bi, ri]] = -1.0
+        up = _upper(layers, k, unit, np.zeros((B, 2 * R)), [r.take(blk) for r in relax], lo[blk], hi[blk])
+        sel = (blk[bi], which[bi, ri])
+        zh[sel] = np.minimum(zh[sel], up[bi, ri])
+        zl[sel] = np.maximum(zl[sel], -up[bi, R + ri])
+    return zl, zh
 
 
 def _optimised_rows(
