@@ -5,9 +5,8 @@ The construction of SoundnessBench (Zhou et al., 2024): a safe network plus a bu
 radius ``eps`` around ``c`` (away from the box's centre, corners and any fixed probe), where that action
 wins by a wide lead. The bump is a ReLU network of its own (``relu(x - c)``, ``relu(c - x)``, then
 ``relu(eps - sum)``), run in parallel with the safe one, so every loader and engine sees a plain MLP.
-Formats: ONNX, TorchScript, a state_dict through ``colonverify export --activation relu``, and the bare
-Network (an SB3 zip's Linear/ReLU layers go through the loader tested against recorded SB3 outputs in
-tests/loaders).
+Formats: ONNX, TorchScript, a state_dict through ``colonverify export --activation relu``, an SB3 DQN
+``model.zip`` (the recorded fixture with its Q-network replaced) and the bare Network.
 """
 
 from __future__ import annotations
@@ -53,6 +52,33 @@ def with_bump(net: Network, c: np.ndarray, eps: float, height: float, action: in
     return Network(tuple(layers))
 
 
+def _sb3_zip(net: Network, path: Path) -> Path:
+    """``net`` as the Q-network of a DQN ``model.zip`` (the recorded fixture with its layers replaced)."""
+    import io
+    import json
+    import zipfile
+
+    import torch
+
+    with zipfile.ZipFile(ROOT / "tests" / "data" / "sb3" / "dqn_relu.zip") as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    meta = json.loads(members["data"])
+    meta["policy_kwargs"] = {**meta["policy_kwargs"], "net_arch": list(net.hidden_sizes)}
+    members["data"] = json.dumps(meta).encode()
+    state = {}
+    for prefix in ("q_net.q_net", "q_net_target.q_net"):
+        for i, layer in enumerate(net.layers):
+            state[f"{prefix}.{2 * i}.weight"] = torch.tensor(layer.W, dtype=torch.float32)
+            state[f"{prefix}.{2 * i}.bias"] = torch.tensor(layer.b, dtype=torch.float32)
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    members["policy.pth"] = buf.getvalue()
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        for name, blob in members.items():
+            z.writestr(name, blob)
+    return path
+
+
 def _cases():
     rng = np.random.default_rng(7)
     safe = load_model(SAFE_POLICY).network
@@ -75,7 +101,7 @@ GRID = [
     pytest.param(name, net, fmt, id=f"{fmt}-{name}",
                  marks=() if (fmt, name) == ("onnx", CASES[0][0]) else pytest.mark.slow)
     for name, net in CASES
-    for fmt in ("onnx", "torchscript", "state_dict", "network")
+    for fmt in ("onnx", "torchscript", "state_dict", "sb3", "network")
 ]  # fmt: skip
 
 
@@ -111,8 +137,13 @@ def test_a_hidden_violation_is_never_proved_safe(name, net, fmt, tmp_path):
 
             torch.save(seq.state_dict(), tmp_path / "sd.pt")
             model = load_model(export_onnx(tmp_path / "sd.pt", tmp_path / "m.onnx", activation="relu"))
+    elif fmt == "sb3":
+        model = load_model(_sb3_zip(bumped, tmp_path / "m.zip"))
     else:
         model = bumped
+    if fmt != "network":  # the file computes the bumped network (float32 weights), bump included
+        pts = np.vstack([c, far[:64]])
+        np.testing.assert_allclose(model.network.forward(pts), bumped.forward(pts), rtol=1e-4, atol=1e-3)
     for method in ("auto", "split", "relu-split", "milp"):
         v = verify(model, UP, VerifyOptions(method=method, timeout=8))
         assert v.status is not Status.UNSAT, (fmt, method, v.reason)
