@@ -477,7 +477,7 @@ def _coverage(
 
 
 def _check_region(layers: Layers, deployed: Any, lo_r, hi_r, polys, proof: RegionProof) -> float:
-    """The largest proved deployed bound over the region's leaves (raises ``Rejected`` if one is >= 0)."""
+    """The largest proved deployed bound over a proof's leaves (raises ``Rejected`` if one is >= 0)."""
     n_in, hidden = lo_r.size, [W.shape[0] for W, _ in layers[:-1]]
     L = proof.n_leaves
     if proof.lo.shape != (L, n_in) or proof.hi.shape != (L, n_in) or L == 0:
@@ -517,8 +517,7 @@ def _check_region(layers: Layers, deployed: Any, lo_r, hi_r, polys, proof: Regio
             for i, a in enumerate(slopes):
                 if a.shape != (R, hidden[i]) or np.any((a < 0) | (a > 1)):
                     raise Rejected(f"an optimised row's slopes of layer {i} are malformed or outside [0, 1]")
-    phases = np.concatenate(proof.sign, axis=1) if proof.sign else np.zeros((L, 0), dtype=np.int8)
-    _coverage(np.asarray(lo_r, float), np.asarray(hi_r, float), proof.lo, proof.hi, phases)
+    # coverage is checked by the caller, over every proof of the same region and unsafe set
     if len(deployed.layers) != len(layers):
         raise Rejected("the deployed arithmetic does not describe this network's layers")
     widest = max(W.shape[0] * W.shape[1] for W, _ in layers)
@@ -618,6 +617,8 @@ def check_certificate(
             raise Rejected("the certificate is for another property")
         worst = -np.inf
         covered: list[set[int]] = [set() for _ in regions]
+        leaves: dict[tuple[int, int], list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+        n_hidden = sum(W.shape[0] for W, _ in layers[:-1])
         for i, proof in enumerate(cert.regions):
             r = proof.region if proof.region >= 0 else i
             if r >= len(regions):
@@ -631,10 +632,19 @@ def check_certificate(
                 lo, hi = np.asarray(lo, float), np.asarray(hi, float)
                 worst = max(worst, _check_region(layers, deployed, lo, hi, polys, proof))
             covered[r] |= set(which)
-        for r, (_, _, all_polys) in enumerate(regions):
+            signs = np.zeros((proof.n_leaves, n_hidden), dtype=np.int8)
+            if proof.sign:
+                signs = np.concatenate(proof.sign, axis=1)
+            for p in which:
+                leaves.setdefault((r, p), []).append((proof.lo, proof.hi, signs))
+        for r, (lo, hi, all_polys) in enumerate(regions):
             if covered[r] != set(range(len(all_polys))):
                 missing = sorted(set(range(len(all_polys))) - covered[r])
                 raise Rejected(f"region {r}: no proof for unsafe set(s) {missing}")
+            for p in range(len(all_polys)):  # the leaves of all proofs of this unsafe set cover the box
+                parts = leaves[(r, p)]
+                lo_l, hi_l, sg_l = (np.concatenate([part[j] for part in parts]) for j in range(3))
+                _coverage(np.asarray(lo, float), np.asarray(hi, float), lo_l, hi_l, sg_l)
         return CheckReport(True, "", cert.n_leaves, worst, time.perf_counter() - start)
     except Rejected as e:
         return CheckReport(False, str(e), cert.n_leaves, np.inf, time.perf_counter() - start)

@@ -34,6 +34,7 @@ a SAT query reports may depend on which piece finished first.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import heapq
 import signal
@@ -217,27 +218,12 @@ def _joined_certificate(
 
     if tiles is None or len(tiles) != len(done) or any(v.certificate is None for v in done):
         return None, None
-    by_region: list[list[RegionProof]] = [[] for _ in prop.regions]
+    joined: list[RegionProof] = []
     for tile, v in zip(tiles, done, strict=True):
+        # a piece is one sub-box of one region, with that region's unsafe sets: its proofs become proofs of
+        # that region (the checker sees that all the leaves of one unsafe set cover the region's box)
         index = next(i for i, r in enumerate(prop.regions) if r.unsafe is tile.regions[0].unsafe)
-        by_region[index].extend(v.certificate.regions)  # type: ignore[union-attr]
-    joined = []
-    for parts in by_region:
-        if not parts:
-            return None, None
-        joined.append(
-            RegionProof(
-                np.concatenate([p.lo for p in parts]),
-                np.concatenate([p.hi for p in parts]),
-                tuple(np.concatenate([p.lam[j] for p in parts]) for j in range(len(parts[0].lam))),
-                tuple(
-                    tuple(
-                        np.concatenate([p.alpha[j][k] for p in parts]) for k in range(len(parts[0].alpha[j]))
-                    )
-                    for j, per in enumerate(parts[0].alpha)
-                ),
-            )  # fmt: skip
-        )
+        joined.extend(dataclasses.replace(p, region=index) for p in v.certificate.regions)  # type: ignore[union-attr]
     net = model.network if isinstance(model, LoadedModel) else model
     deployed = model.rounding if isinstance(model, LoadedModel) else None
     deployed = deployed or RoundingModel.plain(net, "float64")

@@ -150,3 +150,25 @@ def test_sat_only_for_a_counterexample_that_violates_on_replay() -> None:
         prop, NET, FIRST, [_verdict(Status.UNSAT, -1.0), _verdict(Status.SAT, x=good)], {}, 2, Deadline(10)
     )
     assert v.status is Status.UNKNOWN and v.counterexample is None
+
+
+def test_pieces_proved_by_different_engines_join_into_one_checked_certificate() -> None:
+    """ReLU-splitting pieces (phase leaves, their own optimised rows) and input-splitting pieces (boxes)
+    together: the checker sees the leaves of all of them cover the region."""
+    from pathlib import Path
+
+    from colonverify.loaders import load_model
+    from colonverify.properties import load_property
+
+    root = Path(__file__).resolve().parents[2]
+    model = load_model(root / "models" / "pool8" / "lppo_cert" / "lppo_colon3_s001.onnx")
+    prop = load_property(root / "properties" / "grid8" / "theta_up.vnnlib")
+    tiles = partition(prop, 4)
+    pieces = [
+        verify(model, t, VerifyOptions(method=("split", "relu-split")[i % 2])) for i, t in enumerate(tiles)
+    ]
+    assert {p.certificate.engine for p in pieces} == {"split", "relu-split"}
+    v = combine(prop, model, FIRST, pieces, {}, 2, Deadline(10), tiles)
+    assert v.status is Status.UNSAT and v.checked.accepted
+    v = combine(prop, model, FIRST, [pieces[0], pieces[0], pieces[2], pieces[3]], {}, 2, Deadline(10), tiles)
+    assert v.status is Status.UNKNOWN  # one piece's proof twice: its leaves overlap, another's are missing
