@@ -138,11 +138,11 @@ def test_bad_onnx_is_error_not_a_stale_verdict(tmp_path: Path, state: Path) -> N
 
 
 def test_kill_at_the_timeout_is_timeout(tmp_path: Path, state: Path) -> None:
-    """A 0.3 s timeout ends the run before Python has even loaded the model: ``timeout``, promptly."""
+    """A 0.1 s timeout ends the run before Python has even loaded the model: ``timeout``, promptly."""
     net, prop = str(ROOT / "models" / COLON_NET), str(ROOT / "properties" / "theta_up.vnnlib")
     results = tmp_path / "out.txt"
     start = time.monotonic()
-    run = _script("run_instance.sh", "v1", "colon", net, prop, str(results), "0.3", env=_env(state))
+    run = _script("run_instance.sh", "v1", "colon", net, prop, str(results), "0.1", env=_env(state))
     assert run.returncode == 0, run.stderr
     assert results.read_text() == "timeout\n"
     assert time.monotonic() - start < 5

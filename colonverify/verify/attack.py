@@ -132,7 +132,7 @@ def _piece_lp(
     17 columns on a colon policy, ~2 ms (the MILP engine's encoding of the same piece, with a column per
     neuron built row by row, took 4x longer per climb).
     """
-    from colonverify.verify.encoding import highs
+    from colonverify.verify.encoding import highs, max_t_lp
 
     hp = highs()
     n = x0.size
@@ -150,22 +150,7 @@ def _piece_lp(
     S, c = (last.W @ W_x)[cols], (last.W @ b_x + last.b)[cols]
     phases = np.vstack(rows) if rows else np.zeros((0, n))  # no hidden layer: one piece, the box
     A = np.block([[phases, np.zeros((phases.shape[0], 1))], [-S, np.ones((len(cols), 1))]])
-    r_idx, c_idx = np.nonzero(A)
-    lp = hp.HighsLp()
-    lp.num_col_, lp.num_row_ = n + 1, A.shape[0]
-    lp.sense_ = hp.ObjSense.kMaximize
-    lp.col_cost_ = np.concatenate([np.zeros(n), [1.0]])
-    lp.col_lower_ = np.concatenate([box.lo, [-hp.kHighsInf]])
-    lp.col_upper_ = np.concatenate([box.hi, [hp.kHighsInf]])
-    lp.row_lower_ = np.full(A.shape[0], -hp.kHighsInf)
-    lp.row_upper_ = np.concatenate([*rhs, c])
-    lp.a_matrix_.format_ = hp.MatrixFormat.kRowwise
-    lp.a_matrix_.start_ = np.concatenate([[0], np.cumsum(np.bincount(r_idx, minlength=A.shape[0]))]).astype(
-        np.int32
-    )
-    lp.a_matrix_.index_ = c_idx.astype(np.int32)
-    lp.a_matrix_.value_ = A[r_idx, c_idx]
-    lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = n + 1, A.shape[0]
+    lp = max_t_lp(A, np.concatenate([*rhs, c]), box.lo, box.hi)
     solver.setOptionValue("time_limit", max(deadline.left(), 1e-3))
     solver.passModel(lp)
     solver.run()

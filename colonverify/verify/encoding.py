@@ -297,6 +297,29 @@ def start_values(model: LinearModel, layers: tuple[Affine, ...], x: np.ndarray) 
     return values
 
 
+def max_t_lp(A: np.ndarray, row_upper: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """``max t  s.t.  A [x; t] <= row_upper,  lo <= x <= hi``, ``t`` free, as a dense row-wise HiGHS LP
+    (the LP of one linear piece: the phases' rows, then ``t <= s_k(x)`` per slack)."""
+    hp = highs()
+    n = lo.size
+    r_idx, c_idx = np.nonzero(A)
+    lp = hp.HighsLp()
+    lp.num_col_, lp.num_row_ = n + 1, A.shape[0]
+    lp.sense_ = hp.ObjSense.kMaximize
+    lp.col_cost_ = np.concatenate([np.zeros(n), [1.0]])
+    lp.col_lower_ = np.concatenate([lo, [-hp.kHighsInf]])
+    lp.col_upper_ = np.concatenate([hi, [hp.kHighsInf]])
+    lp.row_lower_ = np.full(A.shape[0], -hp.kHighsInf)
+    lp.row_upper_ = np.asarray(row_upper, dtype=np.float64)
+    lp.a_matrix_.format_ = hp.MatrixFormat.kRowwise
+    counts = np.bincount(r_idx, minlength=A.shape[0])
+    lp.a_matrix_.start_ = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+    lp.a_matrix_.index_ = c_idx.astype(np.int32)
+    lp.a_matrix_.value_ = A[r_idx, c_idx]
+    lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = n + 1, A.shape[0]
+    return lp
+
+
 def new_solver(time_limit: float, seed: int = 0):
     """A quiet, single-threaded, tight-tolerance HiGHS instance."""
     import os

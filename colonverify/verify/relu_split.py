@@ -102,7 +102,7 @@ def _lp_dual(folded: Network, dom: Domains, i: int, box: Box) -> float | None:
     the split phases, the box``. Its optimal dual multipliers are the domain's ``lambda`` (on the slacks)
     and ``beta`` (on the split phases), written into ``dom``: with them the backward bound is the LP's
     optimum (strong duality), so the checker can re-derive it. Returns that optimum, or None."""
-    from colonverify.verify.encoding import highs, new_solver
+    from colonverify.verify.encoding import highs, max_t_lp, new_solver
 
     hp = highs()
     n = box.dim
@@ -122,21 +122,7 @@ def _lp_dual(folded: Network, dom: Domains, i: int, box: Box) -> float | None:
     m = S.shape[0]
     phases = np.array(rows).reshape(len(rows), n)
     A = np.block([[phases, np.zeros((len(rows), 1))], [-S, np.ones((m, 1))]])
-    r_idx, c_idx = np.nonzero(A)
-    lp = hp.HighsLp()
-    lp.num_col_, lp.num_row_ = n + 1, A.shape[0]
-    lp.sense_ = hp.ObjSense.kMaximize
-    lp.col_cost_ = np.concatenate([np.zeros(n), [1.0]])
-    lp.col_lower_ = np.concatenate([box.lo, [-hp.kHighsInf]])
-    lp.col_upper_ = np.concatenate([box.hi, [hp.kHighsInf]])
-    lp.row_lower_ = np.full(A.shape[0], -hp.kHighsInf)
-    lp.row_upper_ = np.concatenate([np.array(rhs, dtype=np.float64).reshape(-1), c])
-    lp.a_matrix_.format_ = hp.MatrixFormat.kRowwise
-    counts = np.bincount(r_idx, minlength=A.shape[0])
-    lp.a_matrix_.start_ = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
-    lp.a_matrix_.index_ = c_idx.astype(np.int32)
-    lp.a_matrix_.value_ = A[r_idx, c_idx]
-    lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = n + 1, A.shape[0]
+    lp = max_t_lp(A, np.concatenate([np.array(rhs, dtype=np.float64).reshape(-1), c]), box.lo, box.hi)
     # one thread, as every HiGHS of this process: a HiGHS thread pool started here would be broken in
     # the exact engines' forked children ("Not Set")
     solver = new_solver(60.0)
