@@ -26,6 +26,8 @@ GRID_COLS = GRID
 N_CELLS = GRID_ROWS * GRID_COLS
 ACTION_NAMES: tuple[str, ...] = ("center", "up", "down", "right", "left")
 N_ACTIONS = len(ACTION_NAMES)
+SIDES: tuple[str, ...] = ("up", "down", "left", "right")
+"""The four image sides in the order the paper and every table present their properties (theta_up first)."""
 
 
 def cell_index(row: int, col: int, grid: int = GRID) -> int:

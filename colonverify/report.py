@@ -50,7 +50,7 @@ def counterexample_summary(verdict: Verdict, n_outputs: int) -> str:
 
     For the colon task's shape (16 or 64 grid cells -> 5 actions) the chosen action by name and the
     input as the 4x4 or 8x8 image it is, so the bright row or column that explains the violation is
-    visible (8x8 with one decimal); for any other network the input and output values (shortened past 8,
+    visible (two decimals; --json has every digit); for any other network the input and output values (shortened past 8,
     all of them in ``--json``), without action names the property never defined. A counterexample on an
     exact tie (margin 0: the forbidden action's score equals the best other score) says "tie", and names
     the tied actions where there are names.
@@ -62,7 +62,7 @@ def counterexample_summary(verdict: Verdict, n_outputs: int) -> str:
     tie = cex.margin == 0  # on the boundary: the forbidden score equals the best other one, to the bit
     side = grid_side(x.size)
     if side in COLON_GRIDS and n_outputs == len(ACTION_NAMES):  # a colon policy's image, 4x4 or 8x8
-        digits = 2 if side <= 4 else 1
+        digits = 2  # 8x8 too: 0.79 must not read as 0.8, the edge of a precondition
         grid = "\n".join(" ".join(f"{v:.{digits}f}" for v in row) for row in x.reshape(side, side))
         top = np.flatnonzero(y == np.max(y))
         if len(top) > 1:  # argmax would name whichever comes first: say which scores tie
@@ -75,13 +75,6 @@ def counterexample_summary(verdict: Verdict, n_outputs: int) -> str:
         return f"[{shown} … {v.size} values]" if v.size > 8 else f"[{shown}]"
 
     return f"x={short(x)} -> y={short(y)}" + (" (a tie: margin 0)" if tie else "")
-
-
-def format_margin(margin: float | None) -> str:
-    """Margin as a short string ('' when unknown)."""
-    if margin is None or not np.isfinite(margin):
-        return ""
-    return f"{margin:+.3g}"
 
 
 def vnncomp_result(verdict: Verdict) -> str:

@@ -303,7 +303,7 @@ class Workspace:
             shutil.copy(src, path / name)
 
     def run(self, snippet: Snippet) -> subprocess.CompletedProcess:
-        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "COLUMNS": "200"}
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "COLUMNS": str(WIDTH)}
         proc = subprocess.run(
             snippet.argv, cwd=self.path, env=env, capture_output=True, text=True, timeout=600
         )
@@ -330,6 +330,20 @@ def _assert_ran_as_documented(snippet: Snippet, proc: subprocess.CompletedProces
         assert not path.is_file() or path.stat().st_size > 0, f"{out} is empty"
     if "--json" in snippet.argv or (snippet.stdout_to or "").endswith(".json"):
         json.loads(proc.stdout)
+    elif snippet.kind == "bash":
+        assert_readable_at(WIDTH, proc.stdout, shown)
+
+
+WIDTH = 80
+"""Every README command runs piped at this width: its human output must fit it, nothing cut."""
+
+
+def assert_readable_at(width: int, text: str, shown: str = "") -> None:
+    """Human output fits ``width`` columns (a longer line is one unbreakable word, e.g. a long path) and no
+    cell was cut short with an ellipsis, so two rows or columns never read alike."""
+    for line in text.splitlines():
+        assert len(line) <= width or " " not in line.strip(), f"{shown}line over {width} columns:\n{line}"
+    assert "…" not in text, f"{shown}a name or header was cut:\n{text}"
 
 
 @pytest.mark.parametrize("snippet", _params(SNIPPETS))

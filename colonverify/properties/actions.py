@@ -6,10 +6,13 @@ The policy acts by ``argmax`` of its scores. "Action a is picked" is taken as ``
 
 from __future__ import annotations
 
+import re
+from typing import Any
+
 import numpy as np
 
-from colonverify.observation import ACTION_NAMES
-from colonverify.properties.property import HalfSpaces
+from colonverify.observation import ACTION_NAMES, SIDES
+from colonverify.properties.property import HalfSpaces, Property
 
 
 def action_index(name: str | int, n_outputs: int = len(ACTION_NAMES)) -> int:
@@ -51,3 +54,30 @@ def picks_action(action: int, n_outputs: int) -> HalfSpaces:
         rows.append(row)
     A = np.array(rows).reshape(len(rows), n_outputs)
     return HalfSpaces(A, np.zeros(len(rows)))
+
+
+def forbidden_action_indices(prop: Property) -> tuple[int, ...]:
+    """The actions a property forbids when every unsafe set is "the policy picks action a"
+    (``picks_action``), in order of first appearance; empty for any other output constraint."""
+    found: dict[int, None] = {}
+    for region in prop.regions:
+        for hs in region.unsafe:
+            k = next((a for a in range(prop.n_outputs) if hs.same_as(picks_action(a, prop.n_outputs))), None)
+            if k is None:
+                return ()
+            found[k] = None
+    return tuple(found)
+
+
+def presentation_key(prop: Property) -> tuple[int, tuple[Any, ...]]:
+    """Where a property goes in a list of them: colon action properties in the paper's side order (up,
+    down, left, right: ``SIDES``), then every other property by natural name order (``prop_2`` before
+    ``prop_10``)."""
+    forbidden = forbidden_action_indices(prop)
+    rank = len(SIDES)
+    if forbidden and prop.n_outputs == len(ACTION_NAMES):
+        names = [ACTION_NAMES[k] for k in forbidden]
+        rank = min((SIDES.index(n) for n in names if n in SIDES), default=len(SIDES))
+    parts = re.split(r"(\d+)", prop.name)
+    natural = tuple((0, int(t), "") if t.isdigit() else (1, 0, t) for t in parts if t)
+    return rank, natural

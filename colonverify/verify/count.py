@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from colonverify.network import FloatArray, Network
+from colonverify.numbers import percent_floor
 from colonverify.properties.property import Property
 from colonverify.rounding import RoundingModel
 from colonverify.verify.common import Deadline, VerifyOptions
@@ -344,7 +345,8 @@ def count_options(
 
 def format_rate(rate: dict[str, Any] | None, sep: str = "\n") -> str:
     """A rate for people: ``violated ≥ 28.6%``, ``holds ≥ 50.3%`` and how it was measured, joined by
-    ``sep``; '' when none was measured (never a 0 for "not measured")."""
+    ``sep``; '' when none was measured (never a 0 for "not measured"). Both bounds are lower bounds,
+    rounded down (``colonverify.numbers.percent_floor``): a holds share of 0.99971 is ``99.971%``."""
     if not rate:
         return ""
     if rate.get("method") == "proof":
@@ -352,9 +354,9 @@ def format_rate(rate: dict[str, Any] | None, sep: str = "\n") -> str:
     how = str(rate.get("method", "?"))
     if how == "estimate":
         est, conf = rate.get("estimate"), rate.get("confidence") or 0.0
-        how = f"estimate {est:.1%}, {conf:.1%} conf." if est is not None else "estimate"
+        how = f"estimate {est:.1%}, confidence {percent_floor(conf)}" if est is not None else "estimate"
     elif how == "exact-split":
         how = "exact"
     if not rate.get("complete", True):
         how += ", budget spent"
-    return sep.join([f"violated ≥ {rate['violated']:.1%}", f"holds ≥ {rate['holds']:.1%}", how])
+    return sep.join([f"violated ≥ {percent_floor(rate['violated'])}", f"holds ≥ {percent_floor(rate['holds'])}", how])

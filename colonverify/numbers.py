@@ -1,0 +1,53 @@
+"""How numbers are shown to people: rounded in the direction that keeps them true.
+
+A lower bound is rounded down and an upper bound up, with as many digits as it takes not to turn a
+nonzero share into ``0%`` or a share below one into ``100%``; a margin keeps three significant digits, so
+-0.00048 is shown as ``-0.00048``, never ``-0.000``. Human output only: JSON and CSV carry full values.
+"""
+
+from __future__ import annotations
+
+import math
+
+
+def format_margin(margin: float | None) -> str:
+    """A verdict's margin with its sign and three significant digits ('' when unknown)."""
+    if margin is None or not math.isfinite(margin):
+        return ""
+    return f"{margin:+.3g}"
+
+
+def significant(value: float | None, digits: int = 3) -> str:
+    """``value`` with ``digits`` significant digits ('-' when missing); a nonzero value never shows as 0."""
+    if value is None or not math.isfinite(value):
+        return "-"
+    return f"{value:.{digits}g}"
+
+
+def percent_floor(value: float) -> str:
+    """A lower bound on a fraction as a percentage, never rounded up: 0.99971 -> ``99.971%`` (not 100%),
+    0.00002 -> ``0.002%`` (not 0%); exactly 0 and 1 are ``0%`` and ``100%``."""
+    return _percent(value, "ROUND_FLOOR")
+
+
+def percent_ceil(value: float) -> str:
+    """An upper bound on a fraction as a percentage, never rounded down (``percent_floor``'s mirror)."""
+    return _percent(value, "ROUND_CEILING")
+
+
+def _percent(value: float, rounding: str) -> str:
+    """``value`` (its shortest decimal form) in percent, rounded in direction ``rounding`` to one decimal,
+    or to two significant digits of the value or of its distance to 100% where one decimal shows neither."""
+    import decimal
+
+    if not math.isfinite(value):
+        return "?"
+    if value <= 0.0:
+        return "0%"
+    if value >= 1.0:
+        return "100%"
+    p = decimal.Decimal(repr(float(value))) * 100
+    digits = max(1, 1 - (p.adjusted()), 1 - (100 - p).adjusted())  # adjusted(): the decimal exponent
+    text = format(p.quantize(decimal.Decimal(1).scaleb(-digits), rounding=rounding), "f")
+    whole, _, decimals = text.partition(".")
+    return f"{whole}.{decimals.rstrip('0') or '0'}%"
