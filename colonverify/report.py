@@ -50,10 +50,10 @@ def counterexample_summary(verdict: Verdict, n_outputs: int) -> str:
 
     For the colon task's shape (16 or 64 grid cells -> 5 actions) the chosen action by name and the
     input as the 4x4 or 8x8 image it is, so the bright row or column that explains the violation is
-    visible (two decimals; --json has every digit); for any other network the input and output values (shortened past 8,
-    all of them in ``--json``), without action names the property never defined. A counterexample on an
-    exact tie (margin 0: the forbidden action's score equals the best other score) says "tie", and names
-    the tied actions where there are names.
+    visible (two decimals; --json has every digit); for any other network the input and output values
+    (shortened past 8, all of them in ``--json``), without action names the property never defined. A
+    counterexample on an exact tie (margin 0: the forbidden action's score equals the best other score)
+    says "tie", and names the tied actions where there are names.
     """
     cex = verdict.counterexample
     if cex is None:

@@ -330,7 +330,7 @@ def _assert_ran_as_documented(snippet: Snippet, proc: subprocess.CompletedProces
         assert not path.is_file() or path.stat().st_size > 0, f"{out} is empty"
     if "--json" in snippet.argv or (snippet.stdout_to or "").endswith(".json"):
         json.loads(proc.stdout)
-    elif snippet.kind == "bash":
+    elif snippet.kind == "bash" and snippet.text.startswith("colonverify"):  # our output, not a script's
         assert_readable_at(WIDTH, proc.stdout, shown)
 
 

@@ -52,12 +52,20 @@ def main() -> None:
 
     try:
         code = app(standalone_mode=False)
+    except SystemExit as exc:  # Rich and Typer turn a closed stdout into exit 1, the "violated" verdict
+        if _broken_pipe(exc):
+            _exit_broken_pipe()
+        raise
     except typer.Exit as exc:
+        if _broken_pipe(exc):
+            _exit_broken_pipe()
         code = exc.exit_code
     except (typer.Abort, KeyboardInterrupt):
         sys.stderr.write("interrupted: finished results are kept; re-run the same command to resume\n")
         code = 130
     except Exception as exc:
+        if _broken_pipe(exc):
+            _exit_broken_pipe()
         # Click's usage errors (vendored by recent Typer versions): one line instead of a help panel
         if hasattr(exc, "format_message") and hasattr(exc, "exit_code"):
             message = exc.format_message()
@@ -72,11 +80,47 @@ def main() -> None:
                 f"internal error: {type(exc).__name__}: {detail} (run with --debug for the traceback)\n"
             )
             code = INTERNAL_ERROR
+    try:
+        sys.stdout.flush()  # here, where a closed pipe is caught, not at interpreter shutdown
+    except OSError as exc:
+        if not _broken_pipe(exc):
+            raise
+        _exit_broken_pipe()
     sys.exit(code if isinstance(code, int) else 0)
 
 
 INTERNAL_ERROR = 4
 """Exit code of an unexpected exception (a bug in colonverify, reported as such)."""
+
+BROKEN_PIPE = 128 + 13
+"""Exit code when stdout is closed by its reader (``colonverify select POOL | head``): 128 + SIGPIPE, as
+a process killed by SIGPIPE reports it in the shell, never a verdict code (0, 1, 3)."""
+
+
+def _broken_pipe(exc: BaseException | None) -> bool:
+    """Whether ``exc`` is, or was raised while handling, a write to a closed pipe (EPIPE)."""
+    import errno
+
+    seen = 0
+    while exc is not None and seen < 16:
+        if isinstance(exc, BrokenPipeError) or (isinstance(exc, OSError) and exc.errno == errno.EPIPE):
+            return True
+        exc = exc.__cause__ or exc.__context__
+        seen += 1
+    return False
+
+
+def _exit_broken_pipe() -> None:
+    """Exit quietly with BROKEN_PIPE: no traceback, no "Exception ignored" when the interpreter flushes
+    stdout at shutdown (stdout's descriptor now points at /dev/null)."""
+    import os
+    import sys
+
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError):
+        pass
+    sys.exit(BROKEN_PIPE)
 
 
 # Each module registers its commands on ``app`` when imported.

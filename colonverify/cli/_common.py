@@ -196,6 +196,24 @@ def model_or_alias(model: str | None, alias: str | None, default: str) -> str:
 PolicyAliasOption = Annotated[str | None, typer.Option("--policy", hidden=True)]
 """The old spelling ``--policy MODEL`` of the positional model argument, still accepted."""
 
+OutAliasOption = Annotated[Path | None, typer.Option("--out", hidden=True)]
+"""The old spelling ``--out PATH`` of ``-o/--output`` (``train``, ``sim render``), still accepted."""
+
+
+def output_or_alias(output: Path | None, alias: Path | None, default: Path | None = None) -> Path | None:
+    """``-o/--output``, or its old spelling ``--out`` when that is given.
+
+    Raises:
+        UsageError: both are given and differ (``output`` other than its ``default``).
+    """
+    from colonverify.errors import UsageError
+
+    if alias is None:
+        return output
+    if output is not None and output != default and output != alias:
+        raise UsageError(f"give the output once: -o/--output {output} or --out {alias}, not both")
+    return alias
+
 
 def check_method(method: str) -> None:
     """Raise UsageError unless ``method`` names an engine."""

@@ -57,6 +57,23 @@ class _Option(TyperOption):
         return None
 
 
+METAVARS = {
+    "N": "a whole number: a count, a size, a seed",
+    "NUMBER": "a real number (a width, a threshold)",
+    "SECONDS": "a time in seconds",
+    "FILE": "a file to read or write",
+    "DIR": "a folder",
+    "PATH": "a file or a folder",
+    "NAME": "one of the names its help lists",
+    "LIST": "comma-separated values (or a range: --seeds 0-31)",
+    "HOST:PORT": "a network address",
+    "COLON": "a colon: colon0..colon3 or random:SEED",
+    "PROPERTY": "a property file (.vnnlib/.vnnlib.gz/.toml) or a folder of them",
+}
+"""The names every option of every command shows for its value (``--timeout SECONDS``), one vocabulary:
+what the value is, never the option's own name in capitals (``COUNT_TIMEOUT``) or a type."""
+
+
 def reflow(text: str | None) -> str | None:
     """Join the lines of each paragraph of a docstring, so that the terminal wraps them, not the source."""
     if text is None:

@@ -25,7 +25,7 @@ GAP = 2
 
 @dataclass(frozen=True)
 class Column:
-    """One table column: its header (``\\n`` splits it over lines), alignment, and whether it names the row."""
+    """One table column: its header (``\\n`` splits it over lines), alignment, whether it names the row."""
 
     header: str
     justify: str = "left"
@@ -65,7 +65,8 @@ def visible_width(text: str) -> int:
 def table_width(columns: Sequence[Column], rows: Sequence[Sequence[str]]) -> int:
     """Cells the column layout needs: each column as wide as its widest header line or cell, plus gaps."""
     widths = [
-        max([visible_width(c.header), *(visible_width(row[i]) for row in rows)]) for i, c in enumerate(columns)
+        max([visible_width(c.header), *(visible_width(row[i]) for row in rows)])
+        for i, c in enumerate(columns)
     ]
     return sum(widths) + GAP * (len(widths) - 1)
 
@@ -83,7 +84,7 @@ def print_table(
     *,
     width: int | None = None,
 ) -> None:
-    """``rows`` (cells in Rich markup, values escaped) under ``title``: as columns if they fit, else as blocks."""
+    """``rows`` (Rich markup, values escaped) under ``title``: as columns if they fit, else as blocks."""
     limit = width if width is not None else console.width
     if title:
         print_title(console, title)
@@ -110,7 +111,7 @@ def _column_layout(columns: Sequence[Column], rows: Sequence[Sequence[str]]) -> 
 
 
 def _block(columns: Sequence[Column], row: Sequence[str], width: int) -> list[str]:
-    """One row as lines: the key cells, then ``header value`` pairs wrapped at ``width`` (a pair is never split)."""
+    """One row as lines: the key cells, then ``header value`` pairs wrapped at ``width`` (never split)."""
     keys = [cell for c, cell in zip(columns, row, strict=True) if c.key and cell]
     lines = ["  ".join(keys)] if keys else []
     indent = "    "
@@ -177,3 +178,13 @@ def model_names(paths: Sequence[Any]) -> tuple[list[str], str]:
     if len(set(names)) != len(names):
         return shown, ""
     return names, root.rstrip("/") + "/"
+
+
+def stderr_progress(*columns: Any, quiet: bool = False) -> Any:
+    """A transient Rich progress bar on stderr, shown only on a terminal: a log or a pipe gets no bar and
+    no stray blank line (``quiet``: none either, e.g. under ``--json`` or ``--no-progress``)."""
+    from rich.console import Console
+    from rich.progress import Progress
+
+    console = Console(stderr=True)
+    return Progress(*columns, console=console, transient=True, disable=quiet or not console.is_terminal)

@@ -43,7 +43,10 @@ def check(
     timeout: Annotated[float, typer.Option(metavar="SECONDS", help="Seconds per property.", min=0.0)] = 60.0,
     as_json: Annotated[bool, typer.Option("--json", help="Print the results as one JSON object.")] = False,
     result_file: Annotated[
-        Path | None, typer.Option(help="Also write the VNN-COMP result file (needs exactly one property).")
+        Path | None,
+        typer.Option(
+            metavar="FILE", help="Also write the VNN-COMP result file (needs exactly one property)."
+        ),
     ] = None,
     count: Annotated[
         bool,
@@ -56,7 +59,9 @@ def check(
     count_timeout: Annotated[
         float | None,
         typer.Option(
-            help="Seconds per property for --count, besides --timeout (default: --timeout).", min=0.0
+            metavar="SECONDS",
+            help="Seconds per property for --count, besides --timeout (default: --timeout).",
+            min=0.0,
         ),
     ] = None,
     count_method: Annotated[
@@ -68,7 +73,7 @@ def check(
             "bounds at a stated confidence).",
         ),
     ] = "auto",
-    seed: Annotated[int, typer.Option(help="Seed for the engines' random choices.", min=0)] = 0,
+    seed: Annotated[int, typer.Option(metavar="N", help="Seed for the engines' random choices.", min=0)] = 0,
     certificate: Annotated[
         Path | None,
         typer.Option(
@@ -88,6 +93,7 @@ def check(
             max=MAX_PROCESSES,
         ),
     ] = 1,
+    no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bar on stderr.")] = False,
 ) -> None:
     """Verify one model against safety properties.
 
@@ -127,9 +133,10 @@ def check(
             raise UsageError(f"--result-file needs exactly one property, got {len(props)} (pick one with -p)")
         options = VerifyOptions(method=method, timeout=timeout, seed=seed)
         results = []
-        for path, p in _progress(props, as_json):
+        quiet = as_json or no_progress  # no progress bars on stderr
+        for path, p in _progress(props, quiet):
             results.append((path, p, verify_parallel(loaded, p, options, jobs)))
-        rates = [None] * len(results) if counting is None else _rates(loaded, results, counting, as_json)
+        rates = [None] * len(results) if counting is None else _rates(loaded, results, counting, quiet)
         if result_file is not None:
             write_atomic(result_file, vnncomp_result(results[0][2]))
         if certificate is not None:
@@ -152,12 +159,13 @@ def check(
 
 
 def _progress(items: list, quiet: bool):
+    """The items, with a progress bar on stderr (none when ``quiet``: --json, --no-progress)."""
     if quiet or len(items) < 2:  # one property (a VNN-COMP instance): no bar, no import of it
         yield from items
         return
-    from rich.progress import Progress
+    from colonverify.cli._output import stderr_progress
 
-    with Progress(transient=True) as progress:
+    with stderr_progress() as progress:
         task = progress.add_task("verifying", total=len(items))
         for item in items:
             progress.update(task, description=f"verifying {plain(item[1].name)}")
@@ -167,20 +175,14 @@ def _progress(items: list, quiet: bool):
 
 def _rates(loaded, results: list, counting, quiet: bool) -> list:
     """Each property's violation rate (JSON), measured after every verdict, with a progress bar on stderr."""
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn
 
+    from colonverify.cli._output import stderr_progress
     from colonverify.verify.count import measure_rate
 
     rates = []
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TimeElapsedColumn(),
-        console=Console(stderr=True),
-        transient=True,
-        disable=quiet,
-    ) as progress:
+    columns = (TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn())
+    with stderr_progress(*columns, quiet=quiet) as progress:
         for _path, p, v in results:
             task = progress.add_task(f"counting {plain(p.name)}", total=1.0)
             rate = measure_rate(
@@ -192,28 +194,57 @@ def _rates(loaded, results: list, counting, quiet: bool) -> list:
 
 
 def _print_table(model: str, network, results: list, rates: list | None) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
-    from colonverify.report import STATUS_STYLE, STATUS_WORD, counterexample_summary, format_margin
+    """One row per property (short cells only), then what each verdict rests on below it: the
+    counterexample as the image it is, the reason of an unknown, the violation rate."""
+    from colonverify.cli._output import Column, print_table, print_title, stdout_console
+    from colonverify.numbers import format_margin
+    from colonverify.report import STATUS_STYLE, STATUS_WORD, counterexample_summary
     from colonverify.verify.count import format_rate
 
-    table = Table(title=plain(f"{model}  ({network.describe()})"))
-    columns = ["property", "verdict", "engine", "time", "margin", "counterexample / note"]
-    if rates is not None:
-        columns.insert(5, "violation rate")
-    for col in columns:
-        table.add_column(col)
-    for i, (_path, p, v) in enumerate(results):
-        row = [
+    console = stdout_console()
+    columns = [
+        Column("property", key=True),
+        Column("verdict"),
+        Column("engine"),
+        Column("time", justify="right"),
+        Column("margin", justify="right"),
+    ]
+    rows = [
+        [
             plain(p.name),
             f"[{STATUS_STYLE[v.status]}]{STATUS_WORD[v.status]}[/]",
             plain(v.method),
-            f"{v.time_s:.2f}s",
+            f"{v.time_s:.2f} s",
             format_margin(v.margin),
-            plain(counterexample_summary(v, network.output_dim)),  # a note may quote a path or a name
         ]
-        if rates is not None:
-            row.insert(5, plain(format_rate(rates[i])))
-        table.add_row(*row)
-    Console().print(table)
+        for _path, p, v in results
+    ]
+    print_table(console, plain(f"{model} ({network.describe()})"), columns, rows)
+    for i, (_path, p, v) in enumerate(results):
+        summary = "" if v.status.holds else counterexample_summary(v, network.output_dim)
+        if v.status.holds:
+            summary = _proof_line(v)
+        rate = format_rate(rates[i], ", ") if rates is not None else ""
+        if not summary and not rate:
+            continue
+        first, _, rest = summary.partition("\n")
+        console.print()
+        print_title(console, f"{plain(p.name)} {STATUS_WORD[v.status]}: {plain(first)}".rstrip(": "))
+        for line in rest.split("\n") if rest else []:
+            console.print(f"  {plain(line)}", overflow="fold")
+        if rate:
+            print_title(console, f"  violation rate: {plain(rate)}")
+
+
+def _proof_line(v) -> str:
+    """What a "holds" rests on: the independent checker's report on its certificate."""
+    from colonverify.numbers import format_margin
+
+    report = v.checked
+    if report is None or v.certificate is None or not report.accepted:
+        return v.reason
+    leaves = f"{report.leaves} " + ("leaf" if report.leaves == 1 else "leaves")
+    return (
+        f"proof checked ({v.certificate.engine} certificate, {leaves}, certified margin "
+        f"{format_margin(report.worst)}, checked in {report.seconds:.2f} s)"
+    )

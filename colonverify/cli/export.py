@@ -20,7 +20,7 @@ def export(
         ),
     ],
     output: Annotated[
-        Path, typer.Option("--output", "-o", metavar="OUT", help="The ONNX file to write (.onnx).")
+        Path, typer.Option("--output", "-o", metavar="FILE", help="The ONNX file to write (.onnx).")
     ],
     activation: Annotated[
         str | None,

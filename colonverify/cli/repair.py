@@ -11,7 +11,7 @@ from typing import Annotated
 import typer
 
 from colonverify.cli import app
-from colonverify.cli._common import PropertyOption, one_colon, quiet_numpy, user_errors
+from colonverify.cli._common import PropertyOption, one_colon, plain, quiet_numpy, user_errors
 
 
 @app.command()
@@ -21,7 +21,7 @@ def repair(
     ],
     output: Annotated[
         Path,
-        typer.Option("--output", "-o", metavar="OUT", help="Repaired policy (.onnx) + OUT.json sidecar."),
+        typer.Option("--output", "-o", metavar="FILE", help="Repaired policy (.onnx) + its .json sidecar."),
     ],
     prop: PropertyOption = None,
     colon: Annotated[
@@ -31,15 +31,17 @@ def repair(
         int, typer.Option(metavar="N", help="Verify -> counterexamples -> update rounds at most.", min=1)
     ] = 20,
     timeout: Annotated[
-        float, typer.Option(metavar="SECONDS", help="Seconds per property of each exact check.", min=0.1)
-    ] = 30.0,
+        float,
+        typer.Option(metavar="SECONDS", help="Seconds per property of each round's exact check.", min=0.1),
+    ] = 60.0,
     episodes: Annotated[
         int, typer.Option(metavar="N", help="Episodes of the before/after evaluation.", min=1)
     ] = 50,
     seed: Annotated[int, typer.Option(metavar="N", help="Seed of every random choice.", min=0)] = 0,
-    method: Annotated[
+    strategy: Annotated[
         str,
         typer.Option(
+            "--strategy",
             metavar="NAME",
             help="patch: add a local patch on each violated box (the original's scores are kept exactly "
             "outside them); finetune: retrain the weights, same architecture.",
@@ -48,10 +50,11 @@ def repair(
     band: Annotated[
         float,
         typer.Option(
-            metavar="WIDTH", help="patch: L1 width around a box over which its patch fades out.", min=1e-6
+            metavar="NUMBER", help="patch: L1 width around a box over which its patch fades out.", min=1e-6
         ),
     ] = 0.01,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as one JSON object.")] = False,
+    method_alias: Annotated[str | None, typer.Option("--method", hidden=True)] = None,
 ) -> None:
     """Repair a policy until every property is proved (exit 0), or the budget ends (exit 1, best attempt
     written and marked unverified). Exit 2 on bad input."""
@@ -67,8 +70,12 @@ def repair(
             raise UsageError(f"--output {output} must end in .onnx (the repaired policy is written as ONNX)")
         if not math.isfinite(timeout):
             raise UsageError(f"--timeout must be finite, got {timeout}")
+        if method_alias is not None and strategy not in ("patch", method_alias):
+            raise UsageError("--method is the old name of --strategy: give one of them, not both")
+        method = method_alias if method_alias is not None else strategy  # --method: its old spelling
+        option = "--strategy" if method_alias is None else "--method"
         if method not in METHODS:
-            raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+            raise UsageError(f"{option} must be one of {', '.join(METHODS)}, got {method!r}")
         if not math.isfinite(band):
             raise UsageError(f"--band must be finite, got {band}")
         refuse_inputs(output, "--output", [model, *(prop or [])])
@@ -90,12 +97,34 @@ def repair(
     if as_json:
         typer.echo(json.dumps(doc, indent=1))
     else:
-        state = "verified" if doc["verified"] else "NOT verified (best attempt written)"
-        typer.echo(
-            f"{doc['output']}: {state} by {doc['method']} after {doc['rounds']} rounds; action agreement "
-            f"{doc['agreement']:.3f} on {doc['agreement_states']} visited states; success "
-            f"{doc['before']['success_rate']:.2f} -> "
-            f"{doc['after']['success_rate']:.2f}, contacts {doc['before']['mean_contacts']:.1f} -> "
-            f"{doc['after']['mean_contacts']:.1f} ({doc['time_s']:.1f} s)"
-        )
+        _print_result(doc)
     raise typer.Exit(code=0 if doc["verified"] else 1)
+
+
+def _print_result(doc: dict) -> None:
+    """What repair did, in short lines: the verdict and its cost, then behaviour before and after."""
+    from colonverify.cli._output import Column, print_table, print_title, stdout_console
+
+    console = stdout_console()
+    if doc.get("already_safe"):
+        state = "already safe, unchanged (every property proved)"
+    else:
+        state = "verified" if doc["verified"] else "NOT verified (best attempt written)"
+        rounds = f"{doc['rounds']} round{'' if doc['rounds'] == 1 else 's'}"
+        patches = doc.get("patches") or 0
+        made = f", {patches} patch{'' if patches == 1 else 'es'}" if doc["method"] == "patch" else ""
+        state = f"{state} by {doc['method']} after {rounds}{made}"
+    print_title(console, f"{state} in {doc['time_s']:.1f} s")
+    print_title(console, f"wrote {plain(doc['output'])}")
+    print_title(
+        console,
+        f"action agreement with the original: {doc['agreement']:.3f} on {doc['agreement_states']} "
+        "visited states",
+    )
+    rows = [
+        ["success", f"{doc['before']['success_rate']:.2f}", f"{doc['after']['success_rate']:.2f}"],
+        ["contacts", f"{doc['before']['mean_contacts']:.1f}", f"{doc['after']['mean_contacts']:.1f}"],
+    ]
+    columns = [Column("metric", key=True), Column("before", justify="right")]
+    columns.append(Column("after", justify="right"))
+    print_table(console, None, columns, rows)

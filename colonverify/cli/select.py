@@ -38,7 +38,10 @@ def select(
     workers: Annotated[
         int | None,
         typer.Option(
-            help="Worker processes (default: number of cores; 0: in this process).", min=0, max=MAX_PROCESSES
+            metavar="N",
+            help="Worker processes (default: number of cores; 0: in this process).",
+            min=0,
+            max=MAX_PROCESSES,
         ),
     ] = None,
     jobs: Annotated[
@@ -52,23 +55,30 @@ def select(
         ),
     ] = 1,
     top: Annotated[
-        int | None, typer.Option(help="Keep only the N best safe models in the selection.", min=1)
+        int | None,
+        typer.Option(metavar="N", help="Keep only the N best safe models in the selection.", min=1),
     ] = None,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print the selection as one JSON object on stdout.")
     ] = False,
     csv_path: Annotated[
-        Path | None, typer.Option("--csv", help="Also write one row per (model, property).")
+        Path | None, typer.Option("--csv", metavar="FILE", help="Also write one row per (model, property).")
     ] = None,
     report: Annotated[
-        Path | None, typer.Option(help="Write an HTML report (tables and figures) into this folder.")
+        Path | None,
+        typer.Option(
+            metavar="PATH", help="Write an HTML report (tables and figures) into this folder (or .html file)."
+        ),
     ] = None,
     export_safe: Annotated[
         Path | None,
-        typer.Option(help="Copy the selected models, sidecars and certificates into this folder."),
+        typer.Option(
+            metavar="DIR", help="Copy the selected models, sidecars and certificates into this folder."
+        ),
     ] = None,
     store: Annotated[
-        Path | None, typer.Option(help="Results database (default: POOL/.colonverify/results.sqlite).")
+        Path | None,
+        typer.Option(metavar="FILE", help="Results database (default: POOL/.colonverify/results.sqlite)."),
     ] = None,
     rebuild: Annotated[
         bool, typer.Option("--rebuild", help="Ignore stored results; verify everything again.")
@@ -83,21 +93,29 @@ def select(
     ] = False,
     count_timeout: Annotated[
         float | None,
-        typer.Option(help="Seconds per pair for --count, besides --timeout (default: --timeout).", min=0.0),
+        typer.Option(
+            metavar="SECONDS",
+            help="Seconds per pair for --count, besides --timeout (default: --timeout).",
+            min=0.0,
+        ),
     ] = None,
     count_method: Annotated[
         str,
         typer.Option(metavar="NAME", help="--count: auto, exact or estimate (as in colonverify check)."),
     ] = "auto",
-    seed: Annotated[int, typer.Option(help="Seed for the engines' random choices.", min=0)] = 0,
+    seed: Annotated[int, typer.Option(metavar="N", help="Seed for the engines' random choices.", min=0)] = 0,
     executor: Annotated[
-        str, typer.Option(help="local (worker processes) or ray (colonverify[cluster]).")
+        str, typer.Option(metavar="NAME", help="local (worker processes) or ray (colonverify\\[cluster]).")
     ] = "local",
     address: Annotated[
-        str | None, typer.Option(help="Ray cluster address (default: start a local Ray).")
+        str | None,
+        typer.Option(metavar="HOST:PORT", help="Ray cluster address (default: start a local Ray)."),
     ] = None,
     eval_csv: Annotated[
-        Path | None, typer.Option(help="`colonverify eval --csv` output to show as Table I in the report.")
+        Path | None,
+        typer.Option(
+            metavar="FILE", help="`colonverify eval --csv` output to show as Table I in the report."
+        ),
     ] = None,
     no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bar on stderr.")] = False,
 ) -> None:
@@ -423,78 +441,109 @@ def _fmt(v: Any, digits: int = 3) -> str:
 
 
 def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -> None:
-    from rich.console import Console
-    from rich.table import Table
+    """Table II, the ranked safe models and why the others are not safe, at the console's width.
 
+    Models are named relative to the folder they share and properties by what tells them apart (``up``
+    of ``theta_up``), with one line saying so: nothing is cut, so two rows or columns never look alike.
+    """
     from colonverify.cli._common import METRIC_LABELS
-    from colonverify.paths import display_path
+    from colonverify.cli._output import (
+        Column,
+        common_prefix_labels,
+        model_names,
+        print_table,
+        print_title,
+        stdout_console,
+    )
     from colonverify.select import ranked_safe
     from colonverify.verify.count import format_rate
 
-    console = Console(width=None if sys.stdout.isatty() else 120)
+    console = stdout_console()
     run = doc["run"]
+    labels, prefix = common_prefix_labels(names)
+    label_of = dict(zip(names, labels, strict=True))
+
+    def label(r: dict) -> str:  # a pair's property as its column says it
+        return label_of.get(r["property"], r["property"])
+
+    shown_names, root = model_names([m.model.path for m in results])
+    name_of = {id(m): n for m, n in zip(results, shown_names, strict=True)}
+
     counted = f", {run['counted']} violation rates measured" if run["count"] else ""
-    table = Table(
-        title=f"Table II: models violating each property; {run['pairs']} pairs, "
-        f"{run['reused']} from the store, {run['verified']} verified{counted} in {run['wall_s']:.1f}s"
+    print_title(
+        console,
+        f"{run['pairs']} (model, property) pairs: {run['reused']} from the store, {run['verified']} verified"
+        f"{counted}, in {run['wall_s']:.1f} s",
     )
-    table.add_column("group")
-    for name in names:
-        table.add_column(plain(name), justify="right")
-    for col in ("undecided", "errors", "safe", "total"):
-        table.add_column(col, justify="right")
-    for group, row in doc["table"].items():
-        table.add_row(
+    if root:
+        print_title(console, f"models in {plain(root)}")
+    console.print()
+    title = "Table II: models violating each property"
+    if prefix:
+        title += f" (column X is property {plain(prefix)}X)"
+    columns = [Column("group", key=True)]
+    columns += [Column(plain(label), justify="right") for label in labels]
+    columns += [Column(c, justify="right") for c in ("undecided", "errors", "safe", "total")]
+    rows = [
+        [
             plain(group),
             *[str(row[n]) for n in names],
             str(row["undecided"]),
             f"[bold red]{row['errors']}[/]" if row["errors"] else "0",
             f"[bold green]{row['safe']}[/]" if row["safe"] else "0",
             str(row["total"]),
-        )
-    console.print(table)
+        ]
+        for group, row in doc["table"].items()
+    ]
+    print_table(console, title, columns, rows)
 
     safe = ranked_safe(results)
     shown = safe[:top] if top else safe
-    ranked = Table(
-        title=f"Safe models (every property holds), best first ({len(safe)} safe"
-        + (f", top {top} selected)" if top else ")")
+    console.print()
+    title = f"Safe models (every property holds), best first: {len(safe)} safe" + (
+        f", top {top} selected" if top else ""
     )
-    metrics = ("success_rate", "mean_contacts", "mean_path_ratio", "normalized_distance")
-    for col in ("rank", "model", "group", *(METRIC_LABELS[k] for k in metrics)):
-        ranked.add_column(
-            col,
-            justify="left" if col in ("model", "group") else "right",
-            overflow="fold" if col == "model" else "ellipsis",
-        )
-    for i, m in enumerate(shown, 1):
-        x = m.model.metrics
-        ranked.add_row(
-            str(i),
-            plain(display_path(m.model.path)),
-            plain(m.model.group),
-            *(_fmt(x.get(k), 1 if k == "mean_contacts" else 3) for k in metrics),
-        )
-    console.print(ranked if shown else "[bold red]no safe model[/]")
+    if not shown:
+        print_title(console, f"{title}\n[bold red]no safe model[/]")
+    else:
+        metrics = ("success_rate", "mean_contacts", "mean_path_ratio", "normalized_distance")
+        columns = [Column("rank", justify="right", key=True), Column("model", key=True), Column("group")]
+        columns += [Column(METRIC_LABELS[k].replace(" ", "\n"), justify="right") for k in metrics]
+        rows = [
+            [
+                str(i),
+                plain(name_of[id(m)]),
+                plain(m.model.group),
+                *(_fmt(m.model.metrics.get(k), 1 if k == "mean_contacts" else 3) for k in metrics),
+            ]
+            for i, m in enumerate(shown, 1)
+        ]
+        print_table(console, title, columns, rows)
 
     unsafe = [m for m in results if not m.safe]
     if unsafe:
-        why = Table(title="Models that are not safe")
-        columns = ["model", "group", "violated", "undecided / errors"]
+        console.print()
+        columns = [
+            Column("model", key=True),
+            Column("group"),
+            Column("violated"),
+            Column("undecided / errors"),
+        ]
         if run["count"]:
-            columns.insert(3, "violation rate (share of the precondition)")
-        for col in columns:
-            why.add_column(col, overflow="fold" if col == "model" else "ellipsis")
+            columns.insert(3, Column("violation rate"))
+        rows = []
         for m in unsafe:
             row = [
-                plain(display_path(m.model.path)),
+                plain(name_of[id(m)]),
                 plain(m.model.group),
-                plain(", ".join(r["property"] for r in m.violated) or "-"),
-                plain(", ".join(f"{r['property']}: {r['status']}" for r in m.undecided + m.errors) or "-"),
+                plain(", ".join(label(r) for r in m.violated) or "-"),
+                plain(", ".join(f"{label(r)}: {r['status']}" for r in m.undecided + m.errors) or "-"),
             ]
             if run["count"]:
                 rated = [r for r in m.violated + m.undecided if r.get("violation_rate")]
-                rates = "\n".join(f"{r['property']}: {format_rate(r['violation_rate'], ', ')}" for r in rated)
-                row.insert(3, plain(rates))
-            why.add_row(*row)
-        console.print(why)
+                row.insert(
+                    3,
+                    plain("\n".join(f"{label(r)}: {format_rate(r['violation_rate'], ', ')}" for r in rated)),
+                )
+            rows.append(row)
+        print_table(console, "Models that are not safe", columns, rows)

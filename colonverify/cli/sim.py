@@ -11,10 +11,12 @@ import typer
 from colonverify.cli._common import (
     METRIC_LABELS,
     ColonOption,
+    OutAliasOption,
     PolicyAliasOption,
     PropertyOption,
     model_or_alias,
     one_colon,
+    output_or_alias,
     plain,
     user_errors,
 )
@@ -102,23 +104,30 @@ def _colon(name: str) -> Any:
 
 
 def _print_table(title: str, rows: dict[str, Any]) -> None:
-    from rich.console import Console
-    from rich.table import Table
+    from colonverify.cli._output import Column, print_table, stdout_console
 
-    table = Table(title=plain(title))
-    table.add_column("metric")
-    table.add_column("value", justify="right")
+    table = []
     for key, value in rows.items():
         if key == "runtime":  # per property: steps in the precondition / forbidden actions taken
             for name, counts in value.items():
-                table.add_row(
-                    plain(f"{name} hits / violations"),
-                    f"{counts['theta_hits']} / {counts['theta_violations']}",
+                table.append(
+                    [
+                        plain(f"{name} hits / violations"),
+                        f"{counts['theta_hits']} / {counts['theta_violations']}",
+                    ]
                 )
             continue
         label = METRIC_LABELS.get(key, key)
-        table.add_row(plain(label), f"{value:.3f}" if isinstance(value, float) else plain(value))
-    Console().print(table)
+        table.append([plain(label), _value(value)])
+    columns = [Column("metric", key=True), Column("value", justify="right")]
+    print_table(stdout_console(), plain(title), columns, table)
+
+
+def _value(value: Any) -> str:
+    """A metric for people: a rate of thousands without false decimals, a small value with three."""
+    if isinstance(value, float):
+        return f"{value:,.0f}" if abs(value) >= 1000 else f"{value:.3f}"
+    return plain(value)
 
 
 @sim_app.command("run")
@@ -140,8 +149,7 @@ def run(
     its precondition (theta_hits) and those where the policy took the forbidden action (theta_violations).
     """
     with user_errors():
-        from rich.progress import Progress
-
+        from colonverify.cli._output import stderr_progress
         from colonverify.env.baselines import evaluate_policy, make_policy
 
         policy = model_or_alias(policy, policy_alias, "lumen")
@@ -149,7 +157,7 @@ def run(
         pol = make_policy(policy, seed)
         config = _env_config(pol, grid)
         props = _monitored(prop, config)
-        with Progress(transient=True, console=_stderr_console()) as bar:
+        with stderr_progress() as bar:
             task = bar.add_task(f"{colon}: episodes", total=episodes)
             result = evaluate_policy(
                 pol,
@@ -210,7 +218,10 @@ def render(
     policy: PolicyArg = None,
     colon: ColonOption = "colon3",
     out: Annotated[
-        Path, typer.Option("--out", metavar="FILE", dir_okay=False, help="Output image (.png).")
+        Path,
+        typer.Option(
+            "--output", "-o", metavar="FILE", dir_okay=False, help="Output image (.png, .pdf or .svg)."
+        ),
     ] = Path("run.png"),
     seed: SeedOpt = 0,
     frames: Annotated[
@@ -219,6 +230,7 @@ def render(
     prop: PropertyOption = None,
     policy_alias: PolicyAliasOption = None,
     grid: GridOpt = None,
+    out_alias: OutAliasOption = None,
 ) -> None:
     """Run one episode and draw the colon, the tip's trajectory, contact points and endoscope frames.
 
@@ -231,8 +243,9 @@ def render(
         from colonverify.errors import UsageError
         from colonverify.paths import display_path
 
+        out = output_or_alias(out, out_alias, Path("run.png"))  # --out: the old spelling of -o/--output
         if out.suffix.lower() not in (".png", ".pdf", ".svg"):  # what matplotlib writes
-            raise UsageError(f"--out {out} must end in .png, .pdf or .svg")
+            raise UsageError(f"--output {out} must end in .png, .pdf or .svg")
         policy = model_or_alias(policy, policy_alias, "lumen")
         colon_model = _colon(one_colon(colon))
         pol = make_policy(policy, seed)
@@ -242,15 +255,16 @@ def render(
         )
         out.parent.mkdir(parents=True, exist_ok=True)
         plot_run(run_, out, title=f"{_policy_name(policy)} on {colon} (seed {seed})")
-        typer.echo(
-            f"success: {run_.success}  steps: {run_.steps}  contacts: {run_.contacts}  "
-            f"normalised distance: {run_.normalized_distance:.3f}  path ratio: {run_.path_ratio:.3f}  "
-            f"theta hits: {int(run_.theta_hit.sum())}  theta violations: {int(run_.theta_violation.sum())}"
+        _print_table(
+            f"{_policy_name(policy)} on {colon} (seed {seed}), one episode",
+            {
+                "success": bool(run_.success),
+                "steps": int(run_.steps),
+                "contacts": int(run_.contacts),
+                "normalized_distance": float(run_.normalized_distance),
+                "mean_path_ratio": float(run_.path_ratio),
+                "theta hits": int(run_.theta_hit.sum()),
+                "theta violations": int(run_.theta_violation.sum()),
+            },
         )
         typer.echo(f"wrote {display_path(out)}")
-
-
-def _stderr_console() -> Any:
-    from rich.console import Console
-
-    return Console(stderr=True)

@@ -16,9 +16,11 @@ from colonverify.cli._common import (
     METRIC_LABELS,
     ColonsAliasOption,
     ColonsOption,
+    OutAliasOption,
     check_output_dir,
     colon_list,
     one_colon,
+    output_or_alias,
     plain,
     print_error,
     print_warning,
@@ -51,10 +53,13 @@ def train(
         str, typer.Option(metavar="COLON", help="Training colon: colon0..colon3 or random:SEED.")
     ] = "colon3",
     seeds: Annotated[
-        str, typer.Option(metavar="SEEDS", help="Seeds, one policy each: 0-31, 0,3,5 or 7.")
+        str, typer.Option(metavar="LIST", help="Seeds, one policy each: 0-31, 0,3,5 or 7.")
     ] = "0",
     out: Annotated[
-        Path, typer.Option(metavar="DIR", help="Pool folder (created; finished seeds are skipped).")
+        Path,
+        typer.Option(
+            "--output", "-o", metavar="DIR", help="Pool folder (created; finished seeds are skipped)."
+        ),
     ] = Path("pool"),
     workers: Annotated[
         int | None,
@@ -66,7 +71,9 @@ def train(
         int | None,
         typer.Option(metavar="N", help=f"Env steps per policy (default 500000; {_DEFAULTS_DOC}).", min=1),
     ] = None,
-    hidden: Annotated[str, typer.Option(metavar="WIDTHS", help="Hidden widths of the MLPs.")] = "64,64",
+    hidden: Annotated[
+        str, typer.Option(metavar="LIST", help="Hidden widths of the MLPs, comma-separated.")
+    ] = "64,64",
     grid: Annotated[
         int,
         typer.Option(
@@ -80,7 +87,8 @@ def train(
     cost_limit: Annotated[
         float,
         typer.Option(
-            metavar="D", help="L-PPO episodic cost threshold d (default 25 binds here; the paper's: 500)."
+            metavar="NUMBER",
+            help="L-PPO episodic cost threshold d (default 25 binds here; the paper's: 500).",
         ),
     ] = 25.0,
     lagrange: Annotated[
@@ -93,11 +101,11 @@ def train(
     no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bars on stderr.")] = False,
     population: Annotated[
         str,
-        typer.Option(metavar="K", help="Seeds trained together as one batched learner (a job): K or auto."),
+        typer.Option(metavar="N", help="Seeds trained together as one batched learner (a job): N or auto."),
     ] = str(DEFAULT_POPULATION),
     device: Annotated[str, typer.Option(metavar="NAME", help="Where the learner runs: cpu or cuda.")] = "cpu",
     executor: Annotated[
-        str, typer.Option(metavar="NAME", help="local (processes) or ray (colonverify[cluster]).")
+        str, typer.Option(metavar="NAME", help="local (processes) or ray (colonverify\\[cluster]).")
     ] = "local",
     address: Annotated[
         str | None, typer.Option(metavar="HOST:PORT", help="Ray cluster address (default: a local Ray).")
@@ -127,11 +135,14 @@ def train(
     force: Annotated[
         bool, typer.Option("--force", help="Retrain seeds that are already finished (overwrites them).")
     ] = False,
+    out_alias: OutAliasOption = None,
 ) -> None:
     """Train one policy per seed into a pool folder: NAME.onnx (the argmax policy's logits) + NAME.json.
 
     Seeds are trained in groups of --population members, one group per worker at a time. Re-running the
     same command resumes: seeds whose NAME.onnx and NAME.json exist are skipped (also within a group).
+    The table and --json give per seed its status and metrics and, for --certify policies, certified
+    (every property proved), repair_rounds, patches and certify_time_s (null without --certify).
     Exit code 0 when every seed is trained or skipped, 1 when some seed failed, 2 on bad input,
     130 interrupted (Ctrl-C or SIGTERM; finished policies are kept).
     """
@@ -160,12 +171,13 @@ def train(
 
             import_ray()
         one_colon(colon)  # raises UsageError for an unknown colon or a list
+        out = output_or_alias(out, out_alias, Path("pool"))  # --out: the old spelling of -o/--output
         seed_list = parse_seeds(seeds)
         from colonverify.properties import check_fits, load_properties
 
         if not certify:  # each policy is checked against this grid's shipped properties when it is saved
             load_properties(None, grid * grid, model=f"--grid {grid}")
-        check_output_dir(out, "--out", create=True)  # before any training: not after the first policy
+        check_output_dir(out, "--output", create=True)  # before any training: not after the first policy
         base = TrainConfig(
             algo=algo,
             colon=colon,
@@ -218,19 +230,9 @@ def train(
         if as_json:
             typer.echo(json.dumps(summary, indent=1))
         else:
-            _print_rows(
-                f"{algo} on {colon} -> {display_path(out)}",
-                summary,
-                (
-                    "name",
-                    "status",
-                    "success_rate",
-                    "mean_contacts",
-                    "normalized_distance",
-                    "env_steps",
-                    "wall_time_s",
-                ),
-            )
+            from colonverify.cli._output import stdout_console
+
+            _print_summary(stdout_console(), f"{algo} on {colon} -> {display_path(out)}", summary)
         failed = [o for o in outcomes if o.status == "failed"]
         for o in failed:
             print_error(f"{o.name}: {o.error}")
@@ -239,6 +241,9 @@ def train(
 
 
 def _summary_row(outcome: Any) -> dict[str, Any]:
+    """One seed of ``train --json``: its sidecar's numbers, and ``SeedOutcome.certification`` (``certified``,
+    ``repair_rounds``, ``patches``) with ``certify_time_s``, all null for a policy trained without
+    ``--certify``."""
     row: dict[str, Any] = {"name": outcome.name, "seed": outcome.seed, "status": outcome.status}
     side = outcome.sidecar or {}
     for key in (
@@ -252,9 +257,59 @@ def _summary_row(outcome: Any) -> dict[str, Any]:
         "wall_time_s",
     ):
         row[key] = side.get(key)
+    row.update(outcome.certification)
+    row["certify_time_s"] = side.get("certify_time_s") if row["certified"] is not None else None
     if outcome.error:
         row["error"] = outcome.error
     return row
+
+
+def _print_summary(console: Any, title: str, rows: list[dict[str, Any]]) -> None:
+    """``train``'s table, one row per seed (``_output.print_table``: columns when they fit, else a block
+    per seed); the certify columns when some seed has been through ``--certify``."""
+    from colonverify.cli._output import Column, print_table
+
+    def number(value: Any, digits: int) -> str:
+        return "-" if value is None else f"{value:.{digits}f}"
+
+    columns = [
+        Column("name", key=True),
+        Column("status"),
+        Column(METRIC_LABELS["success_rate"], justify="right"),
+        Column(METRIC_LABELS["mean_contacts"], justify="right"),
+        Column(METRIC_LABELS["normalized_distance"].replace(" ", "\n"), justify="right"),
+        Column("env steps", justify="right"),
+        Column("train s", justify="right"),
+    ]
+    certify = any(r["certified"] is not None for r in rows)
+    if certify:
+        columns += [
+            Column("certified"),
+            Column("repair\nrounds", justify="right"),
+            Column("patches", justify="right"),
+            Column("certify s", justify="right"),
+        ]
+    cells = []
+    for r in rows:
+        row = [
+            plain(r["name"]),
+            plain(r["status"]),
+            number(r["success_rate"], 3),
+            number(r["mean_contacts"], 2),
+            number(r["normalized_distance"], 3),
+            "-" if r["env_steps"] is None else str(r["env_steps"]),
+            number(r["wall_time_s"], 1),
+        ]
+        if certify:
+            proved = r["certified"]
+            row += [
+                "-" if proved is None else "yes" if proved else "[bold]no[/bold]",
+                "-" if r["repair_rounds"] is None else str(r["repair_rounds"]),
+                "-" if r["patches"] is None else str(r["patches"]),
+                number(r["certify_time_s"], 1),
+            ]
+        cells.append(row)
+    print_table(console, plain(title), columns, cells)
 
 
 EVAL_COLONS = ("colon0", "colon1", "colon2", "colon3")
@@ -284,14 +339,14 @@ def eval_(
         Path | None,
         typer.Option(
             "--eval-plot",
-            metavar="PNG",
+            metavar="FILE",
             help="Also draw this evaluation (success rate and contacts per colon and group) into this PNG.",
         ),
     ] = None,
     curves: Annotated[
         Path | None,
         typer.Option(
-            "--curves", metavar="PNG", help="Also draw the learning curves (return and cost) into this PNG."
+            "--curves", metavar="FILE", help="Also draw the learning curves (return and cost) into this PNG."
         ),
     ] = None,
     curves_alias: Annotated[Path | None, typer.Option("--plot", hidden=True)] = None,
@@ -299,16 +354,18 @@ def eval_(
 ) -> None:
     """Success rate, mean contacts and normalised distance of every model on every colon (greedy policy).
 
-    Default colons: colon0..colon3. Rows have keys model, path, algo, colon, success_rate, mean_contacts,
-    normalized_distance (and seed, episodes, mean_path_ratio, mean_steps). The table also summarises each
-    (algo, colon) as mean +- std over models. --eval-plot draws this evaluation; --curves draws the
-    training curves of the sidecars (--plot is its old name, still accepted).
+    Default colons: colon0..colon3. Rows have keys model (the path relative to the pool), path, group
+    (as in select's Table II: lppo+certify for train --certify policies), algo, colon, success_rate,
+    mean_contacts, normalized_distance (and seed, episodes, mean_path_ratio, mean_steps). With several
+    models the table also summarises each (group, colon) as mean ± std over models. --eval-plot draws
+    this evaluation; --curves draws the training curves of the sidecars (--plot is its old name, still
+    accepted).
     """
     with user_errors(), quiet_numpy():
         from colonverify.atomic import check_output_path, refuse_inputs
         from colonverify.errors import UsageError
         from colonverify.paths import display_path
-        from colonverify.train.evaluate import find_models, read_sidecar, summarize, write_csv
+        from colonverify.train.evaluate import pool_models, write_csv
 
         colons = colon_list(colon, colons_alias, default=EVAL_COLONS)
         if curves is not None and curves_alias is not None:
@@ -322,10 +379,9 @@ def eval_(
                 refuse_inputs(path, option, [pool])
                 if any(q is not None and Path(q).resolve() == Path(path).resolve() for _, q in outputs[:i]):
                     raise UsageError(f"{option} {path} is also another output of this command")
-        models = find_models(pool)
+        models = pool_models(pool)
         if curves is not None:
-            sidecars = {m: read_sidecar(m) for m in models}
-            if not any(d and d.get("curve") for d in sidecars.values()):
+            if not any(m.sidecar and m.sidecar.get("curve") for m in models):
                 raise UsageError(f"{curves_option}: no sidecar JSON with a learning curve in {pool}")
         rows = _eval_with_progress(models, colons, episodes, seed, quiet=as_json)
         if csv_path is not None:
@@ -333,8 +389,8 @@ def eval_(
         if curves is not None:
             from colonverify.train.plots import plot_curves
 
-            docs = [{"name": m.name, **d} for m, d in sidecars.items() if d]
-            lacking = [m.name for m, d in sidecars.items() if not d]
+            docs = [{"name": m.rel, **m.sidecar, "group": m.group} for m in models if m.sidecar]
+            lacking = [m.rel for m in models if not m.sidecar]
             for note in plot_curves(docs, curves, without_sidecar=lacking):
                 print_warning(f"{curves_option} {display_path(curves)}: {note}")
         if eval_plot is not None:
@@ -345,57 +401,85 @@ def eval_(
         if as_json:
             typer.echo(json.dumps(rows, indent=1))
         else:
-            keys = ("model", "algo", "colon", "success_rate", "mean_contacts", "normalized_distance")
-            if len(rows) <= 40:
-                _print_rows(f"{display_path(pool)}: {episodes} episodes per colon", rows, keys)
-            _print_rows(
-                f"{display_path(pool)}: mean +- std over models",
-                [_pm(r) for r in summarize(rows)],
-                (
-                    "algo",
-                    "colon",
-                    "models",
-                    "success_rate",
-                    "mean_contacts",
-                    "normalized_distance",
-                    "share_90",
-                ),
-            )
+            from colonverify.cli._output import stdout_console
+
+            _print_eval(stdout_console(), display_path(pool), rows, len(models), episodes, csv_path)
             for path in (csv_path, curves, eval_plot):
                 if path is not None:
                     typer.echo(f"wrote {display_path(path)}")
 
 
-def _eval_with_progress(models: list[Path], colons: list[str], episodes: int, seed: int, quiet: bool) -> list:
-    from rich.console import Console
-    from rich.progress import Progress
-
+def _eval_with_progress(models: list[Any], colons: list[str], episodes: int, seed: int, quiet: bool) -> list:
+    from colonverify.cli._output import stderr_progress
     from colonverify.train.evaluate import evaluate_models
 
-    with Progress(transient=True, console=Console(stderr=True), disable=quiet) as bar:
+    with stderr_progress(quiet=quiet) as bar:
         task = bar.add_task("evaluating", total=len(models) * len(colons))
         return evaluate_models(models, colons, episodes, seed, on_done=lambda n: bar.advance(task, n))
 
 
-def _pm(entry: dict[str, Any]) -> dict[str, Any]:
-    out = dict(entry)
-    for key in ("success_rate", "mean_contacts", "normalized_distance"):
-        out[key] = f"{entry[key]:.3f} +- {entry[key + '_std']:.3f}"
-    return out
+EVAL_MODEL_ROWS = 40
+"""``eval`` prints the per-model table up to this many (model, colon) rows (all of them: --json, --csv)."""
+
+_EVAL_METRICS = (("success_rate", "success", 3, 3), ("mean_contacts", "contacts", 2, 1),
+                 ("normalized_distance", "normalised\ndistance", 3, 3))  # fmt: skip
+"""The metrics of ``eval``'s tables: row key, column header (``\\n`` splits it), decimals of a model's
+number and of a ``mean ± std`` over models (contacts as Table I of ``select --report``: 1 decimal)."""
 
 
-def _print_rows(title: str, rows: list[dict[str, Any]], keys: tuple[str, ...]) -> None:
-    from rich.console import Console
-    from rich.table import Table
+def _print_eval(
+    console: Any, pool: str, rows: list[dict[str, Any]], n_models: int, episodes: int, csv_path: Path | None
+) -> None:
+    """``eval``'s tables: the per-model numbers (one table per group, in the order of the groups), and,
+    with several models, the mean ± std over the models of each (group, colon)."""
+    from colonverify.cli._output import Column, print_table, print_title
+    from colonverify.train.evaluate import row_group, summarize
 
-    table = Table(title=plain(title))
-    for key in keys:
-        left = key in ("model", "name", "algo", "colon", "status")
-        table.add_column(METRIC_LABELS.get(key, key), justify="left" if left else "right")
-    for row in rows:
-        cells = []
-        for key in keys:
-            v = row.get(key)
-            cells.append("-" if v is None else f"{v:.3f}" if isinstance(v, float) else plain(v))
-        table.add_row(*cells)
-    Console().print(table)
+    per = f"{episodes} episode{'s' if episodes != 1 else ''} per colon"
+    metric_columns = [Column(header, justify="right") for _, header, _, _ in _EVAL_METRICS]
+    if len(rows) <= EVAL_MODEL_ROWS or n_models == 1:
+        title = f"{plain(pool)}: {per}" + ("" if n_models == 1 else ", per model")
+        print_title(console, title)
+        for group in sorted({row_group(r) for r in rows}):
+            mine = [r for r in rows if row_group(r) == group]
+            cells = [[plain(r["model"]), plain(r["colon"]), *_metric_cells(r)] for r in mine]
+            columns = [Column("model", key=True), Column("colon", key=True), *metric_columns]
+            print_table(console, f"group {plain(group)}", columns, cells)
+    else:
+        where = f"in --csv {plain(csv_path)}" if csv_path is not None else "with --json or --csv"
+        print_title(console, f"{plain(pool)}: {len(rows)} (model, colon) rows, each one {where}")
+    if n_models == 1:
+        return  # one model: its own numbers above, no spread over models to show
+    columns = [
+        Column("group", key=True),
+        Column("colon", key=True),
+        Column("models", justify="right"),
+        *metric_columns,
+        Column("share\n≥ 0.9", justify="right"),
+    ]
+    cells = [
+        [plain(e["group"]), plain(e["colon"]), str(e["models"]), *_metric_cells(e, summary=True)]
+        + [f"{e['share_90']:.2f}"]
+        for e in summarize(rows)
+    ]
+    title = (
+        f"{plain(pool)}: mean ± std over the models of each group ({per}); "
+        "share ≥ 0.9: of the models with success ≥ 0.9"
+    )
+    print_table(console, title, columns, cells)
+
+
+def _metric_cells(entry: dict[str, Any], summary: bool = False) -> list[str]:
+    """The metric cells of a row, or of a ``summary`` entry: ``mean ± std`` over its models, the mean alone
+    for a group of one model (whose std over models says nothing)."""
+    cells = []
+    for key, _, one, spread in _EVAL_METRICS:
+        value = entry.get(key)
+        if value is None:
+            cells.append("-")
+            continue
+        text = f"{value:.{spread if summary else one}f}"
+        if summary and entry["models"] > 1:
+            text += f" ± {entry[key + '_std']:.{spread}f}"
+        cells.append(text)
+    return cells

@@ -87,11 +87,16 @@ class NetworkPolicy:
         return np.argmax(self.network.forward(np.atleast_2d(obs)), axis=1).astype(np.int64)
 
 
+BUILTIN_POLICIES = ("lumen", "random")
+"""The policies named instead of a model file: lumen-following and uniformly random."""
+
+
 def make_policy(spec: str, seed: int | None = None) -> Policy:
     """``"lumen"``, ``"random"`` or a model file (``.onnx``/``.pt``) -> a policy.
 
     Raises:
-        ModelLoadError: the model file cannot be loaded or is not an n*n -> 5 network.
+        ModelLoadError: the model file cannot be loaded or is not an n*n -> 5 network (a name that is
+            no file but close to a built-in policy's, ``lumnen``, is answered with that name).
     """
     if spec == "lumen":
         return lumen_following
@@ -100,6 +105,12 @@ def make_policy(spec: str, seed: int | None = None) -> Policy:
     from colonverify.errors import ModelLoadError
     from colonverify.loaders import load_model
 
+    if not Path(spec).exists():
+        import difflib
+
+        close = difflib.get_close_matches(spec.lower(), BUILTIN_POLICIES, n=1, cutoff=0.6)
+        if close:
+            raise ModelLoadError(spec, f"no such model file; did you mean {close[0]!r}?")
     model = load_model(Path(spec))
     try:
         return NetworkPolicy(model.network)

@@ -151,9 +151,35 @@ def _draw_action(ax: Any, action: str, shape: tuple[int, ...], label: bool = Tru
         ax.text(0.03, 0.04, text, transform=ax.transAxes, fontsize=8, color="white", bbox=LABEL_BOX)
 
 
+FRAME_EDGE = {"color": "#333333", "linewidth": 0.8}
+"""The thin border drawn around every frame: a saturated (white) frame still stands out from the page."""
+
+
+def _frame_border(ax: Any) -> None:
+    """No ticks, and a thin dark border around the axes (instead of ``axis("off")``, which drops it)."""
+    ax.set_xticks([])
+    ax.set_yticks([])
+    for spine in ax.spines.values():
+        spine.set_visible(True)
+        spine.set_edgecolor(FRAME_EDGE["color"])
+        spine.set_linewidth(FRAME_EDGE["linewidth"])
+
+
 def plot_run(record: EpisodeRecord, out: str | Path, title: str = "") -> Path:
     """Write a PNG: top and side views of the colon with the trajectory and contacts, and the frames, each
-    with the action chosen there (an arrow and its name)."""
+    with the action chosen there (an arrow and its name). See ``draw_run``."""
+    import matplotlib.pyplot as plt
+
+    fig = draw_run(record, title)
+    out = Path(out)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def draw_run(record: EpisodeRecord, title: str = "") -> Any:
+    """The figure of ``plot_run`` (the caller closes it). The legend sits under the axes, outside them, so
+    it never hides a part of the path; every frame has a thin border (``FRAME_EDGE``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -164,8 +190,9 @@ def plot_run(record: EpisodeRecord, out: str | Path, title: str = "") -> Path:
 
     light_outline = [pe.withStroke(linewidth=2.5, foreground="white")]
     n = len(record.frames)
-    fig = plt.figure(figsize=(4.2 * 2 + 2.4 * n, 8.5))
+    fig = plt.figure(figsize=(4.2 * 2 + 2.4 * n, 9.0), layout="constrained")
     grid = fig.add_gridspec(2, 2 + n, width_ratios=[1.75, 1.75] + [1.0] * n)
+    legend: tuple[list, list] = ([], [])
     colon = record.colon
     goal = colon.point_at(colon.goal_s)
     for row, (axes, label) in enumerate((((0, 1), ("x (mm)", "y (mm)")), ((0, 2), ("x (mm)", "z (mm)")))):
@@ -198,14 +225,14 @@ def plot_run(record: EpisodeRecord, out: str | Path, title: str = "") -> Path:
         ax.set_ylabel(label[1])
         ax.set_title("top view" if row == 0 else "side view", fontsize=9)
         if row == 0:
-            ax.legend(fontsize=7, loc="best")
+            legend = ax.get_legend_handles_labels()
     for j, (k, image, cells) in enumerate(record.frames):
         ax = fig.add_subplot(grid[0, 2 + j])
         ax.imshow(image, cmap="gray", vmin=0.0, vmax=1.0)
         action = frame_action(record, k)
         _draw_action(ax, action, image.shape)
         ax.set_title(f"step {k}", fontsize=9)
-        ax.axis("off")
+        _frame_border(ax)
         ax = fig.add_subplot(grid[1, 2 + j])
         ax.imshow(cells, cmap="gray", vmin=0.0, vmax=1.0)
         size = 8 if cells.shape[0] <= 4 else 4.5  # 64 numbers of an 8x8 grid need the smaller type
@@ -214,16 +241,13 @@ def plot_run(record: EpisodeRecord, out: str | Path, title: str = "") -> Path:
             ax.text(cidx, r, f"{v:.2f}", ha="center", va="center", fontsize=size, color=colour)
         _draw_action(ax, action, cells.shape, label=False)
         ax.set_title(f"{cells.shape[0]}x{cells.shape[1]} observation", fontsize=9)
-        ax.set_xticks([])
-        ax.set_yticks([])
+        _frame_border(ax)
     status = "reached the end" if record.success else "did not reach the end"
     fig.suptitle(
         f"{title}: {status}, {record.steps} steps, {record.contacts} contacts, "
         f"normalised distance {record.normalized_distance:.2f}, path ratio {record.path_ratio:.2f}",
         fontsize=11,
     )
-    fig.tight_layout()
-    out = Path(out)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    handles, labels = legend
+    fig.legend(handles, labels, loc="outside lower center", ncols=min(4, max(1, len(labels))), fontsize=8)
+    return fig

@@ -7,6 +7,8 @@ import os
 from pathlib import Path
 
 from colonverify.errors import PropertyParseError
+from colonverify.observation import SIDES
+from colonverify.properties.actions import presentation_key
 from colonverify.properties.property import Box, HalfSpaces, Property, Region
 
 __all__ = [
@@ -77,8 +79,8 @@ def default_property_paths(n_inputs: int = 16, model: str | Path | None = None) 
             f"the network has {n_inputs} inputs, and the shipped colon properties are for {shipped} "
             "inputs: give the properties to check with -p",
         )
-    root = Path(__file__).resolve().parent.parent / "data" / "properties" / SHIPPED_GRIDS[n_inputs]
-    return [root / f"theta_{side}.vnnlib" for side in ("up", "down", "left", "right")]
+    root = _shipped_root() / SHIPPED_GRIDS[n_inputs]
+    return [root / f"theta_{side}.vnnlib" for side in SIDES]
 
 
 def load_properties(
@@ -104,17 +106,50 @@ def load_properties(
         if not found:
             raise PropertyParseError(p, "folder holds no .vnnlib or .toml property files")
         seen: set[str] = set()
+        in_folder = []
         for q in found:  # a property shipped in both formats is read once
             prop = load_property(q)
             if prop.fingerprint() not in seen:
                 seen.add(prop.fingerprint())
-                loaded.append((q, prop))
+                in_folder.append((q, prop))
+        loaded.extend(sorted(in_folder, key=lambda item: presentation_key(item[1])))
     return loaded
 
 
+def _shipped_root() -> Path:
+    """The folder of the shipped default properties (``data/properties``, all grids below it)."""
+    return Path(__file__).resolve().parent.parent / "data" / "properties"
+
+
+def is_shipped(source: str | Path | None) -> bool:
+    """Whether a property was read from the shipped defaults (``default_property_paths``: the user gave none).
+
+    Links are not followed: a path the user typed that leads there through a link (the repository's
+    ``properties/``) is the user's file, named as typed.
+    """
+    if source is None:
+        return False
+    return Path(os.path.abspath(source)).is_relative_to(_shipped_root())
+
+
 def check_fits(prop: Property, n_inputs: int, n_outputs: int, model: str | Path | None = None) -> None:
-    """Raise PropertyParseError if the property's variable counts differ from the network's."""
+    """Raise PropertyParseError if the property's variable counts differ from the network's.
+
+    For a shipped default property (the user gave none) the error is about ``model`` (when given): what
+    the model has and what the default colon properties need, with ``-p`` as the way out; a file inside
+    the package is not what the user has to fix.
+    """
     if (prop.n_inputs, prop.n_outputs) != (n_inputs, n_outputs):
+        if model is not None and is_shipped(prop.source):
+            has = [f"{n_inputs} inputs"] if prop.n_inputs != n_inputs else []
+            has += [f"{n_outputs} outputs"] if prop.n_outputs != n_outputs else []
+            side = math.isqrt(prop.n_inputs)
+            raise PropertyParseError(
+                model,
+                f"the model has {' and '.join(has)}, but the default colon properties need "
+                f"{prop.n_inputs} inputs ({side}x{side} observation) and {prop.n_outputs} outputs "
+                f"({prop.n_outputs} action scores); give -p PROPERTY for another network",
+            )
         which = f"the network {model}" if model is not None else "the network"
         raise PropertyParseError(
             prop.source,

@@ -183,13 +183,13 @@ def _adversarial(
         forbidden = forbidden_actions(prop) if prop is not None else []
         rule = f"forbids {' / '.join(forbidden)}" if forbidden else "violated"
         margin = r.get("margin_lower", r.get("margin"))
-        margin_text = f", margin {margin:.3g}" if isinstance(margin, (int, float)) else ""
+        margin_text = f", margin {_margin(margin)}" if _margin(margin) else ""
+        name = display_path(m.model.path)  # as every table of the report names the file
         fig.suptitle(
-            f"{m.model.rel}: {r['property']} {rule}{margin_text}\n"
-            "(outlined: the cells the property constrains)",
+            f"{name}: {r['property']} {rule}{margin_text}\n(outlined: the cells the property constrains)",
             fontsize=9,
         )
-        figures.append((f"{m.model.rel}: {r['property']}", _save(fig, out, f"adversarial_{k}.png")))
+        figures.append((f"{name}: {r['property']}", _save(fig, out, f"adversarial_{k}.png")))
     return figures, len(cases)
 
 
@@ -248,10 +248,14 @@ def _curves(results: list[ModelResult], out: Path | None) -> tuple[str | None, l
     from colonverify.atomic import write_atomic
     from colonverify.train.plots import plot_curves
 
-    docs = [{"name": m.model.rel, **(m.model.sidecar or {})} for m in results if m.model.sidecar]
+    docs = [
+        {"name": display_path(m.model.path), **m.model.sidecar, "group": m.model.group}
+        for m in results
+        if m.model.sidecar
+    ]
     if not any(d.get("curve") for d in docs):
         return None, []
-    lacking = [m.model.rel for m in results if not m.model.sidecar]
+    lacking = [display_path(m.model.path) for m in results if not m.model.sidecar]
     with tempfile.TemporaryDirectory(prefix="colonverify-report-") as tmp:  # plot_curves writes a file
         notes = plot_curves(docs, Path(tmp) / "learning_curves.png", without_sidecar=lacking)
         data = (Path(tmp) / "learning_curves.png").read_bytes()
@@ -260,11 +264,32 @@ def _curves(results: list[ModelResult], out: Path | None) -> tuple[str | None, l
     return base64.b64encode(data).decode(), notes
 
 
+def significant(value: float, digits: int = 3) -> str:
+    """``value`` with ``digits`` significant digits (``-0.00048``, ``0.0312``, ``12.3``): a nonzero value is
+    never shown as 0, and zero never as ``-0``."""
+    if value == 0:
+        return "0"
+    text = f"{value:.{digits}g}"
+    if "e" in text:  # 1e-05: the plain decimal reads better in a table, and it is not much longer
+        exponent = int(text.split("e")[1])
+        text = f"{value:.{max(0, digits - 1 - exponent)}f}" if -7 <= exponent < digits else text
+    return text
+
+
+def _number(v: float) -> str:
+    """A float cell: 3 decimals, or 3 significant digits where 3 decimals would show a nonzero value as 0;
+    never a negative zero."""
+    text = f"{v:.3f}"
+    if v != 0 and float(text) == 0:
+        return significant(v)
+    return "0.000" if text == "-0.000" else text
+
+
 def _table(headers: list[str], rows: list[list[Any]]) -> str:
     def cell(v: Any) -> str:
         if v is None:
             return "-"
-        return html.escape(f"{v:.3f}" if isinstance(v, float) else str(v))
+        return html.escape(_number(v) if isinstance(v, float) else str(v))
 
     head = "".join(f"<th>{html.escape(h)}</th>" for h in headers)
     body = "".join("<tr>" + "".join(f"<td>{cell(v)}</td>" for v in row) + "</tr>" for row in rows)
@@ -272,7 +297,8 @@ def _table(headers: list[str], rows: list[list[Any]]) -> str:
 
 
 EVAL_KEYS = ("algo", "colon", "success_rate", "mean_contacts", "normalized_distance")
-"""Columns of a ``colonverify eval --csv`` file that Table I needs."""
+"""Columns of a ``colonverify eval --csv`` file that Table I needs (``group`` too when there: older files
+have none, see ``read_eval_csv``)."""
 
 
 def _csv_text(headers: list[str], rows: list[list[Any]]) -> str:
@@ -284,7 +310,11 @@ def _csv_text(headers: list[str], rows: list[list[Any]]) -> str:
 
 
 def read_eval_csv(path: Path) -> list[dict[str, Any]]:
-    """The rows of a ``colonverify eval --csv`` file, numbers parsed.
+    """The rows of a ``colonverify eval --csv`` file, numbers parsed, each with its ``group``.
+
+    A file written before rows had a ``group`` column gets it from the model's sidecar when the row's
+    ``path`` still names the file (``group_of``, as ``select`` groups it: certified L-PPO apart), else
+    its ``algo``.
 
     Raises:
         UsageError: the file is missing or unreadable, lacks a column of ``EVAL_KEYS`` or has a non-number.
@@ -316,11 +346,28 @@ def read_eval_csv(path: Path) -> list[dict[str, Any]]:
                 r[key] = float(r[key])
             except ValueError:
                 raise UsageError(f"--eval-csv {path}:{i}: {key} {r[key]!r} is not a number") from None
+        if not r.get("group"):
+            r["group"] = _old_row_group(r, Path(path).parent)
     return rows
 
 
+def _old_row_group(row: dict[str, Any], csv_folder: Path) -> str:
+    """The group of a row of an eval CSV without a ``group`` column: ``group_of`` its model's sidecar when
+    ``path`` (as typed when it was written: from the current folder, or the CSV's) finds the file, else
+    its ``algo``."""
+    from colonverify.select.pool import group_of, read_sidecar
+
+    typed = Path(row.get("path") or "")
+    for model in (typed, csv_folder / typed) if row.get("path") else ():
+        if model.is_file():
+            return group_of(read_sidecar(model), model.resolve().parent.name or "pool")
+    return str(row["algo"])
+
+
 def table_one(results: list[ModelResult], eval_csv: Path | None) -> tuple[list[str], list[list[Any]], str]:
-    """Table I rows: per (algo, colon) mean +- std of distance and success (eval CSV, else the sidecars)."""
+    """Table I rows: per (group, colon) mean ± std of distance, success and contacts over the models (the
+    number alone for a group of one model), from the eval CSV, else the sidecars. Groups as Table II's
+    (``PoolModel.group``; ``read_eval_csv`` for a CSV)."""
     from colonverify.train.evaluate import summarize
 
     if eval_csv is not None:
@@ -328,23 +375,28 @@ def table_one(results: list[ModelResult], eval_csv: Path | None) -> tuple[list[s
         source = f"greedy evaluation ({eval_csv.name})"
     else:
         rows = [
-            {"algo": m.model.group, "colon": m.model.metrics.get("colon", "?"), **m.model.metrics}
+            {**m.model.metrics, "group": m.model.group, "colon": m.model.metrics.get("colon", "?")}
             for m in results
             if {"success_rate", "mean_contacts", "normalized_distance"} <= m.model.metrics.keys()
         ]
         source = "training-colon evaluation in the sidecars"
+
+    def spread(e: dict[str, Any], key: str, digits: int) -> str:
+        mean = f"{e[key]:.{digits}f}"
+        return mean if e["models"] == 1 else f"{mean} ± {e[key + '_std']:.{digits}f}"
+
     body = [
         [
-            e["algo"],
+            e["group"],
             e["colon"],
             e["models"],
-            f"{e['normalized_distance']:.3f} ± {e['normalized_distance_std']:.3f}",
-            f"{e['success_rate']:.3f} ± {e['success_rate_std']:.3f}",
-            f"{e['mean_contacts']:.1f} ± {e['mean_contacts_std']:.1f}",
+            spread(e, "normalized_distance", 3),
+            spread(e, "success_rate", 3),
+            spread(e, "mean_contacts", 1),
         ]
         for e in summarize(rows)
     ]
-    return ["algorithm", "colon", "models", "normalised distance", "success rate", "contacts"], body, source
+    return ["group", "colon", "models", "normalised distance", "success rate", "contacts"], body, source
 
 
 _CSS = """body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}
@@ -357,6 +409,14 @@ figcaption{font-size:0.85em;color:#555}.safe{color:#080;font-weight:bold}"""
 def _word(status: str) -> str:
     """A verdict's status as the tables say it: ``violated`` / ``holds`` (``sat`` / ``unsat`` in JSON)."""
     return {"sat": "violated", "unsat": "holds"}.get(status, status)
+
+
+def _margin(value: Any) -> str:
+    """A certified margin with 3 significant digits (``-0.000483``): a margin of a proof is small and its
+    sign is the evidence, so it is never rounded to 0; '' when unknown."""
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not np.isfinite(value):
+        return ""
+    return significant(float(value))
 
 
 def _certificates(results: list[ModelResult]) -> str:
@@ -380,7 +440,7 @@ def _certificates(results: list[ModelResult]) -> str:
                     name,
                     _word(r["status"]),
                     _word(c.get("status", "")),
-                    c.get("margin_upper", c.get("margin")),
+                    _margin(c.get("margin_upper", c.get("margin"))),
                     rt.get("theta_hits", ""),
                     rt.get("theta_violations", ""),
                 ]
@@ -435,7 +495,10 @@ def write_report(
             write_atomic(folder / "table1.csv", _csv_text(headers, rows))
         write_atomic(folder / "table2.csv", _csv_text(t2_headers, t2_rows))
     if rows:
-        parts.append(f"<h2>Table I: navigation</h2><p>Mean ± std over the models; {html.escape(source)}.</p>")
+        parts.append(
+            "<h2>Table I: navigation</h2><p>Mean ± std over the models of each group (groups as in "
+            f"Table II; a group of one model: its own numbers); {html.escape(source)}.</p>"
+        )
         parts.append(_table(headers, rows))
     parts.append(
         "<h2>Table II: formal verification</h2><p>Models violating each property, "

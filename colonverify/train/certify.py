@@ -22,6 +22,7 @@ distillation loss to the policy's own scores, until every property is proved or 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -338,27 +339,50 @@ def counterexamples(net: Network, prop: Property, timeout: float) -> list[np.nda
     return [v.counterexample.x] if v.counterexample is not None else []
 
 
-def exact_certificate(model: Any, props: list[Property], timeout: float) -> list[dict[str, Any]]:
-    """Verify ``model`` (a LoadedModel: replayed on its runtime) against every property; one entry each."""
+QUICK_CHECK_S = 2.0
+"""``train --certify``'s exact checks first give every property this many seconds (``exact_certificate``'s
+``quick``). A trained colon policy's properties are decided in 0.003-0.6 s (16 inputs) and violations
+found in ~0.06 s (64 inputs), while a hard one times out at the full 30 s: on a 64-input policy with one
+property violated, two others took 30 s each before the repair round that proved all four in 0.1 s
+(benchmarks/README.md, 2026-12-24)."""
+
+
+def exact_certificate(
+    model: Any, props: list[Property], timeout: float, quick: float | None = None
+) -> list[dict[str, Any]]:
+    """Verify ``model`` (a LoadedModel: replayed on its runtime) against every property; one entry each.
+
+    With ``quick`` (seconds, below ``timeout``) every property is first verified within ``quick``; those
+    left undecided (timeout, unknown) get the full ``timeout`` only when no property is violated: a
+    violated policy is not certified whatever they are (``train --certify`` changes it next), so they are
+    reported as that first verdict. Every ``unsat`` is a whole verdict (a checked proof) either way.
+    """
+    if quick is None or quick >= timeout:
+        return [_certificate_entry(model, p, timeout) for p in props]
+    first = [_certificate_entry(model, p, quick) for p in props]
+    if any(c["status"] == "sat" for c in first):
+        return first
+    return [
+        _certificate_entry(model, p, timeout) if c["status"] in ("timeout", "unknown") else c
+        for p, c in zip(props, first)
+    ]
+
+
+def _certificate_entry(model: Any, prop: Property, timeout: float) -> dict[str, Any]:
     from colonverify.verify import VerifyOptions, verify
 
-    out = []
-    for p in props:
-        v = verify(model, p, VerifyOptions(method="auto", timeout=timeout))
-        doc = v.to_json()
-        out.append(
-            {
-                "property": p.name,
-                "fingerprint": p.fingerprint(),
-                "status": doc["status"],
-                "engine": doc["method"],
-                "margin": doc.get("margin"),
-                "margin_upper": doc.get("margin_upper"),
-                "time_s": doc["time_s"],
-                "counterexample": doc["counterexample"]["input"] if doc["counterexample"] else None,
-            }
-        )
-    return out
+    doc = verify(model, prop, VerifyOptions(method="auto", timeout=timeout)).to_json()
+    return {
+        "property": prop.name,
+        "fingerprint": prop.fingerprint(),
+        "status": doc["status"],
+        "engine": doc["method"],
+        "margin": doc.get("margin"),
+        "margin_upper": doc.get("margin_upper"),
+        "time_s": doc["time_s"],
+        "proof_check_s": doc["proof"]["check_s"] if doc["proof"] else None,
+        "counterexample": doc["counterexample"]["input"] if doc["counterexample"] else None,
+    }
 
 
 def certified(certificate: list[dict[str, Any]]) -> bool:
@@ -389,13 +413,14 @@ def repair_policy(
     export_check: Any,
     loss: PropertyLoss | None = None,
     initial: list[dict[str, Any]] | None = None,
+    on_round: Callable[[int], None] | None = None,
 ) -> RepairResult:
     """Make ``actor`` satisfy ``props`` while keeping its scores on ``anchor_obs``; edits ``actor`` in place.
 
     Each round: ``export_check(actor)`` exports and exactly verifies the actor (returns a certificate);
     stop if every property is proved; else add the counterexamples to the buffer, and take
     ``repair_steps`` Adam steps on a distillation loss to the actor's own scores before the repair
-    (``logit_distillation``) plus the property loss.
+    (``logit_distillation``) plus the property loss. ``on_round(r)`` (optional) hears each round's start.
     """
     t0 = time.perf_counter()
     gen = torch.Generator().manual_seed(seed)
@@ -409,6 +434,8 @@ def repair_policy(
     rounds = 0
     while not certified(cert) and rounds < cfg.repair_rounds:
         rounds += 1
+        if on_round is not None:
+            on_round(rounds)
         loss.falsify(actor, rng)
         loss.refresh_frontier(actor)
         for i, c in enumerate(cert):  # last, so they sit at the front of the buffer (and get IBP boxes)
@@ -463,11 +490,29 @@ def _steps(
         opt.step()
 
 
-def certify_exported(result: Any, config: Any, onnx_path: Any) -> dict[str, Any]:
-    """``train --certify``'s last step: exact check of the exported file, repair rounds if needed.
+CertifyProgress = Callable[[str, int, int], None]
+"""``progress(phase, done, total)`` of ``certify_exported``: ``"exact check"``, ``"round 2/8"``,
+``"patching"``; ``done`` of ``total`` steps (``certify_steps``) are behind it."""
 
-    Returns the sidecar fields (``certified``, ``certificate``, ``repair_rounds``, ``certify_time_s``) and,
-    under ``network``, the Network of the final exported file (removed by the caller).
+
+def certify_steps(cfg: CertifyConfig) -> int:
+    """Steps ``certify_exported`` can take: the exact check, each repair round, the patch fallback."""
+    return 1 + cfg.repair_rounds + (1 if cfg.patch_fallback else 0)
+
+
+def certify_exported(
+    result: Any, config: Any, onnx_path: Any, progress: CertifyProgress | None = None
+) -> dict[str, Any]:
+    """``train --certify``'s last step: exact check of the exported file, repair rounds if needed, then
+    local patches if still not proved.
+
+    Returns the sidecar fields: ``certified``, ``certificate``, ``repair_rounds`` (rounds run),
+    ``patched`` and ``patches`` (local patches in the kept file, 0 when it is unpatched),
+    ``certify_time_s`` and ``certify_times_s`` (where that time went: ``exact_check`` the first check of
+    the trained policy, ``repair`` the rounds' falsifier, bounds and gradient steps, ``repair_checks`` the
+    rounds' exact checks, ``patch`` the patch fallback with its checks, ``proof_check`` the independent
+    proof checker's share of every check); and, under ``network``, the Network of the final exported
+    file (removed by the caller). ``progress`` hears every step.
     """
     from colonverify.env.baselines import NetworkPolicy, visited_observations
     from colonverify.loaders import load_model
@@ -477,49 +522,89 @@ def certify_exported(result: Any, config: Any, onnx_path: Any) -> dict[str, Any]
     props = config.property_list()
     t0 = time.perf_counter()
     actor = result.agent.actor
+    total = certify_steps(cfg)
+    spent = {"exact_check": 0.0, "repair": 0.0, "repair_checks": 0.0, "patch": 0.0, "proof_check": 0.0}
+
+    def say(phase: str, done: int) -> None:
+        if progress is not None:
+            progress(phase, done, total)
+
+    def check(model: Any, phase: str) -> list[dict[str, Any]]:
+        t = time.perf_counter()
+        cert = exact_certificate(model, props, cfg.check_timeout, quick=QUICK_CHECK_S)
+        spent[phase] += time.perf_counter() - t
+        spent["proof_check"] += sum(c["proof_check_s"] or 0.0 for c in cert)
+        return cert
 
     def export_check(a: nn.Sequential) -> list[dict[str, Any]]:
         export_onnx(a, onnx_path)
-        return exact_certificate(load_model(onnx_path), props, cfg.check_timeout)
+        return check(load_model(onnx_path), "repair_checks")
 
-    cert = exact_certificate(load_model(onnx_path), props, cfg.check_timeout)
+    say("exact check", 0)
+    cert = check(load_model(onnx_path), "exact_check")
     rounds = 0
     if not certified(cert) and cfg.repair_rounds > 0:
+        t = time.perf_counter()
         net = load_model(onnx_path).network
         anchors = visited_observations(NetworkPolicy(net), config.colon, 8192, seed=config.seed + 1)
         rep = repair_policy(
-            actor, props, cfg, anchors, config.seed, export_check, loss=result.property_loss, initial=cert
+            actor,
+            props,
+            cfg,
+            anchors,
+            config.seed,
+            export_check,
+            loss=result.property_loss,
+            initial=cert,
+            on_round=lambda r: say(f"round {r}/{cfg.repair_rounds}", r),
         )
         cert, rounds = rep.certificate, rep.rounds
-    patched = False
+        spent["repair"] += time.perf_counter() - t - spent["repair_checks"]
+    patches = 0
     if not certified(cert) and cfg.patch_fallback:
-        cert, patched = _patch_exported(onnx_path, props, cert, cfg.check_timeout)
+        say("patching", total - 1)
+        t = time.perf_counter()
+        cert, patches = _patch_exported(
+            onnx_path, props, cert, cfg.check_timeout, check=lambda m: check(m, "patch")
+        )
+        spent["patch"] = time.perf_counter() - t  # with its checks
     return {
         "certified": certified(cert),
         "certificate": [{k: v for k, v in c.items() if k != "counterexample"} for c in cert],
         "repair_rounds": rounds,
-        "patched": patched,
+        "patched": patches > 0,
+        "patches": patches,
         "certify_time_s": round(time.perf_counter() - t0, 3),
+        "certify_times_s": {k: round(v, 3) for k, v in spent.items()},
         "network": load_model(onnx_path).network,
     }
 
 
 def _patch_exported(
-    onnx_path: Any, props: list[Property], cert: list[dict[str, Any]], timeout: float
-) -> tuple[list[dict[str, Any]], bool]:
-    """Replace the exported file by its locally patched version if the exact check proves that one."""
+    onnx_path: Any,
+    props: list[Property],
+    cert: list[dict[str, Any]],
+    timeout: float,
+    check: Callable[[Any], list[dict[str, Any]]] | None = None,
+) -> tuple[list[dict[str, Any]], int]:
+    """Replace the exported file by its locally patched version if the exact check proves that one.
+
+    Returns the certificate of the file kept and its number of patches (0: the unpatched file was kept).
+    ``check(model)`` is the exact check (default: ``exact_certificate`` with ``timeout``).
+    """
     from colonverify.loaders import load_model
     from colonverify.loaders.onnx import save_onnx
     from colonverify.train.patch import patch_until_proved
 
     net = load_model(onnx_path).network
+    exact = check or (lambda model: exact_certificate(model, props, timeout))
 
     def write_check(candidate: Network) -> list[dict[str, Any]]:
         save_onnx(candidate, onnx_path)
-        return exact_certificate(load_model(onnx_path), props, timeout)
+        return exact(load_model(onnx_path))
 
-    _, patched, _, _ = patch_until_proved(net, props, cert, write_check)
+    _, patched, _, n_patches = patch_until_proved(net, props, cert, write_check)
     if certified(patched):
-        return patched, True
+        return patched, n_patches
     save_onnx(net, onnx_path)  # not proved either: the unpatched policy stays, marked uncertified
-    return cert, False
+    return cert, 0

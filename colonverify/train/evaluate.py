@@ -3,13 +3,18 @@
 Per (model, colon): success rate, mean contacts per episode (the cost) and the normalised distance
 (``colonverify.env.baselines.evaluate_policy``: the fraction of the centreline covered, 1 at the colon
 end), with the greedy (argmax) policy of the exported ONNX as loaded by the verification loader.
+
+A row names its model by the path relative to the pool (``lppo_cert/lppo_colon3_s000.onnx``: two files of
+the same name in two folders stay two models) and carries the model's ``group``, the one ``select``'s
+Table II uses (``colonverify.select.pool.group_of``: ``lppo+certify`` for ``train --certify`` policies,
+apart from plain ``lppo``). Summaries, figures and the report's Table I group by it (``row_group``).
 """
 
 from __future__ import annotations
 
 import csv
 import io
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +23,7 @@ import numpy as np
 ROW_KEYS = (
     "model",
     "path",
+    "group",
     "algo",
     "seed",
     "colon",
@@ -51,8 +57,37 @@ def read_sidecar(model: Path) -> dict[str, Any] | None:
     return read(model)
 
 
+def pool_models(path: Path) -> list[Any]:
+    """The ``PoolModel`` s of a pool folder or model file (``colonverify.select.pool.discover``): each with
+    its path relative to the pool, its sidecar and its group, as ``select`` sees them.
+
+    Raises:
+        UsageError: as ``find_models``.
+    """
+    from colonverify.select.pool import discover
+
+    return discover(path)
+
+
+def row_group(row: dict[str, Any]) -> str:
+    """The group of an evaluation row: its ``group`` (``group_of``), else (a CSV written before rows had
+    one) its ``algo``, else ``unknown``."""
+    return str(row.get("group") or row.get("algo") or "unknown")
+
+
+def _as_pool_model(model: Any) -> Any:
+    """``model`` as a ``PoolModel``: a bare path is named by its file name, grouped as ``discover`` would."""
+    from colonverify.select.pool import PoolModel, group_of
+
+    if isinstance(model, PoolModel):
+        return model
+    path = Path(model)
+    side = read_sidecar(path)
+    return PoolModel(path, path.name, group_of(side, path.resolve().parent.name or "pool"), side)
+
+
 def evaluate_models(
-    models: list[Path],
+    models: Sequence[Any],
     colons: list[str],
     episodes: int,
     seed: int = 0,
@@ -60,7 +95,9 @@ def evaluate_models(
 ) -> list[dict[str, Any]]:
     """One row per (model, colon) with the keys of ``ROW_KEYS`` (``algo`` from the sidecar or "unknown").
 
-    ``model`` is the file's name without suffix, ``path`` the file as typed from the current directory.
+    ``models`` are ``PoolModel`` s (``pool_models``) or model paths. ``model`` is the path relative to
+    the pool (a bare path: its file name), ``path`` the file as typed from the current directory,
+    ``group`` the model's group (``colonverify.select.pool.group_of``).
     """
     from colonverify.env.baselines import NetworkPolicy, evaluate_policy
     from colonverify.env.geometry import make_colon
@@ -70,8 +107,9 @@ def evaluate_models(
 
     colon_objs = {c: make_colon(c) for c in colons}
     rows = []
-    for model in models:
-        side = read_sidecar(model) or {}
+    for entry in models:
+        pm = _as_pool_model(entry)
+        model, side = pm.path, pm.sidecar or {}
         loaded = load_model(model)
         try:
             policy = NetworkPolicy(loaded.network)
@@ -81,8 +119,9 @@ def evaluate_models(
             ev = evaluate_policy(policy, colon_objs[colon], episodes=episodes, seed=seed)
             rows.append(
                 {
-                    "model": model.stem,
+                    "model": pm.rel,
                     "path": display_path(model),
+                    "group": pm.group,
                     "algo": side.get("algo", "unknown"),
                     "seed": side.get("seed"),
                     "colon": colon,
@@ -100,13 +139,17 @@ def evaluate_models(
 
 
 def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Mean and std over the models of each (algo, colon): success, contacts, distance, model count."""
+    """Mean and std over the models of each (group, colon): success, contacts, distance, model count.
+
+    The group is ``row_group`` (``lppo`` and ``lppo+certify`` apart); an entry's ``std`` over one model is
+    0 by definition, so tables show the mean alone where ``models`` is 1.
+    """
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for r in rows:
-        groups.setdefault((r["algo"], r["colon"]), []).append(r)
+        groups.setdefault((row_group(r), r["colon"]), []).append(r)
     out = []
-    for (algo, colon), rs in sorted(groups.items()):
-        entry: dict[str, Any] = {"algo": algo, "colon": colon, "models": len(rs)}
+    for (group, colon), rs in sorted(groups.items()):
+        entry: dict[str, Any] = {"group": group, "colon": colon, "models": len(rs)}
         for key in ("success_rate", "mean_contacts", "normalized_distance"):
             vals = np.array([r[key] for r in rs], dtype=float)
             entry[key] = float(vals.mean())

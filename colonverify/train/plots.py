@@ -1,17 +1,19 @@
 """The figures of a trained pool: learning curves (from the sidecars) and the greedy evaluation (Table I).
 
 One module for both because they are drawn from the same records of the same pool, grouped the same way
-(by algorithm, labelled ``PPO`` / ``L-PPO`` with their model counts), and both say what they leave out:
+(by the model's group, the one ``select``'s Table II uses: ``colonverify.select.pool.group_of``, so
+certified L-PPO is drawn apart from plain L-PPO; labelled ``PPO`` / ``L-PPO`` / ``L-PPO+certify`` with
+their model counts), and both say what they leave out:
 ``colonverify eval --curves`` and ``--eval-plot``, and the learning-curve figure of ``select --report``,
 call these functions. The simulator's own episode picture is ``colonverify.env.plot``.
 
 - ``plot_curves``: episodic return and cost per update (``curve.return`` / ``curve.cost``: the mean over
-  the episodes that ended in that rollout), mean +- std over each algorithm's policies, every group over
+  the episodes that ended in that rollout), mean ± std over each group's policies, every group over
   its own range of env steps (a group whose first episodes end late starts late; it is never dropped).
   The cost panel draws each L-PPO cost threshold as a dashed line. A model without a curve, or a group
   whose curve never saw a finished episode, is named in the figure and in the returned notes.
 - ``plot_evaluation``: per colon, success rate and mean contacts per episode as grouped bars (the mean
-  over each algorithm's models) with one dot per model.
+  over each group's models) with one dot per model.
 """
 
 from __future__ import annotations
@@ -39,8 +41,18 @@ def _plt() -> Any:
 
 
 def algo_label(algo: str) -> str:
-    """``PPO`` / ``L-PPO`` for the known algorithms, else the name as it is."""
-    return ALGO_LABELS.get(algo, algo)
+    """``PPO`` / ``L-PPO`` for the known algorithms (``L-PPO+certify`` for the group ``lppo+certify``),
+    else the name as it is."""
+    base, plus, rest = algo.partition("+")
+    return ALGO_LABELS.get(base, base) + plus + rest if base in ALGO_LABELS else algo
+
+
+def doc_group(doc: dict[str, Any]) -> str:
+    """The group of a sidecar: its ``group`` when the caller set it (``PoolModel.group``), else
+    ``group_of`` the sidecar (``lppo+certify`` for ``train --certify`` policies)."""
+    from colonverify.select.pool import group_of
+
+    return str(doc.get("group") or group_of(doc, "unknown"))
 
 
 def group_series(docs: Sequence[dict[str, Any]], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -71,8 +83,9 @@ def plot_curves(
     title: str | None = None,
     without_sidecar: Sequence[str] = (),
 ) -> list[str]:
-    """Draw return and cost (mean +- std over each algorithm's policies) against env steps into ``out``.
+    """Draw return and cost (mean ± std over each group's policies) against env steps into ``out``.
 
+    A sidecar's group is ``doc_group`` (a ``group`` key, else ``group_of`` the sidecar).
     ``sidecars`` may include some without a learning curve; ``without_sidecar`` names models that have no
     sidecar at all. Returns the notes on what the figure does not show (also printed at its foot), e.g.
     ``2 models have no learning curve: a.onnx, b.onnx``; empty when everything is drawn.
@@ -85,7 +98,7 @@ def plot_curves(
     no_curve = list(without_sidecar)
     for doc in sidecars:
         if _has_curve(doc):
-            groups.setdefault(doc.get("algo", "unknown"), []).append(doc)
+            groups.setdefault(doc_group(doc), []).append(doc)
         else:
             no_curve.append(str(doc.get("name", "?")))
     if not groups:
@@ -127,8 +140,9 @@ def plot_curves(
 
 
 def plot_evaluation(rows: Sequence[dict[str, Any]], out: Path, title: str | None = None) -> list[str]:
-    """Per colon, success rate and mean contacts of each algorithm: bars (mean over its models) and a dot
-    per model, into ``out``. ``rows`` are ``colonverify.train.evaluate.evaluate_models`` rows.
+    """Per colon, success rate and mean contacts of each group: bars (mean over its models) and a dot
+    per model, into ``out``. ``rows`` are ``colonverify.train.evaluate.evaluate_models`` rows, grouped by
+    ``row_group`` (their ``group``; ``algo`` for rows of an older CSV).
 
     Returns the notes on what is not shown (rows without a number), also printed at the figure's foot.
 
@@ -137,10 +151,12 @@ def plot_evaluation(rows: Sequence[dict[str, Any]], out: Path, title: str | None
     """
     if not rows:
         raise ValueError("no evaluation rows")
+    from colonverify.train.evaluate import row_group
+
     plt = _plt()
     colons = list(dict.fromkeys(r["colon"] for r in rows))
-    algos = sorted({r.get("algo", "unknown") for r in rows})
-    models = {a: {r.get("path", r["model"]) for r in rows if r.get("algo", "unknown") == a} for a in algos}
+    algos = sorted({row_group(r) for r in rows})
+    models = {a: {r.get("path", r["model"]) for r in rows if row_group(r) == a} for a in algos}
     panels = (
         ("success_rate", "success rate", (0.0, 1.05)),
         ("mean_contacts", "mean contacts per episode", None),
@@ -154,7 +170,7 @@ def plot_evaluation(rows: Sequence[dict[str, Any]], out: Path, title: str | None
             offset = (ai - (len(algos) - 1) / 2) * width
             means = []
             for ci, colon in enumerate(colons):
-                cell = [r for r in rows if r.get("algo", "unknown") == algo and r["colon"] == colon]
+                cell = [r for r in rows if row_group(r) == algo and r["colon"] == colon]
                 vals = [float(r[key]) for r in cell if r.get(key) is not None]
                 missing[key] += len(cell) - len(vals)
                 means.append(float(np.mean(vals)) if vals else np.nan)

@@ -151,24 +151,55 @@ def train_one(config: TrainConfig, out: str | Path, progress: Callable[..., None
     return finish_member(train(config, progress), config, out)
 
 
-def finish_member(result: Any, config: TrainConfig, out: str | Path) -> dict:
+PHASES = ("certifying", "evaluating")
+"""First words of the channels a member reports on after its training, while ``finish_member`` runs:
+``certifying NAME: exact check``, ``certifying NAME: round 2/8``, ``certifying NAME: patching``,
+``evaluating NAME``; ``done == total`` ends the member's line. ``run_pool``'s display shows one transient
+line per member for them, outside the overall count (``phase_member``)."""
+
+
+def phase_member(channel: str) -> str | None:
+    """The member a ``PHASES`` channel is about (``lppo_colon3_s003``), None for a training channel."""
+    verb, _, rest = channel.partition(" ")
+    if verb not in PHASES or not rest:
+        return None
+    return rest.split(":", 1)[0]
+
+
+def finish_member(
+    result: Any, config: TrainConfig, out: str | Path, progress: Progress | None = None
+) -> dict:
     """Export ``NAME.onnx``, certify it (``config.certify``), evaluate it greedily, write ``NAME.json``.
 
     ``result`` is a ``TrainResult`` (of ``ppo.train`` or one member of ``train_population``). The sidecar
-    is written last and atomically: it marks the member finished. Returns the sidecar dict.
+    is written last and atomically: it marks the member finished. Returns the sidecar dict. ``progress``
+    (a pool's ``Progress``) hears each step on the ``PHASES`` channels of this member.
     """
     from colonverify.env.baselines import NetworkPolicy, evaluate_policy
     from colonverify.train.export import export_onnx, package_version, write_json_atomic
 
     out = Path(out)
     name = pool_name(config.algo, config.colon, config.seed)
+    steps = 1  # the evaluation, after the certify steps
+
+    def say(channel: str, done: int) -> None:
+        if progress is not None:
+            progress(channel, done, steps, None)
+
     net = export_onnx(result.agent.actor, out / f"{name}.onnx")
     certification = None
     if config.certify is not None:  # the exact check of the exported file, then bounded repair rounds
-        from colonverify.train.certify import certify_exported
+        from colonverify.train.certify import certify_exported, certify_steps
 
-        certification = certify_exported(result, config, out / f"{name}.onnx")
+        steps += certify_steps(config.certify)
+        certification = certify_exported(
+            result,
+            config,
+            out / f"{name}.onnx",
+            progress=lambda phase, done, total: say(f"certifying {name}: {phase}", done),
+        )
         net = certification.pop("network")
+    say(f"evaluating {name}", steps - 1)
     ev = evaluate_policy(
         NetworkPolicy(net),
         config.colon,
@@ -200,6 +231,7 @@ def finish_member(result: Any, config: TrainConfig, out: str | Path) -> dict:
         doc.update(certification)
     write_curve_csv(out / f"{name}.csv", doc["curve"])
     write_json_atomic(out / f"{name}.json", doc)
+    say(f"evaluating {name}", steps)  # done: the member's line goes
     return doc
 
 
@@ -260,6 +292,25 @@ class SeedOutcome:
     """The sidecar (for trained / skipped seeds)."""
     error: str | None = None
     """The failure message."""
+
+    @property
+    def certification(self) -> dict[str, Any]:
+        """``CERTIFY_FIELDS`` of the sidecar, as the certify step (``certify_exported``) wrote them; each
+        None for a policy trained without ``--certify`` (or a failed seed; ``patches`` also for a sidecar
+        written before it was recorded, unless ``patched`` is false: then 0)."""
+        side = self.sidecar or {}
+        if side.get("certified") is None:
+            return dict.fromkeys(CERTIFY_FIELDS)
+        patches = side.get("patches")
+        if patches is None and side.get("patched") is False:
+            patches = 0
+        rounds = side.get("repair_rounds")
+        return {"certified": bool(side["certified"]), "repair_rounds": rounds, "patches": patches}
+
+
+CERTIFY_FIELDS = ("certified", "repair_rounds", "patches")
+"""What ``train --certify`` reports per seed (``SeedOutcome.certification``): every property proved, the
+repair rounds run and the local patches in the kept file."""
 
 
 Progress = Callable[..., None]
@@ -327,7 +378,7 @@ def train_members(
     for cfg, result in zip(configs, results):
         name = pool_name(cfg.algo, cfg.colon, cfg.seed)
         try:
-            outcomes.append(SeedOutcome(cfg.seed, name, "trained", finish_member(result, cfg, out)))
+            outcomes.append(SeedOutcome(cfg.seed, name, "trained", finish_member(result, cfg, out, progress)))
         except Exception as exc:  # one member's export or evaluation must not lose the others
             outcomes.append(SeedOutcome(cfg.seed, name, "failed", error=f"{type(exc).__name__}: {exc}"))
     return outcomes
@@ -440,6 +491,7 @@ def run_pool(
         for o in members:
             outcomes[o.seed] = o
         bar.finish(group_channel(job.key), len(job.key) * steps)
+        phases.end(pool_name(c.algo, c.colon, c.seed) for c in job.key)
 
     def failed(job: Job, failure: Failure) -> None:
         group = job.key
@@ -448,9 +500,11 @@ def run_pool(
             name = pool_name(cfg.algo, cfg.colon, cfg.seed)
             outcomes[cfg.seed] = SeedOutcome(cfg.seed, name, "failed", error=failure.message + where)
         bar.finish(group_channel(group), len(group) * steps)
+        phases.end(pool_name(c.algo, c.colon, c.seed) for c in group)
 
     label = f"{base.algo} on {base.colon}: {len(todo)} policies"
     with Display(label, total=len(todo) * steps, enabled=show_progress) as bar:
+        phases = _PhaseLines(bar)
         run_jobs(
             jobs,
             received,
@@ -458,9 +512,49 @@ def run_pool(
             workers=0 if executor == "local" and n_workers == 1 else n_workers,
             backend=executor,
             address=address,
-            display=bar,
+            display=phases,  # type: ignore[arg-type]  # a Display's update, plus the members' phases
         )
     return [outcomes[s] for s in seeds]
+
+
+class _PhaseLines:
+    """``run_pool``'s display: the training channels go to ``bar`` (an ``executor.Display``); the ``PHASES``
+    channels of a member (``certifying lppo_colon3_s003: round 2/8``) are one transient line of their own,
+    outside the overall count, removed when the member ends (``done == total``) or its job does. When
+    stderr is not a terminal each phase is also one plain line."""
+
+    def __init__(self, bar: Any) -> None:
+        self.bar = bar
+        self.tasks: dict[str, Any] = {}
+        self.ended: set[str] = set()
+
+    def update(self, channel: str, done: int, total: int, metrics: Any = None) -> None:
+        """What ``run_jobs`` calls for every report of a job."""
+        member = phase_member(channel)
+        if member is None:
+            self.bar.update(channel, done, total, metrics)
+            return
+        progress = self.bar.progress
+        if progress is None or member in self.ended:
+            return
+        if done >= total:
+            self.end([member])
+            return
+        task = self.tasks.get(member)
+        if task is None:
+            self.tasks[member] = progress.add_task(f"  {channel}", total=total, completed=done, note="")
+        else:
+            progress.update(task, description=f"  {channel}", completed=done, total=total)
+        if self.bar.lines:
+            progress.console.print(channel, markup=False, highlight=False, soft_wrap=True)
+
+    def end(self, members: Any) -> None:
+        """These members are finished (or failed): their lines go, later reports are ignored."""
+        for member in members:
+            self.ended.add(member)
+            task = self.tasks.pop(member, None)
+            if task is not None and self.bar.progress is not None:
+                self.bar.progress.remove_task(task)
 
 
 def _same_config(recorded: Any, cfg: TrainConfig) -> bool:

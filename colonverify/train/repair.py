@@ -11,7 +11,9 @@ Two methods, both ending in the exact check of the written file:
   simulator, plus precondition samples where the original is already safe) and the property loss.
 
 A patch the exact check does not prove (e.g. a property whose unsafe set no shift can leave) falls back to
-fine-tuning. The best attempt is always written; its sidecar says whether it is verified and how.
+fine-tuning. The best attempt is always written; its sidecar says whether it is verified and how. A
+policy the first exact check already proves is written unchanged (as ONNX: method ``unchanged``,
+``already_safe``, 0 rounds).
 """
 
 from __future__ import annotations
@@ -102,13 +104,18 @@ def _repair(
     initial = exact_certificate(original, props, check_timeout)
     used, rounds_used, n_patches = method, 0, 0
     repaired, cert = original.network, initial
-    if method == "patch":
+    already_safe = certified(initial)
+    if already_safe:  # nothing to repair: written as it is (as ONNX), and that file checked again
+        cert = write_check(original.network)
+        already_safe = certified(cert)
+        used = "unchanged" if already_safe else used
+    if method == "patch" and not already_safe:
         repaired, cert, rounds_used, n_patches = patch_until_proved(
             original.network, props, initial, write_check, band
         )
         if not certified(cert):
             used = "finetune"  # the patch was not proved: retrain the weights instead
-    if used == "finetune":
+    if used == "finetune" and not already_safe:
         cfg = replace(CertifyConfig(), repair_rounds=rounds, check_timeout=check_timeout, margin=0.05)
         anchors = visited_observations(policy, colon, 10_000, seed=seed)
         rng = np.random.default_rng(seed)
@@ -139,6 +146,7 @@ def _repair(
         "output": display_path(output),
         "verified": certified(cert),
         "method": used,
+        "already_safe": already_safe,
         "results": [{k: v for k, v in c.items() if k != "counterexample"} for c in cert],
         "agreement": agreement,
         "agreement_states": int(len(held_out)),

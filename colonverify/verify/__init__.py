@@ -224,7 +224,7 @@ def verify(
     sha = model.sha256() if isinstance(model, LoadedModel) else ""
     deployed = model.rounding if isinstance(model, LoadedModel) else None
     deployed = deployed or RoundingModel.plain(net, "float64")
-    check_fits(prop, net.input_dim, net.output_dim)
+    check_fits(prop, net.input_dim, net.output_dim, model.path if isinstance(model, LoadedModel) else None)
     deadline = Deadline(options.timeout)
     if isinstance(model, LoadedModel) and model.rounding is not None:
         from colonverify.loaders.selfcheck import check_on_property

@@ -359,4 +359,6 @@ def format_rate(rate: dict[str, Any] | None, sep: str = "\n") -> str:
         how = "exact"
     if not rate.get("complete", True):
         how += ", budget spent"
-    return sep.join([f"violated ≥ {percent_floor(rate['violated'])}", f"holds ≥ {percent_floor(rate['holds'])}", how])
+    return sep.join(
+        [f"violated ≥ {percent_floor(rate['violated'])}", f"holds ≥ {percent_floor(rate['holds'])}", how]
+    )

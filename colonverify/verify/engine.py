@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from colonverify.network import FloatArray
 from colonverify.proof.certificate import RegionProof
 from colonverify.verify.verdict import Stats, Status
@@ -32,3 +34,17 @@ class EngineResult:
     proof: list[RegionProof] | None = None
     """With UNSAT from an engine that writes certificates (split): per property region, its leaves and
     their proofs, for the independent checker (``colonverify.proof``); ``None``: no certificate."""
+
+
+def timeout_reason(searched: int, what: str, bound: float | None, scope: str = "") -> str:
+    """One line for a search stopped by its time limit: how much it searched and the best proved bound.
+
+    ``searched`` counts the ``what`` (``box``, ``domain``) bounded; ``bound`` is the largest proved bound
+    on the margin left when it stopped (the property holds once it is below 0 up to the tolerance), over
+    ``scope`` when that is not the whole precondition (``on the 2 of 4 polytopes reached``).
+    """
+    words = what if searched == 1 else f"{what}es" if what.endswith("x") else f"{what}s"
+    line = f"time limit reached after {searched:,} {words} searched"
+    if bound is None or not np.isfinite(bound):
+        return f"{line}; no proved bound on the margin yet"
+    return f"{line}; best bound: margin <= {bound:.3g}{' ' + scope if scope else ''} (needs < 0 to prove)"

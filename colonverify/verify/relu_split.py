@@ -39,7 +39,7 @@ from colonverify.proof.certificate import RegionProof
 from colonverify.properties.property import Box, HalfSpaces, Property
 from colonverify.verify.attack import margins, sample_and_climb
 from colonverify.verify.common import Deadline, VerifyOptions
-from colonverify.verify.engine import EngineResult
+from colonverify.verify.engine import EngineResult, timeout_reason
 from colonverify.verify.verdict import Stats, Status
 
 BRANCHING = ("fsb", "babsr")
@@ -498,5 +498,10 @@ def verify_relu_split(
     )  # fmt: skip
     if status is Status.UNSAT and margin_upper >= -options.tolerance:
         status, reason = Status.UNKNOWN, "no proved bound below the tolerance"
+    if status is Status.TIMEOUT:  # what was done: the domains bounded, the best bound left
+        reached = [u for u in uppers if np.isfinite(u)]  # a pair not reached in time has no bound
+        scope = f"on the {len(reached)} of {len(uppers)} polytopes reached"
+        scope = scope if len(reached) < len(uppers) else ""
+        reason = timeout_reason(tally.domains, "domain", max(reached, default=None), scope)
     proof = proofs if status is Status.UNSAT else None
     return EngineResult(status, best_x, margin_upper, reason=reason, stats=stats, proof=proof)

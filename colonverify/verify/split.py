@@ -50,7 +50,7 @@ from colonverify.rounding import RoundingModel
 from colonverify.verify.attack import Groups, margins, pgd, piece_ascent
 from colonverify.verify.common import Deadline, VerifyOptions
 from colonverify.verify.count import region_weights
-from colonverify.verify.engine import EngineResult
+from colonverify.verify.engine import EngineResult, timeout_reason
 from colonverify.verify.verdict import Stats, Status
 
 BATCH_ELEMENTS = 1 << 26
@@ -244,13 +244,16 @@ class _Open:
     hi: FloatArray
     depth: np.ndarray
     warm: _Warm | None = None
+    ub: FloatArray | None = None
+    """Each box's inherited proved upper bound on the margin (its parent's; None for the root)."""
 
     def __len__(self) -> int:
         return int(self.lo.shape[0])
 
     def take(self, idx: slice) -> _Open:
         warm = None if self.warm is None else self.warm.take(idx)
-        return _Open(self.lo[idx], self.hi[idx], self.depth[idx], warm)
+        ub = None if self.ub is None else self.ub[idx]
+        return _Open(self.lo[idx], self.hi[idx], self.depth[idx], warm, ub)
 
     @staticmethod
     def concat(parts: list[_Open]) -> _Open:
@@ -259,9 +262,11 @@ class _Open:
             return parts[0]
         warms = [p.warm for p in parts]
         warm = None if any(w is None for w in warms) else _Warm.concat([w for w in warms if w is not None])
+        ubs = [p.ub for p in parts]
+        ub = None if any(u is None for u in ubs) else np.concatenate([u for u in ubs if u is not None])
         return _Open(
             np.concatenate([p.lo for p in parts]), np.concatenate([p.hi for p in parts]),
-            np.concatenate([p.depth for p in parts]), warm,
+            np.concatenate([p.depth for p in parts]), warm, ub,
         )  # fmt: skip
 
 
@@ -342,6 +347,7 @@ class _RegionSearch:
         self.near_depth: int | None = None  # depth of the first near-zero box
         self.leaf_upper = -np.inf  # the largest proved bound of the boxes that were not split further
         self.leaf_deployed = -np.inf  # the largest of their bound plus rounding: the deployed model's bound
+        self.searched_upper = np.inf  # on a timeout: the proved bound over the closed and the open boxes
         # a batch keeps (boxes, hidden neurons, inputs) arrays for branching: fewer boxes on wide networks
         # with many inputs (784-1024-1024-10: 41 boxes, 0.5 GiB, instead of 13 GiB at the full batch)
         per_box_elements = sum(net.hidden_sizes) * net.input_dim
@@ -755,7 +761,7 @@ class _RegionSearch:
             r = np.arange(lo.shape[0])
         self.tally.splits += idx.size * (2**d - 1)
         warm = None if b.warm is None else b.warm.take(np.repeat(parents, 2**d))
-        return _Open(lo, hi, np.repeat(depth + d, 2**d), warm)
+        return _Open(lo, hi, np.repeat(depth + d, 2**d), warm, np.repeat(b.box_ub[parents], 2**d))
 
     def _record(self, b: _Batch, safe: np.ndarray) -> None:
         """Keep the boxes proved safe with their proof per polytope, for the certificate."""
@@ -846,6 +852,9 @@ class _RegionSearch:
         pending = len(children)
         while pending:
             if self.deadline.expired():
+                # the proved bound left: the closed boxes' and each open box's (its parent's bound)
+                left = [float(p.ub.max()) if p.ub is not None else self.root_upper for p in queue if len(p)]
+                self.searched_upper = min(self.root_upper, max([self.leaf_upper, *left]))
                 return "timeout"
             counted = self.weight - self.decided <= self.cfg.count_resolution * self.weight
             if self.count and self.found is not None and counted:
@@ -917,6 +926,7 @@ def verify_split(
     weights = region_weights(prop)
     best: _Found | None = None
     timed_out = undecided = False
+    left_upper, r_stop = np.inf, -1  # on a timeout: the proved bound over what the stopped search left
     deployed = rounding or RoundingModel.plain(net, "float64")
     upper = [np.inf] * len(prop.regions)  # per region; unsearched regions get their root bound below
     leaf_deployed: list[float | None] = [None] * len(prop.regions)
@@ -940,7 +950,7 @@ def verify_split(
         if search.found is not None and (best is None or search.found.margin > best.margin):
             best = search.found
         if outcome == "timeout":
-            timed_out = True
+            timed_out, left_upper, r_stop = True, search.searched_upper, r
             break
         if best is not None and not options.count:
             break
@@ -967,9 +977,11 @@ def verify_split(
     if best is not None:
         return EngineResult(Status.SAT, best.x, margin_upper, stats=stats, violation=violation)
     if timed_out:
+        bound = max([left_upper, *(u for r, u in enumerate(upper) if r != r_stop)])  # the others' bounds
         return EngineResult(
-            Status.TIMEOUT, tally.best_x, margin_upper, "time limit reached", stats, violation
-        )
+            Status.TIMEOUT, tally.best_x, margin_upper, timeout_reason(tally.boxes, "box", bound), stats,
+            violation,
+        )  # fmt: skip
     # every proved leaf is below -(tol + its rounding), so margin_upper + covered < -tol (a guard)
     beyond = covered is not None and margin_upper < -(options.tolerance + covered)
     if tally.near_zero > 0 or undecided or tally.unsafe > 0 or not beyond:

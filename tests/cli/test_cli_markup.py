@@ -30,7 +30,7 @@ def test_check_shows_a_property_name_with_brackets_as_typed(tmp_path: Path, name
     res = CliRunner().invoke(app, ["check", str(MODEL), str(_toml(tmp_path, name))], env={"COLUMNS": "200"})
     assert res.exception is None or isinstance(res.exception, SystemExit), repr(res.exception)
     assert res.exit_code == 1, res.output
-    assert any(line.split("│")[1].strip() == name for line in res.stdout.splitlines() if "violated" in line)
+    assert any(line.split()[0] == name for line in res.stdout.splitlines() if "violated" in line)
 
 
 def test_check_and_select_show_a_model_path_with_brackets_as_typed(tmp_path: Path, monkeypatch) -> None:
@@ -48,4 +48,4 @@ def test_check_and_select_show_a_model_path_with_brackets_as_typed(tmp_path: Pat
     res = CliRunner().invoke(app, args, env=env)
     assert res.exit_code == 1, (res.output, res.exception)  # no safe model
     assert "g[red]/a[/b].onnx" in res.stdout and "[/]" in res.stdout
-    assert any(line.split("│")[1].strip() == "a[" for line in res.stdout.splitlines() if "│" in line)
+    assert any(line.split()[:2] == ["a[", "1"] for line in res.stdout.splitlines())  # Table II's group row

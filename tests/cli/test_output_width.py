@@ -25,7 +25,12 @@ def run_piped(*args: str, cwd: Path = ROOT, columns: int = 80) -> subprocess.Com
     """``colonverify ARGS`` with stdout a pipe (not a terminal) and ``COLUMNS`` set."""
     env = {**os.environ, "COLUMNS": str(columns), "OPENBLAS_NUM_THREADS": "1"}
     return subprocess.run(
-        [sys.executable, "-m", "colonverify", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=300
+        [sys.executable, "-m", "colonverify", *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
 
 
@@ -64,7 +69,8 @@ def test_short_labels_keep_columns_apart() -> None:
 @pytest.mark.parametrize(
     ("value", "low", "high"),
     [(0.99971, "99.971%", "99.971%"), (0.00002, "0.002%", "0.002%"), (0.183, "18.3%", "18.3%"),
-     (0.0999, "9.9%", "10.0%"), (0.0, "0%", "0%"), (1.0, "100%", "100%"), (0.9999999, "99.99999%", "99.99999%")],
+     (0.0999, "9.9%", "10.0%"), (0.0, "0%", "0%"), (1.0, "100%", "100%"),
+     (0.9999999, "99.99999%", "99.99999%")],
 )  # fmt: skip
 def test_percentages_round_towards_the_truth(value: float, low: str, high: str) -> None:
     assert percent_floor(value) == low and percent_ceil(value) == high
@@ -73,7 +79,13 @@ def test_percentages_round_towards_the_truth(value: float, low: str, high: str) 
 
 
 def test_a_holds_share_below_one_is_never_shown_as_100_percent() -> None:
-    rate = {"method": "exact-split", "violated": 0.0, "holds": 0.99971, "undecided": 0.00029, "complete": False}
+    rate = {
+        "method": "exact-split",
+        "violated": 0.0,
+        "holds": 0.99971,
+        "undecided": 0.00029,
+        "complete": False,
+    }
     text = format_rate(rate, ", ")
     assert "holds ≥ 99.971%" in text and "100" not in text
 
@@ -90,7 +102,9 @@ def test_natural_order_for_other_properties(tmp_path: Path) -> None:
         )
         text = (tmp_path / f"{name}.toml").read_text()
         # distinct content, so the folder reader keeps all three
-        (tmp_path / f"{name}.toml").write_text(re.sub(r"0\.6\b", str(0.5 + int(name[5:]) / 100), text, count=1))
+        (tmp_path / f"{name}.toml").write_text(
+            re.sub(r"0\.6\b", str(0.5 + int(name[5:]) / 100), text, count=1)
+        )
     assert [p.name for _, p in load_properties([tmp_path])] == ["prop_1", "prop_2", "prop_10"]
 
 

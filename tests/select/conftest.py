@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,15 @@ import pytest
 
 from colonverify.loaders.onnx import save_onnx
 from colonverify.network import Affine, Network
+
+_THIS = sys.modules[__name__]
+
+
+def pytest_collectstart(collector: pytest.Collector) -> None:
+    """The tests here import helpers with ``from conftest import ...``: make that name this file, whichever
+    folder's ``conftest.py`` pytest loaded last (``pytest tests/select tests/env`` loads tests/env's)."""
+    if isinstance(collector, pytest.Module):
+        sys.modules["conftest"] = _THIS
 
 
 def tiny_policy(seed: int, safe: bool = False) -> Network:

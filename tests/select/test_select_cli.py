@@ -162,7 +162,8 @@ def test_terminal_tables_csv_report_export(
         ],
     )
     assert result.exit_code == 0, result.output
-    assert "Table II" in result.stdout and "pool/lppo/lppo_s1.onnx" in result.stdout
+    assert "Table II" in result.stdout and "models in pool/" in result.stdout
+    assert "lppo/lppo_s1.onnx" in result.stdout
     assert "completely safe" not in result.stdout and "progress" not in result.stdout
     rows = (out / "sel.csv").read_text().splitlines()
     assert rows[0].startswith("model,group,property,status") and len(rows) == 21

@@ -99,7 +99,10 @@ def test_a_group_reports_progress_on_one_channel_for_all_its_members(tmp_path, m
     )
     assert [o.status for o in outcomes] == ["trained", "trained"]
     channel = pool_name(TINY.algo, TINY.colon, 4) + "..s005 (2 seeds, mean)"
-    assert seen == [(channel, 512, 512)]  # both members' env steps
+    assert [s for s in seen if pool.phase_member(s[0]) is None] == [(channel, 512, 512)]  # both members
+    # then each member's evaluation on a phase channel of its own, ended by done == total
+    a, b = (f"evaluating {n}" for n in names([4, 5]))
+    assert [s for s in seen if pool.phase_member(s[0])] == [(a, 0, 1), (a, 1, 1), (b, 0, 1), (b, 1, 1)]
 
 
 @pytest.mark.slow
@@ -107,10 +110,10 @@ def test_a_killed_group_resumes_its_unfinished_members(tmp_path, monkeypatch) ->
     calls = stand_in(monkeypatch)
     finish = pool.finish_member
 
-    def killed_at_seed_1(result, config, out):
+    def killed_at_seed_1(result, config, out, progress=None):
         if config.seed == 1:
             raise KeyboardInterrupt  # Ctrl-C after member 0 was written, before member 1
-        return finish(result, config, out)
+        return finish(result, config, out, progress)
 
     monkeypatch.setattr(pool, "finish_member", killed_at_seed_1)
     with pytest.raises(KeyboardInterrupt):
@@ -135,10 +138,10 @@ def test_a_member_that_fails_to_finish_does_not_lose_the_others(tmp_path, monkey
     stand_in(monkeypatch)
     finish = pool.finish_member
 
-    def broken_export(result, config, out):
+    def broken_export(result, config, out, progress=None):
         if config.seed == 0:
             raise ValueError("NaN in the actor")
-        return finish(result, config, out)
+        return finish(result, config, out, progress)
 
     monkeypatch.setattr(pool, "finish_member", broken_export)
     outcomes = run_pool(TINY, [0, 1], tmp_path, workers=1, show_progress=False, population=2)

@@ -72,14 +72,14 @@ def test_eval_json_rows_and_plot(pool, tmp_path):
     assert len(rows) >= 8 and {r["algo"] for r in rows} == {"ppo", "lppo"}
     for row in rows:
         assert {"model", "algo", "colon", "success_rate", "mean_contacts", "normalized_distance"} <= set(row)
-    assert png.stat().st_size > 1000 and csv.read_text().startswith("model,path,algo,seed,colon")
+    assert png.stat().st_size > 1000 and csv.read_text().startswith("model,path,group,algo,seed,colon")
 
 
 def test_eval_table_on_one_model(pool):
     model = pool / "lppo" / "lppo_colon0_s000.onnx"
     result = runner.invoke(app, ["eval", str(model), "--colon", "colon0", "--episodes", "2"])
     assert result.exit_code == 0, result.output
-    assert "lppo_colon0_s000" in result.stdout and "mean +- std" in result.stdout
+    assert "lppo_colon0_s000" in result.stdout and "std" not in result.stdout  # one model: no spread
 
 
 @pytest.mark.parametrize(
@@ -157,7 +157,7 @@ def test_train_help_shows_the_population_default():
 
     result = runner.invoke(app, ["train", "--help"], env={"COLUMNS": "200"})
     assert "--population" in result.stdout and "--device" in result.stdout
-    line = next(l for l in result.stdout.splitlines() if "--population " in l and "K or auto" in l)
+    line = next(l for l in result.stdout.splitlines() if "--population " in l and "N or auto" in l)
     assert f"[default: {DEFAULT_POPULATION}]" in line
 
 
@@ -216,7 +216,8 @@ def test_eval_colon_is_repeatable_and_comma_separated_and_the_old_colons_still_w
     assert docs[0] == docs[1] == docs[2] and [r["colon"] for r in docs[0]] == ["colon0", "colon1"]
     assert docs[0][0]["path"] == "ppo/ppo_colon0_s000.onnx"  # as typed from the current folder
     table = runner.invoke(app, ["eval", str(model), "--colon", "colon0", "--episodes", "1"])
-    assert "normalised distance" in table.stdout and "normalized_distance" not in table.stdout
+    shown = " ".join(table.stdout.split())  # a two-line header: normalised / distance
+    assert "normalised" in shown and "distance" in shown and "normalized_distance" not in table.stdout
     helped = runner.invoke(app, ["eval", "--help"], env={"COLUMNS": "200"})
     assert "--colon " in helped.stdout and "--colons" not in helped.stdout
     bad = runner.invoke(app, ["eval", str(model), "--colon", "colon0,colon9"])
