@@ -72,8 +72,12 @@ def table_width(columns: Sequence[Column], rows: Sequence[Sequence[str]]) -> int
 
 
 def print_title(console: Any, text: str) -> None:
-    """A title or note line (markup allowed), wrapped at spaces to the console's width."""
-    console.print(text, overflow="fold")
+    """A title or note line (markup allowed), wrapped at spaces to the console's width, no trailing blanks."""
+    from rich.text import Text
+
+    for line in Text.from_markup(text).wrap(console, console.width, overflow="fold"):
+        line.rstrip()
+        console.print(line, soft_wrap=True)
 
 
 def print_table(
@@ -89,11 +93,24 @@ def print_table(
     if title:
         print_title(console, title)
     if table_width(columns, rows) <= limit:
-        console.print(_column_layout(columns, rows))
+        _print_stripped(console, _column_layout(columns, rows), limit)
     else:
         for row in rows:
             for line in _block(columns, row, limit):
-                console.print(line, overflow="fold")
+                print_title(console, line)
+
+
+def _print_stripped(console: Any, renderable: Any, width: int) -> None:
+    """``renderable`` line by line without the padding Rich puts after a row's last cell (logs stay clean)."""
+    from rich.segment import Segment, Segments
+
+    for line in console.render_lines(renderable, console.options.update(width=width), pad=False):
+        while line and not line[-1].text.strip() and not line[-1].control:
+            line.pop()
+        if line:
+            last = line[-1]
+            line[-1] = Segment(last.text.rstrip(), last.style, last.control)
+        console.print(Segments([*line, Segment.line()]), end="")
 
 
 def _column_layout(columns: Sequence[Column], rows: Sequence[Sequence[str]]) -> Any:

@@ -53,7 +53,6 @@ def export(
         refuse_inputs(output, "--output", [model])
         check_output_path(output, "--output", create=False)
         written = export_onnx(model, output, activation)
-    typer.echo(
-        f"wrote {plain(written)}: what {plain(model)} computes, checked against it on {2 * POINTS} inputs; "
-        f"verify it with colonverify check {plain(written)}"
-    )
+    typer.echo(f"wrote {plain(written)}: what {plain(model)} computes")
+    typer.echo(f"checked against it on {2 * POINTS} inputs; verify it with:")
+    typer.echo(f"colonverify check {plain(written)}")

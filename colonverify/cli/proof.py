@@ -39,10 +39,8 @@ def check_proof(
         check_fits(p, loaded.network.input_dim, loaded.network.output_dim, model)
         report = check(loaded.network, loaded.rounding, p, cert)
     if report.accepted:
-        typer.echo(
-            f"accepted: {plain(p.name)} holds for {plain(str(model))} ({report.leaves} leaves checked, "
-            f"deployed margin <= {report.worst:.3g})"
-        )
+        typer.echo(f"accepted: {plain(p.name)} holds for {plain(str(model))}")
+        typer.echo(f"{report.leaves} leaves checked, deployed margin <= {report.worst:.3g}")
         raise typer.Exit(code=0)
     typer.echo(f"rejected: {plain(report.reason)}")
     raise typer.Exit(code=1)

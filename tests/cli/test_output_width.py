@@ -37,6 +37,7 @@ def run_piped(*args: str, cwd: Path = ROOT, columns: int = 80) -> subprocess.Com
 def assert_fits(text: str, width: int = 80) -> None:
     for line in text.splitlines():
         assert len(line) <= width, f"line over {width} columns:\n{line}\n---\n{text}"
+        assert line == line.rstrip(), f"trailing blanks (padding) in a log line:\n{line!r}"
     assert "…" not in text, text
 
 

@@ -285,5 +285,5 @@ def test_eval_csv_into_a_missing_folder(pool: Path, tmp_path: Path) -> None:
     args = ["eval", str(pool / "g" / "safe.onnx"), "--colons", "colon0", "--episodes", "1", "--csv", str(out)]
     proc = cli(args, tmp_path / "home", tmp_path)
     assert_success(proc, (0,))
-    assert out.read_text().startswith("model,path,algo,seed,colon")
+    assert out.read_text().startswith("model,path,group,algo,seed,colon")
     assert_nothing_astray(tmp_path, home=tmp_path / "home")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -54,8 +55,9 @@ def test_sim_render_writes_png(tmp_path):
     )
     assert result.exit_code == 0, result.output
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "contacts:" in result.stdout and "success: True" in result.stdout
-    assert "normalised distance: 1.000" in result.stdout and "path ratio: " in result.stdout
+    assert re.search(r"^contacts +\d+$", result.stdout, re.M)
+    assert re.search(r"^success +True$", result.stdout, re.M)
+    assert re.search(r"^normalised distance +1\.000$", result.stdout, re.M) and "path ratio " in result.stdout
     assert "progress" not in result.stdout and "centreline length" not in result.stdout
 
 
