@@ -51,3 +51,15 @@ def _percent(value: float, rounding: str) -> str:
     text = format(p.quantize(decimal.Decimal(1).scaleb(-digits), rounding=rounding), "f")
     whole, _, decimals = text.partition(".")
     return f"{whole}.{decimals.rstrip('0') or '0'}%"
+
+
+def format_seconds(seconds: float | None) -> str:
+    """A duration for people: two significant digits below 10 s (0.033, 2.5), whole seconds above; a
+    positive time is never shown as 0."""
+    if seconds is None or not math.isfinite(seconds):
+        return "-"
+    if seconds >= 10:
+        return f"{seconds:.0f}"
+    if seconds <= 0:
+        return "0"
+    return f"{seconds:.2g}" if seconds >= 1e-4 else "<0.0001"

@@ -197,7 +197,7 @@ def _print_table(model: str, network, results: list, rates: list | None) -> None
     """One row per property (short cells only), then what each verdict rests on below it: the
     counterexample as the image it is, the reason of an unknown, the violation rate."""
     from colonverify.cli._output import Column, print_table, print_title, stdout_console
-    from colonverify.numbers import format_margin
+    from colonverify.numbers import format_margin, format_seconds
     from colonverify.report import STATUS_STYLE, STATUS_WORD, counterexample_summary
     from colonverify.verify.count import format_rate
 
@@ -214,7 +214,7 @@ def _print_table(model: str, network, results: list, rates: list | None) -> None
             plain(p.name),
             f"[{STATUS_STYLE[v.status]}]{STATUS_WORD[v.status]}[/]",
             plain(v.method),
-            f"{v.time_s:.2f} s",
+            f"{format_seconds(v.time_s)} s",
             format_margin(v.margin),
         ]
         for _path, p, v in results
@@ -238,7 +238,7 @@ def _print_table(model: str, network, results: list, rates: list | None) -> None
 
 def _proof_line(v) -> str:
     """What a "holds" rests on: the independent checker's report on its certificate."""
-    from colonverify.numbers import format_margin
+    from colonverify.numbers import format_margin, format_seconds
 
     report = v.checked
     if report is None or v.certificate is None or not report.accepted:
@@ -246,5 +246,5 @@ def _proof_line(v) -> str:
     leaves = f"{report.leaves} " + ("leaf" if report.leaves == 1 else "leaves")
     return (
         f"proof checked ({v.certificate.engine} certificate, {leaves}, certified margin "
-        f"{format_margin(report.worst)}, checked in {report.seconds:.2f} s)"
+        f"{format_margin(report.worst)}, checked in {format_seconds(report.seconds)} s)"
     )

@@ -455,6 +455,7 @@ def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -
         print_title,
         stdout_console,
     )
+    from colonverify.numbers import format_seconds
     from colonverify.select import ranked_safe
     from colonverify.verify.count import format_rate
 
@@ -473,7 +474,7 @@ def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -
     print_title(
         console,
         f"{run['pairs']} (model, property) pairs: {run['reused']} from the store, {run['verified']} verified"
-        f"{counted}, in {run['wall_s']:.1f} s",
+        f"{counted}, in {format_seconds(run['wall_s'])} s",
     )
     if root:
         print_title(console, f"models in {plain(root)}")

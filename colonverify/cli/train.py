@@ -268,6 +268,7 @@ def _print_summary(console: Any, title: str, rows: list[dict[str, Any]]) -> None
     """``train``'s table, one row per seed (``_output.print_table``: columns when they fit, else a block
     per seed); the certify columns when some seed has been through ``--certify``."""
     from colonverify.cli._output import Column, print_table
+    from colonverify.numbers import format_seconds
 
     def number(value: Any, digits: int) -> str:
         return "-" if value is None else f"{value:.{digits}f}"
@@ -298,7 +299,7 @@ def _print_summary(console: Any, title: str, rows: list[dict[str, Any]]) -> None
             number(r["mean_contacts"], 2),
             number(r["normalized_distance"], 3),
             "-" if r["env_steps"] is None else str(r["env_steps"]),
-            number(r["wall_time_s"], 1),
+            format_seconds(r["wall_time_s"]),
         ]
         if certify:
             proved = r["certified"]
@@ -306,7 +307,7 @@ def _print_summary(console: Any, title: str, rows: list[dict[str, Any]]) -> None
                 "-" if proved is None else "yes" if proved else "[bold]no[/bold]",
                 "-" if r["repair_rounds"] is None else str(r["repair_rounds"]),
                 "-" if r["patches"] is None else str(r["patches"]),
-                number(r["certify_time_s"], 1),
+                format_seconds(r["certify_time_s"]),
             ]
         cells.append(row)
     print_table(console, plain(title), columns, cells)

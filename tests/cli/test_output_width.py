@@ -151,3 +151,11 @@ def test_sim_tables_fit() -> None:
     assert proc.returncode == 0, proc.stderr
     assert_fits(proc.stdout)
     assert re.search(r"steps_per_s +[\d,]+\n", proc.stdout)  # a rate of thousands: no false decimals
+
+
+def test_a_positive_time_is_never_shown_as_zero() -> None:
+    from colonverify.numbers import format_seconds
+
+    shown = [format_seconds(s) for s in (0.0, 0.033, 0.0047, 2.54, 375.2)]
+    assert shown == ["0", "0.033", "0.0047", "2.5", "375"]
+    assert format_seconds(0.00001) == "<0.0001" and format_seconds(None) == "-"
