@@ -10,12 +10,12 @@ Public API::
 
 from __future__ import annotations
 
-__version__ = "0.2.0"
-
 import importlib
 import sys
 import types
 from typing import TYPE_CHECKING, Any
+
+from colonverify.version import __version__
 
 _PUBLIC = {
     "Affine": "colonverify.network",

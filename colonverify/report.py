@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from colonverify.observation import ACTION_NAMES, grid_side
-from colonverify.paths import display_path
 from colonverify.verify.verdict import Status, Verdict
 
 STATUS_STYLE = {
@@ -23,22 +21,6 @@ STATUS_WORD = {
     Status.TIMEOUT: "timeout",
     Status.UNKNOWN: "unknown",
 }
-
-
-def result_json(
-    name: str, path: str | Path | None, verdict: Verdict, rate: dict[str, Any] | None = None
-) -> dict[str, Any]:
-    """One ``results`` entry of ``check --json``: property, path, then the verdict's fields.
-
-    ``violation_rate`` is the measured rate (``colonverify.verify.count``) or ``None``: never the split
-    engine's partial bookkeeping from deciding the verdict, which is not a measurement.
-    """
-    return {
-        "property": name,
-        "path": None if path is None else display_path(path),
-        **verdict.to_json(),
-        "violation_rate": rate,
-    }
 
 
 COLON_GRIDS = (4, 8)

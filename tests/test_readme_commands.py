@@ -1,10 +1,13 @@
-"""Every command and Python example of the README runs as written (budgets shortened), so it cannot drift.
+"""Every command and Python example of the README and of docs/ runs as written (budgets shortened), so
+none can drift.
 
-The README is parsed when the tests are collected: every line of its ```bash blocks (``\\`` continuations
-joined, comments dropped) is one snippet, every ```python block another, in the README's order. They run
-in one folder laid out like the checkout (``models/``, ``properties/``, ``examples/``, ``benchmarks/``
-linked in) plus the inputs the README names without shipping or making them (``FROM_NOWHERE``, made from
-the shipped models), so a command may use what an earlier one wrote (``out/policy.onnx``). A snippet that
+The README and every ``docs/*.md`` are parsed when the tests are collected, as one text: the README
+first, then the docs files sorted by name (``DOC_FILES``). Every line of their ```bash blocks (``\\``
+continuations joined, comments dropped) is one snippet, every ```python block another, in that order (a
+snippet shown in two places counts once, where it is first shown). They run in one folder laid out like
+the checkout (``models/``, ``properties/``, ``examples/``, ``benchmarks/`` linked in) plus the inputs
+the docs name without shipping or making them (``FROM_NOWHERE``, made from the shipped models), so a
+command may use what an earlier one wrote, in its file or an earlier one (``out/policy.onnx``). A snippet that
 needs such an earlier output first runs every earlier snippet not run yet; these are in the slow suite,
 as are the expensive commands (``SLOW``). ``colonverify`` runs as ``python -m colonverify``; budget
 options are shortened by ``SHORTER`` and ``APPENDED``; ``SKIPPED`` lists what cannot run in a test.
@@ -31,9 +34,12 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
+DOC_FILES = (README, *sorted((ROOT / "docs").glob("*.md")))
+"""The files whose snippets run, in the one order they run in (an earlier snippet's outputs are there for
+a later one, in any file): the README, then the docs files by name."""
 
 LINKED = ("models", "properties", "examples", "benchmarks", "vnncomp_scripts")
-"""Folders of the checkout that the README's relative paths name (their files are linked, not copied)."""
+"""Folders of the checkout that the docs' relative paths name (their files are linked, not copied)."""
 
 SHIPPED = ROOT / "models" / "pool"
 FROM_NOWHERE = {
@@ -47,7 +53,7 @@ FROM_NOWHERE = {
         for ext in (".onnx", ".json")
     },
 }
-"""Inputs some README commands take without saying where they come from, and what stands in for them."""
+"""Inputs some commands of the docs take without saying where they come from, and what stands in for them."""
 
 SHORTER = {
     "--seeds": "0",
@@ -72,7 +78,7 @@ APPENDED = {
     "sim render": ("--frames", "1"),
     "select": ("--timeout", "10"),
 }
-"""Budget options added where the README leaves them at their (long) defaults (``train --certify``: a
+"""Budget options added where the docs leave them at their (long) defaults (``train --certify``: a
 ``train`` command with ``--certify``)."""
 
 SKIPPED = {
@@ -85,7 +91,7 @@ SKIPPED = {
 """A snippet containing the key is not run, for the reason given."""
 
 OPTIONAL = ("stable_baselines3",)
-"""Packages a README example uses that colonverify does not depend on: skipped where not installed."""
+"""Packages an example of the docs uses that colonverify does not depend on: skipped where not installed."""
 
 FAST = ("check", "sim run", "")
 """Subcommands cheap enough for the fast suite ('': ``colonverify --help``, ``python examples/...``)."""
@@ -106,11 +112,13 @@ QUOTED_PATH = re.compile(r"[\"']([\w./-]+(?:" + "|".join(map(re.escape, PATH_SUF
 
 @dataclass(frozen=True)
 class Snippet:
-    """One README command (``kind`` bash) or Python block (``kind`` python), in the README's order."""
+    """One command (``kind`` bash) or Python block (``kind`` python) of ``source`` (a path from the
+    checkout's root), numbered in the order of ``DOC_FILES``."""
 
     index: int
     kind: str
     text: str
+    source: str = "README.md"
 
     @property
     def skip_reason(self) -> str | None:
@@ -118,7 +126,7 @@ class Snippet:
 
     @property
     def argv(self) -> list[str]:
-        """What runs: the README command with budgets shortened, or this Python on the block."""
+        """What runs: the command with budgets shortened, or this Python on the block."""
         if self.kind == "python":
             return [sys.executable, "-c", self.text]
         args = _shortened(shlex.split(self.text))
@@ -213,8 +221,8 @@ def _in_fresh_workspace(path: str) -> bool:
     return any(name == path.rstrip("/") or name.startswith(path.rstrip("/") + "/") for name in FROM_NOWHERE)
 
 
-def readme_snippets(text: str) -> list[Snippet]:
-    """Every bash command line and Python block of ``text``, in order (a line shown twice counts once)."""
+def _blocks(text: str) -> list[tuple[str, str]]:
+    """Every bash command line and Python block of ``text`` as (kind, text), in order."""
     found: list[tuple[str, str]] = []
     for kind, body in re.findall(r"^```(bash|python)\n(.*?)^```", text, flags=re.M | re.S):
         if kind == "python":
@@ -225,11 +233,26 @@ def readme_snippets(text: str) -> list[Snippet]:
             line = " ".join(w if w == ">" else shlex.quote(w) for w in words)
             if line:
                 found.append((kind, line))
-    unique = list(dict.fromkeys(found))
+    return found
+
+
+def readme_snippets(text: str) -> list[Snippet]:
+    """Every bash command line and Python block of ``text``, in order (a line shown twice counts once)."""
+    unique = list(dict.fromkeys(_blocks(text)))
     return [Snippet(i, kind, body) for i, (kind, body) in enumerate(unique)]
 
 
-SNIPPETS = readme_snippets(README.read_text())
+def doc_snippets(paths: tuple[Path, ...] = DOC_FILES) -> list[Snippet]:
+    """The snippets of ``paths`` read as one text in that order, each from the file that first shows it
+    (a line shown twice, in one file or two, counts once)."""
+    first_in: dict[tuple[str, str], str] = {}
+    for path in paths:
+        for found in _blocks(path.read_text()):
+            first_in.setdefault(found, path.relative_to(ROOT).as_posix())
+    return [Snippet(i, kind, body, source) for i, ((kind, body), source) in enumerate(first_in.items())]
+
+
+SNIPPETS = doc_snippets()
 
 
 def _skip_reasons(snippets: list[Snippet]) -> dict[int, str]:
@@ -290,7 +313,7 @@ def _link_tree(src: Path, dst: Path) -> None:
 
 
 class Workspace:
-    """The folder the README's snippets run in, and which of them have run there."""
+    """The folder the snippets run in, and which of them have run there."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -319,7 +342,8 @@ def workspace(tmp_path_factory) -> Workspace:
 
 
 def _assert_ran_as_documented(snippet: Snippet, proc: subprocess.CompletedProcess, where: Path) -> None:
-    shown = f"{snippet.text if snippet.kind == 'bash' else 'python block'}\nexit {proc.returncode}\n"
+    shown = f"{snippet.source}: {snippet.text if snippet.kind == 'bash' else 'python block'}\n"
+    shown += f"exit {proc.returncode}\n"
     assert proc.returncode in snippet.exit_codes, shown + proc.stderr[-3000:]
     assert "Traceback" not in proc.stderr, shown + proc.stderr[-3000:]
     errors = [line for line in proc.stderr.splitlines() if line.startswith(("error:", "internal error"))]
@@ -335,7 +359,7 @@ def _assert_ran_as_documented(snippet: Snippet, proc: subprocess.CompletedProces
 
 
 WIDTH = 80
-"""Every README command runs piped at this width: its human output must fit it, nothing cut."""
+"""Every command runs piped at this width: its human output must fit it, nothing cut."""
 
 
 def assert_readable_at(width: int, text: str, shown: str = "") -> None:
@@ -353,18 +377,25 @@ def test_readme_snippet_runs(snippet: Snippet, workspace: Workspace) -> None:
             if earlier.index not in workspace.done and not earlier.skip_reason:
                 proc = workspace.run(earlier)
                 assert proc.returncode in earlier.exit_codes, (
-                    f"earlier: {earlier.text}\n{proc.stderr[-3000:]}"
+                    f"earlier ({earlier.source}): {earlier.text}\n{proc.stderr[-3000:]}"
                 )
     _assert_ran_as_documented(snippet, workspace.run(snippet), workspace.path)
 
 
 def test_the_readme_is_parsed() -> None:
-    """The parser finds the README's commands (an empty parse would make the tests above vacuous)."""
+    """The parser finds the README's commands and the docs' (an empty parse would make the tests above
+    vacuous), and the README shows the main commands itself and points to every docs file."""
     bash = [s for s in SNIPPETS if s.kind == "bash" and not s.skip_reason]
-    assert len(bash) >= 15 and {"check", "select", "train", "sim run", "repair"} <= {
-        s.subcommand for s in bash
+    readme = [s for s in bash if s.source == "README.md"]
+    assert len(bash) >= 15 and {"check", "select", "train", "eval", "sim run", "repair"} <= {
+        s.subcommand for s in readme
     }
+    assert any(s.kind == "python" and s.source == "README.md" for s in SNIPPETS)
     assert sum(s.kind == "python" for s in SNIPPETS) >= 2
+    assert DOC_FILES[0] == README and len(DOC_FILES) > 1
+    docs = [path.relative_to(ROOT).as_posix() for path in DOC_FILES[1:]]
+    assert all(any(s.source == doc for s in SNIPPETS) for doc in docs)  # every docs file shows a command
+    assert all(doc in README.read_text() for doc in docs)  # and the README points to it
     assert any(s.fast for s in SNIPPETS) and any(not s.fast for s in SNIPPETS)
     shortened = next(s for s in bash if "--seeds" in s.text).argv
     assert shortened[shortened.index("--seeds") + 1] == "0"

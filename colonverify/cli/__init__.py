@@ -1,135 +1,27 @@
 """The ``colonverify`` command line: a thin Typer layer over the library.
 
-Each sub-module registers its commands on ``app``; heavy dependencies are imported inside the
-command bodies so that ``colonverify --help`` stays instant. Exit codes: 0 success / all properties
-hold, 1 some property violated (or no safe model), 2 bad input or usage, 3 unknown or timeout,
-4 internal error (a bug: one ``internal error:`` line, ``--debug`` shows the traceback).
+``colonverify.cli.app`` holds the Typer ``app`` (with the root options) and ``main``, the console-script
+entry point; each command module registers its commands on that ``app`` when imported, and this package
+imports them all. Heavy dependencies are imported inside the command bodies so that ``colonverify --help``
+stays instant. Exit codes: 0 success / all properties hold, 1 some property violated (or no safe model),
+2 bad input or usage, 3 unknown or timeout, 4 internal error (a bug: one ``internal error:`` line,
+``--debug`` shows the traceback).
 """
 
 from __future__ import annotations
 
-from colonverify.threads import one_blas_thread_by_default
+# isort: off
+# The app first: it sets the thread default before anything imports numpy. Then each command module,
+# which registers its commands on ``app`` when imported, in the order help lists them.
+from colonverify.cli.app import app, main
+from colonverify.cli import check as _check  # noqa: F401
+from colonverify.cli import export as _export  # noqa: F401
+from colonverify.cli import proof as _proof  # noqa: F401
+from colonverify.cli import repair as _repair  # noqa: F401
+from colonverify.cli import select as _select  # noqa: F401
+from colonverify.cli import train as _train  # noqa: F401
+from colonverify.cli import sim as _sim  # noqa: F401
 
-one_blas_thread_by_default()  # before anything below imports numpy
+# isort: on
 
-import typer  # noqa: E402
-
-from colonverify.cli._common import debug_state  # noqa: E402
-from colonverify.cli._help import CliTyper  # noqa: E402
-
-app = CliTyper(
-    name="colonverify",
-    help="Train, formally verify and select neural-network policies for safe colonoscopy navigation.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-)
-
-
-def _print_version(value: bool) -> None:
-    if value:
-        from colonverify import __version__
-
-        typer.echo(f"colonverify {__version__}")
-        raise typer.Exit()
-
-
-@app.callback()
-def _root(
-    debug: bool = typer.Option(False, "--debug", help="Show full tracebacks for errors."),
-    version: bool = typer.Option(
-        False, "--version", help="Print the version and exit.", callback=_print_version, is_eager=True
-    ),
-) -> None:
-    debug_state["debug"] = debug
-
-
-def main() -> None:
-    """Console-script entry point: usage errors become one ``error:`` line on stderr and exit code 2."""
-    import sys
-
-    from colonverify.cli._common import print_error
-
-    try:
-        code = app(standalone_mode=False)
-    except SystemExit as exc:  # Rich and Typer turn a closed stdout into exit 1, the "violated" verdict
-        if _broken_pipe(exc):
-            _exit_broken_pipe()
-        raise
-    except typer.Exit as exc:
-        if _broken_pipe(exc):
-            _exit_broken_pipe()
-        code = exc.exit_code
-    except (typer.Abort, KeyboardInterrupt):
-        sys.stderr.write("interrupted: finished results are kept; re-run the same command to resume\n")
-        code = 130
-    except Exception as exc:
-        if _broken_pipe(exc):
-            _exit_broken_pipe()
-        # Click's usage errors (vendored by recent Typer versions): one line instead of a help panel
-        if hasattr(exc, "format_message") and hasattr(exc, "exit_code"):
-            message = exc.format_message()
-            if message:
-                print_error(message)
-            code = exc.exit_code
-        elif debug_state["debug"]:
-            raise
-        else:  # a bug, not a verdict: its own exit code, never 1 ("violated")
-            detail = " ".join(str(exc).split())[:300]
-            sys.stderr.write(
-                f"internal error: {type(exc).__name__}: {detail} (run with --debug for the traceback)\n"
-            )
-            code = INTERNAL_ERROR
-    try:
-        sys.stdout.flush()  # here, where a closed pipe is caught, not at interpreter shutdown
-    except OSError as exc:
-        if not _broken_pipe(exc):
-            raise
-        _exit_broken_pipe()
-    sys.exit(code if isinstance(code, int) else 0)
-
-
-INTERNAL_ERROR = 4
-"""Exit code of an unexpected exception (a bug in colonverify, reported as such)."""
-
-BROKEN_PIPE = 128 + 13
-"""Exit code when stdout is closed by its reader (``colonverify select POOL | head``): 128 + SIGPIPE, as
-a process killed by SIGPIPE reports it in the shell, never a verdict code (0, 1, 3)."""
-
-
-def _broken_pipe(exc: BaseException | None) -> bool:
-    """Whether ``exc`` is, or was raised while handling, a write to a closed pipe (EPIPE)."""
-    import errno
-
-    seen = 0
-    while exc is not None and seen < 16:
-        if isinstance(exc, BrokenPipeError) or (isinstance(exc, OSError) and exc.errno == errno.EPIPE):
-            return True
-        exc = exc.__cause__ or exc.__context__
-        seen += 1
-    return False
-
-
-def _exit_broken_pipe() -> None:
-    """Exit quietly with BROKEN_PIPE: no traceback, no "Exception ignored" when the interpreter flushes
-    stdout at shutdown (stdout's descriptor now points at /dev/null)."""
-    import os
-    import sys
-
-    try:
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-    except (OSError, ValueError):
-        pass
-    sys.exit(BROKEN_PIPE)
-
-
-# Each module registers its commands on ``app`` when imported.
-from colonverify.cli import check as _check  # noqa: E402,F401
-from colonverify.cli import export as _export  # noqa: E402,F401
-from colonverify.cli import proof as _proof  # noqa: E402,F401
-from colonverify.cli import repair as _repair  # noqa: E402,F401
-from colonverify.cli import select as _select  # noqa: E402,F401
-from colonverify.cli import train as _train  # noqa: E402,F401
-from colonverify.cli.sim import sim_app  # noqa: E402
-
-app.add_typer(sim_app, name="sim")
+__all__ = ["app", "main"]

@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from colonverify.engines import METHODS, method_help
 from colonverify.errors import ColonverifyError
+
+if TYPE_CHECKING:
+    from colonverify.verify.count import CountOptions
 
 debug_state = {"debug": False}
 
@@ -128,7 +132,7 @@ METRIC_LABELS = {
     "normalized_distance": "normalised distance",
     "mean_path_ratio": "path ratio",
 }
-"""How tables label the navigation metrics: one key (JSON, CSV), one label (tables), as in the README."""
+"""How tables label the navigation metrics: one key (JSON, CSV), one label (tables): docs/training.md."""
 
 _COLON_HELP = "colon0..colon3 (increasing difficulty) or random:SEED."
 
@@ -221,3 +225,22 @@ def check_method(method: str) -> None:
 
     if method not in METHODS:
         raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+
+
+def count_options(
+    count: bool, method: str, seconds: float | None, timeout: float, seed: int
+) -> CountOptions | None:
+    """The ``--count`` options of a command (None without ``--count``); ``seconds`` defaults to ``timeout``.
+
+    Raises:
+        UsageError: an unknown ``--count-method`` or a budget that is not a positive number of seconds.
+    """
+    from colonverify.errors import UsageError
+    from colonverify.verify.count import COUNT_METHODS, CountOptions
+
+    if method not in COUNT_METHODS:
+        raise UsageError(f"--count-method must be one of {', '.join(COUNT_METHODS)}, got {method!r}")
+    budget = timeout if seconds is None else seconds
+    if not math.isfinite(budget) or budget <= 0:
+        raise UsageError(f"--count-timeout must be a positive number of seconds, got {budget}")
+    return CountOptions(method=method, timeout=budget, seed=seed) if count else None

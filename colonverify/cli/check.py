@@ -8,16 +8,17 @@ from typing import Annotated
 
 import typer
 
-from colonverify.cli import app
 from colonverify.cli._common import (
     MAX_PROCESSES,
     MethodOption,
     PropertyOption,
     check_method,
+    count_options,
     plain,
     quiet_numpy,
     user_errors,
 )
+from colonverify.cli.app import app
 
 
 @app.command()
@@ -108,9 +109,9 @@ def check(
         from colonverify.loaders import load_model
         from colonverify.paths import display_path
         from colonverify.properties import check_fits, load_properties
-        from colonverify.report import exit_code, result_json, vnncomp_result, write_atomic
+        from colonverify.report import exit_code, vnncomp_result, write_atomic
         from colonverify.verify import VerifyOptions
-        from colonverify.verify.count import count_options
+        from colonverify.verify.pair import PairResult
         from colonverify.verify.parallel import verify_parallel
 
         check_method(method)
@@ -148,7 +149,7 @@ def check(
                 "model": display_path(model),
                 "network": loaded.network.describe(),
                 "results": [
-                    result_json(p.name, path, v, rate)
+                    PairResult(p.name, None if path is None else display_path(path), v, rate).to_json()
                     for (path, p, v), rate in zip(results, rates, strict=True)
                 ],
             }

@@ -7,8 +7,8 @@ from typing import Annotated
 
 import typer
 
-from colonverify.cli import app
 from colonverify.cli._common import plain, quiet_numpy, user_errors
+from colonverify.cli.app import app
 
 
 @app.command("check-proof")

@@ -11,18 +11,19 @@ from typing import Annotated, Any
 
 import typer
 
-from colonverify.cli import app
 from colonverify.cli._common import (
     MAX_PROCESSES,
     MethodOption,
     PropertyOption,
     check_method,
     check_output_dir,
+    count_options,
     plain,
     print_warning,
     quiet_numpy,
     user_errors,
 )
+from colonverify.cli.app import app
 
 
 @app.command("select")
@@ -138,7 +139,6 @@ def select(
         from colonverify.select import discover, ranked_safe, select_pool
         from colonverify.select.report import read_eval_csv, report_paths
         from colonverify.verify import VerifyOptions
-        from colonverify.verify.count import count_options
 
         check_method(method)
         if executor not in BACKENDS:
@@ -213,7 +213,7 @@ def select(
             first = broken[0].errors[0]
             raise UsageError(
                 f"{pool}: no model of the pool could be verified ({len(results)} tried); first problem: "
-                f"{first.get('reason') or 'unknown error'}"
+                f"{first.reason or 'unknown error'}"
             )
         names = _property_names(props)
         doc = _document(results, names, top, stats, db, options, counting)
@@ -222,7 +222,10 @@ def select(
 
             export_selected(export_safe, ranked_safe(results)[: top or None], props, options)
         if csv_path is not None:
-            _write_csv(csv_path, results)
+            from colonverify.atomic import write_atomic
+            from colonverify.select.tables import pairs_csv
+
+            write_atomic(csv_path, pairs_csv(results))
         if report is not None:
             from colonverify.select.report import write_report
 
@@ -241,8 +244,8 @@ def select(
         for m in results:  # not fatal (the other models were verified): one warning per model
             if m.errors:
                 r = m.errors[0]
-                what = "could not be verified" if m.broken else f"could not be verified on {r['property']}"
-                print_warning(f"{display_path(m.model.path)} {what}: {r.get('reason') or 'unknown error'}")
+                what = "could not be verified" if m.broken else f"could not be verified on {r.property}"
+                print_warning(f"{display_path(m.model.path)} {what}: {r.reason or 'unknown error'}")
     raise typer.Exit(code=0 if doc["selected"] else 1)
 
 
@@ -362,9 +365,9 @@ def _property_names(props: list) -> list[str]:
 def _document(
     results: list, names: list[str], top: int | None, stats: Any, db: Any, options: Any, counting: Any
 ) -> dict:
-    from colonverify import __version__
     from colonverify.paths import display_path
     from colonverify.select import selection_json
+    from colonverify.version import __version__
 
     doc = selection_json(results, names, top)
     doc["run"] = {
@@ -376,62 +379,6 @@ def _document(
         "version": __version__,
     }
     return doc
-
-
-def _write_csv(path: Path, results: list) -> None:
-    """One row per (model, property); the rate columns are empty where no rate was measured."""
-    import csv
-    import io
-
-    from colonverify.atomic import write_atomic
-    from colonverify.paths import display_path
-
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(
-        [
-            "model",
-            "group",
-            "property",
-            "status",
-            "method",
-            "time_s",
-            "margin",
-            "rate_violated",
-            "rate_holds",
-            "rate_undecided",
-            "rate_method",
-            "rate_confidence",
-            "safe",
-            "reason",
-        ]
-    )
-    for m in results:
-        for r in m.results:
-            rate = r.get("violation_rate") or {}
-
-            def num(key: str, rate: dict = rate) -> str:
-                return "" if rate.get(key) is None else f"{rate[key]:.6g}"
-
-            writer.writerow(
-                [
-                    display_path(m.model.path),
-                    m.model.group,
-                    r["property"],
-                    r["status"],
-                    r["method"],
-                    f"{r['time_s']:.4f}",
-                    "" if r["margin"] is None else f"{r['margin']:.6g}",
-                    num("violated"),
-                    num("holds"),
-                    num("undecided"),
-                    rate.get("method", ""),
-                    num("confidence"),
-                    int(m.safe),
-                    r.get("reason") or "",
-                ]
-            )
-    write_atomic(path, buf.getvalue())
 
 
 def _fmt(v: Any, digits: int = 3) -> str:
@@ -456,16 +403,24 @@ def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -
         stdout_console,
     )
     from colonverify.numbers import format_seconds
-    from colonverify.select import ranked_safe
+    from colonverify.select.tables import (
+        METRIC_DIGITS,
+        METRICS,
+        TABLE_TWO_TAIL,
+        not_safe_rows,
+        safe_rows,
+        table_two_rows,
+    )
     from colonverify.verify.count import format_rate
+    from colonverify.verify.pair import PairResult
 
     console = stdout_console()
     run = doc["run"]
     labels, prefix = common_prefix_labels(names)
     label_of = dict(zip(names, labels, strict=True))
 
-    def label(r: dict) -> str:  # a pair's property as its column says it
-        return label_of.get(r["property"], r["property"])
+    def label(r: PairResult) -> str:  # a pair's property as its column says it
+        return label_of.get(r.property, r.property)
 
     shown_names, root = model_names([m.model.path for m in results])
     name_of = {id(m): n for m, n in zip(results, shown_names, strict=True)}
@@ -484,44 +439,37 @@ def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -
         title += f" (column X is property {plain(prefix)}X)"
     columns = [Column("group", key=True)]
     columns += [Column(plain(label), justify="right") for label in labels]
-    columns += [Column(c, justify="right") for c in ("undecided", "errors", "safe", "total")]
-    rows = [
-        [
-            plain(group),
-            *[str(row[n]) for n in names],
-            str(row["undecided"]),
-            f"[bold red]{row['errors']}[/]" if row["errors"] else "0",
-            f"[bold green]{row['safe']}[/]" if row["safe"] else "0",
-            str(row["total"]),
-        ]
-        for group, row in doc["table"].items()
-    ]
+    columns += [Column(c, justify="right") for c in TABLE_TWO_TAIL]
+    rows = []
+    for group, *counts, undecided, errors, n_safe, total in table_two_rows(doc["table"], names):
+        errors_cell = f"[bold red]{errors}[/]" if errors else "0"
+        safe_cell = f"[bold green]{n_safe}[/]" if n_safe else "0"
+        rows.append([plain(group), *map(str, counts), str(undecided), errors_cell, safe_cell, str(total)])
     print_table(console, title, columns, rows)
 
-    safe = ranked_safe(results)
-    shown = safe[:top] if top else safe
+    n_safe = sum(m.safe for m in results)
+    shown = safe_rows(results, top)
     console.print()
-    title = f"Safe models (every property holds), best first: {len(safe)} safe" + (
+    title = f"Safe models (every property holds), best first: {n_safe} safe" + (
         f", top {top} selected" if top else ""
     )
     if not shown:
         print_title(console, f"{title}\n[bold red]no safe model[/]")
     else:
-        metrics = ("success_rate", "mean_contacts", "mean_path_ratio", "normalized_distance")
         columns = [Column("rank", justify="right", key=True), Column("model", key=True), Column("group")]
-        columns += [Column(METRIC_LABELS[k].replace(" ", "\n"), justify="right") for k in metrics]
+        columns += [Column(METRIC_LABELS[k].replace(" ", "\n"), justify="right") for k in METRICS]
         rows = [
             [
                 str(i),
                 plain(name_of[id(m)]),
                 plain(m.model.group),
-                *(_fmt(m.model.metrics.get(k), 1 if k == "mean_contacts" else 3) for k in metrics),
+                *(_fmt(v, METRIC_DIGITS.get(k, 3)) for k, v in zip(METRICS, values, strict=True)),
             ]
-            for i, m in enumerate(shown, 1)
+            for i, m, values in shown
         ]
         print_table(console, title, columns, rows)
 
-    unsafe = [m for m in results if not m.safe]
+    unsafe = not_safe_rows(results)
     if unsafe:
         console.print()
         columns = [
@@ -533,18 +481,15 @@ def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -
         if run["count"]:
             columns.insert(3, Column("violation rate"))
         rows = []
-        for m in unsafe:
+        for why in unsafe:
             row = [
-                plain(name_of[id(m)]),
-                plain(m.model.group),
-                plain(", ".join(label(r) for r in m.violated) or "-"),
-                plain(", ".join(f"{label(r)}: {r['status']}" for r in m.undecided + m.errors) or "-"),
+                plain(name_of[id(why.model)]),
+                plain(why.model.model.group),
+                plain(", ".join(label(r) for r in why.violated) or "-"),
+                plain(", ".join(f"{label(r)}: {r.status.value}" for r in why.undecided + why.errors) or "-"),
             ]
             if run["count"]:
-                rated = [r for r in m.violated + m.undecided if r.get("violation_rate")]
-                row.insert(
-                    3,
-                    plain("\n".join(f"{label(r)}: {format_rate(r['violation_rate'], ', ')}" for r in rated)),
-                )
+                rates = "\n".join(f"{label(r)}: {format_rate(r.rate, ', ')}" for r in why.rated)
+                row.insert(3, plain(rates))
             rows.append(row)
         print_table(console, "Models that are not safe", columns, rows)

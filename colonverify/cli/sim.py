@@ -21,12 +21,14 @@ from colonverify.cli._common import (
     user_errors,
 )
 from colonverify.cli._help import CliTyper
+from colonverify.cli.app import app
 
 sim_app = CliTyper(
     name="sim",
     help="The colon navigation simulator: evaluate policies, benchmark, render a run.",
     no_args_is_help=True,
 )
+app.add_typer(sim_app, name="sim")
 
 PolicyArg = Annotated[
     str | None,

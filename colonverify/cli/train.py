@@ -10,7 +10,6 @@ from typing import Annotated, Any
 
 import typer
 
-from colonverify.cli import app
 from colonverify.cli._common import (
     MAX_PROCESSES,
     METRIC_LABELS,
@@ -27,6 +26,7 @@ from colonverify.cli._common import (
     quiet_numpy,
     user_errors,
 )
+from colonverify.cli.app import app
 from colonverify.train.pool import DEFAULT_POPULATION  # no torch: the pool module imports it lazily
 
 _DEFAULTS_DOC = "see colonverify/train/config.py"
@@ -42,6 +42,61 @@ def _parse_hidden(spec: str) -> tuple[int, ...]:
     if not sizes or any(s < 1 for s in sizes):
         raise UsageError(f"--hidden widths must be positive, got {spec!r}")
     return sizes
+
+
+def parse_seeds(spec: str) -> list[int]:
+    """``--seeds``: ``colonverify.train.pool.parse_seeds``, its message prefixed with the option.
+
+    Raises:
+        UsageError: a spec that names no seeds (``--seeds: ...``).
+    """
+    from colonverify.errors import UsageError
+    from colonverify.train.pool import parse_seeds as seeds_of
+
+    try:
+        return seeds_of(spec)
+    except UsageError as exc:
+        raise UsageError(f"--seeds: {exc}") from None
+
+
+def parse_population(spec: str) -> int | str:
+    """``--population``: ``"auto"`` or a positive integer K.
+
+    Raises:
+        UsageError: anything else.
+    """
+    from colonverify.errors import UsageError
+
+    text = spec.strip().lower()
+    if text == "auto":
+        return "auto"
+    try:
+        k = int(text)
+    except ValueError:
+        k = 0
+    if k < 1:
+        raise UsageError(f"--population must be a positive integer or auto, got {spec!r}")
+    return k
+
+
+def check_device(device: str, available: bool = True) -> str:
+    """``--device``: ``device`` if it names one of ``colonverify.train.pool.DEVICES`` (and, with
+    ``available``, torch can use it here).
+
+    Raises:
+        UsageError: an unknown device, or CUDA without a CUDA device (checked only when ``available``).
+    """
+    from colonverify.errors import UsageError
+    from colonverify.train.pool import DEVICES
+
+    if device not in DEVICES:
+        raise UsageError(f"--device must be one of {', '.join(DEVICES)}, got {device!r}")
+    if device == "cuda" and available:
+        import torch
+
+        if not torch.cuda.is_available():
+            raise UsageError("--device cuda: torch sees no CUDA device on this machine (use --device cpu)")
+    return device
 
 
 @app.command()
@@ -154,7 +209,7 @@ def train(
         from colonverify.executor import BACKENDS
         from colonverify.paths import display_path
         from colonverify.train.config import ALGOS, LAGRANGE_METHODS, LagrangeConfig, TrainConfig
-        from colonverify.train.pool import check_device, parse_population, parse_seeds, run_pool
+        from colonverify.train.pool import run_pool
 
         if algo not in ALGOS:
             raise UsageError(f"--algo must be one of {', '.join(ALGOS)}, got {algo!r}")
@@ -365,8 +420,9 @@ def eval_(
     with user_errors(), quiet_numpy():
         from colonverify.atomic import check_output_path, refuse_inputs
         from colonverify.errors import UsageError
+        from colonverify.evaluation import write_csv
         from colonverify.paths import display_path
-        from colonverify.train.evaluate import pool_models, write_csv
+        from colonverify.pool import discover
 
         colons = colon_list(colon, colons_alias, default=EVAL_COLONS)
         if curves is not None and curves_alias is not None:
@@ -380,7 +436,7 @@ def eval_(
                 refuse_inputs(path, option, [pool])
                 if any(q is not None and Path(q).resolve() == Path(path).resolve() for _, q in outputs[:i]):
                     raise UsageError(f"{option} {path} is also another output of this command")
-        models = pool_models(pool)
+        models = discover(pool)
         if curves is not None:
             if not any(m.sidecar and m.sidecar.get("curve") for m in models):
                 raise UsageError(f"{curves_option}: no sidecar JSON with a learning curve in {pool}")
@@ -388,14 +444,14 @@ def eval_(
         if csv_path is not None:
             write_csv(rows, csv_path)
         if curves is not None:
-            from colonverify.train.plots import plot_curves
+            from colonverify.pool_figures import plot_curves
 
             docs = [{"name": m.rel, **m.sidecar, "group": m.group} for m in models if m.sidecar]
             lacking = [m.rel for m in models if not m.sidecar]
             for note in plot_curves(docs, curves, without_sidecar=lacking):
                 print_warning(f"{curves_option} {display_path(curves)}: {note}")
         if eval_plot is not None:
-            from colonverify.train.plots import plot_evaluation
+            from colonverify.pool_figures import plot_evaluation
 
             for note in plot_evaluation(rows, eval_plot):
                 print_warning(f"--eval-plot {display_path(eval_plot)}: {note}")
@@ -412,7 +468,7 @@ def eval_(
 
 def _eval_with_progress(models: list[Any], colons: list[str], episodes: int, seed: int, quiet: bool) -> list:
     from colonverify.cli._output import stderr_progress
-    from colonverify.train.evaluate import evaluate_models
+    from colonverify.evaluation import evaluate_models
 
     with stderr_progress(quiet=quiet) as bar:
         task = bar.add_task("evaluating", total=len(models) * len(colons))
@@ -434,7 +490,7 @@ def _print_eval(
     """``eval``'s tables: the per-model numbers (one table per group, in the order of the groups), and,
     with several models, the mean ± std over the models of each (group, colon)."""
     from colonverify.cli._output import Column, print_table, print_title
-    from colonverify.train.evaluate import row_group, summarize
+    from colonverify.evaluation import row_group, summarize
 
     per = f"{episodes} episode{'s' if episodes != 1 else ''} per colon"
     metric_columns = [Column(header, justify="right") for _, header, _, _ in _EVAL_METRICS]

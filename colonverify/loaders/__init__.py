@@ -12,48 +12,13 @@ model is refused.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from colonverify.errors import ModelLoadError
+from colonverify.loaders.model import LoadedModel
 from colonverify.network import Network
-from colonverify.rounding import RoundingModel
 
 MODEL_SUFFIXES = (".onnx", ".pt", ".pth", ".zip")
-
-Runtime = Callable[[np.ndarray], np.ndarray]
-
-
-@dataclass(eq=False)
-class LoadedModel:
-    """A model file converted to a Network, the arithmetic it is deployed in, and its runtime."""
-
-    path: Path
-    network: Network
-    _make_runtime: Callable[[], Runtime] = field(repr=False)
-    rounding: RoundingModel | None = None
-    """The deployed arithmetic (``colonverify.rounding``); ``None`` means plain float64 layer by layer."""
-    digest: str = ""
-    """SHA-256 of the bytes the Network and the runtime were built from."""
-    _runtime: Runtime | None = field(default=None, repr=False)
-
-    def __post_init__(self) -> None:
-        if self.rounding is None:
-            self.rounding = RoundingModel.plain(self.network, "float64")
-
-    @property
-    def runtime(self) -> Runtime:
-        """``x (N, n_in) -> y (N, n_out)`` computed by onnxruntime / torch on the original bytes."""
-        if self._runtime is None:
-            self._runtime = self._make_runtime()
-        return self._runtime
-
-    def sha256(self) -> str:
-        """Hash of the bytes that were verified (read once at load; never re-read from disk)."""
-        return self.digest
 
 
 def file_sha256(path: str | Path) -> str:

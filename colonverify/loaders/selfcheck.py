@@ -23,7 +23,7 @@ import numpy as np
 from colonverify.errors import ModelLoadError
 
 if TYPE_CHECKING:
-    from colonverify.loaders import LoadedModel
+    from colonverify.loaders.model import LoadedModel
     from colonverify.properties.property import Property
 
 POINTS = 256

@@ -4,7 +4,9 @@ A ``Property`` is a disjunction of ``Region``s. A region is an input ``Box`` tog
 of output polytopes ``{y : A y <= b}`` (``HalfSpaces``) that are UNSAFE. The property is violated (SAT,
 VNN-LIB's convention) iff some region has an input ``x`` in its box whose output ``y = f(x)`` lies in one
 of its unsafe polytopes. This is nnenum's normal form "list of (box, [(mat, rhs), ...])"; VNN-LIB and the
-friendly TOML format both parse into it, and every engine consumes only it.
+friendly TOML format both parse into it, and every engine consumes only it. Its geometry lives here too:
+``Property.margin`` (how deep a pair violates) and ``region_weights`` (each region's share of the
+precondition volume, used by the split engine's and the violation rates' bookkeeping).
 """
 
 from __future__ import annotations
@@ -191,3 +193,19 @@ class Property:
             if not all(h1.same_as(h2) for h1, h2 in zip(r1.unsafe, r2.unsafe)):
                 return False
         return True
+
+
+def region_weights(prop: Property) -> list[float]:
+    """Each region's share of the precondition volume (over its non-degenerate inputs).
+
+    Computed from log-volumes: a product of hundreds of widths (784 pixels of an image) underflows to 0
+    in floating point, while the shares stay well defined.
+    """
+    logs = []
+    for r in prop.regions:
+        w = r.box.hi - r.box.lo
+        logs.append(float(np.sum(np.log(w[w > 0]))))
+    top = max(logs)
+    rel = [float(np.exp(v - top)) for v in logs]
+    total = sum(rel)
+    return [v / total for v in rel]

@@ -27,18 +27,15 @@ from typing import Any
 
 from colonverify.loaders import file_sha256
 from colonverify.paths import display_path
+from colonverify.pool import PoolModel, discover
 from colonverify.properties.property import Property
-from colonverify.select.pool import PoolModel, discover
 from colonverify.select.ranking import ModelResult, ranked_safe, selection_json, table_two
-from colonverify.select.run import Answer, Task, error_json, run_tasks
+from colonverify.select.run import Answer, Task, failed, run_tasks
 from colonverify.select.store import Store, StoreKey, default_store_path, engine_version, options_key
 from colonverify.verify.common import VerifyOptions
 from colonverify.verify.count import CountOptions, proved_holds
-from colonverify.verify.verdict import Status
-
-ERROR = Status.ERROR.value
-"""The status of a pair that could not be verified (not an answer: never stored, never safe)."""
-UNSAT = Status.UNSAT.value
+from colonverify.verify.pair import PairResult
+from colonverify.verify.verdict import Status, Verdict
 
 
 def _rate_key(key: StoreKey, count_opts: str) -> StoreKey:
@@ -97,7 +94,7 @@ def select_pool(
     address: str | None = None,
     stats: RunStats | None = None,
     on_start: Callable[[int], None] | None = None,
-    on_done: Callable[[PoolModel, dict[str, Any]], None] | None = None,
+    on_done: Callable[[PoolModel, Verdict], None] | None = None,
     count: CountOptions | None = None,
     jobs: int = 1,
 ) -> list[ModelResult]:
@@ -110,121 +107,167 @@ def select_pool(
     """
     stats = stats if stats is not None else RunStats()
     start = time.perf_counter()
-    engine, version = options.method, engine_version(options.method)
-    opts = options_key(dataclasses.asdict(options))
-    count_opts = None
-    if count is not None:
-        count_opts = json.dumps(
-            {k: v for k, v in dataclasses.asdict(count).items() if k != "timeout"}, sort_keys=True
-        )
-    stored: dict[tuple[str, str], dict[str, Any]] = {}  # stored verdicts whose rate is measured in this run
-    answers: dict[tuple[int, int], dict[str, Any]] = {}
-    by_content: dict[tuple[str, str], list[tuple[int, int]]] = {}
-    tasks: list[Task] = []
-    shas: list[str | None] = []
-    for mi, model in enumerate(models):
-        try:
-            shas.append(file_sha256(model.path))
-        except OSError as exc:
-            shas.append(None)
-            for pi in range(len(properties)):
-                answers[mi, pi] = error_json(engine, f"{model.path}: cannot read model file ({exc})")
-    stats.pairs = len(models) * len(properties)
-    for mi, model in enumerate(models):
-        sha = shas[mi]
-        if sha is None:
-            continue
-        for pi, (_, prop) in enumerate(properties):
-            content = (sha, prop.fingerprint())
-            if content in by_content:
-                by_content[content].append((mi, pi))
-                continue
-            by_content[content] = [(mi, pi)]
-            key = StoreKey(sha, content[1], engine, version, opts)
-            cached = None if (store is None or rebuild) else store.lookup(key, options.timeout)
-            rate = None
-            if count is not None and count_opts is not None and cached is not None:
-                if cached["status"] == UNSAT:
-                    rate = proved_holds(count.timeout).to_json()
-                elif store is not None and not rebuild:
-                    rate = store.lookup_rate(_rate_key(key, count_opts), count.timeout)
-            if cached is not None and (count is None or rate is not None):
-                answers[mi, pi] = {**cached, "violation_rate": rate}  # never a stored engine bookkeeping
-            elif cached is not None:  # the verdict is known; only its rate is measured
-                stored[content] = cached
-                tasks.append(
-                    Task((key, content), str(model.path), sha, prop, options, count, cached["status"])
-                )
-            else:
-                tasks.append(Task((key, content), str(model.path), sha, prop, options, count))
-    for pairs in by_content.values():  # duplicates of cached pairs are cached too
-        first = answers.get(pairs[0])
-        if first is not None:
-            for pair in pairs[1:]:
-                answers[pair] = first
-    stats.reused = sum(1 for v in answers.values() if v["status"] != ERROR)
-    stats.errors = len(answers) - stats.reused
-    stats.reused += sum(len(by_content[c]) for c in stored)
+    run = _Selection(
+        models, properties, options, store if not rebuild else None, store, stats, count, on_done
+    )
+    tasks = run.plan()
+    if on_start is not None:
+        on_start(sum(len(run.by_content[t.key[1]]) for t in tasks))
+    try:
+        run_tasks(tasks, run.received, workers=workers, executor=executor, address=address, jobs=jobs)
+    finally:
+        stats.wall_s = time.perf_counter() - start
+    return run.results()
 
-    def received(task: Task, answer: Answer) -> None:
+
+Answered = tuple[Verdict, dict[str, Any] | None]
+"""A pair's verdict and its measured violation rate (None: not measured)."""
+
+
+class _Selection:
+    """One ``select_pool`` run: which pairs the store answers, the tasks for the rest, and the answers as
+    they arrive (each stored at once, under the hash of the bytes the worker verified)."""
+
+    def __init__(
+        self,
+        models: list[PoolModel],
+        properties: list[tuple[Path, Property]],
+        options: VerifyOptions,
+        reuse: Store | None,
+        store: Store | None,
+        stats: RunStats,
+        count: CountOptions | None,
+        on_done: Callable[[PoolModel, Verdict], None] | None,
+    ) -> None:
+        self.models, self.properties, self.options = models, properties, options
+        self.reuse, self.store, self.stats, self.count, self.on_done = reuse, store, stats, count, on_done
+        self.engine, self.version = options.method, engine_version(options.method)
+        self.opts = options_key(dataclasses.asdict(options))
+        self.count_opts = None
+        if count is not None:
+            fields = {k: v for k, v in dataclasses.asdict(count).items() if k != "timeout"}
+            self.count_opts = json.dumps(fields, sort_keys=True)
+        self.stored: dict[tuple[str, str], Verdict] = {}  # stored verdicts whose rate is measured now
+        self.answers: dict[tuple[int, int], Answered] = {}
+        self.by_content: dict[tuple[str, str], list[tuple[int, int]]] = {}
+        self.shas: list[str | None] = []
+
+    def plan(self) -> list[Task]:
+        """Hash every model once, answer what the store knows, and return the tasks for the rest."""
+        tasks: list[Task] = []
+        for mi, model in enumerate(self.models):
+            try:
+                self.shas.append(file_sha256(model.path))
+            except OSError as exc:
+                self.shas.append(None)
+                for pi in range(len(self.properties)):
+                    reason = f"{model.path}: cannot read model file ({exc})"
+                    self.answers[mi, pi] = failed(self.engine, reason), None
+        self.stats.pairs = len(self.models) * len(self.properties)
+        for mi in range(len(self.models)):
+            sha = self.shas[mi]
+            if sha is None:
+                continue
+            for pi, (_, prop) in enumerate(self.properties):
+                content = (sha, prop.fingerprint())
+                if content in self.by_content:  # the same bytes and property: verified once
+                    self.by_content[content].append((mi, pi))
+                    continue
+                self.by_content[content] = [(mi, pi)]
+                task = self._task(mi, pi, StoreKey(sha, content[1], self.engine, self.version, self.opts))
+                if task is not None:
+                    tasks.append(task)
+        for pairs in self.by_content.values():  # duplicates of cached pairs are cached too
+            first = self.answers.get(pairs[0])
+            if first is not None:
+                for pair in pairs[1:]:
+                    self.answers[pair] = first
+        reused = sum(1 for v, _ in self.answers.values() if v.status is not Status.ERROR)
+        self.stats.errors = len(self.answers) - reused
+        self.stats.reused = reused + sum(len(self.by_content[c]) for c in self.stored)
+        return tasks
+
+    def _task(self, mi: int, pi: int, key: StoreKey) -> Task | None:
+        """The task of one pair, or None when the store answers it (verdict, and rate if one is asked for)."""
+        model, prop, count = self.models[mi], self.properties[pi][1], self.count
+        content = (key.model_sha256, key.property_fingerprint)
+        cached = None if self.reuse is None else self.reuse.lookup(key, self.options.timeout)
+        rate = None
+        if count is not None and self.count_opts is not None and cached is not None:
+            if cached.status is Status.UNSAT:
+                rate = proved_holds(count.timeout).to_json()
+            elif self.reuse is not None:
+                rate = self.reuse.lookup_rate(_rate_key(key, self.count_opts), count.timeout)
+        if cached is not None and (count is None or rate is not None):
+            self.answers[mi, pi] = cached, rate
+            return None
+        known = None
+        if cached is not None:  # the verdict is known; only its rate is measured
+            self.stored[content] = cached
+            known = cached.status
+        return Task((key, content), str(model.path), key.model_sha256, prop, self.options, count, known)
+
+    def received(self, task: Task, answer: Answer) -> None:
+        """Store one worker's answer and give it to every pair with the same bytes and property."""
         key, content = task.key
-        pairs = by_content[content]
+        pairs = self.by_content[content]
         rate = answer.rate
         if task.known is not None:  # a counting-only task: the stored verdict stands, whatever happened
-            verdict = stored[content]
+            verdict: Verdict | None = self.stored[content]
             if answer.model_sha256 != key.model_sha256:
                 rate = None
         else:
             verdict = answer.verdict
         if verdict is None:  # pragma: no cover - a verifying task always answers with a verdict
-            verdict = error_json(engine, "worker gave no verdict")
+            verdict = failed(self.engine, "worker gave no verdict")
+        verified = (
+            None
+            if answer.model_sha256 is None
+            else dataclasses.replace(key, model_sha256=answer.model_sha256)
+        )
         if (
-            store is not None
+            self.store is not None
             and rate is not None
-            and count_opts is not None
-            and answer.model_sha256 is not None
+            and self.count_opts is not None
+            and verified is not None
         ):
-            rkey = _rate_key(dataclasses.replace(key, model_sha256=answer.model_sha256), count_opts)
-            store.put_rate(rkey, task.count.timeout if task.count else 0.0, rate)
-        if (
-            task.known is None
-            and store is not None
-            and answer.model_sha256 is not None
-            and verdict["status"] != ERROR
-        ):
+            rkey = _rate_key(verified, self.count_opts)
+            self.store.put_rate(rkey, task.count.timeout if task.count else 0.0, rate)
+        if task.known is None and self.store is not None and verified is not None and not _error(verdict):
             # under the hash of the bytes the worker verified, which is the driver's unless the file changed
             mi, pi = pairs[0]
-            verified = dataclasses.replace(key, model_sha256=answer.model_sha256)
-            stats.stored += store.put(
-                verified, options.timeout, verdict, models[mi].rel, properties[pi][1].name
+            name = self.properties[pi][1].name
+            self.stats.stored += self.store.put(
+                verified, self.options.timeout, verdict, self.models[mi].rel, name
             )
-        if task.known is None and answer.model_sha256 is not None and answer.model_sha256 != key.model_sha256:
+        if task.known is None and verified is not None and verified != key:
             # the verdict is about other bytes than the ones hashed at discovery: not this run's answer
             changed = f"{task.model_path}: model file changed during the run; run select again"
-            verdict, rate = error_json(engine, changed), None
-        verdict = {**verdict, "violation_rate": rate if verdict["status"] != ERROR else None}
+            verdict, rate = failed(self.engine, changed), None
+        if _error(verdict):
+            rate = None
         for mi, pi in pairs:
-            answers[mi, pi] = verdict
-            stats.verified += task.known is None
-            stats.counted += rate is not None
-            stats.errors += verdict["status"] == ERROR
-            if on_done is not None:
-                on_done(models[mi], verdict)
+            self.answers[mi, pi] = verdict, rate
+            self.stats.verified += task.known is None
+            self.stats.counted += rate is not None
+            self.stats.errors += _error(verdict)
+            if self.on_done is not None:
+                self.on_done(self.models[mi], verdict)
 
-    if on_start is not None:
-        on_start(sum(len(by_content[t.key[1]]) for t in tasks))
-    try:
-        run_tasks(tasks, received, workers=workers, executor=executor, address=address, jobs=jobs)
-    finally:
-        stats.wall_s = time.perf_counter() - start
-    return [
-        ModelResult(
-            model,
-            [
-                {"property": prop.name, "path": display_path(path), **answers[mi, pi]}
-                for pi, (path, prop) in enumerate(properties)
-            ],
-            shas[mi],
-        )
-        for mi, model in enumerate(models)
-    ]
+    def results(self) -> list[ModelResult]:
+        """One ModelResult per model, its pairs in property order."""
+        return [
+            ModelResult(
+                model,
+                [
+                    PairResult(prop.name, display_path(path), *self.answers[mi, pi])
+                    for pi, (path, prop) in enumerate(self.properties)
+                ],
+                self.shas[mi],
+            )
+            for mi, model in enumerate(self.models)
+        ]
+
+
+def _error(verdict: Verdict) -> bool:
+    return verdict.status is Status.ERROR

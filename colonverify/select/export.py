@@ -43,7 +43,7 @@ def certificate(
     proofs: dict[str, str] | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """The certificate document of one model (``m.sha256`` is the hash of the bytes that were verified)."""
-    from colonverify import __version__
+    from colonverify.version import __version__
 
     fingerprints = {p.name: p.fingerprint() for _, p in props}
     return {
@@ -64,7 +64,7 @@ def certificate(
                 "time_s": r["time_s"],
                 "proof_file": None if proofs is None else proofs.get(r["property"]),
             }
-            for r in m.results
+            for r in (pair.to_json() for pair in m.results)
         ],
     }
 
@@ -89,7 +89,7 @@ def verified_bytes(m: ModelResult) -> bytes:
 
 
 def _files(stem: str, m: ModelResult) -> list[str]:
-    proofs = [f"{stem}.{r['property']}.cert.npz" for r in m.results]
+    proofs = [f"{stem}.{r.property}.cert.npz" for r in m.results]
     return [f"{stem}{m.model.path.suffix}", f"{stem}.json", f"{stem}.certificate.json", *proofs]
 
 

@@ -20,45 +20,44 @@ from dataclasses import dataclass
 from typing import Any
 
 from colonverify.paths import display_path
-from colonverify.select.pool import PoolModel
+from colonverify.pool import PoolModel
+from colonverify.verify.pair import PairResult
 from colonverify.verify.verdict import Status
-
-SAT, UNSAT, ERROR = Status.SAT.value, Status.UNSAT.value, Status.ERROR.value
 
 
 @dataclass
 class ModelResult:
-    """One model with its per-property results (``check --json`` objects, in property order)."""
+    """One model with its per-property results, in property order."""
 
     model: PoolModel
-    results: list[dict[str, Any]]
+    results: list[PairResult]
     sha256: str | None = None
     """The file's SHA-256 at discovery (None: unreadable); every non-error result is about these bytes."""
 
     @property
     def safe(self) -> bool:
         """Every property proved to hold."""
-        return bool(self.results) and all(r["status"] == UNSAT for r in self.results)
+        return bool(self.results) and all(r.status is Status.UNSAT for r in self.results)
 
     @property
-    def violated(self) -> list[dict[str, Any]]:
+    def violated(self) -> list[PairResult]:
         """The results with status ``sat``."""
-        return [r for r in self.results if r["status"] == SAT]
+        return [r for r in self.results if r.status is Status.SAT]
 
     @property
-    def undecided(self) -> list[dict[str, Any]]:
+    def undecided(self) -> list[PairResult]:
         """The answers that decide nothing (``timeout``, ``unknown``); errors are not among them."""
-        return [r for r in self.results if r["status"] not in (SAT, UNSAT, ERROR)]
+        return [r for r in self.results if r.undecided]
 
     @property
-    def errors(self) -> list[dict[str, Any]]:
+    def errors(self) -> list[PairResult]:
         """The pairs that could not be verified (status ``error``)."""
-        return [r for r in self.results if r["status"] == ERROR]
+        return [r for r in self.results if r.is_error]
 
     @property
     def broken(self) -> bool:
         """Nothing about this model was verified: every pair is an error."""
-        return bool(self.results) and all(r["status"] == ERROR for r in self.results)
+        return bool(self.results) and all(r.is_error for r in self.results)
 
 
 def _num(metrics: dict[str, Any], key: str) -> float | None:
@@ -98,7 +97,7 @@ def table_two(models: list[ModelResult], properties: list[str]) -> dict[str, dic
             m.model.group,
             {**{p: 0 for p in properties}, "safe": 0, "undecided": 0, "errors": 0, "total": 0},
         )
-        for name in dict.fromkeys(r["property"] for r in m.violated):
+        for name in dict.fromkeys(r.property for r in m.violated):
             row[name] = row.get(name, 0) + 1
         row["safe"] += m.safe
         row["errors"] += bool(m.errors) and not m.violated
@@ -107,14 +106,13 @@ def table_two(models: list[ModelResult], properties: list[str]) -> dict[str, dic
     return table
 
 
-def violation_rate(result: dict[str, Any]) -> float | None:
+def violation_rate(result: PairResult) -> float | None:
     """The lower bound on the violating fraction of a result's precondition (None when not measured).
 
-    The whole measurement (both bounds, method, confidence) is ``result["violation_rate"]``
+    The whole measurement (both bounds, method, confidence) is ``result.rate``
     (``colonverify.verify.count.ViolationRate.to_json``).
     """
-    rate = result.get("violation_rate")
-    return None if not rate else rate.get("violated")
+    return None if not result.rate else result.rate.get("violated")
 
 
 def selection_json(models: list[ModelResult], properties: list[str], top: int | None) -> dict[str, Any]:
@@ -131,8 +129,8 @@ def selection_json(models: list[ModelResult], properties: list[str], top: int | 
                 "safe": m.safe,
                 "broken": m.broken,
                 "metrics": m.model.metrics,
-                "violated": [r["property"] for r in m.violated],
-                "results": m.results,
+                "violated": [r.property for r in m.violated],
+                "results": [r.to_json() for r in m.results],
             }
             for m in models
         ],

@@ -28,8 +28,11 @@ import numpy as np
 from colonverify.figures import showing_note
 from colonverify.paths import display_path
 from colonverify.properties.property import Property
-from colonverify.select.ranking import ModelResult, ranked_safe, violation_rate
+from colonverify.select.ranking import ModelResult, violation_rate
+from colonverify.select.tables import TABLE_TWO_TAIL, not_safe_rows, safe_rows, table_two_rows
 from colonverify.verify.count import format_rate
+from colonverify.verify.pair import PairResult
+from colonverify.verify.verdict import Status
 
 MAX_ADVERSARIAL = 8
 """Counterexample figures a report draws by default (``write_report(max_counterexamples=...)``)."""
@@ -142,16 +145,22 @@ def _heatmap(ax: Any, x: np.ndarray, y: np.ndarray, title: str, prop: Property |
     ax.set_yticks([])
 
 
-def counterexample_cases(results: list[ModelResult]) -> list[tuple[ModelResult, dict[str, Any]]]:
+def counterexample_cases(results: list[ModelResult]) -> list[tuple[ModelResult, PairResult]]:
     """Every (model, violated result with a counterexample), the largest margin first (the clearest
     violations; a missing margin sorts last)."""
-    cases = [(m, r) for m in results for r in m.violated if r.get("counterexample")]
+    cases = [(m, r) for m in results for r in m.violated if r.verdict.counterexample is not None]
 
-    def margin(case: tuple[ModelResult, dict[str, Any]]) -> float:
-        value = case[1].get("margin_lower", case[1].get("margin"))
+    def margin(case: tuple[ModelResult, PairResult]) -> float:
+        value = _shown_margin(case[1])
         return -float(value) if isinstance(value, (int, float)) and np.isfinite(value) else np.inf
 
     return sorted(cases, key=margin)
+
+
+def _shown_margin(r: PairResult) -> float | None:
+    """A violation's margin as shown: the deployed model's (``margin_lower``), else ``margin``."""
+    v = r.verdict
+    return v.margin_lower if v.margin_lower is not None else v.margin
 
 
 def _adversarial(
@@ -163,9 +172,10 @@ def _adversarial(
     figures = []
     cases = counterexample_cases(results)
     for k, (m, r) in enumerate(cases[:most]):
-        prop = props.get(r["property"])
-        x = np.asarray(r["counterexample"]["input"], dtype=float)
-        y = np.asarray(r["counterexample"]["output"], dtype=float)
+        prop = props.get(r.property)
+        cex = r.verdict.counterexample
+        assert cex is not None  # counterexample_cases keeps only those
+        x, y = np.asarray(cex.x, dtype=float), np.asarray(cex.y, dtype=float)
         try:
             net = load_network(m.model.path)
         except Exception:
@@ -182,14 +192,14 @@ def _adversarial(
             _heatmap(axes[1], safe_x, net.forward(safe_x), f"nearby safe input (L-inf {dist:.3f})", prop)
         forbidden = forbidden_actions(prop) if prop is not None else []
         rule = f"forbids {' / '.join(forbidden)}" if forbidden else "violated"
-        margin = r.get("margin_lower", r.get("margin"))
+        margin = _shown_margin(r)
         margin_text = f", margin {_margin(margin)}" if _margin(margin) else ""
         name = display_path(m.model.path)  # as every table of the report names the file
         fig.suptitle(
-            f"{name}: {r['property']} {rule}{margin_text}\n(outlined: the cells the property constrains)",
+            f"{name}: {r.property} {rule}{margin_text}\n(outlined: the cells the property constrains)",
             fontsize=9,
         )
-        figures.append((f"{name}: {r['property']}", _save(fig, out, f"adversarial_{k}.png")))
+        figures.append((f"{name}: {r.property}", _save(fig, out, f"adversarial_{k}.png")))
     return figures, len(cases)
 
 
@@ -202,7 +212,7 @@ def _group_figure(results: list[ModelResult], names: list[str], out: Path | None
             for m in results
             if m.model.group == g
             for r in m.results
-            if r["property"] == n and r["status"] == "sat" and violation_rate(r)
+            if r.property == n and r.status is Status.SAT and violation_rate(r)
         ]
         for g in groups
         for n in names
@@ -219,7 +229,7 @@ def _group_figure(results: list[ModelResult], names: list[str], out: Path | None
     width = 0.8 / max(1, len(groups))
     for gi, g in enumerate(groups):
         counts = [
-            sum(1 for m in results if m.model.group == g for r in m.violated if r["property"] == n)
+            sum(1 for m in results if m.model.group == g for r in m.violated if r.property == n)
             for n in names
         ]
         ax.bar(np.arange(len(names)) + gi * width, counts, width, label=g)
@@ -246,7 +256,7 @@ def _group_figure(results: list[ModelResult], names: list[str], out: Path | None
 def _curves(results: list[ModelResult], out: Path | None) -> tuple[str | None, list[str]]:
     """The learning-curve figure (base64) and its notes on what it leaves out; None without any curve."""
     from colonverify.atomic import write_atomic
-    from colonverify.train.plots import plot_curves
+    from colonverify.pool_figures import plot_curves
 
     docs = [
         {"name": display_path(m.model.path), **m.model.sidecar, "group": m.model.group}
@@ -355,7 +365,7 @@ def _old_row_group(row: dict[str, Any], csv_folder: Path) -> str:
     """The group of a row of an eval CSV without a ``group`` column: ``group_of`` its model's sidecar when
     ``path`` (as typed when it was written: from the current folder, or the CSV's) finds the file, else
     its ``algo``."""
-    from colonverify.select.pool import group_of, read_sidecar
+    from colonverify.pool import group_of, read_sidecar
 
     typed = Path(row.get("path") or "")
     for model in (typed, csv_folder / typed) if row.get("path") else ():
@@ -368,7 +378,7 @@ def table_one(results: list[ModelResult], eval_csv: Path | None) -> tuple[list[s
     """Table I rows: per (group, colon) mean ± std of distance, success and contacts over the models (the
     number alone for a group of one model), from the eval CSV, else the sidecars. Groups as Table II's
     (``PoolModel.group``; ``read_eval_csv`` for a CSV)."""
-    from colonverify.train.evaluate import summarize
+    from colonverify.evaluation import summarize
 
     if eval_csv is not None:
         rows = read_eval_csv(eval_csv)
@@ -430,7 +440,7 @@ def _certificates(results: list[ModelResult]) -> str:
         if not runtime and not cert:
             continue
         for r in m.results:
-            name = r["property"]
+            name = r.property
             c = cert.get(name, {})
             rt = runtime.get(name, {})
             rows.append(
@@ -438,7 +448,7 @@ def _certificates(results: list[ModelResult]) -> str:
                     display_path(m.model.path),
                     "yes" if side.get("certified") else ("no" if "certified" in side else ""),
                     name,
-                    _word(r["status"]),
+                    _word(r.status.value),
                     _word(c.get("status", "")),
                     _margin(c.get("margin_upper", c.get("margin"))),
                     rt.get("theta_hits", ""),
@@ -485,11 +495,8 @@ def write_report(
         f"verified in {run['wall_s']:.1f}s.</p>"
     ]
     headers, rows, source = table_one(results, eval_csv)
-    t2_headers = ["group", *names, "undecided", "errors", "safe", "total"]
-    t2_rows = [
-        [g, *[row[n] for n in names], row["undecided"], row["errors"], row["safe"], row["total"]]
-        for g, row in doc["table"].items()
-    ]
+    t2_headers = ["group", *names, *TABLE_TWO_TAIL]
+    t2_rows = table_two_rows(doc["table"], names)
     if folder is not None:  # the tables as CSV too, for papers and diffs
         if rows:
             write_atomic(folder / "table1.csv", _csv_text(headers, rows))
@@ -506,7 +513,7 @@ def write_report(
         'and safe models (every property holds; the paper\'s "completely safe").</p>'
     )
     parts.append(_table(t2_headers, t2_rows))
-    safe = ranked_safe(results)
+    safe = safe_rows(results)
     selected = set(doc["selected"])
     parts.append(f"<h2>Safe models ({len(safe)})</h2>")
     parts.append(
@@ -526,20 +533,17 @@ def write_report(
                     i,
                     display_path(m.model.path),
                     m.model.group,
-                    m.model.metrics.get("success_rate"),
-                    m.model.metrics.get("mean_contacts"),
-                    m.model.metrics.get("mean_path_ratio"),
-                    m.model.metrics.get("normalized_distance"),
+                    *values,
                     "yes" if display_path(m.model.path) in selected else "",
                 ]
-                for i, m in enumerate(safe, 1)
+                for i, m, values in safe
             ],
         )
         if safe
         else "<p>None.</p>"
     )
     parts.append(_certificates(results))
-    unsafe = [m for m in results if not m.safe]
+    unsafe = not_safe_rows(results)
     if unsafe:
         parts.append("<h2>Models that are not safe</h2>")
         parts.append(
@@ -547,22 +551,18 @@ def write_report(
                 ["model", "group", "violated", "violation rate", "undecided / errors"],
                 [
                     [
-                        display_path(m.model.path),
-                        m.model.group,
-                        ", ".join(r["property"] for r in m.violated) or "-",
-                        "; ".join(
-                            f"{r['property']}: {format_rate(r['violation_rate'], ', ')}"
-                            for r in m.violated + m.undecided
-                            if r.get("violation_rate")
-                        )
+                        display_path(why.model.model.path),
+                        why.model.model.group,
+                        ", ".join(r.property for r in why.violated) or "-",
+                        "; ".join(f"{r.property}: {format_rate(r.rate, ', ')}" for r in why.rated)
                         or ("-" if run.get("count") else "not measured (--count)"),
                         ", ".join(
-                            [f"{r['property']}: {_word(r['status'])}" for r in m.undecided]
-                            + [f"{r['property']}: error ({r.get('reason') or '?'})" for r in m.errors]
+                            [f"{r.property}: {_word(r.status.value)}" for r in why.undecided]
+                            + [f"{r.property}: error ({r.reason or '?'})" for r in why.errors]
                         )
                         or "-",
                     ]
-                    for m in unsafe
+                    for why in unsafe
                 ],
             )
         )

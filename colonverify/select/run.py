@@ -1,6 +1,6 @@
 """Run (model, property) verification tasks: inline, in local worker processes, or on a Ray cluster.
 
-Workers only compute: each task returns the verdict JSON (``Verdict.to_json()``) or an error object (and,
+Workers only compute: each task returns its ``Verdict`` (``Verdict.detached``) or an error verdict (and,
 with ``--count``, the violation rate measured after the verdict, ``colonverify.verify.count``),
 with the SHA-256 of the bytes that were actually verified, and the driver, which alone writes the results
 store, receives the answers one at a time as they finish. A worker reads the model file once and parses,
@@ -27,7 +27,7 @@ from colonverify.loaders import read_model_bytes
 from colonverify.properties.property import Property
 from colonverify.verify.common import VerifyOptions
 from colonverify.verify.count import CountOptions
-from colonverify.verify.verdict import Status
+from colonverify.verify.verdict import Status, Verdict
 
 
 @dataclass(frozen=True)
@@ -41,30 +41,21 @@ class Task:
     options: VerifyOptions
     count: CountOptions | None = None
     """Also measure the violation rate (after the verdict, ``colonverify.verify.count``)."""
-    known: str | None = None
+    known: Status | None = None
     """The stored verdict's status when only the rate is missing: the pair is counted, not verified."""
 
 
-def error_json(method: str, message: str) -> dict[str, Any]:
-    """The verdict-shaped object of a task that could not run (status ``error``: ``Status.ERROR``)."""
-    return {
-        "status": Status.ERROR.value,
-        "counterexample": None,
-        "method": method,
-        "time_s": 0.0,
-        "margin": None,
-        "reason": message,
-        "violation_rate": None,
-        "stats": {},
-    }
+def failed(method: str, message: str) -> Verdict:
+    """The verdict of a task that could not run (status ``error``: not an answer, never stored)."""
+    return Verdict(Status.ERROR, method, 0.0, reason=message)
 
 
 @dataclass(frozen=True)
 class Answer:
     """What a worker returns for one task."""
 
-    verdict: dict[str, Any] | None
-    """``Verdict.to_json()``, or ``error_json(...)``; None for a counting-only task that could count."""
+    verdict: Verdict | None
+    """The verdict (``Verdict.detached``) or ``failed(...)``; None for a counting-only task that counted."""
     model_sha256: str | None
     """SHA-256 of the bytes that were loaded and verified; None when the file could not be read."""
     rate: dict[str, Any] | None = None
@@ -112,7 +103,7 @@ def _loaded(path: str, sha: str) -> tuple[Any, str | None]:
 
 def _verify_loaded(
     model: Any, sha: str | None, prop: Property, options: VerifyOptions, count: CountOptions | None = None,
-    known: str | None = None, jobs: int = 1,
+    known: Status | None = None, jobs: int = 1,
 ) -> Answer:  # fmt: skip
     """Verify (unless the status is ``known``; a hard query on ``jobs`` processes: ``verify.parallel``),
     then measure the rate when ``count`` asks for it."""
@@ -120,20 +111,20 @@ def _verify_loaded(
     from colonverify.verify.parallel import verify_parallel
 
     if isinstance(model, str):
-        return Answer(error_json(options.method, model), sha)
+        return Answer(failed(options.method, model), sha)
     verdict = None
     if known is None:
         try:
-            verdict = verify_parallel(model, prop, options, jobs).to_json()
+            verdict = verify_parallel(model, prop, options, jobs).detached()
         except ColonverifyError as exc:
-            return Answer(error_json(options.method, str(exc)), sha)
+            return Answer(failed(options.method, str(exc)), sha)
         except Exception as exc:
-            return Answer(error_json(options.method, f"engine failed: {type(exc).__name__}: {exc}"), sha)
-        verdict["violation_rate"] = None  # the engine's bookkeeping while deciding is not a rate
+            return Answer(failed(options.method, f"engine failed: {type(exc).__name__}: {exc}"), sha)
     rate = None
     if count is not None:
+        status = known if known is not None else verdict.status if verdict is not None else Status.UNKNOWN
         try:
-            rate = measure_rate(model, prop, Status(known or verdict["status"]), count).to_json()
+            rate = measure_rate(model, prop, status, count).to_json()
         except Exception:  # a rate that could not be measured is absent; the verdict stands
             rate = None
     return Answer(verdict, sha, rate)
@@ -145,7 +136,7 @@ OnResult = Callable[[Task, Answer], None]
 
 def verify_task(
     model_path: str, model_sha256: str, prop: Property, options: VerifyOptions,
-    count: CountOptions | None = None, known: str | None = None, jobs: int = 1,
+    count: CountOptions | None = None, known: Status | None = None, jobs: int = 1,
 ) -> Answer:  # fmt: skip
     """Verify (and count) one pair in this process (a hard one on ``jobs`` processes); never raises for a
     bad model or a failing engine.
@@ -197,18 +188,18 @@ def run_tasks(
             remote=(_ray_verify, (t.model_path, data, t.prop, t.options, t.count, t.known)),
         )
 
-    def failed(j: Job, failure: Failure) -> None:
+    def lost(j: Job, failure: Failure) -> None:
         task = j.key
         if isinstance(failure.error, ColonverifyError):  # the driver could not read the model to ship it
             message = str(failure.error)
         else:  # verify_task never raises: the worker or the Ray task itself failed
             message = f"{'ray task' if failure.backend == 'ray' else 'worker'} failed: {failure.message}"
-        on_result(task, Answer(error_json(task.options.method, message), None))
+        on_result(task, Answer(failed(task.options.method, message), None))
 
     run_jobs(
         [job(t) for t in tasks],
         lambda j, answer: on_result(j.key, answer),
-        failed,
+        lost,
         workers=workers,
         backend=executor,
         address=address,
@@ -217,7 +208,7 @@ def run_tasks(
 
 def _ray_verify(
     name: str, data: bytes, prop: Property, options: VerifyOptions, count: CountOptions | None = None,
-    known: str | None = None,
+    known: Status | None = None,
 ) -> Answer:  # fmt: skip
     """Verify one pair on a Ray node from the model's shipped bytes (``name``: format and messages only)."""
     model, sha = _load_bytes(name, data)

@@ -52,7 +52,7 @@ from pathlib import Path
 from typing import Any
 
 from colonverify.errors import UsageError
-from colonverify.verify.verdict import Status
+from colonverify.verify.verdict import Status, Verdict
 
 SCHEMA_VERSION = 1
 DECIDED = (Status.SAT.value, Status.UNSAT.value)
@@ -142,7 +142,7 @@ def options_key(options: dict[str, Any]) -> str:
 
 def engine_version(method: str) -> str:
     """``colonverify <version> <method>``: a new release invalidates every stored verdict."""
-    from colonverify import __version__
+    from colonverify.version import __version__
 
     return f"colonverify {__version__} {method}"
 
@@ -316,8 +316,8 @@ class Store:
             self._fail(exc, "reading")
             return None
 
-    def lookup(self, key: StoreKey, timeout: float) -> dict[str, Any] | None:
-        """The stored verdict JSON for ``key`` if it may be reused at ``timeout`` (module docstring).
+    def lookup(self, key: StoreKey, timeout: float) -> Verdict | None:
+        """The stored verdict for ``key`` if it may be reused at ``timeout`` (module docstring).
 
         A row whose verdict is not valid verdict JSON is a miss: the pair is verified again and replaced.
         """
@@ -330,10 +330,11 @@ class Store:
             return None
         status, stored_timeout, verdict_json = row
         try:
-            verdict = json.loads(verdict_json)
-            valid = isinstance(verdict, dict) and verdict.get("status") in STORED
-            valid = valid and verdict["status"] == status and isinstance(stored_timeout, (int, float))
-        except (TypeError, ValueError):
+            doc = json.loads(verdict_json)
+            valid = isinstance(doc, dict) and doc.get("status") in STORED
+            valid = valid and doc["status"] == status and isinstance(stored_timeout, (int, float))
+            verdict = Verdict.from_json(doc) if valid else None
+        except (TypeError, ValueError, KeyError, AttributeError):
             valid = False
         if not valid:
             self._warn_once(
@@ -349,14 +350,14 @@ class Store:
         self,
         key: StoreKey,
         timeout: float,
-        verdict: dict[str, Any],
+        verdict: Verdict,
         model_path: str = "",
         property_name: str = "",
     ) -> bool:
         """Insert or replace one verdict, in its own transaction; False when not stored (errors never are)."""
-        if verdict["status"] not in STORED or self.broken:
+        if verdict.status.value not in STORED or self.broken:
             return False
-        rate = (verdict.get("violation_rate") or {}).get("violated")
+        doc = verdict.detached().to_json()
         try:
             with self.conn:
                 self.conn.execute("BEGIN IMMEDIATE")
@@ -369,11 +370,11 @@ class Store:
                         key.engine_version,
                         key.options_json,
                         float(timeout),
-                        verdict["status"],
-                        json.dumps(verdict),
-                        verdict.get("margin"),
-                        rate,
-                        float(verdict.get("time_s") or 0.0),
+                        verdict.status.value,
+                        json.dumps(doc),
+                        doc["margin"],
+                        None,  # the engine's volume bookkeeping is no measured rate (those: ``rates``)
+                        float(verdict.time_s),
                         model_path,
                         property_name,
                         time.time(),

@@ -32,7 +32,9 @@ from torch import nn
 
 from colonverify.network import Network
 from colonverify.properties.property import Property
+from colonverify.train.certificate import certified, exact_certificate
 from colonverify.train.config import CertifyConfig
+from colonverify.train.patch import patch_until_proved
 
 
 @dataclass
@@ -347,49 +349,6 @@ property violated, two others took 30 s each before the repair round that proved
 (benchmarks/README.md, 2026-12-24)."""
 
 
-def exact_certificate(
-    model: Any, props: list[Property], timeout: float, quick: float | None = None
-) -> list[dict[str, Any]]:
-    """Verify ``model`` (a LoadedModel: replayed on its runtime) against every property; one entry each.
-
-    With ``quick`` (seconds, below ``timeout``) every property is first verified within ``quick``; those
-    left undecided (timeout, unknown) get the full ``timeout`` only when no property is violated: a
-    violated policy is not certified whatever they are (``train --certify`` changes it next), so they are
-    reported as that first verdict. Every ``unsat`` is a whole verdict (a checked proof) either way.
-    """
-    if quick is None or quick >= timeout:
-        return [_certificate_entry(model, p, timeout) for p in props]
-    first = [_certificate_entry(model, p, quick) for p in props]
-    if any(c["status"] == "sat" for c in first):
-        return first
-    return [
-        _certificate_entry(model, p, timeout) if c["status"] in ("timeout", "unknown") else c
-        for p, c in zip(props, first)
-    ]
-
-
-def _certificate_entry(model: Any, prop: Property, timeout: float) -> dict[str, Any]:
-    from colonverify.verify import VerifyOptions, verify
-
-    doc = verify(model, prop, VerifyOptions(method="auto", timeout=timeout)).to_json()
-    return {
-        "property": prop.name,
-        "fingerprint": prop.fingerprint(),
-        "status": doc["status"],
-        "engine": doc["method"],
-        "margin": doc.get("margin"),
-        "margin_upper": doc.get("margin_upper"),
-        "time_s": doc["time_s"],
-        "proof_check_s": doc["proof"]["check_s"] if doc["proof"] else None,
-        "counterexample": doc["counterexample"]["input"] if doc["counterexample"] else None,
-    }
-
-
-def certified(certificate: list[dict[str, Any]]) -> bool:
-    """Every property proved (``unsat``)."""
-    return bool(certificate) and all(c["status"] == "unsat" for c in certificate)
-
-
 @dataclass
 class RepairResult:
     """What ``repair_policy`` did."""
@@ -594,7 +553,6 @@ def _patch_exported(
     """
     from colonverify.loaders import load_model
     from colonverify.loaders.onnx import save_onnx
-    from colonverify.train.patch import patch_until_proved
 
     net = load_model(onnx_path).network
     exact = check or (lambda model: exact_certificate(model, props, timeout))

@@ -77,9 +77,8 @@ def write_json_atomic(path: str | Path, doc: dict[str, Any]) -> None:
 def package_version() -> str:
     """colonverify's installed version ("0.1.0" when it cannot be determined)."""
     try:
-        import colonverify
+        from colonverify.version import __version__ as version
 
-        version = getattr(colonverify, "__version__", None)
         if version:
             return str(version)
         from importlib.metadata import version as dist_version

@@ -27,6 +27,7 @@ import numpy as np
 
 from colonverify.network import Affine, FloatArray, Network
 from colonverify.properties.property import Box, HalfSpaces, Property
+from colonverify.train.certificate import certified
 
 BAND = 0.01
 """Default width of the transition band (L1 distance from a box) where a patch fades out."""
@@ -168,8 +169,6 @@ def patch_until_proved(
     property, ``status`` ``unsat`` when proved). Each failed attempt plans the shifts with a 10x larger
     slack. Returns the last candidate, its certificate, the attempts used and the number of patches.
     """
-    from colonverify.train.certify import certified
-
     failing = [p for p, c in zip(props, initial) if c["status"] != "unsat"]
     slack, cert, candidate, n_patches = 1.0, initial, net, 0
     for attempt in range(1, attempts + 1):

@@ -36,7 +36,8 @@ def parse_seeds(spec: str) -> list[int]:
     """``"0-31"``, ``"0,3,5"``, ``"7"`` or a mix (``"0-3,10"``) -> sorted unique seeds.
 
     Raises:
-        UsageError: malformed spec, negative seed or an empty / reversed range.
+        UsageError: malformed spec, negative seed or an empty / reversed range (the message is about the
+            spec; the command line names its option).
     """
     seeds: set[int] = set()
     for part in spec.split(","):
@@ -48,20 +49,20 @@ def parse_seeds(spec: str) -> list[int]:
                 if hi < lo:
                     raise ValueError
                 if hi - lo >= MAX_SEEDS:
-                    raise UsageError(f"--seeds: {part!r} names more than {MAX_SEEDS} seeds")
+                    raise UsageError(f"{part!r} names more than {MAX_SEEDS} seeds")
                 seeds.update(range(lo, hi + 1))
             else:
                 seeds.add(int(part))
         except ValueError:
             raise UsageError(
-                f"--seeds: cannot read {part!r} in {spec!r} (use e.g. 0-31, 0,3,5 or 7)"
+                f"cannot read {part!r} in {spec!r} (use e.g. 0-31, 0,3,5 or 7)"
             ) from None
         if len(seeds) > MAX_SEEDS:
-            raise UsageError(f"--seeds: {spec!r} names more than {MAX_SEEDS} seeds")
+            raise UsageError(f"{spec!r} names more than {MAX_SEEDS} seeds")
     if any(s < 0 for s in seeds) or not seeds:
-        raise UsageError(f"--seeds: seeds must be non-negative integers, got {spec!r}")
+        raise UsageError(f"seeds must be non-negative integers, got {spec!r}")
     if max(seeds) > MAX_SEED:
-        raise UsageError(f"--seeds: seeds must be at most {MAX_SEED}, got {spec!r}")
+        raise UsageError(f"seeds must be at most {MAX_SEED}, got {spec!r}")
     return sorted(seeds)
 
 
@@ -85,40 +86,6 @@ UNSTORED_CURVE_KEYS = ("wall_s",)
 """``TrainResult.curve`` keys kept out of the sidecar: cumulative wall time (``wall_time_s`` has it)."""
 
 
-def parse_population(spec: str) -> int | str:
-    """``--population``: ``"auto"`` or a positive integer K.
-
-    Raises:
-        UsageError: anything else.
-    """
-    text = spec.strip().lower()
-    if text == "auto":
-        return "auto"
-    try:
-        k = int(text)
-    except ValueError:
-        k = 0
-    if k < 1:
-        raise UsageError(f"--population must be a positive integer or auto, got {spec!r}")
-    return k
-
-
-def check_device(device: str, available: bool = True) -> str:
-    """``device`` if it names one of ``DEVICES`` (and, with ``available``, torch can use it here).
-
-    Raises:
-        UsageError: an unknown device, or CUDA without a CUDA device (checked only when ``available``).
-    """
-    if device not in DEVICES:
-        raise UsageError(f"--device must be one of {', '.join(DEVICES)}, got {device!r}")
-    if device == "cuda" and available:
-        import torch
-
-        if not torch.cuda.is_available():
-            raise UsageError("--device cuda: torch sees no CUDA device on this machine (use --device cpu)")
-    return device
-
-
 def population_size(population: int | str, n_seeds: int, workers: int | None = None) -> int:
     """Members per group for ``n_seeds`` seeds to train: K, or what ``auto`` picks.
 
@@ -139,7 +106,7 @@ def population_size(population: int | str, n_seeds: int, workers: int | None = N
     elif isinstance(population, int) and not isinstance(population, bool) and population >= 1:
         k = population
     else:
-        raise UsageError(f"--population must be a positive integer or auto, got {population!r}")
+        raise UsageError(f"population must be a positive integer or auto, got {population!r}")
     return max(1, min(k, n_seeds))
 
 
@@ -428,8 +395,9 @@ def run_pool(
     from colonverify.executor import Display, Failure, Job, report, run_jobs
 
     if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out} is a file, expected a directory")
-    check_device(device, available=False)
+        raise UsageError(f"{out} is a file, expected a directory")
+    if device not in DEVICES:
+        raise UsageError(f"device must be one of {', '.join(DEVICES)}, got {device!r}")
     population_size(population, 1)  # a bad value fails before anything is written
     out.mkdir(parents=True, exist_ok=True)
     outcomes: dict[int, SeedOutcome] = {}

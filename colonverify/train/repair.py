@@ -29,7 +29,8 @@ import numpy as np
 from colonverify.network import Network
 from colonverify.paths import display_path
 from colonverify.properties.property import Property
-from colonverify.train.certify import CertifyConfig, certified, exact_certificate, repair_policy
+from colonverify.train.certificate import certified, exact_certificate
+from colonverify.train.certify import CertifyConfig, repair_policy
 from colonverify.train.patch import BAND, patch_until_proved
 
 METHODS = ("patch", "finetune")

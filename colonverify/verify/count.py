@@ -41,13 +41,13 @@ import numpy as np
 
 from colonverify.network import FloatArray, Network
 from colonverify.numbers import percent_floor
-from colonverify.properties.property import Property
+from colonverify.properties.property import Property, region_weights
 from colonverify.rounding import RoundingModel
 from colonverify.verify.common import Deadline, VerifyOptions
 from colonverify.verify.verdict import Status, finite_or_none
 
 COUNT_METHODS = ("auto", "exact", "estimate")
-"""What ``--count-method`` accepts."""
+"""The values of ``CountOptions.method`` (module docstring)."""
 
 Progress = Callable[[float], None]
 """``progress(fraction done)``, called as the measurement goes (for a progress bar)."""
@@ -128,22 +128,6 @@ class ViolationRate:
                 "budget_s": self.budget_s,
             }
         )
-
-
-def region_weights(prop: Property) -> list[float]:
-    """Each region's share of the precondition volume (over its non-degenerate inputs).
-
-    Computed from log-volumes: a product of hundreds of widths (784 pixels of an image) underflows to 0
-    in floating point, while the shares stay well defined.
-    """
-    logs = []
-    for r in prop.regions:
-        w = r.box.hi - r.box.lo
-        logs.append(float(np.sum(np.log(w[w > 0]))))
-    top = max(logs)
-    rel = [float(np.exp(v - top)) for v in logs]
-    total = sum(rel)
-    return [v / total for v in rel]
 
 
 def kl_lower_bound(k: int, n: int, delta: float) -> float:
@@ -323,24 +307,6 @@ def measure_rate(
     if progress is not None:
         progress(1.0)
     return replace(rate, time_s=time.perf_counter() - start)
-
-
-def count_options(
-    count: bool, method: str, seconds: float | None, timeout: float, seed: int
-) -> CountOptions | None:
-    """The ``--count`` options of a command (None without ``--count``); ``seconds`` defaults to ``timeout``.
-
-    Raises:
-        UsageError: an unknown ``--count-method`` or a budget that is not a positive number of seconds.
-    """
-    from colonverify.errors import UsageError
-
-    if method not in COUNT_METHODS:
-        raise UsageError(f"--count-method must be one of {', '.join(COUNT_METHODS)}, got {method!r}")
-    budget = timeout if seconds is None else seconds
-    if not math.isfinite(budget) or budget <= 0:
-        raise UsageError(f"--count-timeout must be a positive number of seconds, got {budget}")
-    return CountOptions(method=method, timeout=budget, seed=seed) if count else None
 
 
 def format_rate(rate: dict[str, Any] | None, sep: str = "\n") -> str:

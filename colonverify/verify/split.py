@@ -45,11 +45,10 @@ from colonverify.bounds.alpha import Slopes, optimise_rows
 from colonverify.bounds.backward import lambda_weights
 from colonverify.network import FloatArray, Network
 from colonverify.proof.certificate import RegionProof
-from colonverify.properties.property import Box, HalfSpaces, Property, Region
+from colonverify.properties.property import Box, HalfSpaces, Property, Region, region_weights
 from colonverify.rounding import RoundingModel
 from colonverify.verify.attack import Groups, margins, pgd, piece_ascent
 from colonverify.verify.common import Deadline, VerifyOptions
-from colonverify.verify.count import region_weights
 from colonverify.verify.engine import EngineResult, timeout_reason
 from colonverify.verify.verdict import Stats, Status
 
@@ -62,7 +61,7 @@ every box's alpha cold, so that a long queue of boxes cannot hold gigabytes of s
 
 @dataclass(frozen=True)
 class SplitConfig:
-    """Knobs of the split engine (defaults measured on ACAS Xu and colon policies, see README)."""
+    """Knobs of the split engine (defaults measured on ACAS Xu and colon policies: benchmarks/README.md)."""
 
     batch: int = 1024
     """Boxes bounded per numpy call."""
@@ -72,7 +71,7 @@ class SplitConfig:
     linear term's ``|coefficient| x width`` plus the hidden ReLUs' relaxation gaps attributed to the inputs
     their ranges come from (``influence``); ``coef``: ``|coefficient| x width`` only;
     ``widest``: largest relative width; ``mixed``: ``coef`` on even depths, ``widest`` on odd ones. On ACAS
-    Xu property 1, ``influence`` needs 40-120x fewer boxes than ``mixed`` (README)."""
+    Xu property 1, ``influence`` needs 40-120x fewer boxes than ``mixed`` (``benchmarks/README.md``)."""
     intermediate: str = "backward"
     """Hidden-layer bounds: ``backward`` (CROWN on unstable rows) or ``forward`` (symbolic intervals only)."""
     root_samples: int = 2048

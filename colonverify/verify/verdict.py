@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any
 
@@ -60,6 +60,14 @@ class Counterexample:
         """``{"input": [...], "output": [...]}`` (a non-finite output is ``null``)."""
         return {"input": [finite_or_none(v) for v in self.x], "output": [finite_or_none(v) for v in self.y]}
 
+    @classmethod
+    def from_json(cls, doc: dict[str, Any], margin: float | None) -> Counterexample:
+        """The counterexample ``to_json`` wrote (its margin is the verdict's: JSON keeps it there)."""
+        as_float = lambda v: np.nan if v is None else float(v)  # noqa: E731 - a null output was non-finite
+        x = np.array([as_float(v) for v in doc["input"]], dtype=np.float64)
+        y = np.array([as_float(v) for v in doc["output"]], dtype=np.float64)
+        return cls(x, y, float("nan") if margin is None else float(margin))
+
 
 @dataclass(frozen=True)
 class Stats:
@@ -109,6 +117,53 @@ class Verdict:
     never stands without one."""
     checked: CheckReport | None = None
     """What the checker said of ``certificate``."""
+    proof_engine: str | None = None
+    """The engine that wrote the checked certificate, for a verdict read back from JSON (which keeps the
+    checker's report, not the certificate): ``to_json`` writes the same ``proof`` object again."""
+
+    @classmethod
+    def from_json(cls, doc: dict[str, Any]) -> Verdict:
+        """The verdict ``to_json`` wrote: ``Verdict.from_json(v.to_json()).to_json() == v.to_json()``.
+
+        What JSON does not hold stays empty: the certificate itself (its checker report and engine are
+        kept) and non-finite numbers (``null``). Raises KeyError/ValueError/TypeError on a malformed object.
+        """
+        stats = dict(doc.get("stats") or {})
+        known = {k: int(stats.pop(k, 0)) for k in ("boxes", "bound_evals", "solver_calls", "nodes")}
+        proof = doc.get("proof")
+        checked = None
+        if proof is not None:
+            worst = proof.get("certified_margin")
+            checked = CheckReport(
+                accepted=bool(proof["checked"]),
+                reason="",
+                leaves=int(proof["leaves"]),
+                worst=float("nan") if worst is None else float(worst),
+                seconds=float(proof.get("check_s") or 0.0),
+            )
+        cex = doc.get("counterexample")
+        margin = doc.get("margin")
+        return cls(
+            status=Status(doc["status"]),
+            method=str(doc["method"]),
+            time_s=float(doc.get("time_s") or 0.0),
+            counterexample=None if cex is None else Counterexample.from_json(cex, margin),
+            margin=margin,
+            reason=str(doc.get("reason") or ""),
+            stats=Stats(**known, extra=stats),
+            violation=None if doc.get("violation_rate") is None else dict(doc["violation_rate"]),
+            margin_lower=doc.get("margin_lower"),
+            margin_upper=doc.get("margin_upper"),
+            rounding_bound=float(doc.get("rounding_bound") or 0.0),
+            checked=checked,
+            proof_engine=None if proof is None else str(proof["engine"]),
+        )
+
+    def detached(self) -> Verdict:
+        """This verdict as JSON holds it (no certificate: the checker's report and the engine's name are
+        kept; non-finite numbers as ``None``), without the engine's volume bookkeeping: what a worker sends
+        back, a store keeps and every output of a selection shows."""
+        return replace(Verdict.from_json(self.to_json()), violation=None)
 
     def to_json(self) -> dict[str, Any]:
         """JSON-ready fields (property name and path are added by the caller); never Infinity or NaN."""
@@ -125,10 +180,10 @@ class Verdict:
                 "reason": self.reason,
                 "violation_rate": None if self.violation is None else dict(self.violation),
                 "proof": None
-                if self.checked is None or self.certificate is None
+                if self.checked is None or (self.certificate is None and self.proof_engine is None)
                 else {
                     "checked": self.checked.accepted,
-                    "engine": self.certificate.engine,
+                    "engine": self.certificate.engine if self.certificate is not None else self.proof_engine,
                     "leaves": self.checked.leaves,
                     "certified_margin": self.checked.worst,
                     "check_s": round(self.checked.seconds, 6),

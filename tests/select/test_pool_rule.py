@@ -1,4 +1,4 @@
-"""One pool-discovery rule for ``select`` and ``eval`` (``colonverify.select.pool.pool_files``)."""
+"""One pool-discovery rule for ``select`` and ``eval`` (``colonverify.pool.pool_files``)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,13 @@ import pytest
 from conftest import write_model
 
 from colonverify.errors import UsageError
+from colonverify.pool import pool_files, read_sidecar
 from colonverify.select import discover
-from colonverify.train.evaluate import find_models, read_sidecar
+
+
+def find_models(path: Path) -> list[Path]:
+    """The model files of a pool (``pool_files``), which ``discover`` gives their sidecars and groups."""
+    return pool_files(path)[0]
 
 
 def test_eval_and_select_find_the_same_models(tiny_pool: Path) -> None:

@@ -36,11 +36,14 @@ def test_forbidden_actions_are_named_only_when_the_property_is_a_forbidden_actio
 def test_counterexample_cases_put_the_largest_margin_first() -> None:
     from types import SimpleNamespace
 
-    def result(margin: float | None) -> dict:
-        return {"status": "sat", "counterexample": {"input": [0.0], "output": [0.0]}, "margin_lower": margin}
+    from colonverify.verify.pair import PairResult
+
+    def result(margin: float | None) -> PairResult:
+        doc = {"status": "sat", "method": "split", "counterexample": {"input": [0.0], "output": [0.0]}}
+        return PairResult.from_json({**doc, "property": "p", "margin_lower": margin})
 
     model = SimpleNamespace(violated=[result(0.5), result(None), result(3.0), result(1.0)])
-    margins = [r["margin_lower"] for _, r in report.counterexample_cases([model])]
+    margins = [r.verdict.margin_lower for _, r in report.counterexample_cases([model])]
     assert margins == [3.0, 1.0, 0.5, None]
 
 

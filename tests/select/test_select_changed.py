@@ -98,15 +98,15 @@ def test_worker_cache_is_keyed_by_the_bytes_verified(tmp_path: Path, monkeypatch
     path = tmp_path / "m.onnx"
     path.write_bytes(safe)  # the driver hashed the unsafe bytes, the file now holds the safe ones
     answer = run.verify_task(str(path), sha(unsafe), prop, options)
-    assert answer.model_sha256 == sha(safe) and answer.verdict["status"] == "unsat"
+    assert answer.model_sha256 == sha(safe) and answer.verdict.status.value == "unsat"
     assert sha(unsafe) not in run._MODELS
     other = tmp_path / "other.onnx"
     other.write_bytes(unsafe)
     answer = run.verify_task(str(other), sha(unsafe), prop, options)
-    assert answer.model_sha256 == sha(unsafe) and answer.verdict["status"] == "sat"
+    assert answer.model_sha256 == sha(unsafe) and answer.verdict.status.value == "sat"
     # the Ray worker hashes the bytes it was sent, not the name it was given
     answer = run._ray_verify(str(other), safe, prop, options)
-    assert answer.model_sha256 == sha(safe) and answer.verdict["status"] == "unsat"
+    assert answer.model_sha256 == sha(safe) and answer.verdict.status.value == "unsat"
 
 
 def test_export_records_the_verified_hash_and_refuses_a_changed_file(tiny_pool: Path, tmp_path: Path) -> None:

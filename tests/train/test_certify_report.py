@@ -12,8 +12,9 @@ from typer.testing import CliRunner
 from colonverify.cli import app
 from colonverify.executor import Display
 from colonverify.network import Affine, Network
-from colonverify.train import certify, pool
-from colonverify.train.certify import CertifyConfig, certify_steps, exact_certificate
+from colonverify.train import certificate, pool
+from colonverify.train.certificate import exact_certificate
+from colonverify.train.certify import CertifyConfig, certify_steps
 from colonverify.train.config import TrainConfig
 from colonverify.train.export import network_to_actor
 
@@ -146,12 +147,12 @@ def test_the_quick_first_pass_skips_the_full_timeout_only_on_a_violated_policy(m
         return entry
 
     # b is violated: the hard c is not given the full timeout (the policy is not certified anyway)
-    monkeypatch.setattr(certify, "_certificate_entry", fake({"a": U, "b": S, "c": (T, "unsat")}))
+    monkeypatch.setattr(certificate, "_certificate_entry", fake({"a": U, "b": S, "c": (T, "unsat")}))
     cert = exact_certificate(None, props, 30, quick=2)
     assert [c["status"] for c in cert] == ["unsat", "sat", "timeout"] and all(t == 2 for _, t in calls)
     # nothing violated: what the first pass left undecided gets the whole timeout, and is proved
     calls.clear()
-    monkeypatch.setattr(certify, "_certificate_entry", fake({"a": U, "b": U, "c": (T, "unsat")}))
+    monkeypatch.setattr(certificate, "_certificate_entry", fake({"a": U, "b": U, "c": (T, "unsat")}))
     cert = exact_certificate(None, props, 30, quick=2)
     assert [c["status"] for c in cert] == ["unsat"] * 3 and calls[-1] == ("c", 30) and len(calls) == 4
     calls.clear()

@@ -12,10 +12,10 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from colonverify import pool_figures as plots
 from colonverify.cli import app
-from colonverify.select.pool import discover
+from colonverify.pool import discover
 from colonverify.select.report import read_eval_csv, table_one
-from colonverify.train import plots
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ROOT / "models" / "pool"

@@ -126,7 +126,8 @@ def test_an_interrupted_repair_leaves_the_previous_output_and_its_sidecar(tmp_pa
 
 def test_train_certify_falls_back_to_a_patch_when_repair_rounds_do_not_prove(tmp_path):
     from colonverify.loaders import load_model
-    from colonverify.train.certify import _patch_exported, certified, exact_certificate
+    from colonverify.train.certificate import certified, exact_certificate
+    from colonverify.train.certify import _patch_exported
 
     props = list(PROPS.values())
     b = np.zeros(5)

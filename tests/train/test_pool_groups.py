@@ -15,13 +15,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from colonverify.cli.train import check_device, parse_population
 from colonverify.errors import UsageError
 from colonverify.train import pool
 from colonverify.train.config import PPOConfig, TrainConfig
 from colonverify.train.pool import (
-    check_device,
     is_finished,
-    parse_population,
     pool_name,
     population_size,
     run_pool,
@@ -158,7 +157,7 @@ def test_population_size_k_auto_and_the_fallback(monkeypatch) -> None:
     monkeypatch.setitem(sys.modules, "colonverify.train.population", None)  # no population learner
     assert population_size("auto", 20) == 1
     for bad in (0, -2, True, 1.5, "4", "many"):
-        with pytest.raises(UsageError, match="--population"):
+        with pytest.raises(UsageError, match="population must be a positive integer or auto"):
             population_size(bad, 3)
 
 
@@ -173,9 +172,9 @@ def test_parse_population_and_check_device() -> None:
 
 
 def test_bad_population_or_device_fails_before_anything_is_written(tmp_path) -> None:
-    with pytest.raises(UsageError, match="--population"):
+    with pytest.raises(UsageError, match="population must be"):
         run_pool(TINY, [0], tmp_path / "a", show_progress=False, population=0)
-    with pytest.raises(UsageError, match="--device"):
+    with pytest.raises(UsageError, match="device must be one of cpu, cuda, got 'gpu'"):
         run_pool(TINY, [0], tmp_path / "b", show_progress=False, device="gpu")
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 

@@ -11,7 +11,7 @@ from pictures import assert_png
 from typer.testing import CliRunner
 
 from colonverify.cli import app
-from colonverify.train.plots import group_series, plot_curves
+from colonverify.pool_figures import group_series, plot_curves
 
 runner = CliRunner()
 TINY = ["--total-timesteps", "256", "--eval-episodes", "2", "--workers", "1", "--no-progress"]

@@ -61,8 +61,7 @@ def test_a_2048_wide_layer_keeps_the_deadline(method):
 def test_split_on_784_inputs_with_many_zero_width_pixels_does_not_divide_by_zero():
     """A box of 784 widths underflows to volume 0.0: region shares come from log-volumes instead."""
     from colonverify.network import Affine, Network
-    from colonverify.properties.property import Box, HalfSpaces, Property, Region
-    from colonverify.verify.count import region_weights
+    from colonverify.properties.property import Box, HalfSpaces, Property, Region, region_weights
 
     rng = np.random.default_rng(0)
     net = Network(

@@ -6,8 +6,9 @@ end), with the greedy (argmax) policy of the exported ONNX as loaded by the veri
 
 A row names its model by the path relative to the pool (``lppo_cert/lppo_colon3_s000.onnx``: two files of
 the same name in two folders stay two models) and carries the model's ``group``, the one ``select``'s
-Table II uses (``colonverify.select.pool.group_of``: ``lppo+certify`` for ``train --certify`` policies,
+Table II uses (``colonverify.pool.group_of``: ``lppo+certify`` for ``train --certify`` policies,
 apart from plain ``lppo``). Summaries, figures and the report's Table I group by it (``row_group``).
+The models are those of ``colonverify.pool.discover``, the rule ``select`` uses too.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from colonverify.pool import PoolModel, group_of, read_sidecar
 
 ROW_KEYS = (
     "model",
@@ -36,49 +39,14 @@ ROW_KEYS = (
 )
 
 
-def find_models(path: Path) -> list[Path]:
-    """The model files of a pool folder or the one model file ``path``: the rule ``select`` uses too.
-
-    (``colonverify.select.pool.pool_files``: ``*.onnx`` / ``*.pt`` / ``*.pth`` below the folder, hidden
-    files and folders skipped, sorted.)
-
-    Raises:
-        UsageError: the path does not exist, is not a model file or folder, or the folder holds no model.
-    """
-    from colonverify.select.pool import pool_files
-
-    return pool_files(path)[0]
-
-
-def read_sidecar(model: Path) -> dict[str, Any] | None:
-    """The ``NAME.json`` next to the model as a dict (None when absent, unreadable or not an object)."""
-    from colonverify.select.pool import read_sidecar as read
-
-    return read(model)
-
-
-def pool_models(path: Path) -> list[Any]:
-    """The ``PoolModel`` s of a pool folder or model file (``colonverify.select.pool.discover``): each with
-    its path relative to the pool, its sidecar and its group, as ``select`` sees them.
-
-    Raises:
-        UsageError: as ``find_models``.
-    """
-    from colonverify.select.pool import discover
-
-    return discover(path)
-
-
 def row_group(row: dict[str, Any]) -> str:
     """The group of an evaluation row: its ``group`` (``group_of``), else (a CSV written before rows had
     one) its ``algo``, else ``unknown``."""
     return str(row.get("group") or row.get("algo") or "unknown")
 
 
-def _as_pool_model(model: Any) -> Any:
+def _as_pool_model(model: PoolModel | str | Path) -> PoolModel:
     """``model`` as a ``PoolModel``: a bare path is named by its file name, grouped as ``discover`` would."""
-    from colonverify.select.pool import PoolModel, group_of
-
     if isinstance(model, PoolModel):
         return model
     path = Path(model)
@@ -87,7 +55,7 @@ def _as_pool_model(model: Any) -> Any:
 
 
 def evaluate_models(
-    models: Sequence[Any],
+    models: Sequence[PoolModel | str | Path],
     colons: list[str],
     episodes: int,
     seed: int = 0,
@@ -95,9 +63,9 @@ def evaluate_models(
 ) -> list[dict[str, Any]]:
     """One row per (model, colon) with the keys of ``ROW_KEYS`` (``algo`` from the sidecar or "unknown").
 
-    ``models`` are ``PoolModel`` s (``pool_models``) or model paths. ``model`` is the path relative to
-    the pool (a bare path: its file name), ``path`` the file as typed from the current directory,
-    ``group`` the model's group (``colonverify.select.pool.group_of``).
+    ``models`` are ``PoolModel`` s (``colonverify.pool.discover``) or model paths. ``model`` is the path
+    relative to the pool (a bare path: its file name), ``path`` the file as typed from the current
+    directory, ``group`` the model's group (``colonverify.pool.group_of``).
     """
     from colonverify.env.baselines import NetworkPolicy, evaluate_policy
     from colonverify.env.geometry import make_colon

@@ -1,7 +1,7 @@
 """The figures of a trained pool: learning curves (from the sidecars) and the greedy evaluation (Table I).
 
 One module for both because they are drawn from the same records of the same pool, grouped the same way
-(by the model's group, the one ``select``'s Table II uses: ``colonverify.select.pool.group_of``, so
+(by the model's group, the one ``select``'s Table II uses: ``colonverify.pool.group_of``, so
 certified L-PPO is drawn apart from plain L-PPO; labelled ``PPO`` / ``L-PPO`` / ``L-PPO+certify`` with
 their model counts), and both say what they leave out:
 ``colonverify eval --curves`` and ``--eval-plot``, and the learning-curve figure of ``select --report``,
@@ -23,6 +23,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from colonverify.evaluation import row_group
+from colonverify.pool import group_of
 
 ALGO_LABELS = {"ppo": "PPO", "lppo": "L-PPO"}
 """How figures name the algorithms of ``TrainConfig.algo``."""
@@ -50,8 +53,6 @@ def algo_label(algo: str) -> str:
 def doc_group(doc: dict[str, Any]) -> str:
     """The group of a sidecar: its ``group`` when the caller set it (``PoolModel.group``), else
     ``group_of`` the sidecar (``lppo+certify`` for ``train --certify`` policies)."""
-    from colonverify.select.pool import group_of
-
     return str(doc.get("group") or group_of(doc, "unknown"))
 
 
@@ -141,7 +142,7 @@ def plot_curves(
 
 def plot_evaluation(rows: Sequence[dict[str, Any]], out: Path, title: str | None = None) -> list[str]:
     """Per colon, success rate and mean contacts of each group: bars (mean over its models) and a dot
-    per model, into ``out``. ``rows`` are ``colonverify.train.evaluate.evaluate_models`` rows, grouped by
+    per model, into ``out``. ``rows`` are ``colonverify.evaluation.evaluate_models`` rows, grouped by
     ``row_group`` (their ``group``; ``algo`` for rows of an older CSV).
 
     Returns the notes on what is not shown (rows without a number), also printed at the figure's foot.
@@ -151,8 +152,6 @@ def plot_evaluation(rows: Sequence[dict[str, Any]], out: Path, title: str | None
     """
     if not rows:
         raise ValueError("no evaluation rows")
-    from colonverify.train.evaluate import row_group
-
     plt = _plt()
     colons = list(dict.fromkeys(r["colon"] for r in rows))
     algos = sorted({row_group(r) for r in rows})
