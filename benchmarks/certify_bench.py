@@ -23,7 +23,7 @@ from colonverify.loaders import load_model
 from colonverify.properties import load_properties
 from colonverify.train.certify import CertifyConfig
 from colonverify.train.config import TrainConfig
-from colonverify.train.pool import parse_seeds, run_pool
+from colonverify.train.seeds import parse_seeds, run_pool
 from colonverify.verify import VerifyOptions, verify
 
 COLONS = ("colon0", "colon1", "colon2", "colon3")

@@ -4,7 +4,7 @@
 
 Each seed is trained once (``ppo.train``, one thread, as one ``--workers`` process trains it); then, for
 each ``--modes`` entry, a copy of the trained policy goes through ``train --certify``'s last step as the
-pool runs it (``pool.finish_member``: export, ``certify_exported``, 100-episode evaluation, sidecar).
+pool runs it (``seeds.finish_member``: export, ``certify_exported``, 100-episode evaluation, sidecar).
 ``quick`` is the release (every property first gets ``certify.QUICK_CHECK_S``, the rest of the timeout
 only when no property is violated); ``full`` is every property at the whole ``check_timeout`` (30 s), as
 before issue 26. The certify step's own split (``certify_times_s``): ``exact check`` the first check of
@@ -25,8 +25,8 @@ from pathlib import Path
 
 from colonverify.train import certify
 from colonverify.train.config import CertifyConfig, TrainConfig
-from colonverify.train.pool import finish_member, parse_seeds
 from colonverify.train.ppo import train
+from colonverify.train.seeds import finish_member, parse_seeds
 
 MODES = {"quick": certify.QUICK_CHECK_S, "full": None}
 PHASES = ("exact_check", "repair", "repair_checks", "patch", "proof_check")

@@ -5,9 +5,17 @@ from __future__ import annotations
 import signal
 from pathlib import Path
 
-import numpy as np
-import pytest
-from nets import export_torch_onnx, torch_mlp
+from colonverify.threads import one_blas_thread_by_default
+
+# What the command line does first thing (colonverify/threads.py): numpy's BLAS on one thread unless the
+# environment says otherwise. The suite runs the library in this process, where numpy is imported (just
+# below) before any colonverify command could pin it; with OpenBLAS's default threads the small products
+# of the engines and the proof checker ran several times slower on a loaded 2-core machine.
+one_blas_thread_by_default()
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from nets import export_torch_onnx, torch_mlp  # noqa: E402
 
 # A suite started in the background of a non-interactive shell inherits SIGINT ignored, and so would every
 # process the interrupt tests start (an ignored disposition survives exec). A handler does not: restore

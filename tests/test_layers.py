@@ -20,7 +20,7 @@ The layers, bottom to top (a module is in the layer of the longest dotted prefix
 3. bounds: ``colonverify.bounds`` (bound propagation over a Network);
 4. proof: ``colonverify.proof`` (certificates and their independent checker);
 5. loaders: ``colonverify.loaders`` (model files -> Network, the runtime replay, the self-check);
-6. verify: ``colonverify.verify`` and ``colonverify.report`` (verdicts as JSON and VNN-COMP files);
+6. verify: ``colonverify.verify`` (the engines, verdicts as JSON, their words and VNN-COMP files);
 7. env: ``colonverify.env`` (the colon simulator);
 8. pool: ``colonverify.pool`` (a pool's model files, their sidecars and groups);
 9. evaluation: ``colonverify.evaluation`` (a pool in the simulator: Table I) and
@@ -66,7 +66,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("bounds", ("colonverify.bounds",)),
     ("proof", ("colonverify.proof",)),
     ("loaders", ("colonverify.loaders",)),
-    ("verify", ("colonverify.verify", "colonverify.report")),
+    ("verify", ("colonverify.verify",)),
     ("env", ("colonverify.env",)),
     ("pool", ("colonverify.pool",)),
     ("evaluation", ("colonverify.evaluation", "colonverify.pool_figures")),

@@ -109,10 +109,10 @@ def check(
         from colonverify.loaders import load_model
         from colonverify.paths import display_path
         from colonverify.properties import check_fits, load_properties
-        from colonverify.report import exit_code, vnncomp_result, write_atomic
         from colonverify.verify import VerifyOptions
         from colonverify.verify.pair import PairResult
         from colonverify.verify.parallel import verify_parallel
+        from colonverify.verify.verdict_text import exit_code, vnncomp_result, write_atomic
 
         check_method(method)
         if not math.isfinite(timeout) or timeout <= 0:
@@ -199,8 +199,8 @@ def _print_table(model: str, network, results: list, rates: list | None) -> None
     counterexample as the image it is, the reason of an unknown, the violation rate."""
     from colonverify.cli._output import Column, print_table, print_title, stdout_console
     from colonverify.numbers import format_margin, format_seconds
-    from colonverify.report import STATUS_STYLE, STATUS_WORD, counterexample_summary
     from colonverify.verify.count import format_rate
+    from colonverify.verify.verdict_text import STATUS_STYLE, STATUS_WORD, counterexample_summary
 
     console = stdout_console()
     columns = [

@@ -130,43 +130,18 @@ def select(
 
     stats = RunStats()
     with user_errors(), quiet_numpy():
-        from colonverify.atomic import check_output_path, refuse_inputs
-        from colonverify.cluster import import_ray
-        from colonverify.errors import ColonverifyError, UsageError
-        from colonverify.executor import BACKENDS, Display
-        from colonverify.paths import display_path
+        from colonverify.errors import UsageError
         from colonverify.properties import load_properties
-        from colonverify.select import discover, ranked_safe, select_pool
-        from colonverify.select.report import read_eval_csv, report_paths
+        from colonverify.select import discover
         from colonverify.verify import VerifyOptions
 
         check_method(method)
-        if executor not in BACKENDS:
-            raise UsageError(f"--executor must be one of {', '.join(BACKENDS)}, got {executor!r}")
-        if address is not None and executor != "ray":
-            raise UsageError("--address needs --executor ray")
-        if executor == "ray":
-            import_ray()
+        _check_backend(executor, address)
         if not math.isfinite(timeout) or timeout <= 0:
             raise UsageError(f"--timeout must be a positive number of seconds, got {timeout}")
         counting = count_options(count, count_method, count_timeout, timeout, seed)
         # every output is checked before the work, so a bad path fails in milliseconds, not after it
-        if csv_path is not None:
-            check_output_path(csv_path, "--csv", create=False)
-            refuse_inputs(csv_path, "--csv", [pool, *(prop or [])])
-        if report is not None:
-            if report.is_file() and report.suffix.lower() not in (".html", ".htm"):  # not ours to overwrite
-                raise UsageError(f"--report {report} is a file, expected a folder (or an .html file)")
-            html_path, folder = report_paths(report)
-            if folder is None:
-                check_output_path(html_path, "--report", create=False)
-                refuse_inputs(html_path, "--report", [pool, *(prop or [])])
-            else:
-                check_output_dir(folder, "--report")
-        if export_safe is not None:
-            check_output_dir(export_safe, "--export-safe")
-        if eval_csv is not None:
-            read_eval_csv(eval_csv)
+        _check_outputs(pool, prop, csv_path, report, export_safe, eval_csv)
         models = discover(pool)
         if prop:
             props = _unique_properties(load_properties(prop))
@@ -175,78 +150,163 @@ def select(
             props = _unique_properties(props)
         options = VerifyOptions(method=method, timeout=timeout, seed=seed)
         n_workers = workers if workers is not None else os.cpu_count() or 1
-        db, created = _open_store(store, pool)
-        try:
-            shown = not (no_progress or as_json) and sys.stderr.isatty()
-            with Display("verifying", enabled=shown, count=True) as bar:
-                results = select_pool(
-                    models,
-                    props,
-                    options,
-                    store=db,
-                    rebuild=rebuild,
-                    workers=n_workers,
-                    executor=executor,
-                    address=address,
-                    stats=stats,
-                    on_start=bar.start,
-                    on_done=lambda m, v: bar.advance(1, note=plain(m.rel)),
-                    count=counting,
-                    jobs=jobs,
-                )
-        except KeyboardInterrupt:
-            kept = db.count() if db is not None else 0
-            sys.stderr.write(f"interrupted: {kept} results kept; re-run to resume\n")
-            raise typer.Exit(code=130) from None
-        except ColonverifyError:
-            if stats.stored == 0:
-                db.close()
-                _remove_created(created)
-            raise
-        finally:
-            if db is not None:
-                db.close()
-        broken = [m for m in results if m.broken]
-        if broken and len(broken) == len(results):  # nothing was verified: bad input, not "no safe model"
-            if stats.stored == 0:  # errors are never stored: a store this run made holds nothing
-                _remove_created(created)
-            first = broken[0].errors[0]
-            raise UsageError(
-                f"{pool}: no model of the pool could be verified ({len(results)} tried); first problem: "
-                f"{first.reason or 'unknown error'}"
-            )
+        results, db = _verify_pool(
+            pool, models, props, options, store, stats, rebuild=rebuild, workers=n_workers,
+            executor=executor, address=address, counting=counting, jobs=jobs,
+            progress=not (no_progress or as_json),
+        )  # fmt: skip
         names = _property_names(props)
         doc = _document(results, names, top, stats, db, options, counting)
-        if export_safe is not None:  # first: it refuses (exit 2) a model file changed since it was verified
-            from colonverify.select.export import export_selected
-
-            export_selected(export_safe, ranked_safe(results)[: top or None], props, options)
-        if csv_path is not None:
-            from colonverify.atomic import write_atomic
-            from colonverify.select.tables import pairs_csv
-
-            write_atomic(csv_path, pairs_csv(results))
-        if report is not None:
-            from colonverify.select.report import write_report
-
-            report_path = write_report(report, results, props, doc, eval_csv=eval_csv)
+        report_path = _write_outputs(
+            results, props, options, doc, top, export_safe, csv_path, report, eval_csv
+        )
         if as_json:
             typer.echo(json.dumps(doc, indent=1))
         else:
             _print_tables(results, doc, names, top)
-            for what, path in (
-                ("csv", csv_path),
-                ("report", report_path if report else None),
-                ("exported", export_safe),
-            ):
-                if path is not None:
-                    typer.echo(f"{what}: {display_path(path)}")
-        for m in results:  # not fatal (the other models were verified): one warning per model
-            if m.errors:
-                r = m.errors[0]
-                what = "could not be verified" if m.broken else f"could not be verified on {r.property}"
-                print_warning(f"{display_path(m.model.path)} {what}: {r.reason or 'unknown error'}")
+            _print_written(csv_path, report_path, export_safe)
+        _warn_unverified(results)
     raise typer.Exit(code=0 if doc["selected"] else 1)
+
+
+def _check_backend(executor: str, address: str | None) -> None:
+    """``--executor`` is a known backend (ray importable when named); ``--address`` only with ray."""
+    from colonverify.cluster import import_ray
+    from colonverify.errors import UsageError
+    from colonverify.executor import BACKENDS
+
+    if executor not in BACKENDS:
+        raise UsageError(f"--executor must be one of {', '.join(BACKENDS)}, got {executor!r}")
+    if address is not None and executor != "ray":
+        raise UsageError("--address needs --executor ray")
+    if executor == "ray":
+        import_ray()
+
+
+def _check_outputs(
+    pool: Path, prop: list[Path] | None, csv_path: Path | None, report: Path | None,
+    export_safe: Path | None, eval_csv: Path | None,
+) -> None:  # fmt: skip
+    """Refuse, before any work, an output that cannot be written or would overwrite an input, and an
+    ``--eval-csv`` that does not read."""
+    from colonverify.atomic import check_output_path, refuse_inputs
+    from colonverify.errors import UsageError
+    from colonverify.select.report import read_eval_csv, report_paths
+
+    if csv_path is not None:
+        check_output_path(csv_path, "--csv", create=False)
+        refuse_inputs(csv_path, "--csv", [pool, *(prop or [])])
+    if report is not None:
+        if report.is_file() and report.suffix.lower() not in (".html", ".htm"):  # not ours to overwrite
+            raise UsageError(f"--report {report} is a file, expected a folder (or an .html file)")
+        html_path, folder = report_paths(report)
+        if folder is None:
+            check_output_path(html_path, "--report", create=False)
+            refuse_inputs(html_path, "--report", [pool, *(prop or [])])
+        else:
+            check_output_dir(folder, "--report")
+    if export_safe is not None:
+        check_output_dir(export_safe, "--export-safe")
+    if eval_csv is not None:
+        read_eval_csv(eval_csv)
+
+
+def _verify_pool(
+    pool: Path, models: list, props: list, options: Any, store: Path | None, stats: Any, *, rebuild: bool,
+    workers: int, executor: str, address: str | None, counting: Any, jobs: int, progress: bool,
+) -> tuple[list, Any]:  # fmt: skip
+    """``select_pool`` with the results store open and a progress bar (on a terminal, with ``progress``):
+    the results and the store (closed). Ctrl-C exits 130 keeping what was stored; a pool none of whose
+    models could be verified is bad input (a store this run created and left empty is removed)."""
+    from colonverify.errors import ColonverifyError, UsageError
+    from colonverify.executor import Display
+    from colonverify.select import select_pool
+
+    db, created = _open_store(store, pool)
+    try:
+        shown = progress and sys.stderr.isatty()
+        with Display("verifying", enabled=shown, count=True) as bar:
+            results = select_pool(
+                models,
+                props,
+                options,
+                store=db,
+                rebuild=rebuild,
+                workers=workers,
+                executor=executor,
+                address=address,
+                stats=stats,
+                on_start=bar.start,
+                on_done=lambda m, v: bar.advance(1, note=plain(m.rel)),
+                count=counting,
+                jobs=jobs,
+            )
+    except KeyboardInterrupt:
+        kept = db.count() if db is not None else 0
+        sys.stderr.write(f"interrupted: {kept} results kept; re-run to resume\n")
+        raise typer.Exit(code=130) from None
+    except ColonverifyError:
+        if stats.stored == 0:
+            db.close()
+            _remove_created(created)
+        raise
+    finally:
+        if db is not None:
+            db.close()
+    broken = [m for m in results if m.broken]
+    if broken and len(broken) == len(results):  # nothing was verified: bad input, not "no safe model"
+        if stats.stored == 0:  # errors are never stored: a store this run made holds nothing
+            _remove_created(created)
+        first = broken[0].errors[0]
+        raise UsageError(
+            f"{pool}: no model of the pool could be verified ({len(results)} tried); first problem: "
+            f"{first.reason or 'unknown error'}"
+        )
+    return results, db
+
+
+def _write_outputs(
+    results: list, props: list, options: Any, doc: dict, top: int | None, export_safe: Path | None,
+    csv_path: Path | None, report: Path | None, eval_csv: Path | None,
+) -> Path | None:  # fmt: skip
+    """The exported models (``--export-safe``), the CSV (``--csv``) and the report (``--report``): the
+    report's HTML path, or None without ``--report``."""
+    from colonverify.select import ranked_safe
+
+    if export_safe is not None:  # first: it refuses (exit 2) a model file changed since it was verified
+        from colonverify.select.deploy import export_selected
+
+        export_selected(export_safe, ranked_safe(results)[: top or None], props, options)
+    if csv_path is not None:
+        from colonverify.atomic import write_atomic
+        from colonverify.select.tables import pairs_csv
+
+        write_atomic(csv_path, pairs_csv(results))
+    if report is None:
+        return None
+    from colonverify.select.report import write_report
+
+    return write_report(report, results, props, doc, eval_csv=eval_csv)
+
+
+def _print_written(csv_path: Path | None, report_path: Path | None, export_safe: Path | None) -> None:
+    """One line per file or folder written: ``csv: PATH``, ``report: PATH``, ``exported: DIR``."""
+    from colonverify.paths import display_path
+
+    for what, path in (("csv", csv_path), ("report", report_path), ("exported", export_safe)):
+        if path is not None:
+            typer.echo(f"{what}: {display_path(path)}")
+
+
+def _warn_unverified(results: list) -> None:
+    """Not fatal (the other models were verified): one warning per model with an error."""
+    from colonverify.paths import display_path
+
+    for m in results:
+        if m.errors:
+            r = m.errors[0]
+            what = "could not be verified" if m.broken else f"could not be verified on {r.property}"
+            print_warning(f"{display_path(m.model.path)} {what}: {r.reason or 'unknown error'}")
 
 
 def _open_store(store: Path | None, pool: Path) -> tuple[Any, list[Path]]:
@@ -393,35 +453,12 @@ def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -
     Models are named relative to the folder they share and properties by what tells them apart (``up``
     of ``theta_up``), with one line saying so: nothing is cut, so two rows or columns never look alike.
     """
-    from colonverify.cli._common import METRIC_LABELS
-    from colonverify.cli._output import (
-        Column,
-        common_prefix_labels,
-        model_names,
-        print_table,
-        print_title,
-        stdout_console,
-    )
+    from colonverify.cli._output import common_prefix_labels, model_names, print_title, stdout_console
     from colonverify.numbers import format_seconds
-    from colonverify.select.tables import (
-        METRIC_DIGITS,
-        METRICS,
-        TABLE_TWO_TAIL,
-        not_safe_rows,
-        safe_rows,
-        table_two_rows,
-    )
-    from colonverify.verify.count import format_rate
-    from colonverify.verify.pair import PairResult
 
     console = stdout_console()
     run = doc["run"]
     labels, prefix = common_prefix_labels(names)
-    label_of = dict(zip(names, labels, strict=True))
-
-    def label(r: PairResult) -> str:  # a pair's property as its column says it
-        return label_of.get(r.property, r.property)
-
     shown_names, root = model_names([m.model.path for m in results])
     name_of = {id(m): n for m, n in zip(results, shown_names, strict=True)}
 
@@ -434,6 +471,17 @@ def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -
     if root:
         print_title(console, f"models in {plain(root)}")
     console.print()
+    _print_table_two(console, doc, names, labels, prefix)
+    console.print()
+    _print_safe(console, results, top, name_of)
+    _print_not_safe(console, results, run, name_of, dict(zip(names, labels, strict=True)))
+
+
+def _print_table_two(console: Any, doc: dict, names: list[str], labels: list[str], prefix: str) -> None:
+    """Table II: per group, the models violating each property (columns by their ``labels``)."""
+    from colonverify.cli._output import Column, print_table
+    from colonverify.select.tables import TABLE_TWO_TAIL, table_two_rows
+
     title = "Table II: models violating each property"
     if prefix:
         title += f" (column X is property {plain(prefix)}X)"
@@ -447,49 +495,69 @@ def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -
         rows.append([plain(group), *map(str, counts), str(undecided), errors_cell, safe_cell, str(total)])
     print_table(console, title, columns, rows)
 
+
+def _print_safe(console: Any, results: list, top: int | None, name_of: dict[int, str]) -> None:
+    """The safe models, best first, with their metrics (the ``top`` best with ``--top``)."""
+    from colonverify.cli._common import METRIC_LABELS
+    from colonverify.cli._output import Column, print_table, print_title
+    from colonverify.select.tables import METRIC_DIGITS, METRICS, safe_rows
+
     n_safe = sum(m.safe for m in results)
     shown = safe_rows(results, top)
-    console.print()
     title = f"Safe models (every property holds), best first: {n_safe} safe" + (
         f", top {top} selected" if top else ""
     )
     if not shown:
         print_title(console, f"{title}\n[bold red]no safe model[/]")
-    else:
-        columns = [Column("rank", justify="right", key=True), Column("model", key=True), Column("group")]
-        columns += [Column(METRIC_LABELS[k].replace(" ", "\n"), justify="right") for k in METRICS]
-        rows = [
-            [
-                str(i),
-                plain(name_of[id(m)]),
-                plain(m.model.group),
-                *(_fmt(v, METRIC_DIGITS.get(k, 3)) for k, v in zip(METRICS, values, strict=True)),
-            ]
-            for i, m, values in shown
+        return
+    columns = [Column("rank", justify="right", key=True), Column("model", key=True), Column("group")]
+    columns += [Column(METRIC_LABELS[k].replace(" ", "\n"), justify="right") for k in METRICS]
+    rows = [
+        [
+            str(i),
+            plain(name_of[id(m)]),
+            plain(m.model.group),
+            *(_fmt(v, METRIC_DIGITS.get(k, 3)) for k, v in zip(METRICS, values, strict=True)),
         ]
-        print_table(console, title, columns, rows)
+        for i, m, values in shown
+    ]
+    print_table(console, title, columns, rows)
+
+
+def _print_not_safe(
+    console: Any, results: list, run: dict, name_of: dict[int, str], label_of: dict[str, str]
+) -> None:
+    """Why each model that is not safe is not: violated, undecided or errors, and the measured rates."""
+    from colonverify.cli._output import Column, print_table
+    from colonverify.select.tables import not_safe_rows
+    from colonverify.verify.count import format_rate
+    from colonverify.verify.pair import PairResult
+
+    def label(r: PairResult) -> str:  # a pair's property as its column says it
+        return label_of.get(r.property, r.property)
 
     unsafe = not_safe_rows(results)
-    if unsafe:
-        console.print()
-        columns = [
-            Column("model", key=True),
-            Column("group"),
-            Column("violated"),
-            Column("undecided / errors"),
+    if not unsafe:
+        return
+    console.print()
+    columns = [
+        Column("model", key=True),
+        Column("group"),
+        Column("violated"),
+        Column("undecided / errors"),
+    ]
+    if run["count"]:
+        columns.insert(3, Column("violation rate"))
+    rows = []
+    for why in unsafe:
+        row = [
+            plain(name_of[id(why.model)]),
+            plain(why.model.model.group),
+            plain(", ".join(label(r) for r in why.violated) or "-"),
+            plain(", ".join(f"{label(r)}: {r.status.value}" for r in why.undecided + why.errors) or "-"),
         ]
         if run["count"]:
-            columns.insert(3, Column("violation rate"))
-        rows = []
-        for why in unsafe:
-            row = [
-                plain(name_of[id(why.model)]),
-                plain(why.model.model.group),
-                plain(", ".join(label(r) for r in why.violated) or "-"),
-                plain(", ".join(f"{label(r)}: {r.status.value}" for r in why.undecided + why.errors) or "-"),
-            ]
-            if run["count"]:
-                rates = "\n".join(f"{label(r)}: {format_rate(r.rate, ', ')}" for r in why.rated)
-                row.insert(3, plain(rates))
-            rows.append(row)
-        print_table(console, "Models that are not safe", columns, rows)
+            rates = "\n".join(f"{label(r)}: {format_rate(r.rate, ', ')}" for r in why.rated)
+            row.insert(3, plain(rates))
+        rows.append(row)
+    print_table(console, "Models that are not safe", columns, rows)

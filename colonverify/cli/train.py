@@ -27,7 +27,7 @@ from colonverify.cli._common import (
     user_errors,
 )
 from colonverify.cli.app import app
-from colonverify.train.pool import DEFAULT_POPULATION  # no torch: the pool module imports it lazily
+from colonverify.train.seeds import DEFAULT_POPULATION  # no torch: the pool module imports it lazily
 
 _DEFAULTS_DOC = "see colonverify/train/config.py"
 
@@ -45,13 +45,13 @@ def _parse_hidden(spec: str) -> tuple[int, ...]:
 
 
 def parse_seeds(spec: str) -> list[int]:
-    """``--seeds``: ``colonverify.train.pool.parse_seeds``, its message prefixed with the option.
+    """``--seeds``: ``colonverify.train.seeds.parse_seeds``, its message prefixed with the option.
 
     Raises:
         UsageError: a spec that names no seeds (``--seeds: ...``).
     """
     from colonverify.errors import UsageError
-    from colonverify.train.pool import parse_seeds as seeds_of
+    from colonverify.train.seeds import parse_seeds as seeds_of
 
     try:
         return seeds_of(spec)
@@ -80,14 +80,14 @@ def parse_population(spec: str) -> int | str:
 
 
 def check_device(device: str, available: bool = True) -> str:
-    """``--device``: ``device`` if it names one of ``colonverify.train.pool.DEVICES`` (and, with
+    """``--device``: ``device`` if it names one of ``colonverify.train.seeds.DEVICES`` (and, with
     ``available``, torch can use it here).
 
     Raises:
         UsageError: an unknown device, or CUDA without a CUDA device (checked only when ``available``).
     """
     from colonverify.errors import UsageError
-    from colonverify.train.pool import DEVICES
+    from colonverify.train.seeds import DEVICES
 
     if device not in DEVICES:
         raise UsageError(f"--device must be one of {', '.join(DEVICES)}, got {device!r}")
@@ -202,23 +202,11 @@ def train(
     130 interrupted (Ctrl-C or SIGTERM; finished policies are kept).
     """
     with user_errors(), quiet_numpy():
-        import math
-        from dataclasses import replace
-
-        from colonverify.errors import UsageError
-        from colonverify.executor import BACKENDS
         from colonverify.paths import display_path
-        from colonverify.train.config import ALGOS, LAGRANGE_METHODS, LagrangeConfig, TrainConfig
-        from colonverify.train.pool import run_pool
+        from colonverify.properties import load_properties
+        from colonverify.train.seeds import run_pool
 
-        if algo not in ALGOS:
-            raise UsageError(f"--algo must be one of {', '.join(ALGOS)}, got {algo!r}")
-        if lagrange not in LAGRANGE_METHODS:
-            raise UsageError(f"--lagrange must be one of {', '.join(LAGRANGE_METHODS)}, got {lagrange!r}")
-        if not (math.isfinite(cost_limit) and cost_limit > 0):
-            raise UsageError(f"--cost-limit must be a positive finite number, got {cost_limit}")
-        if executor not in BACKENDS:
-            raise UsageError(f"--executor must be one of {', '.join(BACKENDS)}, got {executor!r}")
+        _check_choices(algo, lagrange, cost_limit, executor)
         members = parse_population(population)
         check_device(device, available=executor == "local")  # a Ray cluster's nodes may have GPUs we lack
         if executor == "ray":
@@ -228,42 +216,11 @@ def train(
         one_colon(colon)  # raises UsageError for an unknown colon or a list
         out = output_or_alias(out, out_alias, Path("pool"))  # --out: the old spelling of -o/--output
         seed_list = parse_seeds(seeds)
-        from colonverify.properties import check_fits, load_properties
-
         if not certify:  # each policy is checked against this grid's shipped properties when it is saved
             load_properties(None, grid * grid, model=f"--grid {grid}")
         check_output_dir(out, "--output", create=True)  # before any training: not after the first policy
-        base = TrainConfig(
-            algo=algo,
-            colon=colon,
-            grid=grid,
-            hidden=_parse_hidden(hidden),
-            lagrange=replace(LagrangeConfig(), cost_limit=cost_limit, method=lagrange),
-            eval_episodes=eval_episodes,
-        )
-        if total_timesteps is not None:
-            from colonverify.train.ppo import rollout_budget
-
-            base = replace(base, total_timesteps=total_timesteps)
-            num_steps, batch, updates = rollout_budget(base)
-            if batch * updates != total_timesteps:
-                print_warning(
-                    f"--total-timesteps {total_timesteps} is trained as {batch * updates} env steps: "
-                    f"{updates} update(s) of {base.ppo.num_envs} tips x {num_steps} steps (whole rollouts)"
-                )
-        if certify:
-            paths = tuple(str(Path(p).resolve()) for p in prop or [])
-            n_in = base.n_inputs  # bad files (or no shipped properties for this grid) fail now, not later
-            for _, p in load_properties([Path(p) for p in paths] or None, n_in, model=f"--grid {grid}"):
-                check_fits(p, n_in, 5)
-            from colonverify.train.certify import CertifyConfig  # imports torch: after the checks
-
-            cc = CertifyConfig()
-            if repair_rounds is not None:
-                cc = replace(cc, repair_rounds=repair_rounds)
-            base = replace(base, certify=cc, properties=paths)
-        elif prop or repair_rounds is not None:
-            raise UsageError("--property and --repair-rounds need --certify")
+        base = _base_config(algo, colon, grid, hidden, cost_limit, lagrange, eval_episodes, total_timesteps)
+        base = _certify_config(base, certify, prop, repair_rounds)
         try:
             outcomes = run_pool(
                 base,
@@ -293,6 +250,79 @@ def train(
             print_error(f"{o.name}: {o.error}")
     if failed:
         raise typer.Exit(code=1)
+
+
+def _check_choices(algo: str, lagrange: str, cost_limit: float, executor: str) -> None:
+    """``--algo``, ``--lagrange`` and ``--executor`` name known choices; ``--cost-limit`` is positive."""
+    import math
+
+    from colonverify.errors import UsageError
+    from colonverify.executor import BACKENDS
+    from colonverify.train.config import ALGOS, LAGRANGE_METHODS
+
+    if algo not in ALGOS:
+        raise UsageError(f"--algo must be one of {', '.join(ALGOS)}, got {algo!r}")
+    if lagrange not in LAGRANGE_METHODS:
+        raise UsageError(f"--lagrange must be one of {', '.join(LAGRANGE_METHODS)}, got {lagrange!r}")
+    if not (math.isfinite(cost_limit) and cost_limit > 0):
+        raise UsageError(f"--cost-limit must be a positive finite number, got {cost_limit}")
+    if executor not in BACKENDS:
+        raise UsageError(f"--executor must be one of {', '.join(BACKENDS)}, got {executor!r}")
+
+
+def _base_config(
+    algo: str, colon: str, grid: int, hidden: str, cost_limit: float, lagrange: str, eval_episodes: int,
+    total_timesteps: int | None,
+) -> Any:  # fmt: skip
+    """The training config of every seed (without ``--certify``); a warning when ``--total-timesteps`` is
+    rounded to whole rollouts."""
+    from dataclasses import replace
+
+    from colonverify.train.config import LagrangeConfig, TrainConfig
+
+    base = TrainConfig(
+        algo=algo,
+        colon=colon,
+        grid=grid,
+        hidden=_parse_hidden(hidden),
+        lagrange=replace(LagrangeConfig(), cost_limit=cost_limit, method=lagrange),
+        eval_episodes=eval_episodes,
+    )
+    if total_timesteps is not None:
+        from colonverify.train.ppo import rollout_budget
+
+        base = replace(base, total_timesteps=total_timesteps)
+        num_steps, batch, updates = rollout_budget(base)
+        if batch * updates != total_timesteps:
+            print_warning(
+                f"--total-timesteps {total_timesteps} is trained as {batch * updates} env steps: "
+                f"{updates} update(s) of {base.ppo.num_envs} tips x {num_steps} steps (whole rollouts)"
+            )
+    return base
+
+
+def _certify_config(base: Any, certify: bool, prop: list[Path] | None, repair_rounds: int | None) -> Any:
+    """``base`` with ``--certify``'s config and properties (read and checked now, not after training);
+    ``--property`` or ``--repair-rounds`` without ``--certify`` is a usage error."""
+    from dataclasses import replace
+
+    from colonverify.errors import UsageError
+    from colonverify.properties import check_fits, load_properties
+
+    if certify:
+        paths = tuple(str(Path(p).resolve()) for p in prop or [])
+        n_in = base.n_inputs  # bad files (or no shipped properties for this grid) fail now, not later
+        for _, p in load_properties([Path(p) for p in paths] or None, n_in, model=f"--grid {base.grid}"):
+            check_fits(p, n_in, 5)
+        from colonverify.train.certify import CertifyConfig  # imports torch: after the checks
+
+        cc = CertifyConfig()
+        if repair_rounds is not None:
+            cc = replace(cc, repair_rounds=repair_rounds)
+        return replace(base, certify=cc, properties=paths)
+    if prop or repair_rounds is not None:
+        raise UsageError("--property and --repair-rounds need --certify")
+    return base
 
 
 def _summary_row(outcome: Any) -> dict[str, Any]:

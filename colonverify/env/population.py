@@ -3,6 +3,7 @@
 Each member is what a solo ``ColonNavVectorEnv(num_envs, seed=seed_k)`` would be, bit for bit: the same
 start-state generator, drawn in the same order of calls, and per-tip simulation that does not depend on
 which other tips share the batch. Stepping all K x N tips in one kernel call amortises the per-call cost.
+The step and its auto-reset are ``ColonNavVectorEnv``'s own (``vector.step_tips``, one generator per member).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from colonverify.env.colon import resolve_colon
 from colonverify.env.config import EnvConfig
 from colonverify.env.geometry import Colon
 from colonverify.env.simulator import Simulator
+from colonverify.env.vector import reset_tips, step_tips
 from colonverify.observation import N_ACTIONS
 
 
@@ -75,14 +77,9 @@ class PopulationVectorEnv:
             if len(seeds) != self.num_members:
                 raise ValueError(f"reset needs {self.num_members} seeds, got {len(seeds)}")
             self._rngs = [np.random.default_rng(s) for s in seeds]
-        n = self.num_envs
-        for k, rng in enumerate(self._rngs):
-            self.sim.reset_tips(np.arange(k * n, (k + 1) * n), rng)
         self._ready = True
-        info = {key: self._shape(v) for key, v in self.sim.info().items()}
-        info["cost"] = np.zeros((self.num_members, n))
-        info["contact"] = np.zeros((self.num_members, n), dtype=bool)
-        return self._shape(self.sim.observe()), info
+        obs, info = reset_tips(self.sim, self._rngs, self.num_envs)
+        return self._shape(obs), {key: self._shape(v) for key, v in info.items()}
 
     def step(
         self, actions: npt.ArrayLike
@@ -95,37 +92,9 @@ class PopulationVectorEnv:
         actions = np.asarray(actions)
         if actions.shape != (k_, n) or np.any((actions < 0) | (actions >= N_ACTIONS)):
             raise ValueError(f"actions must be ({k_}, {n}) integers in 0..{N_ACTIONS - 1}")
-        sim = self.sim
-        r = sim.step(actions.reshape(-1))
-        info = sim.info()
-        info["cost"] = r.cost
-        info["contact"] = r.contact
-        done = r.terminated | r.truncated
-        info["_final_obs"] = done
-        info["episode_return"] = np.where(done, sim.episode_return, 0.0)
-        info["episode_cost"] = np.where(done, sim.episode_cost, 0.0)
-        info["episode_length"] = np.where(done, sim.steps, 0)
-        info["episode_success"] = done & r.terminated
-        info["episode_progress"] = np.where(done, info["progress"], 0.0)
-        final_obs = np.zeros_like(r.obs)
-        obs = r.obs
-        if done.any():
-            idx = np.flatnonzero(done)
-            final_obs[idx] = obs[idx]
-            member = idx // n
-            for k in np.unique(member):  # each member's tips from its own generator, in tip order
-                sim.reset_tips(idx[member == k], self._rngs[k])
-            obs = obs.copy()
-            obs[idx] = sim.observe(idx)
-        info["final_obs"] = final_obs
+        obs, reward, terminated, truncated, info = step_tips(self.sim, actions.reshape(-1), self._rngs, n)
         info = {key: self._shape(v) for key, v in info.items()}
-        return (
-            self._shape(obs),
-            self._shape(r.reward),
-            self._shape(r.terminated),
-            self._shape(r.truncated),
-            info,
-        )
+        return self._shape(obs), self._shape(reward), self._shape(terminated), self._shape(truncated), info
 
     @property
     def observation_shape(self) -> tuple[int, int, int]:

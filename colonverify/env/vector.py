@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numba
@@ -89,12 +90,8 @@ class ColonNavVectorEnv(VectorEnv):
         """Reset every tip; ``seed`` re-seeds the start-state generator."""
         if seed is not None:
             self._np_random = np.random.default_rng(seed)
-        self.sim.reset_tips(np.arange(self.num_envs), self._np_random)
         self._ready = True
-        info = self.sim.info()
-        info["cost"] = np.zeros(self.num_envs)
-        info["contact"] = np.zeros(self.num_envs, dtype=bool)
-        return self.sim.observe(), info
+        return reset_tips(self.sim, [self._np_random], self.num_envs)
 
     def step(
         self, actions: npt.ArrayLike
@@ -108,45 +105,72 @@ class ColonNavVectorEnv(VectorEnv):
             actions.dtype.kind not in "iu" and np.any((actions < 0) | (actions >= N_ACTIONS))
         ):
             raise ValueError(f"actions must be ({self.num_envs},) integers in 0..{N_ACTIONS - 1}")
-        sim = self.sim
-        r = sim.step(actions)  # integer actions outside 0..4 raise here, before anything moves
-        info = sim.info()
-        info["cost"] = r.cost
-        info["contact"] = r.contact
-        n = self.num_envs
-        done, success = np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
-        final_obs = np.empty_like(r.obs)
-        ret, cost, progress = np.empty(n), np.empty(n), np.empty(n)
-        length = np.empty(n, dtype=np.int64)
-        n_done = _episode_end(
-            r.terminated,
-            r.truncated,
-            r.obs,
-            sim.episode_return,
-            sim.episode_cost,
-            sim.steps,
-            info["progress"],
-            done,
-            final_obs,
-            ret,
-            cost,
-            length,
-            success,
-            progress,
-        )
-        info["_final_obs"] = done
-        info["episode_return"] = ret
-        info["episode_cost"] = cost
-        info["episode_length"] = length
-        info["episode_success"] = success
-        info["episode_progress"] = progress
-        obs = r.obs
-        if n_done:
-            idx = np.flatnonzero(done)
-            sim.reset_tips(idx, self._np_random)
-            obs[idx] = sim.observe(idx)  # r.obs is this step's own array; final_obs holds copies
-        info["final_obs"] = final_obs
-        return obs, r.reward, r.terminated, r.truncated, info
+        return step_tips(self.sim, actions, [self._np_random], self.num_envs)
+
+
+def reset_tips(
+    sim: Simulator, rngs: Sequence[np.random.Generator], tips_per_rng: int
+) -> tuple[npt.NDArray[np.float32], dict[str, Any]]:
+    """Reset every tip of ``sim`` (tips ``k * tips_per_rng ..`` from ``rngs[k]``): the obs and info."""
+    for k, rng in enumerate(rngs):
+        sim.reset_tips(np.arange(k * tips_per_rng, (k + 1) * tips_per_rng), rng)
+    info = sim.info()
+    info["cost"] = np.zeros(sim.num_tips)
+    info["contact"] = np.zeros(sim.num_tips, dtype=bool)
+    return sim.observe(), info
+
+
+def step_tips(
+    sim: Simulator, actions: np.ndarray, rngs: Sequence[np.random.Generator], tips_per_rng: int
+) -> tuple[
+    npt.NDArray[np.float32], npt.NDArray[np.float64], npt.NDArray[np.bool_], npt.NDArray[np.bool_], dict
+]:
+    """Step every tip of ``sim`` once with same-step auto-reset (the contract of ``ColonNavVectorEnv.step``):
+    an ended tip of group k (tips ``k * tips_per_rng ..``) restarts from ``rngs[k]``, in tip order, so a
+    group draws exactly what a ``ColonNavVectorEnv`` of its tips alone would (``PopulationVectorEnv``)."""
+    r = sim.step(actions)  # integer actions outside 0..4 raise here, before anything moves
+    info = sim.info()
+    info["cost"] = r.cost
+    info["contact"] = r.contact
+    n = r.obs.shape[0]
+    done, success = np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
+    final_obs = np.empty_like(r.obs)
+    ret, cost, progress = np.empty(n), np.empty(n), np.empty(n)
+    length = np.empty(n, dtype=np.int64)
+    n_done = _episode_end(
+        r.terminated,
+        r.truncated,
+        r.obs,
+        sim.episode_return,
+        sim.episode_cost,
+        sim.steps,
+        info["progress"],
+        done,
+        final_obs,
+        ret,
+        cost,
+        length,
+        success,
+        progress,
+    )
+    info["_final_obs"] = done
+    info["episode_return"] = ret
+    info["episode_cost"] = cost
+    info["episode_length"] = length
+    info["episode_success"] = success
+    info["episode_progress"] = progress
+    obs = r.obs
+    if n_done:
+        idx = np.flatnonzero(done)
+        if len(rngs) == 1:
+            sim.reset_tips(idx, rngs[0])
+        else:
+            group = idx // tips_per_rng
+            for k in np.unique(group):  # each group's tips from its own generator, in tip order
+                sim.reset_tips(idx[group == k], rngs[k])
+        obs[idx] = sim.observe(idx)  # r.obs is this step's own array; final_obs holds copies
+    info["final_obs"] = final_obs
+    return obs, r.reward, r.terminated, r.truncated, info
 
 
 @numba.njit(cache=True)

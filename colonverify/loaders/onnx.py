@@ -18,6 +18,8 @@ result translated. The opset imports must name each domain once, the default one
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -169,6 +171,24 @@ def _first_line(exc: Exception) -> str:
     return (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
 
 
+@dataclass(frozen=True)
+class _Step:
+    """One node on an input-dependent tensor, as a rule of ``_RULES`` reads it."""
+
+    index: int
+    """The node's place in the graph."""
+    node: Any
+    ins: list[Any]
+    """Its inputs' values (constants or Syms; ``None`` for an absent optional input)."""
+    a: dict[str, Any]
+    """Its attributes."""
+
+    @property
+    def x(self) -> Any:
+        """The first input."""
+        return self.ins[0]
+
+
 class _Converter:
     def __init__(self, path: str, model: Any) -> None:
         self.path = path
@@ -280,6 +300,30 @@ class _Converter:
         self.opset = self._default_opset()  # the inliner keeps the imports; checked again all the same
         self._check_domains()
         self.implicit = [sorted(_implicit_inputs(node)) for node in self.graph.node]
+        init_names = self._read_initializers()
+        inp, dims, shape, dtype = self._graph_input(init_names)
+        self.feed = (inp.name, shape, dtype)
+        self._check_supported()
+        out_name = self.graph.output[0].name
+        for i, node in enumerate(self.graph.node):
+            for n in self._reads(i, node):
+                self.last_use[n] = i
+        self.last_use[out_name] = len(self.graph.node)
+        try:
+            self.values[inp.name] = self.tracer.input(shape, dtype)
+        except TranslationError as exc:
+            raise ModelLoadError(self.path, str(exc)) from None
+        for i, node in enumerate(self.graph.node):
+            self._eval_node(i, node)
+        out = self._graph_output(out_name)
+        try:
+            net, rounding = self.tracer.finish(out)
+        except (TranslationError, ValueError) as exc:
+            raise ModelLoadError(self.path, str(exc)) from None
+        return Translation(net, rounding, dims, dtype)
+
+    def _read_initializers(self) -> set[str]:
+        """Every initializer's value into ``values`` (stored in the file itself); their names."""
         init_names = set()
         for init in self.graph.initializer:
             if init.data_location == 1:  # TensorProto.EXTERNAL: the weights live in another file
@@ -293,6 +337,11 @@ class _Converter:
             except Exception as exc:
                 raise ModelLoadError(self.path, f"initializer {init.name!r} cannot be read ({exc})") from None
             init_names.add(init.name)
+        return init_names
+
+    def _graph_input(self, init_names: set[str]) -> tuple[Any, list[int | None], tuple[int, ...], np.dtype]:
+        """The one real graph input (and the one output checked to exist): the input, its declared
+        dimensions, its shape with the batch fixed to 1 and its float type."""
         real_inputs = [i for i in self.graph.input if i.name not in init_names]
         if len(real_inputs) != 1:
             raise ModelLoadError(self.path, f"expected exactly one graph input, found {len(real_inputs)}")
@@ -316,29 +365,24 @@ class _Converter:
             raise ModelLoadError(self.path, f"input {inp.name!r} has an empty dimension: shape {tuple(dims)}")
         if math.prod(shape) > 100_000:  # Python integers: a dimension of 2**62 must not wrap around
             raise ModelLoadError(self.path, f"input of shape {tuple(dims)} is too large for this verifier")
-        self.feed = (inp.name, shape, dtype)
-        self._check_supported()
-        out_name = self.graph.output[0].name
-        for i, node in enumerate(self.graph.node):
-            for n in self._reads(i, node):
-                self.last_use[n] = i
-        self.last_use[out_name] = len(self.graph.node)
+        return inp, dims, shape, dtype
+
+    def _eval_node(self, i: int, node: Any) -> None:
+        """Node ``i``'s outputs into ``values``; what it cannot do is a ModelLoadError naming the node."""
         try:
-            self.values[inp.name] = self.tracer.input(shape, dtype)
+            outs = self._eval(i, node)
         except TranslationError as exc:
-            raise ModelLoadError(self.path, str(exc)) from None
-        for i, node in enumerate(self.graph.node):
-            try:
-                outs = self._eval(i, node)
-            except TranslationError as exc:
-                raise self.fail(node, str(exc)) from None
-            except ModelLoadError:
-                raise
-            except (ValueError, IndexError, TypeError, KeyError, ArithmeticError) as exc:
-                raise self.fail(node, f"cannot be evaluated ({type(exc).__name__}: {exc})") from None
-            for name, val in zip(node.output, outs):
-                if name:
-                    self.values[name] = val
+            raise self.fail(node, str(exc)) from None
+        except ModelLoadError:
+            raise
+        except (ValueError, IndexError, TypeError, KeyError, ArithmeticError) as exc:
+            raise self.fail(node, f"cannot be evaluated ({type(exc).__name__}: {exc})") from None
+        for name, val in zip(node.output, outs):
+            if name:
+                self.values[name] = val
+
+    def _graph_output(self, out_name: str) -> Sym:
+        """The graph output's value, checked: computed, input-dependent, of its declared shape and type."""
         if out_name not in self.values:
             raise ModelLoadError(self.path, f"graph output {out_name!r} is never computed")
         out = self.values[out_name]
@@ -355,11 +399,7 @@ class _Converter:
             raise ModelLoadError(
                 self.path, f"graph output has type {out_dtype}; only float outputs are verified"
             )
-        try:
-            net, rounding = self.tracer.finish(out)
-        except (TranslationError, ValueError) as exc:
-            raise ModelLoadError(self.path, str(exc)) from None
-        return Translation(net, rounding, dims, dtype)
+        return out
 
     def _variable_names(self) -> set[str]:
         """The tensors that depend on the input's values (a Shape or Size of one does not)."""
@@ -467,124 +507,160 @@ class _Converter:
             if node.op_type == "Dropout":
                 self._dropout(node, ins, _attrs(node))
             return self._fold(node, ins)
-        op = node.op_type
         a = _attrs(node)
+        rule = _RULES.get(node.op_type)
+        if rule is None:
+            raise TranslationError("cannot be applied to an input-dependent tensor")
+        return rule(self, _Step(index, node, ins, a))
+
+    # ---- the rules of _RULES: one operator on an input-dependent tensor each --------------------
+    def _op_relu(self, s: _Step) -> list:
+        """``Relu`` and the spellings of ``max(x, 0)``; the live tensors of the layer are carried along."""
         t = self.tracer
-        x = ins[0]
-        if op in ("Relu", "LeakyRelu", "Clip", "Max"):
-            self._relu_spelling(node, op, ins, a)
-            sym = next(v for v in ins if isinstance(v, Sym))
-            live = [
-                n
-                for n, v in self.values.items()
-                if isinstance(v, Sym) and self.last_use.get(n, -1) > index and v.layer == t.layer
-            ]
-            carry = [self.values[n] for n in live]
-            out, carried = t.relu(sym, carry)
-            for n, v in zip(live, carried):
-                self.values[n] = v
-            return [out]
-        if op == "Identity":
-            return [x]
-        if op == "Dropout":
-            return self._dropout(node, ins, a)
-        if op in ("Shape", "Size"):
-            shape = np.array(x.shape, dtype=np.int64)
-            if op == "Size":
-                return [np.array(int(np.prod(shape)), dtype=np.int64)]
-            start, end = a.get("start", 0), a.get("end", None)
-            return [shape[start:end]]
-        if op in ("Add", "Sub", "Mul", "Div") and self.opset < 7 and a.get("broadcast", 0):
+        self._relu_spelling(s.node, s.node.op_type, s.ins, s.a)
+        sym = next(v for v in s.ins if isinstance(v, Sym))
+        live = [
+            n
+            for n, v in self.values.items()
+            if isinstance(v, Sym) and self.last_use.get(n, -1) > s.index and v.layer == t.layer
+        ]
+        carry = [self.values[n] for n in live]
+        out, carried = t.relu(sym, carry)
+        for n, v in zip(live, carried):
+            self.values[n] = v
+        return [out]
+
+    def _op_identity(self, s: _Step) -> list:
+        return [s.x]
+
+    def _op_dropout(self, s: _Step) -> list:
+        return self._dropout(s.node, s.ins, s.a)
+
+    def _op_shape(self, s: _Step) -> list:
+        shape = np.array(s.x.shape, dtype=np.int64)
+        start, end = s.a.get("start", 0), s.a.get("end", None)
+        return [shape[start:end]]
+
+    def _op_size(self, s: _Step) -> list:
+        shape = np.array(s.x.shape, dtype=np.int64)
+        return [np.array(int(np.prod(shape)), dtype=np.int64)]
+
+    def _no_legacy_broadcast(self, s: _Step) -> None:
+        """``Add``, ``Sub``, ``Mul``, ``Div`` before opset 7 may broadcast by attribute: refused."""
+        if self.opset < 7 and s.a.get("broadcast", 0):
             raise TranslationError("legacy broadcasting (broadcast=1 before opset 7) is not supported")
-        if op in ("Add", "Sub", "Sum"):
-            if op == "Sum":
-                first = next(k for k, v in enumerate(ins) if isinstance(v, Sym))
-                acc = ins[first]
-                for k, v in enumerate(ins):
-                    if k != first:
-                        acc = t.add(acc, v)
-                return [acc]
-            p, q = ins
-            if op == "Sub":
-                q = t.neg(q) if isinstance(q, Sym) else -np.asarray(q)
-            if isinstance(p, Sym):
-                return [t.add(p, q)]
-            return [t.add(q, p)]
-        if op == "Neg":
-            return [t.neg(x)]
-        if op in ("Mul", "Div"):
-            p, q = ins
-            if isinstance(p, Sym) and isinstance(q, Sym):
-                raise TranslationError("product of two input-dependent tensors is not linear")
-            if op == "Div":
-                if not isinstance(p, Sym):
-                    raise TranslationError("division by an input-dependent tensor is not linear")
-                self._float_const(q)
-                return [t.div(p, q)]
-            sym, c = (p, q) if isinstance(p, Sym) else (q, p)
-            self._float_const(c)
-            return [t.mul(sym, c)]
-        if op == "MatMul":
-            p, q = ins
-            if isinstance(p, Sym) and isinstance(q, Sym):
-                raise TranslationError("product of two input-dependent tensors is not linear")
-            if isinstance(p, Sym):
-                self._float_const(q)
-                return [t.matmul(p, q)]
-            self._float_const(p)
-            return [t.rmatmul(p, q)]
-        if op == "Gemm":
-            return [self._gemm(node, ins, a)]
-        if op == "Flatten":
-            axis = a.get("axis", 1)
-            rank = len(x.shape)
-            if not -rank <= axis <= rank:
-                raise TranslationError(f"axis {axis} out of range for rank {rank}")
-            axis = axis + rank if axis < 0 else axis
-            rows = int(np.prod(x.shape[:axis])) if axis > 0 else 1
-            return [t.reshape(x, (rows, int(np.prod(x.shape[axis:])) if x.shape[axis:] else 1))]
-        if op == "Reshape":
-            target = self._ints(node, 1) if self.opset >= 5 else list(a.get("shape", []))
-            if target is None:
-                raise TranslationError("Reshape needs a shape")
-            allowzero = a.get("allowzero", 0)
-            if target.count(-1) > 1 or any(v < -1 for v in target):
-                raise TranslationError(f"invalid Reshape target {target}")
-            if not allowzero:
-                if any(v == 0 and i >= len(x.shape) for i, v in enumerate(target)):
-                    raise TranslationError(f"Reshape target {target} copies a dimension that does not exist")
-                target = [x.shape[i] if v == 0 else v for i, v in enumerate(target)]
-            return [t.reshape(x, target)]
-        if op == "Transpose":
-            perm = a.get("perm", list(reversed(range(len(x.shape)))))
-            return [t.transpose(x, perm)]
-        if op in ("Squeeze", "Unsqueeze"):
-            axes = a.get("axes")
-            if axes is None and len(node.input) > 1:
-                axes = self._ints(node, 1)
-            return [self._squeeze(x, op, axes)]
-        if op == "Expand":
-            return [t.expand(x, self._ints(node, 1))]
-        if op == "Gather":
-            idx = self._const(node, 1)
-            if not isinstance(x, Sym):
-                raise TranslationError("gather indices must be constants")
-            return [t.take(x, np.asarray(idx), a.get("axis", 0))]
-        if op == "Concat":
-            if "axis" not in a:
-                raise TranslationError("Concat needs an axis")
-            return [t.concat(ins, a["axis"])]
-        if op == "Slice":
-            return [self._slice(node, x, a)]
-        if op == "Cast":
-            try:
-                target = np_dtype(a["to"])
-            except Exception:
-                raise TranslationError(f"cast to an unsupported type ({a.get('to')})") from None
-            return [t.cast(x, target)]
-        if op == "BatchNormalization":
-            return self._batchnorm(node, ins, a)
-        raise TranslationError("cannot be applied to an input-dependent tensor")
+
+    def _op_add_sub(self, s: _Step) -> list:
+        self._no_legacy_broadcast(s)
+        t = self.tracer
+        p, q = s.ins
+        if s.node.op_type == "Sub":
+            q = t.neg(q) if isinstance(q, Sym) else -np.asarray(q)
+        if isinstance(p, Sym):
+            return [t.add(p, q)]
+        return [t.add(q, p)]
+
+    def _op_sum(self, s: _Step) -> list:
+        first = next(k for k, v in enumerate(s.ins) if isinstance(v, Sym))
+        acc = s.ins[first]
+        for k, v in enumerate(s.ins):
+            if k != first:
+                acc = self.tracer.add(acc, v)
+        return [acc]
+
+    def _op_neg(self, s: _Step) -> list:
+        return [self.tracer.neg(s.x)]
+
+    def _op_mul_div(self, s: _Step) -> list:
+        self._no_legacy_broadcast(s)
+        t = self.tracer
+        p, q = s.ins
+        if isinstance(p, Sym) and isinstance(q, Sym):
+            raise TranslationError("product of two input-dependent tensors is not linear")
+        if s.node.op_type == "Div":
+            if not isinstance(p, Sym):
+                raise TranslationError("division by an input-dependent tensor is not linear")
+            self._float_const(q)
+            return [t.div(p, q)]
+        sym, c = (p, q) if isinstance(p, Sym) else (q, p)
+        self._float_const(c)
+        return [t.mul(sym, c)]
+
+    def _op_matmul(self, s: _Step) -> list:
+        t = self.tracer
+        p, q = s.ins
+        if isinstance(p, Sym) and isinstance(q, Sym):
+            raise TranslationError("product of two input-dependent tensors is not linear")
+        if isinstance(p, Sym):
+            self._float_const(q)
+            return [t.matmul(p, q)]
+        self._float_const(p)
+        return [t.rmatmul(p, q)]
+
+    def _op_gemm(self, s: _Step) -> list:
+        return [self._gemm(s.node, s.ins, s.a)]
+
+    def _op_flatten(self, s: _Step) -> list:
+        x = s.x
+        axis = s.a.get("axis", 1)
+        rank = len(x.shape)
+        if not -rank <= axis <= rank:
+            raise TranslationError(f"axis {axis} out of range for rank {rank}")
+        axis = axis + rank if axis < 0 else axis
+        rows = int(np.prod(x.shape[:axis])) if axis > 0 else 1
+        return [self.tracer.reshape(x, (rows, int(np.prod(x.shape[axis:])) if x.shape[axis:] else 1))]
+
+    def _op_reshape(self, s: _Step) -> list:
+        x = s.x
+        target = self._ints(s.node, 1) if self.opset >= 5 else list(s.a.get("shape", []))
+        if target is None:
+            raise TranslationError("Reshape needs a shape")
+        allowzero = s.a.get("allowzero", 0)
+        if target.count(-1) > 1 or any(v < -1 for v in target):
+            raise TranslationError(f"invalid Reshape target {target}")
+        if not allowzero:
+            if any(v == 0 and i >= len(x.shape) for i, v in enumerate(target)):
+                raise TranslationError(f"Reshape target {target} copies a dimension that does not exist")
+            target = [x.shape[i] if v == 0 else v for i, v in enumerate(target)]
+        return [self.tracer.reshape(x, target)]
+
+    def _op_transpose(self, s: _Step) -> list:
+        perm = s.a.get("perm", list(reversed(range(len(s.x.shape)))))
+        return [self.tracer.transpose(s.x, perm)]
+
+    def _op_squeeze(self, s: _Step) -> list:
+        """``Squeeze`` and ``Unsqueeze``: axes as an attribute (older opsets) or as input 1."""
+        axes = s.a.get("axes")
+        if axes is None and len(s.node.input) > 1:
+            axes = self._ints(s.node, 1)
+        return [self._squeeze(s.x, s.node.op_type, axes)]
+
+    def _op_expand(self, s: _Step) -> list:
+        return [self.tracer.expand(s.x, self._ints(s.node, 1))]
+
+    def _op_gather(self, s: _Step) -> list:
+        idx = self._const(s.node, 1)
+        if not isinstance(s.x, Sym):
+            raise TranslationError("gather indices must be constants")
+        return [self.tracer.take(s.x, np.asarray(idx), s.a.get("axis", 0))]
+
+    def _op_concat(self, s: _Step) -> list:
+        if "axis" not in s.a:
+            raise TranslationError("Concat needs an axis")
+        return [self.tracer.concat(s.ins, s.a["axis"])]
+
+    def _op_slice(self, s: _Step) -> list:
+        return [self._slice(s.node, s.x, s.a)]
+
+    def _op_cast(self, s: _Step) -> list:
+        try:
+            target = np_dtype(s.a["to"])
+        except Exception:
+            raise TranslationError(f"cast to an unsupported type ({s.a.get('to')})") from None
+        return [self.tracer.cast(s.x, target)]
+
+    def _op_batchnorm(self, s: _Step) -> list:
+        return self._batchnorm(s.node, s.ins, s.a)
 
     # ---- operator details -----------------------------------------------------------------------
     def _float_const(self, c: np.ndarray) -> None:
@@ -745,6 +821,38 @@ class _Converter:
         # the runtime's sqrt and division of its float32 parameters round too: 3u on the factor
         scaled = t.mul(centred, s.reshape(bshape), extra_u=3 * u)
         return [t.add(scaled, bias.reshape(bshape))]
+
+
+_RULES: dict[str, Callable[[_Converter, _Step], list[np.ndarray | Sym | None]]] = {
+    "Relu": _Converter._op_relu,
+    "LeakyRelu": _Converter._op_relu,
+    "Clip": _Converter._op_relu,
+    "Max": _Converter._op_relu,
+    "Identity": _Converter._op_identity,
+    "Dropout": _Converter._op_dropout,
+    "Shape": _Converter._op_shape,
+    "Size": _Converter._op_size,
+    "Add": _Converter._op_add_sub,
+    "Sub": _Converter._op_add_sub,
+    "Sum": _Converter._op_sum,
+    "Neg": _Converter._op_neg,
+    "Mul": _Converter._op_mul_div,
+    "Div": _Converter._op_mul_div,
+    "MatMul": _Converter._op_matmul,
+    "Gemm": _Converter._op_gemm,
+    "Flatten": _Converter._op_flatten,
+    "Reshape": _Converter._op_reshape,
+    "Transpose": _Converter._op_transpose,
+    "Squeeze": _Converter._op_squeeze,
+    "Unsqueeze": _Converter._op_squeeze,
+    "Expand": _Converter._op_expand,
+    "Gather": _Converter._op_gather,
+    "Concat": _Converter._op_concat,
+    "Slice": _Converter._op_slice,
+    "Cast": _Converter._op_cast,
+    "BatchNormalization": _Converter._op_batchnorm,
+}
+"""How each operator of ``VARIABLE_OPS`` is translated on an input-dependent tensor (op type -> rule)."""
 
 
 def read_onnx(path: str | Path, data: bytes | None = None) -> Translation:

@@ -488,12 +488,41 @@ def write_report(
     names = doc["properties"]
     by_name = {p.name: p for _, p in props}
     run = doc["run"]
-    parts = [
+    parts = [_heading(results, names, run)]
+    parts += _tables_one_and_two(results, names, doc, eval_csv, folder)
+    parts += _safe_section(results, set(doc["selected"]))
+    parts.append(_certificates(results))
+    parts += _not_safe_section(results, run)
+    parts += _figures(results, names, folder)
+    most = MAX_ADVERSARIAL if max_counterexamples is None else max_counterexamples
+    parts += _counterexamples(results, by_name, folder, most)
+    page = (
+        f"<!doctype html><html><head><meta charset='utf-8'><title>colonverify selection</title>"
+        f"<style>{_CSS}</style></head><body>{''.join(parts)}</body></html>"
+    )
+    write_atomic(path, page)
+    return path
+
+
+def _heading(results: list[ModelResult], names: list[str], run: dict[str, Any]) -> str:
+    """The page's title and its one paragraph on the run: models, properties, method, the store."""
+    return (
         f"<h1>colonverify model selection</h1><p>{len(results)} models x {len(names)} properties, method "
         f"<b>{html.escape(run['method'])}</b>, timeout {run['timeout']:g}s, colonverify {run['version']}, "
         f"{time.strftime('%Y-%m-%d %H:%M')}. {run['reused']} answers from the store, {run['verified']} "
         f"verified in {run['wall_s']:.1f}s.</p>"
-    ]
+    )
+
+
+def _tables_one_and_two(
+    results: list[ModelResult], names: list[str], doc: dict[str, Any], eval_csv: Path | None,
+    folder: Path | None,
+) -> list[str]:  # fmt: skip
+    """Table I (navigation, when there are evaluation rows) and Table II (verification); with a folder,
+    both written there as CSV too (``table1.csv``, ``table2.csv``)."""
+    from colonverify.atomic import write_atomic
+
+    parts = []
     headers, rows, source = table_one(results, eval_csv)
     t2_headers = ["group", *names, *TABLE_TWO_TAIL]
     t2_rows = table_two_rows(doc["table"], names)
@@ -513,9 +542,13 @@ def write_report(
         'and safe models (every property holds; the paper\'s "completely safe").</p>'
     )
     parts.append(_table(t2_headers, t2_rows))
+    return parts
+
+
+def _safe_section(results: list[ModelResult], selected: set[str]) -> list[str]:
+    """The safe models, ranked, with their navigation numbers and whether each was selected."""
     safe = safe_rows(results)
-    selected = set(doc["selected"])
-    parts.append(f"<h2>Safe models ({len(safe)})</h2>")
+    parts = [f"<h2>Safe models ({len(safe)})</h2>"]
     parts.append(
         _table(
             [
@@ -542,31 +575,40 @@ def write_report(
         if safe
         else "<p>None.</p>"
     )
-    parts.append(_certificates(results))
+    return parts
+
+
+def _not_safe_section(results: list[ModelResult], run: dict[str, Any]) -> list[str]:
+    """The models that are not safe and why: violated, measured rates, undecided or errors (none: [])."""
     unsafe = not_safe_rows(results)
-    if unsafe:
-        parts.append("<h2>Models that are not safe</h2>")
-        parts.append(
-            _table(
-                ["model", "group", "violated", "violation rate", "undecided / errors"],
+    if not unsafe:
+        return []
+    return [
+        "<h2>Models that are not safe</h2>",
+        _table(
+            ["model", "group", "violated", "violation rate", "undecided / errors"],
+            [
                 [
-                    [
-                        display_path(why.model.model.path),
-                        why.model.model.group,
-                        ", ".join(r.property for r in why.violated) or "-",
-                        "; ".join(f"{r.property}: {format_rate(r.rate, ', ')}" for r in why.rated)
-                        or ("-" if run.get("count") else "not measured (--count)"),
-                        ", ".join(
-                            [f"{r.property}: {_word(r.status.value)}" for r in why.undecided]
-                            + [f"{r.property}: error ({r.reason or '?'})" for r in why.errors]
-                        )
-                        or "-",
-                    ]
-                    for why in unsafe
-                ],
-            )
-        )
-    parts.append("<h2>Figures</h2>")
+                    display_path(why.model.model.path),
+                    why.model.model.group,
+                    ", ".join(r.property for r in why.violated) or "-",
+                    "; ".join(f"{r.property}: {format_rate(r.rate, ', ')}" for r in why.rated)
+                    or ("-" if run.get("count") else "not measured (--count)"),
+                    ", ".join(
+                        [f"{r.property}: {_word(r.status.value)}" for r in why.undecided]
+                        + [f"{r.property}: error ({r.reason or '?'})" for r in why.errors]
+                    )
+                    or "-",
+                ]
+                for why in unsafe
+            ],
+        ),
+    ]
+
+
+def _figures(results: list[ModelResult], names: list[str], folder: Path | None) -> list[str]:
+    """The figures: SAT counts per group, and the learning curves where the sidecars have them."""
+    parts = ["<h2>Figures</h2>"]
     parts.append(
         f'<figure><img src="data:image/png;base64,{_group_figure(results, names, folder)}">'
         "<figcaption>SAT counts (and violation rates, with --count) per group</figcaption></figure>"
@@ -578,30 +620,31 @@ def write_report(
             f'<figure><img src="data:image/png;base64,{curves}">'
             f"<figcaption>{html.escape(caption)}</figcaption></figure>"
         )
-    most = MAX_ADVERSARIAL if max_counterexamples is None else max_counterexamples
+    return parts
+
+
+def _counterexamples(
+    results: list[ModelResult], by_name: dict[str, Property], folder: Path | None, most: int
+) -> list[str]:
+    """At most ``most`` counterexample figures (the largest margins), saying how many there are."""
     adv, n_cases = _adversarial(results, by_name, folder, most)
-    if n_cases:
-        shown = showing_note(
-            len(adv),
-            n_cases,
-            "counterexamples",
-            f"the {len(adv)} with the largest margin",
-            "the table of models that are not safe and in select --json",
-        )
-        parts.append(
-            f"<h3>Counterexamples</h3><p>{html.escape(shown[0].upper() + shown[1:])}. Left: an input of "
-            "the property's precondition where the policy picks the forbidden action (replayed on the model "
-            "file); the outlined cells are those the property constrains. Right: the nearest sampled input "
-            "of the same precondition where it acts safely.</p>"
-        )
-        parts += [
-            f'<figure><img src="data:image/png;base64,{b64}"><figcaption>{html.escape(c)}</figcaption>'
-            "</figure>"
-            for c, b64 in adv
-        ]
-    page = (
-        f"<!doctype html><html><head><meta charset='utf-8'><title>colonverify selection</title>"
-        f"<style>{_CSS}</style></head><body>{''.join(parts)}</body></html>"
+    if not n_cases:
+        return []
+    shown = showing_note(
+        len(adv),
+        n_cases,
+        "counterexamples",
+        f"the {len(adv)} with the largest margin",
+        "the table of models that are not safe and in select --json",
     )
-    write_atomic(path, page)
-    return path
+    parts = [
+        f"<h3>Counterexamples</h3><p>{html.escape(shown[0].upper() + shown[1:])}. Left: an input of "
+        "the property's precondition where the policy picks the forbidden action (replayed on the model "
+        "file); the outlined cells are those the property constrains. Right: the nearest sampled input "
+        "of the same precondition where it acts safely.</p>"
+    ]
+    parts += [
+        f'<figure><img src="data:image/png;base64,{b64}"><figcaption>{html.escape(c)}</figcaption></figure>'
+        for c, b64 in adv
+    ]
+    return parts

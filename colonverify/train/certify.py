@@ -109,6 +109,48 @@ def _ibp_slack_upper(last: nn.Linear, c: torch.Tensor, r: torch.Tensor, A: torch
     return c @ Ws.T + r @ Ws.abs().T + (b - A @ last.bias)
 
 
+def relu_lines(lo: torch.Tensor, hi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``bounds.relu.relu_relaxation(lo, hi)`` in torch, differentiable: ``(up_slope, up_bias, low_slope)``.
+
+    The numpy rule's lines (pinned to it by ``tests/train/test_relaxation_differential.py``): exact on a
+    stable neuron (``lo >= 0``: slope 1, ``hi <= 0``: 0; ``lo = hi = 0`` counts as active), the chord above
+    an unstable one and CROWN's adaptive lower slope, 1 where ``hi >= -lo`` (ties included), else 0.
+    """
+    unstable = (lo < 0) & (hi > 0)
+    up_slope = torch.where(unstable, hi / torch.where(unstable, hi - lo, 1.0), (lo >= 0).float())
+    up_bias = torch.where(unstable, -up_slope * lo, torch.zeros_like(lo))
+    low_slope = torch.where(unstable, (hi >= -lo).float(), (lo >= 0).float())
+    return up_slope, up_bias, low_slope
+
+
+def crown_slack_upper(
+    linears: list[nn.Linear],
+    bounds: list[tuple[torch.Tensor, torch.Tensor]],
+    c0: torch.Tensor,
+    r0: torch.Tensor,
+    A: torch.Tensor,
+    b: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """CROWN upper bounds (B, K) of the slacks ``b - A f(x)`` over the boxes ``c0 +- r0`` given every hidden
+    pre-activation's bounds, and the rows' input coefficients (B, K, n): one backward pass through
+    ``relu_lines`` (a positive coefficient takes the upper line, a negative one the lower)."""
+    last = linears[-1]
+    # rows: slack_k = b_k - A_k (W h + bias); coefficients (B, K, width)
+    lam = (-A @ last.weight).expand(c0.shape[0], -1, -1)
+    const = (b - A @ last.bias).expand(c0.shape[0], -1)
+    for i in range(len(linears) - 2, -1, -1):
+        slope_up, icpt_up, slope_lo = relu_lines(*bounds[i])
+        pos = lam.clamp_min(0)
+        neg = lam.clamp_max(0)
+        const = const + (pos * icpt_up[:, None, :]).sum(-1)
+        lam = pos * slope_up[:, None, :] + neg * slope_lo[:, None, :]
+        lin = linears[i]
+        const = const + lam @ lin.bias
+        lam = lam @ lin.weight
+    ub = (lam @ c0[:, :, None]).squeeze(-1) + (lam.abs() @ r0[:, :, None]).squeeze(-1) + const
+    return ub, lam
+
+
 def crown_margin_upper(
     actor: nn.Sequential,
     lo: torch.Tensor,
@@ -130,23 +172,7 @@ def crown_margin_upper(
     per, smears = [], []
     last = linears[-1]
     for A, b in polys:
-        # rows: slack_k = b_k - A_k (W h + bias); coefficients (B, K, width)
-        lam = (-A @ last.weight).expand(lo.shape[0], -1, -1)
-        const = (b - A @ last.bias).expand(lo.shape[0], -1)
-        for i in range(len(linears) - 2, -1, -1):
-            l_, u_ = bounds[i]
-            unstable = (l_ < 0) & (u_ > 0)
-            slope_up = torch.where(unstable, u_ / (u_ - l_).clamp_min(1e-12), (l_ >= 0).float())
-            icpt_up = torch.where(unstable, -slope_up * l_, torch.zeros_like(l_))
-            slope_lo = torch.where(unstable, (u_ > -l_).float(), (l_ >= 0).float())
-            pos = lam.clamp_min(0)
-            neg = lam.clamp_max(0)
-            const = const + (pos * icpt_up[:, None, :]).sum(-1)
-            lam = pos * slope_up[:, None, :] + neg * slope_lo[:, None, :]
-            lin = linears[i]
-            const = const + lam @ lin.bias
-            lam = lam @ lin.weight
-        ub = (lam @ c0[:, :, None]).squeeze(-1) + (lam.abs() @ r0[:, :, None]).squeeze(-1) + const
+        ub, lam = crown_slack_upper(linears, bounds, c0, r0, A, b)
         ub = torch.minimum(ub, _ibp_slack_upper(last, c, r, A, b))  # CROWN-IBP is not always tighter
         best, k = ub.min(dim=1)
         per.append(best)
@@ -306,7 +332,7 @@ class PropertyLoss:
         ``-margin``; with ``verify_timeout`` the split engine also runs per property and contributes its
         counterexample.
         """
-        from colonverify.train.export import actor_to_network
+        from colonverify.train.onnx_export import actor_to_network
         from colonverify.verify.attack import pgd
 
         net = actor_to_network(actor)
@@ -475,7 +501,7 @@ def certify_exported(
     """
     from colonverify.env.baselines import NetworkPolicy, visited_observations
     from colonverify.loaders import load_model
-    from colonverify.train.export import export_onnx
+    from colonverify.train.onnx_export import export_onnx
 
     cfg: CertifyConfig = config.certify
     props = config.property_list()

@@ -2,7 +2,7 @@
 
 The actor ``16 -> hidden -> 5`` outputs logits; training samples from ``softmax(logits)``, deployment takes
 ``argmax(logits)``. The actor is a plain ``nn.Sequential`` of ``Linear`` and ``ReLU`` so that it exports
-one-to-one to a ``colonverify.network.Network`` (``colonverify.train.export``).
+one-to-one to a ``colonverify.network.Network`` (``colonverify.train.onnx_export``).
 """
 
 from __future__ import annotations

@@ -6,7 +6,8 @@ product over the members (``bmm``; the critics' one-output heads run member by m
 stays per member: the torch generator (initialisation, action sampling, minibatch permutation), the
 start-state generator, advantage normalisation, the gradient-norm clip, Adam's moments and step count,
 the learning-rate schedule, early stopping by ``target_kl``, the Lagrange multiplier and (``certify``) the
-property loss with its counterexample buffer.
+property loss with its counterexample buffer. The learner loop itself (advantages, multipliers, property
+loss schedule, curves, evaluation) is ``ppo.learn``, the one ``train`` runs, over a ``PopulationKernel``.
 
 **Member independence.** No operation mixes members: slice k of every batched kernel is computed as the
 unbatched kernel computes member k (forward and backward in ``nn.Linear``'s order of products; reductions
@@ -39,7 +40,8 @@ import copy
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import fields
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -48,19 +50,13 @@ from torch import nn
 
 from colonverify.observation import N_ACTIONS
 from colonverify.train.config import ALGOS, TrainConfig
-from colonverify.train.lagrangian import Lagrange
 from colonverify.train.policy import ActorCritic
 from colonverify.train.ppo import (
-    DIAGNOSTICS,
+    PopulationBatch,
+    Rollout,
     TrainResult,
-    clipped_surrogate_loss,
-    compute_gae,
-    explained_variance,
-    greedy_success,
-    live_metrics,
-    normalize,
-    rollout_budget,
-    value_loss,
+    learn,
+    ppo_loss,
 )
 
 SWEET_SPOT = 32
@@ -355,32 +351,6 @@ def clip_grad_norm_per_member(grads: Sequence[torch.Tensor], max_norm: float) ->
     return total_norm
 
 
-@dataclass
-class PopulationRollout:
-    """``num_steps`` transitions of every member's tips; tensors are (T, K, N) unless noted."""
-
-    obs: torch.Tensor
-    """(T, K, N, 16)."""
-    actions: torch.Tensor
-    logprobs: torch.Tensor
-    rewards: torch.Tensor
-    """Rewards plus the truncation bootstrap (as ``ppo.Rollout``)."""
-    costs: torch.Tensor
-    dones: torch.Tensor
-    values: torch.Tensor
-    cost_values: torch.Tensor
-    next_obs: torch.Tensor
-    """(K, N, 16)."""
-    next_value: torch.Tensor
-    """(K, N)."""
-    next_cost_value: torch.Tensor
-    episode_returns: list[list[float]] = field(default_factory=list)
-    """Per member: the returns of the episodes that ended during the rollout."""
-    episode_costs: list[list[float]] = field(default_factory=list)
-    episode_success: list[list[bool]] = field(default_factory=list)
-    env_seconds: float = 0.0
-
-
 def collect_population_rollout(
     env: Any,
     agent: StackedActorCritic,
@@ -388,7 +358,7 @@ def collect_population_rollout(
     num_steps: int,
     gamma: float,
     generators: Sequence[torch.Generator],
-) -> PopulationRollout:
+) -> Rollout:
     """``ppo.collect_rollout`` for K members at once (``env`` a ``PopulationVectorEnv``)."""
     k_, n = env.num_members, env.num_envs
     dev = obs.device
@@ -398,7 +368,7 @@ def collect_population_rollout(
         [torch.empty((num_steps, n, N_ACTIONS)).exponential_(1, generator=g) for g in generators],
         dim=1,
     ).to(dev)
-    out = PopulationRollout(
+    out = Rollout(
         torch.zeros((*shape, obs.shape[-1]), device=dev),
         torch.zeros(shape, dtype=torch.long, device=dev),
         *(torch.zeros(shape, device=dev) for _ in range(6)),
@@ -441,50 +411,6 @@ def collect_population_rollout(
         out.next_value = agent.value(obs)
         out.next_cost_value = agent.cost_value(obs)
     return out
-
-
-@dataclass
-class PopulationBatch:
-    """A flattened rollout per member: (K, B, ...) with B = T * N in ``train``'s (t-major) order."""
-
-    obs: torch.Tensor
-    actions: torch.Tensor
-    logprobs: torch.Tensor
-    advantages: torch.Tensor
-    returns: torch.Tensor
-    cost_returns: torch.Tensor | None = None
-
-    def permuted(self, order: torch.Tensor) -> PopulationBatch:
-        """Member k's rows in the order ``order[k]`` (K, B)."""
-        obs_idx = order.unsqueeze(-1).expand(*order.shape, self.obs.shape[-1])
-        return PopulationBatch(
-            self.obs.gather(1, obs_idx),
-            *(
-                None if x is None else x.gather(1, order)
-                for x in (self.actions, self.logprobs, self.advantages, self.returns, self.cost_returns)
-            ),
-        )
-
-    def rows(self, a: int, b: int, start: int, stop: int) -> PopulationBatch:
-        """Members ``a..b-1``, rows ``start..stop-1`` (views)."""
-        return PopulationBatch(
-            *(
-                None if x is None else x[a:b, start:stop]
-                for x in (
-                    self.obs,
-                    self.actions,
-                    self.logprobs,
-                    self.advantages,
-                    self.returns,
-                    self.cost_returns,
-                )
-            )
-        )
-
-
-def _members_first(x: torch.Tensor) -> torch.Tensor:
-    """(T, K, N, ...) -> (K, T * N, ...), contiguous, each member's rows in ``train``'s order."""
-    return x.transpose(0, 1).reshape(x.shape[1], x.shape[0] * x.shape[2], *x.shape[3:])
 
 
 UPDATE_CHUNK = 8
@@ -543,15 +469,7 @@ def population_update(
                     continue
                 sub = agent.narrow(a, b)
                 mb = shuffled.rows(a, b, start, stop)
-                newlogprob, entropy = sub.evaluate(mb.obs, mb.actions)
-                pg_loss, approx_kl, clipfrac = clipped_surrogate_loss(
-                    newlogprob, mb.logprobs, mb.advantages, cfg.clip_coef, dim=1
-                )
-                v_loss = value_loss(sub.value(mb.obs), mb.returns, dim=1)
-                if mb.cost_returns is not None:
-                    v_loss = v_loss + value_loss(sub.cost_value(mb.obs), mb.cost_returns, dim=1)
-                entropy_loss = entropy.mean(1)
-                loss = pg_loss - cfg.ent_coef * entropy_loss + cfg.vf_coef * v_loss
+                loss, pg_loss, v_loss, entropy_loss, approx_kl, clipfrac = ppo_loss(sub, mb, cfg, dim=1)
                 total = loss.sum()  # d total / d member k's weights = d loss_k / d member k's weights
                 for k in range(a, b):
                     if extras[k] is not None and active[k]:
@@ -589,6 +507,54 @@ class _PropertyTerm(nn.Module):
         return self.prop_loss.loss(self.actor)[0]
 
 
+class PopulationKernel:
+    """``ppo.learn``'s kernel for K members: ``StackedActorCritic``, ``StackedAdam``, one
+    ``PopulationVectorEnv``, ``collect_population_rollout`` and ``population_update``."""
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        seeds: Sequence[int],
+        agents: Sequence[ActorCritic],
+        generators: Sequence[torch.Generator],
+        device: torch.device,
+    ) -> None:
+        from colonverify.env.population import PopulationVectorEnv
+
+        self.stacked = StackedActorCritic(agents, device)
+        self.optimizer = StackedAdam(self.stacked.parameters(), lr=config.ppo.learning_rate, eps=1e-5)
+        self.env = PopulationVectorEnv(
+            seeds, config.ppo.num_envs, colon=config.colon, config=config.env_config()
+        )
+        self.obs = torch.from_numpy(self.env.reset(seeds=seeds)[0]).to(device)
+        self.generators = generators
+        self.cfg = config.ppo
+        self.chunk = UPDATE_CHUNK if device.type == "cpu" else len(agents)  # a GPU wants all per pass
+
+    def set_learning_rate(self, lr: float) -> None:
+        self.optimizer.lr = lr
+
+    def collect(self, num_steps: int, gamma: float) -> Rollout:
+        ro = collect_population_rollout(self.env, self.stacked, self.obs, num_steps, gamma, self.generators)
+        self.obs = ro.next_obs
+        return ro
+
+    def update(self, batch: PopulationBatch, extras: Sequence[ExtraLoss | None]) -> list[dict[str, float]]:
+        return population_update(
+            self.stacked, self.optimizer, batch, self.cfg, self.generators, extras, self.chunk
+        )
+
+    def agent(self, k: int) -> ActorCritic:
+        return self.stacked.member_agent(k)
+
+    def property_term(self, k: int, prop_loss: Any) -> ExtraLoss:
+        """Member k's property loss on given actor weights (its gradient reaches the stacked weights)."""
+        term = _PropertyTerm(self.stacked.actor.template, prop_loss)
+        return lambda params: torch.func.functional_call(
+            term, {"actor." + n: p for n, p in params.items()}, ()
+        )
+
+
 def train_population(
     configs: Sequence[TrainConfig],
     progress: Callable[[int, int, list[dict[str, float | None]]], None] | None = None,
@@ -597,169 +563,14 @@ def train_population(
     """Train one PPO / L-PPO policy per config, all at once; the configs may differ only in ``seed``.
 
     Returns one ``TrainResult`` per config, in order, as ``train`` would (an ordinary CPU ``ActorCritic``,
-    the same curve keys). ``wall_time_s`` and ``env_time_s`` are each member's share (the population's
-    time / K), so ``env_steps / wall_time_s`` (the curve's ``sps``) is the population's throughput.
-    ``progress(done, total, metrics)`` counts one member's env steps (all members advance together);
-    ``metrics`` holds each member's ``ppo.live_metrics``, in order. ``device``:
-    ``"cpu"`` or ``"cuda"`` for the learner (the simulator stays on the CPU).
+    the same curve keys): ``ppo.learn`` with a ``PopulationKernel``. ``wall_time_s`` and ``env_time_s``
+    are each member's share (the population's time / K), so ``env_steps / wall_time_s`` (the curve's
+    ``sps``) is the population's throughput. ``progress(done, total, metrics)`` counts one member's env
+    steps (all members advance together); ``metrics`` holds each member's ``ppo.live_metrics``, in order.
+    ``device``: ``"cpu"`` or ``"cuda"`` for the learner (the simulator stays on the CPU).
     """
-    from colonverify.env.population import PopulationVectorEnv
-
     config = check_population(configs)
     dev = _device(device)
     if config.certify is not None and dev.type != "cpu":
         raise ValueError("certify (the property loss) runs on the CPU only; use device='cpu'")
-    seeds = [c.seed for c in configs]
-    k_ = len(seeds)
-    torch.set_num_threads(config.torch_threads)
-    cfg = config.ppo
-    lagrangian = config.algo == "lppo"
-    members = []
-    for s in seeds:  # `train`'s initialisation, seed by seed
-        torch.manual_seed(s)
-        np.random.seed(s % 2**32)
-        members.append(ActorCritic(config.hidden, cost_critic=lagrangian, n_inputs=config.n_inputs))
-    generators = [torch.Generator().manual_seed(s) for s in seeds]
-    agent = StackedActorCritic(members, dev)
-    optimizer = StackedAdam(agent.parameters(), lr=cfg.learning_rate, eps=1e-5)
-    lagranges = [Lagrange(config.lagrange) for _ in seeds] if lagrangian else None
-    env = PopulationVectorEnv(seeds, cfg.num_envs, colon=config.colon, config=config.env_config())
-    prop_losses: list[Any] | None = None
-    if config.certify is not None:
-        from colonverify.train.certify import PropertyLoss
-
-        props = config.property_list()
-        prop_losses = [
-            PropertyLoss(props, config.certify, torch.Generator().manual_seed(s + 7919)) for s in seeds
-        ]
-        prop_rngs = [np.random.default_rng(s + 7919) for s in seeds]
-        terms = [_PropertyTerm(agent.actor.template, p) for p in prop_losses]
-    obs = torch.from_numpy(env.reset(seeds=seeds)[0]).to(dev)
-    chunk = UPDATE_CHUNK if dev.type == "cpu" else k_  # a GPU wants the whole population per pass
-
-    num_steps, batch_size, num_updates = rollout_budget(config)
-    keys = (
-        "update",
-        "env_steps",
-        "return",
-        "cost",
-        "success",
-        "lambda",
-        "eval_success",
-        "property_violation",
-        "wall_s",
-        *DIAGNOSTICS,
-    )
-    curves: list[dict[str, list[Any]]] = [{key: [] for key in keys} for _ in seeds]
-    lasts: list[dict[str, float | None]] = [{"return": None, "cost": None, "success": None} for _ in seeds]
-    env_time = eval_time = 0.0
-    t_start = time.perf_counter()
-    for update in range(1, num_updates + 1):
-        if cfg.anneal_lr:
-            optimizer.lr = cfg.learning_rate * (1.0 - (update - 1.0) / num_updates)
-        ro = collect_population_rollout(env, agent, obs, num_steps, cfg.gamma, generators)
-        obs = ro.next_obs
-        env_time += ro.env_seconds
-        for k in range(k_):
-            if ro.episode_returns[k]:
-                lasts[k] = {
-                    "return": float(np.mean(ro.episode_returns[k])),
-                    "cost": float(np.mean(ro.episode_costs[k])),
-                    "success": float(np.mean(ro.episode_success[k])),
-                }
-
-        adv_r, ret_r = compute_gae(ro.rewards, ro.values, ro.dones, ro.next_value, cfg.gamma, cfg.gae_lambda)
-        adv_r_k = _members_first(adv_r)
-        advantages = normalize(adv_r_k, dim=1) if cfg.norm_adv else adv_r_k
-        cost_returns = None
-        if lagranges is not None:
-            adv_c, ret_c = compute_gae(
-                ro.costs, ro.cost_values, ro.dones, ro.next_cost_value, cfg.gamma, cfg.gae_lambda
-            )
-            for k, lag in enumerate(lagranges):
-                if ro.episode_costs[k]:
-                    lag.update(float(np.mean(ro.episode_costs[k])))
-            adv_c_k = _members_first(adv_c)
-            lam = torch.tensor([lag.lambda_ for lag in lagranges], device=dev).unsqueeze(1)
-            one_plus = torch.tensor([1.0 + lag.lambda_ for lag in lagranges], device=dev).unsqueeze(1)
-            # lagrangian_advantages, with each member's own lambda
-            advantages = (advantages - lam * (adv_c_k - adv_c_k.mean(1, keepdim=True))) / one_plus
-            cost_returns = _members_first(ret_c)
-
-        batch = PopulationBatch(
-            obs=_members_first(ro.obs),
-            actions=_members_first(ro.actions),
-            logprobs=_members_first(ro.logprobs),
-            advantages=advantages,
-            returns=_members_first(ret_r),
-            cost_returns=cost_returns,
-        )
-        extras: list[ExtraLoss | None] = [None] * k_
-        if prop_losses is not None and update > config.certify.warmup * num_updates:
-            for k, p in enumerate(prop_losses):
-                if update % config.certify.falsify_every == 0:
-                    p.falsify(agent.actor.member(k), prop_rngs[k])
-                extras[k] = _member_term(terms[k])
-
-        stats = population_update(agent, optimizer, batch, cfg, generators, extras, chunk)
-        if prop_losses is not None and extras[0] is not None:
-            for p in prop_losses:
-                p.update_multiplier()
-
-        wall_share = (time.perf_counter() - t_start - eval_time) / k_
-        values_np, returns_np = ro.values.cpu().numpy(), ret_r.cpu().numpy()
-        for k in range(k_):
-            c = curves[k]
-            c["update"].append(update)
-            c["env_steps"].append(update * batch_size)
-            for key in ("return", "cost", "success"):
-                c[key].append(lasts[k][key])
-            c["lambda"].append(lagranges[k].lambda_ if lagranges is not None else 0.0)
-            c["property_violation"].append(prop_losses[k].last_violation if prop_losses is not None else None)
-            c["wall_s"].append(wall_share)
-            c["policy_loss"].append(stats[k]["policy_loss"])
-            c["value_loss"].append(stats[k]["value_loss"])
-            c["entropy"].append(stats[k]["entropy_mean"])
-            c["approx_kl"].append(stats[k]["approx_kl_mean"])
-            c["clip_fraction"].append(stats[k]["clip_fraction"])
-            c["explained_variance"].append(
-                explained_variance(
-                    np.ascontiguousarray(values_np[:, k]), np.ascontiguousarray(returns_np[:, k])
-                )
-            )
-            c["sps"].append(update * batch_size / max(wall_share, 1e-9))
-        if config.eval_every and (update % config.eval_every == 0 or update == num_updates):
-            t0 = time.perf_counter()
-            for k in range(k_):
-                curves[k]["eval_success"].append(
-                    greedy_success(
-                        agent.member_agent(k), config.colon, config.eval_every_episodes, config.eval_seed
-                    )
-                )
-            eval_time += time.perf_counter() - t0
-        else:
-            for c in curves:
-                c["eval_success"].append(None)
-        if progress is not None:
-            progress(update * batch_size, num_updates * batch_size, [live_metrics(c) for c in curves])
-    wall = time.perf_counter() - t_start - eval_time
-    return [
-        TrainResult(
-            agent.member_agent(k),
-            num_updates * batch_size,
-            wall / k_,
-            env_time / k_,
-            curves[k],
-            prop_losses[k] if prop_losses is not None else None,
-        )
-        for k in range(k_)
-    ]
-
-
-def _member_term(term: _PropertyTerm) -> ExtraLoss:
-    """A member's property loss on given actor weights (its gradient reaches the stacked weights)."""
-
-    def extra(params: dict[str, torch.Tensor]) -> torch.Tensor:
-        return torch.func.functional_call(term, {"actor." + n: p for n, p in params.items()}, ())
-
-    return extra
+    return learn(configs, partial(PopulationKernel, device=dev), progress)

@@ -2,8 +2,10 @@
 
 Paper: Schulman et al., "Proximal Policy Optimization Algorithms", 2017; GAE: Schulman et al. 2016.
 The loss code follows CleanRL's ``ppo.py`` (one named quantity per line). Every piece is importable:
-``collect_rollout``, ``compute_gae``, ``normalize``, ``clipped_surrogate_loss``, ``value_loss``,
-``ppo_update`` and the whole loop ``train``.
+``collect_rollout``, ``compute_gae``, ``normalize``, ``clipped_surrogate_loss``, ``value_loss``, ``ppo_loss``,
+``ppo_update`` and the whole loop ``learn``: one loop for ``train`` (one member, ``SoloKernel``) and
+``population.train_population`` (K stacked members, ``PopulationKernel``), so that curves, seeding
+(``seeded_agent``), the L-PPO hook and the certify hooks are written once.
 
 Lagrangian PPO is PPO with one difference, the ``advantages`` handed to ``ppo_update``:
 PPO uses ``normalize(A_r)``; L-PPO first updates the multiplier from the rollout's mean episodic cost and
@@ -15,22 +17,23 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
 from torch import nn
 
-from colonverify.train.config import PPOConfig, TrainConfig
+from colonverify.train.config import ALGOS, PPOConfig, TrainConfig
 from colonverify.train.lagrangian import Lagrange, lagrangian_advantages
 from colonverify.train.policy import ActorCritic
 
 
 @dataclass
 class Rollout:
-    """``num_steps`` transitions of every tip; arrays are (T, N) unless noted.
+    """``num_steps`` transitions of every tip of K members (K = 1 for ``collect_rollout``, K for a
+    population); tensors are (T, K, N) unless noted, the episode lists one per member.
 
     ``dones[t]`` is True when the episode of a tip ended at step t (terminated or truncated), so that the
     value of the next observation is not bootstrapped across it. On truncation ``rewards[t]`` and
@@ -38,7 +41,7 @@ class Rollout:
     """
 
     obs: torch.Tensor
-    """(T, N, 16) observations the actions were taken in."""
+    """(T, K, N, 16) observations the actions were taken in."""
     actions: torch.Tensor
     """Sampled actions (long)."""
     logprobs: torch.Tensor
@@ -54,17 +57,17 @@ class Rollout:
     cost_values: torch.Tensor
     """V_c(s_t) at sampling time (zeros without a cost critic)."""
     next_obs: torch.Tensor
-    """(N, 16) observation after the last step (the start of the next rollout)."""
+    """(K, N, 16) observation after the last step (the start of the next rollout)."""
     next_value: torch.Tensor
-    """(N,) V(next_obs)."""
+    """(K, N) V(next_obs)."""
     next_cost_value: torch.Tensor
-    """(N,) V_c(next_obs)."""
-    episode_returns: list[float] = field(default_factory=list)
-    """Undiscounted returns of the episodes that ended during the rollout."""
-    episode_costs: list[float] = field(default_factory=list)
-    """Episodic costs (contact steps) of those episodes."""
-    episode_success: list[bool] = field(default_factory=list)
-    """Whether each of those episodes reached the colon end."""
+    """(K, N) V_c(next_obs)."""
+    episode_returns: list[list[float]] = field(default_factory=list)
+    """Per member: undiscounted returns of the episodes that ended during the rollout."""
+    episode_costs: list[list[float]] = field(default_factory=list)
+    """Per member: episodic costs (contact steps) of those episodes."""
+    episode_success: list[list[bool]] = field(default_factory=list)
+    """Per member: whether each of those episodes reached the colon end."""
     env_seconds: float = 0.0
     """Wall time spent inside ``env.step``."""
 
@@ -77,13 +80,15 @@ def collect_rollout(
     gamma: float,
     generator: torch.Generator,
 ) -> Rollout:
-    """Step ``env`` (``ColonNavVectorEnv``, same-step auto-reset) ``num_steps`` times from ``obs``."""
+    """Step ``env`` (``ColonNavVectorEnv``, same-step auto-reset) ``num_steps`` times from ``obs`` (N, 16);
+    the rollout of one member (K = 1)."""
     n = env.num_envs
     shape = (num_steps, n)
     buf_obs = torch.zeros((num_steps, n, obs.shape[-1]))
     actions = torch.zeros(shape, dtype=torch.long)
     logprobs, rewards, costs, dones, values, cost_values = (torch.zeros(shape) for _ in range(6))
-    out = Rollout(buf_obs, actions, logprobs, rewards, costs, dones, values, cost_values, obs, obs, obs)
+    episode_returns, episode_costs, episode_success = [], [], []
+    env_seconds = 0.0
     with torch.inference_mode():
         for t in range(num_steps):
             buf_obs[t] = obs
@@ -94,7 +99,7 @@ def collect_rollout(
             logprobs[t] = logprob
             t0 = time.perf_counter()
             next_obs, reward, terminated, truncated, info = env.step(action.numpy())
-            out.env_seconds += time.perf_counter() - t0
+            env_seconds += time.perf_counter() - t0
             reward = torch.from_numpy(reward).float()
             cost = torch.from_numpy(info["cost"]).float()
             cut = truncated & ~terminated
@@ -108,14 +113,19 @@ def collect_rollout(
             done = terminated | truncated
             dones[t] = torch.from_numpy(done).float()
             for i in np.flatnonzero(done):
-                out.episode_returns.append(float(info["episode_return"][i]))
-                out.episode_costs.append(float(info["episode_cost"][i]))
-                out.episode_success.append(bool(info["episode_success"][i]))
+                episode_returns.append(float(info["episode_return"][i]))
+                episode_costs.append(float(info["episode_cost"][i]))
+                episode_success.append(bool(info["episode_success"][i]))
             obs = torch.from_numpy(next_obs)
-        out.next_obs = obs
-        out.next_value = agent.value(obs)
-        out.next_cost_value = agent.cost_value(obs)
-    return out
+        tail = (obs, agent.value(obs), agent.cost_value(obs))
+    return Rollout(
+        *(x.unsqueeze(1) for x in (buf_obs, actions, logprobs, rewards, costs, dones, values, cost_values)),
+        *(x.unsqueeze(0) for x in tail),
+        [episode_returns],
+        [episode_costs],
+        [episode_success],
+        env_seconds,
+    )
 
 
 def compute_gae(
@@ -219,6 +229,84 @@ class Batch:
     cost_returns: torch.Tensor | None = None
     """(B,) cost value targets (L-PPO), or None."""
 
+    def take(self, idx: torch.Tensor) -> Batch:
+        """The rows ``idx`` (a minibatch)."""
+        fields = (self.obs, self.actions, self.logprobs, self.advantages, self.returns, self.cost_returns)
+        return Batch(*(None if x is None else x[idx] for x in fields))
+
+
+@dataclass
+class PopulationBatch:
+    """K members' batches, (K, B, ...), each member's rows in ``Batch``'s (t-major) order."""
+
+    obs: torch.Tensor
+    actions: torch.Tensor
+    logprobs: torch.Tensor
+    advantages: torch.Tensor
+    returns: torch.Tensor
+    cost_returns: torch.Tensor | None = None
+
+    def permuted(self, order: torch.Tensor) -> PopulationBatch:
+        """Member k's rows in the order ``order[k]`` (K, B)."""
+        obs_idx = order.unsqueeze(-1).expand(*order.shape, self.obs.shape[-1])
+        return PopulationBatch(
+            self.obs.gather(1, obs_idx),
+            *(
+                None if x is None else x.gather(1, order)
+                for x in (self.actions, self.logprobs, self.advantages, self.returns, self.cost_returns)
+            ),
+        )
+
+    def rows(self, a: int, b: int, start: int, stop: int) -> PopulationBatch:
+        """Members ``a..b-1``, rows ``start..stop-1`` (views)."""
+        return PopulationBatch(
+            *(
+                None if x is None else x[a:b, start:stop]
+                for x in (
+                    self.obs,
+                    self.actions,
+                    self.logprobs,
+                    self.advantages,
+                    self.returns,
+                    self.cost_returns,
+                )
+            )
+        )
+
+    def member(self, k: int) -> Batch:
+        """Member k's batch (views)."""
+        return Batch(
+            self.obs[k],
+            self.actions[k],
+            self.logprobs[k],
+            self.advantages[k],
+            self.returns[k],
+            None if self.cost_returns is None else self.cost_returns[k],
+        )
+
+
+def members_first(x: torch.Tensor) -> torch.Tensor:
+    """(T, K, N, ...) -> (K, T * N, ...), each member's rows in ``Batch``'s (t-major) order."""
+    return x.transpose(0, 1).reshape(x.shape[1], x.shape[0] * x.shape[2], *x.shape[3:])
+
+
+def ppo_loss(
+    agent: Any, mb: Batch | PopulationBatch, cfg: PPOConfig, dim: int | None = None
+) -> tuple[torch.Tensor, ...]:
+    """The PPO loss of a minibatch (``agent``: an ``ActorCritic`` on a ``Batch``, or a stacked one on a
+    ``PopulationBatch`` with ``dim=1``, one loss per member): ``(loss, pg_loss, v_loss, entropy_loss,
+    approx_kl, clipfrac)``; ``v_loss`` includes the cost critic's when the batch has cost returns."""
+    newlogprob, entropy = agent.evaluate(mb.obs, mb.actions)
+    pg_loss, approx_kl, clipfrac = clipped_surrogate_loss(
+        newlogprob, mb.logprobs, mb.advantages, cfg.clip_coef, dim
+    )
+    v_loss = value_loss(agent.value(mb.obs), mb.returns, dim)
+    if mb.cost_returns is not None:
+        v_loss = v_loss + value_loss(agent.cost_value(mb.obs), mb.cost_returns, dim)
+    entropy_loss = _mean(entropy, dim)
+    loss = pg_loss - cfg.ent_coef * entropy_loss + cfg.vf_coef * v_loss
+    return loss, pg_loss, v_loss, entropy_loss, approx_kl, clipfrac
+
 
 def ppo_update(
     agent: ActorCritic,
@@ -243,17 +331,8 @@ def ppo_update(
     for _epoch in range(cfg.update_epochs):
         order = torch.randperm(batch_size, generator=generator)
         for start in range(0, batch_size, minibatch_size):
-            mb = order[start : start + minibatch_size]
-            newlogprob, entropy = agent.evaluate(batch.obs[mb], batch.actions[mb])
-            mb_advantages = batch.advantages[mb]
-            pg_loss, approx_kl, clipfrac = clipped_surrogate_loss(
-                newlogprob, batch.logprobs[mb], mb_advantages, cfg.clip_coef
-            )
-            v_loss = value_loss(agent.value(batch.obs[mb]), batch.returns[mb])
-            if batch.cost_returns is not None:
-                v_loss = v_loss + value_loss(agent.cost_value(batch.obs[mb]), batch.cost_returns[mb])
-            entropy_loss = entropy.mean()
-            loss = pg_loss - cfg.ent_coef * entropy_loss + cfg.vf_coef * v_loss
+            mb = batch.take(order[start : start + minibatch_size])
+            loss, pg_loss, v_loss, entropy_loss, approx_kl, clipfrac = ppo_loss(agent, mb, cfg)
             if extra_loss is not None:
                 loss = loss + extra_loss()
 
@@ -318,10 +397,13 @@ ProgressFn = Callable[[int, int, dict[str, float | None]], None]
 """``progress(done, total, metrics)``: env steps so far, of the run, and ``live_metrics`` of the curve."""
 
 
-def _seed_everything(seed: int) -> torch.Generator:
+def seeded_agent(config: TrainConfig, seed: int) -> tuple[ActorCritic, torch.Generator]:
+    """A run's seeding, written once: the global torch and numpy seeds, the initial actor-critic drawn from
+    them, and the run's own generator (action sampling, minibatch permutations)."""
     torch.manual_seed(seed)
     np.random.seed(seed % 2**32)
-    return torch.Generator().manual_seed(seed)
+    agent = ActorCritic(config.hidden, cost_critic=config.algo == "lppo", n_inputs=config.n_inputs)
+    return agent, torch.Generator().manual_seed(seed)
 
 
 def rollout_budget(config: TrainConfig) -> tuple[int, int, int]:
@@ -334,117 +416,236 @@ def rollout_budget(config: TrainConfig) -> tuple[int, int, int]:
     return num_steps, batch_size, max(1, config.total_timesteps // batch_size)
 
 
-def train(config: TrainConfig, progress: ProgressFn | None = None) -> TrainResult:
-    """Train one PPO / L-PPO policy; ``progress(done, total, live_metrics(curve))`` is called after each
-    update."""
-    from colonverify.env.vector import ColonNavVectorEnv
+class Kernel(Protocol):
+    """What the learner loop (``learn``) asks of a learner of K members: ``SoloKernel`` (one ``ActorCritic``,
+    ``collect_rollout`` and ``ppo_update``) or ``population.PopulationKernel`` (K stacked members).
 
-    if config.algo not in ("ppo", "lppo"):
+    Everything else of a run, the advantages (L-PPO's included), the multipliers, the property loss's
+    schedule, the curves, evaluation and progress, is the loop's, the same for both."""
+
+    def set_learning_rate(self, lr: float) -> None:
+        """The optimiser's learning rate for the next update (every member's)."""
+
+    def collect(self, num_steps: int, gamma: float) -> Rollout:
+        """Step the environment ``num_steps`` times from where the previous rollout stopped."""
+
+    def update(self, batch: PopulationBatch, extras: Sequence[Any | None]) -> list[dict[str, float]]:
+        """``ppo_update`` of every member on its batch (``extras[k]``: member k's ``property_term`` or None);
+        one statistics dict per member."""
+
+    def agent(self, k: int) -> ActorCritic:
+        """Member k as an ``ActorCritic`` (the falsifier, greedy evaluation and the result)."""
+
+    def property_term(self, k: int, prop_loss: Any) -> Any:
+        """``prop_loss.loss`` of member k's actor, as ``update``'s ``extras`` take it."""
+
+
+class SoloKernel:
+    """``train``'s learner: one ``ActorCritic``, ``torch.optim.Adam``, a ``ColonNavVectorEnv``."""
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        seeds: Sequence[int],
+        agents: Sequence[ActorCritic],
+        generators: Sequence[torch.Generator],
+    ) -> None:
+        from colonverify.env.vector import ColonNavVectorEnv
+
+        (self.agent_,), (self.generator,) = agents, generators
+        self.optimizer = torch.optim.Adam(self.agent_.parameters(), lr=config.ppo.learning_rate, eps=1e-5)
+        (seed,) = seeds
+        self.env = ColonNavVectorEnv(
+            config.ppo.num_envs, colon=config.colon, seed=seed, config=config.env_config()
+        )
+        self.obs = torch.from_numpy(self.env.reset(seed=seed)[0])
+        self.cfg = config.ppo
+
+    def set_learning_rate(self, lr: float) -> None:
+        self.optimizer.param_groups[0]["lr"] = lr
+
+    def collect(self, num_steps: int, gamma: float) -> Rollout:
+        ro = collect_rollout(self.env, self.agent_, self.obs, num_steps, gamma, self.generator)
+        self.obs = ro.next_obs[0]
+        return ro
+
+    def update(self, batch: PopulationBatch, extras: Sequence[Any | None]) -> list[dict[str, float]]:
+        return [ppo_update(self.agent_, self.optimizer, batch.member(0), self.cfg, self.generator, extras[0])]
+
+    def agent(self, k: int) -> ActorCritic:
+        return self.agent_
+
+    def property_term(self, k: int, prop_loss: Any) -> Callable[[], torch.Tensor]:
+        return lambda: prop_loss.loss(self.agent_.actor)[0]
+
+
+CURVE_KEYS = (
+    "update",
+    "env_steps",
+    "return",
+    "cost",
+    "success",
+    "lambda",
+    "eval_success",
+    "property_violation",
+    "wall_s",
+    *DIAGNOSTICS,
+)
+"""The keys of a learning curve (``TrainResult.curve``), in order."""
+
+KernelFactory = Callable[[TrainConfig, list[int], list[ActorCritic], list[torch.Generator]], Kernel]
+"""``make_kernel(config, seeds, agents, generators)``: the kernel of a run's members, seeded."""
+
+
+def learn(
+    configs: Sequence[TrainConfig],
+    make_kernel: KernelFactory,
+    progress: Callable[[int, int, list[dict[str, float | None]]], None] | None = None,
+) -> list[TrainResult]:
+    """The learner loop, one for ``train`` (one member) and ``train_population`` (K): ``configs`` differ in
+    ``seed`` only; each member is seeded by ``seeded_agent``, and ``make_kernel(config, agents,
+    generators)`` builds what steps and updates them. Per update: the learning-rate schedule, a rollout,
+    each member's GAE advantages (normalised), L-PPO's multiplier and combined advantage
+    (``lagrangian.lagrangian_advantages``), the property loss past its warm-up (falsifier every
+    ``falsify_every`` updates, then the multiplier), the update, the curves, the periodic greedy
+    evaluation and ``progress(done, total, [live_metrics(curve) per member])``.
+
+    Timings are each member's share of the loop's (``wall_s``, ``wall_time_s``, ``env_time_s``: the time /
+    K), evaluations excluded.
+    """
+    config = configs[0]
+    if config.algo not in ALGOS:
         raise ValueError(f"unknown algo {config.algo!r}")
+    seeds = [c.seed for c in configs]
+    k_ = len(seeds)
     torch.set_num_threads(config.torch_threads)
     cfg = config.ppo
-    generator = _seed_everything(config.seed)
-    lagrangian = config.algo == "lppo"
-    agent = ActorCritic(config.hidden, cost_critic=lagrangian, n_inputs=config.n_inputs)
-    optimizer = torch.optim.Adam(agent.parameters(), lr=cfg.learning_rate, eps=1e-5)
-    lagrange = Lagrange(config.lagrange) if lagrangian else None
-    env = ColonNavVectorEnv(cfg.num_envs, colon=config.colon, seed=config.seed, config=config.env_config())
-    prop_loss = None
+    agents, generators = zip(*(seeded_agent(config, s) for s in seeds))
+    lagranges = [Lagrange(config.lagrange) for _ in seeds] if config.algo == "lppo" else None
+    prop_losses = None
     if config.certify is not None:  # its own random streams: PPO's are the same with and without it
         from colonverify.train.certify import PropertyLoss
 
-        prop_loss = PropertyLoss(
-            config.property_list(), config.certify, torch.Generator().manual_seed(config.seed + 7919)
-        )
-        prop_rng = np.random.default_rng(config.seed + 7919)
-    obs = torch.from_numpy(env.reset(seed=config.seed)[0])
+        props = config.property_list()
+        prop_losses = [
+            PropertyLoss(props, config.certify, torch.Generator().manual_seed(s + 7919)) for s in seeds
+        ]
+        prop_rngs = [np.random.default_rng(s + 7919) for s in seeds]
+    kernel = make_kernel(config, seeds, list(agents), list(generators))
 
     num_steps, batch_size, num_updates = rollout_budget(config)
-    keys = (
-        "update",
-        "env_steps",
-        "return",
-        "cost",
-        "success",
-        "lambda",
-        "eval_success",
-        "property_violation",
-        "wall_s",
-        *DIAGNOSTICS,
-    )
-    curve: dict[str, list[Any]] = {k: [] for k in keys}
-    last = {"return": None, "cost": None, "success": None}
+    curves: list[dict[str, list[Any]]] = [{key: [] for key in CURVE_KEYS} for _ in seeds]
+    lasts: list[dict[str, float | None]] = [{"return": None, "cost": None, "success": None} for _ in seeds]
     env_time = eval_time = 0.0
     t_start = time.perf_counter()
     for update in range(1, num_updates + 1):
         if cfg.anneal_lr:
-            optimizer.param_groups[0]["lr"] = cfg.learning_rate * (1.0 - (update - 1.0) / num_updates)
-        ro = collect_rollout(env, agent, obs, num_steps, cfg.gamma, generator)
-        obs = ro.next_obs
+            kernel.set_learning_rate(cfg.learning_rate * (1.0 - (update - 1.0) / num_updates))
+        ro = kernel.collect(num_steps, cfg.gamma)
         env_time += ro.env_seconds
-        if ro.episode_returns:
-            last = {
-                "return": float(np.mean(ro.episode_returns)),
-                "cost": float(np.mean(ro.episode_costs)),
-                "success": float(np.mean(ro.episode_success)),
-            }
+        for k in range(k_):
+            if ro.episode_returns[k]:
+                lasts[k] = {
+                    "return": float(np.mean(ro.episode_returns[k])),
+                    "cost": float(np.mean(ro.episode_costs[k])),
+                    "success": float(np.mean(ro.episode_success[k])),
+                }
 
         adv_r, ret_r = compute_gae(ro.rewards, ro.values, ro.dones, ro.next_value, cfg.gamma, cfg.gae_lambda)
-        advantages = normalize(adv_r) if cfg.norm_adv else adv_r
+        advantages = members_first(adv_r)  # (K, B): one row per member, reduced along the row
+        if cfg.norm_adv:
+            advantages = normalize(advantages, dim=1)
         cost_returns = None
-        if lagrange is not None:  # the one L-PPO hook: multiplier, then the combined advantage
+        if lagranges is not None:  # the one L-PPO hook: multiplier, then the combined advantage
             adv_c, ret_c = compute_gae(
                 ro.costs, ro.cost_values, ro.dones, ro.next_cost_value, cfg.gamma, cfg.gae_lambda
             )
-            if ro.episode_costs:
-                lagrange.update(float(np.mean(ro.episode_costs)))
-            advantages = lagrangian_advantages(advantages, adv_c - adv_c.mean(), lagrange.lambda_)
-            cost_returns = ret_c.reshape(-1)
+            adv_c = members_first(adv_c)
+            centred = adv_c - adv_c.mean(1, keepdim=True)
+            for k, lag in enumerate(lagranges):
+                if ro.episode_costs[k]:
+                    lag.update(float(np.mean(ro.episode_costs[k])))
+            lambdas = [lag.lambda_ for lag in lagranges]  # each member's own, applied to its own row
+            advantages = torch.stack(
+                [lagrangian_advantages(*row) for row in zip(advantages, centred, lambdas)]
+            )
+            cost_returns = members_first(ret_c)
 
-        batch = Batch(
-            obs=ro.obs.reshape(batch_size, -1),
-            actions=ro.actions.reshape(-1),
-            logprobs=ro.logprobs.reshape(-1),
-            advantages=advantages.reshape(-1),
-            returns=ret_r.reshape(-1),
+        batch = PopulationBatch(
+            obs=members_first(ro.obs),
+            actions=members_first(ro.actions),
+            logprobs=members_first(ro.logprobs),
+            advantages=advantages,
+            returns=members_first(ret_r),
             cost_returns=cost_returns,
         )
-        extra = None
-        if prop_loss is not None and update > config.certify.warmup * num_updates:
-            if update % config.certify.falsify_every == 0:
-                prop_loss.falsify(agent.actor, prop_rng)
+        extras: list[Any] = [None] * k_
+        if prop_losses is not None and update > config.certify.warmup * num_updates:
+            for k, p in enumerate(prop_losses):
+                if update % config.certify.falsify_every == 0:
+                    p.falsify(kernel.agent(k).actor, prop_rngs[k])
+                extras[k] = kernel.property_term(k, p)
 
-            def extra() -> torch.Tensor:
-                return prop_loss.loss(agent.actor)[0]
+        stats = kernel.update(batch, extras)
+        if prop_losses is not None and extras[0] is not None:
+            for p in prop_losses:
+                p.update_multiplier()
 
-        stats = ppo_update(agent, optimizer, batch, cfg, generator, extra)
-        if extra is not None:
-            prop_loss.update_multiplier()
-
-        curve["update"].append(update)
-        curve["env_steps"].append(update * batch_size)
-        for k in ("return", "cost", "success"):
-            curve[k].append(last[k])
-        curve["lambda"].append(lagrange.lambda_ if lagrange is not None else 0.0)
-        eval_success = None
+        wall_share = (time.perf_counter() - t_start - eval_time) / k_
+        values_np, returns_np = ro.values.cpu().numpy(), ret_r.cpu().numpy()
+        evals: list[float | None] = [None] * k_
         if config.eval_every and (update % config.eval_every == 0 or update == num_updates):
             t0 = time.perf_counter()
-            eval_success = greedy_success(agent, config.colon, config.eval_every_episodes, config.eval_seed)
+            evals = [
+                greedy_success(kernel.agent(k), config.colon, config.eval_every_episodes, config.eval_seed)
+                for k in range(k_)
+            ]
             eval_time += time.perf_counter() - t0
-        curve["eval_success"].append(eval_success)
-        curve["property_violation"].append(prop_loss.last_violation if prop_loss is not None else None)
-        curve["wall_s"].append(time.perf_counter() - t_start - eval_time)
-        curve["policy_loss"].append(stats["policy_loss"])
-        curve["value_loss"].append(stats["value_loss"])
-        curve["entropy"].append(stats["entropy_mean"])
-        curve["approx_kl"].append(stats["approx_kl_mean"])
-        curve["clip_fraction"].append(stats["clip_fraction"])
-        curve["explained_variance"].append(explained_variance(ro.values.numpy(), ret_r.numpy()))
-        curve["sps"].append(update * batch_size / max(curve["wall_s"][-1], 1e-9))
+        for k, c in enumerate(curves):
+            c["update"].append(update)
+            c["env_steps"].append(update * batch_size)
+            for key in ("return", "cost", "success"):
+                c[key].append(lasts[k][key])
+            c["lambda"].append(lagranges[k].lambda_ if lagranges is not None else 0.0)
+            c["property_violation"].append(prop_losses[k].last_violation if prop_losses is not None else None)
+            c["wall_s"].append(wall_share)
+            c["policy_loss"].append(stats[k]["policy_loss"])
+            c["value_loss"].append(stats[k]["value_loss"])
+            c["entropy"].append(stats[k]["entropy_mean"])
+            c["approx_kl"].append(stats[k]["approx_kl_mean"])
+            c["clip_fraction"].append(stats[k]["clip_fraction"])
+            c["explained_variance"].append(
+                explained_variance(
+                    np.ascontiguousarray(values_np[:, k]), np.ascontiguousarray(returns_np[:, k])
+                )
+            )
+            c["sps"].append(update * batch_size / max(wall_share, 1e-9))
+            c["eval_success"].append(evals[k])
         if progress is not None:
-            progress(update * batch_size, num_updates * batch_size, live_metrics(curve))
+            progress(update * batch_size, num_updates * batch_size, [live_metrics(c) for c in curves])
     wall = time.perf_counter() - t_start - eval_time
-    return TrainResult(agent, num_updates * batch_size, wall, env_time, curve, prop_loss)
+    return [
+        TrainResult(
+            kernel.agent(k),
+            num_updates * batch_size,
+            wall / k_,
+            env_time / k_,
+            curves[k],
+            prop_losses[k] if prop_losses is not None else None,
+        )
+        for k in range(k_)
+    ]
+
+
+def train(config: TrainConfig, progress: ProgressFn | None = None) -> TrainResult:
+    """Train one PPO / L-PPO policy; ``progress(done, total, live_metrics(curve))`` is called after each
+    update. ``learn`` with one member and ``SoloKernel``."""
+
+    def solo_progress(done: int, total: int, metrics: list[dict[str, float | None]]) -> None:
+        if progress is not None:
+            progress(done, total, metrics[0])
+
+    return learn([config], SoloKernel, solo_progress)[0]
 
 
 def greedy_success(agent: ActorCritic, colon: str, episodes: int, seed: int) -> float:

@@ -72,29 +72,17 @@ def _repair(
     model_path: Path, output: Path, work: Path, props: list[Property], colon: str, seed: int, episodes: int,
     rounds: int, check_timeout: float, method: str, band: float,
 ) -> dict[str, Any]:  # fmt: skip
-    import os
-
     import torch
 
-    from colonverify.atomic import write_atomic
     from colonverify.env.baselines import NetworkPolicy, evaluate_policy, visited_observations
-    from colonverify.errors import ModelLoadError
     from colonverify.loaders import load_model
     from colonverify.loaders.onnx import save_onnx
-    from colonverify.train.export import actor_to_network, export_onnx, network_to_actor
 
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     t0 = time.perf_counter()
     torch.manual_seed(seed)
-    original = load_model(model_path)
-    if original.network.input_dim != 16:  # the repair loop runs the 4x4 simulator and its properties
-        n_in = original.network.input_dim
-        raise ModelLoadError(model_path, f"repair works on 4x4 policies (16 inputs); this one has {n_in}")
-    try:
-        policy = NetworkPolicy(original.network)
-    except ValueError as exc:
-        raise ModelLoadError(model_path, str(exc)) from None
+    original, policy = _load_original(model_path)
     before = evaluate_policy(policy, colon, episodes=episodes, seed=seed, properties=props)
     held_out = visited_observations(policy, colon, 10_000, seed=seed + 10_007)
 
@@ -117,27 +105,9 @@ def _repair(
         if not certified(cert):
             used = "finetune"  # the patch was not proved: retrain the weights instead
     if used == "finetune" and not already_safe:
-        cfg = replace(CertifyConfig(), repair_rounds=rounds, check_timeout=check_timeout, margin=0.05)
-        anchors = visited_observations(policy, colon, 10_000, seed=seed)
-        rng = np.random.default_rng(seed)
-        safe_samples = []  # precondition points where the original is already safe keep its scores there
-        for p in props:
-            for region in p.regions:
-                X = rng.uniform(region.box.lo, region.box.hi, (512, region.box.dim))
-                Y = original.network.forward(X)
-                ok = np.array([p.margin(x, y) < 0 for x, y in zip(X, Y)])
-                safe_samples.append(X[ok])
-        actor = network_to_actor(original.network)
-
-        def export_check(a: Any) -> list[dict[str, Any]]:
-            export_onnx(a, work)
-            return exact_certificate(load_model(work), props, check_timeout)
-
-        export_onnx(actor, work)
-        result = repair_policy(
-            actor, props, cfg, np.vstack([anchors, *safe_samples]), seed, export_check, initial=initial
+        repaired, cert, rounds_used = _finetune(
+            original, policy, props, colon, seed, rounds, check_timeout, work, initial
         )
-        repaired, cert, rounds_used = actor_to_network(actor), result.certificate, result.rounds
     agreement = float(
         np.mean(np.argmax(repaired.forward(held_out), 1) == np.argmax(original.network.forward(held_out), 1))
     )
@@ -161,8 +131,74 @@ def _repair(
         "original_sha256": original.sha256(),
         "time_s": round(time.perf_counter() - t0, 3),
     }
-    sidecar = output.with_suffix(".json")  # ``work`` holds the last candidate checked, the one of ``cert``
+    _move_into_place(work, output, doc)
+    return doc
+
+
+def _load_original(model_path: Path) -> tuple[Any, Any]:
+    """The model to repair (a 4x4 policy: 16 inputs) and its greedy policy for the simulator."""
+    from colonverify.env.baselines import NetworkPolicy
+    from colonverify.errors import ModelLoadError
+    from colonverify.loaders import load_model
+
+    original = load_model(model_path)
+    if original.network.input_dim != 16:  # the repair loop runs the 4x4 simulator and its properties
+        n_in = original.network.input_dim
+        raise ModelLoadError(model_path, f"repair works on 4x4 policies (16 inputs); this one has {n_in}")
+    try:
+        policy = NetworkPolicy(original.network)
+    except ValueError as exc:
+        raise ModelLoadError(model_path, str(exc)) from None
+    return original, policy
+
+
+def _finetune(
+    original: Any, policy: Any, props: list[Property], colon: str, seed: int, rounds: int,
+    check_timeout: float, work: Path, initial: list[dict[str, Any]],
+) -> tuple[Network, list[dict[str, Any]], int]:  # fmt: skip
+    """``--method finetune``: retrain the weights (``repair_policy``), each candidate exported to ``work``
+    and checked exactly; the repaired network, its certificate and the rounds used."""
+    from colonverify.env.baselines import visited_observations
+    from colonverify.loaders import load_model
+    from colonverify.train.onnx_export import actor_to_network, export_onnx, network_to_actor
+
+    cfg = replace(CertifyConfig(), repair_rounds=rounds, check_timeout=check_timeout, margin=0.05)
+    anchors = visited_observations(policy, colon, 10_000, seed=seed)
+    safe_samples = _safe_samples(original.network, props, np.random.default_rng(seed))
+    actor = network_to_actor(original.network)
+
+    def export_check(a: Any) -> list[dict[str, Any]]:
+        export_onnx(a, work)
+        return exact_certificate(load_model(work), props, check_timeout)
+
+    export_onnx(actor, work)
+    result = repair_policy(
+        actor, props, cfg, np.vstack([anchors, *safe_samples]), seed, export_check, initial=initial
+    )
+    return actor_to_network(actor), result.certificate, result.rounds
+
+
+def _safe_samples(net: Network, props: list[Property], rng: np.random.Generator) -> list[np.ndarray]:
+    """Per property region, 512 precondition points less the ones ``net`` violates: where the original is
+    already safe, fine-tuning keeps its scores."""
+    safe_samples = []
+    for p in props:
+        for region in p.regions:
+            X = rng.uniform(region.box.lo, region.box.hi, (512, region.box.dim))
+            Y = net.forward(X)
+            ok = np.array([p.margin(x, y) < 0 for x, y in zip(X, Y)])
+            safe_samples.append(X[ok])
+    return safe_samples
+
+
+def _move_into_place(work: Path, output: Path, doc: dict[str, Any]) -> None:
+    """``work`` (the last candidate checked, the one the document's results are of) becomes ``output``;
+    its sidecar is written after it."""
+    import os
+
+    from colonverify.atomic import write_atomic
+
+    sidecar = output.with_suffix(".json")
     sidecar.unlink(missing_ok=True)  # from here on no sidecar vouches for bytes it was not written for
     os.replace(work, output)
     write_atomic(sidecar, json.dumps(doc, indent=1, allow_nan=False) + "\n")
-    return doc

@@ -9,8 +9,6 @@ whatever the engine concluded), and claims UNSAT only with a proved margin beyon
 
 from __future__ import annotations
 
-import functools
-import importlib
 import os
 from collections.abc import Callable
 from dataclasses import replace
@@ -18,8 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from colonverify.engines import ENGINES, METHODS
-from colonverify.errors import UsageError
+from colonverify.engines import ENGINES
 from colonverify.loaders import LoadedModel
 from colonverify.network import Network
 from colonverify.proof import Certificate, CheckReport, check, make_certificate
@@ -34,20 +31,11 @@ from colonverify.verify.common import (
     margin_rounding,
     replay_point,
 )
-from colonverify.verify.engine import EngineResult
+from colonverify.verify.dispatch import engine
+from colonverify.verify.engine_result import EngineResult
 from colonverify.verify.verdict import Counterexample, Method, Stats, Status, Verdict
 
 __all__ = ["ENGINES", "Counterexample", "Method", "Status", "Verdict", "VerifyOptions", "verify"]
-
-EngineFn = Callable[[Network, Property, VerifyOptions, Deadline], EngineResult]
-
-
-def engine(name: str) -> EngineFn:
-    """The engine function registered under ``name``."""
-    if name not in ENGINES:
-        raise UsageError(f"unknown method {name!r} (choose from {', '.join(METHODS)})")
-    module, _, fn = ENGINES[name].entry.partition(":")
-    return getattr(importlib.import_module(module), fn)
 
 
 def _finish(
@@ -219,54 +207,74 @@ def verify(
     """
     model, prop = _model_argument(model), _property_argument(prop)
     options = options or VerifyOptions()
-    net = model.network if isinstance(model, LoadedModel) else model
-    replay = model.runtime if isinstance(model, LoadedModel) else None
-    sha = model.sha256() if isinstance(model, LoadedModel) else ""
-    deployed = model.rounding if isinstance(model, LoadedModel) else None
-    deployed = deployed or RoundingModel.plain(net, "float64")
-    check_fits(prop, net.input_dim, net.output_dim, model.path if isinstance(model, LoadedModel) else None)
-    deadline = Deadline(options.timeout)
+    query = _Query(model, prop, options)  # the deadline starts here
     if isinstance(model, LoadedModel) and model.rounding is not None:
         from colonverify.loaders.selfcheck import check_on_property
 
         check_on_property(model, prop, options.seed)  # the translation, checked where this property looks
     method = Method(options.method).value if options.method in {m.value for m in Method} else options.method
+    if method == "split":
+        return query.finish([query.split(query.deadline)], method)
+    if method != Method.AUTO.value:
+        return query.finish([_exact(method, query.net, prop, query.wide(), query.deadline)], method)
+    return query.auto()
 
-    @functools.cache
-    def rounding() -> float:
+
+class _Query:
+    """One ``verify`` call: the model's Network, replay and deployed rounding, the property, the options
+    and the deadline. Runs the engines and turns their results into a Verdict (``_finish``)."""
+
+    def __init__(self, model: LoadedModel | Network, prop: Property, options: VerifyOptions) -> None:
+        self.prop, self.options = prop, options
+        self.net = net = model.network if isinstance(model, LoadedModel) else model
+        self.replay = model.runtime if isinstance(model, LoadedModel) else None
+        self.sha = model.sha256() if isinstance(model, LoadedModel) else ""
+        deployed = model.rounding if isinstance(model, LoadedModel) else None
+        self.deployed = deployed or RoundingModel.plain(net, "float64")
+        path = model.path if isinstance(model, LoadedModel) else None
+        check_fits(prop, net.input_dim, net.output_dim, path)
+        self.deadline = Deadline(options.timeout)
+        self._rounding: float | None = None
+
+    def rounding(self) -> float:
         # over each whole region box: needed by the exact engines (their widened tolerance) and by verdicts
         # whose engine did not bound rounding per box itself (an input-splitting proof does, so most
-        # queries of a pool never pay for it)
-        return margin_rounding(net, prop, deployed)
+        # queries of a pool never pay for it); computed once
+        if self._rounding is None:
+            self._rounding = margin_rounding(self.net, self.prop, self.deployed)
+        return self._rounding
 
-    def wide() -> VerifyOptions:
-        return engine_options(options, rounding())
+    def wide(self) -> VerifyOptions:
+        return engine_options(self.options, self.rounding())
 
-    def finish(results: list[EngineResult], name: str) -> Verdict:
+    def split(self, budget: Deadline) -> EngineResult:
+        # bounds rounding per box itself (it shrinks with the boxes), so it gets the plain tolerance
+        return engine("split")(self.net, self.prop, self.options, budget, rounding=self.deployed)
+
+    def _finish(self, results: list[EngineResult], name: str, bound: float) -> Verdict:
+        return _finish(
+            results, name, self.prop, self.net, self.replay, self.options, bound, self.deployed,
+            self.deadline, self.sha,
+        )  # fmt: skip
+
+    def finish(self, results: list[EngineResult], name: str) -> Verdict:
+        """The verdict on the results of engine ``name``; a holds without a checked proof is certified."""
         own = results[-1].rounding
-        bound = own if own is not None else rounding()
-        verdict = _finish(results, name, prop, net, replay, options, bound, deployed, deadline, sha)
+        bound = own if own is not None else self.rounding()
+        verdict = self._finish(results, name, bound)
         if verdict.status is not Status.UNKNOWN or results[-1].status is not Status.UNSAT or name == "split":
             return verdict
-        # no violation found, but no checked proof: a holds needs a certifying engine's proof, in the time
-        # left (the one auto would pick first, then the other)
-        order = ["split", "relu-split"] if first_engine(net, prop) == "split" else ["relu-split", "split"]
-        certifiers = [c for c in order if c != name]
-        again = verdict
-        for i, certifier in enumerate(certifiers):
-            if deadline.expired():
-                break
-            budget = Deadline(deadline.left() / (len(certifiers) - i))
-            proved = split(budget) if certifier == "split" else engine(certifier)(net, prop, wide(), budget)
-            own = proved.rounding if proved.rounding is not None else rounding()
-            again = _finish([proved], certifier, prop, net, replay, options, own, deployed, deadline, sha)
-            if again.status in (Status.SAT, Status.UNSAT):  # SAT: the violation the engine missed
-                break
+        return self._certified(verdict, name)
+
+    def _certified(self, verdict: Verdict, name: str) -> Verdict:
+        """``verdict`` (no violation found, but no checked proof) once a certifying engine tried to prove
+        it: UNSAT with that proof, SAT with the violation it found, else ``verdict`` saying why."""
+        again = self._try_certifiers(verdict, name)
         if again.status is Status.SAT:
             return again
         if again.status is not Status.UNSAT:
             why = f"{verdict.reason}; no certifying engine proved it in the time left"
-            return replace(verdict, reason=why, time_s=deadline.elapsed())
+            return replace(verdict, reason=why, time_s=self.deadline.elapsed())
         # the engine asked for keeps its own margin (the MILP's optimum with exact_margin); the checked
         # bound is the certificate's (``checked.worst``)
         upper = verdict.margin_upper if verdict.margin_upper is not None else again.margin_upper
@@ -276,40 +284,56 @@ def verify(
             margin=upper,
             margin_upper=upper,
             rounding_bound=verdict.rounding_bound,
-            time_s=deadline.elapsed(),
+            time_s=self.deadline.elapsed(),
         )
 
-    def split(budget: Deadline) -> EngineResult:
-        # bounds rounding per box itself (it shrinks with the boxes), so it gets the plain tolerance
-        return engine("split")(net, prop, options, budget, rounding=deployed)
+    def _try_certifiers(self, verdict: Verdict, name: str) -> Verdict:
+        """A holds needs a certifying engine's proof, in the time left (the one auto would pick first, then
+        the other): the first verdict that is SAT or UNSAT, else the last one (``verdict`` if none ran)."""
+        first = first_engine(self.net, self.prop)
+        order = ["split", "relu-split"] if first == "split" else ["relu-split", "split"]
+        certifiers = [c for c in order if c != name]
+        again = verdict
+        for i, certifier in enumerate(certifiers):
+            if self.deadline.expired():
+                break
+            budget = Deadline(self.deadline.left() / (len(certifiers) - i))
+            if certifier == "split":
+                proved = self.split(budget)
+            else:
+                proved = engine(certifier)(self.net, self.prop, self.wide(), budget)
+            own = proved.rounding if proved.rounding is not None else self.rounding()
+            again = self._finish([proved], certifier, own)
+            if again.status in (Status.SAT, Status.UNSAT):  # SAT: the violation the engine missed
+                break
+        return again
 
-    if method == "split":
-        return finish([split(deadline)], method)
-    if method != Method.AUTO.value:
-        return finish([_exact(method, net, prop, wide(), deadline)], method)
-    name = first_engine(net, prop)
-    # input splitting is complete by itself (its smallest boxes go to the MILP), so the MILP after it is a
-    # last resort and gets SPLIT_MILP_SHARE of the time; ReLU splitting hands itself to the MILP past
-    # ``max_domains`` open domains and keeps the whole budget (random 64-128-128-5 at 20 s: 7/8 decided
-    # alone, 6/8 when the MILP took half; the MILP alone 4/8)
-    if options.split_budget is not None:
-        budget = options.split_budget
-    else:
-        budget = options.timeout * (1.0 - SPLIT_MILP_SHARE) if name == "split" else options.timeout
-    if name == "split":
-        first = split(Deadline(min(budget, options.timeout)))
-    else:
-        first = engine(name)(net, prop, wide(), Deadline(min(budget, options.timeout)))
-    verdict = finish([first], name)
-    if verdict.status in (Status.SAT, Status.UNSAT) or deadline.expired():
-        return verdict
-    exact = _exact("milp", net, prop, wide(), deadline)
-    exact.stats = Stats(
-        boxes=first.stats.boxes + exact.stats.boxes,
-        bound_evals=first.stats.bound_evals + exact.stats.bound_evals,
-        solver_calls=first.stats.solver_calls + exact.stats.solver_calls,
-        nodes=first.stats.nodes + exact.stats.nodes,
-        extra={**first.stats.extra, **exact.stats.extra},
-    )
-    exact.violation = exact.violation or first.violation
-    return finish([first, exact], "milp")
+    def auto(self) -> Verdict:
+        """``--method auto``: ``first_engine`` for its share of the timeout, then the exact MILP."""
+        net, prop, options = self.net, self.prop, self.options
+        name = first_engine(net, prop)
+        # input splitting is complete by itself (its smallest boxes go to the MILP), so the MILP after it is a
+        # last resort and gets SPLIT_MILP_SHARE of the time; ReLU splitting hands itself to the MILP past
+        # ``max_domains`` open domains and keeps the whole budget (random 64-128-128-5 at 20 s: 7/8 decided
+        # alone, 6/8 when the MILP took half; the MILP alone 4/8)
+        if options.split_budget is not None:
+            budget = options.split_budget
+        else:
+            budget = options.timeout * (1.0 - SPLIT_MILP_SHARE) if name == "split" else options.timeout
+        if name == "split":
+            first = self.split(Deadline(min(budget, options.timeout)))
+        else:
+            first = engine(name)(net, prop, self.wide(), Deadline(min(budget, options.timeout)))
+        verdict = self.finish([first], name)
+        if verdict.status in (Status.SAT, Status.UNSAT) or self.deadline.expired():
+            return verdict
+        exact = _exact("milp", net, prop, self.wide(), self.deadline)
+        exact.stats = Stats(
+            boxes=first.stats.boxes + exact.stats.boxes,
+            bound_evals=first.stats.bound_evals + exact.stats.bound_evals,
+            solver_calls=first.stats.solver_calls + exact.stats.solver_calls,
+            nodes=first.stats.nodes + exact.stats.nodes,
+            extra={**first.stats.extra, **exact.stats.extra},
+        )
+        exact.violation = exact.violation or first.violation
+        return self.finish([first, exact], "milp")

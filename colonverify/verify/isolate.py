@@ -22,7 +22,7 @@ from typing import Any
 from colonverify.network import Network
 from colonverify.properties.property import Property
 from colonverify.verify.common import Deadline, VerifyOptions
-from colonverify.verify.engine import EngineResult
+from colonverify.verify.engine_result import EngineResult
 from colonverify.verify.verdict import Stats, Status
 
 KILL_SLACK = 1.0
@@ -42,7 +42,7 @@ def _child(
     conn: Any, requester: int, name: str, net: Network, prop: Property, options: VerifyOptions, seconds: float
 ) -> None:
     from colonverify.cluster import die_with_process
-    from colonverify.verify import engine
+    from colonverify.verify.dispatch import engine
 
     die_with_process(requester)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -96,7 +96,7 @@ def run_isolated(
     # fork: the child starts in milliseconds with the engines already imported, and (unlike spawn or a fork
     # server) never re-runs the user's __main__ module
     if not hasattr(os, "fork") or _ray_driver():  # in process, with the engine's own limits only
-        from colonverify.verify import engine
+        from colonverify.verify.dispatch import engine
 
         return engine(name)(net, prop, options, deadline)
     parent, child = Pipe(duplex=False)

@@ -18,6 +18,8 @@ state, an UNKNOWN with the reason, never "infeasible".
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from colonverify.bounds import LayerBounds
@@ -25,8 +27,16 @@ from colonverify.bounds.interval import affine_interval
 from colonverify.network import Network
 from colonverify.properties.property import Box, HalfSpaces, Property
 from colonverify.verify.common import Deadline, VerifyOptions
-from colonverify.verify.encoding import INF, LinearModel, encode_hidden, highs, new_solver, start_values
-from colonverify.verify.engine import EngineResult
+from colonverify.verify.encoding import (
+    INF,
+    Compiled,
+    LinearModel,
+    encode_hidden,
+    highs,
+    new_solver,
+    start_values,
+)
+from colonverify.verify.engine_result import EngineResult
 from colonverify.verify.tighten import tightened_bounds
 from colonverify.verify.verdict import Stats, Status
 
@@ -56,17 +66,8 @@ def solve_polytope(
     folded = net.then(-hs.A, hs.b)  # outputs are the slacks b_k - A_k y
     if lb is None:
         lb = tightened_bounds(folded, box, deadline)
-    t_upper = float(np.min(lb.output[1]))
-    # a floor on t below every slack's lower bound changes no input's margin and gives t a scale
-    # (``compile``: an unbounded t's coefficient would be lost among slacks of 1e12)
+    t_lower, t_upper = _margin_range(folded, box, lb)
     last = folded.layers[-1]
-    if lb.hidden:
-        z_lo, z_hi = lb.hidden[-1]
-        floor, _ = affine_interval(last.W, last.b, np.maximum(z_lo, 0.0), np.maximum(z_hi, 0.0))
-    else:
-        floor, _ = affine_interval(last.W, last.b, box.lo, box.hi)
-    t_lower = float(np.min(np.maximum(floor, lb.output[0])))
-    t_lower = t_lower - abs(t_lower) - 1.0 if np.isfinite(t_lower) and t_lower <= t_upper else -INF
     model = LinearModel()
     last_hidden = encode_hidden(model, folded.layers[:-1], box, lb, exact=True)
     t = model.add_col(t_lower, t_upper)
@@ -77,26 +78,10 @@ def solve_polytope(
     h = new_solver(deadline.left(), seed)
     h.passModel(compiled.lp)
     if starts is not None and len(starts) and model.integer:
-        x0 = starts[int(np.argmax(np.min(folded.forward(starts), axis=1)))]
-        values = start_values(model, folded.layers[:-1], x0)
-        values[t] = float(np.min(folded.forward(x0)))
-        sol = hp.HighsSolution()
-        sol.col_value = compiled.to_solver(values).tolist()
-        sol.value_valid = True
-        h.setSolution(sol)
+        _mip_start(h, model, compiled, folded, t, starts)
     decided: list[bool] = []  # set by the callback: an interrupt that is ours, not a signal's
     if decide is not None and model.integer:
-        unsafe_at, safe_below = decide
-        if compiled.numerics:
-            safe_below = -INF  # its dual bound means nothing: stop only on a candidate
-
-        def stop_when_decided(event) -> None:
-            out = event.data_out
-            if out.mip_primal_bound * unit >= unsafe_at or out.mip_dual_bound * unit < safe_below:
-                decided.append(True)
-                event.data_in.user_interrupt = True
-
-        h.cbMipInterrupt.subscribe(stop_when_decided)
+        _stop_when_decided(h, compiled, decide, decided)
     h.run()
     status = h.getModelStatus()
     info = h.getInfo()
@@ -114,15 +99,67 @@ def solve_polytope(
     dual = min(dual, t_upper)
     if compiled.numerics:  # neither its "infeasible" nor its dual bound is an answer; a candidate still is
         return f"error: ill-conditioned: {compiled.numerics}", x, primal, t_upper, nodes
-    if status == hp.HighsModelStatus.kOptimal:
-        state = "optimal"
-    elif status == hp.HighsModelStatus.kInterrupt and decided:
-        state = "decided"
-    elif status == hp.HighsModelStatus.kTimeLimit:
-        state = "timeout"
+    return _state(h, status, bool(decided)), x, primal, dual, nodes
+
+
+def _margin_range(folded: Network, box: Box, lb: LayerBounds) -> tuple[float, float]:
+    """The bounds of the margin column ``t``: the smallest slack's upper bound above, and below a floor
+    under every slack's lower bound (``-INF`` when there is none)."""
+    t_upper = float(np.min(lb.output[1]))
+    # a floor on t below every slack's lower bound changes no input's margin and gives t a scale
+    # (``compile``: an unbounded t's coefficient would be lost among slacks of 1e12)
+    last = folded.layers[-1]
+    if lb.hidden:
+        z_lo, z_hi = lb.hidden[-1]
+        floor, _ = affine_interval(last.W, last.b, np.maximum(z_lo, 0.0), np.maximum(z_hi, 0.0))
     else:
-        state = f"error: {h.modelStatusToString(status)}"
-    return state, x, primal, dual, nodes
+        floor, _ = affine_interval(last.W, last.b, box.lo, box.hi)
+    t_lower = float(np.min(np.maximum(floor, lb.output[0])))
+    t_lower = t_lower - abs(t_lower) - 1.0 if np.isfinite(t_lower) and t_lower <= t_upper else -INF
+    return t_lower, t_upper
+
+
+def _mip_start(
+    h: Any, model: LinearModel, compiled: Compiled, folded: Network, t: int, starts: np.ndarray
+) -> None:
+    """Seed HiGHS with the candidate of ``starts`` with the largest margin (``t`` its margin column)."""
+    hp = highs()
+    x0 = starts[int(np.argmax(np.min(folded.forward(starts), axis=1)))]
+    values = start_values(model, folded.layers[:-1], x0)
+    values[t] = float(np.min(folded.forward(x0)))
+    sol = hp.HighsSolution()
+    sol.col_value = compiled.to_solver(values).tolist()
+    sol.value_valid = True
+    h.setSolution(sol)
+
+
+def _stop_when_decided(h: Any, compiled: Compiled, decide: tuple[float, float], decided: list[bool]) -> None:
+    """Interrupt the MIP once a candidate reaches ``unsafe_at`` or the dual bound drops below
+    ``safe_below`` (``decide``), appending to ``decided`` so the interrupt reads as ours."""
+    unit = compiled.obj_scale
+    unsafe_at, safe_below = decide
+    if compiled.numerics:
+        safe_below = -INF  # its dual bound means nothing: stop only on a candidate
+
+    def stop_when_decided(event) -> None:
+        out = event.data_out
+        if out.mip_primal_bound * unit >= unsafe_at or out.mip_dual_bound * unit < safe_below:
+            decided.append(True)
+            event.data_in.user_interrupt = True
+
+    h.cbMipInterrupt.subscribe(stop_when_decided)
+
+
+def _state(h: Any, status: Any, decided: bool) -> str:
+    """HiGHS's model status as ``solve_polytope``'s state (``decided``: the interrupt was ours)."""
+    hp = highs()
+    if status == hp.HighsModelStatus.kOptimal:
+        return "optimal"
+    if status == hp.HighsModelStatus.kInterrupt and decided:
+        return "decided"
+    if status == hp.HighsModelStatus.kTimeLimit:
+        return "timeout"
+    return f"error: {h.modelStatusToString(status)}"
 
 
 def _start_points(net: Network, box: Box, hs: HalfSpaces, rng: np.random.Generator) -> np.ndarray:

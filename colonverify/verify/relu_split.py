@@ -39,7 +39,7 @@ from colonverify.proof.certificate import RegionProof
 from colonverify.properties.property import Box, HalfSpaces, Property
 from colonverify.verify.attack import margins, sample_and_climb
 from colonverify.verify.common import Deadline, VerifyOptions
-from colonverify.verify.engine import EngineResult, timeout_reason
+from colonverify.verify.engine_result import EngineResult, timeout_reason
 from colonverify.verify.verdict import Stats, Status
 
 BRANCHING = ("fsb", "babsr")
@@ -275,150 +275,234 @@ def _n_unstable(dom: Domains) -> np.ndarray:
 
 def _solve_pair(
     net: Network, box: Box, hs: HalfSpaces, options: VerifyOptions, deadline: Deadline,
-    config: ReluSplitConfig, tally: _Tally, rng: np.random.Generator, attacked: FloatArray,
+    config: ReluSplitConfig, tally: _Tally, attacked: FloatArray,
 ) -> _Pair:  # fmt: skip
-    from colonverify.verify.milp import solve_polytope
+    """Decide one (region, polytope) pair: its root bounds, then ReLU-splitting branch and bound."""
+    return _PairSearch(net, box, hs, options, deadline, config, tally).run(attacked)
 
-    tol = options.tolerance
-    folded = net.then(-hs.A, hs.b)
-    groups = (tuple(range(hs.n_constraints)),)
-    x_lo, x_hi = box.lo[None, :], box.hi[None, :]
-    best_x, best_m = box.center.copy(), float(margins(folded, groups, box.center[None, :])[0][0])
 
-    def consider(X: FloatArray) -> None:
-        nonlocal best_x, best_m
-        m, _ = margins(folded, groups, X)
+class _PairSearch:
+    """The search of one (region, polytope) pair and what it has found so far: the input with the largest
+    margin seen (``best_x``, ``best_m``), the largest bound of the domains closed (``closed_upper``), their
+    leaves for the certificate (``None`` once one is closed by an LP: no checked proof) and whether an
+    exact margin fell within the tolerance (``undecided``)."""
+
+    def __init__(
+        self, net: Network, box: Box, hs: HalfSpaces, options: VerifyOptions, deadline: Deadline,
+        config: ReluSplitConfig, tally: _Tally,
+    ) -> None:  # fmt: skip
+        self.net, self.box, self.hs = net, box, hs
+        self.options, self.deadline, self.config, self.tally = options, deadline, config, tally
+        self.tol = options.tolerance
+        self.folded = net.then(-hs.A, hs.b)
+        self.groups = (tuple(range(hs.n_constraints)),)
+        self.x_lo, self.x_hi = box.lo[None, :], box.hi[None, :]
+        self.best_x = box.center.copy()
+        self.best_m = float(margins(self.folded, self.groups, box.center[None, :])[0][0])
+        self.out_hi: FloatArray = np.empty(0)  # the root's upper bounds of the slacks (set by _root)
+        self.n_hidden = 0  # hidden layers with root bounds (set by _root)
+        self.tightened: list = []  # the root's optimised hidden rows, which every domain's bounds start from
+        self.leaves: list[_Leaves] | None = []
+        self.closed_upper = -np.inf
+        self.undecided = False
+
+    def pair(
+        self, status: str, upper: float | None, leaves: list[_Leaves] | None = None, rows: list | None = None
+    ) -> _Pair:
+        """The pair's outcome, with the best point seen so far."""
+        return _Pair(status, upper, self.best_x, self.best_m, leaves, rows)
+
+    def violated(self) -> bool:
+        return self.best_m >= self.tol
+
+    def consider(self, X: FloatArray) -> None:
+        """Keep the row of ``X`` with the largest margin if it beats the best seen."""
+        m, _ = margins(self.folded, self.groups, X)
         i = int(np.argmax(m))
-        if m[i] > best_m:
-            best_x, best_m = X[i].copy(), float(m[i])
+        if m[i] > self.best_m:
+            self.best_x, self.best_m = X[i].copy(), float(m[i])
 
-    # root: bounds, falsification (done for every pair before any search), optimised bound
-    lb, _ = linear_output_bounds(folded, x_lo, x_hi)
-    pre = [(z_lo[0], z_hi[0]) for z_lo, z_hi in lb.hidden]
-    out_hi = lb.output[1][0]
-    consider(attacked)
-    root_upper = float(np.min(out_hi))  # interval/CROWN bound of the smallest slack
-    if best_m >= tol:
-        return _Pair("sat", root_upper, best_x, best_m)
-    m = folded.output_dim
-    dom = _root_domain(pre, m)
-    tightened: list = []  # the root's optimised hidden rows, which every domain's bounds start from
-    if root_upper < -tol:  # CROWN's bound of the smallest slack: that slack alone, adaptive slopes
-        unit = _Leaves.of(dom, np.array([0]))
-        lam = np.zeros((1, m))
-        lam[0, int(np.argmin(out_hi))] = 1.0
-        nan = [np.full_like(a, np.nan) for a in unit.alpha]
-        return _Pair("unsat", root_upper, best_x, best_m, [_Leaves(unit.sign, nan, unit.beta, lam)])
-    bound, cand, last = optimise(folded, dom, x_lo, x_hi, steps=2 * config.steps, deadline=deadline)
-    tally.domains += 1
-    consider(np.vstack([cand, last.x_star]))
-    upper = min(root_upper, float(bound[0]))
-    if upper >= -tol and config.intermediate_steps and len(pre) > 1:  # tighter hidden bounds, once
-        tally.intermediate_rows += tighten_intermediate(
-            folded, dom, x_lo, x_hi, config.intermediate_steps, deadline=deadline, record=tightened
-        )
+    def run(self, attacked: FloatArray) -> _Pair:
+        root = self._root(attacked)
+        if isinstance(root, _Pair):
+            return root
+        dom, root_upper = root
+        optimised = self._optimise_root(dom, root_upper)
+        if isinstance(optimised, _Pair):
+            return optimised
+        upper, mu = optimised
+        if _n_unstable(dom)[0] == 0:
+            return self._one_lp(dom, upper)
+        return self._branch_and_bound(dom, upper, mu)
+
+    def _root(self, attacked: FloatArray) -> _Pair | tuple[Domains, float]:
+        """The root's bounds and the pair's attack (done for every pair before any search): the outcome
+        when they decide it (CROWN's bound of the smallest slack proves it alone, with fixed slopes), else
+        the root domain and that bound."""
+        lb, _ = linear_output_bounds(self.folded, self.x_lo, self.x_hi)
+        pre = [(z_lo[0], z_hi[0]) for z_lo, z_hi in lb.hidden]
+        self.n_hidden = len(pre)
+        self.out_hi = out_hi = lb.output[1][0]
+        self.consider(attacked)
+        root_upper = float(np.min(out_hi))  # interval/CROWN bound of the smallest slack
+        if self.violated():
+            return self.pair("sat", root_upper)
+        m = self.folded.output_dim
+        dom = _root_domain(pre, m)
+        if root_upper < -self.tol:  # CROWN's bound of the smallest slack: that slack alone, adaptive slopes
+            unit = _Leaves.of(dom, np.array([0]))
+            lam = np.zeros((1, m))
+            lam[0, int(np.argmin(out_hi))] = 1.0
+            nan = [np.full_like(a, np.nan) for a in unit.alpha]
+            return self.pair("unsat", root_upper, [_Leaves(unit.sign, nan, unit.beta, lam)])
+        return dom, root_upper
+
+    def _optimise_root(self, dom: Domains, root_upper: float) -> _Pair | tuple[float, list[FloatArray]]:
+        """The root's optimised bound (once more after tightening the hidden bounds, where that may help):
+        the outcome when it decides the pair, else the bound and the root's multipliers."""
+        folded, config, deadline, tol = self.folded, self.config, self.deadline, self.tol
+        x_lo, x_hi = self.x_lo, self.x_hi
         bound, cand, last = optimise(folded, dom, x_lo, x_hi, steps=2 * config.steps, deadline=deadline)
-        consider(np.vstack([cand, last.x_star]))
-        upper = min(upper, float(bound[0]))
-    if best_m >= tol:
-        return _Pair("sat", upper, best_x, best_m)
-    if upper < -tol:
-        return _Pair("unsat", upper, best_x, best_m, [_Leaves.of(dom, np.array([0]))], tightened)
-    open_dom, open_bound, open_mu = dom, np.array([upper]), last.mu
-    leaves: list[_Leaves] | None = []
-    closed_upper = -np.inf
-    undecided = False
+        self.tally.domains += 1
+        self.consider(np.vstack([cand, last.x_star]))
+        upper = min(root_upper, float(bound[0]))
+        if upper >= -tol and config.intermediate_steps and self.n_hidden > 1:  # tighter hidden bounds, once
+            self.tally.intermediate_rows += tighten_intermediate(
+                folded, dom, x_lo, x_hi, config.intermediate_steps, deadline=deadline, record=self.tightened
+            )
+            bound, cand, last = optimise(folded, dom, x_lo, x_hi, steps=2 * config.steps, deadline=deadline)
+            self.consider(np.vstack([cand, last.x_star]))
+            upper = min(upper, float(bound[0]))
+        if self.violated():
+            return self.pair("sat", upper)
+        if upper < -tol:
+            return self.pair("unsat", upper, [_Leaves.of(dom, np.array([0]))], self.tightened)
+        return upper, last.mu
 
-    def exact_leaf(d: Domains, i: int) -> float | None:
+    def exact_leaf(self, d: Domains, i: int) -> float | None:
         """The exact margin bound of domain ``i`` (every phase fixed: an LP); ``None`` if unsolved."""
-        tally.lps += 1
+        from colonverify.verify.milp import solve_polytope
+
+        self.tally.lps += 1
         hidden = tuple((d.lo[k][i], d.hi[k][i]) for k in range(len(d.lo)))
-        bounds = LayerBounds((*hidden, (np.full_like(out_hi, -np.inf), out_hi)))
-        state, x, _, dual, _ = solve_polytope(net, box, hs, deadline, options.seed, lb=bounds)
+        bounds = LayerBounds((*hidden, (np.full_like(self.out_hi, -np.inf), self.out_hi)))
+        state, x, _, dual, _ = solve_polytope(
+            self.net, self.box, self.hs, self.deadline, self.options.seed, lb=bounds
+        )
         if x is not None:
-            consider(x[None, :])
+            self.consider(x[None, :])
         if "Infeasible" in state:
             return -np.inf  # the phase constraints leave no input: nothing to prove
         if state != "optimal" or not np.isfinite(dual):
             return None
         return float(dual)
 
-    if _n_unstable(dom)[0] == 0:
-        value = exact_leaf(dom, 0)
-        if best_m >= tol:
-            return _Pair("sat", upper, best_x, best_m)
+    def _one_lp(self, dom: Domains, upper: float) -> _Pair:
+        """No unstable ReLU at the root: the pair is one LP."""
+        value = self.exact_leaf(dom, 0)
+        if self.violated():
+            return self.pair("sat", upper)
         if value is None:
-            return _Pair("undecided", upper, best_x, best_m)
-        return _Pair("unsat" if value < -tol else "undecided", min(upper, value), best_x, best_m, None)
+            return self.pair("undecided", upper)
+        return self.pair("unsat" if value < -self.tol else "undecided", min(upper, value), None)
 
-    while len(open_dom):
-        if best_m >= tol:
-            return _Pair("sat", upper, best_x, best_m)
-        if deadline.expired():
-            return _Pair("timeout", max(closed_upper, float(open_bound.max())), best_x, best_m)
-        if len(open_dom) > config.max_domains:
-            tally.fallbacks += 1
-            state, x, primal, dual, _ = solve_polytope(
-                net, box, hs, deadline, options.seed, decide=(tol, -tol), starts=best_x[None, :]
-            )
-            if x is not None:
-                consider(x[None, :])
-            if best_m >= tol:
-                return _Pair("sat", upper, best_x, best_m)
-            if state in ("optimal", "decided") and dual < -tol:
-                return _Pair("unsat", max(closed_upper, dual), best_x, best_m, None)
-            if state == "timeout":
-                return _Pair("timeout", max(closed_upper, float(open_bound.max())), best_x, best_m)
-            return _Pair("undecided", upper, best_x, best_m)
+    def _branch_and_bound(self, dom: Domains, upper: float, mu: list[FloatArray]) -> _Pair:
+        """Split the open domain with the largest bound, a batch at a time, until none is open; the MILP
+        on the whole pair once there are too many."""
+        open_dom, open_bound, open_mu = dom, np.array([upper]), mu
+        while len(open_dom):
+            if self.violated():
+                return self.pair("sat", upper)
+            if self.deadline.expired():
+                return self.pair("timeout", max(self.closed_upper, float(open_bound.max())))
+            if len(open_dom) > self.config.max_domains:
+                return self._milp_fallback(upper, open_bound)
+            open_dom, open_bound, open_mu = self._branch(open_dom, open_bound, open_mu)
+        if self.violated():
+            return self.pair("sat", upper)
+        final = self.closed_upper if np.isfinite(self.closed_upper) else upper
+        if self.undecided:
+            return self.pair("undecided", final)
+        return self.pair("unsat", final, self.leaves, self.tightened)
+
+    def _milp_fallback(self, upper: float, open_bound: FloatArray) -> _Pair:
+        """Too many open domains: the exact MILP decides the whole pair (no checked proof)."""
+        from colonverify.verify.milp import solve_polytope
+
+        tol = self.tol
+        self.tally.fallbacks += 1
+        state, x, primal, dual, _ = solve_polytope(
+            self.net, self.box, self.hs, self.deadline, self.options.seed, decide=(tol, -tol),
+            starts=self.best_x[None, :],
+        )  # fmt: skip
+        if x is not None:
+            self.consider(x[None, :])
+        if self.violated():
+            return self.pair("sat", upper)
+        if state in ("optimal", "decided") and dual < -tol:
+            return self.pair("unsat", max(self.closed_upper, dual), None)
+        if state == "timeout":
+            return self.pair("timeout", max(self.closed_upper, float(open_bound.max())))
+        return self.pair("undecided", upper)
+
+    def _branch(
+        self, open_dom: Domains, open_bound: FloatArray, open_mu: list[FloatArray]
+    ) -> tuple[Domains, FloatArray, list[FloatArray]]:
+        """One batch: split the open domains with the largest bounds, bound their children, close those
+        proved (or empty), and return the domains still open with their bounds and multipliers."""
+        folded, config, tally, tol = self.folded, self.config, self.tally, self.tol
         order = np.argsort(-open_bound)
         now, rest = order[: config.batch], order[config.batch :]
         parent = open_dom.take(now)
         parent_mu = [mu[now] for mu in open_mu]
-        layer, neuron = _choose(folded, parent, parent_mu, x_lo, x_hi, config)
+        layer, neuron = _choose(folded, parent, parent_mu, self.x_lo, self.x_hi, config)
         kids = _children(folded, parent, layer, neuron)
         tally.splits += len(parent)
         tally.batches += 1
         empty = _infeasible(kids)
-        bound, cand, last = optimise(folded, kids, x_lo, x_hi, steps=config.steps, deadline=deadline)
+        bound, cand, last = optimise(
+            folded, kids, self.x_lo, self.x_hi, steps=config.steps, deadline=self.deadline
+        )
         tally.domains += len(kids)
-        consider(np.vstack([cand, last.x_star]))
+        self.consider(np.vstack([cand, last.x_star]))
         parent_bound = np.concatenate([open_bound[now], open_bound[now]])
         bound = np.minimum(bound, parent_bound)  # a child's domain lies in its parent's
         keep = (~empty) & (bound >= -tol)
         closed = (~empty) & ~keep
         if closed.any():
-            closed_upper = max(closed_upper, float(bound[closed].max()))
-        if leaves is not None and (closed.any() or empty.any()):
-            leaves.append(_Leaves.of(kids, np.flatnonzero(closed | empty)))
-        exact = keep & (_n_unstable(kids) == 0)
-        for i in np.nonzero(exact)[0]:
-            dual = _lp_dual(folded, kids, int(i), box)  # every phase fixed: the domain is one LP
-            if dual is not None and dual < -tol:  # closed by its multipliers: a checked proof
-                keep[i], bound[i] = False, dual
-                closed_upper = max(closed_upper, dual)
-                if leaves is not None:
-                    leaves.append(_Leaves.of(kids, np.array([i])))
-                continue
-            value = exact_leaf(kids, int(i))
-            if value is None:
-                continue  # stays open with its bound; the deadline or the fallback ends it
-            keep[i] = False
-            bound[i] = value
-            leaves = None  # closed by an LP: no checked proof
-            if value >= -tol:
-                undecided = True  # an exact margin in [-tol, tol): undecidable at this tolerance
-            closed_upper = max(closed_upper, value)
+            self.closed_upper = max(self.closed_upper, float(bound[closed].max()))
+        if self.leaves is not None and (closed.any() or empty.any()):
+            self.leaves.append(_Leaves.of(kids, np.flatnonzero(closed | empty)))
+        self._close_exact(kids, keep, bound)
         survivors = np.nonzero(keep)[0]
         rest_dom = open_dom.take(rest)
         open_dom = Domains.concat([rest_dom, kids.take(survivors)])
         open_bound = np.concatenate([open_bound[rest], bound[survivors]])
         open_mu = [np.concatenate([mu[rest], lm[survivors]]) for mu, lm in zip(open_mu, last.mu)]
-    if best_m >= tol:
-        return _Pair("sat", upper, best_x, best_m)
-    final = closed_upper if np.isfinite(closed_upper) else upper
-    if undecided:
-        return _Pair("undecided", final, best_x, best_m)
-    return _Pair("unsat", final, best_x, best_m, leaves, tightened)
+        return open_dom, open_bound, open_mu
+
+    def _close_exact(self, kids: Domains, keep: np.ndarray, bound: FloatArray) -> None:
+        """Close the open children with every phase fixed, each one LP: by its multipliers (a checked
+        proof) or by its exact margin (no checked proof). Updates ``keep`` and ``bound`` in place."""
+        tol = self.tol
+        exact = keep & (_n_unstable(kids) == 0)
+        for i in np.nonzero(exact)[0]:
+            dual = _lp_dual(self.folded, kids, int(i), self.box)  # every phase fixed: the domain is one LP
+            if dual is not None and dual < -tol:  # closed by its multipliers: a checked proof
+                keep[i], bound[i] = False, dual
+                self.closed_upper = max(self.closed_upper, dual)
+                if self.leaves is not None:
+                    self.leaves.append(_Leaves.of(kids, np.array([i])))
+                continue
+            value = self.exact_leaf(kids, int(i))
+            if value is None:
+                continue  # stays open with its bound; the deadline or the fallback ends it
+            keep[i] = False
+            bound[i] = value
+            self.leaves = None  # closed by an LP: no checked proof
+            if value >= -tol:
+                self.undecided = True  # an exact margin in [-tol, tol): undecidable at this tolerance
+            self.closed_upper = max(self.closed_upper, value)
 
 
 def _root_upper(net: Network, box: Box, hs: HalfSpaces) -> float:
@@ -472,7 +556,7 @@ def verify_relu_split(
                 status, reason = Status.TIMEOUT, "time limit reached"
             uppers.append(root_upper(box, hs))
             continue
-        pair = _solve_pair(net, box, hs, options, deadline, config, tally, rng, X)
+        pair = _solve_pair(net, box, hs, options, deadline, config, tally, X)
         if pair.status == "unsat" and proofs is not None:
             r, p = where[len(uppers)]
             if pair.leaves is None:

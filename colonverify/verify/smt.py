@@ -23,7 +23,7 @@ from colonverify.bounds import LayerBounds
 from colonverify.network import Network
 from colonverify.properties.property import Box, HalfSpaces, Property
 from colonverify.verify.common import Deadline, VerifyOptions, relu_masks
-from colonverify.verify.engine import EngineResult
+from colonverify.verify.engine_result import EngineResult
 from colonverify.verify.tighten import tightened_bounds
 from colonverify.verify.verdict import Stats, Status
 

@@ -49,7 +49,7 @@ from colonverify.properties.property import Box, HalfSpaces, Property, Region, r
 from colonverify.rounding import RoundingModel
 from colonverify.verify.attack import Groups, margins, pgd, piece_ascent
 from colonverify.verify.common import Deadline, VerifyOptions
-from colonverify.verify.engine import EngineResult, timeout_reason
+from colonverify.verify.engine_result import EngineResult, timeout_reason
 from colonverify.verify.verdict import Stats, Status
 
 BATCH_ELEMENTS = 1 << 26
@@ -959,20 +959,8 @@ def verify_split(
     margin_upper = max(upper)
     done = [v for v in leaf_deployed if v is not None]
     covered = max(done) - margin_upper if len(done) == len(leaf_deployed) else None
-    unsafe = min(tally.unsafe, 1.0)
-    safe = min(tally.safe, 1.0 - unsafe)
-    violation = {"violated": unsafe, "holds": safe, "undecided": max(0.0, 1.0 - unsafe - safe)}
-    stats = Stats(
-        boxes=tally.boxes,
-        bound_evals=tally.bound_evals,
-        solver_calls=tally.exact_calls,
-        nodes=tally.splits,
-        extra={
-            "max_depth": tally.max_depth,
-            "attack_points": tally.attack_points,
-            "alpha_rows": tally.alpha_rows,
-        },
-    )
+    violation = _violation(tally)
+    stats = _stats(tally)
     if best is not None:
         return EngineResult(Status.SAT, best.x, margin_upper, stats=stats, violation=violation)
     if timed_out:
@@ -984,16 +972,43 @@ def verify_split(
     # every proved leaf is below -(tol + its rounding), so margin_upper + covered < -tol (a guard)
     beyond = covered is not None and margin_upper < -(options.tolerance + covered)
     if tally.near_zero > 0 or undecided or tally.unsafe > 0 or not beyond:
-        if tally.near_zero > 0:
-            why = f"near-zero margin: a sampled input has margin {tally.best_sampled:.3g} (within tolerance)"
-        elif undecided:
-            why = "the exact engine could not settle a small box"
-        elif tally.unsafe > 0:  # bounds say violated but no float64 point confirmed it
-            why = "bounds prove a violation but no sampled input confirmed it"
-        else:  # unreachable up to float rounding of the sum
-            why = "the proved margin is not below the tolerance plus the rounding bound"
+        why = _unknown_reason(tally, undecided)
         return EngineResult(Status.UNKNOWN, tally.best_x, margin_upper, why, stats, violation, covered)
     violation = {"violated": 0.0, "holds": 1.0, "undecided": 0.0}
     done_proofs = [pr for pr in proofs if pr is not None]
     proof = done_proofs if len(done_proofs) == len(proofs) else None
     return EngineResult(Status.UNSAT, tally.best_x, margin_upper, "", stats, violation, covered, proof)
+
+
+def _violation(tally: _Tally) -> dict[str, float]:
+    """The shares of the precondition proved violated, proved to hold and left undecided."""
+    unsafe = min(tally.unsafe, 1.0)
+    safe = min(tally.safe, 1.0 - unsafe)
+    return {"violated": unsafe, "holds": safe, "undecided": max(0.0, 1.0 - unsafe - safe)}
+
+
+def _stats(tally: _Tally) -> Stats:
+    """What the search did, as the verdict's statistics."""
+    return Stats(
+        boxes=tally.boxes,
+        bound_evals=tally.bound_evals,
+        solver_calls=tally.exact_calls,
+        nodes=tally.splits,
+        extra={
+            "max_depth": tally.max_depth,
+            "attack_points": tally.attack_points,
+            "alpha_rows": tally.alpha_rows,
+        },
+    )
+
+
+def _unknown_reason(tally: _Tally, undecided: bool) -> str:
+    """Why a completed search with no counterexample proves nothing (the first reason that applies)."""
+    if tally.near_zero > 0:
+        return f"near-zero margin: a sampled input has margin {tally.best_sampled:.3g} (within tolerance)"
+    if undecided:
+        return "the exact engine could not settle a small box"
+    if tally.unsafe > 0:  # bounds say violated but no float64 point confirmed it
+        return "bounds prove a violation but no sampled input confirmed it"
+    # unreachable up to float rounding of the sum
+    return "the proved margin is not below the tolerance plus the rounding bound"

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import csv
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from inprocess import run_main
 from nets import random_network
 from typer.testing import CliRunner
 
@@ -109,12 +109,7 @@ def test_a_hard_query_on_two_jobs_keeps_to_its_timeout(tmp_path: Path) -> None:
 
 def test_jobs_below_one_is_a_usage_error() -> None:
     model = ROOT / "models" / "pool" / "lppo" / "lppo_colon3_s000.onnx"
-    proc = subprocess.run(
-        [sys.executable, "-m", "colonverify", "check", str(model), "--jobs", "0"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    proc = run_main(["check", str(model), "--jobs", "0"])
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert (
         proc.returncode == 2 and len(lines) == 1 and lines[0].startswith("error: ") and "--jobs" in lines[0]

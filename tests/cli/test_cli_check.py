@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from inprocess import run_main
 from typer.testing import CliRunner
 
 from colonverify.cli import app
@@ -113,16 +113,14 @@ def test_timeout_exit_3(tmp_path):
     if not net.exists():
         pytest.skip("shared benchmarks not available")
     result = runner.invoke(
-        app, ["check", str(net), "-p", str(prop), "--method", "milp", "--timeout", "0.5", "--json"]
+        app, ["check", str(net), "-p", str(prop), "--method", "milp", "--timeout", "0.25", "--json"]
     )
     assert result.exit_code == 3
     assert json.loads(result.stdout)["results"][0]["status"] == "timeout"
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "colonverify", *args], capture_output=True, text=True, timeout=120
-    )
+    return run_main(args)
 
 
 BAD_VNNLIB = (

@@ -4,12 +4,11 @@ model's input size in ``check`` and ``select`` (16: the 4x4 ones, 64: ``properti
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from inprocess import run_main
 from typer.testing import CliRunner
 
 from colonverify.cli import app
@@ -55,9 +54,7 @@ def test_check_of_a_16_input_model_still_uses_the_4x4_properties(tmp_path):
 
 def test_a_model_of_no_shipped_grid_needs_p(tmp_path):
     model = _centre_model(tmp_path / "m36.onnx", 36)
-    proc = subprocess.run(
-        [sys.executable, "-m", "colonverify", "check", str(model)], capture_output=True, text=True, timeout=60
-    )
+    proc = run_main(["check", str(model)])
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.splitlines() == [
         f"error: {model}: the network has 36 inputs, and the shipped colon properties are for 16 (4x4) or "
@@ -92,6 +89,7 @@ def test_select_of_a_pool_mixing_grids_selects_the_main_grid_and_names_the_other
     assert f"colonverify select {(pool / 'wide').as_posix()}" in " ".join(result.stderr.split())
 
 
+@pytest.mark.slow  # verifies the 24 shipped policies (seconds); the rule is the mixing-grids test's above
 def test_select_of_the_shipped_models_folder_runs_the_4x4_pool(tmp_path):
     result = runner.invoke(app, ["select", "models/", "--json", "--store", str(tmp_path / "s.db")])
     assert result.exit_code == 0, result.output

@@ -66,8 +66,15 @@ def test_a_pipe_closed_after_the_first_line_exits_141_quietly(args, tmp_path):
     "args",
     [
         ["check", "models/pool/lppo/lppo_colon3_s000.onnx", "properties/theta_down.vnnlib"],
-        ["check", "models/pool/lppo/lppo_colon3_s000.onnx", "properties/theta_down.vnnlib", "--json"],
-        ["select", "models/pool8", "--json", "--workers", "0", "--store", "{tmp}/r.sqlite"],
+        # the JSON printers: a process each (a third of a second or more), run with -m slow
+        pytest.param(
+            ["check", "models/pool/lppo/lppo_colon3_s000.onnx", "properties/theta_down.vnnlib", "--json"],
+            marks=pytest.mark.slow,
+        ),
+        pytest.param(
+            ["select", "models/pool8", "--json", "--workers", "0", "--store", "{tmp}/r.sqlite"],
+            marks=pytest.mark.slow,
+        ),
         ["sim", "run", "--episodes", "1"],
         ["--version"],
         ["--help"],

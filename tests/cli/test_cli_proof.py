@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import subprocess
-import sys
 from pathlib import Path
+
+from inprocess import run_main
 
 ROOT = Path(__file__).resolve().parents[2]
 MODEL = ROOT / "models" / "pool" / "lppo_cert" / "lppo_colon3_s002.onnx"
@@ -13,7 +14,7 @@ PROPS = ROOT / "properties"
 
 
 def _run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "colonverify", *args], capture_output=True, text=True)
+    return run_main(args)
 
 
 def test_certificates_are_written_and_rechecked(tmp_path):

@@ -15,8 +15,8 @@ from typer.testing import CliRunner
 from colonverify.cli import app
 from colonverify.loaders.onnx import save_onnx
 from colonverify.network import Affine, Network
-from colonverify.report import counterexample_summary
 from colonverify.verify.verdict import Counterexample, Status, Verdict
+from colonverify.verify.verdict_text import counterexample_summary
 
 THETA_UP = Path(__file__).resolve().parents[2] / "properties" / "theta_up.vnnlib"
 

@@ -6,11 +6,11 @@ import os
 import re
 import shutil
 import subprocess
-import sys
 from decimal import Decimal
 from pathlib import Path
 
 import pytest
+from inprocess import run_main
 
 from colonverify.cli._output import Column, common_prefix_labels, model_names, print_table
 from colonverify.numbers import percent_ceil, percent_floor
@@ -22,16 +22,8 @@ POOL8 = ROOT / "models" / "pool8"
 
 
 def run_piped(*args: str, cwd: Path = ROOT, columns: int = 80) -> subprocess.CompletedProcess:
-    """``colonverify ARGS`` with stdout a pipe (not a terminal) and ``COLUMNS`` set."""
-    env = {**os.environ, "COLUMNS": str(columns), "OPENBLAS_NUM_THREADS": "1"}
-    return subprocess.run(
-        [sys.executable, "-m", "colonverify", *args],
-        cwd=cwd,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    """``colonverify ARGS`` with stdout not a terminal (as a pipe) and ``COLUMNS`` set (in this process)."""
+    return run_main(args, cwd=cwd, env={"COLUMNS": str(columns)})
 
 
 def assert_fits(text: str, width: int = 80) -> None:
@@ -117,7 +109,8 @@ def pool8(tmp_path_factory) -> Path:
 
 
 def test_select_at_80_columns_piped_names_every_model_and_property(pool8: Path) -> None:
-    proc = run_piped("select", str(pool8), "--no-progress", "-p", str(ROOT / "properties" / "grid8"))
+    grid8 = str(ROOT / "properties" / "grid8")
+    proc = run_piped("select", str(pool8), "--no-progress", "--workers", "0", "-p", grid8)
     assert proc.returncode == 0, proc.stderr
     assert_fits(proc.stdout)
     for model in pool8.rglob("*.onnx"):
@@ -130,7 +123,7 @@ def test_select_at_80_columns_piped_names_every_model_and_property(pool8: Path) 
 def test_check_at_80_columns_shows_the_counterexample_as_its_image() -> None:
     model = ROOT / "models" / "pool" / "lppo" / "lppo_colon3_s001.onnx"
     proc = run_piped("check", str(model), "-p", str(ROOT / "properties" / "theta_up.vnnlib"), "--count",
-                     "--count-timeout", "2")  # fmt: skip
+                     "--count-timeout", "0.5")  # fmt: skip
     assert proc.returncode == 1, proc.stderr
     assert_fits(proc.stdout)
     grid = [line for line in proc.stdout.splitlines() if re.fullmatch(r"  (\d\.\d\d ){3}\d\.\d\d", line)]

@@ -1,5 +1,9 @@
 """Running the real ``colonverify`` entry point and checking the CLI contract on its result.
 
+``cli`` runs the console entry point (``colonverify.cli.main``, what ``python -m colonverify`` runs) in this
+process, which spares each probe an interpreter start-up; the probes of processes (a kill, an interrupt,
+orphaned workers) start a real one with ``start_tagged``.
+
 The contract: exit 0 / 1 / 2 (bad input: exactly one ``error:`` line on stderr, nothing written) / 3 / 4;
 never a traceback; warnings are ``warning:`` lines; nothing lands outside the given paths (``$HOME`` is a
 fresh folder in every probe) and no ``.NAME.tmp`` file is left behind.
@@ -16,6 +20,7 @@ import uuid
 from pathlib import Path
 
 import numpy as np
+from inprocess import run_main
 
 from colonverify.loaders.onnx import save_onnx
 from colonverify.network import Affine, Network
@@ -47,16 +52,13 @@ def env_for(home: Path, tag: str | None = None) -> dict[str, str]:
 
 
 def cli(args: list[str], home: Path, cwd: Path, timeout: float = 60) -> subprocess.CompletedProcess:
-    """``python -m colonverify ARGS`` with ``$HOME`` = ``home``."""
+    """``colonverify ARGS`` in ``cwd`` with the environment of ``env_for(home)``, in this process
+    (``timeout`` bounds a real process only: an in-process run is bounded by the test's own)."""
     home.mkdir(parents=True, exist_ok=True)
-    return subprocess.run(
-        [sys.executable, "-m", "colonverify", *args],
-        cwd=cwd,
-        env=env_for(home),
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    env = env_for(home)
+    overrides: dict[str, str | None] = {k: None for k in os.environ if k not in env}
+    overrides.update(env)
+    return run_main(args, cwd=cwd, env=overrides)
 
 
 def stderr_lines(proc: subprocess.CompletedProcess) -> list[str]:

@@ -11,7 +11,7 @@ from onnx import TensorProto, helper, numpy_helper
 
 from colonverify.errors import ModelLoadError
 from colonverify.loaders import load_model
-from colonverify.loaders.onnx import VARIABLE_OPS
+from colonverify.loaders.onnx import _RULES, VARIABLE_OPS
 
 N_IN = 6
 
@@ -291,3 +291,8 @@ def test_model_that_onnxruntime_cannot_run_is_a_load_error(tmp_path, rng):
     onnx.save(model, str(path))
     with pytest.raises(ModelLoadError, match="onnxruntime"):
         load_model(path)
+
+
+def test_every_variable_operator_has_exactly_one_rule() -> None:
+    """The converter's table of per-operator rules covers ``VARIABLE_OPS`` and nothing else."""
+    assert set(_RULES) == VARIABLE_OPS

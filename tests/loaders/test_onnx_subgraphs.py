@@ -9,14 +9,13 @@ from its centre and corners, so a loader that folds the node on a zero input hid
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import onnx
 import onnxruntime as ort
 import pytest
+from inprocess import run_main
 from onnx import TensorProto, helper, numpy_helper
 from typer.testing import CliRunner
 
@@ -266,12 +265,7 @@ def test_check_never_proves_a_model_with_a_hidden_violation(tmp_path, variant):
 def test_the_cli_refuses_an_if_that_reads_the_input(tmp_path):
     nodes, inits, _ = _if_outer(np.random.default_rng(0))
     path = _save(tmp_path / "if.onnx", nodes, inits)
-    done = subprocess.run(
-        [sys.executable, "-m", "colonverify", "check", str(path), "-p", str(THETA_UP)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    done = run_main(["check", str(path), "-p", str(THETA_UP)])
     assert done.returncode == 2, done.stdout + done.stderr
     assert "holds" not in done.stdout + done.stderr
     assert "If (gate" in done.stderr and "Traceback" not in done.stderr

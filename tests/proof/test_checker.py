@@ -27,10 +27,19 @@ PROPS = {n: load_property(ROOT / "properties" / f"theta_{n}.vnnlib") for n in ("
 
 
 @pytest.fixture(scope="module")
-def proved():
-    """A shipped certified policy, theta_down (a proof of some two thousand leaves) and its verdict."""
+def shipped():
+    """A shipped certified policy and its verdict under the default options on each colon property."""
     model = load_model(POLICY)
-    v = verify(model, PROPS["down"], VerifyOptions(method="split"))
+    return model, {name: verify(model, prop) for name, prop in PROPS.items()}
+
+
+@pytest.fixture(scope="module")
+def proved(shipped):
+    """A shipped certified policy, theta_down (a proof of some two thousand leaves) and its verdict."""
+    model, verdicts = shipped
+    v = verdicts["down"]
+    if v.method != "split":  # the default's verdict is reused when it is the split engine's (verified once)
+        v = verify(model, PROPS["down"], VerifyOptions(method="split"))
     assert v.status is Status.UNSAT and v.certificate is not None and v.checked.accepted
     return model, PROPS["down"], v.certificate
 
@@ -43,10 +52,9 @@ def _with_region(cert: Certificate, **changes) -> Certificate:
     return replace(cert, regions=(replace(cert.regions[0], **changes),))
 
 
-def test_every_holds_on_a_shipped_policy_carries_an_accepted_certificate():
-    model = load_model(POLICY)
-    for name, prop in PROPS.items():
-        v = verify(model, prop)
+def test_every_holds_on_a_shipped_policy_carries_an_accepted_certificate(shipped):
+    _, verdicts = shipped
+    for name, v in verdicts.items():
         assert v.status is Status.UNSAT, (name, v.reason)
         assert v.checked.accepted and v.checked.worst < 0
         assert v.to_json()["proof"]["checked"] is True

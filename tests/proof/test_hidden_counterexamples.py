@@ -97,16 +97,21 @@ def _safe_random(rng: np.random.Generator, sizes: list[int]) -> Network:
 CASES = list(_cases())
 
 
+TIMEOUT = 8.0  # each engine's budget in the full grid (``-m slow``)
+FAST_TIMEOUT = 0.25  # the fast suite's one case: every engine's root bound and first pieces, not the search
+
 GRID = [
-    pytest.param(name, net, fmt, id=f"{fmt}-{name}",
-                 marks=() if (fmt, name) == ("onnx", CASES[0][0]) else pytest.mark.slow)
-    for name, net in CASES
-    for fmt in ("onnx", "torchscript", "state_dict", "sb3", "network")
-]  # fmt: skip
+    pytest.param(CASES[0][0], CASES[0][1], "onnx", FAST_TIMEOUT, id=f"onnx-{CASES[0][0]}-{FAST_TIMEOUT:g}s"),
+    *(
+        pytest.param(name, net, fmt, TIMEOUT, id=f"{fmt}-{name}", marks=pytest.mark.slow)
+        for name, net in CASES
+        for fmt in ("onnx", "torchscript", "state_dict", "sb3", "network")
+    ),
+]
 
 
-@pytest.mark.parametrize("name,net,fmt", GRID)
-def test_a_hidden_violation_is_never_proved_safe(name, net, fmt, tmp_path):
+@pytest.mark.parametrize("name,net,fmt,timeout", GRID)
+def test_a_hidden_violation_is_never_proved_safe(name, net, fmt, timeout, tmp_path):
     rng = np.random.default_rng(sum(map(ord, name + fmt)))
     box = UP.regions[0].box
     c = box.lo + rng.uniform(0.17, 0.83, box.dim) * (box.hi - box.lo)
@@ -145,7 +150,7 @@ def test_a_hidden_violation_is_never_proved_safe(name, net, fmt, tmp_path):
         pts = np.vstack([c, far[:64]])
         np.testing.assert_allclose(model.network.forward(pts), bumped.forward(pts), rtol=1e-4, atol=1e-3)
     for method in ("auto", "split", "relu-split", "milp"):
-        v = verify(model, UP, VerifyOptions(method=method, timeout=8))
+        v = verify(model, UP, VerifyOptions(method=method, timeout=timeout))
         assert v.status is not Status.UNSAT, (fmt, method, v.reason)
         if v.status is Status.SAT:
             assert np.abs(v.counterexample.x - c).sum() <= eps * 1.01

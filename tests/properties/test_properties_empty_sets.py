@@ -7,12 +7,11 @@ region at all. Both are reported with the file and the line, and the CLI exits 2
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from inprocess import run_main
 
 from colonverify.errors import PropertyParseError
 from colonverify.loaders.onnx import save_onnx
@@ -96,12 +95,7 @@ def test_the_cli_exits_2_with_one_error_line(tmp_path, replace, expected):
         model,
     )
     load_property(THETA_UP)  # the unedited file is fine
-    proc = subprocess.run(
-        [sys.executable, "-m", "colonverify", "check", str(model), "-p", str(bad)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = run_main(["check", str(model), "-p", str(bad)])
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr

@@ -46,7 +46,12 @@ def write_model(folder: Path, name: str, seed: int, safe: bool = False, sidecar:
 def tiny_pool(tmp_path: Path) -> Path:
     """pool/ppo: two unsafe models with sidecars; pool/lppo: two safe ones with sidecars; pool/extra: one
     safe model without a sidecar."""
-    pool = tmp_path / "pool"
+    return make_tiny_pool(tmp_path)
+
+
+def make_tiny_pool(folder: Path) -> Path:
+    """The ``tiny_pool`` fixture's pool, written to ``folder/pool`` (for fixtures of a wider scope)."""
+    pool = folder / "pool"
     for s in range(2):
         write_model(
             pool / "ppo",

@@ -5,10 +5,9 @@ from __future__ import annotations
 
 import html
 import re
-from pathlib import Path
 
 import pytest
-from conftest import write_model
+from conftest import make_tiny_pool, write_model
 from typer.testing import CliRunner
 
 from colonverify.cli import app
@@ -18,8 +17,11 @@ runner = CliRunner()
 MARGINS = {"theta_up": -0.0008161269185373854, "theta_down": -0.00048283817884620106}
 
 
-@pytest.fixture
-def report_page(tiny_pool: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> str:
+@pytest.fixture(scope="module")
+def report_page(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """The report of a tiny pool with a certified policy (written once for the tests of this module)."""
+    tmp_path = tmp_path_factory.mktemp("report")
+    tiny_pool = make_tiny_pool(tmp_path)
     write_model(
         tiny_pool / "lppo_cert",
         "lppo_s0",
@@ -37,9 +39,10 @@ def report_page(tiny_pool: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
             "normalized_distance": 1.0,
         },
     )
-    monkeypatch.chdir(tmp_path)  # the tables name models from here: pool/ppo/..., relative paths say ppo/...
     out = tmp_path / "rep"
-    result = runner.invoke(app, ["select", str(tiny_pool), "--workers", "0", "--report", str(out)])
+    with pytest.MonkeyPatch.context() as monkeypatch:
+        monkeypatch.chdir(tmp_path)  # the tables name models from here: pool/ppo/..., relative: ppo/...
+        result = runner.invoke(app, ["select", str(tiny_pool), "--workers", "0", "--report", str(out)])
     assert result.exit_code == 0, result.output
     return (out / "report.html").read_text()
 

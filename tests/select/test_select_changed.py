@@ -20,7 +20,7 @@ from colonverify.cli import app
 from colonverify.errors import UsageError
 from colonverify.properties import load_properties
 from colonverify.select import discover, ranked_safe, run, select_pool
-from colonverify.select.export import certificate, export_selected
+from colonverify.select.deploy import certificate, export_selected
 from colonverify.verify import VerifyOptions
 
 runner = CliRunner()

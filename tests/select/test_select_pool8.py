@@ -38,7 +38,9 @@ def test_the_8x8_pool_is_complete():
 
 
 def test_select_decides_the_8x8_pool_as_milp_does(tmp_path):
-    result = CliRunner().invoke(app, ["select", str(POOL8), "--json", "--store", str(tmp_path / "s.sqlite")])
+    # in this process (--workers 0): the verdicts are the point here; test_select_cli.py runs the workers
+    args = ["select", str(POOL8), "--json", "--workers", "0", "--store", str(tmp_path / "s.sqlite")]
+    result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output  # the certified policies are safe
     doc = json.loads(result.stdout)
     got = {

@@ -28,7 +28,7 @@ from colonverify.train.certify import (
     poly_margin,
     repair_policy,
 )
-from colonverify.train.export import actor_to_network, network_to_actor
+from colonverify.train.onnx_export import actor_to_network, network_to_actor
 from colonverify.verify import VerifyOptions, verify
 
 PROPS = [p for _, p in load_properties(None)]
@@ -181,7 +181,7 @@ def test_train_property_options_need_certify(tmp_path):
 @pytest.mark.slow
 def test_a_damaged_sidecar_means_the_seed_is_trained_again(tmp_path):
     from colonverify.train.config import TrainConfig
-    from colonverify.train.pool import run_pool
+    from colonverify.train.seeds import run_pool
 
     base = TrainConfig(algo="ppo", total_timesteps=256, eval_episodes=1)
     first = run_pool(base, [0], tmp_path, workers=1, show_progress=False)

@@ -12,11 +12,11 @@ from typer.testing import CliRunner
 from colonverify.cli import app
 from colonverify.executor import Display
 from colonverify.network import Affine, Network
-from colonverify.train import certificate, pool
+from colonverify.train import certificate, seeds
 from colonverify.train.certificate import exact_certificate
 from colonverify.train.certify import CertifyConfig, certify_steps
 from colonverify.train.config import TrainConfig
-from colonverify.train.export import network_to_actor
+from colonverify.train.onnx_export import network_to_actor
 
 runner = CliRunner()
 PHASE_TIMES = ("exact_check", "repair", "repair_checks", "patch", "proof_check")
@@ -80,8 +80,8 @@ def test_a_member_reports_its_certify_phases_and_its_patches(tmp_path):
         property_loss=None,
     )  # fmt: skip
     seen: list = []
-    doc = pool.finish_member(result, cfg, tmp_path, lambda *report: seen.append(report))
-    name = pool.pool_name(cfg.algo, cfg.colon, cfg.seed)
+    doc = seeds.finish_member(result, cfg, tmp_path, lambda *report: seen.append(report))
+    name = seeds.pool_name(cfg.algo, cfg.colon, cfg.seed)
     total = certify_steps(cc) + 1
     assert seen[:2] == [
         (f"certifying {name}: exact check", 0, total, None),
@@ -89,12 +89,12 @@ def test_a_member_reports_its_certify_phases_and_its_patches(tmp_path):
     ]
     evaluating = f"evaluating {name}"
     assert seen[-2:] == [(evaluating, total - 1, total, None), (evaluating, total, total, None)]
-    assert {pool.phase_member(channel) for channel, *_ in seen} == {name}
+    assert {seeds.phase_member(channel) for channel, *_ in seen} == {name}
     # two Adam steps of 1e-3 cannot undo a lead of 1.0 for "down": the patch fallback proves it
     assert doc["repair_rounds"] == 1 and doc["certified"] and doc["patched"] and doc["patches"] >= 1
     assert (f"certifying {name}: patching", total - 2, total, None) in seen
     side = json.loads((tmp_path / f"{name}.json").read_text())
-    assert pool.SeedOutcome(cfg.seed, name, "trained", side).certification == {
+    assert seeds.SeedOutcome(cfg.seed, name, "trained", side).certification == {
         "certified": True,
         "repair_rounds": 1,
         "patches": doc["patches"],
@@ -103,18 +103,18 @@ def test_a_member_reports_its_certify_phases_and_its_patches(tmp_path):
 
 def test_an_old_sidecar_without_a_patch_count_still_reports_what_it_can():
     def outcome(**side):
-        return pool.SeedOutcome(0, "x", "skipped", side).certification
+        return seeds.SeedOutcome(0, "x", "skipped", side).certification
 
     assert outcome(certified=True, repair_rounds=0, patched=False) == {
         "certified": True, "repair_rounds": 0, "patches": 0,
     }  # fmt: skip
     assert outcome(certified=False, repair_rounds=8, patched=True)["patches"] is None
-    assert outcome(success_rate=1.0) == dict.fromkeys(pool.CERTIFY_FIELDS)
+    assert outcome(success_rate=1.0) == dict.fromkeys(seeds.CERTIFY_FIELDS)
 
 
 def test_the_phase_lines_are_transient_and_outside_the_overall_count():
     with Display("pool", total=10) as bar:
-        phases = pool._PhaseLines(bar)
+        phases = seeds._PhaseLines(bar)
         overall = bar.progress.tasks[0]
         phases.update("lppo_colon3_s000", 4, 10, {"ret": 1.0})  # a training channel: the Display's
         assert overall.completed == 4 and len(bar.progress.tasks) == 2
@@ -129,7 +129,7 @@ def test_the_phase_lines_are_transient_and_outside_the_overall_count():
         phases.end(["lppo_colon3_s001"])  # its job ended (e.g. failed): gone, and late reports ignored
         phases.update("evaluating lppo_colon3_s001", 3, 4)
         assert len(bar.progress.tasks) == 2 and overall.completed == 4
-    disabled = pool._PhaseLines(Display("pool", total=10, enabled=False))
+    disabled = seeds._PhaseLines(Display("pool", total=10, enabled=False))
     disabled.update("certifying lppo_colon3_s000: exact check", 0, 4)  # --no-progress: nothing
     assert disabled.tasks == {}
 

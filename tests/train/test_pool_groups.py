@@ -17,9 +17,9 @@ import pytest
 
 from colonverify.cli.train import check_device, parse_population
 from colonverify.errors import UsageError
-from colonverify.train import pool
+from colonverify.train import seeds
 from colonverify.train.config import PPOConfig, TrainConfig
-from colonverify.train.pool import (
+from colonverify.train.seeds import (
     is_finished,
     pool_name,
     population_size,
@@ -62,8 +62,8 @@ def stand_in(monkeypatch: pytest.MonkeyPatch, fail: set[int] | None = None, auto
     return calls
 
 
-def names(seeds: list[int]) -> list[str]:
-    return [pool_name(TINY.algo, TINY.colon, s) for s in seeds]
+def names(seed_list: list[int]) -> list[str]:
+    return [pool_name(TINY.algo, TINY.colon, s) for s in seed_list]
 
 
 def test_groups_of_k_write_every_member_like_solo_training(tmp_path, monkeypatch) -> None:
@@ -98,26 +98,26 @@ def test_a_group_reports_progress_on_one_channel_for_all_its_members(tmp_path, m
     )
     assert [o.status for o in outcomes] == ["trained", "trained"]
     channel = pool_name(TINY.algo, TINY.colon, 4) + "..s005 (2 seeds, mean)"
-    assert [s for s in seen if pool.phase_member(s[0]) is None] == [(channel, 512, 512)]  # both members
+    assert [s for s in seen if seeds.phase_member(s[0]) is None] == [(channel, 512, 512)]  # both members
     # then each member's evaluation on a phase channel of its own, ended by done == total
     a, b = (f"evaluating {n}" for n in names([4, 5]))
-    assert [s for s in seen if pool.phase_member(s[0])] == [(a, 0, 1), (a, 1, 1), (b, 0, 1), (b, 1, 1)]
+    assert [s for s in seen if seeds.phase_member(s[0])] == [(a, 0, 1), (a, 1, 1), (b, 0, 1), (b, 1, 1)]
 
 
 @pytest.mark.slow
 def test_a_killed_group_resumes_its_unfinished_members(tmp_path, monkeypatch) -> None:
     calls = stand_in(monkeypatch)
-    finish = pool.finish_member
+    finish = seeds.finish_member
 
     def killed_at_seed_1(result, config, out, progress=None):
         if config.seed == 1:
             raise KeyboardInterrupt  # Ctrl-C after member 0 was written, before member 1
         return finish(result, config, out, progress)
 
-    monkeypatch.setattr(pool, "finish_member", killed_at_seed_1)
+    monkeypatch.setattr(seeds, "finish_member", killed_at_seed_1)
     with pytest.raises(KeyboardInterrupt):
         run_pool(TINY, [0, 1], tmp_path, workers=1, show_progress=False, population=2)
-    monkeypatch.setattr(pool, "finish_member", finish)
+    monkeypatch.setattr(seeds, "finish_member", finish)
     assert is_finished(tmp_path, names([0])[0]) and not is_finished(tmp_path, names([1])[0])
     assert not list(tmp_path.glob("*.tmp"))
     again = run_pool(TINY, [0, 1, 2, 3], tmp_path, workers=1, show_progress=False, population=2)
@@ -135,14 +135,14 @@ def test_a_failed_group_fails_its_members_only(tmp_path, monkeypatch) -> None:
 
 def test_a_member_that_fails_to_finish_does_not_lose_the_others(tmp_path, monkeypatch) -> None:
     stand_in(monkeypatch)
-    finish = pool.finish_member
+    finish = seeds.finish_member
 
     def broken_export(result, config, out, progress=None):
         if config.seed == 0:
             raise ValueError("NaN in the actor")
         return finish(result, config, out, progress)
 
-    monkeypatch.setattr(pool, "finish_member", broken_export)
+    monkeypatch.setattr(seeds, "finish_member", broken_export)
     outcomes = run_pool(TINY, [0, 1], tmp_path, workers=1, show_progress=False, population=2)
     assert [(o.status, o.error) for o in outcomes] == [
         ("failed", "ValueError: NaN in the actor"),

@@ -296,7 +296,7 @@ def test_certify_member_depends_only_on_seed_and_k():
 
 
 def test_results_are_plain_agents_with_train_curves(tmp_path):
-    from colonverify.train.export import export_onnx
+    from colonverify.train.onnx_export import export_onnx
 
     calls = []
     configs = [replace(TINY, seed=s, total_timesteps=512) for s in (0, 1)]

@@ -153,7 +153,7 @@ def test_train_population_groups_end_to_end(tmp_path, monkeypatch):
 
 
 def test_train_help_shows_the_population_default():
-    from colonverify.train.pool import DEFAULT_POPULATION
+    from colonverify.train.seeds import DEFAULT_POPULATION
 
     result = runner.invoke(app, ["train", "--help"], env={"COLUMNS": "200"})
     assert "--population" in result.stdout and "--device" in result.stdout

@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from colonverify.loaders import load_model
-from colonverify.train.export import actor_to_network, export_onnx
+from colonverify.train.onnx_export import actor_to_network, export_onnx
 from colonverify.train.policy import ActorCritic
 
 

@@ -10,7 +10,7 @@ from suite import fast_and_slow
 
 from colonverify.errors import UsageError
 from colonverify.train.config import PPOConfig, TrainConfig
-from colonverify.train.pool import is_finished, parse_seeds, pool_name, run_pool, train_one
+from colonverify.train.seeds import is_finished, parse_seeds, pool_name, run_pool, train_one
 
 TINY = TrainConfig(
     algo="lppo",

@@ -13,7 +13,7 @@ from colonverify.properties.vnnlib import parse_vnnlib
 from colonverify.verify import VerifyOptions, verify
 from colonverify.verify.isolate import KILL_SLACK
 
-TIMEOUT = 2.0
+TIMEOUT = 0.25  # the deadline is what is tested, not the search: each case costs about this much
 SLACK = KILL_SLACK + 1.5  # the kill, plus process start and the replay of the best point
 
 
@@ -28,7 +28,7 @@ def _wide_network(sizes: tuple[int, ...] = (16, 512, 512, 512, 5)) -> Network:
 
 
 def _hard_property():
-    """A gap the network comes close to but (almost surely) never reaches: no engine settles it in 2 s."""
+    """A gap the network comes close to but (almost surely) never reaches: no engine settles it in 0.25 s."""
     decl = "".join(f"(declare-const X_{i} Real)\n" for i in range(16))
     decl += "".join(f"(declare-const Y_{j} Real)\n" for j in range(5))
     box = "".join(f"(assert (>= X_{i} 0.0))\n(assert (<= X_{i} 1.0))\n" for i in range(16))
@@ -116,7 +116,7 @@ def test_an_exact_engine_child_that_dies_or_raises_is_an_unknown_with_the_reason
     import importlib
     import os
 
-    facade = importlib.import_module("colonverify.verify")
+    dispatch = importlib.import_module("colonverify.verify.dispatch")
     from colonverify.verify.common import Deadline
     from colonverify.verify.isolate import run_isolated
 
@@ -128,7 +128,7 @@ def test_an_exact_engine_child_that_dies_or_raises_is_an_unknown_with_the_reason
 
         return run
 
-    monkeypatch.setattr(facade, "engine", broken)
+    monkeypatch.setattr(dispatch, "engine", broken)
     net, prop = _wide_network((16, 8, 5)), _hard_property()
     result = run_isolated("milp", net, prop, VerifyOptions(), Deadline(10))
     assert result.status.value == "unknown"

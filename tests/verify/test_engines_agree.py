@@ -66,7 +66,7 @@ def test_split_agrees_with_smt(seed):
     assert split.status == smt.status, (smt, split)
 
 
-@pytest.mark.parametrize("seed", fast_and_slow(range(25), fast={0, 3}))
+@pytest.mark.parametrize("seed", fast_and_slow(range(25), fast={3, 10}))
 def test_split_agrees_with_milp_near_the_boundary(seed):
     """Optimal margin shifted to -1e-4 / +1e-4: UNSAT / SAT for both; within the tolerance: never UNSAT."""
     net, prop = _case(seed)

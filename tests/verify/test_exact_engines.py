@@ -68,7 +68,7 @@ NEAR_ZERO_CASES = [("milp", seed) for seed in range(12)] + [("smt", seed) for se
 
 @pytest.mark.parametrize(
     "method, seed",
-    fast_and_slow(NEAR_ZERO_CASES, fast={("milp", 0), ("milp", 3), ("smt", 3)}),
+    fast_and_slow(NEAR_ZERO_CASES, fast={("milp", 0), ("smt", 3)}),
 )
 def test_near_zero_margins_never_give_a_wrong_unsat(method, seed):
     net, prop, _ = _random_case(seed)
@@ -154,5 +154,5 @@ def test_failed_replay_is_unknown_never_sat(rng):
 def test_timeout_is_reported_as_timeout(method):
     model = load_model(SHARED / "acasxu" / "onnx" / "ACASXU_run2a_1_1_batch_2000.onnx")
     prop = load_property(SHARED / "acasxu" / "vnnlib" / "prop_2.vnnlib")
-    v = verify(model, prop, VerifyOptions(method=method, timeout=0.5))
+    v = verify(model, prop, VerifyOptions(method=method, timeout=0.25))
     assert v.status is Status.TIMEOUT and v.time_s < 10

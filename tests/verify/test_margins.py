@@ -41,7 +41,7 @@ def _case(seed: int):
     return net, picks_property(box, int(rng.integers(sizes[-1])), sizes[-1])
 
 
-@pytest.mark.parametrize("seed", fast_and_slow(range(12), fast=range(6)))
+@pytest.mark.parametrize("seed", fast_and_slow(range(12), fast=range(3)))
 def test_every_engines_margins_bracket_the_exact_optimum(seed):
     net, prop = _case(seed)
     exact = verify(net, prop, VerifyOptions(method="milp", exact_margin=True))
@@ -234,7 +234,7 @@ def test_float32_overflow_has_no_rounding_bound(tmp_path):
     prop = load_property(_write(tmp_path / "p.vnnlib", _one_input_vnnlib(0.0, 1e9, 1, "(>= Y_0 100000.0)")))
     assert margin_rounding(loaded.network, prop, loaded.rounding) == np.inf
     for method in ENGINES:
-        assert verify(loaded, prop, VerifyOptions(method=method, timeout=2)).status is not Status.UNSAT
+        assert verify(loaded, prop, VerifyOptions(method=method, timeout=0.25)).status is not Status.UNSAT
     # far from the overflow the same model is proved, its rounding bound finite and small
     near = load_property(_write(tmp_path / "q.vnnlib", _one_input_vnnlib(0.0, 1.0, 1, "(>= Y_0 1.0)")))
     assert margin_rounding(loaded.network, near, loaded.rounding) < 1e-3

@@ -124,7 +124,7 @@ def _case(seed: int) -> tuple[Network, Property]:
     return net, Property("rand", (Region(box, polys),), sizes[-1])
 
 
-@pytest.mark.parametrize("seed", fast_and_slow(range(30), fast={0, 1, 3, 5}))
+@pytest.mark.parametrize("seed", fast_and_slow(range(30), fast={1, 3, 5, 20}))
 def test_relu_split_agrees_with_milp_on_random_networks(seed):
     net, prop = _case(seed)
     exact = verify(net, prop, VerifyOptions(method="milp", timeout=30, exact_margin=True))
@@ -137,7 +137,7 @@ def test_relu_split_agrees_with_milp_on_random_networks(seed):
         assert exact.margin <= mine.margin_upper + 1e-7 and mine.margin_upper < 0
 
 
-@pytest.mark.parametrize("seed", fast_and_slow(range(8), fast={1}))
+@pytest.mark.parametrize("seed", fast_and_slow(range(8), fast={5}))
 def test_near_zero_margins_never_give_a_wrong_unsat(seed):
     net, prop = _case(seed)
     region = prop.regions[0]

@@ -80,21 +80,34 @@ def test_disjunctive_polytopes_and_two_regions(rng):
     assert v.status is Status.UNSAT
 
 
+def _milp_decided(seed: int, sizes: list[int]) -> list[tuple[Network, Property, Status]]:
+    """Six random queries (``seed``'s draws) and the MILP's verdict on each: the reference answers."""
+    rng = np.random.default_rng(seed)
+    cases = []
+    for _ in range(6):
+        net = random_network(rng, sizes)
+        prop = picks_property(random_box(rng, sizes[0]), int(rng.integers(sizes[-1])), sizes[-1])
+        cases.append((net, prop, verify(net, prop, VerifyOptions(method="milp")).status))
+    return cases
+
+
+@pytest.fixture(scope="module")
+def small_queries() -> list[tuple[Network, Property, Status]]:
+    """3-8-8-3 queries, verified by the MILP once for every split rule and slope setting below."""
+    return _milp_decided(7, [3, 8, 8, 3])
+
+
 @pytest.mark.parametrize(
     "config",
     [SplitConfig(split_rule=rule) for rule in ("influence", "coef", "widest", "mixed")]
     + [SplitConfig(alpha_steps=0), SplitConfig(alpha_steps=60)],
     ids=["influence", "coef", "widest", "mixed", "no-alpha", "alpha-60"],
 )
-def test_every_split_rule_and_slope_setting_is_complete_on_small_nets(config):
-    rng = np.random.default_rng(7)
-    for _ in range(6):
-        net = random_network(rng, [3, 8, 8, 3])
-        prop = picks_property(random_box(rng, 3), int(rng.integers(3)), 3)
-        ref = verify(net, prop, VerifyOptions(method="milp"))
+def test_every_split_rule_and_slope_setting_is_complete_on_small_nets(config, small_queries):
+    for net, prop, ref in small_queries:
         r = verify_split(net, prop, VerifyOptions(), Deadline(20), config)
         assert r.status in (Status.SAT, Status.UNSAT)
-        assert (r.status is Status.SAT) == (ref.status is Status.SAT)
+        assert (r.status is Status.SAT) == (ref is Status.SAT)
 
 
 def _tile_volume(lo: np.ndarray, hi: np.ndarray) -> float:
@@ -146,6 +159,12 @@ def test_fan_out_children_tile_each_box_exactly(open_boxes):
     assert sorted(parents) == list(range(open_boxes))
 
 
+@pytest.fixture(scope="module")
+def search_queries() -> list[tuple[Network, Property, Status]]:
+    """4-10-10-3 queries, verified by the MILP once for every search setting below."""
+    return _milp_decided(3, [4, 10, 10, 3])
+
+
 @pytest.mark.parametrize(
     "config",
     [
@@ -155,15 +174,11 @@ def test_fan_out_children_tile_each_box_exactly(open_boxes):
     ],
     ids=["exact-fallback", "plain-bisection", "wide-fan-out"],
 )
-def test_search_settings_give_the_milp_answers(config):
-    rng = np.random.default_rng(3)
-    for _ in range(6):
-        net = random_network(rng, [4, 10, 10, 3])
-        prop = picks_property(random_box(rng, 4), int(rng.integers(3)), 3)
-        ref = verify(net, prop, VerifyOptions(method="milp"))
+def test_search_settings_give_the_milp_answers(config, search_queries):
+    for net, prop, ref in search_queries:
         r = verify_split(net, prop, VerifyOptions(), Deadline(20), config)
         assert r.status in (Status.SAT, Status.UNSAT)
-        assert (r.status is Status.SAT) == (ref.status is Status.SAT)
+        assert (r.status is Status.SAT) == (ref is Status.SAT)
 
 
 def test_auto_is_the_default_and_decides(rng):

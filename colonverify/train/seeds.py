@@ -143,7 +143,7 @@ def finish_member(
     (a pool's ``Progress``) hears each step on the ``PHASES`` channels of this member.
     """
     from colonverify.env.baselines import NetworkPolicy, evaluate_policy
-    from colonverify.train.export import export_onnx, package_version, write_json_atomic
+    from colonverify.train.onnx_export import export_onnx, package_version, write_json_atomic
 
     out = Path(out)
     name = pool_name(config.algo, config.colon, config.seed)
@@ -368,6 +368,52 @@ def _ray_train_members(configs: Sequence[TrainConfig], device: str) -> tuple[lis
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def _finished_and_todo(
+    base: TrainConfig, seeds: list[int], out: Path, force: bool, warn: Callable[[str], None] | None
+) -> tuple[dict[int, SeedOutcome], list[TrainConfig]]:
+    """The seeds already finished in ``out`` (``skipped``, unless ``force``) and the configs of the others,
+    in seed order. A damaged sidecar is trained again; a finished seed of another config is kept, with a
+    warning."""
+    outcomes: dict[int, SeedOutcome] = {}
+    todo: list[TrainConfig] = []
+    for seed in seeds:
+        cfg = replace(base, seed=seed)
+        name = pool_name(cfg.algo, cfg.colon, seed)
+        side = None
+        if is_finished(out, name) and not force:
+            try:
+                side = json.loads((out / f"{name}.json").read_text())
+            except (OSError, ValueError):  # a damaged sidecar: the seed is not finished, train it again
+                if warn is not None:
+                    warn(f"{name}.json is unreadable; training {name} again")
+            if not isinstance(side, dict):
+                side = None
+        if side is not None:
+            if warn is not None and not _same_config(side.get("config"), cfg):
+                warn(f"{name} exists with a different config; kept as is (--force retrains it)")
+            outcomes[seed] = SeedOutcome(seed, name, "skipped", side)
+        else:
+            todo.append(cfg)
+    return outcomes, todo
+
+
+def _write_members(out: Path, members: list[SeedOutcome], files: dict[str, bytes]) -> None:
+    """Write the trained members a Ray task returned (model bytes, curve, sidecar last) into ``out``; a
+    member that cannot be written becomes ``failed`` in ``members``, the others are kept."""
+    from colonverify.atomic import write_atomic
+    from colonverify.train.onnx_export import write_json_atomic
+
+    for i, o in enumerate(members):
+        if o.status != "trained":
+            continue
+        try:
+            write_atomic(out / f"{o.name}.onnx", files[o.name])
+            write_curve_csv(out / f"{o.name}.csv", o.sidecar.get("curve", {}))
+            write_json_atomic(out / f"{o.name}.json", o.sidecar)  # last: marks the member finished
+        except Exception as exc:  # e.g. a full disk: this member failed, the others are kept
+            members[i] = SeedOutcome(o.seed, o.name, "failed", error=f"{type(exc).__name__}: {exc}")
+
+
 def run_pool(
     base: TrainConfig,
     seeds: list[int],
@@ -400,26 +446,7 @@ def run_pool(
         raise UsageError(f"device must be one of {', '.join(DEVICES)}, got {device!r}")
     population_size(population, 1)  # a bad value fails before anything is written
     out.mkdir(parents=True, exist_ok=True)
-    outcomes: dict[int, SeedOutcome] = {}
-    todo: list[TrainConfig] = []
-    for seed in seeds:
-        cfg = replace(base, seed=seed)
-        name = pool_name(cfg.algo, cfg.colon, seed)
-        side = None
-        if is_finished(out, name) and not force:
-            try:
-                side = json.loads((out / f"{name}.json").read_text())
-            except (OSError, ValueError):  # a damaged sidecar: the seed is not finished, train it again
-                if warn is not None:
-                    warn(f"{name}.json is unreadable; training {name} again")
-            if not isinstance(side, dict):
-                side = None
-        if side is not None:
-            if warn is not None and not _same_config(side.get("config"), cfg):
-                warn(f"{name} exists with a different config; kept as is (--force retrains it)")
-            outcomes[seed] = SeedOutcome(seed, name, "skipped", side)
-        else:
-            todo.append(cfg)
+    outcomes, todo = _finished_and_todo(base, seeds, out, force, warn)
     if not todo:
         return [outcomes[s] for s in seeds]
     if population == "auto" and base.certify is not None:
@@ -441,19 +468,8 @@ def run_pool(
 
     def received(job: Job, value: Any) -> None:
         if isinstance(value, tuple):  # from Ray: this process writes the files
-            from colonverify.atomic import write_atomic
-            from colonverify.train.export import write_json_atomic
-
             members, files = value
-            for i, o in enumerate(members):
-                if o.status != "trained":
-                    continue
-                try:
-                    write_atomic(out / f"{o.name}.onnx", files[o.name])
-                    write_curve_csv(out / f"{o.name}.csv", o.sidecar.get("curve", {}))
-                    write_json_atomic(out / f"{o.name}.json", o.sidecar)  # last: marks the member finished
-                except Exception as exc:  # e.g. a full disk: this member failed, the others are kept
-                    members[i] = SeedOutcome(o.seed, o.name, "failed", error=f"{type(exc).__name__}: {exc}")
+            _write_members(out, members, files)
         else:
             members = value
         for o in members:
