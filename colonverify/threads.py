@@ -1,9 +1,8 @@
 """How many threads the numerical libraries under colonverify may start.
 
 The engines multiply small matrices (a 16-64-64-5 policy, a few hundred boxes at a time), where BLAS
-threads only add synchronisation: measured on a loaded 2-core machine, a query took 2.6 s with
-OpenBLAS's default threads and 0.43 s with one, and ``select --workers 0`` 24.8 s against 6.9 s
-(``benchmarks/blas_threads.py`` measures it again). So every colonverify process runs numpy's BLAS
+threads only add synchronisation (``benchmarks/blas_threads.py`` measures it; measurements:
+benchmarks/README.md). So every colonverify process runs numpy's BLAS
 on one thread unless the user set the variable; worker processes also pin OpenMP, numba and torch to
 one thread each, since they already run one per core. The variables are read when numpy loads its BLAS,
 so the command line applies them before anything imports numpy.

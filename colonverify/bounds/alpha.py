@@ -64,7 +64,7 @@ def optimise_rows(
     if start is None:
         # the first iterate is ``weights`` itself; the softmax parameters start from weights floored at
         # WEIGHT_FLOOR, so the other admissible outputs can enter within a few steps (a one-hot start with a
-        # 1e-3 floor needed ~10 of them: median 36% of the final gain after 5 steps, 96% after 10)
+        # 1e-3 floor needed many more; measurements: benchmarks/README.md)
         theta = np.where(mask, np.log(np.maximum(weights, WEIGHT_FLOOR)), -np.inf)
         alpha = [relu_relaxation(z_lo, z_hi).low_slope for z_lo, z_hi in zip(lo_k, hi_k)]
         lam: FloatArray | None = weights

@@ -86,10 +86,10 @@ REFINE_ELEMENTS = 1 << 23
 block by block instead of in one (boxes x rows x width) array of many GiB."""
 REFINE_BLOCK = 1 << 16
 """Coefficients per block of ``_refine_unstable`` when boxes share their relaxations (512 KiB, a core's
-L2 here): the block's arrays stay in cache through the backward passes. Against whole 192-box chunks:
-16-64-64-64-5 queries -20 to -30% CPU, 16-128-128-128-5 +37% boxes per second (``benchmarks/README.md``)."""
+L2 here): the block's arrays stay in cache through the backward passes (measurements:
+benchmarks/README.md)."""
 REFINE_UNPADDED = 1 << 14
-"""The same when each row carries its own box's relaxations (smaller: those rows copy them; ACAS Xu -8%)."""
+"""The same when each row carries its own box's relaxations (smaller: those rows copy them)."""
 
 
 def _refine_unstable(
@@ -102,7 +102,7 @@ def _refine_unstable(
     O(layers) backward pass; on small boxes they are a few percent of all neurons. Each box's rows
     (``+W_j`` and ``-W_j`` of its unstable neurons) are padded to the batch's largest count and share
     the box's relaxations (``ReluRelaxation.backward``'s (B, R, n) form): no per-row copy of the
-    relaxations, 1.4-1.5x faster on 16-64-64-64-5 batches. When padding would more than double the rows,
+    relaxations. When padding would more than double the rows,
     each row instead carries its own box's relaxations. Either way in cache-sized blocks
     (``REFINE_BLOCK``, ``REFINE_UNPADDED``; never over ``REFINE_ELEMENTS`` coefficients).
     """
@@ -192,8 +192,8 @@ def _hidden_bounds(
 
 
 CHUNK = 192
-"""Boxes per internal block of ``linear_output_bounds``: larger blocks fall out of cache (measured on
-16-64-64-5 nets: ~95 us/box at 128 boxes, ~145 us/box at 1024)."""
+"""Boxes per internal block of ``linear_output_bounds``: larger blocks fall out of cache (measurements:
+benchmarks/README.md)."""
 
 
 def _concat(parts: list[tuple[LayerBounds, LinearBounds]]) -> tuple[LayerBounds, LinearBounds]:

@@ -1,10 +1,11 @@
 """Reading ONNX protobufs without importing the ``onnx`` package.
 
-``import onnx`` costs 0.5-1 s (it loads ml_dtypes, the helper tables and the reference operators), far
-more than deciding a typical VNN-COMP instance. A model file is only a protobuf, so the loader parses
-it with the message classes of ``onnx/onnx_ml_pb2.py`` (loaded on its own, ~50 ms) and decodes the
-common tensor and attribute forms here. The message classes are the ones the ``onnx`` package uses
-(protobuf keeps one class per descriptor), so a model read here can be handed to ``onnx`` later;
+``import onnx`` is slow (it loads ml_dtypes, the helper tables and the reference operators), often
+slower than deciding a typical VNN-COMP instance (measurements: benchmarks/README.md). A model file is
+only a protobuf, so the loader parses it with the message classes of ``onnx/onnx_ml_pb2.py`` (loaded
+on its own, far cheaper) and decodes the common tensor and attribute forms here. The message classes
+are the ones the ``onnx`` package uses (protobuf keeps one class per descriptor), so a model read here
+can be handed to ``onnx`` later;
 everything uncommon (constant folding through the reference operators, exotic element types,
 external data) imports ``onnx`` lazily and delegates to it, so no behaviour depends on which path ran.
 """

@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from colonverify.properties.property import Property
 
 POINTS = 256
-"""Inputs checked per model (about 10 ms on a 16-64-64-5 policy)."""
+"""Inputs checked per model (cost: benchmarks/README.md)."""
 BOX_POINTS = 96
 """Inputs checked per property, over all its regions (at least 4 per region, at most 64 regions)."""
 SLACK = 2.0

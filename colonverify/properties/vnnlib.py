@@ -407,7 +407,8 @@ def parse_vnnlib(text: str, name: str = "property", source: str = "<string>") ->
     """Parse VNN-LIB text into a Property; errors name ``source`` and the line.
 
     The cyclic garbage collector is paused meanwhile: parsing creates millions of small objects that are
-    never garbage, and its repeated scans of them took a third of the time of a 14 MB file (22 s -> 15 s).
+    never garbage, and its repeated scans of them cost a large share of the parse (measurements:
+    benchmarks/README.md).
     """
     enabled = gc.isenabled()
     gc.disable()

@@ -369,10 +369,8 @@ def counterexamples(net: Network, prop: Property, timeout: float) -> list[np.nda
 
 QUICK_CHECK_S = 2.0
 """``train --certify``'s exact checks first give every property this many seconds (``exact_certificate``'s
-``quick``). A trained colon policy's properties are decided in 0.003-0.6 s (16 inputs) and violations
-found in ~0.06 s (64 inputs), while a hard one times out at the full 30 s: on a 64-input policy with one
-property violated, two others took 30 s each before the repair round that proved all four in 0.1 s
-(benchmarks/README.md, 2026-12-24)."""
+``quick``): easy properties and violations are decided well within it, so a policy with one property
+violated is not held up by the full timeout of another (measurements: benchmarks/README.md)."""
 
 
 @dataclass
@@ -448,9 +446,9 @@ def repair_policy(
 
 def logit_distillation(scores: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Squared distance between centred score vectors (N, m): zero exactly when the scores match up to a
-    constant, so it pulls nothing while the policy is unchanged. Measured against cross-entropy to the
-    target's actions (which keeps sharpening every decision and moves the near-ties): action agreement
-    after a repair 0.946 vs 0.882 on ``lppo_colon3_s000`` (benchmarks/README.md)."""
+    constant, so it pulls nothing while the policy is unchanged. Preferred to cross-entropy to the
+    target's actions, which keeps sharpening every decision and moves the near-ties (measurements:
+    benchmarks/README.md)."""
     d = (scores - scores.mean(dim=1, keepdim=True)) - (target - target.mean(dim=1, keepdim=True))
     return d.pow(2).sum(dim=1).mean()
 

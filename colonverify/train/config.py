@@ -2,7 +2,7 @@
 
 The defaults are tuned so that one ``colonverify train`` run on the hardest colon (colon3) trains in about
 a minute on one core and reaches at least 90% greedy success for most seeds
-(``benchmarks/train_bench.py``).
+(``benchmarks/train_bench.py``; measurements: benchmarks/README.md).
 """
 
 from __future__ import annotations
@@ -61,10 +61,9 @@ class LagrangeConfig:
 
     cost_limit: float = 25.0
     """d: episodic cost threshold (contact steps per episode). The paper's d = 500 never binds in this
-    simulator (PPO's own episodic cost is ~130, lambda stays ~0); measured on colon3 (2 seeds, 100 greedy
-    episodes each): d = 500: 120-141 contacts, lambda 0-0.2; d = 50: 47-53, lambda ~13; d = 25: 42-49,
-    lambda ~30; d = 10: 38-72 and 98-100% success, lambda near its clamp. Success was 99-100% for d >= 25.
-    ``--cost-limit 500`` reproduces the paper (``examples/reproduce.sh`` passes it)."""
+    simulator (PPO's own episodic cost is lower), so the default is one that cuts contacts at full success
+    (measurements: benchmarks/README.md). ``--cost-limit 500`` reproduces the paper
+    (``examples/reproduce.sh`` passes it)."""
     method: str = "pid"
     """``pid``: PID Lagrangian (Stooke, Achiam, Abbeel 2020) on e; ``normalized``: gradient ascent
     ``lambda += lr * e``; ``adam``: OmniSafe's Adam step on ``-lambda * (J_c - d)`` (raw cost, moves about
@@ -87,7 +86,8 @@ class LagrangeConfig:
 
 @dataclass(frozen=True)
 class CertifyConfig:
-    """Settings of the property loss and the repair loop (defaults measured on colon3, see benchmarks)."""
+    """Settings of the property loss and the repair loop (defaults chosen on colon3; measurements:
+    benchmarks/README.md)."""
 
     margin: float = 0.1
     """Required gap in logits: every property point must have margin below ``-margin``."""

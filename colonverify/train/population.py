@@ -18,20 +18,12 @@ K, the member's position and the other seeds (``tests/train/test_population.py``
 with truncations, moving multipliers and early stopping exercised; K = 2, 3, 5). With ``certify`` the
 property loss's gradient reaches the stacked weights through a member view and is added to the PPO
 gradient in autograd's order, which is not guaranteed to be ``train``'s: what is guaranteed and tested is
-same K => bit-identical whatever the other seeds, and ``train`` to float tolerance (bit-identical in the
-runs measured). On CUDA nothing mixes members either, but equality with the CPU ``train`` is not claimed.
+same K => bit-identical whatever the other seeds, and ``train`` to float tolerance. On CUDA nothing mixes
+members either, but equality with the CPU ``train`` is not claimed.
 
-**Speed** (``benchmarks/population_bench.py``, 2-core machine shared with other jobs, 1 thread): per
-policy, a population of 32 is 1.4-2.3x faster than ``train`` for L-PPO and 2.3-3x for PPO. Not the 8x
-hoped for: ``train`` is largely compute-bound, not call-bound. In a profile of ``ppo_update`` (16
-minibatch passes over 3 MLPs) 41% of the time is matrix products (89 of 216 ms) at 35-45 GFLOP/s, the
-rate the batched products reach too; batching removes the calls around them, not their FLOPs (an update
-costs ~63 ms per member in a population, ~120 ms in ``train``), and the simulator (~15% of the time)
-gains little from more tips. A GPU learner (``device="cuda"``) removes the products' cost; unmeasured here.
-
-Why ``bmm`` and not ``torch.func`` (``stack_module_state`` + ``functional_call`` + ``vmap``): measured
-(K = 32, 16-64-64-5 actor + two 16-64-64-1 critics, 1 thread): rollout forward of 32 tips 0.36 ms with
-bmm vs 0.92 ms with vmap; one minibatch gradient, 32 rows 4.9 vs 8.2 ms, 1024 rows 117 vs 128 ms.
+**Speed.** Batching removes the calls around the products, not their FLOPs, so the per-policy gain
+over ``train`` is modest on CPU; ``bmm`` rather than ``torch.func`` (``vmap``) because it is the faster of
+the two here. Measurements: benchmarks/README.md.
 """
 
 from __future__ import annotations
@@ -60,9 +52,8 @@ from colonverify.train.ppo import (
 )
 
 SWEET_SPOT = 32
-"""Members per population that ``auto_population`` aims for. Measured sweep (L-PPO on colon3, 16k steps
-per policy, per-policy speed-up over ``train``, noisy shared machine): K = 1: 0.6-1.1x, 4: 1.1-1.9x,
-8: 1.3-2.2x, 16: 1.4-1.5x, 32: 1.4-2.3x, 64: 1.6x; PPO K = 32: 2.3-3.0x. Flat from 16-32 on."""
+"""Members per population that ``auto_population`` aims for: the per-policy speed-up over ``train`` is
+flat from 16-32 members on (measurements: benchmarks/README.md)."""
 
 
 def auto_population(n_seeds: int, cores: int) -> int:
@@ -119,8 +110,8 @@ def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 class _StackedLinear(torch.autograd.Function):
     """``x @ W^T + b`` per member, forward and backward computed as ``nn.Linear`` (``addmm``) computes them.
 
-    The forward equals ``addmm`` slice by slice (and ``bmm`` then ``+ b`` is faster here than ``baddbmm``:
-    0.78 vs 1.13 ms for 4 x 1024 x 64 x 64). Autograd's own ``bmm`` backward forms the weight gradient as
+    The forward equals ``addmm`` slice by slice (``bmm`` then ``+ b``, faster here than ``baddbmm``).
+    Autograd's own ``bmm`` backward forms the weight gradient as
     ``x^T @ grad`` where ``addmm``'s forms ``grad^T @ x``; the two products round differently, so this one
     keeps ``addmm``'s: ``grad_x = grad @ W``, ``grad_W = grad^T @ x``, ``grad_b = sum_rows(grad)``.
     """
@@ -415,9 +406,8 @@ def collect_population_rollout(
 
 UPDATE_CHUNK = 8
 """Members per forward/backward pass of a minibatch on CPU (a GPU takes all). The products are
-compute-bound at 1024 rows and the activations of many members overflow the cache: measured per member
-and update (4096 rows, 16 minibatches, L-PPO, 1 thread): 1 member per pass 110 ms, 2: 77, 4: 66, 8: 63,
-16: 66, 32: 106 (``ppo_update`` alone: 120 ms)."""
+compute-bound at 1024 rows and the activations of many members overflow the cache, so time per member
+has a minimum near 8 (measurements: benchmarks/README.md)."""
 
 ExtraLoss = Callable[[dict[str, torch.Tensor]], torch.Tensor]
 """A member's extra loss term (``certify``'s property loss), given its actor's weights by parameter name

@@ -129,8 +129,8 @@ def _piece_lp(
 
     On the piece the network is one affine map ``s = S x + c`` and each phase one inequality on ``x``,
     so this is an LP in the inputs alone, ``max t  s.t.  t <= S_k x + c_k (k in group), phases, box``:
-    17 columns on a colon policy, ~2 ms (the MILP engine's encoding of the same piece, with a column per
-    neuron built row by row, took 4x longer per climb).
+    one column per input plus ``t``, far smaller than the MILP engine's encoding of the same piece (a
+    column per neuron; measurements: benchmarks/README.md).
     """
     from colonverify.verify.encoding import highs, max_t_lp
 

@@ -69,8 +69,8 @@ class CountOptions:
     """CountingProVe's ``beta``: a trial's value is scaled by ``2**-beta`` (confidence: module docstring)."""
     splits: int = 0
     """CountingProVe's ``S``: halvings of the box per trial. They pay off when the final box is counted
-    exactly; with a sampled final box they only add variance (``theta_down`` of ``lppo_colon3_s000``, point
-    estimate 37.8% violating: ``violated >=`` 12.1% with S = 8, 17.4% with S = 4, 28.6% with S = 0)."""
+    exactly; with a sampled final box they only add variance, so the default is 0 (measurements:
+    benchmarks/README.md)."""
     points: int = 256
     """Samples per halving (their median picks the split point)."""
     leaf_points: int = 2048

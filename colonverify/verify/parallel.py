@@ -58,9 +58,8 @@ from colonverify.verify.verdict import Counterexample, Stats, Status, Verdict
 
 PIECES_PER_JOB = 2
 """Pieces per worker: more than one, so that a worker whose pieces are easy takes over another one, but
-few, since every piece repeats the engine's fixed work and its batches of boxes get smaller (measured one
-piece after another with ``split`` on 16-64-64-64-5 queries of 0.5-2 s: the pieces' summed time is 0.9-1.1x
-the whole query's with 2 pieces, 1.2-1.5x with 4, 1.4-2.1x with 8)."""
+few, since every piece repeats the engine's fixed work and its batches of boxes get smaller
+(measurements: benchmarks/README.md)."""
 
 FIRST_TRY_S = 0.5
 """Seconds of the first try in this process (at most a tenth of the timeout) before any worker starts;
