@@ -503,15 +503,10 @@ def learn(
     progress: Callable[[int, int, list[dict[str, float | None]]], None] | None = None,
 ) -> list[TrainResult]:
     """The learner loop, one for ``train`` (one member) and ``train_population`` (K): ``configs`` differ in
-    ``seed`` only; each member is seeded by ``seeded_agent``, and ``make_kernel(config, agents,
-    generators)`` builds what steps and updates them. Per update: the learning-rate schedule, a rollout,
-    each member's GAE advantages (normalised), L-PPO's multiplier and combined advantage
-    (``lagrangian.lagrangian_advantages``), the property loss past its warm-up (falsifier every
-    ``falsify_every`` updates, then the multiplier), the update, the curves, the periodic greedy
-    evaluation and ``progress(done, total, [live_metrics(curve) per member])``.
-
-    Timings are each member's share of the loop's (``wall_s``, ``wall_time_s``, ``env_time_s``: the time /
-    K), evaluations excluded.
+    ``seed`` only; ``make_kernel(config, seeds, agents, generators)`` builds what steps and updates the
+    members. Per update: learning rate, rollout, advantages (``_batch``: GAE, L-PPO), the property loss past
+    its warm-up, the update, the curves, the periodic greedy evaluation, ``progress``. Timings are each
+    member's share of the loop's (the time / K), evaluations excluded.
     """
     config = configs[0]
     if config.algo not in ALGOS:
@@ -522,15 +517,7 @@ def learn(
     cfg = config.ppo
     agents, generators = zip(*(seeded_agent(config, s) for s in seeds))
     lagranges = [Lagrange(config.lagrange) for _ in seeds] if config.algo == "lppo" else None
-    prop_losses = None
-    if config.certify is not None:  # its own random streams: PPO's are the same with and without it
-        from colonverify.train.certify import PropertyLoss
-
-        props = config.property_list()
-        prop_losses = [
-            PropertyLoss(props, config.certify, torch.Generator().manual_seed(s + 7919)) for s in seeds
-        ]
-        prop_rngs = [np.random.default_rng(s + 7919) for s in seeds]
+    prop_losses, prop_rngs = _property_losses(config, seeds)
     kernel = make_kernel(config, seeds, list(agents), list(generators))
 
     num_steps, batch_size, num_updates = rollout_budget(config)
@@ -551,34 +538,7 @@ def learn(
                     "success": float(np.mean(ro.episode_success[k])),
                 }
 
-        adv_r, ret_r = compute_gae(ro.rewards, ro.values, ro.dones, ro.next_value, cfg.gamma, cfg.gae_lambda)
-        advantages = members_first(adv_r)  # (K, B): one row per member, reduced along the row
-        if cfg.norm_adv:
-            advantages = normalize(advantages, dim=1)
-        cost_returns = None
-        if lagranges is not None:  # the one L-PPO hook: multiplier, then the combined advantage
-            adv_c, ret_c = compute_gae(
-                ro.costs, ro.cost_values, ro.dones, ro.next_cost_value, cfg.gamma, cfg.gae_lambda
-            )
-            adv_c = members_first(adv_c)
-            centred = adv_c - adv_c.mean(1, keepdim=True)
-            for k, lag in enumerate(lagranges):
-                if ro.episode_costs[k]:
-                    lag.update(float(np.mean(ro.episode_costs[k])))
-            lambdas = [lag.lambda_ for lag in lagranges]  # each member's own, applied to its own row
-            advantages = torch.stack(
-                [lagrangian_advantages(*row) for row in zip(advantages, centred, lambdas)]
-            )
-            cost_returns = members_first(ret_c)
-
-        batch = PopulationBatch(
-            obs=members_first(ro.obs),
-            actions=members_first(ro.actions),
-            logprobs=members_first(ro.logprobs),
-            advantages=advantages,
-            returns=members_first(ret_r),
-            cost_returns=cost_returns,
-        )
+        batch, ret_r = _batch(ro, cfg, lagranges)
         extras: list[Any] = [None] * k_
         if prop_losses is not None and update > config.certify.warmup * num_updates:
             for k, p in enumerate(prop_losses):
@@ -596,10 +556,7 @@ def learn(
         evals: list[float | None] = [None] * k_
         if config.eval_every and (update % config.eval_every == 0 or update == num_updates):
             t0 = time.perf_counter()
-            evals = [
-                greedy_success(kernel.agent(k), config.colon, config.eval_every_episodes, config.eval_seed)
-                for k in range(k_)
-            ]
+            evals = [_greedy(kernel.agent(k), config) for k in range(k_)]
             eval_time += time.perf_counter() - t0
         for k, c in enumerate(curves):
             c["update"].append(update)
@@ -609,16 +566,7 @@ def learn(
             c["lambda"].append(lagranges[k].lambda_ if lagranges is not None else 0.0)
             c["property_violation"].append(prop_losses[k].last_violation if prop_losses is not None else None)
             c["wall_s"].append(wall_share)
-            c["policy_loss"].append(stats[k]["policy_loss"])
-            c["value_loss"].append(stats[k]["value_loss"])
-            c["entropy"].append(stats[k]["entropy_mean"])
-            c["approx_kl"].append(stats[k]["approx_kl_mean"])
-            c["clip_fraction"].append(stats[k]["clip_fraction"])
-            c["explained_variance"].append(
-                explained_variance(
-                    np.ascontiguousarray(values_np[:, k]), np.ascontiguousarray(returns_np[:, k])
-                )
-            )
+            _record_update(c, stats[k], values_np[:, k], returns_np[:, k])
             c["sps"].append(update * batch_size / max(wall_share, 1e-9))
             c["eval_success"].append(evals[k])
         if progress is not None:
@@ -635,6 +583,66 @@ def learn(
         )
         for k in range(k_)
     ]
+
+
+def _property_losses(config: TrainConfig, seeds: Sequence[int]) -> tuple[list[Any] | None, list[Any]]:
+    """Each member's property loss and falsifier stream for ``--certify`` (none without it): their own
+    random streams, so PPO's are the same with and without it."""
+    if config.certify is None:
+        return None, []
+    from colonverify.train.certify import PropertyLoss
+
+    props = config.property_list()
+    losses = [PropertyLoss(props, config.certify, torch.Generator().manual_seed(s + 7919)) for s in seeds]
+    return losses, [np.random.default_rng(s + 7919) for s in seeds]
+
+
+def _greedy(agent: ActorCritic, config: TrainConfig) -> float:
+    """The periodic greedy evaluation of one member (its success rate)."""
+    return greedy_success(agent, config.colon, config.eval_every_episodes, config.eval_seed)
+
+
+def _batch(ro: Rollout, cfg: Any, lagranges: list[Lagrange] | None) -> tuple[PopulationBatch, torch.Tensor]:
+    """One rollout as the update's batch: each member's GAE advantages (normalised), and for L-PPO its
+    multiplier's update and the combined advantage (the one L-PPO hook); also the reward returns."""
+    adv_r, ret_r = compute_gae(ro.rewards, ro.values, ro.dones, ro.next_value, cfg.gamma, cfg.gae_lambda)
+    advantages = members_first(adv_r)  # (K, B): one row per member, reduced along the row
+    if cfg.norm_adv:
+        advantages = normalize(advantages, dim=1)
+    cost_returns = None
+    if lagranges is not None:  # multiplier, then the combined advantage
+        adv_c, ret_c = compute_gae(
+            ro.costs, ro.cost_values, ro.dones, ro.next_cost_value, cfg.gamma, cfg.gae_lambda
+        )
+        adv_c = members_first(adv_c)
+        centred = adv_c - adv_c.mean(1, keepdim=True)
+        for k, lag in enumerate(lagranges):
+            if ro.episode_costs[k]:
+                lag.update(float(np.mean(ro.episode_costs[k])))
+        lambdas = [lag.lambda_ for lag in lagranges]  # each member's own, applied to its own row
+        advantages = torch.stack([lagrangian_advantages(*row) for row in zip(advantages, centred, lambdas)])
+        cost_returns = members_first(ret_c)
+    batch = PopulationBatch(
+        obs=members_first(ro.obs),
+        actions=members_first(ro.actions),
+        logprobs=members_first(ro.logprobs),
+        advantages=advantages,
+        returns=members_first(ret_r),
+        cost_returns=cost_returns,
+    )
+    return batch, ret_r
+
+
+def _record_update(curve: dict[str, list[Any]], stats: dict[str, Any], values: Any, returns: Any) -> None:
+    """Append one member's update diagnostics (losses, entropy, KL, clipping, explained variance)."""
+    curve["policy_loss"].append(stats["policy_loss"])
+    curve["value_loss"].append(stats["value_loss"])
+    curve["entropy"].append(stats["entropy_mean"])
+    curve["approx_kl"].append(stats["approx_kl_mean"])
+    curve["clip_fraction"].append(stats["clip_fraction"])
+    curve["explained_variance"].append(
+        explained_variance(np.ascontiguousarray(values), np.ascontiguousarray(returns))
+    )
 
 
 def train(config: TrainConfig, progress: ProgressFn | None = None) -> TrainResult:
