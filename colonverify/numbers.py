@@ -17,11 +17,16 @@ def format_margin(margin: float | None) -> str:
     return f"{margin:+.3g}"
 
 
-def significant(value: float | None, digits: int = 3) -> str:
-    """``value`` with ``digits`` significant digits ('-' when missing); a nonzero value never shows as 0."""
-    if value is None or not math.isfinite(value):
-        return "-"
-    return f"{value:.{digits}g}"
+def significant(value: float, digits: int = 3) -> str:
+    """``value`` with ``digits`` significant digits (``-0.00048``, ``0.0312``, ``12.3``): a nonzero value is
+    never shown as 0, and zero never as ``-0``."""
+    if value == 0:
+        return "0"
+    text = f"{value:.{digits}g}"
+    if "e" in text:  # 1e-05: the plain decimal reads better in a table, and it is not much longer
+        exponent = int(text.split("e")[1])
+        text = f"{value:.{max(0, digits - 1 - exponent)}f}" if -7 <= exponent < digits else text
+    return text
 
 
 def percent_floor(value: float) -> str:

@@ -204,19 +204,18 @@ OutAliasOption = Annotated[Path | None, typer.Option("--out", hidden=True)]
 """The old spelling ``--out PATH`` of ``-o/--output`` (``train``, ``sim render``), still accepted."""
 
 
-def output_or_alias(output: Path | None, alias: Path | None, default: Path | None = None) -> Path | None:
-    """``-o/--output``, or its old spelling ``--out`` when that is given.
+def output_or_alias(output: Path | None, alias: Path | None, default: Path) -> Path:
+    """``-o/--output``, or its old spelling ``--out``, or ``default`` when neither is given (both options
+    default to None, so a value typed equal to the default still counts as given).
 
     Raises:
-        UsageError: both are given and differ (``output`` other than its ``default``).
+        UsageError: both are given and differ.
     """
     from colonverify.errors import UsageError
 
-    if alias is None:
-        return output
-    if output is not None and output != default and output != alias:
+    if output is not None and alias is not None and output != alias:
         raise UsageError(f"give the output once: -o/--output {output} or --out {alias}, not both")
-    return alias
+    return output if output is not None else alias if alias is not None else default
 
 
 def check_method(method: str) -> None:

@@ -39,14 +39,15 @@ def repair(
     ] = 50,
     seed: Annotated[int, typer.Option(metavar="N", help="Seed of every random choice.", min=0)] = 0,
     strategy: Annotated[
-        str,
+        str | None,
         typer.Option(
             "--strategy",
             metavar="NAME",
             help="patch: add a local patch on each violated box (the original's scores are kept exactly "
             "outside them); finetune: retrain the weights, same architecture.",
+            show_default="patch",
         ),
-    ] = "patch",
+    ] = None,
     band: Annotated[
         float,
         typer.Option(
@@ -70,10 +71,10 @@ def repair(
             raise UsageError(f"--output {output} must end in .onnx (the repaired policy is written as ONNX)")
         if not math.isfinite(timeout):
             raise UsageError(f"--timeout must be finite, got {timeout}")
-        if method_alias is not None and strategy not in ("patch", method_alias):
+        if method_alias is not None and strategy is not None and strategy != method_alias:
             raise UsageError("--method is the old name of --strategy: give one of them, not both")
-        method = method_alias if method_alias is not None else strategy  # --method: its old spelling
-        option = "--strategy" if method_alias is None else "--method"
+        method = strategy or method_alias or "patch"  # --method: its old spelling
+        option = "--method" if strategy is None and method_alias is not None else "--strategy"
         if method not in METHODS:
             raise UsageError(f"{option} must be one of {', '.join(METHODS)}, got {method!r}")
         if not math.isfinite(band):

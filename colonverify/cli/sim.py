@@ -220,11 +220,16 @@ def render(
     policy: PolicyArg = None,
     colon: ColonOption = "colon3",
     out: Annotated[
-        Path,
+        Path | None,
         typer.Option(
-            "--output", "-o", metavar="FILE", dir_okay=False, help="Output image (.png, .pdf or .svg)."
+            "--output",
+            "-o",
+            metavar="FILE",
+            dir_okay=False,
+            help="Output image (.png, .pdf or .svg).",
+            show_default="run.png",
         ),
-    ] = Path("run.png"),
+    ] = None,
     seed: SeedOpt = 0,
     frames: Annotated[
         int, typer.Option("--frames", metavar="N", min=1, max=8, help="Endoscope frames to show (1-8).")

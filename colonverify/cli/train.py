@@ -111,11 +111,15 @@ def train(
         str, typer.Option(metavar="LIST", help="Seeds, one policy each: 0-31, 0,3,5 or 7.")
     ] = "0",
     out: Annotated[
-        Path,
+        Path | None,
         typer.Option(
-            "--output", "-o", metavar="DIR", help="Pool folder (created; finished seeds are skipped)."
+            "--output",
+            "-o",
+            metavar="DIR",
+            help="Pool folder (created; finished seeds are skipped).",
+            show_default="pool",
         ),
-    ] = Path("pool"),
+    ] = None,
     workers: Annotated[
         int | None,
         typer.Option(

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from colonverify.figures import showing_note
+from colonverify.numbers import significant
 from colonverify.paths import display_path
 from colonverify.properties.property import Property
 from colonverify.select.ranking import ModelResult, violation_rate
@@ -89,16 +90,9 @@ def action_label(k: int, n_outputs: int) -> str:
 def forbidden_actions(prop: Property) -> list[str]:
     """The actions a property forbids when its unsafe sets are "the policy picks action a"
     (``colonverify.properties.actions.picks_action``); empty for any other output constraint."""
-    from colonverify.properties.actions import picks_action
+    from colonverify.properties.actions import forbidden_action_indices
 
-    found: dict[int, None] = {}
-    for region in prop.regions:
-        for hs in region.unsafe:
-            k = next((a for a in range(prop.n_outputs) if hs.same_as(picks_action(a, prop.n_outputs))), None)
-            if k is None:
-                return []
-            found[k] = None
-    return [action_label(k, prop.n_outputs) for k in found]
+    return [action_label(k, prop.n_outputs) for k in forbidden_action_indices(prop)]
 
 
 def _heatmap(ax: Any, x: np.ndarray, y: np.ndarray, title: str, prop: Property | None) -> None:
@@ -272,18 +266,6 @@ def _curves(results: list[ModelResult], out: Path | None) -> tuple[str | None, l
     if out is not None:
         write_atomic(out / "learning_curves.png", data)
     return base64.b64encode(data).decode(), notes
-
-
-def significant(value: float, digits: int = 3) -> str:
-    """``value`` with ``digits`` significant digits (``-0.00048``, ``0.0312``, ``12.3``): a nonzero value is
-    never shown as 0, and zero never as ``-0``."""
-    if value == 0:
-        return "0"
-    text = f"{value:.{digits}g}"
-    if "e" in text:  # 1e-05: the plain decimal reads better in a table, and it is not much longer
-        exponent = int(text.split("e")[1])
-        text = f"{value:.{max(0, digits - 1 - exponent)}f}" if -7 <= exponent < digits else text
-    return text
 
 
 def _number(v: float) -> str:

@@ -8,7 +8,7 @@ engine's bookkeeping while deciding (that stays in ``Verdict.violation`` and is 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 from colonverify.verify.verdict import Status, Verdict
@@ -46,10 +46,6 @@ class PairResult:
     def undecided(self) -> bool:
         """An answer that decides nothing (``timeout``, ``unknown``)."""
         return self.verdict.status in (Status.TIMEOUT, Status.UNKNOWN)
-
-    def with_rate(self, rate: dict[str, Any] | None) -> PairResult:
-        """The same verdict with ``rate`` (an error keeps none)."""
-        return replace(self, rate=None if self.is_error else rate)
 
     def to_json(self) -> dict[str, Any]:
         """``{"property", "path", ...Verdict.to_json(), "violation_rate": rate}``: one check --json entry."""

@@ -153,3 +153,21 @@ def test_sim_render_output_old_and_new_spellings_reach_the_same_check(spelling):
     res = runner.invoke(app, ["sim", "render", spelling, "run.txt"])
     assert res.exit_code == 2
     assert res.stderr.splitlines() == ["error: --output run.txt must end in .png, .pdf or .svg"]
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["repair", "models/pool/lppo/lppo_colon3_s000.onnx", "-o", "x.onnx",
+         "--strategy", "patch", "--method", "finetune"],
+        ["sim", "render", "lumen", "-o", "run.png", "--out", "other.png"],
+        ["train", "-o", "pool", "--out", "elsewhere", "--seeds", "0"],
+    ],
+)  # fmt: skip
+def test_a_new_spelling_typed_equal_to_its_default_still_conflicts_with_the_old_one(args: list[str]) -> None:
+    from typer.testing import CliRunner
+
+    from colonverify.cli import app
+
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code == 2 and "not both" in res.output, res.output

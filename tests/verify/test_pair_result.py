@@ -54,7 +54,7 @@ def test_a_pair_row_round_trips_with_its_measured_rate(verdicts: list[Verdict]) 
 def test_an_error_row_is_made_by_its_constructor() -> None:
     row = PairResult.error("theta_up", None, "auto", "m.onnx: cannot read model file")
     assert row.is_error and not row.undecided and row.status is Status.ERROR
-    assert row.with_rate({"violated": 0.1}).rate is None  # an error has no rate
+    assert row.rate is None  # an error has no rate
     doc = row.to_json()
     assert doc["status"] == "error" and doc["reason"].startswith("m.onnx")
     assert PairResult.from_json(doc).to_json() == doc
