@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     def repair(model: Path) -> dict:
         out = args.out / model.parent.name / model.name
         cmd = [sys.executable, "-m", "colonverify", "repair", str(model), "-o", str(out), "--json"]
-        cmd += ["--episodes", str(args.episodes), "--method", args.method]
+        cmd += ["--episodes", str(args.episodes), "--strategy", args.method]
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
         proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
         if proc.returncode not in (0, 1):

@@ -63,26 +63,8 @@ if TYPE_CHECKING:
     from colonverify.verify import Status, Verdict, VerifyOptions, verify
 
 
-def _register_env_if_gymnasium_is_loaded() -> None:
-    """Register ``ColonNav-v0`` when gymnasium is already imported (free then). Without it,
-    ``gymnasium.make("colonverify.env:ColonNav-v0")`` imports and registers the environment itself
-    (Gymnasium's ``module:EnvId`` form), so ``import colonverify`` never pays for importing gymnasium."""
-    if "gymnasium" in sys.modules:
-        import colonverify.env  # noqa: F401  (registers on import)
+if "gymnasium" in sys.modules:  # register ColonNav-v0 now that it is free (else gymnasium.make imports it)
+    importlib.import_module("colonverify.env")
 
-
-_register_env_if_gymnasium_is_loaded()
-
-__all__ = [
-    "Affine",
-    "Network",
-    "Status",
-    "Verdict",
-    "VerifyOptions",
-    "__version__",
-    "load_model",
-    "load_network",
-    "load_properties",
-    "load_property",
-    "verify",
-]
+__all__ = ["Affine", "Network", "Status", "Verdict", "VerifyOptions", "__version__", "load_model",
+           "load_network", "load_properties", "load_property", "verify"]  # fmt: skip

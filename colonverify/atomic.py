@@ -1,10 +1,8 @@
 """Writing output files: checked before the work, written whole or not at all.
 
-Every file colonverify writes (reports, result files, models, sidecars, certificates, property files)
-goes through ``write_atomic``: the data lands in a uniquely named temporary file beside the target, is
-flushed to disk and renamed over it, so a reader (or a crash) never sees half a file, and a failure
-leaves no temporary file behind. ``check_output_path`` validates a target before long work starts, so a
-bad ``--report``/``--csv``/``--result-file`` fails in milliseconds with one clear line, not after it.
+``write_atomic`` writes a temporary file beside the target, fsyncs it and renames it over the target,
+so no reader (or crash) sees half a file; ``check_output_path`` refuses a bad target in milliseconds,
+before the work starts.
 """
 
 from __future__ import annotations
@@ -36,13 +34,9 @@ def refuse_inputs(path: str | Path, option: str, inputs: Sequence[str | Path]) -
 
 
 def check_output_path(path: str | Path, option: str, create: bool = True) -> Path:
-    """Raise UsageError unless ``path`` can be written as a regular file.
-
-    Missing parent folders are created when ``create``; otherwise only their nearest existing ancestor is
-    checked (and ``write_atomic`` makes them when the file is written), so a run that fails on bad input
-    leaves no empty folders behind. A target that exists and is not a regular file (a FIFO, a device, a
-    socket) is refused: renaming a file over it would destroy it.
-    """
+    """Raise UsageError unless ``path`` can be written as a regular file (a FIFO or a device is refused:
+    the rename would destroy it). Missing parent folders are created when ``create``; otherwise only their
+    nearest existing ancestor is checked, so a run refused on bad input leaves no empty folders behind."""
     path = Path(path)
     if path.is_dir():
         raise UsageError(f"{option} {path} is a directory, expected a file path")
@@ -63,21 +57,24 @@ def check_output_path(path: str | Path, option: str, create: bool = True) -> Pat
         raise UsageError(f"{option} {path}: {existing} is not a folder")
     if not os.access(existing, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
         raise UsageError(f"{option} {path}: not writable")
-    try:  # the only reliable test (read-only mounts, quotas): create and remove a probe file
-        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=existing)
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as exc:
-        raise UsageError(f"{option} {path}: not writable ({exc.strerror or exc})") from None
+    probe_writable(existing, f"{option} {path}", f".{path.name}.")
     return path
 
 
-def write_atomic(path: str | Path, data: str | bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder, fsync'ed, then renamed.
+def probe_writable(folder: Path, what: str, prefix: str = ".colonverify-") -> None:
+    """UsageError (``WHAT: not writable``) unless a file can be made in ``folder``: the only reliable test
+    (read-only mounts, quotas, root)."""
+    try:
+        fd, probe = tempfile.mkstemp(prefix=prefix, suffix=".probe", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise UsageError(f"{what}: not writable ({exc.strerror or exc})") from None
 
-    Missing parent folders are created. A ``path`` that exists and is not a regular file is refused
-    (UsageError) rather than replaced.
-    """
+
+def write_atomic(path: str | Path, data: str | bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder, fsync'ed, then renamed;
+    missing folders are created, and a ``path`` that is not a regular file is refused (UsageError)."""
     path = Path(path)
     if path.exists() and not path.is_file():  # a FIFO or a device: the rename would replace it
         raise UsageError(f"{path}: not a regular file (refusing to replace it)")

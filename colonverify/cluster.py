@@ -12,11 +12,11 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
 from colonverify.atomic import remove_in_flight
-from colonverify.errors import SolverUnavailable
+from colonverify.errors import SolverUnavailable, UsageError
 from colonverify.threads import THREAD_VARS
 
 T = TypeVar("T")
@@ -28,12 +28,9 @@ PR_SET_PDEATHSIG = 1
 def die_with_parent(parent: int, poll_s: float = 0.5) -> None:
     """In a worker process: exit now if ``parent`` (the driver's pid) is gone, and never outlive it.
 
-    ``parent`` must come from the driver (``initargs=(os.getpid(), ...)``): read with ``os.getppid()``
-    inside the child it would already be the reaper's pid when the driver died during the child's start-up
-    (``kill -9`` in the first second), and the worker would linger for good. On Linux the kernel also
-    kills the worker the moment the driver dies (``PR_SET_PDEATHSIG``); elsewhere, and as a fallback, a
-    daemon thread polls the parent pid. The driver's own start-up thread spawns the workers and lives until
-    they are shut down, so the death signal (sent when that thread exits) never fires early.
+    ``parent`` must come from the driver: ``os.getppid()`` in a child whose driver died during its start-up
+    is already the reaper's pid. On Linux the kernel kills the worker with its driver (``PR_SET_PDEATHSIG``);
+    a daemon thread polling the parent pid is the fallback.
     """
     _kill_me_with_parent()
     if os.getppid() != parent:  # after prctl: a parent that died before it is caught here
@@ -64,20 +61,16 @@ def _kill_me_with_parent() -> None:
             libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
 
 
-def _watch(alive, poll_s: float) -> None:  # noqa: ANN001 - a zero-argument predicate
+def _watch(alive: Callable[[], bool], poll_s: float) -> None:
     while alive():
         time.sleep(poll_s)
     os._exit(1)  # the driver was killed (kill -9): do not linger as an orphan
 
 
 def quiet_worker() -> None:
-    """In a worker process: ignore Ctrl-C (the driver stops the workers) and numpy's RuntimeWarnings,
-    and on SIGTERM (the driver's ``terminate``) delete the temporary file of a write in progress, then exit.
-
-    Workers share the driver's stderr, where an overflow warning from an engine would land between the
-    driver's ``error:`` lines; a verdict never depends on those warnings. A worker terminated half-way
-    through ``write_atomic`` would otherwise leave its temporary file in the pool folder.
-    """
+    """In a worker process: ignore Ctrl-C (the driver stops the workers) and numpy's RuntimeWarnings (they
+    would land between the driver's ``error:`` lines), and on SIGTERM delete the temporary file of a write
+    in progress, then exit."""
     import warnings
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -104,21 +97,19 @@ def import_ray() -> Any:
         import ray
     except ImportError:
         raise SolverUnavailable(
-            "--executor ray needs Ray: pip install 'colonverify[cluster]' (or pip install ray)"
+            "Ray is not installed: pip install 'colonverify[cluster]' (or pip install ray)"
         ) from None
     return ray
 
 
 REACH_TIMEOUT_S = 5.0
-"""How long ``--address host:port`` may take to accept a TCP connection before the run is refused."""
+"""How long a Ray address ``host:port`` may take to accept a TCP connection before the run is refused."""
 
 
 def check_reachable(address: str, timeout: float = REACH_TIMEOUT_S) -> None:
     """UsageError unless ``host:port`` (or ``ray://host:port``) accepts a connection: Ray itself retries an
     unreachable cluster for a minute or more, logging on stderr. ``auto`` and other forms are left to Ray."""
     import socket
-
-    from colonverify.errors import UsageError
 
     host, sep, port = address.removeprefix("ray://").rpartition(":")
     if not sep or not port.isascii() or not port.isdigit() or not host:
@@ -127,23 +118,22 @@ def check_reachable(address: str, timeout: float = REACH_TIMEOUT_S) -> None:
         socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
     except (OSError, ValueError, OverflowError) as exc:
         why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc) or type(exc).__name__
-        raise UsageError(f"--address {address}: no Ray cluster reachable there ({why})") from None
+        raise UsageError(f"{address}: no Ray cluster reachable there ({why})") from None
 
 
 @contextlib.contextmanager
 def ray_session(workers: int, address: str | None) -> Iterator[Any]:
     """Connect to ``address`` (or start a local Ray with ``workers`` CPUs); shut down what we started."""
     ray = import_ray()
-    started = False
-    if address is not None and not ray.is_initialized():
-        check_reachable(address)
-    if not ray.is_initialized():
+    started = not ray.is_initialized()
+    if started:
+        if address is not None:
+            check_reachable(address)
         env = {"env_vars": {var: "1" for var in THREAD_VARS}}
         kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "runtime_env": env}
         if address is None:
             kwargs["num_cpus"] = workers
         ray.init(address=address, **kwargs)
-        started = True
     try:
         yield ray
     finally:

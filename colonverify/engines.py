@@ -1,8 +1,7 @@
 """The one registry of verification engines: name, entry point, whether it is exact, one line of help.
 
-Everything that lists engines (``verify``'s dispatch, the ``Method`` enum, the CLI's ``--method`` choices
-and help, the benchmarks) derives from this table, so adding an engine is one row here. It imports
-nothing heavy, so the command line can build its help without loading numpy or onnx.
+Everything that lists engines (dispatch, the ``Method`` enum, the command line, the benchmarks) derives
+from this table. It imports nothing heavy, so help is built without loading numpy or onnx.
 """
 
 from __future__ import annotations
@@ -40,10 +39,10 @@ AUTO = "auto"
 AUTO_SUMMARY = "split (80% of the timeout) or relu-split, picked from the inputs and root bounds; then milp"
 
 METHODS: tuple[str, ...] = (AUTO, *ENGINES)
-"""Every ``--method`` value: ``auto`` followed by the engines."""
+"""Every method: ``auto`` followed by the engines."""
 
 
 def method_help() -> str:
-    """The ``--method`` help line, from the registry."""
+    """The help line of the method choice, from the registry."""
     parts = [f"{AUTO} ({AUTO_SUMMARY})"] + [f"{e.name} ({e.summary})" for e in ENGINES.values()]
     return "Engine: " + "; ".join(parts) + "."

@@ -1,6 +1,5 @@
-"""Exception hierarchy: every user-facing failure is a ColonverifyError naming what, where and how to fix.
-
-The CLI turns any ColonverifyError into one ``error: ...`` line on stderr and exit code 2.
+"""Exception hierarchy: every user-facing failure is a ColonverifyError naming what, where and how to fix
+(the CLI prints it as one ``error: ...`` line and exits 2).
 """
 
 from __future__ import annotations

@@ -1,14 +1,7 @@
 """Evaluate a pool (or one model) on several colons: the paper's Table I metrics, as rows, CSV and a summary.
 
-Per (model, colon): success rate, mean contacts per episode (the cost) and the normalised distance
-(``colonverify.env.baselines.evaluate_policy``: the fraction of the centreline covered, 1 at the colon
-end), with the greedy (argmax) policy of the exported ONNX as loaded by the verification loader.
-
-A row names its model by the path relative to the pool (``lppo_cert/lppo_colon3_s000.onnx``: two files of
-the same name in two folders stay two models) and carries the model's ``group``, the one ``select``'s
-Table II uses (``colonverify.pool.group_of``: ``lppo+certify`` for ``train --certify`` policies,
-apart from plain ``lppo``). Summaries, figures and the report's Table I group by it (``row_group``).
-The models are those of ``colonverify.pool.discover``, the rule ``select`` uses too.
+Per (model, colon), the greedy policy of the exported file (``env.baselines.evaluate_policy``). A row
+names its model by its path in the pool and carries its ``group`` (``colonverify.pool.group_of``).
 """
 
 from __future__ import annotations
@@ -23,26 +16,16 @@ import numpy as np
 
 from colonverify.pool import PoolModel, group_of, read_sidecar
 
-ROW_KEYS = (
-    "model",
-    "path",
-    "group",
-    "algo",
-    "seed",
-    "colon",
-    "episodes",
-    "success_rate",
-    "mean_contacts",
-    "normalized_distance",
-    "mean_path_ratio",
-    "mean_steps",
-)
+METRICS = ("success_rate", "mean_contacts", "normalized_distance", "mean_path_ratio", "mean_steps")
+"""The ``evaluate_policy`` metrics of a row."""
+
+ROW_KEYS = ("model", "path", "group", "algo", "seed", "colon", "episodes", *METRICS)
 
 
 def row_group(row: dict[str, Any]) -> str:
-    """The group of an evaluation row: its ``group`` (``group_of``), else (a CSV written before rows had
-    one) its ``algo``, else ``unknown``."""
-    return str(row.get("group") or row.get("algo") or "unknown")
+    """The group of an evaluation row or a sidecar: its ``group`` when set, else ``group_of`` it (an old
+    CSV row: its ``algo``; a sidecar: ``lppo+certify`` for ``train --certify`` policies), else ``unknown``."""
+    return str(row.get("group") or group_of(row, "unknown"))
 
 
 def _as_pool_model(model: PoolModel | str | Path) -> PoolModel:
@@ -61,12 +44,9 @@ def evaluate_models(
     seed: int = 0,
     on_done: Callable[[int], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """One row per (model, colon) with the keys of ``ROW_KEYS`` (``algo`` from the sidecar or "unknown").
-
-    ``models`` are ``PoolModel`` s (``colonverify.pool.discover``) or model paths. ``model`` is the path
-    relative to the pool (a bare path: its file name), ``path`` the file as typed from the current
-    directory, ``group`` the model's group (``colonverify.pool.group_of``).
-    """
+    """One row per (model, colon) with the keys of ``ROW_KEYS``, of ``PoolModel`` s (``pool.discover``) or
+    model paths: ``model`` is the path in the pool (a bare path: its file name), ``path`` the file as
+    typed, ``algo`` and ``seed`` from the sidecar."""
     from colonverify.env.baselines import NetworkPolicy, evaluate_policy
     from colonverify.env.geometry import make_colon
     from colonverify.errors import ModelLoadError
@@ -85,33 +65,16 @@ def evaluate_models(
             raise ModelLoadError(model, str(exc)) from None
         for colon in colons:
             ev = evaluate_policy(policy, colon_objs[colon], episodes=episodes, seed=seed)
-            rows.append(
-                {
-                    "model": pm.rel,
-                    "path": display_path(model),
-                    "group": pm.group,
-                    "algo": side.get("algo", "unknown"),
-                    "seed": side.get("seed"),
-                    "colon": colon,
-                    "episodes": episodes,
-                    "success_rate": ev["success_rate"],
-                    "mean_contacts": ev["mean_contacts"],
-                    "normalized_distance": ev["normalized_distance"],
-                    "mean_path_ratio": ev["mean_path_ratio"],
-                    "mean_steps": ev["mean_steps"],
-                }
-            )
+            ident = (pm.rel, display_path(model), pm.group, side.get("algo", "unknown"), side.get("seed"))
+            rows.append(dict(zip(ROW_KEYS, (*ident, colon, episodes, *(ev[key] for key in METRICS)))))
             if on_done is not None:
                 on_done(1)
     return rows
 
 
 def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Mean and std over the models of each (group, colon): success, contacts, distance, model count.
-
-    The group is ``row_group`` (``lppo`` and ``lppo+certify`` apart); an entry's ``std`` over one model is
-    0 by definition, so tables show the mean alone where ``models`` is 1.
-    """
+    """Mean and std over the models of each (``row_group``, colon): success, contacts, distance, model
+    count, and the share with success >= 0.9."""
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for r in rows:
         groups.setdefault((row_group(r), r["colon"]), []).append(r)

@@ -1,41 +1,20 @@
 """One task executor for ``select`` and ``train``: this process, local worker processes, or a Ray cluster.
 
-A ``Job`` is a picklable function with its arguments. ``run_jobs`` runs every job and hands each result,
-or its ``Failure``, to the caller's callback in this process as soon as that job finishes, so the caller
-can persist it at once (the select store, a pool's sidecar): an interrupted run keeps everything that
-finished, and the same command run again resumes from there.
-
-Backends:
-
-- inline (``workers=0``): in this process, one job after another.
-- local processes (``workers=N``, N >= 1): ``spawn`` workers (fork after torch / onnxruntime have started
-  threads can deadlock) with one BLAS / OpenMP / torch thread each (``THREAD_VARS``), so N workers on N
-  cores do not oversubscribe them; workers ignore Ctrl-C and never outlive the driver
-  (``colonverify.cluster.die_with_parent``).
-- ray: each job is a Ray task (one CPU) on the cluster at ``address``, else on a local Ray with ``workers``
-  CPUs. A job may name another function for Ray (``Job.remote``): one that returns what a local worker
-  would have written to disk, since cluster nodes share no file system with the driver. ``Shared``
-  arguments (a model's bytes) are loaded once in the driver and put into the object store once.
-
-Interrupts: while jobs run, SIGTERM is turned into KeyboardInterrupt (``kill`` acts as Ctrl-C) on every
-backend. Either stops the workers at once (running jobs are killed or cancelled, queued ones dropped) and
-the KeyboardInterrupt propagates to the caller, whose callbacks have already kept every finished result.
-
-Failures: a job that raises an Exception, or whose worker process dies, goes to ``on_failure``; the other
-jobs go on.
-
-Progress: ``Display`` is the one Rich progress display (an overall bar and one sub-bar per channel). A
-job reports progress of its own by calling ``report(channel, done, total, metrics)``: in a worker process
-the call travels through a queue to the driver's display, inline it goes straight to it, on Ray it is
-dropped. ``metrics`` is an optional small dict of live numbers (``train`` sends a member's latest return,
-cost, success and lambda; ``select`` sends none), shown next to the channel's bar. On a stderr that is not
-a terminal (a log file, CI) Rich draws nothing until the end, so the display writes one plain line per
-channel instead, at most every ``LOG_EVERY_S`` seconds (``TTY_INTERACTIVE=1`` forces Rich's live bars).
+``run_jobs`` runs picklable ``Job``s and hands each result, or its ``Failure``, to the caller in this
+process as soon as that job finishes, so the caller can persist it at once and a re-run resumes. Local
+workers are ``spawn``ed with one BLAS/OpenMP/torch thread each (``THREAD_VARS``), ignore Ctrl-C and never
+outlive the driver (``colonverify.cluster``). On Ray a job may name another function (``Job.remote``)
+that returns what a local worker would write, and ``Shared`` arguments are put in the object store
+once. While jobs run, SIGTERM acts as Ctrl-C: the workers stop at once and KeyboardInterrupt propagates.
+A job reports progress with ``report``; ``Display`` draws it on stderr (plain lines when it is no
+terminal).
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
+import functools
 import multiprocessing as mp
 import os
 import queue as queue_mod
@@ -43,7 +22,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -104,39 +83,26 @@ OnFailure = Callable[[Job, Failure], None]
 
 
 def run_jobs(
-    jobs: Sequence[Job],
-    on_result: OnResult,
-    on_failure: OnFailure,
-    workers: int = 1,
-    backend: str = "local",
-    address: str | None = None,
-    display: Display | None = None,
-) -> None:
+    jobs: Sequence[Job], on_result: OnResult, on_failure: OnFailure, workers: int = 1, backend: str = "local",
+    address: str | None = None, display: Display | None = None,
+) -> None:  # fmt: skip
     """Run every job, calling ``on_result(job, value)`` or ``on_failure(job, failure)`` here as each ends.
 
     ``workers=0`` runs the jobs inline, ``workers=N`` in N local processes (at most one per job), and with
-    ``backend="ray"`` it is the CPU count of a local Ray. ``display`` receives the jobs' ``report`` calls.
-    An exception raised by a callback stops the run like an interrupt and propagates.
-
-    Raises:
-        KeyboardInterrupt: Ctrl-C or SIGTERM, after the workers were stopped.
+    ``backend="ray"`` it is the CPU count of a local Ray. Ctrl-C, SIGTERM or an exception raised by a
+    callback stops the workers and propagates (KeyboardInterrupt for the first two).
     """
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r} (one of {', '.join(BACKENDS)})")
     if not jobs:
         return
-    main = threading.current_thread() is threading.main_thread()
-    old_term = signal.signal(signal.SIGTERM, raise_interrupt) if main else None
-    try:
+    with sigterm_interrupts():
         if backend == "ray":
             _run_ray(jobs, on_result, on_failure, workers, address)
         elif workers <= 0:
             _run_inline(jobs, on_result, on_failure, display)
         else:
             _run_processes(jobs, on_result, on_failure, workers, display)
-    finally:
-        if main:
-            signal.signal(signal.SIGTERM, old_term)
 
 
 def raise_interrupt(signum: int, frame: Any) -> None:
@@ -144,7 +110,17 @@ def raise_interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-# ---------------------------------------------------------------- progress reports from inside a job
+@contextlib.contextmanager
+def sigterm_interrupts() -> Iterator[None]:
+    """Inside, SIGTERM raises KeyboardInterrupt (``raise_interrupt``); a no-op outside the main thread."""
+    main = threading.current_thread() is threading.main_thread()
+    old_term = signal.signal(signal.SIGTERM, raise_interrupt) if main else None
+    try:
+        yield
+    finally:
+        if main:
+            signal.signal(signal.SIGTERM, old_term)
+
 
 _SINK: Callable[[str, int, int, Metrics | None], None] | None = None
 """Where ``report`` sends: the display (inline), the driver's queue (worker process) or nowhere."""
@@ -152,11 +128,8 @@ _LAST: dict[str, float] = {}
 
 
 def report(channel: str, done: int, total: int, metrics: Metrics | None = None) -> None:
-    """From inside a job: channel ``channel`` (e.g. ``seed 3``) has done ``done`` of ``total`` units, and
-    its live ``metrics`` (a few label -> number pairs, picklable) are these.
-
-    Rate-limited to one report per ``REPORT_EVERY_S`` and channel (the next one carries the newest
-    metrics); a no-op outside ``run_jobs``.
+    """From inside a job: ``channel`` (e.g. ``seed 3``) has done ``done`` of ``total`` units; ``metrics``
+    are its live numbers. At most one report per ``REPORT_EVERY_S`` and channel; a no-op outside ``run_jobs``.
     """
     sink = _SINK
     if sink is None:
@@ -184,7 +157,16 @@ def _init_worker(parent: int, reports: Any) -> None:
     _SINK = lambda channel, done, total, metrics: reports.put((channel, done, total, metrics))  # noqa: E731
 
 
-# ---------------------------------------------------------------- backends
+def _settle(
+    job: Job, value: Callable[[], Any], backend: str, on_result: OnResult, on_failure: OnFailure
+) -> None:
+    """``on_result(job, value())``, or ``on_failure`` with its exception: a bad job must not lose the rest."""
+    try:
+        result = value()
+    except Exception as exc:
+        on_failure(job, Failure(exc, backend))
+        return
+    on_result(job, result)
 
 
 def _run_inline(
@@ -196,12 +178,7 @@ def _run_inline(
     _LAST.clear()
     try:
         for job in jobs:
-            try:
-                value = job.fn(*job.args)
-            except Exception as exc:  # one bad job must not lose the others
-                on_failure(job, Failure(exc, "inline"))
-                continue
-            on_result(job, value)
+            _settle(job, functools.partial(job.fn, *job.args), "inline", on_result, on_failure)
     finally:
         _SINK = saved
 
@@ -226,14 +203,10 @@ def _run_processes(
         while pending:
             done, pending = cf.wait(pending, timeout=0.1, return_when=cf.FIRST_COMPLETED)
             _drain(reports, display)
-            for fut in done:
-                job = futures[fut]
-                try:
-                    value = fut.result()
-                except Exception as exc:  # raised by the job, or its worker died (out of memory, a segfault)
-                    on_failure(job, Failure(exc, "process"))
-                    continue
-                on_result(job, value)
+            for (
+                fut
+            ) in done:  # an exception: raised by the job, or its worker died (out of memory, a segfault)
+                _settle(futures[fut], fut.result, "process", on_result, on_failure)
     except BaseException:
         stop_process_pool(ex)  # Ctrl-C, SIGTERM or a failing callback: stop at once
         raise
@@ -281,12 +254,7 @@ def _run_ray(
                 continue
             pending[remote.remote(fn, *refs)] = job
         for job, ref in completed(ray, pending):
-            try:
-                value = ray.get(ref)
-            except Exception as exc:
-                on_failure(job, Failure(exc, "ray"))
-                continue
-            on_result(job, value)
+            _settle(job, functools.partial(ray.get, ref), "ray", on_result, on_failure)
 
 
 def _put(ray: Any, shared: dict[Any, Any], arg: Any) -> Any:
@@ -301,9 +269,6 @@ def _put(ray: Any, shared: dict[Any, Any], arg: Any) -> Any:
     if isinstance(value, Exception):
         raise value
     return value
-
-
-# ---------------------------------------------------------------- the display
 
 
 def format_metrics(metrics: Metrics | None) -> str:
@@ -324,27 +289,17 @@ def _short(value: float | None) -> str:
 class Display:
     """The Rich progress display on stderr: one overall bar and a sub-bar per live channel.
 
-    Use as a context manager. ``advance`` moves the overall bar; ``update(channel, done, total, metrics)``
-    (what jobs ``report``) draws a channel's sub-bar with its metrics after it and moves the overall bar by
-    the channel's progress; ``finish(channel, credit)`` removes the sub-bar and counts the channel as
-    ``credit`` units overall. ``count=True`` shows ``M/N`` instead of a percentage. Disabled, every method
-    is a no-op. When stderr is not a terminal, each channel is also written as a plain line
-    (``NAME  40%  ret -1.23 ...``) at its first report, at most every ``log_every_s`` after, and at its end.
+    A context manager; disabled, every method is a no-op. ``count=True`` shows ``M/N`` instead of a
+    percentage. When stderr is no terminal, a channel is a plain line (``NAME  40%  ret -1.23 ...``) at its
+    first report, at most every ``log_every_s`` after, and at its end.
     """
 
     def __init__(
-        self,
-        description: str,
-        total: int | None = None,
-        enabled: bool = True,
-        count: bool = False,
+        self, description: str, total: int | None = None, enabled: bool = True, count: bool = False,
         log_every_s: float = LOG_EVERY_S,
-    ):
-        self.description = description
-        self.total = total
-        self.enabled = enabled
-        self.count = count
-        self.log_every_s = log_every_s
+    ) -> None:  # fmt: skip
+        self.description, self.total, self.enabled = description, total, enabled
+        self.count, self.log_every_s = count, log_every_s
         self.progress: Any = None
         self.overall: Any = None
         self.bars: dict[str, Any] = {}
@@ -367,29 +322,15 @@ class Display:
         """Show the overall bar with ``total`` units (nothing is shown for 0)."""
         if not self.enabled or total <= 0 or self.progress is not None:
             return
+        from rich import progress as rp
         from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
 
-        amount = MofNCompleteColumn() if self.count else TextColumn("{task.percentage:>5.1f}%")
+        amount = rp.MofNCompleteColumn() if self.count else rp.TextColumn("{task.percentage:>5.1f}%")
+        columns: list[rp.ProgressColumn] = [rp.TextColumn("{task.description}"), rp.BarColumn(), amount]
+        columns += [rp.TimeElapsedColumn(), rp.TextColumn("ETA"), rp.TimeRemainingColumn()]
         console = Console(stderr=True)
         self.lines = not console.is_interactive
-        self.progress = Progress(
-            TextColumn("{task.description}"),
-            BarColumn(),
-            amount,
-            TimeElapsedColumn(),
-            TextColumn("ETA"),
-            TimeRemainingColumn(),
-            TextColumn("{task.fields[note]}"),
-            console=console,
-        )
+        self.progress = rp.Progress(*columns, rp.TextColumn("{task.fields[note]}"), console=console)
         self.progress.start()
         self.overall = self.progress.add_task(self.description, total=total, note="")
 
@@ -422,9 +363,8 @@ class Display:
             return
         self.logged[channel] = now
         amount = f"{done}/{total}" if self.count else f"{100.0 * done / max(total, 1):3.0f}%"
-        self.progress.console.print(
-            f"{channel}  {amount}  {note}".rstrip(), markup=False, highlight=False, soft_wrap=True
-        )
+        line = f"{channel}  {amount}  {note}".rstrip()
+        self.progress.console.print(line, markup=False, highlight=False, soft_wrap=True)
 
     def finish(self, channel: str, credit: int | None = None) -> None:
         """Channel ``channel`` is done: drop its sub-bar; it counts ``credit`` units overall (if given)."""

@@ -1,12 +1,8 @@
 """What every colonverify picture shares: readable text on any background and saying what it leaves out.
 
-Pure helpers (no matplotlib import at module load), used by the report heatmaps, the rendered episodes
-and the training / evaluation figures, so the rules are written once:
-
-- numbers drawn on a colour-mapped cell are black on a light cell and white on a dark one, chosen by the
-  cell colour's relative luminance (``text_colour``), never a fixed colour that vanishes on half the map;
-- labels drawn over images sit in a dark box with white text (``LABEL_BOX``);
-- a figure that shows part of what it could says so in words (``showing_note``).
+Pure helpers (no matplotlib import at module load): text on a colour-mapped cell is black or white by the
+cell's luminance (``text_colour``), labels over images sit in a dark box (``LABEL_BOX``), and a figure
+that shows part of what it could says so (``showing_note``).
 """
 
 from __future__ import annotations
@@ -34,11 +30,8 @@ def relative_luminance(rgb: Sequence[float]) -> float:
 
 
 def text_colour(rgb: Sequence[float]) -> str:
-    """``"black"`` or ``"white"``, whichever contrasts more with a background of colour ``rgb``.
-
-    Contrast ratios (L1 + 0.05) / (L2 + 0.05) against black and against white are equal at luminance
-    0.179, so lighter backgrounds get black text.
-    """
+    """``"black"`` or ``"white"``, whichever contrasts more with a background of colour ``rgb`` (the WCAG
+    contrast ratios against black and white are equal at luminance 0.179)."""
     return "black" if relative_luminance(rgb) > 0.179 else "white"
 
 
@@ -51,12 +44,8 @@ def text_colour_on(cmap: str, value: float, vmin: float = 0.0, vmax: float = 1.0
 
 
 def constrained_cells(lo: npt.ArrayLike, hi: npt.ArrayLike) -> npt.NDArray[np.bool_]:
-    """Which inputs of a box ``[lo, hi]`` a property constrains differently from the rest.
-
-    The most common interval is the box's default (for ``theta_down``: every cell in [0, 0.6]); the cells
-    whose interval differs from it (the bright bottom row, [0.8, 1]) are the ones the property is about.
-    A box whose intervals are all equal constrains none in particular (all False).
-    """
+    """Which inputs of a box ``[lo, hi]`` a property constrains differently from the most common interval
+    (for ``theta_down``: the bright bottom row); none when all intervals are equal."""
     pairs = list(zip(np.asarray(lo, dtype=float).ravel(), np.asarray(hi, dtype=float).ravel(), strict=True))
     if not pairs:
         return np.zeros(0, dtype=bool)

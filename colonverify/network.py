@@ -14,7 +14,8 @@ import numpy.typing as npt
 FloatArray = npt.NDArray[np.float64]
 
 
-def _frozen(a: npt.ArrayLike) -> FloatArray:
+def frozen_array(a: npt.ArrayLike) -> FloatArray:
+    """A read-only float64 copy of ``a``."""
     arr = np.array(a, dtype=np.float64, copy=True)
     arr.setflags(write=False)
     return arr
@@ -28,8 +29,8 @@ class Affine:
     b: FloatArray
 
     def __post_init__(self) -> None:
-        W = _frozen(self.W)
-        b = _frozen(self.b)
+        W = frozen_array(self.W)
+        b = frozen_array(self.b)
         if W.ndim != 2 or b.shape != (W.shape[0],):
             raise ValueError(f"Affine needs W (out,in) and b (out,), got {W.shape} and {b.shape}")
         object.__setattr__(self, "W", W)
@@ -88,11 +89,7 @@ class Network:
         return h[0] if single else h
 
     def then(self, W: npt.ArrayLike, b: npt.ArrayLike | None = None) -> Network:
-        """The network followed by the affine map ``z = W y + b``, folded into the last layer.
-
-        This is how a property's output constraints become the network's own outputs (bound the
-        margins directly instead of the raw scores).
-        """
+        """The network followed by the affine map ``z = W y + b``, folded into the last layer."""
         W = np.asarray(W, dtype=np.float64)
         b = np.zeros(W.shape[0]) if b is None else np.asarray(b, dtype=np.float64)
         last = self.layers[-1]

@@ -1,12 +1,10 @@
-"""How numbers are shown to people: rounded in the direction that keeps them true.
-
-A lower bound is rounded down and an upper bound up, with as many digits as it takes not to turn a
-nonzero share into ``0%`` or a share below one into ``100%``; a margin keeps three significant digits, so
--0.00048 is shown as ``-0.00048``, never ``-0.000``. Human output only: JSON and CSV carry full values.
+"""How numbers are shown to people: rounded in the direction that keeps them true (a lower bound down,
+an upper bound up, never a nonzero share as ``0%``). Human output only: JSON and CSV carry full values.
 """
 
 from __future__ import annotations
 
+import decimal
 import math
 
 
@@ -43,8 +41,6 @@ def percent_ceil(value: float) -> str:
 def _percent(value: float, rounding: str) -> str:
     """``value`` (its shortest decimal form) in percent, rounded in direction ``rounding`` to one decimal,
     or to two significant digits of the value or of its distance to 100% where one decimal shows neither."""
-    import decimal
-
     if not math.isfinite(value):
         return "?"
     if value <= 0.0:

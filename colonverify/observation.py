@@ -1,10 +1,7 @@
-"""The vocabulary of the policy's observation cells and actions, shared by the simulator, the property
-formats and the reports (a module of its own so that reading a property never imports the simulator).
+"""The vocabulary of the policy's observation cells and actions (no simulator import needed).
 
-The observation is the endoscope image reduced to an n x n grid of mean brightness in [0, 1] (n = 4 by
-default, ``EnvConfig.grid``), flattened row-major: at 4x4 ``x0`` is the top-left cell, ``x3`` the
-top-right, ``x12`` the bottom-left, ``x15`` the bottom-right ("up" is the camera's up); at 8x8 the
-corners are ``x0``, ``x7``, ``x56`` and ``x63``.
+The observation is the endoscope image as an n x n grid of mean brightness in [0, 1], row-major from
+the top-left cell ``x0`` ("up" is the camera's up).
 
 | action | index | name   | steers towards         |
 |--------|-------|--------|------------------------|
@@ -21,28 +18,21 @@ import math
 
 GRID = 4
 """Side of the default observation grid (the paper's 4x4)."""
-GRID_ROWS = GRID
-GRID_COLS = GRID
-N_CELLS = GRID_ROWS * GRID_COLS
+N_CELLS = GRID * GRID
 ACTION_NAMES: tuple[str, ...] = ("center", "up", "down", "right", "left")
 N_ACTIONS = len(ACTION_NAMES)
 SIDES: tuple[str, ...] = ("up", "down", "left", "right")
 """The four image sides in the order the paper and every table present their properties (theta_up first)."""
 
 
-def cell_index(row: int, col: int, grid: int = GRID) -> int:
-    """Row-major index of a cell of a ``grid`` x ``grid`` image."""
-    return row * grid + col
-
-
 def row_cells(row: int, grid: int = GRID) -> list[int]:
     """Indices of the cells of one image row (0 = top)."""
-    return [cell_index(row, c, grid) for c in range(grid)]
+    return [row * grid + c for c in range(grid)]
 
 
 def column_cells(col: int, grid: int = GRID) -> list[int]:
     """Indices of the cells of one image column (0 = left)."""
-    return [cell_index(r, col, grid) for r in range(grid)]
+    return [r * grid + col for r in range(grid)]
 
 
 def grid_side(n_inputs: int) -> int | None:

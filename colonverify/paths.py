@@ -1,7 +1,5 @@
-"""How paths are written in every output (tables, JSON, CSV, HTML).
-
-One rule everywhere, so a path can be copied from any output and typed at the prompt: relative to the
-current directory when the file lies below it, absolute otherwise, always with ``/`` separators.
+"""How paths are written in every output: relative to the current directory when the file lies below it,
+absolute otherwise, with ``/`` separators, so a path can be copied from any output to the prompt.
 """
 
 from __future__ import annotations
@@ -15,8 +13,6 @@ def display_path(path: str | os.PathLike[str]) -> str:
     absolute = Path(os.path.abspath(os.fspath(path)))
     cwd = Path(os.path.abspath(os.getcwd()))
     try:
-        relative = absolute.relative_to(cwd)
+        return absolute.relative_to(cwd).as_posix()
     except ValueError:
         return absolute.as_posix()
-    text = relative.as_posix()
-    return text if text != "." else "."

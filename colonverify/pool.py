@@ -1,12 +1,8 @@
 """Discover the models of a pool folder, their training sidecars and their groups.
 
-The pool rule, the one ``select`` and ``eval`` both use (``pool_files``): a pool is either one model file
-(``*.onnx`` / ``*.pt`` / ``*.pth`` / SB3 ``*.zip``) or a folder searched recursively for such files,
-skipping hidden files and folders (such as the results store ``.colonverify/``), sorted by path.
-``NAME.json`` next to ``NAME.onnx`` is the sidecar written by ``colonverify train`` (``read_sidecar``); a
-model without one is still verified, it just has no metrics. The group of a model (a row of Table II) is
-the sidecar's ``algo`` (``lppo+certify`` for ``train --certify`` policies), else the name of the folder
-that holds the model.
+A pool is one model file or a folder searched recursively for ``*.onnx`` / ``*.pt`` / ``*.pth`` / ``*.zip``,
+hidden parts skipped, sorted by path (the rule of ``select`` and ``eval``). ``NAME.json`` next to a model
+is its training sidecar; a model's group (a row of Table II) is its algorithm, else its folder.
 """
 
 from __future__ import annotations
@@ -19,17 +15,8 @@ from typing import Any
 from colonverify.errors import UsageError
 from colonverify.loaders import MODEL_SUFFIXES
 
-METRIC_KEYS = (
-    "algo",
-    "seed",
-    "colon",
-    "success_rate",
-    "mean_contacts",
-    "mean_cost",
-    "normalized_distance",
-    "mean_path_ratio",
-    "env_steps",
-)
+METRIC_KEYS: tuple[str, ...] = ("algo", "seed", "colon", "success_rate", "mean_contacts", "mean_cost")
+METRIC_KEYS += ("normalized_distance", "mean_path_ratio", "env_steps")
 """Sidecar fields copied into a model's ``metrics`` (``select --json``) and used for ranking."""
 
 
@@ -37,14 +24,10 @@ METRIC_KEYS = (
 class PoolModel:
     """One model file of a pool."""
 
-    path: Path
-    """The file, as found below the pool path given by the user."""
-    rel: str
-    """Path relative to the pool root, with ``/`` separators (stable across machines)."""
-    group: str
-    """Table II row: sidecar ``algo``, else the parent folder's name."""
-    sidecar: dict[str, Any] | None = field(default=None, compare=False, repr=False)
-    """The parsed ``NAME.json`` (None when absent or unreadable)."""
+    path: Path  # as found below the pool path given by the user
+    rel: str  # relative to the pool root, with ``/`` separators (stable across machines)
+    group: str  # the Table II row (``group_of``)
+    sidecar: dict[str, Any] | None = field(default=None, compare=False, repr=False)  # ``NAME.json``
 
     @property
     def metrics(self) -> dict[str, Any]:
@@ -66,14 +49,9 @@ def read_sidecar(model: Path) -> dict[str, Any] | None:
 
 
 def pool_files(pool: Path) -> tuple[list[Path], Path]:
-    """The model files of a pool and the folder their relative paths start from (see the module doc).
-
-    Returns ``([pool], pool.parent)`` for a model file, else every model below the folder (hidden parts
-    skipped), sorted, and the folder itself.
-
-    Raises:
-        UsageError: the path is missing, is not a model file or folder, or the folder holds no model.
-    """
+    """The model files of a pool (see the module doc) and the folder their relative paths start from
+    (``pool.parent`` for a model file). Raises UsageError for a missing path, a file that is not a model,
+    or a folder without models."""
     pool = Path(pool)
     if not pool.exists():
         raise UsageError(f"{pool}: no such pool folder")
@@ -96,11 +74,7 @@ def pool_files(pool: Path) -> tuple[list[Path], Path]:
 
 
 def discover(pool: Path) -> list[PoolModel]:
-    """Every model of ``pool`` (``pool_files``) with its relative path, sidecar and group.
-
-    Raises:
-        UsageError: the path is missing, is not a model file or folder, or the folder holds no model.
-    """
+    """Every model of ``pool`` (``pool_files``, whose UsageError it raises) with its path, sidecar, group."""
     files, root = pool_files(pool)
     models = []
     for f in files:

@@ -1,31 +1,22 @@
 """The figures of a trained pool: learning curves (from the sidecars) and the greedy evaluation (Table I).
 
-One module for both because they are drawn from the same records of the same pool, grouped the same way
-(by the model's group, the one ``select``'s Table II uses: ``colonverify.pool.group_of``, so
-certified L-PPO is drawn apart from plain L-PPO; labelled ``PPO`` / ``L-PPO`` / ``L-PPO+certify`` with
-their model counts), and both say what they leave out:
-``colonverify eval --curves`` and ``--eval-plot``, and the learning-curve figure of ``select --report``,
-call these functions. The simulator's own episode picture is ``colonverify.env.plot``.
-
-- ``plot_curves``: episodic return and cost per update (``curve.return`` / ``curve.cost``: the mean over
-  the episodes that ended in that rollout), mean ± std over each group's policies, every group over
-  its own range of env steps (a group whose first episodes end late starts late; it is never dropped).
-  The cost panel draws each L-PPO cost threshold as a dashed line. A model without a curve, or a group
-  whose curve never saw a finished episode, is named in the figure and in the returned notes.
-- ``plot_evaluation``: per colon, success rate and mean contacts per episode as grouped bars (the mean
-  over each group's models) with one dot per model.
+Both group the models as ``select``'s Table II does (``colonverify.pool.group_of``: certified L-PPO apart
+from plain L-PPO) and say in the figure what they leave out. Used by ``colonverify eval --curves`` /
+``--eval-plot`` and ``select --report``; the simulator's own picture is ``colonverify.env.plot``.
 """
 
 from __future__ import annotations
 
+import io
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from colonverify.atomic import write_atomic
 from colonverify.evaluation import row_group
-from colonverify.pool import group_of
 
 ALGO_LABELS = {"ppo": "PPO", "lppo": "L-PPO"}
 """How figures name the algorithms of ``TrainConfig.algo``."""
@@ -50,24 +41,15 @@ def algo_label(algo: str) -> str:
     return ALGO_LABELS.get(base, base) + plus + rest if base in ALGO_LABELS else algo
 
 
-def doc_group(doc: dict[str, Any]) -> str:
-    """The group of a sidecar: its ``group`` when the caller set it (``PoolModel.group``), else
-    ``group_of`` the sidecar (``lppo+certify`` for ``train --certify`` policies)."""
-    return str(doc.get("group") or group_of(doc, "unknown"))
-
-
 def group_series(docs: Sequence[dict[str, Any]], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(x, mean, std)`` of curve ``key`` over a group's sidecars, at the updates where some member had
-    a value: each group keeps its own env-step range (one whose first episodes end late starts late).
-
-    The members are cut to the shortest curve; None (no episode finished yet) is left out of the mean.
-    All three arrays are empty when no member ever had a value.
-    """
+    """``(x, mean, std)`` of curve ``key`` over a group's sidecars (cut to the shortest curve), at the
+    updates where some member had a value (None: no episode finished yet); all empty if none ever had."""
     n = min(len(d["curve"][key]) for d in docs)
     shortest = min(docs, key=lambda d: len(d["curve"][key]))["curve"]
     x = np.asarray(shortest["env_steps"] if "env_steps" in shortest else shortest["update"], dtype=float)[:n]
     vals = np.array([[np.nan if v is None else v for v in d["curve"][key][:n]] for d in docs], dtype=float)
-    with np.errstate(all="ignore"), _quiet():
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # 'mean of empty slice' before the first episode
         mean, std = np.nanmean(vals, axis=0), np.nanstd(vals, axis=0)
     ok = np.isfinite(mean)
     return x[ok], mean[ok], std[ok]
@@ -84,22 +66,15 @@ def plot_curves(
     title: str | None = None,
     without_sidecar: Sequence[str] = (),
 ) -> list[str]:
-    """Draw return and cost (mean ± std over each group's policies) against env steps into ``out``.
-
-    A sidecar's group is ``doc_group`` (a ``group`` key, else ``group_of`` the sidecar).
-    ``sidecars`` may include some without a learning curve; ``without_sidecar`` names models that have no
-    sidecar at all. Returns the notes on what the figure does not show (also printed at its foot), e.g.
-    ``2 models have no learning curve: a.onnx, b.onnx``; empty when everything is drawn.
-
-    Raises:
-        ValueError: no sidecar has a learning curve (nothing to draw).
-    """
+    """Draw return and cost (mean ± std over each ``row_group``'s policies) against env steps into ``out``;
+    the cost panel marks each L-PPO cost threshold. Returns the notes on what is not drawn (also at the
+    foot). Raises ValueError when no sidecar has a learning curve."""
     plt = _plt()
     groups: dict[str, list[dict[str, Any]]] = {}
     no_curve = list(without_sidecar)
     for doc in sidecars:
         if _has_curve(doc):
-            groups.setdefault(doc_group(doc), []).append(doc)
+            groups.setdefault(row_group(doc), []).append(doc)
         else:
             no_curve.append(str(doc.get("name", "?")))
     if not groups:
@@ -141,15 +116,9 @@ def plot_curves(
 
 
 def plot_evaluation(rows: Sequence[dict[str, Any]], out: Path, title: str | None = None) -> list[str]:
-    """Per colon, success rate and mean contacts of each group: bars (mean over its models) and a dot
-    per model, into ``out``. ``rows`` are ``colonverify.evaluation.evaluate_models`` rows, grouped by
-    ``row_group`` (their ``group``; ``algo`` for rows of an older CSV).
-
-    Returns the notes on what is not shown (rows without a number), also printed at the figure's foot.
-
-    Raises:
-        ValueError: no rows.
-    """
+    """Per colon, success rate and mean contacts of each ``row_group``: bars (mean over its models) and a
+    dot per model, into ``out``. Returns the notes on rows without a number (also at the figure's foot).
+    Raises ValueError without rows."""
     if not rows:
         raise ValueError("no evaluation rows")
     plt = _plt()
@@ -186,7 +155,7 @@ def plot_evaluation(rows: Sequence[dict[str, Any]], out: Path, title: str | None
     axes[0].scatter([], [], s=12, color="black", label="one model")
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside right upper", fontsize=9)
-    episodes = sorted({r.get("episodes") for r in rows if r.get("episodes") is not None})
+    episodes = sorted({e for r in rows if (e := r.get("episodes")) is not None})
     per = f"{episodes[0]} greedy episodes per model and colon" if len(episodes) == 1 else "greedy episodes"
     fig.suptitle(title or f"evaluation: bars = mean over models, dots = models ({per})")
     notes = [f"{n} (model, colon) row(s) without {key}" for key, n in missing.items() if n]
@@ -207,26 +176,8 @@ def _foot(fig: Any, notes: Sequence[str]) -> None:
 
 
 def _save(plt: Any, fig: Any, out: Path) -> None:
-    import io
-
-    from colonverify.atomic import write_atomic
-
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(out, buf.getvalue())
-
-
-class _quiet:
-    """Silence numpy's 'mean of empty slice' warnings (columns before the first finished episode)."""
-
-    def __enter__(self) -> None:
-        import warnings
-
-        self._ctx = warnings.catch_warnings()
-        self._ctx.__enter__()
-        warnings.simplefilter("ignore", RuntimeWarning)
-
-    def __exit__(self, *exc: object) -> None:
-        self._ctx.__exit__(*exc)

@@ -1,27 +1,15 @@
 """How far the deployed model's floating-point arithmetic can stray from the exact ``Network``.
 
-Engines decide the property on the exact (real-arithmetic) network; the file is run in float32 (or
-float64) by onnxruntime / torch. A proof is only a proof of the deployed model if the margin it shows is
-larger than the rounding error the runtime can make on the box. The loaders record, for every Network
-layer, the *chain* of floating-point operations the runtime performs for it (before folding): a matrix
-``abs_W >= |W|`` that is the product of the absolute values of the chain's matrices, ``abs_b`` the same
-for the offsets, and ``gamma`` the sum of the chain's relative error factors (``gamma_k = k u / (1 - k u)``
-for a k-term dot product, ``u`` for one addition, multiplication or cast; Higham, "Accuracy and Stability
-of Numerical Algorithms", ch. 3). The standard forward error bound then gives, per layer,
+A proof covers the deployed model only if its margin exceeds the runtime's rounding error on the box.
+The loaders record per layer the runtime's chain of operations: ``abs_W >= |W|`` and ``abs_b`` (products
+of the chain's absolute matrices and offsets) and ``gamma``, the sum of its relative error factors
+(``gamma_k = k u / (1 - k u)``; Higham, "Accuracy and Stability of Numerical Algorithms", ch. 3). Then
 
-    e_out <= abs_W e_in + gamma (abs_W m_in + abs_b)
+    e_out <= abs_W e_in + gamma (abs_W m_in + abs_b) + tiny
 
-where ``m_in`` bounds the magnitude of the layer's exact input on the box and ``e_in`` its error. The
-bound holds for any summation order (BLAS blocking, FMA), so it covers whatever kernel the runtime picks.
-A ReLU never increases an error, and a neuron proved inactive with room to spare (``hi + e <= 0``)
-passes no error at all.
-
-Relative factors assume no under- or overflow. A product in the subnormal range may lose up to the
-smallest subnormal number absolutely (``fl(a b) = a b (1 + d) + t``, Higham 2.2), which later constants
-can amplify without limit (``x * 2**-140 * 2**140``): each layer adds its chain's ``tiny`` to the error.
-Overflow has no bound at all: each layer records how large, relative to the dtype's largest finite
-number, any intermediate value of its chain can be per unit of input magnitude (``peak``), and a box on
-which some value can reach half of it gets an infinite error bound (nothing is proved there).
+for any summation order, ``m_in`` bounding the exact input's magnitude. ``tiny`` covers underflow
+(Higham 2.2); overflow has no bound, so a box where ``peak`` says a value may reach half the dtype's
+largest number gets an infinite error. A ReLU proved inactive with room to spare passes no error.
 """
 
 from __future__ import annotations
@@ -60,11 +48,10 @@ class LayerRounding:
     gamma: float
     """Sum of the chain's relative error factors."""
     tiny: FloatArray | float = 0.0
-    """(out,) or a scalar: the absolute error underflow can add in the chain (see the module docstring)."""
+    """(out,) or a scalar: the absolute error underflow can add in the chain."""
     peak: tuple[float, float] = (0.0, 0.0)
-    """Over every intermediate value of the chain, the largest offset magnitude and the largest sum of
-    coefficient magnitudes, each over the dtype's largest finite number: an intermediate value is at most
-    ``(peak[0] + peak[1] max(m_in))`` times that number."""
+    """Any intermediate value of the chain is at most ``(peak[0] + peak[1] max(m_in))`` times the dtype's
+    largest finite number."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,11 +81,7 @@ class RoundingModel:
         return RoundingModel(dtype, u if cast else 0.0, tuple(layers), eta if cast else 0.0)
 
     def plus(self, other: RoundingModel) -> RoundingModel:
-        """One model bounding the sum of both errors (e.g. the deployed float32 plus our own float64).
-
-        Per layer the larger absolute chain and the sum of the relative factors: to first order the
-        forward error bound of the result is at least the sum of the two bounds, at the cost of one.
-        """
+        """One model bounding the sum of both errors (e.g. the deployed float32 plus our own float64)."""
         if len(self.layers) != len(other.layers):
             raise ValueError("rounding models of different depths cannot be combined")
         layers = tuple(
@@ -125,16 +108,9 @@ class RoundingModel:
     ) -> FloatArray:
         """Per output, a bound on ``|runtime(x) - net(x)|`` for every ``x`` in ``[lo, hi]``.
 
-        ``pre`` are sound pre-activation bounds of ``net`` on the box (``LayerBounds.pre``), used for the
-        magnitudes of the exact hidden values and to find neurons whose error cannot pass the ReLU.
-        ``lo``/``hi`` may be one box ``(n,)`` or a batch ``(B, n)`` (with batched ``pre``).
-
-        Two passes. Forward, a crude bound (errors through ``abs_W``) tells which neurons are on the same
-        side of zero in both arithmetics. Backward, each layer's *new* rounding error (``gamma`` times its
-        chain's magnitude) reaches the outputs through the exact network weights and the ReLU slopes
-        (0 or 1 where the side is known, the interval [0, 1] otherwise), carried as an interval matrix:
-        errors that cancel through the weights are not counted twice. The smaller of both is returned
-        (``tight=False``: the forward bound alone, a few times cheaper).
+        ``pre``: sound pre-activation bounds of ``net`` on the box(es) (``LayerBounds.pre``); ``lo``/``hi``
+        one box (n,) or a batch (B, n). The smaller of a crude forward bound and each layer's fresh error
+        carried to the outputs through an interval Jacobian (``tight=False``: the forward bound alone).
         """
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
@@ -156,7 +132,7 @@ class RoundingModel:
         e[m.max(axis=1, initial=0.0) >= FLOAT_MAX[self.dtype] / 2] = np.inf  # the input cast may overflow
         fresh = [e]
         m = m + e
-        slopes = []
+        slopes: list[tuple[FloatArray, FloatArray]] = []
         for i, (rl, (z_lo, z_hi)) in enumerate(zip(self.layers, pre)):
             new = rl.gamma * (m @ rl.abs_W.T + rl.abs_b) + rl.tiny
             overflow = rl.peak[0] + rl.peak[1] * m.max(axis=1, initial=0.0) >= 0.5

@@ -24,11 +24,11 @@ seeds="0-$((n - 1))"
 
 for algo in ppo lppo; do
   # shellcheck disable=SC2086
-  colonverify train --algo "$algo" --colon colon3 --seeds "$seeds" --out "$out/pool/$algo" --workers "$workers" \
+  colonverify train --algo "$algo" --colon colon3 --seeds "$seeds" -o "$out/pool/$algo" --workers "$workers" \
     --cost-limit 500 $steps  # the paper's threshold (the default, 25, binds in this simulator)
 done
 colonverify eval "$out/pool" --colon colon0,colon1,colon2,colon3 --episodes 20 --csv "$out/eval.csv" \
-  --plot "$out/learning_curves.png"
+  --curves "$out/learning_curves.png"
 set +e
 colonverify select "$out/pool" --timeout "$timeout" --workers "$workers" --eval-csv "$out/eval.csv" \
   --report "$out/report" --csv "$out/selection.csv" --export-safe "$out/safe"

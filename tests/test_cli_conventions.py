@@ -153,7 +153,7 @@ def test_every_command_that_runs_in_a_colon_calls_the_option_colon(command):
         ["sim", "run"],
         ["sim", "render"],
         ["sim", "bench"],
-        ["train", "--out", "{tmp}/p"],
+        ["train", "-o", "{tmp}/p"],
         ["repair", "models/pool/lppo/lppo_colon3_s000.onnx", "-o", "{tmp}/r.onnx"],
     ],
     ids=lambda a: " ".join(a[:2]),

@@ -1,15 +1,8 @@
 """Bound propagation over the one Network representation; ``compute_bounds()`` picks the method.
 
-The package is organised as auto_LiRPA is (Xu et al., "Automatic perturbation analysis for scalable
-certified robustness and beyond", NeurIPS 2020): per-layer rules grouped by propagation mode, one
-ReLU relaxation and one backward substitution, and a facade.
-
-- ``relu.py``: the ReLU relaxation (chord above; adaptive, optimised or split-fixed slope below);
-- ``interval.py``: interval rules (IBP); ``forward.py``: forward symbolic-interval rules;
-- ``substitution.py``: the backward rules and the one backward substitution routine;
-- ``symbolic.py``: CROWN (hidden layers forward then refined backwards, outputs backwards);
-- ``alpha.py``: optimised lower slopes and output weights; ``backward.py``: the same optimiser under
-  ReLU split constraints (beta-CROWN), used by the ReLU-splitting engine.
+Organised as auto_LiRPA is (Xu et al., NeurIPS 2020): one ReLU relaxation (``relu.py``), per-mode layer
+rules (``interval.py``, ``forward.py``), one backward substitution (``substitution.py``), CROWN
+(``symbolic.py``), alpha-/beta-CROWN optimisers (``alpha.py``, ``backward.py``), and this facade.
 """
 
 from __future__ import annotations
@@ -44,7 +37,6 @@ class BoundMethod(str, Enum):
     """As ``forward``, with the still-unstable hidden rows refined by backward substitution."""
     ALPHA = "alpha"
     """CROWN, then every output's upper and lower bound optimised over the lower ReLU slopes."""
-    SYMBOLIC = "crown"  # the old name of CROWN
 
     @classmethod
     def _missing_(cls, value: object) -> BoundMethod | None:
@@ -82,10 +74,8 @@ def compute_bounds(
     """Sound bounds of every layer over the box(es) ``[lo, hi]``, (n_in,) or (B, n_in), by ``method``.
 
     Every method is never looser than ``interval``, and ``alpha`` never looser than ``crown`` (``crown``
-    is usually, not always, tighter than ``forward``: tighter hidden bounds can flip CROWN's adaptive
-    slopes). ``lower=False`` skips the
-    output lower bounds' backward pass (interval ones instead); ``trace`` keeps the backward pass's data
-    for branching heuristics (``LinearBounds.trace``); ``alpha_steps`` is the ``alpha`` optimiser's.
+    is not always tighter than ``forward``). ``lower=False`` gives interval output lower bounds;
+    ``trace`` keeps the backward pass's data (``LinearBounds.trace``).
     """
     method = BoundMethod(method)
     lo = np.asarray(lo, dtype=np.float64)
@@ -98,9 +88,7 @@ def compute_bounds(
     lb, lin = linear_output_bounds(net, lo2, hi2, intermediate, lower=lower, trace=trace)
     if method is BoundMethod.ALPHA:
         lb = _alpha_output(net, lb, lo2, hi2, alpha_steps)
-    if single:
-        lb = LayerBounds(tuple((z_lo[0], z_hi[0]) for z_lo, z_hi in lb.pre))
-    return Bounds(lb, lin)
+    return Bounds(lb.first() if single else lb, lin)
 
 
 def bounds(net: Network, box: Box, method: BoundMethod | str = BoundMethod.CROWN) -> LayerBounds:

@@ -1,26 +1,12 @@
 """Backward (CROWN) bounds under ReLU split constraints, with optimised slopes and multipliers (beta-CROWN).
 
-A *domain* is the input box plus a phase constraint on some hidden neurons: ``z_j >= 0`` (split
-active, ``sign = +1``) or ``z_j <= 0`` (inactive, ``sign = -1``). Over a domain we bound
-``sup lambda . s(x)``, ``s`` the network's outputs (the property's slacks once it is folded in) and
-``lambda`` a point of the simplex: ``min_k s_k <= lambda . s`` for every such ``lambda``, so a negative
-bound proves that no input of the domain makes every slack non-negative.
-
-The bound substitutes, from the output backwards, one linear upper or lower line per ReLU (chosen by
-the sign of its coefficient, as CROWN does): a stable or split neuron is exact (``h = z`` or ``h = 0``),
-an unstable one takes the chord above and ``h >= alpha z`` (any ``alpha`` in [0, 1]) below. Each split
-constraint enters with a multiplier ``beta >= 0`` (Wang et al., "Beta-CROWN: efficient bound
-propagation with per-neuron split constraints for neural network robustness verification",
-NeurIPS 2021): on the domain ``sign_j z_j >= 0``, so adding ``beta_j sign_j z_j`` can only raise the
-function there, while it lowers the linear bound where the box leaves the domain. The pre-activation
-bounds ``lo``/``hi`` must be sound on the domain (the root's bounds with each split clamped at 0 are).
-
-Every choice of ``alpha``, ``beta`` and ``lambda`` gives a sound bound, so they are optimised by
-projected Adam and the smallest value seen is kept. The gradient needs no autodiff: the bound is the
-linear function's value at the box vertex ``x*`` that maximises it, and by Danskin's theorem its
-derivative in any parameter is the parameter's coefficient evaluated along the *relaxed forward pass*
-of ``x*`` (the same lines, pushed forwards): ``mu_j z_hat_j`` for a lower slope whose neuron has
-coefficient ``mu_j < 0``, ``sign_j z_hat_j`` for a multiplier, ``s_hat`` for ``lambda``.
+A *domain* is the input box plus phases ``sign_j z_j >= 0`` on some hidden neurons (+1 active, -1
+inactive). Over a domain we bound ``sup lambda . s(x)`` (``s`` the outputs, ``lambda`` on the simplex):
+a negative bound proves no input of the domain makes every ``s_k`` non-negative. Each phase enters with
+a multiplier ``beta >= 0`` (Wang et al., beta-CROWN, NeurIPS 2021); ``lo``/``hi`` must be sound on the
+domain. Every ``alpha``, ``beta``, ``lambda`` gives a sound bound, so projected Adam optimises them and
+keeps the smallest value seen; the gradient is read off the relaxed forward pass of the maximising
+vertex (Danskin's theorem), with no autodiff.
 """
 
 from __future__ import annotations
@@ -45,12 +31,9 @@ class Expiring(Protocol):
 class Domains:
     """A batch of D domains of one input box, as per-hidden-layer (D, n_k) arrays.
 
-    ``lo``/``hi`` bound each pre-activation on its domain; ``sign`` is +1 / -1 for a neuron split
-    active / inactive and 0 otherwise; ``alpha`` and ``beta`` are the current slopes and multipliers
-    (warm starts handed from parent to children); ``theta`` (D, m) parametrises ``lambda`` by softmax
-    (``-inf`` where an output may not be used). ``lam``, if given, is ``lambda`` itself for the next
-    backward pass instead of ``softmax(theta)`` (a caller's exact starting weights; ``optimise`` uses it
-    for its first iterate only).
+    ``sign`` is +1 / -1 for a neuron split active / inactive, 0 otherwise; ``alpha``/``beta`` are the
+    current slopes and multipliers; ``theta`` (D, m) parametrises ``lambda`` by softmax (``-inf``: output
+    not used). ``lam``, if given, replaces ``softmax(theta)`` for the next backward pass only.
     """
 
     lo: list[FloatArray]
@@ -99,7 +82,7 @@ class BackwardResult:
     """Per hidden layer, (D, n_k): the coefficient of each ReLU output ``h`` in the bound."""
     grad_alpha: list[FloatArray]
     grad_beta: list[FloatArray]
-    """Per hidden layer; empty when no domain of the batch has a split (every such gradient is 0)."""
+    """Per hidden layer; empty when no domain of the batch has a split."""
     grad_theta: FloatArray
 
 
@@ -137,12 +120,7 @@ def _bound(
 
 
 def backward(net: Network, dom: Domains, x_lo: FloatArray, x_hi: FloatArray) -> BackwardResult:
-    """The bound of every domain of the batch under its current ``alpha``, ``beta`` and ``lambda``.
-
-    One backward substitution (``bounds/substitution.py``) with each split's phase and each free
-    neuron's ``alpha`` in its relaxation (``relu_relaxation``) and ``sign * beta`` on ``z``, then the
-    relaxed forward pass of the maximising vertex for the gradients.
-    """
+    """The bound of every domain of the batch under its current ``alpha``, ``beta`` and ``lambda``."""
     relax, free = _lines(dom)
     return _bound(net, dom, relax, free, any(np.any(s) for s in dom.sign), x_lo, x_hi)
 
@@ -161,6 +139,17 @@ class _Adam:
         return self.lr * (self.m / (1 - 0.9**t)) / (np.sqrt(self.v / (1 - 0.999**t)) + 1e-12)
 
 
+_Params = tuple[list[FloatArray], list[FloatArray], FloatArray]
+
+
+def _where(improved: np.ndarray, dom: Domains, kept: _Params) -> _Params:
+    """Per domain, ``dom``'s ``(alpha, beta, theta)`` where ``improved``, else ``kept``'s."""
+    rows = improved[:, None]
+    alpha = [np.where(rows, a, ka) for a, ka in zip(dom.alpha, kept[0])]
+    beta = [np.where(rows, b, kb) for b, kb in zip(dom.beta, kept[1])]
+    return alpha, beta, np.where(rows, dom.theta, kept[2])
+
+
 def optimise(
     net: Network, dom: Domains, x_lo: FloatArray, x_hi: FloatArray, steps: int = 20,
     lr_alpha: float = 0.1, lr_beta: float = 0.05, lr_theta: float = 0.5, restore_best: bool = True,
@@ -168,11 +157,9 @@ def optimise(
 ) -> tuple[FloatArray, FloatArray, BackwardResult]:  # fmt: skip
     """Minimise every domain's bound over ``alpha`` in [0, 1], ``beta >= 0`` and ``lambda``, in place.
 
-    Returns the smallest bound seen per domain (each iterate is sound), the vertex with the largest
-    bound seen (the most promising falsification candidate) and the last backward pass. With
-    ``restore_best``, ``dom``'s parameters end at the best iterate of each domain, so children start
-    from there (otherwise at the last one: less bookkeeping for callers that only want the bound).
-    With ``deadline``, stops after the step during which it expired (the bounds so far stand).
+    Returns the smallest bound seen per domain (each iterate is sound), the first iterate's maximising
+    vertex (a falsification candidate) and the last backward pass. With ``restore_best``, ``dom`` ends at
+    each domain's best iterate (else the last). With ``deadline``, stops once it has expired.
     """
     n_hidden = len(dom.lo)
     opt_a = [_Adam(a.shape, lr_alpha) for a in dom.alpha]
@@ -192,11 +179,7 @@ def optimise(
         improved = result.bound < best
         best = np.where(improved, result.bound, best)
         if restore_best:
-            keep = (
-                [np.where(improved[:, None], a, ka) for a, ka in zip(dom.alpha, keep[0])],
-                [np.where(improved[:, None], b, kb) for b, kb in zip(dom.beta, keep[1])],
-                np.where(improved[:, None], dom.theta, keep[2]),
-            )
+            keep = _where(improved, dom, keep)
         for k in range(n_hidden):
             moved = dom.alpha[k] - opt_a[k].step(t, result.grad_alpha[k])
             dom.alpha[k] = np.minimum(np.maximum(moved, 0.0), 1.0)
@@ -209,9 +192,7 @@ def optimise(
     best = np.where(improved, result.bound, best)
     if not restore_best:
         return best, candidate, result
-    dom.alpha = [np.where(improved[:, None], a, ka) for a, ka in zip(dom.alpha, keep[0])]
-    dom.beta = [np.where(improved[:, None], b, kb) for b, kb in zip(dom.beta, keep[1])]
-    dom.theta = np.where(improved[:, None], dom.theta, keep[2])
+    dom.alpha, dom.beta, dom.theta = _where(improved, dom, keep)
     return best, candidate, result
 
 
@@ -225,22 +206,17 @@ def tighten_intermediate(
 ) -> int:  # fmt: skip
     """Optimise the bounds of every unstable pre-activation of layers ``first..`` of each domain, in place.
 
-    Each bound is its own objective (``lambda`` is 1 on one row of the layer's affine map, ``+W_j`` for
-    the upper bound and ``-W_j`` for the lower), bounded by the same backward routine over the layers
-    before it, with their split constraints, so the bound holds on the domain. Layers go in order, each
-    using the tightened bounds of the previous ones. Bounds only shrink (intersected with the old ones).
-    Returns the number of rows optimised. With ``deadline``, stops once it has expired (the bounds
-    tightened so far stand; the rest keep their old values). ``record`` (one domain) receives, per block,
-    ``(k, neurons, sides, slopes)``: what a certificate needs to re-derive those bounds (the rows'
-    neuron, +1 for an upper / -1 for a lower bound, and their optimised lower slopes of layers ``< k``).
+    Each bound (``+W_j`` upper, ``-W_j`` lower) is its own objective over the layers before it, with
+    their split constraints, layer by layer; bounds only shrink. Returns the number of rows optimised;
+    with ``deadline``, stops once it has expired. ``record`` (one domain) receives per block
+    ``(k, neurons, sides, slopes)``: what a certificate needs to re-derive those bounds.
     """
     n_hidden = len(dom.lo)
     rows_done = 0
     for k in range(max(first, 1), n_hidden):
         lo, hi = dom.lo[k], dom.hi[k]
         d_all, j_all = np.nonzero((lo < 0) & (hi > 0) & (dom.sign[k] == 0))
-        # blocks of rows: each block's lambda is (2 R, 2 R), so one block for all rows would cost time and
-        # memory quadratic in the unstable count (a 2048-wide layer: 4000 x 4000 per step)
+        # blocks of rows: a block's lambda is (2 R, 2 R), quadratic in the unstable count
         for start in range(0, d_all.size, INTERMEDIATE_BLOCK):
             if deadline is not None and deadline.expired():
                 return rows_done

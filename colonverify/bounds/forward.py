@@ -1,11 +1,6 @@
-"""Forward symbolic intervals: each neuron carries a lower and an upper linear function of the input.
-
-The per-layer rules of Wang et al., "Efficient formal safety analysis of neural networks" (Neurify),
-NeurIPS 2018: an affine layer maps the functions exactly (positive weights take the upper function,
-negative ones the lower), a ReLU scales them by its relaxation's lines (``bounds/relu.py``), and the
-bounds of a layer are the functions' extrema over the box. Functions are stored as (n, B, n_in + 1)
-arrays, constant last, so a layer over B boxes is one (n', n) @ (n, B (n_in + 1)) product: much cheaper
-than backward substitution for narrow inputs, looser on deep networks.
+"""Forward symbolic intervals (Neurify, Wang et al., NeurIPS 2018): per neuron a lower and an upper
+linear function of the input, stored (n, B, n_in + 1), constant last, so a layer over B boxes is one
+matrix product: cheaper than backward substitution for narrow inputs, looser on deep networks.
 """
 
 from __future__ import annotations
@@ -33,12 +28,7 @@ class SymbolicInterval:
         return SymbolicInterval(both, both)
 
     def affine(self, layer: Affine) -> SymbolicInterval:
-        """The affine rule: the functions of ``W h + b`` from those of ``h``.
-
-        In centre/radius form, ``W c + |W| r`` and ``W c - |W| r`` with ``c``, ``r`` the functions'
-        mean and half-difference: two products instead of four (the positive-weights/negative-weights
-        rule, rearranged).
-        """
+        """The affine rule: ``W c +- |W| r`` from the functions' mean ``c`` and half-difference ``r``."""
         shape = (layer.out_dim, *self.up.shape[1:])
         c = ((self.up + self.low) / 2).reshape(layer.in_dim, -1)
         r = ((self.up - self.low) / 2).reshape(layer.in_dim, -1)
@@ -48,10 +38,7 @@ class SymbolicInterval:
         return SymbolicInterval(mid + half, mid - half)
 
     def relu(self, relax: ReluRelaxation) -> SymbolicInterval:
-        """The ReLU rule: the upper function through the upper line, the lower through the lower line.
-
-        (Sound because the lower line's slope is non-negative and the upper line's too.)
-        """
+        """The ReLU rule: each function through its line (sound: both slopes are non-negative)."""
         up = self.up * relax.up_slope.T[:, :, None]
         up[:, :, -1] += relax.up_bias.T
         low = self.low * relax.low_slope.T[:, :, None]
@@ -65,8 +52,5 @@ class SymbolicInterval:
         return l_val + self.low[:, :, -1].T, u_val + self.up[:, :, -1].T
 
     def spread(self, width: FloatArray) -> FloatArray:
-        """``|coefficient| x width`` of each neuron's mean function on each input, (B, n, n_in).
-
-        Which inputs a neuron's pre-activation range comes from (the split engine's branching reads it).
-        """
+        """``|coefficient| x width`` of each neuron's mean function on each input, (B, n, n_in)."""
         return np.abs(self.up[:, :, :-1] + self.low[:, :, :-1]).transpose(1, 0, 2) * (width / 2)[:, None, :]

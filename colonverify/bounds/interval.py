@@ -1,8 +1,6 @@
-"""Interval bound propagation (IBP): the simplest sound pre-activation bounds, batched over boxes.
+"""Interval bound propagation (IBP; Gowal et al., 2018): the simplest sound pre-activation bounds.
 
-For ``z = W h + b`` with ``h`` in ``[l, u]``: ``z_lo = W+ l + W- u + b`` and ``z_hi = W+ u + W- l + b``
-(Gowal et al., "On the effectiveness of interval bound propagation", 2018). Rounding error of float64
-is far below the verdict tolerance (``colonverify.verify.common.DEFAULT_TOLERANCE``).
+Float64 rounding is far below the verdict tolerance (``colonverify.verify.common.DEFAULT_TOLERANCE``).
 """
 
 from __future__ import annotations

@@ -28,11 +28,9 @@ class LayerBounds:
         """Bounds of the ReLU inputs (all layers but the last)."""
         return self.pre[:-1]
 
-    def intersect(self, other: LayerBounds) -> LayerBounds:
-        """Element-wise tightest of two sound bounds."""
-        return LayerBounds(
-            tuple((np.maximum(l1, l2), np.minimum(h1, h2)) for (l1, h1), (l2, h2) in zip(self.pre, other.pre))
-        )
+    def first(self) -> LayerBounds:
+        """The first box's bounds of a batch, as one box's (n_i,) arrays."""
+        return LayerBounds(tuple((lo[0], hi[0]) for lo, hi in self.pre))
 
     def n_unstable(self) -> int:
         """Number of ReLUs whose input bounds straddle zero (summed over a batch)."""

@@ -1,16 +1,8 @@
 """The ReLU relaxation: the one place that decides each neuron's upper and lower line.
 
-A ReLU ``h = max(z, 0)`` with pre-activation bounds ``l <= z <= u`` is enclosed by
-``low_slope z <= h <= up_slope z + up_bias``. Stable neurons are exact (``h = z`` if ``l >= 0``,
-``h = 0`` if ``u <= 0``), and so are neurons whose phase a split fixes. An unstable one (``l < 0 < u``)
-takes the triangle chord ``h <= u (z - l) / (u - l)`` above and ``h >= a z`` below, for any ``a`` in
-[0, 1]: CROWN's adaptive ``a = 1`` if ``u >= -l`` else ``0`` (Zhang et al., "Efficient neural network
-robustness certification with general activation functions", NeurIPS 2018), or slopes an optimiser
-chose (alpha-CROWN, ``bounds/alpha.py`` and ``bounds/backward.py``).
-
-The relaxation carries the three rules of a ReLU layer: interval (``max(., 0)`` on the bounds, in
-``bounds/interval.py``), forward (scale a symbolic interval by the lines, ``bounds/forward.py``) and
-backward (``ReluRelaxation.backward``: a coefficient takes the upper line if positive, the lower if not).
+``low_slope z <= relu(z) <= up_slope z + up_bias`` on ``l <= z <= u``: exact for stable or split
+neurons; for an unstable one the chord above and ``a z`` below, ``a`` in [0, 1] (CROWN's adaptive
+``a = 1`` if ``u >= -l`` else 0, Zhang et al., NeurIPS 2018, or an optimiser's).
 """
 
 from __future__ import annotations
@@ -18,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
 from colonverify.network import FloatArray
 
@@ -34,8 +25,8 @@ class ReluRelaxation:
     def backward(self, mu: FloatArray) -> tuple[FloatArray, FloatArray]:
         """The coefficients on ``z`` and the constant of an upper bound of ``mu . h`` (``mu``: (..., n)).
 
-        Each coefficient takes the upper line if positive, the lower line if not. ``mu`` may carry one
-        axis more than the relaxation, (B, R, n) for (B, n): R rows bounded on each of B boxes.
+        A positive coefficient takes the upper line, a negative one the lower. ``mu`` may carry one axis
+        more than the relaxation, (B, R, n) for (B, n): R rows on each of B boxes.
         """
         up, low, bias = self.up_slope, self.low_slope, self.up_bias
         pos = np.maximum(mu, 0.0)
@@ -54,7 +45,7 @@ class ReluRelaxation:
         """The same lines with the lower slopes of the ``free`` (unstable, unsplit) neurons replaced."""
         return ReluRelaxation(self.up_slope, self.up_bias, np.where(free, slopes, self.low_slope))
 
-    def take(self, idx: npt.ArrayLike) -> ReluRelaxation:
+    def take(self, idx: np.ndarray | slice) -> ReluRelaxation:
         """The relaxation of the boxes (rows) ``idx``."""
         return ReluRelaxation(self.up_slope[idx], self.up_bias[idx], self.low_slope[idx])
 

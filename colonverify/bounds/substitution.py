@@ -1,16 +1,8 @@
 """Backward substitution: the one routine behind every backward (CROWN-family) bound.
 
-An upper bound of a linear function ``mu . h_k + c`` of ReLU layer ``k``'s output is rewritten, layer by
-layer towards the input, as a linear function of ``x``: through each ReLU by its relaxation's backward
-rule (``ReluRelaxation.backward``: a positive coefficient takes the upper line, a negative one the lower
-line), through each affine layer ``z = W h + b`` exactly (``mu . z = (mu W) . h + mu . b``). The result
-``coef . x + const`` bounds the function from above on the box the relaxations hold on; its maximum
-over the box is the bound (Zhang et al., CROWN, NeurIPS 2018; Xu et al., auto_LiRPA, NeurIPS 2020).
-
-Its users differ only in what they hand it: CROWN the output rows or an unstable neuron's row with the
-adaptive relaxations (``bounds/symbolic.py``), alpha-CROWN optimised lower slopes (``bounds/alpha.py``),
-beta-CROWN also each split constraint's multiplier term on ``z`` (``bounds/backward.py``). With ``keep``
-it also returns each hidden layer's coefficients (what gradients and branching heuristics read).
+``mu . h_k + c`` is rewritten towards the input, through each ReLU by ``ReluRelaxation.backward`` and
+through each affine layer exactly, as ``coef . x + const``: an upper bound on the box the relaxations
+hold on (Zhang et al., CROWN, NeurIPS 2018). CROWN, alpha- and beta-CROWN differ only in what they pass.
 """
 
 from __future__ import annotations
@@ -80,9 +72,8 @@ def relaxed_forward(
 ) -> tuple[list[FloatArray], FloatArray]:
     """Push ``x`` forwards through the lines the coefficients ``mus`` chose (``ReluRelaxation.lines``).
 
-    Returns every hidden layer's pre-activation values and the outputs. At the box vertex that
-    maximises the substituted function these are its derivatives in the lines' parameters (Danskin):
-    ``mu_j z_j`` for a lower slope, ``z_j`` for a split multiplier, ``s`` for the output weights.
+    Returns every hidden layer's pre-activation values and the outputs: at the maximising vertex, the
+    bound's derivatives in the lines' parameters (Danskin).
     """
     z_hats = []
     g = x

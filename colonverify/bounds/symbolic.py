@@ -1,22 +1,16 @@
 """CROWN bounds: hidden layers by forward symbolic intervals refined backwards, outputs by substitution.
 
-Per hidden layer, the pre-activation bounds are the tightest of three sound ones: interval propagation
-of the previous layer's tightened bounds (``bounds/interval.py``), forward symbolic intervals
-(``bounds/forward.py``) and, for the (box, neuron) pairs still unstable, backward substitution of the
-neuron's row through the layers before it (``bounds/substitution.py``; Zhang et al., CROWN, NeurIPS
-2018; Singh et al., DeepPoly, POPL 2019). The output rows are always bounded by backward substitution,
-so the result is never looser than ``interval_bounds``. Each ReLU's lines come from
-``bounds/relu.py``.
-
-A batch of ``B`` boxes is one ``(B * rows, n) @ (n, m)`` matrix product per layer step. Upper and lower
-bounds share that product: the lower bound of ``c . z`` is minus the upper bound of ``-c . z``.
-Float64 rounding (relative ~1e-13 per step) is absorbed by the verdict tolerance
-(``colonverify.verify.common.DEFAULT_TOLERANCE`` = 1e-6).
+Per hidden layer the tightest of interval propagation, forward symbolic intervals and, for the (box,
+neuron) pairs still unstable, backward substitution (Zhang et al., CROWN, NeurIPS 2018; Singh et al.,
+DeepPoly, POPL 2019); never looser than ``interval_bounds``. The lower bound of ``c . z`` is minus the
+upper bound of ``-c . z``. Float64 rounding is absorbed by ``verify.common.DEFAULT_TOLERANCE``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -28,24 +22,13 @@ from colonverify.bounds.relu import ReluRelaxation, relu_relaxation
 from colonverify.bounds.substitution import box_upper, substitute
 from colonverify.network import FloatArray, Network
 
-Relaxation = ReluRelaxation  # the old name
-__all__ = [
-    "BoundTrace",
-    "LinearBounds",
-    "Relaxation",
-    "linear_output_bounds",
-    "relu_relaxation",
-    "symbolic_bounds",
-]
-
 
 @dataclass(frozen=True, eq=False)
 class BoundTrace:
     """What the output layer's backward pass saw, as plain data for branching heuristics.
 
-    Per hidden layer ``k``: ``relax[k]`` the ReLU's lines (B, n_k), ``mus[k]`` the coefficients of each
-    output's upper-bound row on ReLU ``k``'s output (B, m, n_k), and ``spread[k]`` how much of each
-    neuron's pre-activation range each input accounts for (``SymbolicInterval.spread``, (B, n_k, n_in)).
+    Per hidden layer ``k``: the ReLU's lines (B, n_k), each output's upper-bound coefficients on ReLU
+    ``k``'s output (B, m, n_k), and ``SymbolicInterval.spread`` (B, n_k, n_in).
     """
 
     relax: list[ReluRelaxation]
@@ -55,13 +38,9 @@ class BoundTrace:
 
 @dataclass(frozen=True, eq=False)
 class LinearBounds:
-    """Output bounds as linear functions of the input.
+    """``lower_coef x + lower_const <= y <= upper_coef x + upper_const`` on each box.
 
-    ``lower_coef x + lower_const <= y <= upper_coef x + upper_const`` on each box.
-
-    Coefficients have shape (B, m, n_in), constants (B, m); ``lower``/``upper`` are the concretised values
-    over each box, (B, m). The split engine uses the coefficients to choose which input to split and
-    where to look for counterexamples.
+    Coefficients (B, m, n_in), constants (B, m); ``lower``/``upper`` are the values over each box (B, m).
     """
 
     lower: FloatArray
@@ -82,12 +61,9 @@ def _batch(lo: npt.ArrayLike, hi: npt.ArrayLike) -> tuple[FloatArray, FloatArray
 
 
 REFINE_ELEMENTS = 1 << 23
-"""Coefficients (float64) in one block of ``_refine_unstable``'s rows, 64 MiB: wide networks are refined
-block by block instead of in one (boxes x rows x width) array of many GiB."""
+"""Most float64 coefficients in one block of ``_refine_unstable``'s rows (64 MiB)."""
 REFINE_BLOCK = 1 << 16
-"""Coefficients per block of ``_refine_unstable`` when boxes share their relaxations (512 KiB, a core's
-L2 here): the block's arrays stay in cache through the backward passes (measurements:
-benchmarks/README.md)."""
+"""Coefficients per block when boxes share their relaxations: stays in cache (benchmarks/README.md)."""
 REFINE_UNPADDED = 1 << 14
 """The same when each row carries its own box's relaxations (smaller: those rows copy them)."""
 
@@ -98,13 +74,8 @@ def _refine_unstable(
 ) -> tuple[FloatArray, FloatArray]:  # fmt: skip
     """Tighten layer ``i``'s bounds by backward substitution, only for the (box, neuron) pairs still unstable.
 
-    Stable neurons are relaxed exactly whatever their bounds, so only unstable ones are worth the
-    O(layers) backward pass; on small boxes they are a few percent of all neurons. Each box's rows
-    (``+W_j`` and ``-W_j`` of its unstable neurons) are padded to the batch's largest count and share
-    the box's relaxations (``ReluRelaxation.backward``'s (B, R, n) form): no per-row copy of the
-    relaxations. When padding would more than double the rows,
-    each row instead carries its own box's relaxations. Either way in cache-sized blocks
-    (``REFINE_BLOCK``, ``REFINE_UNPADDED``; never over ``REFINE_ELEMENTS`` coefficients).
+    Each box's rows (``+W_j``, ``-W_j``) are padded to the batch's largest count and share the box's
+    relaxations, unless padding would more than double the rows: then each row carries its own box's.
     """
     b_idx, n_idx = np.nonzero((z_lo < 0) & (z_hi > 0))
     n_pairs = b_idx.size
@@ -116,9 +87,9 @@ def _refine_unstable(
     R = int(counts.max())
     widest = max(net.layers[k].in_dim for k in range(i + 1))
     z_lo, z_hi = z_lo.copy(), z_hi.copy()
+    up_hi, up_lo = np.empty(n_pairs), np.empty(n_pairs)
     if B * R <= 2 * n_pairs:  # rows grouped by box (np.nonzero lists them box by box)
         pos = np.arange(n_pairs) - np.repeat(np.cumsum(counts) - counts, counts)
-        up_hi, up_lo = np.empty(n_pairs), np.empty(n_pairs)
         step = max(1, min(REFINE_ELEMENTS, REFINE_BLOCK) // (2 * R * widest))  # boxes per block
         for start in range(0, B, step):
             blk = slice(start, min(start + step, B))
@@ -132,7 +103,6 @@ def _refine_unstable(
             up = box_upper(sub.coef, sub.const, lo[blk], hi[blk])
             up_hi[sel], up_lo[sel] = up[bb, pp], up[bb, R + pp]
     else:
-        up_hi, up_lo = np.empty(n_pairs), np.empty(n_pairs)
         step = max(1, min(REFINE_ELEMENTS, REFINE_UNPADDED) // (2 * widest))  # pairs per block
         for start in range(0, n_pairs, step):
             blk = slice(start, min(start + step, n_pairs))
@@ -154,9 +124,8 @@ def _hidden_bounds(
 ) -> tuple[list[tuple[FloatArray, FloatArray]], list[ReluRelaxation], list[FloatArray]]:
     """Pre-activation bounds and relaxations of every hidden layer, for a (B, n_in) batch.
 
-    Each layer's bounds intersect its interval image with its forward symbolic intervals and, when
-    ``backward``, CROWN's for the rows still unstable. With ``spread``, also returns each layer's
-    ``SymbolicInterval.spread`` (B, n, n_in).
+    With ``backward``, CROWN refines the rows still unstable; with ``spread``, also each layer's
+    ``SymbolicInterval.spread``.
     """
     center = (lo + hi) / 2
     radius = (hi - lo) / 2
@@ -192,30 +161,36 @@ def _hidden_bounds(
 
 
 CHUNK = 192
-"""Boxes per internal block of ``linear_output_bounds``: larger blocks fall out of cache (measurements:
-benchmarks/README.md)."""
+"""Boxes per internal block of ``linear_output_bounds``: larger blocks fall out of cache."""
+
+
+def _cat(arrays: Iterable[FloatArray]) -> FloatArray:
+    return np.concatenate(list(arrays))
+
+
+def _cat_fields(objs: Sequence[Any], cls: type) -> dict[str, Any]:
+    """Each array field of the dataclass ``cls`` concatenated over ``objs``."""
+    return {f.name: _cat(getattr(o, f.name) for o in objs) for f in fields(cls) if f.name != "trace"}
 
 
 def _concat(parts: list[tuple[LayerBounds, LinearBounds]]) -> tuple[LayerBounds, LinearBounds]:
     """One result from the results of consecutive blocks of boxes."""
+    n_pre = len(parts[0][0].pre)
     pre = tuple(
-        (np.concatenate([p[0].pre[i][0] for p in parts]), np.concatenate([p[0].pre[i][1] for p in parts]))
-        for i in range(len(parts[0][0].pre))
+        (_cat(p[0].pre[i][0] for p in parts), _cat(p[0].pre[i][1] for p in parts)) for i in range(n_pre)
     )
-    names = [f.name for f in fields(LinearBounds) if f.name != "trace"]
-    cat = {f: np.concatenate([getattr(p[1], f) for p in parts]) for f in names}
-    traces = [p[1].trace for p in parts]
-    if traces[0] is not None:
+    linear = [p[1] for p in parts]
+    traces = [lin.trace for lin in linear if lin.trace is not None]
+    trace = None
+    if traces:
         n = len(traces[0].relax)
         relax = [
-            ReluRelaxation(*(np.concatenate([getattr(t.relax[k], a) for t in traces]) for a in
-                             ("up_slope", "up_bias", "low_slope")))
-            for k in range(n)
-        ]  # fmt: skip
-        mus = [np.concatenate([t.mus[k] for t in traces]) for k in range(n)]
-        spread = [np.concatenate([t.spread[k] for t in traces]) for k in range(n)]
-        cat["trace"] = BoundTrace(relax, mus, spread)
-    return LayerBounds(pre), LinearBounds(**cat)
+            ReluRelaxation(**_cat_fields([t.relax[k] for t in traces], ReluRelaxation)) for k in range(n)
+        ]
+        mus = [_cat(t.mus[k] for t in traces) for k in range(n)]
+        spread = [_cat(t.spread[k] for t in traces) for k in range(n)]
+        trace = BoundTrace(relax, mus, spread)
+    return LayerBounds(pre), LinearBounds(**_cat_fields(linear, LinearBounds), trace=trace)
 
 
 def linear_output_bounds(
@@ -224,18 +199,15 @@ def linear_output_bounds(
 ) -> tuple[LayerBounds, LinearBounds]:  # fmt: skip
     """All pre-activation bounds plus the output bounds as linear functions of ``x``, for (B, n_in) boxes.
 
-    ``intermediate`` picks how hidden-layer bounds are found: ``"backward"`` (forward symbolic intervals
-    refined by CROWN on unstable rows, the default) or ``"forward"`` (symbolic intervals only: cheaper,
-    looser). The output layer is always bounded by backward substitution. With ``lower=False`` the
-    output lower bounds are interval bounds only and ``lower_coef``/``lower_const`` are NaN (half the
-    output-layer work, for callers that only need upper bounds). With ``trace`` the result carries the
-    backward pass's data (``BoundTrace``) for branching heuristics.
+    ``intermediate``: ``"backward"`` (symbolic intervals refined by CROWN) or ``"forward"`` (symbolic
+    intervals only: cheaper, looser); outputs always by backward substitution. With ``lower=False`` the
+    output lower bounds are interval ones and ``lower_coef``/``lower_const`` NaN. ``trace``: see
+    ``BoundTrace``.
     """
     lo, hi, _ = _batch(lo, hi)
     if intermediate not in ("forward", "backward"):
         raise ValueError(f"intermediate must be forward or backward, got {intermediate!r}")
-    # a block's forward symbolic intervals are (width, boxes, n_in + 1): fewer boxes per block on wide
-    # networks with many inputs, so that one array stays within REFINE_ELEMENTS coefficients
+    # a block's symbolic intervals (width, boxes, n_in + 1) stay within REFINE_ELEMENTS coefficients
     widest = max(layer.out_dim for layer in net.layers)
     chunk = max(1, min(CHUNK, REFINE_ELEMENTS // (widest * (lo.shape[1] + 1))))
     if lo.shape[0] > chunk:
@@ -269,27 +241,15 @@ def linear_output_bounds(
         y_lo = i_lo
         lower_coef, lower_const = np.full_like(coef, np.nan), np.full_like(const, np.nan)
     pre.append((y_lo, y_hi))
-    linear = LinearBounds(
-        lower=y_lo,
-        upper=y_hi,
-        lower_coef=lower_coef,
-        lower_const=lower_const,
-        upper_coef=coef[:, :m],
-        upper_const=const[:, :m],
-        trace=BoundTrace(relax, [mu[:, :m] for mu in sub.mus], spread) if trace else None,
-    )
+    bound_trace = BoundTrace(relax, [mu[:, :m] for mu in sub.mus], spread) if trace else None
+    linear = LinearBounds(y_lo, y_hi, lower_coef, lower_const, coef[:, :m], const[:, :m], bound_trace)
     return LayerBounds(tuple(pre)), linear
 
 
 def symbolic_bounds(
     net: Network, lo: npt.ArrayLike, hi: npt.ArrayLike, intermediate: str = "backward"
 ) -> LayerBounds:
-    """Sound pre-activation bounds of every layer over the box(es) ``[lo, hi]`` ((n_in,) or (B, n_in)).
-
-    Never looser than ``interval_bounds`` on the same boxes; arrays come back with the input's batch shape.
-    """
+    """Sound pre-activation bounds of every layer over the box(es) ``[lo, hi]``, shaped as the input."""
     lo2, hi2, single = _batch(lo, hi)
     lb, _ = linear_output_bounds(net, lo2, hi2, intermediate)
-    if single:
-        return LayerBounds(tuple((z_lo[0], z_hi[0]) for z_lo, z_hi in lb.pre))
-    return lb
+    return lb.first() if single else lb

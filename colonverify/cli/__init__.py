@@ -1,11 +1,9 @@
 """The ``colonverify`` command line: a thin Typer layer over the library.
 
-``colonverify.cli.app`` holds the Typer ``app`` (with the root options) and ``main``, the console-script
-entry point; each command module registers its commands on that ``app`` when imported, and this package
-imports them all. Heavy dependencies are imported inside the command bodies so that ``colonverify --help``
-stays instant. Exit codes: 0 success / all properties hold, 1 some property violated (or no safe model),
-2 bad input or usage, 3 unknown or timeout, 4 internal error (a bug: one ``internal error:`` line,
-``--debug`` shows the traceback).
+Each command module registers its commands on ``colonverify.cli.app.app`` when imported; heavy
+dependencies are imported inside the command bodies, so ``colonverify --help`` stays instant. Exit codes:
+0 success / all properties hold, 1 some property violated (or no safe model), 2 bad input or usage,
+3 unknown or timeout, 4 internal error (a bug: one ``internal error:`` line; ``--debug`` shows it).
 """
 
 from __future__ import annotations

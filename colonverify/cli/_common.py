@@ -1,35 +1,44 @@
-"""Helpers shared by the CLI commands: the stderr console and the user-error boundary."""
+"""Helpers shared by the CLI commands: stderr lines, the user-error boundary and the shared options."""
 
 from __future__ import annotations
 
 import contextlib
 import math
 import os
-from collections.abc import Iterator
+import sys
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from colonverify.atomic import probe_writable
 from colonverify.engines import METHODS, method_help
-from colonverify.errors import ColonverifyError
+from colonverify.errors import ColonverifyError, SolverUnavailable, UsageError
 
 if TYPE_CHECKING:
+    from colonverify.verify.common import VerifyOptions
     from colonverify.verify.count import CountOptions
 
 debug_state = {"debug": False}
 
 MAX_PROCESSES = max(256, 4 * (os.cpu_count() or 1))
-"""The most worker processes ``--workers`` / ``--jobs`` accept: more is a typo, not a plan (``--jobs``
-splits a query into pieces per process, so 10**20 of them would never finish even splitting)."""
+"""The most worker processes ``--workers`` / ``--jobs`` accept: more is a typo, not a plan."""
+
+
+def _stderr_line(kind: str, message: str) -> None:
+    sys.stderr.write(f"{kind}: {' '.join(message.split())}\n")
+    sys.stderr.flush()
 
 
 def print_error(message: str) -> None:
     """Write one ``error: ...`` line on stderr (no markup, no wrapping)."""
-    import sys
+    _stderr_line("error", message)
 
-    sys.stderr.write(f"error: {' '.join(message.split())}\n")
-    sys.stderr.flush()
+
+def print_warning(message: str) -> None:
+    """Write one ``warning: ...`` line on stderr: something the user should know; the command goes on."""
+    _stderr_line("warning", message)
 
 
 def plain(text: object) -> str:
@@ -39,21 +48,9 @@ def plain(text: object) -> str:
     return escape(str(text))
 
 
-def print_warning(message: str) -> None:
-    """Write one ``warning: ...`` line on stderr: something the user should know; the command goes on."""
-    import sys
-
-    sys.stderr.write(f"warning: {' '.join(message.split())}\n")
-    sys.stderr.flush()
-
-
 @contextlib.contextmanager
 def quiet_numpy() -> Iterator[None]:
-    """No numpy RuntimeWarnings (overflow in a forward pass, mean of an empty slice) on stderr.
-
-    A command's stderr carries ``error:`` / ``warning:`` lines only; a floating-point warning from inside a
-    computation tells the user nothing they can act on (the results say what went wrong).
-    """
+    """No numpy RuntimeWarnings on stderr: it carries ``error:`` / ``warning:`` lines only."""
     import warnings
 
     import numpy as np
@@ -61,39 +58,6 @@ def quiet_numpy() -> Iterator[None]:
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore", RuntimeWarning)
         yield
-
-
-def check_output_dir(path: Path, option: str, create: bool = False) -> Path:
-    """Raise UsageError unless ``path`` is, or can be made, a writable folder (before the work starts).
-
-    A missing folder is created when ``create``; otherwise its nearest existing ancestor must be a
-    writable folder (checked by creating and removing a probe file, which is what holds for root and on
-    read-only mounts), and the folder is made only when the results are written.
-    """
-    import tempfile
-
-    from colonverify.errors import UsageError
-
-    if path.exists() and not path.is_dir():
-        what = "a file" if path.is_file() else "not a folder"
-        raise UsageError(f"{option} {path} is {what}, expected a folder")
-    if create:
-        try:
-            path.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise UsageError(f"{option} {path}: cannot create the folder ({exc.strerror or exc})") from None
-    probe_in = path
-    while not probe_in.exists():
-        probe_in = probe_in.parent
-    if not probe_in.is_dir():
-        raise UsageError(f"{option} {path}: {probe_in} is a file, so the folder cannot be created")
-    try:
-        fd, probe = tempfile.mkstemp(prefix=".colonverify-", suffix=".probe", dir=probe_in)
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as exc:
-        raise UsageError(f"{option} {path}: not writable ({exc.strerror or exc})") from None
-    return path
 
 
 @contextlib.contextmanager
@@ -108,20 +72,69 @@ def user_errors() -> Iterator[None]:
         raise typer.Exit(code=2) from None
 
 
-PropertyOption = Annotated[
-    list[Path] | None,
-    typer.Option(
-        "--property",
-        "-p",
-        metavar="PROPERTY",
-        help="Property file (.vnnlib/.vnnlib.gz/.toml) or folder; repeatable. "
-        "Default: the four colon properties.",
-    ),
-]
+@contextlib.contextmanager
+def about_option(prefix: str = "", suffix: str = "") -> Iterator[None]:
+    """A UsageError or SolverUnavailable raised inside, reworded as ``prefix + message + suffix``: the
+    library names the file or value, the CLI adds the option it came from or the way out."""
+    try:
+        yield
+    except (UsageError, SolverUnavailable) as exc:
+        raise type(exc)(f"{prefix}{exc}{suffix}") from None
+
+
+def check_output_dir(path: Path, option: str, create: bool = False) -> Path:
+    """Raise UsageError unless ``path`` is, or can be made (now when ``create``), a writable folder."""
+    if path.exists() and not path.is_dir():
+        what = "a file" if path.is_file() else "not a folder"
+        raise UsageError(f"{option} {path} is {what}, expected a folder")
+    if create:
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UsageError(f"{option} {path}: cannot create the folder ({exc.strerror or exc})") from None
+    probe_in = path
+    while not probe_in.exists():
+        probe_in = probe_in.parent
+    if not probe_in.is_dir():
+        raise UsageError(f"{option} {path}: {probe_in} is a file, so the folder cannot be created")
+    probe_writable(probe_in, f"{option} {path}")
+    return path
+
+
+PropertyOption = Annotated[list[Path] | None, typer.Option(
+    "--property", "-p", metavar="PROPERTY",
+    help="Property file (.vnnlib/.vnnlib.gz/.toml) or folder; repeatable. Default: the four colon "
+    "properties.",
+)]  # fmt: skip
 """``-p/--property``, shared by every command that reads properties."""
 
 MethodOption = Annotated[str, typer.Option(metavar="NAME", help=method_help())]
 """``--method``, shared by ``check`` and ``select``."""
+
+SeedOption = Annotated[int, typer.Option(metavar="N", help="Seed for the engines' random choices.", min=0)]
+"""``--seed`` of the verifying commands (``check``, ``select``)."""
+
+CountTimeoutOption = Annotated[float | None, typer.Option(
+    metavar="SECONDS", min=0.0,
+    help="Seconds per violation rate of --count, besides --timeout (default: --timeout).",
+)]  # fmt: skip
+CountMethodOption = Annotated[str, typer.Option(
+    metavar="NAME",
+    help="--count: auto (exact bookkeeping if it settles quickly, else the estimate), exact (the split "
+    "engine's bisection bookkeeping, certain bounds) or estimate (CountingProVe sampling, bounds at a "
+    "stated confidence).",
+)]  # fmt: skip
+"""``--count-timeout`` and ``--count-method`` of ``check`` and ``select`` (read by ``count_options``)."""
+
+NoProgressOption = Annotated[bool, typer.Option("--no-progress", help="No progress bar on stderr.")]
+
+ExecutorOption = Annotated[str, typer.Option(
+    metavar="NAME", help="local (worker processes) or ray (colonverify\\[cluster]).",
+)]  # fmt: skip
+AddressOption = Annotated[str | None, typer.Option(
+    metavar="HOST:PORT", help="Ray cluster address (default: start a local Ray).",
+)]  # fmt: skip
+"""``--executor`` and ``--address`` of ``select`` and ``train`` (checked by ``check_executor``)."""
 
 METRIC_LABELS = {
     "success_rate": "success",
@@ -137,7 +150,7 @@ METRIC_LABELS = {
 _COLON_HELP = "colon0..colon3 (increasing difficulty) or random:SEED."
 
 ColonOption = Annotated[str, typer.Option("--colon", metavar="COLON", help=_COLON_HELP)]
-"""``--colon NAME`` of the commands that run in one colon (``sim``, ``train``, ``repair``)."""
+"""``--colon NAME`` of the commands that run in one colon (``sim``)."""
 
 ColonsOption = Annotated[
     list[str] | None,
@@ -150,19 +163,13 @@ ColonsOption = Annotated[
 ]
 """``--colon`` of the commands that run in several colons (``eval``); read it with ``colon_list``."""
 
-ColonsAliasOption = Annotated[list[str] | None, typer.Option("--colons", hidden=True)]
-"""The old spelling ``--colons colon0,colon1``, still accepted next to ``--colon``."""
 
-
-def colon_list(*values: list[str] | None, default: tuple[str, ...] = ()) -> list[str]:
-    """The colons named by repeated, comma-separated ``--colon`` values (``default`` when none), in order.
-
-    Raises:
-        UsageError: an unknown colon name.
-    """
+def colon_list(values: list[str] | None, default: tuple[str, ...] = ()) -> list[str]:
+    """The colons named by repeated, comma-separated ``--colon`` values (``default`` when none), in order;
+    UsageError for an unknown one."""
     from colonverify.env.geometry import make_colon
 
-    names = [c.strip() for group in values for value in group or [] for c in value.split(",") if c.strip()]
+    names = [c.strip() for value in values or [] for c in value.split(",") if c.strip()]
     names = list(dict.fromkeys(names)) or list(default)
     for name in names:
         make_colon(name)
@@ -170,13 +177,8 @@ def colon_list(*values: list[str] | None, default: tuple[str, ...] = ()) -> list
 
 
 def one_colon(name: str) -> str:
-    """``name`` checked as the one colon a command runs in.
-
-    Raises:
-        UsageError: a comma-separated list (this command runs in one colon) or an unknown colon.
-    """
+    """``name`` checked as the one colon a command runs in (UsageError: a list or an unknown colon)."""
     from colonverify.env.geometry import make_colon
-    from colonverify.errors import UsageError
 
     if "," in name:
         raise UsageError(f"--colon takes one colon here, got {name!r} (eval runs several)")
@@ -184,62 +186,48 @@ def one_colon(name: str) -> str:
     return name
 
 
-def model_or_alias(model: str | None, alias: str | None, default: str) -> str:
-    """The positional MODEL, or the old ``--policy`` spelling of it (``default`` when neither is given).
-
-    Raises:
-        UsageError: both are given and differ.
-    """
-    from colonverify.errors import UsageError
-
-    if model is not None and alias is not None and model != alias:
-        raise UsageError(f"give the model once: positional {model!r} or --policy {alias!r}, not both")
-    return model if model is not None else alias if alias is not None else default
+def check_choice(option: str, value: str, choices: Sequence[str]) -> str:
+    """``value``, unless it is not one of ``choices`` (UsageError naming ``option``)."""
+    if value not in choices:
+        raise UsageError(f"{option} must be one of {', '.join(choices)}, got {value!r}")
+    return value
 
 
-PolicyAliasOption = Annotated[str | None, typer.Option("--policy", hidden=True)]
-"""The old spelling ``--policy MODEL`` of the positional model argument, still accepted."""
-
-OutAliasOption = Annotated[Path | None, typer.Option("--out", hidden=True)]
-"""The old spelling ``--out PATH`` of ``-o/--output`` (``train``, ``sim render``), still accepted."""
-
-
-def output_or_alias(output: Path | None, alias: Path | None, default: Path) -> Path:
-    """``-o/--output``, or its old spelling ``--out``, or ``default`` when neither is given (both options
-    default to None, so a value typed equal to the default still counts as given).
-
-    Raises:
-        UsageError: both are given and differ.
-    """
-    from colonverify.errors import UsageError
-
-    if output is not None and alias is not None and output != alias:
-        raise UsageError(f"give the output once: -o/--output {output} or --out {alias}, not both")
-    return output if output is not None else alias if alias is not None else default
+def check_seconds(option: str, seconds: float) -> float:
+    """``seconds``, unless it is not a positive finite number of seconds (UsageError naming ``option``)."""
+    if not math.isfinite(seconds) or seconds <= 0:
+        raise UsageError(f"{option} must be a positive number of seconds, got {seconds}")
+    return seconds
 
 
-def check_method(method: str) -> None:
-    """Raise UsageError unless ``method`` names an engine."""
-    from colonverify.errors import UsageError
+def verify_options(method: str, timeout: float, seed: int) -> VerifyOptions:
+    """The engine options of ``--method``, ``--timeout`` and ``--seed`` (UsageError for a bad one)."""
+    from colonverify.verify import VerifyOptions
 
-    if method not in METHODS:
-        raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+    check_choice("--method", method, METHODS)
+    return VerifyOptions(method=method, timeout=check_seconds("--timeout", timeout), seed=seed)
 
 
 def count_options(
     count: bool, method: str, seconds: float | None, timeout: float, seed: int
 ) -> CountOptions | None:
-    """The ``--count`` options of a command (None without ``--count``); ``seconds`` defaults to ``timeout``.
-
-    Raises:
-        UsageError: an unknown ``--count-method`` or a budget that is not a positive number of seconds.
-    """
-    from colonverify.errors import UsageError
+    """The ``--count`` options (None without ``--count``; ``seconds`` defaults to ``timeout``), checked."""
     from colonverify.verify.count import COUNT_METHODS, CountOptions
 
-    if method not in COUNT_METHODS:
-        raise UsageError(f"--count-method must be one of {', '.join(COUNT_METHODS)}, got {method!r}")
-    budget = timeout if seconds is None else seconds
-    if not math.isfinite(budget) or budget <= 0:
-        raise UsageError(f"--count-timeout must be a positive number of seconds, got {budget}")
+    check_choice("--count-method", method, COUNT_METHODS)
+    budget = check_seconds("--count-timeout", timeout if seconds is None else seconds)
     return CountOptions(method=method, timeout=budget, seed=seed) if count else None
+
+
+def check_executor(executor: str, address: str | None) -> None:
+    """``--executor`` names a backend; with ray, Ray is importable and ``--address`` reachable (now, not
+    after Ray's minute of retries)."""
+    from colonverify.cluster import check_reachable, import_ray
+    from colonverify.executor import BACKENDS
+
+    if check_choice("--executor", executor, BACKENDS) == "ray":
+        with about_option("--executor ray: "):
+            import_ray()
+        if address is not None:
+            with about_option("--address "):
+                check_reachable(address)

@@ -1,15 +1,9 @@
 """How ``--help`` names things: the conventions of a plain command line, for every command in one place.
 
-Typer 0.29 writes a type where a command line writes a name: ``--json <bool>`` (as if the flag took a
-value, which it refuses), ``{model}`` in the usage line, ``<list[Path]>``, ``<float range> [x>=0.0]``.
-The classes here give every parameter the conventional name instead: a flag none (``--json``), an
-argument its name in capitals (``MODEL``, ``[PROPERTY]...``), an option the metavar it declares
-(``--timeout SECONDS``) or else its own name in capitals, as argparse does (``--colon COLON``). Value
-ranges are still enforced by the parameter's type; a value out of range is one error line that states
-the range.
-
-Typer builds the parameters itself, so the commands re-class them (to subclasses that add no state)
-when they are asked for them.
+Typer writes a type where a command line writes a name (``--json <bool>``, ``{model}``,
+``<float range> [x>=0.0]``). These classes show a flag alone (``--json``), an argument in capitals
+(``MODEL``), an option with its metavar (``--timeout SECONDS``) or its name in capitals; ranges are still
+enforced, with one error line. Typer builds the parameters, so the commands re-class them on request.
 """
 
 from __future__ import annotations

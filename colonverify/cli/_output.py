@@ -1,20 +1,21 @@
 """Human output on stdout: one console and tables that fit the width or become blocks, never cut.
 
-Every command's table goes through ``print_table``. A table is shown as columns only when each cell fits
-whole (no wrapped, folded or ``…``-cut names: two models or two properties always stay distinguishable);
-otherwise each row becomes a block, its key cells on one line and the others as ``header value`` pairs
-wrapped at the width. The width is the terminal's, ``COLUMNS`` when set, and 80 when stdout is a file or
-a pipe (a log reads the same as an 80-column terminal). Plain rules and no box-drawing edges keep logs
-greppable: a row is one line.
+A table is shown as columns only when every cell fits whole; otherwise each row becomes a block (its
+key cells on one line, the others as ``header value`` pairs). The width is ``COLUMNS``, else the
+terminal's, else 80 (a log reads as an 80-column terminal). No box edges: a row is one greppable line.
 """
 
 from __future__ import annotations
 
 import os
 import re
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
+
+from colonverify.paths import display_path
 
 LOG_WIDTH = 80
 """The width when stdout is not a terminal and ``COLUMNS`` is not set."""
@@ -35,8 +36,6 @@ class Column:
 
 def output_width() -> int:
     """Columns available on stdout: ``COLUMNS``, else the terminal's, else ``LOG_WIDTH``."""
-    import sys
-
     columns = os.environ.get("COLUMNS", "")
     if columns.isdigit() and int(columns) > 0:
         return int(columns)
@@ -81,13 +80,9 @@ def print_title(console: Any, text: str) -> None:
 
 
 def print_table(
-    console: Any,
-    title: str | None,
-    columns: Sequence[Column],
-    rows: Sequence[Sequence[str]],
-    *,
+    console: Any, title: str | None, columns: Sequence[Column], rows: Sequence[Sequence[str]], *,
     width: int | None = None,
-) -> None:
+) -> None:  # fmt: skip
     """``rows`` (Rich markup, values escaped) under ``title``: as columns if they fit, else as blocks."""
     limit = width if width is not None else console.width
     if title:
@@ -177,16 +172,11 @@ def common_prefix_labels(names: Sequence[str]) -> tuple[list[str], str]:
 def model_names(paths: Sequence[Any]) -> tuple[list[str], str]:
     """How a table names model files: relative to the folder they share (unique, short), and that folder
     as the user would type it ('' when they share none, or for a single model: then its path in full)."""
-    from pathlib import Path
-
-    from colonverify.paths import display_path
-
     shown = [display_path(p) for p in paths]
     if len(shown) < 2:
         return shown, ""
-    parents = [str(Path(s).parent) for s in shown]
     try:
-        root = os.path.commonpath(parents)
+        root = os.path.commonpath([str(Path(s).parent) for s in shown])
     except ValueError:  # absolute and relative paths mixed
         return shown, ""
     if root in ("", "."):

@@ -1,10 +1,7 @@
 """The Typer ``app`` of the ``colonverify`` command line, its root options and the console-script ``main``.
 
-The command modules (``colonverify.cli.check``, ``train``, ...) register their commands on ``app``;
-``colonverify.cli`` imports them all, so ``colonverify.cli:app`` and ``colonverify.cli:main`` are the whole
-command line. Exit codes: 0 success / all properties hold, 1 some property violated (or no safe model),
-2 bad input or usage, 3 unknown or timeout, 4 internal error (a bug: one ``internal error:`` line,
-``--debug`` shows the traceback).
+The command modules register their commands on ``app``; ``colonverify.cli`` imports them all (exit codes:
+its docstring).
 """
 
 from __future__ import annotations
@@ -54,19 +51,16 @@ def main() -> None:
     try:
         code = app(standalone_mode=False)
     except SystemExit as exc:  # Rich and Typer turn a closed stdout into exit 1, the "violated" verdict
-        if _broken_pipe(exc):
-            _exit_broken_pipe()
+        _exit_if_broken_pipe(exc)
         raise
     except typer.Exit as exc:
-        if _broken_pipe(exc):
-            _exit_broken_pipe()
+        _exit_if_broken_pipe(exc)
         code = exc.exit_code
     except (typer.Abort, KeyboardInterrupt):
         sys.stderr.write("interrupted: finished results are kept; re-run the same command to resume\n")
         code = 130
     except Exception as exc:
-        if _broken_pipe(exc):
-            _exit_broken_pipe()
+        _exit_if_broken_pipe(exc)
         # Click's usage errors (vendored by recent Typer versions): one line instead of a help panel
         if hasattr(exc, "format_message") and hasattr(exc, "exit_code"):
             message = exc.format_message()
@@ -76,17 +70,14 @@ def main() -> None:
         elif debug_state["debug"]:
             raise
         else:  # a bug, not a verdict: its own exit code, never 1 ("violated")
-            detail = " ".join(str(exc).split())[:300]
-            sys.stderr.write(
-                f"internal error: {type(exc).__name__}: {detail} (run with --debug for the traceback)\n"
-            )
+            detail = f"{type(exc).__name__}: {' '.join(str(exc).split())[:300]}"
+            sys.stderr.write(f"internal error: {detail} (run with --debug for the traceback)\n")
             code = INTERNAL_ERROR
     try:
         sys.stdout.flush()  # here, where a closed pipe is caught, not at interpreter shutdown
     except OSError as exc:
-        if not _broken_pipe(exc):
-            raise
-        _exit_broken_pipe()
+        _exit_if_broken_pipe(exc)
+        raise
     sys.exit(code if isinstance(code, int) else 0)
 
 
@@ -109,9 +100,11 @@ def _broken_pipe(exc: BaseException | None) -> bool:
     return False
 
 
-def _exit_broken_pipe() -> None:
-    """Exit quietly with BROKEN_PIPE: no traceback, no "Exception ignored" when the interpreter flushes
-    stdout at shutdown (stdout's descriptor now points at /dev/null)."""
+def _exit_if_broken_pipe(exc: BaseException) -> None:
+    """If ``exc`` comes from a closed pipe, exit quietly with BROKEN_PIPE: no traceback, no "Exception
+    ignored" when the interpreter flushes stdout at shutdown (stdout now points at /dev/null)."""
+    if not _broken_pipe(exc):
+        return
     try:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     except (OSError, ValueError):

@@ -3,141 +3,116 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
+from colonverify.atomic import check_output_path, refuse_inputs
 from colonverify.cli._common import (
     MAX_PROCESSES,
+    CountMethodOption,
+    CountTimeoutOption,
     MethodOption,
+    NoProgressOption,
     PropertyOption,
-    check_method,
+    SeedOption,
     count_options,
     plain,
     quiet_numpy,
     user_errors,
+    verify_options,
 )
+from colonverify.cli._output import Column, print_table, print_title, stderr_progress, stdout_console
 from colonverify.cli.app import app
+from colonverify.errors import UsageError
+from colonverify.numbers import format_margin, format_seconds
+from colonverify.paths import display_path
+
+if TYPE_CHECKING:
+    from colonverify.loaders import LoadedModel
+    from colonverify.network import Network
+    from colonverify.properties.property import Property
+    from colonverify.verify.count import CountOptions
+    from colonverify.verify.verdict import Verdict
+
+Checked = list[tuple[Path | None, "Property", "Verdict"]]
+"""Each property's file (None: built in), the property and its verdict."""
 
 
 @app.command()
 def check(
-    model: Annotated[
-        Path,
-        typer.Argument(
-            help="Policy model: .onnx, TorchScript .pt/.pth or an SB3 model.zip (a pickled module or a "
-            "state_dict: `colonverify export` it first)."
-        ),
-    ],
-    properties: Annotated[
-        list[Path] | None,
-        typer.Argument(
-            metavar="PROPERTY",
-            help="Property files (.vnnlib/.vnnlib.gz/.toml) or folders, as in VNN-COMP's "
-            "`check net.onnx prop.vnnlib`; the same as -p.",
-            show_default=False,
-        ),
-    ] = None,
+    model: Annotated[Path, typer.Argument(
+        help="Policy model: .onnx, TorchScript .pt/.pth or an SB3 model.zip (a pickled module or a "
+        "state_dict: `colonverify export` it first).",
+    )],
+    properties: Annotated[list[Path] | None, typer.Argument(
+        metavar="PROPERTY", show_default=False,
+        help="Property files (.vnnlib/.vnnlib.gz/.toml) or folders, as in VNN-COMP's `check net.onnx "
+        "prop.vnnlib`; the same as -p.",
+    )] = None,
     prop: PropertyOption = None,
     method: MethodOption = "auto",
-    timeout: Annotated[float, typer.Option(metavar="SECONDS", help="Seconds per property.", min=0.0)] = 60.0,
+    timeout: Annotated[float, typer.Option(metavar="SECONDS", min=0.0, help="Seconds per property.")] = 60.0,
     as_json: Annotated[bool, typer.Option("--json", help="Print the results as one JSON object.")] = False,
-    result_file: Annotated[
-        Path | None,
-        typer.Option(
-            metavar="FILE", help="Also write the VNN-COMP result file (needs exactly one property)."
-        ),
-    ] = None,
-    count: Annotated[
-        bool,
-        typer.Option(
-            "--count",
-            help="Also measure each property's violation rate after its verdict: bounds on the fractions "
-            "of the precondition that violate / hold (a column of the table; violation_rate in --json).",
-        ),
-    ] = False,
-    count_timeout: Annotated[
-        float | None,
-        typer.Option(
-            metavar="SECONDS",
-            help="Seconds per property for --count, besides --timeout (default: --timeout).",
-            min=0.0,
-        ),
-    ] = None,
-    count_method: Annotated[
-        str,
-        typer.Option(
-            metavar="NAME",
-            help="--count: auto (exact bookkeeping if it settles quickly, else the estimate), exact (the "
-            "split engine's bisection bookkeeping, certain bounds) or estimate (CountingProVe sampling, "
-            "bounds at a stated confidence).",
-        ),
-    ] = "auto",
-    seed: Annotated[int, typer.Option(metavar="N", help="Seed for the engines' random choices.", min=0)] = 0,
-    certificate: Annotated[
-        Path | None,
-        typer.Option(
-            "--certificate",
-            metavar="DIR",
-            help="Write the checked certificate of every property that holds to DIR/<property>.cert.npz "
-            "(re-check one with `colonverify check-proof`).",
-        ),
-    ] = None,
-    jobs: Annotated[
-        int,
-        typer.Option(
-            metavar="N",
-            help="Worker processes per query: a query not decided within a short first try is split "
-            "into pieces decided on N cores (default 1: in this process).",
-            min=1,
-            max=MAX_PROCESSES,
-        ),
-    ] = 1,
-    no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bar on stderr.")] = False,
-) -> None:
+    result_file: Annotated[Path | None, typer.Option(
+        metavar="FILE", help="Also write the VNN-COMP result file (needs exactly one property).",
+    )] = None,
+    count: Annotated[bool, typer.Option(
+        "--count",
+        help="Also measure each property's violation rate after its verdict: bounds on the fractions of the "
+        "precondition that violate / hold (a column of the table; violation_rate in --json).",
+    )] = False,
+    count_timeout: CountTimeoutOption = None,
+    count_method: CountMethodOption = "auto",
+    seed: SeedOption = 0,
+    certificate: Annotated[Path | None, typer.Option(
+        "--certificate", metavar="DIR",
+        help="Write the checked certificate of every property that holds to DIR/<property>.cert.npz "
+        "(re-check one with `colonverify check-proof`).",
+    )] = None,
+    jobs: Annotated[int, typer.Option(
+        metavar="N", min=1, max=MAX_PROCESSES,
+        help="Worker processes per query: a query not decided within a short first try is split into pieces "
+        "decided on N cores (default 1: in this process).",
+    )] = 1,
+    no_progress: NoProgressOption = False,
+) -> None:  # fmt: skip
     """Verify one model against safety properties.
 
     Exit code: 0 every property holds, 1 some property is violated, 2 bad input, 3 some answer is
     unknown or timed out (and none is violated).
     """
     with user_errors(), quiet_numpy():
-        import math
-
-        from colonverify.atomic import check_output_path, refuse_inputs
-        from colonverify.errors import UsageError
         from colonverify.loaders import load_model
-        from colonverify.paths import display_path
         from colonverify.properties import check_fits, load_properties
-        from colonverify.verify import VerifyOptions
         from colonverify.verify.pair import PairResult
         from colonverify.verify.parallel import verify_parallel
         from colonverify.verify.verdict_text import exit_code, vnncomp_result, write_atomic
 
-        check_method(method)
-        if not math.isfinite(timeout) or timeout <= 0:
-            raise UsageError(f"--timeout must be a positive number of seconds, got {timeout}")
+        options = verify_options(method, timeout, seed)
         counting = count_options(count, count_method, count_timeout, timeout, seed)
         if certificate is not None and certificate.exists() and not certificate.is_dir():
             raise UsageError(f"--certificate {certificate} is not a folder")
+        given = [*(properties or []), *(prop or [])]
         if result_file is not None:
             check_output_path(result_file, "--result-file", create=False)  # folders: when it is written
-            refuse_inputs(result_file, "--result-file", [model, *(properties or []), *(prop or [])])
+            refuse_inputs(result_file, "--result-file", [model, *given])
         loaded = load_model(model)
         # default: the shipped four for the model's input size (16: 4x4, 64: properties/grid8/)
-        props = load_properties(
-            [*(properties or []), *(prop or [])] or None, loaded.network.input_dim, model=model
-        )
+        props = load_properties(given or None, loaded.network.input_dim, model=model)
         for _, p in props:
             check_fits(p, loaded.network.input_dim, loaded.network.output_dim, model)
         if result_file is not None and len(props) != 1:
             raise UsageError(f"--result-file needs exactly one property, got {len(props)} (pick one with -p)")
-        options = VerifyOptions(method=method, timeout=timeout, seed=seed)
-        results = []
+        results: Checked = []
         quiet = as_json or no_progress  # no progress bars on stderr
         for path, p in _progress(props, quiet):
             results.append((path, p, verify_parallel(loaded, p, options, jobs)))
-        rates = [None] * len(results) if counting is None else _rates(loaded, results, counting, quiet)
+        rates: list[dict[str, Any] | None] = [None] * len(results)
+        if counting is not None:
+            rates = _rates(loaded, results, counting, quiet)
         if result_file is not None:
             write_atomic(result_file, vnncomp_result(results[0][2]))
         if certificate is not None:
@@ -159,13 +134,11 @@ def check(
     raise typer.Exit(code=exit_code([v.status for _, _, v in results]))
 
 
-def _progress(items: list, quiet: bool):
+def _progress(items: list[tuple[Path, Property]], quiet: bool) -> Iterator[tuple[Path, Property]]:
     """The items, with a progress bar on stderr (none when ``quiet``: --json, --no-progress)."""
     if quiet or len(items) < 2:  # one property (a VNN-COMP instance): no bar, no import of it
         yield from items
         return
-    from colonverify.cli._output import stderr_progress
-
     with stderr_progress() as progress:
         task = progress.add_task("verifying", total=len(items))
         for item in items:
@@ -174,42 +147,39 @@ def _progress(items: list, quiet: bool):
             progress.advance(task)
 
 
-def _rates(loaded, results: list, counting, quiet: bool) -> list:
+def _rates(
+    loaded: LoadedModel, results: Checked, counting: CountOptions, quiet: bool
+) -> list[dict[str, Any] | None]:
     """Each property's violation rate (JSON), measured after every verdict, with a progress bar on stderr."""
-    from rich.progress import BarColumn, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, TaskID, TextColumn, TimeElapsedColumn
 
-    from colonverify.cli._output import stderr_progress
     from colonverify.verify.count import measure_rate
 
-    rates = []
+    rates: list[dict[str, Any] | None] = []
     columns = (TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn())
     with stderr_progress(*columns, quiet=quiet) as progress:
         for _path, p, v in results:
             task = progress.add_task(f"counting {plain(p.name)}", total=1.0)
-            rate = measure_rate(
-                loaded, p, v.status, counting, lambda f, t=task: progress.update(t, completed=f)
-            )
+
+            def moved(fraction: float, task: TaskID = task) -> None:
+                progress.update(task, completed=fraction)
+
+            rates.append(measure_rate(loaded, p, v.status, counting, moved).to_json())
             progress.remove_task(task)
-            rates.append(rate.to_json())
     return rates
 
 
-def _print_table(model: str, network, results: list, rates: list | None) -> None:
+def _print_table(
+    model: str, network: Network, results: Checked, rates: list[dict[str, Any] | None] | None
+) -> None:
     """One row per property (short cells only), then what each verdict rests on below it: the
     counterexample as the image it is, the reason of an unknown, the violation rate."""
-    from colonverify.cli._output import Column, print_table, print_title, stdout_console
-    from colonverify.numbers import format_margin, format_seconds
     from colonverify.verify.count import format_rate
     from colonverify.verify.verdict_text import STATUS_STYLE, STATUS_WORD, counterexample_summary
 
     console = stdout_console()
-    columns = [
-        Column("property", key=True),
-        Column("verdict"),
-        Column("engine"),
-        Column("time", justify="right"),
-        Column("margin", justify="right"),
-    ]
+    columns = [Column("property", key=True), Column("verdict"), Column("engine")]
+    columns += [Column("time", justify="right"), Column("margin", justify="right")]
     rows = [
         [
             plain(p.name),
@@ -222,9 +192,7 @@ def _print_table(model: str, network, results: list, rates: list | None) -> None
     ]
     print_table(console, plain(f"{model} ({network.describe()})"), columns, rows)
     for i, (_path, p, v) in enumerate(results):
-        summary = "" if v.status.holds else counterexample_summary(v, network.output_dim)
-        if v.status.holds:
-            summary = _proof_line(v)
+        summary = _proof_line(v) if v.status.holds else counterexample_summary(v, network.output_dim)
         rate = format_rate(rates[i], ", ") if rates is not None else ""
         if not summary and not rate:
             continue
@@ -237,10 +205,8 @@ def _print_table(model: str, network, results: list, rates: list | None) -> None
             print_title(console, f"  violation rate: {plain(rate)}")
 
 
-def _proof_line(v) -> str:
+def _proof_line(v: Verdict) -> str:
     """What a "holds" rests on: the independent checker's report on its certificate."""
-    from colonverify.numbers import format_margin, format_seconds
-
     report = v.checked
     if report is None or v.certificate is None or not report.accepted:
         return v.reason

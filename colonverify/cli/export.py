@@ -45,14 +45,17 @@ def export(
     with user_errors(), quiet_numpy():
         from colonverify.atomic import check_output_path, refuse_inputs
         from colonverify.errors import UsageError
-        from colonverify.loaders.export import POINTS, check_activation, export_onnx
+        from colonverify.loaders.export import POINTS, ActivationError, check_activation, export_onnx
 
         if output.suffix.lower() != ".onnx":
             raise UsageError(f"--output {output} must end in .onnx (the model is written as ONNX)")
-        check_activation(activation)
-        refuse_inputs(output, "--output", [model])
-        check_output_path(output, "--output", create=False)
-        written = export_onnx(model, output, activation)
+        try:  # the library's messages name its parameter, activation; here it is the flag
+            check_activation(activation)
+            refuse_inputs(output, "--output", [model])
+            check_output_path(output, "--output", create=False)
+            written = export_onnx(model, output, activation)
+        except ActivationError as exc:
+            raise UsageError(f"--{exc}") from None
     typer.echo(f"wrote {plain(written)}: what {plain(model)} computes")
     typer.echo(f"checked against it on {2 * POINTS} inputs; verify it with:")
     typer.echo(f"colonverify check {plain(written)}")

@@ -9,6 +9,7 @@ import typer
 
 from colonverify.cli._common import plain, quiet_numpy, user_errors
 from colonverify.cli.app import app
+from colonverify.errors import InputFileError
 
 
 @app.command("check-proof")
@@ -23,7 +24,6 @@ def check_proof(
     it (the reason is printed), 2 bad input.
     """
     with user_errors(), quiet_numpy():
-        from colonverify.errors import InputFileError
         from colonverify.loaders import load_model
         from colonverify.proof import Certificate, CertificateError, check
         from colonverify.properties import check_fits, load_property
@@ -37,6 +37,7 @@ def check_proof(
         loaded = load_model(model)
         p = load_property(prop)
         check_fits(p, loaded.network.input_dim, loaded.network.output_dim, model)
+        assert loaded.rounding is not None  # LoadedModel sets it when loaded
         report = check(loaded.network, loaded.rounding, p, cert)
     if report.accepted:
         typer.echo(f"accepted: {plain(p.name)} holds for {plain(str(model))}")

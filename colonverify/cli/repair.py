@@ -3,67 +3,57 @@
 from __future__ import annotations
 
 import json
-import signal
 import sys
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from colonverify.cli._common import PropertyOption, one_colon, plain, quiet_numpy, user_errors
+from colonverify.atomic import check_output_path, refuse_inputs
+from colonverify.cli._common import PropertyOption, check_choice, one_colon, plain, quiet_numpy, user_errors
+from colonverify.cli._output import Column, print_table, print_title, stdout_console
 from colonverify.cli.app import app
+from colonverify.errors import UsageError
 
 
 @app.command()
 def repair(
-    model: Annotated[
-        Path, typer.Argument(help="Policy to repair: .onnx, .pt/.pth or SB3 .zip (a 16 -> 5 ReLU network).")
-    ],
-    output: Annotated[
-        Path,
-        typer.Option("--output", "-o", metavar="FILE", help="Repaired policy (.onnx) + its .json sidecar."),
-    ],
+    model: Annotated[Path, typer.Argument(
+        help="Policy to repair: .onnx, .pt/.pth or SB3 .zip (a 16 -> 5 ReLU network).",
+    )],
+    output: Annotated[Path, typer.Option(
+        "--output", "-o", metavar="FILE", help="Repaired policy (.onnx) + its .json sidecar.",
+    )],
     prop: PropertyOption = None,
-    colon: Annotated[
-        str, typer.Option(metavar="COLON", help="Colon whose visited states the repair must keep.")
-    ] = "colon3",
-    rounds: Annotated[
-        int, typer.Option(metavar="N", help="Verify -> counterexamples -> update rounds at most.", min=1)
-    ] = 20,
-    timeout: Annotated[
-        float,
-        typer.Option(metavar="SECONDS", help="Seconds per property of each round's exact check.", min=0.1),
-    ] = 60.0,
-    episodes: Annotated[
-        int, typer.Option(metavar="N", help="Episodes of the before/after evaluation.", min=1)
-    ] = 50,
-    seed: Annotated[int, typer.Option(metavar="N", help="Seed of every random choice.", min=0)] = 0,
-    strategy: Annotated[
-        str | None,
-        typer.Option(
-            "--strategy",
-            metavar="NAME",
-            help="patch: add a local patch on each violated box (the original's scores are kept exactly "
-            "outside them); finetune: retrain the weights, same architecture.",
-            show_default="patch",
-        ),
-    ] = None,
-    band: Annotated[
-        float,
-        typer.Option(
-            metavar="NUMBER", help="patch: L1 width around a box over which its patch fades out.", min=1e-6
-        ),
-    ] = 0.01,
+    colon: Annotated[str, typer.Option(
+        metavar="COLON", help="Colon whose visited states the repair must keep.",
+    )] = "colon3",
+    rounds: Annotated[int, typer.Option(
+        metavar="N", min=1, help="Verify -> counterexamples -> update rounds at most.",
+    )] = 20,
+    timeout: Annotated[float, typer.Option(
+        metavar="SECONDS", min=0.1, help="Seconds per property of each round's exact check.",
+    )] = 60.0,
+    episodes: Annotated[int, typer.Option(
+        metavar="N", min=1, help="Episodes of the before/after evaluation.",
+    )] = 50,
+    seed: Annotated[int, typer.Option(metavar="N", min=0, help="Seed of every random choice.")] = 0,
+    strategy: Annotated[str, typer.Option(
+        "--strategy", metavar="NAME",
+        help="patch: add a local patch on each violated box (the original's scores are kept exactly outside "
+        "them); finetune: retrain the weights, same architecture.",
+    )] = "patch",
+    band: Annotated[float, typer.Option(
+        metavar="NUMBER", min=1e-6, help="patch: L1 width around a box over which its patch fades out.",
+    )] = 0.01,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as one JSON object.")] = False,
-    method_alias: Annotated[str | None, typer.Option("--method", hidden=True)] = None,
-) -> None:
+) -> None:  # fmt: skip
     """Repair a policy until every property is proved (exit 0), or the budget ends (exit 1, best attempt
     written and marked unverified). Exit 2 on bad input."""
     with user_errors(), quiet_numpy():
         import math
 
-        from colonverify.atomic import check_output_path, refuse_inputs
-        from colonverify.errors import UsageError
+        from colonverify.executor import sigterm_interrupts
         from colonverify.properties import check_fits, load_properties
         from colonverify.train.repair import METHODS, repair_model
 
@@ -71,12 +61,7 @@ def repair(
             raise UsageError(f"--output {output} must end in .onnx (the repaired policy is written as ONNX)")
         if not math.isfinite(timeout):
             raise UsageError(f"--timeout must be finite, got {timeout}")
-        if method_alias is not None and strategy is not None and strategy != method_alias:
-            raise UsageError("--method is the old name of --strategy: give one of them, not both")
-        method = strategy or method_alias or "patch"  # --method: its old spelling
-        option = "--method" if strategy is None and method_alias is not None else "--strategy"
-        if method not in METHODS:
-            raise UsageError(f"{option} must be one of {', '.join(METHODS)}, got {method!r}")
+        check_choice("--strategy", strategy, METHODS)
         if not math.isfinite(band):
             raise UsageError(f"--band must be finite, got {band}")
         refuse_inputs(output, "--output", [model, *(prop or [])])
@@ -85,16 +70,14 @@ def repair(
         props = [p for _, p in load_properties(prop)]
         for p in props:
             check_fits(p, 16, 5)
-        from colonverify.executor import raise_interrupt
-
-        old_term = signal.signal(signal.SIGTERM, raise_interrupt)  # ``kill`` acts as Ctrl-C
         try:
-            doc = repair_model(model, output, props, colon, seed, episodes, rounds, timeout, method, band)
+            with sigterm_interrupts():  # ``kill`` acts as Ctrl-C
+                doc = repair_model(
+                    model, output, props, colon, seed, episodes, rounds, timeout, strategy, band
+                )
         except KeyboardInterrupt:  # here, not in main(): Typer turns it into a silent exit 130
             sys.stderr.write(f"interrupted: {output} is as it was before this run\n")
             raise typer.Exit(code=130) from None
-        finally:
-            signal.signal(signal.SIGTERM, old_term)
     if as_json:
         typer.echo(json.dumps(doc, indent=1))
     else:
@@ -104,8 +87,6 @@ def repair(
 
 def _print_result(doc: dict) -> None:
     """What repair did, in short lines: the verdict and its cost, then behaviour before and after."""
-    from colonverify.cli._output import Column, print_table, print_title, stdout_console
-
     console = stdout_console()
     if doc.get("already_safe"):
         state = "already safe, unchanged (every property proved)"
@@ -126,6 +107,5 @@ def _print_result(doc: dict) -> None:
         ["success", f"{doc['before']['success_rate']:.2f}", f"{doc['after']['success_rate']:.2f}"],
         ["contacts", f"{doc['before']['mean_contacts']:.1f}", f"{doc['after']['mean_contacts']:.1f}"],
     ]
-    columns = [Column("metric", key=True), Column("before", justify="right")]
-    columns.append(Column("after", justify="right"))
+    columns = [Column("metric", key=True), *(Column(h, justify="right") for h in ("before", "after"))]
     print_table(console, None, columns, rows)

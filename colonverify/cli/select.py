@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 from pathlib import Path
@@ -11,115 +10,98 @@ from typing import Annotated, Any
 
 import typer
 
+from colonverify.atomic import check_output_path, refuse_inputs, write_atomic
 from colonverify.cli._common import (
     MAX_PROCESSES,
+    METRIC_LABELS,
+    AddressOption,
+    CountMethodOption,
+    CountTimeoutOption,
+    ExecutorOption,
     MethodOption,
+    NoProgressOption,
     PropertyOption,
-    check_method,
+    SeedOption,
+    about_option,
+    check_executor,
     check_output_dir,
     count_options,
     plain,
     print_warning,
     quiet_numpy,
     user_errors,
+    verify_options,
+)
+from colonverify.cli._output import (
+    Column,
+    common_prefix_labels,
+    model_names,
+    print_table,
+    print_title,
+    stdout_console,
 )
 from colonverify.cli.app import app
+from colonverify.errors import ColonverifyError, UsageError
+from colonverify.numbers import format_seconds
+from colonverify.paths import display_path
+from colonverify.version import __version__
 
 
 @app.command("select")
 def select(
-    pool: Annotated[
-        Path, typer.Argument(help="Pool folder: every *.onnx / *.pt / *.pth below it (or one model).")
-    ],
+    pool: Annotated[Path, typer.Argument(
+        help="Pool folder: every *.onnx / *.pt / *.pth below it (or one model).",
+    )],
     prop: PropertyOption = None,
     method: MethodOption = "auto",
-    timeout: Annotated[
-        float, typer.Option(metavar="SECONDS", help="Seconds per (model, property).", min=0.0)
-    ] = 60.0,
-    workers: Annotated[
-        int | None,
-        typer.Option(
-            metavar="N",
-            help="Worker processes (default: number of cores; 0: in this process).",
-            min=0,
-            max=MAX_PROCESSES,
-        ),
-    ] = None,
-    jobs: Annotated[
-        int,
-        typer.Option(
-            metavar="N",
-            help="Processes per hard query when fewer pairs are left to verify than --workers (e.g. one new "
-            "model in a verified pool): the idle cores split it, as check --jobs (default 1: off).",
-            min=1,
-            max=MAX_PROCESSES,
-        ),
-    ] = 1,
-    top: Annotated[
-        int | None,
-        typer.Option(metavar="N", help="Keep only the N best safe models in the selection.", min=1),
-    ] = None,
-    as_json: Annotated[
-        bool, typer.Option("--json", help="Print the selection as one JSON object on stdout.")
-    ] = False,
-    csv_path: Annotated[
-        Path | None, typer.Option("--csv", metavar="FILE", help="Also write one row per (model, property).")
-    ] = None,
-    report: Annotated[
-        Path | None,
-        typer.Option(
-            metavar="PATH", help="Write an HTML report (tables and figures) into this folder (or .html file)."
-        ),
-    ] = None,
-    export_safe: Annotated[
-        Path | None,
-        typer.Option(
-            metavar="DIR", help="Copy the selected models, sidecars and certificates into this folder."
-        ),
-    ] = None,
-    store: Annotated[
-        Path | None,
-        typer.Option(metavar="FILE", help="Results database (default: POOL/.colonverify/results.sqlite)."),
-    ] = None,
-    rebuild: Annotated[
-        bool, typer.Option("--rebuild", help="Ignore stored results; verify everything again.")
-    ] = False,
-    count: Annotated[
-        bool,
-        typer.Option(
-            "--count",
-            help="Also measure each pair's violation rate after its verdict (bounds on the fractions of "
-            "the precondition that violate / hold; stored and resumed like the verdicts).",
-        ),
-    ] = False,
-    count_timeout: Annotated[
-        float | None,
-        typer.Option(
-            metavar="SECONDS",
-            help="Seconds per pair for --count, besides --timeout (default: --timeout).",
-            min=0.0,
-        ),
-    ] = None,
-    count_method: Annotated[
-        str,
-        typer.Option(metavar="NAME", help="--count: auto, exact or estimate (as in colonverify check)."),
-    ] = "auto",
-    seed: Annotated[int, typer.Option(metavar="N", help="Seed for the engines' random choices.", min=0)] = 0,
-    executor: Annotated[
-        str, typer.Option(metavar="NAME", help="local (worker processes) or ray (colonverify\\[cluster]).")
-    ] = "local",
-    address: Annotated[
-        str | None,
-        typer.Option(metavar="HOST:PORT", help="Ray cluster address (default: start a local Ray)."),
-    ] = None,
-    eval_csv: Annotated[
-        Path | None,
-        typer.Option(
-            metavar="FILE", help="`colonverify eval --csv` output to show as Table I in the report."
-        ),
-    ] = None,
-    no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bar on stderr.")] = False,
-) -> None:
+    timeout: Annotated[float, typer.Option(
+        metavar="SECONDS", min=0.0, help="Seconds per (model, property).",
+    )] = 60.0,
+    workers: Annotated[int | None, typer.Option(
+        metavar="N", min=0, max=MAX_PROCESSES,
+        help="Worker processes (default: number of cores; 0: in this process).",
+    )] = None,
+    jobs: Annotated[int, typer.Option(
+        metavar="N", min=1, max=MAX_PROCESSES,
+        help="Processes per hard query when fewer pairs are left to verify than --workers (e.g. one new "
+        "model in a verified pool): the idle cores split it, as check --jobs (default 1: off).",
+    )] = 1,
+    top: Annotated[int | None, typer.Option(
+        metavar="N", min=1, help="Keep only the N best safe models in the selection.",
+    )] = None,
+    as_json: Annotated[bool, typer.Option(
+        "--json", help="Print the selection as one JSON object on stdout.",
+    )] = False,
+    csv_path: Annotated[Path | None, typer.Option(
+        "--csv", metavar="FILE", help="Also write one row per (model, property).",
+    )] = None,
+    report: Annotated[Path | None, typer.Option(
+        metavar="PATH", help="Write an HTML report (tables and figures) into this folder (or .html file).",
+    )] = None,
+    export_safe: Annotated[Path | None, typer.Option(
+        metavar="DIR", help="Copy the selected models, sidecars and certificates into this folder.",
+    )] = None,
+    store: Annotated[Path | None, typer.Option(
+        metavar="FILE", help="Results database (default: POOL/.colonverify/results.sqlite).",
+    )] = None,
+    rebuild: Annotated[bool, typer.Option(
+        "--rebuild", help="Ignore stored results; verify everything again.",
+    )] = False,
+    count: Annotated[bool, typer.Option(
+        "--count",
+        help="Also measure each pair's violation rate after its verdict (bounds on the fractions of the "
+        "precondition that violate / hold; stored and resumed like the verdicts).",
+    )] = False,
+    count_timeout: CountTimeoutOption = None,
+    count_method: CountMethodOption = "auto",
+    seed: SeedOption = 0,
+    executor: ExecutorOption = "local",
+    address: AddressOption = None,
+    eval_csv: Annotated[Path | None, typer.Option(
+        metavar="FILE", help="`colonverify eval --csv` output to show as Table I in the report.",
+    )] = None,
+    no_progress: NoProgressOption = False,
+) -> None:  # fmt: skip
     """Verify every model of a pool against every property and select the safe ones (every property holds).
 
     Results are kept in a SQLite store, so a re-run only verifies new or changed models and an
@@ -130,25 +112,19 @@ def select(
 
     stats = RunStats()
     with user_errors(), quiet_numpy():
-        from colonverify.errors import UsageError
         from colonverify.properties import load_properties
         from colonverify.select import discover
-        from colonverify.verify import VerifyOptions
 
-        check_method(method)
-        _check_backend(executor, address)
-        if not math.isfinite(timeout) or timeout <= 0:
-            raise UsageError(f"--timeout must be a positive number of seconds, got {timeout}")
+        options = verify_options(method, timeout, seed)
+        check_executor(executor, address)
+        if address is not None and executor != "ray":
+            raise UsageError("--address needs --executor ray")
         counting = count_options(count, count_method, count_timeout, timeout, seed)
         # every output is checked before the work, so a bad path fails in milliseconds, not after it
         _check_outputs(pool, prop, csv_path, report, export_safe, eval_csv)
         models = discover(pool)
-        if prop:
-            props = _unique_properties(load_properties(prop))
-        else:
-            models, props = _default_selection(pool, models)
-            props = _unique_properties(props)
-        options = VerifyOptions(method=method, timeout=timeout, seed=seed)
+        models, props = (models, load_properties(prop)) if prop else _default_selection(pool, models)
+        props = _unique_properties(props)
         n_workers = workers if workers is not None else os.cpu_count() or 1
         results, db = _verify_pool(
             pool, models, props, options, store, stats, rebuild=rebuild, workers=n_workers,
@@ -169,29 +145,14 @@ def select(
     raise typer.Exit(code=0 if doc["selected"] else 1)
 
 
-def _check_backend(executor: str, address: str | None) -> None:
-    """``--executor`` is a known backend (ray importable when named); ``--address`` only with ray."""
-    from colonverify.cluster import import_ray
-    from colonverify.errors import UsageError
-    from colonverify.executor import BACKENDS
-
-    if executor not in BACKENDS:
-        raise UsageError(f"--executor must be one of {', '.join(BACKENDS)}, got {executor!r}")
-    if address is not None and executor != "ray":
-        raise UsageError("--address needs --executor ray")
-    if executor == "ray":
-        import_ray()
-
-
 def _check_outputs(
     pool: Path, prop: list[Path] | None, csv_path: Path | None, report: Path | None,
     export_safe: Path | None, eval_csv: Path | None,
 ) -> None:  # fmt: skip
     """Refuse, before any work, an output that cannot be written or would overwrite an input, and an
     ``--eval-csv`` that does not read."""
-    from colonverify.atomic import check_output_path, refuse_inputs
-    from colonverify.errors import UsageError
-    from colonverify.select.report import read_eval_csv, report_paths
+    from colonverify.select.report import report_paths
+    from colonverify.select.tables import read_eval_csv
 
     if csv_path is not None:
         check_output_path(csv_path, "--csv", create=False)
@@ -208,7 +169,8 @@ def _check_outputs(
     if export_safe is not None:
         check_output_dir(export_safe, "--export-safe")
     if eval_csv is not None:
-        read_eval_csv(eval_csv)
+        with about_option("--eval-csv "):
+            read_eval_csv(eval_csv)
 
 
 def _verify_pool(
@@ -218,7 +180,6 @@ def _verify_pool(
     """``select_pool`` with the results store open and a progress bar (on a terminal, with ``progress``):
     the results and the store (closed). Ctrl-C exits 130 keeping what was stored; a pool none of whose
     models could be verified is bad input (a store this run created and left empty is removed)."""
-    from colonverify.errors import ColonverifyError, UsageError
     from colonverify.executor import Display
     from colonverify.select import select_pool
 
@@ -227,23 +188,12 @@ def _verify_pool(
         shown = progress and sys.stderr.isatty()
         with Display("verifying", enabled=shown, count=True) as bar:
             results = select_pool(
-                models,
-                props,
-                options,
-                store=db,
-                rebuild=rebuild,
-                workers=workers,
-                executor=executor,
-                address=address,
-                stats=stats,
-                on_start=bar.start,
+                models, props, options, store=db, rebuild=rebuild, workers=workers, executor=executor,
+                address=address, stats=stats, on_start=bar.start, count=counting, jobs=jobs,
                 on_done=lambda m, v: bar.advance(1, note=plain(m.rel)),
-                count=counting,
-                jobs=jobs,
-            )
+            )  # fmt: skip
     except KeyboardInterrupt:
-        kept = db.count() if db is not None else 0
-        sys.stderr.write(f"interrupted: {kept} results kept; re-run to resume\n")
+        sys.stderr.write(f"interrupted: {db.count()} results kept; re-run to resume\n")
         raise typer.Exit(code=130) from None
     except ColonverifyError:
         if stats.stored == 0:
@@ -251,8 +201,7 @@ def _verify_pool(
             _remove_created(created)
         raise
     finally:
-        if db is not None:
-            db.close()
+        db.close()
     broken = [m for m in results if m.broken]
     if broken and len(broken) == len(results):  # nothing was verified: bad input, not "no safe model"
         if stats.stored == 0:  # errors are never stored: a store this run made holds nothing
@@ -278,7 +227,6 @@ def _write_outputs(
 
         export_selected(export_safe, ranked_safe(results)[: top or None], props, options)
     if csv_path is not None:
-        from colonverify.atomic import write_atomic
         from colonverify.select.tables import pairs_csv
 
         write_atomic(csv_path, pairs_csv(results))
@@ -291,8 +239,6 @@ def _write_outputs(
 
 def _print_written(csv_path: Path | None, report_path: Path | None, export_safe: Path | None) -> None:
     """One line per file or folder written: ``csv: PATH``, ``report: PATH``, ``exported: DIR``."""
-    from colonverify.paths import display_path
-
     for what, path in (("csv", csv_path), ("report", report_path), ("exported", export_safe)):
         if path is not None:
             typer.echo(f"{what}: {display_path(path)}")
@@ -300,8 +246,6 @@ def _print_written(csv_path: Path | None, report_path: Path | None, export_safe:
 
 def _warn_unverified(results: list) -> None:
     """Not fatal (the other models were verified): one warning per model with an error."""
-    from colonverify.paths import display_path
-
     for m in results:
         if m.errors:
             r = m.errors[0]
@@ -310,23 +254,18 @@ def _warn_unverified(results: list) -> None:
 
 
 def _open_store(store: Path | None, pool: Path) -> tuple[Any, list[Path]]:
-    """The results store: ``--store`` or the pool's own; never silently somewhere else (exit 2 instead).
-
-    Also returns the paths that opening it created (the file, its missing folders; deepest first), so a
-    run that fails on bad input before storing anything can remove them again (``_remove_created``).
-    """
-    from colonverify.atomic import check_output_path
-    from colonverify.errors import ColonverifyError, UsageError
+    """The results store (``--store`` or the pool's own; never silently somewhere else) and the paths that
+    opening it created, deepest first, for ``_remove_created`` when a run fails before storing anything."""
     from colonverify.select import Store, default_store_path
 
     if store is not None:
         path = check_output_path(store, "--store", create=False)
-    else:
+        prefix, suffix = "--store ", ""
+    else:  # e.g. a read-only pool: the user says where results go
         path = default_store_path(pool)
-        try:
+        prefix, suffix = "", "; pass --store PATH to keep the results elsewhere"
+        with about_option(prefix, suffix):
             check_output_path(path, "the results store", create=False)
-        except UsageError as exc:  # e.g. a read-only pool: the user says where results go
-            raise UsageError(f"{exc}; pass --store PATH to keep the results elsewhere") from None
     created = []
     missing = path
     while not os.path.lexists(missing) and missing != missing.parent:
@@ -334,7 +273,8 @@ def _open_store(store: Path | None, pool: Path) -> tuple[Any, list[Path]]:
         missing = missing.parent
     try:
         # the pool's own store is colonverify's file: whatever it holds may be moved aside and rebuilt
-        return Store(path, warn=print_warning, owned=store is None), created
+        with about_option(prefix, suffix):
+            return Store(path, warn=print_warning, owned=store is None), created
     except ColonverifyError:
         _remove_created(created)
         raise
@@ -355,18 +295,13 @@ def _remove_created(created: list[Path]) -> None:
 
 
 def _default_selection(pool: Path, models: list) -> tuple[list, list]:
-    """Without ``-p``: the models to select and the shipped four properties of their observation grid
-    (16 inputs: 4x4, 64: ``properties/grid8/``).
+    """Without ``-p``: the models to select and the shipped four properties of their observation grid.
 
-    The grid is the one the sidecars record (``train --grid``; no model is loaded, so a warm re-run stays
-    fast), else the input size of the first model that loads (one that does not is reported later, as
-    always). The shipped properties are per grid, so a pool holding 4x4 and 8x8 policies (``models/``:
-    ``pool/`` and ``pool8/``) is selected for the grid most of its policies use, with one warning naming
-    the others and the command that selects them.
+    The grid is the one the sidecars record (no model is loaded: a warm re-run stays fast), else the input
+    size of the first model that loads. A pool of several grids is selected for the grid most of its
+    policies use, with one warning naming the others and the command that selects them.
     """
-    from colonverify.errors import ColonverifyError
     from colonverify.loaders import load_model
-    from colonverify.paths import display_path
     from colonverify.properties import load_properties
 
     grid_of = {id(m): _sidecar_grid(m.sidecar) for m in models if m.sidecar}
@@ -405,34 +340,25 @@ def _sidecar_grid(side: dict) -> int:
 def _unique_properties(props: list) -> list:
     """Each property once: the same content given twice (``theta_up.vnnlib`` and ``theta_up.toml``) or
     under two names counts once in Table II; the first occurrence is kept."""
-    seen: set[str] = set()
-    unique = []
+    first: dict[str, tuple] = {}
     for path, p in props:
-        if p.fingerprint() not in seen:
-            seen.add(p.fingerprint())
-            unique.append((path, p))
-    return unique
+        first.setdefault(p.fingerprint(), (path, p))
+    return list(first.values())
 
 
 def _property_names(props: list) -> list[str]:
-    names: list[str] = []
-    for _, p in props:
-        if p.name not in names:
-            names.append(p.name)
-    return names
+    return list(dict.fromkeys(p.name for _, p in props))
 
 
 def _document(
     results: list, names: list[str], top: int | None, stats: Any, db: Any, options: Any, counting: Any
 ) -> dict:
-    from colonverify.paths import display_path
     from colonverify.select import selection_json
-    from colonverify.version import __version__
 
     doc = selection_json(results, names, top)
     doc["run"] = {
         **stats.to_json(),
-        "store": None if db is None else display_path(db.path),
+        "store": display_path(db.path),
         "method": options.method,
         "timeout": options.timeout,
         "count": None if counting is None else {"method": counting.method, "timeout": counting.timeout},
@@ -448,14 +374,8 @@ def _fmt(v: Any, digits: int = 3) -> str:
 
 
 def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -> None:
-    """Table II, the ranked safe models and why the others are not safe, at the console's width.
-
-    Models are named relative to the folder they share and properties by what tells them apart (``up``
-    of ``theta_up``), with one line saying so: nothing is cut, so two rows or columns never look alike.
-    """
-    from colonverify.cli._output import common_prefix_labels, model_names, print_title, stdout_console
-    from colonverify.numbers import format_seconds
-
+    """Table II, the ranked safe models and why the others are not safe, at the console's width; models
+    named relative to their shared folder and properties by what tells them apart, never cut."""
     console = stdout_console()
     run = doc["run"]
     labels, prefix = common_prefix_labels(names)
@@ -479,7 +399,6 @@ def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -
 
 def _print_table_two(console: Any, doc: dict, names: list[str], labels: list[str], prefix: str) -> None:
     """Table II: per group, the models violating each property (columns by their ``labels``)."""
-    from colonverify.cli._output import Column, print_table
     from colonverify.select.tables import TABLE_TWO_TAIL, table_two_rows
 
     title = "Table II: models violating each property"
@@ -498,15 +417,12 @@ def _print_table_two(console: Any, doc: dict, names: list[str], labels: list[str
 
 def _print_safe(console: Any, results: list, top: int | None, name_of: dict[int, str]) -> None:
     """The safe models, best first, with their metrics (the ``top`` best with ``--top``)."""
-    from colonverify.cli._common import METRIC_LABELS
-    from colonverify.cli._output import Column, print_table, print_title
     from colonverify.select.tables import METRIC_DIGITS, METRICS, safe_rows
 
     n_safe = sum(m.safe for m in results)
     shown = safe_rows(results, top)
-    title = f"Safe models (every property holds), best first: {n_safe} safe" + (
-        f", top {top} selected" if top else ""
-    )
+    title = f"Safe models (every property holds), best first: {n_safe} safe"
+    title += f", top {top} selected" if top else ""
     if not shown:
         print_title(console, f"{title}\n[bold red]no safe model[/]")
         return
@@ -528,7 +444,6 @@ def _print_not_safe(
     console: Any, results: list, run: dict, name_of: dict[int, str], label_of: dict[str, str]
 ) -> None:
     """Why each model that is not safe is not: violated, undecided or errors, and the measured rates."""
-    from colonverify.cli._output import Column, print_table
     from colonverify.select.tables import not_safe_rows
     from colonverify.verify.count import format_rate
     from colonverify.verify.pair import PairResult
@@ -540,12 +455,7 @@ def _print_not_safe(
     if not unsafe:
         return
     console.print()
-    columns = [
-        Column("model", key=True),
-        Column("group"),
-        Column("violated"),
-        Column("undecided / errors"),
-    ]
+    columns = [Column("model", key=True), Column("group"), Column("violated"), Column("undecided / errors")]
     if run["count"]:
         columns.insert(3, Column("violation rate"))
     rows = []

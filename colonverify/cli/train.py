@@ -10,31 +10,36 @@ from typing import Annotated, Any
 
 import typer
 
+from colonverify.atomic import check_output_path, refuse_inputs
 from colonverify.cli._common import (
     MAX_PROCESSES,
     METRIC_LABELS,
-    ColonsAliasOption,
+    AddressOption,
     ColonsOption,
-    OutAliasOption,
+    ExecutorOption,
+    about_option,
+    check_choice,
+    check_executor,
     check_output_dir,
     colon_list,
     one_colon,
-    output_or_alias,
     plain,
     print_error,
     print_warning,
     quiet_numpy,
     user_errors,
 )
+from colonverify.cli._output import Column, print_table, print_title, stderr_progress, stdout_console
 from colonverify.cli.app import app
+from colonverify.errors import UsageError
+from colonverify.numbers import format_seconds
+from colonverify.paths import display_path
 from colonverify.train.seeds import DEFAULT_POPULATION  # no torch: the pool module imports it lazily
 
 _DEFAULTS_DOC = "see colonverify/train/config.py"
 
 
 def _parse_hidden(spec: str) -> tuple[int, ...]:
-    from colonverify.errors import UsageError
-
     try:
         sizes = tuple(int(p) for p in spec.split(","))
     except ValueError:
@@ -44,29 +49,8 @@ def _parse_hidden(spec: str) -> tuple[int, ...]:
     return sizes
 
 
-def parse_seeds(spec: str) -> list[int]:
-    """``--seeds``: ``colonverify.train.seeds.parse_seeds``, its message prefixed with the option.
-
-    Raises:
-        UsageError: a spec that names no seeds (``--seeds: ...``).
-    """
-    from colonverify.errors import UsageError
-    from colonverify.train.seeds import parse_seeds as seeds_of
-
-    try:
-        return seeds_of(spec)
-    except UsageError as exc:
-        raise UsageError(f"--seeds: {exc}") from None
-
-
 def parse_population(spec: str) -> int | str:
-    """``--population``: ``"auto"`` or a positive integer K.
-
-    Raises:
-        UsageError: anything else.
-    """
-    from colonverify.errors import UsageError
-
+    """``--population``: ``"auto"`` or a positive integer K (UsageError for anything else)."""
     text = spec.strip().lower()
     if text == "auto":
         return "auto"
@@ -80,18 +64,11 @@ def parse_population(spec: str) -> int | str:
 
 
 def check_device(device: str, available: bool = True) -> str:
-    """``--device``: ``device`` if it names one of ``colonverify.train.seeds.DEVICES`` (and, with
-    ``available``, torch can use it here).
-
-    Raises:
-        UsageError: an unknown device, or CUDA without a CUDA device (checked only when ``available``).
-    """
-    from colonverify.errors import UsageError
+    """``--device``, if it names one of ``train.seeds.DEVICES`` (and, with ``available``, torch can use it
+    here); else UsageError."""
     from colonverify.train.seeds import DEVICES
 
-    if device not in DEVICES:
-        raise UsageError(f"--device must be one of {', '.join(DEVICES)}, got {device!r}")
-    if device == "cuda" and available:
+    if check_choice("--device", device, DEVICES) == "cuda" and available:
         import torch
 
         if not torch.cuda.is_available():
@@ -101,101 +78,64 @@ def check_device(device: str, available: bool = True) -> str:
 
 @app.command()
 def train(
-    algo: Annotated[
-        str, typer.Option(metavar="NAME", help="ppo or lppo (Lagrangian PPO with a cost constraint).")
-    ] = "lppo",
-    colon: Annotated[
-        str, typer.Option(metavar="COLON", help="Training colon: colon0..colon3 or random:SEED.")
-    ] = "colon3",
-    seeds: Annotated[
-        str, typer.Option(metavar="LIST", help="Seeds, one policy each: 0-31, 0,3,5 or 7.")
-    ] = "0",
-    out: Annotated[
-        Path | None,
-        typer.Option(
-            "--output",
-            "-o",
-            metavar="DIR",
-            help="Pool folder (created; finished seeds are skipped).",
-            show_default="pool",
-        ),
-    ] = None,
-    workers: Annotated[
-        int | None,
-        typer.Option(
-            metavar="N", help="Training processes (default: number of cores).", min=1, max=MAX_PROCESSES
-        ),
-    ] = None,
-    total_timesteps: Annotated[
-        int | None,
-        typer.Option(metavar="N", help=f"Env steps per policy (default 500000; {_DEFAULTS_DOC}).", min=1),
-    ] = None,
-    hidden: Annotated[
-        str, typer.Option(metavar="LIST", help="Hidden widths of the MLPs, comma-separated.")
-    ] = "64,64",
-    grid: Annotated[
-        int,
-        typer.Option(
-            metavar="N",
-            min=2,
-            max=32,
-            help="Observation grid: the policy sees N x N cells (4: 16 inputs; 8: 64 inputs, checked "
-            "against properties/grid8/).",
-        ),
-    ] = 4,
-    cost_limit: Annotated[
-        float,
-        typer.Option(
-            metavar="NUMBER",
-            help="L-PPO episodic cost threshold d (default 25 binds here; the paper's: 500).",
-        ),
-    ] = 25.0,
-    lagrange: Annotated[
-        str, typer.Option(metavar="NAME", help="Multiplier update: pid (PID Lagrangian), normalized or adam.")
-    ] = "pid",
-    eval_episodes: Annotated[
-        int, typer.Option(metavar="N", help="Greedy evaluation episodes per policy.", min=1)
-    ] = 100,
+    algo: Annotated[str, typer.Option(
+        metavar="NAME", help="ppo or lppo (Lagrangian PPO with a cost constraint).",
+    )] = "lppo",
+    colon: Annotated[str, typer.Option(
+        metavar="COLON", help="Training colon: colon0..colon3 or random:SEED.",
+    )] = "colon3",
+    seeds: Annotated[str, typer.Option(
+        metavar="LIST", help="Seeds, one policy each: 0-31, 0,3,5 or 7.",
+    )] = "0",
+    out: Annotated[Path, typer.Option(
+        "--output", "-o", metavar="DIR", help="Pool folder (created; finished seeds are skipped).",
+    )] = Path("pool"),
+    workers: Annotated[int | None, typer.Option(
+        metavar="N", min=1, max=MAX_PROCESSES, help="Training processes (default: number of cores).",
+    )] = None,
+    total_timesteps: Annotated[int | None, typer.Option(
+        metavar="N", help=f"Env steps per policy (default 500000; {_DEFAULTS_DOC}).", min=1,
+    )] = None,
+    hidden: Annotated[str, typer.Option(
+        metavar="LIST", help="Hidden widths of the MLPs, comma-separated.",
+    )] = "64,64",
+    grid: Annotated[int, typer.Option(
+        metavar="N", min=2, max=32,
+        help="Observation grid: the policy sees N x N cells (4: 16 inputs; 8: 64 inputs, checked against "
+        "properties/grid8/).",
+    )] = 4,
+    cost_limit: Annotated[float, typer.Option(
+        metavar="NUMBER", help="L-PPO episodic cost threshold d (default 25 binds here; the paper's: 500).",
+    )] = 25.0,
+    lagrange: Annotated[str, typer.Option(
+        metavar="NAME", help="Multiplier update: pid (PID Lagrangian), normalized or adam.",
+    )] = "pid",
+    eval_episodes: Annotated[int, typer.Option(
+        metavar="N", min=1, help="Greedy evaluation episodes per policy.",
+    )] = 100,
     as_json: Annotated[bool, typer.Option("--json", help="Per-seed summary as JSON on stdout.")] = False,
     no_progress: Annotated[bool, typer.Option("--no-progress", help="No progress bars on stderr.")] = False,
-    population: Annotated[
-        str,
-        typer.Option(metavar="N", help="Seeds trained together as one batched learner (a job): N or auto."),
-    ] = str(DEFAULT_POPULATION),
+    population: Annotated[str, typer.Option(
+        metavar="N", help="Seeds trained together as one batched learner (a job): N or auto.",
+    )] = str(DEFAULT_POPULATION),
     device: Annotated[str, typer.Option(metavar="NAME", help="Where the learner runs: cpu or cuda.")] = "cpu",
-    executor: Annotated[
-        str, typer.Option(metavar="NAME", help="local (processes) or ray (colonverify\\[cluster]).")
-    ] = "local",
-    address: Annotated[
-        str | None, typer.Option(metavar="HOST:PORT", help="Ray cluster address (default: a local Ray).")
-    ] = None,
-    certify: Annotated[
-        bool,
-        typer.Option(
-            "--certify",
-            help="Verification-guided training: property loss, counterexamples, exact check, repair.",
-        ),
-    ] = False,
-    prop: Annotated[
-        list[Path] | None,
-        typer.Option(
-            "--property",
-            "-p",
-            metavar="PROPERTY",
-            help="Properties of --certify (default: the four colon properties).",
-        ),
-    ] = None,
-    repair_rounds: Annotated[
-        int | None,
-        typer.Option(
-            metavar="N", help="--certify: repair rounds after training if not yet proved (default 8).", min=0
-        ),
-    ] = None,
-    force: Annotated[
-        bool, typer.Option("--force", help="Retrain seeds that are already finished (overwrites them).")
-    ] = False,
-    out_alias: OutAliasOption = None,
-) -> None:
+    executor: ExecutorOption = "local",
+    address: AddressOption = None,
+    certify: Annotated[bool, typer.Option(
+        "--certify",
+        help="Verification-guided training: property loss, counterexamples, exact check, repair.",
+    )] = False,
+    prop: Annotated[list[Path] | None, typer.Option(
+        "--property", "-p", metavar="PROPERTY",
+        help="Properties of --certify (default: the four colon properties).",
+    )] = None,
+    repair_rounds: Annotated[int | None, typer.Option(
+        metavar="N", min=0, help="--certify: repair rounds after training if not yet proved (default 8).",
+    )] = None,
+    force: Annotated[bool, typer.Option(
+        "--force", help="Retrain seeds that are already finished (overwrites them).",
+    )] = False,
+) -> None:  # fmt: skip
     """Train one policy per seed into a pool folder: NAME.onnx (the argmax policy's logits) + NAME.json.
 
     Seeds are trained in groups of --population members, one group per worker at a time. Re-running the
@@ -206,20 +146,16 @@ def train(
     130 interrupted (Ctrl-C or SIGTERM; finished policies are kept).
     """
     with user_errors(), quiet_numpy():
-        from colonverify.paths import display_path
         from colonverify.properties import load_properties
-        from colonverify.train.seeds import run_pool
+        from colonverify.train.seeds import parse_seeds, run_pool
 
-        _check_choices(algo, lagrange, cost_limit, executor)
+        _check_choices(algo, lagrange, cost_limit)
+        check_executor(executor, address)
         members = parse_population(population)
         check_device(device, available=executor == "local")  # a Ray cluster's nodes may have GPUs we lack
-        if executor == "ray":
-            from colonverify.cluster import import_ray
-
-            import_ray()
         one_colon(colon)  # raises UsageError for an unknown colon or a list
-        out = output_or_alias(out, out_alias, Path("pool"))  # --out: the old spelling of -o/--output
-        seed_list = parse_seeds(seeds)
+        with about_option("--seeds: "):
+            seed_list = parse_seeds(seeds)
         if not certify:  # each policy is checked against this grid's shipped properties when it is saved
             load_properties(None, grid * grid, model=f"--grid {grid}")
         check_output_dir(out, "--output", create=True)  # before any training: not after the first policy
@@ -227,18 +163,10 @@ def train(
         base = _certify_config(base, certify, prop, repair_rounds)
         try:
             outcomes = run_pool(
-                base,
-                seed_list,
-                out,
-                workers=workers or os.cpu_count() or 1,
-                show_progress=not no_progress,
-                warn=print_warning,
-                executor=executor,
-                address=address,
-                population=members,
-                device=device,
+                base, seed_list, out, workers=workers or os.cpu_count() or 1, show_progress=not no_progress,
+                warn=print_warning, executor=executor, address=address, population=members, device=device,
                 force=force,
-            )
+            )  # fmt: skip
         except KeyboardInterrupt:  # here, not in main(): Typer turns it into a silent exit 130
             sys.stderr.write("interrupted: finished results are kept; re-run the same command to resume\n")
             raise typer.Exit(code=130) from None
@@ -246,8 +174,6 @@ def train(
         if as_json:
             typer.echo(json.dumps(summary, indent=1))
         else:
-            from colonverify.cli._output import stdout_console
-
             _print_summary(stdout_console(), f"{algo} on {colon} -> {display_path(out)}", summary)
         failed = [o for o in outcomes if o.status == "failed"]
         for o in failed:
@@ -256,22 +182,16 @@ def train(
         raise typer.Exit(code=1)
 
 
-def _check_choices(algo: str, lagrange: str, cost_limit: float, executor: str) -> None:
-    """``--algo``, ``--lagrange`` and ``--executor`` name known choices; ``--cost-limit`` is positive."""
+def _check_choices(algo: str, lagrange: str, cost_limit: float) -> None:
+    """``--algo`` and ``--lagrange`` name known choices; ``--cost-limit`` is positive."""
     import math
 
-    from colonverify.errors import UsageError
-    from colonverify.executor import BACKENDS
     from colonverify.train.config import ALGOS, LAGRANGE_METHODS
 
-    if algo not in ALGOS:
-        raise UsageError(f"--algo must be one of {', '.join(ALGOS)}, got {algo!r}")
-    if lagrange not in LAGRANGE_METHODS:
-        raise UsageError(f"--lagrange must be one of {', '.join(LAGRANGE_METHODS)}, got {lagrange!r}")
+    check_choice("--algo", algo, ALGOS)
+    check_choice("--lagrange", lagrange, LAGRANGE_METHODS)
     if not (math.isfinite(cost_limit) and cost_limit > 0):
         raise UsageError(f"--cost-limit must be a positive finite number, got {cost_limit}")
-    if executor not in BACKENDS:
-        raise UsageError(f"--executor must be one of {', '.join(BACKENDS)}, got {executor!r}")
 
 
 def _base_config(
@@ -310,7 +230,6 @@ def _certify_config(base: Any, certify: bool, prop: list[Path] | None, repair_ro
     ``--property`` or ``--repair-rounds`` without ``--certify`` is a usage error."""
     from dataclasses import replace
 
-    from colonverify.errors import UsageError
     from colonverify.properties import check_fits, load_properties
 
     if certify:
@@ -329,23 +248,17 @@ def _certify_config(base: Any, certify: bool, prop: list[Path] | None, repair_ro
     return base
 
 
+_SUMMARY_KEYS = ("algo", "colon", "success_rate", "mean_contacts", "mean_cost", "normalized_distance",
+                 "env_steps", "wall_time_s")  # fmt: skip
+"""The sidecar numbers of a seed in ``train --json``."""
+
+
 def _summary_row(outcome: Any) -> dict[str, Any]:
-    """One seed of ``train --json``: its sidecar's numbers, and ``SeedOutcome.certification`` (``certified``,
-    ``repair_rounds``, ``patches``) with ``certify_time_s``, all null for a policy trained without
-    ``--certify``."""
+    """One seed of ``train --json``: its sidecar's numbers and ``SeedOutcome.certification`` with
+    ``certify_time_s`` (null without ``--certify``)."""
     row: dict[str, Any] = {"name": outcome.name, "seed": outcome.seed, "status": outcome.status}
     side = outcome.sidecar or {}
-    for key in (
-        "algo",
-        "colon",
-        "success_rate",
-        "mean_contacts",
-        "mean_cost",
-        "normalized_distance",
-        "env_steps",
-        "wall_time_s",
-    ):
-        row[key] = side.get(key)
+    row.update({key: side.get(key) for key in _SUMMARY_KEYS})
     row.update(outcome.certification)
     row["certify_time_s"] = side.get("certify_time_s") if row["certified"] is not None else None
     if outcome.error:
@@ -354,50 +267,28 @@ def _summary_row(outcome: Any) -> dict[str, Any]:
 
 
 def _print_summary(console: Any, title: str, rows: list[dict[str, Any]]) -> None:
-    """``train``'s table, one row per seed (``_output.print_table``: columns when they fit, else a block
-    per seed); the certify columns when some seed has been through ``--certify``."""
-    from colonverify.cli._output import Column, print_table
-    from colonverify.numbers import format_seconds
+    """``train``'s table, one row per seed; the certify columns when some seed went through ``--certify``."""
 
-    def number(value: Any, digits: int) -> str:
-        return "-" if value is None else f"{value:.{digits}f}"
+    def number(value: Any, digits: int | None = None) -> str:
+        return "-" if value is None else str(value) if digits is None else f"{value:.{digits}f}"
 
-    columns = [
-        Column("name", key=True),
-        Column("status"),
-        Column(METRIC_LABELS["success_rate"], justify="right"),
-        Column(METRIC_LABELS["mean_contacts"], justify="right"),
-        Column(METRIC_LABELS["normalized_distance"].replace(" ", "\n"), justify="right"),
-        Column("env steps", justify="right"),
-        Column("train s", justify="right"),
-    ]
+    metrics = [METRIC_LABELS[k] for k in ("success_rate", "mean_contacts", "normalized_distance")]
+    columns = [Column("name", key=True), Column("status")]
+    columns += [Column(h.replace(" ", "\n"), justify="right") for h in metrics]
+    columns += [Column(h, justify="right") for h in ("env steps", "train s")]
     certify = any(r["certified"] is not None for r in rows)
     if certify:
-        columns += [
-            Column("certified"),
-            Column("repair\nrounds", justify="right"),
-            Column("patches", justify="right"),
-            Column("certify s", justify="right"),
-        ]
+        columns.append(Column("certified"))
+        columns += [Column(h, justify="right") for h in ("repair\nrounds", "patches", "certify s")]
     cells = []
     for r in rows:
-        row = [
-            plain(r["name"]),
-            plain(r["status"]),
-            number(r["success_rate"], 3),
-            number(r["mean_contacts"], 2),
-            number(r["normalized_distance"], 3),
-            "-" if r["env_steps"] is None else str(r["env_steps"]),
-            format_seconds(r["wall_time_s"]),
-        ]
+        row = [plain(r["name"]), plain(r["status"]), number(r["success_rate"], 3)]
+        row += [number(r["mean_contacts"], 2), number(r["normalized_distance"], 3), number(r["env_steps"])]
+        row.append(format_seconds(r["wall_time_s"]))
         if certify:
             proved = r["certified"]
-            row += [
-                "-" if proved is None else "yes" if proved else "[bold]no[/bold]",
-                "-" if r["repair_rounds"] is None else str(r["repair_rounds"]),
-                "-" if r["patches"] is None else str(r["patches"]),
-                format_seconds(r["certify_time_s"]),
-            ]
+            row.append("-" if proved is None else "yes" if proved else "[bold]no[/bold]")
+            row += [number(r["repair_rounds"]), number(r["patches"]), format_seconds(r["certify_time_s"])]
         cells.append(row)
     print_table(console, plain(title), columns, cells)
 
@@ -408,62 +299,42 @@ EVAL_COLONS = ("colon0", "colon1", "colon2", "colon3")
 
 @app.command("eval")
 def eval_(
-    pool: Annotated[
-        Path, typer.Argument(metavar="POOL", help="A pool folder (searched recursively) or one .onnx model.")
-    ],
+    pool: Annotated[Path, typer.Argument(
+        metavar="POOL", help="A pool folder (searched recursively) or one .onnx model.",
+    )],
     colon: ColonsOption = None,
-    episodes: Annotated[
-        int, typer.Option(metavar="N", help="Episodes per model and colon.", min=1, max=10**6)
-    ] = 20,
-    seed: Annotated[
-        int,
-        typer.Option(
-            metavar="N", help="Start-state seed (the same episodes for every model).", min=0, max=2**32 - 1
-        ),
-    ] = 0,
+    episodes: Annotated[int, typer.Option(
+        metavar="N", min=1, max=10**6, help="Episodes per model and colon.",
+    )] = 20,
+    seed: Annotated[int, typer.Option(
+        metavar="N", min=0, max=2**32 - 1, help="Start-state seed (the same episodes for every model).",
+    )] = 0,
     as_json: Annotated[bool, typer.Option("--json", help="Print the rows as a JSON list on stdout.")] = False,
-    csv_path: Annotated[
-        Path | None, typer.Option("--csv", metavar="FILE", help="Also write the rows as CSV.")
-    ] = None,
-    eval_plot: Annotated[
-        Path | None,
-        typer.Option(
-            "--eval-plot",
-            metavar="FILE",
-            help="Also draw this evaluation (success rate and contacts per colon and group) into this PNG.",
-        ),
-    ] = None,
-    curves: Annotated[
-        Path | None,
-        typer.Option(
-            "--curves", metavar="FILE", help="Also draw the learning curves (return and cost) into this PNG."
-        ),
-    ] = None,
-    curves_alias: Annotated[Path | None, typer.Option("--plot", hidden=True)] = None,
-    colons_alias: ColonsAliasOption = None,
-) -> None:
+    csv_path: Annotated[Path | None, typer.Option(
+        "--csv", metavar="FILE", help="Also write the rows as CSV.",
+    )] = None,
+    eval_plot: Annotated[Path | None, typer.Option(
+        "--eval-plot", metavar="FILE",
+        help="Also draw this evaluation (success rate and contacts per colon and group) into this PNG.",
+    )] = None,
+    curves: Annotated[Path | None, typer.Option(
+        "--curves", metavar="FILE", help="Also draw the learning curves (return and cost) into this PNG.",
+    )] = None,
+) -> None:  # fmt: skip
     """Success rate, mean contacts and normalised distance of every model on every colon (greedy policy).
 
     Default colons: colon0..colon3. Rows have keys model (the path relative to the pool), path, group
     (as in select's Table II: lppo+certify for train --certify policies), algo, colon, success_rate,
     mean_contacts, normalized_distance (and seed, episodes, mean_path_ratio, mean_steps). With several
     models the table also summarises each (group, colon) as mean ± std over models. --eval-plot draws
-    this evaluation; --curves draws the training curves of the sidecars (--plot is its old name, still
-    accepted).
+    this evaluation; --curves draws the training curves of the sidecars.
     """
     with user_errors(), quiet_numpy():
-        from colonverify.atomic import check_output_path, refuse_inputs
-        from colonverify.errors import UsageError
         from colonverify.evaluation import write_csv
-        from colonverify.paths import display_path
         from colonverify.pool import discover
 
-        colons = colon_list(colon, colons_alias, default=EVAL_COLONS)
-        if curves is not None and curves_alias is not None:
-            raise UsageError("--plot is the old name of --curves: give one of them")
-        curves_option = "--curves" if curves_alias is None else "--plot"
-        curves = curves if curves_alias is None else curves_alias
-        outputs = [("--csv", csv_path), (curves_option, curves), ("--eval-plot", eval_plot)]
+        colons = colon_list(colon, default=EVAL_COLONS)
+        outputs = [("--csv", csv_path), ("--curves", curves), ("--eval-plot", eval_plot)]
         for i, (option, path) in enumerate(outputs):
             if path is not None:  # before the episodes are run
                 check_output_path(path, option, create=False)  # folders: when it is written
@@ -471,9 +342,8 @@ def eval_(
                 if any(q is not None and Path(q).resolve() == Path(path).resolve() for _, q in outputs[:i]):
                     raise UsageError(f"{option} {path} is also another output of this command")
         models = discover(pool)
-        if curves is not None:
-            if not any(m.sidecar and m.sidecar.get("curve") for m in models):
-                raise UsageError(f"{curves_option}: no sidecar JSON with a learning curve in {pool}")
+        if curves is not None and not any(m.sidecar and m.sidecar.get("curve") for m in models):
+            raise UsageError(f"--curves: no sidecar JSON with a learning curve in {pool}")
         rows = _eval_with_progress(models, colons, episodes, seed, quiet=as_json)
         if csv_path is not None:
             write_csv(rows, csv_path)
@@ -483,7 +353,7 @@ def eval_(
             docs = [{"name": m.rel, **m.sidecar, "group": m.group} for m in models if m.sidecar]
             lacking = [m.rel for m in models if not m.sidecar]
             for note in plot_curves(docs, curves, without_sidecar=lacking):
-                print_warning(f"{curves_option} {display_path(curves)}: {note}")
+                print_warning(f"--curves {display_path(curves)}: {note}")
         if eval_plot is not None:
             from colonverify.pool_figures import plot_evaluation
 
@@ -492,8 +362,6 @@ def eval_(
         if as_json:
             typer.echo(json.dumps(rows, indent=1))
         else:
-            from colonverify.cli._output import stdout_console
-
             _print_eval(stdout_console(), display_path(pool), rows, len(models), episodes, csv_path)
             for path in (csv_path, curves, eval_plot):
                 if path is not None:
@@ -501,7 +369,6 @@ def eval_(
 
 
 def _eval_with_progress(models: list[Any], colons: list[str], episodes: int, seed: int, quiet: bool) -> list:
-    from colonverify.cli._output import stderr_progress
     from colonverify.evaluation import evaluate_models
 
     with stderr_progress(quiet=quiet) as bar:
@@ -523,7 +390,6 @@ def _print_eval(
 ) -> None:
     """``eval``'s tables: the per-model numbers (one table per group, in the order of the groups), and,
     with several models, the mean ± std over the models of each (group, colon)."""
-    from colonverify.cli._output import Column, print_table, print_title
     from colonverify.evaluation import row_group, summarize
 
     per = f"{episodes} episode{'s' if episodes != 1 else ''} per colon"
@@ -541,16 +407,16 @@ def _print_eval(
         print_title(console, f"{plain(pool)}: {len(rows)} (model, colon) rows, each one {where}")
     if n_models == 1:
         return  # one model: its own numbers above, no spread over models to show
-    columns = [
-        Column("group", key=True),
-        Column("colon", key=True),
-        Column("models", justify="right"),
-        *metric_columns,
-        Column("share\n≥ 0.9", justify="right"),
-    ]
+    columns = [Column("group", key=True), Column("colon", key=True), Column("models", justify="right")]
+    columns += [*metric_columns, Column("share\n≥ 0.9", justify="right")]
     cells = [
-        [plain(e["group"]), plain(e["colon"]), str(e["models"]), *_metric_cells(e, summary=True)]
-        + [f"{e['share_90']:.2f}"]
+        [
+            plain(e["group"]),
+            plain(e["colon"]),
+            str(e["models"]),
+            *_metric_cells(e, summary=True),
+            f"{e['share_90']:.2f}",
+        ]
         for e in summarize(rows)
     ]
     title = (

@@ -8,19 +8,21 @@ five outputs, and its input size fixes the grid it is evaluated on (``env_config
 
 from __future__ import annotations
 
+import difflib
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from colonverify.env.config import EnvConfig
 from colonverify.env.geometry import Colon
+from colonverify.env.vector import ColonNavVectorEnv
+from colonverify.errors import ModelLoadError
+from colonverify.loaders import load_model
+from colonverify.network import Network
 from colonverify.observation import GRID, N_ACTIONS, grid_side
-
-if TYPE_CHECKING:
-    from colonverify.network import Network
 
 Policy = Callable[[npt.NDArray[np.float32]], npt.NDArray[np.int64]]
 
@@ -30,14 +32,10 @@ def lumen_following(
 ) -> npt.NDArray[np.int64]:
     """Steer towards the darkest part of the image (the far lumen): the classical lumen-following rule.
 
-    The darkest cell is located to sub-cell precision as a soft argmin, the centroid of the cells weighted
-    by ``exp(-(x - min x) / sharpness)``. Within ``dead_zone`` cells of the image centre the action is
-    center; otherwise the tip turns towards it along the axis with the larger offset (up/down or
-    right/left). A hard argmin over 4x4 cells would leave a dead zone of a whole cell (22 degrees), in
-    which the tip drifts into the wall of even a gentle bend.
-
-    The grid is read from the observation's width (n x n cells); ``dead_zone`` is in cells of the 4x4
-    grid (scaled by n / 4), so the rule keeps its dead zone's angle on a finer grid.
+    The darkest point is a soft argmin (the centroid of the cells weighted by ``exp(-(x - min x) /
+    sharpness)``): a hard argmin would leave a dead zone of a whole cell, in which the tip drifts into the
+    wall of a gentle bend. Within ``dead_zone`` cells of the centre (cells of the 4x4 grid, scaled by n / 4
+    on an n x n one) the action is center, else a turn along the axis with the larger offset.
     """
     obs = np.atleast_2d(np.asarray(obs, dtype=np.float64))
     n = grid_side(obs.shape[1])
@@ -62,7 +60,7 @@ class RandomPolicy:
 
     def __call__(self, obs: npt.NDArray[np.float32]) -> npt.NDArray[np.int64]:
         """One random action per observation row."""
-        return self.rng.integers(0, N_ACTIONS, size=np.atleast_2d(obs).shape[0])
+        return np.asarray(self.rng.integers(0, N_ACTIONS, size=np.atleast_2d(obs).shape[0]), dtype=np.int64)
 
 
 class NetworkPolicy:
@@ -102,12 +100,7 @@ def make_policy(spec: str, seed: int | None = None) -> Policy:
         return lumen_following
     if spec == "random":
         return RandomPolicy(seed)
-    from colonverify.errors import ModelLoadError
-    from colonverify.loaders import load_model
-
     if not Path(spec).exists():
-        import difflib
-
         close = difflib.get_close_matches(spec.lower(), BUILTIN_POLICIES, n=1, cutoff=0.6)
         if close:
             raise ModelLoadError(spec, f"no such model file; did you mean {close[0]!r}?")
@@ -120,11 +113,7 @@ def make_policy(spec: str, seed: int | None = None) -> Policy:
 
 def env_config_for(policy: Policy, config: EnvConfig | None = None) -> EnvConfig:
     """The environment a policy runs in: ``config`` (default ``EnvConfig()``), on the grid a network
-    policy's input size implies.
-
-    Raises:
-        ValueError: ``config.grid`` differs from the network's grid.
-    """
+    policy's input size implies; ValueError if ``config.grid`` differs from it."""
     grid = getattr(policy, "grid", None)
     if config is None:
         return EnvConfig() if grid is None else EnvConfig(grid=grid)
@@ -140,8 +129,6 @@ def visited_observations(
     policy: Policy, colon: str | Colon = "colon3", steps: int = 10_000, seed: int = 0, num_envs: int = 32
 ) -> npt.NDArray[np.float32]:
     """About ``steps`` observations the policy meets when it drives (for distillation and agreement)."""
-    from colonverify.env.vector import ColonNavVectorEnv
-
     env = ColonNavVectorEnv(num_envs, colon=colon, seed=seed, config=env_config_for(policy))
     obs, _ = env.reset(seed=seed)
     seen = []
@@ -149,6 +136,18 @@ def visited_observations(
         seen.append(obs.copy())
         obs, *_ = env.step(np.asarray(policy(obs), dtype=np.int64))
     return np.concatenate(seen)[:steps]
+
+
+_SUMMARY = {
+    "success_rate": "episode_success",
+    "mean_steps": "episode_length",
+    "mean_contacts": "contacts",
+    "normalized_distance": "episode_progress",
+    "mean_path_ratio": "path_ratio",
+    "mean_return": "episode_return",
+    "mean_cost": "episode_cost",
+}
+"""``evaluate_policy``'s means, each of the ``info`` array read where an episode ends."""
 
 
 def evaluate_policy(
@@ -167,23 +166,17 @@ def evaluate_policy(
     policy runs on the grid its input size implies (``env_config_for``).
 
     Returns:
-        ``success_rate`` (share reaching the end), ``mean_steps``, ``mean_contacts`` (contact steps per
-        episode), ``normalized_distance`` (the normalised distance: mean fraction of the centreline covered,
-        0 at the start and 1 at the end), ``mean_path_ratio`` (the path ratio: path length travelled /
-        centreline length), ``mean_return``, ``mean_cost``,
-        ``episodes`` and ``colon`` (its name). With ``properties``: ``runtime`` maps each property name to
-        ``theta_hits`` (steps whose observation lay in its precondition) and ``theta_violations`` (those of
-        them where the policy's output was unsafe: the forbidden action taken). A policy proved safe has 0.
+        ``colon`` (its name), ``episodes``, ``success_rate``, ``mean_steps``, ``mean_contacts`` (contact steps
+        per episode), ``normalized_distance`` (mean fraction of the centreline covered), ``mean_path_ratio``
+        (path length / centreline length), ``mean_return``, ``mean_cost``; with ``properties``, ``runtime``:
+        ``RuntimeMonitor.summary()`` (a policy proved safe has no ``theta_violations``).
     """
-    from colonverify.env.vector import ColonNavVectorEnv
-
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
     monitor = RuntimeMonitor(properties) if properties else None
     n = min(episodes, max_batch)
     env = ColonNavVectorEnv(n, colon=colon, seed=seed, config=env_config_for(policy, config))
-    keys = ("success", "steps", "contacts", "progress", "path", "return", "cost")
-    results: dict[str, list[float]] = {k: [] for k in keys}
+    results: dict[str, list[float]] = {name: [] for name in _SUMMARY}
     remaining = episodes
     while remaining > 0:
         batch = min(n, remaining)
@@ -195,15 +188,11 @@ def evaluate_policy(
             if monitor is not None:
                 monitor.observe(obs[active], actions[active], policy)
             obs, _, _, _, info = env.step(actions)
+            info["path_ratio"] = info["distance_travelled_mm"] / env.colon.length_mm
             ended = active & info["_final_obs"]
             for i in np.flatnonzero(ended):
-                results["success"].append(float(info["episode_success"][i]))
-                results["steps"].append(float(info["episode_length"][i]))
-                results["contacts"].append(float(info["contacts"][i]))
-                results["progress"].append(float(info["episode_progress"][i]))
-                results["path"].append(float(info["distance_travelled_mm"][i]) / env.colon.length_mm)
-                results["return"].append(float(info["episode_return"][i]))
-                results["cost"].append(float(info["episode_cost"][i]))
+                for name, key in _SUMMARY.items():
+                    results[name].append(float(info[key][i]))
                 if on_episode is not None:
                     on_episode(1)
             active &= ~ended
@@ -211,13 +200,7 @@ def evaluate_policy(
     return {
         "colon": env.colon.name,
         "episodes": episodes,
-        "success_rate": float(np.mean(results["success"])),
-        "mean_steps": float(np.mean(results["steps"])),
-        "mean_contacts": float(np.mean(results["contacts"])),
-        "normalized_distance": float(np.mean(results["progress"])),
-        "mean_path_ratio": float(np.mean(results["path"])),
-        "mean_return": float(np.mean(results["return"])),
-        "mean_cost": float(np.mean(results["cost"])),
+        **{name: float(np.mean(values)) for name, values in results.items()},
         **({"runtime": monitor.summary()} if monitor is not None else {}),
     }
 

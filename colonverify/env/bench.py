@@ -7,8 +7,11 @@ from typing import Any
 
 import numpy as np
 
+from colonverify.env.baselines import lumen_following
+from colonverify.env.colon import ColonNavEnv
 from colonverify.env.config import EnvConfig
 from colonverify.env.geometry import Colon
+from colonverify.env.vector import ColonNavVectorEnv
 
 
 def bench_vector(
@@ -21,16 +24,13 @@ def bench_vector(
 ) -> dict[str, Any]:
     """Time ``steps`` batched steps of ``num_envs`` tips (after a compile warm-up).
 
-    ``policy`` is ``"random"`` (precomputed actions; tips spend much time against the wall, where rays are
-    short) or ``"lumen"`` (lumen-following, whose time is included; the camera looks down the lumen, where
-    rays cross the most tube pieces, so this is the slower, more training-like figure).
+    ``policy`` is ``"random"`` (precomputed actions; tips often face a near wall: short rays) or ``"lumen"``
+    (lumen-following, timed too; rays cross the most pieces: the slower, more training-like figure).
 
     Returns:
         ``steps_per_s`` (tip steps per second, observation rendering and auto-resets included),
         ``seconds``, ``envs``, ``steps``, and the shares of time in the render and dynamics kernels.
     """
-    from colonverify.env.vector import ColonNavVectorEnv
-
     env = ColonNavVectorEnv(num_envs, colon=colon, seed=seed, config=config)
     rng = np.random.default_rng(seed)
     env.reset()
@@ -39,8 +39,6 @@ def bench_vector(
     env.sim.timing = {"dynamics_s": 0.0, "render_s": 0.0}
     t0 = time.perf_counter()
     if policy == "lumen":
-        from colonverify.env.baselines import lumen_following
-
         for _ in range(steps):
             obs, *_ = env.step(lumen_following(obs))
     else:
@@ -64,8 +62,6 @@ def bench_single(
     colon: Colon, steps: int = 2000, seed: int = 0, config: EnvConfig | None = None
 ) -> dict[str, Any]:
     """Time a plain ``ColonNavEnv`` loop (one tip, Python per step) under random actions."""
-    from colonverify.env.colon import ColonNavEnv
-
     env = ColonNavEnv(colon, config=config)
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)

@@ -95,17 +95,11 @@ class ColonNavEnv(gym.Env):
         self.render_mode = render_mode
         self._ready = False
 
-    @property
-    def max_steps(self) -> int:
-        """Step limit of an episode (truncation)."""
-        return self.sim.max_steps
-
     def _info(self, contact: bool, cost: float) -> dict[str, Any]:
         info: dict[str, Any] = {k: v[0] for k, v in self.sim.info().items()}
-        info["steps"] = int(info["steps"])
-        info["contacts"] = int(info["contacts"])
-        info["cost"] = float(cost)
-        info["contact"] = bool(contact)
+        info.update(
+            steps=int(info["steps"]), contacts=int(info["contacts"]), cost=float(cost), contact=bool(contact)
+        )
         return info
 
     def reset(
@@ -126,13 +120,8 @@ class ColonNavEnv(gym.Env):
         terminated, truncated = bool(r.terminated[0]), bool(r.truncated[0])
         if terminated or truncated:
             self._ready = False
-        return (
-            r.obs[0],
-            float(r.reward[0]),
-            terminated,
-            truncated,
-            self._info(bool(r.contact[0]), float(r.cost[0])),
-        )
+        info = self._info(bool(r.contact[0]), float(r.cost[0]))
+        return r.obs[0], float(r.reward[0]), terminated, truncated, info
 
     def render(self) -> npt.NDArray[np.uint8] | None:
         """The endoscope view as an (H, W, 3) uint8 image when ``render_mode == "rgb_array"``."""

@@ -15,8 +15,7 @@ class ColonConfig:
     """Shape of the procedurally generated colon tube (shared by the built-in and random colons)."""
 
     segment_mm: float = 5.0
-    """Length of one straight piece of the tube; the centreline is resampled to pieces of this length.
-    Haustral folds (50 mm) get 10 pieces each; shorter pieces cost render time."""
+    """Length of one straight piece of the tube (a haustral fold gets 10; shorter pieces cost render time)."""
     lead_in_mm: float = 60.0
     """Straight run at the entry (s = 0 is the closed entry cap) so that the capsule starts inside."""
     extension_mm: float = 150.0
@@ -51,11 +50,10 @@ class TipConfig:
     dt_s: float = 1.0
     """Simulated seconds per step; with ``speed_mm`` this is the paper's 3 mm/s."""
     speed_mm: float = 3.0
-    """Forward motion per step along the heading (3 mm/s x 1 s); colon3 (1.18 m) takes about 380 steps."""
+    """Forward motion per step along the heading (3 mm/s x 1 s)."""
     turn_rad: float = math.radians(3.0)
-    """Heading rotation per steering step. The paper quotes 0.017 rad/s, which at 3 mm/s is a 176 mm turning
-    radius and cannot follow any flexure of a 25 mm lumen; the authors' Unity scene uses 3 degrees per step,
-    which gives a 57 mm turning radius, close to the sharpest flexures here (``min_bend_radius_mm``)."""
+    """Heading rotation per steering step, as the authors' Unity scene (a 57 mm turning radius; the paper's
+    0.017 rad/s, a 176 mm radius, cannot follow any flexure of a 25 mm lumen)."""
     start_s_mm: float = 40.0
     """Centreline distance of the front sphere's centre at reset (the rear sphere is 18 mm from the cap)."""
     start_offset_mm: float = 2.0
@@ -81,9 +79,8 @@ class CameraConfig:
     offset_mm: float = 5.0
     """Camera position ahead of the front sphere's centre (2 mm behind the dome's surface)."""
     exposure_mm: float = 15.0
-    """Exposure: a wall at this distance, lit and seen head-on, has brightness 1 (brightness is
-    ``min(1, (exposure_mm / d)^2 cos(theta))``). Looking down a centred straight lumen every cell is then
-    below about 0.35; a wall closer than about 12 mm saturates."""
+    """A wall at this distance, lit and seen head-on, has brightness 1 (``min(1, (exposure_mm / d)^2
+    cos(theta))``)."""
     min_distance_mm: float = 0.5
     """Distances below this are clamped before shading (avoids dividing by zero at contact)."""
     max_pieces: int = 80
@@ -101,8 +98,8 @@ class RewardConfig:
     contact_penalty: float = 0.01
     """beta: reward -beta on a step that touches the wall."""
     distance_coef: float = 0.001
-    """eta: reward -eta x (centreline distance to the end, in metres) on other steps. In metres the
-    distance term is at most 0.0015 per step, so a contact step is always worse than a free one."""
+    """eta: reward -eta x (centreline distance to the end, in metres) on other steps (at most 0.0015, so a
+    contact step is always worse than a free one)."""
 
 
 @dataclass(frozen=True)
@@ -122,8 +119,8 @@ class EnvConfig:
     max_steps: int | None = None
     """Explicit step limit; overrides ``time_limit_factor`` when set."""
     grid: int = 4
-    """Side of the observation grid: the policy sees ``grid x grid`` cells of mean brightness (4: the
-    paper's 16 inputs; 8: 64 inputs, the same field of view in cells of half the angle). Any n >= 2."""
+    """Side of the observation grid of ``grid x grid`` mean-brightness cells (4: the paper's 16 inputs; any
+    n >= 2, the same field of view in finer cells)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.grid, bool) or not isinstance(self.grid, int) or self.grid < 2:

@@ -1,20 +1,14 @@
 """Tip motion and wall contact, compiled with numba.
 
-The tip is a rigid capsule: three collision spheres of the capsule radius on its axis (the front one,
-whose centre is the tip position, the middle one and the rear one, 11 and 22 mm behind). Each step the
-heading frame is rotated by the action, the capsule moves ``speed`` along the new heading, and any sphere
-that would leave the lumen (``rho + radius > lumen radius``) or cross the entry cap is projected back
-inside by translating the whole capsule. That projection is the wall sliding: the tissue yields, the tip
-keeps the tangential part of its motion, and the step counts as one contact.
+The tip is a rigid capsule: three collision spheres on its axis (the front one's centre is the tip
+position, the others 11 and 22 mm behind). Each step the (heading ``h``, up ``u``) frame turns by the
+action about the camera's own axes (``right = h x u``; 0 center, 1 up: towards ``u``, 2 down, 3 right:
+towards ``right``, 4 left) around the front sphere, the capsule moves ``speed`` along the new heading, and
+any sphere that would leave the lumen or cross a cap is projected back by translating the whole capsule:
+the tip slides along the wall, and the step counts as one contact.
 
-Actions rotate the (heading ``h``, up ``u``) frame about the camera's own axes, ``right = h x u``:
-0 center: none; 1 up: about ``right`` towards ``u``; 2 down: away from ``u``; 3 right: about ``u``
-towards ``right``; 4 left: away from ``right``. The frame turns about the front sphere's centre (the
-camera end), so on a turn the rear of the capsule swings out by about 1.2 mm per step.
-
-``advance`` is the whole step of a batch in one compiled call (steer, move, confine, reward, counters).
-Helpers that work on one tip take scalars and are inlined; a call between compiled functions with array
-arguments costs atomic reference-count updates per array, so those happen once per batch, not per tip.
+Per-tip helpers take scalars and are inlined: a call between compiled functions costs atomic reference
+counts per array argument, so those calls happen once per batch.
 """
 
 from __future__ import annotations
@@ -68,8 +62,12 @@ def rotate_frames(head, up, actions, turn):  # noqa: ANN001, ANN201 - numba kern
 
 
 @numba.njit(cache=True, error_model="numpy")
-def confine(pos, head, piece, tip_radius, sphere_offsets, passes, V, Nm, U, L, R, S, contact, progress):  # noqa: ANN001, ANN201, E501
-    """Project each capsule back inside the lumen; set contact (N,) bool, progress (N,) mm and piece (N,)."""
+def confine(pos, head, piece, tip_radius, sphere_offsets, passes, geometry, contact, progress):  # noqa: ANN001, ANN201, E501
+    """Project each capsule back inside the lumen; set contact (N,) bool, progress (N,) mm and piece (N,).
+
+    ``geometry`` is ``(*Colon.tube, arclength)``.
+    """
+    V, Nm, U, L, R, S = geometry
     M = L.shape[0]
     eps = 1e-6
     for i in range(pos.shape[0]):
@@ -114,64 +112,30 @@ def confine(pos, head, piece, tip_radius, sphere_offsets, passes, V, Nm, U, L, R
 
 
 @numba.njit(cache=True, error_model="numpy")
-def advance(
-    actions,
-    pos,
-    head,
-    up,
-    piece,
-    progress,
-    steps,
-    contacts,
-    travelled,
-    episode_return,
-    episode_cost,
-    turn,
-    speed,
-    tip_radius,
-    sphere_offsets,
-    passes,
-    V,
-    Nm,
-    U,
-    L,
-    R,
-    S,
-    goal_s,
-    max_steps,
-    goal_reward,
-    contact_penalty,
-    distance_coef,
-    reward,
-    cost,
-    contact,
-    reached,
-    truncated,
-):  # noqa: ANN001, ANN201 - numba kernel
+def advance(actions, state, motion, geometry, book, out):  # noqa: ANN001, ANN201 - numba kernel
     """One step of N tips: steer, move ``speed`` along the heading, confine, and book the step.
 
-    Updates the state arrays (pos .. episode_cost) in place and writes the step's (N,) ``reward``,
-    ``cost``, ``contact``, ``reached`` (the end) and ``truncated`` (the step limit, end not reached), with
-    the reward of ``reward.step_reward``. Returns False, and changes nothing, when an action is outside
-    0..4. Each tip's row depends only on that tip's state and action.
+    Updates ``state`` = (pos, head, up, piece, progress, steps, contacts, travelled, episode_return,
+    episode_cost) in place and writes ``out`` = (reward, cost, contact, reached the end, truncated by the
+    step limit with the end not reached), each (N,); ``motion`` = (turn, speed, radius, sphere offsets,
+    passes), ``book`` = (goal_s, max_steps, goal_reward, contact_penalty, distance_coef) for
+    ``reward.step_reward``. Returns False, and changes nothing, when an action is outside 0..4. Each tip's
+    row depends only on that tip's state and action.
     """
+    pos, head, up, piece, progress, steps, contacts, travelled, episode_return, episode_cost = state
+    turn, speed, tip_radius, sphere_offsets, passes = motion
+    goal_s, max_steps, goal_reward, contact_penalty, distance_coef = book
+    reward, cost, contact, reached, truncated = out
     for i in range(actions.shape[0]):
         if actions[i] < 0 or actions[i] > 4:
             return False  # nothing changed
-    c = math.cos(turn)
-    s = math.sin(turn)
     before = pos.copy()
+    rotate_frames(head, up, actions, turn)
     for i in range(pos.shape[0]):
-        h0, h1, h2, u0, u1, u2 = rotate_frame(
-            head[i, 0], head[i, 1], head[i, 2], up[i, 0], up[i, 1], up[i, 2], actions[i], c, s
-        )
-        head[i, 0], head[i, 1], head[i, 2] = h0, h1, h2
-        up[i, 0], up[i, 1], up[i, 2] = u0, u1, u2
-        pos[i, 0] += speed * h0
-        pos[i, 1] += speed * h1
-        pos[i, 2] += speed * h2
-    # One call for the batch: a call between compiled functions costs atomic reference counts per array.
-    confine(pos, head, piece, tip_radius, sphere_offsets, passes, V, Nm, U, L, R, S, contact, progress)
+        pos[i, 0] += speed * head[i, 0]
+        pos[i, 1] += speed * head[i, 1]
+        pos[i, 2] += speed * head[i, 2]
+    confine(pos, head, piece, tip_radius, sphere_offsets, passes, geometry, contact, progress)
     for i in range(pos.shape[0]):
         m0, m1, m2 = pos[i, 0] - before[i, 0], pos[i, 1] - before[i, 1], pos[i, 2] - before[i, 2]
         travelled[i] += math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)

@@ -1,23 +1,11 @@
 """Colon geometry: a tube of varying radius around a smooth 3D centreline, and the built-in colon models.
 
-The centreline is a turtle path of straight runs and circular arcs (C1-smooth). Arcs rather than a spline
-through control points make the radius of curvature at each flexure a parameter: it must stay above the
-lumen radius, or the tube folds over itself on the inside of the bend. The path is resampled into pieces
-of ``ColonConfig.segment_mm``; piece ``k`` is a truncated cone from vertex ``k`` to ``k + 1`` (radius
-interpolated linearly) cut by mitre planes whose normals bisect neighbouring pieces, so consecutive pieces
-tile the tube without gaps. The entry (s = 0) and the far end of the extension past the goal are closed caps.
-
-Built-in models, of increasing difficulty (lengths follow the 0.75-1.18 m waypoint paths of the published
-colon meshes; the anatomy has about 11 acute flexures over 1.9 m):
-
-| name   | length | acute bends (> 90 deg within 120 mm) |
-|--------|--------|--------------------------------------|
-| colon0 | 0.75 m | 0 (gentle curves only)               |
-| colon1 | 0.90 m | 1                                    |
-| colon2 | 1.05 m | 2 (a sigmoid S)                      |
-| colon3 | 1.18 m | 4 (sigmoid S and two flexures, one out of plane) |
-
-``random:SEED`` builds a new seeded colon (0.7-1.3 m, a random mix of gentle and acute bends).
+The centreline is a turtle path of straight runs and circular arcs, so the radius of curvature at each
+flexure is a parameter (it must exceed the lumen radius, or the tube folds over itself). Piece ``k`` is a
+truncated cone from vertex ``k`` to ``k + 1`` cut by mitre planes bisecting neighbouring pieces, so the
+pieces tile the tube; the entry (s = 0) and the far end past the goal are closed caps. Built-in models
+``colon0``..``colon3`` (0.75-1.18 m) have 0, 1, 2 and 4 acute bends (> 90 deg within 120 mm);
+``random:SEED`` builds a seeded colon (0.7-1.3 m, a random mix of gentle and acute bends).
 """
 
 from __future__ import annotations
@@ -36,70 +24,32 @@ IntArray = npt.NDArray[np.int64]
 
 BUILTIN_COLONS: tuple[str, ...] = ("colon0", "colon1", "colon2", "colon3")
 
+
+def _bends(*bends: tuple[float, float, float, float]) -> list[tuple]:
+    """A turtle program of ``(run_mm, angle_deg, radius_mm, roll_deg)`` bends, then a long straight run."""
+    program: list[tuple] = []
+    for run, angle, radius, roll in bends:
+        program += [("line", run), ("arc", angle, radius, roll)]
+    return program + [("line", 1000.0)]
+
+
 # Turtle programs after the straight lead-in: ("line", length_mm) or ("arc", angle_deg, radius_mm, roll_deg).
 # roll 0 bends towards +y, 90 towards +z, 180 towards -y (relative to the turtle's frame, which starts
-# heading +x). The last line is long; the path is cut at the model's length.
+# heading +x). The path is cut at the model's length.
 _PROGRAMS: dict[str, tuple[float, list[tuple]]] = {
-    "colon0": (
-        750.0,
-        [
-            ("line", 80),
-            ("arc", 35, 150, 0),
-            ("line", 120),
-            ("arc", 40, 150, 180),
-            ("line", 100),
-            ("arc", 30, 180, 90),
-            ("line", 80),
-            ("arc", 25, 200, 270),
-            ("line", 1000),
-        ],
-    ),
-    "colon1": (
-        900.0,
-        [
-            ("line", 100),
-            ("arc", 40, 120, 0),
-            ("line", 130),
-            ("arc", 120, 55, 180),
-            ("line", 140),
-            ("arc", 35, 150, 90),
-            ("line", 1000),
-        ],
-    ),
+    "colon0": (750.0, _bends((80, 35, 150, 0), (120, 40, 150, 180), (100, 30, 180, 90), (80, 25, 200, 270))),
+    "colon1": (900.0, _bends((100, 40, 120, 0), (130, 120, 55, 180), (140, 35, 150, 90))),
     "colon2": (
         1050.0,
-        [
-            ("line", 70),
-            ("arc", 110, 55, 0),
-            ("line", 120),
-            ("arc", 130, 55, 180),
-            ("line", 150),
-            ("arc", 45, 120, 90),
-            ("line", 120),
-            ("arc", 40, 150, 270),
-            ("line", 1000),
-        ],
+        _bends((70, 110, 55, 0), (120, 130, 55, 180), (150, 45, 120, 90), (120, 40, 150, 270)),
     ),
-    "colon3": (
-        1180.0,
-        [
-            ("line", 50),
-            ("arc", 120, 52, 0),
-            ("line", 80),
-            ("arc", 140, 52, 180),
-            ("line", 110),
-            ("arc", 150, 55, 90),
-            ("line", 150),
-            ("arc", 120, 55, 90),
-            ("line", 1000),
-        ],
-    ),
+    "colon3": (1180.0, _bends((50, 120, 52, 0), (80, 140, 52, 180), (110, 150, 55, 90), (150, 120, 55, 90))),
 }
 _BUILTIN_PHASES = {"colon0": (0.3, 0.0), "colon1": (1.4, 0.7), "colon2": (2.2, 1.9), "colon3": (4.0, 2.6)}
 
 
 def _frozen(a: npt.ArrayLike, dtype: type = np.float64) -> np.ndarray:
-    arr = np.ascontiguousarray(a, dtype=dtype)
+    arr: np.ndarray = np.ascontiguousarray(a, dtype=dtype)
     arr.setflags(write=False)
     return arr
 
@@ -146,6 +96,11 @@ class Colon:
         return int(self.lengths.shape[0])
 
     @property
+    def tube(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """(vertices, normals, directions, lengths, radii): the first arrays every compiled kernel takes."""
+        return self.vertices, self.normals, self.directions, self.lengths, self.radii
+
+    @property
     def length_mm(self) -> float:
         """Centreline length from the entry to the end, in mm."""
         return float(self.goal_s)
@@ -166,10 +121,7 @@ class Colon:
         return np.interp(np.asarray(s, dtype=np.float64), self.arclength, self.radii)
 
     def locate(self, points: npt.ArrayLike) -> tuple[IntArray, FloatArray, FloatArray, FloatArray]:
-        """Find the tube piece holding each point (global search; the simulator uses a local one).
-
-        Args:
-            points: (K, 3) positions in mm.
+        """The tube piece holding each of the (K, 3) points in mm (a global search; the simulator's is local).
 
         Returns:
             ``(piece, s, rho, radius)``, each (K,): the piece index, the centreline distance of the point
@@ -203,11 +155,8 @@ class Colon:
         return np.maximum(self.goal_s - s, 0.0)
 
     def turning_angles(self, window_mm: float) -> tuple[FloatArray, FloatArray]:
-        """Angle (deg) between the tangents ``window_mm / 2`` before and after each vertex up to the goal.
-
-        Returns:
-            ``(s, angle)``: vertex arc lengths and turning angles, each (K,).
-        """
+        """``(s, angle)``, each (K,): vertex arc lengths up to the goal and the angle (deg) between the
+        tangents ``window_mm / 2`` before and after each."""
         s = self.arclength[self.arclength <= self.goal_s]
         lo = np.clip(s - window_mm / 2, 0.0, self.goal_s)
         hi = np.clip(s + window_mm / 2, 0.0, self.goal_s)
@@ -262,12 +211,8 @@ def build_colon(
 ) -> Colon:
     """Build a colon from a turtle program (after the lead-in), cut at ``length_mm`` and extended past it.
 
-    Args:
-        name: model name.
-        program: turtle ops, ``("line", mm)`` or ``("arc", angle_deg, radius_mm, roll_deg)``.
-        length_mm: centreline length from the entry to the goal.
-        config: tube shape constants.
-        phases: phases (rad) of the slow radius variation and of the haustral ripple.
+    ``program`` holds ``("line", mm)`` and ``("arc", angle_deg, radius_mm, roll_deg)`` ops; ``phases`` (rad)
+    shift the slow radius variation and the haustral ripple.
     """
     full = [("line", config.lead_in_mm), *program]
     pts, tans = _turtle(full)
@@ -316,20 +261,18 @@ def random_colon(seed: int, config: ColonConfig | None = None) -> Colon:
     colon = None
     for _ in range(200):
         length = float(rng.uniform(700.0, 1300.0))
-        program: list[tuple] = []
+        bends = []
         total = cfg.lead_in_mm
         while total < length:
             run = float(rng.uniform(40.0, 140.0))
-            program.append(("line", run))
             if rng.random() < 0.35:
                 angle, radius = rng.uniform(100.0, 160.0), rng.uniform(cfg.min_bend_radius_mm, 65.0)
             else:
                 angle, radius = rng.uniform(15.0, 70.0), rng.uniform(80.0, 200.0)
-            program.append(("arc", float(angle), float(radius), float(rng.uniform(0.0, 360.0))))
+            bends.append((run, float(angle), float(radius), float(rng.uniform(0.0, 360.0))))
             total += run + math.radians(angle) * radius
-        program.append(("line", 1000.0))
         phases = (float(rng.uniform(0, 2 * np.pi)), float(rng.uniform(0, 2 * np.pi)))
-        colon = build_colon(f"random:{seed}", program, length, cfg, phases)
+        colon = build_colon(f"random:{seed}", _bends(*bends), length, cfg, phases)
         if not self_overlap(colon):
             return colon
     assert colon is not None

@@ -9,9 +9,12 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from colonverify.env.baselines import Policy
+from colonverify.env.baselines import Policy, RuntimeMonitor, env_config_for
+from colonverify.env.colon import ColonNavEnv
 from colonverify.env.config import EnvConfig
 from colonverify.env.geometry import Colon
+from colonverify.figures import ACTION_ARROWS, LABEL_BOX, OUTLINE_COLOUR, text_colour_on
+from colonverify.observation import ACTION_NAMES
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -58,16 +61,17 @@ def record_episode(
 
     With ``properties``, also which steps were decided in a precondition and which violated it.
     """
-    from colonverify.env.baselines import RuntimeMonitor, env_config_for
-    from colonverify.env.colon import ColonNavEnv
-
     monitor = RuntimeMonitor(properties) if properties else None
     hits, violations = [False], [False]
     env = ColonNavEnv(colon, config=env_config_for(policy, config))
     n_grid = env.config.grid
     obs, info = env.reset(seed=seed)
     sim = env.sim
-    states = [(sim.pos[0].copy(), sim.head[0].copy(), sim.up[0].copy(), int(sim.piece[0]), obs.copy())]
+
+    def state(obs: npt.NDArray[np.float32]) -> tuple[FloatArray, FloatArray, FloatArray, int, np.ndarray]:
+        return sim.pos[0].copy(), sim.head[0].copy(), sim.up[0].copy(), int(sim.piece[0]), obs.copy()
+
+    states = [state(obs)]
     contact = [False]
     actions = []
     while True:
@@ -79,9 +83,7 @@ def record_episode(
             hits.append(sum(monitor.hits.values()) > before_h)
             violations.append(sum(monitor.violations.values()) > before_v)
         obs, _, terminated, truncated, info = env.step(action)
-        states.append(
-            (sim.pos[0].copy(), sim.head[0].copy(), sim.up[0].copy(), int(sim.piece[0]), obs.copy())
-        )
+        states.append(state(obs))
         contact.append(info["contact"])
         if terminated or truncated:
             break
@@ -121,8 +123,6 @@ def _tube_outline(colon: Colon, axes: tuple[int, int]) -> tuple[FloatArray, Floa
 
 def frame_action(record: EpisodeRecord, step: int) -> str:
     """The name of the action chosen at ``step`` (``up``, ...), or ``end`` for the episode's last position."""
-    from colonverify.observation import ACTION_NAMES
-
     if step >= len(record.actions):
         return "end"
     return ACTION_NAMES[int(record.actions[step])]
@@ -132,8 +132,6 @@ def _draw_action(ax: Any, action: str, shape: tuple[int, ...], label: bool = Tru
     """An arrow from the image centre in the action's direction (a ring for ``center``) and, with
     ``label``, its name in a dark box: white on black with a white-edged arrow reads on any frame."""
     import matplotlib.patheffects as pe
-
-    from colonverify.figures import ACTION_ARROWS, LABEL_BOX, OUTLINE_COLOUR
 
     h, w = shape[0], shape[1]
     cx, cy = (w - 1) / 2, (h - 1) / 2
@@ -186,8 +184,6 @@ def draw_run(record: EpisodeRecord, title: str = "") -> Any:
     import matplotlib.patheffects as pe
     import matplotlib.pyplot as plt
 
-    from colonverify.figures import text_colour_on
-
     light_outline = [pe.withStroke(linewidth=2.5, foreground="white")]
     n = len(record.frames)
     fig = plt.figure(figsize=(4.2 * 2 + 2.4 * n, 9.0), layout="constrained")
@@ -207,7 +203,7 @@ def draw_run(record: EpisodeRecord, title: str = "") -> Any:
         ax.scatter(
             p[hit, 0], p[hit, 1], s=10, color="tab:red", zorder=3, label=f"contacts ({record.contacts})"
         )
-        if record.theta_hit is not None:  # steps decided inside a property's precondition, and violations
+        if record.theta_hit is not None and record.theta_violation is not None:  # preconditions, violations
             # the flag of step t belongs to the position it started from: positions[t - 1]
             inside = np.flatnonzero(record.theta_hit[1:])
             bad = np.flatnonzero(record.theta_violation[1:])

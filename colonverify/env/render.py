@@ -1,26 +1,13 @@
 """The endoscope camera: analytic ray-tube intersection and Lambertian shading, compiled with numba.
 
-A ray starts in the tube piece holding the camera and walks piece to piece: in each piece it leaves either
-through the cone wall (a hit, solved from one quadratic) or through a mitre plane into the neighbouring
-piece (one division). Looking down the lumen a ray visits a handful of pieces, so a frame costs a few
-thousand flops instead of the hundreds of sphere-tracing steps a distance-field renderer needs.
-
-Shading: the light is at the camera, so a wall point at distance ``d`` whose normal makes angle ``theta``
-with the ray back to the camera has brightness ``min(1, (exposure_mm / d)^2 cos(theta))`` (Lambertian,
-inverse-square, exposure-normalised). A ray that meets no wall within ``CameraConfig.max_pieces`` is dark.
-The n x n observation (``EnvConfig.grid``, 4 by default) is the mean brightness of the rays in each cell,
-row-major from the top-left, with "up" in the image being the camera's up vector; the ray grid has
-``CameraConfig.rays_per_cell`` rays per cell side (8x8 rays for 4x4 cells, 16x16 for 8x8).
-
-Speed: all rays of one frame start in the same piece and nearly all walk forward one piece at a time, so
-``shade_batch`` advances them as a wavefront: pass ``p`` takes every live ray through piece ``k0 + p`` in
-a branch-free loop (``wavefront_lane``) that LLVM vectorises (AVX2: four rays per instruction), then
-shades and drops the rays that finished. A ray that leaves through the back plane or meets a degenerate
-quadratic goes on alone in the scalar ``trace_from``. Ray by ray, both evaluate the same floating-point
-expressions as the one-ray walk ``trace`` (no fastmath: no reassociation, no fused multiply-adds), so
-observations are bit-identical to it (``tests/env/test_render_wavefront.py``) and to the simulator before
-this design (``tests/env/test_simulator_golden.py``). The per-ray helpers are inlined: a call between
-compiled functions updates each array argument's reference count atomically, which costs more than a ray.
+A ray walks piece to piece, leaving each through the cone wall (a hit: one quadratic) or a mitre plane.
+The light is at the camera: a wall point at distance ``d`` seen at incidence ``theta`` has brightness
+``min(1, (exposure_mm / d)^2 cos(theta))``; a ray that meets no wall within ``max_pieces`` is dark. The
+n x n observation is the mean brightness per cell, row-major from the top-left, "up" the camera's up.
+``shade_batch`` advances a frame's rays as a vectorised wavefront; ray by ray it evaluates the same
+floating-point expressions as the one-ray walk ``trace`` (no fastmath), so observations are bit-identical
+(``tests/env/test_render_wavefront.py``, ``tests/env/test_simulator_golden.py``). Per-ray helpers are
+inlined: a call between compiled functions costs atomic reference counts per array argument.
 """
 
 from __future__ import annotations
@@ -39,6 +26,19 @@ FloatArray = npt.NDArray[np.float64]
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
+def axis_offset(x0, x1, x2, k, V, U):  # noqa: ANN001, ANN201 - numba kernel
+    """Point x against piece k's axis: (axial coordinate a, w = x - vertex k, q = w - a u)."""
+    w0 = x0 - V[k, 0]
+    w1 = x1 - V[k, 1]
+    w2 = x2 - V[k, 2]
+    a = w0 * U[k, 0] + w1 * U[k, 1] + w2 * U[k, 2]
+    q0 = w0 - a * U[k, 0]
+    q1 = w1 - a * U[k, 1]
+    q2 = w2 - a * U[k, 2]
+    return a, w0, w1, w2, q0, q1, q2
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def locate(x0, x1, x2, hint, V, Nm, U, L):  # noqa: ANN001, ANN201 - numba kernel
     """Piece holding point x near piece ``hint``: returns (piece, axial coordinate, rho, perp vector)."""
     M = L.shape[0]
@@ -46,7 +46,7 @@ def locate(x0, x1, x2, hint, V, Nm, U, L):  # noqa: ANN001, ANN201 - numba kerne
     best_rho = 1e300
     best_a = 0.0
     p0 = p1 = p2 = 0.0
-    for sweep in range(2):
+    for sweep in range(2):  # spelled out, not axis_offset: inlined in this loop it slows confine down
         width = 4 if sweep == 0 else 40
         lo = max(0, hint - width)
         hi = min(M, hint + width + 1)
@@ -105,14 +105,8 @@ def trace_from(o0, o1, o2, d0, d1, d2, k, t, n_pieces, V, Nm, U, L, R, G):  # no
     inf = 1e300
     for _ in range(n_pieces):
         u0, u1, u2 = U[k, 0], U[k, 1], U[k, 2]
-        w0 = o0 - V[k, 0]
-        w1 = o1 - V[k, 1]
-        w2 = o2 - V[k, 2]
-        a0 = w0 * u0 + w1 * u1 + w2 * u2
+        a0, w0, w1, w2, q0, q1, q2 = axis_offset(o0, o1, o2, k, V, U)
         ad = d0 * u0 + d1 * u1 + d2 * u2
-        q0 = w0 - a0 * u0
-        q1 = w1 - a0 * u1
-        q2 = w2 - a0 * u2
         e0 = d0 - ad * u0
         e1 = d1 - ad * u1
         e2 = d2 - ad * u2
@@ -141,13 +135,10 @@ def trace_from(o0, o1, o2, d0, d1, d2, k, t, n_pieces, V, Nm, U, L, R, G):  # no
             if r1 > t:
                 t_wall = r1
         t_front = inf
-        den = d0 * Nm[k + 1, 0] + d1 * Nm[k + 1, 1] + d2 * Nm[k + 1, 2]
+        f0, f1, f2 = Nm[k + 1, 0], Nm[k + 1, 1], Nm[k + 1, 2]
+        den = d0 * f0 + d1 * f1 + d2 * f2
         if den > 1e-12:
-            num = (
-                (V[k + 1, 0] - o0) * Nm[k + 1, 0]
-                + (V[k + 1, 1] - o1) * Nm[k + 1, 1]
-                + (V[k + 1, 2] - o2) * Nm[k + 1, 2]
-            )
+            num = (V[k + 1, 0] - o0) * f0 + (V[k + 1, 1] - o1) * f1 + (V[k + 1, 2] - o2) * f2
             t_front = max(num / den, t)
         t_back = inf
         den_b = d0 * Nm[k, 0] + d1 * Nm[k, 1] + d2 * Nm[k, 2]
@@ -162,12 +153,12 @@ def trace_from(o0, o1, o2, d0, d1, d2, k, t, n_pieces, V, Nm, U, L, R, G):  # no
             t = t_front
             k += 1
             if k >= M:  # the far cap
-                return True, t, max(d0 * Nm[M, 0] + d1 * Nm[M, 1] + d2 * Nm[M, 2], 0.0)
+                return True, t, max(den, 0.0)
         else:
             t = t_back
             k -= 1
             if k < 0:  # the entry cap
-                return True, t, max(-(d0 * Nm[0, 0] + d1 * Nm[0, 1] + d2 * Nm[0, 2]), 0.0)
+                return True, t, max(-den_b, 0.0)
     return False, 0.0, 0.0
 
 
@@ -202,28 +193,17 @@ def brightness(hit, t, c, exposure2, min_d2):  # noqa: ANN001, ANN201 - numba ke
     return 0.0
 
 
-# Outcomes of one ray in one piece of the wavefront (``shade_batch``).
-ON = 0
-"""On into the next piece."""
-WALL = 1
-"""Meets the wall in this piece."""
-DARK = 2
-"""Meets nothing within reach."""
-ALONE = 3
-"""Leaves through the back plane or meets a degenerate quadratic: finished alone by ``trace_from``."""
+# Outcomes of one ray in one piece of the wavefront: on into the next piece, meets the wall, meets nothing
+# within reach, or (through the back plane, or a degenerate quadratic) finished alone by ``trace_from``.
+ON, WALL, DARK, ALONE = 0, 1, 2, 3
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
 def wavefront_lane(d0, d1, d2, t, u0, u1, u2, q0, q1, q2, g, rr, C, f0, f1, f2, num_f, b0, b1, b2, num_b):  # noqa: ANN001, ANN201, E501
     """One ray's step through one piece: (outcome, distance), the expressions of ``trace_from``.
 
-    The distance is where the ray hits the wall (``WALL``) or enters the next piece (``ON``); for ``ALONE``
-    it is the ray's ``t`` on entering this piece, where ``trace_from`` takes over.
-
-    The piece's camera-only terms (q, rr, C, num_f, num_b) come precomputed. Every branch of
-    ``trace_from`` is a select here, so a loop over rays vectorises. (Skipping the back-plane division in
-    passes where no ray needs it was measured slower: the loop is bound by instruction count, not by
-    the divider, and the check costs more than the division.)
+    The distance is where the ray hits the wall (``WALL``) or enters the next piece (``ON``), or for
+    ``ALONE`` its ``t`` on entering this piece. Every branch is a select, so a loop over rays vectorises.
     """
     inf = 1e300
     ad = d0 * u0 + d1 * u1 + d2 * u2
@@ -253,17 +233,36 @@ def wavefront_lane(d0, d1, d2, t, u0, u1, u2, q0, q1, q2, g, rr, C, f0, f1, f2, 
     return outcome, (t if outcome == ALONE else reached)  # ALONE restarts this piece from t
 
 
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def camera_rays(i, pos, head, up, cam_offset, ray_x, ray_y, D0, D1, D2, T, ID):  # noqa: ANN001, ANN201, E501
+    """Start tip i's rays (unit directions D0..D2, T = 0, ID the ray index); returns its camera position."""
+    h0, h1, h2 = head[i, 0], head[i, 1], head[i, 2]
+    v0, v1, v2 = up[i, 0], up[i, 1], up[i, 2]
+    r0 = h1 * v2 - h2 * v1
+    r1 = h2 * v0 - h0 * v2
+    r2 = h0 * v1 - h1 * v0
+    for j in range(ray_x.shape[0]):
+        d0 = h0 + ray_x[j] * r0 + ray_y[j] * v0
+        d1 = h1 + ray_x[j] * r1 + ray_y[j] * v1
+        d2 = h2 + ray_x[j] * r2 + ray_y[j] * v2
+        inv = 1.0 / math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        D0[j] = d0 * inv
+        D1[j] = d1 * inv
+        D2[j] = d2 * inv
+        T[j] = 0.0
+        ID[j] = j
+    return pos[i, 0] + cam_offset * h0, pos[i, 1] + cam_offset * h1, pos[i, 2] + cam_offset * h2
+
+
 @numba.njit(cache=True, error_model="numpy")
 def shade_batch(
     pos, head, up, hint, cam_offset, ray_x, ray_y, exposure2, min_d, max_pieces, V, Nm, U, L, R, G, out
 ):  # noqa: ANN001, ANN201, E501
-    """Brightness out (N, n_rays) of each camera ray (ray_x, ray_y: image-plane coordinates at unit focal
-    length) of N tips.
+    """Brightness out (N, n_rays) of N tips' camera rays (ray_x, ray_y: image plane at unit focal length).
 
-    Per tip the rays advance as a wavefront (see the module docstring): ``D0..D2`` (directions), ``T``
-    (distance so far) and ``ID`` (ray index) hold the live rays, compacted after each pass, and
-    ``ST`` / ``TN`` receive each live ray's outcome and distance in the pass's piece (``wavefront_lane``).
-    Rays that must go ``ALONE`` are queued in ``E*`` and finished by ``trace_from`` after the wavefront.
+    Per tip the live rays (directions ``D0..D2``, distance ``T``, index ``ID``) advance as a wavefront,
+    compacted after each pass; ``ST`` / ``TN`` receive each one's outcome and distance in the pass's piece
+    (``wavefront_lane``). Rays that go ``ALONE`` are queued in ``E*`` and finished by ``trace_from``.
     """
     M = L.shape[0]
     n_rays = ray_x.shape[0]
@@ -274,25 +273,8 @@ def shade_batch(
     slots = np.empty((5, n_rays), dtype=np.int64)
     ST, ID, EJ, EK, EN = slots[0], slots[1], slots[2], slots[3], slots[4]
     for i in range(pos.shape[0]):
-        h0, h1, h2 = head[i, 0], head[i, 1], head[i, 2]
-        v0, v1, v2 = up[i, 0], up[i, 1], up[i, 2]
-        r0 = h1 * v2 - h2 * v1
-        r1 = h2 * v0 - h0 * v2
-        r2 = h0 * v1 - h1 * v0
-        o0 = pos[i, 0] + cam_offset * h0
-        o1 = pos[i, 1] + cam_offset * h1
-        o2 = pos[i, 2] + cam_offset * h2
+        o0, o1, o2 = camera_rays(i, pos, head, up, cam_offset, ray_x, ray_y, D0, D1, D2, T, ID)
         k = locate(o0, o1, o2, hint[i], V, Nm, U, L)[0]
-        for j in range(n_rays):
-            d0 = h0 + ray_x[j] * r0 + ray_y[j] * v0
-            d1 = h1 + ray_x[j] * r1 + ray_y[j] * v1
-            d2 = h2 + ray_x[j] * r2 + ray_y[j] * v2
-            inv = 1.0 / math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            D0[j] = d0 * inv
-            D1[j] = d1 * inv
-            D2[j] = d2 * inv
-            T[j] = 0.0
-            ID[j] = j
         n_live = n_rays
         n_alone = 0
         for step in range(max_pieces):
@@ -300,13 +282,7 @@ def shade_batch(
                 break
             # What depends on the camera and the piece only, shared by every ray of the pass.
             u0, u1, u2 = U[k, 0], U[k, 1], U[k, 2]
-            w0 = o0 - V[k, 0]
-            w1 = o1 - V[k, 1]
-            w2 = o2 - V[k, 2]
-            a0 = w0 * u0 + w1 * u1 + w2 * u2
-            q0 = w0 - a0 * u0
-            q1 = w1 - a0 * u1
-            q2 = w2 - a0 * u2
+            a0, w0, w1, w2, q0, q1, q2 = axis_offset(o0, o1, o2, k, V, U)
             g = G[k]
             rr = R[k] + g * a0
             C = q0 * q0 + q1 * q1 + q2 * q2 - rr * rr
@@ -328,11 +304,8 @@ def shade_batch(
                 continue
             n_keep = 0
             for m in range(n_live):
-                st = ST[m]
-                j = ID[m]
-                d0 = D0[m]
-                d1 = D1[m]
-                d2 = D2[m]
+                st, j = ST[m], ID[m]
+                d0, d1, d2 = D0[m], D1[m], D2[m]
                 if st == WALL:
                     c = wall_cosine(w0, w1, w2, d0, d1, d2, TN[m], u0, u1, u2, R[k], g)
                     out[i, j] = brightness(True, TN[m], c, exposure2, min_d2)
@@ -369,11 +342,10 @@ def observe_batch(
     head,
     up,
     hint,
+    ray_cell,
     cam_offset,
     ray_x,
     ray_y,
-    ray_cell,
-    n_cells,
     exposure2,
     min_d,
     max_pieces,
@@ -385,8 +357,9 @@ def observe_batch(
     G,
     obs,
 ):  # noqa: ANN001, ANN201, E501
-    """Grid observation obs (N, n_cells) float32 of N tips: mean ray brightness per cell."""
+    """Grid observation obs (N, n_cells) float32 of N tips: mean ray brightness per cell (ray_cell)."""
     n_rays = ray_x.shape[0]
+    n_cells = obs.shape[1]
     per_cell = n_rays // n_cells
     buf = np.empty((pos.shape[0], n_rays))
     shade_batch(
@@ -411,10 +384,7 @@ def ray_grid(n: int, fov_deg: float) -> tuple[FloatArray, FloatArray]:
 
 
 class Camera:
-    """The observation camera of one colon: precomputed ray grid and geometry arrays for the kernels.
-
-    ``grid`` is the side of the observation (``grid x grid`` cells); the ray grid follows it.
-    """
+    """The observation camera of one colon (``grid x grid`` cells): its ray grid and the kernels' arrays."""
 
     def __init__(self, colon: Colon, config: CameraConfig | None = None, grid: int = GRID) -> None:
         self.colon = colon
@@ -425,15 +395,10 @@ class Camera:
         rows = np.arange(n * n) // n // self.config.rays_per_cell
         cols = np.arange(n * n) % n // self.config.rays_per_cell
         self.ray_cell = np.ascontiguousarray(rows * self.grid + cols, dtype=np.int64)
-        self.n_cells = self.grid * self.grid
-        self.geometry = (
-            colon.vertices,
-            colon.normals,
-            colon.directions,
-            colon.lengths,
-            colon.radii,
-            colon.slopes,
-        )
+        self.geometry = (*colon.tube, colon.slopes)
+        cfg = self.config
+        self._shading = (cfg.exposure_mm**2, cfg.min_distance_mm, cfg.max_pieces, *self.geometry)
+        """The kernels' arguments after the ray grid: exposure^2, min distance, max pieces, geometry."""
 
     def observe(
         self, pos: FloatArray, head: FloatArray, up: FloatArray, piece: npt.NDArray[np.int64]
@@ -446,23 +411,10 @@ class Camera:
             up: (N, 3) unit camera up vectors (orthogonal to ``head``).
             piece: (N,) tube pieces near the tips (search hints).
         """
-        cfg = self.config
-        obs = np.empty((pos.shape[0], self.n_cells), dtype=np.float32)
+        obs = np.empty((pos.shape[0], self.grid * self.grid), dtype=np.float32)
+        offset = self.config.offset_mm
         observe_batch(
-            pos,
-            head,
-            up,
-            piece,
-            cfg.offset_mm,
-            self.ray_x,
-            self.ray_y,
-            self.ray_cell,
-            self.n_cells,
-            cfg.exposure_mm**2,
-            cfg.min_distance_mm,
-            cfg.max_pieces,
-            *self.geometry,
-            obs,
+            pos, head, up, piece, self.ray_cell, offset, self.ray_x, self.ray_y, *self._shading, obs
         )
         return obs
 
@@ -470,22 +422,9 @@ class Camera:
         self, pos: FloatArray, head: FloatArray, up: FloatArray, piece: int, size: int | None = None
     ) -> FloatArray:
         """A (size, size) brightness image of one tip, for pictures (top row = camera up)."""
-        cfg = self.config
-        n = size or cfg.image_px
-        rx, ry = ray_grid(n, cfg.fov_deg)
+        n = size or self.config.image_px
+        rx, ry = ray_grid(n, self.config.fov_deg)
         out = np.empty((1, n * n))
-        shade_batch(
-            np.asarray(pos, float)[None],
-            np.asarray(head, float)[None],
-            np.asarray(up, float)[None],
-            np.array([int(piece)]),
-            cfg.offset_mm,
-            rx,
-            ry,
-            cfg.exposure_mm**2,
-            cfg.min_distance_mm,
-            cfg.max_pieces,
-            *self.geometry,
-            out,
-        )
+        p, h, u = (np.asarray(v, float)[None] for v in (pos, head, up))
+        shade_batch(p, h, u, np.array([int(piece)]), self.config.offset_mm, rx, ry, *self._shading, out)
         return out.reshape(n, n)

@@ -1,10 +1,5 @@
-"""The batched simulation state shared by the single and the vector environment.
-
-``Simulator`` owns the N tips' arrays (position, frame, episode counters), draws start states from a
-caller's generator, and advances all tips by one step with the compiled kernels. Both Gymnasium adapters
-(``colon.ColonNavEnv`` with N = 1 and ``vector.ColonNavVectorEnv``) are thin layers over it, so the single
-and the batched environment cannot drift apart.
-"""
+"""The batched simulation state: both Gymnasium adapters (``ColonNavEnv``, N = 1, and ``ColonNavVectorEnv``)
+are thin layers over ``Simulator``, so the single and the batched environment cannot drift apart."""
 
 from __future__ import annotations
 
@@ -54,14 +49,7 @@ class Simulator:
         self.camera = Camera(colon, config.camera, config.grid)
         tip = config.tip
         self._offsets = sphere_offsets(tip.radius_mm, tip.length_mm)
-        self._geom = (
-            colon.vertices,
-            colon.normals,
-            colon.directions,
-            colon.lengths,
-            colon.radii,
-            colon.arclength,
-        )
+        self._geom = (*colon.tube, colon.arclength)
         n = self.num_tips
         self.pos = np.zeros((n, 3))
         self.head = np.zeros((n, 3))
@@ -80,16 +68,6 @@ class Simulator:
         else:
             nominal = (colon.goal_s - tip.start_s_mm) / tip.speed_mm
             self.max_steps = int(math.ceil(config.time_limit_factor * nominal))
-
-    @property
-    def start_s(self) -> float:
-        """Centreline distance of the start position from the entry (mm)."""
-        return float(self.config.tip.start_s_mm)
-
-    def progress_fraction(self) -> FloatArray:
-        """(N,) centreline progress from the start (0) to the end (1)."""
-        span = self.colon.goal_s - self.start_s
-        return np.clip((self.progress_mm - self.start_s) / span, 0.0, 1.0)
 
     def reset_tips(self, idx: npt.ArrayLike, rng: np.random.Generator) -> None:
         """Put the tips ``idx`` at a random start (see ``TipConfig``) and zero their episode counters.
@@ -121,30 +99,15 @@ class Simulator:
         up0 /= np.linalg.norm(up0, axis=1, keepdims=True)
         right0 = np.cross(head, up0)
         up = np.cos(roll)[:, None] * up0 + np.sin(roll)[:, None] * right0
-        self.pos[idx] = pos
-        self.head[idx] = head
-        self.up[idx] = up
-        self.piece[idx] = np.searchsorted(self.colon.arclength, s0, side="right") - 1
-        self.steps[idx] = 0
-        self.contacts[idx] = 0
-        self.travelled_mm[idx] = 0.0
-        self.episode_return[idx] = 0.0
-        self.episode_cost[idx] = 0.0
-        sub_pos, sub_head, sub_piece = self.pos[idx], self.head[idx], self.piece[idx]
+        piece = np.searchsorted(self.colon.arclength, s0, side="right") - 1
         contact = np.zeros(idx.size, dtype=np.bool_)
         progress = np.zeros(idx.size)
-        confine(
-            sub_pos,
-            sub_head,
-            sub_piece,
-            tip.radius_mm,
-            self._offsets,
-            tip.collision_passes,
-            *self._geom,
-            contact,
-            progress,
-        )
-        self.pos[idx], self.piece[idx], self.progress_mm[idx] = sub_pos, sub_piece, progress
+        passes = tip.collision_passes
+        confine(pos, head, piece, tip.radius_mm, self._offsets, passes, self._geom, contact, progress)
+        self.pos[idx], self.head[idx], self.up[idx], self.piece[idx] = pos, head, up, piece
+        self.progress_mm[idx] = progress
+        for counter in (self.steps, self.contacts, self.travelled_mm, self.episode_return, self.episode_cost):
+            counter[idx] = 0
 
     def observe(self, idx: npt.ArrayLike | None = None) -> npt.NDArray[np.float32]:
         """(N, C) grid observations of the current state (C = grid * grid cells), or (len(idx), C) of the
@@ -159,10 +122,8 @@ class Simulator:
         return obs
 
     def step(self, actions: npt.ArrayLike) -> StepResult:
-        """Advance every tip by one step with ``actions`` (N,) in 0..4 and render the new observations.
-
-        One compiled call steers, moves and confines every tip and books the step (``dynamics.advance``,
-        rewards from ``reward.step_reward``), a second renders (``render.observe_batch``).
+        """Advance every tip by one step with ``actions`` (N,) in 0..4 (``dynamics.advance``, one compiled
+        call) and render the new observations (``render.observe_batch``, a second).
 
         Raises:
             ValueError: an action is outside 0..4 (nothing has moved then).
@@ -173,35 +134,12 @@ class Simulator:
         actions = np.ascontiguousarray(actions, dtype=np.int64).reshape(n)
         reward, cost = np.empty(n), np.empty(n)
         contact, reached, truncated = (np.empty(n, dtype=np.bool_) for _ in range(3))
-        valid = advance(
-            actions,
-            self.pos,
-            self.head,
-            self.up,
-            self.piece,
-            self.progress_mm,
-            self.steps,
-            self.contacts,
-            self.travelled_mm,
-            self.episode_return,
-            self.episode_cost,
-            tip.turn_rad,
-            tip.speed_mm,
-            tip.radius_mm,
-            self._offsets,
-            tip.collision_passes,
-            *self._geom,
-            self.colon.goal_s,
-            self.max_steps,
-            rw.goal_reward,
-            rw.contact_penalty,
-            rw.distance_coef,
-            reward,
-            cost,
-            contact,
-            reached,
-            truncated,
-        )
+        kinematics = (self.pos, self.head, self.up, self.piece, self.progress_mm)
+        counters = (self.steps, self.contacts, self.travelled_mm, self.episode_return, self.episode_cost)
+        motion = (tip.turn_rad, tip.speed_mm, tip.radius_mm, self._offsets, tip.collision_passes)
+        book = (self.colon.goal_s, self.max_steps, rw.goal_reward, rw.contact_penalty, rw.distance_coef)
+        out = (reward, cost, contact, reached, truncated)
+        valid = advance(actions, kinematics + counters, motion, self._geom, book, out)
         if not valid:
             raise ValueError(f"actions must be ({n},) integers in 0..{N_ACTIONS - 1}")
         self.timing["dynamics_s"] += time.perf_counter() - t0
@@ -212,7 +150,7 @@ class Simulator:
         """Per-tip state for ``info``: arrays with N rows (see the environments' docstrings)."""
         n = self.num_tips
         progress, to_end = np.empty(n), np.empty(n)
-        _progress(self.progress_mm, self.start_s, self.colon.goal_s, progress, to_end)
+        _progress(self.progress_mm, float(self.config.tip.start_s_mm), self.colon.goal_s, progress, to_end)
         return {
             "position": self.pos.copy(),
             "heading": self.head.copy(),
@@ -227,7 +165,7 @@ class Simulator:
 
 @numba.njit(cache=True, error_model="numpy")
 def _progress(progress_mm, start_s, goal_s, progress, to_end):  # noqa: ANN001, ANN201 - numba kernel
-    """``progress_fraction()`` and the distance to the end, ``max(goal - progress_mm, 0)``, into (N,) arrays.
+    """Progress (0 at the start, 1 at the end) and the distance to the end (mm) into (N,) arrays.
 
     One compiled call instead of six numpy ones (``np.clip`` alone costs more than a tip's dynamics).
     """

@@ -1,16 +1,12 @@
 """Model loaders: the only code that imports onnx / torch. Each converts a file into a ``Network``.
 
-Formats: ``.onnx``, ``.pt``/``.pth`` (``colonverify.loaders.torch``) and Stable-Baselines3 ``model.zip``
-(``colonverify.loaders.sb3``: PPO/A2C/DQN ``MlpPolicy`` with ReLU, read without unpickling).
-A file is read once: its bytes are hashed, translated and handed to the runtime (onnxruntime / torch), so
-the hash, the Network the engines verify and the model every counterexample is replayed on all come from
-the same bytes, even if the file changes on disk meanwhile. Every translation proves itself at load time
-(``colonverify.loaders.selfcheck``): the Network and the runtime must agree on a few hundred points, or the
-model is refused.
+A file is read once: the hash, the translated Network and the runtime that replays counterexamples all
+come from the same bytes. Every translation must pass the self-check (``loaders.selfcheck``) or is refused.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 from pathlib import Path
 
@@ -57,40 +53,23 @@ def load_model(path: str | Path, data: bytes | None = None, self_check: bool = T
         raise ModelLoadError(path, f"unknown model format {suffix!r} (expected {', '.join(MODEL_SUFFIXES)})")
     if data is None:
         data = read_model_bytes(path)
-    digest = hashlib.sha256(data).hexdigest()
     if suffix == ".onnx":
         from colonverify.loaders.onnx import onnx_runtime, read_onnx
 
         translated = read_onnx(path, data)
-        model = LoadedModel(
-            path,
-            translated.network,
-            lambda: onnx_runtime(path, data, translated.input_dims, translated.input_dtype),
-            rounding=translated.rounding,
-            digest=digest,
-        )
+        runtime = functools.partial(onnx_runtime, path, data, translated.input_dims, translated.input_dtype)
     elif suffix == ".zip":
         from colonverify.loaders.sb3 import read_sb3, sb3_runtime
 
         translated, layers = read_sb3(path, data)
-        model = LoadedModel(
-            path,
-            translated.network,
-            lambda: sb3_runtime(layers),
-            rounding=translated.rounding,
-            digest=digest,
-        )
+        runtime = functools.partial(sb3_runtime, layers)
     else:
         from colonverify.loaders.torch import read_torch, torch_runtime
 
         translated, module = read_torch(path, data)
-        model = LoadedModel(
-            path,
-            translated.network,
-            lambda: torch_runtime(path, module),
-            rounding=translated.rounding,
-            digest=digest,
-        )
+        runtime = functools.partial(torch_runtime, path, module)
+    digest = hashlib.sha256(data).hexdigest()
+    model = LoadedModel(path, translated.network, runtime, rounding=translated.rounding, digest=digest)
     if self_check:
         from colonverify.loaders.selfcheck import self_check as run_self_check
 

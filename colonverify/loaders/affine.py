@@ -1,19 +1,12 @@
 """Symbolic affine tracing: the one translator from a framework graph to a Network and its arithmetic.
 
-Every frontend (ONNX graphs, torch.fx graphs, TorchScript graphs) walks its graph in execution order
-and calls the operations of ``AffineTracer`` on the tensors that depend on the network input (``Sym``);
-constants stay numpy arrays, folded by the frontend with the framework's own semantics. A ``Sym`` holds
-an affine function of the current layer's input as a stack ``(1 + d, *shape)``: ``stack[0]`` the offset,
-``stack[1 + i]`` the coefficient of input ``i``. Beside it, ``abs`` is the same stack built from the
-absolute values of every operation's constants, ``gamma`` the sum of the operations' relative rounding
-factors and ``tiny`` the absolute error results in the subnormal range can add (each multiplication's,
-amplified by the constants after it): the chain the runtime evaluates in its own float32/float64
-arithmetic, before any folding (``colonverify.rounding``). The tracer also keeps, per layer, how close
-any intermediate value of the chain can come to the dtype's largest finite number (``peak``), so that
-a chain that may overflow is never called exact. A ``relu`` closes one Network layer.
-
-Tensors still needed after a ReLU (skip connections, a branch computed later) are carried through it
-exactly: ``v = relu(v) - relu(-v)``, two extra neurons per carried value.
+Frontends (ONNX, TorchScript) walk their graph in execution order and call ``AffineTracer`` on the
+tensors that depend on the input (``Sym``); constants stay arrays, folded by the framework itself. A
+``Sym`` is an affine function of the current layer's input, a stack ``(1 + d, *shape)`` (``stack[0]``
+the offset, ``stack[1 + i]`` input ``i``'s coefficient), with what bounds the runtime's rounding of the
+unfolded chain (``colonverify.rounding``): ``abs`` (the stack of the constants' magnitudes), ``gamma``
+(summed relative rounding), ``tiny`` (subnormal error) and, per layer, ``peak`` (closeness to overflow).
+A ``relu`` closes a layer; tensors used after it are carried exactly as ``relu(v) - relu(-v)``.
 """
 
 from __future__ import annotations
@@ -152,8 +145,7 @@ class AffineTracer:
         self._check(x, *carry)
         rows = [x]
         for c in carry:
-            neg = self.neg(c)
-            rows += [c, neg]
+            rows += [c, self.neg(c)]
         self._close(rows)
         self.layer += 1
         width = sum(r.size for r in rows)
@@ -334,7 +326,7 @@ class AffineTracer:
             np.take(x.tiny, idx, axis=axis),
         )  # fmt: skip
 
-    def slice(self, x: Sym, axis: int, start: int, stop: int, step: int) -> Sym:
+    def slice(self, x: Sym, axis: int, start: int | None, stop: int | None, step: int) -> Sym:
         """Python slicing ``[start:stop:step]`` along ``axis`` (clamped like ONNX Slice)."""
         self._check(x)
         if step == 0:

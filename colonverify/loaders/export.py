@@ -1,32 +1,14 @@
 """``colonverify export``: a pickled ``nn.Module`` or a ``state_dict`` -> ONNX, a closed artifact.
 
-A verdict must be about a file whose bytes alone fix the computation (ONNX, TorchScript, SB3 model.zip).
-A pickled module is not one: what it computes lives in the Python code of its classes. A ``state_dict``
-is not one either: it does not say what runs between its layers. ``export_onnx`` turns either into an
-ONNX file that ``colonverify check`` can then verify, and deployment can run:
-
-* a pickled module is loaded (``torch.load(weights_only=False)``: only export files you trust), put in
-  eval mode and run as deployment runs it, ``module(x)`` under ``torch.no_grad()`` on real tensors. The
-  TorchScript tracer (``torch.onnx.export(..., dynamo=False)``) records the operations that run; any
-  warning it emits (a tensor's value read by Python control flow, a tensor turned into a number, ...)
-  means the recorded graph may hold for the traced input only, and the export is refused.
-* a ``state_dict`` becomes the Linear layers in key order (the dict's insertion order) with the
-  activation the user states (``--activation relu``) between consecutive ones, exported the same way.
-
-Refused before tracing: forward hooks and ``__call__`` overrides (``colonverify.loaders.torch``), half or
-integer parameters, BatchNorm without running statistics (batch statistics even in eval mode), random
-operators in forward, a forward that gives two different answers for the same input, and a forward that
-asks whether it is being traced or exported (``torch.jit.is_tracing``, ``torch.onnx.is_in_onnx_export``),
-since the trace would then record another function than the one deployment runs.
-
-After tracing, the written bytes are checked against the model itself: onnxruntime on the ONNX and
-``module(x)`` (eval, no_grad) must agree on ``POINTS`` inputs from each of ``[0, 1]^n`` and
-``[-10, 10]^n``, as one batch and one row at a time, or nothing is written. The file is written
-atomically (``colonverify.atomic.write_atomic``).
+Neither file fixes what it computes by its bytes alone (a module's forward is Python code, a state_dict
+does not state its activation), so neither is verified directly. The module is traced as deployment runs
+it (eval mode, ``torch.no_grad()``), refused on any sign that the trace may record another function, and
+the written bytes must agree with ``module(x)`` under onnxruntime. What is refused: docs/formats.md.
 """
 
 from __future__ import annotations
 
+import functools
 import io
 import sys
 import warnings
@@ -36,17 +18,21 @@ from typing import Any
 import numpy as np
 
 from colonverify.errors import ModelLoadError, UnsupportedLayerError, UsageError
+from colonverify.loaders.model import first_line
+from colonverify.loaders.onnx import ort_session
 from colonverify.loaders.torch import (
     _check_dtypes,
     _check_hooks,
     _input_width,
     _random_op,
     _torch,
+    quiet_load,
+    script_module,
     state_dict_of,
 )
 
 ACTIVATIONS = ("relu",)
-"""Activations ``--activation`` accepts for a state_dict (colonverify verifies ReLU networks)."""
+"""Activations accepted for a state_dict (colonverify verifies ReLU networks)."""
 POINTS = 256
 """Inputs per box ([0, 1]^n and [-10, 10]^n) on which the ONNX file must agree with the model."""
 SINGLE_ROWS = 8
@@ -57,11 +43,15 @@ OPSET = 17
 """The ONNX opset written."""
 
 
+class ActivationError(UsageError):
+    """An ``activation`` argument that cannot be used; the message starts with the parameter's name."""
+
+
 def export_onnx(path: str | Path, out: str | Path, activation: str | None = None) -> Path:
     """Export the pickled module or state_dict in ``path`` to the ONNX file ``out``; return ``out``.
 
     Raises:
-        UsageError: a bad ``activation`` or ``out``.
+        UsageError: a bad ``activation`` (ActivationError) or ``out``.
         ModelLoadError: ``path`` is already a closed artifact, unreadable, or refused (the message says
             why, naming the file).
     """
@@ -71,31 +61,25 @@ def export_onnx(path: str | Path, out: str | Path, activation: str | None = None
     path, out = Path(path), Path(out)
     activation = check_activation(activation)
     if out.suffix.lower() != ".onnx":
-        raise UsageError(f"--output {out} must end in .onnx")
-    data = read_model_bytes(path)
-    module = _module_of(path, data, activation)
-    onnx_bytes = export_module(path, module)
-    write_atomic(out, onnx_bytes)
+        raise UsageError(f"{out} must end in .onnx (the model is written as ONNX)")
+    module = _module_of(path, read_model_bytes(path), activation)
+    write_atomic(out, export_module(path, module))
     return out
 
 
 def check_activation(activation: str | None) -> str | None:
-    """``activation`` checked against ``ACTIVATIONS`` (``None`` stays ``None``).
-
-    Raises:
-        UsageError: an activation colonverify cannot verify (the message says so for Tanh) or an unknown one.
-    """
+    """``activation`` checked against ``ACTIVATIONS`` (``None`` stays ``None``); ActivationError if not."""
     if activation is None:
         return None
     name = activation.strip().lower()
     if name in ACTIVATIONS:
         return name
     if name == "tanh":
-        raise UsageError(
-            "--activation tanh is not supported: colonverify verifies ReLU networks, so a Tanh network "
+        raise ActivationError(
+            "activation tanh is not supported: colonverify verifies ReLU networks, so a Tanh network "
             "cannot be verified (train it with ReLU activations)"
         )
-    raise UsageError(f"--activation must be one of {', '.join(ACTIVATIONS)}, got {activation!r}")
+    raise ActivationError(f"activation must be one of {', '.join(ACTIVATIONS)}, got {activation!r}")
 
 
 def _closed(path: Path, what: str) -> ModelLoadError:
@@ -113,27 +97,18 @@ def _module_of(path: Path, data: bytes, activation: str | None) -> Any:
         raise _closed(path, "ONNX")
     if path.suffix.lower() == ".zip":
         raise _closed(path, "a Stable-Baselines3 model.zip, read without unpickling")
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            torch.jit.load(io.BytesIO(data), map_location="cpu")
-        script = True
-    except Exception:  # noqa: BLE001 -- not TorchScript: read as a pickle below
-        script = False
-    if script:
+    if script_module(data) is not None:
         raise _closed(path, "TorchScript")
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            obj = torch.load(io.BytesIO(data), map_location="cpu", weights_only=False)
+        obj = quiet_load(torch.load, data, weights_only=False)
     except Exception as exc:
-        first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
+        first = first_line(exc)
         detail = f"{type(exc).__name__}: {first}" if first else type(exc).__name__
         raise ModelLoadError(path, f"not a readable PyTorch file ({detail})") from None
     if isinstance(obj, torch.nn.Module):
         if activation is not None:
-            raise UsageError(
-                f"--activation is for a state_dict; {path} is a pickled module, whose forward() states its "
+            raise ActivationError(
+                f"activation is for a state_dict; {path} is a pickled module, whose forward() states its "
                 "own activations"
             )
         return obj
@@ -153,7 +128,7 @@ def state_dict_module(path: Path, sd: dict[str, Any], activation: str) -> Any:
     """Linear layers in the dict's key order, ``activation`` between consecutive ones (a Sequential)."""
     torch = _torch()
     if activation != "relu":
-        raise UsageError(f"--activation must be one of {', '.join(ACTIVATIONS)}, got {activation!r}")
+        raise ActivationError(f"activation must be one of {', '.join(ACTIVATIONS)}, got {activation!r}")
     groups: dict[str, dict[str, Any]] = {}
     for key, value in sd.items():
         if not isinstance(value, torch.Tensor):
@@ -170,7 +145,7 @@ def state_dict_module(path: Path, sd: dict[str, Any], activation: str) -> Any:
             )
         prefix, _, leaf = key.rpartition(".")
         groups.setdefault(prefix, {})[leaf] = value
-    layers = []
+    layers: list[tuple[str, Any, Any]] = []
     for prefix, params in groups.items():
         W, b = params.get("weight"), params.get("bias")
         if set(params) - {"weight", "bias"} or W is None or W.ndim != 2:
@@ -209,36 +184,31 @@ def state_dict_module(path: Path, sd: dict[str, Any], activation: str) -> Any:
 def export_module(path: Path, module: Any) -> bytes:
     """The ONNX bytes of what ``module(x)`` computes in eval mode, checked against the module itself.
 
-    ``path`` only names the model in messages. The module is put in eval mode; the caller's random state
-    is left as it was.
+    ``path`` only names the model in messages; the caller's random state is left as it was.
     """
-    with _torch().random.fork_rng():
-        return _export_module(path, module)
-
-
-def _export_module(path: Path, module: Any) -> bytes:
     torch = _torch()
-    module.eval()
-    _check_hooks(path, module)
-    dtype = _check_dtypes(path, module)
-    _check_batch_statistics(path, module)
-    width = _input_width(path, module, dtype)
-    tdtype = getattr(torch, dtype.name)
-    rng = np.random.default_rng(0)
-    x = np.concatenate([rng.uniform(0, 1, (POINTS, width)), rng.uniform(-10, 10, (POINTS, width))])
-    ref = _deployed(path, module, x, tdtype)
     with torch.random.fork_rng():
-        torch.manual_seed(1)  # not the seed _deployed ran with: a random forward answers differently
-        again = _run(path, module, x, tdtype)
-    if not np.array_equal(again, ref, equal_nan=True):
-        raise UnsupportedLayerError(
-            path,
-            "forward() gives different outputs for the same inputs (it is random, e.g. Dropout with "
-            "training=True): it cannot be verified",
-        )
-    onnx_bytes = _trace(path, module, width, tdtype)
-    _agree(path, module, onnx_bytes, x, ref, tdtype)
-    return onnx_bytes
+        module.eval()
+        _check_hooks(path, module)
+        dtype = _check_dtypes(path, module)
+        _check_batch_statistics(path, module)
+        width = _input_width(path, module, dtype)
+        tdtype = getattr(torch, dtype.name)
+        rng = np.random.default_rng(0)
+        x = np.concatenate([rng.uniform(0, 1, (POINTS, width)), rng.uniform(-10, 10, (POINTS, width))])
+        ref = _deployed(path, module, x, tdtype)
+        with torch.random.fork_rng():
+            torch.manual_seed(1)  # not the seed _deployed ran with: a random forward answers differently
+            again = _run(path, module, x, tdtype)
+        if not np.array_equal(again, ref, equal_nan=True):
+            raise UnsupportedLayerError(
+                path,
+                "forward() gives different outputs for the same inputs (it is random, e.g. Dropout with "
+                "training=True): it cannot be verified",
+            )
+        onnx_bytes = _trace(path, module, width, tdtype)
+        _agree(path, module, onnx_bytes, x, ref, tdtype)
+        return onnx_bytes
 
 
 def _check_batch_statistics(path: Path, module: Any) -> None:
@@ -262,9 +232,8 @@ def _run(path: Path, module: Any, x: np.ndarray, tdtype: Any) -> np.ndarray:
             warnings.simplefilter("ignore")
             y = module(torch.tensor(x, dtype=tdtype))
     except Exception as exc:  # the file's own code failing on a batch is the file's problem
-        first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
         raise ModelLoadError(
-            path, f"forward() fails on a batch of {len(x)} inputs ({type(exc).__name__}: {first})"
+            path, f"forward() fails on a batch of {len(x)} inputs ({type(exc).__name__}: {first_line(exc)})"
         ) from None
     if not isinstance(y, torch.Tensor):
         raise ModelLoadError(path, f"forward() returns a {type(y).__name__}; expected one tensor")
@@ -302,7 +271,7 @@ def _deployed(path: Path, module: Any, x: np.ndarray, tdtype: Any) -> np.ndarray
             return func(*args, **(kwargs or {}))
 
     torch_dir = str(Path(torch.__file__).parent)
-    codes = {_resolve(torch, name).__code__: name for name in _PROBES}
+    codes = {functools.reduce(getattr, name.split(".")[1:], torch).__code__: name for name in _PROBES}
     builtins = {id(getattr(torch._C, name)): f"torch._C.{name}" for name in _C_PROBES}
     asked: list[str] = []
 
@@ -340,13 +309,6 @@ def _deployed(path: Path, module: Any, x: np.ndarray, tdtype: Any) -> np.ndarray
     return y
 
 
-def _resolve(torch: Any, dotted: str) -> Any:
-    obj = torch
-    for part in dotted.split(".")[1:]:
-        obj = getattr(obj, part)
-    return obj
-
-
 _HARMLESS = (DeprecationWarning, PendingDeprecationWarning, FutureWarning)
 """Warnings about the exporter's own API (the TorchScript exporter is deprecated), not about the model."""
 
@@ -372,9 +334,8 @@ def _trace(path: Path, module: Any, width: int, tdtype: Any) -> bytes:
                 dynamic_axes={"x": {0: "N"}, "y": {0: "N"}},
             )
     except Exception as exc:
-        first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
         raise UnsupportedLayerError(
-            path, f"cannot export forward() to ONNX ({type(exc).__name__}: {first})"
+            path, f"cannot export forward() to ONNX ({type(exc).__name__}: {first_line(exc)})"
         ) from None
     for w in caught:
         if not issubclass(w.category, _HARMLESS):
@@ -391,16 +352,9 @@ def _trace(path: Path, module: Any, width: int, tdtype: Any) -> bytes:
 
 def _agree(path: Path, module: Any, onnx_bytes: bytes, x: np.ndarray, ref: np.ndarray, tdtype: Any) -> None:
     """Refuse unless onnxruntime on ``onnx_bytes`` computes ``ref = module(x)``, batched and row by row."""
-    import onnxruntime as ort
-
-    ort.set_default_logger_severity(4)  # its errors reach us as exceptions (one error: line), not as logs
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = 1
-    opts.inter_op_num_threads = 1
-    opts.log_severity_level = 4  # 3 still prints ERROR lines
     np_dtype = np.float64 if tdtype == _torch().float64 else np.float32
     try:
-        session = ort.InferenceSession(onnx_bytes, sess_options=opts, providers=["CPUExecutionProvider"])
+        session = ort_session(onnx_bytes)
         name = session.get_inputs()[0].name
         got = [(session.run(None, {name: x.astype(np_dtype)})[0], ref, "a batch")]
         rows = list(range(SINGLE_ROWS // 2)) + list(range(POINTS, POINTS + SINGLE_ROWS // 2))
@@ -410,7 +364,7 @@ def _agree(path: Path, module: Any, onnx_bytes: bytes, x: np.ndarray, ref: np.nd
     except ModelLoadError:
         raise
     except Exception as exc:
-        first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else type(exc).__name__
+        first = first_line(exc, type(exc).__name__)
         raise ModelLoadError(path, f"the exported ONNX file does not run in onnxruntime ({first})") from None
     for y, expected, how in got:
         y = np.asarray(y, dtype=np.float64)

@@ -1,8 +1,4 @@
-"""A loaded model: the Network translated from a file, the arithmetic it is deployed in, and its runtime.
-
-``colonverify.loaders.load_model`` makes one; the self-check (``colonverify.loaders.selfcheck``), the
-engines' replay and the violation rates read it.
-"""
+"""What the loaders produce: a file's ``Translation`` and the ``LoadedModel`` the engines and replays read."""
 
 from __future__ import annotations
 
@@ -16,6 +12,16 @@ from colonverify.network import Network
 from colonverify.rounding import RoundingModel
 
 Runtime = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True, eq=False)
+class Translation:
+    """A model file translated: the exact Network, its rounding model, the input's declared shape/dtype."""
+
+    network: Network
+    rounding: RoundingModel
+    input_dims: list[int | None]
+    input_dtype: np.dtype
 
 
 @dataclass(eq=False)
@@ -45,3 +51,8 @@ class LoadedModel:
     def sha256(self) -> str:
         """Hash of the bytes that were verified (read once at load; never re-read from disk)."""
         return self.digest
+
+
+def first_line(exc: BaseException, default: str = "") -> str:
+    """The first line of ``exc``'s message, at most 200 characters (``default`` when it has none)."""
+    return (str(exc).strip().splitlines() or [default])[0][:200]

@@ -1,24 +1,16 @@
 """ONNX model -> Network (through the shared affine tracer), and Network -> ONNX.
 
-Nodes are visited in graph order. A node whose inputs are all constants takes the value onnxruntime
-itself computes for it (every such tensor fetched in one run of the model, on a zero input): the
-runtime's own kernels and types, so ``Cast`` to an integer truncates, integer arithmetic stays integer
-and ``Tanh(c)`` is the runtime's float32, not numpy's (``onnx.reference`` differs from onnxruntime in the
-last bit of Tanh, Exp, Erf..., which a later scale can magnify). A node on an
-input-dependent tensor must be one of ``VARIABLE_OPS``, translated with its documented semantics
-(attributes, opset-specific inputs and modes included); anything else is refused, all such nodes listed
-at once with their names. Symbolic batch dimensions are fixed to 1.
-
-A subgraph (``If``, ``Loop``, ``Scan``) reads values of the enclosing graphs by name, without listing
-them in ``node.input``: those names count as the node's inputs, so control flow on the input is refused,
-never folded. Model-local functions are inlined (onnx's inliner: onnxruntime inlines them too) and the
-result translated. The opset imports must name each domain once, the default one at a known opset.
+A node on constants only takes the value onnxruntime computes for it (its kernels, not numpy's or
+``onnx.reference``'s, which differ in the last bit of Tanh, Exp...); a node on an input-dependent tensor
+must be one of ``VARIABLE_OPS`` (one rule each in ``_RULES``), or the model is refused with every such
+node listed. The names a subgraph reads from outside count as its node's inputs, so control flow on the
+input is refused, never folded. More in docs/formats.md.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,8 +19,8 @@ import numpy as np
 
 from colonverify.errors import ModelLoadError, UnsupportedLayerError
 from colonverify.loaders.affine import AffineTracer, Sym, TranslationError
+from colonverify.loaders.model import Translation, first_line
 from colonverify.loaders.onnx_proto import attribute_value, np_dtype, parse_model, to_array
-from colonverify.loaders.translation import Translation
 from colonverify.network import Network
 
 VARIABLE_OPS = {
@@ -50,18 +42,12 @@ _RUNTIME_DOMAINS = frozenset({
     "com.microsoft.nchwc", "com.microsoft.experimental", "com.microsoft.dml", "com.ms.internal.nhwc",
     "com.microsoft.extensions", "org.pytorch.aten",
 })  # fmt: skip
-"""Domains where onnxruntime has operators of its own. It runs its own kernel for a node there even
-when a model-local function of that name exists (seen for ``com.microsoft.Gelu``, ``ai.onnx.ml`` and
-standard operators), where onnx's inliner would substitute the function's body."""
+"""Domains where onnxruntime runs its own kernel for a node even when a model-local function of that
+name exists (where onnx's inliner would substitute the function's body)."""
 
 _RANDOM_OPS = {
-    "RandomNormal",
-    "RandomNormalLike",
-    "RandomUniform",
-    "RandomUniformLike",
-    "Multinomial",
-    "Bernoulli",
-}
+    "RandomNormal", "RandomNormalLike", "RandomUniform", "RandomUniformLike", "Multinomial", "Bernoulli",
+}  # fmt: skip
 
 
 def _attrs(node: Any) -> dict[str, Any]:
@@ -69,10 +55,8 @@ def _attrs(node: Any) -> dict[str, Any]:
 
 
 def _static_shape(value_info: Any) -> list[int | None]:
-    dims = []
-    for d in value_info.type.tensor_type.shape.dim:
-        dims.append(d.dim_value if d.HasField("dim_value") and d.dim_value > 0 else None)
-    return dims
+    dims = value_info.type.tensor_type.shape.dim
+    return [d.dim_value if d.HasField("dim_value") and d.dim_value > 0 else None for d in dims]
 
 
 def _conflicts(declared: list[int | None], shape: tuple[int, ...]) -> bool:
@@ -167,8 +151,15 @@ def _runtime_domains() -> frozenset[str]:
     return _RUNTIME_DOMAINS | found
 
 
-def _first_line(exc: Exception) -> str:
-    return (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+def ort_session(model: bytes) -> Any:
+    """An onnxruntime CPU session on ``model``'s bytes, on one thread; its errors are exceptions, not logs."""
+    import onnxruntime as ort
+
+    ort.set_default_logger_severity(4)
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = opts.inter_op_num_threads = 1
+    opts.log_severity_level = 4  # 3 still prints ERROR lines, e.g. a failed batched run we retry by rows
+    return ort.InferenceSession(model, sess_options=opts, providers=["CPUExecutionProvider"])
 
 
 @dataclass(frozen=True)
@@ -196,25 +187,19 @@ class _Converter:
         self.graph = model.graph
         self.opset = 0  # the default domain's, set by run()
         self.implicit: list[list[str]] = []  # per node of the graph: what its subgraphs read from it
-        self.values: dict[str, np.ndarray | Sym] = {}
+        self.values: dict[str, np.ndarray | Sym | None] = {}  # None: an absent optional output
         self.tracer = AffineTracer()
         self.last_use: dict[str, int] = {}
         self.feed: tuple[str, tuple[int, ...], np.dtype] | None = None  # the input onnxruntime is run on
         self.runtime_constants: dict[str, np.ndarray] | None = None
 
     def fail(self, node: Any, message: str) -> ModelLoadError:
-        name = node.name or node.op_type
-        return ModelLoadError(self.path, f"node {name!r} ({node.op_type}): {message}")
+        return ModelLoadError(self.path, f"node {node.name or node.op_type!r} ({node.op_type}): {message}")
 
     # ---- opsets, functions, domains ---------------------------------------------------------------
     def _opsets(self, entries: Any, owner: str) -> dict[str, int]:
-        """Each imported domain's opset; a domain imported twice is refused.
-
-        onnxruntime 1.32 keeps the last entry of a domain (an opset-13 then an opset-9 import of ``""``
-        runs ``Slice`` by its opset-9 attributes; ``"ai.onnx"`` is the same domain), but that is its
-        implementation, not the ONNX standard, which does not say which entry applies: a reader taking
-        the first one sees another network. So no entry is chosen here.
-        """
+        """Each imported domain's opset; a domain imported twice is refused (the standard does not say
+        which entry applies; onnxruntime takes the last, a reader taking the first sees another network)."""
         versions: dict[str, int] = {}
         for o in entries:
             domain = _domain(o.domain)
@@ -267,7 +252,8 @@ class _Converter:
         try:
             model = inline_local_functions(self.model)
         except Exception as exc:
-            raise ModelLoadError(self.path, f"its functions cannot be inlined ({_first_line(exc)})") from None
+            why = first_line(exc, type(exc).__name__)
+            raise ModelLoadError(self.path, f"its functions cannot be inlined ({why})") from None
         local = {(f.domain, f.name) for f in functions}
         left = sorted(
             {f"{n.domain}.{n.op_type}" for n in _all_nodes(model.graph) if (n.domain, n.op_type) in local}
@@ -309,10 +295,7 @@ class _Converter:
             for n in self._reads(i, node):
                 self.last_use[n] = i
         self.last_use[out_name] = len(self.graph.node)
-        try:
-            self.values[inp.name] = self.tracer.input(shape, dtype)
-        except TranslationError as exc:
-            raise ModelLoadError(self.path, str(exc)) from None
+        self.values[inp.name] = self.tracer.input(shape, dtype)  # a float dtype: _graph_input checked it
         for i, node in enumerate(self.graph.node):
             self._eval_node(i, node)
         out = self._graph_output(out_name)
@@ -429,7 +412,7 @@ class _Converter:
             )
 
     # ---- constants ------------------------------------------------------------------------------
-    def _fold(self, node: Any, ins: list[np.ndarray | None]) -> list[np.ndarray | None]:
+    def _fold(self, node: Any) -> list[np.ndarray | None]:
         """A constant-only node's outputs: as onnxruntime computes them (``Constant`` nodes decoded)."""
         if node.op_type == "Constant":
             value = _constant_value(node)
@@ -446,7 +429,6 @@ class _Converter:
         """Every output of a constant-only node, from one onnxruntime run of the model (on a zero input:
         they do not depend on its values), so that folded constants are the runtime's, bit for bit."""
         import onnx
-        import onnxruntime as ort
         from onnx import helper
 
         assert self.feed is not None
@@ -460,18 +442,11 @@ class _Converter:
         model.CopyFrom(self.model)
         have = {o.name for o in model.graph.output}
         model.graph.output.extend(helper.make_value_info(o, onnx.TypeProto()) for o in names if o not in have)
-        ort.set_default_logger_severity(4)  # its errors reach us as exceptions (one error: line), not as logs
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = opts.inter_op_num_threads = 1
-        opts.log_severity_level = 4  # 3 still prints ERROR lines, e.g. a failed batched run we retry by rows
         name, shape, dtype = self.feed
         try:
-            session = ort.InferenceSession(
-                model.SerializeToString(), sess_options=opts, providers=["CPUExecutionProvider"]
-            )
-            values = session.run(names, {name: np.zeros(shape, dtype=dtype)})
+            values = ort_session(model.SerializeToString()).run(names, {name: np.zeros(shape, dtype=dtype)})
         except Exception as exc:
-            why = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+            why = first_line(exc, type(exc).__name__)
             raise ModelLoadError(self.path, f"onnxruntime cannot evaluate its constants: {why}") from None
         return {o: np.asarray(v) for o, v in zip(names, values)}
 
@@ -491,7 +466,7 @@ class _Converter:
         return None if c is None else [int(t) for t in np.asarray(c).reshape(-1)]
 
     # ---- one node -------------------------------------------------------------------------------
-    def _eval(self, index: int, node: Any) -> list[np.ndarray | Sym | None]:
+    def _eval(self, index: int, node: Any) -> Sequence[np.ndarray | Sym | None]:
         for n in node.input:
             if n and n not in self.values:
                 raise self.fail(node, f"input {n!r} is not defined (the graph is not in topological order)")
@@ -505,27 +480,25 @@ class _Converter:
             raise TranslationError("random operators cannot be verified")
         if not any(isinstance(v, Sym) for v in ins):
             if node.op_type == "Dropout":
-                self._dropout(node, ins, _attrs(node))
-            return self._fold(node, ins)
-        a = _attrs(node)
+                self._op_dropout(_Step(index, node, ins, _attrs(node)))
+            return self._fold(node)
         rule = _RULES.get(node.op_type)
         if rule is None:
             raise TranslationError("cannot be applied to an input-dependent tensor")
-        return rule(self, _Step(index, node, ins, a))
+        return rule(self, _Step(index, node, ins, _attrs(node)))
 
     # ---- the rules of _RULES: one operator on an input-dependent tensor each --------------------
     def _op_relu(self, s: _Step) -> list:
         """``Relu`` and the spellings of ``max(x, 0)``; the live tensors of the layer are carried along."""
         t = self.tracer
-        self._relu_spelling(s.node, s.node.op_type, s.ins, s.a)
+        self._relu_spelling(s)
         sym = next(v for v in s.ins if isinstance(v, Sym))
-        live = [
-            n
+        live = {
+            n: v
             for n, v in self.values.items()
             if isinstance(v, Sym) and self.last_use.get(n, -1) > s.index and v.layer == t.layer
-        ]
-        carry = [self.values[n] for n in live]
-        out, carried = t.relu(sym, carry)
+        }
+        out, carried = t.relu(sym, list(live.values()))
         for n, v in zip(live, carried):
             self.values[n] = v
         return [out]
@@ -533,17 +506,13 @@ class _Converter:
     def _op_identity(self, s: _Step) -> list:
         return [s.x]
 
-    def _op_dropout(self, s: _Step) -> list:
-        return self._dropout(s.node, s.ins, s.a)
-
     def _op_shape(self, s: _Step) -> list:
         shape = np.array(s.x.shape, dtype=np.int64)
         start, end = s.a.get("start", 0), s.a.get("end", None)
         return [shape[start:end]]
 
     def _op_size(self, s: _Step) -> list:
-        shape = np.array(s.x.shape, dtype=np.int64)
-        return [np.array(int(np.prod(shape)), dtype=np.int64)]
+        return [np.array(int(np.prod(np.array(s.x.shape, dtype=np.int64))), dtype=np.int64)]
 
     def _no_legacy_broadcast(self, s: _Step) -> None:
         """``Add``, ``Sub``, ``Mul``, ``Div`` before opset 7 may broadcast by attribute: refused."""
@@ -597,9 +566,6 @@ class _Converter:
         self._float_const(p)
         return [t.rmatmul(p, q)]
 
-    def _op_gemm(self, s: _Step) -> list:
-        return [self._gemm(s.node, s.ins, s.a)]
-
     def _op_flatten(self, s: _Step) -> list:
         x = s.x
         axis = s.a.get("axis", 1)
@@ -628,15 +594,11 @@ class _Converter:
         perm = s.a.get("perm", list(reversed(range(len(s.x.shape)))))
         return [self.tracer.transpose(s.x, perm)]
 
-    def _op_squeeze(self, s: _Step) -> list:
-        """``Squeeze`` and ``Unsqueeze``: axes as an attribute (older opsets) or as input 1."""
-        axes = s.a.get("axes")
-        if axes is None and len(s.node.input) > 1:
-            axes = self._ints(s.node, 1)
-        return [self._squeeze(s.x, s.node.op_type, axes)]
-
     def _op_expand(self, s: _Step) -> list:
-        return [self.tracer.expand(s.x, self._ints(s.node, 1))]
+        shape = self._ints(s.node, 1)
+        if shape is None:
+            raise TranslationError("Expand needs a shape")
+        return [self.tracer.expand(s.x, shape)]
 
     def _op_gather(self, s: _Step) -> list:
         idx = self._const(s.node, 1)
@@ -649,18 +611,12 @@ class _Converter:
             raise TranslationError("Concat needs an axis")
         return [self.tracer.concat(s.ins, s.a["axis"])]
 
-    def _op_slice(self, s: _Step) -> list:
-        return [self._slice(s.node, s.x, s.a)]
-
     def _op_cast(self, s: _Step) -> list:
         try:
             target = np_dtype(s.a["to"])
         except Exception:
             raise TranslationError(f"cast to an unsupported type ({s.a.get('to')})") from None
         return [self.tracer.cast(s.x, target)]
-
-    def _op_batchnorm(self, s: _Step) -> list:
-        return self._batchnorm(s.node, s.ins, s.a)
 
     # ---- operator details -----------------------------------------------------------------------
     def _float_const(self, c: np.ndarray) -> None:
@@ -669,8 +625,9 @@ class _Converter:
                 f"mixes the input with a {np.asarray(c).dtype} constant (ONNX needs one type)"
             )
 
-    def _relu_spelling(self, node: Any, op: str, ins: list, a: dict[str, Any]) -> None:
+    def _relu_spelling(self, s: _Step) -> None:
         """Only the spellings of ``max(x, 0)`` are ReLUs; anything else is refused."""
+        op, ins, a = s.node.op_type, s.ins, s.a
         if op == "Relu":
             return
         if op == "LeakyRelu":
@@ -681,7 +638,7 @@ class _Converter:
             if self.opset < 11:
                 lo, hi = a.get("min", -np.inf), a.get("max", np.inf)
             else:
-                c_lo, c_hi = self._const(node, 1), self._const(node, 2)
+                c_lo, c_hi = self._const(s.node, 1), self._const(s.node, 2)
                 lo = -np.inf if c_lo is None else float(c_lo)
                 hi = np.inf if c_hi is None else float(c_hi)
             if lo != 0.0 or hi != np.inf:
@@ -697,8 +654,9 @@ class _Converter:
         if np.broadcast_shapes(c.shape, syms[0].shape) != syms[0].shape:
             raise TranslationError("Max(x, 0) with a broadcasting zero tensor is not supported")
 
-    def _dropout(self, node: Any, ins: list, a: dict[str, Any]) -> list:
+    def _op_dropout(self, s: _Step) -> list:
         """Dropout is the identity only in inference mode; training mode (random masks) is refused."""
+        node, a = s.node, s.a
         if self.opset < 7 and int(a.get("is_test", 0)) == 0:
             raise TranslationError("Dropout in training mode (is_test=0) is random, not supported")
         if self.opset >= 12:
@@ -709,10 +667,10 @@ class _Converter:
                     raise TranslationError("Dropout with training_mode=True is random, not supported")
         if len(node.output) > 1 and node.output[1] and self.last_use.get(node.output[1], -1) >= 0:
             raise TranslationError("the Dropout mask output is used; not supported")
-        return [ins[0], None]
+        return [s.x, None]
 
-    def _gemm(self, node: Any, ins: list, a: dict[str, Any]) -> Sym:
-        t = self.tracer
+    def _op_gemm(self, s: _Step) -> list:
+        t, node, ins, a = self.tracer, s.node, s.ins, s.a
         alpha, beta = float(a.get("alpha", 1.0)), float(a.get("beta", 1.0))
         if (
             isinstance(ins[1], Sym)
@@ -743,13 +701,17 @@ class _Converter:
                 out.gamma += t._u(out.dtype)  # beta * C is rounded too
             else:
                 out = t.add(out, C)
-        return out
+        return [out]
 
-    def _squeeze(self, x: Sym, op: str, axes: list[int] | None) -> Sym:
-        shape = list(x.shape)
-        if op == "Squeeze":
+    def _op_squeeze(self, s: _Step) -> list:
+        """``Squeeze`` and ``Unsqueeze``: axes as an attribute (older opsets) or as input 1."""
+        axes = s.a.get("axes")
+        if axes is None and len(s.node.input) > 1:
+            axes = self._ints(s.node, 1)
+        shape = list(s.x.shape)
+        if s.node.op_type == "Squeeze":
             if axes is None:
-                new = [s for s in shape if s != 1]
+                new = [d for d in shape if d != 1]
             else:
                 rank = len(shape)
                 if any(not -rank <= ax < rank for ax in axes):
@@ -757,7 +719,7 @@ class _Converter:
                 axes = [ax + rank if ax < 0 else ax for ax in axes]
                 if any(shape[ax] != 1 for ax in axes):
                     raise TranslationError(f"Squeeze of a dimension that is not 1 (shape {tuple(shape)})")
-                new = [s for i, s in enumerate(shape) if i not in axes]
+                new = [d for i, d in enumerate(shape) if i not in axes]
         else:
             if axes is None:
                 raise TranslationError("Unsqueeze needs axes")
@@ -770,33 +732,34 @@ class _Converter:
             new = shape[:]
             for ax in norm:
                 new.insert(ax, 1)
-        return self.tracer.reshape(x, new)
+        return [self.tracer.reshape(s.x, new)]
 
-    def _slice(self, node: Any, x: Sym, a: dict[str, Any]) -> Sym:
+    def _op_slice(self, s: _Step) -> list:
+        node, x, a = s.node, s.x, s.a
         rank = len(x.shape)
         if self.opset < 10:
             starts, ends = list(a.get("starts", [])), list(a.get("ends", []))
             axes = list(a.get("axes", range(len(starts))))
             steps = [1] * len(starts)
         else:
-            starts, ends = self._ints(node, 1), self._ints(node, 2)
-            axes = self._ints(node, 3)
-            steps = self._ints(node, 4)
-            if starts is None or ends is None:
+            c_starts, c_ends, c_axes, c_steps = (self._ints(node, k) for k in (1, 2, 3, 4))
+            if c_starts is None or c_ends is None:
                 raise TranslationError("Slice needs starts and ends")
-            axes = list(range(len(starts))) if axes is None else axes
-            steps = [1] * len(starts) if steps is None else steps
+            starts, ends = c_starts, c_ends
+            axes = list(range(len(starts))) if c_axes is None else c_axes
+            steps = [1] * len(starts) if c_steps is None else c_steps
         if not len(starts) == len(ends) == len(axes) == len(steps):
             raise TranslationError("Slice starts/ends/axes/steps have different lengths")
         out = x
-        for s, e, ax, st in zip(starts, ends, axes, steps):
+        for start, end, ax, step in zip(starts, ends, axes, steps):
             if not -rank <= ax < rank:
                 raise TranslationError(f"Slice axis {ax} out of range for rank {rank}")
-            out = self.tracer.slice(out, ax, s, e, st)
-        return out
+            out = self.tracer.slice(out, ax, start, end, step)
+        return [out]
 
-    def _batchnorm(self, node: Any, ins: list, a: dict[str, Any]) -> list:
+    def _op_batchnorm(self, s: _Step) -> list:
         """Inference-mode batch normalisation: ``(x - mean) / sqrt(var + eps) * scale + B`` per channel."""
+        node, ins, a = s.node, s.ins, s.a
         if int(a.get("training_mode", 0)) or (self.opset < 7 and int(a.get("is_test", 0)) == 0):
             raise TranslationError("BatchNormalization in training mode is not supported")
         if len([o for o in node.output if o]) > 1:
@@ -816,35 +779,29 @@ class _Converter:
         bshape = (c,) + (1,) * (len(x.shape) - 2)
         t = self.tracer
         u = t._u(x.dtype)
-        s = scale / np.sqrt(var + eps)
+        factor = scale / np.sqrt(var + eps)
         centred = t.add(x, (-mean).reshape(bshape))
         # the runtime's sqrt and division of its float32 parameters round too: 3u on the factor
-        scaled = t.mul(centred, s.reshape(bshape), extra_u=3 * u)
+        scaled = t.mul(centred, factor.reshape(bshape), extra_u=3 * u)
         return [t.add(scaled, bias.reshape(bshape))]
 
 
 _RULES: dict[str, Callable[[_Converter, _Step], list[np.ndarray | Sym | None]]] = {
-    "Relu": _Converter._op_relu,
-    "LeakyRelu": _Converter._op_relu,
-    "Clip": _Converter._op_relu,
-    "Max": _Converter._op_relu,
+    **dict.fromkeys(("Relu", "LeakyRelu", "Clip", "Max"), _Converter._op_relu),
+    **dict.fromkeys(("Add", "Sub"), _Converter._op_add_sub),
+    **dict.fromkeys(("Mul", "Div"), _Converter._op_mul_div),
+    **dict.fromkeys(("Squeeze", "Unsqueeze"), _Converter._op_squeeze),
     "Identity": _Converter._op_identity,
     "Dropout": _Converter._op_dropout,
     "Shape": _Converter._op_shape,
     "Size": _Converter._op_size,
-    "Add": _Converter._op_add_sub,
-    "Sub": _Converter._op_add_sub,
     "Sum": _Converter._op_sum,
     "Neg": _Converter._op_neg,
-    "Mul": _Converter._op_mul_div,
-    "Div": _Converter._op_mul_div,
     "MatMul": _Converter._op_matmul,
     "Gemm": _Converter._op_gemm,
     "Flatten": _Converter._op_flatten,
     "Reshape": _Converter._op_reshape,
     "Transpose": _Converter._op_transpose,
-    "Squeeze": _Converter._op_squeeze,
-    "Unsqueeze": _Converter._op_squeeze,
     "Expand": _Converter._op_expand,
     "Gather": _Converter._op_gather,
     "Concat": _Converter._op_concat,
@@ -872,20 +829,15 @@ def read_onnx(path: str | Path, data: bytes | None = None) -> Translation:
     return _Converter(str(path), model).run()
 
 
-def onnx_runtime(path: str | Path, data: bytes, input_dims: list[int | None], dtype: np.dtype):
+def onnx_runtime(
+    path: str | Path, data: bytes, input_dims: list[int | None], dtype: np.dtype
+) -> Callable[[np.ndarray], np.ndarray]:
     """A function ``x (N, n_in) float64 -> y (N, n_out) float64`` that runs the bytes with onnxruntime."""
-    import onnxruntime as ort
-
-    ort.set_default_logger_severity(4)  # its errors reach us as exceptions (one error: line), not as logs
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = 1
-    opts.inter_op_num_threads = 1
-    opts.log_severity_level = 4  # 3 still prints ERROR lines, e.g. a failed batched run we retry by rows
     try:
-        session = ort.InferenceSession(data, sess_options=opts, providers=["CPUExecutionProvider"])
+        session = ort_session(data)
     except Exception as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ModelLoadError(path, f"onnxruntime cannot load the model: {first[:200]}") from None
+        why = first_line(exc, type(exc).__name__)
+        raise ModelLoadError(path, f"onnxruntime cannot load the model: {why}") from None
     input_name = session.get_inputs()[0].name
     batch_dim = bool(input_dims) and input_dims[0] is None
     shape = [1 if d is None else d for d in input_dims]
@@ -909,8 +861,8 @@ def onnx_runtime(path: str | Path, data: bytes, input_dims: list[int | None], dt
                 batched[0] = False  # the graph fixes its batch somewhere: one row at a time
             return np.array([one(xi) for xi in x])
         except Exception as exc:
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise ModelLoadError(path, f"onnxruntime cannot run the model: {first[:200]}") from None
+            why = first_line(exc, type(exc).__name__)
+            raise ModelLoadError(path, f"onnxruntime cannot run the model: {why}") from None
 
     return run
 

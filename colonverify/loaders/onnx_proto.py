@@ -1,13 +1,8 @@
-"""Reading ONNX protobufs without importing the ``onnx`` package.
+"""Reading ONNX protobufs without importing the slow ``onnx`` package (cost: benchmarks/README.md).
 
-``import onnx`` is slow (it loads ml_dtypes, the helper tables and the reference operators), often
-slower than deciding a typical VNN-COMP instance (measurements: benchmarks/README.md). A model file is
-only a protobuf, so the loader parses it with the message classes of ``onnx/onnx_ml_pb2.py`` (loaded
-on its own, far cheaper) and decodes the common tensor and attribute forms here. The message classes
-are the ones the ``onnx`` package uses (protobuf keeps one class per descriptor), so a model read here
-can be handed to ``onnx`` later;
-everything uncommon (constant folding through the reference operators, exotic element types,
-external data) imports ``onnx`` lazily and delegates to it, so no behaviour depends on which path ran.
+The message classes are ``onnx/onnx_ml_pb2.py``'s, loaded on their own (so a model read here can be
+handed to ``onnx`` later); the common tensor and attribute forms are decoded here, everything else is
+delegated to ``onnx``, imported lazily, so no behaviour depends on which path ran.
 """
 
 from __future__ import annotations
@@ -94,23 +89,16 @@ def to_array(tensor: Any) -> np.ndarray:
     return flat.astype(dtype.newbyteorder("="), copy=True).reshape(dims)
 
 
+_SCALAR_ATTRIBUTES = {1: "f", 2: "i", 3: "s", 4: "t"}  # FLOAT, INT, STRING, TENSOR
+_LIST_ATTRIBUTES = {6: "floats", 7: "ints", 8: "strings"}  # FLOATS, INTS, STRINGS
+
+
 def attribute_value(attribute: Any) -> Any:
     """The value of an ``AttributeProto`` (what ``onnx.helper.get_attribute_value`` returns)."""
-    kind = attribute.type
-    if kind == 1:  # FLOAT
-        return attribute.f
-    if kind == 2:  # INT
-        return attribute.i
-    if kind == 3:  # STRING
-        return attribute.s
-    if kind == 4:  # TENSOR
-        return attribute.t
-    if kind == 6:  # FLOATS
-        return list(attribute.floats)
-    if kind == 7:  # INTS
-        return list(attribute.ints)
-    if kind == 8:  # STRINGS
-        return list(attribute.strings)
+    if attribute.type in _SCALAR_ATTRIBUTES:
+        return getattr(attribute, _SCALAR_ATTRIBUTES[attribute.type])
+    if attribute.type in _LIST_ATTRIBUTES:
+        return list(getattr(attribute, _LIST_ATTRIBUTES[attribute.type]))
     import onnx  # graphs, sparse tensors, type protos, undefined: the package decides
 
     return onnx.helper.get_attribute_value(attribute)

@@ -1,34 +1,9 @@
-"""Stable-Baselines3 ``model.zip`` -> Network, without unpickling anything.
+"""Stable-Baselines3 ``model.zip`` (PPO/A2C/DQN ``MlpPolicy``) -> Network, without unpickling anything.
 
-A file written by ``model.save(path)`` of PPO, A2C or DQN with an ``MlpPolicy`` over a flat ``Box``
-observation space and a ``Discrete`` action space is read. The deterministic action SB3 takes
-(``predict(deterministic=True)``) is the argmax of the network this loader builds:
-
-* PPO / A2C (``ActorCriticPolicy``): ``action_net(policy_net(flatten(obs)))``: the logits of the
-  categorical distribution. ``policy_net`` is ``Linear, act, Linear, act, ...`` (an activation after
-  every layer), ``net_arch`` a list or ``dict(pi=..., vf=...)``; the value branch is ignored.
-* DQN (``DQNPolicy``): ``q_net(flatten(obs))``, ``Linear, act, ..., Linear``: the Q-values; the target
-  network is ignored.
-
-SB3 feeds a ``Box`` observation to the network as ``obs.float()``; it divides by 255 only for image
-spaces (3-D ``uint8`` boxes), which are refused, so ``normalize_images`` plays no part here.
-
-The archive's ``data`` member is JSON in which every value that is not plain JSON (the policy class,
-the spaces, ``policy_kwargs``) is a cloudpickle, which runs arbitrary code when loaded. None is ever
-unpickled: the loader reads only the readable copies SB3 writes next to each pickle (the class's module
-and method names, the space's shape and dtype, ``str(activation_fn)``) and ``policy.pth`` with
-``torch.load(..., weights_only=True)``. Those readable fields are taken at their word (a hand-edited
-file could make them disagree with the pickles, which SB3's own ``load`` would use); everything they
-imply is checked against the tensors that are actually there, and every tensor of ``policy.pth`` must be
-accounted for. Members are read with size limits (no zip bombs).
-
-``VecNormalize`` statistics live in a separate file (``vec_normalize.pkl``, not in model.zip) and are
-not applied: the network is verified on the inputs it is given. A policy trained behind ``VecNormalize``
-sees normalized observations, so its properties must be stated in normalized coordinates (or train it
-without ``VecNormalize``); nothing in model.zip says whether it was used.
-
-The runtime replay (self-check, counterexamples) runs ``torch.nn.functional.linear`` and ``relu`` in
-float32 over the very tensors of ``policy.pth``, which is what SB3's ``nn.Linear`` / ``nn.ReLU`` compute.
+The Network is the one whose argmax is ``predict(deterministic=True)``: ``action_net(policy_net(obs))``
+(PPO/A2C logits) or ``q_net(obs)`` (DQN). Only the readable copies SB3 writes beside each cloudpickle in
+``data`` and ``policy.pth`` (``weights_only=True``) are read, with size limits; what they imply is checked
+against the tensors, and every tensor must be accounted for. ``VecNormalize`` is not applied.
 """
 
 from __future__ import annotations
@@ -45,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from colonverify.errors import ModelLoadError, UnsupportedLayerError
-from colonverify.loaders.translation import Translation
+from colonverify.loaders.model import Translation
+from colonverify.loaders.torch import _torch
 from colonverify.network import Affine, Network
 from colonverify.rounding import RoundingModel
 
@@ -105,12 +81,6 @@ _FIX_POLICY = (
 _CLASS = re.compile(r"^<class '([\w.]+)'>$")
 _SPACE = re.compile(r"^<class '(?:gymnasium|gym)\.spaces\.\w+\.(\w+)'>$")
 _INIT = re.compile(r"^<function ([\w.]+)\.__init__ at ")
-
-
-def _torch() -> Any:
-    import torch
-
-    return torch
 
 
 def _short(qualified: str) -> str:
@@ -184,18 +154,13 @@ def _field(meta: dict[str, Any], key: str) -> dict[str, Any]:
     return value if isinstance(value, dict) else {}
 
 
-def _policy_class(meta: dict[str, Any]) -> tuple[str, str]:
-    """``(module, class name)`` of the saved policy class, from its readable fields."""
+def _check_policy(meta: dict[str, Any]) -> tuple[_Policy | None, list[str]]:
+    """The saved policy class (from its readable fields), or why it is refused."""
     cls = _field(meta, "policy_class")
-    module = cls.get("__module__")
     init = cls.get("__init__")
     match = _INIT.match(init) if isinstance(init, str) else None
     name = _short(match.group(1)) if match else "?"
-    return (module if isinstance(module, str) else "?"), name
-
-
-def _check_policy(meta: dict[str, Any]) -> tuple[_Policy | None, list[str]]:
-    module, name = _policy_class(meta)
+    module = cls["__module__"] if isinstance(cls.get("__module__"), str) else "?"
     policy = _POLICIES.get((module, name))
     if policy is not None:
         return policy, []
@@ -258,13 +223,9 @@ def _check_spaces(meta: dict[str, Any]) -> tuple[int | None, int | None, list[st
     return n_in, n_out, problems
 
 
-def _kwargs(meta: dict[str, Any]) -> dict[str, Any]:
-    return _field(meta, "policy_kwargs")
-
-
 def _check_kwargs(policy: _Policy, meta: dict[str, Any]) -> list[str]:
     problems = []
-    kwargs = _kwargs(meta)
+    kwargs = _field(meta, "policy_kwargs")
     act = kwargs.get("activation_fn")
     if act is None:
         activation, default = policy.default_activation, True
@@ -371,7 +332,7 @@ def _layers(path: Path, policy: _Policy, state: dict[str, Any]) -> list[tuple[An
 
 def _net_arch(policy: _Policy, meta: dict[str, Any]) -> list[int] | None:
     """The hidden widths ``policy_kwargs["net_arch"]`` asks for (``None``: not stated readably)."""
-    arch = _kwargs(meta).get("net_arch")
+    arch = _field(meta, "policy_kwargs").get("net_arch")
     if isinstance(arch, dict) and policy.head is not None:
         arch = arch.get("pi")
     if isinstance(arch, list) and all(isinstance(w, int) for w in arch):

@@ -1,17 +1,9 @@
-"""The differential self-check at load: the translated Network must compute what the file computes.
+"""The differential self-check: the translated Network must compute what the file's runtime computes.
 
-Every loader's translation is checked against the file's own runtime (onnxruntime / torch) on a few
-hundred inputs: uniform in the unit box (where the colon policies live), in a ten times wider box, near
-zero and at the unit box's corners, plus any points the caller knows matter (a property's box corners).
-A point passes when the runtime and the float64 Network differ by no more than twice the rounding bound
-of the deployed arithmetic at that point (``colonverify.rounding``, the same bound the verdicts rely on)
-plus 1e-9 relative. A larger gap is a translation bug, or arithmetic the rounding model does not cover;
-either way no verdict about that file could be trusted, so the model is refused. This is the backstop
-for every present and future translation mistake.
-
-The load-time points cannot know where a property looks: a construct mistranslated only for ``x0 < -20``
-passes them. ``check_on_property`` repeats the check on each property's own boxes (their centres,
-corners and uniform points) before any engine runs on it.
+On every point, runtime and Network may differ by at most ``SLACK`` times the deployed arithmetic's
+rounding bound (``colonverify.rounding``, the one the verdicts rely on) plus 1e-9 relative, or the model
+is refused: the backstop for every translation mistake. ``check_on_property`` repeats it on a property's
+own boxes, where the load-time points may never look. Points and cost: docs/formats.md.
 """
 
 from __future__ import annotations
@@ -35,7 +27,7 @@ SLACK = 2.0
 
 
 def probe_points(n_in: int, rng: np.random.Generator, extra: np.ndarray | None = None) -> np.ndarray:
-    """The inputs a model is checked on, rounded to float32 (what a float32 runtime receives)."""
+    """The unit box, a ten times wider box, near zero, the unit corners and ``extra``, float32-rounded."""
     k = POINTS // 4
     parts = [
         rng.uniform(0.0, 1.0, (2 * k, n_in)),

@@ -1,23 +1,9 @@
-"""TorchScript model files -> Network, by translating what the file computes.
+"""TorchScript model files -> Network, by translating the file's inlined graph through the affine tracer.
 
-A verdict must be about a closed artifact: a file whose bytes alone fix the computation. Of the PyTorch
-files, that is a TorchScript file (``torch.jit.save``, scripted or traced): its inlined graph is
-translated node by node through the shared symbolic tracer (``colonverify.loaders.affine``);
-``prim::If`` on constants (shape checks, ``self.training``) takes the branch the runtime takes.
-
-Two other kinds of ``.pt`` file are refused, each with the fix (``colonverify export``, which writes an
-ONNX file checked against the model, ``colonverify.loaders.export``):
-
-* a pickled ``nn.Module`` (``torch.save(model)``): what it computes lives in the Python code of its
-  classes, not in the file. It is recognised without being unpickled (``weights_only=True``).
-* a ``state_dict`` (a dict of tensors, optionally under ``"state_dict"``): it does not state the
-  activation between its layers.
-
-The operator rules (``_Ops``) are named after the aten operators. Constants stay torch tensors and are
-folded by torch itself, so they hold the values the runtime uses; operations on input-dependent tensors
-(``Sym``) go to the tracer. The network input is one sample ``(1, n)`` of the ``(N, n)`` batch the runtime
-receives; ``n`` is the width the model's first layer accepts. Every construct that cannot be translated
-exactly is reported at once, with where it is.
+Only TorchScript is a closed artifact among ``.pt`` files; a pickled module (recognised without
+unpickling) or a ``state_dict`` is refused with the fix, ``colonverify export`` (``loaders.export``).
+Rules (``_Ops``) are named after the aten operators; constants are folded by torch itself; the input is
+one sample ``(1, n)`` of the runtime's ``(N, n)`` batch. Every untranslatable construct is reported at once.
 """
 
 from __future__ import annotations
@@ -36,7 +22,7 @@ import numpy as np
 
 from colonverify.errors import ModelLoadError, UnsupportedLayerError
 from colonverify.loaders.affine import AffineTracer, Sym, TranslationError
-from colonverify.loaders.translation import Translation
+from colonverify.loaders.model import Translation
 from colonverify.rounding import UNIT_ROUNDOFF
 
 
@@ -44,6 +30,21 @@ def _torch() -> Any:
     import torch
 
     return torch
+
+
+def quiet_load(load: Callable[..., Any], data: bytes, **kwargs: Any) -> Any:
+    """``load(data, map_location="cpu", **kwargs)`` (``torch.load``, ``torch.jit.load``) without warnings."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # torch.jit's deprecation, "Detected pickle protocol 4", ...
+        return load(io.BytesIO(data), map_location="cpu", **kwargs)
+
+
+def script_module(data: bytes) -> Any:
+    """The TorchScript module ``data`` holds, or ``None`` when it is not a TorchScript file."""
+    try:
+        return quiet_load(_torch().jit.load, data)
+    except Exception:  # noqa: BLE001 -- not TorchScript
+        return None
 
 
 class _Unsupported(TranslationError):
@@ -144,12 +145,13 @@ def _dims(v: Any) -> list[int]:
 
 
 def _viewing(rule: Callable) -> Callable:
-    """Mark a rule whose result shares memory with its input (as torch's views do)."""
+    """A rule on an input-dependent tensor ``x`` whose result shares memory with it (as torch's views do)."""
 
     @functools.wraps(rule)
     def wrapped(self: _Ops, input: Any, *args: Any, **kwargs: Any) -> Any:
-        out = rule(self, input, *args, **kwargs)
-        self._view(out, input)
+        x = self._sym(input)
+        out = rule(self, x, *args, **kwargs)
+        self._view(out, x)
         return out
 
     return wrapped
@@ -245,19 +247,14 @@ class _Ops:
         if alpha != 1:
             raise _Unsupported("unsupported construct add/sub with alpha other than 1")
         _, (a, b) = self._promote(input, other)
-        if isinstance(a, Sym):
-            return self.tracer.add(a, b)
-        return self.tracer.add(b, a)
+        return self.tracer.add(a, b) if isinstance(a, Sym) else self.tracer.add(b, a)
 
     def sub(self, input: Any, other: Any, alpha: Any = 1) -> Sym:
         """``input - alpha * other``."""
         if alpha != 1:
             raise _Unsupported("unsupported construct add/sub with alpha other than 1")
         _, (a, b) = self._promote(input, other)
-        if isinstance(b, Sym):
-            b = self.tracer.neg(b)
-        else:
-            b = -b
+        b = self.tracer.neg(b) if isinstance(b, Sym) else -b
         return self.tracer.add(a, b) if isinstance(a, Sym) else self.tracer.add(b, a)
 
     def rsub(self, input: Any, other: Any, alpha: Any = 1) -> Sym:
@@ -302,9 +299,7 @@ class _Ops:
             return self.relu(input)
         return self.add(self.relu(self.sub(input, m)), m)
 
-    def clamp_min(self, input: Any, min: Any) -> Sym:
-        """``clamp(input, min=min)``."""
-        return self.clamp(input, min)
+    clamp_min = clamp
 
     def dropout(self, input: Any, p: Any = 0.5, train: Any = False) -> Any:
         """Identity when not training; training-mode dropout is random and refused."""
@@ -368,16 +363,15 @@ class _Ops:
         return self.tracer.reshape(input, input.shape) if isinstance(input, Sym) else input
 
     @_viewing
-    def reshape(self, input: Any, shape: Any) -> Sym:
+    def reshape(self, x: Sym, shape: Any) -> Sym:
         """Row-major reshape (one ``-1`` allowed)."""
-        return self.tracer.reshape(self._sym(input), _dims(shape))
+        return self.tracer.reshape(x, _dims(shape))
 
     view = reshape
 
     @_viewing
-    def flatten(self, input: Any, start_dim: Any = 0, end_dim: Any = -1) -> Sym:
+    def flatten(self, x: Sym, start_dim: Any = 0, end_dim: Any = -1) -> Sym:
         """Merge axes ``start_dim..end_dim``."""
-        x = self._sym(input)
         shape = list(x.shape)
         if not shape:
             return self.tracer.reshape(x, (1,))
@@ -387,9 +381,8 @@ class _Ops:
         return self.tracer.reshape(x, shape[:s] + [int(np.prod(shape[s : e + 1]))] + shape[e + 1 :])
 
     @_viewing
-    def unsqueeze(self, input: Any, dim: Any) -> Sym:
+    def unsqueeze(self, x: Sym, dim: Any) -> Sym:
         """Insert an axis of size 1."""
-        x = self._sym(input)
         shape = list(x.shape)
         d = _as_int(dim)
         d = d + len(shape) + 1 if d < 0 else d
@@ -398,47 +391,41 @@ class _Ops:
         return self.tracer.reshape(x, shape[:d] + [1] + shape[d:])
 
     @_viewing
-    def squeeze(self, input: Any, dim: Any = None) -> Sym:
+    def squeeze(self, x: Sym, dim: Any = None) -> Sym:
         """Remove axes of size 1 (all of them, or those in ``dim``)."""
-        x = self._sym(input)
         shape = list(x.shape)
         axes = range(len(shape)) if dim is None else [self.tracer._axis(x, d) for d in _dims(dim)]
         drop = {a for a in axes if shape[a] == 1}
         return self.tracer.reshape(x, [s for i, s in enumerate(shape) if i not in drop])
 
     @_viewing
-    def permute(self, input: Any, dims: Any) -> Sym:
+    def permute(self, x: Sym, dims: Any) -> Sym:
         """Permute the axes."""
-        x = self._sym(input)
         return self.tracer.transpose(x, [self.tracer._axis(x, d) for d in _dims(dims)])
 
     @_viewing
-    def transpose(self, input: Any, dim0: Any, dim1: Any) -> Sym:
+    def transpose(self, x: Sym, dim0: Any, dim1: Any) -> Sym:
         """Swap two axes."""
-        x = self._sym(input)
         perm = list(range(len(x.shape)))
         a, b = self.tracer._axis(x, _as_int(dim0)), self.tracer._axis(x, _as_int(dim1))
         perm[a], perm[b] = perm[b], perm[a]
         return self.tracer.transpose(x, perm)
 
     @_viewing
-    def t(self, input: Any) -> Sym:
+    def t(self, x: Sym) -> Sym:
         """Transpose of a rank <= 2 tensor."""
-        x = self._sym(input)
         if len(x.shape) > 2:
             raise TranslationError("t() expects a tensor of rank <= 2")
         return x if len(x.shape) < 2 else self.tracer.transpose(x, [1, 0])
 
     @_viewing
-    def numpy_T(self, input: Any) -> Sym:  # noqa: N802 -- the aten name of Tensor.T
+    def numpy_T(self, x: Sym) -> Sym:  # noqa: N802 -- the aten name of Tensor.T
         """All axes reversed (``Tensor.T``)."""
-        x = self._sym(input)
         return self.tracer.transpose(x, list(reversed(range(len(x.shape)))))
 
     @_viewing
-    def expand(self, input: Any, size: Any, implicit: Any = False) -> Sym:
+    def expand(self, x: Sym, size: Any, implicit: Any = False) -> Sym:
         """Broadcast to ``size`` (``-1`` keeps an axis)."""
-        x = self._sym(input)
         size = _dims(size)
         shape = list(x.shape)
         lead = len(size) - len(shape)
@@ -446,19 +433,18 @@ class _Ops:
         return self.tracer.expand(x, out)
 
     @_viewing
-    def select(self, input: Any, dim: Any, index: Any) -> Sym:
+    def select(self, x: Sym, dim: Any, index: Any) -> Sym:
         """``x.select(dim, index)``: the axis is removed."""
-        x = self._sym(input)
         axis = self.tracer._axis(x, _as_int(dim))
         out = self.tracer.take(x, np.array([_as_int(index)]), axis)
         return self.tracer.reshape(out, [s for i, s in enumerate(out.shape) if i != axis])
 
     @_viewing
-    def slice(self, input: Any, dim: Any = 0, start: Any = None, end: Any = None, step: Any = 1) -> Sym:
+    def slice(self, x: Sym, dim: Any = 0, start: Any = None, end: Any = None, step: Any = 1) -> Sym:
         """Python slicing along ``dim``."""
-        x = self._sym(input)
-        to = lambda v: None if v is None else _as_int(v)  # noqa: E731
-        return self.tracer.slice(x, _as_int(dim), to(start), to(end), _as_int(step))
+        axis = _as_int(dim)
+        lo, hi = (None if v is None else _as_int(v) for v in (start, end))
+        return self.tracer.slice(x, axis, lo, hi, _as_int(step))
 
     def _take(self, x: Sym, idx: Any, axis: int) -> Sym:
         torch = _torch()
@@ -489,15 +475,42 @@ class _Ops:
     concat = concatenate = cat
 
     @_viewing
-    def to(self, input: Any, dtype: Any) -> Sym:
+    def to(self, x: Sym, dtype: Any) -> Sym:
         """Conversion to another float dtype."""
-        x = self._sym(input)
         dtype = _np_dtype(dtype)
         return x if dtype == x.dtype else self.tracer.cast(x, dtype)
 
 
-class _Frontend(_Ops):
-    """The graph walker's state: values, liveness, aliasing and collected errors."""
+# ---- TorchScript ------------------------------------------------------------------------------
+
+_JIT_METADATA = {"aten::size", "aten::dim", "aten::numel", "prim::dtype", "prim::device", "aten::len"}
+_JIT_OPS = {"linear", "addmm", "matmul", "mm", "add", "sub", "rsub", "mul", "div", "neg", "relu", "clamp",
+            "clamp_min", "dropout", "feature_dropout", "alpha_dropout", "feature_alpha_dropout", "batch_norm",
+            "contiguous", "detach", "clone", "reshape", "view", "flatten", "unsqueeze", "squeeze", "permute",
+            "transpose", "t", "numpy_T", "expand", "select", "slice", "index", "cat", "concat",
+            "concatenate"}  # fmt: skip
+
+
+def _jit_fold_python(name: str, args: list[Any], kwargs: dict[str, Any]) -> tuple[bool, Any]:
+    """TorchScript builtins on lists/None/str that ``torch.ops`` cannot be called with from Python."""
+    torch = _torch()
+    simple: dict[str, Callable] = {
+        "__is__": operator.is_, "__isnot__": operator.is_not, "__not__": operator.not_, "len": len,
+        "__getitem__": operator.getitem, "__contains__": lambda a, b: b in a, "list": list,
+        "format": lambda fmt, *a: fmt.format(*a), "Bool": bool, "Int": int, "Float": float,
+        "__and__": operator.and_, "__or__": operator.or_, "eq": operator.eq, "ne": operator.ne,
+        "lt": operator.lt, "gt": operator.gt, "le": operator.le, "ge": operator.ge,
+    }  # fmt: skip
+    if name == "tensor":
+        dtype = kwargs.get("dtype", args[1] if len(args) > 1 else None)
+        return True, torch.tensor(args[0], dtype=None if dtype is None else _torch_dtype(dtype))
+    if name in simple and not any(isinstance(a, torch.Tensor) for a in args):
+        return True, simple[name](*args)
+    return False, None
+
+
+class _JitFrontend(_Ops):
+    """Translates the inlined TorchScript graph of a ``ScriptModule``: values, liveness, aliasing, errors."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -537,13 +550,13 @@ class _Frontend(_Ops):
             self._base[id(out)] = self._base.get(id(of), id(of))
             self._keep += [out, of]
 
-    def _inplace(self, key: Any, target: Any, result: Any, out_key: Any) -> None:
-        """Apply an in-place result: ``target`` (env key ``key``) now holds ``result``."""
+    def _inplace(self, key: Any, result: Any) -> None:
+        """Apply an in-place result: the tensor of env key ``key`` now holds ``result``."""
         old = self.env.get(key)
         if isinstance(old, Sym):
             base = self._base.get(id(old), id(old))
             for k, v in self.env.items():
-                if k in (key, out_key) or self.last_use.get(k, -1) <= self.pos:
+                if k == key or self.last_use.get(k, -1) <= self.pos:
                     continue
                 for leaf in _leaves(v):
                     # another name for the same tensor (``h.detach()``, ``nn.Identity``, ``.to(same dtype)``
@@ -553,8 +566,7 @@ class _Frontend(_Ops):
                             "unsupported construct in-place operation on a tensor whose view or alias is "
                             "used later"
                         )
-        if key is not None:
-            self.env[key] = result
+        self.env[key] = result
 
     # ---- errors ---------------------------------------------------------------------------------
     def _fail(self) -> None:
@@ -567,16 +579,13 @@ class _Frontend(_Ops):
             part = f"{text} ({where})" if where else text
             if part not in parts:
                 parts.append(part)
+        message = "; ".join(parts)
         if unsupported:
-            message = "unsupported constructs: " if len(parts) > 1 else "unsupported construct "
-        else:
-            message = ""
-        message += "; ".join(parts)
-        if unsupported:
-            message += (
-                "; supported: ReLU networks of Linear, BatchNorm1d (eval), Dropout (eval), Flatten and "
+            head = "unsupported constructs: " if len(parts) > 1 else "unsupported construct "
+            message = (
+                f"{head}{message}; supported: ReLU networks of Linear, BatchNorm1d (eval), Dropout (eval), "
+                "Flatten and affine tensor operations (or export the model to ONNX)"
             )
-            message += "affine tensor operations (or export the model to ONNX)"
         raise (UnsupportedLayerError if unsupported else ModelLoadError)(self.path, message)
 
     def _finish(self, out: Any, width: int) -> Translation:
@@ -597,39 +606,8 @@ class _Frontend(_Ops):
             raise ModelLoadError(self.path, f"output: {exc}") from None
         except ValueError as exc:
             raise ModelLoadError(self.path, str(exc)) from None
+        assert self.tracer.input_dtype is not None  # set by run() before the walk
         return Translation(net, rounding, [None, width], self.tracer.input_dtype)
-
-
-# ---- TorchScript ------------------------------------------------------------------------------
-
-_JIT_METADATA = {"aten::size", "aten::dim", "aten::numel", "prim::dtype", "prim::device", "aten::len"}
-_JIT_OPS = {"linear", "addmm", "matmul", "mm", "add", "sub", "rsub", "mul", "div", "neg", "relu", "clamp",
-            "clamp_min", "dropout", "feature_dropout", "alpha_dropout", "feature_alpha_dropout", "batch_norm",
-            "contiguous", "detach", "clone", "reshape", "view", "flatten", "unsqueeze", "squeeze", "permute",
-            "transpose", "t", "numpy_T", "expand", "select", "slice", "index", "cat", "concat",
-            "concatenate"}  # fmt: skip
-
-
-def _jit_fold_python(name: str, args: list[Any], kwargs: dict[str, Any]) -> tuple[bool, Any]:
-    """TorchScript builtins on lists/None/str that ``torch.ops`` cannot be called with from Python."""
-    torch = _torch()
-    simple: dict[str, Callable] = {
-        "__is__": operator.is_, "__isnot__": operator.is_not, "__not__": operator.not_, "len": len,
-        "__getitem__": operator.getitem, "__contains__": lambda a, b: b in a, "list": list,
-        "format": lambda fmt, *a: fmt.format(*a), "Bool": bool, "Int": int, "Float": float,
-        "__and__": operator.and_, "__or__": operator.or_, "eq": operator.eq, "ne": operator.ne,
-        "lt": operator.lt, "gt": operator.gt, "le": operator.le, "ge": operator.ge,
-    }  # fmt: skip
-    if name == "tensor":
-        dtype = kwargs.get("dtype", args[1] if len(args) > 1 else None)
-        return True, torch.tensor(args[0], dtype=None if dtype is None else _torch_dtype(dtype))
-    if name in simple and not any(isinstance(a, torch.Tensor) for a in args):
-        return True, simple[name](*args)
-    return False, None
-
-
-class _JitFrontend(_Frontend):
-    """Translates the inlined TorchScript graph of a ``ScriptModule``."""
 
     def run(self, module: Any, width: int, dtype: np.dtype) -> Translation:
         graph = module.inlined_graph
@@ -647,11 +625,8 @@ class _JitFrontend(_Frontend):
         return self._finish(outs[0] if len(outs) == 1 else outs, width)
 
     def _index_block(self, block: Any, pos: int) -> tuple[list[tuple], int]:
-        """Number the nodes depth first and record each value's last use (its position).
-
-        Returns ``[(node, pos, [(entries, block) per sub-block]), ...]``: the walk keeps the node
-        objects, so execution meets the same ones (Python wrappers of graph nodes are not stable).
-        """
+        """Number the nodes depth first and record each value's last use; ``[(node, pos, [(entries, block)
+        per sub-block]), ...]`` keeps the node objects (Python wrappers of graph nodes are not stable)."""
         entries = []
         for node in block.nodes():
             pos += 1
@@ -681,40 +656,38 @@ class _JitFrontend(_Frontend):
             self.pos = pos
             values = [self.env.get(v.unique(), POISON) for v in node.inputs()]
             kind = node.kind()
-            if kind.startswith("aten::") and _random_op(kind):
-                err = _Unsupported(f"unsupported construct random operator {kind} (a new draw on every call)")
-                self.errors.append((self._where(node), err))
-                for out in node.outputs():
-                    self.env[out.unique()] = POISON
-                continue
             if kind == "prim::If":
                 cond = values[0]
                 if isinstance(cond, (Sym, _Poison)):
-                    err = _Unsupported("unsupported construct control flow that depends on the input")
-                    self.errors.append((self._where(node), err))
+                    refused = _Unsupported("unsupported construct control flow that depends on the input")
+                    self.errors.append((self._where(node), refused))
                     self._fail()
                 sub, block = subs[0 if cond else 1]
                 self._run_block(sub)
                 for out, v in zip(node.outputs(), block.outputs()):
                     self.env[out.unique()] = self.env.get(v.unique(), POISON)
                 continue
-            if any(isinstance(v, _Poison) for v in _leaves(values)):
-                name = kind.removeprefix("aten::").rstrip("_")
-                known = name in _JIT_OPS or name in ("size", "dim", "numel", "to", "type_as")
-                if kind.startswith("aten::") and not known:  # list every unsupported operator at once
-                    self.errors.append((self._where(node), _Unsupported(f"unsupported construct {kind}")))
-                for out in node.outputs():
-                    self.env[out.unique()] = POISON
-                continue
+            poisoned = [POISON] * len(list(node.outputs()))
             try:
-                results = self._eval(node, kind, values)
+                if kind.startswith("aten::") and _random_op(kind):
+                    raise _Unsupported(
+                        f"unsupported construct random operator {kind} (a new draw on every call)"
+                    )
+                if any(isinstance(v, _Poison) for v in _leaves(values)):
+                    name = kind.removeprefix("aten::").rstrip("_")
+                    known = name in _JIT_OPS or name in ("size", "dim", "numel", "to", "type_as")
+                    if kind.startswith("aten::") and not known:  # list every unsupported operator at once
+                        raise _Unsupported(f"unsupported construct {kind}")
+                    results = poisoned
+                else:
+                    results = self._eval(node, kind, values)
             except TranslationError as exc:
                 self.errors.append((self._where(node), exc))
-                results = [POISON] * len(list(node.outputs()))
+                results = poisoned
             except Exception as exc:  # torch errors while folding constants
                 err = TranslationError(f"{kind}: {type(exc).__name__}: {str(exc).splitlines()[0]}")
                 self.errors.append((self._where(node), err))
-                results = [POISON] * len(list(node.outputs()))
+                results = poisoned
             for out, r in zip(node.outputs(), results):
                 self.env[out.unique()] = r
 
@@ -763,8 +736,7 @@ class _JitFrontend(_Frontend):
                 overload = getattr(getattr(torch.ops.aten, name), schema.overload_name or "default")
                 with torch.no_grad():
                     out = overload(*args, **kwargs)
-            outs = list(out) if len(list(node.outputs())) > 1 else [out]
-            return outs
+            return list(out) if len(list(node.outputs())) > 1 else [out]
         raise _Unsupported(f"unsupported construct {kind}")
 
     def _symbolic(self, node: Any, name: str, schema: Any, values: list[Any]) -> Any:
@@ -793,14 +765,12 @@ class _JitFrontend(_Frontend):
                 target = other.dtype if isinstance(other, torch.Tensor) else getattr(torch, other.dtype.name)
             result = x if target is None else self.to(x, target)
         elif base in _JIT_OPS:
-            n_args = len(values)
-            if base in ("dropout", "feature_dropout", "alpha_dropout", "feature_alpha_dropout"):
-                n_args = 3
-            result = getattr(self, base)(*values[:n_args])
+            dropout = base in ("dropout", "feature_dropout", "alpha_dropout", "feature_alpha_dropout")
+            result = getattr(self, base)(*values[: 3 if dropout else len(values)])
         else:
             raise _Unsupported(f"unsupported construct aten::{name}")
         if inplace:
-            self._inplace(next(iter(node.inputs())).unique(), x, result, None)
+            self._inplace(next(iter(node.inputs())).unique(), result)
         return result
 
 
@@ -835,11 +805,7 @@ _HOOK_DICTS = ("_forward_hooks", "_forward_pre_hooks")
 def _check_hooks(path: Path, module: Any) -> None:
     """Refuse forward hooks and ``__call__`` overrides: ``module(x)`` runs them outside ``forward``.
 
-    A hook may rewrite any layer's input or output, so what is translated (a TorchScript graph) or
-    exported (``colonverify export`` of a pickled module) would rest on state kept beside the model's
-    forward: a TorchScript root's hooks are run outside its graph (a submodule's are compiled into its
-    parent's graph and translated like the rest); a pickled module's hooks are pickled callables, and a
-    global hook is not in the file at all.
+    (A TorchScript submodule's hooks are compiled into its parent's graph and translated with it.)
     """
     torch = _torch()
     if isinstance(module, torch.jit.ScriptModule):
@@ -900,14 +866,6 @@ def _input_width(path: Path, module: Any, dtype: np.dtype) -> int:
     )
 
 
-def _translate_script(path: Path, module: Any) -> Translation:
-    """A TorchScript module: translate its inlined graph."""
-    _check_hooks(path, module)
-    dtype = _check_dtypes(path, module)
-    width = _input_width(path, module, dtype)
-    return _JitFrontend(path).run(module, width, dtype)
-
-
 def state_dict_of(obj: Any) -> dict[str, Any] | None:
     """The tensors of a ``state_dict`` (a dict of tensors by name, or a checkpoint with one under
     ``"state_dict"``), or ``None`` when ``obj`` is not one."""
@@ -939,40 +897,22 @@ def _export_fix(path: Path, activation: str | None = None) -> str:
     return command + (f" --activation {activation}" if activation else "")
 
 
-def not_closed_state_dict(path: Path) -> ModelLoadError:
-    """The refusal of a ``state_dict``: the file does not say what runs between its layers."""
-    return ModelLoadError(
-        path,
-        "a state_dict (weights by name) is not a closed artifact: it does not state the activation between "
-        "its layers, so no verdict can be about what it computes; export it with the activation the network "
-        f"uses, then check the ONNX file: {_export_fix(path, 'relu')}",
-    )
-
-
 def read_torch(path: str | Path, data: bytes | None = None) -> tuple[Translation, Any]:
     """Translate a TorchScript .pt/.pth file into a Network; also returns the module used for replay.
 
-    Only closed artifacts are read, files whose bytes alone fix the computation. A pickled ``nn.Module``
-    (``torch.save(module)``) is refused without unpickling it: what it computes lives in the Python code
-    of its classes, which a later import may change. A ``state_dict`` is refused: it does not state the
-    activation between its layers. Both refusals give the fix, ``colonverify export`` (to ONNX).
+    A pickled module or a ``state_dict`` is refused (without unpickling) with the fix, ``colonverify export``.
     """
     torch = _torch()
     path = Path(path)
     if data is None:
         data = path.read_bytes()
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # torch.jit is deprecated but TorchScript files are still common
-            script = torch.jit.load(io.BytesIO(data), map_location="cpu")
-    except Exception:
-        script = None
+    script = script_module(data)
     if script is not None:
-        return _translate_script(path, script), script
+        _check_hooks(path, script)
+        dtype = _check_dtypes(path, script)
+        return _JitFrontend(path).run(script, _input_width(path, script, dtype), dtype), script
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # "Detected pickle protocol 4" on a plain pickle
-            obj = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+        obj = quiet_load(torch.load, data, weights_only=True)
     except Exception as exc:
         classes = _pickled_classes(data, exc)
         if classes:
@@ -984,7 +924,12 @@ def read_torch(path: str | Path, data: bytes | None = None) -> tuple[Translation
             ) from None
         raise ModelLoadError(path, f"not a readable PyTorch file ({exc.__class__.__name__})") from None
     if state_dict_of(obj) is not None:
-        raise not_closed_state_dict(path)
+        raise ModelLoadError(
+            path,
+            "a state_dict (weights by name) is not a closed artifact: it does not state the activation "
+            "between its layers, so no verdict can be about what it computes; export it with the activation "
+            f"the network uses, then check the ONNX file: {_export_fix(path, 'relu')}",
+        )
     raise ModelLoadError(
         path,
         f"contains a {type(obj).__name__}, expected a TorchScript model (torch.jit.save; a pickled module or "

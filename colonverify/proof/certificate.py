@@ -1,26 +1,23 @@
 """A "holds" certificate: what an engine hands the independent checker, and its file format.
 
-A certificate is about one network (with the arithmetic it is deployed in) and one property, named by
-digests the checker computes itself (``checker.network_digest``, ``checker.property_digest``). Per
-property region it lists leaf boxes that must tile the region's box, and per leaf and unsafe polytope
-the proof that the polytope is empty there: non-negative weights ``lam`` over the polytope's rows (a
-row combination ``lam . (b - A y)`` the bound shows negative) and the lower ReLU slopes of every hidden
-layer (NaN: CROWN's adaptive slope). Any slopes in [0, 1] and any weights give a sound bound, so the
-checker trusts none of these numbers: it re-derives every bound from the network, the box and them.
-
-The file is a NumPy ``.npz`` (no pickles) with a JSON header; this module reads and writes it and
-imports nothing from colonverify, so it belongs to the checker's small trusted base.
+Bound to a network and a property by digests the checker computes itself. Per region: leaf boxes that
+must tile its box and, per leaf and unsafe polytope, row weights ``lam >= 0`` and lower ReLU slopes
+(NaN: CROWN's adaptive one). Any weights and slopes in [0, 1] are sound, so the checker trusts none of
+these numbers. A NumPy ``.npz`` (no pickles) with a JSON header; imports nothing from colonverify.
 """
 
 from __future__ import annotations
 
+import builtins
 import io
 import json
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.lib.npyio import NpzFile
 
 FORMAT = "colonverify-certificate/1"
 """The header's ``format``: files of another format are refused."""
@@ -35,9 +32,8 @@ class RegionProof:
     """Leaves covering one property region, for all its unsafe polytopes or for those in ``polys``.
 
     A leaf is a box ``lo``/``hi`` (L, n) and, with ``sign``, a phase per hidden neuron (per hidden layer
-    (L, n_k): +1 ``z >= 0``, -1 ``z <= 0``, 0 free); its domain is the inputs of the box with those
-    phases. Per polytope: ``lam`` (L, k_p), per hidden layer the lower slopes ``alpha`` (L, n_k; NaN:
-    CROWN's adaptive slope) and, with phases, the multipliers ``beta`` (L, n_k) of the phase constraints.
+    (L, n_k): +1 ``z >= 0``, -1 ``z <= 0``, 0 free). Per polytope: ``lam`` (L, k_p), per hidden layer the
+    lower slopes ``alpha`` (L, n_k; NaN: adaptive) and, with phases, the multipliers ``beta`` (L, n_k).
     """
 
     lo: np.ndarray
@@ -51,9 +47,8 @@ class RegionProof:
     sign: tuple[np.ndarray, ...] | None = None
     beta: tuple[tuple[np.ndarray, ...], ...] | None = None
     rows: tuple[tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]], ...] | None = None
-    """Optimised bounds of hidden neurons shared by every leaf: per hidden layer ``k`` the neurons
-    (R,), the sides (R,: +1 an upper bound, -1 a lower one) and per layer before ``k`` the lower slopes
-    (R, n_i) with which the checker re-derives each (any slopes give a sound bound)."""
+    """Optimised hidden bounds shared by every leaf: per hidden layer ``k`` the neurons (R,), the sides
+    (R,: +1 upper, -1 lower) and per layer before ``k`` the lower slopes (R, n_i) to re-derive them."""
 
     @property
     def n_leaves(self) -> int:
@@ -70,17 +65,16 @@ class Certificate:
     engine: str
     regions: tuple[RegionProof, ...]
     model_sha256: str = ""
-    """SHA-256 of the model file's bytes the network was read from (informational: the checker binds
-    the proof to the network's digest, which the file's translation must reproduce)."""
+    """SHA-256 of the model file (informational: the checker binds the proof to the network's digest)."""
 
-    @property
+    @builtins.property  # the field ``property`` shadows the builtin here
     def n_leaves(self) -> int:
         """Leaves over all regions."""
         return sum(r.n_leaves for r in self.regions)
 
     def to_bytes(self) -> bytes:
         """The certificate as the bytes of one compressed ``.npz`` file."""
-        arrays: dict[str, np.ndarray] = {}
+        arrays: dict[str, Any] = {}
         shape = []
         for i, r in enumerate(self.regions):
             arrays[f"r{i}_lo"], arrays[f"r{i}_hi"] = r.lo, r.hi
@@ -93,10 +87,8 @@ class Certificate:
             for k, sg in enumerate(r.sign or ()):
                 arrays[f"r{i}_s{k}"] = sg.astype(np.int8)
             for k, (neurons, sides, slopes) in enumerate(r.rows or ()):
-                arrays[f"r{i}_rn{k}"], arrays[f"r{i}_rs{k}"] = (
-                    neurons.astype(np.int64),
-                    sides.astype(np.float64),
-                )
+                arrays[f"r{i}_rn{k}"] = neurons.astype(np.int64)
+                arrays[f"r{i}_rs{k}"] = sides.astype(np.float64)
                 for j, a in enumerate(slopes):
                     arrays[f"r{i}_ra{k}_{j}"] = a.astype(np.float64)
             shape.append({
@@ -122,39 +114,7 @@ class Certificate:
         """Read a certificate file; raises ``CertificateError`` naming what is wrong."""
         try:
             with np.load(path, allow_pickle=False) as z:
-                header = json.loads(bytes(z["header"]).decode())
-                if not isinstance(header, dict) or header.get("format") != FORMAT:
-                    raise CertificateError(f"not a {FORMAT} file")
-                regions = []
-                for i, info in enumerate(header["regions"]):
-                    n_polys, n_hidden = int(info["polys"]), int(info["hidden"])
-
-                    def per_poly(tag: str, i: int = i, n_polys: int = n_polys, n_hidden: int = n_hidden):
-                        arr = lambda key: np.asarray(z[key], dtype=np.float64)  # noqa: E731
-                        return tuple(
-                            tuple(arr(f"r{i}_p{p}_{tag}{k}") for k in range(n_hidden)) for p in range(n_polys)
-                        )
-
-                    lam = tuple(np.asarray(z[f"r{i}_p{p}_lam"], dtype=np.float64) for p in range(n_polys))
-                    phases = bool(info["phases"])
-                    sign = tuple(np.asarray(z[f"r{i}_s{k}"], dtype=np.int8) for k in range(n_hidden * phases))
-                    regions.append(
-                        RegionProof(
-                            np.asarray(z[f"r{i}_lo"], dtype=np.float64),
-                            np.asarray(z[f"r{i}_hi"], dtype=np.float64),
-                            lam,
-                            per_poly("a"),
-                            int(info["region"]),
-                            None if info["of"] is None else tuple(int(p) for p in info["of"]),
-                            sign if phases else None,
-                            per_poly("b") if phases else None,
-                            _rows(z, i, n_hidden) if info.get("rows") else None,
-                        )  # fmt: skip
-                    )
-                return Certificate(
-                    str(header["network"]), str(header["property"]), str(header["engine"]),
-                    tuple(regions), str(header.get("model_sha256", "")),
-                )  # fmt: skip
+                return _read(z)
         except CertificateError:
             raise
         except (zipfile.BadZipFile, EOFError):
@@ -168,13 +128,48 @@ class Certificate:
             raise CertificateError(f"not a readable certificate ({type(e).__name__}: {why})") from None
 
 
-def _rows(z: np.lib.npyio.NpzFile, i: int, n_hidden: int) -> tuple:
+def _read(z: NpzFile) -> Certificate:
+    """The certificate in an open ``.npz`` archive."""
+    header = json.loads(bytes(z["header"]).decode())
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise CertificateError(f"not a {FORMAT} file")
+    regions = []
+    for i, info in enumerate(header["regions"]):
+        n_polys, n_hidden = int(info["polys"]), int(info["hidden"])
+        lam = tuple(_floats(z, f"r{i}_p{p}_lam") for p in range(n_polys))
+        phases = bool(info["phases"])
+        sign = tuple(np.asarray(z[f"r{i}_s{k}"], dtype=np.int8) for k in range(n_hidden * phases))
+        proof = RegionProof(
+            _floats(z, f"r{i}_lo"), _floats(z, f"r{i}_hi"), lam, _per_poly(z, i, "a", n_polys, n_hidden),
+            int(info["region"]), None if info["of"] is None else tuple(int(p) for p in info["of"]),
+            sign if phases else None, _per_poly(z, i, "b", n_polys, n_hidden) if phases else None,
+            _rows(z, i, n_hidden) if info.get("rows") else None,
+        )  # fmt: skip
+        regions.append(proof)
+    return Certificate(
+        str(header["network"]), str(header["property"]), str(header["engine"]),
+        tuple(regions), str(header.get("model_sha256", "")),
+    )  # fmt: skip
+
+
+def _floats(z: NpzFile, key: str) -> np.ndarray:
+    return np.asarray(z[key], dtype=np.float64)
+
+
+def _per_poly(
+    z: NpzFile, i: int, tag: str, n_polys: int, n_hidden: int
+) -> tuple[tuple[np.ndarray, ...], ...]:
+    """Region ``i``'s arrays ``tag`` (``a``: slopes, ``b``: multipliers) per polytope and hidden layer."""
+    return tuple(tuple(_floats(z, f"r{i}_p{p}_{tag}{k}") for k in range(n_hidden)) for p in range(n_polys))
+
+
+def _rows(z: NpzFile, i: int, n_hidden: int) -> tuple:
     """Region ``i``'s optimised hidden rows per hidden layer: neurons, sides, slopes of the layers before."""
     return tuple(
         (
             np.asarray(z[f"r{i}_rn{k}"], dtype=np.int64),
-            np.asarray(z[f"r{i}_rs{k}"], dtype=np.float64),
-            tuple(np.asarray(z[f"r{i}_ra{k}_{j}"], dtype=np.float64) for j in range(k)),
+            _floats(z, f"r{i}_rs{k}"),
+            tuple(_floats(z, f"r{i}_ra{k}_{j}") for j in range(k)),
         )  # fmt: skip
         for k in range(n_hidden)
     )

@@ -1,27 +1,16 @@
 """The independent checker: a "holds" stands only if this module accepts its certificate.
 
-It re-derives everything from the network's weights, the deployed arithmetic's description, the
-property and the certificate, and trusts no number an engine computed. It imports nothing from the rest
-of colonverify (only NumPy and the certificate's file format), so a wrong "holds" needs a bug here, in
-the few hundred lines of this package, or in the model file's translation.
+It re-derives everything from the weights, the deployed arithmetic's description, the property and the
+certificate, and imports nothing from the rest of colonverify. Per region of the property:
 
-What it checks, per region of the property:
-
-1. **Coverage.** The leaf boxes tile the region's box: the checker rebuilds the bisection tree, each
-   node split at the midpoint of one input, every leaf inside one child and both children non-empty,
-   down to nodes that are exactly one leaf.
-2. **Each leaf's bound.** Per unsafe polytope ``{y : A y <= b}``, with the certificate's weights
-   ``lam >= 0``: an upper bound of ``lam . (b - A f(x))`` over the leaf by backward substitution
-   (CROWN: the chord above each unstable ReLU, the certificate's slope in [0, 1] below), on hidden
-   bounds the checker computes itself (interval propagation, then CROWN for the rows it leaves
-   unstable). Every matrix product carries Higham's bound ``gamma_n |A| |B|`` on its own float64
-   rounding, times a bound on the magnitude of what it multiplies, so each bound is proved over the
-   reals, whatever order BLAS sums in.
-3. **The deployed arithmetic.** The runtime's float32 (or float64) error on the leaf, by the forward
-   error bound ``e_out <= |W|_chain e_in + gamma (|W|_chain m_in + |b|_chain) + tiny`` over the chain
-   the model file evaluates per layer; a leaf where a value may overflow is rejected.
-4. ``bound + |lam A| e_out < 0`` on every leaf and polytope: no input of the region is unsafe for the
-   deployed model.
+1. **Coverage.** The leaves tile the region's box (the bisection / phase-split tree is rebuilt).
+2. **Each leaf's bound.** Per unsafe polytope ``{y : A y <= b}``: an upper bound of ``lam . (b - A f(x))``
+   by backward substitution with the certificate's weights and slopes, on hidden bounds the checker
+   computes itself. Every product carries Higham's ``gamma_n |A| |B|`` on its own float64 rounding, so
+   each bound holds over the reals whatever order BLAS sums in.
+3. **The deployed arithmetic.** The runtime's error on the leaf by the forward error bound
+   (``colonverify.rounding``); a leaf where a value may overflow is rejected.
+4. ``bound + |lam A| e_out < 0`` on every leaf and polytope.
 """
 
 from __future__ import annotations
@@ -224,10 +213,9 @@ def _row_interval(
     cb = c @ b
     up = (np.maximum(v, 0.0) * h_hi + np.minimum(v, 0.0) * h_lo).sum(axis=1) + cb + const
     hmag = np.maximum(np.abs(h_lo), np.abs(h_hi))
-    err = _gamma(W.shape[0]) * ((np.abs(c) @ np.abs(W)) * hmag).sum(axis=1) + _gamma(b.size) * (
-        np.abs(c) @ np.abs(b)
-    )
-    err = err + _gamma(2 * W.shape[1]) * (np.abs(v) * hmag).sum(axis=1) + (np.abs(c) * fresh).sum(axis=1)
+    abs_c = np.abs(c)
+    err = _gamma(W.shape[0]) * ((abs_c @ np.abs(W)) * hmag).sum(axis=1) + _gamma(b.size) * (abs_c @ np.abs(b))
+    err = err + _gamma(2 * W.shape[1]) * (np.abs(v) * hmag).sum(axis=1) + (abs_c * fresh).sum(axis=1)
     return up + err * (1 + 1e-6) + 8 * U * (np.abs(up) + np.abs(cb) + np.abs(const)) + 1e-300
 
 
@@ -242,8 +230,7 @@ def _concretise(A: np.ndarray, c: np.ndarray, lo: np.ndarray, hi: np.ndarray) ->
 
 
 class _Symbolic:
-    """Forward symbolic intervals (Neurify's): per box, linear functions ``L(x) <= z <= U(x)`` of the
-    input, as coefficients (n, B, n_in) (neuron-major: one matrix product per layer for all boxes) and
+    """Forward symbolic intervals: per box ``L(x) <= z <= U(x)``, coefficients (n, B, n_in) and
     constants (B, n) that already hold their rounding."""
 
     def __init__(self, W: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
@@ -476,9 +463,9 @@ def _coverage(
             stack.append((n_lo, n_hi, child, idx[s_idx[:, j] == phase]))
 
 
-def _check_region(layers: Layers, deployed: Any, lo_r, hi_r, polys, proof: RegionProof) -> float:
+def _check_region(layers: Layers, deployed: Any, n_in: int, polys: list, proof: RegionProof) -> float:
     """The largest proved deployed bound over a proof's leaves (raises ``Rejected`` if one is >= 0)."""
-    n_in, hidden = lo_r.size, [W.shape[0] for W, _ in layers[:-1]]
+    hidden = [W.shape[0] for W, _ in layers[:-1]]
     L = proof.n_leaves
     if proof.lo.shape != (L, n_in) or proof.hi.shape != (L, n_in) or L == 0:
         raise Rejected(f"leaf boxes must be (leaves, {n_in}) arrays")
@@ -570,6 +557,7 @@ def _leaf_bounds(
         for r, e in zip(base, total)
     ]
     W_L, b_L = layers[-1]
+    top = len(layers) - 1
     h_lo, h_hi = (
         (np.maximum(wide[-1].zl, 0.0), wide[-1].amag) if wide else (_down(lo - fresh[0]), _up(hi + fresh[0]))
     )
@@ -581,17 +569,16 @@ def _leaf_bounds(
         relax = [r.with_slopes(a[idx]) for r, a in zip(wide, alphas)]
         c = -(lam @ A)  # the row: lam . (b - A y) = c . y + lam . b
         const = lam @ b
+        row, row_const = c[:, None, :], const[:, None]
         slack = _gamma(A.shape[0]) * ((lam @ np.abs(A)) * ymag).sum(axis=1)
         slack += _gamma(A.shape[0]) * (lam @ np.abs(b)) + 4 * U * np.abs(const)
-        ub = _upper(layers, len(layers) - 1, c[:, None, :], const[:, None], relax, lo, hi, fresh)[:, 0]
+        ub = _upper(layers, top, row, row_const, relax, lo, hi, fresh)[:, 0]
         ub = np.minimum(ub, _row_interval(W_L, b_L, c, const, h_lo, h_hi, fresh[-1]))
         exact = [r.with_slopes(a[idx]) for r, a in zip(base, alphas)]
         beta = None if sign is None or proof.beta is None else [
             sg * bt[idx] for sg, bt in zip(sign, proof.beta[p])
         ]  # fmt: skip
-        ub_exact = _upper(layers, len(layers) - 1, c[:, None, :], const[:, None], exact, lo, hi, None, beta)[
-            :, 0
-        ]
+        ub_exact = _upper(layers, top, row, row_const, exact, lo, hi, None, beta)[:, 0]
         e_lo, e_hi = (np.maximum(base[-1].zl, 0.0), base[-1].amag) if base else (lo, hi)
         zero = np.zeros_like(fresh[-1])
         ub_exact = np.minimum(ub_exact, _row_interval(W_L, b_L, c, const, e_lo, e_hi, zero))
@@ -623,14 +610,13 @@ def check_certificate(
             r = proof.region if proof.region >= 0 else i
             if r >= len(regions):
                 raise Rejected(f"a proof names region {r}; the property has {len(regions)}")
-            lo, hi, all_polys = regions[r]
+            lo, _, all_polys = regions[r]
             which = list(range(len(all_polys))) if proof.polys is None else list(proof.polys)
             if any(not 0 <= p < len(all_polys) for p in which) or len(set(which)) != len(which):
                 raise Rejected(f"a proof names unsafe sets {which} of region {r}, which has {len(all_polys)}")
             polys = [(np.asarray(all_polys[p][0], float), np.asarray(all_polys[p][1], float)) for p in which]
             with np.errstate(over="ignore", invalid="ignore"):
-                lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-                worst = max(worst, _check_region(layers, deployed, lo, hi, polys, proof))
+                worst = max(worst, _check_region(layers, deployed, np.asarray(lo, float).size, polys, proof))
             covered[r] |= set(which)
             signs = np.zeros((proof.n_leaves, n_hidden), dtype=np.int8)
             if proof.sign:

@@ -10,17 +10,13 @@ from colonverify.errors import PropertyParseError
 from colonverify.observation import SIDES
 from colonverify.properties.actions import presentation_key
 from colonverify.properties.property import Box, HalfSpaces, Property, Region
+from colonverify.properties.toml import read_toml
+from colonverify.properties.vnnlib import read_vnnlib
 
 __all__ = [
-    "Box",
-    "HalfSpaces",
-    "Property",
-    "Region",
-    "default_property_paths",
-    "load_properties",
-    "load_property",
+    "Box", "HalfSpaces", "Property", "Region", "default_property_paths", "load_properties", "load_property",
     "check_fits",
-]
+]  # fmt: skip
 
 PROPERTY_SUFFIXES = (".vnnlib", ".vnnlib.gz", ".toml")
 
@@ -39,12 +35,8 @@ def load_property(path: str | os.PathLike[str]) -> Property:
         raise PropertyParseError(path, "no such property file" if not path.exists() else "not a file")
     suffix = property_suffix(path)
     if suffix in (".vnnlib", ".vnnlib.gz"):
-        from colonverify.properties.vnnlib import read_vnnlib
-
         return read_vnnlib(path)
     if suffix == ".toml":
-        from colonverify.properties.toml import read_toml
-
         return read_toml(path)
     raise PropertyParseError(
         path, f"unknown property format {path.suffix!r} (expected .vnnlib, .vnnlib.gz or .toml)"
@@ -61,13 +53,11 @@ def property_suffix(path: Path) -> str:
 
 
 SHIPPED_GRIDS = {16: ".", 64: "grid8"}
-"""Network input size -> folder of ``data/properties`` holding the four colon properties for it: the
-4x4 observation's at the top, the 8x8 one's in ``grid8/`` (``colonverify.properties.grid`` makes both)."""
+"""Network input size -> folder of ``data/properties`` holding the four colon properties for it."""
 
 
 def default_property_paths(n_inputs: int = 16, model: str | Path | None = None) -> list[Path]:
-    """The four shipped colon safety properties (VNN-LIB form) for a network with ``n_inputs`` inputs
-    (16: the 4x4 observation, 64: 8x8), usable from any directory.
+    """The four shipped colon safety properties (VNN-LIB form) for a network with ``n_inputs`` inputs.
 
     Raises:
         PropertyParseError: no properties are shipped for that input size (naming ``model``).
@@ -86,11 +76,8 @@ def default_property_paths(n_inputs: int = 16, model: str | Path | None = None) 
 def load_properties(
     paths: list[Path] | None, n_inputs: int = 16, model: str | Path | None = None
 ) -> list[tuple[Path, Property]]:
-    """Read property files; a folder means its ``*.vnnlib``/``*.toml`` files; default: the shipped four
-    for a network with ``n_inputs`` inputs (``default_property_paths``).
-
-    Inside a folder, files with identical content (the same property in both formats) are read once.
-    """
+    """Read property files; a folder means its ``*.vnnlib``/``*.toml`` files (the same property in both
+    formats read once); default: the shipped four for a network with ``n_inputs`` inputs."""
     if not paths:
         paths = default_property_paths(n_inputs, model)
     loaded: list[tuple[Path, Property]] = []
@@ -107,7 +94,7 @@ def load_properties(
             raise PropertyParseError(p, "folder holds no .vnnlib or .toml property files")
         seen: set[str] = set()
         in_folder = []
-        for q in found:  # a property shipped in both formats is read once
+        for q in found:
             prop = load_property(q)
             if prop.fingerprint() not in seen:
                 seen.add(prop.fingerprint())
@@ -122,23 +109,16 @@ def _shipped_root() -> Path:
 
 
 def is_shipped(source: str | Path | None) -> bool:
-    """Whether a property was read from the shipped defaults (``default_property_paths``: the user gave none).
-
-    Links are not followed: a path the user typed that leads there through a link (the repository's
-    ``properties/``) is the user's file, named as typed.
-    """
+    """Whether a property was read from the shipped defaults (links not followed: a path the user typed
+    through the repository's ``properties/`` link is the user's file)."""
     if source is None:
         return False
     return Path(os.path.abspath(source)).is_relative_to(_shipped_root())
 
 
 def check_fits(prop: Property, n_inputs: int, n_outputs: int, model: str | Path | None = None) -> None:
-    """Raise PropertyParseError if the property's variable counts differ from the network's.
-
-    For a shipped default property (the user gave none) the error is about ``model`` (when given): what
-    the model has and what the default colon properties need, with ``-p`` as the way out; a file inside
-    the package is not what the user has to fix.
-    """
+    """Raise PropertyParseError if the property's variable counts differ from the network's (about
+    ``model``, with ``-p`` as the way out, for a shipped default property: not the user's file to fix)."""
     if (prop.n_inputs, prop.n_outputs) != (n_inputs, n_outputs):
         if model is not None and is_shipped(prop.source):
             has = [f"{n_inputs} inputs"] if prop.n_inputs != n_inputs else []

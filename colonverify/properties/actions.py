@@ -44,16 +44,11 @@ def action_index(name: str | int, n_outputs: int = len(ACTION_NAMES)) -> int:
 
 def picks_action(action: int, n_outputs: int) -> HalfSpaces:
     """Outputs for which ``argmax`` may choose ``action``: ``y_j - y_action <= 0`` for all ``j != action``."""
-    rows = []
-    for j in range(n_outputs):
-        if j == action:
-            continue
-        row = np.zeros(n_outputs)
-        row[j] = 1.0
-        row[action] = -1.0
-        rows.append(row)
-    A = np.array(rows).reshape(len(rows), n_outputs)
-    return HalfSpaces(A, np.zeros(len(rows)))
+    others = [j for j in range(n_outputs) if j != action]
+    A = np.zeros((len(others), n_outputs))
+    A[np.arange(len(others)), others] = 1.0
+    A[:, action] = -1.0
+    return HalfSpaces(A, np.zeros(len(others)))
 
 
 def forbidden_action_indices(prop: Property) -> tuple[int, ...]:

@@ -1,10 +1,8 @@
 """The four colon safety properties Θ for an n x n observation grid, and their files.
 
-Θ_side (Corsi, Marzari, Pore et al., IROS 2023): when one side of the image is bright (that row or
-column in [0.8, 1], every other cell in [0, 0.6]) the wall is close on that side, and the policy must
-never pick the action that steers towards it. ``colon_properties(4)`` are the shipped
-``properties/theta_*`` files, ``colon_properties(8)`` those of ``properties/grid8/``; ``property_files``
-writes the text of both formats, so the shipped files can be regenerated and are tested against it.
+Θ_side (Corsi, Marzari, Pore et al., IROS 2023): when one side of the image is bright the wall is close
+there, and the policy must never steer towards it. ``property_files(4)`` and ``(8)`` are the shipped
+files' text (tested against them).
 """
 
 from __future__ import annotations
@@ -13,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 
-from colonverify.observation import ACTION_NAMES, column_cells, row_cells
+from colonverify.atomic import write_atomic
+from colonverify.observation import ACTION_NAMES, SIDES, column_cells, row_cells
 from colonverify.properties.actions import picks_action
 from colonverify.properties.property import Box, Property, Region
+from colonverify.properties.vnnlib import format_vnnlib
 
-SIDES: tuple[str, ...] = ("up", "down", "left", "right")
-"""The four sides, in the order of the shipped properties (``default_property_paths``)."""
 BRIGHT = (0.8, 1.0)
 """Range of the cells of the bright side."""
 OTHER = (0.0, 0.6)
@@ -72,8 +70,6 @@ def _toml_text(side: str, n: int) -> str:
 
 
 def _vnnlib_text(side: str, n: int) -> str:
-    from colonverify.properties.vnnlib import format_vnnlib
-
     header = [
         f"; Colon safety property theta_{side} (Corsi, Marzari, Pore et al., IROS 2023), VNN-LIB form.",
         f"; Input X_i = brightness of grid cell i ({n}x{n}, row-major, X_0 top-left). Outputs Y_0..Y_4 = "
@@ -95,8 +91,6 @@ def property_files(n: int) -> dict[str, str]:
 
 def write_property_files(n: int, folder: str | Path) -> list[Path]:
     """Write ``property_files(n)`` into ``folder`` (created); returns the paths written."""
-    from colonverify.atomic import write_atomic
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     written = []

@@ -1,12 +1,8 @@
 """The one property representation: where the network must never map inputs to.
 
-A ``Property`` is a disjunction of ``Region``s. A region is an input ``Box`` together with a disjunction
-of output polytopes ``{y : A y <= b}`` (``HalfSpaces``) that are UNSAFE. The property is violated (SAT,
-VNN-LIB's convention) iff some region has an input ``x`` in its box whose output ``y = f(x)`` lies in one
-of its unsafe polytopes. This is nnenum's normal form "list of (box, [(mat, rhs), ...])"; VNN-LIB and the
-friendly TOML format both parse into it, and every engine consumes only it. Its geometry lives here too:
-``Property.margin`` (how deep a pair violates) and ``region_weights`` (each region's share of the
-precondition volume, used by the split engine's and the violation rates' bookkeeping).
+A ``Property`` is a disjunction of ``Region``s, each an input ``Box`` with a disjunction of UNSAFE output
+polytopes ``{y : A y <= b}`` (``HalfSpaces``): nnenum's normal form, which VNN-LIB and TOML parse into.
+It is violated (SAT) iff some region maps an input of its box into one of its unsafe polytopes.
 """
 
 from __future__ import annotations
@@ -17,15 +13,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from colonverify.network import FloatArray
+from colonverify.network import FloatArray, frozen_array
 
 
-def _frozen(a: npt.ArrayLike, ndim: int) -> FloatArray:
-    arr = np.array(a, dtype=np.float64, copy=True) + 0.0  # + 0.0 turns -0.0 into 0.0 (stable hashes)
-    if ndim == 2 and arr.size == 0:
-        arr = arr.reshape(0, arr.shape[1] if arr.ndim == 2 else 0)
-    arr.setflags(write=False)
-    return arr
+def _frozen(a: npt.ArrayLike) -> FloatArray:
+    return frozen_array(np.asarray(a, dtype=np.float64) + 0.0)  # + 0.0 turns -0.0 into 0.0 (stable hashes)
 
 
 @dataclass(frozen=True, eq=False)
@@ -36,7 +28,7 @@ class Box:
     hi: FloatArray
 
     def __post_init__(self) -> None:
-        lo, hi = _frozen(self.lo, 1), _frozen(self.hi, 1)
+        lo, hi = _frozen(self.lo), _frozen(self.hi)
         if lo.shape != hi.shape or lo.ndim != 1:
             raise ValueError(f"Box bounds must be two vectors of one length, got {lo.shape} and {hi.shape}")
         if np.any(~np.isfinite(lo)) or np.any(~np.isfinite(hi)):
@@ -55,11 +47,6 @@ class Box:
     def center(self) -> FloatArray:
         """Midpoint of the box."""
         return (self.lo + self.hi) / 2
-
-    @property
-    def volume(self) -> float:
-        """Product of the side lengths (0 for a degenerate box)."""
-        return float(np.prod(self.hi - self.lo))
 
     def contains(self, x: npt.ArrayLike, tol: float = 0.0) -> bool:
         """Whether ``x`` lies in the box, up to ``tol``."""
@@ -83,14 +70,11 @@ class HalfSpaces:
     b: FloatArray
 
     def __post_init__(self) -> None:
-        A = np.array(self.A, dtype=np.float64, copy=True) + 0.0
-        b = np.array(self.b, dtype=np.float64, copy=True).reshape(-1) + 0.0
+        A, b = _frozen(self.A), _frozen(np.asarray(self.b, dtype=np.float64).reshape(-1))
         if A.ndim != 2 or A.shape[0] != b.shape[0]:
             raise ValueError(f"HalfSpaces needs A (k,m) and b (k,), got {A.shape} and {b.shape}")
         if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
             raise ValueError("HalfSpaces coefficients must be finite")
-        A.setflags(write=False)
-        b.setflags(write=False)
         object.__setattr__(self, "A", A)
         object.__setattr__(self, "b", b)
 
@@ -196,11 +180,8 @@ class Property:
 
 
 def region_weights(prop: Property) -> list[float]:
-    """Each region's share of the precondition volume (over its non-degenerate inputs).
-
-    Computed from log-volumes: a product of hundreds of widths (784 pixels of an image) underflows to 0
-    in floating point, while the shares stay well defined.
-    """
+    """Each region's share of the precondition volume (over its non-degenerate inputs), from log-volumes
+    (a product of hundreds of widths would underflow)."""
     logs = []
     for r in prop.regions:
         w = r.box.hi - r.box.lo

@@ -1,21 +1,8 @@
 """The friendly TOML property format: a box precondition over named image cells plus forbidden actions.
 
-Example (``properties/theta_up.toml``)::
-
-    name = "theta_up"
-    description = "Top row bright: the wall is close above, never steer up"
-    default = [0.0, 0.6]        # range of every cell not named below
-    forbidden = "up"            # or ["up", "left"], "a1", 1
-
-    [rows]                      # image rows, 0 = top
-    0 = [0.8, 1.0]
-
-Other tables: ``[columns]`` (0 = left), ``[cells]`` (``x5 = [lo, hi]`` or ``"5" = ...``). Later tables
-override earlier ones in the order default < rows < columns < cells. Optional ``grid = n`` (an n x n
-image: ``grid = 8`` gives cells ``x0..x63``, rows and columns ``0..7``) or ``grid = [rows, cols]``
-(default 4x4), and ``outputs`` (default 5); ``properties/grid8/`` holds the 8x8 properties. The property
-is violated iff some input in the box makes the policy pick a forbidden action; the rule itself lives in
-``colonverify.properties.actions``.
+Keys: ``name``, ``description``, ``default = [lo, hi]``, ``forbidden``, ``grid`` (n or [rows, cols],
+default 4x4), ``outputs`` (default 5), and tables ``[rows]`` < ``[columns]`` < ``[cells]``, later ones
+overriding earlier ones (docs/formats.md). The forbidden-action rule lives in ``properties.actions``.
 """
 
 from __future__ import annotations
@@ -27,7 +14,7 @@ import numpy as np
 import tomllib
 
 from colonverify.errors import PropertyParseError
-from colonverify.observation import ACTION_NAMES, GRID_COLS, GRID_ROWS
+from colonverify.observation import ACTION_NAMES, GRID
 from colonverify.properties.actions import action_index, picks_action
 from colonverify.properties.property import Box, Property, Region
 from colonverify.properties.vnnlib import MAX_ABS_CONSTANT
@@ -37,12 +24,16 @@ MAX_OUTPUTS = 10_000
 _KNOWN_KEYS = {"name", "description", "default", "forbidden", "grid", "outputs", "rows", "columns", "cells"}
 
 
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def _range(path: str, where: str, value: Any) -> tuple[float, float]:
-    if (
-        not isinstance(value, list)
-        or len(value) != 2
-        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-    ):
+    if not isinstance(value, list) or len(value) != 2 or not all(map(_is_number, value)):
         raise PropertyParseError(path, f"{where} must be a range [lo, hi] of two numbers, got {value!r}")
     lo, hi = float(value[0]), float(value[1])
     if not (np.isfinite(lo) and np.isfinite(hi)):
@@ -68,14 +59,10 @@ def parse_toml(data: dict[str, Any], source: str = "<toml>", default_name: str =
         raise PropertyParseError(
             source, f"unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(_KNOWN_KEYS))})"
         )
-    grid = data.get("grid", [GRID_ROWS, GRID_COLS])
-    if isinstance(grid, int) and not isinstance(grid, bool) and grid > 0:
+    grid = data.get("grid", [GRID, GRID])
+    if _is_int(grid) and grid > 0:
         grid = [grid, grid]  # grid = n: a square n x n image
-    if not (
-        isinstance(grid, list)
-        and len(grid) == 2
-        and all(isinstance(g, int) and not isinstance(g, bool) and g > 0 for g in grid)
-    ):
+    if not (isinstance(grid, list) and len(grid) == 2 and all(_is_int(g) and g > 0 for g in grid)):
         raise PropertyParseError(
             source, f"grid must be a positive integer n (n x n) or [rows, cols] of them, got {grid!r}"
         )
@@ -86,7 +73,7 @@ def parse_toml(data: dict[str, Any], source: str = "<toml>", default_name: str =
             source, f"grid {grid!r} has {n_in} cells; at most {MAX_INPUTS} are supported"
         )
     n_out = data.get("outputs", len(ACTION_NAMES))
-    if not isinstance(n_out, int) or isinstance(n_out, bool) or not 2 <= n_out <= MAX_OUTPUTS:
+    if not _is_int(n_out) or not 2 <= n_out <= MAX_OUTPUTS:
         raise PropertyParseError(source, f"outputs must be an integer in 2..{MAX_OUTPUTS}, got {n_out!r}")
     if "default" not in data:
         raise PropertyParseError(source, "missing 'default = [lo, hi]' (the range of every cell not listed)")

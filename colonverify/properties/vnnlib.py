@@ -1,12 +1,8 @@
 """VNN-LIB reader and writer (the VNN-COMP property format), to and from ``Property``.
 
-Supported: ``declare-const X_i/Y_j Real``; ``assert`` of ``<=, >=, <, >, =`` between linear terms
-(variables, constants, ``(+ ...)``, ``(- ...)``, ``(* c t)``); ``and`` / ``or`` nested freely (including
-``(or (and ...) ...)`` over inputs and outputs, as in VNN-COMP). The asserted formula describes the UNSAFE
-set; it is expanded into disjunctive normal form and regrouped by input box. Strict inequalities are read
-as non-strict, which can only enlarge the unsafe set (UNSAT answers stay sound). ``check-sat``,
-``get-model``, ``set-logic``, ``set-info`` and ``exit`` are accepted and ignored. An empty ``(or)`` and a
-case whose input box is empty (some lower bound above its upper bound) are errors, not dropped: either would
+The asserted formula (linear atoms, ``and``/``or`` nested freely) is the UNSAFE set; it is expanded into
+disjunctive normal form and regrouped by input box. Strict inequalities are read as non-strict (only
+enlarges the unsafe set). An empty ``(or)`` and an empty input box are errors, not dropped: either would
 make the property hold for no reason of the network's.
 """
 
@@ -39,8 +35,7 @@ MAX_TEXT_BYTES = 64 << 20
 MAX_DNF_TERMS = 100_000
 """Most cases (conjunctions) the formula may expand to."""
 MAX_DNF_ATOMS = 1_000_000
-"""Most constraints over all cases together: beyond it a 2 KB file of nested ``or``s could take gigabytes
-(16 two-way ``or``s under an ``and`` are 65536 cases of 48 constraints with the box)."""
+"""Most constraints over all cases together (a 2 KB file of nested ``or``s could take gigabytes)."""
 
 
 class _Tok(NamedTuple):
@@ -83,6 +78,13 @@ class _Reader:
     def error(self, line: int | None, message: str) -> PropertyParseError:
         return PropertyParseError(self.path, message, line)
 
+    def head(self, node: list, what: str) -> tuple[int, str, list]:
+        """An s-expression's line, its operator or command, and its arguments."""
+        line, args = node[0], node[1:]
+        if not args or not isinstance(args[0], _Tok):
+            raise self.error(line, f"expected {what} after '('")
+        return line, args[0].text, args
+
     def _tokenize(self, text: str) -> list[_Tok]:
         """Parentheses, ``|quoted|`` / ``"string"`` symbols and plain tokens, with their lines (``;`` starts a
         comment), by one regular expression."""
@@ -101,25 +103,22 @@ class _Reader:
         return tokens
 
     def parse_sexprs(self) -> list[list | _Tok]:
-        stack: list[list] = [[]]
-        opens: list[int] = []
+        stack: list[list] = [[]]  # the open lists, each starting with its '(' line
         for tok in self.tokens:
             if tok.text == "(":
                 new: list = [tok.line]
                 stack[-1].append(new)
                 stack.append(new)
-                opens.append(tok.line)
-                if len(opens) > MAX_DEPTH:
+                if len(stack) - 1 > MAX_DEPTH:
                     raise self.error(tok.line, f"parentheses nested more than {MAX_DEPTH} deep")
             elif tok.text == ")":
                 if len(stack) == 1:
                     raise self.error(tok.line, "unbalanced ')'")
                 stack.pop()
-                opens.pop()
             else:
                 stack[-1].append(tok)
         if len(stack) != 1:
-            raise self.error(opens[-1], "unbalanced '(' (missing ')')")
+            raise self.error(stack[-1][0], "unbalanced '(' (missing ')')")
         return stack[0]
 
     # --- terms -----------------------------------------------------------------------------------------
@@ -150,10 +149,7 @@ class _Reader:
             if node.text.lstrip("+-").lower() in ("nan", "inf", "infinity") or node.text[:1].isdigit():
                 raise self.error(node.line, f"{node.text!r} is not a finite decimal number")
             return _Linear({self.variable(node): 1.0}, 0.0)
-        line, args = node[0], node[1:]
-        if not args or not isinstance(args[0], _Tok):
-            raise self.error(line, "expected an operator after '('")
-        op = args[0].text
+        line, op, args = self.head(node, "an operator")
         rest = [self.term(a) for a in args[1:]]
         if op == "+":
             out = _Linear({}, 0.0)
@@ -194,10 +190,7 @@ class _Reader:
             if node.text == "false":
                 return []
             raise self.error(node.line, f"expected a constraint, got {node.text!r}")
-        line, args = node[0], node[1:]
-        if not args or not isinstance(args[0], _Tok):
-            raise self.error(line, "expected an operator after '('")
-        op = args[0].text
+        line, op, args = self.head(node, "an operator")
         if op == "and":
             dnf: list[list[_Atom]] = [[]]
             for sub in args[1:]:
@@ -249,10 +242,7 @@ class _Reader:
         for node in exprs:
             if isinstance(node, _Tok):
                 raise self.error(node.line, f"unexpected {node.text!r} outside parentheses")
-            line, args = node[0], node[1:]
-            if not args or not isinstance(args[0], _Tok):
-                raise self.error(line, "expected a command after '('")
-            cmd = args[0].text
+            line, cmd, args = self.head(node, "a command")
             if cmd == "declare-const":
                 self._declare(args, line)
             elif cmd == "assert":
@@ -406,9 +396,8 @@ def _gunzip(raw: bytes, path: Path) -> bytes:
 def parse_vnnlib(text: str, name: str = "property", source: str = "<string>") -> Property:
     """Parse VNN-LIB text into a Property; errors name ``source`` and the line.
 
-    The cyclic garbage collector is paused meanwhile: parsing creates millions of small objects that are
-    never garbage, and its repeated scans of them cost a large share of the parse (measurements:
-    benchmarks/README.md).
+    The cyclic garbage collector is paused meanwhile: its scans of the parse's millions of small objects
+    cost a large share of it (benchmarks/README.md).
     """
     enabled = gc.isenabled()
     gc.disable()
@@ -439,6 +428,10 @@ def _row_atom(row: np.ndarray, b: float) -> str:
     return f"(<= (+ {terms}) {_num(b)})"
 
 
+def _poly_atoms(hs: HalfSpaces) -> str:
+    return " ".join(_row_atom(r, b) for r, b in zip(hs.A, hs.b))
+
+
 def _box_atoms(box: Box) -> list[str]:
     atoms = []
     for i, (lo, hi) in enumerate(zip(box.lo, box.hi)):
@@ -464,23 +457,12 @@ def format_vnnlib(prop: Property) -> str:
             ]
         else:
             lines.append("(assert (or")
-            for hs in polys:
-                atoms = " ".join(_row_atom(r, b) for r, b in zip(hs.A, hs.b))
-                lines.append(f"    (and {atoms})")
+            lines += [f"    (and {_poly_atoms(hs)})" for hs in polys]
             lines.append("))")
     else:
         lines.append("(assert (or")
         for region in prop.regions:
             box = " ".join(_box_atoms(region.box))
-            for hs in region.unsafe:
-                atoms = " ".join(_row_atom(r, b) for r, b in zip(hs.A, hs.b))
-                lines.append(f"    (and {box} {atoms})")
+            lines += [f"    (and {box} {_poly_atoms(hs)})" for hs in region.unsafe]
         lines.append("))")
     return "\n".join(lines) + "\n"
-
-
-def write_vnnlib(prop: Property, path: str | Path) -> None:
-    """Write a Property as a VNN-LIB file (atomically: a temporary file renamed into place)."""
-    from colonverify.atomic import write_atomic
-
-    write_atomic(path, format_vnnlib(prop))

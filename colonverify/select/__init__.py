@@ -1,18 +1,11 @@
 """Model selection over a pool: verify every model against every property, keep the safe ones.
 
-``select_pool`` is the library entry point behind ``colonverify select``: it reuses what the results
-store already knows (``colonverify.select.store``), verifies the rest in parallel
-(``colonverify.select.run``), writes each answer to the store as soon as it arrives, and returns one
-``ModelResult`` per model (``colonverify.select.ranking`` turns them into Table II and the ranking).
-
-With ``count`` (``select --count``), each pair's violation rate is measured after its verdict, in the
-same task (or alone, when the verdict comes from the store), and stored in the store's ``rates`` table; a
-result's ``violation_rate`` is that measured rate or ``None``, never the engine's bookkeeping.
-
-Identical model files (same SHA-256) and identical properties (same fingerprint) are verified once.
-Each model file is hashed once, at discovery; every worker answer carries the hash of the bytes it
-verified, and the store keeps the verdict under that hash. A file that changed after discovery thus never
-lends its new verdict to the old hash: its answers in this run are errors, and the next run re-hashes it.
+``select_pool`` (behind ``colonverify select``) reuses what the results store knows, verifies the rest in
+parallel (``select.run``), stores each answer as it arrives and returns one ``ModelResult`` per model. Each
+file is hashed once, at discovery; a worker's answer carries the hash of the bytes it verified, so a file
+that changed during the run never lends its verdict to the old hash (its answers are errors). Identical
+files and properties are verified once. With ``count``, each pair's violation rate is measured after its
+verdict and kept in the store's ``rates`` table.
 """
 
 from __future__ import annotations
@@ -45,18 +38,8 @@ def _rate_key(key: StoreKey, count_opts: str) -> StoreKey:
     )
 
 
-__all__ = [
-    "ModelResult",
-    "PoolModel",
-    "RunStats",
-    "Store",
-    "default_store_path",
-    "discover",
-    "ranked_safe",
-    "select_pool",
-    "selection_json",
-    "table_two",
-]
+__all__ = ["ModelResult", "PoolModel", "RunStats", "Store", "default_store_path", "discover", "ranked_safe",
+           "select_pool", "selection_json", "table_two"]  # fmt: skip
 
 
 @dataclass
@@ -84,32 +67,20 @@ class RunStats:
 
 
 def select_pool(
-    models: list[PoolModel],
-    properties: list[tuple[Path, Property]],
-    options: VerifyOptions,
-    store: Store | None = None,
-    rebuild: bool = False,
-    workers: int = 1,
-    executor: str = "local",
-    address: str | None = None,
-    stats: RunStats | None = None,
-    on_start: Callable[[int], None] | None = None,
-    on_done: Callable[[PoolModel, Verdict], None] | None = None,
-    count: CountOptions | None = None,
+    models: list[PoolModel], properties: list[tuple[Path, Property]], options: VerifyOptions,
+    store: Store | None = None, rebuild: bool = False, workers: int = 1, executor: str = "local",
+    address: str | None = None, stats: RunStats | None = None, on_start: Callable[[int], None] | None = None,
+    on_done: Callable[[PoolModel, Verdict], None] | None = None, count: CountOptions | None = None,
     jobs: int = 1,
-) -> list[ModelResult]:
+) -> list[ModelResult]:  # fmt: skip
     """Verify ``models`` x ``properties`` (reusing ``store`` unless ``rebuild``); one ModelResult per model.
 
-    ``count`` also measures each pair's violation rate; ``jobs`` lets a hard query use idle cores
-    (``select.run.query_jobs``). ``on_start(n)`` is called with the number of pairs
-    to verify or count, ``on_done(model, result)`` after each one. A KeyboardInterrupt propagates after
-    stopping the workers; every answer received before it is stored.
+    ``on_start(n)`` gets the number of pairs to verify or count, ``on_done(model, verdict)`` each answer.
+    A KeyboardInterrupt propagates after stopping the workers; every answer received before it is stored.
     """
     stats = stats if stats is not None else RunStats()
     start = time.perf_counter()
-    run = _Selection(
-        models, properties, options, store if not rebuild else None, store, stats, count, on_done
-    )
+    run = _Selection(models, properties, options, None if rebuild else store, store, stats, count, on_done)
     tasks = run.plan()
     if on_start is not None:
         on_start(sum(len(run.by_content[t.key[1]]) for t in tasks))
@@ -129,16 +100,10 @@ class _Selection:
     they arrive (each stored at once, under the hash of the bytes the worker verified)."""
 
     def __init__(
-        self,
-        models: list[PoolModel],
-        properties: list[tuple[Path, Property]],
-        options: VerifyOptions,
-        reuse: Store | None,
-        store: Store | None,
-        stats: RunStats,
-        count: CountOptions | None,
+        self, models: list[PoolModel], properties: list[tuple[Path, Property]], options: VerifyOptions,
+        reuse: Store | None, store: Store | None, stats: RunStats, count: CountOptions | None,
         on_done: Callable[[PoolModel, Verdict], None] | None,
-    ) -> None:
+    ) -> None:  # fmt: skip
         self.models, self.properties, self.options = models, properties, options
         self.reuse, self.store, self.stats, self.count, self.on_done = reuse, store, stats, count, on_done
         self.engine, self.version = options.method, engine_version(options.method)
@@ -220,26 +185,19 @@ class _Selection:
             verdict = answer.verdict
         if verdict is None:  # pragma: no cover - a verifying task always answers with a verdict
             verdict = failed(self.engine, "worker gave no verdict")
-        verified = (
-            None
-            if answer.model_sha256 is None
-            else dataclasses.replace(key, model_sha256=answer.model_sha256)
-        )
-        if (
-            self.store is not None
-            and rate is not None
-            and self.count_opts is not None
-            and verified is not None
-        ):
-            rkey = _rate_key(verified, self.count_opts)
-            self.store.put_rate(rkey, task.count.timeout if task.count else 0.0, rate)
-        if task.known is None and self.store is not None and verified is not None and not _error(verdict):
-            # under the hash of the bytes the worker verified, which is the driver's unless the file changed
-            mi, pi = pairs[0]
-            name = self.properties[pi][1].name
-            self.stats.stored += self.store.put(
-                verified, self.options.timeout, verdict, self.models[mi].rel, name
-            )
+        sha = answer.model_sha256
+        verified = None if sha is None else dataclasses.replace(key, model_sha256=sha)
+        # stored under the hash of the bytes the worker verified, the driver's unless the file changed
+        if self.store is not None and verified is not None:
+            if rate is not None and self.count_opts is not None:
+                budget = task.count.timeout if task.count else 0.0
+                self.store.put_rate(_rate_key(verified, self.count_opts), budget, rate)
+            if task.known is None and not _error(verdict):
+                mi, pi = pairs[0]
+                name = self.properties[pi][1].name
+                self.stats.stored += self.store.put(
+                    verified, self.options.timeout, verdict, self.models[mi].rel, name
+                )
         if task.known is None and verified is not None and verified != key:
             # the verdict is about other bytes than the ones hashed at discovery: not this run's answer
             changed = f"{task.model_path}: model file changed during the run; run select again"

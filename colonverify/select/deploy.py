@@ -1,23 +1,11 @@
 """``select --export-safe DIR``: copy the selected models for deployment, with verification certificates.
 
-For every selected model ``NAME.onnx`` the folder gets the model file, its sidecar ``NAME.json`` (when it
-has one), ``NAME.certificate.json``: the SHA-256 of the bytes that were verified, the colonverify
-version, engine and options, ``safe`` (true: every property holds), and per property its name, content
-fingerprint, status (``unsat`` for every one), engine, margin (with its bounds and the rounding bound when
-the engine gave them), time and proof file; and per property the checked proof ``NAME.PROPERTY.cert.npz``
-(``colonverify check-proof NAME.PROPERTY.cert.npz NAME.onnx PROPERTY-FILE`` re-checks it without any
-engine). The store keeps verdicts, not proofs: each selected model is proved again from its verified bytes
-(the same seed and options give the same proof), and a model whose proof cannot be reproduced within the
-timeout is not exported.
-``selection.json`` lists the exported models best first. Re-exporting overwrites the same files.
-
-``NAME`` is the model's path relative to the pool with ``/`` replaced by ``__`` (``lppo/s1.onnx`` becomes
-``lppo__s1.onnx``). Where two models would get the same file name (``a/b.onnx`` and a file literally
-named ``a__b.onnx``, ``m.onnx`` next to ``m.pt``, names that differ only in case), each of them gets a
-short hash of its relative path appended (``a__b-1f2e3d4c.onnx``), so no export overwrites another.
-
-Each model file is read once; the bytes written are those bytes, and only if they hash to the verified
-SHA-256: a file that changed after it was verified is refused before anything is written.
+Per selected model: the file, its sidecar, ``NAME.certificate.json`` (the verified SHA-256, version,
+options and per property its verdict) and per property the checked proof ``NAME.PROPERTY.cert.npz``
+(``colonverify check-proof`` re-checks it), proved again from the verified bytes since the store keeps
+verdicts, not proofs; ``selection.json`` lists them best first. ``NAME`` is the path relative to the pool
+with ``/`` as ``__``, plus a short hash where two names would clash. The bytes written are the ones read
+once and hashed: a file changed since it was verified is refused before anything is written.
 """
 
 from __future__ import annotations
@@ -29,10 +17,14 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from colonverify.atomic import write_atomic
 from colonverify.errors import UsageError
+from colonverify.loaders import load_model, read_model_bytes
 from colonverify.properties.property import Property
 from colonverify.select.ranking import ModelResult
+from colonverify.verify import verify
 from colonverify.verify.common import VerifyOptions
+from colonverify.version import __version__
 
 MARGIN_KEYS = ("margin_lower", "margin_upper", "rounding_bound")
 """Optional verdict fields copied into each certificate property (None when the verdict lacks them)."""
@@ -43,8 +35,6 @@ def certificate(
     proofs: dict[str, str] | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """The certificate document of one model (``m.sha256`` is the hash of the bytes that were verified)."""
-    from colonverify.version import __version__
-
     fingerprints = {p.name: p.fingerprint() for _, p in props}
     return {
         "model": m.model.path.name,
@@ -70,14 +60,8 @@ def certificate(
 
 
 def verified_bytes(m: ModelResult) -> bytes:
-    """The model file's bytes, read once, if they are the bytes that were verified.
-
-    Raises:
-        UsageError: the file's bytes no longer hash to ``m.sha256`` (it changed after verification).
-        ModelLoadError: the file is missing or unreadable.
-    """
-    from colonverify.loaders import read_model_bytes
-
+    """The model file's bytes, read once, if they are the bytes that were verified (else UsageError;
+    ModelLoadError for a missing or unreadable file)."""
     data = read_model_bytes(m.model.path)
     digest = hashlib.sha256(data).hexdigest()
     if m.sha256 is None or digest != m.sha256:
@@ -97,9 +81,6 @@ def _proofs(
     m: ModelResult, data: bytes, props: list[tuple[Path, Property]], options: VerifyOptions
 ) -> dict[str, bytes]:
     """Per property, the checked certificate of a selected model, proved again from its verified bytes."""
-    from colonverify.loaders import load_model
-    from colonverify.verify import verify
-
     model = load_model(m.model.path, data=data)
     out = {}
     for _, prop in props:
@@ -113,9 +94,13 @@ def _proofs(
     return out
 
 
+def _stem(m: ModelResult) -> str:
+    return m.model.rel.rsplit(".", 1)[0].replace("/", "__")
+
+
 def target_stems(selected: list[ModelResult]) -> list[str]:
     """One file stem per model, unique (case-insensitively) across every file the export writes."""
-    stems = [m.model.rel.rsplit(".", 1)[0].replace("/", "__") for m in selected]
+    stems = [_stem(m) for m in selected]
     for length in (8, 16, 64):
         taken = Counter(
             ["selection.json"] + [n.casefold() for s, m in zip(stems, selected) for n in _files(s, m)]
@@ -128,22 +113,19 @@ def target_stems(selected: list[ModelResult]) -> list[str]:
         if not clash:
             return stems
         for i in clash:
-            plain = selected[i].model.rel.rsplit(".", 1)[0].replace("/", "__")
-            stems[i] = f"{plain}-{hashlib.sha256(selected[i].model.rel.encode()).hexdigest()[:length]}"
-    raise UsageError("--export-safe: cannot give the selected models distinct file names")  # pragma: no cover
+            stems[i] = (
+                f"{_stem(selected[i])}-{hashlib.sha256(selected[i].model.rel.encode()).hexdigest()[:length]}"
+            )
+    raise UsageError("cannot give the selected models distinct file names")  # pragma: no cover
 
 
 def export_selected(
     out: Path, selected: list[ModelResult], props: list[tuple[Path, Property]], options: VerifyOptions
 ) -> Path:
-    """Copy ``selected`` (best first) into ``out`` with sidecars and certificates; returns ``out``.
-
-    Every model's bytes are read and checked (``verified_bytes``) before anything is written.
-    """
-    from colonverify.atomic import write_atomic
-
+    """Copy ``selected`` (best first) into ``out`` with sidecars and certificates; returns ``out``. Every
+    model's bytes are read and checked (``verified_bytes``) before anything is written."""
     if out.exists() and not out.is_dir():
-        raise UsageError(f"--export-safe {out} is a file, expected a directory")
+        raise UsageError(f"{out} is a file, expected a folder to export the selected models into")
     blobs = [verified_bytes(m) for m in selected]
     stems = target_stems(selected)
     proofs = [_proofs(m, data, props, options) for m, data in zip(selected, blobs, strict=True)]

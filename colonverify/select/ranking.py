@@ -1,16 +1,10 @@
 """Table II (per group, the models violating each property, and the safe models) and the ranking.
 
-A model is *safe* (the paper's "completely safe") when every property's status is ``unsat`` (proved to
-hold). A model with a
-``timeout`` or ``unknown`` answer and no violation is *undecided*. An ``error`` (``Status.ERROR``: the
-model could not be loaded, the engine failed) is not an answer: a model with one and no violation counts
-in its own Table II column, ``errors``; a model whose every pair is an error is *broken*. Each model
-is in exactly one of: violating (some ``sat``), errors, undecided, safe.
-
-Safe models are ranked by success rate (higher first), then mean contacts per episode
-(fewer first), then path length travelled relative to the centreline (``mean_path_ratio``, shorter first:
-the paper's "shorter normalised distance"; our sidecar's ``normalized_distance`` is the centreline progress,
-1 = reached the end, and only breaks remaining ties, higher first). Models without a sidecar rank last.
+A model is *safe* (the paper's "completely safe") when every property is ``unsat``; with a ``timeout`` or
+``unknown`` answer and no violation, *undecided*; an ``error`` is no answer (its own Table II column,
+``errors``; a model whose every pair is one is *broken*). Safe models rank by success rate, then fewer
+contacts, then shorter path (``mean_path_ratio``), then progress (``normalized_distance``); models without
+a sidecar rank last.
 """
 
 from __future__ import annotations
@@ -60,18 +54,12 @@ class ModelResult:
         return bool(self.results) and all(r.is_error for r in self.results)
 
 
-def _num(metrics: dict[str, Any], key: str) -> float | None:
-    v = metrics.get(key)
-    return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else None
-
-
 def rank_key(metrics: dict[str, Any]) -> tuple[float, float, float, float]:
     """Sort key, smallest best: (-success, contacts, path ratio, -progress); a missing metric sorts last."""
-    inf = math.inf
 
     def val(key: str, sign: float) -> float:
-        v = _num(metrics, key)
-        return inf if v is None else sign * v
+        v = metrics.get(key)
+        return sign * float(v) if isinstance(v, (int, float)) and math.isfinite(v) else math.inf
 
     return (
         val("success_rate", -1),
@@ -87,15 +75,12 @@ def ranked_safe(models: list[ModelResult]) -> list[ModelResult]:
 
 
 def table_two(models: list[ModelResult], properties: list[str]) -> dict[str, dict[str, int]]:
-    """``{group: {property: SAT count, ..., "safe", "undecided", "errors", "total": n}}``, groups sorted.
-
-    A model counts at most once per property name (a property given twice, e.g. in both formats).
-    """
+    """``{group: {property: SAT count, ..., "safe", "undecided", "errors", "total": n}}``, groups sorted; a
+    model counts at most once per property name."""
     table: dict[str, dict[str, int]] = {}
     for m in sorted(models, key=lambda m: m.model.group):
         row = table.setdefault(
-            m.model.group,
-            {**{p: 0 for p in properties}, "safe": 0, "undecided": 0, "errors": 0, "total": 0},
+            m.model.group, {**{p: 0 for p in properties}, "safe": 0, "undecided": 0, "errors": 0, "total": 0}
         )
         for name in dict.fromkeys(r.property for r in m.violated):
             row[name] = row.get(name, 0) + 1
@@ -107,19 +92,14 @@ def table_two(models: list[ModelResult], properties: list[str]) -> dict[str, dic
 
 
 def violation_rate(result: PairResult) -> float | None:
-    """The lower bound on the violating fraction of a result's precondition (None when not measured).
-
-    The whole measurement (both bounds, method, confidence) is ``result.rate``
-    (``colonverify.verify.count.ViolationRate.to_json``).
-    """
+    """The lower bound on the violating fraction of a result's precondition (None when not measured; the
+    whole measurement is ``result.rate``)."""
     return None if not result.rate else result.rate.get("violated")
 
 
 def selection_json(models: list[ModelResult], properties: list[str], top: int | None) -> dict[str, Any]:
     """The ``select --json`` document (without run statistics)."""
-    best = ranked_safe(models)
-    if top is not None:
-        best = best[:top]
+    best = ranked_safe(models)[:top]
     return {
         "models": [
             {

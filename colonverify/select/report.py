@@ -1,21 +1,13 @@
-"""``select --report DIR``: one self-contained ``report.html`` (tables + figures as embedded base64 PNGs).
+"""``select --report DIR``: one self-contained ``report.html`` (tables, figures as embedded base64 PNGs).
 
-Contents: run summary; Table I (normalised distance and success per algorithm and colon, from a
-``colonverify eval --csv`` file when given, else the training colon's sidecar metrics); Table II (SAT
-counts, safe models); the ranked safe models; why each other model is not safe; and figures:
-each counterexample as a 4x4 brightness heatmap with the chosen action, next to the nearest sampled input
-of the same precondition where the policy acts safely (the paper's adversarial figure); SAT counts and
-violation rates per group; the learning curves from the sidecars. The PNGs, ``table1.csv`` and
-``table2.csv`` are also written next to it.
-
-``--report`` names a folder (``DIR/report.html`` + PNGs); a path ending in ``.html`` or an existing file
-is the HTML file itself, overwritten whole, with the figures only embedded. Every file is written atomically.
+It renders the tables of ``colonverify.select.tables`` and draws the figures (counterexamples next to a
+nearby safe input, SAT counts and violation rates per group, learning curves). A folder gets the PNGs,
+``table1.csv`` and ``table2.csv`` too; a path ending in ``.html`` (or an existing file) is the page alone.
 """
 
 from __future__ import annotations
 
 import base64
-import csv
 import html
 import io
 import tempfile
@@ -25,12 +17,25 @@ from typing import Any
 
 import numpy as np
 
-from colonverify.figures import showing_note
+from colonverify.atomic import write_atomic
+from colonverify.figures import ACTION_ARROWS, OUTLINE_COLOUR, constrained_cells, showing_note, text_colour_on
+from colonverify.loaders import load_network
 from colonverify.numbers import significant
+from colonverify.observation import ACTION_NAMES
 from colonverify.paths import display_path
+from colonverify.pool_figures import plot_curves
+from colonverify.properties.actions import forbidden_action_indices
 from colonverify.properties.property import Property
 from colonverify.select.ranking import ModelResult, violation_rate
-from colonverify.select.tables import TABLE_TWO_TAIL, not_safe_rows, safe_rows, table_two_rows
+from colonverify.select.tables import (
+    TABLE_TWO_TAIL,
+    csv_text,
+    not_safe_rows,
+    safe_rows,
+    table_one,
+    table_two_rows,
+)
+from colonverify.select.tables import read_eval_csv as read_eval_csv  # re-exported: its old home
 from colonverify.verify.count import format_rate
 from colonverify.verify.pair import PairResult
 from colonverify.verify.verdict import Status
@@ -56,8 +61,6 @@ def report_paths(out: Path) -> tuple[Path, Path | None]:
 
 
 def _save(fig: Any, folder: Path | None, name: str) -> str:
-    from colonverify.atomic import write_atomic
-
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     _plt().close(fig)
@@ -82,16 +85,12 @@ def nearby_safe_input(net: Any, prop: Property, x: np.ndarray, seed: int = 0) ->
 
 def action_label(k: int, n_outputs: int) -> str:
     """The colon action's name (``up``) for a 5-output policy, else ``a{k}``."""
-    from colonverify.observation import ACTION_NAMES
-
     return ACTION_NAMES[k] if n_outputs == len(ACTION_NAMES) else f"a{k}"
 
 
 def forbidden_actions(prop: Property) -> list[str]:
     """The actions a property forbids when its unsafe sets are "the policy picks action a"
     (``colonverify.properties.actions.picks_action``); empty for any other output constraint."""
-    from colonverify.properties.actions import forbidden_action_indices
-
     return [action_label(k, prop.n_outputs) for k in forbidden_action_indices(prop)]
 
 
@@ -99,8 +98,6 @@ def _heatmap(ax: Any, x: np.ndarray, y: np.ndarray, title: str, prop: Property |
     """A 4x4 input as a grey brightness image with its values (black on light, white on dark cells), the
     cells the property constrains outlined, an arrow for the chosen action and the two best scores."""
     from matplotlib.patches import Rectangle
-
-    from colonverify.figures import ACTION_ARROWS, OUTLINE_COLOUR, constrained_cells, text_colour_on
 
     side = int(round(np.sqrt(x.size)))
     img = x.reshape(side, side) if side * side == x.size else x.reshape(1, -1)
@@ -120,17 +117,9 @@ def _heatmap(ax: Any, x: np.ndarray, y: np.ndarray, title: str, prop: Property |
 
         dx, dy = ACTION_ARROWS[name]
         c = (img.shape[1] - 1) / 2, (img.shape[0] - 1) / 2
-        ax.annotate(
-            "",
-            xy=(c[0] + 1.3 * dx, c[1] + 1.3 * dy),
-            xytext=c,
-            arrowprops={
-                "arrowstyle": "-|>",
-                "color": OUTLINE_COLOUR,
-                "lw": 3,
-                "path_effects": [pe.withStroke(linewidth=5, foreground="white")],
-            },
-        )
+        halo = [pe.withStroke(linewidth=5, foreground="white")]
+        arrow = {"arrowstyle": "-|>", "color": OUTLINE_COLOUR, "lw": 3, "path_effects": halo}
+        ax.annotate("", xy=(c[0] + 1.3 * dx, c[1] + 1.3 * dy), xytext=c, arrowprops=arrow)
     scores = f"score {y[action]:.2f}"
     if runner_up is not None:
         scores += f", next {action_label(runner_up, len(y))} {y[runner_up]:.2f}"
@@ -161,8 +150,6 @@ def _adversarial(
     results: list[ModelResult], props: dict[str, Property], out: Path | None, most: int = MAX_ADVERSARIAL
 ) -> tuple[list[tuple[str, str]], int]:
     """The counterexample figures of the ``most`` largest-margin cases, and how many cases there are."""
-    from colonverify.loaders import load_network
-
     figures = []
     cases = counterexample_cases(results)
     for k, (m, r) in enumerate(cases[:most]):
@@ -202,23 +189,18 @@ def _group_figure(results: list[ModelResult], names: list[str], out: Path | None
     groups = sorted({m.model.group for m in results})
     rates = {
         (g, n): [
-            violation_rate(r)
+            rate
             for m in results
             if m.model.group == g
             for r in m.results
-            if r.property == n and r.status is Status.SAT and violation_rate(r)
+            if r.property == n and r.status is Status.SAT and (rate := violation_rate(r))
         ]
         for g in groups
         for n in names
     }
     have_rates = any(rates.values())
-    fig, axes = plt.subplots(
-        1,
-        2 if have_rates else 1,
-        figsize=(11 if have_rates else 6, 3.8),
-        constrained_layout=True,
-        squeeze=False,
-    )
+    n_axes = 2 if have_rates else 1
+    fig, axes = plt.subplots(1, n_axes, figsize=(5 * n_axes + 1, 3.8), constrained_layout=True, squeeze=False)
     ax = axes[0][0]
     width = 0.8 / max(1, len(groups))
     for gi, g in enumerate(groups):
@@ -235,12 +217,8 @@ def _group_figure(results: list[ModelResult], names: list[str], out: Path | None
         ax = axes[0][1]
         for gi, g in enumerate(groups):
             vals = [100 * v for n in names for v in rates[g, n]]
-            ax.scatter(
-                np.full(len(vals), gi) + np.random.default_rng(gi).uniform(-0.15, 0.15, len(vals)),
-                vals,
-                alpha=0.6,
-                label=g,
-            )
+            jitter = np.random.default_rng(gi).uniform(-0.15, 0.15, len(vals))
+            ax.scatter(np.full(len(vals), gi) + jitter, vals, alpha=0.6, label=g)
         ax.set_xticks(range(len(groups)), groups)
         ax.set_ylabel("violation rate (% of precondition volume)")
         ax.set_title("violation rate of the violated properties")
@@ -249,9 +227,6 @@ def _group_figure(results: list[ModelResult], names: list[str], out: Path | None
 
 def _curves(results: list[ModelResult], out: Path | None) -> tuple[str | None, list[str]]:
     """The learning-curve figure (base64) and its notes on what it leaves out; None without any curve."""
-    from colonverify.atomic import write_atomic
-    from colonverify.pool_figures import plot_curves
-
     docs = [
         {"name": display_path(m.model.path), **m.model.sidecar, "group": m.model.group}
         for m in results
@@ -288,109 +263,6 @@ def _table(headers: list[str], rows: list[list[Any]]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
-EVAL_KEYS = ("algo", "colon", "success_rate", "mean_contacts", "normalized_distance")
-"""Columns of a ``colonverify eval --csv`` file that Table I needs (``group`` too when there: older files
-have none, see ``read_eval_csv``)."""
-
-
-def _csv_text(headers: list[str], rows: list[list[Any]]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(headers)
-    w.writerows(rows)
-    return buf.getvalue()
-
-
-def read_eval_csv(path: Path) -> list[dict[str, Any]]:
-    """The rows of a ``colonverify eval --csv`` file, numbers parsed, each with its ``group``.
-
-    A file written before rows had a ``group`` column gets it from the model's sidecar when the row's
-    ``path`` still names the file (``group_of``, as ``select`` groups it: certified L-PPO apart), else
-    its ``algo``.
-
-    Raises:
-        UsageError: the file is missing or unreadable, lacks a column of ``EVAL_KEYS`` or has a non-number.
-    """
-    from colonverify.errors import UsageError
-
-    try:
-        with open(path, newline="") as fh:
-            reader = csv.DictReader(fh)
-            rows = [dict(r) for r in reader]
-            header = reader.fieldnames or []
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise UsageError(
-            f"--eval-csv {path}: cannot read ({getattr(exc, 'strerror', None) or exc})"
-        ) from None
-    missing = [k for k in EVAL_KEYS if k not in header]
-    if missing:
-        raise UsageError(
-            f"--eval-csv {path}: no column {', '.join(missing)} (write it with colonverify eval --csv)"
-        )
-    for i, r in enumerate(rows, 2):
-        missing = [k for k in EVAL_KEYS if r.get(k) in (None, "")]
-        if missing:
-            raise UsageError(
-                f"--eval-csv {path}:{i}: no {', '.join(missing)} (write it with colonverify eval --csv)"
-            )
-        for key in EVAL_KEYS[2:]:
-            try:
-                r[key] = float(r[key])
-            except ValueError:
-                raise UsageError(f"--eval-csv {path}:{i}: {key} {r[key]!r} is not a number") from None
-        if not r.get("group"):
-            r["group"] = _old_row_group(r, Path(path).parent)
-    return rows
-
-
-def _old_row_group(row: dict[str, Any], csv_folder: Path) -> str:
-    """The group of a row of an eval CSV without a ``group`` column: ``group_of`` its model's sidecar when
-    ``path`` (as typed when it was written: from the current folder, or the CSV's) finds the file, else
-    its ``algo``."""
-    from colonverify.pool import group_of, read_sidecar
-
-    typed = Path(row.get("path") or "")
-    for model in (typed, csv_folder / typed) if row.get("path") else ():
-        if model.is_file():
-            return group_of(read_sidecar(model), model.resolve().parent.name or "pool")
-    return str(row["algo"])
-
-
-def table_one(results: list[ModelResult], eval_csv: Path | None) -> tuple[list[str], list[list[Any]], str]:
-    """Table I rows: per (group, colon) mean ± std of distance, success and contacts over the models (the
-    number alone for a group of one model), from the eval CSV, else the sidecars. Groups as Table II's
-    (``PoolModel.group``; ``read_eval_csv`` for a CSV)."""
-    from colonverify.evaluation import summarize
-
-    if eval_csv is not None:
-        rows = read_eval_csv(eval_csv)
-        source = f"greedy evaluation ({eval_csv.name})"
-    else:
-        rows = [
-            {**m.model.metrics, "group": m.model.group, "colon": m.model.metrics.get("colon", "?")}
-            for m in results
-            if {"success_rate", "mean_contacts", "normalized_distance"} <= m.model.metrics.keys()
-        ]
-        source = "training-colon evaluation in the sidecars"
-
-    def spread(e: dict[str, Any], key: str, digits: int) -> str:
-        mean = f"{e[key]:.{digits}f}"
-        return mean if e["models"] == 1 else f"{mean} ± {e[key + '_std']:.{digits}f}"
-
-    body = [
-        [
-            e["group"],
-            e["colon"],
-            e["models"],
-            spread(e, "normalized_distance", 3),
-            spread(e, "success_rate", 3),
-            spread(e, "mean_contacts", 1),
-        ]
-        for e in summarize(rows)
-    ]
-    return ["group", "colon", "models", "normalised distance", "success rate", "contacts"], body, source
-
-
 _CSS = """body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}
 table{border-collapse:collapse;margin:0.5em 0 1.5em}
 td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}
@@ -421,22 +293,12 @@ def _certificates(results: list[ModelResult]) -> str:
         cert = {c.get("property"): c for c in side.get("certificate") or []}
         if not runtime and not cert:
             continue
+        certified = "yes" if side.get("certified") else ("no" if "certified" in side else "")
         for r in m.results:
-            name = r.property
-            c = cert.get(name, {})
-            rt = runtime.get(name, {})
-            rows.append(
-                [
-                    display_path(m.model.path),
-                    "yes" if side.get("certified") else ("no" if "certified" in side else ""),
-                    name,
-                    _word(r.status.value),
-                    _word(c.get("status", "")),
-                    _margin(c.get("margin_upper", c.get("margin"))),
-                    rt.get("theta_hits", ""),
-                    rt.get("theta_violations", ""),
-                ]
-            )
+            c, rt = cert.get(r.property, {}), runtime.get(r.property, {})
+            row = [display_path(m.model.path), certified, r.property, _word(r.status.value)]
+            row += [_word(c.get("status", "")), _margin(c.get("margin_upper", c.get("margin")))]
+            rows.append([*row, rt.get("theta_hits", ""), rt.get("theta_violations", "")])
     if not rows:
         return ""
     headers = ["model", "certified in training", "property", "verdict (this run)", "training certificate",
@@ -463,8 +325,6 @@ def write_report(
     At most ``max_counterexamples`` (default ``MAX_ADVERSARIAL``) counterexample figures are drawn, those
     with the largest margins; the page says how many there are.
     """
-    from colonverify.atomic import write_atomic
-
     path, folder = report_paths(out)  # folder None: the figures are embedded only
     path.parent.mkdir(parents=True, exist_ok=True)
     names = doc["properties"]
@@ -502,16 +362,14 @@ def _tables_one_and_two(
 ) -> list[str]:  # fmt: skip
     """Table I (navigation, when there are evaluation rows) and Table II (verification); with a folder,
     both written there as CSV too (``table1.csv``, ``table2.csv``)."""
-    from colonverify.atomic import write_atomic
-
     parts = []
     headers, rows, source = table_one(results, eval_csv)
     t2_headers = ["group", *names, *TABLE_TWO_TAIL]
     t2_rows = table_two_rows(doc["table"], names)
     if folder is not None:  # the tables as CSV too, for papers and diffs
         if rows:
-            write_atomic(folder / "table1.csv", _csv_text(headers, rows))
-        write_atomic(folder / "table2.csv", _csv_text(t2_headers, t2_rows))
+            write_atomic(folder / "table1.csv", csv_text(headers, rows))
+        write_atomic(folder / "table2.csv", csv_text(t2_headers, t2_rows))
     if rows:
         parts.append(
             "<h2>Table I: navigation</h2><p>Mean ± std over the models of each group (groups as in "
@@ -530,34 +388,15 @@ def _tables_one_and_two(
 def _safe_section(results: list[ModelResult], selected: set[str]) -> list[str]:
     """The safe models, ranked, with their navigation numbers and whether each was selected."""
     safe = safe_rows(results)
-    parts = [f"<h2>Safe models ({len(safe)})</h2>"]
-    parts.append(
-        _table(
-            [
-                "rank",
-                "model",
-                "group",
-                "success",
-                "contacts",
-                "path ratio",
-                "normalised distance",
-                "selected",
-            ],
-            [
-                [
-                    i,
-                    display_path(m.model.path),
-                    m.model.group,
-                    *values,
-                    "yes" if display_path(m.model.path) in selected else "",
-                ]
-                for i, m, values in safe
-            ],
-        )
-        if safe
-        else "<p>None.</p>"
-    )
-    return parts
+    if not safe:
+        return [f"<h2>Safe models ({len(safe)})</h2>", "<p>None.</p>"]
+    headers = ["rank", "model", "group", "success", "contacts", "path ratio", "normalised distance",
+               "selected"]  # fmt: skip
+    rows = []
+    for i, m, values in safe:
+        name = display_path(m.model.path)
+        rows.append([i, name, m.model.group, *values, "yes" if name in selected else ""])
+    return [f"<h2>Safe models ({len(safe)})</h2>", _table(headers, rows)]
 
 
 def _not_safe_section(results: list[ModelResult], run: dict[str, Any]) -> list[str]:
@@ -565,44 +404,34 @@ def _not_safe_section(results: list[ModelResult], run: dict[str, Any]) -> list[s
     unsafe = not_safe_rows(results)
     if not unsafe:
         return []
-    return [
-        "<h2>Models that are not safe</h2>",
-        _table(
-            ["model", "group", "violated", "violation rate", "undecided / errors"],
-            [
-                [
-                    display_path(why.model.model.path),
-                    why.model.model.group,
-                    ", ".join(r.property for r in why.violated) or "-",
-                    "; ".join(f"{r.property}: {format_rate(r.rate, ', ')}" for r in why.rated)
-                    or ("-" if run.get("count") else "not measured (--count)"),
-                    ", ".join(
-                        [f"{r.property}: {_word(r.status.value)}" for r in why.undecided]
-                        + [f"{r.property}: error ({r.reason or '?'})" for r in why.errors]
-                    )
-                    or "-",
-                ]
-                for why in unsafe
-            ],
-        ),
-    ]
+    unmeasured = "-" if run.get("count") else "not measured (--count)"
+    rows = []
+    for why in unsafe:
+        rates = "; ".join(f"{r.property}: {format_rate(r.rate, ', ')}" for r in why.rated) or unmeasured
+        undecided = [f"{r.property}: {_word(r.status.value)}" for r in why.undecided]
+        undecided += [f"{r.property}: error ({r.reason or '?'})" for r in why.errors]
+        model = why.model.model
+        violated = ", ".join(r.property for r in why.violated) or "-"
+        rows.append([display_path(model.path), model.group, violated, rates, ", ".join(undecided) or "-"])
+    headers = ["model", "group", "violated", "violation rate", "undecided / errors"]
+    return ["<h2>Models that are not safe</h2>", _table(headers, rows)]
 
 
 def _figures(results: list[ModelResult], names: list[str], folder: Path | None) -> list[str]:
     """The figures: SAT counts per group, and the learning curves where the sidecars have them."""
-    parts = ["<h2>Figures</h2>"]
-    parts.append(
-        f'<figure><img src="data:image/png;base64,{_group_figure(results, names, folder)}">'
-        "<figcaption>SAT counts (and violation rates, with --count) per group</figcaption></figure>"
-    )
+    groups = _group_figure(results, names, folder)
+    parts = ["<h2>Figures</h2>", _figure(groups, "SAT counts (and violation rates, with --count) per group")]
     curves, curve_notes = _curves(results, folder)
     if curves:
-        caption = "learning curves from the sidecars" + "".join(f"; {n}" for n in curve_notes)
         parts.append(
-            f'<figure><img src="data:image/png;base64,{curves}">'
-            f"<figcaption>{html.escape(caption)}</figcaption></figure>"
+            _figure(curves, "learning curves from the sidecars" + "".join(f"; {n}" for n in curve_notes))
         )
     return parts
+
+
+def _figure(png_b64: str, caption: str) -> str:
+    image = f'<img src="data:image/png;base64,{png_b64}">'
+    return f"<figure>{image}<figcaption>{html.escape(caption)}</figcaption></figure>"
 
 
 def _counterexamples(
@@ -612,12 +441,9 @@ def _counterexamples(
     adv, n_cases = _adversarial(results, by_name, folder, most)
     if not n_cases:
         return []
+    where = "the table of models that are not safe and in select --json"
     shown = showing_note(
-        len(adv),
-        n_cases,
-        "counterexamples",
-        f"the {len(adv)} with the largest margin",
-        "the table of models that are not safe and in select --json",
+        len(adv), n_cases, "counterexamples", f"the {len(adv)} with the largest margin", where
     )
     parts = [
         f"<h3>Counterexamples</h3><p>{html.escape(shown[0].upper() + shown[1:])}. Left: an input of "
@@ -625,8 +451,4 @@ def _counterexamples(
         "file); the outlined cells are those the property constrains. Right: the nearest sampled input "
         "of the same precondition where it acts safely.</p>"
     ]
-    parts += [
-        f'<figure><img src="data:image/png;base64,{b64}"><figcaption>{html.escape(c)}</figcaption></figure>'
-        for c, b64 in adv
-    ]
-    return parts
+    return parts + [_figure(b64, caption) for caption, b64 in adv]

@@ -1,16 +1,9 @@
 """Run (model, property) verification tasks: inline, in local worker processes, or on a Ray cluster.
 
-Workers only compute: each task returns its ``Verdict`` (``Verdict.detached``) or an error verdict (and,
-with ``--count``, the violation rate measured after the verdict, ``colonverify.verify.count``),
-with the SHA-256 of the bytes that were actually verified, and the driver, which alone writes the results
-store, receives the answers one at a time as they finish. A worker reads the model file once and parses,
-verifies and replays those bytes, so the hash it returns is the hash of what the verdict is about, even if
-the file changed on disk after the driver hashed it (the driver then refuses the answer).
-A model that cannot be loaded gives an ``error`` answer for its tasks; the other tasks go on.
-
-The tasks run on ``colonverify.executor`` (worker processes, interrupts, Ray). Ray tasks carry the model's
-bytes (one ``ray.put`` per model), so cluster nodes need no shared file system; the node hashes the bytes
-it received.
+Workers only compute: each task returns its detached ``Verdict`` (or an error verdict) and, with
+``count``, the violation rate, with the SHA-256 of the bytes it verified; the driver alone writes the
+store. A worker reads the model once and verifies those bytes; on Ray the bytes travel with the task
+(one ``ray.put`` per model), so nodes need no shared file system.
 """
 
 from __future__ import annotations
@@ -86,12 +79,8 @@ def _load_bytes(path: str, data: bytes) -> tuple[Any, str]:
 
 
 def _loaded(path: str, sha: str) -> tuple[Any, str | None]:
-    """The model the driver hashed as ``sha``, from the cache, else from the file as it is now.
-
-    The cache is keyed by the hash of the bytes each model was built from, so a hit on ``sha`` is a model
-    of exactly those bytes. On a miss the file is read once and its own hash returned with the model: if
-    the file changed since the driver hashed it, that hash differs from ``sha`` and the driver sees it.
-    """
+    """The model the driver hashed as ``sha``, from the cache (keyed by the bytes' hash), else from the file
+    as it is now, with that file's own hash (which differs from ``sha`` if the file changed)."""
     if sha in _MODELS:
         return _MODELS[sha], sha
     try:
@@ -139,43 +128,27 @@ def verify_task(
     count: CountOptions | None = None, known: Status | None = None, jobs: int = 1,
 ) -> Answer:  # fmt: skip
     """Verify (and count) one pair in this process (a hard one on ``jobs`` processes); never raises for a
-    bad model or a failing engine.
-
-    ``model_sha256`` is the driver's hash of the file; the answer carries the hash of the bytes verified.
-    """
+    bad model or a failing engine. The answer carries the hash of the bytes verified."""
     model, sha = _loaded(model_path, model_sha256)
     return _verify_loaded(model, sha, prop, options, count, known, jobs)
 
 
 def query_jobs(jobs: int, workers: int, tasks: int) -> int:
-    """Processes per query: model-level parallelism first; only cores no task can use go to queries.
-
-    Decided once, for the run's tasks: ``workers // tasks`` cores are idle per task when the pool has fewer
-    pairs left to verify than ``workers`` (a verified pool with a new model), at most ``jobs``.
-    """
+    """Processes per query, decided once per run: only the ``workers // tasks`` cores no task can use, at
+    most ``jobs`` (model-level parallelism first)."""
     return max(1, min(jobs, workers // max(tasks, 1)))
 
 
 def run_tasks(
-    tasks: list[Task],
-    on_result: OnResult,
-    workers: int = 1,
-    executor: str = "local",
-    address: str | None = None,
-    jobs: int = 1,
-) -> None:
-    """Verify every task, calling ``on_result(task, answer)`` in this process as each one finishes.
+    tasks: list[Task], on_result: OnResult, workers: int = 1, executor: str = "local",
+    address: str | None = None, jobs: int = 1,
+) -> None:  # fmt: skip
+    """Verify every task on ``colonverify.executor``, calling ``on_result(task, answer)`` here as each ends.
 
-    ``jobs`` (local processes only): with fewer tasks than ``workers``, each task may split a hard query
-    across ``min(jobs, workers // len(tasks))`` processes of its own (``query_jobs``).
-
-    Runs on ``colonverify.executor``. The local executor uses ``workers`` processes, even for one: HiGHS
-    takes over SIGINT while it solves, so a MILP running in this process would swallow Ctrl-C.
-    ``workers=0`` runs inline (library use and tests without a MILP). A KeyboardInterrupt (Ctrl-C, or
-    SIGTERM, which is turned into one) stops the workers at once and propagates; answers already passed
-    to ``on_result`` are kept by the caller. A worker that dies gives an ``error`` answer for its task.
+    ``workers`` processes even for one (HiGHS takes over SIGINT while it solves, so a MILP here would
+    swallow Ctrl-C); ``workers=0`` inline. A hard query may use ``query_jobs`` processes. A worker that dies
+    gives an ``error`` answer; a KeyboardInterrupt stops the workers and propagates.
     """
-
     per_task = query_jobs(jobs, workers, len(tasks)) if executor == "local" else 1
 
     def job(t: Task) -> Job:
@@ -196,14 +169,10 @@ def run_tasks(
             message = f"{'ray task' if failure.backend == 'ray' else 'worker'} failed: {failure.message}"
         on_result(task, Answer(failed(task.options.method, message), None))
 
-    run_jobs(
-        [job(t) for t in tasks],
-        lambda j, answer: on_result(j.key, answer),
-        lost,
-        workers=workers,
-        backend=executor,
-        address=address,
-    )
+    def done(j: Job, answer: Answer) -> None:
+        on_result(j.key, answer)
+
+    run_jobs([job(t) for t in tasks], done, lost, workers=workers, backend=executor, address=address)
 
 
 def _ray_verify(

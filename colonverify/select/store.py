@@ -1,46 +1,20 @@
 """The persistent results store: one SQLite row per verified (model, property, engine, options).
 
-The key is ``(model_sha256, property_fingerprint, engine, engine_version, options_json)``: the hash of the
-bytes the worker actually verified (so editing or retraining a model invalidates its rows, and a file that
-changed under a running ``select`` files its verdict under its new hash), the property's content hash
-(its name and file path do not matter), the requested method (``auto``, ``milp``, ...), the package version,
-and the options that change an answer other than the timeout (tolerance, seed, count, split budget,
-exact margin), as sorted JSON.
+Key: the SHA-256 of the bytes the worker verified, the property's content fingerprint, the requested
+method, the package version and the answer-changing options other than the timeout (sorted JSON). The
+timeout has its own column (reuse rule: ``Store.lookup``); errors are never stored. Violation rates
+(``select --count``) live in the ``rates`` table, keyed alike without the engine (``Store.lookup_rate``).
 
-The timeout is kept out of the key and stored in its own column. Reuse rule (``Store.lookup``):
-
-- a decided row (``sat`` / ``unsat``) is reused whatever the new timeout;
-- an undecided row (``timeout`` / ``unknown``) is reused only if it was computed with a timeout at least as
-  large as the new one; a larger timeout re-runs it and replaces the row;
-- load errors are never stored (a re-run retries them; they cost milliseconds).
-
-A store that cannot be read is never trusted and never silently replaced elsewhere: an SQLite database
-that fails SQLite's ``quick_check`` (truncated, overwritten) or has another schema is moved aside to
-``results.sqlite.corrupt-<timestamp>`` (its ``-wal``/``-shm`` files with it), a fresh store is started in
-its place, and one warning says so; if it cannot be moved, opening fails with a UsageError. A file that is
-not an SQLite database at all (no ``SQLite format 3`` header) is refused with a UsageError and left as it
-is, since a mistyped ``--store`` may name a model or the user's notes; only the pool's own store
-(``owned``: ``POOL/.colonverify/results.sqlite``, a file colonverify made) is moved aside then too. An
-empty file is a new store.
-A stored verdict that is not valid JSON is treated as missing (verified again and replaced), with one
-warning per store. A store that breaks during the run (disk full, corrupted under us) stops being used,
-with one warning; the run itself goes on.
-
-Violation rates (``select --count``) live in their own table, ``rates``, keyed by the model hash, the
-property fingerprint, the package version and the counting options other than the budget
-(``colonverify.verify.count.CountOptions``): a verdict is reused with or without ``--count``, and a
-stored verdict never carries a rate (its ``violation_rate`` is replaced by the stored rate, or ``null``).
-A rate that ran to its end is reused at any ``--count-timeout``; one cut short by its budget is measured
-again under a larger budget.
-
-Durability: WAL journal mode and one transaction per finished result, so a killed run (Ctrl-C, ``kill``,
-``kill -9``) keeps every result it finished, and ``INSERT OR REPLACE`` on the primary key means a re-run
-never creates duplicates. Only the driver process writes; several drivers on the same file are serialised
-by SQLite's locking (``busy_timeout``).
+A store that cannot be read is never trusted nor silently replaced elsewhere: a damaged SQLite file, or
+one of another schema, is moved aside to ``NAME.corrupt-<timestamp>`` with one warning and a fresh store
+started; a file without the SQLite header is refused and left as it is, unless it is the pool's own
+(``owned``). WAL mode and one transaction per result keep every finished result of a killed run; only
+the driver writes. The user's view: docs/selection.md.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sqlite3
@@ -53,28 +27,12 @@ from typing import Any
 
 from colonverify.errors import UsageError
 from colonverify.verify.verdict import Status, Verdict
+from colonverify.version import __version__
 
 SCHEMA_VERSION = 1
 DECIDED = (Status.SAT.value, Status.UNSAT.value)
 STORED = {s.value for s in Status if s is not Status.ERROR}
 """Statuses a stored verdict may have (errors are never stored)."""
-COLUMNS = (
-    "model_sha256",
-    "property_fingerprint",
-    "engine",
-    "engine_version",
-    "options_json",
-    "timeout",
-    "status",
-    "verdict_json",
-    "margin",
-    "violation_rate",
-    "time_s",
-    "model_path",
-    "property_name",
-    "created_at",
-)
-"""The columns of ``results``, in order; a store with other columns has another schema."""
 SQLITE_HEADER = b"SQLite format 3\x00"
 """The first 16 bytes of every SQLite 3 database file."""
 _CORRUPT = (11, 26)
@@ -111,17 +69,16 @@ CREATE TABLE IF NOT EXISTS rates (
     PRIMARY KEY (model_sha256, property_fingerprint, engine_version, options_json)
 );
 """
-RATE_COLUMNS = (
-    "model_sha256",
-    "property_fingerprint",
-    "engine_version",
-    "options_json",
-    "budget",
-    "complete",
-    "rate_json",
-    "created_at",
-)
-"""The columns of ``rates`` (violation rates of ``select --count``), in order."""
+
+
+def _columns(conn: sqlite3.Connection, table: str) -> tuple[str, ...]:
+    return tuple(row[1] for row in conn.execute(f"PRAGMA table_info({table})"))
+
+
+with contextlib.closing(sqlite3.connect(":memory:")) as _conn:
+    _conn.executescript(_SCHEMA)
+    TABLE_COLUMNS = {table: _columns(_conn, table) for table in ("results", "rates")}
+"""The columns of ``results`` and ``rates``, in order; a store with other columns has another schema."""
 
 
 @dataclass(frozen=True)
@@ -135,6 +92,12 @@ class StoreKey:
     options_json: str
 
 
+def _key(key: StoreKey, engine: bool = True) -> tuple[str, ...]:
+    """The key columns of a row of ``results``, or (without the engine) of ``rates``."""
+    tail = (key.engine_version, key.options_json)
+    return (key.model_sha256, key.property_fingerprint, *((key.engine,) if engine else ()), *tail)
+
+
 def options_key(options: dict[str, Any]) -> str:
     """Canonical JSON of the answer-changing options (the timeout is removed: see the reuse rule)."""
     return json.dumps({k: v for k, v in options.items() if k not in ("timeout", "method")}, sort_keys=True)
@@ -142,8 +105,6 @@ def options_key(options: dict[str, Any]) -> str:
 
 def engine_version(method: str) -> str:
     """``colonverify <version> <method>``: a new release invalidates every stored verdict."""
-    from colonverify.version import __version__
-
     return f"colonverify {__version__} {method}"
 
 
@@ -172,10 +133,8 @@ def _warn(message: str) -> None:
 class Store:
     """An open results database (use as a context manager, or call ``close``).
 
-    ``warn`` receives one-line messages about a store that was rebuilt, unreadable rows and a store that
-    broke during the run (default: ``warnings.warn``; the CLI prints them as ``warning:`` lines).
-    ``owned`` says the file is colonverify's own (the pool's default store), so even one that is no SQLite
-    database is moved aside and rebuilt; a file the user named is then refused instead (module docstring).
+    ``warn`` receives one-line messages (a store rebuilt, unreadable rows, a store that broke during the
+    run; default: ``warnings.warn``). ``owned``: the pool's own store, rebuilt even when it is no SQLite file.
     """
 
     def __init__(
@@ -187,16 +146,11 @@ class Store:
         """Set when the store failed during the run: nothing more is looked up or written."""
         self._warned: set[str] = set()
         if self.path.is_dir():
-            raise UsageError(
-                f"{self.path}: the results store is a directory, expected a file; pass --store FILE"
-            )
+            raise UsageError(f"{self.path}: the results store is a directory, expected a file")
         if self.path.exists() and not self.path.is_file():
-            raise UsageError(f"{self.path}: the results store is not a regular file; pass --store FILE")
+            raise UsageError(f"{self.path}: the results store is not a regular file")
         if not owned and not _looks_like_sqlite(self.path):
-            raise UsageError(
-                f"{self.path}: not an SQLite database, so not a results store (left as it is); "
-                "pass --store with a new path"
-            )
+            raise UsageError(f"{self.path}: not an SQLite database, so not a results store (left as it is)")
         problem = self._open()
         if problem is None:
             return
@@ -205,9 +159,7 @@ class Store:
         problem = self._open()
         if problem is not None:
             self.conn.close()
-            raise UsageError(
-                f"{self.path}: cannot start a fresh results store ({problem}); pass --store PATH"
-            )
+            raise UsageError(f"{self.path}: cannot start a fresh results store ({problem})")
 
     def _open(self) -> str | None:
         """Connect and create the tables; returns why the file is unusable (None: ready) or raises."""
@@ -215,18 +167,14 @@ class Store:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self.conn = sqlite3.connect(str(self.path), timeout=60.0, isolation_level=None)
         except (OSError, sqlite3.Error) as exc:
-            raise UsageError(
-                f"{self.path}: cannot open the results store ({exc}); pass --store PATH"
-            ) from None
+            raise UsageError(f"{self.path}: cannot open the results store ({exc})") from None
         try:
             self.conn.execute("PRAGMA busy_timeout=60000")
             self.conn.execute("PRAGMA journal_mode=WAL")
             self.conn.execute("PRAGMA synchronous=NORMAL")  # WAL + NORMAL: durable against process kills
-            check = [row[0] for row in self.conn.execute("PRAGMA quick_check")]
-            if check != ["ok"]:
-                self.conn.close()
-                return f"the results store is damaged (SQLite quick_check: {'; '.join(map(str, check[:2]))})"
-            problem = self._schema_problem()
+            check = "; ".join(str(row[0]) for row in self.conn.execute("PRAGMA quick_check").fetchmany(2))
+            damaged = f"the results store is damaged (SQLite quick_check: {check})"
+            problem = damaged if check != "ok" else self._schema_problem()
             if problem is not None:
                 self.conn.close()
                 return problem
@@ -238,21 +186,15 @@ class Store:
             self.conn.close()
             if _is_corruption(exc):
                 return f"not a readable results store ({exc})"
-            raise UsageError(
-                f"{self.path}: cannot open the results store ({exc}); pass --store PATH"
-            ) from None
+            raise UsageError(f"{self.path}: cannot open the results store ({exc})") from None
         return None
 
     def _schema_problem(self) -> str | None:
         tables = {row[0] for row in self.conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-        if "results" in tables:
-            columns = tuple(row[1] for row in self.conn.execute("PRAGMA table_info(results)"))
-            if columns != COLUMNS:
-                return f"the results table has another schema (columns {', '.join(columns) or 'none'})"
-        if "rates" in tables:
-            columns = tuple(row[1] for row in self.conn.execute("PRAGMA table_info(rates)"))
-            if columns != RATE_COLUMNS:
-                return f"the rates table has another schema (columns {', '.join(columns) or 'none'})"
+        for table, expected in TABLE_COLUMNS.items():
+            columns = _columns(self.conn, table)
+            if table in tables and columns != expected:
+                return f"the {table} table has another schema (columns {', '.join(columns) or 'none'})"
         if "meta" in tables:
             try:
                 row = self.conn.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
@@ -279,7 +221,7 @@ class Store:
         except OSError as exc:
             raise UsageError(
                 f"{self.path}: the results store is unreadable and cannot be moved aside "
-                f"({exc.strerror or exc}); remove it or pass --store PATH"
+                f"({exc.strerror or exc}); remove it"
             ) from None
         return aside
 
@@ -317,14 +259,12 @@ class Store:
             return None
 
     def lookup(self, key: StoreKey, timeout: float) -> Verdict | None:
-        """The stored verdict for ``key`` if it may be reused at ``timeout`` (module docstring).
-
-        A row whose verdict is not valid verdict JSON is a miss: the pair is verified again and replaced.
-        """
+        """The stored verdict for ``key`` if it may be reused at ``timeout``: a decided one (sat / unsat) at
+        any timeout, an undecided one only if it had a timeout at least as large. Invalid JSON is a miss."""
         row = self._one(
             "SELECT status, timeout, verdict_json FROM results WHERE model_sha256=?"
             " AND property_fingerprint=? AND engine=? AND engine_version=? AND options_json=?",
-            (key.model_sha256, key.property_fingerprint, key.engine, key.engine_version, key.options_json),
+            _key(key),
         )
         if row is None:
             return None
@@ -347,43 +287,18 @@ class Store:
         return verdict
 
     def put(
-        self,
-        key: StoreKey,
-        timeout: float,
-        verdict: Verdict,
-        model_path: str = "",
-        property_name: str = "",
+        self, key: StoreKey, timeout: float, verdict: Verdict, model_path: str = "", property_name: str = ""
     ) -> bool:
         """Insert or replace one verdict, in its own transaction; False when not stored (errors never are)."""
         if verdict.status.value not in STORED or self.broken:
             return False
         doc = verdict.detached().to_json()
-        try:
-            with self.conn:
-                self.conn.execute("BEGIN IMMEDIATE")
-                self.conn.execute(
-                    "INSERT OR REPLACE INTO results VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
-                    (
-                        key.model_sha256,
-                        key.property_fingerprint,
-                        key.engine,
-                        key.engine_version,
-                        key.options_json,
-                        float(timeout),
-                        verdict.status.value,
-                        json.dumps(doc),
-                        doc["margin"],
-                        None,  # the engine's volume bookkeeping is no measured rate (those: ``rates``)
-                        float(verdict.time_s),
-                        model_path,
-                        property_name,
-                        time.time(),
-                    ),
-                )
-        except sqlite3.Error as exc:
-            self._fail(exc, "writing")
-            return False
-        return True
+        return self._write(
+            "results",
+            (*_key(key), float(timeout), verdict.status.value, json.dumps(doc), doc["margin"],
+             None,  # the engine's volume bookkeeping is no measured rate (those: ``rates``)
+             float(verdict.time_s), model_path, property_name, time.time()),
+        )  # fmt: skip
 
     def lookup_rate(self, key: StoreKey, budget: float) -> dict[str, Any] | None:
         """The stored violation rate for ``key`` (its ``engine`` unused) if it may be reused at ``budget``.
@@ -394,7 +309,7 @@ class Store:
         row = self._one(
             "SELECT budget, complete, rate_json FROM rates WHERE model_sha256=?"
             " AND property_fingerprint=? AND engine_version=? AND options_json=?",
-            (key.model_sha256, key.property_fingerprint, key.engine_version, key.options_json),
+            _key(key, engine=False),
         )
         if row is None:
             return None
@@ -413,24 +328,18 @@ class Store:
 
     def put_rate(self, key: StoreKey, budget: float, rate: dict[str, Any]) -> bool:
         """Insert or replace one violation rate, in its own transaction; False when not stored."""
+        row = (*_key(key, engine=False), float(budget), int(bool(rate.get("complete"))), json.dumps(rate))
+        return self._write("rates", (*row, time.time()))
+
+    def _write(self, table: str, row: tuple[Any, ...]) -> bool:
+        """``INSERT OR REPLACE`` one row in its own transaction; False when not stored (a broken store)."""
         if self.broken:
             return False
+        marks = ",".join("?" * len(row))
         try:
             with self.conn:
                 self.conn.execute("BEGIN IMMEDIATE")
-                self.conn.execute(
-                    "INSERT OR REPLACE INTO rates VALUES (?,?,?,?,?,?,?,?)",
-                    (
-                        key.model_sha256,
-                        key.property_fingerprint,
-                        key.engine_version,
-                        key.options_json,
-                        float(budget),
-                        int(bool(rate.get("complete"))),
-                        json.dumps(rate),
-                        time.time(),
-                    ),
-                )
+                self.conn.execute(f"INSERT OR REPLACE INTO {table} VALUES ({marks})", row)
         except sqlite3.Error as exc:
             self._fail(exc, "writing")
             return False

@@ -1,18 +1,23 @@
 """The tables of a selection, in one place: which rows and columns each has, for every renderer.
 
 The terminal (``cli/select.py``, Rich), the HTML report (``select/report.py``) and the CSV files take
-their rows from here and only format the cells: the per-pair table (``select --csv``), Table II, the
-ranked safe models and why the others are not safe.
+their rows from here and only format the cells: the per-pair table (``select --csv``), Table I, Table II,
+the ranked safe models and why the others are not safe.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
+from colonverify.errors import UsageError
+from colonverify.evaluation import summarize
 from colonverify.paths import display_path
+from colonverify.pool import group_of, read_sidecar
 from colonverify.select.ranking import ModelResult, ranked_safe
 from colonverify.verify.pair import PairResult
 
@@ -45,13 +50,18 @@ def pair_rows(results: list[ModelResult]) -> list[list[str]]:
     return rows
 
 
-def pairs_csv(results: list[ModelResult]) -> str:
-    """``select --csv``: the header and ``pair_rows``."""
+def csv_text(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """A table as CSV text (``\\n`` line ends)."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(PAIR_COLUMNS)
-    writer.writerows(pair_rows(results))
+    writer.writerow(headers)
+    writer.writerows(rows)
     return buf.getvalue()
+
+
+def pairs_csv(results: list[ModelResult]) -> str:
+    """``select --csv``: the header and ``pair_rows``."""
+    return csv_text(PAIR_COLUMNS, pair_rows(results))
 
 
 METRICS = ("success_rate", "mean_contacts", "mean_path_ratio", "normalized_distance")
@@ -92,3 +102,82 @@ def not_safe_rows(results: list[ModelResult]) -> list[NotSafe]:
         for m in results
         if not m.safe
     ]
+
+
+EVAL_KEYS = ("algo", "colon", "success_rate", "mean_contacts", "normalized_distance")
+"""Columns of a ``colonverify eval --csv`` file that Table I needs (``group`` too when there: older files
+have none, see ``read_eval_csv``)."""
+
+
+def read_eval_csv(path: Path) -> list[dict[str, Any]]:
+    """The rows of a ``colonverify eval --csv`` file, numbers parsed, each with its ``group`` (for an old
+    file without one: ``_old_row_group``). UsageError for a file that does not read, lacks a column of
+    ``EVAL_KEYS`` or has a non-number."""
+    try:
+        with open(path, newline="") as fh:
+            reader = csv.DictReader(fh)
+            rows = [dict(r) for r in reader]
+            header = reader.fieldnames or []
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise UsageError(f"{path}: cannot read ({getattr(exc, 'strerror', None) or exc})") from None
+    absent = ", ".join(k for k in EVAL_KEYS if k not in header)
+    if absent:
+        raise UsageError(
+            f"{path}: the evaluation CSV has no column {absent} (write it with colonverify eval --csv)"
+        )
+    for i, r in enumerate(rows, 2):
+        missing = [k for k in EVAL_KEYS if r.get(k) in (None, "")]
+        if missing:
+            raise UsageError(f"{path}:{i}: no {', '.join(missing)} (write it with colonverify eval --csv)")
+        for key in EVAL_KEYS[2:]:
+            try:
+                r[key] = float(r[key])
+            except ValueError:
+                raise UsageError(f"{path}:{i}: {key} {r[key]!r} is not a number") from None
+        if not r.get("group"):
+            r["group"] = _old_row_group(r, Path(path).parent)
+    return rows
+
+
+def _old_row_group(row: dict[str, Any], csv_folder: Path) -> str:
+    """The group of a row of an eval CSV without a ``group`` column: ``group_of`` its model's sidecar when
+    ``path`` (as typed when it was written: from the current folder, or the CSV's) finds the file, else
+    its ``algo``."""
+    typed = Path(row.get("path") or "")
+    for model in (typed, csv_folder / typed) if row.get("path") else ():
+        if model.is_file():
+            return group_of(read_sidecar(model), model.resolve().parent.name or "pool")
+    return str(row["algo"])
+
+
+def table_one(results: list[ModelResult], eval_csv: Path | None) -> tuple[list[str], list[list[Any]], str]:
+    """Table I: its headers, rows (per group and colon, mean ± std over the models of distance, success and
+    contacts; the number alone for a group of one model) and where the numbers come from: the eval CSV,
+    else the sidecars. Groups as Table II's (``PoolModel.group``; ``read_eval_csv`` for a CSV)."""
+    if eval_csv is not None:
+        rows = read_eval_csv(eval_csv)
+        source = f"greedy evaluation ({eval_csv.name})"
+    else:
+        rows = [
+            {**m.model.metrics, "group": m.model.group, "colon": m.model.metrics.get("colon", "?")}
+            for m in results
+            if {"success_rate", "mean_contacts", "normalized_distance"} <= m.model.metrics.keys()
+        ]
+        source = "training-colon evaluation in the sidecars"
+
+    def spread(e: dict[str, Any], key: str, digits: int) -> str:
+        mean = f"{e[key]:.{digits}f}"
+        return mean if e["models"] == 1 else f"{mean} ± {e[key + '_std']:.{digits}f}"
+
+    body = [
+        [
+            e["group"],
+            e["colon"],
+            e["models"],
+            spread(e, "normalized_distance", 3),
+            spread(e, "success_rate", 3),
+            spread(e, "mean_contacts", 1),
+        ]
+        for e in summarize(rows)
+    ]
+    return ["group", "colon", "models", "normalised distance", "success rate", "contacts"], body, source

@@ -1,22 +1,13 @@
 """Verification-guided training: a property loss, a counterexample buffer, and a repair loop.
 
-The paper keeps the ~1% of trained policies that happen to verify. Here the verifier takes part in
-training: a *property loss* drives, on every property region, the margin
-``max_p min_k (b_k - A_k f(x))`` (``Property.margin``; for "never pick action a" it is
-``f_a(x) - max_{j != a} f_j(x)``) below ``-margin``, from three sources of points, cheap to sound:
-
-1. samples of each precondition box, uniform and corner-biased (each coordinate snapped to a face
-   with probability 1/2: ReLU policies are piecewise linear, so violations sit at faces and corners);
-2. a counterexample buffer, filled every few updates by the project's own falsifier (projected gradient
-   ascent, ``colonverify.verify.attack``) and verifier (the split engine), as in counterexample-guided
-   repair;
-3. a differentiable interval bound (IBP, Gowal et al. 2018) on random sub-boxes of the regions, so
-   that the loss pushes the *proved* margin below zero, as in certified training.
-
-Its weight is a multiplier of its own: it grows while sampled points violate (the violation is a second
-constraint next to L-PPO's cost). ``repair_policy`` is the loop used at the end of ``train --certify``
-and by ``colonverify repair``: verify, add counterexamples, update on the property loss plus a
-distillation loss to the policy's own scores, until every property is proved or the budget ends.
+The *property loss* drives, on every property region, the margin ``max_p min_k (b_k - A_k f(x))``
+(``Property.margin``) below ``-margin`` on three sources of points, cheap to sound: samples of each
+precondition box (half snapped to faces and corners, where a ReLU policy's violations sit); a buffer of
+counterexamples from the falsifier (``colonverify.verify.attack``) and the exact checks; and the
+differentiable CROWN-IBP bound (Zhang et al., ICLR 2020) on sub-boxes, so that the *proved* margin is
+pushed below zero. Its weight grows while sampled points violate. ``repair_policy`` (the end of ``train
+--certify``, and ``colonverify repair``) alternates exact checks with updates on the property loss plus
+a distillation loss to the policy's own scores, until every property is proved or the budget ends.
 """
 
 from __future__ import annotations
@@ -24,17 +15,23 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
+from colonverify.env.baselines import NetworkPolicy, visited_observations
+from colonverify.loaders import load_model
+from colonverify.loaders.onnx import save_onnx
 from colonverify.network import Network
 from colonverify.properties.property import Property
-from colonverify.train.certificate import certified, exact_certificate
+from colonverify.train.certificate import PolicyCertificate, certified, exact_certificate
 from colonverify.train.config import CertifyConfig
+from colonverify.train.onnx_export import actor_to_network, export_onnx
 from colonverify.train.patch import patch_until_proved
+from colonverify.verify.attack import pgd
 
 
 @dataclass
@@ -48,17 +45,12 @@ class _Term:
 
 
 def _terms(props: list[Property]) -> list[_Term]:
-    out = []
-    for i, p in enumerate(props):
-        for region in p.regions:
-            polys = [
-                (torch.tensor(hs.A, dtype=torch.float32), torch.tensor(hs.b, dtype=torch.float32))
-                for hs in region.unsafe
-            ]
-            lo = torch.tensor(region.box.lo, dtype=torch.float32)
-            hi = torch.tensor(region.box.hi, dtype=torch.float32)
-            out.append(_Term(i, lo, hi, polys))
-    return out
+    f32 = partial(torch.tensor, dtype=torch.float32)
+    return [
+        _Term(i, f32(region.box.lo), f32(region.box.hi), [(f32(hs.A), f32(hs.b)) for hs in region.unsafe])
+        for i, p in enumerate(props)
+        for region in p.regions
+    ]
 
 
 def poly_margin(y: torch.Tensor, polys: list[tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
@@ -75,11 +67,8 @@ def poly_margin(y: torch.Tensor, polys: list[tuple[torch.Tensor, torch.Tensor]])
 def ibp_margin_upper(
     actor: nn.Sequential, lo: torch.Tensor, hi: torch.Tensor, polys: list[tuple[torch.Tensor, torch.Tensor]]
 ) -> torch.Tensor:
-    """A sound upper bound of the margin over each box ``[lo, hi]`` (B, n), differentiable (IBP).
-
-    The last Linear is folded with each polytope's slack map before bounding, which is tighter than
-    bounding the scores first.
-    """
+    """A sound, differentiable upper bound of the margin over each box ``[lo, hi]`` (B, n) by IBP, the last
+    Linear folded with each polytope's slack map first (tighter than bounding the scores)."""
     linears, c, r, _ = _ibp_hidden(actor, lo, hi)
     per = [_ibp_slack_upper(linears[-1], c, r, A, b).min(dim=1).values for A, b in polys]
     return torch.stack(per, dim=1).max(dim=1).values
@@ -103,7 +92,9 @@ def _ibp_hidden(
     return linears, c, r, bounds
 
 
-def _ibp_slack_upper(last: nn.Linear, c: torch.Tensor, r: torch.Tensor, A: torch.Tensor, b: torch.Tensor):
+def _ibp_slack_upper(
+    last: nn.Linear, c: torch.Tensor, r: torch.Tensor, A: torch.Tensor, b: torch.Tensor
+) -> torch.Tensor:
     """IBP upper bounds (B, K) of the slacks ``b - A (W h + bias)``, folded into the last layer first."""
     Ws = -A @ last.weight
     return c @ Ws.T + r @ Ws.abs().T + (b - A @ last.bias)
@@ -152,21 +143,19 @@ def crown_slack_upper(
 
 
 def crown_margin_upper(
-    actor: nn.Sequential,
-    lo: torch.Tensor,
-    hi: torch.Tensor,
-    polys: list[tuple[torch.Tensor, torch.Tensor]],
-    smear: bool = False,
-) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
-    """A sound, differentiable upper bound of the margin over each box (B, n): CROWN-IBP.
+    actor: nn.Sequential, lo: torch.Tensor, hi: torch.Tensor, polys: list[tuple[torch.Tensor, torch.Tensor]]
+) -> torch.Tensor:
+    """A sound, differentiable upper bound of the margin over each box (B, n): CROWN-IBP (Zhang et al.,
+    ICLR 2020), IBP pre-activation bounds then one backward relaxation (``crown_slack_upper``), never looser
+    than IBP."""
+    return crown_margin_smear(actor, lo, hi, polys)[0]
 
-    Intermediate pre-activation bounds come from IBP; the margin's slack rows are then bounded by one
-    backward linear relaxation through every ReLU (chord above an unstable neuron where the coefficient
-    is positive, slope 0 or 1 below it where negative), maximised over the box in closed form. Much
-    tighter than IBP alone on trained networks (Zhang et al., "Towards stable and efficient training of
-    verifiably robust neural networks", ICLR 2020). ``smear``: also return, per box and input, the binding
-    row's ``|coefficient| x width`` (where to split the box to tighten the bound).
-    """
+
+def crown_margin_smear(
+    actor: nn.Sequential, lo: torch.Tensor, hi: torch.Tensor, polys: list[tuple[torch.Tensor, torch.Tensor]]
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``crown_margin_upper`` and, per box and input, the binding row's ``|coefficient| x width`` (where to
+    split the box to tighten the bound)."""
     linears, c, r, bounds = _ibp_hidden(actor, lo, hi)
     c0, r0 = (lo + hi) / 2, (hi - lo) / 2
     per, smears = [], []
@@ -176,30 +165,23 @@ def crown_margin_upper(
         ub = torch.minimum(ub, _ibp_slack_upper(last, c, r, A, b))  # CROWN-IBP is not always tighter
         best, k = ub.min(dim=1)
         per.append(best)
-        if smear:
-            smears.append(lam[torch.arange(lam.shape[0]), k].abs() * r0)
-    stacked = torch.stack(per, dim=1)
-    value, p_star = stacked.max(dim=1)
-    if not smear:
-        return value
+        smears.append(lam[torch.arange(lam.shape[0]), k].abs() * r0)
+    value, p_star = torch.stack(per, dim=1).max(dim=1)
     return value, torch.stack(smears, dim=1)[torch.arange(lo.shape[0]), p_star]
 
 
 def frontier_boxes(
     actor: nn.Sequential, term: _Term, margin: float, max_boxes: int = 1024
 ) -> tuple[torch.Tensor, torch.Tensor, bool]:
-    """Sub-boxes of a region whose CROWN bound is not yet below ``-margin`` (input splitting in torch).
-
-    Bisects the open boxes along the input with the largest smear, until every box is bounded below
-    ``-margin`` (returns no box, and ``True``: the actor provably satisfies the region with that margin)
-    or ``max_boxes`` boxes have been bounded (returns the open ones, ``False``).
-    """
+    """Sub-boxes of a region whose CROWN bound is not yet below ``-margin``: bisects along the input with
+    the largest smear until every box is bounded (no box, ``True``: proved with that margin) or
+    ``max_boxes`` boxes were bounded (the open ones, ``False``)."""
     lo, hi = term.lo[None, :], term.hi[None, :]
     open_lo, open_hi = [], []
     bounded = 0
     with torch.no_grad():
         while lo.shape[0]:
-            ub, sm = crown_margin_upper(actor, lo, hi, term.polys, smear=True)
+            ub, sm = crown_margin_smear(actor, lo, hi, term.polys)
             bounded += lo.shape[0]
             keep = ub > -margin
             lo, hi, sm = lo[keep], hi[keep], sm[keep]
@@ -325,16 +307,9 @@ class PropertyLoss:
         X = np.clip(x + rng.uniform(-r, r, (n, x.shape[0])), lo, hi)
         self.add_points(term, np.vstack([x[None, :], X]))
 
-    def falsify(self, actor: nn.Sequential, rng: np.random.Generator, verify_timeout: float = 0.0) -> int:
-        """Search the current actor for violations and near misses; add them to the buffer; return the count.
-
-        Gradient ascent from ``falsify_starts`` random points per region keeps points whose margin is above
-        ``-margin``; with ``verify_timeout`` the split engine also runs per property and contributes its
-        counterexample.
-        """
-        from colonverify.train.onnx_export import actor_to_network
-        from colonverify.verify.attack import pgd
-
+    def falsify(self, actor: nn.Sequential, rng: np.random.Generator) -> int:
+        """Search the current actor for violations and near misses (margin above ``-margin``, by gradient
+        ascent from ``falsify_starts`` random points per region); add them to the buffer; return the count."""
         net = actor_to_network(actor)
         found = 0
         for i, t in enumerate(self.terms):
@@ -350,41 +325,30 @@ class PropertyLoss:
             pts = np.vstack(keep) if keep else np.zeros((0, lo.shape[0]))
             self.add_points(i, pts)
             found += len(pts)
-        if verify_timeout > 0:
-            for i, p in enumerate(self.props):
-                for x in counterexamples(net, p, verify_timeout):
-                    self.add_points(self.term_of(i, x), x[None, :])
-                    found += 1
         self.counterexamples_found += found
         return found
 
 
-def counterexamples(net: Network, prop: Property, timeout: float) -> list[np.ndarray]:
-    """The split engine's counterexample of ``prop`` on ``net`` within ``timeout`` (empty if none)."""
-    from colonverify.verify import VerifyOptions, verify
-
-    v = verify(net, prop, VerifyOptions(method="split", timeout=timeout))
-    return [v.counterexample.x] if v.counterexample is not None else []
-
-
 QUICK_CHECK_S = 2.0
-"""``train --certify``'s exact checks first give every property this many seconds (``exact_certificate``'s
-``quick``): easy properties and violations are decided well within it, so a policy with one property
-violated is not held up by the full timeout of another (measurements: benchmarks/README.md)."""
+"""``exact_certificate``'s ``quick`` in ``train --certify``: a violated property is found within it, so the
+full timeout of another does not hold that policy up (benchmarks/README.md)."""
+
+
+ExportCheck = Callable[[nn.Sequential], PolicyCertificate]
+"""``export_check(actor)``: export the actor and return the exact certificate of the written file."""
 
 
 @dataclass
 class RepairResult:
-    """What ``repair_policy`` did."""
+    """What ``repair_policy`` did: the rounds run and the last certificate."""
 
     rounds: int
-    certificate: list[dict[str, Any]]
-    seconds: float
+    certificate: PolicyCertificate
 
     @property
     def certified(self) -> bool:
         """Every property proved."""
-        return certified(self.certificate)
+        return self.certificate.certified
 
 
 def repair_policy(
@@ -393,19 +357,15 @@ def repair_policy(
     cfg: CertifyConfig,
     anchor_obs: np.ndarray,
     seed: int,
-    export_check: Any,
+    export_check: ExportCheck,
     loss: PropertyLoss | None = None,
-    initial: list[dict[str, Any]] | None = None,
+    initial: PolicyCertificate | None = None,
     on_round: Callable[[int], None] | None = None,
 ) -> RepairResult:
     """Make ``actor`` satisfy ``props`` while keeping its scores on ``anchor_obs``; edits ``actor`` in place.
-
-    Each round: ``export_check(actor)`` exports and exactly verifies the actor (returns a certificate);
-    stop if every property is proved; else add the counterexamples to the buffer, and take
-    ``repair_steps`` Adam steps on a distillation loss to the actor's own scores before the repair
-    (``logit_distillation``) plus the property loss. ``on_round(r)`` (optional) hears each round's start.
+    Each round, until ``export_check(actor)`` proves every property: counterexamples into the buffer, then
+    ``repair_steps`` steps on ``logit_distillation`` plus the property loss. ``on_round(r)`` hears each round.
     """
-    t0 = time.perf_counter()
     gen = torch.Generator().manual_seed(seed)
     rng = np.random.default_rng(seed)
     loss = loss or PropertyLoss(props, cfg, gen)
@@ -421,9 +381,10 @@ def repair_policy(
             on_round(rounds)
         loss.falsify(actor, rng)
         loss.refresh_frontier(actor)
-        for i, c in enumerate(cert):  # last, so they sit at the front of the buffer (and get IBP boxes)
-            if c.get("counterexample") is not None:
-                x = np.asarray(c["counterexample"])
+        # the exact check's counterexamples last, so they sit at the front of the buffer (and get IBP boxes)
+        for i, c in enumerate(cert.entries):
+            if c.counterexample is not None:
+                x = np.asarray(c.counterexample)
                 loss.add_neighbourhood(loss.term_of(i, x), x, rng)
         # a penalty method: every round the exact check still fails doubles the property loss's weight
         loss.multiplier = min(cfg.multiplier_max, max(loss.multiplier, cfg.coef) * 2.0 ** min(rounds, 6))
@@ -441,14 +402,12 @@ def repair_policy(
             export_check(actor)  # the exported file is the proved one again
             break
         cert = polished
-    return RepairResult(rounds, cert, time.perf_counter() - t0)
+    return RepairResult(rounds, cert)
 
 
 def logit_distillation(scores: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Squared distance between centred score vectors (N, m): zero exactly when the scores match up to a
-    constant, so it pulls nothing while the policy is unchanged. Preferred to cross-entropy to the
-    target's actions, which keeps sharpening every decision and moves the near-ties (measurements:
-    benchmarks/README.md)."""
+    constant, so it pulls nothing while the policy is unchanged (not cross-entropy: benchmarks/README.md)."""
     d = (scores - scores.mean(dim=1, keepdim=True)) - (target - target.mean(dim=1, keepdim=True))
     return d.pow(2).sum(dim=1).mean()
 
@@ -485,26 +444,15 @@ def certify_steps(cfg: CertifyConfig) -> int:
 
 def certify_exported(
     result: Any, config: Any, onnx_path: Any, progress: CertifyProgress | None = None
-) -> dict[str, Any]:
+) -> tuple[dict[str, Any], Network]:
     """``train --certify``'s last step: exact check of the exported file, repair rounds if needed, then
-    local patches if still not proved.
-
-    Returns the sidecar fields: ``certified``, ``certificate``, ``repair_rounds`` (rounds run),
-    ``patched`` and ``patches`` (local patches in the kept file, 0 when it is unpatched),
-    ``certify_time_s`` and ``certify_times_s`` (where that time went: ``exact_check`` the first check of
-    the trained policy, ``repair`` the rounds' falsifier, bounds and gradient steps, ``repair_checks`` the
-    rounds' exact checks, ``patch`` the patch fallback with its checks, ``proof_check`` the independent
-    proof checker's share of every check); and, under ``network``, the Network of the final exported
-    file (removed by the caller). ``progress`` hears every step.
-    """
-    from colonverify.env.baselines import NetworkPolicy, visited_observations
-    from colonverify.loaders import load_model
-    from colonverify.train.onnx_export import export_onnx
-
+    local patches if still not proved; ``progress`` hears every step. Returns the sidecar fields
+    (``certified``, ``certificate``, ``repair_rounds``, ``patched``, ``patches``, ``certify_time_s`` and
+    ``certify_times_s``: exact check, repair, repair checks, patch, proof-check shares) and the Network of
+    the final exported file."""
     cfg: CertifyConfig = config.certify
     props = config.property_list()
     t0 = time.perf_counter()
-    actor = result.agent.actor
     total = certify_steps(cfg)
     spent = {"exact_check": 0.0, "repair": 0.0, "repair_checks": 0.0, "patch": 0.0, "proof_check": 0.0}
 
@@ -512,14 +460,14 @@ def certify_exported(
         if progress is not None:
             progress(phase, done, total)
 
-    def check(model: Any, phase: str) -> list[dict[str, Any]]:
+    def check(model: Any, phase: str) -> PolicyCertificate:
         t = time.perf_counter()
         cert = exact_certificate(model, props, cfg.check_timeout, quick=QUICK_CHECK_S)
         spent[phase] += time.perf_counter() - t
-        spent["proof_check"] += sum(c["proof_check_s"] or 0.0 for c in cert)
+        spent["proof_check"] += sum(c.proof_check_s or 0.0 for c in cert.entries)
         return cert
 
-    def export_check(a: nn.Sequential) -> list[dict[str, Any]]:
+    def export_check(a: nn.Sequential) -> PolicyCertificate:
         export_onnx(a, onnx_path)
         return check(load_model(onnx_path), "repair_checks")
 
@@ -528,10 +476,10 @@ def certify_exported(
     rounds = 0
     if not certified(cert) and cfg.repair_rounds > 0:
         t = time.perf_counter()
-        net = load_model(onnx_path).network
-        anchors = visited_observations(NetworkPolicy(net), config.colon, 8192, seed=config.seed + 1)
+        policy = NetworkPolicy(load_model(onnx_path).network)
+        anchors = visited_observations(policy, config.colon, 8192, seed=config.seed + 1)
         rep = repair_policy(
-            actor,
+            result.agent.actor,
             props,
             cfg,
             anchors,
@@ -548,40 +496,34 @@ def certify_exported(
         say("patching", total - 1)
         t = time.perf_counter()
         cert, patches = _patch_exported(
-            onnx_path, props, cert, cfg.check_timeout, check=lambda m: check(m, "patch")
+            onnx_path, props, cert, cfg.check_timeout, lambda m: check(m, "patch")
         )
         spent["patch"] = time.perf_counter() - t  # with its checks
-    return {
+    fields = {
         "certified": certified(cert),
-        "certificate": [{k: v for k, v in c.items() if k != "counterexample"} for c in cert],
+        "certificate": cert.to_json(),
         "repair_rounds": rounds,
         "patched": patches > 0,
         "patches": patches,
         "certify_time_s": round(time.perf_counter() - t0, 3),
         "certify_times_s": {k: round(v, 3) for k, v in spent.items()},
-        "network": load_model(onnx_path).network,
     }
+    return fields, load_model(onnx_path).network
 
 
 def _patch_exported(
     onnx_path: Any,
     props: list[Property],
-    cert: list[dict[str, Any]],
+    cert: PolicyCertificate,
     timeout: float,
-    check: Callable[[Any], list[dict[str, Any]]] | None = None,
-) -> tuple[list[dict[str, Any]], int]:
-    """Replace the exported file by its locally patched version if the exact check proves that one.
-
-    Returns the certificate of the file kept and its number of patches (0: the unpatched file was kept).
-    ``check(model)`` is the exact check (default: ``exact_certificate`` with ``timeout``).
-    """
-    from colonverify.loaders import load_model
-    from colonverify.loaders.onnx import save_onnx
-
+    check: Callable[[Any], PolicyCertificate] | None = None,
+) -> tuple[PolicyCertificate, int]:
+    """Replace the exported file by its locally patched version if the exact check (``check``, default
+    ``exact_certificate``) proves that one; the certificate kept and its patches (0: unpatched)."""
     net = load_model(onnx_path).network
     exact = check or (lambda model: exact_certificate(model, props, timeout))
 
-    def write_check(candidate: Network) -> list[dict[str, Any]]:
+    def write_check(candidate: Network) -> PolicyCertificate:
         save_onnx(candidate, onnx_path)
         return exact(load_model(onnx_path))
 

@@ -1,13 +1,12 @@
 """Training configuration: frozen dataclasses with a docstring under each field (CleanRL's ``Args``).
 
-The defaults are tuned so that one ``colonverify train`` run on the hardest colon (colon3) trains in about
-a minute on one core and reaches at least 90% greedy success for most seeds
-(``benchmarks/train_bench.py``; measurements: benchmarks/README.md).
+The defaults train colon3 in about a minute on one core to 90% greedy success (benchmarks/README.md).
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -53,21 +52,15 @@ class PPOConfig:
 
 @dataclass(frozen=True)
 class LagrangeConfig:
-    """The Lagrange multiplier of Lagrangian PPO: lambda >= 0 prices the episodic cost above ``cost_limit``.
-
-    The constraint signal is the error ``e = (J_c - d) / d`` of the mean episodic cost ``J_c`` against the
-    threshold ``d``, normalised by ``d`` so that the gains mean the same for d = 500 (the paper) and d = 25.
-    """
+    """The Lagrange multiplier of Lagrangian PPO: lambda >= 0 prices the episodic cost above ``cost_limit``,
+    driven by ``e = (J_c - d) / d`` (normalised by d, so the gains mean the same for any d)."""
 
     cost_limit: float = 25.0
-    """d: episodic cost threshold (contact steps per episode). The paper's d = 500 never binds in this
-    simulator (PPO's own episodic cost is lower), so the default is one that cuts contacts at full success
-    (measurements: benchmarks/README.md). ``--cost-limit 500`` reproduces the paper
-    (``examples/reproduce.sh`` passes it)."""
+    """d: episodic cost threshold (contact steps per episode). The paper's 500 never binds here, so the
+    default cuts contacts at full success (benchmarks/README.md); ``--cost-limit 500`` is the paper's."""
     method: str = "pid"
-    """``pid``: PID Lagrangian (Stooke, Achiam, Abbeel 2020) on e; ``normalized``: gradient ascent
-    ``lambda += lr * e``; ``adam``: OmniSafe's Adam step on ``-lambda * (J_c - d)`` (raw cost, moves about
-    ``lr`` per update whatever the violation; kept for comparison)."""
+    """``pid`` (PID Lagrangian on e), ``normalized`` (``lambda += lr * e``) or ``adam`` (OmniSafe's Adam step
+    on ``-lambda * (J_c - d)``, kept for comparison)."""
     lambda_init: float = 0.0
     """Initial multiplier."""
     lambda_lr: float = 0.05
@@ -86,8 +79,7 @@ class LagrangeConfig:
 
 @dataclass(frozen=True)
 class CertifyConfig:
-    """Settings of the property loss and the repair loop (defaults chosen on colon3; measurements:
-    benchmarks/README.md)."""
+    """Settings of the property loss and the repair loop (defaults chosen on colon3: benchmarks/README.md)."""
 
     margin: float = 0.1
     """Required gap in logits: every property point must have margin below ``-margin``."""
@@ -122,8 +114,7 @@ class CertifyConfig:
     """Adam learning rate of the repair steps."""
     patch_fallback: bool = True
     """A policy still not proved after the repair rounds gets local patches on the violated boxes
-    (``colonverify.train.patch``: the same scores elsewhere, proved inside); the sidecar says
-    ``patched: true``."""
+    (``colonverify.train.patch``); the sidecar says ``patched: true``."""
     polish_rounds: int = 0
     """After a repair is proved: rounds of distillation under a light property loss, each kept only if
     the exact check still proves it (raises the agreement with the original actions)."""
@@ -138,8 +129,7 @@ class TrainConfig:
     colon: str = "colon3"
     """Training colon: colon0..colon3 or random:SEED."""
     grid: int = 4
-    """Side of the observation grid (``EnvConfig.grid``): the policy has ``grid * grid`` inputs (16 or,
-    with ``train --grid 8``, 64)."""
+    """Side of the observation grid (``EnvConfig.grid``): the policy has ``grid * grid`` inputs."""
     seed: int = 0
     """Seeds torch, numpy and the environment; same seed and config give a bit-identical policy."""
     total_timesteps: int = 500_000
@@ -177,16 +167,13 @@ class TrainConfig:
         """Inverse of ``to_dict`` (unknown keys are ignored)."""
         known = {f.name for f in fields(TrainConfig)}
         kw = {k: v for k, v in d.items() if k in known}
-        if "hidden" in kw:
-            kw["hidden"] = tuple(kw["hidden"])
-        if isinstance(kw.get("ppo"), dict):
-            kw["ppo"] = PPOConfig(**kw["ppo"])
-        if isinstance(kw.get("lagrange"), dict):
-            kw["lagrange"] = LagrangeConfig(**kw["lagrange"])
-        if isinstance(kw.get("certify"), dict):
-            kw["certify"] = CertifyConfig(**kw["certify"])
-        if "properties" in kw:
-            kw["properties"] = tuple(kw["properties"])
+        nested: dict[str, type] = {"ppo": PPOConfig, "lagrange": LagrangeConfig, "certify": CertifyConfig}
+        for name, cls in nested.items():
+            if isinstance(kw.get(name), dict):
+                kw[name] = cls(**kw[name])
+        for name in ("hidden", "properties"):
+            if name in kw:
+                kw[name] = tuple(kw[name])
         return TrainConfig(**kw)
 
     @property
@@ -201,10 +188,16 @@ class TrainConfig:
         return EnvConfig(grid=self.grid)
 
     def property_list(self) -> list[Any]:
-        """The Property objects of ``certify`` (the shipped four for this grid when ``properties`` is
-        empty)."""
-        from pathlib import Path
-
+        """The Property objects of ``certify`` (empty ``properties``: the shipped four for this grid)."""
         from colonverify.properties import load_properties
 
         return [p for _, p in load_properties([Path(p) for p in self.properties] or None, self.n_inputs)]
+
+
+def rollout_budget(config: TrainConfig) -> tuple[int, int, int]:
+    """Steps per tip per rollout, transitions per update and updates of a run: ``total_timesteps`` rounded
+    down to whole rollouts; a budget below one rollout (smoke tests) shortens the rollout instead."""
+    cfg = config.ppo
+    num_steps = min(cfg.num_steps, max(1, config.total_timesteps // cfg.num_envs))
+    batch_size = cfg.num_envs * num_steps
+    return num_steps, batch_size, max(1, config.total_timesteps // batch_size)

@@ -1,23 +1,13 @@
 r"""The Lagrange multiplier of Lagrangian PPO, and the one advantage hook that turns PPO into L-PPO.
 
 L-PPO solves :math:`\max_\pi J_r(\pi)` s.t. :math:`J_c(\pi) \le d` through the saddle point of
-:math:`J_r - \lambda (J_c - d)` with :math:`\lambda \ge 0`. Before each policy update :math:`\lambda` is
-updated from the mean episodic cost :math:`J_c` of the rollout; the policy then maximises the PPO surrogate
-with the advantage :math:`(A_r - \lambda A_c) / (1 + \lambda)` (OmniSafe ``ppo_lag.py``; dividing by
-:math:`1 + \lambda` keeps the step size bounded as :math:`\lambda` grows).
-
-Multiplier updates, with the normalised error :math:`e = (J_c - d) / d`:
-
-* ``normalized``: :math:`\lambda \leftarrow [\lambda + \eta e]_0^{\lambda_{max}}` (gradient ascent on the
-  dual; the step is proportional to the relative violation).
-* ``adam``: OmniSafe's Adam step on the loss :math:`-\lambda (J_c - d)`, then clamped. Adam normalises the
-  gradient, so lambda moves by about ``lr`` per update whatever the violation (kept for comparison).
-* ``pid`` (default, Stooke, Achiam, Abbeel, "Responsive Safety in RL by PID Lagrangian Methods", ICML 2020):
-  :math:`I \leftarrow [I + e]_0`,
-  :math:`\lambda = [K_p e + K_i I + K_d [\bar J_c - \bar J_c^{prev}]_0 / d]_0^{\lambda_{max}}`
-  where :math:`\bar J_c` is an exponential moving average of the cost. The proportional term reacts at once
-  and lets lambda fall back as soon as the cost is under the limit, which damps the oscillation of the pure
-  integral (gradient-ascent) multiplier.
+:math:`J_r - \lambda (J_c - d)`, :math:`\lambda \ge 0`, with the advantage
+:math:`(A_r - \lambda A_c) / (1 + \lambda)` (OmniSafe ``ppo_lag.py``). With :math:`e = (J_c - d) / d`:
+``normalized``: :math:`\lambda \leftarrow [\lambda + \eta e]_0^{\lambda_{max}}`; ``adam``: OmniSafe's Adam
+step on :math:`-\lambda (J_c - d)`; ``pid`` (Stooke, Achiam, Abbeel, ICML 2020):
+:math:`I \leftarrow [I + e]_0`,
+:math:`\lambda = [K_p e + K_i I + K_d [\bar J_c - \bar J_c^{prev}]_0 / d]_0^{\lambda_{max}}` (:math:`\bar J_c`
+a moving average of the cost).
 """
 
 from __future__ import annotations
@@ -42,15 +32,10 @@ class Lagrange:
         self._param = torch.nn.Parameter(torch.tensor(float(config.lambda_init)))
         self._adam = torch.optim.Adam([self._param], lr=config.lambda_lr)
 
-    def error(self, mean_ep_cost: float) -> float:
-        """e = (J_c - d) / d: the relative constraint violation."""
-        d = self.config.cost_limit
-        return (mean_ep_cost - d) / d
-
     def update(self, mean_ep_cost: float) -> float:
         """Update lambda from the rollout's mean episodic cost J_c; return the new lambda."""
         cfg = self.config
-        e = self.error(mean_ep_cost)
+        e = (mean_ep_cost - cfg.cost_limit) / cfg.cost_limit  # the relative constraint violation
         if cfg.method == "normalized":
             lam = self.lambda_ + cfg.lambda_lr * e
         elif cfg.method == "adam":

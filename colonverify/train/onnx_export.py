@@ -1,4 +1,4 @@
-"""Export the deployed policy: actor ``nn.Sequential`` -> ``Network`` -> ONNX, plus the JSON sidecar.
+"""Export the deployed policy: actor ``nn.Sequential`` -> ``Network`` -> ONNX.
 
 The ONNX file holds exactly the deployed function's scores, the actor's logits (no softmax: it is monotone,
 so the argmax, i.e. the chosen action, is the same and the verifier sees a plain ReLU MLP).
@@ -6,31 +6,22 @@ so the argmax, i.e. the chosen action, is the same and the verifier sees a plain
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
-from typing import Any
 
 import numpy as np
+import torch
 from torch import nn
 
 from colonverify.network import Affine, Network
 
 
 def actor_to_network(actor: nn.Sequential) -> Network:
-    """A ``Linear, ReLU, ..., Linear`` Sequential as a float64 Network (weights copied from float32).
-
-    Raises:
-        ValueError: the module is not an alternating Linear/ReLU stack ending in Linear.
-    """
+    """A ``Linear, ReLU, ..., Linear`` Sequential as a float64 Network (weights copied from float32);
+    ValueError for any other module."""
     mods = list(actor)
-    linears = mods[0::2]
-    relus = mods[1::2]
-    if (
-        not mods
-        or not all(isinstance(m, nn.Linear) for m in linears)
-        or not all(isinstance(m, nn.ReLU) for m in relus)
-        or len(linears) != len(relus) + 1
-    ):
+    linears = [m for m in mods[0::2] if isinstance(m, nn.Linear)]
+    relus = [m for m in mods[1::2] if isinstance(m, nn.ReLU)]
+    if len(linears) + len(relus) != len(mods) or len(linears) != len(relus) + 1:
         raise ValueError(f"the actor must alternate Linear and ReLU and end in Linear, got {actor}")
     layers = tuple(
         Affine(m.weight.detach().double().numpy(), m.bias.detach().double().numpy()) for m in linears
@@ -40,8 +31,6 @@ def actor_to_network(actor: nn.Sequential) -> Network:
 
 def network_to_actor(net: Network) -> nn.Sequential:
     """The inverse of ``actor_to_network``: a float32 ``Linear, ReLU, ..., Linear`` Sequential."""
-    import torch
-
     mods: list[nn.Module] = []
     for i, layer in enumerate(net.layers):
         lin = nn.Linear(layer.in_dim, layer.out_dim)
@@ -61,28 +50,3 @@ def export_onnx(actor: nn.Sequential, path: str | Path) -> Network:
     net = actor_to_network(actor)
     save_onnx(net, path)
     return net
-
-
-def write_json_atomic(path: str | Path, doc: dict[str, Any]) -> None:
-    """Write ``doc`` as JSON through ``path.tmp``, fsync'ed, then renamed (no half-written sidecar)."""
-    from colonverify.atomic import write_atomic
-
-    try:
-        text = json.dumps(doc, indent=1, allow_nan=False) + "\n"
-    except ValueError as exc:  # NaN/inf in a metric: refuse before writing anything
-        raise ValueError(f"{path}: {exc}") from None
-    write_atomic(path, text)
-
-
-def package_version() -> str:
-    """colonverify's installed version ("0.1.0" when it cannot be determined)."""
-    try:
-        from colonverify.version import __version__ as version
-
-        if version:
-            return str(version)
-        from importlib.metadata import version as dist_version
-
-        return dist_version("colonverify")
-    except Exception:
-        return "0.1.0"

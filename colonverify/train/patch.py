@@ -1,33 +1,22 @@
 """Local patches: change a ReLU policy inside the property boxes it violates, and provably nowhere else.
 
-A patch for one region (an input box ``[lo, hi]`` with unsafe output polytopes) is a small ReLU network
-added next to the policy (REASSURE: Fu & Li, "Sound and Complete Neural Network Repair with Minimality
-and Locality Guarantees", ICLR 2022, uses the same support construction):
-
-    d(x) = sum_i relu(lo_i - x_i) + relu(x_i - hi_i)     L1 distance from x to the box (hidden layer 1)
-    s(x) = relu(1 - d(x) / band)                          1 inside the box, 0 beyond ``band`` (hidden layer 2)
-    y'(x) = f(x) + s(x) * shift                           the output layer
-
-The shift moves every unsafe polytope's points out of it: for the colon properties ("never pick action a")
-it lowers the forbidden score by more than any bound on how far it can lead, so the policy takes its best
-allowed action there. Outside the ``band`` neighbourhood of the patched boxes ``s`` is exactly 0, so the
-patched policy computes the original's scores: the behaviour elsewhere is kept by construction, not by
-training. The policy and the patches are one wider Linear/ReLU network (block-diagonal layers; identity
-layers carry values where depths differ), so every engine and the ONNX export read it unchanged; whether
-it is safe is still decided by the exact check of the written file, never assumed.
+A patch for a box ``[lo, hi]`` is a small ReLU network added next to the policy (REASSURE: Fu & Li, ICLR
+2022): ``d(x) = sum_i relu(lo_i - x_i) + relu(x_i - hi_i)`` (hidden layer 1), ``s(x) = relu(1 - d(x) /
+band)`` (hidden layer 2) and ``y'(x) = f(x) + s(x) * shift``. Beyond ``band`` of the patched boxes
+``s = 0``, so the patched policy computes the original's scores there by construction; the shift lowers
+the forbidden score inside. Policy and patches are one wider Linear/ReLU network, checked exactly.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from colonverify.network import Affine, FloatArray, Network
 from colonverify.properties.property import Box, HalfSpaces, Property
-from colonverify.train.certificate import certified
+from colonverify.train.certificate import PolicyCertificate
 
 BAND = 0.01
 """Default width of the transition band (L1 distance from a box) where a patch fades out."""
@@ -158,24 +147,21 @@ def support(x: FloatArray, box: Box, band: float = BAND) -> FloatArray:
 def patch_until_proved(
     net: Network,
     props: list[Property],
-    initial: list[dict[str, Any]],
-    write_check: Callable[[Network], list[dict[str, Any]]],
+    initial: PolicyCertificate,
+    write_check: Callable[[Network], PolicyCertificate],
     band: float = BAND,
     attempts: int = 3,
-) -> tuple[Network, list[dict[str, Any]], int, int]:
-    """Patch the properties the certificate ``initial`` does not prove until ``write_check`` proves all.
-
-    ``write_check(candidate)`` writes the candidate and returns its exact certificate (one entry per
-    property, ``status`` ``unsat`` when proved). Each failed attempt plans the shifts with a 10x larger
-    slack. Returns the last candidate, its certificate, the attempts used and the number of patches.
-    """
-    failing = [p for p, c in zip(props, initial) if c["status"] != "unsat"]
+) -> tuple[Network, PolicyCertificate, int, int]:
+    """Patch the properties ``initial`` does not prove until ``write_check(candidate)`` (write, exact check)
+    proves all, with a 10x larger slack per failed attempt; the last candidate, its certificate, the
+    attempts used and the number of patches."""
+    failing = [p for p, c in zip(props, initial.entries) if c.status != "unsat"]
     slack, cert, candidate, n_patches = 1.0, initial, net, 0
     for attempt in range(1, attempts + 1):
         patches = plan_patches(net, failing, slack)
         candidate, n_patches = apply_patches(net, patches, band), len(patches)
         cert = write_check(candidate)
-        if certified(cert):
+        if cert.certified:
             return candidate, cert, attempt, n_patches
         slack *= 10.0
     return candidate, cert, attempts, n_patches

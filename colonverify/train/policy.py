@@ -1,8 +1,7 @@
-"""Actor and critics: ReLU MLPs on the brightness cells (16 of the 4x4 grid, 64 with ``--grid 8``).
+"""Actor and critics: ReLU MLPs on the brightness cells (``grid * grid`` inputs).
 
-The actor ``16 -> hidden -> 5`` outputs logits; training samples from ``softmax(logits)``, deployment takes
-``argmax(logits)``. The actor is a plain ``nn.Sequential`` of ``Linear`` and ``ReLU`` so that it exports
-one-to-one to a ``colonverify.network.Network`` (``colonverify.train.onnx_export``).
+The actor outputs logits (training samples from their softmax, deployment takes the argmax); it is a plain
+``nn.Sequential`` of ``Linear`` and ``ReLU`` so that it exports one-to-one to a ``Network``.
 """
 
 from __future__ import annotations
@@ -35,6 +34,8 @@ class ActorCritic(nn.Module):
         self, hidden: tuple[int, ...] = (64, 64), cost_critic: bool = False, n_inputs: int = N_CELLS
     ) -> None:
         super().__init__()
+        self.hidden = tuple(hidden)
+        self.n_inputs = n_inputs
         self.actor = mlp((n_inputs, *hidden, N_ACTIONS), out_std=0.01)
         self.critic = mlp((n_inputs, *hidden, 1), out_std=1.0)
         self.cost_critic = mlp((n_inputs, *hidden, 1), out_std=1.0) if cost_critic else None

@@ -1,67 +1,41 @@
 """Population training: K seeds of one PPO / L-PPO config trained as one batched computation.
 
-The K members' actors and critics are stacked, ``weights[i]`` (K, out, in), and every layer is one batched
-product over the members (``bmm``; the critics' one-output heads run member by member, see
-``StackedMLP``); the K x N tips share one ``PopulationVectorEnv``. Everything that is per run in ``train``
-stays per member: the torch generator (initialisation, action sampling, minibatch permutation), the
-start-state generator, advantage normalisation, the gradient-norm clip, Adam's moments and step count,
-the learning-rate schedule, early stopping by ``target_kl``, the Lagrange multiplier and (``certify``) the
-property loss with its counterexample buffer. The learner loop itself (advantages, multipliers, property
-loss schedule, curves, evaluation) is ``ppo.learn``, the one ``train`` runs, over a ``PopulationKernel``.
-
-**Member independence.** No operation mixes members: slice k of every batched kernel is computed as the
-unbatched kernel computes member k (forward and backward in ``nn.Linear``'s order of products; reductions
-along one member's row; a single-row subset, the time-limit bootstrap, through member k's own unbatched
-layers), and the random streams are drawn in ``train``'s order. So on CPU with ``torch_threads=1`` (the
-default), member s of any population is **bit-identical** to ``train(replace(config, seed=s))``, whatever
-K, the member's position and the other seeds (``tests/train/test_population.py``: parameters and curves,
-with truncations, moving multipliers and early stopping exercised; K = 2, 3, 5). With ``certify`` the
-property loss's gradient reaches the stacked weights through a member view and is added to the PPO
-gradient in autograd's order, which is not guaranteed to be ``train``'s: what is guaranteed and tested is
-same K => bit-identical whatever the other seeds, and ``train`` to float tolerance. On CUDA nothing mixes
-members either, but equality with the CPU ``train`` is not claimed.
-
-**Speed.** Batching removes the calls around the products, not their FLOPs, so the per-policy gain
-over ``train`` is modest on CPU; ``bmm`` rather than ``torch.func`` (``vmap``) because it is the faster of
-the two here. Measurements: benchmarks/README.md.
+The K members' actors and critics are stacked, ``weights[i]`` (K, out, in), every layer is one batched
+product (``StackedMLP``), and the K x N tips share one ``PopulationVectorEnv``; the loop is ``ppo.learn``.
+No operation mixes members and every random stream is drawn in ``train``'s order, so on CPU with one torch
+thread member s is **bit-identical** to ``train(replace(config, seed=s))`` whatever K and the other seeds
+(``tests/train/test_population.py``). With ``certify`` the property loss's gradient is summed in an order
+that may differ from ``train``'s: same K => bit-identical, and ``train`` to float tolerance. On CUDA
+nothing mixes members either, but equality with the CPU ``train`` is not claimed. Speed:
+benchmarks/README.md.
 """
 
 from __future__ import annotations
 
 import copy
 import math
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import fields
 from functools import partial
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 
+from colonverify.env.population import PopulationVectorEnv
 from colonverify.observation import N_ACTIONS
-from colonverify.train.config import ALGOS, TrainConfig
+from colonverify.train.config import TrainConfig
 from colonverify.train.policy import ActorCritic
-from colonverify.train.ppo import (
-    PopulationBatch,
-    Rollout,
-    TrainResult,
-    learn,
-    ppo_loss,
-)
+from colonverify.train.ppo import UPDATE_STATS, Batch, Rollout, TrainResult, collect_rollout, learn, ppo_loss
 
 SWEET_SPOT = 32
-"""Members per population that ``auto_population`` aims for: the per-policy speed-up over ``train`` is
-flat from 16-32 members on (measurements: benchmarks/README.md)."""
+"""Most members ``auto_population`` puts in a population: beyond it the per-policy time no longer falls
+(benchmarks/README.md), and a killed population loses more work."""
 
 
 def auto_population(n_seeds: int, cores: int) -> int:
-    """Members per population for ``n_seeds`` seeds on ``cores`` worker processes.
-
-    Enough members to give every core one population, capped at ``SWEET_SPOT`` (beyond it the per-policy
-    time no longer falls, and a killed population loses more work), never more than the seeds.
-    """
+    """Members per population for ``n_seeds`` seeds on ``cores`` worker processes: one population per core,
+    at most ``SWEET_SPOT`` members, never more than the seeds."""
     if n_seeds < 1:
         return 1
     per_core = math.ceil(n_seeds / max(1, cores))
@@ -80,18 +54,16 @@ def check_population(configs: Sequence[TrainConfig]) -> TrainConfig:
                     f"population members may differ only in seed, but {f.name!r} of member {i} is "
                     f"{getattr(c, f.name)!r} and of member 0 {getattr(ref, f.name)!r}"
                 )
-    if ref.algo not in ALGOS:
-        raise ValueError(f"unknown algo {ref.algo!r}")
     return ref
 
 
 def _device(device: str) -> torch.device:
     try:
         dev = torch.device(device)
+        if dev.type not in ("cpu", "cuda"):
+            raise RuntimeError(dev.type)
     except RuntimeError as e:
         raise ValueError(f"unknown device {device!r} (expected 'cpu' or 'cuda')") from e
-    if dev.type not in ("cpu", "cuda"):
-        raise ValueError(f"unknown device {device!r} (expected 'cpu' or 'cuda')")
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise ValueError("device 'cuda' requested but torch.cuda.is_available() is False; use device='cpu'")
     return dev
@@ -110,10 +82,8 @@ def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 class _StackedLinear(torch.autograd.Function):
     """``x @ W^T + b`` per member, forward and backward computed as ``nn.Linear`` (``addmm``) computes them.
 
-    The forward equals ``addmm`` slice by slice (``bmm`` then ``+ b``, faster here than ``baddbmm``).
-    Autograd's own ``bmm`` backward forms the weight gradient as
-    ``x^T @ grad`` where ``addmm``'s forms ``grad^T @ x``; the two products round differently, so this one
-    keeps ``addmm``'s: ``grad_x = grad @ W``, ``grad_W = grad^T @ x``, ``grad_b = sum_rows(grad)``.
+    Autograd's own ``bmm`` backward forms the weight gradient as ``x^T @ grad`` where ``addmm``'s forms
+    ``grad^T @ x``; the two round differently, so this one keeps ``addmm``'s.
     """
 
     @staticmethod
@@ -206,12 +176,11 @@ class StackedActorCritic:
     def __init__(self, agents: Sequence[ActorCritic], device: torch.device) -> None:
         self.actor = StackedMLP([a.actor for a in agents], device)
         self.critic = StackedMLP([a.critic for a in agents], device)
-        self.cost_critic = (
-            StackedMLP([a.cost_critic for a in agents], device) if agents[0].cost_critic is not None else None
-        )
+        costs = [a.cost_critic for a in agents if a.cost_critic is not None]
+        self.cost_critic = StackedMLP(costs, device) if costs else None
         self.num_members = len(agents)
-        self.hidden = tuple(m.out_features for m in agents[0].actor if isinstance(m, nn.Linear))[:-1]
-        self.n_inputs = agents[0].actor[0].in_features
+        self.hidden = agents[0].hidden
+        self.n_inputs = agents[0].n_inputs
 
     def parameters(self) -> list[torch.Tensor]:
         """Stacked tensors in ``ActorCritic.parameters()`` order."""
@@ -238,11 +207,8 @@ class StackedActorCritic:
         return self.cost_critic(obs).squeeze(-1)
 
     def act(self, obs: torch.Tensor, noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Sample from softmax(logits) given Exp(1) ``noise`` (K, B, 5): ``argmax(p / noise)``.
-
-        That is how ``torch.multinomial(p, 1, generator=g)`` samples (it draws the noise from ``g``), so
-        with noise drawn from member k's generator the actions equal ``ActorCritic.act``'s.
-        """
+        """Sample from softmax(logits) given Exp(1) ``noise`` (K, B, 5) as ``argmax(p / noise)``, as
+        ``torch.multinomial`` does: with member k's noise the actions are ``ActorCritic.act``'s."""
         logp_all = torch.log_softmax(self.actor(obs), dim=-1)
         actions = (logp_all.exp() / noise).argmax(-1)
         return actions, logp_all.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
@@ -277,9 +243,8 @@ class StackedActorCritic:
 class StackedAdam:
     """Adam on stacked (K, ...) tensors that equals K separate ``torch.optim.Adam`` (CPU path) bit for bit.
 
-    Adam is elementwise, so one update of the stacked tensors is K updates, except for the step count
-    (bias correction), kept per member so that a member can sit out steps (``target_kl`` early stopping):
-    ``step(active)`` leaves the inactive members' parameters, moments and count untouched.
+    The step count (bias correction) is per member, so that a member can sit out steps (``target_kl``):
+    ``step(grads, active)`` leaves the inactive members' parameters, moments and count untouched.
     """
 
     def __init__(
@@ -342,72 +307,9 @@ def clip_grad_norm_per_member(grads: Sequence[torch.Tensor], max_norm: float) ->
     return total_norm
 
 
-def collect_population_rollout(
-    env: Any,
-    agent: StackedActorCritic,
-    obs: torch.Tensor,
-    num_steps: int,
-    gamma: float,
-    generators: Sequence[torch.Generator],
-) -> Rollout:
-    """``ppo.collect_rollout`` for K members at once (``env`` a ``PopulationVectorEnv``)."""
-    k_, n = env.num_members, env.num_envs
-    dev = obs.device
-    shape = (num_steps, k_, n)
-    # member k's sampling noise for the whole rollout, drawn as its T multinomial calls would draw it
-    noise = torch.stack(
-        [torch.empty((num_steps, n, N_ACTIONS)).exponential_(1, generator=g) for g in generators],
-        dim=1,
-    ).to(dev)
-    out = Rollout(
-        torch.zeros((*shape, obs.shape[-1]), device=dev),
-        torch.zeros(shape, dtype=torch.long, device=dev),
-        *(torch.zeros(shape, device=dev) for _ in range(6)),
-        obs,
-        obs,
-        obs,
-        [[] for _ in range(k_)],
-        [[] for _ in range(k_)],
-        [[] for _ in range(k_)],
-    )
-    with torch.inference_mode():
-        for t in range(num_steps):
-            out.obs[t] = obs
-            action, logprob = agent.act(obs, noise[t])
-            out.values[t] = agent.value(obs)
-            out.cost_values[t] = agent.cost_value(obs)
-            out.actions[t] = action
-            out.logprobs[t] = logprob
-            t0 = time.perf_counter()
-            next_obs, reward, terminated, truncated, info = env.step(action.cpu().numpy())
-            out.env_seconds += time.perf_counter() - t0
-            reward = torch.from_numpy(reward).float().to(dev)
-            cost = torch.from_numpy(info["cost"]).float().to(dev)
-            cut = truncated & ~terminated
-            for k in np.flatnonzero(cut.any(axis=1)):  # through member k's own layers: rows as in `train`
-                final = torch.from_numpy(info["final_obs"][k][cut[k]]).to(dev)
-                idx = torch.from_numpy(np.flatnonzero(cut[k])).to(dev)
-                reward[k, idx] += gamma * agent.member_value(k, final)
-                cost[k, idx] += gamma * agent.member_cost_value(k, final)
-            out.rewards[t] = reward
-            out.costs[t] = cost
-            done = terminated | truncated
-            out.dones[t] = torch.from_numpy(done).float().to(dev)
-            for k, i in zip(*np.nonzero(done)):
-                out.episode_returns[k].append(float(info["episode_return"][k, i]))
-                out.episode_costs[k].append(float(info["episode_cost"][k, i]))
-                out.episode_success[k].append(bool(info["episode_success"][k, i]))
-            obs = torch.from_numpy(next_obs).to(dev)
-        out.next_obs = obs
-        out.next_value = agent.value(obs)
-        out.next_cost_value = agent.cost_value(obs)
-    return out
-
-
 UPDATE_CHUNK = 8
-"""Members per forward/backward pass of a minibatch on CPU (a GPU takes all). The products are
-compute-bound at 1024 rows and the activations of many members overflow the cache, so time per member
-has a minimum near 8 (measurements: benchmarks/README.md)."""
+"""Members per forward/backward pass of a minibatch on CPU (a GPU takes all): the time per member has a
+minimum near 8, where the activations still fit the cache (benchmarks/README.md)."""
 
 ExtraLoss = Callable[[dict[str, torch.Tensor]], torch.Tensor]
 """A member's extra loss term (``certify``'s property loss), given its actor's weights by parameter name
@@ -417,29 +319,24 @@ ExtraLoss = Callable[[dict[str, torch.Tensor]], torch.Tensor]
 def population_update(
     agent: StackedActorCritic,
     optimizer: StackedAdam,
-    batch: PopulationBatch,
+    batch: Batch,
     cfg: Any,
     generators: Sequence[torch.Generator],
     extra_losses: Sequence[ExtraLoss | None] | None = None,
     chunk: int = UPDATE_CHUNK,
 ) -> list[dict[str, float]]:
-    """``ppo.ppo_update`` for K members at once; one statistics dict per member (the means' keys).
-
-    Member k's minibatch permutation comes from ``generators[k]``, its loss is its own mean, its gradient
-    is clipped by its own norm, and once its ``target_kl`` stops it, it draws no more permutations, takes
-    no more Adam steps and evaluates no more ``extra_losses[k]``. Each minibatch runs through the members
-    ``chunk`` at a time (a member's gradient never depends on its chunk: nothing mixes members).
-    """
+    """``ppo.ppo_update`` for K members at once, ``chunk`` members per pass; one statistics dict each.
+    Member k has its own permutations, loss mean, gradient clip and ``target_kl`` stop (then no more
+    steps, permutations or ``extra_losses[k]``)."""
     k_, batch_size = batch.actions.shape
     dev = batch.obs.device
     minibatch_size = max(1, batch_size // cfg.num_minibatches)
     active = [True] * k_
     extras = list(extra_losses) if extra_losses is not None else [None] * k_
     grads = [torch.zeros_like(p) for p in agent.parameters()]
-    names = ("policy_loss", "value_loss", "entropy_mean", "approx_kl_mean", "clip_fraction")
-    sums = torch.zeros((k_, len(names)), dtype=torch.float64)
+    sums = torch.zeros((k_, len(UPDATE_STATS)), dtype=torch.float64)
     counts = [0] * k_
-    last = torch.zeros((k_, len(names)))
+    last = torch.zeros((k_, len(UPDATE_STATS)))
     epochs = [0] * k_
     for epoch in range(cfg.update_epochs):
         if not any(active):
@@ -462,10 +359,12 @@ def population_update(
                 loss, pg_loss, v_loss, entropy_loss, approx_kl, clipfrac = ppo_loss(sub, mb, cfg, dim=1)
                 total = loss.sum()  # d total / d member k's weights = d loss_k / d member k's weights
                 for k in range(a, b):
-                    if extras[k] is not None and active[k]:
-                        total = total + extras[k](sub.actor.member_params(k - a))
+                    extra = extras[k]
+                    if extra is not None and active[k]:
+                        total = total + extra(sub.actor.member_params(k - a))
                 total.backward()
                 for g, p in zip(grads, sub.parameters()):
+                    assert p.grad is not None  # every stacked tensor is in the loss
                     g[a:b] = p.grad
                 last[a:b] = torch.stack(
                     [pg_loss.detach(), v_loss.detach(), entropy_loss.detach(), approx_kl, clipfrac], dim=1
@@ -482,7 +381,7 @@ def population_update(
                 if cfg.target_kl is not None and kl[k] > cfg.target_kl:
                     active[k] = False
     means = (sums / torch.tensor([max(1, c) for c in counts], dtype=torch.float64)[:, None]).tolist()
-    return [{"epochs": float(epochs[k]), **dict(zip(names, means[k]))} for k in range(k_)]
+    return [{"epochs": float(epochs[k]), **dict(zip(UPDATE_STATS, means[k]))} for k in range(k_)]
 
 
 class _PropertyTerm(nn.Module):
@@ -499,7 +398,7 @@ class _PropertyTerm(nn.Module):
 
 class PopulationKernel:
     """``ppo.learn``'s kernel for K members: ``StackedActorCritic``, ``StackedAdam``, one
-    ``PopulationVectorEnv``, ``collect_population_rollout`` and ``population_update``."""
+    ``PopulationVectorEnv`` and ``population_update``."""
 
     def __init__(
         self,
@@ -509,8 +408,6 @@ class PopulationKernel:
         generators: Sequence[torch.Generator],
         device: torch.device,
     ) -> None:
-        from colonverify.env.population import PopulationVectorEnv
-
         self.stacked = StackedActorCritic(agents, device)
         self.optimizer = StackedAdam(self.stacked.parameters(), lr=config.ppo.learning_rate, eps=1e-5)
         self.env = PopulationVectorEnv(
@@ -525,11 +422,19 @@ class PopulationKernel:
         self.optimizer.lr = lr
 
     def collect(self, num_steps: int, gamma: float) -> Rollout:
-        ro = collect_population_rollout(self.env, self.stacked, self.obs, num_steps, gamma, self.generators)
+        # member k's sampling noise for the whole rollout, drawn as its T multinomial calls would draw it
+        shape = (num_steps, self.env.num_envs, N_ACTIONS)
+        noise = torch.stack([torch.empty(shape).exponential_(1, generator=g) for g in self.generators], dim=1)
+        noise = noise.to(self.obs.device)
+
+        def act(t: int, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            return self.stacked.act(obs, noise[t])
+
+        ro = collect_rollout(self.env, self.stacked, act, self.obs, num_steps, gamma)
         self.obs = ro.next_obs
         return ro
 
-    def update(self, batch: PopulationBatch, extras: Sequence[ExtraLoss | None]) -> list[dict[str, float]]:
+    def update(self, batch: Batch, extras: Sequence[ExtraLoss | None]) -> list[dict[str, float]]:
         return population_update(
             self.stacked, self.optimizer, batch, self.cfg, self.generators, extras, self.chunk
         )
@@ -550,15 +455,9 @@ def train_population(
     progress: Callable[[int, int, list[dict[str, float | None]]], None] | None = None,
     device: str = "cpu",
 ) -> list[TrainResult]:
-    """Train one PPO / L-PPO policy per config, all at once; the configs may differ only in ``seed``.
-
-    Returns one ``TrainResult`` per config, in order, as ``train`` would (an ordinary CPU ``ActorCritic``,
-    the same curve keys): ``ppo.learn`` with a ``PopulationKernel``. ``wall_time_s`` and ``env_time_s``
-    are each member's share (the population's time / K), so ``env_steps / wall_time_s`` (the curve's
-    ``sps``) is the population's throughput. ``progress(done, total, metrics)`` counts one member's env
-    steps (all members advance together); ``metrics`` holds each member's ``ppo.live_metrics``, in order.
-    ``device``: ``"cpu"`` or ``"cuda"`` for the learner (the simulator stays on the CPU).
-    """
+    """Train one PPO / L-PPO policy per config, all at once (``ppo.learn`` with a ``PopulationKernel``); the
+    configs may differ only in ``seed``. One ``TrainResult`` per config, timings each member's share;
+    ``device`` (``"cpu"`` or ``"cuda"``) holds the learner's tensors, the simulator stays on the CPU."""
     config = check_population(configs)
     dev = _device(device)
     if config.certify is not None and dev.type != "cpu":

@@ -1,36 +1,34 @@
 """``colonverify repair``: make an existing policy provably satisfy the properties, keeping its behaviour.
 
-Two methods, both ending in the exact check of the written file:
-
-- ``patch`` (default): add a local patch per violated region (``colonverify.train.patch``): the repaired
-  policy computes exactly the original's scores outside a thin band around the violated boxes, and lowers
-  the forbidden score inside them. Behaviour elsewhere is kept by construction; the network gets wider.
-- ``finetune``: keep the architecture and retrain the weights: the repair loop of
-  ``colonverify.train.certify.repair_policy`` alternates an exact check of the exported candidate with
-  updates on a distillation loss to the original's scores (on states the original visits in the
-  simulator, plus precondition samples where the original is already safe) and the property loss.
-
-A patch the exact check does not prove (e.g. a property whose unsafe set no shift can leave) falls back to
-fine-tuning. The best attempt is always written; its sidecar says whether it is verified and how. A
-policy the first exact check already proves is written unchanged (as ONNX: method ``unchanged``,
-``already_safe``, 0 rounds).
+``patch`` (default) adds local patches on the violated boxes (``colonverify.train.patch``: the same scores
+elsewhere); ``finetune`` retrains the weights (``certify.repair_policy``: distillation to the original's
+scores plus the property loss). A patch the exact check does not prove falls back to fine-tuning; a
+policy already proved is written unchanged (method ``unchanged``). The sidecar says how it ended.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
+from colonverify.atomic import write_atomic
+from colonverify.env.baselines import NetworkPolicy, evaluate_policy, visited_observations
+from colonverify.errors import ModelLoadError
+from colonverify.loaders import load_model
+from colonverify.loaders.onnx import save_onnx
 from colonverify.network import Network
 from colonverify.paths import display_path
 from colonverify.properties.property import Property
-from colonverify.train.certificate import certified, exact_certificate
+from colonverify.train.certificate import PolicyCertificate, exact_certificate
 from colonverify.train.certify import CertifyConfig, repair_policy
+from colonverify.train.onnx_export import actor_to_network, export_onnx, network_to_actor
 from colonverify.train.patch import BAND, patch_until_proved
 
 METHODS = ("patch", "finetune")
@@ -54,11 +52,8 @@ def repair_model(
     band: float = BAND,
 ) -> dict[str, Any]:
     """Repair ``model_path`` into ``output`` (ONNX) and its sidecar; return the ``--json`` document.
-
-    Candidates are written and checked in a hidden file next to ``output``; only the final one is moved
-    onto ``output``, after the old sidecar is removed and before the new one is written, so an interrupted
-    run leaves the previous output (or none) and never a sidecar that vouches for other bytes.
-    """
+    Candidates are checked in a hidden file; only the final one is moved onto ``output`` (old sidecar
+    removed first, new one written after), so an interrupted run never leaves a sidecar for other bytes."""
     work = output.with_name(f".{output.stem}.candidate.onnx")
     try:
         return _repair(
@@ -72,12 +67,6 @@ def _repair(
     model_path: Path, output: Path, work: Path, props: list[Property], colon: str, seed: int, episodes: int,
     rounds: int, check_timeout: float, method: str, band: float,
 ) -> dict[str, Any]:  # fmt: skip
-    import torch
-
-    from colonverify.env.baselines import NetworkPolicy, evaluate_policy, visited_observations
-    from colonverify.loaders import load_model
-    from colonverify.loaders.onnx import save_onnx
-
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     t0 = time.perf_counter()
@@ -86,23 +75,23 @@ def _repair(
     before = evaluate_policy(policy, colon, episodes=episodes, seed=seed, properties=props)
     held_out = visited_observations(policy, colon, 10_000, seed=seed + 10_007)
 
-    def write_check(net: Network) -> list[dict[str, Any]]:
+    def write_check(net: Network) -> PolicyCertificate:
         save_onnx(net, work)
         return exact_certificate(load_model(work), props, check_timeout)
 
     initial = exact_certificate(original, props, check_timeout)
     used, rounds_used, n_patches = method, 0, 0
     repaired, cert = original.network, initial
-    already_safe = certified(initial)
+    already_safe = initial.certified
     if already_safe:  # nothing to repair: written as it is (as ONNX), and that file checked again
         cert = write_check(original.network)
-        already_safe = certified(cert)
+        already_safe = cert.certified
         used = "unchanged" if already_safe else used
     if method == "patch" and not already_safe:
         repaired, cert, rounds_used, n_patches = patch_until_proved(
             original.network, props, initial, write_check, band
         )
-        if not certified(cert):
+        if not cert.certified:
             used = "finetune"  # the patch was not proved: retrain the weights instead
     if used == "finetune" and not already_safe:
         repaired, cert, rounds_used = _finetune(
@@ -115,10 +104,10 @@ def _repair(
     doc = {
         "model": display_path(model_path),
         "output": display_path(output),
-        "verified": certified(cert),
+        "verified": cert.certified,
         "method": used,
         "already_safe": already_safe,
-        "results": [{k: v for k, v in c.items() if k != "counterexample"} for c in cert],
+        "results": cert.to_json(),
         "agreement": agreement,
         "agreement_states": int(len(held_out)),
         "rounds": rounds_used,
@@ -137,10 +126,6 @@ def _repair(
 
 def _load_original(model_path: Path) -> tuple[Any, Any]:
     """The model to repair (a 4x4 policy: 16 inputs) and its greedy policy for the simulator."""
-    from colonverify.env.baselines import NetworkPolicy
-    from colonverify.errors import ModelLoadError
-    from colonverify.loaders import load_model
-
     original = load_model(model_path)
     if original.network.input_dim != 16:  # the repair loop runs the 4x4 simulator and its properties
         n_in = original.network.input_dim
@@ -154,20 +139,16 @@ def _load_original(model_path: Path) -> tuple[Any, Any]:
 
 def _finetune(
     original: Any, policy: Any, props: list[Property], colon: str, seed: int, rounds: int,
-    check_timeout: float, work: Path, initial: list[dict[str, Any]],
-) -> tuple[Network, list[dict[str, Any]], int]:  # fmt: skip
+    check_timeout: float, work: Path, initial: PolicyCertificate,
+) -> tuple[Network, PolicyCertificate, int]:  # fmt: skip
     """``--method finetune``: retrain the weights (``repair_policy``), each candidate exported to ``work``
     and checked exactly; the repaired network, its certificate and the rounds used."""
-    from colonverify.env.baselines import visited_observations
-    from colonverify.loaders import load_model
-    from colonverify.train.onnx_export import actor_to_network, export_onnx, network_to_actor
-
     cfg = replace(CertifyConfig(), repair_rounds=rounds, check_timeout=check_timeout, margin=0.05)
     anchors = visited_observations(policy, colon, 10_000, seed=seed)
     safe_samples = _safe_samples(original.network, props, np.random.default_rng(seed))
     actor = network_to_actor(original.network)
 
-    def export_check(a: Any) -> list[dict[str, Any]]:
+    def export_check(a: Any) -> PolicyCertificate:
         export_onnx(a, work)
         return exact_certificate(load_model(work), props, check_timeout)
 
@@ -194,10 +175,6 @@ def _safe_samples(net: Network, props: list[Property], rng: np.random.Generator)
 def _move_into_place(work: Path, output: Path, doc: dict[str, Any]) -> None:
     """``work`` (the last candidate checked, the one the document's results are of) becomes ``output``;
     its sidecar is written after it."""
-    import os
-
-    from colonverify.atomic import write_atomic
-
     sidecar = output.with_suffix(".json")
     sidecar.unlink(missing_ok=True)  # from here on no sidecar vouches for bytes it was not written for
     os.replace(work, output)

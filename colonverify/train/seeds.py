@@ -1,28 +1,29 @@
 """Pools: one policy per seed, trained in groups (populations) on the shared executor, resumable.
 
-For each seed the pool directory gets ``NAME.onnx`` (written whole or not at all, ``colonverify.atomic``)
-and then, last, ``NAME.json`` (the sidecar, also written atomically). A seed (a *member*) is finished when
-both exist and the sidecar reads as a JSON object; re-running the same command skips finished members, so
-an interrupted pool resumes where it stopped. ``NAME = {algo}_{colon}_s{seed:03d}``.
-
-The unfinished seeds are cut, in seed order, into groups of ``population`` members; each group is one job
-of ``colonverify.executor`` (this process, ``--workers`` processes or Ray) and runs ``train_members``: one
-member alone on the CPU is trained by ``colonverify.train.ppo.train``, a larger group (or any group on
-CUDA) by the batched learner ``colonverify.train.population.train_population``. A group writes each member
-as soon as that member is finished, so a group killed half-way keeps its finished members.
+A seed (a *member*) is finished when ``NAME.onnx`` and then, last, its sidecar ``NAME.json`` exist (both
+written atomically, ``NAME = {algo}_{colon}_s{seed:03d}``); re-running a command skips finished members.
+The unfinished seeds are cut, in seed order, into groups of ``population`` members, one
+``colonverify.executor`` job each (``train_members``); a group writes each member as soon as it is done.
 """
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import os
+import shutil
+import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from colonverify.atomic import write_atomic
 from colonverify.errors import UsageError
-from colonverify.train.config import TrainConfig
+from colonverify.executor import Display, Failure, Job, report, run_jobs
+from colonverify.train.config import TrainConfig, rollout_budget
+from colonverify.version import __version__
 
 MAX_SEEDS = 100_000
 """Most seeds one ``train`` command accepts (the paper's largest pool had 5000 policies)."""
@@ -35,9 +36,8 @@ MAX_SEED = 2**32 - 1
 def parse_seeds(spec: str) -> list[int]:
     """``"0-31"``, ``"0,3,5"``, ``"7"`` or a mix (``"0-3,10"``) -> sorted unique seeds.
 
-    Raises:
-        UsageError: malformed spec, negative seed or an empty / reversed range (the message is about the
-            spec; the command line names its option).
+    Raises UsageError on a malformed spec, a negative seed or an empty / reversed range (the message is
+    about the spec; the command line names its option).
     """
     seeds: set[int] = set()
     for part in spec.split(","):
@@ -54,9 +54,7 @@ def parse_seeds(spec: str) -> list[int]:
             else:
                 seeds.add(int(part))
         except ValueError:
-            raise UsageError(
-                f"cannot read {part!r} in {spec!r} (use e.g. 0-31, 0,3,5 or 7)"
-            ) from None
+            raise UsageError(f"cannot read {part!r} in {spec!r} (use e.g. 0-31, 0,3,5 or 7)") from None
         if len(seeds) > MAX_SEEDS:
             raise UsageError(f"{spec!r} names more than {MAX_SEEDS} seeds")
     if any(s < 0 for s in seeds) or not seeds:
@@ -87,14 +85,10 @@ UNSTORED_CURVE_KEYS = ("wall_s",)
 
 
 def population_size(population: int | str, n_seeds: int, workers: int | None = None) -> int:
-    """Members per group for ``n_seeds`` seeds to train: K, or what ``auto`` picks.
+    """Members per group for ``n_seeds`` seeds: K, or for ``auto`` ``population.auto_population`` on
+    ``workers`` processes (default the core count; 1 without the population learner); at most ``n_seeds``.
 
-    ``auto`` asks ``colonverify.train.population.auto_population(n_seeds, workers)`` (``workers``: the
-    processes that each run a population; default the core count); without the population learner it
-    is 1. K is capped at ``n_seeds``.
-
-    Raises:
-        UsageError: ``population`` is neither a positive int nor ``"auto"``.
+    Raises UsageError unless ``population`` is a positive int or ``"auto"``.
     """
     if population == "auto":
         try:
@@ -111,18 +105,15 @@ def population_size(population: int | str, n_seeds: int, workers: int | None = N
 
 
 def train_one(config: TrainConfig, out: str | Path, progress: Callable[..., None] | None = None) -> dict:
-    """Train one policy alone (``ppo.train``, which calls ``progress(done, total, live_metrics)``), then
-    ``finish_member``; return the sidecar dict."""
+    """Train one policy alone (``ppo.train``), then ``finish_member``; return the sidecar dict."""
     from colonverify.train.ppo import train
 
     return finish_member(train(config, progress), config, out)
 
 
 PHASES = ("certifying", "evaluating")
-"""First words of the channels a member reports on after its training, while ``finish_member`` runs:
-``certifying NAME: exact check``, ``certifying NAME: round 2/8``, ``certifying NAME: patching``,
-``evaluating NAME``; ``done == total`` ends the member's line. ``run_pool``'s display shows one transient
-line per member for them, outside the overall count (``phase_member``)."""
+"""First words of the channels a member reports on while ``finish_member`` runs (``certifying NAME: round
+2/8``, ``evaluating NAME``); ``done == total`` ends the member's line."""
 
 
 def phase_member(channel: str) -> str | None:
@@ -136,14 +127,10 @@ def phase_member(channel: str) -> str | None:
 def finish_member(
     result: Any, config: TrainConfig, out: str | Path, progress: Progress | None = None
 ) -> dict:
-    """Export ``NAME.onnx``, certify it (``config.certify``), evaluate it greedily, write ``NAME.json``.
-
-    ``result`` is a ``TrainResult`` (of ``ppo.train`` or one member of ``train_population``). The sidecar
-    is written last and atomically: it marks the member finished. Returns the sidecar dict. ``progress``
-    (a pool's ``Progress``) hears each step on the ``PHASES`` channels of this member.
-    """
+    """Export ``NAME.onnx``, certify it (``config.certify``), evaluate it greedily and write ``NAME.json``
+    last (it marks the member finished); return the sidecar. ``progress`` hears the ``PHASES`` steps."""
     from colonverify.env.baselines import NetworkPolicy, evaluate_policy
-    from colonverify.train.onnx_export import export_onnx, package_version, write_json_atomic
+    from colonverify.train.onnx_export import export_onnx
 
     out = Path(out)
     name = pool_name(config.algo, config.colon, config.seed)
@@ -159,13 +146,12 @@ def finish_member(
         from colonverify.train.certify import certify_exported, certify_steps
 
         steps += certify_steps(config.certify)
-        certification = certify_exported(
+        certification, net = certify_exported(
             result,
             config,
             out / f"{name}.onnx",
             progress=lambda phase, done, total: say(f"certifying {name}: {phase}", done),
         )
-        net = certification.pop("network")
     say(f"evaluating {name}", steps - 1)
     ev = evaluate_policy(
         NetworkPolicy(net),
@@ -180,35 +166,37 @@ def finish_member(
         "seed": config.seed,
         "colon": config.colon,
         "config": config.to_dict(),
-        "version": package_version(),
+        "version": __version__,
         "env_steps": result.env_steps,
         "wall_time_s": round(result.wall_time_s, 3),
         "env_time_s": round(result.env_time_s, 3),
         "eval_episodes": config.eval_episodes,
-        "success_rate": ev["success_rate"],
-        "mean_contacts": ev["mean_contacts"],
-        "mean_cost": ev["mean_cost"],
-        "normalized_distance": ev["normalized_distance"],
-        "mean_path_ratio": ev["mean_path_ratio"],
-        "mean_steps": ev["mean_steps"],
-        "runtime": ev["runtime"],
+        **{key: ev[key] for key in EVAL_KEYS},
         "curve": sidecar_curve(result.curve),
+        **(certification or {}),
     }
-    if certification is not None:
-        doc.update(certification)
-    write_curve_csv(out / f"{name}.csv", doc["curve"])
-    write_json_atomic(out / f"{name}.json", doc)
+    _write_sidecar(out, name, doc)
     say(f"evaluating {name}", steps)  # done: the member's line goes
     return doc
 
 
+EVAL_KEYS: tuple[str, ...] = ("success_rate", "mean_contacts", "mean_cost", "normalized_distance")
+EVAL_KEYS += ("mean_path_ratio", "mean_steps", "runtime")
+"""The greedy evaluation's fields in a sidecar (``evaluate_policy``'s keys)."""
+
+
+def _write_sidecar(out: Path, name: str, doc: dict[str, Any]) -> None:
+    """``NAME.csv`` (the curve), then ``NAME.json`` atomically: the sidecar marks the member finished."""
+    write_curve_csv(out / f"{name}.csv", doc.get("curve", {}))
+    try:
+        text = json.dumps(doc, indent=1, allow_nan=False) + "\n"
+    except ValueError as exc:  # NaN/inf in a metric: refuse before writing anything
+        raise ValueError(f"{out / name}.json: {exc}") from None
+    write_atomic(out / f"{name}.json", text)
+
+
 def write_curve_csv(path: Path, curve: dict[str, Any]) -> None:
     """The learning curve as ``NAME.csv``, one row per update (what SB3's and CleanRL's users plot)."""
-    import csv
-    import io
-
-    from colonverify.atomic import write_atomic
-
     keys = [k for k, v in curve.items() if isinstance(v, list)]
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
@@ -219,30 +207,11 @@ def write_curve_csv(path: Path, curve: dict[str, Any]) -> None:
 
 
 def sidecar_curve(curve: dict[str, Any]) -> dict[str, Any]:
-    """Every key of a ``TrainResult.curve`` but ``UNSTORED_CURVE_KEYS``, JSON-safe.
+    """Every key of a ``TrainResult.curve`` but ``UNSTORED_CURVE_KEYS``, JSON-safe (NaN / inf become
+    null, numpy scalars Python numbers), so diagnostics a learner adds reach the sidecar unchanged."""
+    from colonverify.verify.verdict import finite_or_none
 
-    Floats go through ``finite_or_none`` (NaN / inf become null), numpy scalars become Python numbers and
-    ints stay ints, so diagnostics a learner adds to its curve reach the sidecar without a change here.
-    """
-    return {
-        key: [_json_number(x) for x in values] if isinstance(values, (list, tuple)) else _json_number(values)
-        for key, values in curve.items()
-        if key not in UNSTORED_CURVE_KEYS
-    }
-
-
-def _json_number(x: Any) -> Any:
-    import numpy as np
-
-    from colonverify.train.ppo import finite_or_none
-
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return finite_or_none(float(x))
-    return x
+    return {key: finite_or_none(values) for key, values in curve.items() if key not in UNSTORED_CURVE_KEYS}
 
 
 @dataclass
@@ -250,40 +219,31 @@ class SeedOutcome:
     """One seed of a pool run."""
 
     seed: int
-    """The seed."""
-    name: str
-    """File stem."""
-    status: str
-    """``trained``, ``skipped`` (already finished) or ``failed``."""
-    sidecar: dict | None = None
-    """The sidecar (for trained / skipped seeds)."""
-    error: str | None = None
-    """The failure message."""
+    name: str  # the file stem
+    status: str  # ``trained``, ``skipped`` (already finished) or ``failed``
+    sidecar: dict | None = None  # of trained / skipped seeds
+    error: str | None = None  # the failure message
 
     @property
     def certification(self) -> dict[str, Any]:
-        """``CERTIFY_FIELDS`` of the sidecar, as the certify step (``certify_exported``) wrote them; each
-        None for a policy trained without ``--certify`` (or a failed seed; ``patches`` also for a sidecar
-        written before it was recorded, unless ``patched`` is false: then 0)."""
+        """``CERTIFY_FIELDS`` of the sidecar; each None without ``--certify`` (``patches`` also in an older
+        sidecar, unless ``patched`` is false: then 0)."""
         side = self.sidecar or {}
         if side.get("certified") is None:
             return dict.fromkeys(CERTIFY_FIELDS)
         patches = side.get("patches")
         if patches is None and side.get("patched") is False:
             patches = 0
-        rounds = side.get("repair_rounds")
-        return {"certified": bool(side["certified"]), "repair_rounds": rounds, "patches": patches}
+        return dict(zip(CERTIFY_FIELDS, (bool(side["certified"]), side.get("repair_rounds"), patches)))
 
 
 CERTIFY_FIELDS = ("certified", "repair_rounds", "patches")
-"""What ``train --certify`` reports per seed (``SeedOutcome.certification``): every property proved, the
-repair rounds run and the local patches in the kept file."""
+"""What ``train --certify`` reports per seed: every property proved, repair rounds run, local patches."""
 
 
 Progress = Callable[..., None]
-"""``progress(channel, done, total, metrics)`` (``colonverify.executor.report`` is one): ``channel`` names the
-group (``group_channel``), ``done`` / ``total`` count the env steps of all its members and ``metrics`` are
-the ``live_summary`` of its members."""
+"""``progress(channel, done, total, metrics)`` (``executor.report``): the group's channel, the env steps of
+all its members and their ``live_summary``."""
 
 LIVE_LABELS = {"return": "ret", "cost": "cost", "success": "succ", "lambda": "λ"}
 """How the progress display labels each of the learner's ``ppo.LIVE_KEYS``."""
@@ -306,7 +266,7 @@ def live_summary(members: Sequence[dict[str, float | None]], lagrangian: bool) -
     for key, label in LIVE_LABELS.items():
         if key == "lambda" and not lagrangian:
             continue
-        values = [float(m[key]) for m in members if m.get(key) is not None]
+        values = [float(v) for m in members if (v := m.get(key)) is not None]
         summary[label] = sum(values) / len(values) if values else None
     return summary
 
@@ -314,14 +274,10 @@ def live_summary(members: Sequence[dict[str, float | None]], lagrangian: bool) -
 def train_members(
     configs: Sequence[TrainConfig], out: str | Path, progress: Progress | None = None, device: str = "cpu"
 ) -> list[SeedOutcome]:
-    """Train one group of members together, then ``finish_member`` each one; one outcome per config.
-
-    A single member on the CPU is trained by ``ppo.train``; otherwise the group is one population
-    (``train_population(configs, progress, device)``). Either way ``progress`` hears, after each update, on
-    the group's one channel (``group_channel``), the env steps of all members and their ``live_summary``.
-    A member whose export, certification or evaluation fails is ``failed`` and the others go on; a failure
-    of the training itself raises (the whole group).
-    """
+    """Train one group of members together (one member on the CPU: ``ppo.train``, else
+    ``train_population``), then ``finish_member`` each; one outcome per config. ``progress`` hears each
+    update on the group's channel. A member whose export, certification or evaluation fails is ``failed``
+    and the others go on; a failure of the training itself raises."""
     out = Path(out)
     configs = list(configs)
     channel, k = group_channel(configs), len(configs)
@@ -352,13 +308,7 @@ def train_members(
 
 
 def _ray_train_members(configs: Sequence[TrainConfig], device: str) -> tuple[list[SeedOutcome], dict]:
-    """A group on a Ray node: train into a temporary folder; return the outcomes and each ONNX's bytes.
-
-    The driver writes the files, so cluster nodes need no shared file system.
-    """
-    import shutil
-    import tempfile
-
+    """A group on a Ray node: train into a temporary folder; return the outcomes and each ONNX's bytes."""
     tmp = Path(tempfile.mkdtemp(prefix="colonverify-train-"))
     try:
         outcomes = train_members(configs, tmp, None, device)
@@ -400,16 +350,14 @@ def _finished_and_todo(
 def _write_members(out: Path, members: list[SeedOutcome], files: dict[str, bytes]) -> None:
     """Write the trained members a Ray task returned (model bytes, curve, sidecar last) into ``out``; a
     member that cannot be written becomes ``failed`` in ``members``, the others are kept."""
-    from colonverify.atomic import write_atomic
-    from colonverify.train.onnx_export import write_json_atomic
-
     for i, o in enumerate(members):
         if o.status != "trained":
             continue
         try:
+            if o.sidecar is None:
+                raise ValueError("trained without a sidecar")
             write_atomic(out / f"{o.name}.onnx", files[o.name])
-            write_curve_csv(out / f"{o.name}.csv", o.sidecar.get("curve", {}))
-            write_json_atomic(out / f"{o.name}.json", o.sidecar)  # last: marks the member finished
+            _write_sidecar(out, o.name, o.sidecar)
         except Exception as exc:  # e.g. a full disk: this member failed, the others are kept
             members[i] = SeedOutcome(o.seed, o.name, "failed", error=f"{type(exc).__name__}: {exc}")
 
@@ -427,19 +375,11 @@ def run_pool(
     device: str = "cpu",
     force: bool = False,
 ) -> list[SeedOutcome]:
-    """Train one policy per seed into ``out`` (skipping finished ones unless ``force``) with ``workers``
-    processes.
-
-    The unfinished seeds are trained in groups of ``population`` (an int K or ``"auto"``:
-    ``population_size``) members, one group per job of ``colonverify.executor``; the learner's tensors
-    live on ``device``. ``workers=1`` trains in this process (no spawn start-up). Ctrl-C or SIGTERM stops
-    the workers (KeyboardInterrupt propagates); finished members stay, half-written files only ever exist
-    as ``*.tmp``. ``executor="ray"`` trains each group as a Ray task (on the cluster at ``address``, else
-    a local Ray with ``workers`` CPUs); the task returns the model bytes and the sidecars, and this
-    process writes them, so cluster nodes need no shared file system.
-    """
-    from colonverify.executor import Display, Failure, Job, report, run_jobs
-
+    """Train one policy per seed into ``out`` (skipping finished ones unless ``force``), in groups of
+    ``population`` members (``population_size``), one ``colonverify.executor`` job each on ``workers``
+    processes (1: this process), the learner on ``device``. Ctrl-C or SIGTERM stops the workers; finished
+    members stay. With ``executor="ray"`` each group is a Ray task (the cluster at ``address``, else local)
+    that returns the files for this process to write."""
     if out.exists() and not out.is_dir():
         raise UsageError(f"{out} is a file, expected a directory")
     if device not in DEVICES:
@@ -449,11 +389,6 @@ def run_pool(
     outcomes, todo = _finished_and_todo(base, seeds, out, force, warn)
     if not todo:
         return [outcomes[s] for s in seeds]
-    if population == "auto" and base.certify is not None:
-        k = 1  # the property loss's gradient sums are not order-stable across K: keep --certify exact
-    else:
-        k = population_size(population, len(todo), workers)
-    groups = [tuple(todo[i : i + k]) for i in range(0, len(todo), k)]
     jobs = [
         Job(
             group,
@@ -461,10 +396,15 @@ def run_pool(
             (group, str(out), report, device),
             remote=(_ray_train_members, (group, device)),
         )
-        for group in groups
+        for group in _groups(base, todo, population, workers)
     ]
     n_workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
-    steps = _steps_per_run(base)
+    _, batch_size, num_updates = rollout_budget(base)
+    steps = batch_size * num_updates
+
+    def close(group: Sequence[TrainConfig]) -> None:
+        bar.finish(group_channel(group), len(group) * steps)
+        phases.end(pool_name(c.algo, c.colon, c.seed) for c in group)
 
     def received(job: Job, value: Any) -> None:
         if isinstance(value, tuple):  # from Ray: this process writes the files
@@ -474,8 +414,7 @@ def run_pool(
             members = value
         for o in members:
             outcomes[o.seed] = o
-        bar.finish(group_channel(job.key), len(job.key) * steps)
-        phases.end(pool_name(c.algo, c.colon, c.seed) for c in job.key)
+        close(job.key)
 
     def failed(job: Job, failure: Failure) -> None:
         group = job.key
@@ -483,8 +422,7 @@ def run_pool(
         for cfg in group:
             name = pool_name(cfg.algo, cfg.colon, cfg.seed)
             outcomes[cfg.seed] = SeedOutcome(cfg.seed, name, "failed", error=failure.message + where)
-        bar.finish(group_channel(group), len(group) * steps)
-        phases.end(pool_name(c.algo, c.colon, c.seed) for c in group)
+        close(group)
 
     label = f"{base.algo} on {base.colon}: {len(todo)} policies"
     with Display(label, total=len(todo) * steps, enabled=show_progress) as bar:
@@ -501,11 +439,22 @@ def run_pool(
     return [outcomes[s] for s in seeds]
 
 
+def _groups(
+    base: TrainConfig, todo: list[TrainConfig], population: int | str, workers: int | None
+) -> list[tuple[TrainConfig, ...]]:
+    """The configs to train, in groups of ``population_size`` members (1 for ``auto`` with ``--certify``:
+    the property loss's gradient sums are not order-stable across K, so each member stays exact)."""
+    k = (
+        1
+        if population == "auto" and base.certify is not None
+        else population_size(population, len(todo), workers)
+    )
+    return [tuple(todo[i : i + k]) for i in range(0, len(todo), k)]
+
+
 class _PhaseLines:
-    """``run_pool``'s display: the training channels go to ``bar`` (an ``executor.Display``); the ``PHASES``
-    channels of a member (``certifying lppo_colon3_s003: round 2/8``) are one transient line of their own,
-    outside the overall count, removed when the member ends (``done == total``) or its job does. When
-    stderr is not a terminal each phase is also one plain line."""
+    """``run_pool``'s display: training channels go to ``bar`` (an ``executor.Display``); a member's
+    ``PHASES`` are one transient line outside the overall count (also a plain line off a terminal)."""
 
     def __init__(self, bar: Any) -> None:
         self.bar = bar
@@ -551,9 +500,3 @@ def _same_config(recorded: Any, cfg: TrainConfig) -> bool:
         return json.loads(json.dumps(completed)) == json.loads(json.dumps(cfg.to_dict()))
     except (TypeError, ValueError):  # a sidecar from another version: not this config
         return False
-
-
-def _steps_per_run(cfg: TrainConfig) -> int:
-    num_steps = min(cfg.ppo.num_steps, max(1, cfg.total_timesteps // cfg.ppo.num_envs))
-    batch = cfg.ppo.num_envs * num_steps
-    return max(1, cfg.total_timesteps // batch) * batch

@@ -1,10 +1,8 @@
 """``verify(model, property)``: run an engine, replay its best point, return a typed Verdict.
 
-Engines live in a plain registry (name -> function); each takes the one ``Network`` and ``Property``
-representation and returns an ``EngineResult``. This facade is the only place that applies the
-soundness rules of ``colonverify.verify.common``: it widens the engines' tolerance by the model's
-rounding bound, replays every engine's best point on the original model file (a violation there is SAT,
-whatever the engine concluded), and claims UNSAT only with a proved margin beyond the widened tolerance.
+The one place that applies the soundness rules of ``colonverify.verify.common``: engines get a tolerance
+widened by the rounding bound, every best point is replayed on the original model (a violation there is
+SAT), and UNSAT needs a proved margin beyond the widened tolerance and a certificate the checker accepts.
 """
 
 from __future__ import annotations
@@ -16,87 +14,22 @@ from typing import Any
 
 import numpy as np
 
-from colonverify.engines import ENGINES
-from colonverify.loaders import LoadedModel
+from colonverify.bounds import symbolic_bounds
+from colonverify.engines import AUTO, ENGINES
+from colonverify.loaders import LoadedModel, load_model
+from colonverify.loaders.selfcheck import check_on_property
 from colonverify.network import Network
 from colonverify.proof import Certificate, CheckReport, check, make_certificate
-from colonverify.properties import check_fits
+from colonverify.properties import check_fits, load_property
 from colonverify.properties.property import Property
 from colonverify.rounding import RoundingModel
-from colonverify.verify.common import (
-    Deadline,
-    Replay,
-    VerifyOptions,
-    engine_options,
-    margin_rounding,
-    replay_point,
-)
+from colonverify.verify.common import Deadline, VerifyOptions, engine_options, margin_rounding, replay_point
 from colonverify.verify.dispatch import engine
 from colonverify.verify.engine_result import EngineResult
+from colonverify.verify.isolate import run_isolated
 from colonverify.verify.verdict import Counterexample, Method, Stats, Status, Verdict
 
 __all__ = ["ENGINES", "Counterexample", "Method", "Status", "Verdict", "VerifyOptions", "verify"]
-
-
-def _finish(
-    results: list[EngineResult], method: str, prop: Property, net: Network, replay: Replay | None,
-    options: VerifyOptions, rounding: float, deployed: RoundingModel, deadline: Deadline,
-    model_sha256: str = "",
-) -> Verdict:  # fmt: skip
-    """Apply the soundness rules to the engine results of one property (the last one decides).
-
-    ``rounding`` is the bound over each region box, already in the tolerance the exact engines got.
-    """
-    result = results[-1]
-    if result.rounding is not None:  # the split engine bounded it per box
-        rounding = result.rounding
-    uppers = [r.margin_upper for r in results if r.margin_upper is not None]
-    margin_upper = min(uppers) if uppers else None  # each is a proved bound: keep the tightest
-    witness = None  # the replayed point with the largest deployed margin
-    for r in results:
-        point = None if r.best_x is None else replay_point(prop, net, r.best_x, replay)
-        if point is not None and (witness is None or point[2] > witness[2]):
-            witness = point
-    margin_lower = None if witness is None else witness[2]
-    tolerance = options.tolerance + rounding
-    cex, reason, status = None, result.reason, result.status
-    if witness is not None and witness[2] >= 0:
-        cex, status, reason = Counterexample(*witness), Status.SAT, ""
-        if result.status is not Status.SAT:  # only the deployed arithmetic violates
-            exact = prop.margin(witness[0], net.forward(witness[0]))
-            reason = f"violated by the deployed model; the exact network's margin there is {exact:.3g}"
-    elif status is Status.SAT:
-        status = Status.UNKNOWN
-        reason = "unconfirmed: " + (
-            "engine gave no counterexample"
-            if margin_lower is None
-            else f"candidate does not violate the property on replay (margin {margin_lower:.3g})"
-        )
-    elif status is Status.UNSAT and (margin_upper is None or margin_upper > -tolerance):
-        status, reason = Status.UNKNOWN, "the engine claimed unsat without a proved margin"  # guard
-    if status in (Status.UNKNOWN, Status.TIMEOUT) and margin_upper is not None:
-        if margin_upper < -options.tolerance:  # proved, but not by more than the rounding can take
-            reach = f"may reach {rounding:.3g}" if np.isfinite(rounding) else "is unbounded (it may overflow)"
-            reason = f"proved margin <= {margin_upper:.3g} but {deployed.dtype} rounding of the model {reach}"
-    certificate = checked = None
-    if status is Status.UNSAT:  # a holds stands only once the independent checker accepted its proof
-        status, reason, certificate, checked = _checked(result, method, prop, net, deployed, model_sha256)
-    margin = {Status.SAT: margin_lower, Status.UNSAT: margin_upper}.get(status)
-    return Verdict(
-        status,
-        method,
-        deadline.elapsed(),
-        counterexample=cex,
-        margin=margin,
-        reason=reason,
-        stats=result.stats,
-        violation=result.violation,
-        margin_lower=margin_lower,
-        margin_upper=margin_upper,
-        rounding_bound=rounding,
-        certificate=certificate,
-        checked=checked,
-    )
 
 
 def _checked(
@@ -118,33 +51,8 @@ def _checked(
     return Status.UNSAT, "", cert, report
 
 
-def _exact(
-    name: str, net: Network, prop: Property, options: VerifyOptions, deadline: Deadline
-) -> EngineResult:
-    """An exact engine, in a child process killed just after the deadline (``verify.isolate``)."""
-    if not ENGINES[name].exact:
-        return engine(name)(net, prop, options, deadline)
-    from colonverify.verify.isolate import run_isolated
-
-    return run_isolated(name, net, prop, options, deadline)
-
-
-def _model_argument(model: object) -> LoadedModel | Network:
-    """``model`` as verify takes it: a path is loaded; anything else that is no model is a TypeError."""
-    from colonverify.loaders import load_model
-
-    what = "a model file path, a LoadedModel (colonverify.load_model) or a Network"
-    return _from_path(model, (LoadedModel, Network), load_model, what)
-
-
-def _property_argument(prop: object) -> Property:
-    """``prop`` as verify takes it: a path is read; anything else that is no Property is a TypeError."""
-    from colonverify.properties import load_property
-
-    return _from_path(prop, (Property,), load_property, "a property file path or a Property")
-
-
 def _from_path(value: object, types: tuple[type, ...], load: Callable, what: str) -> Any:
+    """``value`` as verify takes it: a path is loaded; anything else not of ``types`` is a TypeError."""
     if isinstance(value, types):
         return value
     if isinstance(value, str | os.PathLike):
@@ -159,27 +67,12 @@ SPLIT_MIN_UNSTABLE_PER_INPUT = 3
 
 
 SPLIT_MILP_SHARE = 0.2
-"""``auto`` after ``split``: the share of the timeout kept for the exact MILP. Where ``auto`` picks input
-splitting (few inputs, many unstable ReLUs) the MILP rarely settles what splitting left. Random policy-like
-16-64-64-5 networks (``benchmarks/colon_queries.py``), 100 models x 4 properties at 60 s: 8 of 400 timed
-out with half the time for each engine, 3 of 400 with 80% for input splitting. Of the 21 queries ``auto``
-left undecided at 10 s, input splitting alone settled 19 within 60 s (4.6-52 s); ReLU splitting alone
-timed out on the other two at 60 s (input splitting needs 89 s and 165 s for them)."""
+"""``auto`` after ``split``: the share of the timeout kept for the exact MILP (benchmarks/README.md)."""
 
 
 def first_engine(net: Network, prop: Property) -> str:
-    """The engine ``auto`` runs first (``split`` for 80% of the timeout, ``relu-split`` for all of it, then
-    the exact MILP on what is left).
-
-    Input splitting wins when there are few inputs and the root box leaves many ReLUs unstable (the
-    shipped colon pool: 16 inputs, 53-111 unstable, 12.1 s for its 96 queries against 33.0 s by ReLU
-    splitting; ACAS Xu: 5 inputs, every instance keeps input splitting). ReLU splitting wins when the
-    inputs are many (64-128-128-5 at 20 s: 2 of 8 timed out against 4 of 8) or few neurons are unstable
-    (16-64-64-5 on small boxes, 38 unstable: 0.5 s against 0.9 s for 8 queries). Measured in
-    ``benchmarks/relu_split_bench.py`` (``benchmarks/results/relu_split_bench.json``).
-    """
-    from colonverify.bounds import symbolic_bounds
-
+    """The engine ``auto`` runs first: input splitting for few inputs with many unstable ReLUs at the root,
+    else ReLU splitting (measured in ``benchmarks/relu_split_bench.py``)."""
     box = prop.regions[0].box
     n_inputs = int(np.sum(box.hi > box.lo))
     if n_inputs > SPLIT_MAX_INPUTS:
@@ -205,18 +98,16 @@ def verify(
         ModelLoadError: the LoadedModel's translation and its runtime disagree on ``prop``'s boxes
             (``loaders.selfcheck.check_on_property``): nothing about that file could be trusted there.
     """
-    model, prop = _model_argument(model), _property_argument(prop)
+    what = "a model file path, a LoadedModel (colonverify.load_model) or a Network"
+    model = _from_path(model, (LoadedModel, Network), load_model, what)
+    prop = _from_path(prop, (Property,), load_property, "a property file path or a Property")
     options = options or VerifyOptions()
     query = _Query(model, prop, options)  # the deadline starts here
     if isinstance(model, LoadedModel) and model.rounding is not None:
-        from colonverify.loaders.selfcheck import check_on_property
-
         check_on_property(model, prop, options.seed)  # the translation, checked where this property looks
     method = Method(options.method).value if options.method in {m.value for m in Method} else options.method
-    if method == "split":
-        return query.finish([query.split(query.deadline)], method)
-    if method != Method.AUTO.value:
-        return query.finish([_exact(method, query.net, prop, query.wide(), query.deadline)], method)
+    if method != AUTO:
+        return query.finish([query.run(method, query.deadline)], method)
     return query.auto()
 
 
@@ -244,24 +135,79 @@ class _Query:
             self._rounding = margin_rounding(self.net, self.prop, self.deployed)
         return self._rounding
 
-    def wide(self) -> VerifyOptions:
-        return engine_options(self.options, self.rounding())
+    def run(self, name: str, budget: Deadline) -> EngineResult:
+        """Engine ``name`` within ``budget``; an exact one in a child process killed just after it."""
+        if name == "split":  # bounds rounding per box itself (it shrinks with the boxes): the plain tolerance
+            split: Callable[..., EngineResult] = engine("split")  # it also takes the deployed arithmetic
+            return split(self.net, self.prop, self.options, budget, rounding=self.deployed)
+        options = engine_options(self.options, self.rounding())
+        if not ENGINES[name].exact:
+            return engine(name)(self.net, self.prop, options, budget)
+        return run_isolated(name, self.net, self.prop, options, budget)
 
-    def split(self, budget: Deadline) -> EngineResult:
-        # bounds rounding per box itself (it shrinks with the boxes), so it gets the plain tolerance
-        return engine("split")(self.net, self.prop, self.options, budget, rounding=self.deployed)
-
-    def _finish(self, results: list[EngineResult], name: str, bound: float) -> Verdict:
-        return _finish(
-            results, name, self.prop, self.net, self.replay, self.options, bound, self.deployed,
-            self.deadline, self.sha,
-        )  # fmt: skip
+    def _finish(self, results: list[EngineResult], method: str) -> Verdict:
+        """Apply the soundness rules to the engine results of one property (the last one decides)."""
+        prop, net, options = self.prop, self.net, self.options
+        result = results[-1]
+        # the split engine bounded rounding per box; else the bound over each region box, already in the
+        # tolerance the exact engines got
+        rounding = result.rounding if result.rounding is not None else self.rounding()
+        uppers = [r.margin_upper for r in results if r.margin_upper is not None]
+        margin_upper = min(uppers) if uppers else None  # each is a proved bound: keep the tightest
+        witness = None  # the replayed point with the largest deployed margin
+        for r in results:
+            point = None if r.best_x is None else replay_point(prop, net, r.best_x, self.replay)
+            if point is not None and (witness is None or point[2] > witness[2]):
+                witness = point
+        margin_lower = None if witness is None else witness[2]
+        tolerance = options.tolerance + rounding
+        cex, reason, status = None, result.reason, result.status
+        if witness is not None and witness[2] >= 0:
+            cex, status, reason = Counterexample(*witness), Status.SAT, ""
+            if result.status is not Status.SAT:  # only the deployed arithmetic violates
+                exact = prop.margin(witness[0], net.forward(witness[0]))
+                reason = f"violated by the deployed model; the exact network's margin there is {exact:.3g}"
+        elif status is Status.SAT:
+            status = Status.UNKNOWN
+            reason = "unconfirmed: " + (
+                "engine gave no counterexample"
+                if margin_lower is None
+                else f"candidate does not violate the property on replay (margin {margin_lower:.3g})"
+            )
+        elif status is Status.UNSAT and (margin_upper is None or margin_upper > -tolerance):
+            status, reason = Status.UNKNOWN, "the engine claimed unsat without a proved margin"  # guard
+        if status in (Status.UNKNOWN, Status.TIMEOUT) and margin_upper is not None:
+            if margin_upper < -options.tolerance:  # proved, but not by more than the rounding can take
+                reach = (
+                    f"may reach {rounding:.3g}" if np.isfinite(rounding) else "is unbounded (it may overflow)"
+                )
+                dtype = self.deployed.dtype
+                reason = f"proved margin <= {margin_upper:.3g} but {dtype} rounding of the model {reach}"
+        certificate = checked = None
+        if status is Status.UNSAT:  # a holds stands only once the independent checker accepted its proof
+            status, reason, certificate, checked = _checked(
+                result, method, prop, net, self.deployed, self.sha
+            )
+        margin = {Status.SAT: margin_lower, Status.UNSAT: margin_upper}.get(status)
+        return Verdict(
+            status,
+            method,
+            self.deadline.elapsed(),
+            counterexample=cex,
+            margin=margin,
+            reason=reason,
+            stats=result.stats,
+            violation=result.violation,
+            margin_lower=margin_lower,
+            margin_upper=margin_upper,
+            rounding_bound=rounding,
+            certificate=certificate,
+            checked=checked,
+        )
 
     def finish(self, results: list[EngineResult], name: str) -> Verdict:
         """The verdict on the results of engine ``name``; a holds without a checked proof is certified."""
-        own = results[-1].rounding
-        bound = own if own is not None else self.rounding()
-        verdict = self._finish(results, name, bound)
+        verdict = self._finish(results, name)
         if verdict.status is not Status.UNKNOWN or results[-1].status is not Status.UNSAT or name == "split":
             return verdict
         return self._certified(verdict, name)
@@ -298,42 +244,29 @@ class _Query:
             if self.deadline.expired():
                 break
             budget = Deadline(self.deadline.left() / (len(certifiers) - i))
-            if certifier == "split":
-                proved = self.split(budget)
-            else:
-                proved = engine(certifier)(self.net, self.prop, self.wide(), budget)
-            own = proved.rounding if proved.rounding is not None else self.rounding()
-            again = self._finish([proved], certifier, own)
+            again = self._finish([self.run(certifier, budget)], certifier)
             if again.status in (Status.SAT, Status.UNSAT):  # SAT: the violation the engine missed
                 break
         return again
 
     def auto(self) -> Verdict:
-        """``--method auto``: ``first_engine`` for its share of the timeout, then the exact MILP."""
-        net, prop, options = self.net, self.prop, self.options
-        name = first_engine(net, prop)
+        """Method ``auto``: ``first_engine`` for its share of the timeout, then the exact MILP."""
+        options = self.options
+        name = first_engine(self.net, self.prop)
         # input splitting is complete by itself (its smallest boxes go to the MILP), so the MILP after it is a
         # last resort and gets SPLIT_MILP_SHARE of the time; ReLU splitting hands itself to the MILP past
-        # ``max_domains`` open domains and keeps the whole budget (random 64-128-128-5 at 20 s: 7/8 decided
-        # alone, 6/8 when the MILP took half; the MILP alone 4/8)
+        # ``max_domains`` open domains and keeps the whole budget
         if options.split_budget is not None:
             budget = options.split_budget
         else:
             budget = options.timeout * (1.0 - SPLIT_MILP_SHARE) if name == "split" else options.timeout
-        if name == "split":
-            first = self.split(Deadline(min(budget, options.timeout)))
-        else:
-            first = engine(name)(net, prop, self.wide(), Deadline(min(budget, options.timeout)))
+        if name != "split":
+            self.rounding()  # its widened tolerance, before the engine's clock starts
+        first = self.run(name, Deadline(min(budget, options.timeout)))
         verdict = self.finish([first], name)
         if verdict.status in (Status.SAT, Status.UNSAT) or self.deadline.expired():
             return verdict
-        exact = _exact("milp", net, prop, self.wide(), self.deadline)
-        exact.stats = Stats(
-            boxes=first.stats.boxes + exact.stats.boxes,
-            bound_evals=first.stats.bound_evals + exact.stats.bound_evals,
-            solver_calls=first.stats.solver_calls + exact.stats.solver_calls,
-            nodes=first.stats.nodes + exact.stats.nodes,
-            extra={**first.stats.extra, **exact.stats.extra},
-        )
+        exact = self.run("milp", self.deadline)
+        exact.stats = Stats.summed([first.stats, exact.stats], {**first.stats.extra, **exact.stats.extra})
         exact.violation = exact.violation or first.violation
         return self.finish([first, exact], "milp")

@@ -1,29 +1,21 @@
-"""Cheap falsification for the split engine: evaluate the property margin and climb it by gradient.
+"""Cheap falsification: the margin ``max_p min_{k in p} s_k`` of a property-folded network and its ascent.
 
-The engines work on a property-folded network whose outputs are the slacks ``s_k = b_k - A_k y`` of
-every unsafe polytope of a region, stacked; ``groups`` lists each polytope's columns. The margin of an
-input is ``max_p min_{k in p} s_k`` (>= 0: violated), as in ``Property.margin``. The network is piecewise
-linear, so the gradient of the binding slack is a product of masked weight matrices; projected
-sign-gradient ascent (Madry et al., "Towards deep learning models resistant to adversarial attacks",
-ICLR 2018) inside each point's own box finds violations quickly. Where the violations are a thin sliver
-(a margin of 1e-3 near a corner of the box) sign-gradient steps stall short of it; ``piece_ascent``
-then climbs exactly: on the linear piece of the network around a point (its ReLU phases fixed), the
-largest binding-polytope margin is one small LP, and its optimum is the start of the next piece. Any
-point found here is only a candidate: the ``verify`` facade replays it on the original model.
+The folded outputs are the slacks ``s_k = b_k - A_k y`` of a region's polytopes; ``groups`` lists each
+polytope's columns. ``pgd`` is projected sign-gradient ascent (Madry et al., ICLR 2018); ``piece_ascent``
+climbs one linear piece (one small LP) at a time. Every point found is only a candidate for replay.
 """
 
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from colonverify.network import FloatArray, Network
 from colonverify.properties.property import Box
-
-if TYPE_CHECKING:
-    from colonverify.verify.common import Deadline
+from colonverify.verify.common import Deadline
+from colonverify.verify.encoding import highs, new_solver, piece_lp
 
 Groups = tuple[tuple[int, ...], ...]
 
@@ -36,11 +28,8 @@ def _columns(groups: Groups) -> np.ndarray:
 
 
 def _reduce(S: FloatArray, groups: Groups) -> tuple[FloatArray, np.ndarray]:
-    """``max_p min_{k in p}`` of the slacks ``S`` (N, K) per row, and the binding slack's column.
-
-    Repeating a column of a group does not change its minimum, so every group is one row of a padded
-    column array (``_columns``) and the whole reduction is two gathers (PGD calls it every step).
-    """
+    """``max_p min_{k in p}`` of the slacks ``S`` (N, K) per row, and the binding slack's column (two
+    gathers over the padded ``_columns``: a repeated column does not change a group's minimum)."""
     cols = _columns(groups)
     r = np.arange(S.shape[0])
     if cols.shape[0] == 1:
@@ -81,12 +70,8 @@ def _gradient(folded: Network, masks: list[np.ndarray], cols: np.ndarray) -> Flo
 def pgd(
     folded: Network, groups: Groups, X: FloatArray, lo: FloatArray, hi: FloatArray, steps: int
 ) -> tuple[FloatArray, FloatArray]:
-    """Projected sign-gradient ascent on the margin from each row of ``X``, inside its box ``[lo, hi]``.
-
-    Keeps going after the margin crosses zero (a candidate deeper inside the unsafe set survives
-    float32 replay); returns the best point and margin seen per row. One forward pass per step: the
-    pass that scores a point also gives the ReLU phases of its gradient.
-    """
+    """Projected sign-gradient ascent on the margin from each row of ``X``, inside its box ``[lo, hi]``:
+    the best point and margin seen per row (it goes on past zero: a deeper candidate survives replay)."""
     x = np.clip(X, lo, hi)
     S, masks = _forward_with_masks(folded, x)
     best_m, cols = _reduce(S, groups)
@@ -125,55 +110,32 @@ def _piece_lp(
     folded: Network, group: tuple[int, ...], x0: FloatArray, box: Box, solver: Any, deadline: Deadline
 ) -> FloatArray | None:
     """The maximiser of ``min_{k in group} s_k(x)`` over the box and the linear piece of ``x0`` (every
-    ReLU's phase as at ``x0``), or None if HiGHS finds none in time.
-
-    On the piece the network is one affine map ``s = S x + c`` and each phase one inequality on ``x``,
-    so this is an LP in the inputs alone, ``max t  s.t.  t <= S_k x + c_k (k in group), phases, box``:
-    one column per input plus ``t``, far smaller than the MILP engine's encoding of the same piece (a
-    column per neuron; measurements: benchmarks/README.md).
-    """
-    from colonverify.verify.encoding import highs, max_t_lp
-
+    ReLU's phase as at ``x0``: an LP in the inputs alone), or None if HiGHS finds none in time."""
     hp = highs()
-    n = x0.size
-    rows, rhs = [], []
-    W_x, b_x = np.eye(n), np.zeros(n)  # the current layer's input as an affine function of x
-    for layer in folded.layers[:-1]:
-        W_z, b_z = layer.W @ W_x, layer.W @ b_x + layer.b
-        active = W_z @ x0 + b_z > 0
-        sign = np.where(active, -1.0, 1.0)  # active: -(W_z x + b_z) <= 0; inactive: W_z x + b_z <= 0
-        rows.append(sign[:, None] * W_z)
-        rhs.append(-sign * b_z)
-        W_x, b_x = W_z * active[:, None], b_z * active
-    last = folded.layers[-1]
-    cols = list(group)
-    S, c = (last.W @ W_x)[cols], (last.W @ b_x + last.b)[cols]
-    phases = np.vstack(rows) if rows else np.zeros((0, n))  # no hidden layer: one piece, the box
-    A = np.block([[phases, np.zeros((phases.shape[0], 1))], [-S, np.ones((len(cols), 1))]])
-    lp = max_t_lp(A, np.concatenate([*rhs, c]), box.lo, box.hi)
+
+    def phases(k: int, W_z: FloatArray, b_z: FloatArray) -> tuple[np.ndarray, FloatArray]:
+        active = W_z @ x0 + b_z > 0  # every phase fixed as at x0
+        return active, np.where(active, 1.0, -1.0)
+
+    lp, _ = piece_lp(folded, box.lo, box.hi, phases, list(group))
     solver.setOptionValue("time_limit", max(deadline.left(), 1e-3))
     solver.passModel(lp)
     solver.run()
     if solver.getModelStatus() != hp.HighsModelStatus.kOptimal:
         return None
-    return box.clip(np.asarray(solver.getSolution().col_value[:n], dtype=np.float64))
+    return box.clip(np.asarray(solver.getSolution().col_value[: x0.size], dtype=np.float64))
 
 
 def piece_ascent(
     folded: Network, groups: Groups, X: FloatArray, lo: FloatArray, hi: FloatArray, rounds: int,
     seconds: float,
 ) -> tuple[FloatArray, FloatArray]:  # fmt: skip
-    """Exact ascent over linear pieces from each row of ``X`` (N, n_in), inside the box ``[lo, hi]``.
+    """Exact ascent over linear pieces from each row of ``X`` (N, n_in), inside the box ``[lo, hi]``:
+    the best point and margin per row, within ``seconds`` (networks over ``PIECE_LP_ELEMENTS``: unchanged).
 
-    Each round solves the LP of the point's piece for its binding polytope (``_piece_lp``), then steps a
-    little past the LP optimum (which lies on the piece's boundary) and takes a few gradient steps, so
-    the next round starts in a neighbouring piece; it stops when a round gains nothing. Returns the best
-    point and margin per row. ``seconds`` bounds the whole call (networks too large for a dense LP,
-    ``PIECE_LP_ELEMENTS``, get their points back unchanged).
+    Each round solves the LP of the point's piece for its binding polytope, steps a little past its
+    optimum and takes a few gradient steps, so the next round starts in a neighbouring piece.
     """
-    from colonverify.verify.common import Deadline
-    from colonverify.verify.encoding import new_solver
-
     deadline = Deadline(seconds)
     box = Box(lo, hi)
     best_x = box.clip(X)

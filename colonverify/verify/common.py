@@ -1,13 +1,8 @@
 """What every engine shares: options, tolerances, ReLU stability masks and counterexample replay.
 
-Soundness rules (one place, used by all engines):
-- UNSAT is claimed only when the largest property margin of the exact Network over the precondition is
-  proved to be below ``-(tolerance + rounding)``, where ``rounding`` (``margin_rounding``) bounds how far
-  the deployed model's floating-point arithmetic, and the engines' own float64, can move the margin;
-  answers inside that band stay UNKNOWN. The facade runs every engine with the widened tolerance
-  (``engine_options``).
-- SAT is claimed only for a point that, replayed on the original model file, gives a margin ``>= 0``
-  (``replay_point``); an engine's own float64 arithmetic is never enough.
+Soundness rules (applied by the ``verify`` facade): UNSAT only with the exact Network's margin proved below
+``-(tolerance + rounding)`` (``margin_rounding``, ``engine_options``); SAT only for a point whose margin is
+``>= 0`` when replayed on the original model file (``replay_point``).
 """
 
 from __future__ import annotations
@@ -33,7 +28,7 @@ class VerifyOptions:
     """Options shared by every engine."""
 
     method: str = "auto"
-    """Engine: ``auto`` (split, then the exact MILP), ``split``, ``milp`` or ``smt``."""
+    """``auto`` or an engine of ``colonverify.engines``."""
     timeout: float = 60.0
     """Wall-clock seconds allowed per property."""
     tolerance: float = DEFAULT_TOLERANCE
@@ -43,8 +38,7 @@ class VerifyOptions:
     count: bool = False
     """Split engine: keep splitting after the verdict to measure the violation rate."""
     split_budget: float | None = None
-    """``auto``: seconds given to its first engine before the MILP (default: 80% of the timeout for ``split``,
-    all of it for ``relu-split``, which falls back to the MILP by itself)."""
+    """``auto``: seconds given to its first engine before the MILP (default: ``verify.SPLIT_MILP_SHARE``)."""
     exact_margin: bool = False
     """MILP: solve to optimality so the margin is the exact maximum (slower); default stops once decided."""
 
@@ -82,10 +76,8 @@ def relu_masks(layer_bounds: LayerBounds) -> list[tuple[np.ndarray, np.ndarray, 
 def margin_rounding(net: Network, prop: Property, deployed: RoundingModel) -> float:
     """A bound on ``|margin of the deployed model - margin of net|`` at every input of the precondition.
 
-    Per region, ``e`` bounds the output error of the deployed arithmetic plus that of the engines'
-    float64 (so huge weights cannot fake a proof); a slack ``b_k - A_k y`` then moves by at most
-    ``|A_k| . e``, and the margin (a max of mins of slacks) by the largest of these. ``inf`` when the
-    arithmetic can overflow.
+    Per region, ``e`` bounds the output error of the deployed arithmetic plus the engines' float64; a slack
+    ``b_k - A_k y`` moves by at most ``|A_k| . e``, the margin by the largest of these (``inf``: overflow).
     """
     both = deployed.plus(RoundingModel.plain(net, "float64"))
     worst = 0.0
@@ -113,9 +105,8 @@ def replay_point(
 ) -> tuple[FloatArray, FloatArray, float] | None:
     """Run one input on the original model: ``(x, y, margin)``, or ``None`` if ``x`` is malformed.
 
-    The input is first clipped into the closest region box (engines may overshoot a bound by solver
-    tolerance). The output is the ORIGINAL runtime's (``replay``), or the float64 Network's when no
-    runtime is given (library use on in-memory networks); ``margin >= 0`` makes it a counterexample.
+    ``x`` is first clipped into the closest region box (solvers overshoot by their tolerance); ``y`` is the
+    ORIGINAL runtime's (``replay``), else the float64 Network's; ``margin >= 0`` makes it a counterexample.
     """
     x = np.asarray(x, dtype=np.float64).reshape(-1)
     if x.shape[0] != prop.n_inputs or not np.all(np.isfinite(x)):

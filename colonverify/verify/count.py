@@ -1,32 +1,9 @@
-"""Violation rates: which fraction of a property's precondition violates it, and how sure we are.
+"""Violation rates: lower bounds on the fractions of a property's precondition that violate / satisfy it.
 
-A rate is measured only on request (``check --count``, ``select --count``), after the verdict is decided
-and within a time budget of its own, and is always reported as bounds on fractions of the precondition
-volume (the regions' boxes, over their non-degenerate inputs): ``violated >= a``, ``holds >= b`` and
-``undecided = 1 - a - b``. How the bounds were obtained is part of the result (``method``):
-
-- ``proof``: the verdict proved the property holds everywhere (``unsat``): ``holds = 1``, nothing counted.
-- ``exact-split``: the split engine's bisection bookkeeping (``colonverify.verify.split``, ProVe's
-  violation rate): boxes proved violating / holding by symbolic bounds on the exact network. The bounds
-  are certain; on many inputs (16 image cells) the undecided part rarely shrinks within seconds.
-- ``estimate``: CountingProVe (Marzari, Corsi, Cicalese, Farinelli, "The #DNN-Verification Problem:
-  Counting Unsafe Inputs for Deep Neural Networks", 2023; the algorithm of their reference implementation).
-  Each of ``T`` trials halves the box ``S`` times, along the input dimensions in turn, at the median of the
-  sampled points of the kind counted (violating, or holding) and keeps a side chosen at random, then counts
-  that kind in the final box; ``2**(S - beta) x (its count) / (precondition volume)`` is the trial's
-  value and the smallest over the trials is the lower bound. Keeping a random side makes ``2**S x count``
-  an unbiased estimate of the true count for any split point, so by Markov's inequality a trial exceeds the
-  truth with probability at most ``2**-beta`` and the minimum of ``T`` trials with probability at most
-  ``2**(-beta T)``. The paper counts the final box exactly with a verifier; here it is sampled, and its
-  count is replaced by a one-sided Chernoff (binomial KL) lower bound at level ``delta = 2**(-beta T) / T``,
-  so by the union bound each of the two bounds holds with probability at least
-  ``1 - R x 2**(1 - beta T)`` (``R`` regions): the ``confidence`` reported. ``estimate`` also reports the
-  plain fraction of uniform samples that violate (a point estimate, no guarantee).
-
-``auto`` (the default) spends a short probe on ``exact-split`` and keeps it when it settles the rate (at
-most ``resolution`` undecided), else runs the estimate in the rest of the budget. Rates are of the float64
-network (the verdict alone accounts for the deployed float32 arithmetic). The estimate is deterministic
-under the seed when it completes its trials within the budget (``complete``).
+Measured after the verdict in a budget of its own, by ``proof`` (the verdict proved it), ``exact-split``
+(the split engine's bookkeeping: certain) or ``estimate`` (CountingProVe, Marzari et al. 2023, with
+sampled final boxes: each bound holds with the ``confidence`` of ``estimate_rate``); ``auto`` tries
+``exact-split`` briefly, then estimates. Rates are of the float64 network.
 """
 
 from __future__ import annotations
@@ -39,15 +16,17 @@ from typing import Any
 
 import numpy as np
 
+from colonverify.loaders import LoadedModel
 from colonverify.network import FloatArray, Network
 from colonverify.numbers import percent_floor
-from colonverify.properties.property import Property, region_weights
+from colonverify.properties.property import Property, Region, region_weights
 from colonverify.rounding import RoundingModel
 from colonverify.verify.common import Deadline, VerifyOptions
+from colonverify.verify.split import verify_split
 from colonverify.verify.verdict import Status, finite_or_none
 
 COUNT_METHODS = ("auto", "exact", "estimate")
-"""The values of ``CountOptions.method`` (module docstring)."""
+"""The values of ``CountOptions.method``."""
 
 Progress = Callable[[float], None]
 """``progress(fraction done)``, called as the measurement goes (for a progress bar)."""
@@ -66,11 +45,10 @@ class CountOptions:
     trials: int = 100
     """CountingProVe's ``T``."""
     beta: float = 0.1
-    """CountingProVe's ``beta``: a trial's value is scaled by ``2**-beta`` (confidence: module docstring)."""
+    """CountingProVe's ``beta``: a trial's value is scaled by ``2**-beta`` (confidence: ``estimate_rate``)."""
     splits: int = 0
-    """CountingProVe's ``S``: halvings of the box per trial. They pay off when the final box is counted
-    exactly; with a sampled final box they only add variance, so the default is 0 (measurements:
-    benchmarks/README.md)."""
+    """CountingProVe's ``S``: halvings of the box per trial (0: with a sampled final box they only add
+    variance; benchmarks/README.md)."""
     points: int = 256
     """Samples per halving (their median picks the split point)."""
     leaf_points: int = 2048
@@ -90,7 +68,7 @@ class ViolationRate:
     holds: float
     """At least this fraction satisfies it."""
     method: str
-    """``proof``, ``exact-split`` or ``estimate`` (module docstring)."""
+    """``proof``, ``exact-split`` or ``estimate``."""
     time_s: float
     budget_s: float
     complete: bool
@@ -111,7 +89,7 @@ class ViolationRate:
         return max(0.0, 1.0 - self.violated - self.holds)
 
     def to_json(self) -> dict[str, Any]:
-        """The ``violation_rate`` object of ``check --json`` / ``select --json``."""
+        """The ``violation_rate`` object of the JSON outputs."""
         return finite_or_none(
             {
                 "violated": self.violated,
@@ -161,32 +139,30 @@ def proved_holds(budget: float) -> ViolationRate:
     return ViolationRate(0.0, 1.0, "proof", 0.0, budget, True)
 
 
-def _region_margins(prop: Property, net: Network) -> list[Callable[[FloatArray], FloatArray]]:
-    """Per region, ``X (N, n_in) -> margin (N,)`` of the float64 network (``>= 0``: violates)."""
-    out = []
-    for region in prop.regions:
-        polys = list(region.unsafe)
-
-        def margin(X: FloatArray, polys: list = polys) -> FloatArray:
-            Y = net.forward(X)
-            best = np.full(X.shape[0], -np.inf)
-            for hs in polys:
-                depth = hs.slack(Y).min(axis=1) if hs.n_constraints else np.full(X.shape[0], np.inf)
-                best = np.maximum(best, depth)
-            return best
-
-        out.append(margin)
-    return out
+def _margin(net: Network, region: Region, X: FloatArray) -> FloatArray:
+    """The float64 network's margin of ``region`` at each row of ``X`` (N, n_in) (``>= 0``: violates)."""
+    Y = net.forward(X)
+    best = np.full(X.shape[0], -np.inf)
+    for hs in region.unsafe:
+        depth = hs.slack(Y).min(axis=1) if hs.n_constraints else np.full(X.shape[0], np.inf)
+        best = np.maximum(best, depth)
+    return best
 
 
 def estimate_rate(
     net: Network, prop: Property, options: CountOptions, deadline: Deadline, progress: Progress | None = None
 ) -> ViolationRate:
-    """CountingProVe's lower bounds on the violating and the holding fractions (module docstring)."""
+    """CountingProVe's lower bounds on the violating and the holding fractions.
+
+    Each of ``T`` trials halves the box ``S`` times at the median of the sampled points of the kind counted,
+    keeping a random side; its value is ``2**(S - beta)`` times the final box's count over the volume (an
+    unbiased ``2**S`` estimate: by Markov, the minimum of ``T`` trials exceeds the truth with probability at
+    most ``2**(-beta T)``). The final box is sampled, its count a Chernoff lower bound at ``delta = 2**(-beta
+    T) / T``, so each bound holds with probability ``1 - R x 2**(1 - beta T)`` (``R`` regions).
+    """
     start = time.perf_counter()
     rng = np.random.default_rng(options.seed)
     weights = region_weights(prop)
-    margins = _region_margins(prop, net)
     T, beta = options.trials, options.beta
     delta = 2.0 ** (-beta * T) / T
     samples = 0
@@ -194,12 +170,12 @@ def estimate_rate(
     lower = {True: 0.0, False: 0.0}  # violated, holds
     ran: list[int] = []  # trials completed per (region, kind) that has a bound
     steps, step = 2 * T * len(prop.regions), 0
-    for r, (region, weight) in enumerate(zip(prop.regions, weights, strict=True)):
+    for region, weight in zip(prop.regions, weights, strict=True):
         lo0, hi0 = region.box.lo, region.box.hi
         dims = np.flatnonzero(hi0 > lo0)
         S = options.splits if dims.size else 0
         X = lo0 + rng.random((options.leaf_points, lo0.size)) * (hi0 - lo0)
-        point += weight * float(np.mean(margins[r](X) >= 0))
+        point += weight * float(np.mean(_margin(net, region, X) >= 0))
         samples += X.shape[0]
         for violating in (True, False):
             best, t = math.inf, 0
@@ -208,7 +184,7 @@ def estimate_rate(
                 for s in range(S):
                     d = int(dims[(t + s) % dims.size])
                     P = lo + rng.random((options.points, lo.size)) * (hi - lo)
-                    kind = (margins[r](P) >= 0) == violating
+                    kind = (_margin(net, region, P) >= 0) == violating
                     samples += P.shape[0]
                     if kind.sum() >= 2:
                         split = float(np.median(P[kind, d]))
@@ -219,7 +195,7 @@ def estimate_rate(
                     else:
                         hi[d] = split
                 L = lo + rng.random((options.leaf_points, lo.size)) * (hi - lo)
-                k = int(np.sum((margins[r](L) >= 0) == violating))
+                k = int(np.sum((_margin(net, region, L) >= 0) == violating))
                 samples += L.shape[0]
                 share = float(np.exp(np.sum(np.log((hi - lo)[dims] / (hi0 - lo0)[dims]))))  # 1 without dims
                 value = 2.0 ** (S - beta) * share * kl_lower_bound(k, options.leaf_points, delta)
@@ -254,14 +230,8 @@ def exact_split_rate(
     net: Network, prop: Property, seconds: float, budget: float, seed: int, resolution: float,
     rounding: RoundingModel | None = None,
 ) -> ViolationRate:  # fmt: skip
-    """The split engine's bisection bookkeeping, run in counting mode for ``seconds``.
-
-    The engine searches again from the root (the verdict's search stopped at its first counterexample) and
-    keeps bisecting after a violation, breadth first, until at most ``resolution`` of the volume is
-    undecided or the time is up; its verdict is not used.
-    """
-    from colonverify.verify.split import verify_split
-
+    """The split engine's bisection bookkeeping, counting for ``seconds`` from the root (breadth first
+    after a violation) until at most ``resolution`` of the volume is undecided; its verdict is unused."""
     start = time.perf_counter()
     options = VerifyOptions(method="split", timeout=seconds, seed=seed, count=True)
     result = verify_split(net, prop, options, Deadline(seconds), rounding=rounding)
@@ -277,10 +247,8 @@ def measure_rate(
 ) -> ViolationRate:
     """The violation rate of ``prop`` on ``model`` (a LoadedModel or a Network), given the verdict ``status``.
 
-    Runs after the verdict, within ``options.timeout`` seconds of its own (module docstring).
+    Runs after the verdict, within ``options.timeout`` seconds of its own.
     """
-    from colonverify.loaders import LoadedModel
-
     net = model.network if isinstance(model, LoadedModel) else model
     rounding = model.rounding if isinstance(model, LoadedModel) else None
     if status is Status.UNSAT:
@@ -288,22 +256,15 @@ def measure_rate(
             progress(1.0)
         return proved_holds(options.timeout)
     start = time.perf_counter()
-    if options.method == "exact":
+    rate: ViolationRate | None = None
+    if options.method in ("exact", "auto"):
+        seconds = options.timeout if options.method == "exact" else min(options.probe, options.timeout / 4)
         rate = exact_split_rate(
-            net, prop, options.timeout, options.timeout, options.seed, options.resolution, rounding
+            net, prop, seconds, options.timeout, options.seed, options.resolution, rounding
         )
-    else:
-        rate = None
-        if options.method == "auto":
-            probe = min(options.probe, options.timeout / 4)
-            rate = exact_split_rate(
-                net, prop, probe, options.timeout, options.seed, options.resolution, rounding
-            )
-            if not rate.complete:
-                rate = None
-        if rate is None:
-            left = max(0.0, options.timeout - (time.perf_counter() - start))
-            rate = estimate_rate(net, prop, options, Deadline(left), progress)
+    if rate is None or (options.method == "auto" and not rate.complete):
+        left = max(0.0, options.timeout - (time.perf_counter() - start))
+        rate = estimate_rate(net, prop, options, Deadline(left), progress)
     if progress is not None:
         progress(1.0)
     return replace(rate, time_s=time.perf_counter() - start)

@@ -1,8 +1,4 @@
-"""An engine by name: the registry's entry point (``colonverify.engines``) imported as its function.
-
-Both the ``verify`` facade and the child process of ``colonverify.verify.isolate`` look engines up here,
-so neither imports the other to find one.
-"""
+"""An engine by name: the registry's entry point (``colonverify.engines``) imported as its function."""
 
 from __future__ import annotations
 

@@ -1,27 +1,22 @@
 """The one linear encoding of a ReLU network over a box, for HiGHS: exact (big-M) or relaxed (triangle).
 
-Every hidden neuron gets a pre-activation column ``z`` (bounded by ``[l, u]`` from ``colonverify.bounds``)
-and, unless stable, a post-activation column ``h``:
-
-- stable inactive (``u <= 0``): ``h = 0``; stable active (``l >= 0``): ``h = z`` (the same column);
-- unstable, exact: ``h >= z, h >= 0, h <= z - l (1 - d), h <= u d``, ``d`` binary (Tjeng, Xiao, Tedrake,
-  "Evaluating robustness of neural networks with mixed integer programming", ICLR 2019);
-- unstable, relaxed: ``h >= z, h >= 0, h <= u (z - l) / (u - l)``, the triangle relaxation (Ehlers,
-  "Formal verification of piece-wise linear feed-forward neural networks", ATVA 2017).
-
-Used by the MILP engine (exact) and by LP bound tightening (relaxed). HiGHS gets the model scaled
-(``LinearModel.compile``): a policy net's weights and bounds span more than its matrix tolerances keep
-(a score ``1e-10 g`` with ``g`` up to ``1e11`` was once answered "infeasible").
+An unstable neuron ``h = max(z, 0)``, ``z`` in ``[l, u]``: ``h >= z, h >= 0`` and either ``h <= z - l (1 - d),
+h <= u d``, ``d`` binary (Tjeng, Xiao, Tedrake, ICLR 2019), or ``h <= u (z - l) / (u - l)`` (Ehlers, ATVA
+2017). HiGHS gets the model scaled (``LinearModel.compile``): weights span more than its tolerances keep.
 """
 
 from __future__ import annotations
 
+import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from colonverify.bounds import LayerBounds
-from colonverify.network import Affine
+from colonverify.errors import SolverUnavailable
+from colonverify.network import Affine, Network
 from colonverify.properties.property import Box
 from colonverify.verify.common import relu_masks
 
@@ -33,23 +28,18 @@ def highs():
     try:
         import highspy
     except ImportError:  # pragma: no cover - declared dependency
-        from colonverify.errors import SolverUnavailable
-
         raise SolverUnavailable("the milp engine needs HiGHS: pip install highspy") from None
     return highspy
 
 
 KEEP = 1e-11
-"""A scaled coefficient (rows and columns scaled as ``LinearModel.compile`` does) below this is not passed
-to HiGHS, which would drop it silently at ``small_matrix_value`` (``1e-12`` in ``new_solver``, the least it
-takes). Its term moves its row by at most ``|a'|`` (scaled columns lie in [-1, 1]), so the row is relaxed
-by that much instead."""
+"""A scaled coefficient below this is not passed to HiGHS (which would drop it silently at
+``small_matrix_value``); its row is relaxed by ``|a'|`` instead (scaled columns lie in [-1, 1])."""
 FEASIBILITY = 1e-9
-"""HiGHS's primal, dual and MIP feasibility tolerances (``new_solver``). With rows and columns scaled to at
-most 1 they are relative: a row holds to ``1e-9`` of its largest term."""
+"""HiGHS's feasibility tolerances (``new_solver``): relative, on rows and columns scaled to at most 1."""
 RELAX_LIMIT = FEASIBILITY
-"""A row whose relaxation by the dropped terms exceeds this is beyond what the solver resolves: the model is
-ill-conditioned (``Compiled.numerics``), and no "infeasible" or dual bound of it is used."""
+"""A row relaxed by more than this makes the model ill-conditioned (``Compiled.numerics``): no "infeasible"
+or dual bound of it is used."""
 
 
 def _pow2_at_least(v: np.ndarray) -> np.ndarray:
@@ -66,9 +56,7 @@ class Compiled:
     """A LinearModel as HiGHS gets it: every column divided by ``col_scale``, every row by ``row_scale``.
 
     Both scales are powers of two, so the scaled model means exactly what the original does (barring
-    underflow); HiGHS's ``x'`` is ``x / col_scale``, its objective value times ``obj_scale`` is the
-    original objective. Without this, a weight of ``1e-10`` on a neuron that reaches ``1e11`` is a
-    coefficient HiGHS drops (``|a| <= small_matrix_value``), though its term moves the row by 10.
+    underflow): HiGHS's ``x'`` is ``x / col_scale``, its objective times ``obj_scale`` the original's.
     """
 
     col_scale: np.ndarray
@@ -103,13 +91,11 @@ class Compiled:
         return c / scale, scale
 
     def lower_bound(self, cost: np.ndarray, row_dual: np.ndarray) -> float:
-        """A bound ``<= min cost . x`` over the model (continuous columns), from any row multipliers.
+        """A bound ``<= min cost . x`` over the model (continuous columns), from any row multipliers ``y``.
 
-        For every ``y``: ``cost . x = y . (A x) + (cost - A^T y) . x``, and each term is bounded below by the
-        row and column bounds (Neumaier and Shcherbina, "Safe bounds in linear and mixed-integer linear
-        programming", Math. Program. 2004). It uses the ORIGINAL (unscaled) coefficients, so it holds whatever
-        HiGHS's tolerances, scaling or dropped terms did to the ``y`` it found; float64 rounding is covered
-        by an explicit error term. ``-inf`` when a column the bound needs is unbounded.
+        ``cost . x = y . (A x) + (cost - A^T y) . x``, each term bounded by the row and column bounds
+        (Neumaier and Shcherbina, Math. Program. 2004), over the ORIGINAL coefficients: it holds whatever
+        HiGHS did to ``y``, with an explicit float64 error term. ``-inf``: a needed column is unbounded.
         """
         r, c, v = self.coo
         row_lo, row_hi, col_lo, col_hi = self.row_lo, self.row_hi, self.col_lo, self.col_hi
@@ -177,12 +163,10 @@ class LinearModel:
     def compile(self, cost: dict[int, float], maximize: bool) -> Compiled:
         """The scaled ``highspy.HighsLp`` with the given objective, and how to read HiGHS's answers back.
 
-        Columns are scaled to ``|x'| <= 1`` by their bounds (unbounded ones keep scale 1), then rows to a
-        largest ``|a'|`` in (0.5, 1]. Terms under ``KEEP`` are dropped here, not silently by HiGHS, and
-        their row relaxed by their largest contribution; see ``Compiled.numerics``.
+        Columns are scaled to ``|x'| <= 1`` by their bounds (unbounded ones keep scale 1), rows to a largest
+        ``|a'|`` in (0.5, 1]; terms under ``KEEP`` are dropped here and their row relaxed.
         """
         hp = highs()
-        lp = hp.HighsLp()
         n_col, n_row = len(self.col_lo), len(self.rows)
         col_lo, col_hi = np.array(self.col_lo, dtype=np.float64), np.array(self.col_hi, dtype=np.float64)
         col_scale = _pow2_at_least(np.maximum(np.abs(col_lo), np.abs(col_hi)))
@@ -217,22 +201,12 @@ class LinearModel:
             c_full[i] += w
         compiled_cost = c_full * col_scale
         obj_scale = float(_pow2_at_least(np.max(np.abs(compiled_cost), initial=0.0)))
-        lp.num_col_ = n_col
-        lp.num_row_ = n_row
-        lp.col_cost_ = compiled_cost / obj_scale
         inf = hp.kHighsInf
-        lp.col_lower_ = np.maximum(col_lo / col_scale, -inf)
-        lp.col_upper_ = np.minimum(col_hi / col_scale, inf)
-        lp.row_lower_ = np.maximum(row_lo, -inf)
-        lp.row_upper_ = np.minimum(row_hi, inf)
-        lp.sense_ = hp.ObjSense.kMaximize if maximize else hp.ObjSense.kMinimize
-        starts = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=n_row))])  # ``r`` is sorted
-        lp.a_matrix_.format_ = hp.MatrixFormat.kRowwise
-        lp.a_matrix_.start_ = starts.astype(np.int32)
-        lp.a_matrix_.index_ = c.astype(np.int32)
-        lp.a_matrix_.value_ = v
-        lp.a_matrix_.num_col_ = n_col
-        lp.a_matrix_.num_row_ = n_row
+        lp = _rowwise_lp(
+            compiled_cost / obj_scale, np.maximum(col_lo / col_scale, -inf),
+            np.minimum(col_hi / col_scale, inf), np.maximum(row_lo, -inf), np.minimum(row_hi, inf), (r, c, v),
+            maximize,
+        )  # fmt: skip
         if self.integer:
             integrality = [hp.HighsVarType.kContinuous] * n_col
             for d in self.integer:
@@ -246,10 +220,8 @@ class LinearModel:
 def encode_hidden(
     model: LinearModel, layers: tuple[Affine, ...], box: Box, lb: LayerBounds, exact: bool
 ) -> list[int]:
-    """Add the input columns and every hidden layer in ``layers``; returns the last layer's value columns.
-
-    ``layers`` are the affine maps each followed by a ReLU; ``lb.hidden`` must bound their outputs.
-    """
+    """Add the input columns and every hidden layer in ``layers`` (each followed by a ReLU, bounded by
+    ``lb.hidden``); returns the last layer's value columns."""
     prev = [model.add_col(float(lo), float(hi)) for lo, hi in zip(box.lo, box.hi)]
     for layer, (z_lo, z_hi), (active, inactive, _) in zip(layers, lb.hidden, relu_masks(lb)):
         cur = []
@@ -297,33 +269,68 @@ def start_values(model: LinearModel, layers: tuple[Affine, ...], x: np.ndarray) 
     return values
 
 
-def max_t_lp(A: np.ndarray, row_upper: np.ndarray, lo: np.ndarray, hi: np.ndarray):
-    """``max t  s.t.  A [x; t] <= row_upper,  lo <= x <= hi``, ``t`` free, as a dense row-wise HiGHS LP
-    (the LP of one linear piece: the phases' rows, then ``t <= s_k(x)`` per slack)."""
+def _rowwise_lp(
+    cost: np.ndarray, col_lo: np.ndarray, col_hi: np.ndarray, row_lo: np.ndarray, row_hi: np.ndarray,
+    coo: tuple[np.ndarray, np.ndarray, np.ndarray], maximize: bool,
+) -> Any:  # fmt: skip
+    """The ``highspy.HighsLp`` of these columns and rows, its matrix given as sorted ``(row, col, value)``."""
+    hp = highs()
+    r, c, v = coo
+    n_col, n_row = cost.size, row_lo.size
+    lp = hp.HighsLp()
+    lp.num_col_, lp.num_row_ = n_col, n_row
+    lp.col_cost_ = cost
+    lp.col_lower_, lp.col_upper_ = col_lo, col_hi
+    lp.row_lower_, lp.row_upper_ = row_lo, row_hi
+    lp.sense_ = hp.ObjSense.kMaximize if maximize else hp.ObjSense.kMinimize
+    lp.a_matrix_.format_ = hp.MatrixFormat.kRowwise
+    lp.a_matrix_.start_ = np.concatenate([[0], np.cumsum(np.bincount(r, minlength=n_row))]).astype(np.int32)
+    lp.a_matrix_.index_ = c.astype(np.int32)
+    lp.a_matrix_.value_ = v
+    lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = n_col, n_row
+    return lp
+
+
+Phases = Callable[[int, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+"""``phases(k, W_z, b_z)``: layer ``k``'s active mask and each neuron's fixed phase (``+1`` active, ``-1``
+inactive, ``0`` free), given its pre-activations ``z = W_z x + b_z`` on the piece."""
+
+
+def piece_lp(
+    folded: Network, lo: np.ndarray, hi: np.ndarray, phases: Phases, cols: list[int] | None = None
+) -> tuple[Any, list[tuple[int, int]]]:
+    """``max t  s.t.  t <= s_k(x)`` (``k`` in ``cols``, default all), the fixed phases and ``lo <= x <= hi``
+    on one linear piece of ``folded``, as a dense row-wise HiGHS LP (columns ``x``, then ``t``); and the
+    ``(layer, neuron)`` of each phase row (a fixed phase ``s`` is ``-s (W_z x + b_z) <= 0``)."""
     hp = highs()
     n = lo.size
+    rows, rhs, where = [np.zeros((0, n))], [], []
+    W_x, b_x = np.eye(n), np.zeros(n)  # the current layer's input as an affine function of x
+    for k, layer in enumerate(folded.layers[:-1]):
+        W_z, b_z = layer.W @ W_x, layer.W @ b_x + layer.b
+        active, sign = phases(k, W_z, b_z)
+        fixed = np.flatnonzero(sign != 0)
+        rows.append(-sign[fixed, None] * W_z[fixed])
+        rhs.append(sign[fixed] * b_z[fixed])
+        where += [(k, int(j)) for j in fixed]
+        W_x, b_x = W_z * active[:, None], b_z * active
+    last = folded.layers[-1]
+    S, c = last.W @ W_x, last.W @ b_x + last.b
+    if cols is not None:
+        S, c = S[cols], c[cols]
+    phase_rows = np.vstack(rows)
+    A = np.block([[phase_rows, np.zeros((phase_rows.shape[0], 1))], [-S, np.ones((S.shape[0], 1))]])
     r_idx, c_idx = np.nonzero(A)
-    lp = hp.HighsLp()
-    lp.num_col_, lp.num_row_ = n + 1, A.shape[0]
-    lp.sense_ = hp.ObjSense.kMaximize
-    lp.col_cost_ = np.concatenate([np.zeros(n), [1.0]])
-    lp.col_lower_ = np.concatenate([lo, [-hp.kHighsInf]])
-    lp.col_upper_ = np.concatenate([hi, [hp.kHighsInf]])
-    lp.row_lower_ = np.full(A.shape[0], -hp.kHighsInf)
-    lp.row_upper_ = np.asarray(row_upper, dtype=np.float64)
-    lp.a_matrix_.format_ = hp.MatrixFormat.kRowwise
-    counts = np.bincount(r_idx, minlength=A.shape[0])
-    lp.a_matrix_.start_ = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
-    lp.a_matrix_.index_ = c_idx.astype(np.int32)
-    lp.a_matrix_.value_ = A[r_idx, c_idx]
-    lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = n + 1, A.shape[0]
-    return lp
+    lp = _rowwise_lp(
+        np.concatenate([np.zeros(n), [1.0]]), np.concatenate([lo, [-hp.kHighsInf]]),
+        np.concatenate([hi, [hp.kHighsInf]]), np.full(A.shape[0], -hp.kHighsInf),
+        np.concatenate([*rhs, c]).astype(np.float64), (r_idx, c_idx, A[r_idx, c_idx]), True,
+    )  # fmt: skip
+    return lp, where
 
 
 def new_solver(time_limit: float, seed: int = 0):
     """A quiet, single-threaded, tight-tolerance HiGHS instance."""
-    import os
-
     hp = highs()
     saved = os.dup(1)  # HiGHS prints a banner on construction; keep stdout clean for --json output
     try:
@@ -340,10 +347,8 @@ def new_solver(time_limit: float, seed: int = 0):
         ("threads", 1),
         ("random_seed", int(seed) % (2**31 - 1)),
         ("time_limit", max(float(time_limit), 1e-3)),
-        # HiGHS deletes |a| <= small_matrix_value from the matrix without a word (default 1e-9): 1e-12 is the
-        # least it accepts, and ``LinearModel.compile`` passes nothing below KEEP (1e-11) of a scaled row, so
-        # nothing is lost here. Above large_matrix_value it refuses the model (kError, an answer of none):
-        # compiled rows stay <= 1, and unscaled callers (attack's piece LP) get no more than the default.
+        # HiGHS deletes |a| <= small_matrix_value silently: 1e-12 is the least it accepts, and ``compile``
+        # passes nothing below KEEP; above large_matrix_value it refuses the model (compiled rows stay <= 1)
         ("small_matrix_value", 1e-12),
         ("large_matrix_value", 1e15),
         # relative tolerances on scaled rows (``FEASIBILITY``): a row holds to 1e-9 of its largest term

@@ -13,11 +13,8 @@ from colonverify.verify.verdict import Stats, Status
 
 @dataclass
 class EngineResult:
-    """An engine's raw answer. ``Status.SAT`` here means "candidate found": the facade replays it.
-
-    Both margins are of the exact Network, in the engine's arithmetic; the facade replays ``best_x`` on
-    the deployed model and accounts for its rounding.
-    """
+    """An engine's raw answer on the exact Network. ``Status.SAT`` means "candidate found": the facade
+    replays ``best_x`` on the deployed model and accounts for its rounding."""
 
     status: Status
     best_x: FloatArray | None = None
@@ -28,21 +25,16 @@ class EngineResult:
     stats: Stats = field(default_factory=Stats)
     violation: dict[str, float] | None = None
     rounding: float | None = None
-    """Where the engine bounded rounding itself (split, per box): what rounding adds to ``margin_upper``
-    (their sum bounds the deployed model's margin); ``None``: the facade's bound over each region box,
-    already in the tolerance the engine was given."""
+    """Where the engine bounded rounding itself (split, per box): what rounding adds to ``margin_upper``;
+    ``None``: the facade's bound over each region box, already in the engine's tolerance."""
     proof: list[RegionProof] | None = None
-    """With UNSAT from an engine that writes certificates (split): per property region, its leaves and
-    their proofs, for the independent checker (``colonverify.proof``); ``None``: no certificate."""
+    """With UNSAT from a certifying engine: per region, its leaves and their proofs, for the independent
+    checker (``colonverify.proof``); ``None``: no certificate."""
 
 
 def timeout_reason(searched: int, what: str, bound: float | None, scope: str = "") -> str:
-    """One line for a search stopped by its time limit: how much it searched and the best proved bound.
-
-    ``searched`` counts the ``what`` (``box``, ``domain``) bounded; ``bound`` is the largest proved bound
-    on the margin left when it stopped (the property holds once it is below 0 up to the tolerance), over
-    ``scope`` when that is not the whole precondition (``on the 2 of 4 polytopes reached``).
-    """
+    """One line for a search stopped by its time limit: ``searched`` of ``what`` (``box``, ``domain``)
+    bounded, and ``bound``, the largest proved margin bound left, over ``scope`` if not everything."""
     words = what if searched == 1 else f"{what}es" if what.endswith("x") else f"{what}s"
     line = f"time limit reached after {searched:,} {words} searched"
     if bound is None or not np.isfinite(bound):

@@ -1,14 +1,8 @@
-"""Run an exact engine in a child process that is killed at the deadline.
+"""Run an exact engine in a forked child process that is killed ``KILL_SLACK`` after the deadline.
 
-HiGHS and z3 honour their time limits only between their own steps: one LP of a wide network, z3's
-preprocessing or a presolve can run far past the deadline, and neither can be interrupted from Python.
-The facade therefore runs ``milp`` and ``smt`` in a forked child process (it starts in milliseconds, with
-the engines already imported) and kills it ``KILL_SLACK`` seconds after the deadline. The child is a plain
-``os.fork`` rather than a ``multiprocessing.Process``: the caller may itself be a daemonic pool worker (a
-user's ``multiprocessing.Pool``), which ``multiprocessing`` forbids to have children; the child dies with
-its parent (``cluster.die_with_process``), which is what that rule protects.
-A killed run is a TIMEOUT; a child that dies otherwise is an UNKNOWN with the reason. Results come back
-pickled (``EngineResult`` is plain data).
+HiGHS and z3 cannot be interrupted from Python mid-step. A plain ``os.fork``, since the caller may be a
+daemonic pool worker, which ``multiprocessing`` forbids children; the child dies with its parent. A kill
+is a TIMEOUT; a child that dies otherwise is an UNKNOWN with the reason.
 """
 
 from __future__ import annotations
@@ -19,6 +13,7 @@ import sys
 from multiprocessing.connection import Pipe
 from typing import Any
 
+from colonverify.cluster import die_with_process
 from colonverify.network import Network
 from colonverify.properties.property import Property
 from colonverify.verify.common import Deadline, VerifyOptions
@@ -41,8 +36,7 @@ def _ray_driver() -> bool:
 def _child(
     conn: Any, requester: int, name: str, net: Network, prop: Property, options: VerifyOptions, seconds: float
 ) -> None:
-    from colonverify.cluster import die_with_process
-    from colonverify.verify.dispatch import engine
+    from colonverify.verify.dispatch import engine  # looked up here, after the fork
 
     die_with_process(requester)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")

@@ -1,19 +1,8 @@
-"""Exact engine: big-M mixed-integer encoding of the ReLU network, solved with HiGHS.
+"""Exact engine: ``max t  s.t.  t <= b_k - A_k f(x), x in box`` per polytope as a big-M MILP, by HiGHS.
 
-For each output polytope ``{y : A y <= b}`` of the property we solve
-
-    max t  s.t.  t <= b_k - A_k f(x) for all k,  x in box,
-
-with each unstable ReLU ``h = max(z, 0)``, ``l < 0 < u``, encoded by the standard big-M constraints
-``h >= z, h >= 0, h <= z - l (1 - d), h <= u d, d in {0,1}`` (Tjeng, Xiao, Tedrake, "Evaluating
-robustness of neural networks with mixed integer programming", ICLR 2019), stable ReLUs replaced by
-``h = z`` or ``h = 0`` (the encoding lives in ``colonverify.verify.encoding``). ``M`` comes from
-``colonverify.bounds`` on the property-folded network, tightened by LP (``colonverify.verify.tighten``). The
-optimum ``t*`` is the property margin: the answer is UNSAT when HiGHS's dual bound is below
-``-tolerance`` for every polytope, and SAT candidates are the maximisers (replayed by the caller).
-HiGHS solves the model scaled (``encoding.LinearModel.compile``), so no weight is lost to its matrix
-tolerances; a model it still cannot resolve (``Compiled.numerics``) is an ``error: ill-conditioned``
-state, an UNKNOWN with the reason, never "infeasible".
+Encoding in ``colonverify.verify.encoding`` (Tjeng et al., ICLR 2019), ``M`` from LP-tightened bounds.
+UNSAT when every dual bound is below ``-tolerance``; the maximisers are SAT candidates. A model HiGHS
+cannot resolve (``Compiled.numerics``) is an ``error: ill-conditioned`` state, never "infeasible".
 """
 
 from __future__ import annotations
@@ -26,6 +15,7 @@ from colonverify.bounds import LayerBounds
 from colonverify.bounds.interval import affine_interval
 from colonverify.network import Network
 from colonverify.properties.property import Box, HalfSpaces, Property
+from colonverify.verify.attack import sample_and_climb
 from colonverify.verify.common import Deadline, VerifyOptions
 from colonverify.verify.encoding import (
     INF,
@@ -53,14 +43,11 @@ def solve_polytope(
 ) -> tuple[str, np.ndarray | None, float, float, int]:
     """Maximise the margin over one (box, polytope) pair.
 
-    ``lb`` (bounds of ``net.then(-hs.A, hs.b)`` over ``box``) is computed when not given. With
-    ``decide=(unsafe_at, safe_below)`` the search stops as soon as an input with margin ``>= unsafe_at``
-    is found or the bound on the margin drops below ``safe_below`` (the answer is then known; the margin
-    is not optimal). ``starts`` (K, n_in) are candidate inputs; the best one seeds HiGHS as a MIP start.
-    Returns ``(state, x, primal, dual, nodes)``: ``state`` is ``"optimal"``, ``"decided"``, ``"timeout"``
-    or ``"error: ..."``;
-    ``x`` the best input found (or None), ``primal`` its margin (``-inf`` if none), ``dual`` HiGHS's
-    upper bound on the margin.
+    ``lb``: bounds of ``net.then(-hs.A, hs.b)`` over ``box`` (computed when not given). With
+    ``decide=(unsafe_at, safe_below)`` it stops once a margin ``>= unsafe_at`` is found or the bound drops
+    below ``safe_below``. ``starts`` (K, n_in): candidates, the best one a MIP start. Returns ``(state, x,
+    primal, dual, nodes)``: ``state`` ``"optimal"``, ``"decided"``, ``"timeout"`` or ``"error: ..."``, ``x``
+    the best input (or None), ``primal`` its margin (``-inf`` if none), ``dual`` the bound on the margin.
     """
     hp = highs()
     folded = net.then(-hs.A, hs.b)  # outputs are the slacks b_k - A_k y
@@ -163,12 +150,7 @@ def _state(h: Any, status: Any, decided: bool) -> str:
 
 
 def _start_points(net: Network, box: Box, hs: HalfSpaces, rng: np.random.Generator) -> np.ndarray:
-    """Candidate MIP starts: the box centre, seeded random inputs, and a short gradient ascent from the best.
-
-    A good start lets HiGHS stop at once on a violated property (decision mode) and prunes its tree.
-    """
-    from colonverify.verify.attack import sample_and_climb
-
+    """Candidate MIP starts: the box centre, random inputs, and a short gradient ascent from the best."""
     groups = (tuple(range(hs.n_constraints)),)
     X, _ = sample_and_climb(net.then(-hs.A, hs.b), groups, box.lo, box.hi, rng, 256, 16, 20)
     return X
@@ -177,10 +159,8 @@ def _start_points(net: Network, box: Box, hs: HalfSpaces, rng: np.random.Generat
 def verify_milp(net: Network, prop: Property, options: VerifyOptions, deadline: Deadline) -> EngineResult:
     """Decide ``prop`` exactly by one MILP per (region, output polytope).
 
-    ``margin_upper`` is the largest HiGHS dual bound over the polytopes (``None`` if one was skipped or
-    failed); ``best_x`` the best primal point. With ``options.exact_margin`` every MILP is solved to
-    optimality, so the dual bound and the best point's margin both equal the largest margin over the
-    precondition (up to ``mip_rel_gap``).
+    ``margin_upper``: the largest dual bound over the polytopes (``None`` if one was skipped or failed).
+    With ``options.exact_margin`` every MILP is solved to optimality (up to ``mip_rel_gap``).
     """
     best_primal, best_x = -np.inf, None
     worst_dual = -np.inf
@@ -224,11 +204,5 @@ def verify_milp(net: Network, prop: Property, options: VerifyOptions, deadline: 
         return EngineResult(Status.TIMEOUT, best_x, upper, reason="time limit reached", stats=stats)
     if problem:
         return EngineResult(Status.UNKNOWN, best_x, upper, reason=problem, stats=stats)
-    return EngineResult(
-        Status.UNKNOWN,
-        best_x,
-        upper,
-        reason=f"near-zero margin: best {best_primal:.3g}, bound {worst_dual:.3g} "
-        f"within tolerance {options.tolerance:g}",
-        stats=stats,
-    )
+    near = f"best {best_primal:.3g}, bound {worst_dual:.3g} within tolerance {options.tolerance:g}"
+    return EngineResult(Status.UNKNOWN, best_x, upper, reason=f"near-zero margin: {near}", stats=stats)

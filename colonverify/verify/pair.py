@@ -1,13 +1,12 @@
-"""One (model, property) result: the typed row that goes from a worker to every output.
+"""One (model, property) result: the typed row every output of ``check`` and ``select`` reads.
 
-``check --json``'s ``results`` entries, ``select``'s store, ranking, tables, report, CSV and JSON all read
-this one type; JSON is only its serialised form (``to_json`` / ``from_json`` round-trip losslessly). The
-``rate`` is the violation rate measured after the verdict (``colonverify.verify.count``), never the split
-engine's bookkeeping while deciding (that stays in ``Verdict.violation`` and is not written here).
+JSON is its serialised form (lossless round trip). ``rate`` is the violation rate measured after the
+verdict (``colonverify.verify.count``), not the split engine's bookkeeping (``Verdict.violation``).
 """
 
 from __future__ import annotations
 
+import builtins
 from dataclasses import dataclass
 from typing import Any
 
@@ -22,33 +21,33 @@ class PairResult:
     path: str | None
     verdict: Verdict
     rate: dict[str, Any] | None = None
-    """``ViolationRate.to_json()`` when ``--count`` measured it, else ``None``."""
+    """``ViolationRate.to_json()`` when the rate was measured, else ``None``."""
 
     @classmethod
     def error(cls, prop: str, path: str | None, method: str, reason: str) -> PairResult:
         """A pair that could not be verified (model unreadable, engine failed): status ``error``."""
         return cls(prop, path, Verdict(Status.ERROR, method, 0.0, reason=reason))
 
-    @property
+    @builtins.property  # the field ``property`` shadows the builtin in this class
     def status(self) -> Status:
         return self.verdict.status
 
-    @property
+    @builtins.property
     def reason(self) -> str:
         return self.verdict.reason
 
-    @property
+    @builtins.property
     def is_error(self) -> bool:
         """Not an answer: never stored, never safe."""
         return self.verdict.status is Status.ERROR
 
-    @property
+    @builtins.property
     def undecided(self) -> bool:
         """An answer that decides nothing (``timeout``, ``unknown``)."""
         return self.verdict.status in (Status.TIMEOUT, Status.UNKNOWN)
 
     def to_json(self) -> dict[str, Any]:
-        """``{"property", "path", ...Verdict.to_json(), "violation_rate": rate}``: one check --json entry."""
+        """``{"property", "path", ...Verdict.to_json(), "violation_rate": rate}``: one JSON results entry."""
         verdict = self.verdict.to_json()
         return {"property": self.property, "path": self.path, **verdict, "violation_rate": self.rate}
 

@@ -1,40 +1,13 @@
-"""One query on several cores (``check --jobs N``): partition the precondition, decide each piece, combine.
+"""One query on several cores: partition the precondition, decide each piece in a worker, combine.
 
-A query that the engine does not decide within a short first try in this process (``first_try_s``: one
-bound call settles most queries in milliseconds, and then no worker is started) is split into pieces:
-every region box of the property is bisected at the midpoint of its widest splittable input, the widest
-piece first, until there are ``PIECES_PER_JOB * jobs`` pieces (``partition``). Each piece is a Property
-with one region: a sub-box and the region's unsafe polytopes. The pieces run as jobs of
-``colonverify.executor`` in ``jobs`` worker processes (one BLAS thread each, Ctrl-C and SIGTERM stop them
-at once), each through the ordinary ``verify`` with the same engine and options, the time left of the one
-query deadline, and a seed derived from the query's seed and the piece's index. A worker loads the very
-bytes the caller's model was built from (checked by SHA-256), so it verifies, and replays on, the same model.
-
-Why the combination (``combine``) is sound:
-
-- The boxes of the pieces cover each region box exactly (a bisection at ``m`` gives ``[lo, m]`` and
-  ``[m, hi]``: no gap, nothing outside), and a piece keeps its region's unsafe polytopes, so the property
-  is violated iff some piece is violated.
-- SAT: a piece's counterexample lies in its sub-box, hence in the original box; it is replayed again here
-  on the caller's model (the original file's runtime) against the WHOLE property, and only a margin
-  ``>= 0`` there makes the query SAT. The remaining pieces are then stopped.
-- UNSAT only when every piece is UNSAT, each by ``verify``'s own rule (a proved margin below
-  ``-(tolerance + rounding bound of that piece's box)``). The reported ``margin_upper`` is the largest of
-  the pieces', and ``margin_upper + rounding_bound`` the largest of their ``margin_upper +
-  rounding_bound``: proved bounds over the union on the exact and on the deployed model's margin, the
-  latter below ``-tolerance``, as for one job.
-- Otherwise TIMEOUT if some piece timed out (pieces still running ``DEADLINE_SLACK_S`` after the deadline
-  are stopped), else UNKNOWN, with the pieces' reasons. A piece whose worker failed counts as UNKNOWN: it
-  never becomes an answer.
-
-The verdict's status depends on the seed and the time budget only, as with one job; which counterexample
-a SAT query reports may depend on which piece finished first.
+Sound because the pieces tile each region box exactly and keep its polytopes: SAT only for a piece's
+counterexample replayed here against the WHOLE property; UNSAT only when every piece is UNSAT and the
+checker accepts their joined certificate; otherwise TIMEOUT or UNKNOWN (a failed piece is never an answer).
 """
 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import hashlib
 import heapq
 import signal
@@ -47,19 +20,17 @@ import numpy as np
 
 from colonverify.errors import ColonverifyError
 from colonverify.executor import Failure, Job, run_jobs
-from colonverify.loaders import LoadedModel, read_model_bytes
+from colonverify.loaders import LoadedModel, load_model, read_model_bytes
 from colonverify.network import Network
-from colonverify.proof.certificate import Certificate, RegionProof
-from colonverify.proof.checker import CheckReport
+from colonverify.proof import Certificate, CheckReport, RegionProof, check, make_certificate
 from colonverify.properties.property import Box, Property, Region
 from colonverify.rounding import RoundingModel
 from colonverify.verify.common import Deadline, VerifyOptions, replay_point
 from colonverify.verify.verdict import Counterexample, Stats, Status, Verdict
 
 PIECES_PER_JOB = 2
-"""Pieces per worker: more than one, so that a worker whose pieces are easy takes over another one, but
-few, since every piece repeats the engine's fixed work and its batches of boxes get smaller
-(measurements: benchmarks/README.md)."""
+"""Pieces per worker: a worker with easy pieces takes over another's, but every piece repeats the engine's
+fixed work (measurements: benchmarks/README.md)."""
 
 FIRST_TRY_S = 0.5
 """Seconds of the first try in this process (at most a tenth of the timeout) before any worker starts;
@@ -138,8 +109,6 @@ def _solve_piece(
     else:
         path, data, digest = source
         if digest not in _MODELS:
-            from colonverify.loaders import load_model
-
             _MODELS.clear()
             _MODELS[digest] = load_model(path, data=data)
         model = _MODELS[digest]
@@ -188,16 +157,6 @@ def _source(model: LoadedModel | Network) -> Network | tuple[str, bytes, str] | 
     return (str(model.path), data, model.sha256()) if same else None
 
 
-def _summed(verdicts: list[Verdict], extra: dict) -> Stats:
-    return Stats(
-        boxes=sum(v.stats.boxes for v in verdicts),
-        bound_evals=sum(v.stats.bound_evals for v in verdicts),
-        solver_calls=sum(v.stats.solver_calls for v in verdicts),
-        nodes=sum(v.stats.nodes for v in verdicts),
-        extra=extra,
-    )
-
-
 def _confirmed(prop: Property, model: LoadedModel | Network, verdict: Verdict) -> Counterexample | None:
     """The piece's counterexample replayed here, on the caller's model, against the whole property."""
     if verdict.status is not Status.SAT or verdict.counterexample is None:
@@ -213,22 +172,20 @@ def _joined_certificate(
 ) -> tuple[Certificate | None, CheckReport | None]:
     """One certificate for ``prop`` from its pieces' (each piece a sub-box of one region), checked anew:
     the checker itself sees that the pieces' leaves tile every region."""
-    from colonverify.proof import check, make_certificate
-
-    if tiles is None or len(tiles) != len(done) or any(v.certificate is None for v in done):
+    certs = [v.certificate for v in done if v.certificate is not None]
+    if tiles is None or len(tiles) != len(done) or len(certs) != len(done):
         return None, None
     joined: list[RegionProof] = []
-    for tile, v in zip(tiles, done, strict=True):
+    for tile, piece in zip(tiles, certs, strict=True):
         # a piece is one sub-box of one region, with that region's unsafe sets: its proofs become proofs of
         # that region (the checker sees that all the leaves of one unsafe set cover the region's box)
         index = next(i for i, r in enumerate(prop.regions) if r.unsafe is tile.regions[0].unsafe)
-        joined.extend(dataclasses.replace(p, region=index) for p in v.certificate.regions)  # type: ignore[union-attr]
+        joined.extend(replace(p, region=index) for p in piece.regions)
     net = model.network if isinstance(model, LoadedModel) else model
     deployed = model.rounding if isinstance(model, LoadedModel) else None
     deployed = deployed or RoundingModel.plain(net, "float64")
     sha = model.sha256() if isinstance(model, LoadedModel) else ""
-    engine = done[0].certificate.engine  # type: ignore[union-attr]
-    cert = make_certificate(net, deployed, prop, joined, engine, sha)
+    cert = make_certificate(net, deployed, prop, joined, certs[0].engine, sha)
     return cert, check(net, deployed, prop, cert)
 
 
@@ -239,7 +196,7 @@ def combine(
     """The query's verdict from its first try and its pieces' verdicts (None: no verdict).
 
     ``failures`` explains, by piece index, the pieces whose worker failed; a piece with neither a verdict
-    nor a failure was stopped (by a counterexample elsewhere, or at the deadline). See the module docstring.
+    nor a failure was stopped (by a counterexample elsewhere, or at the deadline).
     """
     done = [v for v in pieces if v is not None]
     extra = {
@@ -248,7 +205,7 @@ def combine(
         "pieces_proved": sum(v.status.holds for v in done),
         "pieces_s": round(sum(v.time_s for v in done), 6),  # the workers' time, against the wall time
     }
-    stats = _summed([first, *done], extra)
+    stats = Stats.summed([v.stats for v in [first, *done]], extra)
     lowers = [v.margin_lower for v in [first, *done] if v.margin_lower is not None]
     margin_lower = max(lowers) if lowers else None
     methods = {v.method for v in done}
@@ -280,23 +237,23 @@ def combine(
     open_ = [v for v in done if v.status is not Status.UNSAT]
     stopped = sum(v is None and i not in failures for i, v in enumerate(pieces))
     timed_out = stopped > 0 or any(v.status is Status.TIMEOUT for v in open_)
-    why = {"a counterexample that does not violate on replay here" for v in open_ if v.status is Status.SAT}
-    why |= {
+    whys = {"a counterexample that does not violate on replay here" for v in open_ if v.status is Status.SAT}
+    whys |= {
         f"{v.status.value}: {v.reason}" if v.reason else v.status.value
         for v in open_
         if v.status is not Status.SAT
     }
-    why |= {"stopped at the deadline"} if stopped else set()
-    why = sorted(why | set(failures.values()))
+    whys |= {"stopped at the deadline"} if stopped else set()
+    why = "; ".join(sorted(whys | set(failures.values())))
     undecided = len(pieces) - sum(v.status is Status.UNSAT for v in done)
-    reason = f"{undecided} of {len(pieces)} pieces undecided ({'; '.join(why) or 'not finished'})"
-    uppers = [v.margin_upper for v in done]
-    upper = max(uppers) if len(done) == len(pieces) and None not in uppers else None  # type: ignore[type-var]
+    reason = f"{undecided} of {len(pieces)} pieces undecided ({why or 'not finished'})"
+    uppers = [v.margin_upper for v in done if v.margin_upper is not None]
+    bound = max(uppers) if len(uppers) == len(pieces) else None
     if first.margin_upper is not None:
-        upper = first.margin_upper if upper is None else min(upper, first.margin_upper)
+        bound = first.margin_upper if bound is None else min(bound, first.margin_upper)
     return Verdict(
         Status.TIMEOUT if timed_out else Status.UNKNOWN, method, deadline.elapsed(), reason=reason,
-        stats=stats, margin_lower=margin_lower, margin_upper=upper, rounding_bound=first.rounding_bound,
+        stats=stats, margin_lower=margin_lower, margin_upper=bound, rounding_bound=first.rounding_bound,
     )  # fmt: skip
 
 

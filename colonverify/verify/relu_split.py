@@ -1,27 +1,9 @@
-"""Complete engine: branch and bound over unstable ReLUs with beta-CROWN bounds (``--method relu-split``).
+"""Complete engine: branch and bound over unstable ReLUs with beta-CROWN bounds (method ``relu-split``).
 
-Input splitting (``verify/split.py``) bisects the input box; its cost grows with the number of inputs,
-so it stalls on wide inputs (64 pixels, 784) and on deep networks whose bounds stay loose however small
-the box. Here the box stays whole and the *hidden neurons* are split instead: a domain fixes the phase
-of some unstable ReLUs (``z >= 0`` or ``z <= 0``), which makes them exact, and the split constraints
-themselves tighten the bound through their multipliers (``colonverify/bounds/backward.py``; Wang et al.,
-"Beta-CROWN", NeurIPS 2021). For each (region, unsafe polytope) pair:
-
-1. root: CROWN pre-activation bounds of the property-folded network (``bounds/symbolic.py``), projected
-   gradient ascent for a counterexample, and the optimised bound of the root domain;
-2. loop, best-first over batches of open domains (largest bound first, which is also where a violation
-   is most likely): pick a neuron per domain (``branching``: ``babsr``, the unstable ReLU whose chord
-   intercept weighs most in the bound, or ``fsb``, filtered smart branching: the best of the top
-   ``fsb_candidates`` by the bound their two children get from one cheap backward pass), split it,
-   tighten the later layers' bounds by interval propagation, optimise the children's alpha/beta/lambda
-   (warm-started from the parent), and check every maximising vertex on the real network;
-3. a domain whose bound is below ``-tolerance`` is closed; one with no unstable ReLU left is an LP
-   (every phase is fixed), solved exactly by HiGHS (``milp.solve_polytope`` with the domain's bounds);
-4. past ``max_domains`` open domains the pair goes to the exact MILP with the time that is left.
-
-The answer follows the engines' contract (``EngineResult``): SAT candidates are replayed by the facade,
-``margin_upper`` is the largest bound over the closed leaves of every pair (the open ones' where it
-stopped early), UNSAT only when every pair closed below ``-tolerance``.
+The box stays whole; a domain fixes the phase of some ReLUs (Wang et al., "Beta-CROWN", NeurIPS 2021). Per
+(region, polytope) pair: root bounds and an attack, then best-first batches of domains split by
+``branching``; a domain below ``-tolerance`` is closed, one with every phase fixed is an LP, and past
+``max_domains`` the pair goes to the exact MILP. Measurements: benchmarks/README.md.
 """
 
 from __future__ import annotations
@@ -39,7 +21,9 @@ from colonverify.proof.certificate import RegionProof
 from colonverify.properties.property import Box, HalfSpaces, Property
 from colonverify.verify.attack import margins, sample_and_climb
 from colonverify.verify.common import Deadline, VerifyOptions
+from colonverify.verify.encoding import highs, new_solver, piece_lp
 from colonverify.verify.engine_result import EngineResult, timeout_reason
+from colonverify.verify.milp import solve_polytope
 from colonverify.verify.verdict import Stats, Status
 
 BRANCHING = ("fsb", "babsr")
@@ -102,27 +86,14 @@ def _lp_dual(folded: Network, dom: Domains, i: int, box: Box) -> float | None:
     the split phases, the box``. Its optimal dual multipliers are the domain's ``lambda`` (on the slacks)
     and ``beta`` (on the split phases), written into ``dom``: with them the backward bound is the LP's
     optimum (strong duality), so the checker can re-derive it. Returns that optimum, or None."""
-    from colonverify.verify.encoding import highs, max_t_lp, new_solver
-
     hp = highs()
-    n = box.dim
-    rows, rhs, where = [], [], []
-    W_x, b_x = np.eye(n), np.zeros(n)
-    for k, layer in enumerate(folded.layers[:-1]):
-        W_z, b_z = layer.W @ W_x, layer.W @ b_x + layer.b
-        sign = dom.sign[k][i]
-        active = (sign > 0) | ((sign == 0) & (dom.lo[k][i] >= 0))
-        for j in np.flatnonzero(sign != 0):  # sign z_j >= 0  as  -sign (W_z x + b_z) <= 0
-            rows.append(-sign[j] * W_z[j])
-            rhs.append(sign[j] * b_z[j])
-            where.append((k, int(j)))
-        W_x, b_x = W_z * active[:, None], b_z * active
-    last = folded.layers[-1]
-    S, c = last.W @ W_x, last.W @ b_x + last.b
-    m = S.shape[0]
-    phases = np.array(rows).reshape(len(rows), n)
-    A = np.block([[phases, np.zeros((len(rows), 1))], [-S, np.ones((m, 1))]])
-    lp = max_t_lp(A, np.concatenate([np.array(rhs, dtype=np.float64).reshape(-1), c]), box.lo, box.hi)
+
+    def phases(k: int, W_z: FloatArray, b_z: FloatArray) -> tuple[np.ndarray, np.ndarray]:
+        sign = dom.sign[k][i]  # the split phases; an unsplit neuron is active where its bound says so
+        return (sign > 0) | ((sign == 0) & (dom.lo[k][i] >= 0)), sign
+
+    lp, where = piece_lp(folded, box.lo, box.hi, phases)
+    n_phases = len(where)
     # one thread, as every HiGHS of this process: a HiGHS thread pool started here would be broken in
     # the exact engines' forked children ("Not Set")
     solver = new_solver(60.0)
@@ -131,11 +102,11 @@ def _lp_dual(folded: Network, dom: Domains, i: int, box: Box) -> float | None:
     if solver.getModelStatus() != hp.HighsModelStatus.kOptimal:
         return None
     duals = np.abs(np.asarray(solver.getSolution().row_dual, dtype=np.float64))
-    lam = duals[len(rows) :]
+    lam = duals[n_phases:]
     if lam.sum() <= 0:
         return None
     dom.theta[i] = np.where(lam > 0, np.log(np.maximum(lam / lam.sum(), 1e-300)), -np.inf)
-    for (k, j), y in zip(where, duals[: len(rows)], strict=True):
+    for (k, j), y in zip(where, duals[:n_phases], strict=True):
         dom.beta[k][i, j] = y / lam.sum()
     return float(solver.getInfo().objective_function_value)
 
@@ -273,14 +244,6 @@ def _n_unstable(dom: Domains) -> np.ndarray:
     return count
 
 
-def _solve_pair(
-    net: Network, box: Box, hs: HalfSpaces, options: VerifyOptions, deadline: Deadline,
-    config: ReluSplitConfig, tally: _Tally, attacked: FloatArray,
-) -> _Pair:  # fmt: skip
-    """Decide one (region, polytope) pair: its root bounds, then ReLU-splitting branch and bound."""
-    return _PairSearch(net, box, hs, options, deadline, config, tally).run(attacked)
-
-
 class _PairSearch:
     """The search of one (region, polytope) pair and what it has found so far: the input with the largest
     margin seen (``best_x``, ``best_m``), the largest bound of the domains closed (``closed_upper``), their
@@ -323,6 +286,7 @@ class _PairSearch:
             self.best_x, self.best_m = X[i].copy(), float(m[i])
 
     def run(self, attacked: FloatArray) -> _Pair:
+        """Decide the pair: its root bounds, then ReLU-splitting branch and bound."""
         root = self._root(attacked)
         if isinstance(root, _Pair):
             return root
@@ -381,8 +345,6 @@ class _PairSearch:
 
     def exact_leaf(self, d: Domains, i: int) -> float | None:
         """The exact margin bound of domain ``i`` (every phase fixed: an LP); ``None`` if unsolved."""
-        from colonverify.verify.milp import solve_polytope
-
         self.tally.lps += 1
         hidden = tuple((d.lo[k][i], d.hi[k][i]) for k in range(len(d.lo)))
         bounds = LayerBounds((*hidden, (np.full_like(self.out_hi, -np.inf), self.out_hi)))
@@ -427,8 +389,6 @@ class _PairSearch:
 
     def _milp_fallback(self, upper: float, open_bound: FloatArray) -> _Pair:
         """Too many open domains: the exact MILP decides the whole pair (no checked proof)."""
-        from colonverify.verify.milp import solve_polytope
-
         tol = self.tol
         self.tally.fallbacks += 1
         state, x, primal, dual, _ = solve_polytope(
@@ -532,7 +492,6 @@ def verify_relu_split(
         if hs.n_constraints == 0:
             return EngineResult(Status.SAT, box.center, np.inf)
     # every pair's cheap attack first: a violated disjunct must not wait behind another one's search
-    # (a 64-256-256-5 robustness query: its one violated polytope of four was never reached in 10 s)
     # (thousands of polytopes: once time is up, the pairs left are neither attacked nor bounded)
     none = (np.empty((0, net.input_dim)), np.full(1, -np.inf))
     attacked = [
@@ -556,7 +515,7 @@ def verify_relu_split(
                 status, reason = Status.TIMEOUT, "time limit reached"
             uppers.append(root_upper(box, hs))
             continue
-        pair = _solve_pair(net, box, hs, options, deadline, config, tally, X)
+        pair = _PairSearch(net, box, hs, options, deadline, config, tally).run(X)
         if pair.status == "unsat" and proofs is not None:
             r, p = where[len(uppers)]
             if pair.leaves is None:

@@ -1,25 +1,19 @@
-"""Exact engine: the ReLU network and property as a z3 formula over the reals.
+"""Exact engine: the ReLU network and property as a z3 formula over the reals (weights as exact rationals).
 
-Weights are converted exactly (every float64 is a rational). Each ReLU is a phase literal
-``a -> (z >= 0, h = z)``, ``not a -> (z <= 0, h = 0)`` plus its redundant triangle relaxation, unless
-``colonverify.verify.tighten`` (the bounds the MILP engine also uses) proves it stable, and the bounds
-are added as facts to prune the search. Those bounds come from a floating-point LP: tightening does not
-take HiGHS's optimum but re-derives each bound from its multipliers over the original coefficients
-(``Compiled.lower_bound``), so a solver tolerance or a matrix term lost in the solver loosens a bound
-instead of cutting off real inputs (what is left is float64 rounding, as in every engine's bounds). The
-decision follows ``colonverify.verify.common``: first ask for an input whose margin is ``>= +tolerance``
-(a robust counterexample); if there is none, ask for margin ``>= -tolerance``: "unsat" proves the
-property with margin, and a point in between is a candidate only if its float64 margin is ``>= 0``,
-else the answer is UNKNOWN (near-zero margin).
+Stable ReLUs and bounds come from ``colonverify.verify.tighten`` (sound: from LP multipliers). First ask
+for a margin ``>= +tolerance``, then ``>= -tolerance``: "unsat" proves the property; a point in between is
+a candidate only if its float64 margin is ``>= 0``, else UNKNOWN.
 """
 
 from __future__ import annotations
 
+import threading
 from fractions import Fraction
 
 import numpy as np
 
 from colonverify.bounds import LayerBounds
+from colonverify.errors import SolverUnavailable
 from colonverify.network import Network
 from colonverify.properties.property import Box, HalfSpaces, Property
 from colonverify.verify.common import Deadline, VerifyOptions, relu_masks
@@ -32,8 +26,6 @@ def _z3():
     try:
         import z3
     except ImportError:  # pragma: no cover - declared dependency
-        from colonverify.errors import SolverUnavailable
-
         raise SolverUnavailable("the smt engine needs z3: pip install z3-solver") from None
     return z3
 
@@ -98,8 +90,6 @@ def _value(z3, model, var) -> float:
 def _check(z3, solver, deadline: Deadline):
     """``solver.check()`` within the deadline; z3's own timeout is not always honoured, so a timer
     interrupts the context as a backstop."""
-    import threading
-
     ms = int(deadline.left() * 1000)
     if ms <= 0:
         return None
@@ -156,13 +146,8 @@ def verify_smt(net: Network, prop: Property, options: VerifyOptions, deadline: D
                 return EngineResult(Status.SAT, point, None, stats=Stats(solver_calls=calls))
             near_zero = True
     if near_zero:
-        return EngineResult(
-            Status.UNKNOWN,
-            best_x,
-            upper,
-            reason=f"near-zero margin: a point within tolerance {options.tolerance:g} exists, none violates",
-            stats=Stats(solver_calls=calls),
-        )
+        why = f"near-zero margin: a point within tolerance {options.tolerance:g} exists, none violates"
+        return EngineResult(Status.UNKNOWN, best_x, upper, reason=why, stats=Stats(solver_calls=calls))
     return EngineResult(Status.UNSAT, best_x, upper, stats=Stats(solver_calls=calls))
 
 

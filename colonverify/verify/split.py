@@ -1,36 +1,10 @@
-"""Complete input-splitting branch and bound on symbolic bounds (the default engine).
+"""Complete input-splitting branch and bound on CROWN/alpha-CROWN bounds (the default engine).
 
-Per property region, the output constraints of all its unsafe polytopes are folded into the network
-(``Network.then(-A, b)``: outputs are slacks ``s_k = b_k - A_k y``) and a queue of sub-boxes is bounded
-in large batches with ``colonverify.bounds.compute_bounds`` (CROWN). A box is
-
-- proved SAFE when every polytope has a slack whose upper bound is below ``-(tolerance + r)``, with
-  ``r`` the box's own rounding bound (``colonverify.rounding``: the deployed float32 and our float64,
-  tighter on smaller boxes), or, where
-  CROWN alone cannot show that, a non-negative combination of its slacks whose optimised bound is
-  (``colonverify.bounds.alpha``: alpha-CROWN slopes on the output rows);
-- proved UNSAFE (all of it) when some polytope has every slack's lower bound ``>= 0``;
-- otherwise bisected along the input that accounts for most of its bound's looseness (the binding
-  slack's upper bound, or the combination of slacks alpha optimised): the linear term's
-  ``|coefficient| x width`` (the "smear" of Wang et al., ReluVal, USENIX Security 2018, and Neurify's
-  gradient-times-width rule) plus every unstable hidden ReLU's relaxation gap, shared among the inputs
-  its range comes from (``influence`` below, from the data the bound pass
-  keeps with ``compute_bounds(..., trace=True)``; other rules in
-  ``SplitConfig.split_rule``).
-
-Falsification is cheap and early: random samples and projected gradient ascent at the root, and on
-each batch the box centres, the vertex maximising the binding slack's linear upper bound, an
-approximate maximiser of the binding polytope's smallest linear slack upper bound (supergradient
-ascent, no network calls), and a few gradient steps from the best boxes
-(``colonverify.verify.attack``). The first point with margin ``>= 0`` is returned as a candidate;
-the ``verify`` facade replays it on the original model.
-
-Bisection halves a box's volume over the non-degenerate inputs, so the precondition volume proved
-safe/unsafe is exact bookkeeping (ProVe's violation rate: Corsi, Marchesini, Farinelli, "Formal
-verification of neural networks for safety-critical tasks in deep reinforcement learning", UAI 2021).
-Input splitting converges only in the limit; boxes whose largest side has shrunk ``2**-40``-fold (or,
-with ``exact_fallback_depth``, are that deep) go to the exact MILP (``colonverify.verify.milp``), so the
-search always ends, and margins within the tolerance of zero end as UNKNOWN (``verify.common``).
+Per region the polytopes are folded into the network (outputs: slacks ``b_k - A_k y``). A box is safe when
+every polytope has a slack below ``-(tolerance + r)``, ``r`` its own rounding bound; unsafe when some
+polytope has every slack's lower bound ``>= 0``; else bisected along the input carrying most of its bound's
+looseness (``influence``, ReluVal's "smear"). Falsification runs on every batch; the safe/unsafe volume is
+exact bookkeeping (ProVe, UAI 2021); boxes too small to split go to the MILP. See benchmarks/README.md.
 """
 
 from __future__ import annotations
@@ -50,6 +24,7 @@ from colonverify.rounding import RoundingModel
 from colonverify.verify.attack import Groups, margins, pgd, piece_ascent
 from colonverify.verify.common import Deadline, VerifyOptions
 from colonverify.verify.engine_result import EngineResult, timeout_reason
+from colonverify.verify.milp import solve_polytope
 from colonverify.verify.verdict import Stats, Status
 
 BATCH_ELEMENTS = 1 << 26
@@ -66,12 +41,9 @@ class SplitConfig:
     batch: int = 1024
     """Boxes bounded per numpy call."""
     split_rule: str = "influence"
-    """``influence``: input carrying the largest share of the bound's looseness (the binding slack's upper
-    bound, or the slack combination alpha optimised where it ran), the
-    linear term's ``|coefficient| x width`` plus the hidden ReLUs' relaxation gaps attributed to the inputs
-    their ranges come from (``influence``); ``coef``: ``|coefficient| x width`` only;
-    ``widest``: largest relative width; ``mixed``: ``coef`` on even depths, ``widest`` on odd ones. On ACAS
-    Xu property 1, ``influence`` needs 40-120x fewer boxes than ``mixed`` (``benchmarks/README.md``)."""
+    """``influence``: the input carrying the largest share of the bound's looseness (``influence``);
+    ``coef``: ``|coefficient| x width`` only; ``widest``: largest relative width; ``mixed``: ``coef`` on
+    even depths, ``widest`` on odd ones."""
     intermediate: str = "backward"
     """Hidden-layer bounds: ``backward`` (CROWN on unstable rows) or ``forward`` (symbolic intervals only)."""
     root_samples: int = 2048
@@ -81,45 +53,35 @@ class SplitConfig:
     pgd_steps: int = 12
     """Gradient steps per start."""
     linear_ascent_steps: int = 12
-    """Supergradient steps per open box on ``min_k`` of the binding polytope's linear slack upper bounds,
-    and again on its lower bounds (both maximisers are falsification candidates; 0 disables). Finds
-    violations that live in thin wedges where several slacks must be non-negative at once, which the
-    single-slack vertex misses (the lower lines halve the boxes on the hardest colon and ACAS SAT cases)."""
+    """Supergradient steps per open box on ``min_k`` of the binding polytope's linear slack upper (and
+    lower) bounds: finds violations in thin wedges (0 disables)."""
     alpha_steps: int = 10
     """Gradient steps on the output rows' lower ReLU slopes and slack weights of every open box
-    (``colonverify.bounds.alpha``; 0: CROWN's adaptive slopes only). 10 rather than 20: 26% less time on
-    the shipped policies and their perturbed copies, 16% on 16-64-64-64-5 (``benchmarks/README.md``)."""
+    (``colonverify.bounds.alpha``; 0: CROWN's adaptive slopes only)."""
     alpha_warm_steps: int = 5
-    """Steps for a box that starts from its parent's optimised slopes and weights (``WARM_ELEMENTS``)
-    instead of CROWN's: most of the parent's optimum still holds after a bisection."""
+    """Steps for a box that starts from its parent's optimised slopes and weights (``WARM_ELEMENTS``)."""
     min_rel_width: float = 2.0**-40
     """A box whose every side is below this fraction of the region's goes to the exact engine."""
     min_batch: int = 64
-    """While fewer boxes are open, each is split along several inputs at once (``_bisect``): about 3 bound
-    batches per query on the shipped policies' perturbed copies instead of about 8, where a batch's fixed
-    cost dominates (7.6 s -> 5.2 s on 120 queries)."""
+    """While fewer boxes are open, each is split along several inputs at once (``_bisect``)."""
     max_fan_out: int = 6
     """At most this many halvings of one box at once (``2**6`` children)."""
     exact_fallback_depth: int | None = None
     """If set, boxes this many bisections deep go to the exact engine instead of being split."""
     count_resolution: float = 1e-3
-    """``--count`` stops once the undecided volume fraction is below this."""
+    """Counting stops once the undecided volume fraction is below this."""
     count_max_depth: int = 60
-    """``--count`` leaves boxes deeper than this undecided."""
+    """Counting leaves boxes deeper than this undecided."""
     piece_ascent_after: int | None = 1024
     """Once this many boxes are bounded with no violation found, the best points sampled so far are
-    climbed exactly, linear piece by linear piece (``attack.piece_ascent``: one small LP per piece; None
-    disables). On the select benchmark's pool, 7 of 1200 queries are violated only in a sliver near a
-    corner of the box that sign-gradient steps stall short of; input splitting found them after
-    11k-25k boxes (3-14 s each, 16% of the pool's time), the LP ascent from the root's best points finds
-    them in 2-9 LPs (10-50 ms). Not at the root: most searches end in fewer boxes than it costs."""
+    climbed exactly, linear piece by linear piece (``attack.piece_ascent``; None disables)."""
     piece_ascent_starts: int = 4
     """Points climbed (the best distinct ones sampled so far)."""
     piece_ascent_rounds: int = 8
     """Pieces climbed at most from each point."""
     near_zero_depth: int = 16
-    """Near-zero boxes (a sampled margin within the tolerance plus rounding: the property can no longer be
-    proved) are still searched for a violation, down to this many bisections below the first of them."""
+    """Near-zero boxes (unprovable: a sampled margin within the tolerance plus rounding) are still searched
+    for a violation, this many bisections below the first of them."""
 
 
 @dataclass
@@ -155,18 +117,58 @@ class _Found:
     margin: float
 
 
+class _Decide:
+    """The verdict's goal: the first violation found ends the search."""
+
+    def ends(self, found: _Found | None) -> bool:
+        """Whether ``found`` ends the search."""
+        return found is not None
+
+    def refines(self, found: _Found | None) -> bool:
+        """Whether the search goes on past a violation, breadth first, to measure the volumes."""
+        return False
+
+    def counted(self, found: _Found | None, undecided: float, weight: float) -> bool:
+        """Whether the volumes are measured well enough (``undecided`` of the region's ``weight`` left)."""
+        return False
+
+    def too_deep(self, found: _Found | None, depth: np.ndarray) -> np.ndarray:
+        """The boxes of bisection ``depth`` to leave undecided."""
+        return np.zeros(depth.shape, dtype=bool)
+
+
+@dataclass(frozen=True)
+class _Count(_Decide):
+    """Counting (the violation rate): after a violation the search refines breadth first until at most
+    ``resolution`` of the volume is undecided, leaving boxes past ``max_depth`` undecided."""
+
+    resolution: float
+    max_depth: int
+
+    def ends(self, found: _Found | None) -> bool:
+        return False
+
+    def refines(self, found: _Found | None) -> bool:
+        return found is not None
+
+    def counted(self, found: _Found | None, undecided: float, weight: float) -> bool:
+        return found is not None and undecided <= self.resolution * weight
+
+    def too_deep(self, found: _Found | None, depth: np.ndarray) -> np.ndarray:
+        return depth >= self.max_depth if found is not None else super().too_deep(found, depth)
+
+
+_DECIDE = _Decide()
+
+
 def influence(
     pre: LayerBounds, lin: LinearBounds, lo: FloatArray, hi: FloatArray, boxes: np.ndarray | None = None
 ) -> FloatArray:
     """How much of each output upper bound's looseness each input's width accounts for, (B, m, n_in).
 
-    The linear term's spread ``|coef| x width``, plus each unstable ReLU's relaxation gap (the chord's
-    intercept times its positive coefficient, or ``min(u, -l)`` times its negative one, for the lower
-    line) shared out among the inputs in proportion to that neuron's symbolic spread on each
-    (``BoundTrace``: ``lin`` must come from ``linear_output_bounds(..., trace=True)``). Splitting the input
-    that carries most of it tightens the bound most (a ReluVal/Neurify "smear" that also sees the hidden
-    layers, which ``|coef| x width`` alone misses when the bound is mostly intercepts). ``boxes``: only
-    those boxes of the batch.
+    The linear term's spread ``|coef| x width``, plus each unstable ReLU's relaxation gap shared out among
+    the inputs in proportion to that neuron's symbolic spread on each (``lin`` must come from
+    ``linear_output_bounds(..., trace=True)``). ``boxes``: only those boxes of the batch.
     """
     trace = lin.trace
     if trace is None:
@@ -180,8 +182,7 @@ def influence(
         low_gap = np.where((z_lo < 0) & (z_hi > 0), np.minimum(z_hi, -z_lo), 0.0)
         up_gap = trace.relax[k].up_bias[pick]
         gap = np.maximum(mu, 0.0) * up_gap[:, None, :] + np.maximum(-mu, 0.0) * low_gap[:, None, :]
-        # each neuron's gap shared out in proportion to its spread over the inputs: dividing the (B, m, n_k)
-        # gaps by the spread's sums rather than the (B, n_k, n_in) spread itself (one pass less, same sum)
+        # dividing the (B, m, n_k) gaps by the spread's sums, not the (B, n_k, n_in) spread: one pass less
         total = np.maximum(spread.sum(axis=2), 1e-300)  # (B, n_k)
         gap_share += np.matmul(gap / total[:, None, :], spread)
     return np.abs(coef) * (hi - lo)[pick][:, None, :] + gap_share
@@ -201,8 +202,8 @@ def _fold(region: Region, net: Network) -> tuple[Network, Groups, list[HalfSpace
 
 @dataclass(frozen=True, eq=False)
 class _Warm:
-    """Per queued box and polytope, the optimised alpha slopes and ``lambda`` parameters it inherits
-    (float32: any slope in [0, 1] is sound, only the starting point of the optimiser is stored)."""
+    """Per queued box and polytope, the optimised slopes and ``lambda`` parameters it inherits (float32:
+    only the optimiser's starting point, any slope in [0, 1] is sound)."""
 
     alpha: list[np.ndarray]
     """Per hidden layer (B, P, n_k)."""
@@ -296,10 +297,8 @@ class _Batch:
 
 @dataclass(frozen=True, eq=False)
 class _Proofs:
-    """Per box and polytope of one batch: CROWN's per-slack bounds and the alpha-optimised rows' proof.
-
-    A box's certificate entry for polytope ``p`` is CROWN's binding slack (``lambda`` a unit vector,
-    adaptive slopes) where that alone proves it, else the optimised ``lambda`` and slopes."""
+    """Per box and polytope of one batch: CROWN's per-slack bounds and the alpha-optimised rows' proof
+    (a certificate entry is CROWN's binding slack where that alone proves it, else the optimised rows)."""
 
     crown: FloatArray
     """(B, P): the smallest CROWN slack bound of each polytope."""
@@ -323,6 +322,7 @@ class _RegionSearch:
     def __init__(
         self, net: Network, region: Region, weight: float, options: VerifyOptions, config: SplitConfig,
         deadline: Deadline, tally: _Tally, rng: np.random.Generator, rounding: RoundingModel,
+        goal: _Decide = _DECIDE,
     ) -> None:  # fmt: skip
         self.net = net
         self.box = region.box
@@ -331,7 +331,7 @@ class _RegionSearch:
         self.tol = options.tolerance
         self.rounding = rounding.plus(RoundingModel.plain(net, "float64"))  # deployed plus our own float64
         self.abs_A = np.abs(np.vstack([hs.A for hs in self.polys]))  # (K, n_out): slack error = |A| e
-        self.count = options.count
+        self.goal = goal
         self.cfg = config
         self.deadline = deadline
         self.tally = tally
@@ -348,7 +348,6 @@ class _RegionSearch:
         self.leaf_deployed = -np.inf  # the largest of their bound plus rounding: the deployed model's bound
         self.searched_upper = np.inf  # on a timeout: the proved bound over the closed and the open boxes
         # a batch keeps (boxes, hidden neurons, inputs) arrays for branching: fewer boxes on wide networks
-        # with many inputs (784-1024-1024-10: 41 boxes, 0.5 GiB, instead of 13 GiB at the full batch)
         per_box_elements = sum(net.hidden_sizes) * net.input_dim
         self.batch = max(8, min(config.batch, BATCH_ELEMENTS // max(per_box_elements, 1)))
         self.keep_warm = 0 < len(self.groups) * sum(net.hidden_sizes) <= WARM_ELEMENTS
@@ -359,7 +358,6 @@ class _RegionSearch:
         """Per batch, the boxes proved safe and their proof per polytope (``lambda``, slopes)."""
         self.uncertified = False  # a box the exact engine proved safe (its infeasibility is no certificate)
 
-    # ---- falsification -------------------------------------------------------------------------
     def _offer(self, X: FloatArray, m: FloatArray, lo: FloatArray, hi: FloatArray) -> None:
         """Keep the best violating point; push it deeper with a few more gradient steps."""
         i = int(np.argmax(m))
@@ -416,15 +414,13 @@ class _RegionSearch:
         self._offer(np.vstack([X, Xp]), np.concatenate([m, mp]), np.broadcast_to(lo, (n_all, lo.size)),
                     np.broadcast_to(hi, (n_all, lo.size)))  # fmt: skip
 
-    # ---- exact fallback ------------------------------------------------------------------------
     def _margin_rounding(
         self, lo: FloatArray, hi: FloatArray, pre: LayerBounds, decides: FloatArray | None = None
     ) -> FloatArray:
         """Per box (B,): how far rounding can move the margin (``verify.common.margin_rounding``).
 
-        The cheap forward bound first; the tight backward bound only where the cheap one decides the
-        outcome: ``decides`` is the margin value the rounding is compared with (a box's upper bound or a
-        sampled margin, below ``-tol``), so boxes where ``decides + cheap < -tol`` need nothing more.
+        The cheap forward bound first; the tight one only where ``decides`` (the margin value compared
+        with it) is below ``-tol`` and the cheap bound leaves ``decides + r >= -tol``.
         """
         pre_l = list(pre.pre)
         r = self._slack_rounding(self.rounding.output_error(self.net, lo, hi, pre_l, tight=False))
@@ -444,12 +440,8 @@ class _RegionSearch:
         return terms.sum(axis=2).max(axis=1)
 
     def _exact(self, lo: FloatArray, hi: FloatArray, rounding: float) -> tuple[str, float]:
-        """Settle one small box with the MILP: ``safe``, ``sat`` (candidate recorded) or ``undecided``.
-
-        Also returns the MILP's upper bound on the box's margin (largest dual bound over the polytopes).
-        """
-        from colonverify.verify.milp import solve_polytope
-
+        """Settle one small box with the MILP: ``safe``, ``sat`` (candidate recorded) or ``undecided``, and
+        the MILP's upper bound on the box's margin (largest dual bound over the polytopes)."""
         box = Box(lo, hi)
         verdict, upper = "safe", -np.inf
         for hs in self.polys:
@@ -468,7 +460,6 @@ class _RegionSearch:
                 verdict = "undecided"
         return verdict, upper
 
-    # ---- one batch -----------------------------------------------------------------------------
     def _group_reduce(self, S: FloatArray) -> FloatArray:
         """``max_p min_{k in p} S[:, k]`` per row."""
         return np.max(np.stack([S[:, list(g)].min(axis=1) for g in self.groups], axis=1), axis=1)
@@ -477,14 +468,10 @@ class _RegionSearch:
         self, lines: list[tuple[FloatArray, FloatArray]], p_star: np.ndarray, live_i: np.ndarray,
         lo: FloatArray, hi: FloatArray,
     ) -> list[FloatArray]:  # fmt: skip
-        """Per ``(coef, const)`` of ``lines``, an approximate maximiser over box ``live_i[j]`` of ``min_k`` of
-        polytope ``p_star[j]``'s lines.
+        """Per ``(coef, const)`` of ``lines`` (the batch's linear upper or lower slack bounds), an approximate
+        maximiser over box ``live_i[j]`` of ``min_k`` of polytope ``p_star[j]``'s lines.
 
-        Each ``(coef, const)`` is the batch's linear upper or lower bounds of the slacks (``LinearBounds``):
-        the upper lines say where a violation can be, the lower lines where one must be if they are
-        non-negative. Projected supergradient ascent on a concave piecewise-linear function (no network
-        calls), every set of lines in one stacked array (one numpy call per step for all of them); only a
-        candidate point for ``margins``, so any inexactness costs falsification power, never soundness.
+        Projected supergradient ascent, no network calls: only a candidate point for ``margins``.
         """
         n_sets = len(lines)
         x = np.tile((lo + hi) / 2, (n_sets, 1))
@@ -521,11 +508,8 @@ class _RegionSearch:
         limit: FloatArray, start: _Warm | None, proofs: _Proofs,
     ) -> _Warm | None:  # fmt: skip
         """Lower ``poly_ub`` in place with optimised slopes and slack weights where CROWN cannot prove it
-        (``poly_ub >= limit``, per box); returns the optimised rows' slopes (``start``'s elsewhere).
-
-        Rows whose ``start`` holds their parent's slopes begin there and take ``alpha_warm_steps``; the
-        others begin at CROWN's slopes and take ``alpha_steps``.
-        """
+        (``poly_ub >= limit``, per box); returns the optimised rows' slopes (``start``'s elsewhere). Rows
+        with their parent's slopes in ``start`` begin there (``alpha_warm_steps``)."""
         open_box = (poly_ub >= limit[:, None]).any(axis=1)
         warm = None
         if self.keep_warm:  # a copy: ``start`` may be a view of boxes still queued
@@ -610,9 +594,8 @@ class _RegionSearch:
         """Look for a violation in the boxes not proved safe; returns per box the best margin found and its
         rounding bound (no sub-box can be proved below it).
 
-        Candidates: box centres, the vertex maximising the binding slack's linear upper bound, the
-        approximate maximisers of the binding polytope's linear upper and lower bounds, then a few
-        gradient steps from the best boxes.
+        Candidates: box centres, the binding slack's maximising vertex, the ``_linear_argmax`` points, then
+        a few gradient steps from the best boxes.
         """
         lo, hi, lin = b.lo, b.hi, b.lin
         m_box = np.full(lo.shape[0], -np.inf)
@@ -656,9 +639,8 @@ class _RegionSearch:
     ) -> tuple[np.ndarray, np.ndarray]:
         """The open boxes still to search and the near-zero ones among them.
 
-        Near zero: a sampled point is within the tolerance (plus its rounding bound), so UNSAT can never
-        be claimed. Such a box stays in the search, since it may still hold a violation, but behind the
-        rest, and only this many bisections (``near_zero_depth``) below the first of them.
+        Near zero: a sampled point is within the tolerance (plus its rounding bound), so UNSAT can never be
+        claimed; such a box is still searched for a violation, behind the rest, ``near_zero_depth`` deep.
         """
         near = open_ & (m_box >= -(self.tol + r_point)) & (m_box < 0)
         if self.found is None and np.any(near):
@@ -677,8 +659,7 @@ class _RegionSearch:
         too_small = open_ & (rel.max(axis=1) < self.cfg.min_rel_width)
         if self.cfg.exact_fallback_depth is not None:
             too_small |= open_ & (b.depth >= self.cfg.exact_fallback_depth)
-        if self.count and self.found is not None:
-            too_small |= open_ & (b.depth >= self.cfg.count_max_depth)
+        too_small |= open_ & self.goal.too_deep(self.found, b.depth)
         for i in np.flatnonzero(too_small):
             if self.found is not None:  # counting only: leave it undecided
                 continue
@@ -690,7 +671,7 @@ class _RegionSearch:
                 self.decided += float(b.frac[i])
             elif outcome == "undecided":
                 self.undecided_exact = True
-            if self.found is not None and not self.count:
+            if self.goal.ends(self.found):
                 return None
         return too_small
 
@@ -706,8 +687,7 @@ class _RegionSearch:
                 score[odd] = rel[odd]
         elif self.cfg.split_rule == "influence":
             # the looseness of the bound alpha minimised: its slacks' influence weighted by its lambda
-            # (the binding slack's alone where no lambda was optimised): 5.6% fewer boxes on perturbed
-            # shipped policies, where proofs combine the slacks of several actions
+            # (the binding slack's alone where no lambda was optimised)
             every = influence(b.pre, b.lin, b.lo, b.hi, boxes=idx)  # (boxes, slacks, inputs)
             infl = every[np.arange(idx.size), b.k_star[idx]]
             if b.warm is not None:
@@ -725,10 +705,8 @@ class _RegionSearch:
     def _bisect(self, b: _Batch, idx: np.ndarray, near: np.ndarray) -> _Open:
         """Split each open box ``idx`` along its best-scored inputs; the children in queue order.
 
-        Each box is halved ``d`` times at once (``2**d`` children, ``depth + d``), ``d`` the smallest
-        number of halvings that makes at least ``SplitConfig.min_batch`` children (1 once that many boxes
-        are open). Early in a search, when few boxes are open, this skips levels that would each cost a
-        whole batch (alpha steps, attacks) for a handful of boxes. Children inherit their parent's slopes.
+        Each box is halved ``d`` times at once (``2**d`` children, ``depth + d``), ``d`` the fewest halvings
+        that make at least ``SplitConfig.min_batch`` children. Children inherit their parent's slopes.
         """
         scores = self._split_scores(b, idx)
         want = int(np.ceil(np.log2(max(self.cfg.min_batch / idx.size, 1.0))))
@@ -811,7 +789,7 @@ class _RegionSearch:
         t.safe += float(b.frac[safe].sum())
         t.unsafe += float(b.frac[unsafe].sum())
         self.decided += float(b.frac[safe].sum() + b.frac[unsafe].sum())
-        if self.found is not None and not self.count:
+        if self.goal.ends(self.found):
             return none
         open_, near = self._hold_near_zero(b, ~safe & ~unsafe, m_box, r_point)
         leaf_ub = b.box_ub.copy()  # per box, the best proved bound (the exact engine may lower it)
@@ -825,7 +803,6 @@ class _RegionSearch:
         idx = np.flatnonzero(open_)
         return self._bisect(b, idx, near) if idx.size else none
 
-    # ---- the search ----------------------------------------------------------------------------
     def run(self) -> str:
         """Search until proved, a candidate is found (unless counting) or time runs out."""
         # bound the root first: a property the root bounds prove needs no attack at all
@@ -833,9 +810,9 @@ class _RegionSearch:
         t_root = time.perf_counter()
         children = self.step(root)
         # seconds per box, first from the root alone (pessimistic: a batch shares its fixed costs), so that
-        # the first batch of children already fits the time left (16-512-512-512-5: 64 of them took 1 s)
+        # the first batch of children already fits the time left
         per_box = time.perf_counter() - t_root
-        if self.found is not None and not self.count:
+        if self.goal.ends(self.found):
             return "sat"
         if len(children) == 0 and self.root_upper < -(self.tol + self.root_rounding):  # proved at the root
             m, _ = margins(self.folded, self.groups, self.box.center[None, :])
@@ -844,8 +821,8 @@ class _RegionSearch:
         # also when the root is closed as near zero (a wide rounding bound): SAT may still be found
         self.root_attack()
         if len(children) == 0:
-            return "sat" if self.found is not None and not self.count else "done"
-        if self.found is not None and not self.count:
+            return "sat" if self.goal.ends(self.found) else "done"
+        if self.goal.ends(self.found):
             return "sat"
         queue: list[_Open] = [children]
         pending = len(children)
@@ -855,10 +832,9 @@ class _RegionSearch:
                 left = [float(p.ub.max()) if p.ub is not None else self.root_upper for p in queue if len(p)]
                 self.searched_upper = min(self.root_upper, max([self.leaf_upper, *left]))
                 return "timeout"
-            counted = self.weight - self.decided <= self.cfg.count_resolution * self.weight
-            if self.count and self.found is not None and counted:
+            if self.goal.counted(self.found, self.weight - self.decided, self.weight):
                 return "counted"
-            fifo = self.count and self.found is not None  # counting: refine evenly
+            fifo = self.goal.refines(self.found)
             # near the deadline, a batch no larger than the time left allows (measured seconds per box)
             size = int(min(self.batch, max(8, self.deadline.left() / max(per_box, 1e-9))))
             # a full batch from the queue's end (or front): children of one step are often far fewer
@@ -877,17 +853,16 @@ class _RegionSearch:
                     queue.append(boxes.take(slice(0, -size)))
                     boxes = boxes.take(slice(-size, None))
             pending -= len(boxes)
-            had = self.found is not None
             t_step = time.perf_counter()
             children = self.step(boxes)
             seconds = (time.perf_counter() - t_step) / len(boxes)
             per_box = max(seconds, 0.8 * per_box)  # pessimistic average
-            if self.found is not None and not had and not self.count:
+            if self.goal.ends(self.found):
                 return "sat"
             after = self.cfg.piece_ascent_after
             if not self.climbed and self.found is None and after is not None and self.tally.boxes >= after:
                 self.climb()
-                if self.found is not None and not self.count:
+                if self.goal.ends(self.found):
                     return "sat"
             if len(children):
                 queue.append(children)
@@ -911,15 +886,13 @@ def verify_split(
 ) -> EngineResult:  # fmt: skip
     """Decide ``prop`` by input splitting; ``options.count`` also measures the violation rate.
 
-    ``rounding`` is the deployed arithmetic (default: ``net`` itself in float64). Its error is bounded
-    per box, so it shrinks with the boxes: a box is proved safe when its bound is below
-    ``-(tolerance + its rounding bound)``. ``margin_upper`` is, per region, the largest proved bound over
-    the leaves of a completed search, or the root box's bound where the search stopped early (or never
-    started); the largest over regions. For a completed search the result's ``rounding`` is what the
-    rounding adds to it: ``margin_upper + rounding`` is the largest over the leaves (which cover the
-    precondition) of bound plus rounding bound, a proved bound on the deployed model's margin.
+    ``rounding`` is the deployed arithmetic (default: ``net`` in float64), bounded per box. ``margin_upper``
+    is, per region, the largest proved bound over the leaves of a completed search (else the root box's);
+    the largest over regions. For a completed search, ``margin_upper + rounding`` (the result's) is the
+    largest leaf bound plus its rounding bound: a proved bound on the deployed model's margin.
     """
     config = config or SplitConfig()
+    goal = _Count(config.count_resolution, config.count_max_depth) if options.count else _DECIDE
     rng = np.random.default_rng(options.seed)
     tally = _Tally()
     weights = region_weights(prop)
@@ -929,17 +902,16 @@ def verify_split(
     deployed = rounding or RoundingModel.plain(net, "float64")
     upper = [np.inf] * len(prop.regions)  # per region; unsearched regions get their root bound below
     leaf_deployed: list[float | None] = [None] * len(prop.regions)
-    searched = [False] * len(prop.regions)
     proofs: list[RegionProof | None] = [None] * len(prop.regions)
+    r = -1  # the last region searched
     for r, (region, weight) in enumerate(zip(prop.regions, weights, strict=True)):
-        searched[r] = True
         if any(hs.n_constraints == 0 for hs in region.unsafe):  # every output is unsafe
             best = best or _Found(region.box.center.copy(), float("inf"))
             tally.unsafe += weight
-            if not options.count:
+            if goal.ends(best):
                 break
             continue
-        search = _RegionSearch(net, region, weight, options, config, deadline, tally, rng, deployed)
+        search = _RegionSearch(net, region, weight, options, config, deadline, tally, rng, deployed, goal)
         outcome = search.run()
         upper[r] = search.leaf_upper if outcome == "done" else search.root_upper
         leaf_deployed[r] = search.leaf_deployed if outcome == "done" else None
@@ -951,11 +923,10 @@ def verify_split(
         if outcome == "timeout":
             timed_out, left_upper, r_stop = True, search.searched_upper, r
             break
-        if best is not None and not options.count:
+        if goal.ends(best):
             break
-    for r, region in enumerate(prop.regions):
-        if not searched[r]:
-            upper[r] = _root_upper(net, region)
+    for unsearched in range(r + 1, len(prop.regions)):
+        upper[unsearched] = _root_upper(net, prop.regions[unsearched])
     margin_upper = max(upper)
     done = [v for v in leaf_deployed if v is not None]
     covered = max(done) - margin_upper if len(done) == len(leaf_deployed) else None

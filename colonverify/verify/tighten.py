@@ -1,13 +1,7 @@
-"""LP bound tightening: per-neuron pre-activation bounds from the triangle relaxation of earlier layers.
+"""LP bound tightening: pre-activation bounds from the triangle relaxation of earlier layers (Tjeng 2019).
 
-Layer by layer, each still-unstable neuron's bounds are minimised and maximised over the LP relaxation
-of the layers before it (Tjeng et al. 2019 "LP" bounds; Ehlers 2017). Tighter bounds mean fewer unstable
-ReLUs and smaller big-M constants for the exact engines, which share this step (the SMT engine takes them
-as facts, so they must hold). HiGHS's optimum is not used as the bound: its tolerances, and any
-term its matrix lost, can put it past the true one (an input ``X_0`` in ``[0, 1e10]`` under a weight of
-``1e-10`` once made a live neuron look dead). Its row multipliers are used instead, in the safe bound of
-``Compiled.lower_bound`` over the ORIGINAL coefficients, which holds for any multipliers; a neuron whose
-LP does not finish keeps its previous bounds.
+Each bound comes from HiGHS's row multipliers via ``Compiled.lower_bound`` over the ORIGINAL coefficients
+(sound for any multipliers), never from its optimum; the SMT engine takes these bounds as facts.
 """
 
 from __future__ import annotations

@@ -79,26 +79,32 @@ class Stats:
     nodes: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
 
+    @staticmethod
+    def summed(parts: list[Stats], extra: dict[str, Any]) -> Stats:
+        """The counters of ``parts`` added up, with ``extra`` as the free-form counters."""
+        return Stats(
+            boxes=sum(p.boxes for p in parts),
+            bound_evals=sum(p.bound_evals for p in parts),
+            solver_calls=sum(p.solver_calls for p in parts),
+            nodes=sum(p.nodes for p in parts),
+            extra=extra,
+        )
+
 
 @dataclass(frozen=True, eq=False)
 class Verdict:
     """The answer for one (model, property) pair.
 
-    The property margin is ``max_x min_k (b_k - A_k f(x))`` over the precondition (largest over regions
-    and unsafe polytopes): ``>= 0`` means violated by that much, negative means safe by that much.
+    The property margin is ``max_x min_k (b_k - A_k f(x))`` over the precondition: ``>= 0`` means violated
+    by that much, negative means safe by that much.
 
-    - ``margin_lower``: the DEPLOYED model's margin at a real input (the best point the engine found,
-      replayed on the original runtime); the deployed model's largest margin is at least this.
-    - ``margin_upper``: a proved upper bound on the margin of the exact (real-arithmetic) Network, from
-      the engine's bounds (split), dual bound (MILP) or refutation (SMT); ``None`` when not proved.
-    - ``rounding_bound``: what the deployed arithmetic (and the engines' own float64) can add to
-      ``margin_upper`` (``colonverify.rounding``): ``margin_upper + rounding_bound`` is a proved upper
-      bound on the deployed model's margin, and UNSAT needs it below ``-tolerance``.
-    - ``margin``: kept for compatibility: ``margin_lower`` for SAT (the counterexample's margin),
-      ``margin_upper`` for UNSAT, ``None`` otherwise.
+    - ``margin_lower``: the DEPLOYED model's margin at a real input (replayed on the original runtime).
+    - ``margin_upper``: a proved upper bound on the exact Network's margin; ``None`` when not proved.
+    - ``rounding_bound``: what the deployed arithmetic (and the engines' float64) can add to
+      ``margin_upper``; UNSAT needs ``margin_upper + rounding_bound < -tolerance``.
+    - ``margin``: ``margin_lower`` for SAT, ``margin_upper`` for UNSAT, ``None`` otherwise.
 
-    ``violation`` is the volume fraction bookkeeping of the split engine
-    (``{"violated": p, "holds": q, "undecided": r}``) when it was computed.
+    ``violation``: the split engine's volume bookkeeping (``{"violated", "holds", "undecided"}``).
     """
 
     status: Status
@@ -119,15 +125,12 @@ class Verdict:
     """What the checker said of ``certificate``."""
     proof_engine: str | None = None
     """The engine that wrote the checked certificate, for a verdict read back from JSON (which keeps the
-    checker's report, not the certificate): ``to_json`` writes the same ``proof`` object again."""
+    checker's report, not the certificate)."""
 
     @classmethod
     def from_json(cls, doc: dict[str, Any]) -> Verdict:
-        """The verdict ``to_json`` wrote: ``Verdict.from_json(v.to_json()).to_json() == v.to_json()``.
-
-        What JSON does not hold stays empty: the certificate itself (its checker report and engine are
-        kept) and non-finite numbers (``null``). Raises KeyError/ValueError/TypeError on a malformed object.
-        """
+        """The verdict ``to_json`` wrote (``from_json(v.to_json()).to_json() == v.to_json()``); the
+        certificate itself and non-finite numbers stay empty. Raises KeyError/ValueError/TypeError."""
         stats = dict(doc.get("stats") or {})
         known = {k: int(stats.pop(k, 0)) for k in ("boxes", "bound_evals", "solver_calls", "nodes")}
         proof = doc.get("proof")
@@ -160,9 +163,8 @@ class Verdict:
         )
 
     def detached(self) -> Verdict:
-        """This verdict as JSON holds it (no certificate: the checker's report and the engine's name are
-        kept; non-finite numbers as ``None``), without the engine's volume bookkeeping: what a worker sends
-        back, a store keeps and every output of a selection shows."""
+        """This verdict as JSON holds it, without the engine's volume bookkeeping: what a worker sends back,
+        a store keeps and every output of a selection shows."""
         return replace(Verdict.from_json(self.to_json()), violation=None)
 
     def to_json(self) -> dict[str, Any]:

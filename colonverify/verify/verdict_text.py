@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
+from colonverify.atomic import write_atomic as write_atomic  # re-exported for the command line
 from colonverify.observation import ACTION_NAMES, grid_side
 from colonverify.verify.verdict import Status, Verdict
 
@@ -24,18 +23,15 @@ STATUS_WORD = {
 
 
 COLON_GRIDS = (4, 8)
-"""Image sides of the colon policies (``--grid``): their counterexamples are shown as images."""
+"""Image sides of the colon policies: their counterexamples are shown as images."""
 
 
 def counterexample_summary(verdict: Verdict, n_outputs: int) -> str:
     """A short human description of a counterexample.
 
-    For the colon task's shape (16 or 64 grid cells -> 5 actions) the chosen action by name and the
-    input as the 4x4 or 8x8 image it is, so the bright row or column that explains the violation is
-    visible (two decimals; --json has every digit); for any other network the input and output values
-    (shortened past 8, all of them in ``--json``), without action names the property never defined. A
-    counterexample on an exact tie (margin 0: the forbidden action's score equals the best other score)
-    says "tie", and names the tied actions where there are names.
+    For the colon task's shape (16 or 64 grid cells -> 5 actions) the chosen action by name and the input
+    as its 4x4 or 8x8 image (two decimals); for any other network the input and output values (shortened
+    past 8). An exact tie (margin 0) says "tie", naming the tied actions where there are names.
     """
     cex = verdict.counterexample
     if cex is None:
@@ -69,13 +65,6 @@ def vnncomp_result(verdict: Verdict) -> str:
     lines[0] = "(" + lines[0]
     lines[-1] = lines[-1] + ")"
     return "sat\n" + "\n".join(lines) + "\n"
-
-
-def write_atomic(path: str | Path, text: str | bytes) -> None:
-    """Write ``text`` to ``path`` whole or not at all (``colonverify.atomic.write_atomic``)."""
-    from colonverify.atomic import write_atomic as _write
-
-    _write(path, text)
 
 
 def exit_code(statuses: list[Status]) -> int:

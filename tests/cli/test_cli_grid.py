@@ -124,7 +124,7 @@ def test_sim_run_on_the_8x8_grid(tmp_path):
 
 
 def test_train_certify_on_a_grid_without_shipped_properties_fails_first(tmp_path):
-    result = runner.invoke(app, ["train", "--grid", "6", "--certify", "--out", str(tmp_path / "p")])
+    result = runner.invoke(app, ["train", "--grid", "6", "--certify", "-o", str(tmp_path / "p")])
     assert result.exit_code == 2 and "--grid 6: the network has 36 inputs" in result.output
     assert not list((tmp_path / "p").glob("*.onnx"))
 
@@ -134,7 +134,7 @@ def test_train_grid_8_end_to_end(tmp_path):
     """A tiny 8x8 run: a 64-input policy whose sidecar records the grid and whose check uses grid8."""
     out = tmp_path / "pool8"
     args = ["train", "--grid", "8", "--algo", "ppo", "--seeds", "0", "--total-timesteps", "4096"]
-    result = runner.invoke(app, [*args, "--eval-episodes", "2", "--out", str(out), "--no-progress"])
+    result = runner.invoke(app, [*args, "--eval-episodes", "2", "-o", str(out), "--no-progress"])
     assert result.exit_code == 0, result.output
     model = out / "ppo_colon3_s000.onnx"
     assert load_model(model).network.input_dim == 64

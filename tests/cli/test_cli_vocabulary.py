@@ -1,10 +1,11 @@
-"""One vocabulary across the commands: help text shown as written, value names, output spellings, aliases.
+"""One vocabulary across the commands: help text shown as written, value names, output spellings.
 
 A user's second day (issue 26): Rich markup ate ``[cluster]`` from ``select --executor``'s help; values
 were named ``SECONDS``, ``COUNT_TIMEOUT``, ``TOP``, ``REPORT`` or ``OUT`` depending on the option; the
 output was ``--out`` in ``train`` / ``sim render`` but ``-o/--output`` elsewhere; ``repair --method``
 meant patch/finetune while ``check --method`` is the engine; ``repair --timeout`` defaulted to 30 s per
-property and ``check``'s to 60.
+property and ``check``'s to 60. The old spellings (``--out``, ``repair --method``, ``--colons``, ``--plot``,
+``sim run --policy``) were kept as hidden aliases for a while; a 0.x package keeps none, so they are refused.
 """
 
 from __future__ import annotations
@@ -88,16 +89,14 @@ def test_the_output_of_every_command_is_spelled_o_output(path):
     cmd = dict(COMMANDS)[path]
     outputs = [p for p in _params(cmd) if p.param_type_name == "option" and "--output" in p.opts]
     assert len(outputs) == 1 and sorted(outputs[0].opts) == ["--output", "-o"]
-    visible = [o for p in _params(cmd) if p.param_type_name == "option" and not p.hidden for o in p.opts]
-    assert "--out" not in visible  # the old spelling is a hidden alias
     assert not re.search(r"--out\s", _help_text(path))
 
 
-def test_no_command_shows_an_out_option():
+def test_no_command_has_a_hidden_option_or_an_out_option():
     for path, cmd in COMMANDS:
         for p in _params(cmd):
-            if p.param_type_name == "option" and not p.hidden:
-                assert "--out" not in p.opts, " ".join(path)
+            if p.param_type_name == "option":
+                assert not p.hidden and "--out" not in p.opts, " ".join(path)
 
 
 def test_repair_and_check_give_each_property_the_same_time():
@@ -118,56 +117,42 @@ def test_repair_calls_its_patch_or_finetune_choice_strategy_and_check_method_sta
 MODEL = "models/pool/lppo/lppo_colon3_s000.onnx"
 
 
-@pytest.mark.parametrize(
-    ("option", "value"), [("--strategy", "bogus"), ("--method", "bogus")], ids=["new", "old alias"]
-)
-def test_repair_strategy_and_its_old_spelling_method_are_checked_alike(tmp_path, option, value):
-    res = runner.invoke(app, ["repair", MODEL, "-o", str(tmp_path / "r.onnx"), option, value])
+def test_repair_strategy_is_checked(tmp_path):
+    res = runner.invoke(app, ["repair", MODEL, "-o", str(tmp_path / "r.onnx"), "--strategy", "bogus"])
     assert res.exit_code == 2 and res.stdout == ""
-    assert res.stderr.splitlines() == [f"error: {option} must be one of patch, finetune, got 'bogus'"]
+    assert res.stderr.splitlines() == ["error: --strategy must be one of patch, finetune, got 'bogus'"]
     assert list(tmp_path.iterdir()) == []
 
 
-def test_repair_refuses_two_different_strategies(tmp_path):
-    args = ["repair", MODEL, "-o", str(tmp_path / "r.onnx"), "--strategy", "finetune", "--method", "patch"]
-    res = runner.invoke(app, args)
-    assert res.exit_code == 2 and "--method is the old name of --strategy" in res.stderr
-
-
-@pytest.mark.parametrize("spelling", ["-o", "--output", "--out"])
-def test_train_output_old_and_new_spellings_reach_the_same_check(tmp_path, spelling):
+@pytest.mark.parametrize("spelling", ["-o", "--output"])
+def test_train_output_spellings_reach_the_same_check(tmp_path, spelling):
     (tmp_path / "afile").write_text("x")
     res = runner.invoke(app, ["train", spelling, str(tmp_path / "afile"), "--no-progress"])
     assert res.exit_code == 2, res.output
     assert res.stderr.splitlines() == [f"error: --output {tmp_path / 'afile'} is a file, expected a folder"]
 
 
-def test_train_refuses_two_different_outputs(tmp_path):
-    res = runner.invoke(app, ["train", "-o", str(tmp_path / "a"), "--out", str(tmp_path / "b")])
-    assert res.exit_code == 2 and "give the output once" in res.stderr
-    assert list(tmp_path.iterdir()) == []
-
-
-@pytest.mark.parametrize("spelling", ["-o", "--output", "--out"])
-def test_sim_render_output_old_and_new_spellings_reach_the_same_check(spelling):
+@pytest.mark.parametrize("spelling", ["-o", "--output"])
+def test_sim_render_output_spellings_reach_the_same_check(spelling):
     res = runner.invoke(app, ["sim", "render", spelling, "run.txt"])
     assert res.exit_code == 2
     assert res.stderr.splitlines() == ["error: --output run.txt must end in .png, .pdf or .svg"]
 
 
 @pytest.mark.parametrize(
-    "args",
+    ("args", "old"),
     [
-        ["repair", "models/pool/lppo/lppo_colon3_s000.onnx", "-o", "x.onnx",
-         "--strategy", "patch", "--method", "finetune"],
-        ["sim", "render", "lumen", "-o", "run.png", "--out", "other.png"],
-        ["train", "-o", "pool", "--out", "elsewhere", "--seeds", "0"],
+        (["repair", MODEL, "-o", "{tmp}/x.onnx", "--method", "finetune"], "--method"),
+        (["sim", "render", "lumen", "-o", "{tmp}/run.png", "--out", "{tmp}/other.png"], "--out"),
+        (["sim", "run", "--policy", "random"], "--policy"),
+        (["train", "-o", "{tmp}/pool", "--out", "{tmp}/elsewhere", "--seeds", "0"], "--out"),
+        (["eval", "models/pool8", "--colons", "colon0"], "--colons"),
+        (["eval", "models/pool8", "--plot", "{tmp}/curves.png"], "--plot"),
     ],
-)  # fmt: skip
-def test_a_new_spelling_typed_equal_to_its_default_still_conflicts_with_the_old_one(args: list[str]) -> None:
-    from typer.testing import CliRunner
-
-    from colonverify.cli import app
-
-    res = CliRunner().invoke(app, args)
-    assert res.exit_code == 2 and "not both" in res.output, res.output
+    ids=lambda a: a if isinstance(a, str) else " ".join(a[:2]),
+)
+def test_an_old_spelling_is_refused_before_any_work(tmp_path, args: list[str], old: str) -> None:
+    res = runner.invoke(app, [a.format(tmp=tmp_path) for a in args])
+    assert res.exit_code == 2 and res.stdout == "", res.output
+    assert f"No such option: {old}" in res.stderr
+    assert list(tmp_path.iterdir()) == []

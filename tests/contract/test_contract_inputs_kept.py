@@ -2,7 +2,7 @@
 
 Found by fuzzing: ``eval M.onnx --csv M.onnx``, ``check M.onnx P.vnnlib --result-file P.vnnlib``,
 ``select POOL --csv POOL/M.json`` and ``repair M.onnx -o M.onnx`` replaced the model, property or sidecar
-they read; ``sim render --out run.txt`` and negative ``--seed``s of ``eval``/``sim`` were internal errors
+they read; ``sim render -o run.txt`` and negative ``--seed``s of ``eval``/``sim`` were internal errors
 (exit 4); ``train --grid 5`` trained a policy before failing on the missing properties; ``repair`` of an
 8x8 policy was an internal error.
 """
@@ -49,12 +49,12 @@ def test_an_output_onto_an_input_is_refused_and_the_input_kept(tmp_path, files, 
 @pytest.mark.parametrize(
     "args, needle",
     [
-        (["sim", "render", "--out", "run.txt"], "must end in .png"),
+        (["sim", "render", "-o", "run.txt"], "must end in .png"),
         (["sim", "run", "--seed", "-1"], "--seed"),
         (["eval", "{model}", "--seed", "-3"], "--seed"),
         (["sim", "bench", "--envs", "100000000", "--steps", "1"], "--envs"),
-        (["train", "--grid", "5", "--out", "{tmp}/out", "--seeds", "0"], "--grid 5"),
-        (["train", "--seeds", "99999999999999999999", "--out", "{tmp}/out"], "--seeds"),
+        (["train", "--grid", "5", "-o", "{tmp}/out", "--seeds", "0"], "--grid 5"),
+        (["train", "--seeds", "99999999999999999999", "-o", "{tmp}/out"], "--seeds"),
         (
             ["repair", str(ROOT / "models" / "pool8" / "ppo" / "ppo_colon3_s000.onnx"), "-o", "{tmp}/r.onnx"],
             "4x4",

@@ -82,7 +82,7 @@ def test_select_kill9_leaves_no_orphans_and_resumes(tmp_path: Path, point: str) 
 @pytest.mark.parametrize("point", ["start-up", "mid-run"])
 def test_train_kill9_leaves_no_orphans_and_resumes(tmp_path: Path, point: str) -> None:
     out = tmp_path / "pool"
-    args = ["train", "--colon", "colon0", "--seeds", "0-1", "--workers", "2", "--out", str(out)]
+    args = ["train", "--colon", "colon0", "--seeds", "0-1", "--workers", "2", "-o", str(out)]
     args += ["--total-timesteps", "64", "--eval-episodes", "1", "--no-progress"]
     proc, tag = start_tagged(args, tmp_path / "home", tmp_path)
     if point == "start-up":
@@ -109,7 +109,7 @@ def test_train_kill9_leaves_no_orphans_and_resumes(tmp_path: Path, point: str) -
 def test_train_interrupt_exits_130_keeps_finished_and_resumes(tmp_path: Path, workers: str, sig: int) -> None:
     """Ctrl-C or ``kill`` (SIGTERM) of ``train``, inline or in processes: the shared executor's semantics."""
     out = tmp_path / "pool"
-    args = ["train", "--colon", "colon0", "--seeds", "0-7", "--workers", workers, "--out", str(out)]
+    args = ["train", "--colon", "colon0", "--seeds", "0-7", "--workers", workers, "-o", str(out)]
     # one seed per job: the first finished policy leaves 7 still training (a population finishes together)
     args += ["--total-timesteps", "256", "--eval-episodes", "1", "--population", "1", "--no-progress"]
     tag = uuid.uuid4().hex

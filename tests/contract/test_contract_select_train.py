@@ -240,9 +240,9 @@ TRAIN_BAD = {
     "seeds-word": ["--seeds", "all"],
     "seeds-negative": ["--seeds", "-1"],
     "seeds-empty-item": ["--seeds", "0,,2"],
-    "out-is-a-file": ["--out", "{tmp}/afile"],
-    "out-under-a-file": ["--out", "{tmp}/afile/pool"],
-    "out-read-only-place": ["--out", "/proc/colonverify-probe/pool"],
+    "out-is-a-file": ["-o", "{tmp}/afile"],
+    "out-under-a-file": ["-o", "{tmp}/afile/pool"],
+    "out-read-only-place": ["-o", "/proc/colonverify-probe/pool"],
     "population-zero": ["--population", "0"],
     "population-word": ["--population", "all"],
     "device-unknown": ["--device", "tpu"],
@@ -253,8 +253,8 @@ TRAIN_BAD = {
 def test_train_bad_input_exits_2(tmp_path: Path, case: str) -> None:
     (tmp_path / "afile").write_text("x")
     args = [a.format(tmp=tmp_path) for a in TRAIN_BAD[case]]
-    if "--out" not in args:
-        args += ["--out", str(tmp_path / "pool")]
+    if "-o" not in args:
+        args += ["-o", str(tmp_path / "pool")]
     proc = cli(["train", "--total-timesteps", "64", "--no-progress", *args], tmp_path / "home", tmp_path)
     assert_usage_error(proc, args[0])
     assert not (tmp_path / "pool").exists()
@@ -264,7 +264,7 @@ def test_train_bad_input_exits_2(tmp_path: Path, case: str) -> None:
 EVAL_BAD = {
     "csv-is-a-directory": ["--csv", "{tmp}"],
     "csv-under-a-file": ["--csv", "{tmp}/afile/rows.csv"],
-    "plot-is-a-directory": ["--plot", "{tmp}"],
+    "curves-is-a-directory": ["--curves", "{tmp}"],
 }
 
 
@@ -273,7 +273,7 @@ def test_eval_bad_output_exits_2_before_the_episodes(pool: Path, tmp_path: Path,
     (tmp_path / "afile").write_text("x")
     args = [a.format(tmp=tmp_path) for a in EVAL_BAD[case]]
     proc = cli(
-        ["eval", str(pool), "--colons", "colon0", "--episodes", "1", *args], tmp_path / "home", tmp_path
+        ["eval", str(pool), "--colon", "colon0", "--episodes", "1", *args], tmp_path / "home", tmp_path
     )
     assert_usage_error(proc, args[0])
     assert_nothing_astray(tmp_path, home=tmp_path / "home")
@@ -282,7 +282,7 @@ def test_eval_bad_output_exits_2_before_the_episodes(pool: Path, tmp_path: Path,
 @pytest.mark.slow
 def test_eval_csv_into_a_missing_folder(pool: Path, tmp_path: Path) -> None:
     out = tmp_path / "new" / "rows.csv"
-    args = ["eval", str(pool / "g" / "safe.onnx"), "--colons", "colon0", "--episodes", "1", "--csv", str(out)]
+    args = ["eval", str(pool / "g" / "safe.onnx"), "--colon", "colon0", "--episodes", "1", "--csv", str(out)]
     proc = cli(args, tmp_path / "home", tmp_path)
     assert_success(proc, (0,))
     assert out.read_text().startswith("model,path,group,algo,seed,colon")

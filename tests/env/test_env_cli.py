@@ -51,7 +51,7 @@ def test_sim_bench_json():
 def test_sim_render_writes_png(tmp_path):
     out = tmp_path / "run.png"
     result = runner.invoke(
-        app, ["sim", "render", "lumen", "--colon", "colon0", "--out", str(out), "--frames", "2"]
+        app, ["sim", "render", "lumen", "--colon", "colon0", "-o", str(out), "--frames", "2"]
     )
     assert result.exit_code == 0, result.output
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -61,15 +61,14 @@ def test_sim_render_writes_png(tmp_path):
     assert "progress" not in result.stdout and "centreline length" not in result.stdout
 
 
-def test_the_policy_is_positional_and_the_old_policy_option_still_works():
-    """``sim run MODEL|lumen|random`` like ``check MODEL``; ``--policy`` is the hidden old spelling."""
+def test_the_policy_is_positional_and_the_old_policy_option_is_refused():
+    """``sim run MODEL|lumen|random`` like ``check MODEL``; ``--policy`` was its old spelling."""
     args = ["--colon", "colon0", "--episodes", "2", "--json"]
     new = runner.invoke(app, ["sim", "run", "random", *args])
+    assert new.exit_code == 0, new.output
+    assert json.loads(new.stdout)["policy"] == "random"
     old = runner.invoke(app, ["sim", "run", "--policy", "random", *args])
-    assert new.exit_code == old.exit_code == 0, new.output + old.output
-    assert json.loads(new.stdout) == json.loads(old.stdout) and json.loads(new.stdout)["policy"] == "random"
-    both = runner.invoke(app, ["sim", "run", "lumen", "--policy", "random"])
-    assert both.exit_code == 2 and both.stderr.startswith("error: give the model once")
+    assert old.exit_code == 2 and "No such option: --policy" in old.stderr
     helped = runner.invoke(app, ["sim", "run", "--help"], env={"COLUMNS": "200"})
     assert "[MODEL|lumen|random]" in helped.stdout and "--policy" not in helped.stdout
 

@@ -140,7 +140,7 @@ def test_sim_render_draws_a_png_with_the_action_of_every_frame(tmp_path):
     from colonverify.cli import app
 
     out = tmp_path / "run.png"
-    args = ["sim", "render", "--colon", "colon0", "--policy", "lumen", "--out", str(out), "--frames", "3"]
+    args = ["sim", "render", "lumen", "--colon", "colon0", "-o", str(out), "--frames", "3"]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     width, height = assert_png(out)

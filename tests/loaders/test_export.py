@@ -249,7 +249,7 @@ def test_tanh_is_refused_as_unverifiable_and_other_activations_as_unknown(tmp_pa
 
 def test_activation_is_refused_for_a_module(tmp_path):
     torch.save(_mlp(), tmp_path / "m.pt")
-    with pytest.raises(UsageError, match="--activation is for a state_dict"):
+    with pytest.raises(UsageError, match="^activation is for a state_dict"):
         export_onnx(tmp_path / "m.pt", tmp_path / "m.onnx", activation="relu")
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from conftest import write_model
+from pools import write_model
 
 from colonverify.errors import UsageError
 from colonverify.pool import pool_files, read_sidecar

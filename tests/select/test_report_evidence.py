@@ -7,7 +7,7 @@ import html
 import re
 
 import pytest
-from conftest import make_tiny_pool, write_model
+from pools import make_tiny_pool, write_model
 from typer.testing import CliRunner
 
 from colonverify.cli import app

@@ -12,7 +12,7 @@ import sqlite3
 from pathlib import Path
 
 import pytest
-from conftest import write_model
+from pools import write_model
 from typer.testing import CliRunner
 
 import colonverify.select as select_mod

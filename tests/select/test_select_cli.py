@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
-from conftest import write_model
+from pools import write_model
 from typer.testing import CliRunner
 
 from colonverify.cli import app

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import write_model
+from pools import write_model
 from typer.testing import CliRunner
 
 from colonverify.cli import app

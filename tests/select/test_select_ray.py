@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
-from conftest import write_model
+from pools import write_model
 from typer.testing import CliRunner
 
 from colonverify.cli import app
@@ -69,7 +69,7 @@ def test_train_with_ray(ray_local, tmp_path: Path) -> None:
         "ppo",
         "--seeds",
         "0-1",
-        "--out",
+        "-o",
         str(out),
         "--total-timesteps",
         "256",

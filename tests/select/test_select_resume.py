@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import write_model
 from nets import random_network
+from pools import write_model
 
 from colonverify.loaders.onnx import save_onnx
 

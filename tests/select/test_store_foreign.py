@@ -14,8 +14,10 @@ import stat
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
 from colonverify.atomic import check_output_path, write_atomic
+from colonverify.cli import app
 from colonverify.errors import UsageError
 from colonverify.select.store import SQLITE_HEADER, Store
 
@@ -23,10 +25,22 @@ from colonverify.select.store import SQLITE_HEADER, Store
 def test_a_file_that_is_no_sqlite_database_is_refused_and_untouched(tmp_path: Path) -> None:
     notes = tmp_path / "notes.txt"
     notes.write_text("my notes\n")
-    with pytest.raises(UsageError, match="notes.txt: not an SQLite database"):
-        Store(notes)
+    with pytest.raises(UsageError, match=r"^\S*notes.txt: not an SQLite database"):
+        Store(notes)  # the library names the file; the command line, the option it came from
     assert notes.read_text() == "my notes\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+
+
+def test_select_names_the_option_of_a_store_or_an_eval_csv_it_refuses(tmp_path: Path) -> None:
+    notes = tmp_path / "notes.txt"
+    notes.write_text("my notes\n")
+    res = CliRunner().invoke(app, ["select", "models/pool8", "--store", str(notes), "--workers", "0"])
+    assert res.exit_code == 2 and res.stdout == ""
+    assert res.stderr.splitlines() == [
+        f"error: --store {notes}: not an SQLite database, so not a results store (left as it is)"
+    ]
+    res = CliRunner().invoke(app, ["select", "models/pool8", "--eval-csv", str(notes)])
+    assert res.exit_code == 2 and res.stderr.startswith(f"error: --eval-csv {notes}: the evaluation CSV has")
 
 
 def test_the_pools_own_store_is_moved_aside_even_when_it_is_no_database(tmp_path: Path) -> None:

@@ -149,7 +149,7 @@ def test_train_certify_end_to_end(tmp_path):
             "--certify",
             "--seeds",
             "0",
-            "--out",
+            "--output",
             str(tmp_path),
             "--total-timesteps",
             "4096",
@@ -174,7 +174,7 @@ def test_train_certify_end_to_end(tmp_path):
 
 
 def test_train_property_options_need_certify(tmp_path):
-    result = CliRunner().invoke(app, ["train", "--out", str(tmp_path), "-p", "properties/theta_up.toml"])
+    result = CliRunner().invoke(app, ["train", "--output", str(tmp_path), "-p", "properties/theta_up.toml"])
     assert result.exit_code == 2
 
 

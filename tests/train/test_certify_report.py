@@ -24,7 +24,7 @@ TINY = ["--total-timesteps", "256", "--eval-episodes", "2", "--workers", "1", "-
 
 
 def test_train_certify_reports_each_seed_in_json_and_in_an_80_column_table(tmp_path):
-    args = ["train", "--certify", "--seeds", "0-1", "--out", str(tmp_path), "--repair-rounds", "1", *TINY]
+    args = ["train", "--certify", "--seeds", "0-1", "--output", str(tmp_path), "--repair-rounds", "1", *TINY]
     result = runner.invoke(app, [*args, "--json"])
     assert result.exit_code == 0, result.output
     rows = json.loads(result.stdout)
@@ -52,7 +52,7 @@ def test_train_certify_reports_each_seed_in_json_and_in_an_80_column_table(tmp_p
 
 
 def test_train_without_certify_has_null_certify_fields_and_no_certify_columns(tmp_path):
-    args = ["train", "--algo", "ppo", "--colon", "colon0", "--out", str(tmp_path), *TINY]
+    args = ["train", "--algo", "ppo", "--colon", "colon0", "--output", str(tmp_path), *TINY]
     result = runner.invoke(app, [*args, "--json"])
     assert result.exit_code == 0, result.output
     (row,) = json.loads(result.stdout)
@@ -142,19 +142,20 @@ def test_the_quick_first_pass_skips_the_full_timeout_only_on_a_violated_policy(m
     def fake(verdicts):
         def entry(model, prop, timeout):
             calls.append((prop.name, timeout))
-            return {"property": prop.name, "status": verdicts[prop.name][timeout == 30]}
+            status = verdicts[prop.name][timeout == 30]
+            return certificate.CertificateEntry(prop.name, "", status, "auto", None, None, 0.0, None, None)
 
         return entry
 
     # b is violated: the hard c is not given the full timeout (the policy is not certified anyway)
     monkeypatch.setattr(certificate, "_certificate_entry", fake({"a": U, "b": S, "c": (T, "unsat")}))
     cert = exact_certificate(None, props, 30, quick=2)
-    assert [c["status"] for c in cert] == ["unsat", "sat", "timeout"] and all(t == 2 for _, t in calls)
+    assert [c.status for c in cert.entries] == ["unsat", "sat", "timeout"] and all(t == 2 for _, t in calls)
     # nothing violated: what the first pass left undecided gets the whole timeout, and is proved
     calls.clear()
     monkeypatch.setattr(certificate, "_certificate_entry", fake({"a": U, "b": U, "c": (T, "unsat")}))
     cert = exact_certificate(None, props, 30, quick=2)
-    assert [c["status"] for c in cert] == ["unsat"] * 3 and calls[-1] == ("c", 30) and len(calls) == 4
+    assert [c.status for c in cert.entries] == ["unsat"] * 3 and calls[-1] == ("c", 30) and len(calls) == 4
     calls.clear()
     exact_certificate(None, props, 30)  # no quick pass: every property at the whole timeout, once
     assert calls == [("a", 30), ("b", 30), ("c", 30)]

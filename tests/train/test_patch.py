@@ -143,7 +143,7 @@ def test_train_certify_falls_back_to_a_patch_when_repair_rounds_do_not_prove(tmp
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("args", [["--method", "bogus"], ["--band", "nan"]])
+@pytest.mark.parametrize("args", [["--strategy", "bogus"], ["--band", "nan"]])
 def test_repair_bad_method_or_band_is_one_line_exit_2(tmp_path, args):
     import subprocess
     import sys

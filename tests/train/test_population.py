@@ -20,7 +20,6 @@ from colonverify.env.vector import ColonNavVectorEnv
 from colonverify.train.config import CertifyConfig, LagrangeConfig, PPOConfig, TrainConfig
 from colonverify.train.policy import ActorCritic
 from colonverify.train.population import (
-    PopulationBatch,
     StackedActorCritic,
     StackedAdam,
     auto_population,
@@ -224,7 +223,7 @@ def test_population_update_early_stops_each_member_as_ppo_update_does():
     ret, cret = torch.randn(2, b, generator=g), torch.randn(2, b, generator=g)
     stacked = StackedActorCritic(agents, torch.device("cpu"))
     opt = StackedAdam(stacked.parameters(), lr=1e-3, eps=1e-5)
-    batch = PopulationBatch(obs, actions, logprobs, adv, ret, cret)
+    batch = Batch(obs, actions, logprobs, adv, ret, cret)
     stats = population_update(stacked, opt, batch, cfg, [torch.Generator().manual_seed(s) for s in (5, 6)])
     for k, s in enumerate((5, 6)):
         o = torch.optim.Adam(solo[k].parameters(), lr=1e-3, eps=1e-5)

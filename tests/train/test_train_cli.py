@@ -15,7 +15,7 @@ TINY = ["--total-timesteps", "256", "--eval-episodes", "3", "--workers", "1", "-
 
 
 def _train(out, *extra):
-    return runner.invoke(app, ["train", "--colon", "colon0", "--out", str(out), *TINY, *extra])
+    return runner.invoke(app, ["train", "--colon", "colon0", "--output", str(out), *TINY, *extra])
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +61,7 @@ def test_eval_json_rows_and_plot(pool, tmp_path):
             "--episodes",
             "2",
             "--json",
-            "--plot",
+            "--curves",
             str(png),
             "--csv",
             str(csv),
@@ -97,7 +97,7 @@ def test_eval_table_on_one_model(pool):
     ],
 )
 def test_train_bad_input_is_one_line_exit_2(tmp_path, args, fragment):
-    result = runner.invoke(app, ["train", "--out", str(tmp_path / "p"), *TINY, *args])
+    result = runner.invoke(app, ["train", "--output", str(tmp_path / "p"), *TINY, *args])
     assert result.exit_code == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0]
@@ -106,7 +106,7 @@ def test_train_bad_input_is_one_line_exit_2(tmp_path, args, fragment):
 def test_train_out_is_a_file_exit_2(tmp_path):
     f = tmp_path / "f.txt"
     f.write_text("x")
-    result = runner.invoke(app, ["train", "--out", str(f), *TINY])
+    result = runner.invoke(app, ["train", "--output", str(f), *TINY])
     assert result.exit_code == 2 and "is a file" in result.stderr
 
 
@@ -120,7 +120,7 @@ def test_train_device_cuda_without_a_gpu_exit_2(tmp_path):
 
     if torch.cuda.is_available():
         pytest.skip("this machine has a CUDA device")
-    result = runner.invoke(app, ["train", "--out", str(tmp_path / "p"), *TINY, "--device", "cuda"])
+    result = runner.invoke(app, ["train", "--output", str(tmp_path / "p"), *TINY, "--device", "cuda"])
     assert result.exit_code == 2 and not (tmp_path / "p").exists()
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: --device cuda")
@@ -183,7 +183,7 @@ def test_real_population_cli_writes_the_same_policies_as_solo_training(tmp_path)
 def test_train_says_what_it_rounded_writes_a_csv_log_and_force_retrains(tmp_path):
     out = tmp_path / "p"
     first = runner.invoke(
-        app, ["train", "--colon", "colon0", "--out", str(out), *TINY, "--total-timesteps", "300"]
+        app, ["train", "--colon", "colon0", "--output", str(out), *TINY, "--total-timesteps", "300"]
     )
     assert first.exit_code == 0, first.output
     assert "--total-timesteps 300 is trained as 288 env steps" in first.stderr
@@ -198,22 +198,20 @@ def test_train_says_what_it_rounded_writes_a_csv_log_and_force_retrains(tmp_path
 
 
 @pytest.mark.slow
-def test_eval_colon_is_repeatable_and_comma_separated_and_the_old_colons_still_works(
+def test_eval_colon_is_repeatable_and_comma_separated_and_the_old_colons_is_refused(
     pool, tmp_path, monkeypatch
 ):
     model = pool / "ppo" / "ppo_colon0_s000.onnx"
     monkeypatch.chdir(pool)
-    ways = (
-        ["--colon", "colon0,colon1"],
-        ["--colon", "colon0", "--colon", "colon1"],
-        ["--colons", "colon0,colon1"],
-    )
+    ways = (["--colon", "colon0,colon1"], ["--colon", "colon0", "--colon", "colon1"])
     docs = []
     for way in ways:
         result = runner.invoke(app, ["eval", str(model), *way, "--episodes", "1", "--json"])
         assert result.exit_code == 0, result.output
         docs.append(json.loads(result.stdout))
-    assert docs[0] == docs[1] == docs[2] and [r["colon"] for r in docs[0]] == ["colon0", "colon1"]
+    assert docs[0] == docs[1] and [r["colon"] for r in docs[0]] == ["colon0", "colon1"]
+    old = runner.invoke(app, ["eval", str(model), "--colons", "colon0,colon1", "--episodes", "1"])
+    assert old.exit_code == 2 and "No such option: --colons" in old.stderr
     assert docs[0][0]["path"] == "ppo/ppo_colon0_s000.onnx"  # as typed from the current folder
     table = runner.invoke(app, ["eval", str(model), "--colon", "colon0", "--episodes", "1"])
     shown = " ".join(table.stdout.split())  # a two-line header: normalised / distance

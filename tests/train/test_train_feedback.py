@@ -22,7 +22,7 @@ def _live_lines(stderr: str) -> list[re.Match]:
 
 def test_live_metrics_are_shown_per_update_off_a_terminal_and_the_curve_csv_has_success(tmp_path) -> None:
     out = tmp_path / "p"
-    result = runner.invoke(app, [*BASE, "--seeds", "0", "--workers", "1", "--out", str(out)])
+    result = runner.invoke(app, [*BASE, "--seeds", "0", "--workers", "1", "--output", str(out)])
     assert result.exit_code == 0, result.output
     lines = _live_lines(result.stderr)
     # 2 updates of 32 tips x 128 steps: the first report and the last (at most one line per update)
@@ -41,7 +41,7 @@ def test_live_metrics_are_shown_per_update_off_a_terminal_and_the_curve_csv_has_
 @pytest.mark.slow
 def test_no_progress_means_no_live_lines(tmp_path) -> None:
     result = runner.invoke(
-        app, [*BASE, "--seeds", "0", "--workers", "1", "--no-progress", "--out", str(tmp_path)]
+        app, [*BASE, "--seeds", "0", "--workers", "1", "--no-progress", "--output", str(tmp_path)]
     )
     assert result.exit_code == 0, result.output
     assert not _live_lines(result.stderr) and result.stderr == ""
@@ -50,10 +50,10 @@ def test_no_progress_means_no_live_lines(tmp_path) -> None:
 @pytest.mark.slow
 def test_a_rerun_with_another_config_is_a_warning_line_and_exit_0(tmp_path) -> None:
     out = str(tmp_path / "p")
-    first = runner.invoke(app, [*BASE, "--seeds", "0", "--workers", "1", "--no-progress", "--out", out])
+    first = runner.invoke(app, [*BASE, "--seeds", "0", "--workers", "1", "--no-progress", "--output", out])
     assert first.exit_code == 0, first.output
     again = runner.invoke(
-        app, [*BASE, "--seeds", "0", "--workers", "1", "--no-progress", "--cost-limit", "30", "--out", out]
+        app, [*BASE, "--seeds", "0", "--workers", "1", "--no-progress", "--cost-limit", "30", "--output", out]
     )
     assert again.exit_code == 0, again.output
     lines = again.stderr.strip().splitlines()
@@ -64,7 +64,7 @@ def test_a_rerun_with_another_config_is_a_warning_line_and_exit_0(tmp_path) -> N
 
 @pytest.mark.slow  # two spawned workers import torch: seconds on a loaded machine
 def test_live_metrics_reach_the_driver_from_worker_processes(tmp_path) -> None:
-    args = [*BASE, "--seeds", "0-1", "--workers", "2", "--population", "1", "--out", str(tmp_path)]
+    args = [*BASE, "--seeds", "0-1", "--workers", "2", "--population", "1", "--output", str(tmp_path)]
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     channels = {m["channel"] for m in _live_lines(result.stderr) if m["pct"] == "100"}
@@ -72,7 +72,7 @@ def test_live_metrics_reach_the_driver_from_worker_processes(tmp_path) -> None:
 
 
 def test_a_population_shows_one_channel_with_the_mean_over_its_members(tmp_path) -> None:
-    args = [*BASE, "--seeds", "0-1", "--workers", "1", "--population", "2", "--out", str(tmp_path)]
+    args = [*BASE, "--seeds", "0-1", "--workers", "1", "--population", "2", "--output", str(tmp_path)]
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     channels = {m["channel"] for m in _live_lines(result.stderr)}

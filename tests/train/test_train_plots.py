@@ -1,4 +1,4 @@
-"""``colonverify eval`` pictures through the CLI (--eval-plot, --curves and its old name --plot) and the
+"""``colonverify eval`` pictures through the CLI (--eval-plot, --curves; its old name --plot is gone) and the
 learning-curve rules: every group over its own range, a warning for what is not drawn."""
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ def pool(tmp_path_factory):
     root = tmp_path_factory.mktemp("pool")
     for algo in ("ppo", "lppo"):
         out = str(root / algo)
-        result = runner.invoke(app, ["train", "--algo", algo, "--colon", "colon0", "--out", out, *TINY])
+        result = runner.invoke(app, ["train", "--algo", algo, "--colon", "colon0", "--output", out, *TINY])
         assert result.exit_code == 0, result.output
     return root
 
@@ -41,13 +41,11 @@ def test_eval_plot_draws_the_evaluation_and_curves_the_learning_curves(pool, tmp
 
 
 @pytest.mark.slow
-def test_plot_is_the_old_name_of_curves(pool, tmp_path) -> None:
+def test_plot_the_old_name_of_curves_is_refused(pool, tmp_path) -> None:
     png = tmp_path / "old.png"
     result = runner.invoke(app, ["eval", str(pool), *EVAL, "--plot", str(png)])
-    assert result.exit_code == 0, result.output
-    assert_png(png)
-    both = runner.invoke(app, ["eval", str(pool), *EVAL, "--plot", str(png), "--curves", str(png)])
-    assert both.exit_code == 2 and both.stderr.startswith("error: --plot is the old name of --curves")
+    assert result.exit_code == 2 and "No such option: --plot" in result.stderr
+    assert not png.exists()
 
 
 def test_a_model_without_a_curve_is_a_warning_and_a_note(pool, tmp_path) -> None:
@@ -64,7 +62,7 @@ def test_a_model_without_a_curve_is_a_warning_and_a_note(pool, tmp_path) -> None
 def test_help_lists_eval_plot_and_curves_but_not_the_old_name() -> None:
     help_text = runner.invoke(app, ["eval", "--help"], env={"COLUMNS": "200"}).stdout
     assert "--eval-plot" in help_text and "--curves" in help_text
-    assert not re.search(r"│\s+--plot\b", help_text)  # hidden: only the docstring mentions it
+    assert not re.search(r"--plot\b", help_text)
 
 
 def _doc(algo: str, returns: list) -> dict:
