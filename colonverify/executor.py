@@ -1,13 +1,9 @@
 """One task executor for ``select`` and ``train``: this process, local worker processes, or a Ray cluster.
 
-``run_jobs`` runs picklable ``Job``s and hands each result, or its ``Failure``, to the caller in this
-process as soon as that job finishes, so the caller can persist it at once and a re-run resumes. Local
-workers are ``spawn``ed with one BLAS/OpenMP/torch thread each (``THREAD_VARS``), ignore Ctrl-C and never
-outlive the driver (``colonverify.cluster``). On Ray a job may name another function (``Job.remote``)
-that returns what a local worker would write, and ``Shared`` arguments are put in the object store
-once. While jobs run, SIGTERM acts as Ctrl-C: the workers stop at once and KeyboardInterrupt propagates.
-A job reports progress with ``report``; ``Display`` draws it on stderr (plain lines when it is no
-terminal).
+``run_jobs`` hands each job's result, or its ``Failure``, to the caller in this process as soon as the job
+ends, so the caller can persist it at once and a re-run resumes. Local workers are ``spawn``ed with one
+thread each (``THREAD_VARS``), ignore Ctrl-C and never outlive the driver (``colonverify.cluster``).
+SIGTERM acts as Ctrl-C while jobs run. Jobs report progress with ``report``; ``Display`` draws it.
 """
 
 from __future__ import annotations
@@ -87,11 +83,9 @@ def run_jobs(
     address: str | None = None, display: Display | None = None,
 ) -> None:  # fmt: skip
     """Run every job, calling ``on_result(job, value)`` or ``on_failure(job, failure)`` here as each ends.
-
     ``workers=0`` runs the jobs inline, ``workers=N`` in N local processes (at most one per job), and with
     ``backend="ray"`` it is the CPU count of a local Ray. Ctrl-C, SIGTERM or an exception raised by a
-    callback stops the workers and propagates (KeyboardInterrupt for the first two).
-    """
+    callback stops the workers and propagates (KeyboardInterrupt for the first two)."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r} (one of {', '.join(BACKENDS)})")
     if not jobs:
@@ -128,9 +122,8 @@ _LAST: dict[str, float] = {}
 
 
 def report(channel: str, done: int, total: int, metrics: Metrics | None = None) -> None:
-    """From inside a job: ``channel`` (e.g. ``seed 3``) has done ``done`` of ``total`` units; ``metrics``
-    are its live numbers. At most one report per ``REPORT_EVERY_S`` and channel; a no-op outside ``run_jobs``.
-    """
+    """From inside a job (a no-op outside ``run_jobs``): ``channel`` (e.g. ``seed 3``) has done ``done`` of
+    ``total`` units; ``metrics``: its live numbers. At most one report per ``REPORT_EVERY_S`` and channel."""
     sink = _SINK
     if sink is None:
         return
@@ -143,8 +136,7 @@ def report(channel: str, done: int, total: int, metrics: Metrics | None = None) 
 
 def single_thread() -> None:
     """One BLAS / OpenMP / torch thread in this process (numpy and torch read the variables at import)."""
-    for var in THREAD_VARS:
-        os.environ[var] = "1"
+    os.environ.update(dict.fromkeys(THREAD_VARS, "1"))
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(1)
 
@@ -154,7 +146,7 @@ def _init_worker(parent: int, reports: Any) -> None:
     die_with_parent(parent)  # first: a driver killed during our start-up must not leave us behind
     quiet_worker()
     single_thread()
-    _SINK = lambda channel, done, total, metrics: reports.put((channel, done, total, metrics))  # noqa: E731
+    _SINK = lambda *item: reports.put(item)  # noqa: E731  # (channel, done, total, metrics)
 
 
 def _settle(
@@ -189,8 +181,7 @@ def _run_processes(
     ctx = mp.get_context("spawn")
     reports = ctx.Queue()
     saved = {var: os.environ.get(var) for var in THREAD_VARS}
-    for var in THREAD_VARS:  # inherited by the children before they import numpy / torch / onnxruntime
-        os.environ[var] = "1"
+    os.environ.update(dict.fromkeys(THREAD_VARS, "1"))  # the children inherit it before importing numpy
     ex = cf.ProcessPoolExecutor(
         max(1, min(workers, len(jobs))),
         mp_context=ctx,
@@ -203,9 +194,7 @@ def _run_processes(
         while pending:
             done, pending = cf.wait(pending, timeout=0.1, return_when=cf.FIRST_COMPLETED)
             _drain(reports, display)
-            for (
-                fut
-            ) in done:  # an exception: raised by the job, or its worker died (out of memory, a segfault)
+            for fut in done:  # a raised exception: the job's, or its worker died (out of memory, a segfault)
                 _settle(futures[fut], fut.result, "process", on_result, on_failure)
     except BaseException:
         stop_process_pool(ex)  # Ctrl-C, SIGTERM or a failing callback: stop at once
@@ -274,9 +263,7 @@ def _put(ray: Any, shared: dict[Any, Any], arg: Any) -> Any:
 def format_metrics(metrics: Metrics | None) -> str:
     """``ret -1.23  cost 41.0  succ 0.92  λ 12.3``: each label and its value (``-`` for None) at a width
     that keeps three significant digits for the usual magnitudes."""
-    if not metrics:
-        return ""
-    return "  ".join(f"{label} {_short(value)}" for label, value in metrics.items())
+    return "  ".join(f"{label} {_short(value)}" for label, value in (metrics or {}).items())
 
 
 def _short(value: float | None) -> str:
@@ -287,12 +274,10 @@ def _short(value: float | None) -> str:
 
 
 class Display:
-    """The Rich progress display on stderr: one overall bar and a sub-bar per live channel.
-
-    A context manager; disabled, every method is a no-op. ``count=True`` shows ``M/N`` instead of a
-    percentage. When stderr is no terminal, a channel is a plain line (``NAME  40%  ret -1.23 ...``) at its
-    first report, at most every ``log_every_s`` after, and at its end.
-    """
+    """The Rich progress display on stderr: one overall bar and a sub-bar per live channel (a context
+    manager; disabled, a no-op). ``count=True`` shows ``M/N``, not a percentage. Off a terminal, a channel is
+    a plain line (``NAME  40%  ret -1.23 ...``) at its first report, at most every ``log_every_s`` after,
+    and at its end."""
 
     def __init__(
         self, description: str, total: int | None = None, enabled: bool = True, count: bool = False,
@@ -366,14 +351,13 @@ class Display:
         line = f"{channel}  {amount}  {note}".rstrip()
         self.progress.console.print(line, markup=False, highlight=False, soft_wrap=True)
 
-    def finish(self, channel: str, credit: int | None = None) -> None:
-        """Channel ``channel`` is done: drop its sub-bar; it counts ``credit`` units overall (if given)."""
+    def finish(self, channel: str, credit: int) -> None:
+        """Channel ``channel`` is done: drop its sub-bar; it counts ``credit`` units overall."""
         self.finished.add(channel)
         if self.progress is None:
             return
-        if credit is not None:
-            self.progress.advance(self.overall, credit - self.done.get(channel, 0))
-            self.done[channel] = credit
+        self.progress.advance(self.overall, credit - self.done.get(channel, 0))
+        self.done[channel] = credit
         bar = self.bars.pop(channel, None)
         if bar is not None:
             self.progress.remove_task(bar)

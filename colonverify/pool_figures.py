@@ -1,8 +1,7 @@
 """The figures of a trained pool: learning curves (from the sidecars) and the greedy evaluation (Table I).
 
-Both group the models as ``select``'s Table II does (``colonverify.pool.group_of``: certified L-PPO apart
-from plain L-PPO) and say in the figure what they leave out. Used by ``colonverify eval --curves`` /
-``--eval-plot`` and ``select --report``; the simulator's own picture is ``colonverify.env.plot``.
+Both group the models as ``select``'s Table II does (``colonverify.pool.group_of``) and say in the figure
+what they leave out. Used by ``eval --curves`` / ``--eval-plot`` and ``select --report``.
 """
 
 from __future__ import annotations
@@ -25,7 +24,8 @@ FEW_POINTS = 30
 """Curves with at most this many finite points are drawn with markers (a lone point is still seen)."""
 
 
-def _plt() -> Any:
+def pyplot() -> Any:
+    """``matplotlib.pyplot`` on the Agg backend (no display needed), imported on first use."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -34,18 +34,26 @@ def _plt() -> Any:
     return plt
 
 
+def png_bytes(fig: Any) -> bytes:
+    """``fig`` as PNG bytes (110 dpi); the figure is closed."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    pyplot().close(fig)
+    return buf.getvalue()
+
+
 def algo_label(algo: str) -> str:
     """``PPO`` / ``L-PPO`` for the known algorithms (``L-PPO+certify`` for the group ``lppo+certify``),
     else the name as it is."""
     base, plus, rest = algo.partition("+")
-    return ALGO_LABELS.get(base, base) + plus + rest if base in ALGO_LABELS else algo
+    return ALGO_LABELS.get(base, base) + plus + rest
 
 
 def group_series(docs: Sequence[dict[str, Any]], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(x, mean, std)`` of curve ``key`` over a group's sidecars (cut to the shortest curve), at the
     updates where some member had a value (None: no episode finished yet); all empty if none ever had."""
-    n = min(len(d["curve"][key]) for d in docs)
     shortest = min(docs, key=lambda d: len(d["curve"][key]))["curve"]
+    n = len(shortest[key])
     x = np.asarray(shortest["env_steps"] if "env_steps" in shortest else shortest["update"], dtype=float)[:n]
     vals = np.array([[np.nan if v is None else v for v in d["curve"][key][:n]] for d in docs], dtype=float)
     with np.errstate(all="ignore"), warnings.catch_warnings():
@@ -61,15 +69,22 @@ def _has_curve(doc: dict[str, Any] | None) -> bool:
 
 
 def plot_curves(
-    sidecars: Sequence[dict[str, Any]],
-    out: Path,
-    title: str | None = None,
+    sidecars: Sequence[dict[str, Any]], out: Path, title: str | None = None,
     without_sidecar: Sequence[str] = (),
-) -> list[str]:
-    """Draw return and cost (mean ± std over each ``row_group``'s policies) against env steps into ``out``;
-    the cost panel marks each L-PPO cost threshold. Returns the notes on what is not drawn (also at the
-    foot). Raises ValueError when no sidecar has a learning curve."""
-    plt = _plt()
+) -> list[str]:  # fmt: skip
+    """``curves_figure`` drawn into the PNG ``out``; returns its notes on what is not drawn."""
+    fig, notes = curves_figure(sidecars, title, without_sidecar)
+    _save(fig, out)
+    return notes
+
+
+def curves_figure(
+    sidecars: Sequence[dict[str, Any]], title: str | None = None, without_sidecar: Sequence[str] = ()
+) -> tuple[Any, list[str]]:
+    """Return and cost (mean ± std over each ``row_group``'s policies) against env steps, the cost panel
+    marking each L-PPO cost threshold: the figure and the notes on what is not drawn (also at its foot).
+    Raises ValueError when no sidecar has a learning curve."""
+    plt = pyplot()
     groups: dict[str, list[dict[str, Any]]] = {}
     no_curve = list(without_sidecar)
     for doc in sidecars:
@@ -111,8 +126,7 @@ def plot_curves(
     colons = sorted({d.get("colon", "?") for docs in groups.values() for d in docs})
     fig.suptitle(title or f"learning curves on {', '.join(colons)} (mean ± std over seeds)")
     _foot(fig, notes)
-    _save(plt, fig, out)
-    return notes
+    return fig, notes
 
 
 def plot_evaluation(rows: Sequence[dict[str, Any]], out: Path, title: str | None = None) -> list[str]:
@@ -121,7 +135,7 @@ def plot_evaluation(rows: Sequence[dict[str, Any]], out: Path, title: str | None
     Raises ValueError without rows."""
     if not rows:
         raise ValueError("no evaluation rows")
-    plt = _plt()
+    plt = pyplot()
     colons = list(dict.fromkeys(r["colon"] for r in rows))
     algos = sorted({row_group(r) for r in rows})
     models = {a: {r.get("path", r["model"]) for r in rows if row_group(r) == a} for a in algos}
@@ -160,7 +174,7 @@ def plot_evaluation(rows: Sequence[dict[str, Any]], out: Path, title: str | None
     fig.suptitle(title or f"evaluation: bars = mean over models, dots = models ({per})")
     notes = [f"{n} (model, colon) row(s) without {key}" for key, n in missing.items() if n]
     _foot(fig, notes)
-    _save(plt, fig, out)
+    _save(fig, out)
     return notes
 
 
@@ -175,9 +189,7 @@ def _foot(fig: Any, notes: Sequence[str]) -> None:
         fig.supxlabel("not shown: " + "; ".join(notes), fontsize=8, color="#8b0000", wrap=True)
 
 
-def _save(plt: Any, fig: Any, out: Path) -> None:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
+def _save(fig: Any, out: Path) -> None:
+    data = png_bytes(fig)
     out.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(out, buf.getvalue())
+    write_atomic(out, data)

@@ -44,3 +44,11 @@ def test_a_listening_address_and_ray_s_own_forms_pass():
         s.listen()
         check_reachable(f"127.0.0.1:{s.getsockname()[1]}")
     check_reachable("auto")  # Ray resolves it
+
+
+@pytest.mark.parametrize("command", [["select", "models/pool8", "--store"], ["train", "--seeds", "0", "-o"]])
+def test_an_address_without_the_ray_executor_is_refused_by_every_command(tmp_path, command):
+    res = CliRunner().invoke(app, [*command, str(tmp_path / "out"), "--address", "127.0.0.1:6379"])
+    assert res.exit_code == 2 and res.stdout == ""
+    assert res.stderr == "error: --address needs --executor ray\n"
+    assert list(tmp_path.iterdir()) == []

@@ -211,8 +211,7 @@ def _one_cycle(graph: dict[str, dict[str, int]], component: set[str]) -> list[st
 
 def _describe(cycle: list[str]) -> str:
     return " -> ".join(
-        f"{a} (line {GRAPH[a][b]})" if b is not None else a
-        for a, b in zip(cycle, [*cycle[1:], None])
+        f"{a} (line {GRAPH[a][b]})" if b is not None else a for a, b in zip(cycle, [*cycle[1:], None])
     )
 
 

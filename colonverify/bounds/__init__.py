@@ -15,7 +15,7 @@ import numpy.typing as npt
 
 from colonverify.bounds.alpha import optimised_upper
 from colonverify.bounds.interval import interval_bounds
-from colonverify.bounds.layer_bounds import LayerBounds
+from colonverify.bounds.layer_bounds import LayerBounds, as_batch
 from colonverify.bounds.symbolic import BoundTrace, LinearBounds, linear_output_bounds, symbolic_bounds
 from colonverify.network import Network
 from colonverify.properties.property import Box
@@ -37,10 +37,6 @@ class BoundMethod(str, Enum):
     """As ``forward``, with the still-unstable hidden rows refined by backward substitution."""
     ALPHA = "alpha"
     """CROWN, then every output's upper and lower bound optimised over the lower ReLU slopes."""
-
-    @classmethod
-    def _missing_(cls, value: object) -> BoundMethod | None:
-        return cls.CROWN if value == "symbolic" else None
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,12 +74,9 @@ def compute_bounds(
     ``trace`` keeps the backward pass's data (``LinearBounds.trace``).
     """
     method = BoundMethod(method)
-    lo = np.asarray(lo, dtype=np.float64)
-    hi = np.asarray(hi, dtype=np.float64)
     if method is BoundMethod.INTERVAL:
         return Bounds(interval_bounds(net, lo, hi), None)
-    single = lo.ndim == 1
-    lo2, hi2 = np.atleast_2d(lo), np.atleast_2d(hi)
+    lo2, hi2, single = as_batch(lo, hi)
     intermediate = "forward" if method is BoundMethod.FORWARD else "backward"
     lb, lin = linear_output_bounds(net, lo2, hi2, intermediate, lower=lower, trace=trace)
     if method is BoundMethod.ALPHA:

@@ -44,9 +44,8 @@ def optimise_rows(
     ``start`` replaces the first iterate (a parent box's slopes handed to its children: any slopes in
     [0, 1] and any ``theta`` are sound, so a warm start changes only how fast the bound falls).
     """
-    hidden = pre.pre[:-1]
-    lo_k = [z_lo[box] for z_lo, _ in hidden]
-    hi_k = [z_hi[box] for _, z_hi in hidden]
+    lo_k = [z_lo[box] for z_lo, _ in pre.hidden]
+    hi_k = [z_hi[box] for _, z_hi in pre.hidden]
     if start is None:
         # the first iterate is ``weights`` itself; the floor lets the other admissible outputs enter
         # within a few steps (benchmarks/README.md)

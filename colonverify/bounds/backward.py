@@ -49,25 +49,17 @@ class Domains:
 
     def take(self, idx: np.ndarray) -> Domains:
         """The domains at ``idx`` (copies)."""
-        pick = [a[idx] for a in (self.lo + self.hi + self.alpha + self.beta)]
-        n = len(self.lo)
-        return Domains(
-            pick[:n], pick[n : 2 * n], [s[idx] for s in self.sign], pick[2 * n : 3 * n], pick[3 * n :],
-            self.theta[idx], None if self.lam is None else self.lam[idx],
-        )  # fmt: skip
+        layered = {name: [a[idx] for a in getattr(self, name)] for name in _LAYERED}
+        return Domains(**layered, theta=self.theta[idx], lam=None if self.lam is None else self.lam[idx])
 
     @staticmethod
     def concat(parts: list[Domains]) -> Domains:
         """One batch from several (their ``lam`` is dropped: every domain is back on ``softmax(theta)``)."""
-        n = len(parts[0].lo)
+        layered = {f: [np.concatenate(k) for k in zip(*(getattr(p, f) for p in parts))] for f in _LAYERED}
+        return Domains(**layered, theta=np.concatenate([p.theta for p in parts]), lam=None)
 
-        def cat(field: str) -> list[FloatArray]:
-            return [np.concatenate([getattr(p, field)[k] for p in parts]) for k in range(n)]
 
-        return Domains(
-            cat("lo"), cat("hi"), cat("sign"), cat("alpha"), cat("beta"),
-            np.concatenate([p.theta for p in parts]),
-        )  # fmt: skip
+_LAYERED = ("lo", "hi", "sign", "alpha", "beta")  # the fields of Domains with one array per hidden layer
 
 
 @dataclass(frozen=True, eq=False)
@@ -190,9 +182,8 @@ def optimise(
         result = _bound(net, dom, relax, free, split, x_lo, x_hi)
     improved = result.bound < best
     best = np.where(improved, result.bound, best)
-    if not restore_best:
-        return best, candidate, result
-    dom.alpha, dom.beta, dom.theta = _where(improved, dom, keep)
+    if restore_best:
+        dom.alpha, dom.beta, dom.theta = _where(improved, dom, keep)
     return best, candidate, result
 
 
@@ -211,9 +202,8 @@ def tighten_intermediate(
     with ``deadline``, stops once it has expired. ``record`` (one domain) receives per block
     ``(k, neurons, sides, slopes)``: what a certificate needs to re-derive those bounds.
     """
-    n_hidden = len(dom.lo)
     rows_done = 0
-    for k in range(max(first, 1), n_hidden):
+    for k in range(max(first, 1), len(dom.lo)):
         lo, hi = dom.lo[k], dom.hi[k]
         d_all, j_all = np.nonzero((lo < 0) & (hi > 0) & (dom.sign[k] == 0))
         # blocks of rows: a block's lambda is (2 R, 2 R), quadratic in the unstable count
@@ -228,11 +218,8 @@ def tighten_intermediate(
             last = Affine(np.vstack([W, -W]), np.concatenate([b, -b]))
             sub = Network((*net.layers[:k], last))
             pick = np.concatenate([d_idx, d_idx])
-            rows = Domains(
-                [a[pick] for a in dom.lo[:k]], [a[pick] for a in dom.hi[:k]], [a[pick] for a in dom.sign[:k]],
-                [a[pick] for a in dom.alpha[:k]], [a[pick] for a in dom.beta[:k]],
-                np.where(np.eye(2 * R, dtype=bool), 0.0, -np.inf),
-            )  # fmt: skip
+            layered = {name: [a[pick] for a in getattr(dom, name)[:k]] for name in _LAYERED}
+            rows = Domains(**layered, theta=np.where(np.eye(2 * R, dtype=bool), 0.0, -np.inf), lam=None)
             box_lo = x_lo[pick] if x_lo.shape[0] > 1 else x_lo
             box_hi = x_hi[pick] if x_hi.shape[0] > 1 else x_hi
             best, _, _ = optimise(sub, rows, box_lo, box_hi, steps=steps, deadline=deadline)

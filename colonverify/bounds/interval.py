@@ -6,6 +6,7 @@ Float64 rounding is far below the verdict tolerance (``colonverify.verify.common
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from colonverify.bounds.layer_bounds import LayerBounds
 from colonverify.network import FloatArray, Network
@@ -22,13 +23,12 @@ def affine_interval(
     return z_lo, z_hi
 
 
-def interval_bounds(net: Network, lo: FloatArray, hi: FloatArray) -> LayerBounds:
+def interval_bounds(net: Network, lo: npt.ArrayLike, hi: npt.ArrayLike) -> LayerBounds:
     """Pre-activation bounds of every layer for the input box(es) ``[lo, hi]``, (n_in,) or (B, n_in)."""
     pre = []
     h_lo, h_hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
-    for i, layer in enumerate(net.layers):
+    for layer in net.layers:
         z_lo, z_hi = affine_interval(layer.W, layer.b, h_lo, h_hi)
         pre.append((z_lo, z_hi))
-        if i < len(net.layers) - 1:
-            h_lo, h_hi = np.maximum(z_lo, 0.0), np.maximum(z_hi, 0.0)
+        h_lo, h_hi = np.maximum(z_lo, 0.0), np.maximum(z_hi, 0.0)  # the ReLU (unused after the last layer)
     return LayerBounds(tuple(pre))

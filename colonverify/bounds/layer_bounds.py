@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from colonverify.network import FloatArray
 
@@ -20,7 +21,6 @@ class LayerBounds:
 
     @property
     def output(self) -> tuple[FloatArray, FloatArray]:
-        """Bounds of the network outputs."""
         return self.pre[-1]
 
     @property
@@ -35,3 +35,10 @@ class LayerBounds:
     def n_unstable(self) -> int:
         """Number of ReLUs whose input bounds straddle zero (summed over a batch)."""
         return int(sum(np.sum((lo < 0) & (hi > 0)) for lo, hi in self.hidden))
+
+
+def as_batch(lo: npt.ArrayLike, hi: npt.ArrayLike) -> tuple[FloatArray, FloatArray, bool]:
+    """Float64 (B, n) boxes from (n,) or (B, n) bounds, and whether they were one box (``first()``)."""
+    lo = np.asarray(lo, dtype=np.float64)
+    hi = np.asarray(hi, dtype=np.float64)
+    return np.atleast_2d(lo), np.atleast_2d(hi), lo.ndim == 1

@@ -28,8 +28,6 @@ class Substitution:
 
 def affine_backward(layer: Affine, mu: FloatArray, const: FloatArray) -> tuple[FloatArray, FloatArray]:
     """The backward rule of ``z = W h + b``: ``mu . z + const = (mu W) . h + (const + mu . b)``."""
-    if mu.ndim == 2:
-        return mu @ layer.W, const + mu @ layer.b
     flat = mu.reshape(-1, mu.shape[-1])  # one matrix product for every row of every box
     const = const + (flat @ layer.b).reshape(mu.shape[:-1])
     return (flat @ layer.W).reshape(*mu.shape[:-1], -1), const
@@ -77,11 +75,10 @@ def relaxed_forward(
     """
     z_hats = []
     g = x
-    for k in range(len(net.layers) - 1):
-        layer = net.layers[k]
+    for layer, r, mu in zip(net.layers[:-1], relax, mus):
         z_hat = g @ layer.W.T + layer.b
         z_hats.append(z_hat)
-        slope, bias = relax[k].lines(mus[k])
+        slope, bias = r.lines(mu)
         g = slope * z_hat + bias
     last = net.layers[-1]
     return z_hats, g @ last.W.T + last.b

@@ -8,7 +8,7 @@ upper bound of ``-c . z``. Float64 rounding is absorbed by ``verify.common.DEFAU
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -17,7 +17,7 @@ import numpy.typing as npt
 
 from colonverify.bounds.forward import SymbolicInterval
 from colonverify.bounds.interval import affine_interval
-from colonverify.bounds.layer_bounds import LayerBounds
+from colonverify.bounds.layer_bounds import LayerBounds, as_batch
 from colonverify.bounds.relu import ReluRelaxation, relu_relaxation
 from colonverify.bounds.substitution import box_upper, substitute
 from colonverify.network import FloatArray, Network
@@ -51,13 +51,6 @@ class LinearBounds:
     upper_const: FloatArray
     trace: BoundTrace | None = None
     """With ``linear_output_bounds(..., trace=True)``: the backward pass's data (``BoundTrace``)."""
-
-
-def _batch(lo: npt.ArrayLike, hi: npt.ArrayLike) -> tuple[FloatArray, FloatArray, bool]:
-    lo = np.asarray(lo, dtype=np.float64)
-    hi = np.asarray(hi, dtype=np.float64)
-    single = lo.ndim == 1
-    return np.atleast_2d(lo), np.atleast_2d(hi), single
 
 
 REFINE_ELEMENTS = 1 << 23
@@ -133,10 +126,8 @@ def _hidden_bounds(
     relax: list[ReluRelaxation] = []
     spreads: list[FloatArray] = []
     h_lo, h_hi = lo, hi
-    n_hidden = len(net.layers) - 1
     sym: SymbolicInterval | None = None
-    for i in range(n_hidden):
-        layer = net.layers[i]
+    for i, layer in enumerate(net.layers[:-1]):
         z_lo, z_hi = affine_interval(layer.W, layer.b, h_lo, h_hi)
         if sym is None:  # layer 0 is affine in x: the interval image is already exact
             sym = SymbolicInterval.first(layer, lo.shape[0])
@@ -154,7 +145,7 @@ def _hidden_bounds(
             spreads.append(sym.spread(hi - lo))
         r = relu_relaxation(z_lo, z_hi)
         relax.append(r)
-        if i + 1 < n_hidden:  # the last hidden layer's symbolic intervals are not needed
+        if i + 2 < len(net.layers):  # the last hidden layer's symbolic intervals are not needed
             sym = sym.relu(r)
         h_lo, h_hi = np.maximum(z_lo, 0.0), np.maximum(z_hi, 0.0)
     return pre, relax, spreads
@@ -164,33 +155,17 @@ CHUNK = 192
 """Boxes per internal block of ``linear_output_bounds``: larger blocks fall out of cache."""
 
 
-def _cat(arrays: Iterable[FloatArray]) -> FloatArray:
-    return np.concatenate(list(arrays))
-
-
-def _cat_fields(objs: Sequence[Any], cls: type) -> dict[str, Any]:
-    """Each array field of the dataclass ``cls`` concatenated over ``objs``."""
-    return {f.name: _cat(getattr(o, f.name) for o in objs) for f in fields(cls) if f.name != "trace"}
-
-
-def _concat(parts: list[tuple[LayerBounds, LinearBounds]]) -> tuple[LayerBounds, LinearBounds]:
-    """One result from the results of consecutive blocks of boxes."""
-    n_pre = len(parts[0][0].pre)
-    pre = tuple(
-        (_cat(p[0].pre[i][0] for p in parts), _cat(p[0].pre[i][1] for p in parts)) for i in range(n_pre)
-    )
-    linear = [p[1] for p in parts]
-    traces = [lin.trace for lin in linear if lin.trace is not None]
-    trace = None
-    if traces:
-        n = len(traces[0].relax)
-        relax = [
-            ReluRelaxation(**_cat_fields([t.relax[k] for t in traces], ReluRelaxation)) for k in range(n)
-        ]
-        mus = [_cat(t.mus[k] for t in traces) for k in range(n)]
-        spread = [_cat(t.spread[k] for t in traces) for k in range(n)]
-        trace = BoundTrace(relax, mus, spread)
-    return LayerBounds(pre), LinearBounds(**_cat_fields(linear, LinearBounds), trace=trace)
+def _concat(parts: Sequence[Any]) -> Any:
+    """One result from the results of consecutive blocks of boxes: arrays concatenated, containers and
+    dataclasses field by field (``None`` stays ``None``)."""
+    first = parts[0]
+    if first is None:
+        return None
+    if isinstance(first, np.ndarray):
+        return np.concatenate(parts)
+    if isinstance(first, (list, tuple)):
+        return type(first)(_concat(column) for column in zip(*parts))
+    return type(first)(**{f.name: _concat([getattr(p, f.name) for p in parts]) for f in fields(first)})
 
 
 def linear_output_bounds(
@@ -204,19 +179,15 @@ def linear_output_bounds(
     output lower bounds are interval ones and ``lower_coef``/``lower_const`` NaN. ``trace``: see
     ``BoundTrace``.
     """
-    lo, hi, _ = _batch(lo, hi)
+    lo, hi, _ = as_batch(lo, hi)
     if intermediate not in ("forward", "backward"):
         raise ValueError(f"intermediate must be forward or backward, got {intermediate!r}")
     # a block's symbolic intervals (width, boxes, n_in + 1) stay within REFINE_ELEMENTS coefficients
     widest = max(layer.out_dim for layer in net.layers)
     chunk = max(1, min(CHUNK, REFINE_ELEMENTS // (widest * (lo.shape[1] + 1))))
     if lo.shape[0] > chunk:
-        return _concat(
-            [
-                linear_output_bounds(net, lo[s : s + chunk], hi[s : s + chunk], intermediate, lower, trace)
-                for s in range(0, lo.shape[0], chunk)
-            ]
-        )
+        blocks = [(lo[s : s + chunk], hi[s : s + chunk]) for s in range(0, lo.shape[0], chunk)]
+        return _concat([linear_output_bounds(net, *block, intermediate, lower, trace) for block in blocks])
     pre, relax, spread = _hidden_bounds(net, lo, hi, intermediate == "backward", spread=trace)
     last = net.layers[-1]
     m = last.out_dim
@@ -228,10 +199,7 @@ def linear_output_bounds(
     sub = substitute(net, len(net.layers) - 1, relax, lam, np.broadcast_to(cst, (B, cst.size)), keep=trace)
     coef, const = sub.coef, sub.const
     up = box_upper(coef, const, lo, hi)
-    if pre:
-        h_lo, h_hi = np.maximum(pre[-1][0], 0.0), np.maximum(pre[-1][1], 0.0)
-    else:
-        h_lo, h_hi = lo, hi
+    h_lo, h_hi = (np.maximum(pre[-1][0], 0.0), np.maximum(pre[-1][1], 0.0)) if pre else (lo, hi)
     i_lo, i_hi = affine_interval(last.W, last.b, h_lo, h_hi)
     y_hi = np.minimum(i_hi, up[:, :m])
     if lower:
@@ -250,6 +218,6 @@ def symbolic_bounds(
     net: Network, lo: npt.ArrayLike, hi: npt.ArrayLike, intermediate: str = "backward"
 ) -> LayerBounds:
     """Sound pre-activation bounds of every layer over the box(es) ``[lo, hi]``, shaped as the input."""
-    lo2, hi2, single = _batch(lo, hi)
+    lo2, hi2, single = as_batch(lo, hi)
     lb, _ = linear_output_bounds(net, lo2, hi2, intermediate)
     return lb.first() if single else lb

@@ -6,6 +6,7 @@ import contextlib
 import math
 import os
 import sys
+import warnings
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
@@ -51,8 +52,6 @@ def plain(text: object) -> str:
 @contextlib.contextmanager
 def quiet_numpy() -> Iterator[None]:
     """No numpy RuntimeWarnings on stderr: it carries ``error:`` / ``warning:`` lines only."""
-    import warnings
-
     import numpy as np
 
     with warnings.catch_warnings(), np.errstate(all="ignore"):
@@ -106,13 +105,10 @@ PropertyOption = Annotated[list[Path] | None, typer.Option(
     help="Property file (.vnnlib/.vnnlib.gz/.toml) or folder; repeatable. Default: the four colon "
     "properties.",
 )]  # fmt: skip
-"""``-p/--property``, shared by every command that reads properties."""
 
 MethodOption = Annotated[str, typer.Option(metavar="NAME", help=method_help())]
-"""``--method``, shared by ``check`` and ``select``."""
 
 SeedOption = Annotated[int, typer.Option(metavar="N", help="Seed for the engines' random choices.", min=0)]
-"""``--seed`` of the verifying commands (``check``, ``select``)."""
 
 CountTimeoutOption = Annotated[float | None, typer.Option(
     metavar="SECONDS", min=0.0,
@@ -152,15 +148,10 @@ _COLON_HELP = "colon0..colon3 (increasing difficulty) or random:SEED."
 ColonOption = Annotated[str, typer.Option("--colon", metavar="COLON", help=_COLON_HELP)]
 """``--colon NAME`` of the commands that run in one colon (``sim``)."""
 
-ColonsOption = Annotated[
-    list[str] | None,
-    typer.Option(
-        "--colon",
-        metavar="COLON",
-        help=f"{_COLON_HELP[:-1]}; repeatable and comma-separated (--colon colon0,colon1).",
-        show_default=False,
-    ),
-]
+ColonsOption = Annotated[list[str] | None, typer.Option(
+    "--colon", metavar="COLON", show_default=False,
+    help=f"{_COLON_HELP[:-1]}; repeatable and comma-separated (--colon colon0,colon1).",
+)]  # fmt: skip
 """``--colon`` of the commands that run in several colons (``eval``); read it with ``colon_list``."""
 
 
@@ -225,9 +216,12 @@ def check_executor(executor: str, address: str | None) -> None:
     from colonverify.cluster import check_reachable, import_ray
     from colonverify.executor import BACKENDS
 
-    if check_choice("--executor", executor, BACKENDS) == "ray":
-        with about_option("--executor ray: "):
-            import_ray()
+    if check_choice("--executor", executor, BACKENDS) != "ray":
         if address is not None:
-            with about_option("--address "):
-                check_reachable(address)
+            raise UsageError("--address needs --executor ray")
+        return
+    with about_option("--executor ray: "):
+        import_ray()
+    if address is not None:
+        with about_option("--address "):
+            check_reachable(address)

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from colonverify.atomic import check_output_path, refuse_inputs
+from colonverify.atomic import check_output_path, refuse_inputs, write_atomic
 from colonverify.cli._common import (
     MAX_PROCESSES,
     CountMethodOption,
@@ -48,9 +48,8 @@ def check(
         "state_dict: `colonverify export` it first).",
     )],
     properties: Annotated[list[Path] | None, typer.Argument(
-        metavar="PROPERTY", show_default=False,
-        help="Property files (.vnnlib/.vnnlib.gz/.toml) or folders, as in VNN-COMP's `check net.onnx "
-        "prop.vnnlib`; the same as -p.",
+        metavar="PROPERTY", show_default=False, help="Property files (.vnnlib/.vnnlib.gz/.toml) or folders, "
+        "as in VNN-COMP's `check net.onnx prop.vnnlib`; the same as -p.",
     )] = None,
     prop: PropertyOption = None,
     method: MethodOption = "auto",
@@ -68,14 +67,12 @@ def check(
     count_method: CountMethodOption = "auto",
     seed: SeedOption = 0,
     certificate: Annotated[Path | None, typer.Option(
-        "--certificate", metavar="DIR",
-        help="Write the checked certificate of every property that holds to DIR/<property>.cert.npz "
-        "(re-check one with `colonverify check-proof`).",
+        "--certificate", metavar="DIR", help="Write the checked certificate of every property that holds to "
+        "DIR/<property>.cert.npz (re-check one with `colonverify check-proof`).",
     )] = None,
     jobs: Annotated[int, typer.Option(
-        metavar="N", min=1, max=MAX_PROCESSES,
-        help="Worker processes per query: a query not decided within a short first try is split into pieces "
-        "decided on N cores (default 1: in this process).",
+        metavar="N", min=1, max=MAX_PROCESSES, help="Worker processes per query: a query not decided within "
+        "a short first try is split into pieces decided on N cores (default 1: in this process).",
     )] = 1,
     no_progress: NoProgressOption = False,
 ) -> None:  # fmt: skip
@@ -89,7 +86,7 @@ def check(
         from colonverify.properties import check_fits, load_properties
         from colonverify.verify.pair import PairResult
         from colonverify.verify.parallel import verify_parallel
-        from colonverify.verify.verdict_text import exit_code, vnncomp_result, write_atomic
+        from colonverify.verify.verdict_text import exit_code, vnncomp_result
 
         options = verify_options(method, timeout, seed)
         counting = count_options(count, count_method, count_timeout, timeout, seed)
@@ -106,10 +103,10 @@ def check(
             check_fits(p, loaded.network.input_dim, loaded.network.output_dim, model)
         if result_file is not None and len(props) != 1:
             raise UsageError(f"--result-file needs exactly one property, got {len(props)} (pick one with -p)")
-        results: Checked = []
         quiet = as_json or no_progress  # no progress bars on stderr
-        for path, p in _progress(props, quiet):
-            results.append((path, p, verify_parallel(loaded, p, options, jobs)))
+        results: Checked = [
+            (path, p, verify_parallel(loaded, p, options, jobs)) for path, p in _progress(props, quiet)
+        ]
         rates: list[dict[str, Any] | None] = [None] * len(results)
         if counting is not None:
             rates = _rates(loaded, results, counting, quiet)
@@ -180,16 +177,10 @@ def _print_table(
     console = stdout_console()
     columns = [Column("property", key=True), Column("verdict"), Column("engine")]
     columns += [Column("time", justify="right"), Column("margin", justify="right")]
-    rows = [
-        [
-            plain(p.name),
-            f"[{STATUS_STYLE[v.status]}]{STATUS_WORD[v.status]}[/]",
-            plain(v.method),
-            f"{format_seconds(v.time_s)} s",
-            format_margin(v.margin),
-        ]
-        for _path, p, v in results
-    ]
+    rows = []
+    for _path, p, v in results:
+        verdict, seconds = f"[{STATUS_STYLE[v.status]}]{STATUS_WORD[v.status]}[/]", format_seconds(v.time_s)
+        rows.append([plain(p.name), verdict, plain(v.method), f"{seconds} s", format_margin(v.margin)])
     print_table(console, plain(f"{model} ({network.describe()})"), columns, rows)
     for i, (_path, p, v) in enumerate(results):
         summary = _proof_line(v) if v.status.holds else counterexample_summary(v, network.output_dim)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -51,8 +52,6 @@ def repair(
     """Repair a policy until every property is proved (exit 0), or the budget ends (exit 1, best attempt
     written and marked unverified). Exit 2 on bad input."""
     with user_errors(), quiet_numpy():
-        import math
-
         from colonverify.executor import sigterm_interrupts
         from colonverify.properties import check_fits, load_properties
         from colonverify.train.repair import METHODS, repair_model

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
@@ -88,9 +89,8 @@ def select(
         "--rebuild", help="Ignore stored results; verify everything again.",
     )] = False,
     count: Annotated[bool, typer.Option(
-        "--count",
-        help="Also measure each pair's violation rate after its verdict (bounds on the fractions of the "
-        "precondition that violate / hold; stored and resumed like the verdicts).",
+        "--count", help="Also measure each pair's violation rate after its verdict (bounds on the fractions "
+        "of the precondition that violate / hold; stored and resumed like the verdicts).",
     )] = False,
     count_timeout: CountTimeoutOption = None,
     count_method: CountMethodOption = "auto",
@@ -108,17 +108,12 @@ def select(
     interrupted run resumes. Exit code: 0 at least one model is safe, 1 none is, 2 bad input
     (a pool none of whose models could be verified included), 130 interrupted.
     """
-    from colonverify.select import RunStats
-
-    stats = RunStats()
     with user_errors(), quiet_numpy():
         from colonverify.properties import load_properties
         from colonverify.select import discover
 
         options = verify_options(method, timeout, seed)
         check_executor(executor, address)
-        if address is not None and executor != "ray":
-            raise UsageError("--address needs --executor ray")
         counting = count_options(count, count_method, count_timeout, timeout, seed)
         # every output is checked before the work, so a bad path fails in milliseconds, not after it
         _check_outputs(pool, prop, csv_path, report, export_safe, eval_csv)
@@ -126,12 +121,12 @@ def select(
         models, props = (models, load_properties(prop)) if prop else _default_selection(pool, models)
         props = _unique_properties(props)
         n_workers = workers if workers is not None else os.cpu_count() or 1
-        results, db = _verify_pool(
-            pool, models, props, options, store, stats, rebuild=rebuild, workers=n_workers,
+        results, db, stats = _verify_pool(
+            pool, models, props, options, store, rebuild=rebuild, workers=n_workers,
             executor=executor, address=address, counting=counting, jobs=jobs,
             progress=not (no_progress or as_json),
         )  # fmt: skip
-        names = _property_names(props)
+        names = list(dict.fromkeys(p.name for _, p in props))
         doc = _document(results, names, top, stats, db, options, counting)
         report_path = _write_outputs(
             results, props, options, doc, top, export_safe, csv_path, report, eval_csv
@@ -174,15 +169,16 @@ def _check_outputs(
 
 
 def _verify_pool(
-    pool: Path, models: list, props: list, options: Any, store: Path | None, stats: Any, *, rebuild: bool,
-    workers: int, executor: str, address: str | None, counting: Any, jobs: int, progress: bool,
-) -> tuple[list, Any]:  # fmt: skip
+    pool: Path, models: list, props: list, options: Any, store: Path | None, *, rebuild: bool, workers: int,
+    executor: str, address: str | None, counting: Any, jobs: int, progress: bool,
+) -> tuple[list, Any, Any]:  # fmt: skip
     """``select_pool`` with the results store open and a progress bar (on a terminal, with ``progress``):
-    the results and the store (closed). Ctrl-C exits 130 keeping what was stored; a pool none of whose
-    models could be verified is bad input (a store this run created and left empty is removed)."""
+    the results, the store (closed) and the run's stats. Ctrl-C exits 130 keeping what was stored; a pool
+    none of whose models could be verified is bad input (a store this run made and left empty is removed)."""
     from colonverify.executor import Display
-    from colonverify.select import select_pool
+    from colonverify.select import RunStats, select_pool
 
+    stats = RunStats()
     db, created = _open_store(store, pool)
     try:
         shown = progress and sys.stderr.isatty()
@@ -192,26 +188,23 @@ def _verify_pool(
                 address=address, stats=stats, on_start=bar.start, count=counting, jobs=jobs,
                 on_done=lambda m, v: bar.advance(1, note=plain(m.rel)),
             )  # fmt: skip
+        if results and all(m.broken for m in results):  # nothing verified: bad input, not "no safe model"
+            first = results[0].errors[0]
+            raise UsageError(
+                f"{pool}: no model of the pool could be verified ({len(results)} tried); first problem: "
+                f"{first.reason or 'unknown error'}"
+            )
     except KeyboardInterrupt:
         sys.stderr.write(f"interrupted: {db.count()} results kept; re-run to resume\n")
         raise typer.Exit(code=130) from None
     except ColonverifyError:
-        if stats.stored == 0:
+        if stats.stored == 0:  # errors are never stored: a store this run made holds nothing
             db.close()
             _remove_created(created)
         raise
     finally:
         db.close()
-    broken = [m for m in results if m.broken]
-    if broken and len(broken) == len(results):  # nothing was verified: bad input, not "no safe model"
-        if stats.stored == 0:  # errors are never stored: a store this run made holds nothing
-            _remove_created(created)
-        first = broken[0].errors[0]
-        raise UsageError(
-            f"{pool}: no model of the pool could be verified ({len(results)} tried); first problem: "
-            f"{first.reason or 'unknown error'}"
-        )
-    return results, db
+    return results, db, stats
 
 
 def _write_outputs(
@@ -282,8 +275,6 @@ def _open_store(store: Path | None, pool: Path) -> tuple[Any, list[Path]]:
 
 def _remove_created(created: list[Path]) -> None:
     """Remove a store file this run created (with its WAL/SHM files), then its folders if left empty."""
-    import contextlib
-
     if created:
         store = created[0]
         for side in (store, store.with_name(store.name + "-wal"), store.with_name(store.name + "-shm")):
@@ -295,20 +286,17 @@ def _remove_created(created: list[Path]) -> None:
 
 
 def _default_selection(pool: Path, models: list) -> tuple[list, list]:
-    """Without ``-p``: the models to select and the shipped four properties of their observation grid.
-
-    The grid is the one the sidecars record (no model is loaded: a warm re-run stays fast), else the input
-    size of the first model that loads. A pool of several grids is selected for the grid most of its
-    policies use, with one warning naming the others and the command that selects them.
-    """
+    """Without ``-p``: the models to select and the shipped four properties of their observation grid: the
+    grid the sidecars record (no model is loaded: a warm re-run stays fast), else the input size of the
+    first model that loads. A pool of several grids is selected for the grid most of its policies use, with
+    one warning naming the others and the command that selects them."""
     from colonverify.loaders import load_model
     from colonverify.properties import load_properties
 
-    grid_of = {id(m): _sidecar_grid(m.sidecar) for m in models if m.sidecar}
     by_grid: dict[int, list] = {}
     for m in models:
-        if id(m) in grid_of:
-            by_grid.setdefault(grid_of[id(m)], []).append(m)
+        if m.sidecar:
+            by_grid.setdefault(_sidecar_grid(m.sidecar), []).append(m)
     if by_grid:
         main = max(sorted(by_grid), key=lambda g: len(by_grid[g]))
         for g, ms in sorted(by_grid.items()):
@@ -319,7 +307,7 @@ def _default_selection(pool: Path, models: list) -> tuple[list, list]:
                     "here (the shipped properties are per grid): select them with "
                     f"`colonverify select {folder}`"
                 )
-        kept = [m for m in models if grid_of.get(id(m), main) == main]
+        kept = [m for m in models if not m.sidecar or _sidecar_grid(m.sidecar) == main]
         return kept, load_properties(None, main * main, model=by_grid[main][0].path)
     for m in models:
         try:
@@ -344,10 +332,6 @@ def _unique_properties(props: list) -> list:
     for path, p in props:
         first.setdefault(p.fingerprint(), (path, p))
     return list(first.values())
-
-
-def _property_names(props: list) -> list[str]:
-    return list(dict.fromkeys(p.name for _, p in props))
 
 
 def _document(
@@ -428,15 +412,10 @@ def _print_safe(console: Any, results: list, top: int | None, name_of: dict[int,
         return
     columns = [Column("rank", justify="right", key=True), Column("model", key=True), Column("group")]
     columns += [Column(METRIC_LABELS[k].replace(" ", "\n"), justify="right") for k in METRICS]
-    rows = [
-        [
-            str(i),
-            plain(name_of[id(m)]),
-            plain(m.model.group),
-            *(_fmt(v, METRIC_DIGITS.get(k, 3)) for k, v in zip(METRICS, values, strict=True)),
-        ]
-        for i, m, values in shown
-    ]
+    rows = []
+    for i, m, values in shown:
+        cells = [_fmt(v, METRIC_DIGITS.get(k, 3)) for k, v in zip(METRICS, values, strict=True)]
+        rows.append([str(i), plain(name_of[id(m)]), plain(m.model.group), *cells])
     print_table(console, title, columns, rows)
 
 
@@ -460,12 +439,9 @@ def _print_not_safe(
         columns.insert(3, Column("violation rate"))
     rows = []
     for why in unsafe:
-        row = [
-            plain(name_of[id(why.model)]),
-            plain(why.model.model.group),
-            plain(", ".join(label(r) for r in why.violated) or "-"),
-            plain(", ".join(f"{label(r)}: {r.status.value}" for r in why.undecided + why.errors) or "-"),
-        ]
+        violated = ", ".join(label(r) for r in why.violated) or "-"
+        undecided = ", ".join(f"{label(r)}: {r.status.value}" for r in why.undecided + why.errors) or "-"
+        row = [plain(text) for text in (name_of[id(why.model)], why.model.model.group, violated, undecided)]
         if run["count"]:
             rates = "\n".join(f"{label(r)}: {format_rate(r.rate, ', ')}" for r in why.rated)
             row.insert(3, plain(rates))

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -64,8 +66,7 @@ def parse_population(spec: str) -> int | str:
 
 
 def check_device(device: str, available: bool = True) -> str:
-    """``--device``, if it names one of ``train.seeds.DEVICES`` (and, with ``available``, torch can use it
-    here); else UsageError."""
+    """``--device``, if in ``train.seeds.DEVICES`` (and, with ``available``, usable here); else UsageError."""
     from colonverify.train.seeds import DEVICES
 
     if check_choice("--device", device, DEVICES) == "cuda" and available:
@@ -184,8 +185,6 @@ def train(
 
 def _check_choices(algo: str, lagrange: str, cost_limit: float) -> None:
     """``--algo`` and ``--lagrange`` name known choices; ``--cost-limit`` is positive."""
-    import math
-
     from colonverify.train.config import ALGOS, LAGRANGE_METHODS
 
     check_choice("--algo", algo, ALGOS)
@@ -200,8 +199,6 @@ def _base_config(
 ) -> Any:  # fmt: skip
     """The training config of every seed (without ``--certify``); a warning when ``--total-timesteps`` is
     rounded to whole rollouts."""
-    from dataclasses import replace
-
     from colonverify.train.config import LagrangeConfig, TrainConfig
 
     base = TrainConfig(
@@ -228,8 +225,6 @@ def _base_config(
 def _certify_config(base: Any, certify: bool, prop: list[Path] | None, repair_rounds: int | None) -> Any:
     """``base`` with ``--certify``'s config and properties (read and checked now, not after training);
     ``--property`` or ``--repair-rounds`` without ``--certify`` is a usage error."""
-    from dataclasses import replace
-
     from colonverify.properties import check_fits, load_properties
 
     if certify:
@@ -239,9 +234,7 @@ def _certify_config(base: Any, certify: bool, prop: list[Path] | None, repair_ro
             check_fits(p, n_in, 5)
         from colonverify.train.certify import CertifyConfig  # imports torch: after the checks
 
-        cc = CertifyConfig()
-        if repair_rounds is not None:
-            cc = replace(cc, repair_rounds=repair_rounds)
+        cc = CertifyConfig() if repair_rounds is None else CertifyConfig(repair_rounds=repair_rounds)
         return replace(base, certify=cc, properties=paths)
     if prop or repair_rounds is not None:
         raise UsageError("--property and --repair-rounds need --certify")
@@ -254,8 +247,7 @@ _SUMMARY_KEYS = ("algo", "colon", "success_rate", "mean_contacts", "mean_cost", 
 
 
 def _summary_row(outcome: Any) -> dict[str, Any]:
-    """One seed of ``train --json``: its sidecar's numbers and ``SeedOutcome.certification`` with
-    ``certify_time_s`` (null without ``--certify``)."""
+    """One seed of ``train --json``: sidecar numbers, ``SeedOutcome.certification`` and ``certify_time_s``."""
     row: dict[str, Any] = {"name": outcome.name, "seed": outcome.seed, "status": outcome.status}
     side = outcome.sidecar or {}
     row.update({key: side.get(key) for key in _SUMMARY_KEYS})
@@ -330,7 +322,7 @@ def eval_(
     this evaluation; --curves draws the training curves of the sidecars.
     """
     with user_errors(), quiet_numpy():
-        from colonverify.evaluation import write_csv
+        from colonverify.evaluation import evaluate_models, write_csv
         from colonverify.pool import discover
 
         colons = colon_list(colon, default=EVAL_COLONS)
@@ -344,7 +336,9 @@ def eval_(
         models = discover(pool)
         if curves is not None and not any(m.sidecar and m.sidecar.get("curve") for m in models):
             raise UsageError(f"--curves: no sidecar JSON with a learning curve in {pool}")
-        rows = _eval_with_progress(models, colons, episodes, seed, quiet=as_json)
+        with stderr_progress(quiet=as_json) as bar:
+            task = bar.add_task("evaluating", total=len(models) * len(colons))
+            rows = evaluate_models(models, colons, episodes, seed, on_done=lambda n: bar.advance(task, n))
         if csv_path is not None:
             write_csv(rows, csv_path)
         if curves is not None:
@@ -368,21 +362,13 @@ def eval_(
                     typer.echo(f"wrote {display_path(path)}")
 
 
-def _eval_with_progress(models: list[Any], colons: list[str], episodes: int, seed: int, quiet: bool) -> list:
-    from colonverify.evaluation import evaluate_models
-
-    with stderr_progress(quiet=quiet) as bar:
-        task = bar.add_task("evaluating", total=len(models) * len(colons))
-        return evaluate_models(models, colons, episodes, seed, on_done=lambda n: bar.advance(task, n))
-
-
 EVAL_MODEL_ROWS = 40
 """``eval`` prints the per-model table up to this many (model, colon) rows (all of them: --json, --csv)."""
 
 _EVAL_METRICS = (("success_rate", "success", 3, 3), ("mean_contacts", "contacts", 2, 1),
                  ("normalized_distance", "normalised\ndistance", 3, 3))  # fmt: skip
-"""The metrics of ``eval``'s tables: row key, column header (``\\n`` splits it), decimals of a model's
-number and of a ``mean ± std`` over models (contacts as Table I of ``select --report``: 1 decimal)."""
+"""The metrics of ``eval``'s tables: row key, column header, decimals of a model's number and of a
+``mean ± std`` over models (contacts as Table I of ``select --report``)."""
 
 
 def _print_eval(
@@ -409,16 +395,10 @@ def _print_eval(
         return  # one model: its own numbers above, no spread over models to show
     columns = [Column("group", key=True), Column("colon", key=True), Column("models", justify="right")]
     columns += [*metric_columns, Column("share\n≥ 0.9", justify="right")]
-    cells = [
-        [
-            plain(e["group"]),
-            plain(e["colon"]),
-            str(e["models"]),
-            *_metric_cells(e, summary=True),
-            f"{e['share_90']:.2f}",
-        ]
-        for e in summarize(rows)
-    ]
+    cells = []
+    for e in summarize(rows):
+        share = f"{e['share_90']:.2f}"
+        cells.append([plain(e["group"]), plain(e["colon"]), str(e["models"]), *_metric_cells(e, True), share])
     title = (
         f"{plain(pool)}: mean ± std over the models of each group ({per}); "
         "share ≥ 0.9: of the models with success ≥ 0.9"

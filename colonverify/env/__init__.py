@@ -7,10 +7,14 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from colonverify.env.colon import ColonNavEnv
-from colonverify.env.config import CameraConfig, ColonConfig, EnvConfig, RewardConfig, TipConfig
-from colonverify.env.geometry import BUILTIN_COLONS, Colon, make_colon
-from colonverify.env.vector import ColonNavVectorEnv
+from colonverify.env.kernel_cache import drop_stale_kernels
+
+drop_stale_kernels()  # before any kernel module loads its cached machine code
+
+from colonverify.env.colon import ColonNavEnv  # noqa: E402
+from colonverify.env.config import CameraConfig, ColonConfig, EnvConfig, RewardConfig, TipConfig  # noqa: E402
+from colonverify.env.geometry import BUILTIN_COLONS, Colon, make_colon  # noqa: E402
+from colonverify.env.vector import ColonNavVectorEnv  # noqa: E402
 
 ENV_ID = "ColonNav-v0"
 

@@ -1,9 +1,7 @@
 """Baseline policies and the evaluation helper shared by the CLI, training and selection.
 
 A policy is any callable ``obs (N, C) float32 -> actions (N,) int`` (C = 16 cells at the default 4x4 grid,
-64 at 8x8). ``lumen_following`` is the classical approach (steer towards the darkest cell, i.e. the far
-lumen) on any grid; ``RandomPolicy`` picks uniformly; ``NetworkPolicy`` takes the argmax of a ``Network``'s
-five outputs, and its input size fixes the grid it is evaluated on (``env_config_for``).
+64 at 8x8); a ``NetworkPolicy``'s input size fixes the grid it is evaluated on (``env_config_for``).
 """
 
 from __future__ import annotations
@@ -59,15 +57,12 @@ class RandomPolicy:
         self.rng = np.random.default_rng(seed)
 
     def __call__(self, obs: npt.NDArray[np.float32]) -> npt.NDArray[np.int64]:
-        """One random action per observation row."""
         return np.asarray(self.rng.integers(0, N_ACTIONS, size=np.atleast_2d(obs).shape[0]), dtype=np.int64)
 
 
 class NetworkPolicy:
-    """Greedy policy of a network: the action with the largest of the five outputs.
-
-    The network's input size is the observation grid it reads: 16 inputs a 4x4 grid, 64 an 8x8.
-    """
+    """Greedy policy of a network: the action with the largest of the five outputs; its input size is the
+    observation grid it reads (16 inputs a 4x4 grid, 64 an 8x8)."""
 
     def __init__(self, network: Network) -> None:
         grid = grid_side(network.input_dim)
@@ -81,7 +76,6 @@ class NetworkPolicy:
         """Side of the observation grid the network reads."""
 
     def __call__(self, obs: npt.NDArray[np.float32]) -> npt.NDArray[np.int64]:
-        """argmax of the network outputs, row by row."""
         return np.argmax(self.network.forward(np.atleast_2d(obs)), axis=1).astype(np.int64)
 
 
@@ -151,15 +145,10 @@ _SUMMARY = {
 
 
 def evaluate_policy(
-    policy: Policy,
-    colon: str | Colon = "colon3",
-    episodes: int = 10,
-    seed: int = 0,
-    config: EnvConfig | None = None,
-    max_batch: int = 256,
-    on_episode: Callable[[int], None] | None = None,
+    policy: Policy, colon: str | Colon = "colon3", episodes: int = 10, seed: int = 0,
+    config: EnvConfig | None = None, max_batch: int = 256, on_episode: Callable[[int], None] | None = None,
     properties: list[Any] | None = None,
-) -> dict[str, Any]:
+) -> dict[str, Any]:  # fmt: skip
     """Run ``episodes`` episodes (all tips in parallel, up to ``max_batch`` at a time) and summarise them.
 
     Every tip runs exactly one episode, so short (successful) episodes are not over-counted. A network
@@ -177,12 +166,9 @@ def evaluate_policy(
     n = min(episodes, max_batch)
     env = ColonNavVectorEnv(n, colon=colon, seed=seed, config=env_config_for(policy, config))
     results: dict[str, list[float]] = {name: [] for name in _SUMMARY}
-    remaining = episodes
-    while remaining > 0:
-        batch = min(n, remaining)
+    for start in range(0, episodes, n):
         obs, _ = env.reset()
-        active = np.zeros(n, dtype=bool)
-        active[:batch] = True
+        active = np.arange(n) < episodes - start  # the last batch may not fill the env
         while active.any():
             actions = np.asarray(policy(obs), dtype=np.int64)
             if monitor is not None:
@@ -196,7 +182,6 @@ def evaluate_policy(
                 if on_episode is not None:
                     on_episode(1)
             active &= ~ended
-        remaining -= batch
     return {
         "colon": env.colon.name,
         "episodes": episodes,
@@ -227,8 +212,7 @@ class RuntimeMonitor:
         else:
             scores = np.eye(N_ACTIONS)[actions]
         for p in self.properties:
-            hit = np.zeros(len(obs), dtype=bool)
-            bad = np.zeros(len(obs), dtype=bool)
+            hit, bad = np.zeros((2, len(obs)), dtype=bool)
             for region in p.regions:
                 inside = np.all((obs >= region.box.lo) & (obs <= region.box.hi), axis=1)
                 hit |= inside

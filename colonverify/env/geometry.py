@@ -4,8 +4,7 @@ The centreline is a turtle path of straight runs and circular arcs, so the radiu
 flexure is a parameter (it must exceed the lumen radius, or the tube folds over itself). Piece ``k`` is a
 truncated cone from vertex ``k`` to ``k + 1`` cut by mitre planes bisecting neighbouring pieces, so the
 pieces tile the tube; the entry (s = 0) and the far end past the goal are closed caps. Built-in models
-``colon0``..``colon3`` (0.75-1.18 m) have 0, 1, 2 and 4 acute bends (> 90 deg within 120 mm);
-``random:SEED`` builds a seeded colon (0.7-1.3 m, a random mix of gentle and acute bends).
+``colon0``..``colon3`` (0.75-1.18 m) have 0, 1, 2 and 4 acute bends (> 90 deg within 120 mm).
 """
 
 from __future__ import annotations
@@ -18,8 +17,8 @@ import numpy.typing as npt
 
 from colonverify.env.config import ColonConfig
 from colonverify.errors import UsageError
+from colonverify.network import FloatArray, frozen_array
 
-FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
 BUILTIN_COLONS: tuple[str, ...] = ("colon0", "colon1", "colon2", "colon3")
@@ -48,32 +47,23 @@ _PROGRAMS: dict[str, tuple[float, list[tuple]]] = {
 _BUILTIN_PHASES = {"colon0": (0.3, 0.0), "colon1": (1.4, 0.7), "colon2": (2.2, 1.9), "colon3": (4.0, 2.6)}
 
 
-def _frozen(a: npt.ArrayLike, dtype: type = np.float64) -> np.ndarray:
-    arr: np.ndarray = np.ascontiguousarray(a, dtype=dtype)
-    arr.setflags(write=False)
-    return arr
-
-
 @dataclass(frozen=True, eq=False)
 class Colon:
-    """A colon model: ``M`` tube pieces between ``M + 1`` centreline vertices.
-
-    Attributes:
-        name: model name (``colon0``..``colon3`` or ``random:SEED``).
-        vertices: (M+1, 3) centreline vertices in mm; vertex ``k`` is at arc length ``arclength[k]``.
-        normals: (M+1, 3) unit mitre-plane normals at the vertices (pointing forward along the colon).
-        radii: (M+1,) lumen radius at the vertices in mm.
-        arclength: (M+1,) centreline distance of each vertex from the entry, in mm.
-        goal_s: centreline distance of the colon end (the goal) from the entry; the tube continues past
-            it by ``ColonConfig.extension_mm``.
-    """
+    """A colon model: ``M`` tube pieces between ``M + 1`` centreline vertices (lengths in mm)."""
 
     name: str
+    """``colon0``..``colon3`` or ``random:SEED``."""
     vertices: FloatArray
+    """(M+1, 3) centreline vertices; vertex ``k`` is at arc length ``arclength[k]``."""
     normals: FloatArray
+    """(M+1, 3) unit mitre-plane normals at the vertices (pointing forward along the colon)."""
     radii: FloatArray
+    """(M+1,) lumen radius at the vertices."""
     arclength: FloatArray
+    """(M+1,) centreline distance of each vertex from the entry."""
     goal_s: float
+    """Centreline distance of the colon end (the goal) from the entry; the tube continues past it by
+    ``ColonConfig.extension_mm``."""
     lengths: FloatArray = field(init=False, repr=False)
     """(M,) piece lengths in mm (derived)."""
     directions: FloatArray = field(init=False, repr=False)
@@ -83,16 +73,15 @@ class Colon:
 
     def __post_init__(self) -> None:
         for attr in ("vertices", "normals", "radii", "arclength"):
-            object.__setattr__(self, attr, _frozen(getattr(self, attr)))
+            object.__setattr__(self, attr, frozen_array(getattr(self, attr)))
         seg = np.diff(self.vertices, axis=0)
         lengths = np.linalg.norm(seg, axis=1)
-        object.__setattr__(self, "lengths", _frozen(lengths))
-        object.__setattr__(self, "directions", _frozen(seg / lengths[:, None]))
-        object.__setattr__(self, "slopes", _frozen((self.radii[1:] - self.radii[:-1]) / lengths))
+        object.__setattr__(self, "lengths", frozen_array(lengths))
+        object.__setattr__(self, "directions", frozen_array(seg / lengths[:, None]))
+        object.__setattr__(self, "slopes", frozen_array((self.radii[1:] - self.radii[:-1]) / lengths))
 
     @property
     def n_pieces(self) -> int:
-        """Number of tube pieces ``M``."""
         return int(self.lengths.shape[0])
 
     @property
@@ -134,16 +123,12 @@ class Colon:
         front = np.einsum("kmi,mi->km", x[:, None, :] - V[None, 1:, :], N[1:])
         back = np.einsum("kmi,mi->km", rel, N[:-1])
         a = np.einsum("kmi,mi->km", rel, U)
-        perp = rel - a[..., None] * U[None]
-        rho = np.linalg.norm(perp, axis=-1)
-        inside_slab = (back >= 0) & (front < 0)
-        ac = np.clip(a, 0.0, L[None])
-        seg_dist = np.linalg.norm(rel - ac[..., None] * U[None], axis=-1)
-        score = np.where(inside_slab, rho, np.inf)
-        piece = np.argmin(score, axis=1)
-        none = ~np.isfinite(score[np.arange(len(x)), piece])
-        piece = np.where(none, np.argmin(seg_dist, axis=1), piece)
+        rho = np.linalg.norm(rel - a[..., None] * U[None], axis=-1)
+        score = np.where((back >= 0) & (front < 0), rho, np.inf)  # inside the piece's slab
+        seg_dist = np.linalg.norm(rel - np.clip(a, 0.0, L[None])[..., None] * U[None], axis=-1)
         idx = np.arange(len(x))
+        piece = np.argmin(score, axis=1)
+        piece = np.where(np.isfinite(score[idx, piece]), piece, np.argmin(seg_dist, axis=1))
         a_k = np.clip(a[idx, piece], 0.0, L[piece])
         s = self.arclength[piece] + a_k
         radius = self.radii[piece] + (self.radii[piece + 1] - self.radii[piece]) * a_k / L[piece]
@@ -174,9 +159,7 @@ class Colon:
 
 def _turtle(program: list[tuple], step_mm: float = 0.5) -> tuple[FloatArray, FloatArray]:
     """Dense points and unit tangents of a turtle path starting at the origin heading +x."""
-    t = np.array([1.0, 0.0, 0.0])
-    n1 = np.array([0.0, 1.0, 0.0])
-    n2 = np.array([0.0, 0.0, 1.0])
+    t, n1, n2 = np.eye(3)
     p = np.zeros(3)
     pts, tans = [p.copy()], [t.copy()]
     for op in program:
@@ -203,12 +186,9 @@ def _turtle(program: list[tuple], step_mm: float = 0.5) -> tuple[FloatArray, Flo
 
 
 def build_colon(
-    name: str,
-    program: list[tuple],
-    length_mm: float,
-    config: ColonConfig,
+    name: str, program: list[tuple], length_mm: float, config: ColonConfig,
     phases: tuple[float, float] = (0.0, 0.0),
-) -> Colon:
+) -> Colon:  # fmt: skip
     """Build a colon from a turtle program (after the lead-in), cut at ``length_mm`` and extended past it.
 
     ``program`` holds ``("line", mm)`` and ``("arc", angle_deg, radius_mm, roll_deg)`` ops; ``phases`` (rad)

@@ -14,9 +14,8 @@ from colonverify.env.colon import ColonNavEnv
 from colonverify.env.config import EnvConfig
 from colonverify.env.geometry import Colon
 from colonverify.figures import ACTION_ARROWS, LABEL_BOX, OUTLINE_COLOUR, text_colour_on
+from colonverify.network import FloatArray
 from colonverify.observation import ACTION_NAMES
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass
@@ -24,17 +23,15 @@ class EpisodeRecord:
     """One recorded episode (lengths in mm)."""
 
     colon: Colon
-    """The colon it ran in."""
     positions: FloatArray
     """(T+1, 3) tip positions, the start included."""
     contact: npt.NDArray[np.bool_]
     """(T+1,) whether the step that led to each position touched the wall."""
     success: bool
-    """Whether the tip reached the end."""
+    """Whether the tip reached the end (``terminated``)."""
     steps: int
     """Episode length T."""
     contacts: int
-    """Contact steps."""
     path_ratio: float
     """The path ratio: path length travelled / centreline length."""
     normalized_distance: float
@@ -50,13 +47,9 @@ class EpisodeRecord:
 
 
 def record_episode(
-    policy: Policy,
-    colon: Colon,
-    seed: int = 0,
-    n_frames: int = 4,
-    config: EnvConfig | None = None,
+    policy: Policy, colon: Colon, seed: int = 0, n_frames: int = 4, config: EnvConfig | None = None,
     properties: list | None = None,
-) -> EpisodeRecord:
+) -> EpisodeRecord:  # fmt: skip
     """Run one episode of ``policy`` and keep the trajectory plus ``n_frames`` high-resolution frames.
 
     With ``properties``, also which steps were decided in a precondition and which violated it.
@@ -64,7 +57,6 @@ def record_episode(
     monitor = RuntimeMonitor(properties) if properties else None
     hits, violations = [False], [False]
     env = ColonNavEnv(colon, config=env_config_for(policy, config))
-    n_grid = env.config.grid
     obs, info = env.reset(seed=seed)
     sim = env.sim
 
@@ -91,9 +83,8 @@ def record_episode(
     frames = []
     for k in picks:
         pos, head, up, piece, grid = states[k]
-        frames.append(
-            (int(k), sim.camera.image(pos, head, up, piece), grid.reshape(n_grid, n_grid).astype(float))
-        )
+        image = sim.camera.image(pos, head, up, piece)
+        frames.append((int(k), image, grid.reshape(env.config.grid, -1).astype(float)))
     return EpisodeRecord(
         colon=env.colon,
         positions=np.array([s[0] for s in states]),
@@ -149,18 +140,12 @@ def _draw_action(ax: Any, action: str, shape: tuple[int, ...], label: bool = Tru
         ax.text(0.03, 0.04, text, transform=ax.transAxes, fontsize=8, color="white", bbox=LABEL_BOX)
 
 
-FRAME_EDGE = {"color": "#333333", "linewidth": 0.8}
-"""The thin border drawn around every frame: a saturated (white) frame still stands out from the page."""
-
-
 def _frame_border(ax: Any) -> None:
-    """No ticks, and a thin dark border around the axes (instead of ``axis("off")``, which drops it)."""
-    ax.set_xticks([])
-    ax.set_yticks([])
+    """No ticks, and a thin dark border (not ``axis("off")``, which drops it): a saturated (white) frame
+    still stands out from the page."""
+    ax.set(xticks=[], yticks=[])
     for spine in ax.spines.values():
-        spine.set_visible(True)
-        spine.set_edgecolor(FRAME_EDGE["color"])
-        spine.set_linewidth(FRAME_EDGE["linewidth"])
+        spine.set(visible=True, edgecolor="#333333", linewidth=0.8)
 
 
 def plot_run(record: EpisodeRecord, out: str | Path, title: str = "") -> Path:
@@ -177,7 +162,7 @@ def plot_run(record: EpisodeRecord, out: str | Path, title: str = "") -> Path:
 
 def draw_run(record: EpisodeRecord, title: str = "") -> Any:
     """The figure of ``plot_run`` (the caller closes it). The legend sits under the axes, outside them, so
-    it never hides a part of the path; every frame has a thin border (``FRAME_EDGE``)."""
+    it never hides a part of the path; every frame has a thin border (``_frame_border``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -188,7 +173,6 @@ def draw_run(record: EpisodeRecord, title: str = "") -> Any:
     n = len(record.frames)
     fig = plt.figure(figsize=(4.2 * 2 + 2.4 * n, 9.0), layout="constrained")
     grid = fig.add_gridspec(2, 2 + n, width_ratios=[1.75, 1.75] + [1.0] * n)
-    legend: tuple[list, list] = ([], [])
     colon = record.colon
     goal = colon.point_at(colon.goal_s)
     for row, (axes, label) in enumerate((((0, 1), ("x (mm)", "y (mm)")), ((0, 2), ("x (mm)", "z (mm)")))):
@@ -216,12 +200,10 @@ def draw_run(record: EpisodeRecord, title: str = "") -> Any:
         )
         for k, _, _ in record.frames:  # which frame was taken where: dark text with a light outline
             ax.annotate(str(k), p[k], fontsize=8, color="black", path_effects=light_outline)
-        ax.set_aspect("equal")
-        ax.set_xlabel(label[0])
-        ax.set_ylabel(label[1])
+        ax.set(aspect="equal", xlabel=label[0], ylabel=label[1])
         ax.set_title("top view" if row == 0 else "side view", fontsize=9)
         if row == 0:
-            legend = ax.get_legend_handles_labels()
+            handles, labels = ax.get_legend_handles_labels()
     for j, (k, image, cells) in enumerate(record.frames):
         ax = fig.add_subplot(grid[0, 2 + j])
         ax.imshow(image, cmap="gray", vmin=0.0, vmax=1.0)
@@ -244,6 +226,5 @@ def draw_run(record: EpisodeRecord, title: str = "") -> Any:
         f"normalised distance {record.normalized_distance:.2f}, path ratio {record.path_ratio:.2f}",
         fontsize=11,
     )
-    handles, labels = legend
     fig.legend(handles, labels, loc="outside lower center", ncols=min(4, max(1, len(labels))), fontsize=8)
     return fig

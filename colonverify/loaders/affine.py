@@ -53,8 +53,7 @@ class Sym:
 
     @property
     def size(self) -> int:
-        """Number of elements."""
-        return int(np.prod(self.shape)) if self.shape else 1
+        return int(self.stack[0].size)
 
 
 def _is_exact_scale(c: np.ndarray) -> bool:
@@ -75,18 +74,12 @@ class AffineTracer:
         self._peak = (0.0, 0.0)  # this layer's (offset, coefficient) magnitudes over the dtype's maximum
 
     # ---- helpers --------------------------------------------------------------------------------
-    def _u(self, dtype: np.dtype) -> float:
-        return UNIT_ROUNDOFF[np.dtype(dtype).name]
-
     def _check(self, *xs: Sym) -> None:
         for x in xs:
             if x.layer != self.layer:
                 raise TranslationError("uses a tensor from before a ReLU that was not carried (internal)")
             if x.dtype not in FLOAT_DTYPES:
                 raise TranslationError(f"arithmetic in {x.dtype} is not supported (float32/float64 only)")
-
-    def _eta(self, dtype: np.dtype) -> float:
-        return SUBNORMAL[np.dtype(dtype).name]
 
     def _new(
         self, stack: np.ndarray, abs_: np.ndarray, g: float, dtype: np.dtype, tiny: np.ndarray | None = None
@@ -104,8 +97,7 @@ class AffineTracer:
     def constant(self, c: np.ndarray, like: Sym) -> Sym:
         """A constant as a Sym of the current layer (zero coefficients), for concatenations."""
         c = np.asarray(c, dtype=np.float64)
-        d = like.stack.shape[0] - 1
-        stack = np.zeros((1 + d, *c.shape))
+        stack = np.zeros((like.stack.shape[0], *c.shape))
         stack[0] = c
         return Sym(stack, np.abs(stack), 0.0, like.dtype, self.layer)
 
@@ -122,16 +114,14 @@ class AffineTracer:
         return self._identity(tuple(int(s) for s in shape), dtype)
 
     def _identity(self, shape: tuple[int, ...], dtype: np.dtype) -> Sym:
-        n = int(np.prod(shape)) if shape else 1
+        n = int(np.prod(shape))
         stack = np.zeros((1 + n, *shape))
         stack[1:] = np.eye(n).reshape(n, *shape)
         return self._new(stack, np.abs(stack), 0.0, dtype)
 
     def _close(self, rows: list[Sym]) -> None:
-        stacks = [r.stack.reshape(r.stack.shape[0], -1) for r in rows]
-        abses = [r.abs.reshape(r.abs.shape[0], -1) for r in rows]
-        S = np.concatenate(stacks, axis=1)
-        A = np.concatenate(abses, axis=1)
+        S = np.concatenate([r.stack.reshape(r.stack.shape[0], -1) for r in rows], axis=1)
+        A = np.concatenate([r.abs.reshape(r.abs.shape[0], -1) for r in rows], axis=1)
         tiny = np.concatenate([np.asarray(r.tiny, dtype=np.float64).reshape(-1) for r in rows])
         if not np.all(np.isfinite(S)):
             raise TranslationError("the model has non-finite (NaN or infinite) weights or offsets")
@@ -148,8 +138,7 @@ class AffineTracer:
             rows += [c, self.neg(c)]
         self._close(rows)
         self.layer += 1
-        width = sum(r.size for r in rows)
-        h = self._identity((width,), x.dtype)
+        h = self._identity((sum(r.size for r in rows),), x.dtype)
         out_stack = h.stack[:, : x.size].reshape(h.stack.shape[0], *x.shape)
         out = self._new(out_stack, np.abs(out_stack), 0.0, x.dtype)
         carried, start = [], x.size
@@ -168,8 +157,8 @@ class AffineTracer:
         self._check(out)
         self._close([out])
         dtype = self.input_dtype or np.dtype(np.float32)
-        u_in = 0.0 if dtype == np.float64 else self._u(dtype)
-        tiny_in = 0.0 if dtype == np.float64 else self._eta(dtype)
+        u_in = 0.0 if dtype == np.float64 else UNIT_ROUNDOFF[dtype.name]
+        tiny_in = 0.0 if dtype == np.float64 else SUBNORMAL[dtype.name]
         return Network(tuple(self.layers)), RoundingModel(dtype.name, u_in, tuple(self.rounding), tiny_in)
 
     # ---- linear operations ----------------------------------------------------------------------
@@ -187,13 +176,13 @@ class AffineTracer:
             ax, ay = np.broadcast_to(x.abs, (d, *shape)), np.broadcast_to(y.abs, (d, *shape))
             dtype = np.promote_types(x.dtype, y.dtype)
             tiny = x.tiny + y.tiny  # a sum in the subnormal range is exact
-            return self._new(sx + sy, ax + ay, max(x.gamma, y.gamma) + self._u(dtype), dtype, tiny)
+            return self._new(sx + sy, ax + ay, max(x.gamma, y.gamma) + UNIT_ROUNDOFF[dtype.name], dtype, tiny)
         c, stack, abs_ = self._with_constant(x, y)
         stack, abs_ = np.array(stack), np.array(abs_)
         stack[0] = stack[0] + c
         abs_[0] = abs_[0] + np.abs(c)
         exact = not np.any(c)
-        g = x.gamma + (0.0 if exact else _CONST_OP * self._u(x.dtype))
+        g = x.gamma + (0.0 if exact else _CONST_OP * UNIT_ROUNDOFF[x.dtype.name])
         return self._new(stack, abs_, g, x.dtype, np.broadcast_to(x.tiny, stack.shape[1:]))
 
     def _with_constant(self, x: Sym, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -211,9 +200,9 @@ class AffineTracer:
         """``x * c`` for a constant ``c`` (broadcasting); ``extra_u``: relative error of ``c`` itself."""
         c, stack, abs_ = self._with_constant(x, c)
         stack, abs_ = stack * c, abs_ * np.abs(c)
-        g = x.gamma + extra_u + (0.0 if _is_exact_scale(c) else _CONST_OP * self._u(x.dtype))
+        g = x.gamma + extra_u + (0.0 if _is_exact_scale(c) else _CONST_OP * UNIT_ROUNDOFF[x.dtype.name])
         # even a power of two loses digits when the product is subnormal (x * 2**-140 * 2**140 != x)
-        tiny = x.tiny * np.abs(c) + np.where(c != 0, _CONST_OP * self._eta(x.dtype), 0.0)
+        tiny = x.tiny * np.abs(c) + np.where(c != 0, _CONST_OP * SUBNORMAL[x.dtype.name], 0.0)
         return self._new(stack, abs_, g, x.dtype, tiny)
 
     def div(self, x: Sym, c: np.ndarray) -> Sym:
@@ -223,8 +212,8 @@ class AffineTracer:
             raise TranslationError("division by zero")
         c, stack, abs_ = self._with_constant(x, c)
         stack, abs_ = stack / c, abs_ * np.abs(1.0 / c)
-        g = x.gamma + (0.0 if _is_exact_scale(c) else _CONST_OP * self._u(x.dtype))
-        tiny = x.tiny * np.abs(1.0 / c) + _CONST_OP * self._eta(x.dtype)
+        g = x.gamma + (0.0 if _is_exact_scale(c) else _CONST_OP * UNIT_ROUNDOFF[x.dtype.name])
+        tiny = x.tiny * np.abs(1.0 / c) + _CONST_OP * SUBNORMAL[x.dtype.name]
         return self._new(stack, abs_, g, x.dtype, tiny)
 
     def matmul(self, x: Sym, w: np.ndarray) -> Sym:
@@ -238,16 +227,14 @@ class AffineTracer:
             raise TranslationError(f"MatMul shapes {x.shape} and {w.shape} do not match")
         if w.ndim > 2 and w.ndim > len(x.shape):
             x = self.reshape(x, (1,) * (w.ndim - len(x.shape)) + x.shape)
-        if len(x.shape) == 1 and w.ndim >= 2:
-            stack = np.matmul(x.stack[:, None, :], w)[..., 0, :] if w.ndim == 2 else None
-            if stack is None:
-                raise TranslationError("MatMul of a vector with a batched matrix is not supported")
+        if len(x.shape) == 1 and w.ndim == 2:  # a batched w has made x batched above
+            stack = np.matmul(x.stack[:, None, :], w)[..., 0, :]
             abs_ = np.matmul(x.abs[:, None, :], np.abs(w))[..., 0, :]
         else:
             stack = np.matmul(x.stack, w)
             abs_ = np.matmul(x.abs, np.abs(w))
-        tiny = np.matmul(x.tiny, np.abs(w)) + 2 * k * self._eta(x.dtype)  # each product may underflow
-        return self._new(stack, abs_, x.gamma + gamma(k, self._u(x.dtype)), x.dtype, tiny)
+        tiny = np.matmul(x.tiny, np.abs(w)) + 2 * k * SUBNORMAL[x.dtype.name]  # each product may underflow
+        return self._new(stack, abs_, x.gamma + gamma(k, UNIT_ROUNDOFF[x.dtype.name]), x.dtype, tiny)
 
     def rmatmul(self, c: np.ndarray, x: Sym) -> Sym:
         """``c @ x`` (numpy/ONNX MatMul semantics) for a constant ``c``."""
@@ -276,8 +263,8 @@ class AffineTracer:
             else:
                 stack, abs_ = np.matmul(c, x.stack), np.matmul(np.abs(c), x.abs)
                 tiny = np.matmul(np.abs(c), x.tiny)
-        tiny = tiny + 2 * k * self._eta(x.dtype)  # each product may underflow
-        return self._new(stack, abs_, x.gamma + gamma(k, self._u(x.dtype)), x.dtype, tiny)
+        tiny = tiny + 2 * k * SUBNORMAL[x.dtype.name]  # each product may underflow
+        return self._new(stack, abs_, x.gamma + gamma(k, UNIT_ROUNDOFF[x.dtype.name]), x.dtype, tiny)
 
     def cast(self, x: Sym, dtype: np.dtype) -> Sym:
         """Conversion to float32/float64 (narrowing rounds once); any other type is refused."""
@@ -286,8 +273,8 @@ class AffineTracer:
         if dtype not in FLOAT_DTYPES:
             raise TranslationError(f"cast of an input-dependent tensor to {dtype} is not supported")
         narrow = dtype.itemsize < x.dtype.itemsize
-        g = x.gamma + (self._u(dtype) if narrow else 0.0)
-        return self._new(x.stack, x.abs, g, dtype, x.tiny + (self._eta(dtype) if narrow else 0.0))
+        g = x.gamma + (UNIT_ROUNDOFF[dtype.name] if narrow else 0.0)
+        return self._new(x.stack, x.abs, g, dtype, x.tiny + (SUBNORMAL[dtype.name] if narrow else 0.0))
 
     # ---- exact rearrangements -------------------------------------------------------------------
     def reshape(self, x: Sym, shape: Sequence[int]) -> Sym:
@@ -321,10 +308,8 @@ class AffineTracer:
         if np.any(idx < -n) or np.any(idx >= n):
             raise TranslationError(f"gather index out of range for an axis of size {n}")
         idx = np.where(idx < 0, idx + n, idx)
-        return self._new(
-            np.take(x.stack, idx, axis=axis + 1), np.take(x.abs, idx, axis=axis + 1), x.gamma, x.dtype,
-            np.take(x.tiny, idx, axis=axis),
-        )  # fmt: skip
+        stack, abs_ = np.take(x.stack, idx, axis=axis + 1), np.take(x.abs, idx, axis=axis + 1)
+        return self._new(stack, abs_, x.gamma, x.dtype, np.take(x.tiny, idx, axis=axis))
 
     def slice(self, x: Sym, axis: int, start: int | None, stop: int | None, step: int) -> Sym:
         """Python slicing ``[start:stop:step]`` along ``axis`` (clamped like ONNX Slice)."""
@@ -362,13 +347,9 @@ class AffineTracer:
         except ValueError:
             raise TranslationError(f"cannot broadcast {x.shape} to {tuple(shape)}") from None
         d = x.stack.shape[0]
-        return self._new(
-            np.array(np.broadcast_to(x.stack, (d, *out))),
-            np.array(np.broadcast_to(x.abs, (d, *out))),
-            x.gamma,
-            x.dtype,
-            np.broadcast_to(x.tiny, out),
-        )
+        stack = np.array(np.broadcast_to(x.stack, (d, *out)))
+        abs_ = np.array(np.broadcast_to(x.abs, (d, *out)))
+        return self._new(stack, abs_, x.gamma, x.dtype, np.broadcast_to(x.tiny, out))
 
     def _axis(self, x: Sym, axis: int) -> int:
         rank = len(x.shape)

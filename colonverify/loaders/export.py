@@ -120,15 +120,13 @@ def _module_of(path: Path, data: bytes, activation: str | None) -> Any:
                 "is a state_dict, which does not state the activation between its layers: give the one the "
                 "network uses, --activation relu",
             )
-        return state_dict_module(path, sd, activation)
+        return state_dict_module(path, sd)
     raise ModelLoadError(path, f"contains a {type(obj).__name__}, expected an nn.Module or a state_dict")
 
 
-def state_dict_module(path: Path, sd: dict[str, Any], activation: str) -> Any:
-    """Linear layers in the dict's key order, ``activation`` between consecutive ones (a Sequential)."""
+def state_dict_module(path: Path, sd: dict[str, Any]) -> Any:
+    """Linear layers in the dict's key order, ReLU (the one ``ACTIVATIONS``) between consecutive ones."""
     torch = _torch()
-    if activation != "relu":
-        raise ActivationError(f"activation must be one of {', '.join(ACTIVATIONS)}, got {activation!r}")
     groups: dict[str, dict[str, Any]] = {}
     for key, value in sd.items():
         if not isinstance(value, torch.Tensor):
@@ -259,15 +257,13 @@ def _deployed(path: Path, module: Any, x: np.ndarray, tdtype: Any) -> np.ndarray
     torch = _torch()
     from torch.overrides import TorchFunctionMode
 
-    class Calls(TorchFunctionMode):
-        def __init__(self) -> None:
-            super().__init__()
-            self.random: list[str] = []
+    random_ops: list[str] = []
 
+    class Calls(TorchFunctionMode):
         def __torch_function__(self, func, types, args=(), kwargs=None):  # noqa: ANN001, ANN204
             name = getattr(func, "__name__", "")
             if _random_op(name):
-                self.random.append(name)
+                random_ops.append(name)
             return func(*args, **(kwargs or {}))
 
     torch_dir = str(Path(torch.__file__).parent)
@@ -284,20 +280,19 @@ def _deployed(path: Path, module: Any, x: np.ndarray, tdtype: Any) -> np.ndarray
         elif event == "c_call" and id(arg) in builtins and outside_torch(frame):
             asked.append(builtins[id(arg)])
 
-    calls = Calls()
     previous = sys.getprofile()
     with torch.random.fork_rng():
         torch.manual_seed(0)
         sys.setprofile(profile)
         try:
-            with calls:
+            with Calls():
                 y = _run(path, module, x, tdtype)
         finally:
             sys.setprofile(previous)
-    if calls.random:
+    if random_ops:
         raise UnsupportedLayerError(
             path,
-            f"forward() calls the random operator {calls.random[0]} (a new draw on every call): it cannot be "
+            f"forward() calls the random operator {random_ops[0]} (a new draw on every call): it cannot be "
             "verified",
         )
     if asked:
@@ -357,8 +352,7 @@ def _agree(path: Path, module: Any, onnx_bytes: bytes, x: np.ndarray, ref: np.nd
         session = ort_session(onnx_bytes)
         name = session.get_inputs()[0].name
         got = [(session.run(None, {name: x.astype(np_dtype)})[0], ref, "a batch")]
-        rows = list(range(SINGLE_ROWS // 2)) + list(range(POINTS, POINTS + SINGLE_ROWS // 2))
-        for i in rows:
+        for i in [*range(SINGLE_ROWS // 2), *range(POINTS, POINTS + SINGLE_ROWS // 2)]:
             one = _run(path, module, x[i : i + 1], tdtype)
             got.append((session.run(None, {name: x[i : i + 1].astype(np_dtype)})[0], one, "one row"))
     except ModelLoadError:

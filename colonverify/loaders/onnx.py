@@ -9,6 +9,7 @@ input is refused, never folded. More in docs/formats.md.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -17,25 +18,17 @@ from typing import Any
 
 import numpy as np
 
+from colonverify.atomic import write_atomic
 from colonverify.errors import ModelLoadError, UnsupportedLayerError
-from colonverify.loaders.affine import AffineTracer, Sym, TranslationError
+from colonverify.loaders.affine import FLOAT_DTYPES, AffineTracer, Sym, TranslationError
 from colonverify.loaders.model import Translation, first_line
 from colonverify.loaders.onnx_proto import attribute_value, np_dtype, parse_model, to_array
 from colonverify.network import Network
-
-VARIABLE_OPS = {
-    "Gemm", "MatMul", "Add", "Sub", "Mul", "Div", "Neg", "Sum",
-    "Relu", "LeakyRelu", "Clip", "Max",  # Clip(min=0), LeakyRelu(alpha=0) and Max(x, 0) are ReLUs
-    "Flatten", "Reshape", "Identity", "Dropout", "Transpose", "Squeeze", "Unsqueeze", "Expand",
-    "Gather", "Concat", "Slice", "Cast", "Shape", "Size", "BatchNormalization",
-}  # fmt: skip
-"""Operators translated on input-dependent tensors; constant-only nodes of any operator are folded."""
+from colonverify.rounding import UNIT_ROUNDOFF
 
 MAX_OPSET = 28
-"""The newest default-domain opset this loader knows: every change of a ``VARIABLE_OPS`` operator up to
-it is read (onnx 1.24's schemas; onnxruntime 1.32 runs up to 28). A newer opset may redefine one."""
-
-_DEFAULT_DOMAINS = ("", "ai.onnx")
+"""The newest default-domain opset this loader knows (every change of a ``VARIABLE_OPS`` operator up to it
+is read, from onnx 1.24's schemas); a newer opset may redefine one."""
 
 _RUNTIME_DOMAINS = frozenset({
     "", "ai.onnx.ml", "ai.onnx.preview.training", "ai.onnx.training", "com.microsoft",
@@ -79,8 +72,7 @@ def _elem_dtype(value_info: Any) -> np.dtype | None:
 
 
 def _constant_value(node: Any) -> np.ndarray | None:
-    """A ``Constant`` node's value for its common attributes (the reference evaluator's result for
-    them); ``None`` for the rest (strings, sparse tensors), which go to the reference evaluator."""
+    """A ``Constant`` node's value for its common attributes; ``None`` for others (strings, sparse...)."""
     if len(node.attribute) != 1:
         return None
     a = node.attribute[0]
@@ -123,10 +115,7 @@ def _outer_names(graph: Any) -> set[str]:
 
 def _implicit_inputs(node: Any) -> set[str]:
     """The outer-scope names a node's subgraphs read: inputs of the node that ``node.input`` omits."""
-    names: set[str] = set()
-    for graph in _subgraphs(node):
-        names |= _outer_names(graph)
-    return names
+    return set().union(*(_outer_names(graph) for graph in _subgraphs(node)))
 
 
 def _all_nodes(graph: Any) -> list[Any]:
@@ -166,17 +155,14 @@ def ort_session(model: bytes) -> Any:
 class _Step:
     """One node on an input-dependent tensor, as a rule of ``_RULES`` reads it."""
 
-    index: int
-    """The node's place in the graph."""
+    index: int  # the node's place in the graph
     node: Any
     ins: list[Any]
     """Its inputs' values (constants or Syms; ``None`` for an absent optional input)."""
-    a: dict[str, Any]
-    """Its attributes."""
+    a: dict[str, Any]  # its attributes
 
     @property
     def x(self) -> Any:
-        """The first input."""
         return self.ins[0]
 
 
@@ -268,7 +254,7 @@ class _Converter:
 
     def _check_domains(self) -> None:
         """List every node outside the default domain (contrib and custom operators are not translated)."""
-        bad = [n for n in self.graph.node if n.domain not in _DEFAULT_DOMAINS]
+        bad = [n for n in self.graph.node if _domain(n.domain) != ""]
         if bad:
             listed = ", ".join(f"{n.name or n.op_type!r} ({n.domain}.{n.op_type})" for n in bad)
             raise UnsupportedLayerError(
@@ -291,9 +277,7 @@ class _Converter:
         self.feed = (inp.name, shape, dtype)
         self._check_supported()
         out_name = self.graph.output[0].name
-        for i, node in enumerate(self.graph.node):
-            for n in self._reads(i, node):
-                self.last_use[n] = i
+        self.last_use = {n: i for i, node in enumerate(self.graph.node) for n in self._reads(i, node)}
         self.last_use[out_name] = len(self.graph.node)
         self.values[inp.name] = self.tracer.input(shape, dtype)  # a float dtype: _graph_input checked it
         for i, node in enumerate(self.graph.node):
@@ -307,7 +291,6 @@ class _Converter:
 
     def _read_initializers(self) -> set[str]:
         """Every initializer's value into ``values`` (stored in the file itself); their names."""
-        init_names = set()
         for init in self.graph.initializer:
             if init.data_location == 1:  # TensorProto.EXTERNAL: the weights live in another file
                 raise ModelLoadError(
@@ -319,8 +302,7 @@ class _Converter:
                 self.values[init.name] = to_array(init)
             except Exception as exc:
                 raise ModelLoadError(self.path, f"initializer {init.name!r} cannot be read ({exc})") from None
-            init_names.add(init.name)
-        return init_names
+        return {init.name for init in self.graph.initializer}
 
     def _graph_input(self, init_names: set[str]) -> tuple[Any, list[int | None], tuple[int, ...], np.dtype]:
         """The one real graph input (and the one output checked to exist): the input, its declared
@@ -337,7 +319,7 @@ class _Converter:
         if sum(d is None for d in dims) > 1:
             raise ModelLoadError(self.path, f"input {inp.name!r} has more than one symbolic dimension")
         dtype = _elem_dtype(inp)
-        if dtype is None or dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
+        if dtype is None or dtype not in FLOAT_DTYPES:  # (None == np.float64 in numpy)
             raise ModelLoadError(
                 self.path,
                 f"input {inp.name!r} has type {dtype or 'unknown'}: only float32 and float64 models are "
@@ -356,13 +338,9 @@ class _Converter:
             outs = self._eval(i, node)
         except TranslationError as exc:
             raise self.fail(node, str(exc)) from None
-        except ModelLoadError:
-            raise
         except (ValueError, IndexError, TypeError, KeyError, ArithmeticError) as exc:
             raise self.fail(node, f"cannot be evaluated ({type(exc).__name__}: {exc})") from None
-        for name, val in zip(node.output, outs):
-            if name:
-                self.values[name] = val
+        self.values.update((name, val) for name, val in zip(node.output, outs) if name)
 
     def _graph_output(self, out_name: str) -> Sym:
         """The graph output's value, checked: computed, input-dependent, of its declared shape and type."""
@@ -378,7 +356,7 @@ class _Converter:
                 self.path, f"graph output is declared with shape ({shown}) but computes shape {out.shape}"
             )
         out_dtype = _elem_dtype(self.graph.output[0])
-        if out_dtype is not None and out_dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
+        if out_dtype is not None and out_dtype not in FLOAT_DTYPES:
             raise ModelLoadError(
                 self.path, f"graph output has type {out_dtype}; only float outputs are verified"
             )
@@ -452,18 +430,22 @@ class _Converter:
 
     def _const(self, node: Any, k: int) -> np.ndarray | None:
         """Input ``k`` of ``node`` as a constant (``None`` when absent); a Sym there is refused."""
-        if k >= len(node.input) or not node.input[k]:
+        name = node.input[k] if k < len(node.input) else ""
+        if not name:
             return None
-        v = self.values[node.input[k]]
+        v = self.values[name]
         if isinstance(v, Sym):
-            raise TranslationError(
-                f"input {k} ({node.input[k]!r}) must be a constant, but it depends on the input"
-            )
+            raise TranslationError(f"input {k} ({name!r}) must be a constant, but it depends on the input")
         return v
 
     def _ints(self, node: Any, k: int) -> list[int] | None:
         c = self._const(node, k)
         return None if c is None else [int(t) for t in np.asarray(c).reshape(-1)]
+
+    def _float_const(self, c: np.ndarray) -> None:
+        dtype = np.asarray(c).dtype
+        if dtype.kind != "f":
+            raise TranslationError(f"mixes the input with a {dtype} constant (ONNX needs one type)")
 
     # ---- one node -------------------------------------------------------------------------------
     def _eval(self, index: int, node: Any) -> Sequence[np.ndarray | Sym | None]:
@@ -489,9 +471,30 @@ class _Converter:
 
     # ---- the rules of _RULES: one operator on an input-dependent tensor each --------------------
     def _op_relu(self, s: _Step) -> list:
-        """``Relu`` and the spellings of ``max(x, 0)``; the live tensors of the layer are carried along."""
-        t = self.tracer
-        self._relu_spelling(s)
+        """``Relu`` and the spellings of ``max(x, 0)`` (anything else is refused); the live tensors of the
+        layer are carried along."""
+        op, ins, a, t = s.node.op_type, s.ins, s.a, self.tracer
+        if op == "LeakyRelu" and float(a.get("alpha", 0.01)) != 0.0:
+            raise TranslationError("LeakyRelu with alpha != 0 is not a ReLU (not supported)")
+        if op == "Clip":
+            if self.opset < 11:
+                lo, hi = a.get("min", -np.inf), a.get("max", np.inf)
+            else:
+                c_lo, c_hi = self._const(s.node, 1), self._const(s.node, 2)
+                lo = -np.inf if c_lo is None else float(c_lo)
+                hi = np.inf if c_hi is None else float(c_hi)
+            if lo != 0.0 or hi != np.inf:
+                raise TranslationError(f"Clip to [{lo}, {hi}] is not a ReLU (only Clip(min=0) is supported)")
+            if not isinstance(ins[0], Sym):
+                raise TranslationError("Clip of a constant by an input-dependent bound is not supported")
+        if op == "Max":
+            syms = [v for v in ins if isinstance(v, Sym)]
+            consts = [v for v in ins if v is not None and not isinstance(v, Sym)]
+            if len(ins) != 2 or len(syms) != 1 or np.any(np.asarray(consts[0]) != 0):
+                raise TranslationError("only Max(x, 0) (a ReLU) is supported on input-dependent tensors")
+            c = np.asarray(consts[0])
+            if np.broadcast_shapes(c.shape, syms[0].shape) != syms[0].shape:
+                raise TranslationError("Max(x, 0) with a broadcasting zero tensor is not supported")
         sym = next(v for v in s.ins if isinstance(v, Sym))
         live = {
             n: v
@@ -508,8 +511,7 @@ class _Converter:
 
     def _op_shape(self, s: _Step) -> list:
         shape = np.array(s.x.shape, dtype=np.int64)
-        start, end = s.a.get("start", 0), s.a.get("end", None)
-        return [shape[start:end]]
+        return [shape[s.a.get("start", 0) : s.a.get("end")]]
 
     def _op_size(self, s: _Step) -> list:
         return [np.array(int(np.prod(np.array(s.x.shape, dtype=np.int64))), dtype=np.int64)]
@@ -532,39 +534,30 @@ class _Converter:
     def _op_sum(self, s: _Step) -> list:
         first = next(k for k, v in enumerate(s.ins) if isinstance(v, Sym))
         acc = s.ins[first]
-        for k, v in enumerate(s.ins):
-            if k != first:
-                acc = self.tracer.add(acc, v)
+        for v in s.ins[:first] + s.ins[first + 1 :]:
+            acc = self.tracer.add(acc, v)
         return [acc]
 
     def _op_neg(self, s: _Step) -> list:
         return [self.tracer.neg(s.x)]
 
-    def _op_mul_div(self, s: _Step) -> list:
-        self._no_legacy_broadcast(s)
-        t = self.tracer
+    def _op_product(self, s: _Step) -> list:
+        """``Mul``, ``Div`` and ``MatMul`` with one constant operand (for ``Div``, the divisor)."""
+        t, op = self.tracer, s.node.op_type
+        if op != "MatMul":
+            self._no_legacy_broadcast(s)
         p, q = s.ins
         if isinstance(p, Sym) and isinstance(q, Sym):
             raise TranslationError("product of two input-dependent tensors is not linear")
-        if s.node.op_type == "Div":
-            if not isinstance(p, Sym):
-                raise TranslationError("division by an input-dependent tensor is not linear")
-            self._float_const(q)
-            return [t.div(p, q)]
+        if op == "Div" and not isinstance(p, Sym):
+            raise TranslationError("division by an input-dependent tensor is not linear")
         sym, c = (p, q) if isinstance(p, Sym) else (q, p)
         self._float_const(c)
-        return [t.mul(sym, c)]
-
-    def _op_matmul(self, s: _Step) -> list:
-        t = self.tracer
-        p, q = s.ins
-        if isinstance(p, Sym) and isinstance(q, Sym):
-            raise TranslationError("product of two input-dependent tensors is not linear")
-        if isinstance(p, Sym):
-            self._float_const(q)
-            return [t.matmul(p, q)]
-        self._float_const(p)
-        return [t.rmatmul(p, q)]
+        if op == "Div":
+            return [t.div(sym, c)]
+        if op == "Mul":
+            return [t.mul(sym, c)]
+        return [t.matmul(p, q) if isinstance(p, Sym) else t.rmatmul(p, q)]
 
     def _op_flatten(self, s: _Step) -> list:
         x = s.x
@@ -573,18 +566,16 @@ class _Converter:
         if not -rank <= axis <= rank:
             raise TranslationError(f"axis {axis} out of range for rank {rank}")
         axis = axis + rank if axis < 0 else axis
-        rows = int(np.prod(x.shape[:axis])) if axis > 0 else 1
-        return [self.tracer.reshape(x, (rows, int(np.prod(x.shape[axis:])) if x.shape[axis:] else 1))]
+        return [self.tracer.reshape(x, (int(np.prod(x.shape[:axis])), int(np.prod(x.shape[axis:]))))]
 
     def _op_reshape(self, s: _Step) -> list:
         x = s.x
         target = self._ints(s.node, 1) if self.opset >= 5 else list(s.a.get("shape", []))
         if target is None:
             raise TranslationError("Reshape needs a shape")
-        allowzero = s.a.get("allowzero", 0)
         if target.count(-1) > 1 or any(v < -1 for v in target):
             raise TranslationError(f"invalid Reshape target {target}")
-        if not allowzero:
+        if not s.a.get("allowzero", 0):
             if any(v == 0 and i >= len(x.shape) for i, v in enumerate(target)):
                 raise TranslationError(f"Reshape target {target} copies a dimension that does not exist")
             target = [x.shape[i] if v == 0 else v for i, v in enumerate(target)]
@@ -618,42 +609,6 @@ class _Converter:
             raise TranslationError(f"cast to an unsupported type ({s.a.get('to')})") from None
         return [self.tracer.cast(s.x, target)]
 
-    # ---- operator details -----------------------------------------------------------------------
-    def _float_const(self, c: np.ndarray) -> None:
-        if np.asarray(c).dtype.kind != "f":
-            raise TranslationError(
-                f"mixes the input with a {np.asarray(c).dtype} constant (ONNX needs one type)"
-            )
-
-    def _relu_spelling(self, s: _Step) -> None:
-        """Only the spellings of ``max(x, 0)`` are ReLUs; anything else is refused."""
-        op, ins, a = s.node.op_type, s.ins, s.a
-        if op == "Relu":
-            return
-        if op == "LeakyRelu":
-            if float(a.get("alpha", 0.01)) != 0.0:
-                raise TranslationError("LeakyRelu with alpha != 0 is not a ReLU (not supported)")
-            return
-        if op == "Clip":
-            if self.opset < 11:
-                lo, hi = a.get("min", -np.inf), a.get("max", np.inf)
-            else:
-                c_lo, c_hi = self._const(s.node, 1), self._const(s.node, 2)
-                lo = -np.inf if c_lo is None else float(c_lo)
-                hi = np.inf if c_hi is None else float(c_hi)
-            if lo != 0.0 or hi != np.inf:
-                raise TranslationError(f"Clip to [{lo}, {hi}] is not a ReLU (only Clip(min=0) is supported)")
-            if not isinstance(ins[0], Sym):
-                raise TranslationError("Clip of a constant by an input-dependent bound is not supported")
-            return
-        syms = [v for v in ins if isinstance(v, Sym)]
-        consts = [v for v in ins if v is not None and not isinstance(v, Sym)]
-        if len(ins) != 2 or len(syms) != 1 or np.any(np.asarray(consts[0]) != 0):
-            raise TranslationError("only Max(x, 0) (a ReLU) is supported on input-dependent tensors")
-        c = np.asarray(consts[0])
-        if np.broadcast_shapes(c.shape, syms[0].shape) != syms[0].shape:
-            raise TranslationError("Max(x, 0) with a broadcasting zero tensor is not supported")
-
     def _op_dropout(self, s: _Step) -> list:
         """Dropout is the identity only in inference mode; training mode (random masks) is refused."""
         node, a = s.node, s.a
@@ -672,11 +627,7 @@ class _Converter:
     def _op_gemm(self, s: _Step) -> list:
         t, node, ins, a = self.tracer, s.node, s.ins, s.a
         alpha, beta = float(a.get("alpha", 1.0)), float(a.get("beta", 1.0))
-        if (
-            isinstance(ins[1], Sym)
-            or (len(ins) > 2 and isinstance(ins[2], Sym))
-            or not isinstance(ins[0], Sym)
-        ):
+        if not isinstance(ins[0], Sym) or any(isinstance(v, Sym) for v in ins[1:3]):
             raise TranslationError("only Gemm(input, constant B, constant C) is supported")
         x = ins[0]
         if len(x.shape) != 2:
@@ -695,12 +646,9 @@ class _Converter:
         C = self._const(node, 2)
         if C is not None:
             self._float_const(C)
-            C = np.asarray(C, dtype=np.float64)
+            out = t.add(out, beta * np.asarray(C, dtype=np.float64))  # exact for beta == 1
             if beta != 1.0:
-                out = t.add(out, beta * C)
-                out.gamma += t._u(out.dtype)  # beta * C is rounded too
-            else:
-                out = t.add(out, C)
+                out.gamma += UNIT_ROUNDOFF[out.dtype.name]  # beta * C is rounded too
         return [out]
 
     def _op_squeeze(self, s: _Step) -> list:
@@ -708,46 +656,36 @@ class _Converter:
         axes = s.a.get("axes")
         if axes is None and len(s.node.input) > 1:
             axes = self._ints(s.node, 1)
-        shape = list(s.x.shape)
-        if s.node.op_type == "Squeeze":
-            if axes is None:
-                new = [d for d in shape if d != 1]
-            else:
-                rank = len(shape)
-                if any(not -rank <= ax < rank for ax in axes):
-                    raise TranslationError(f"Squeeze axes {axes} out of range for rank {rank}")
-                axes = [ax + rank if ax < 0 else ax for ax in axes]
-                if any(shape[ax] != 1 for ax in axes):
-                    raise TranslationError(f"Squeeze of a dimension that is not 1 (shape {tuple(shape)})")
-                new = [d for i, d in enumerate(shape) if i not in axes]
-        else:
-            if axes is None:
-                raise TranslationError("Unsqueeze needs axes")
-            rank = len(shape) + len(axes)
-            if any(not -rank <= ax < rank for ax in axes):
-                raise TranslationError(f"Unsqueeze axes {axes} out of range for rank {rank}")
-            norm = sorted(ax + rank if ax < 0 else ax for ax in axes)
-            if len(set(norm)) != len(norm):
-                raise TranslationError(f"Unsqueeze axes {axes} repeat")
-            new = shape[:]
-            for ax in norm:
-                new.insert(ax, 1)
-        return [self.tracer.reshape(s.x, new)]
+        shape, op = list(s.x.shape), s.node.op_type
+        if axes is None and op == "Squeeze":
+            return [self.tracer.reshape(s.x, [d for d in shape if d != 1])]
+        if axes is None:
+            raise TranslationError("Unsqueeze needs axes")
+        rank = len(shape) + (len(axes) if op == "Unsqueeze" else 0)
+        if any(not -rank <= ax < rank for ax in axes):
+            raise TranslationError(f"{op} axes {axes} out of range for rank {rank}")
+        norm = sorted(ax + rank if ax < 0 else ax for ax in axes)
+        if op == "Squeeze":
+            if any(shape[ax] != 1 for ax in norm):
+                raise TranslationError(f"Squeeze of a dimension that is not 1 (shape {tuple(shape)})")
+            return [self.tracer.reshape(s.x, [d for i, d in enumerate(shape) if i not in norm])]
+        if len(set(norm)) != len(norm):
+            raise TranslationError(f"Unsqueeze axes {axes} repeat")
+        for ax in norm:
+            shape.insert(ax, 1)
+        return [self.tracer.reshape(s.x, shape)]
 
     def _op_slice(self, s: _Step) -> list:
         node, x, a = s.node, s.x, s.a
         rank = len(x.shape)
-        if self.opset < 10:
-            starts, ends = list(a.get("starts", [])), list(a.get("ends", []))
-            axes = list(a.get("axes", range(len(starts))))
-            steps = [1] * len(starts)
-        else:
-            c_starts, c_ends, c_axes, c_steps = (self._ints(node, k) for k in (1, 2, 3, 4))
-            if c_starts is None or c_ends is None:
-                raise TranslationError("Slice needs starts and ends")
-            starts, ends = c_starts, c_ends
-            axes = list(range(len(starts))) if c_axes is None else c_axes
-            steps = [1] * len(starts) if c_steps is None else c_steps
+        given: list[Any] = [a.get("starts", []), a.get("ends", []), a.get("axes"), None]
+        if self.opset >= 10:
+            given = [self._ints(node, k) for k in (1, 2, 3, 4)]
+        if given[0] is None or given[1] is None:
+            raise TranslationError("Slice needs starts and ends")
+        starts, ends = list(given[0]), list(given[1])
+        axes = list(range(len(starts))) if given[2] is None else list(given[2])
+        steps = [1] * len(starts) if given[3] is None else given[3]
         if not len(starts) == len(ends) == len(axes) == len(steps):
             raise TranslationError("Slice starts/ends/axes/steps have different lengths")
         out = x
@@ -757,7 +695,7 @@ class _Converter:
             out = self.tracer.slice(out, ax, start, end, step)
         return [out]
 
-    def _op_batchnorm(self, s: _Step) -> list:
+    def _op_batchnormalization(self, s: _Step) -> list:
         """Inference-mode batch normalisation: ``(x - mean) / sqrt(var + eps) * scale + B`` per channel."""
         node, ins, a = s.node, s.ins, s.a
         if int(a.get("training_mode", 0)) or (self.opset < 7 and int(a.get("is_test", 0)) == 0):
@@ -778,7 +716,7 @@ class _Converter:
             raise TranslationError("BatchNormalization variance + epsilon is not positive")
         bshape = (c,) + (1,) * (len(x.shape) - 2)
         t = self.tracer
-        u = t._u(x.dtype)
+        u = UNIT_ROUNDOFF[x.dtype.name]
         factor = scale / np.sqrt(var + eps)
         centred = t.add(x, (-mean).reshape(bshape))
         # the runtime's sqrt and division of its float32 parameters round too: 3u on the factor
@@ -787,29 +725,21 @@ class _Converter:
 
 
 _RULES: dict[str, Callable[[_Converter, _Step], list[np.ndarray | Sym | None]]] = {
+    # Clip(min=0), LeakyRelu(alpha=0) and Max(x, 0) are ReLUs
     **dict.fromkeys(("Relu", "LeakyRelu", "Clip", "Max"), _Converter._op_relu),
     **dict.fromkeys(("Add", "Sub"), _Converter._op_add_sub),
-    **dict.fromkeys(("Mul", "Div"), _Converter._op_mul_div),
+    **dict.fromkeys(("Mul", "Div", "MatMul"), _Converter._op_product),
     **dict.fromkeys(("Squeeze", "Unsqueeze"), _Converter._op_squeeze),
-    "Identity": _Converter._op_identity,
-    "Dropout": _Converter._op_dropout,
-    "Shape": _Converter._op_shape,
-    "Size": _Converter._op_size,
-    "Sum": _Converter._op_sum,
-    "Neg": _Converter._op_neg,
-    "MatMul": _Converter._op_matmul,
-    "Gemm": _Converter._op_gemm,
-    "Flatten": _Converter._op_flatten,
-    "Reshape": _Converter._op_reshape,
-    "Transpose": _Converter._op_transpose,
-    "Expand": _Converter._op_expand,
-    "Gather": _Converter._op_gather,
-    "Concat": _Converter._op_concat,
-    "Slice": _Converter._op_slice,
-    "Cast": _Converter._op_cast,
-    "BatchNormalization": _Converter._op_batchnorm,
-}
-"""How each operator of ``VARIABLE_OPS`` is translated on an input-dependent tensor (op type -> rule)."""
+    **{op: getattr(_Converter, f"_op_{op.lower()}") for op in (
+        "Identity", "Dropout", "Shape", "Size", "Sum", "Neg", "Gemm", "Flatten", "Reshape", "Transpose",
+        "Expand", "Gather", "Concat", "Slice", "Cast", "BatchNormalization",
+    )},
+}  # fmt: skip
+"""How each operator is translated on an input-dependent tensor: op type -> rule (``_op_<op type>``, or
+one rule shared by a few operators)."""
+
+VARIABLE_OPS = set(_RULES)
+"""Operators translated on input-dependent tensors; constant-only nodes of any operator are folded."""
 
 
 def read_onnx(path: str | Path, data: bytes | None = None) -> Translation:
@@ -839,26 +769,24 @@ def onnx_runtime(
         why = first_line(exc, type(exc).__name__)
         raise ModelLoadError(path, f"onnxruntime cannot load the model: {why}") from None
     input_name = session.get_inputs()[0].name
-    batch_dim = bool(input_dims) and input_dims[0] is None
     shape = [1 if d is None else d for d in input_dims]
-    batched = [batch_dim and len(shape) == 2]
+    batched = bool(input_dims) and input_dims[0] is None and len(shape) == 2
 
     def one(xi: np.ndarray) -> np.ndarray:
         (y,) = session.run(None, {input_name: xi.reshape(shape).astype(dtype)})
         return np.asarray(y, dtype=np.float64).reshape(-1)
 
     def run(x: np.ndarray) -> np.ndarray:
+        nonlocal batched
         x = np.atleast_2d(np.asarray(x, dtype=np.float64))
         try:
-            if batched[0]:
-                try:
+            if batched:
+                with contextlib.suppress(Exception):
                     (y,) = session.run(None, {input_name: x.astype(dtype)})
                     y = np.asarray(y, dtype=np.float64)
                     if y.shape[0] == len(x):
                         return y.reshape(len(x), -1)
-                except Exception:
-                    pass
-                batched[0] = False  # the graph fixes its batch somewhere: one row at a time
+                batched = False  # the graph fixes its batch somewhere: one row at a time
             return np.array([one(xi) for xi in x])
         except Exception as exc:
             why = first_line(exc, type(exc).__name__)
@@ -894,6 +822,4 @@ def save_onnx(net: Network, path: str | Path, input_name: str = "obs", output_na
     model = helper.make_model(graph, producer_name="colonverify", opset_imports=[helper.make_opsetid("", 13)])
     model.ir_version = 8
     onnx.checker.check_model(model)
-    from colonverify.atomic import write_atomic
-
     write_atomic(path, model.SerializeToString())

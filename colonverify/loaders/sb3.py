@@ -154,7 +154,7 @@ def _field(meta: dict[str, Any], key: str) -> dict[str, Any]:
     return value if isinstance(value, dict) else {}
 
 
-def _check_policy(meta: dict[str, Any]) -> tuple[_Policy | None, list[str]]:
+def _check_policy(meta: dict[str, Any]) -> _Policy | str:
     """The saved policy class (from its readable fields), or why it is refused."""
     cls = _field(meta, "policy_class")
     init = cls.get("__init__")
@@ -163,7 +163,7 @@ def _check_policy(meta: dict[str, Any]) -> tuple[_Policy | None, list[str]]:
     module = cls["__module__"] if isinstance(cls.get("__module__"), str) else "?"
     policy = _POLICIES.get((module, name))
     if policy is not None:
-        return policy, []
+        return policy
     family = module.split(".")[1] if module.startswith("stable_baselines3.") else ""
     if family and name in _REFUSED_POLICIES:
         what = _REFUSED_POLICIES[name]
@@ -171,7 +171,7 @@ def _check_policy(meta: dict[str, Any]) -> tuple[_Policy | None, list[str]]:
         what = f"a continuous-action {family.upper()} policy (colonverify verifies discrete actions)"
     else:
         what = f"policy class {module}.{name}, which is not a PPO/A2C/DQN MlpPolicy"
-    return None, [f"the model is {what}; {_FIX_POLICY}"]
+    return f"the model is {what}; {_FIX_POLICY}"
 
 
 def _check_spaces(meta: dict[str, Any]) -> tuple[int | None, int | None, list[str]]:
@@ -191,10 +191,9 @@ def _check_spaces(meta: dict[str, Any]) -> tuple[int | None, int | None, list[st
         )
     else:
         shape = obs.get("_shape", obs.get("shape"))
-        dtype = obs.get("dtype")
         if not isinstance(shape, list) or not all(isinstance(d, int) and d > 0 for d in shape):
             problems.append(f"the Box observation space has no readable shape ({shape!r})")
-        elif len(shape) == 3 and dtype == "uint8":
+        elif len(shape) == 3 and obs.get("dtype") == "uint8":
             problems.append(
                 f"the observation space is an image Box{tuple(shape)} of uint8 (CnnPolicy); colonverify "
                 "verifies MLP policies on flat vector observations"
@@ -227,15 +226,12 @@ def _check_kwargs(policy: _Policy, meta: dict[str, Any]) -> list[str]:
     problems = []
     kwargs = _field(meta, "policy_kwargs")
     act = kwargs.get("activation_fn")
-    if act is None:
-        activation, default = policy.default_activation, True
-    else:
-        match = _CLASS.match(act) if isinstance(act, str) else None
-        if match is None:
-            return [f"activation_fn {act!r} is not a torch activation class; {FIX_RELU}"]
-        activation, default = match.group(1), False
+    match = _CLASS.match(act) if isinstance(act, str) else None
+    if act is not None and match is None:
+        return [f"activation_fn {act!r} is not a torch activation class; {FIX_RELU}"]
+    activation = policy.default_activation if match is None else match.group(1)
     if activation != RELU:
-        why = f" (SB3's default for {policy.algos} MlpPolicy)" if default else ""
+        why = f" (SB3's default for {policy.algos} MlpPolicy)" if act is None else ""
         problems.append(
             f"the policy uses {_short(activation)} activations{why}; colonverify verifies ReLU networks: "
             + FIX_RELU
@@ -312,8 +308,7 @@ def _layers(path: Path, policy: _Policy, state: dict[str, Any]) -> list[tuple[An
         )
     indices = sorted(hidden)
     expected = list(range(0, 2 * len(indices), 2))  # Linear, act, Linear, act: Linears at 0, 2, 4, ...
-    if indices != expected:
-        unexpected += [f"{policy.hidden}{i}" for i in indices if i not in expected]
+    unexpected += [f"{policy.hidden}{i}" for i in indices if i not in expected]
     if unexpected:
         raise UnsupportedLayerError(
             path,
@@ -346,13 +341,14 @@ def read_sb3(path: str | Path, data: bytes | None = None) -> tuple[Translation, 
     if data is None:
         data = path.read_bytes()
     meta, state = _read_archive(path, data)
-    policy, problems = _check_policy(meta)  # a refused class says why; its spaces would only repeat it
-    n_in, n_out, space_problems = _check_spaces(meta)
-    if policy is not None:
-        problems = space_problems + _check_kwargs(policy, meta)
+    policy = _check_policy(meta)
+    if isinstance(policy, str):  # a refused class says why; its spaces would only repeat it
+        raise UnsupportedLayerError(path, policy)
+    n_in, n_out, problems = _check_spaces(meta)
+    problems += _check_kwargs(policy, meta)
     if problems:
         raise UnsupportedLayerError(path, "; ".join(problems))
-    assert policy is not None and n_in is not None and n_out is not None
+    assert n_in is not None and n_out is not None
     layers = _layers(path, policy, state)
     widths = [int(W.shape[0]) for W, _ in layers]
     inputs = [int(W.shape[1]) for W, _ in layers]

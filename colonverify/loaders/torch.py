@@ -1,9 +1,10 @@
 """TorchScript model files -> Network, by translating the file's inlined graph through the affine tracer.
 
-Only TorchScript is a closed artifact among ``.pt`` files; a pickled module (recognised without
-unpickling) or a ``state_dict`` is refused with the fix, ``colonverify export`` (``loaders.export``).
-Rules (``_Ops``) are named after the aten operators; constants are folded by torch itself; the input is
-one sample ``(1, n)`` of the runtime's ``(N, n)`` batch. Every untranslatable construct is reported at once.
+Only TorchScript is a closed artifact among ``.pt`` files; a pickled module (recognised without unpickling)
+or a ``state_dict`` is refused with the fix, ``colonverify export`` (``loaders.export``). The rules, public
+methods of ``_JitFrontend``, are named after the aten operators; constants are folded by torch itself; the
+input is one sample ``(1, n)`` of the runtime's ``(N, n)`` batch. Every untranslatable construct is reported
+at once.
 """
 
 from __future__ import annotations
@@ -48,14 +49,11 @@ def script_module(data: bytes) -> Any:
 
 
 class _Unsupported(TranslationError):
-    """An operator or module outside the translated subset (the message names it)."""
+    """An operator or module outside the translated subset (the message names it, without a prefix)."""
 
 
-class _Poison:
-    """The value of a node that could not be translated; nodes that use it are skipped silently."""
-
-
-POISON = _Poison()
+POISON = object()
+"""The value of a node that could not be translated; nodes that use it are skipped silently."""
 
 # TorchScript passes dtypes as ScalarType codes (c10/core/ScalarType.h)
 _SCALAR_TYPES = {0: "uint8", 1: "int8", 2: "int16", 3: "int32", 4: "int64", 5: "float16", 6: "float32",
@@ -79,10 +77,8 @@ def _np_dtype(dtype: Any) -> np.dtype:
     """The numpy dtype of a torch dtype (float32/float64); anything else is refused."""
     torch = _torch()
     dtype = _torch_dtype(dtype)
-    if dtype == torch.float32:
-        return np.dtype(np.float32)
-    if dtype == torch.float64:
-        return np.dtype(np.float64)
+    if dtype in (torch.float32, torch.float64):
+        return np.dtype(str(dtype).removeprefix("torch."))
     raise TranslationError(
         f"arithmetic in {str(dtype).removeprefix('torch.')} is not supported (float32/float64 only)"
     )
@@ -144,11 +140,32 @@ def _dims(v: Any) -> list[int]:
     return [_as_int(v)]
 
 
+_JIT_METADATA = {"aten::size", "aten::dim", "aten::numel", "prim::dtype", "prim::device", "aten::len"}
+
+
+def _jit_fold_python(name: str, args: list[Any], kwargs: dict[str, Any]) -> tuple[bool, Any]:
+    """TorchScript builtins on lists/None/str that ``torch.ops`` cannot be called with from Python."""
+    torch = _torch()
+    simple: dict[str, Callable] = {
+        "__is__": operator.is_, "__isnot__": operator.is_not, "__not__": operator.not_, "len": len,
+        "__getitem__": operator.getitem, "__contains__": lambda a, b: b in a, "list": list,
+        "format": lambda fmt, *a: fmt.format(*a), "Bool": bool, "Int": int, "Float": float,
+        "__and__": operator.and_, "__or__": operator.or_, "eq": operator.eq, "ne": operator.ne,
+        "lt": operator.lt, "gt": operator.gt, "le": operator.le, "ge": operator.ge,
+    }  # fmt: skip
+    if name == "tensor":
+        dtype = kwargs.get("dtype", args[1] if len(args) > 1 else None)
+        return True, torch.tensor(args[0], dtype=None if dtype is None else _torch_dtype(dtype))
+    if name in simple and not any(isinstance(a, torch.Tensor) for a in args):
+        return True, simple[name](*args)
+    return False, None
+
+
 def _viewing(rule: Callable) -> Callable:
     """A rule on an input-dependent tensor ``x`` whose result shares memory with it (as torch's views do)."""
 
     @functools.wraps(rule)
-    def wrapped(self: _Ops, input: Any, *args: Any, **kwargs: Any) -> Any:
+    def wrapped(self: _JitFrontend, input: Any, *args: Any, **kwargs: Any) -> Any:
         x = self._sym(input)
         out = rule(self, x, *args, **kwargs)
         self._view(out, x)
@@ -157,19 +174,24 @@ def _viewing(rule: Callable) -> Callable:
     return wrapped
 
 
-class _Ops:
-    """Operator rules of the TorchScript frontend (aten names and argument order).
+class _JitFrontend:
+    """Translates the inlined TorchScript graph of a ``ScriptModule``: values, liveness, aliasing, errors.
 
-    ``x`` arguments may be a ``Sym`` or a constant (a torch tensor or Python number); rules are only
-    called when at least one tensor operand is a ``Sym``.
+    Its public methods are the operator rules (aten names and argument order); their ``x`` arguments may
+    be a ``Sym`` or a constant (a torch tensor or Python number), with at least one tensor operand a ``Sym``.
     """
 
-    tracer: AffineTracer
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.tracer = AffineTracer()
+        self.env: dict[Any, Any] = {}
+        self.last_use: dict[Any, int] = {}
+        self.pos = 0
+        self.errors: list[tuple[str, TranslationError]] = []
+        self._base: dict[int, int] = {}  # id(Sym) -> id of the tensor whose memory it views
+        self._keep: list[Sym] = []  # keeps the ids in _base alive
 
     # ---- helpers --------------------------------------------------------------------------------
-    def _relu_closing(self, x: Sym) -> Sym:  # implemented by the frontend (it knows what is live)
-        raise NotImplementedError
-
     def _sym(self, x: Any, what: str = "this operand") -> Sym:
         if not isinstance(x, Sym):
             raise TranslationError(f"{what} must depend on the network input")
@@ -180,10 +202,7 @@ class _Ops:
             raise TranslationError(f"{what} must be a constant, but it depends on the network input")
         return c
 
-    def _view(self, out: Any, of: Any) -> None:
-        """Record that ``out`` shares memory with ``of`` (the frontend tracks it for in-place ops)."""
-
-    def _promote(self, *operands: Any) -> tuple[Any, list[Any]]:
+    def _promote(self, *operands: Any) -> list[Any]:
         """Torch's result dtype; Syms cast to it, constants as the float64 values torch computes with."""
         torch = _torch()
         probes = [torch.empty(o.shape, dtype=_torch_of(o)) if isinstance(o, Sym) else o for o in operands]
@@ -198,7 +217,7 @@ class _Ops:
                 out.append(o if o.dtype == dtype else self.tracer.cast(o, dtype))
             else:
                 out.append(torch.as_tensor(o).detach().to(rt).double().numpy())
-        return rt, out
+        return out
 
     def _weight(self, x: Sym, w: Any, what: str) -> np.ndarray:
         torch = _torch()
@@ -226,7 +245,7 @@ class _Ops:
     def addmm(self, input: Any, mat1: Any, mat2: Any, beta: Any = 1, alpha: Any = 1) -> Sym:
         """``beta * input + alpha * mat1 @ mat2`` with ``beta == alpha == 1`` (traced old-style Linear)."""
         if beta != 1 or alpha != 1:
-            raise _Unsupported("unsupported construct addmm with beta/alpha other than 1")
+            raise _Unsupported("addmm with beta/alpha other than 1")
         x = self._sym(mat1, "mat1 of addmm")
         out = self.tracer.matmul(x, self._weight(x, mat2, "mat2 of addmm"))
         return self.tracer.add(out, self._weight(x, input, "the bias of addmm"))
@@ -245,15 +264,15 @@ class _Ops:
     def add(self, input: Any, other: Any, alpha: Any = 1) -> Sym:
         """``input + alpha * other`` (``alpha`` must be 1)."""
         if alpha != 1:
-            raise _Unsupported("unsupported construct add/sub with alpha other than 1")
-        _, (a, b) = self._promote(input, other)
+            raise _Unsupported("add/sub with alpha other than 1")
+        a, b = self._promote(input, other)
         return self.tracer.add(a, b) if isinstance(a, Sym) else self.tracer.add(b, a)
 
     def sub(self, input: Any, other: Any, alpha: Any = 1) -> Sym:
         """``input - alpha * other``."""
         if alpha != 1:
-            raise _Unsupported("unsupported construct add/sub with alpha other than 1")
-        _, (a, b) = self._promote(input, other)
+            raise _Unsupported("add/sub with alpha other than 1")
+        a, b = self._promote(input, other)
         b = self.tracer.neg(b) if isinstance(b, Sym) else -b
         return self.tracer.add(a, b) if isinstance(a, Sym) else self.tracer.add(b, a)
 
@@ -265,43 +284,52 @@ class _Ops:
         """``input * other`` with one constant operand."""
         if isinstance(input, Sym) and isinstance(other, Sym):
             raise TranslationError("product of two input-dependent tensors is not linear")
-        _, (a, b) = self._promote(input, other)
+        a, b = self._promote(input, other)
         return self.tracer.mul(a, b) if isinstance(a, Sym) else self.tracer.mul(b, a)
 
     def div(self, input: Any, other: Any, rounding_mode: Any = None) -> Sym:
         """``input / other`` for a constant divisor (true division only)."""
         if rounding_mode is not None:
-            raise _Unsupported(f"unsupported construct div with rounding_mode={rounding_mode!r}")
+            raise _Unsupported(f"div with rounding_mode={rounding_mode!r}")
         if isinstance(other, Sym):
             raise TranslationError("division by an input-dependent tensor is not linear")
-        _, (a, b) = self._promote(input, other)
+        a, b = self._promote(input, other)
         return self.tracer.div(a, b)
 
     def neg(self, input: Any) -> Sym:
-        """``-input``."""
         return self.tracer.neg(self._sym(input))
 
     def relu(self, input: Any) -> Sym:
-        """``max(input, 0)``: closes a layer."""
-        return self._relu_closing(self._sym(input))
+        """``max(input, 0)``: closes a layer, carrying the tensors still used later."""
+        x = self._sym(input)
+        live = self._live()
+        carry = [s for s in live if s is not x] + [s for s in live if s is x]
+        out, carried = self.tracer.relu(x, carry)
+        new = {id(old): c for old, c in zip(carry, carried)}
+        for old, c in zip(carry, carried):
+            self._view(c, old)
+        for key, value in self.env.items():
+            if any(isinstance(v, Sym) and id(v) in new for v in _leaves(value)):
+                self.env[key] = _map_leaves(value, lambda v: new.get(id(v), v) if isinstance(v, Sym) else v)
+        return out
 
     def clamp(self, input: Any, min: Any = None, max: Any = None) -> Sym:
         """``max(input, min)`` without an upper bound: ``relu(x - m) + m`` (a ReLU when ``m == 0``)."""
         torch = _torch()
         if max is not None:
-            raise _Unsupported("unsupported construct clamp with max (only clamp(min=...) is a ReLU)")
+            raise _Unsupported("clamp with max (only clamp(min=...) is a ReLU)")
         if min is None:
             return self._sym(input)
         m = self._const(min, "the bound of clamp")
         if isinstance(m, torch.Tensor) and m.numel() != 1:
-            raise _Unsupported("unsupported construct clamp with a tensor bound")
+            raise _Unsupported("clamp with a tensor bound")
         if float(m) == 0.0:
             return self.relu(input)
         return self.add(self.relu(self.sub(input, m)), m)
 
     clamp_min = clamp
 
-    def dropout(self, input: Any, p: Any = 0.5, train: Any = False) -> Any:
+    def dropout(self, input: Any, p: Any = 0.5, train: Any = False, *_: Any) -> Any:
         """Identity when not training; training-mode dropout is random and refused."""
         if train and p != 0:
             raise _Unsupported("dropout in training mode (random); call model.eval() before saving the model")
@@ -309,25 +337,16 @@ class _Ops:
 
     feature_dropout = alpha_dropout = feature_alpha_dropout = dropout
 
-    def batch_norm(
-        self,
-        input: Any,
-        weight: Any,
-        bias: Any,
-        running_mean: Any,
-        running_var: Any,
-        training: Any,
-        momentum: Any = 0.1,
-        eps: Any = 1e-5,
-        cudnn_enabled: Any = False,
-    ) -> Sym:
+    def batch_norm(self, input: Any, *args: Any) -> Sym:
         """Inference batch norm ``x * alpha + beta`` per channel (axis 1), as torch's CPU kernel does it.
 
+        ``args``: aten's ``weight, bias, running_mean, running_var, training, momentum, eps, cudnn_enabled``.
         The kernel precomputes ``alpha = w / sqrt(var + eps)`` and ``beta = b - mean * alpha`` in the
         parameters' dtype; ``beta`` is taken from torch itself (the norm of a zero input) and ``alpha``
         carries one extra rounding in the model, in case a kernel computes it differently.
         """
         torch = _torch()
+        weight, bias, running_mean, running_var, training, _momentum, eps = args[:7]
         x = self._sym(input, "the input of batch_norm")
         if training:
             raise _Unsupported("BatchNorm in training mode (uses batch statistics); call model.eval()")
@@ -352,11 +371,11 @@ class _Ops:
         return self.tracer.add(y, beta.double().numpy())
 
     # ---- rearrangements -------------------------------------------------------------------------
-    def identity(self, input: Any, *args: Any, **kwargs: Any) -> Any:
-        """The input itself."""
+    def contiguous(self, input: Any, *args: Any, **kwargs: Any) -> Any:
+        """The input itself (the same tensor in torch too: an in-place change shows through both)."""
         return input
 
-    contiguous = detach = identity  # the same tensor in torch too: an in-place change shows through both
+    detach = contiguous
 
     def clone(self, input: Any, *args: Any, **kwargs: Any) -> Any:
         """A copy: a new tensor, which later in-place operations on ``input`` leave as it was."""
@@ -371,7 +390,6 @@ class _Ops:
 
     @_viewing
     def flatten(self, x: Sym, start_dim: Any = 0, end_dim: Any = -1) -> Sym:
-        """Merge axes ``start_dim..end_dim``."""
         shape = list(x.shape)
         if not shape:
             return self.tracer.reshape(x, (1,))
@@ -382,7 +400,6 @@ class _Ops:
 
     @_viewing
     def unsqueeze(self, x: Sym, dim: Any) -> Sym:
-        """Insert an axis of size 1."""
         shape = list(x.shape)
         d = _as_int(dim)
         d = d + len(shape) + 1 if d < 0 else d
@@ -400,12 +417,10 @@ class _Ops:
 
     @_viewing
     def permute(self, x: Sym, dims: Any) -> Sym:
-        """Permute the axes."""
         return self.tracer.transpose(x, [self.tracer._axis(x, d) for d in _dims(dims)])
 
     @_viewing
     def transpose(self, x: Sym, dim0: Any, dim1: Any) -> Sym:
-        """Swap two axes."""
         perm = list(range(len(x.shape)))
         a, b = self.tracer._axis(x, _as_int(dim0)), self.tracer._axis(x, _as_int(dim1))
         perm[a], perm[b] = perm[b], perm[a]
@@ -441,14 +456,19 @@ class _Ops:
 
     @_viewing
     def slice(self, x: Sym, dim: Any = 0, start: Any = None, end: Any = None, step: Any = 1) -> Sym:
-        """Python slicing along ``dim``."""
         axis = _as_int(dim)
         lo, hi = (None if v is None else _as_int(v) for v in (start, end))
         return self.tracer.slice(x, axis, lo, hi, _as_int(step))
 
-    def _take(self, x: Sym, idx: Any, axis: int) -> Sym:
+    def index(self, input: Any, indices: Any) -> Sym:
+        """Advanced indexing ``x[..., idx, ...]`` with exactly one index tensor."""
         torch = _torch()
-        idx = self._const(idx, "an index")
+        x = self._sym(input)
+        given = [(i, v) for i, v in enumerate(indices) if v is not None]
+        if len(given) != 1:
+            raise _Unsupported("indexing with several index tensors")
+        axis = self.tracer._axis(x, given[0][0])
+        idx = self._const(given[0][1], "an index")
         arr = idx.detach().numpy() if isinstance(idx, torch.Tensor) else np.asarray(idx)
         if arr.dtype == np.bool_:
             if arr.ndim != 1 or arr.shape[0] != x.shape[axis]:
@@ -458,19 +478,8 @@ class _Ops:
             raise TranslationError(f"index of type {arr.dtype} is not an integer index")
         return self.tracer.take(x, arr.astype(np.int64), axis)
 
-    def index(self, input: Any, indices: Any) -> Sym:
-        """Advanced indexing ``x[..., idx, ...]`` with exactly one index tensor."""
-        x = self._sym(input)
-        given = [(i, v) for i, v in enumerate(indices) if v is not None]
-        if len(given) != 1:
-            raise _Unsupported("unsupported construct indexing with several index tensors")
-        axis, idx = given[0]
-        return self._take(x, idx, self.tracer._axis(x, axis))
-
     def cat(self, tensors: Any, dim: Any = 0) -> Sym:
-        """Concatenate along ``dim``."""
-        _, vals = self._promote(*tensors)
-        return self.tracer.concat(vals, _as_int(dim))
+        return self.tracer.concat(self._promote(*tensors), _as_int(dim))
 
     concat = concatenate = cat
 
@@ -479,48 +488,6 @@ class _Ops:
         """Conversion to another float dtype."""
         dtype = _np_dtype(dtype)
         return x if dtype == x.dtype else self.tracer.cast(x, dtype)
-
-
-# ---- TorchScript ------------------------------------------------------------------------------
-
-_JIT_METADATA = {"aten::size", "aten::dim", "aten::numel", "prim::dtype", "prim::device", "aten::len"}
-_JIT_OPS = {"linear", "addmm", "matmul", "mm", "add", "sub", "rsub", "mul", "div", "neg", "relu", "clamp",
-            "clamp_min", "dropout", "feature_dropout", "alpha_dropout", "feature_alpha_dropout", "batch_norm",
-            "contiguous", "detach", "clone", "reshape", "view", "flatten", "unsqueeze", "squeeze", "permute",
-            "transpose", "t", "numpy_T", "expand", "select", "slice", "index", "cat", "concat",
-            "concatenate"}  # fmt: skip
-
-
-def _jit_fold_python(name: str, args: list[Any], kwargs: dict[str, Any]) -> tuple[bool, Any]:
-    """TorchScript builtins on lists/None/str that ``torch.ops`` cannot be called with from Python."""
-    torch = _torch()
-    simple: dict[str, Callable] = {
-        "__is__": operator.is_, "__isnot__": operator.is_not, "__not__": operator.not_, "len": len,
-        "__getitem__": operator.getitem, "__contains__": lambda a, b: b in a, "list": list,
-        "format": lambda fmt, *a: fmt.format(*a), "Bool": bool, "Int": int, "Float": float,
-        "__and__": operator.and_, "__or__": operator.or_, "eq": operator.eq, "ne": operator.ne,
-        "lt": operator.lt, "gt": operator.gt, "le": operator.le, "ge": operator.ge,
-    }  # fmt: skip
-    if name == "tensor":
-        dtype = kwargs.get("dtype", args[1] if len(args) > 1 else None)
-        return True, torch.tensor(args[0], dtype=None if dtype is None else _torch_dtype(dtype))
-    if name in simple and not any(isinstance(a, torch.Tensor) for a in args):
-        return True, simple[name](*args)
-    return False, None
-
-
-class _JitFrontend(_Ops):
-    """Translates the inlined TorchScript graph of a ``ScriptModule``: values, liveness, aliasing, errors."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self.tracer = AffineTracer()
-        self.env: dict[Any, Any] = {}
-        self.last_use: dict[Any, int] = {}
-        self.pos = 0
-        self.errors: list[tuple[str, TranslationError]] = []
-        self._base: dict[int, int] = {}  # id(Sym) -> id of the tensor whose memory it views
-        self._keep: list[Sym] = []  # keeps the ids in _base alive
 
     # ---- liveness and the ReLU carry ------------------------------------------------------------
     def _live(self) -> list[Sym]:
@@ -531,18 +498,6 @@ class _JitFrontend(_Ops):
                     if isinstance(leaf, Sym) and leaf.layer == self.tracer.layer:
                         seen.setdefault(id(leaf), leaf)
         return list(seen.values())
-
-    def _relu_closing(self, x: Sym) -> Sym:
-        live = self._live()
-        carry = [s for s in live if s is not x] + [s for s in live if s is x]
-        out, carried = self.tracer.relu(x, carry)
-        new = {id(old): c for old, c in zip(carry, carried)}
-        for old, c in zip(carry, carried):
-            self._view(c, old)
-        for key, value in self.env.items():
-            if any(isinstance(v, Sym) and id(v) in new for v in _leaves(value)):
-                self.env[key] = _map_leaves(value, lambda v: new.get(id(v), v) if isinstance(v, Sym) else v)
-        return out
 
     def _view(self, out: Any, of: Any) -> None:
         """Record that ``out`` shares memory with ``of`` (for in-place operations)."""
@@ -562,23 +517,15 @@ class _JitFrontend(_Ops):
                     # another name for the same tensor (``h.detach()``, ``nn.Identity``, ``.to(same dtype)``
                     # return it, sharing its storage) or a view of it, still used: it would change too
                     if isinstance(leaf, Sym) and self._base.get(id(leaf), id(leaf)) == base:
-                        raise _Unsupported(
-                            "unsupported construct in-place operation on a tensor whose view or alias is "
-                            "used later"
-                        )
+                        raise _Unsupported("in-place operation on a tensor whose view or alias is used later")
         self.env[key] = result
 
-    # ---- errors ---------------------------------------------------------------------------------
+    # ---- the walk and its errors ----------------------------------------------------------------
     def _fail(self) -> None:
         if not self.errors:
             return
         unsupported = any(isinstance(e, _Unsupported) for _, e in self.errors)
-        parts: list[str] = []
-        for where, err in self.errors:
-            text = str(err).removeprefix("unsupported construct ")
-            part = f"{text} ({where})" if where else text
-            if part not in parts:
-                parts.append(part)
+        parts = list(dict.fromkeys(f"{err} ({where})" if where else str(err) for where, err in self.errors))
         message = "; ".join(parts)
         if unsupported:
             head = "unsupported constructs: " if len(parts) > 1 else "unsupported construct "
@@ -588,8 +535,20 @@ class _JitFrontend(_Ops):
             )
         raise (UnsupportedLayerError if unsupported else ModelLoadError)(self.path, message)
 
-    def _finish(self, out: Any, width: int) -> Translation:
+    def _translate(self, module: Any, width: int, dtype: np.dtype) -> Translation:
+        graph = module.inlined_graph
+        inputs = list(graph.inputs())
+        if len(inputs) != 2:
+            raise ModelLoadError(
+                self.path, f"forward() takes {len(inputs) - 1} arguments; expected exactly one tensor"
+            )
+        entries, _ = self._index_block(graph, 0)
+        self.env[inputs[0].unique()] = module
+        self.env[inputs[1].unique()] = self.tracer.input((1, width), dtype)
+        self._run_block(entries)
+        outs = [self.env.get(v.unique(), POISON) for v in graph.outputs()]
         self._fail()
+        out = outs[0] if len(outs) == 1 else outs
         if isinstance(out, (list, tuple)):
             raise ModelLoadError(self.path, f"forward() returns {len(out)} values; expected one tensor")
         if not isinstance(out, Sym):
@@ -606,23 +565,7 @@ class _JitFrontend(_Ops):
             raise ModelLoadError(self.path, f"output: {exc}") from None
         except ValueError as exc:
             raise ModelLoadError(self.path, str(exc)) from None
-        assert self.tracer.input_dtype is not None  # set by run() before the walk
-        return Translation(net, rounding, [None, width], self.tracer.input_dtype)
-
-    def run(self, module: Any, width: int, dtype: np.dtype) -> Translation:
-        graph = module.inlined_graph
-        inputs = list(graph.inputs())
-        if len(inputs) != 2:
-            raise ModelLoadError(
-                self.path, f"forward() takes {len(inputs) - 1} arguments; expected exactly one tensor"
-            )
-        entries, _ = self._index_block(graph, 0)
-        self.env[inputs[0].unique()] = module
-        self.env[inputs[1].unique()] = self.tracer.input((1, width), dtype)
-        self._run_block(entries)
-        outs = [self.env.get(v.unique(), POISON) for v in graph.outputs()]
-        self._fail()
-        return self._finish(outs[0] if len(outs) == 1 else outs, width)
+        return Translation(net, rounding, [None, width], dtype)
 
     def _index_block(self, block: Any, pos: int) -> tuple[list[tuple], int]:
         """Number the nodes depth first and record each value's last use; ``[(node, pos, [(entries, block)
@@ -630,15 +573,14 @@ class _JitFrontend(_Ops):
         entries = []
         for node in block.nodes():
             pos += 1
-            here = pos
+            subs: list[tuple] = []
+            entries.append((node, pos, subs))
             if node.kind() not in _JIT_METADATA:
                 for v in node.inputs():
                     self.last_use[v.unique()] = pos
-            subs = []
             for b in node.blocks():
                 sub, pos = self._index_block(b, pos)
                 subs.append((sub, b))
-            entries.append((node, here, subs))
         pos += 1
         for v in block.outputs():
             self.last_use[v.unique()] = pos
@@ -658,8 +600,8 @@ class _JitFrontend(_Ops):
             kind = node.kind()
             if kind == "prim::If":
                 cond = values[0]
-                if isinstance(cond, (Sym, _Poison)):
-                    refused = _Unsupported("unsupported construct control flow that depends on the input")
+                if cond is POISON or isinstance(cond, Sym):
+                    refused = _Unsupported("control flow that depends on the input")
                     self.errors.append((self._where(node), refused))
                     self._fail()
                 sub, block = subs[0 if cond else 1]
@@ -670,23 +612,19 @@ class _JitFrontend(_Ops):
             poisoned = [POISON] * len(list(node.outputs()))
             try:
                 if kind.startswith("aten::") and _random_op(kind):
-                    raise _Unsupported(
-                        f"unsupported construct random operator {kind} (a new draw on every call)"
-                    )
-                if any(isinstance(v, _Poison) for v in _leaves(values)):
+                    raise _Unsupported(f"random operator {kind} (a new draw on every call)")
+                if any(v is POISON for v in _leaves(values)):
                     name = kind.removeprefix("aten::").rstrip("_")
-                    known = name in _JIT_OPS or name in ("size", "dim", "numel", "to", "type_as")
+                    known = name in _JIT_OPS or name in ("size", "dim", "numel", "type_as")
                     if kind.startswith("aten::") and not known:  # list every unsupported operator at once
-                        raise _Unsupported(f"unsupported construct {kind}")
+                        raise _Unsupported(kind)
                     results = poisoned
                 else:
                     results = self._eval(node, kind, values)
-            except TranslationError as exc:
+            except Exception as exc:  # a TranslationError, or torch failing while folding constants
+                if not isinstance(exc, TranslationError):
+                    exc = TranslationError(f"{kind}: {type(exc).__name__}: {str(exc).splitlines()[0]}")
                 self.errors.append((self._where(node), exc))
-                results = poisoned
-            except Exception as exc:  # torch errors while folding constants
-                err = TranslationError(f"{kind}: {type(exc).__name__}: {str(exc).splitlines()[0]}")
-                self.errors.append((self._where(node), err))
                 results = poisoned
             for out, r in zip(node.outputs(), results):
                 self.env[out.unique()] = r
@@ -721,23 +659,18 @@ class _JitFrontend(_Ops):
             return []
         ns, _, name = kind.partition("::")
         schema = torch._C.parse_schema(node.schema()) if node.schema() != "(no schema)" else None
-        symbolic = any(isinstance(v, Sym) for v in _leaves(values))
-        if ns == "aten" and symbolic:
+        if ns == "aten" and any(isinstance(v, Sym) for v in _leaves(values)):
             return [self._symbolic(node, name, schema, values)]
         if ns == "aten" and schema is not None:
-            args, kwargs = [], {}
-            for a, v in zip(schema.arguments, values):
-                if a.kwarg_only:
-                    kwargs[a.name] = v
-                else:
-                    args.append(v)
+            args = [v for a, v in zip(schema.arguments, values) if not a.kwarg_only]
+            kwargs = {a.name: v for a, v in zip(schema.arguments, values) if a.kwarg_only}
             done, out = _jit_fold_python(name, args, kwargs)
             if not done:
                 overload = getattr(getattr(torch.ops.aten, name), schema.overload_name or "default")
                 with torch.no_grad():
                     out = overload(*args, **kwargs)
             return list(out) if len(list(node.outputs())) > 1 else [out]
-        raise _Unsupported(f"unsupported construct {kind}")
+        raise _Unsupported(kind)
 
     def _symbolic(self, node: Any, name: str, schema: Any, values: list[Any]) -> Any:
         torch = _torch()
@@ -752,26 +685,24 @@ class _JitFrontend(_Ops):
         base = name[:-1] if inplace else name
         overload = schema.overload_name if schema is not None else ""
         if base == "to" or base == "type_as":
-            target = next(
-                (
-                    v
-                    for v, a in zip(values[1:], schema.arguments[1:])
-                    if "ScalarType" in str(a.type) and v is not None
-                ),
-                None,
-            )
             if base == "type_as" or overload == "other":
                 other = values[1]
-                target = other.dtype if isinstance(other, torch.Tensor) else getattr(torch, other.dtype.name)
+                target = other.dtype if isinstance(other, torch.Tensor) else _torch_of(other)
+            else:
+                scalar = [v for v, a in zip(values[1:], schema.arguments[1:]) if "ScalarType" in str(a.type)]
+                target = next((v for v in scalar if v is not None), None)
             result = x if target is None else self.to(x, target)
         elif base in _JIT_OPS:
-            dropout = base in ("dropout", "feature_dropout", "alpha_dropout", "feature_alpha_dropout")
-            result = getattr(self, base)(*values[: 3 if dropout else len(values)])
+            result = getattr(self, base)(*values)
         else:
-            raise _Unsupported(f"unsupported construct aten::{name}")
+            raise _Unsupported(f"aten::{name}")
         if inplace:
             self._inplace(next(iter(node.inputs())).unique(), result)
         return result
+
+
+_JIT_OPS = {name for name in vars(_JitFrontend) if not name.startswith("_")}
+"""The aten operators with a rule (the rules are ``_JitFrontend``'s public methods)."""
 
 
 # ---- files ------------------------------------------------------------------------------------
@@ -799,14 +730,9 @@ def _check_dtypes(path: Path, module: Any) -> np.dtype:
     return np.dtype(np.float64) if dtypes == {torch.float64} else np.dtype(np.float32)
 
 
-_HOOK_DICTS = ("_forward_hooks", "_forward_pre_hooks")
-
-
 def _check_hooks(path: Path, module: Any) -> None:
-    """Refuse forward hooks and ``__call__`` overrides: ``module(x)`` runs them outside ``forward``.
-
-    (A TorchScript submodule's hooks are compiled into its parent's graph and translated with it.)
-    """
+    """Refuse forward hooks and ``__call__`` overrides: ``module(x)`` runs them outside ``forward`` (a
+    TorchScript submodule's hooks are compiled into its parent's graph and translated with it)."""
     torch = _torch()
     if isinstance(module, torch.jit.ScriptModule):
         c = module._c
@@ -815,7 +741,7 @@ def _check_hooks(path: Path, module: Any) -> None:
         hooks = [
             (f"module {name!r}" if name else "the model", h)
             for name, m in module.named_modules()
-            for attr in _HOOK_DICTS
+            for attr in ("_forward_hooks", "_forward_pre_hooks")
             for h in (getattr(m, attr, None) or {}).values()
         ]
         glob = torch.nn.modules.module
@@ -898,10 +824,8 @@ def _export_fix(path: Path, activation: str | None = None) -> str:
 
 
 def read_torch(path: str | Path, data: bytes | None = None) -> tuple[Translation, Any]:
-    """Translate a TorchScript .pt/.pth file into a Network; also returns the module used for replay.
-
-    A pickled module or a ``state_dict`` is refused (without unpickling) with the fix, ``colonverify export``.
-    """
+    """Translate a TorchScript .pt/.pth file into a Network; also returns the module used for replay (a
+    pickled module or a ``state_dict`` is refused without unpickling, with the fix ``colonverify export``)."""
     torch = _torch()
     path = Path(path)
     if data is None:
@@ -910,7 +834,7 @@ def read_torch(path: str | Path, data: bytes | None = None) -> tuple[Translation
     if script is not None:
         _check_hooks(path, script)
         dtype = _check_dtypes(path, script)
-        return _JitFrontend(path).run(script, _input_width(path, script, dtype), dtype), script
+        return _JitFrontend(path)._translate(script, _input_width(path, script, dtype), dtype), script
     try:
         obj = quiet_load(torch.load, data, weights_only=True)
     except Exception as exc:

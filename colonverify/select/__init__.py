@@ -1,11 +1,8 @@
 """Model selection over a pool: verify every model against every property, keep the safe ones.
 
-``select_pool`` (behind ``colonverify select``) reuses what the results store knows, verifies the rest in
-parallel (``select.run``), stores each answer as it arrives and returns one ``ModelResult`` per model. Each
-file is hashed once, at discovery; a worker's answer carries the hash of the bytes it verified, so a file
-that changed during the run never lends its verdict to the old hash (its answers are errors). Identical
-files and properties are verified once. With ``count``, each pair's violation rate is measured after its
-verdict and kept in the store's ``rates`` table.
+``select_pool`` reuses the results store, verifies the rest in parallel (``select.run``) and stores each
+answer as it arrives. Each file is hashed once, at discovery; an answer carries the hash of the bytes the
+worker verified, so a file changed during the run never lends its verdict to the old hash.
 """
 
 from __future__ import annotations
@@ -62,7 +59,6 @@ class RunStats:
     """Seconds of the whole run."""
 
     def to_json(self) -> dict[str, Any]:
-        """JSON-ready fields."""
         return {**dataclasses.asdict(self), "wall_s": round(self.wall_s, 3)}
 
 
@@ -74,10 +70,8 @@ def select_pool(
     jobs: int = 1,
 ) -> list[ModelResult]:  # fmt: skip
     """Verify ``models`` x ``properties`` (reusing ``store`` unless ``rebuild``); one ModelResult per model.
-
     ``on_start(n)`` gets the number of pairs to verify or count, ``on_done(model, verdict)`` each answer.
-    A KeyboardInterrupt propagates after stopping the workers; every answer received before it is stored.
-    """
+    A KeyboardInterrupt propagates after stopping the workers; every answer received before it is stored."""
     stats = stats if stats is not None else RunStats()
     start = time.perf_counter()
     run = _Selection(models, properties, options, None if rebuild else store, store, stats, count, on_done)
@@ -122,17 +116,14 @@ class _Selection:
         tasks: list[Task] = []
         for mi, model in enumerate(self.models):
             try:
-                self.shas.append(file_sha256(model.path))
+                sha = file_sha256(model.path)
             except OSError as exc:
                 self.shas.append(None)
+                reason = f"{model.path}: cannot read model file ({exc})"
                 for pi in range(len(self.properties)):
-                    reason = f"{model.path}: cannot read model file ({exc})"
                     self.answers[mi, pi] = failed(self.engine, reason), None
-        self.stats.pairs = len(self.models) * len(self.properties)
-        for mi in range(len(self.models)):
-            sha = self.shas[mi]
-            if sha is None:
                 continue
+            self.shas.append(sha)
             for pi, (_, prop) in enumerate(self.properties):
                 content = (sha, prop.fingerprint())
                 if content in self.by_content:  # the same bytes and property: verified once
@@ -142,11 +133,11 @@ class _Selection:
                 task = self._task(mi, pi, StoreKey(sha, content[1], self.engine, self.version, self.opts))
                 if task is not None:
                     tasks.append(task)
-        for pairs in self.by_content.values():  # duplicates of cached pairs are cached too
-            first = self.answers.get(pairs[0])
-            if first is not None:
-                for pair in pairs[1:]:
-                    self.answers[pair] = first
+        for first, *rest in self.by_content.values():  # duplicates of cached pairs are cached too
+            if first in self.answers:
+                for pair in rest:
+                    self.answers[pair] = self.answers[first]
+        self.stats.pairs = len(self.models) * len(self.properties)
         reused = sum(1 for v, _ in self.answers.values() if v.status is not Status.ERROR)
         self.stats.errors = len(self.answers) - reused
         self.stats.reused = reused + sum(len(self.by_content[c]) for c in self.stored)
@@ -166,10 +157,9 @@ class _Selection:
         if cached is not None and (count is None or rate is not None):
             self.answers[mi, pi] = cached, rate
             return None
-        known = None
         if cached is not None:  # the verdict is known; only its rate is measured
             self.stored[content] = cached
-            known = cached.status
+        known = None if cached is None else cached.status
         return Task((key, content), str(model.path), key.model_sha256, prop, self.options, count, known)
 
     def received(self, task: Task, answer: Answer) -> None:
@@ -177,12 +167,10 @@ class _Selection:
         key, content = task.key
         pairs = self.by_content[content]
         rate = answer.rate
-        if task.known is not None:  # a counting-only task: the stored verdict stands, whatever happened
-            verdict: Verdict | None = self.stored[content]
-            if answer.model_sha256 != key.model_sha256:
-                rate = None
-        else:
-            verdict = answer.verdict
+        # a counting-only task: the stored verdict stands, whatever happened
+        verdict = answer.verdict if task.known is None else self.stored[content]
+        if task.known is not None and answer.model_sha256 != key.model_sha256:
+            rate = None
         if verdict is None:  # pragma: no cover - a verifying task always answers with a verdict
             verdict = failed(self.engine, "worker gave no verdict")
         sha = answer.model_sha256
@@ -214,16 +202,10 @@ class _Selection:
 
     def results(self) -> list[ModelResult]:
         """One ModelResult per model, its pairs in property order."""
+        named = [(prop.name, display_path(path)) for path, prop in self.properties]
         return [
-            ModelResult(
-                model,
-                [
-                    PairResult(prop.name, display_path(path), *self.answers[mi, pi])
-                    for pi, (path, prop) in enumerate(self.properties)
-                ],
-                self.shas[mi],
-            )
-            for mi, model in enumerate(self.models)
+            ModelResult(model, [PairResult(*n, *self.answers[mi, pi]) for pi, n in enumerate(named)], sha)
+            for mi, (model, sha) in enumerate(zip(self.models, self.shas, strict=True))
         ]
 
 

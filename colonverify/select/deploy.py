@@ -1,11 +1,9 @@
 """``select --export-safe DIR``: copy the selected models for deployment, with verification certificates.
 
-Per selected model: the file, its sidecar, ``NAME.certificate.json`` (the verified SHA-256, version,
-options and per property its verdict) and per property the checked proof ``NAME.PROPERTY.cert.npz``
-(``colonverify check-proof`` re-checks it), proved again from the verified bytes since the store keeps
-verdicts, not proofs; ``selection.json`` lists them best first. ``NAME`` is the path relative to the pool
-with ``/`` as ``__``, plus a short hash where two names would clash. The bytes written are the ones read
-once and hashed: a file changed since it was verified is refused before anything is written.
+Per model: the file, its sidecar, ``NAME.certificate.json`` and per property the checked proof
+``NAME.PROPERTY.cert.npz``, proved again from the verified bytes (the store keeps verdicts, not proofs);
+``selection.json`` lists them best first. The bytes written are the ones read once and hashed: a file
+changed since it was verified is refused before anything is written. The layout: docs/selection.md.
 """
 
 from __future__ import annotations
@@ -99,23 +97,18 @@ def _stem(m: ModelResult) -> str:
 
 
 def target_stems(selected: list[ModelResult]) -> list[str]:
-    """One file stem per model, unique (case-insensitively) across every file the export writes."""
+    """One file stem per model: its path relative to the pool with ``/`` as ``__``, plus a short hash where
+    two names would clash (case-insensitively) among the files the export writes."""
     stems = [_stem(m) for m in selected]
     for length in (8, 16, 64):
-        taken = Counter(
-            ["selection.json"] + [n.casefold() for s, m in zip(stems, selected) for n in _files(s, m)]
-        )
-        clash = [
-            i
-            for i, (s, m) in enumerate(zip(stems, selected))
-            if any(taken[n.casefold()] > 1 for n in _files(s, m))
-        ]
+        files = [[n.casefold() for n in _files(s, m)] for s, m in zip(stems, selected)]
+        taken = Counter(["selection.json", *(n for names in files for n in names)])
+        clash = [i for i, names in enumerate(files) if any(taken[n] > 1 for n in names)]
         if not clash:
             return stems
         for i in clash:
-            stems[i] = (
-                f"{_stem(selected[i])}-{hashlib.sha256(selected[i].model.rel.encode()).hexdigest()[:length]}"
-            )
+            digest = hashlib.sha256(selected[i].model.rel.encode()).hexdigest()
+            stems[i] = f"{_stem(selected[i])}-{digest[:length]}"
     raise UsageError("cannot give the selected models distinct file names")  # pragma: no cover
 
 

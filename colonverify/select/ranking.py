@@ -1,10 +1,8 @@
 """Table II (per group, the models violating each property, and the safe models) and the ranking.
 
 A model is *safe* (the paper's "completely safe") when every property is ``unsat``; with a ``timeout`` or
-``unknown`` answer and no violation, *undecided*; an ``error`` is no answer (its own Table II column,
-``errors``; a model whose every pair is one is *broken*). Safe models rank by success rate, then fewer
-contacts, then shorter path (``mean_path_ratio``), then progress (``normalized_distance``); models without
-a sidecar rank last.
+``unknown`` answer and no violation, *undecided*; an ``error`` is no answer (a model whose every pair is
+one is *broken*). The ranking of the safe models: ``rank_key``.
 """
 
 from __future__ import annotations

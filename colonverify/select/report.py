@@ -1,16 +1,12 @@
-"""``select --report DIR``: one self-contained ``report.html`` (tables, figures as embedded base64 PNGs).
-
-It renders the tables of ``colonverify.select.tables`` and draws the figures (counterexamples next to a
-nearby safe input, SAT counts and violation rates per group, learning curves). A folder gets the PNGs,
-``table1.csv`` and ``table2.csv`` too; a path ending in ``.html`` (or an existing file) is the page alone.
+"""``select --report DIR``: one self-contained ``report.html`` (the tables of ``select.tables``, figures as
+embedded base64 PNGs). A folder gets the PNGs, ``table1.csv`` and ``table2.csv`` too; a path ending in
+``.html`` (or an existing file) is the page alone.
 """
 
 from __future__ import annotations
 
 import base64
 import html
-import io
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -21,11 +17,11 @@ from colonverify.atomic import write_atomic
 from colonverify.figures import ACTION_ARROWS, OUTLINE_COLOUR, constrained_cells, showing_note, text_colour_on
 from colonverify.loaders import load_network
 from colonverify.numbers import significant
-from colonverify.observation import ACTION_NAMES
+from colonverify.observation import ACTION_NAMES, grid_side
 from colonverify.paths import display_path
-from colonverify.pool_figures import plot_curves
+from colonverify.pool_figures import curves_figure, png_bytes, pyplot
 from colonverify.properties.actions import forbidden_action_indices
-from colonverify.properties.property import Property
+from colonverify.properties.property import Box, Property
 from colonverify.select.ranking import ModelResult, violation_rate
 from colonverify.select.tables import (
     TABLE_TWO_TAIL,
@@ -35,22 +31,12 @@ from colonverify.select.tables import (
     table_one,
     table_two_rows,
 )
-from colonverify.select.tables import read_eval_csv as read_eval_csv  # re-exported: its old home
 from colonverify.verify.count import format_rate
 from colonverify.verify.pair import PairResult
 from colonverify.verify.verdict import Status
 
 MAX_ADVERSARIAL = 8
-"""Counterexample figures a report draws by default (``write_report(max_counterexamples=...)``)."""
-
-
-def _plt() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+"""Counterexample figures a report draws at most (those with the largest margins)."""
 
 
 def report_paths(out: Path) -> tuple[Path, Path | None]:
@@ -61,18 +47,22 @@ def report_paths(out: Path) -> tuple[Path, Path | None]:
 
 
 def _save(fig: Any, folder: Path | None, name: str) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    _plt().close(fig)
+    """The figure as base64 PNG, also written to ``folder / name`` with a folder."""
+    data = png_bytes(fig)
     if folder is not None:
-        write_atomic(folder / name, buf.getvalue())
-    return base64.b64encode(buf.getvalue()).decode()
+        write_atomic(folder / name, data)
+    return base64.b64encode(data).decode()
+
+
+def _box_of(prop: Property, x: np.ndarray) -> Box:
+    """The precondition box that holds ``x`` (the first box when none does)."""
+    return next((r.box for r in prop.regions if r.box.contains(x, tol=1e-9)), prop.regions[0].box)
 
 
 def nearby_safe_input(net: Any, prop: Property, x: np.ndarray, seed: int = 0) -> np.ndarray | None:
     """The nearest of ~3000 samples around ``x`` (inside its precondition box) that is not violating."""
     rng = np.random.default_rng(seed)
-    box = next((r.box for r in prop.regions if r.box.contains(x, tol=1e-9)), prop.regions[0].box)
+    box = _box_of(prop, x)
     for radius in (0.02, 0.05, 0.1, 0.2, 0.4, 1.0):
         cand = box.clip(x + radius * rng.uniform(-1.0, 1.0, size=(512, x.size)))
         ys = net.forward(cand)
@@ -99,13 +89,13 @@ def _heatmap(ax: Any, x: np.ndarray, y: np.ndarray, title: str, prop: Property |
     cells the property constrains outlined, an arrow for the chosen action and the two best scores."""
     from matplotlib.patches import Rectangle
 
-    side = int(round(np.sqrt(x.size)))
-    img = x.reshape(side, side) if side * side == x.size else x.reshape(1, -1)
+    side = grid_side(x.size)
+    img = x.reshape(side, side) if side else x.reshape(1, -1)
     ax.imshow(img, cmap="gray", vmin=0.0, vmax=1.0)
     for (i, j), v in np.ndenumerate(img):
         ax.text(j, i, f"{v:.2f}", ha="center", va="center", fontsize=8, color=text_colour_on("gray", v))
     if prop is not None and prop.n_inputs == x.size:
-        box = next((r.box for r in prop.regions if r.box.contains(x, tol=1e-9)), prop.regions[0].box)
+        box = _box_of(prop, x)
         for flat in np.flatnonzero(constrained_cells(box.lo, box.hi)):
             i, j = divmod(int(flat), img.shape[1])
             ax.add_patch(Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, edgecolor=OUTLINE_COLOUR, lw=2.5))
@@ -147,68 +137,55 @@ def _shown_margin(r: PairResult) -> float | None:
 
 
 def _adversarial(
-    results: list[ModelResult], props: dict[str, Property], out: Path | None, most: int = MAX_ADVERSARIAL
-) -> tuple[list[tuple[str, str]], int]:
-    """The counterexample figures of the ``most`` largest-margin cases, and how many cases there are."""
-    figures = []
-    cases = counterexample_cases(results)
-    for k, (m, r) in enumerate(cases[:most]):
-        prop = props.get(r.property)
-        cex = r.verdict.counterexample
-        assert cex is not None  # counterexample_cases keeps only those
-        x, y = np.asarray(cex.x, dtype=float), np.asarray(cex.y, dtype=float)
-        try:
-            net = load_network(m.model.path)
-        except Exception:
-            continue
-        safe_x = None if prop is None else nearby_safe_input(net, prop, x, seed=k)
-        plt = _plt()
-        fig, axes = plt.subplots(1, 2, figsize=(6.6, 4.0), constrained_layout=True)
-        _heatmap(axes[0], x, y, "counterexample", prop)
-        if safe_x is None:
-            axes[1].axis("off")
-            axes[1].text(0.5, 0.5, "no safe input found\nnear the counterexample", ha="center", va="center")
-        else:
-            dist = float(np.max(np.abs(safe_x - x)))
-            _heatmap(axes[1], safe_x, net.forward(safe_x), f"nearby safe input (L-inf {dist:.3f})", prop)
-        forbidden = forbidden_actions(prop) if prop is not None else []
-        rule = f"forbids {' / '.join(forbidden)}" if forbidden else "violated"
-        margin = _shown_margin(r)
-        margin_text = f", margin {_margin(margin)}" if _margin(margin) else ""
-        name = display_path(m.model.path)  # as every table of the report names the file
-        fig.suptitle(
-            f"{name}: {r.property} {rule}{margin_text}\n(outlined: the cells the property constrains)",
-            fontsize=9,
-        )
-        figures.append((f"{name}: {r.property}", _save(fig, out, f"adversarial_{k}.png")))
-    return figures, len(cases)
+    k: int, m: ModelResult, r: PairResult, prop: Property | None, out: Path | None
+) -> str | None:
+    """Case ``k``'s figure (base64): the counterexample next to a nearby safe input; None when the model
+    file no longer loads."""
+    cex = r.verdict.counterexample
+    assert cex is not None  # counterexample_cases keeps only those
+    x, y = np.asarray(cex.x, dtype=float), np.asarray(cex.y, dtype=float)
+    try:
+        net = load_network(m.model.path)
+    except Exception:
+        return None
+    safe_x = None if prop is None else nearby_safe_input(net, prop, x, seed=k)
+    fig, axes = pyplot().subplots(1, 2, figsize=(6.6, 4.0), constrained_layout=True)
+    _heatmap(axes[0], x, y, "counterexample", prop)
+    if safe_x is None:
+        axes[1].axis("off")
+        axes[1].text(0.5, 0.5, "no safe input found\nnear the counterexample", ha="center", va="center")
+    else:
+        dist = float(np.max(np.abs(safe_x - x)))
+        _heatmap(axes[1], safe_x, net.forward(safe_x), f"nearby safe input (L-inf {dist:.3f})", prop)
+    forbidden = forbidden_actions(prop) if prop is not None else []
+    rule = f"forbids {' / '.join(forbidden)}" if forbidden else "violated"
+    margin = _margin(_shown_margin(r))
+    margin_text = f", margin {margin}" if margin else ""
+    fig.suptitle(
+        f"{display_path(m.model.path)}: {r.property} {rule}{margin_text}\n"
+        "(outlined: the cells the property constrains)",
+        fontsize=9,
+    )
+    return _save(fig, out, f"adversarial_{k}.png")
 
 
 def _group_figure(results: list[ModelResult], names: list[str], out: Path | None) -> str:
-    plt = _plt()
+    plt = pyplot()
     groups = sorted({m.model.group for m in results})
-    rates = {
-        (g, n): [
-            rate
-            for m in results
-            if m.model.group == g
-            for r in m.results
-            if r.property == n and r.status is Status.SAT and (rate := violation_rate(r))
-        ]
-        for g in groups
-        for n in names
-    }
+    counts = {g: [0] * len(names) for g in groups}  # per group and property: the violations
+    rates: dict[str, list[float]] = {g: [] for g in groups}  # per group: the measured rates in %
+    for i, n in enumerate(names):
+        for m in results:
+            sat = [r for r in m.results if r.property == n and r.status is Status.SAT]
+            counts[m.model.group][i] += len(sat)
+            rates[m.model.group] += [100 * rate for r in sat if (rate := violation_rate(r))]
     have_rates = any(rates.values())
     n_axes = 2 if have_rates else 1
     fig, axes = plt.subplots(1, n_axes, figsize=(5 * n_axes + 1, 3.8), constrained_layout=True, squeeze=False)
     ax = axes[0][0]
     width = 0.8 / max(1, len(groups))
     for gi, g in enumerate(groups):
-        counts = [
-            sum(1 for m in results if m.model.group == g for r in m.violated if r.property == n)
-            for n in names
-        ]
-        ax.bar(np.arange(len(names)) + gi * width, counts, width, label=g)
+        ax.bar(np.arange(len(names)) + gi * width, counts[g], width, label=g)
     ax.set_xticks(np.arange(len(names)) + width * (len(groups) - 1) / 2, names, rotation=20)
     ax.set_ylabel("models violating (SAT)")
     ax.legend()
@@ -216,9 +193,8 @@ def _group_figure(results: list[ModelResult], names: list[str], out: Path | None
     if have_rates:
         ax = axes[0][1]
         for gi, g in enumerate(groups):
-            vals = [100 * v for n in names for v in rates[g, n]]
-            jitter = np.random.default_rng(gi).uniform(-0.15, 0.15, len(vals))
-            ax.scatter(np.full(len(vals), gi) + jitter, vals, alpha=0.6, label=g)
+            jitter = np.random.default_rng(gi).uniform(-0.15, 0.15, len(rates[g]))
+            ax.scatter(np.full(len(rates[g]), gi) + jitter, rates[g], alpha=0.6, label=g)
         ax.set_xticks(range(len(groups)), groups)
         ax.set_ylabel("violation rate (% of precondition volume)")
         ax.set_title("violation rate of the violated properties")
@@ -235,12 +211,8 @@ def _curves(results: list[ModelResult], out: Path | None) -> tuple[str | None, l
     if not any(d.get("curve") for d in docs):
         return None, []
     lacking = [display_path(m.model.path) for m in results if not m.model.sidecar]
-    with tempfile.TemporaryDirectory(prefix="colonverify-report-") as tmp:  # plot_curves writes a file
-        notes = plot_curves(docs, Path(tmp) / "learning_curves.png", without_sidecar=lacking)
-        data = (Path(tmp) / "learning_curves.png").read_bytes()
-    if out is not None:
-        write_atomic(out / "learning_curves.png", data)
-    return base64.b64encode(data).decode(), notes
+    fig, notes = curves_figure(docs, without_sidecar=lacking)
+    return _save(fig, out, "learning_curves.png"), notes
 
 
 def _number(v: float) -> str:
@@ -313,18 +285,11 @@ def _certificates(results: list[ModelResult]) -> str:
 
 
 def write_report(
-    out: Path,
-    results: list[ModelResult],
-    props: list[tuple[Path, Property]],
-    doc: dict[str, Any],
+    out: Path, results: list[ModelResult], props: list[tuple[Path, Property]], doc: dict[str, Any],
     eval_csv: Path | None = None,
-    max_counterexamples: int | None = None,
-) -> Path:
-    """Write ``out/report.html`` and its PNGs (or the HTML file ``out``); return the HTML path.
-
-    At most ``max_counterexamples`` (default ``MAX_ADVERSARIAL``) counterexample figures are drawn, those
-    with the largest margins; the page says how many there are.
-    """
+) -> Path:  # fmt: skip
+    """Write ``out/report.html`` and its PNGs (or the HTML file ``out``); return the HTML path. At most
+    ``MAX_ADVERSARIAL`` counterexample figures are drawn (the largest margins); the page says how many."""
     path, folder = report_paths(out)  # folder None: the figures are embedded only
     path.parent.mkdir(parents=True, exist_ok=True)
     names = doc["properties"]
@@ -336,8 +301,7 @@ def write_report(
     parts.append(_certificates(results))
     parts += _not_safe_section(results, run)
     parts += _figures(results, names, folder)
-    most = MAX_ADVERSARIAL if max_counterexamples is None else max_counterexamples
-    parts += _counterexamples(results, by_name, folder, most)
+    parts += _counterexamples(results, by_name, folder)
     page = (
         f"<!doctype html><html><head><meta charset='utf-8'><title>colonverify selection</title>"
         f"<style>{_CSS}</style></head><body>{''.join(parts)}</body></html>"
@@ -362,7 +326,6 @@ def _tables_one_and_two(
 ) -> list[str]:  # fmt: skip
     """Table I (navigation, when there are evaluation rows) and Table II (verification); with a folder,
     both written there as CSV too (``table1.csv``, ``table2.csv``)."""
-    parts = []
     headers, rows, source = table_one(results, eval_csv)
     t2_headers = ["group", *names, *TABLE_TWO_TAIL]
     t2_rows = table_two_rows(doc["table"], names)
@@ -370,33 +333,35 @@ def _tables_one_and_two(
         if rows:
             write_atomic(folder / "table1.csv", csv_text(headers, rows))
         write_atomic(folder / "table2.csv", csv_text(t2_headers, t2_rows))
+    parts = []
     if rows:
         parts.append(
             "<h2>Table I: navigation</h2><p>Mean ± std over the models of each group (groups as in "
             f"Table II; a group of one model: its own numbers); {html.escape(source)}.</p>"
+            + _table(headers, rows)
         )
-        parts.append(_table(headers, rows))
     parts.append(
         "<h2>Table II: formal verification</h2><p>Models violating each property, "
         "models with an undecided answer and no violation, models that could not be verified (errors), "
         'and safe models (every property holds; the paper\'s "completely safe").</p>'
+        + _table(t2_headers, t2_rows)
     )
-    parts.append(_table(t2_headers, t2_rows))
     return parts
 
 
 def _safe_section(results: list[ModelResult], selected: set[str]) -> list[str]:
     """The safe models, ranked, with their navigation numbers and whether each was selected."""
     safe = safe_rows(results)
+    heading = f"<h2>Safe models ({len(safe)})</h2>"
     if not safe:
-        return [f"<h2>Safe models ({len(safe)})</h2>", "<p>None.</p>"]
+        return [heading, "<p>None.</p>"]
     headers = ["rank", "model", "group", "success", "contacts", "path ratio", "normalised distance",
                "selected"]  # fmt: skip
     rows = []
     for i, m, values in safe:
         name = display_path(m.model.path)
         rows.append([i, name, m.model.group, *values, "yes" if name in selected else ""])
-    return [f"<h2>Safe models ({len(safe)})</h2>", _table(headers, rows)]
+    return [heading, _table(headers, rows)]
 
 
 def _not_safe_section(results: list[ModelResult], run: dict[str, Any]) -> list[str]:
@@ -435,15 +400,20 @@ def _figure(png_b64: str, caption: str) -> str:
 
 
 def _counterexamples(
-    results: list[ModelResult], by_name: dict[str, Property], folder: Path | None, most: int
+    results: list[ModelResult], by_name: dict[str, Property], folder: Path | None
 ) -> list[str]:
-    """At most ``most`` counterexample figures (the largest margins), saying how many there are."""
-    adv, n_cases = _adversarial(results, by_name, folder, most)
-    if not n_cases:
+    """At most ``MAX_ADVERSARIAL`` counterexample figures (the largest margins), saying how many there are."""
+    cases = counterexample_cases(results)
+    if not cases:
         return []
+    adv = []
+    for k, (m, r) in enumerate(cases[:MAX_ADVERSARIAL]):
+        png = _adversarial(k, m, r, by_name.get(r.property), folder)
+        if png is not None:
+            adv.append(_figure(png, f"{display_path(m.model.path)}: {r.property}"))
     where = "the table of models that are not safe and in select --json"
     shown = showing_note(
-        len(adv), n_cases, "counterexamples", f"the {len(adv)} with the largest margin", where
+        len(adv), len(cases), "counterexamples", f"the {len(adv)} with the largest margin", where
     )
     parts = [
         f"<h3>Counterexamples</h3><p>{html.escape(shown[0].upper() + shown[1:])}. Left: an input of "
@@ -451,4 +421,4 @@ def _counterexamples(
         "file); the outlined cells are those the property constrains. Right: the nearest sampled input "
         "of the same precondition where it acts safely.</p>"
     ]
-    return parts + [_figure(b64, caption) for caption, b64 in adv]
+    return parts + adv

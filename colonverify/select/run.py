@@ -1,9 +1,8 @@
 """Run (model, property) verification tasks: inline, in local worker processes, or on a Ray cluster.
 
-Workers only compute: each task returns its detached ``Verdict`` (or an error verdict) and, with
-``count``, the violation rate, with the SHA-256 of the bytes it verified; the driver alone writes the
-store. A worker reads the model once and verifies those bytes; on Ray the bytes travel with the task
-(one ``ray.put`` per model), so nodes need no shared file system.
+Workers only compute: each task returns its detached ``Verdict`` (and, with ``count``, the violation
+rate) with the SHA-256 of the bytes it verified; the driver alone writes the store. On Ray the model's
+bytes travel with the task, so nodes need no shared file system.
 """
 
 from __future__ import annotations
@@ -119,10 +118,6 @@ def _verify_loaded(
     return Answer(verdict, sha, rate)
 
 
-OnResult = Callable[[Task, Answer], None]
-"""``on_result(task, answer)``: called in the driver as each task finishes."""
-
-
 def verify_task(
     model_path: str, model_sha256: str, prop: Property, options: VerifyOptions,
     count: CountOptions | None = None, known: Status | None = None, jobs: int = 1,
@@ -140,26 +135,21 @@ def query_jobs(jobs: int, workers: int, tasks: int) -> int:
 
 
 def run_tasks(
-    tasks: list[Task], on_result: OnResult, workers: int = 1, executor: str = "local",
+    tasks: list[Task], on_result: Callable[[Task, Answer], None], workers: int = 1, executor: str = "local",
     address: str | None = None, jobs: int = 1,
 ) -> None:  # fmt: skip
     """Verify every task on ``colonverify.executor``, calling ``on_result(task, answer)`` here as each ends.
-
     ``workers`` processes even for one (HiGHS takes over SIGINT while it solves, so a MILP here would
     swallow Ctrl-C); ``workers=0`` inline. A hard query may use ``query_jobs`` processes. A worker that dies
-    gives an ``error`` answer; a KeyboardInterrupt stops the workers and propagates.
-    """
+    gives an ``error`` answer; a KeyboardInterrupt stops the workers and propagates."""
     per_task = query_jobs(jobs, workers, len(tasks)) if executor == "local" else 1
 
     def job(t: Task) -> Job:
         # on Ray the model's bytes travel with the task (read once per hash), so nodes need no shared disk
         data = Shared(t.model_sha256, functools.partial(read_model_bytes, t.model_path))
-        return Job(
-            t,
-            verify_task,
-            (t.model_path, t.model_sha256, t.prop, t.options, t.count, t.known, per_task),
-            remote=(_ray_verify, (t.model_path, data, t.prop, t.options, t.count, t.known)),
-        )
+        args = (t.model_path, t.model_sha256, t.prop, t.options, t.count, t.known, per_task)
+        remote = (_ray_verify, (t.model_path, data, t.prop, t.options, t.count, t.known))
+        return Job(t, verify_task, args, remote=remote)
 
     def lost(j: Job, failure: Failure) -> None:
         task = j.key

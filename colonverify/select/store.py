@@ -1,15 +1,10 @@
 """The persistent results store: one SQLite row per verified (model, property, engine, options).
 
-Key: the SHA-256 of the bytes the worker verified, the property's content fingerprint, the requested
-method, the package version and the answer-changing options other than the timeout (sorted JSON). The
-timeout has its own column (reuse rule: ``Store.lookup``); errors are never stored. Violation rates
-(``select --count``) live in the ``rates`` table, keyed alike without the engine (``Store.lookup_rate``).
-
-A store that cannot be read is never trusted nor silently replaced elsewhere: a damaged SQLite file, or
-one of another schema, is moved aside to ``NAME.corrupt-<timestamp>`` with one warning and a fresh store
-started; a file without the SQLite header is refused and left as it is, unless it is the pool's own
-(``owned``). WAL mode and one transaction per result keep every finished result of a killed run; only
-the driver writes. The user's view: docs/selection.md.
+Key: ``StoreKey``; the timeout has its own column (reuse rule: ``Store.lookup``) and errors are never
+stored. Violation rates live in the ``rates`` table (``Store.lookup_rate``). A damaged store, or one of
+another schema, is moved aside to ``NAME.corrupt-<timestamp>`` with one warning; a file without the
+SQLite header is refused unless it is the pool's own (``owned``). WAL mode and one transaction per result
+keep every finished result of a killed run. The user's view: docs/selection.md.
 """
 
 from __future__ import annotations
@@ -83,7 +78,8 @@ with contextlib.closing(sqlite3.connect(":memory:")) as _conn:
 
 @dataclass(frozen=True)
 class StoreKey:
-    """Everything that identifies one stored verdict, except the timeout."""
+    """Everything that identifies one stored verdict, except the timeout: the SHA-256 of the bytes the
+    worker verified, the property's fingerprint, the method, ``engine_version`` and ``options_key``."""
 
     model_sha256: str
     property_fingerprint: str
@@ -131,11 +127,9 @@ def _warn(message: str) -> None:
 
 
 class Store:
-    """An open results database (use as a context manager, or call ``close``).
-
-    ``warn`` receives one-line messages (a store rebuilt, unreadable rows, a store that broke during the
-    run; default: ``warnings.warn``). ``owned``: the pool's own store, rebuilt even when it is no SQLite file.
-    """
+    """An open results database (a context manager, or call ``close``). ``warn`` receives one-line messages
+    (a store rebuilt, unreadable rows, a store that broke during the run; default: ``warnings.warn``).
+    ``owned``: the pool's own store, rebuilt even when it is no SQLite file."""
 
     def __init__(
         self, path: str | Path, warn: Callable[[str], None] | None = None, owned: bool = False
@@ -156,9 +150,8 @@ class Store:
             return
         aside = self._move_aside()
         self.warn(f"{self.path}: {problem}; moved it to {aside.name} and started a fresh store")
-        problem = self._open()
+        problem = self._open()  # closes the connection when it reports a problem
         if problem is not None:
-            self.conn.close()
             raise UsageError(f"{self.path}: cannot start a fresh results store ({problem})")
 
     def _open(self) -> str | None:
@@ -301,11 +294,9 @@ class Store:
         )  # fmt: skip
 
     def lookup_rate(self, key: StoreKey, budget: float) -> dict[str, Any] | None:
-        """The stored violation rate for ``key`` (its ``engine`` unused) if it may be reused at ``budget``.
-
-        A complete measurement is reused at any budget; one cut short by its budget only at a budget no
-        larger than the one it had (the rule of undecided verdicts).
-        """
+        """The stored violation rate for ``key`` (its ``engine`` unused) if it may be reused at ``budget``: a
+        complete one at any budget, one cut short by its budget only at a budget no larger than the one it
+        had (the rule of undecided verdicts)."""
         row = self._one(
             "SELECT budget, complete, rate_json FROM rates WHERE model_sha256=?"
             " AND property_fingerprint=? AND engine_version=? AND options_json=?",

@@ -1,8 +1,7 @@
 """The tables of a selection, in one place: which rows and columns each has, for every renderer.
 
-The terminal (``cli/select.py``, Rich), the HTML report (``select/report.py``) and the CSV files take
-their rows from here and only format the cells: the per-pair table (``select --csv``), Table I, Table II,
-the ranked safe models and why the others are not safe.
+The terminal (``cli/select.py``), the HTML report (``select/report.py``) and the CSV files take their rows
+from here and only format the cells.
 """
 
 from __future__ import annotations
@@ -28,26 +27,24 @@ PAIR_COLUMNS = (
 """The CSV's header; the rate columns are empty where no rate was measured."""
 
 
-def pair_rows(results: list[ModelResult]) -> list[list[str]]:
-    """One row of ``PAIR_COLUMNS`` per (model, property), in pool then property order."""
+def pairs_csv(results: list[ModelResult]) -> str:
+    """``select --csv``: one row of ``PAIR_COLUMNS`` per (model, property), in pool then property order."""
     rows = []
     for m in results:
         for r in m.results:
-            rate = r.rate or {}
+            v, rate = r.verdict, r.rate or {}
+            rows.append([
+                display_path(m.model.path), m.model.group, r.property, v.status.value, v.method,
+                f"{v.time_s:.4f}", _g6(v.margin), _g6(rate.get("violated")), _g6(rate.get("holds")),
+                _g6(rate.get("undecided")), str(rate.get("method", "")), _g6(rate.get("confidence")),
+                str(int(m.safe)), v.reason or "",
+            ])  # fmt: skip
+    return csv_text(PAIR_COLUMNS, rows)
 
-            def num(key: str, rate: dict = rate) -> str:
-                return "" if rate.get(key) is None else f"{rate[key]:.6g}"
 
-            v = r.verdict
-            rows.append(
-                [
-                    display_path(m.model.path), m.model.group, r.property, v.status.value, v.method,
-                    f"{v.time_s:.4f}", "" if v.margin is None else f"{v.margin:.6g}",
-                    num("violated"), num("holds"), num("undecided"), str(rate.get("method", "")),
-                    num("confidence"), str(int(m.safe)), v.reason or "",
-                ]
-            )  # fmt: skip
-    return rows
+def _g6(value: float | None) -> str:
+    """A CSV number: 6 significant digits, '' when absent."""
+    return "" if value is None else f"{value:.6g}"
 
 
 def csv_text(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
@@ -57,11 +54,6 @@ def csv_text(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
     writer.writerow(headers)
     writer.writerows(rows)
     return buf.getvalue()
-
-
-def pairs_csv(results: list[ModelResult]) -> str:
-    """``select --csv``: the header and ``pair_rows``."""
-    return csv_text(PAIR_COLUMNS, pair_rows(results))
 
 
 METRICS = ("success_rate", "mean_contacts", "mean_path_ratio", "normalized_distance")
@@ -169,15 +161,8 @@ def table_one(results: list[ModelResult], eval_csv: Path | None) -> tuple[list[s
         mean = f"{e[key]:.{digits}f}"
         return mean if e["models"] == 1 else f"{mean} ± {e[key + '_std']:.{digits}f}"
 
+    shown = (("normalized_distance", 3), ("success_rate", 3), ("mean_contacts", 1))
     body = [
-        [
-            e["group"],
-            e["colon"],
-            e["models"],
-            spread(e, "normalized_distance", 3),
-            spread(e, "success_rate", 3),
-            spread(e, "mean_contacts", 1),
-        ]
-        for e in summarize(rows)
+        [e["group"], e["colon"], e["models"], *(spread(e, k, d) for k, d in shown)] for e in summarize(rows)
     ]
     return ["group", "colon", "models", "normalised distance", "success rate", "contacts"], body, source

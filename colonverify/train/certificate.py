@@ -1,7 +1,6 @@
 """A policy's exact certificate: one entry per property from a whole verdict, and whether it proves them all.
 
-What ``train --certify`` writes into a sidecar and what every repair loop (``certify``, ``patch``,
-``repair``) checks after each change. Nothing here imports torch.
+What ``train --certify`` writes into a sidecar and every repair loop checks; nothing here imports torch.
 """
 
 from __future__ import annotations
@@ -60,12 +59,11 @@ def exact_certificate(
     first = [_certificate_entry(model, p, quick) for p in props]
     if any(c.status == "sat" for c in first):
         return PolicyCertificate(tuple(first))
-    return PolicyCertificate(
-        tuple(
-            _certificate_entry(model, p, timeout) if c.status in ("timeout", "unknown") else c
-            for p, c in zip(props, first)
-        )
-    )
+    undecided = ("timeout", "unknown")
+    full = [
+        _certificate_entry(model, p, timeout) if c.status in undecided else c for p, c in zip(props, first)
+    ]
+    return PolicyCertificate(tuple(full))
 
 
 def _certificate_entry(model: Any, prop: Property, timeout: float) -> CertificateEntry:

@@ -1,13 +1,10 @@
 """Verification-guided training: a property loss, a counterexample buffer, and a repair loop.
 
-The *property loss* drives, on every property region, the margin ``max_p min_k (b_k - A_k f(x))``
-(``Property.margin``) below ``-margin`` on three sources of points, cheap to sound: samples of each
-precondition box (half snapped to faces and corners, where a ReLU policy's violations sit); a buffer of
-counterexamples from the falsifier (``colonverify.verify.attack``) and the exact checks; and the
-differentiable CROWN-IBP bound (Zhang et al., ICLR 2020) on sub-boxes, so that the *proved* margin is
-pushed below zero. Its weight grows while sampled points violate. ``repair_policy`` (the end of ``train
---certify``, and ``colonverify repair``) alternates exact checks with updates on the property loss plus
-a distillation loss to the policy's own scores, until every property is proved or the budget ends.
+The *property loss* drives the margin ``max_p min_k (b_k - A_k f(x))`` (``Property.margin``) of every
+property region below ``-margin`` on box samples (half snapped to faces and corners), on a buffer of
+counterexamples, and through the differentiable CROWN-IBP bound (Zhang et al., ICLR 2020) on sub-boxes.
+``repair_policy`` alternates exact checks with updates on it plus a distillation loss to the policy's own
+scores, until every property is proved or the budget ends.
 """
 
 from __future__ import annotations
@@ -145,9 +142,7 @@ def crown_slack_upper(
 def crown_margin_upper(
     actor: nn.Sequential, lo: torch.Tensor, hi: torch.Tensor, polys: list[tuple[torch.Tensor, torch.Tensor]]
 ) -> torch.Tensor:
-    """A sound, differentiable upper bound of the margin over each box (B, n): CROWN-IBP (Zhang et al.,
-    ICLR 2020), IBP pre-activation bounds then one backward relaxation (``crown_slack_upper``), never looser
-    than IBP."""
+    """A sound, differentiable upper bound of the margin over each box (B, n) by CROWN-IBP (<= IBP's)."""
     return crown_margin_smear(actor, lo, hi, polys)[0]
 
 
@@ -173,11 +168,9 @@ def crown_margin_smear(
 def frontier_boxes(
     actor: nn.Sequential, term: _Term, margin: float, max_boxes: int = 1024
 ) -> tuple[torch.Tensor, torch.Tensor, bool]:
-    """Sub-boxes of a region whose CROWN bound is not yet below ``-margin``: bisects along the input with
-    the largest smear until every box is bounded (no box, ``True``: proved with that margin) or
-    ``max_boxes`` boxes were bounded (the open ones, ``False``)."""
+    """Sub-boxes of a region whose CROWN bound is not yet below ``-margin``, bisected along the largest smear:
+    none and ``True`` (proved), or the open ones and ``False`` once ``max_boxes`` boxes were bounded."""
     lo, hi = term.lo[None, :], term.hi[None, :]
-    open_lo, open_hi = [], []
     bounded = 0
     with torch.no_grad():
         while lo.shape[0]:
@@ -188,9 +181,7 @@ def frontier_boxes(
             if lo.shape[0] == 0:
                 break
             if bounded + 2 * lo.shape[0] > max_boxes:
-                open_lo.append(lo)
-                open_hi.append(hi)
-                break
+                return lo, hi, False
             dim = sm.argmax(dim=1)
             rows = torch.arange(lo.shape[0])
             mid = (lo[rows, dim] + hi[rows, dim]) / 2
@@ -198,9 +189,7 @@ def frontier_boxes(
             left_hi[rows, dim] = mid
             right_lo[rows, dim] = mid
             lo, hi = torch.cat([lo, right_lo]), torch.cat([left_hi, hi])
-    if not open_lo:
-        return term.lo[None, :][:0], term.hi[None, :][:0], True
-    return torch.cat(open_lo), torch.cat(open_hi), False
+    return lo, hi, True  # no box left
 
 
 @dataclass
@@ -232,8 +221,7 @@ class PropertyLoss:
         return done
 
     def _samples(self, t: _Term) -> torch.Tensor:
-        n, g = self.cfg.samples, self.generator
-        d = t.lo.shape[0]
+        n, d, g = self.cfg.samples, t.lo.shape[0], self.generator
         u = torch.rand((n, d), generator=g)
         snap = torch.rand((n // 2, d), generator=g) < 0.5
         faces = (torch.rand((n // 2, d), generator=g) < 0.5).float()
@@ -249,9 +237,8 @@ class PropertyLoss:
             X = self._samples(t)
             m = poly_margin(actor(X), t.polys)
             total = total + torch.relu(m + delta).mean()
-            with torch.no_grad():
-                viol += int((m > -delta).sum())
-                n_points += X.shape[0]
+            viol += int((m > -delta).sum())
+            n_points += X.shape[0]
             if buf.shape[0]:  # counterexamples weigh as much as all the samples together
                 mb = poly_margin(actor(buf), t.polys)
                 total = total + torch.relu(mb + delta).mean()
@@ -292,12 +279,9 @@ class PropertyLoss:
     def term_of(self, prop: int, x: np.ndarray) -> int:
         """The region of property ``prop`` whose box holds ``x`` (the nearest one, up to clipping)."""
         xt = torch.as_tensor(np.asarray(x, dtype=np.float32))
-        cands = [k for k, t in enumerate(self.terms) if t.prop == prop]
-        gaps = [
-            float((torch.relu(self.terms[k].lo - xt) + torch.relu(xt - self.terms[k].hi)).max())
-            for k in cands
-        ]
-        return cands[int(np.argmin(gaps))]
+        cands = [(k, t) for k, t in enumerate(self.terms) if t.prop == prop]
+        gaps = [float((torch.relu(t.lo - xt) + torch.relu(xt - t.hi)).max()) for _, t in cands]
+        return cands[int(np.argmin(gaps))][0]
 
     def add_neighbourhood(self, term: int, x: np.ndarray, rng: np.random.Generator, n: int = 32) -> None:
         """A counterexample and ``n`` jittered copies around it (a violation is rarely a single point)."""
@@ -347,25 +331,16 @@ class RepairResult:
 
     @property
     def certified(self) -> bool:
-        """Every property proved."""
         return self.certificate.certified
 
 
 def repair_policy(
-    actor: nn.Sequential,
-    props: list[Property],
-    cfg: CertifyConfig,
-    anchor_obs: np.ndarray,
-    seed: int,
-    export_check: ExportCheck,
-    loss: PropertyLoss | None = None,
-    initial: PolicyCertificate | None = None,
+    actor: nn.Sequential, props: list[Property], cfg: CertifyConfig, anchor_obs: np.ndarray, seed: int,
+    export_check: ExportCheck, loss: PropertyLoss | None = None, initial: PolicyCertificate | None = None,
     on_round: Callable[[int], None] | None = None,
-) -> RepairResult:
+) -> RepairResult:  # fmt: skip
     """Make ``actor`` satisfy ``props`` while keeping its scores on ``anchor_obs``; edits ``actor`` in place.
-    Each round, until ``export_check(actor)`` proves every property: counterexamples into the buffer, then
-    ``repair_steps`` steps on ``logit_distillation`` plus the property loss. ``on_round(r)`` hears each round.
-    """
+    Rounds of counterexamples and ``train_steps`` until ``export_check(actor)`` proves every property."""
     gen = torch.Generator().manual_seed(seed)
     rng = np.random.default_rng(seed)
     loss = loss or PropertyLoss(props, cfg, gen)
@@ -373,6 +348,18 @@ def repair_policy(
     with torch.no_grad():
         target = actor(obs).clone()
     opt = torch.optim.Adam(actor.parameters(), lr=cfg.repair_lr)
+
+    def train_steps() -> None:
+        """``repair_steps`` Adam steps on distillation to the ``target`` scores plus the property loss."""
+        for _ in range(cfg.repair_steps):
+            idx = torch.randint(0, obs.shape[0], (min(1024, obs.shape[0]),), generator=gen)
+            distill = logit_distillation(actor(obs[idx]), target[idx])
+            prop_loss, _ = loss.loss(actor)
+            opt.zero_grad()
+            (distill + prop_loss).backward()
+            nn.utils.clip_grad_norm_(actor.parameters(), 1.0)
+            opt.step()
+
     cert = initial if initial is not None else export_check(actor)
     rounds = 0
     while not certified(cert) and rounds < cfg.repair_rounds:
@@ -388,14 +375,14 @@ def repair_policy(
                 loss.add_neighbourhood(loss.term_of(i, x), x, rng)
         # a penalty method: every round the exact check still fails doubles the property loss's weight
         loss.multiplier = min(cfg.multiplier_max, max(loss.multiplier, cfg.coef) * 2.0 ** min(rounds, 6))
-        _steps(actor, opt, loss, obs, target, gen, cfg.repair_steps)
+        train_steps()
         cert = export_check(actor)
     # polish: with a proof in hand, pull the actions back towards the targets under a light property loss,
     # and keep the result only if it is still proved (else the last proved weights are restored)
     for _ in range(cfg.polish_rounds if certified(cert) and rounds > 0 else 0):
         saved = {k: v.clone() for k, v in actor.state_dict().items()}
         loss.multiplier = cfg.coef
-        _steps(actor, opt, loss, obs, target, gen, cfg.repair_steps)
+        train_steps()
         polished = export_check(actor)
         if not certified(polished):
             actor.load_state_dict(saved)
@@ -412,26 +399,6 @@ def logit_distillation(scores: torch.Tensor, target: torch.Tensor) -> torch.Tens
     return d.pow(2).sum(dim=1).mean()
 
 
-def _steps(
-    actor: nn.Sequential,
-    opt: torch.optim.Optimizer,
-    loss: PropertyLoss,
-    obs: torch.Tensor,
-    target: torch.Tensor,
-    gen: torch.Generator,
-    steps: int,
-) -> None:
-    """``steps`` Adam steps on distillation to the ``target`` scores plus the property loss."""
-    for _ in range(steps):
-        idx = torch.randint(0, obs.shape[0], (min(1024, obs.shape[0]),), generator=gen)
-        distill = logit_distillation(actor(obs[idx]), target[idx])
-        prop_loss, _ = loss.loss(actor)
-        opt.zero_grad()
-        (distill + prop_loss).backward()
-        nn.utils.clip_grad_norm_(actor.parameters(), 1.0)
-        opt.step()
-
-
 CertifyProgress = Callable[[str, int, int], None]
 """``progress(phase, done, total)`` of ``certify_exported``: ``"exact check"``, ``"round 2/8"``,
 ``"patching"``; ``done`` of ``total`` steps (``certify_steps``) are behind it."""
@@ -445,11 +412,8 @@ def certify_steps(cfg: CertifyConfig) -> int:
 def certify_exported(
     result: Any, config: Any, onnx_path: Any, progress: CertifyProgress | None = None
 ) -> tuple[dict[str, Any], Network]:
-    """``train --certify``'s last step: exact check of the exported file, repair rounds if needed, then
-    local patches if still not proved; ``progress`` hears every step. Returns the sidecar fields
-    (``certified``, ``certificate``, ``repair_rounds``, ``patched``, ``patches``, ``certify_time_s`` and
-    ``certify_times_s``: exact check, repair, repair checks, patch, proof-check shares) and the Network of
-    the final exported file."""
+    """``train --certify``'s last step: exact check of the exported file, repair rounds, then local patches,
+    while not proved; the sidecar fields and the Network of the final exported file."""
     cfg: CertifyConfig = config.certify
     props = config.property_list()
     t0 = time.perf_counter()
@@ -479,16 +443,9 @@ def certify_exported(
         policy = NetworkPolicy(load_model(onnx_path).network)
         anchors = visited_observations(policy, config.colon, 8192, seed=config.seed + 1)
         rep = repair_policy(
-            result.agent.actor,
-            props,
-            cfg,
-            anchors,
-            config.seed,
-            export_check,
-            loss=result.property_loss,
-            initial=cert,
-            on_round=lambda r: say(f"round {r}/{cfg.repair_rounds}", r),
-        )
+            result.agent.actor, props, cfg, anchors, config.seed, export_check, loss=result.property_loss,
+            initial=cert, on_round=lambda r: say(f"round {r}/{cfg.repair_rounds}", r),
+        )  # fmt: skip
         cert, rounds = rep.certificate, rep.rounds
         spent["repair"] += time.perf_counter() - t - spent["repair_checks"]
     patches = 0
@@ -512,12 +469,9 @@ def certify_exported(
 
 
 def _patch_exported(
-    onnx_path: Any,
-    props: list[Property],
-    cert: PolicyCertificate,
-    timeout: float,
+    onnx_path: Any, props: list[Property], cert: PolicyCertificate, timeout: float,
     check: Callable[[Any], PolicyCertificate] | None = None,
-) -> tuple[PolicyCertificate, int]:
+) -> tuple[PolicyCertificate, int]:  # fmt: skip
     """Replace the exported file by its locally patched version if the exact check (``check``, default
     ``exact_certificate``) proves that one; the certificate kept and its patches (0: unpatched)."""
     net = load_model(onnx_path).network

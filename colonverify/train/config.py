@@ -1,7 +1,4 @@
-"""Training configuration: frozen dataclasses with a docstring under each field (CleanRL's ``Args``).
-
-The defaults train colon3 in about a minute on one core to 90% greedy success (benchmarks/README.md).
-"""
+"""Training configuration: frozen dataclasses with a docstring under each field (CleanRL's ``Args``)."""
 
 from __future__ import annotations
 
@@ -56,8 +53,8 @@ class LagrangeConfig:
     driven by ``e = (J_c - d) / d`` (normalised by d, so the gains mean the same for any d)."""
 
     cost_limit: float = 25.0
-    """d: episodic cost threshold (contact steps per episode). The paper's 500 never binds here, so the
-    default cuts contacts at full success (benchmarks/README.md); ``--cost-limit 500`` is the paper's."""
+    """d: episodic cost threshold (contact steps per episode); the paper's 500 never binds here
+    (benchmarks/README.md)."""
     method: str = "pid"
     """``pid`` (PID Lagrangian on e), ``normalized`` (``lambda += lr * e``) or ``adam`` (OmniSafe's Adam step
     on ``-lambda * (J_c - d)``, kept for comparison)."""
@@ -88,8 +85,8 @@ class CertifyConfig:
     samples: int = 128
     """Box samples per region per loss evaluation (half uniform, half corner-biased)."""
     ibp_boxes: int = 16
-    """Random sub-boxes per region bounded per loss evaluation (by CROWN-IBP: ``crown_margin_upper``; the
-    name is kept so that earlier sidecars still load; 0 disables)."""
+    """Random sub-boxes per region bounded (by CROWN-IBP, the name kept for old sidecars) per loss
+    evaluation; 0 disables."""
     ibp_width: float = 0.1
     """Side of those sub-boxes, as a fraction of the region's side."""
     coef: float = 1.0

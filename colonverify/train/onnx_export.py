@@ -1,7 +1,6 @@
 """Export the deployed policy: actor ``nn.Sequential`` -> ``Network`` -> ONNX.
 
-The ONNX file holds exactly the deployed function's scores, the actor's logits (no softmax: it is monotone,
-so the argmax, i.e. the chosen action, is the same and the verifier sees a plain ReLU MLP).
+The ONNX file holds the actor's logits: no softmax (monotone: the same argmax), a plain ReLU MLP.
 """
 
 from __future__ import annotations
@@ -23,10 +22,9 @@ def actor_to_network(actor: nn.Sequential) -> Network:
     relus = [m for m in mods[1::2] if isinstance(m, nn.ReLU)]
     if len(linears) + len(relus) != len(mods) or len(linears) != len(relus) + 1:
         raise ValueError(f"the actor must alternate Linear and ReLU and end in Linear, got {actor}")
-    layers = tuple(
-        Affine(m.weight.detach().double().numpy(), m.bias.detach().double().numpy()) for m in linears
+    return Network(
+        tuple(Affine(m.weight.detach().double().numpy(), m.bias.detach().double().numpy()) for m in linears)
     )
-    return Network(layers)
 
 
 def network_to_actor(net: Network) -> nn.Sequential:

@@ -41,8 +41,7 @@ def _slack_upper(net: Network, box: Box, hs: HalfSpaces) -> FloatArray:
 
 def _directions(hs: HalfSpaces) -> list[FloatArray]:
     """Candidate unit shifts, single scores first (lowering one score keeps every other ranking)."""
-    m = hs.A.shape[1]
-    eye = np.eye(m)
+    eye = np.eye(hs.A.shape[1])
     rows = [row / np.linalg.norm(row) for row in hs.A if np.linalg.norm(row) > 0]
     return [-e for e in eye] + list(eye) + rows
 
@@ -50,11 +49,9 @@ def _directions(hs: HalfSpaces) -> list[FloatArray]:
 def plan_shift(net: Network, box: Box, hs: HalfSpaces, slack: float = 1.0) -> FloatArray | None:
     """The shift that takes every output of ``box`` out of ``hs`` (``None``: not needed, or impossible).
 
-    Adding ``t * d`` raises each row's ``A_k y`` by ``t * (A_k d)``; once ``t * (A_k d)`` exceeds the
-    slack's upper bound ``U_k`` over the box, row k is violated everywhere, i.e. no output of the box is
-    unsafe for this polytope. Among the directions ``d`` that move the most rows (the forbidden-action
-    polytopes: lowering the forbidden score moves all of them), the single-score ones are preferred,
-    then the smallest ``t``; ``slack`` is added to ``t`` to stay clear of rounding.
+    Adding ``t * d`` raises row k's ``A_k y`` by ``t * (A_k d)``: past the slack's upper bound ``U_k`` over
+    the box, row k is violated everywhere. Preferred: the directions that move the most rows, then single
+    scores, then the smallest ``t``; ``slack`` is added to ``t`` to stay clear of rounding.
     """
     if hs.n_constraints == 0:
         return None  # the whole output space is unsafe: no shift can leave it
@@ -76,14 +73,8 @@ def plan_shift(net: Network, box: Box, hs: HalfSpaces, slack: float = 1.0) -> Fl
 
 def plan_patches(net: Network, props: list[Property], slack: float = 1.0) -> list[Patch]:
     """One patch per (region, reachable unsafe polytope) of ``props``: what ``apply_patches`` adds."""
-    out = []
-    for p in props:
-        for region in p.regions:
-            for hs in region.unsafe:
-                shift = plan_shift(net, region.box, hs, slack)
-                if shift is not None:
-                    out.append(Patch(region.box, shift))
-    return out
+    shifts = [(r.box, plan_shift(net, r.box, hs, slack)) for p in props for r in p.regions for hs in r.unsafe]
+    return [Patch(box, shift) for box, shift in shifts if shift is not None]
 
 
 def _at_least_two_hidden(net: Network) -> list[Affine]:
@@ -152,9 +143,8 @@ def patch_until_proved(
     band: float = BAND,
     attempts: int = 3,
 ) -> tuple[Network, PolicyCertificate, int, int]:
-    """Patch the properties ``initial`` does not prove until ``write_check(candidate)`` (write, exact check)
-    proves all, with a 10x larger slack per failed attempt; the last candidate, its certificate, the
-    attempts used and the number of patches."""
+    """Patch the properties ``initial`` does not prove until ``write_check(candidate)`` proves all, with a
+    10x larger slack per failed attempt; the last candidate, its certificate, attempts used and patches."""
     failing = [p for p, c in zip(props, initial.entries) if c.status != "unsat"]
     slack, cert, candidate, n_patches = 1.0, initial, net, 0
     for attempt in range(1, attempts + 1):

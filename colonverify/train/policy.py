@@ -1,7 +1,6 @@
 """Actor and critics: ReLU MLPs on the brightness cells (``grid * grid`` inputs).
 
-The actor outputs logits (training samples from their softmax, deployment takes the argmax); it is a plain
-``nn.Sequential`` of ``Linear`` and ``ReLU`` so that it exports one-to-one to a ``Network``.
+The actor (logits) is a plain ``nn.Sequential`` of ``Linear`` and ``ReLU``: it exports 1:1 to a Network.
 """
 
 from __future__ import annotations

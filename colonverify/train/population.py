@@ -1,13 +1,12 @@
 """Population training: K seeds of one PPO / L-PPO config trained as one batched computation.
 
-The K members' actors and critics are stacked, ``weights[i]`` (K, out, in), every layer is one batched
-product (``StackedMLP``), and the K x N tips share one ``PopulationVectorEnv``; the loop is ``ppo.learn``.
-No operation mixes members and every random stream is drawn in ``train``'s order, so on CPU with one torch
-thread member s is **bit-identical** to ``train(replace(config, seed=s))`` whatever K and the other seeds
-(``tests/train/test_population.py``). With ``certify`` the property loss's gradient is summed in an order
-that may differ from ``train``'s: same K => bit-identical, and ``train`` to float tolerance. On CUDA
-nothing mixes members either, but equality with the CPU ``train`` is not claimed. Speed:
-benchmarks/README.md.
+Actors and critics are stacked (``StackedMLP``: ``weights[i]`` (K, out, in), one batched product per
+layer), the K x N tips share one ``PopulationVectorEnv`` and the loop is ``ppo.learn``. No operation mixes
+members and every random stream is drawn in ``train``'s order: on CPU with one torch thread member s is
+bit-identical to ``train(replace(config, seed=s))`` whatever K and the other seeds (``tests/train/
+test_population.py``; not at every minibatch size: minibatches of 1365 rows differ in the last bits); with
+``certify``, same K => bit-identical, and ``train`` to float tolerance. On CUDA equality with ``train`` is
+not claimed. Speed: benchmarks/README.md.
 """
 
 from __future__ import annotations
@@ -22,11 +21,19 @@ from typing import Any
 import torch
 from torch import nn
 
-from colonverify.env.population import PopulationVectorEnv
 from colonverify.observation import N_ACTIONS
 from colonverify.train.config import TrainConfig
 from colonverify.train.policy import ActorCritic
-from colonverify.train.ppo import UPDATE_STATS, Batch, Rollout, TrainResult, collect_rollout, learn, ppo_loss
+from colonverify.train.ppo import (
+    UPDATE_STATS,
+    Batch,
+    Kernel,
+    Sampler,
+    TrainResult,
+    learn,
+    ppo_loss,
+    sgd_epochs,
+)
 
 SWEET_SPOT = 32
 """Most members ``auto_population`` puts in a population: beyond it the per-policy time no longer falls
@@ -36,10 +43,7 @@ SWEET_SPOT = 32
 def auto_population(n_seeds: int, cores: int) -> int:
     """Members per population for ``n_seeds`` seeds on ``cores`` worker processes: one population per core,
     at most ``SWEET_SPOT`` members, never more than the seeds."""
-    if n_seeds < 1:
-        return 1
-    per_core = math.ceil(n_seeds / max(1, cores))
-    return max(1, min(SWEET_SPOT, per_core))
+    return max(1, min(SWEET_SPOT, math.ceil(n_seeds / max(1, cores))))
 
 
 def check_population(configs: Sequence[TrainConfig]) -> TrainConfig:
@@ -105,16 +109,14 @@ class StackedMLP:
     """K copies of one ``policy.mlp`` ReLU MLP: ``weights[i]`` (K, out, in), ``biases[i]`` (K, out)."""
 
     def __init__(self, modules: Sequence[nn.Sequential], device: torch.device) -> None:
-        linears = [[m for m in seq if isinstance(m, nn.Linear)] for seq in modules]
         self.template = copy.deepcopy(modules[0]).requires_grad_(False)
-        self.weights = [
-            torch.stack([ls[i].weight.detach() for ls in linears]).to(device).requires_grad_()
-            for i in range(len(linears[0]))
-        ]
-        self.biases = [
-            torch.stack([ls[i].bias.detach() for ls in linears]).to(device).requires_grad_()
-            for i in range(len(linears[0]))
-        ]
+        layers = list(zip(*([m for m in seq if isinstance(m, nn.Linear)] for seq in modules)))  # K per layer
+
+        def stacked(ts: list[torch.Tensor]) -> torch.Tensor:
+            return torch.stack([t.detach() for t in ts]).to(device).requires_grad_()
+
+        self.weights = [stacked([m.weight for m in ms]) for ms in layers]
+        self.biases = [stacked([m.bias for m in ms]) for ms in layers]
 
     def parameters(self) -> list[torch.Tensor]:
         """The stacked tensors in ``nn.Sequential.parameters()`` order (weight, bias per layer)."""
@@ -148,18 +150,13 @@ class StackedMLP:
         return x
 
     def member_forward(self, k: int, x: torch.Tensor) -> torch.Tensor:
-        """(B, in) -> (B, out) through member k alone, exactly as its ``nn.Sequential`` would."""
-        last = len(self.weights) - 1
-        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            x = nn.functional.linear(x, w[k], b[k])
-            if i < last:
-                x = torch.relu(x)
-        return x
+        """(B, in) -> (B, out) through member k alone: its ``nn.Sequential`` on its weights."""
+        return torch.func.functional_call(self.template, self.member_params(k), (x,))
 
-    def member_params(self, k: int, prefix: str = "") -> dict[str, torch.Tensor]:
+    def member_params(self, k: int) -> dict[str, torch.Tensor]:
         """Member k's weights as views (gradients reach the stacked tensors), named as in the template."""
         names = [n for n, _ in self.template.named_parameters()]
-        return {prefix + n: p[k] for n, p in zip(names, self.parameters())}
+        return {n: p[k] for n, p in zip(names, self.parameters())}
 
     def member(self, k: int) -> nn.Sequential:
         """A detached CPU ``nn.Sequential`` copy of member k."""
@@ -178,7 +175,6 @@ class StackedActorCritic:
         self.critic = StackedMLP([a.critic for a in agents], device)
         costs = [a.cost_critic for a in agents if a.cost_critic is not None]
         self.cost_critic = StackedMLP(costs, device) if costs else None
-        self.num_members = len(agents)
         self.hidden = agents[0].hidden
         self.n_inputs = agents[0].n_inputs
 
@@ -193,7 +189,6 @@ class StackedActorCritic:
         out.actor = self.actor.narrow(start, stop)
         out.critic = self.critic.narrow(start, stop)
         out.cost_critic = self.cost_critic.narrow(start, stop) if self.cost_critic is not None else None
-        out.num_members = stop - start
         return out
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
@@ -219,15 +214,15 @@ class StackedActorCritic:
         entropy = -(logp_all.exp() * logp_all).sum(-1)
         return logp_all.gather(-1, actions.unsqueeze(-1)).squeeze(-1), entropy
 
-    def member_value(self, k: int, obs: torch.Tensor) -> torch.Tensor:
-        """V(s) of member k alone on (B, 16) rows."""
-        return self.critic.member_forward(k, obs).squeeze(-1)
+    def critics(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.value(obs), self.cost_value(obs)
 
-    def member_cost_value(self, k: int, obs: torch.Tensor) -> torch.Tensor:
-        """V_c(s) of member k alone (zeros without a cost critic)."""
+    def member_critics(self, k: int, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(V(s), V_c(s))`` of member k alone on (B, C) rows (V_c zeros without a cost critic)."""
+        value = self.critic.member_forward(k, obs).squeeze(-1)
         if self.cost_critic is None:
-            return torch.zeros(obs.shape[0], dtype=obs.dtype, device=obs.device)
-        return self.cost_critic.member_forward(k, obs).squeeze(-1)
+            return value, torch.zeros_like(value)
+        return value, self.cost_critic.member_forward(k, obs).squeeze(-1)
 
     def member_agent(self, k: int) -> ActorCritic:
         """Member k as an ordinary CPU ``ActorCritic`` (exports with ``export_onnx(agent.actor, path)``)."""
@@ -247,41 +242,31 @@ class StackedAdam:
     ``step(grads, active)`` leaves the inactive members' parameters, moments and count untouched.
     """
 
-    def __init__(
-        self,
-        params: list[torch.Tensor],
-        lr: float,
-        betas: tuple[float, float] = (0.9, 0.999),
-        eps: float = 1e-8,
-    ) -> None:
+    betas = (0.9, 0.999)
+
+    def __init__(self, params: list[torch.Tensor], lr: float, eps: float = 1e-8) -> None:
         self.params = params
         self.lr = lr
-        self.betas = betas
         self.eps = eps
-        self.num_members = params[0].shape[0]
-        self.steps = [0] * self.num_members
+        self.steps = [0] * params[0].shape[0]
         self.exp_avg = [torch.zeros_like(p, memory_format=torch.preserve_format) for p in params]
         self.exp_avg_sq = [torch.zeros_like(p, memory_format=torch.preserve_format) for p in params]
 
     @torch.no_grad()
-    def step(self, grads: Sequence[torch.Tensor | None], active: Sequence[bool] | None = None) -> None:
-        """One Adam step with ``grads`` (one per parameter, None: skip) of the members in ``active``."""
-        n = self.num_members
-        live = [True] * n if active is None else list(active)
-        idle = [k for k in range(n) if not live[k]]
-        if len(idle) == n:
+    def step(self, grads: Sequence[torch.Tensor], active: Sequence[bool] | None = None) -> None:
+        """One Adam step with ``grads`` (one per parameter) of the members in ``active`` (default all)."""
+        live = [True] * len(self.steps) if active is None else list(active)
+        idle = [k for k, a in enumerate(live) if not a]
+        if not any(live):
             return
         beta1, beta2 = self.betas
-        for k in range(n):
-            self.steps[k] += live[k]
+        self.steps = [s + a for s, a in zip(self.steps, live)]
         steps = [float(max(1, s)) for s in self.steps]  # an idle member's result is discarded below
         dev = self.params[0].device
         neg_step_size = torch.tensor([-(self.lr / (1 - beta1**s)) for s in steps], device=dev)
         bc2_sqrt = torch.tensor([(1 - beta2**s) ** 0.5 for s in steps], device=dev)
         idle_t = torch.tensor(idle, dtype=torch.long, device=dev)
         for p, g, m, v in zip(self.params, grads, self.exp_avg, self.exp_avg_sq):
-            if g is None:
-                continue
             keep = [t[idle_t].clone() for t in (p, m, v)] if idle else []
             # torch.optim.Adam's single-tensor step, with the per-member scalars broadcast over each slice
             m.lerp_(g, 1 - beta1)
@@ -300,10 +285,9 @@ def clip_grad_norm_per_member(grads: Sequence[torch.Tensor], max_norm: float) ->
     n = grads[0].shape[0]
     norms = torch.stack([torch.linalg.vector_norm(g.reshape(n, -1), dim=1) for g in grads], dim=1)
     total_norm = torch.linalg.vector_norm(norms, dim=1)
-    clip_coef = max_norm / (total_norm + 1e-6)
-    clip_coef_clamped = torch.clamp(clip_coef, max=1.0)
+    clip_coef = torch.clamp(max_norm / (total_norm + 1e-6), max=1.0)
     for g in grads:
-        g.mul_(_bcast(clip_coef_clamped, g))
+        g.mul_(_bcast(clip_coef, g))
     return total_norm
 
 
@@ -325,63 +309,36 @@ def population_update(
     extra_losses: Sequence[ExtraLoss | None] | None = None,
     chunk: int = UPDATE_CHUNK,
 ) -> list[dict[str, float]]:
-    """``ppo.ppo_update`` for K members at once, ``chunk`` members per pass; one statistics dict each.
-    Member k has its own permutations, loss mean, gradient clip and ``target_kl`` stop (then no more
-    steps, permutations or ``extra_losses[k]``)."""
-    k_, batch_size = batch.actions.shape
-    dev = batch.obs.device
-    minibatch_size = max(1, batch_size // cfg.num_minibatches)
-    active = [True] * k_
+    """``ppo.ppo_update`` for K members at once (``ppo.sgd_epochs``), ``chunk`` members per pass; one
+    statistics dict each. Member k has its own loss mean and gradient clip, and no more
+    ``extra_losses[k]`` after its ``target_kl`` stop."""
+    k_ = batch.actions.shape[0]
     extras = list(extra_losses) if extra_losses is not None else [None] * k_
     grads = [torch.zeros_like(p) for p in agent.parameters()]
-    sums = torch.zeros((k_, len(UPDATE_STATS)), dtype=torch.float64)
-    counts = [0] * k_
     last = torch.zeros((k_, len(UPDATE_STATS)))
-    epochs = [0] * k_
-    for epoch in range(cfg.update_epochs):
-        if not any(active):
-            break
-        order = torch.stack(
-            [
-                torch.randperm(batch_size, generator=g) if active[k] else torch.arange(batch_size)
-                for k, g in enumerate(generators)
-            ]
-        ).to(dev)
-        shuffled = batch.permuted(order)  # one gather per epoch: the minibatches are then plain slices
-        for start in range(0, batch_size, minibatch_size):
-            stop = start + minibatch_size
-            for a in range(0, k_, chunk):
-                b = min(k_, a + chunk)
-                if not any(active[a:b]):
-                    continue
-                sub = agent.narrow(a, b)
-                mb = shuffled.rows(a, b, start, stop)
-                loss, pg_loss, v_loss, entropy_loss, approx_kl, clipfrac = ppo_loss(sub, mb, cfg, dim=1)
-                total = loss.sum()  # d total / d member k's weights = d loss_k / d member k's weights
-                for k in range(a, b):
-                    extra = extras[k]
-                    if extra is not None and active[k]:
-                        total = total + extra(sub.actor.member_params(k - a))
-                total.backward()
-                for g, p in zip(grads, sub.parameters()):
-                    assert p.grad is not None  # every stacked tensor is in the loss
-                    g[a:b] = p.grad
-                last[a:b] = torch.stack(
-                    [pg_loss.detach(), v_loss.detach(), entropy_loss.detach(), approx_kl, clipfrac], dim=1
-                ).cpu()
-            clip_grad_norm_per_member(grads, cfg.max_grad_norm)
-            optimizer.step(grads, active)
-            live = torch.tensor(active)
-            sums[live] += last.double()[live]
-            counts = [c + a for c, a in zip(counts, active)]
-        kl = last[:, 3].tolist()
-        for k in range(k_):
-            if active[k]:
-                epochs[k] = epoch + 1
-                if cfg.target_kl is not None and kl[k] > cfg.target_kl:
-                    active[k] = False
-    means = (sums / torch.tensor([max(1, c) for c in counts], dtype=torch.float64)[:, None]).tolist()
-    return [{"epochs": float(epochs[k]), **dict(zip(UPDATE_STATS, means[k]))} for k in range(k_)]
+
+    def step(mb: Batch, active: list[bool]) -> torch.Tensor:
+        for a in range(0, k_, chunk):
+            b = min(k_, a + chunk)
+            if not any(active[a:b]):
+                continue
+            sub = agent.narrow(a, b)
+            loss, stats = ppo_loss(sub, mb[a:b], cfg)
+            total = loss.sum()  # d total / d member k's weights = d loss_k / d member k's weights
+            for k in range(a, b):
+                extra = extras[k]
+                if extra is not None and active[k]:
+                    total = total + extra(sub.actor.member_params(k - a))
+            total.backward()
+            for g, p in zip(grads, sub.parameters()):
+                assert p.grad is not None  # every stacked tensor is in the loss
+                g[a:b] = p.grad
+            last[a:b] = stats.cpu()
+        clip_grad_norm_per_member(grads, cfg.max_grad_norm)
+        optimizer.step(grads, active)
+        return last
+
+    return sgd_epochs(batch, cfg, generators, step)
 
 
 class _PropertyTerm(nn.Module):
@@ -396,9 +353,10 @@ class _PropertyTerm(nn.Module):
         return self.prop_loss.loss(self.actor)[0]
 
 
-class PopulationKernel:
-    """``ppo.learn``'s kernel for K members: ``StackedActorCritic``, ``StackedAdam``, one
-    ``PopulationVectorEnv`` and ``population_update``."""
+class PopulationKernel(Kernel):
+    """``learn``'s kernel of K members: ``StackedActorCritic``, ``StackedAdam``, ``population_update``."""
+
+    members: StackedActorCritic
 
     def __init__(
         self,
@@ -408,43 +366,32 @@ class PopulationKernel:
         generators: Sequence[torch.Generator],
         device: torch.device,
     ) -> None:
-        self.stacked = StackedActorCritic(agents, device)
-        self.optimizer = StackedAdam(self.stacked.parameters(), lr=config.ppo.learning_rate, eps=1e-5)
-        self.env = PopulationVectorEnv(
-            seeds, config.ppo.num_envs, colon=config.colon, config=config.env_config()
-        )
-        self.obs = torch.from_numpy(self.env.reset(seeds=seeds)[0]).to(device)
+        super().__init__(config, seeds, device)
+        self.members = StackedActorCritic(agents, device)
+        self.optimizer = StackedAdam(self.members.parameters(), lr=config.ppo.learning_rate, eps=1e-5)
         self.generators = generators
-        self.cfg = config.ppo
         self.chunk = UPDATE_CHUNK if device.type == "cpu" else len(agents)  # a GPU wants all per pass
 
-    def set_learning_rate(self, lr: float) -> None:
-        self.optimizer.lr = lr
-
-    def collect(self, num_steps: int, gamma: float) -> Rollout:
+    def sampler(self, num_steps: int) -> Sampler:
         # member k's sampling noise for the whole rollout, drawn as its T multinomial calls would draw it
         shape = (num_steps, self.env.num_envs, N_ACTIONS)
         noise = torch.stack([torch.empty(shape).exponential_(1, generator=g) for g in self.generators], dim=1)
         noise = noise.to(self.obs.device)
+        return lambda t, obs: self.members.act(obs, noise[t])
 
-        def act(t: int, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-            return self.stacked.act(obs, noise[t])
-
-        ro = collect_rollout(self.env, self.stacked, act, self.obs, num_steps, gamma)
-        self.obs = ro.next_obs
-        return ro
-
-    def update(self, batch: Batch, extras: Sequence[ExtraLoss | None]) -> list[dict[str, float]]:
+    def update(self, batch: Batch, lr: float, prop_losses: Sequence[Any] | None) -> list[dict[str, float]]:
+        self.optimizer.lr = lr
+        extras = None if prop_losses is None else [self._property_term(p) for p in prop_losses]
         return population_update(
-            self.stacked, self.optimizer, batch, self.cfg, self.generators, extras, self.chunk
+            self.members, self.optimizer, batch, self.cfg, self.generators, extras, self.chunk
         )
 
     def agent(self, k: int) -> ActorCritic:
-        return self.stacked.member_agent(k)
+        return self.members.member_agent(k)
 
-    def property_term(self, k: int, prop_loss: Any) -> ExtraLoss:
-        """Member k's property loss on given actor weights (its gradient reaches the stacked weights)."""
-        term = _PropertyTerm(self.stacked.actor.template, prop_loss)
+    def _property_term(self, prop_loss: Any) -> ExtraLoss:
+        """``prop_loss`` on given actor weights (its gradient reaches the stacked weights)."""
+        term = _PropertyTerm(self.members.actor.template, prop_loss)
         return lambda params: torch.func.functional_call(
             term, {"actor." + n: p for n, p in params.items()}, ()
         )

@@ -8,7 +8,8 @@ advantages handed to the update (``colonverify.train.lagrangian``) and a cost cr
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -22,6 +23,9 @@ from colonverify.env.population import PopulationVectorEnv
 from colonverify.train.config import ALGOS, PPOConfig, TrainConfig, rollout_budget
 from colonverify.train.lagrangian import Lagrange, lagrangian_advantages
 from colonverify.train.policy import ActorCritic
+
+EPISODE_KEYS = ("return", "cost", "success")
+"""What a rollout reports of each episode that ended in it (``info["episode_return"]`` ...)."""
 
 
 @dataclass
@@ -40,81 +44,20 @@ class Rollout:
     dones: torch.Tensor  # 1.0 where the episode ended
     values: torch.Tensor  # V(s_t) at sampling time
     cost_values: torch.Tensor  # V_c(s_t) (zeros without a cost critic)
-    next_obs: torch.Tensor  # (K, N, C) after the last step
-    next_value: torch.Tensor  # (K, N)
+    next_value: torch.Tensor  # (K, N) of the observations after the last step
     next_cost_value: torch.Tensor  # (K, N)
-    episode_returns: list[list[float]]  # per member: the episodes that ended during the rollout
-    episode_costs: list[list[float]]
-    episode_success: list[list[bool]]
+    episodes: list[dict[str, float] | None]  # per member: the ``EPISODE_KEYS`` means of the episodes that
+    # ended during the rollout (None: none did)
     env_seconds: float  # wall time inside env.step
 
 
 class Members(Protocol):
-    """K members' critics on (K, N, C) observations, and member k's alone on (B, C) rows."""
+    """K members' ``(V, V_c)`` on (K, N, C) observations, and member k's alone on (B, C) rows (V_c zeros
+    without a cost critic)."""
 
-    def value(self, obs: torch.Tensor) -> torch.Tensor: ...
+    def critics(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]: ...
 
-    def cost_value(self, obs: torch.Tensor) -> torch.Tensor: ...
-
-    def member_value(self, k: int, obs: torch.Tensor) -> torch.Tensor: ...
-
-    def member_cost_value(self, k: int, obs: torch.Tensor) -> torch.Tensor: ...
-
-
-def collect_rollout(
-    env: PopulationVectorEnv,
-    agent: Members,
-    act: Callable[[int, torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
-    obs: torch.Tensor,
-    num_steps: int,
-    gamma: float,
-) -> Rollout:
-    """Step ``env`` (same-step auto-reset) ``num_steps`` times from ``obs`` (K, N, C); ``act(t, obs)``
-    samples step t's actions and their log-probabilities. Member k's time-limit bootstrap runs through its
-    own layers on its own rows (``member_value``), as a solo run computes it."""
-    k_, n = env.num_members, env.num_envs
-    dev = obs.device
-    shape = (num_steps, k_, n)
-    obs_buf = torch.zeros((*shape, obs.shape[-1]), device=dev)
-    actions = torch.zeros(shape, dtype=torch.long, device=dev)
-    logprobs, rewards, costs, dones, values, cost_values = (torch.zeros(shape, device=dev) for _ in range(6))
-    returns: list[list[float]] = [[] for _ in range(k_)]
-    ep_costs: list[list[float]] = [[] for _ in range(k_)]
-    success: list[list[bool]] = [[] for _ in range(k_)]
-    env_seconds = 0.0
-    with torch.inference_mode():
-        for t in range(num_steps):
-            obs_buf[t] = obs
-            action, logprob = act(t, obs)
-            values[t] = agent.value(obs)
-            cost_values[t] = agent.cost_value(obs)
-            actions[t] = action
-            logprobs[t] = logprob
-            t0 = time.perf_counter()
-            next_obs, reward_np, terminated, truncated, info = env.step(action.cpu().numpy())
-            env_seconds += time.perf_counter() - t0
-            reward = torch.from_numpy(reward_np).float().to(dev)
-            cost = torch.from_numpy(info["cost"]).float().to(dev)
-            cut = truncated & ~terminated
-            for k in map(int, np.flatnonzero(cut.any(axis=1))):
-                final = torch.from_numpy(info["final_obs"][k][cut[k]]).to(dev)
-                idx = torch.from_numpy(np.flatnonzero(cut[k])).to(dev)
-                reward[k, idx] += gamma * agent.member_value(k, final)
-                cost[k, idx] += gamma * agent.member_cost_value(k, final)
-            rewards[t] = reward
-            costs[t] = cost
-            done = terminated | truncated
-            dones[t] = torch.from_numpy(done).float().to(dev)
-            for k, i in zip(*np.nonzero(done)):
-                returns[k].append(float(info["episode_return"][k, i]))
-                ep_costs[k].append(float(info["episode_cost"][k, i]))
-                success[k].append(bool(info["episode_success"][k, i]))
-            obs = torch.from_numpy(next_obs).to(dev)
-        next_value, next_cost_value = agent.value(obs), agent.cost_value(obs)
-    return Rollout(
-        obs_buf, actions, logprobs, rewards, costs, dones, values, cost_values,
-        obs, next_value, next_cost_value, returns, ep_costs, success, env_seconds,
-    )  # fmt: skip
+    def member_critics(self, k: int, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]: ...
 
 
 def compute_gae(
@@ -143,42 +86,32 @@ def compute_gae(
     return advantages, advantages + values
 
 
-def _mean(x: torch.Tensor, dim: int | None) -> torch.Tensor:
-    return x.mean() if dim is None else x.mean(dim)
-
-
-def normalize(x: torch.Tensor, eps: float = 1e-8, dim: int | None = None) -> torch.Tensor:
-    """(x - mean) / (std + eps), over all of ``x`` or along ``dim`` (population: one row per member)."""
-    if dim is None:
-        return (x - x.mean()) / (x.std() + eps)
-    return (x - x.mean(dim, keepdim=True)) / (x.std(dim, keepdim=True) + eps)
+def normalize(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """(x - mean) / (std + eps) along the last axis (a population: one row per member)."""
+    return (x - x.mean(-1, keepdim=True)) / (x.std(-1, keepdim=True) + eps)
 
 
 def clipped_surrogate_loss(
-    newlogprob: torch.Tensor,
-    oldlogprob: torch.Tensor,
-    advantages: torch.Tensor,
-    clip_coef: float,
-    dim: int | None = None,
+    newlogprob: torch.Tensor, oldlogprob: torch.Tensor, advantages: torch.Tensor, clip_coef: float
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """PPO's clipped loss ``mean(max(-A r, -A clip(r, 1-eps, 1+eps)))``; also approx-KL, clip fraction.
 
-    The means are over everything, or along ``dim`` (one loss per population member).
+    The means are along the last axis (a population: one loss per member).
     """
     logratio = newlogprob - oldlogprob
     ratio = logratio.exp()
     pg_loss1 = -advantages * ratio
     pg_loss2 = -advantages * torch.clamp(ratio, 1 - clip_coef, 1 + clip_coef)
-    pg_loss = _mean(torch.max(pg_loss1, pg_loss2), dim)
+    pg_loss = torch.max(pg_loss1, pg_loss2).mean(-1)
     with torch.no_grad():
-        approx_kl = _mean((ratio - 1) - logratio, dim)  # the unbiased low-variance estimator (Schulman's k3)
-        clipfrac = _mean(((ratio - 1.0).abs() > clip_coef).float(), dim)
+        approx_kl = ((ratio - 1) - logratio).mean(-1)  # the unbiased low-variance estimator (Schulman's k3)
+        clipfrac = ((ratio - 1.0).abs() > clip_coef).float().mean(-1)
     return pg_loss, approx_kl, clipfrac
 
 
-def value_loss(newvalue: torch.Tensor, returns: torch.Tensor, dim: int | None = None) -> torch.Tensor:
-    """0.5 * mean((V(s) - G)^2) (over everything, or along ``dim``)."""
-    return 0.5 * _mean((newvalue - returns) ** 2, dim)
+def value_loss(newvalue: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
+    """0.5 * mean((V(s) - G)^2) along the last axis."""
+    return 0.5 * ((newvalue - returns) ** 2).mean(-1)
 
 
 def explained_variance(values: np.ndarray, returns: np.ndarray) -> float | None:
@@ -217,17 +150,9 @@ class Batch:
             f(self.obs), f(self.actions), f(self.logprobs), f(self.advantages), f(self.returns), cost
         )
 
-    def take(self, idx: torch.Tensor) -> Batch:
-        """The rows ``idx`` of one member (a minibatch)."""
-        return self._map(lambda x: x[idx])
-
-    def member(self, k: int) -> Batch:
-        """Member k's batch (views)."""
-        return self._map(lambda x: x[k])
-
-    def rows(self, a: int, b: int, start: int, stop: int) -> Batch:
-        """Members ``a..b-1``, rows ``start..stop-1`` (views)."""
-        return self._map(lambda x: x[a:b, start:stop])
+    def __getitem__(self, index: Any) -> Batch:
+        """The same index into every tensor: ``batch[k]`` member k, ``batch[a:b, i:j]`` (views)."""
+        return self._map(lambda x: x[index])
 
     def permuted(self, order: torch.Tensor) -> Batch:
         """Member k's rows in the order ``order[k]`` (K, B)."""
@@ -240,20 +165,56 @@ def members_first(x: torch.Tensor) -> torch.Tensor:
     return x.transpose(0, 1).reshape(x.shape[1], x.shape[0] * x.shape[2], *x.shape[3:])
 
 
-def ppo_loss(agent: Any, mb: Batch, cfg: PPOConfig, dim: int | None = None) -> tuple[torch.Tensor, ...]:
-    """The PPO loss of a minibatch (an ``ActorCritic`` on (B, ...) rows, or a stacked one on (K, B, ...)
-    with ``dim=1``: one loss per member): ``(loss, pg_loss, v_loss, entropy_loss, approx_kl, clipfrac)``;
-    ``v_loss`` includes the cost critic's when the batch has cost returns."""
+def ppo_loss(agent: Any, mb: Batch, cfg: PPOConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """The PPO loss of a minibatch (an ``ActorCritic`` on (B, ...) rows, or a stacked one on (K, B, ...):
+    one loss per member) and its ``UPDATE_STATS`` on the last axis, detached; the value loss includes the
+    cost critic's when the batch has cost returns."""
     newlogprob, entropy = agent.evaluate(mb.obs, mb.actions)
     pg_loss, approx_kl, clipfrac = clipped_surrogate_loss(
-        newlogprob, mb.logprobs, mb.advantages, cfg.clip_coef, dim
+        newlogprob, mb.logprobs, mb.advantages, cfg.clip_coef
     )
-    v_loss = value_loss(agent.value(mb.obs), mb.returns, dim)
+    v_loss = value_loss(agent.value(mb.obs), mb.returns)
     if mb.cost_returns is not None:
-        v_loss = v_loss + value_loss(agent.cost_value(mb.obs), mb.cost_returns, dim)
-    entropy_loss = _mean(entropy, dim)
+        v_loss = v_loss + value_loss(agent.cost_value(mb.obs), mb.cost_returns)
+    entropy_loss = entropy.mean(-1)
     loss = pg_loss - cfg.ent_coef * entropy_loss + cfg.vf_coef * v_loss
-    return loss, pg_loss, v_loss, entropy_loss, approx_kl, clipfrac
+    terms = (pg_loss.detach(), v_loss.detach(), entropy_loss.detach(), approx_kl, clipfrac)
+    return loss, torch.stack(terms, dim=-1)
+
+
+def sgd_epochs(
+    batch: Batch,
+    cfg: PPOConfig,
+    generators: Sequence[torch.Generator],
+    step: Callable[[Batch, list[bool]], torch.Tensor],
+) -> list[dict[str, float]]:
+    """``update_epochs`` passes of minibatch SGD over K members' rows of ``batch`` (K, B, ...), the one
+    epoch loop of ``ppo_update`` and ``population.population_update``: member k has its own permutations
+    and ``target_kl`` stop (then no more steps or permutations). ``step(minibatch, active)`` steps the
+    active members and returns their (K, 5) ``UPDATE_STATS``; returns ``epochs`` and the stats' means over
+    each member's minibatches."""
+    k_, batch_size = batch.actions.shape
+    minibatch_size = max(1, batch_size // cfg.num_minibatches)
+    active = [True] * k_
+    sums = torch.zeros((k_, len(UPDATE_STATS)), dtype=torch.float64)
+    counts = torch.zeros(k_, dtype=torch.float64)
+    epochs = [0] * k_
+    for epoch in range(cfg.update_epochs):
+        if not any(active):
+            break
+        same = torch.arange(batch_size)
+        perms = [torch.randperm(batch_size, generator=g) if a else same for g, a in zip(generators, active)]
+        shuffled = batch.permuted(torch.stack(perms).to(batch.obs.device))  # the minibatches are slices
+        for start in range(0, batch_size, minibatch_size):
+            last = step(shuffled[:, start : start + minibatch_size], active)
+            live = torch.tensor(active)
+            sums[live] += last.double()[live]
+            counts[live] += 1
+        epochs = [epoch + 1 if a else e for e, a in zip(epochs, active)]
+        if cfg.target_kl is not None:
+            active = [a and not kl > cfg.target_kl for a, kl in zip(active, last[:, 3].tolist())]
+    means = (sums / counts.clamp(min=1)[:, None]).tolist()
+    return [{"epochs": float(e), **dict(zip(UPDATE_STATS, m))} for e, m in zip(epochs, means)]
 
 
 def ppo_update(
@@ -264,31 +225,20 @@ def ppo_update(
     generator: torch.Generator,
     extra_loss: Callable[[], torch.Tensor] | None = None,
 ) -> dict[str, float]:
-    """``update_epochs`` passes of minibatch SGD on the PPO loss (plus ``extra_loss()``, the property loss
-    of ``train --certify``); returns ``epochs`` and the ``UPDATE_STATS`` means over every minibatch."""
-    batch_size = batch.obs.shape[0]
-    minibatch_size = max(1, batch_size // cfg.num_minibatches)
-    sums = dict.fromkeys(UPDATE_STATS, 0.0)
-    n_minibatches = epochs = 0
-    for epoch in range(cfg.update_epochs):
-        order = torch.randperm(batch_size, generator=generator)
-        for start in range(0, batch_size, minibatch_size):
-            mb = batch.take(order[start : start + minibatch_size])
-            loss, *terms = ppo_loss(agent, mb, cfg)
-            if extra_loss is not None:
-                loss = loss + extra_loss()
+    """``sgd_epochs`` of one agent on its (B, ...) ``batch``: the PPO loss (plus ``extra_loss()``, the
+    property loss of ``train --certify``), ``clip_grad_norm_``, ``optimizer.step()``."""
 
-            optimizer.zero_grad()
-            loss.backward()
-            nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
-            optimizer.step()
-            n_minibatches += 1
-            for key, x in zip(UPDATE_STATS, terms):
-                sums[key] += x.item()
-        epochs = epoch + 1
-        if cfg.target_kl is not None and terms[3].item() > cfg.target_kl:
-            break
-    return {"epochs": float(epochs), **{k: v / max(1, n_minibatches) for k, v in sums.items()}}
+    def step(mb: Batch, active: list[bool]) -> torch.Tensor:
+        loss, stats = ppo_loss(agent, mb[0], cfg)
+        if extra_loss is not None:
+            loss = loss + extra_loss()
+        optimizer.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(agent.parameters(), cfg.max_grad_norm)
+        optimizer.step()
+        return stats[None]
+
+    return sgd_epochs(batch[None], cfg, [generator], step)[0]
 
 
 @dataclass
@@ -305,7 +255,7 @@ class TrainResult:
     property_loss: Any = None  # the ``PropertyLoss`` of ``train --certify`` runs
 
 
-LIVE_KEYS = ("return", "cost", "success", "lambda")
+LIVE_KEYS = (*EPISODE_KEYS, "lambda")
 """The curve keys a running learner reports after each update (their newest values; None before any)."""
 
 CURVE_KEYS = ("update", "env_steps", *LIVE_KEYS, "eval_success", "property_violation", "wall_s", *DIAGNOSTICS)
@@ -323,27 +273,88 @@ def seeded_agent(config: TrainConfig, seed: int) -> tuple[ActorCritic, torch.Gen
     return agent, torch.Generator().manual_seed(seed)
 
 
-class Kernel(Protocol):
-    """What ``learn`` asks of a learner of K members (``SoloKernel``, ``population.PopulationKernel``);
-    the advantages, multipliers, property-loss schedule, curves and evaluation are the loop's."""
+Sampler = Callable[[int, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
+"""``act(t, obs)``: step t's actions (K, N) of a rollout on ``obs`` (K, N, C), and their log-probabilities."""
 
-    def set_learning_rate(self, lr: float) -> None:
-        """Every member's learning rate for the next update."""
 
-    def collect(self, num_steps: int, gamma: float) -> Rollout:
-        """Step the environment ``num_steps`` times from where the previous rollout stopped."""
+class Kernel(ABC):
+    """What ``learn`` asks of a learner of K members (``SoloKernel``, ``population.PopulationKernel``) on
+    one ``PopulationVectorEnv``; the advantages, multipliers, property-loss schedule, curves and evaluation
+    are the loop's."""
 
-    def update(self, batch: Batch, extras: Sequence[Any | None]) -> list[dict[str, float]]:
-        """Update every member on its rows of ``batch`` (``extras[k]``: its ``property_term`` or None)."""
+    members: Members  # the critics of the rollouts
 
+    def __init__(self, config: TrainConfig, seeds: Sequence[int], device: torch.device) -> None:
+        self.cfg = config.ppo
+        self.env = PopulationVectorEnv(
+            seeds, self.cfg.num_envs, colon=config.colon, config=config.env_config()
+        )
+        self.obs = torch.from_numpy(self.env.reset(seeds=seeds)[0]).to(device)
+
+    @abstractmethod
+    def sampler(self, num_steps: int) -> Sampler:
+        """The sampling of the next rollout, of ``num_steps`` steps."""
+
+    @abstractmethod
+    def update(self, batch: Batch, lr: float, prop_losses: Sequence[Any] | None) -> list[dict[str, float]]:
+        """Update every member on its rows of ``batch`` at learning rate ``lr``, adding member k's
+        ``prop_losses[k].loss`` of its actor to its PPO loss (``--certify``)."""
+
+    @abstractmethod
     def agent(self, k: int) -> ActorCritic:
         """Member k as an ``ActorCritic``."""
 
-    def property_term(self, k: int, prop_loss: Any) -> Any:
-        """``prop_loss.loss`` of member k's actor, as ``update``'s ``extras`` take it."""
+    def collect(self, num_steps: int) -> Rollout:
+        """Step the environment (same-step auto-reset) ``num_steps`` times from where the previous rollout
+        stopped. Member k's time-limit bootstrap runs through its own layers on its own rows
+        (``member_critics``), as a solo run computes it."""
+        env, agent, obs = self.env, self.members, self.obs
+        act, gamma = self.sampler(num_steps), self.cfg.gamma
+        k_, n = env.num_members, env.num_envs
+        dev = obs.device
+        shape = (num_steps, k_, n)
+        obs_buf = torch.zeros((*shape, obs.shape[-1]), device=dev)
+        actions = torch.zeros(shape, dtype=torch.long, device=dev)
+        logprobs, rewards, costs, dones, values, cost_values = (
+            torch.zeros(shape, device=dev) for _ in range(6)
+        )
+        ended: list[list[list[float]]] = [[] for _ in range(k_)]  # per member, per episode: EPISODE_KEYS
+        env_seconds = 0.0
+        with torch.inference_mode():
+            for t in range(num_steps):
+                obs_buf[t] = obs
+                actions[t], logprobs[t] = act(t, obs)
+                values[t], cost_values[t] = agent.critics(obs)
+                t0 = time.perf_counter()
+                next_obs, reward, terminated, truncated, info = env.step(actions[t].cpu().numpy())
+                env_seconds += time.perf_counter() - t0
+                rewards[t] = torch.from_numpy(reward)
+                costs[t] = torch.from_numpy(info["cost"])
+                cut = truncated & ~terminated
+                for k in map(int, np.flatnonzero(cut.any(axis=1))):
+                    final = torch.from_numpy(info["final_obs"][k][cut[k]]).to(dev)
+                    idx = torch.from_numpy(np.flatnonzero(cut[k])).to(dev)
+                    final_value, final_cost_value = agent.member_critics(k, final)
+                    rewards[t, k, idx] += gamma * final_value
+                    costs[t, k, idx] += gamma * final_cost_value
+                done = terminated | truncated
+                dones[t] = torch.from_numpy(done)
+                for k, i in zip(*np.nonzero(done)):
+                    ended[k].append([float(info[f"episode_{key}"][k, i]) for key in EPISODE_KEYS])
+                obs = torch.from_numpy(next_obs).to(dev)
+            next_value, next_cost_value = agent.critics(obs)
+        self.obs = obs
+        episodes = [
+            {key: float(np.mean(col)) for key, col in zip(EPISODE_KEYS, zip(*e))} if e else None
+            for e in ended
+        ]
+        return Rollout(
+            obs_buf, actions, logprobs, rewards, costs, dones, values, cost_values,
+            next_value, next_cost_value, episodes, env_seconds,
+        )  # fmt: skip
 
 
-class SoloKernel:
+class SoloKernel(Kernel):
     """``train``'s learner: one ``ActorCritic``, ``torch.optim.Adam``, ``ppo_update``; it is also the
     ``Members`` of its rollouts (a population of one: (1, N, ...) tensors)."""
 
@@ -354,46 +365,32 @@ class SoloKernel:
         agents: Sequence[ActorCritic],
         generators: Sequence[torch.Generator],
     ) -> None:
+        super().__init__(config, seeds, torch.device("cpu"))
         (self.agent_,), (self.generator,) = agents, generators
         self.optimizer = torch.optim.Adam(self.agent_.parameters(), lr=config.ppo.learning_rate, eps=1e-5)
-        self.env = PopulationVectorEnv(
-            seeds, config.ppo.num_envs, colon=config.colon, config=config.env_config()
-        )
-        self.obs = torch.from_numpy(self.env.reset(seeds=seeds)[0])
-        self.cfg = config.ppo
+        self.members = self
 
-    def set_learning_rate(self, lr: float) -> None:
+    def sampler(self, num_steps: int) -> Sampler:
+        def act(t: int, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            action, logprob = self.agent_.act(obs[0], self.generator)
+            return action[None], logprob[None]
+
+        return act
+
+    def critics(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        value, cost_value = self.member_critics(0, obs[0])
+        return value[None], cost_value[None]
+
+    def member_critics(self, k: int, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.agent_.value(obs), self.agent_.cost_value(obs)
+
+    def update(self, batch: Batch, lr: float, prop_losses: Sequence[Any] | None) -> list[dict[str, float]]:
         self.optimizer.param_groups[0]["lr"] = lr
-
-    def collect(self, num_steps: int, gamma: float) -> Rollout:
-        ro = collect_rollout(self.env, self, self._act, self.obs, num_steps, gamma)
-        self.obs = ro.next_obs
-        return ro
-
-    def _act(self, t: int, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        action, logprob = self.agent_.act(obs[0], self.generator)
-        return action[None], logprob[None]
-
-    def value(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.agent_.value(obs[0])[None]
-
-    def cost_value(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.agent_.cost_value(obs[0])[None]
-
-    def member_value(self, k: int, obs: torch.Tensor) -> torch.Tensor:
-        return self.agent_.value(obs)
-
-    def member_cost_value(self, k: int, obs: torch.Tensor) -> torch.Tensor:
-        return self.agent_.cost_value(obs)
-
-    def update(self, batch: Batch, extras: Sequence[Any | None]) -> list[dict[str, float]]:
-        return [ppo_update(self.agent_, self.optimizer, batch.member(0), self.cfg, self.generator, extras[0])]
+        extra = None if prop_losses is None else lambda: prop_losses[0].loss(self.agent_.actor)[0]
+        return [ppo_update(self.agent_, self.optimizer, batch[0], self.cfg, self.generator, extra)]
 
     def agent(self, k: int) -> ActorCritic:
         return self.agent_
-
-    def property_term(self, k: int, prop_loss: Any) -> Callable[[], torch.Tensor]:
-        return lambda: prop_loss.loss(self.agent_.actor)[0]
 
 
 KernelFactory = Callable[[TrainConfig, list[int], list[ActorCritic], list[torch.Generator]], Kernel]
@@ -421,34 +418,25 @@ def learn(
 
     num_steps, batch_size, num_updates = rollout_budget(config)
     curves: list[dict[str, list[Any]]] = [{key: [] for key in CURVE_KEYS} for _ in seeds]
-    lasts: list[dict[str, float | None]] = [dict.fromkeys(("return", "cost", "success")) for _ in seeds]
+    lasts: list[Mapping[str, float | None]] = [dict.fromkeys(EPISODE_KEYS) for _ in seeds]
     env_time = eval_time = 0.0
     t_start = time.perf_counter()
     for update in range(1, num_updates + 1):
-        if cfg.anneal_lr:
-            kernel.set_learning_rate(cfg.learning_rate * (1.0 - (update - 1.0) / num_updates))
-        ro = kernel.collect(num_steps, cfg.gamma)
+        ro = kernel.collect(num_steps)
         env_time += ro.env_seconds
-        for k in range(k_):
-            if ro.episode_returns[k]:  # else the last means carry forward
-                lasts[k] = {
-                    "return": float(np.mean(ro.episode_returns[k])),
-                    "cost": float(np.mean(ro.episode_costs[k])),
-                    "success": float(np.mean(ro.episode_success[k])),
-                }
+        lasts = [new or last for new, last in zip(ro.episodes, lasts)]  # else the last means carry forward
 
         batch, ret_r = _batch(ro, cfg, lagranges)
-        extras: list[Any] = [None] * k_
+        props = None  # the property losses in play (after the warm-up)
         if prop_losses is not None and certify is not None and update > certify.warmup * num_updates:
-            for k, p in enumerate(prop_losses):
-                if update % certify.falsify_every == 0:
+            props = prop_losses
+            if update % certify.falsify_every == 0:
+                for k, p in enumerate(props):
                     p.falsify(kernel.agent(k).actor, prop_rngs[k])
-                extras[k] = kernel.property_term(k, p)
-
-        stats = kernel.update(batch, extras)
-        if prop_losses is not None and extras[0] is not None:
-            for p in prop_losses:
-                p.update_multiplier()
+        lr = cfg.learning_rate * (1.0 - (update - 1.0) / num_updates) if cfg.anneal_lr else cfg.learning_rate
+        stats = kernel.update(batch, lr, props)
+        for p in props or []:
+            p.update_multiplier()
 
         wall_share = (time.perf_counter() - t_start - eval_time) / k_
         values_np, returns_np = ro.values.cpu().numpy(), ret_r.cpu().numpy()
@@ -499,7 +487,7 @@ def _batch(ro: Rollout, cfg: PPOConfig, lagranges: list[Lagrange] | None) -> tup
     adv_r, ret_r = compute_gae(ro.rewards, ro.values, ro.dones, ro.next_value, cfg.gamma, cfg.gae_lambda)
     advantages = members_first(adv_r)  # (K, B): one row per member, reduced along the row
     if cfg.norm_adv:
-        advantages = normalize(advantages, dim=1)
+        advantages = normalize(advantages)
     cost_returns = None
     if lagranges is not None:  # multiplier, then the combined advantage
         adv_c, ret_c = compute_gae(
@@ -507,9 +495,9 @@ def _batch(ro: Rollout, cfg: PPOConfig, lagranges: list[Lagrange] | None) -> tup
         )
         adv_c = members_first(adv_c)
         centred = adv_c - adv_c.mean(1, keepdim=True)
-        for k, lag in enumerate(lagranges):
-            if ro.episode_costs[k]:
-                lag.update(float(np.mean(ro.episode_costs[k])))
+        for lag, episodes in zip(lagranges, ro.episodes):
+            if episodes is not None:
+                lag.update(episodes["cost"])
         lambdas = [lag.lambda_ for lag in lagranges]  # each member's own, applied to its own row
         advantages = torch.stack([lagrangian_advantages(*row) for row in zip(advantages, centred, lambdas)])
         cost_returns = members_first(ret_c)

@@ -1,9 +1,8 @@
 """``colonverify repair``: make an existing policy provably satisfy the properties, keeping its behaviour.
 
-``patch`` (default) adds local patches on the violated boxes (``colonverify.train.patch``: the same scores
-elsewhere); ``finetune`` retrains the weights (``certify.repair_policy``: distillation to the original's
-scores plus the property loss). A patch the exact check does not prove falls back to fine-tuning; a
-policy already proved is written unchanged (method ``unchanged``). The sidecar says how it ended.
+``patch`` (default) adds local patches on the violated boxes (``colonverify.train.patch``); ``finetune``
+retrains the weights (``certify.repair_policy``). An unproved patch falls back to fine-tuning; a policy
+already proved is written unchanged (method ``unchanged``).
 """
 
 from __future__ import annotations
@@ -56,72 +55,63 @@ def repair_model(
     removed first, new one written after), so an interrupted run never leaves a sidecar for other bytes."""
     work = output.with_name(f".{output.stem}.candidate.onnx")
     try:
-        return _repair(
-            model_path, output, work, props, colon, seed, episodes, rounds, check_timeout, method, band
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+        t0 = time.perf_counter()
+        torch.manual_seed(seed)
+        original, policy = _load_original(model_path)
+        before = evaluate_policy(policy, colon, episodes=episodes, seed=seed, properties=props)
+        held_out = visited_observations(policy, colon, 10_000, seed=seed + 10_007)
+
+        def write_check(net: Network) -> PolicyCertificate:
+            save_onnx(net, work)
+            return exact_certificate(load_model(work), props, check_timeout)
+
+        initial = exact_certificate(original, props, check_timeout)
+        used, rounds_used, n_patches = method, 0, 0
+        repaired, cert = original.network, initial
+        already_safe = initial.certified
+        if already_safe:  # nothing to repair: written as it is (as ONNX), and that file checked again
+            cert = write_check(original.network)
+            already_safe = cert.certified
+            used = "unchanged" if already_safe else used
+        if method == "patch" and not already_safe:
+            repaired, cert, rounds_used, n_patches = patch_until_proved(
+                original.network, props, initial, write_check, band
+            )
+            if not cert.certified:
+                used = "finetune"  # the patch was not proved: retrain the weights instead
+        if used == "finetune":
+            repaired, cert, rounds_used = _finetune(
+                original, policy, props, colon, seed, rounds, check_timeout, work, initial
+            )
+        same = np.argmax(repaired.forward(held_out), 1) == np.argmax(original.network.forward(held_out), 1)
+        after = evaluate_policy(
+            NetworkPolicy(repaired), colon, episodes=episodes, seed=seed, properties=props
         )
+        doc = {
+            "model": display_path(model_path),
+            "output": display_path(output),
+            "verified": cert.certified,
+            "method": used,
+            "already_safe": already_safe,
+            "results": cert.to_json(),
+            "agreement": float(np.mean(same)),
+            "agreement_states": int(len(held_out)),
+            "rounds": rounds_used,
+            "patches": n_patches if used == "patch" else 0,
+            "band": band if used == "patch" else None,
+            "hidden": list(repaired.hidden_sizes),
+            "colon": colon,
+            "before": _metrics(before),
+            "after": _metrics(after),
+            "original_sha256": original.sha256(),
+            "time_s": round(time.perf_counter() - t0, 3),
+        }
+        _move_into_place(work, output, doc)
+        return doc
     finally:
         work.unlink(missing_ok=True)
-
-
-def _repair(
-    model_path: Path, output: Path, work: Path, props: list[Property], colon: str, seed: int, episodes: int,
-    rounds: int, check_timeout: float, method: str, band: float,
-) -> dict[str, Any]:  # fmt: skip
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
-    t0 = time.perf_counter()
-    torch.manual_seed(seed)
-    original, policy = _load_original(model_path)
-    before = evaluate_policy(policy, colon, episodes=episodes, seed=seed, properties=props)
-    held_out = visited_observations(policy, colon, 10_000, seed=seed + 10_007)
-
-    def write_check(net: Network) -> PolicyCertificate:
-        save_onnx(net, work)
-        return exact_certificate(load_model(work), props, check_timeout)
-
-    initial = exact_certificate(original, props, check_timeout)
-    used, rounds_used, n_patches = method, 0, 0
-    repaired, cert = original.network, initial
-    already_safe = initial.certified
-    if already_safe:  # nothing to repair: written as it is (as ONNX), and that file checked again
-        cert = write_check(original.network)
-        already_safe = cert.certified
-        used = "unchanged" if already_safe else used
-    if method == "patch" and not already_safe:
-        repaired, cert, rounds_used, n_patches = patch_until_proved(
-            original.network, props, initial, write_check, band
-        )
-        if not cert.certified:
-            used = "finetune"  # the patch was not proved: retrain the weights instead
-    if used == "finetune" and not already_safe:
-        repaired, cert, rounds_used = _finetune(
-            original, policy, props, colon, seed, rounds, check_timeout, work, initial
-        )
-    agreement = float(
-        np.mean(np.argmax(repaired.forward(held_out), 1) == np.argmax(original.network.forward(held_out), 1))
-    )
-    after = evaluate_policy(NetworkPolicy(repaired), colon, episodes=episodes, seed=seed, properties=props)
-    doc = {
-        "model": display_path(model_path),
-        "output": display_path(output),
-        "verified": cert.certified,
-        "method": used,
-        "already_safe": already_safe,
-        "results": cert.to_json(),
-        "agreement": agreement,
-        "agreement_states": int(len(held_out)),
-        "rounds": rounds_used,
-        "patches": n_patches if used == "patch" else 0,
-        "band": band if used == "patch" else None,
-        "hidden": list(repaired.hidden_sizes),
-        "colon": colon,
-        "before": _metrics(before),
-        "after": _metrics(after),
-        "original_sha256": original.sha256(),
-        "time_s": round(time.perf_counter() - t0, 3),
-    }
-    _move_into_place(work, output, doc)
-    return doc
 
 
 def _load_original(model_path: Path) -> tuple[Any, Any]:
@@ -141,8 +131,7 @@ def _finetune(
     original: Any, policy: Any, props: list[Property], colon: str, seed: int, rounds: int,
     check_timeout: float, work: Path, initial: PolicyCertificate,
 ) -> tuple[Network, PolicyCertificate, int]:  # fmt: skip
-    """``--method finetune``: retrain the weights (``repair_policy``), each candidate exported to ``work``
-    and checked exactly; the repaired network, its certificate and the rounds used."""
+    """Retrain the weights (``repair_policy``), checking each candidate in ``work``; network, cert, rounds."""
     cfg = replace(CertifyConfig(), repair_rounds=rounds, check_timeout=check_timeout, margin=0.05)
     anchors = visited_observations(policy, colon, 10_000, seed=seed)
     safe_samples = _safe_samples(original.network, props, np.random.default_rng(seed))
@@ -166,15 +155,13 @@ def _safe_samples(net: Network, props: list[Property], rng: np.random.Generator)
     for p in props:
         for region in p.regions:
             X = rng.uniform(region.box.lo, region.box.hi, (512, region.box.dim))
-            Y = net.forward(X)
-            ok = np.array([p.margin(x, y) < 0 for x, y in zip(X, Y)])
+            ok = np.array([p.margin(x, y) < 0 for x, y in zip(X, net.forward(X))])
             safe_samples.append(X[ok])
     return safe_samples
 
 
 def _move_into_place(work: Path, output: Path, doc: dict[str, Any]) -> None:
-    """``work`` (the last candidate checked, the one the document's results are of) becomes ``output``;
-    its sidecar is written after it."""
+    """``work`` (the candidate the document is about) becomes ``output``; its sidecar is written after."""
     sidecar = output.with_suffix(".json")
     sidecar.unlink(missing_ok=True)  # from here on no sidecar vouches for bytes it was not written for
     os.replace(work, output)

@@ -1,9 +1,7 @@
 """Pools: one policy per seed, trained in groups (populations) on the shared executor, resumable.
 
 A seed (a *member*) is finished when ``NAME.onnx`` and then, last, its sidecar ``NAME.json`` exist (both
-written atomically, ``NAME = {algo}_{colon}_s{seed:03d}``); re-running a command skips finished members.
-The unfinished seeds are cut, in seed order, into groups of ``population`` members, one
-``colonverify.executor`` job each (``train_members``); a group writes each member as soon as it is done.
+written atomically); re-running a command skips finished members.
 """
 
 from __future__ import annotations
@@ -28,7 +26,6 @@ from colonverify.version import __version__
 MAX_SEEDS = 100_000
 """Most seeds one ``train`` command accepts (the paper's largest pool had 5000 policies)."""
 
-
 MAX_SEED = 2**32 - 1
 """Largest seed (numpy's and torch's generators both take it)."""
 
@@ -36,8 +33,7 @@ MAX_SEED = 2**32 - 1
 def parse_seeds(spec: str) -> list[int]:
     """``"0-31"``, ``"0,3,5"``, ``"7"`` or a mix (``"0-3,10"``) -> sorted unique seeds.
 
-    Raises UsageError on a malformed spec, a negative seed or an empty / reversed range (the message is
-    about the spec; the command line names its option).
+    Raises UsageError on a malformed spec (a minus sign included) or a reversed or too large range.
     """
     seeds: set[int] = set()
     for part in spec.split(","):
@@ -57,8 +53,6 @@ def parse_seeds(spec: str) -> list[int]:
             raise UsageError(f"cannot read {part!r} in {spec!r} (use e.g. 0-31, 0,3,5 or 7)") from None
         if len(seeds) > MAX_SEEDS:
             raise UsageError(f"{spec!r} names more than {MAX_SEEDS} seeds")
-    if any(s < 0 for s in seeds) or not seeds:
-        raise UsageError(f"seeds must be non-negative integers, got {spec!r}")
     if max(seeds) > MAX_SEED:
         raise UsageError(f"seeds must be at most {MAX_SEED}, got {spec!r}")
     return sorted(seeds)
@@ -85,11 +79,8 @@ UNSTORED_CURVE_KEYS = ("wall_s",)
 
 
 def population_size(population: int | str, n_seeds: int, workers: int | None = None) -> int:
-    """Members per group for ``n_seeds`` seeds: K, or for ``auto`` ``population.auto_population`` on
-    ``workers`` processes (default the core count; 1 without the population learner); at most ``n_seeds``.
-
-    Raises UsageError unless ``population`` is a positive int or ``"auto"``.
-    """
+    """Members per group for ``n_seeds`` seeds (K, or ``population.auto_population`` on ``workers`` cores),
+    at most ``n_seeds``. UsageError unless ``population`` is a positive int or ``"auto"``."""
     if population == "auto":
         try:
             from colonverify.train.population import auto_population
@@ -112,8 +103,7 @@ def train_one(config: TrainConfig, out: str | Path, progress: Callable[..., None
 
 
 PHASES = ("certifying", "evaluating")
-"""First words of the channels a member reports on while ``finish_member`` runs (``certifying NAME: round
-2/8``, ``evaluating NAME``); ``done == total`` ends the member's line."""
+"""First words of the channels ``finish_member`` reports on; ``done == total`` ends the member's line."""
 
 
 def phase_member(channel: str) -> str | None:
@@ -128,7 +118,7 @@ def finish_member(
     result: Any, config: TrainConfig, out: str | Path, progress: Progress | None = None
 ) -> dict:
     """Export ``NAME.onnx``, certify it (``config.certify``), evaluate it greedily and write ``NAME.json``
-    last (it marks the member finished); return the sidecar. ``progress`` hears the ``PHASES`` steps."""
+    last; return the sidecar. ``progress`` hears the ``PHASES`` steps."""
     from colonverify.env.baselines import NetworkPolicy, evaluate_policy
     from colonverify.train.onnx_export import export_onnx
 
@@ -140,17 +130,15 @@ def finish_member(
         if progress is not None:
             progress(channel, done, steps, None)
 
-    net = export_onnx(result.agent.actor, out / f"{name}.onnx")
+    onnx_path = out / f"{name}.onnx"
+    net = export_onnx(result.agent.actor, onnx_path)
     certification = None
-    if config.certify is not None:  # the exact check of the exported file, then bounded repair rounds
+    if config.certify is not None:
         from colonverify.train.certify import certify_exported, certify_steps
 
         steps += certify_steps(config.certify)
         certification, net = certify_exported(
-            result,
-            config,
-            out / f"{name}.onnx",
-            progress=lambda phase, done, total: say(f"certifying {name}: {phase}", done),
+            result, config, onnx_path, lambda phase, done, _total: say(f"certifying {name}: {phase}", done)
         )
     say(f"evaluating {name}", steps - 1)
     ev = evaluate_policy(
@@ -196,7 +184,7 @@ def _write_sidecar(out: Path, name: str, doc: dict[str, Any]) -> None:
 
 
 def write_curve_csv(path: Path, curve: dict[str, Any]) -> None:
-    """The learning curve as ``NAME.csv``, one row per update (what SB3's and CleanRL's users plot)."""
+    """The learning curve as ``NAME.csv``, one row per update."""
     keys = [k for k, v in curve.items() if isinstance(v, list)]
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
@@ -207,8 +195,7 @@ def write_curve_csv(path: Path, curve: dict[str, Any]) -> None:
 
 
 def sidecar_curve(curve: dict[str, Any]) -> dict[str, Any]:
-    """Every key of a ``TrainResult.curve`` but ``UNSTORED_CURVE_KEYS``, JSON-safe (NaN / inf become
-    null, numpy scalars Python numbers), so diagnostics a learner adds reach the sidecar unchanged."""
+    """Every key of a ``TrainResult.curve`` but ``UNSTORED_CURVE_KEYS``, JSON-safe (NaN / inf become null)."""
     from colonverify.verify.verdict import finite_or_none
 
     return {key: finite_or_none(values) for key, values in curve.items() if key not in UNSTORED_CURVE_KEYS}
@@ -226,7 +213,7 @@ class SeedOutcome:
 
     @property
     def certification(self) -> dict[str, Any]:
-        """``CERTIFY_FIELDS`` of the sidecar; each None without ``--certify`` (``patches`` also in an older
+        """``CERTIFY_FIELDS`` of the sidecar; each None without ``--certify`` (``patches`` too in an older
         sidecar, unless ``patched`` is false: then 0)."""
         side = self.sidecar or {}
         if side.get("certified") is None:
@@ -242,16 +229,14 @@ CERTIFY_FIELDS = ("certified", "repair_rounds", "patches")
 
 
 Progress = Callable[..., None]
-"""``progress(channel, done, total, metrics)`` (``executor.report``): the group's channel, the env steps of
-all its members and their ``live_summary``."""
+"""``progress(channel, done, total, metrics)`` (``executor.report``): env steps, ``live_summary``."""
 
 LIVE_LABELS = {"return": "ret", "cost": "cost", "success": "succ", "lambda": "λ"}
 """How the progress display labels each of the learner's ``ppo.LIVE_KEYS``."""
 
 
 def group_channel(configs: Sequence[TrainConfig]) -> str:
-    """The progress channel of a group: ``lppo_colon3_s003`` alone, ``lppo_colon3_s000..s031 (32 seeds,
-    mean)`` for a population (its live metrics are the mean over the members)."""
+    """A group's progress channel: ``lppo_colon3_s003`` alone, ``lppo_colon3_s000..s031 (32 seeds, mean)``."""
     first, last = configs[0], configs[-1]
     name = pool_name(first.algo, first.colon, first.seed)
     if len(configs) == 1:
@@ -260,8 +245,7 @@ def group_channel(configs: Sequence[TrainConfig]) -> str:
 
 
 def live_summary(members: Sequence[dict[str, float | None]], lagrangian: bool) -> dict[str, float | None]:
-    """The display's metrics of a group: per ``LIVE_LABELS`` key the mean over the members that have a
-    value (None if none has yet); lambda only for L-PPO (PPO's is always 0)."""
+    """Per ``LIVE_LABELS`` key the mean over the members with a value (else None); lambda only for L-PPO."""
     summary: dict[str, float | None] = {}
     for key, label in LIVE_LABELS.items():
         if key == "lambda" and not lagrangian:
@@ -274,10 +258,8 @@ def live_summary(members: Sequence[dict[str, float | None]], lagrangian: bool) -
 def train_members(
     configs: Sequence[TrainConfig], out: str | Path, progress: Progress | None = None, device: str = "cpu"
 ) -> list[SeedOutcome]:
-    """Train one group of members together (one member on the CPU: ``ppo.train``, else
-    ``train_population``), then ``finish_member`` each; one outcome per config. ``progress`` hears each
-    update on the group's channel. A member whose export, certification or evaluation fails is ``failed``
-    and the others go on; a failure of the training itself raises."""
+    """Train one group together (one member on the CPU: ``ppo.train``), then ``finish_member`` each; a member
+    whose finish fails is ``failed`` and the others go on; a failure of the training itself raises."""
     out = Path(out)
     configs = list(configs)
     channel, k = group_channel(configs), len(configs)
@@ -321,9 +303,8 @@ def _ray_train_members(configs: Sequence[TrainConfig], device: str) -> tuple[lis
 def _finished_and_todo(
     base: TrainConfig, seeds: list[int], out: Path, force: bool, warn: Callable[[str], None] | None
 ) -> tuple[dict[int, SeedOutcome], list[TrainConfig]]:
-    """The seeds already finished in ``out`` (``skipped``, unless ``force``) and the configs of the others,
-    in seed order. A damaged sidecar is trained again; a finished seed of another config is kept, with a
-    warning."""
+    """The seeds already finished in ``out`` (``skipped``, unless ``force``) and the configs of the others;
+    a damaged sidecar is trained again, a finished seed of another config kept with a warning."""
     outcomes: dict[int, SeedOutcome] = {}
     todo: list[TrainConfig] = []
     for seed in seeds:
@@ -336,9 +317,7 @@ def _finished_and_todo(
             except (OSError, ValueError):  # a damaged sidecar: the seed is not finished, train it again
                 if warn is not None:
                     warn(f"{name}.json is unreadable; training {name} again")
-            if not isinstance(side, dict):
-                side = None
-        if side is not None:
+        if isinstance(side, dict):
             if warn is not None and not _same_config(side.get("config"), cfg):
                 warn(f"{name} exists with a different config; kept as is (--force retrains it)")
             outcomes[seed] = SeedOutcome(seed, name, "skipped", side)
@@ -348,14 +327,12 @@ def _finished_and_todo(
 
 
 def _write_members(out: Path, members: list[SeedOutcome], files: dict[str, bytes]) -> None:
-    """Write the trained members a Ray task returned (model bytes, curve, sidecar last) into ``out``; a
-    member that cannot be written becomes ``failed`` in ``members``, the others are kept."""
+    """Write the members a Ray task trained (model, curve, sidecar last); one not written is ``failed``."""
     for i, o in enumerate(members):
         if o.status != "trained":
             continue
         try:
-            if o.sidecar is None:
-                raise ValueError("trained without a sidecar")
+            assert o.sidecar is not None  # train_members gives every trained member its sidecar
             write_atomic(out / f"{o.name}.onnx", files[o.name])
             _write_sidecar(out, o.name, o.sidecar)
         except Exception as exc:  # e.g. a full disk: this member failed, the others are kept
@@ -376,10 +353,8 @@ def run_pool(
     force: bool = False,
 ) -> list[SeedOutcome]:
     """Train one policy per seed into ``out`` (skipping finished ones unless ``force``), in groups of
-    ``population`` members (``population_size``), one ``colonverify.executor`` job each on ``workers``
-    processes (1: this process), the learner on ``device``. Ctrl-C or SIGTERM stops the workers; finished
-    members stay. With ``executor="ray"`` each group is a Ray task (the cluster at ``address``, else local)
-    that returns the files for this process to write."""
+    ``population`` members, one ``colonverify.executor`` job each on ``workers`` processes (1: this
+    process). Ctrl-C or SIGTERM stops the workers; finished members stay. A Ray task returns the files."""
     if out.exists() and not out.is_dir():
         raise UsageError(f"{out} is a file, expected a directory")
     if device not in DEVICES:
@@ -390,13 +365,8 @@ def run_pool(
     if not todo:
         return [outcomes[s] for s in seeds]
     jobs = [
-        Job(
-            group,
-            train_members,
-            (group, str(out), report, device),
-            remote=(_ray_train_members, (group, device)),
-        )
-        for group in _groups(base, todo, population, workers)
+        Job(g, train_members, (g, str(out), report, device), remote=(_ray_train_members, (g, device)))
+        for g in _groups(base, todo, population, workers)
     ]
     n_workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
     _, batch_size, num_updates = rollout_budget(base)
@@ -444,17 +414,14 @@ def _groups(
 ) -> list[tuple[TrainConfig, ...]]:
     """The configs to train, in groups of ``population_size`` members (1 for ``auto`` with ``--certify``:
     the property loss's gradient sums are not order-stable across K, so each member stays exact)."""
-    k = (
-        1
-        if population == "auto" and base.certify is not None
-        else population_size(population, len(todo), workers)
-    )
+    auto_certify = population == "auto" and base.certify is not None
+    k = 1 if auto_certify else population_size(population, len(todo), workers)
     return [tuple(todo[i : i + k]) for i in range(0, len(todo), k)]
 
 
 class _PhaseLines:
     """``run_pool``'s display: training channels go to ``bar`` (an ``executor.Display``); a member's
-    ``PHASES`` are one transient line outside the overall count (also a plain line off a terminal)."""
+    ``PHASES`` are one transient line outside the overall count."""
 
     def __init__(self, bar: Any) -> None:
         self.bar = bar
@@ -462,7 +429,6 @@ class _PhaseLines:
         self.ended: set[str] = set()
 
     def update(self, channel: str, done: int, total: int, metrics: Any = None) -> None:
-        """What ``run_jobs`` calls for every report of a job."""
         member = phase_member(channel)
         if member is None:
             self.bar.update(channel, done, total, metrics)
@@ -491,8 +457,7 @@ class _PhaseLines:
 
 
 def _same_config(recorded: Any, cfg: TrainConfig) -> bool:
-    """Whether a sidecar's ``config`` is ``cfg``; a key it lacks (a field added since, e.g. ``grid``)
-    counts as that field's default."""
+    """Whether a sidecar's ``config`` is ``cfg``; a key it lacks counts as that field's default."""
     if not isinstance(recorded, dict):
         return False
     try:

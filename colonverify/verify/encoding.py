@@ -181,8 +181,7 @@ class LinearModel:
         v = v / row_scale[r]
         row_lo, row_hi = orig_lo / row_scale, orig_hi / row_scale
         lost = (np.abs(v) < KEEP) & nonzero
-        numerics = ""
-        relaxed = 0
+        numerics, relaxed = "", 0
         if lost.any():
             reach = np.maximum(np.abs(col_lo), np.abs(col_hi))[c] / col_scale[c]  # <= 1, inf if unbounded
             slack = np.zeros(n_row)

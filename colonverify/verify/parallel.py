@@ -36,14 +36,8 @@ FIRST_TRY_S = 0.5
 """Seconds of the first try in this process (at most a tenth of the timeout) before any worker starts;
 0 partitions every query at once."""
 
-
 DEADLINE_SLACK_S = 1.0
 """Seconds the pieces may run past the query's deadline before they are stopped (a TIMEOUT)."""
-
-
-def first_try_s(timeout: float) -> float:
-    """The budget of the in-process first try: ``min(FIRST_TRY_S, timeout / 10)``."""
-    return min(FIRST_TRY_S, timeout / 10)
 
 
 def _bisect(box: Box) -> tuple[Box, Box] | None:
@@ -64,11 +58,10 @@ def partition(prop: Property, pieces: int) -> list[Property]:
     The widest piece (by its widest input) is bisected first; degenerate inputs are never split, so a box
     with none left to split stays whole (fewer pieces then). Deterministic: the same order every time.
     """
-    heap: list[tuple[float, int, int, Box]] = []
-    counter = 0
-    for index, region in enumerate(prop.regions):
-        heap.append((-float(np.max(region.box.hi - region.box.lo, initial=0.0)), counter, index, region.box))
-        counter += 1
+    heap = [
+        (-float(np.max(r.box.hi - r.box.lo, initial=0.0)), i, i, r.box) for i, r in enumerate(prop.regions)
+    ]
+    counter = len(heap)
     heapq.heapify(heap)
     done: list[tuple[int, int, Box]] = []
     while heap and len(heap) + len(done) < pieces:
@@ -161,8 +154,7 @@ def _confirmed(prop: Property, model: LoadedModel | Network, verdict: Verdict) -
     """The piece's counterexample replayed here, on the caller's model, against the whole property."""
     if verdict.status is not Status.SAT or verdict.counterexample is None:
         return None
-    net = model.network if isinstance(model, LoadedModel) else model
-    replay = model.runtime if isinstance(model, LoadedModel) else None
+    net, replay = (model.network, model.runtime) if isinstance(model, LoadedModel) else (model, None)
     point = replay_point(prop, net, verdict.counterexample.x, replay)
     return None if point is None or point[2] < 0 else Counterexample(*point)
 
@@ -206,8 +198,7 @@ def combine(
         "pieces_s": round(sum(v.time_s for v in done), 6),  # the workers' time, against the wall time
     }
     stats = Stats.summed([v.stats for v in [first, *done]], extra)
-    lowers = [v.margin_lower for v in [first, *done] if v.margin_lower is not None]
-    margin_lower = max(lowers) if lowers else None
+    margin_lower = max((v.margin_lower for v in [first, *done] if v.margin_lower is not None), default=None)
     methods = {v.method for v in done}
     method = methods.pop() if len(methods) == 1 else first.method
     for v in done:
@@ -237,14 +228,13 @@ def combine(
     open_ = [v for v in done if v.status is not Status.UNSAT]
     stopped = sum(v is None and i not in failures for i, v in enumerate(pieces))
     timed_out = stopped > 0 or any(v.status is Status.TIMEOUT for v in open_)
-    whys = {"a counterexample that does not violate on replay here" for v in open_ if v.status is Status.SAT}
-    whys |= {
-        f"{v.status.value}: {v.reason}" if v.reason else v.status.value
-        for v in open_
-        if v.status is not Status.SAT
-    }
-    whys |= {"stopped at the deadline"} if stopped else set()
-    why = "; ".join(sorted(whys | set(failures.values())))
+    whys = set(failures.values()) | ({"stopped at the deadline"} if stopped else set())
+    for v in open_:
+        if v.status is Status.SAT:
+            whys.add("a counterexample that does not violate on replay here")
+        else:
+            whys.add(f"{v.status.value}: {v.reason}" if v.reason else v.status.value)
+    why = "; ".join(sorted(whys))
     undecided = len(pieces) - sum(v.status is Status.UNSAT for v in done)
     reason = f"{undecided} of {len(pieces)} pieces undecided ({why or 'not finished'})"
     uppers = [v.margin_upper for v in done if v.margin_upper is not None]
@@ -262,8 +252,8 @@ def verify_parallel(
 ) -> Verdict:
     """``verify(model, prop, options)`` on ``jobs`` worker processes when the query is hard.
 
-    ``jobs <= 1`` is exactly ``verify``. Otherwise the first try runs here for ``first_try_s(timeout)``;
-    a query it does not decide is partitioned and its pieces decided in workers until the one deadline.
+    ``jobs <= 1`` is exactly ``verify``. Otherwise a first try runs here (``FIRST_TRY_S``); a query it does
+    not decide is partitioned and its pieces decided in workers until the one deadline.
 
     Raises:
         KeyboardInterrupt: Ctrl-C or SIGTERM, after the workers were stopped.
@@ -274,7 +264,7 @@ def verify_parallel(
     if jobs <= 1:
         return verify(model, prop, options)
     deadline = Deadline(options.timeout)
-    budget = first_try_s(options.timeout)
+    budget = min(FIRST_TRY_S, options.timeout / 10)
     if budget > 0:
         first = verify(model, prop, replace(options, timeout=budget))
         if first.status in (Status.SAT, Status.UNSAT) or deadline.left() <= 0:
@@ -303,9 +293,8 @@ def verify_parallel(
         _disarm_when_all_in()
 
     def _disarm_when_all_in() -> None:  # the pool is shutting down: no alarm inside its shutdown
-        if sum(v is not None for v in results) + len(failures) == len(pieces) and hasattr(
-            signal, "setitimer"
-        ):
+        all_in = sum(v is not None for v in results) + len(failures) == len(pieces)
+        if all_in and hasattr(signal, "setitimer"):
             signal.setitimer(signal.ITIMER_REAL, 0)
 
     try:

@@ -126,12 +126,8 @@ def _pair_proof(
     box_lo, box_hi = np.tile(box.lo, (n, 1)), np.tile(box.hi, (n, 1))
     rows = []
     for k in range(len(hidden)):
-        blocks = [t for t in tightened if t[0] == k]
-        if not blocks:
-            rows.append(
-                (np.zeros(0, dtype=np.int64), np.zeros(0), tuple(np.zeros((0, n)) for n in hidden[:k]))
-            )
-            continue
+        no_rows = (k, np.zeros(0, dtype=np.int64), np.zeros(0), [np.zeros((0, n)) for n in hidden[:k]])
+        blocks = [no_rows, *(t for t in tightened if t[0] == k)]
         slopes = tuple(np.concatenate([t[3][i] for t in blocks]) for i in range(k))
         rows.append((np.concatenate([t[1] for t in blocks]), np.concatenate([t[2] for t in blocks]), slopes))
     return RegionProof(
@@ -161,9 +157,8 @@ def _scores(dom: Domains, mu: list[FloatArray]) -> list[FloatArray]:
 
 def _children(net: Network, dom: Domains, layer: np.ndarray, neuron: np.ndarray) -> Domains:
     """Both children of every domain (active halves first), later layers re-tightened by intervals."""
-    n_layers = len(dom.lo)
-    kids = Domains.concat([dom.take(np.arange(len(dom))), dom.take(np.arange(len(dom)))])
-    D = len(dom)
+    n_layers, D = len(dom.lo), len(dom)
+    kids = Domains.concat([dom.take(np.arange(D)), dom.take(np.arange(D))])
     rows = np.arange(2 * D)
     lay = np.concatenate([layer, layer])
     neu = np.concatenate([neuron, neuron])
@@ -201,9 +196,8 @@ def _choose(
 ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """The (layer, neuron) to split in each domain."""
     scores = _scores(dom, mu)
-    sizes = [s.shape[1] for s in scores]
     flat = np.concatenate(scores, axis=1)
-    offsets = np.cumsum([0, *sizes])
+    offsets = np.cumsum([0, *(s.shape[1] for s in scores)])
     D = len(dom)
     if config.branching == "babsr" or config.fsb_candidates <= 1:
         pick = flat.argmax(axis=1)
@@ -262,8 +256,7 @@ class _PairSearch:
         self.x_lo, self.x_hi = box.lo[None, :], box.hi[None, :]
         self.best_x = box.center.copy()
         self.best_m = float(margins(self.folded, self.groups, box.center[None, :])[0][0])
-        self.out_hi: FloatArray = np.empty(0)  # the root's upper bounds of the slacks (set by _root)
-        self.n_hidden = 0  # hidden layers with root bounds (set by _root)
+        self.out_hi: FloatArray = np.empty(0)  # the root's upper bounds of the slacks (set by run)
         self.tightened: list = []  # the root's optimised hidden rows, which every domain's bounds start from
         self.leaves: list[_Leaves] | None = []
         self.closed_upper = -np.inf
@@ -286,51 +279,31 @@ class _PairSearch:
             self.best_x, self.best_m = X[i].copy(), float(m[i])
 
     def run(self, attacked: FloatArray) -> _Pair:
-        """Decide the pair: its root bounds, then ReLU-splitting branch and bound."""
-        root = self._root(attacked)
-        if isinstance(root, _Pair):
-            return root
-        dom, root_upper = root
-        optimised = self._optimise_root(dom, root_upper)
-        if isinstance(optimised, _Pair):
-            return optimised
-        upper, mu = optimised
-        if _n_unstable(dom)[0] == 0:
-            return self._one_lp(dom, upper)
-        return self._branch_and_bound(dom, upper, mu)
-
-    def _root(self, attacked: FloatArray) -> _Pair | tuple[Domains, float]:
-        """The root's bounds and the pair's attack (done for every pair before any search): the outcome
-        when they decide it (CROWN's bound of the smallest slack proves it alone, with fixed slopes), else
-        the root domain and that bound."""
-        lb, _ = linear_output_bounds(self.folded, self.x_lo, self.x_hi)
+        """Decide the pair: the root's bounds and the pair's attack (done for every pair before any search),
+        the root's optimised bound (once more after tightening the hidden bounds, where that may help), then
+        ReLU-splitting branch and bound."""
+        folded, config, deadline, tol = self.folded, self.config, self.deadline, self.tol
+        x_lo, x_hi = self.x_lo, self.x_hi
+        lb, _ = linear_output_bounds(folded, x_lo, x_hi)
         pre = [(z_lo[0], z_hi[0]) for z_lo, z_hi in lb.hidden]
-        self.n_hidden = len(pre)
         self.out_hi = out_hi = lb.output[1][0]
         self.consider(attacked)
-        root_upper = float(np.min(out_hi))  # interval/CROWN bound of the smallest slack
+        upper = float(np.min(out_hi))  # interval/CROWN bound of the smallest slack
         if self.violated():
-            return self.pair("sat", root_upper)
-        m = self.folded.output_dim
+            return self.pair("sat", upper)
+        m = folded.output_dim
         dom = _root_domain(pre, m)
-        if root_upper < -self.tol:  # CROWN's bound of the smallest slack: that slack alone, adaptive slopes
+        if upper < -tol:  # CROWN's bound of the smallest slack proves it alone, with adaptive slopes
             unit = _Leaves.of(dom, np.array([0]))
             lam = np.zeros((1, m))
             lam[0, int(np.argmin(out_hi))] = 1.0
             nan = [np.full_like(a, np.nan) for a in unit.alpha]
-            return self.pair("unsat", root_upper, [_Leaves(unit.sign, nan, unit.beta, lam)])
-        return dom, root_upper
-
-    def _optimise_root(self, dom: Domains, root_upper: float) -> _Pair | tuple[float, list[FloatArray]]:
-        """The root's optimised bound (once more after tightening the hidden bounds, where that may help):
-        the outcome when it decides the pair, else the bound and the root's multipliers."""
-        folded, config, deadline, tol = self.folded, self.config, self.deadline, self.tol
-        x_lo, x_hi = self.x_lo, self.x_hi
+            return self.pair("unsat", upper, [_Leaves(unit.sign, nan, unit.beta, lam)])
         bound, cand, last = optimise(folded, dom, x_lo, x_hi, steps=2 * config.steps, deadline=deadline)
         self.tally.domains += 1
         self.consider(np.vstack([cand, last.x_star]))
-        upper = min(root_upper, float(bound[0]))
-        if upper >= -tol and config.intermediate_steps and self.n_hidden > 1:  # tighter hidden bounds, once
+        upper = min(upper, float(bound[0]))
+        if upper >= -tol and config.intermediate_steps and len(pre) > 1:  # tighter hidden bounds, once
             self.tally.intermediate_rows += tighten_intermediate(
                 folded, dom, x_lo, x_hi, config.intermediate_steps, deadline=deadline, record=self.tightened
             )
@@ -341,7 +314,9 @@ class _PairSearch:
             return self.pair("sat", upper)
         if upper < -tol:
             return self.pair("unsat", upper, [_Leaves.of(dom, np.array([0]))], self.tightened)
-        return upper, last.mu
+        if _n_unstable(dom)[0] == 0:
+            return self._one_lp(dom, upper)
+        return self._branch_and_bound(dom, upper, last.mu)
 
     def exact_leaf(self, d: Domains, i: int) -> float | None:
         """The exact margin bound of domain ``i`` (every phase fixed: an LP); ``None`` if unsolved."""
@@ -425,8 +400,7 @@ class _PairSearch:
         )
         tally.domains += len(kids)
         self.consider(np.vstack([cand, last.x_star]))
-        parent_bound = np.concatenate([open_bound[now], open_bound[now]])
-        bound = np.minimum(bound, parent_bound)  # a child's domain lies in its parent's
+        bound = np.minimum(bound, np.tile(open_bound[now], 2))  # a child's domain lies in its parent's
         keep = (~empty) & (bound >= -tol)
         closed = (~empty) & ~keep
         if closed.any():
@@ -435,8 +409,7 @@ class _PairSearch:
             self.leaves.append(_Leaves.of(kids, np.flatnonzero(closed | empty)))
         self._close_exact(kids, keep, bound)
         survivors = np.nonzero(keep)[0]
-        rest_dom = open_dom.take(rest)
-        open_dom = Domains.concat([rest_dom, kids.take(survivors)])
+        open_dom = Domains.concat([open_dom.take(rest), kids.take(survivors)])
         open_bound = np.concatenate([open_bound[rest], bound[survivors]])
         open_mu = [np.concatenate([mu[rest], lm[survivors]]) for mu, lm in zip(open_mu, last.mu)]
         return open_dom, open_bound, open_mu
@@ -457,16 +430,18 @@ class _PairSearch:
             value = self.exact_leaf(kids, int(i))
             if value is None:
                 continue  # stays open with its bound; the deadline or the fallback ends it
-            keep[i] = False
-            bound[i] = value
+            keep[i], bound[i] = False, value
             self.leaves = None  # closed by an LP: no checked proof
             if value >= -tol:
                 self.undecided = True  # an exact margin in [-tol, tol): undecidable at this tolerance
             self.closed_upper = max(self.closed_upper, value)
 
 
-def _root_upper(net: Network, box: Box, hs: HalfSpaces) -> float:
-    """CROWN's bound on the smallest slack of ``hs`` over ``box``: a pair's bound when it is not searched."""
+def _root_upper(net: Network, box: Box, hs: HalfSpaces, deadline: Deadline) -> float:
+    """CROWN's bound on the smallest slack of ``hs`` over ``box``: a pair's bound when it is not searched
+    (``inf`` once time is up)."""
+    if deadline.expired():
+        return np.inf
     lb, _ = linear_output_bounds(net.then(-hs.A, hs.b), box.lo[None, :], box.hi[None, :], lower=False)
     return float(np.min(lb.output[1][0]))
 
@@ -483,8 +458,7 @@ def verify_relu_split(
     tally = _Tally()
     best_x, best_m = None, -np.inf
     uppers: list[float] = []  # a proved bound per (region, polytope) pair
-    status = Status.UNSAT
-    reason = ""
+    status, reason = Status.UNSAT, ""
     pairs = [(region.box, hs) for region in prop.regions for hs in region.unsafe]
     where = [(r, p) for r, region in enumerate(prop.regions) for p in range(len(region.unsafe))]
     proofs: list[RegionProof] | None = []
@@ -502,18 +476,15 @@ def verify_relu_split(
         for box, hs in pairs
     ]  # fmt: skip
 
-    def root_upper(box: Box, hs: HalfSpaces) -> float:
-        return np.inf if deadline.expired() else _root_upper(net, box, hs)
-
     for X, m in attacked:
         if m.max() >= options.tolerance:
-            uppers = [root_upper(b, h) for b, h in pairs]
+            uppers = [_root_upper(net, b, h, deadline) for b, h in pairs]
             return EngineResult(Status.SAT, X[int(np.argmax(m))], max(uppers), stats=Stats())
     for (box, hs), (X, _) in zip(pairs, attacked, strict=True):
         if status in (Status.SAT, Status.TIMEOUT) or deadline.expired():  # the root bound only
             if status is not Status.SAT and deadline.expired():
-                status, reason = Status.TIMEOUT, "time limit reached"
-            uppers.append(root_upper(box, hs))
+                status = Status.TIMEOUT  # final: its reason is written below
+            uppers.append(_root_upper(net, box, hs, deadline))
             continue
         pair = _PairSearch(net, box, hs, options, deadline, config, tally).run(X)
         if pair.status == "unsat" and proofs is not None:
@@ -524,11 +495,11 @@ def verify_relu_split(
                 proofs = [*proofs, _pair_proof(box, pair.leaves, r, p, pair.rows or [], net.hidden_sizes)]
         if pair.best_x is not None and pair.best_margin > best_m:
             best_x, best_m = pair.best_x, pair.best_margin
-        uppers.append(pair.upper if pair.upper is not None else root_upper(box, hs))
+        uppers.append(pair.upper if pair.upper is not None else _root_upper(net, box, hs, deadline))
         if pair.status == "sat":
             status = Status.SAT
         elif pair.status == "timeout":
-            status, reason = Status.TIMEOUT, "time limit reached"
+            status = Status.TIMEOUT
         elif pair.status == "undecided" and status is Status.UNSAT:
             status, reason = Status.UNKNOWN, "near-zero margin within the tolerance"
     margin_upper = max(uppers)

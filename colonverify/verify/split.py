@@ -30,8 +30,7 @@ from colonverify.verify.verdict import Stats, Status
 BATCH_ELEMENTS = 1 << 26
 """Most float64 entries of a batch's per-box branching data (hidden neurons x inputs per box): 512 MiB."""
 WARM_ELEMENTS = 1 << 12
-"""Most slopes a queued box keeps for its children (polytopes x hidden neurons); wider networks start
-every box's alpha cold, so that a long queue of boxes cannot hold gigabytes of slopes."""
+"""Most slopes a queued box keeps for its children (polytopes x hidden neurons); wider networks start cold."""
 
 
 @dataclass(frozen=True)
@@ -53,11 +52,9 @@ class SplitConfig:
     pgd_steps: int = 12
     """Gradient steps per start."""
     linear_ascent_steps: int = 12
-    """Supergradient steps per open box on ``min_k`` of the binding polytope's linear slack upper (and
-    lower) bounds: finds violations in thin wedges (0 disables)."""
+    """Supergradient steps per open box on its linear slack bounds: thin wedges of violations (0: off)."""
     alpha_steps: int = 10
-    """Gradient steps on the output rows' lower ReLU slopes and slack weights of every open box
-    (``colonverify.bounds.alpha``; 0: CROWN's adaptive slopes only)."""
+    """Gradient steps on every open box's lower ReLU slopes and slack weights (0: CROWN's slopes only)."""
     alpha_warm_steps: int = 5
     """Steps for a box that starts from its parent's optimised slopes and weights (``WARM_ELEMENTS``)."""
     min_rel_width: float = 2.0**-40
@@ -117,50 +114,6 @@ class _Found:
     margin: float
 
 
-class _Decide:
-    """The verdict's goal: the first violation found ends the search."""
-
-    def ends(self, found: _Found | None) -> bool:
-        """Whether ``found`` ends the search."""
-        return found is not None
-
-    def refines(self, found: _Found | None) -> bool:
-        """Whether the search goes on past a violation, breadth first, to measure the volumes."""
-        return False
-
-    def counted(self, found: _Found | None, undecided: float, weight: float) -> bool:
-        """Whether the volumes are measured well enough (``undecided`` of the region's ``weight`` left)."""
-        return False
-
-    def too_deep(self, found: _Found | None, depth: np.ndarray) -> np.ndarray:
-        """The boxes of bisection ``depth`` to leave undecided."""
-        return np.zeros(depth.shape, dtype=bool)
-
-
-@dataclass(frozen=True)
-class _Count(_Decide):
-    """Counting (the violation rate): after a violation the search refines breadth first until at most
-    ``resolution`` of the volume is undecided, leaving boxes past ``max_depth`` undecided."""
-
-    resolution: float
-    max_depth: int
-
-    def ends(self, found: _Found | None) -> bool:
-        return False
-
-    def refines(self, found: _Found | None) -> bool:
-        return found is not None
-
-    def counted(self, found: _Found | None, undecided: float, weight: float) -> bool:
-        return found is not None and undecided <= self.resolution * weight
-
-    def too_deep(self, found: _Found | None, depth: np.ndarray) -> np.ndarray:
-        return depth >= self.max_depth if found is not None else super().too_deep(found, depth)
-
-
-_DECIDE = _Decide()
-
-
 def influence(
     pre: LayerBounds, lin: LinearBounds, lo: FloatArray, hi: FloatArray, boxes: np.ndarray | None = None
 ) -> FloatArray:
@@ -193,11 +146,9 @@ def _fold(region: Region, net: Network) -> tuple[Network, Groups, list[HalfSpace
     polys = [hs for hs in region.unsafe if hs.n_constraints > 0]
     A = np.vstack([hs.A for hs in polys])
     b = np.concatenate([hs.b for hs in polys])
-    groups, start = [], 0
-    for hs in polys:
-        groups.append(tuple(range(start, start + hs.n_constraints)))
-        start += hs.n_constraints
-    return net.then(-A, b), tuple(groups), polys
+    ends = np.cumsum([hs.n_constraints for hs in polys]).tolist()
+    groups = tuple(tuple(range(end - hs.n_constraints, end)) for end, hs in zip(ends, polys, strict=True))
+    return net.then(-A, b), groups, polys
 
 
 @dataclass(frozen=True, eq=False)
@@ -231,10 +182,6 @@ class _Warm:
             np.concatenate([p.have for p in parts]),
         )
 
-    def weights(self, idx: np.ndarray, poly: np.ndarray) -> tuple[FloatArray, np.ndarray]:
-        """``lambda`` (softmax of ``theta``) of box ``idx[j]``, polytope ``poly[j]`` (J, m), and ``have``."""
-        return lambda_weights(self.theta[idx, poly].astype(np.float64)), self.have[idx, poly]
-
 
 @dataclass(frozen=True, eq=False)
 class _Open:
@@ -260,10 +207,10 @@ class _Open:
         """One batch of the boxes of ``parts``, in order (their inherited slopes too, where all have them)."""
         if len(parts) == 1:
             return parts[0]
-        warms = [p.warm for p in parts]
-        warm = None if any(w is None for w in warms) else _Warm.concat([w for w in warms if w is not None])
-        ubs = [p.ub for p in parts]
-        ub = None if any(u is None for u in ubs) else np.concatenate([u for u in ubs if u is not None])
+        warms = [p.warm for p in parts if p.warm is not None]
+        warm = _Warm.concat(warms) if len(warms) == len(parts) else None
+        ubs = [p.ub for p in parts if p.ub is not None]
+        ub = np.concatenate(ubs) if len(ubs) == len(parts) else None
         return _Open(
             np.concatenate([p.lo for p in parts]), np.concatenate([p.hi for p in parts]),
             np.concatenate([p.depth for p in parts]), warm, ub,
@@ -302,27 +249,24 @@ class _Proofs:
 
     crown: FloatArray
     """(B, P): the smallest CROWN slack bound of each polytope."""
+    binding: np.ndarray
+    """(B, P): the column of that slack."""
     lam: list[FloatArray]
     """Per polytope (B, k_p): optimised ``lambda`` (NaN where no row was optimised)."""
     alpha: list[list[FloatArray]]
     """Per polytope, per hidden layer (B, n_k): optimised lower slopes (NaN where none)."""
 
-    @staticmethod
-    def empty(crown: FloatArray, groups: Groups, hidden: tuple[int, ...]) -> _Proofs:
-        B = crown.shape[0]
-        return _Proofs(
-            crown, [np.full((B, len(g)), np.nan) for g in groups],
-            [[np.full((B, n), np.nan) for n in hidden] for _ in groups],
-        )  # fmt: skip
-
 
 class _RegionSearch:
-    """Branch and bound over one region's box; shares the tally and the deadline of the property."""
+    """Branch and bound over one region's box; shares the tally and the deadline of the property.
+
+    Counting (``options.count``): a violation does not end the search, which refines breadth first until
+    at most ``count_resolution`` of the volume is undecided, leaving boxes past ``count_max_depth`` undecided.
+    """
 
     def __init__(
         self, net: Network, region: Region, weight: float, options: VerifyOptions, config: SplitConfig,
         deadline: Deadline, tally: _Tally, rng: np.random.Generator, rounding: RoundingModel,
-        goal: _Decide = _DECIDE,
     ) -> None:  # fmt: skip
         self.net = net
         self.box = region.box
@@ -331,7 +275,7 @@ class _RegionSearch:
         self.tol = options.tolerance
         self.rounding = rounding.plus(RoundingModel.plain(net, "float64"))  # deployed plus our own float64
         self.abs_A = np.abs(np.vstack([hs.A for hs in self.polys]))  # (K, n_out): slack error = |A| e
-        self.goal = goal
+        self.count = options.count
         self.cfg = config
         self.deadline = deadline
         self.tally = tally
@@ -357,6 +301,10 @@ class _RegionSearch:
         self.leaves: list[tuple[FloatArray, FloatArray, list[FloatArray], list[list[FloatArray]]]] = []
         """Per batch, the boxes proved safe and their proof per polytope (``lambda``, slopes)."""
         self.uncertified = False  # a box the exact engine proved safe (its infeasibility is no certificate)
+
+    def ends(self) -> bool:
+        """Whether a violation found ends the search (unless counting)."""
+        return self.found is not None and not self.count
 
     def _offer(self, X: FloatArray, m: FloatArray, lo: FloatArray, hi: FloatArray) -> None:
         """Keep the best violating point; push it deeper with a few more gradient steps."""
@@ -424,11 +372,9 @@ class _RegionSearch:
         """
         pre_l = list(pre.pre)
         r = self._slack_rounding(self.rounding.output_error(self.net, lo, hi, pre_l, tight=False))
-        redo = (
-            np.ones(len(r), dtype=bool)
-            if decides is None
-            else (decides < -self.tol) & (decides + r >= -self.tol)
-        )
+        redo = np.ones(len(r), dtype=bool)
+        if decides is not None:
+            redo = (decides < -self.tol) & (decides + r >= -self.tol)
         if np.any(redo):
             sub_pre = [(a[redo], b[redo]) for a, b in pre_l]
             e_t = self.rounding.output_error(self.net, lo[redo], hi[redo], sub_pre)
@@ -460,9 +406,9 @@ class _RegionSearch:
                 verdict = "undecided"
         return verdict, upper
 
-    def _group_reduce(self, S: FloatArray) -> FloatArray:
-        """``max_p min_{k in p} S[:, k]`` per row."""
-        return np.max(np.stack([S[:, list(g)].min(axis=1) for g in self.groups], axis=1), axis=1)
+    def _per_poly(self, S: FloatArray) -> FloatArray:
+        """``min_{k in p} S[:, k]`` per row and polytope ``p`` (B, P)."""
+        return np.stack([S[:, list(g)].min(axis=1) for g in self.groups], axis=1)
 
     def _linear_argmax(
         self, lines: list[tuple[FloatArray, FloatArray]], p_star: np.ndarray, live_i: np.ndarray,
@@ -504,26 +450,21 @@ class _RegionSearch:
         return [best_x[j * L : (j + 1) * L] for j in range(n_sets)]
 
     def _tighten(
-        self, pre: LayerBounds, lo: FloatArray, hi: FloatArray, ub: FloatArray, poly_ub: FloatArray,
-        limit: FloatArray, start: _Warm | None, proofs: _Proofs,
+        self, pre: LayerBounds, lo: FloatArray, hi: FloatArray, poly_ub: FloatArray, limit: FloatArray,
+        start: _Warm | None, proofs: _Proofs,
     ) -> _Warm | None:  # fmt: skip
         """Lower ``poly_ub`` in place with optimised slopes and slack weights where CROWN cannot prove it
         (``poly_ub >= limit``, per box); returns the optimised rows' slopes (``start``'s elsewhere). Rows
         with their parent's slopes in ``start`` begin there (``alpha_warm_steps``)."""
-        open_box = (poly_ub >= limit[:, None]).any(axis=1)
         warm = None
+        n_out = self.folded.output_dim
         if self.keep_warm:  # a copy: ``start`` may be a view of boxes still queued
-            n_out = ub.shape[1]
-            base = (
-                start
-                if start is not None
-                else _Warm.empty(len(lo), len(self.groups), self.net.hidden_sizes, n_out)
-            )
+            base = start or _Warm.empty(len(lo), len(self.groups), self.net.hidden_sizes, n_out)
             warm = _Warm([a.copy() for a in base.alpha], base.theta.copy(), base.have.copy())
         for p, g in enumerate(self.groups):
             if self.deadline.expired():  # thousands of polytopes: the rest keep CROWN's (sound) bounds
                 break
-            rows_p = np.flatnonzero(open_box & (poly_ub[:, p] >= limit))
+            rows_p = np.flatnonzero(poly_ub[:, p] >= limit)  # column p is still CROWN's here
             if rows_p.size == 0:
                 continue
             has = np.zeros(rows_p.size, dtype=bool) if start is None else start.have[rows_p, p]
@@ -532,8 +473,8 @@ class _RegionSearch:
                 rows = rows_p[has == inherit]
                 if rows.size == 0:
                     continue
-                weights = np.zeros((rows.size, ub.shape[1]))
-                weights[np.arange(rows.size), gi[ub[rows][:, gi].argmin(axis=1)]] = 1.0
+                weights = np.zeros((rows.size, n_out))
+                weights[np.arange(rows.size), proofs.binding[rows, p]] = 1.0
                 mask = np.zeros_like(weights, dtype=bool)
                 mask[:, gi] = True
                 begin, steps = None, self.cfg.alpha_steps
@@ -564,39 +505,30 @@ class _RegionSearch:
         pre, lin = found.layers, found.linear
         assert lin is not None
         ub = lin.upper
-        poly_ub = np.stack([ub[:, list(g)].min(axis=1) for g in self.groups], axis=1)  # (B, P)
+        poly_ub = self._per_poly(ub)  # (B, P)
+        binding = np.stack([np.array(g)[ub[:, list(g)].argmin(axis=1)] for g in self.groups], axis=1)
         # a proof needs the margin below -tolerance in the deployed arithmetic: below -(tol + rounding)
         r_box = self._margin_rounding(lo, hi, pre, decides=np.full(lo.shape[0], np.inf))  # cheap bound
         warm = None
-        proofs = _Proofs.empty(poly_ub.copy(), self.groups, self.net.hidden_sizes)
+        lams = [np.full((len(lo), len(g)), np.nan) for g in self.groups]
+        slopes = [[np.full((len(lo), n), np.nan) for n in self.net.hidden_sizes] for _ in self.groups]
+        proofs = _Proofs(poly_ub.copy(), binding, lams, slopes)
         if self.cfg.alpha_steps > 0:
-            warm = self._tighten(pre, lo, hi, ub, poly_ub, -(self.tol + r_box), boxes.warm, proofs)
+            warm = self._tighten(pre, lo, hi, poly_ub, -(self.tol + r_box), boxes.warm, proofs)
         box_ub = poly_ub.max(axis=1)
         close = (box_ub < -self.tol) & (box_ub >= -(self.tol + r_box))  # the cheap rounding bound blocks it
         if np.any(close):
             sub_pre = LayerBounds(tuple((a[close], b[close]) for a, b in pre.pre))
             r_box[close] = self._margin_rounding(lo[close], hi[close], sub_pre)
-        # binding slack of the hardest polytope
-        p_star = poly_ub.argmax(axis=1)
-        k_star = np.empty(lo.shape[0], dtype=np.int64)
-        for p, g in enumerate(self.groups):
-            sel = p_star == p
-            if np.any(sel):
-                gi = np.array(g)
-                k_star[sel] = gi[ub[sel][:, gi].argmin(axis=1)]
+        p_star = poly_ub.argmax(axis=1)  # the hardest polytope, and its binding slack
+        k_star = binding[np.arange(lo.shape[0]), p_star]
         frac = self.weight * np.exp2(-depth.astype(np.float64))
-        return _Batch(
-            lo, hi, depth, frac, pre, lin, box_ub, self._group_reduce(lin.lower), r_box, p_star, k_star, warm,
-            proofs,
-        )  # fmt: skip
+        box_lb = self._per_poly(lin.lower).max(axis=1)
+        return _Batch(lo, hi, depth, frac, pre, lin, box_ub, box_lb, r_box, p_star, k_star, warm, proofs)
 
     def _falsify(self, b: _Batch, safe: np.ndarray) -> tuple[FloatArray, FloatArray]:
         """Look for a violation in the boxes not proved safe; returns per box the best margin found and its
-        rounding bound (no sub-box can be proved below it).
-
-        Candidates: box centres, the binding slack's maximising vertex, the ``_linear_argmax`` points, then
-        a few gradient steps from the best boxes.
-        """
+        rounding bound (no sub-box can be proved below it)."""
         lo, hi, lin = b.lo, b.hi, b.lin
         m_box = np.full(lo.shape[0], -np.inf)
         r_point = np.zeros(lo.shape[0])
@@ -647,8 +579,7 @@ class _RegionSearch:
             self.tally.near_zero += float(b.frac[near].sum())
             if self.near_depth is None:
                 self.near_depth = int(b.depth[near].min())
-            too_deep = near & (b.depth >= self.near_depth + self.cfg.near_zero_depth)
-            open_ = open_ & ~too_deep
+            open_ = open_ & ~(near & (b.depth >= self.near_depth + self.cfg.near_zero_depth))  # too deep
         return open_, near
 
     def _settle_small(self, b: _Batch, open_: np.ndarray, leaf_ub: FloatArray) -> np.ndarray | None:
@@ -659,7 +590,8 @@ class _RegionSearch:
         too_small = open_ & (rel.max(axis=1) < self.cfg.min_rel_width)
         if self.cfg.exact_fallback_depth is not None:
             too_small |= open_ & (b.depth >= self.cfg.exact_fallback_depth)
-        too_small |= open_ & self.goal.too_deep(self.found, b.depth)
+        if self.count and self.found is not None:
+            too_small |= open_ & (b.depth >= self.cfg.count_max_depth)
         for i in np.flatnonzero(too_small):
             if self.found is not None:  # counting only: leave it undecided
                 continue
@@ -671,7 +603,7 @@ class _RegionSearch:
                 self.decided += float(b.frac[i])
             elif outcome == "undecided":
                 self.undecided_exact = True
-            if self.goal.ends(self.found):
+            if self.ends():
                 return None
         return too_small
 
@@ -691,8 +623,9 @@ class _RegionSearch:
             every = influence(b.pre, b.lin, b.lo, b.hi, boxes=idx)  # (boxes, slacks, inputs)
             infl = every[np.arange(idx.size), b.k_star[idx]]
             if b.warm is not None:
-                lam, have = b.warm.weights(idx, b.p_star[idx])
-                infl = np.where(have[:, None], np.einsum("bm,bmn->bn", lam, every), infl)
+                p = b.p_star[idx]
+                lam = lambda_weights(b.warm.theta[idx, p].astype(np.float64))
+                infl = np.where(b.warm.have[idx, p][:, None], np.einsum("bm,bmn->bn", lam, every), infl)
             score = infl / np.maximum(infl.max(axis=1, keepdims=True), 1e-300) + 1e-9 * rel
         elif self.cfg.split_rule == "widest":
             score = rel
@@ -723,7 +656,6 @@ class _RegionSearch:
         order = np.lexsort((b.box_ub[idx], ~near[idx]))
         parents = idx[order]
         lo, hi, depth, dims = b.lo[parents], b.hi[parents], b.depth[parents], dims[order]
-        r = np.arange(idx.size)
         for j in range(d):  # each halving doubles every box, children kept next to their siblings
             dim = dims[:, j]
             mid = (lo[r, dim] + hi[r, dim]) / 2
@@ -747,11 +679,9 @@ class _RegionSearch:
             return
         lams, alphas = [], []
         by_crown = b.proofs.crown[idx] < -(self.tol + b.r_box[idx, None])  # (n, P)
-        ub = b.lin.upper[idx]
         for p, g in enumerate(self.groups):
-            gi = np.array(g)
-            unit = np.zeros((idx.size, gi.size))
-            unit[np.arange(idx.size), ub[:, gi].argmin(axis=1)] = 1.0
+            unit = np.zeros((idx.size, len(g)))
+            unit[np.arange(idx.size), b.proofs.binding[idx, p] - g[0]] = 1.0  # a group: consecutive columns
             crown = by_crown[:, p]
             lams.append(np.where(crown[:, None], unit, b.proofs.lam[p][idx]))
             alphas.append([np.where(crown[:, None], np.nan, a[idx]) for a in b.proofs.alpha[p]])
@@ -789,7 +719,7 @@ class _RegionSearch:
         t.safe += float(b.frac[safe].sum())
         t.unsafe += float(b.frac[unsafe].sum())
         self.decided += float(b.frac[safe].sum() + b.frac[unsafe].sum())
-        if self.goal.ends(self.found):
+        if self.ends():
             return none
         open_, near = self._hold_near_zero(b, ~safe & ~unsafe, m_box, r_point)
         leaf_ub = b.box_ub.copy()  # per box, the best proved bound (the exact engine may lower it)
@@ -812,7 +742,7 @@ class _RegionSearch:
         # seconds per box, first from the root alone (pessimistic: a batch shares its fixed costs), so that
         # the first batch of children already fits the time left
         per_box = time.perf_counter() - t_root
-        if self.goal.ends(self.found):
+        if self.ends():
             return "sat"
         if len(children) == 0 and self.root_upper < -(self.tol + self.root_rounding):  # proved at the root
             m, _ = margins(self.folded, self.groups, self.box.center[None, :])
@@ -820,10 +750,10 @@ class _RegionSearch:
             return "done"
         # also when the root is closed as near zero (a wide rounding bound): SAT may still be found
         self.root_attack()
-        if len(children) == 0:
-            return "sat" if self.goal.ends(self.found) else "done"
-        if self.goal.ends(self.found):
+        if self.ends():
             return "sat"
+        if len(children) == 0:
+            return "done"
         queue: list[_Open] = [children]
         pending = len(children)
         while pending:
@@ -832,15 +762,14 @@ class _RegionSearch:
                 left = [float(p.ub.max()) if p.ub is not None else self.root_upper for p in queue if len(p)]
                 self.searched_upper = min(self.root_upper, max([self.leaf_upper, *left]))
                 return "timeout"
-            if self.goal.counted(self.found, self.weight - self.decided, self.weight):
+            fifo = self.count and self.found is not None  # counting past a violation: breadth first
+            if fifo and self.weight - self.decided <= self.cfg.count_resolution * self.weight:
                 return "counted"
-            fifo = self.goal.refines(self.found)
             # near the deadline, a batch no larger than the time left allows (measured seconds per box)
             size = int(min(self.batch, max(8, self.deadline.left() / max(per_box, 1e-9))))
             # a full batch from the queue's end (or front): children of one step are often far fewer
             # than a batch, and a batch's fixed costs (attacks, alpha steps) then dominate
-            parts = [queue.pop(0) if fifo else queue.pop()]
-            n_parts = len(parts[0])
+            parts, n_parts = [], 0
             while queue and n_parts < size:
                 parts.append(queue.pop(0) if fifo else queue.pop())
                 n_parts += len(parts[-1])
@@ -857,12 +786,12 @@ class _RegionSearch:
             children = self.step(boxes)
             seconds = (time.perf_counter() - t_step) / len(boxes)
             per_box = max(seconds, 0.8 * per_box)  # pessimistic average
-            if self.goal.ends(self.found):
+            if self.ends():
                 return "sat"
             after = self.cfg.piece_ascent_after
             if not self.climbed and self.found is None and after is not None and self.tally.boxes >= after:
                 self.climb()
-                if self.goal.ends(self.found):
+                if self.ends():
                     return "sat"
             if len(children):
                 queue.append(children)
@@ -892,7 +821,6 @@ def verify_split(
     largest leaf bound plus its rounding bound: a proved bound on the deployed model's margin.
     """
     config = config or SplitConfig()
-    goal = _Count(config.count_resolution, config.count_max_depth) if options.count else _DECIDE
     rng = np.random.default_rng(options.seed)
     tally = _Tally()
     weights = region_weights(prop)
@@ -908,22 +836,20 @@ def verify_split(
         if any(hs.n_constraints == 0 for hs in region.unsafe):  # every output is unsafe
             best = best or _Found(region.box.center.copy(), float("inf"))
             tally.unsafe += weight
-            if goal.ends(best):
+        else:
+            search = _RegionSearch(net, region, weight, options, config, deadline, tally, rng, deployed)
+            outcome = search.run()
+            upper[r] = search.leaf_upper if outcome == "done" else search.root_upper
+            leaf_deployed[r] = search.leaf_deployed if outcome == "done" else None
+            undecided |= search.undecided_exact
+            if outcome == "done" and not search.uncertified:
+                proofs[r] = search.proof()
+            if search.found is not None and (best is None or search.found.margin > best.margin):
+                best = search.found
+            if outcome == "timeout":
+                timed_out, left_upper, r_stop = True, search.searched_upper, r
                 break
-            continue
-        search = _RegionSearch(net, region, weight, options, config, deadline, tally, rng, deployed, goal)
-        outcome = search.run()
-        upper[r] = search.leaf_upper if outcome == "done" else search.root_upper
-        leaf_deployed[r] = search.leaf_deployed if outcome == "done" else None
-        undecided |= search.undecided_exact
-        if outcome == "done" and not search.uncertified:
-            proofs[r] = search.proof()
-        if search.found is not None and (best is None or search.found.margin > best.margin):
-            best = search.found
-        if outcome == "timeout":
-            timed_out, left_upper, r_stop = True, search.searched_upper, r
-            break
-        if goal.ends(best):
+        if best is not None and not options.count:
             break
     for unsearched in range(r + 1, len(prop.regions)):
         upper[unsearched] = _root_upper(net, prop.regions[unsearched])
@@ -958,19 +884,10 @@ def _violation(tally: _Tally) -> dict[str, float]:
     return {"violated": unsafe, "holds": safe, "undecided": max(0.0, 1.0 - unsafe - safe)}
 
 
-def _stats(tally: _Tally) -> Stats:
+def _stats(t: _Tally) -> Stats:
     """What the search did, as the verdict's statistics."""
-    return Stats(
-        boxes=tally.boxes,
-        bound_evals=tally.bound_evals,
-        solver_calls=tally.exact_calls,
-        nodes=tally.splits,
-        extra={
-            "max_depth": tally.max_depth,
-            "attack_points": tally.attack_points,
-            "alpha_rows": tally.alpha_rows,
-        },
-    )
+    extra = {"max_depth": t.max_depth, "attack_points": t.attack_points, "alpha_rows": t.alpha_rows}
+    return Stats(t.boxes, t.bound_evals, t.exact_calls, t.splits, extra)
 
 
 def _unknown_reason(tally: _Tally, undecided: bool) -> str:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from colonverify.atomic import write_atomic as write_atomic  # re-exported for the command line
 from colonverify.observation import ACTION_NAMES, grid_side
 from colonverify.verify.verdict import Status, Verdict
 
@@ -27,12 +26,10 @@ COLON_GRIDS = (4, 8)
 
 
 def counterexample_summary(verdict: Verdict, n_outputs: int) -> str:
-    """A short human description of a counterexample.
-
-    For the colon task's shape (16 or 64 grid cells -> 5 actions) the chosen action by name and the input
-    as its 4x4 or 8x8 image (two decimals); for any other network the input and output values (shortened
-    past 8). An exact tie (margin 0) says "tie", naming the tied actions where there are names.
-    """
+    """A short human description of a counterexample: for the colon task's shape (16 or 64 grid cells -> 5
+    actions) the chosen action by name and the input as its 4x4 or 8x8 image (two decimals), for any other
+    network the input and output values (shortened past 8). An exact tie (margin 0) says "tie", naming the
+    tied actions where there are names."""
     cex = verdict.counterexample
     if cex is None:
         return verdict.reason
@@ -40,8 +37,8 @@ def counterexample_summary(verdict: Verdict, n_outputs: int) -> str:
     tie = cex.margin == 0  # on the boundary: the forbidden score equals the best other one, to the bit
     side = grid_side(x.size)
     if side in COLON_GRIDS and n_outputs == len(ACTION_NAMES):  # a colon policy's image, 4x4 or 8x8
-        digits = 2  # 8x8 too: 0.79 must not read as 0.8, the edge of a precondition
-        grid = "\n".join(" ".join(f"{v:.{digits}f}" for v in row) for row in x.reshape(side, side))
+        # two decimals on 8x8 too: 0.79 must not read as 0.8, the edge of a precondition
+        grid = "\n".join(" ".join(f"{v:.2f}" for v in row) for row in x.reshape(side, side))
         top = np.flatnonzero(y == np.max(y))
         if len(top) > 1:  # argmax would name whichever comes first: say which scores tie
             return f"tie of {' and '.join(ACTION_NAMES[int(a)] for a in top)} at\n{grid}"
@@ -62,9 +59,7 @@ def vnncomp_result(verdict: Verdict) -> str:
     cex = verdict.counterexample
     lines = [f"(X_{i} {float(v)!r})" for i, v in enumerate(cex.x)]
     lines += [f"(Y_{j} {float(v)!r})" for j, v in enumerate(cex.y)]
-    lines[0] = "(" + lines[0]
-    lines[-1] = lines[-1] + ")"
-    return "sat\n" + "\n".join(lines) + "\n"
+    return "sat\n(" + "\n".join(lines) + ")\n"
 
 
 def exit_code(statuses: list[Status]) -> int:

@@ -40,12 +40,13 @@ def test_alpha_tightens_a_deep_net_and_interval_has_no_linear_bounds():
     assert compute_bounds(net, lo, hi, "interval").linear is None
 
 
-def test_old_names_and_one_box_shapes():
+def test_one_box_shapes_and_no_old_method_names():
     rng = np.random.default_rng(5)
     net = random_network(rng, [4, 10, 10, 10, 3])
     box = Box(np.full(4, -0.3), np.full(4, 0.2))
-    assert BoundMethod("symbolic") is BoundMethod.CROWN
-    one = bounds(net, box, "symbolic")
+    with pytest.raises(ValueError):
+        BoundMethod("symbolic")  # the 0.1 name of crown: no aliases are kept
+    one = bounds(net, box, "crown")
     ref = symbolic_bounds(net, box.lo, box.hi)
     for (a_lo, a_hi), (b_lo, b_hi) in zip(one.pre, ref.pre, strict=True):
         assert a_lo.shape == (a_lo.size,)

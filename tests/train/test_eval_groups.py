@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from colonverify import pool_figures as plots
 from colonverify.cli import app
 from colonverify.pool import discover
-from colonverify.select.report import read_eval_csv, table_one
+from colonverify.select.tables import read_eval_csv, table_one
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ROOT / "models" / "pool"
@@ -82,7 +82,7 @@ def test_report_table_one_separates_certified_lppo_old_csvs_included(mixed_rows,
 
 def test_figures_draw_certified_lppo_as_its_own_group(mixed_pool, mixed_rows, tmp_path, monkeypatch) -> None:
     drawn: list = []
-    monkeypatch.setattr(plots, "_save", lambda plt, fig, out: drawn.append(fig))
+    monkeypatch.setattr(plots, "_save", lambda fig, out: drawn.append(fig))
     plots.plot_evaluation(mixed_rows[0], tmp_path / "e.png")
     labels = [t.get_text() for t in drawn[-1].legends[0].get_texts()]
     assert "L-PPO (n=1)" in labels and "L-PPO+certify (n=1)" in labels
