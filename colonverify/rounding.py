@@ -105,12 +105,17 @@ class RoundingModel:
         hi: npt.ArrayLike,
         pre: list[tuple[FloatArray, FloatArray]],
         tight: bool = True,
+        per_layer: bool = True,
     ) -> FloatArray:
         """Per output, a bound on ``|runtime(x) - net(x)|`` for every ``x`` in ``[lo, hi]``.
 
         ``pre``: sound pre-activation bounds of ``net`` on the box(es) (``LayerBounds.pre``); ``lo``/``hi``
-        one box (n,) or a batch (B, n). The smaller of a crude forward bound and each layer's fresh error
-        carried to the outputs through an interval Jacobian (``tight=False``: the forward bound alone).
+        one box (n,) or a batch (B, n). Per layer, the smaller of a crude forward bound (errors through
+        ``abs_W``) and every earlier step's fresh error carried to that layer through an interval Jacobian
+        of ``net`` (``tight=False``: the forward bound alone, several times cheaper). Carrying to every
+        hidden layer, not only to the outputs (``per_layer=False``: a backward pass per box instead of one
+        per layer), keeps the crude bound from declaring ReLU phases unknown on deep nets, which would make
+        the Jacobian as loose as the crude bound (benchmarks/rounding_bound.py).
         """
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
@@ -118,15 +123,17 @@ class RoundingModel:
         lo2, hi2 = np.atleast_2d(lo), np.atleast_2d(hi)
         pre2 = [(np.atleast_2d(a), np.atleast_2d(b)) for a, b in pre]
         with np.errstate(over="ignore", invalid="ignore"):
-            crude, fresh, slopes = self._forward(lo2, hi2, pre2)
-            out = np.minimum(crude, self._backward(net, fresh, slopes)) if tight else crude
+            out = self._forward(lo2, hi2, pre2, net if tight else None, per_layer)
         out = np.where(np.isnan(out), np.inf, out)
         return out[0] if single else out
 
     def _forward(
-        self, lo: FloatArray, hi: FloatArray, pre: list[tuple[FloatArray, FloatArray]]
-    ) -> tuple[FloatArray, list[FloatArray], list[tuple[FloatArray, FloatArray]]]:
-        """Crude output error, each layer's fresh rounding error (input cast first) and ReLU slope ranges."""
+        self, lo: FloatArray, hi: FloatArray, pre: list[tuple[FloatArray, FloatArray]], net: Network | None,
+        per_layer: bool,
+    ) -> FloatArray:  # fmt: skip
+        """The output error, layer by layer: each step's fresh rounding error (input cast first), the
+        pre-activation error it adds up to, and from that which ReLUs pass an error (slope 1), stop it (0)
+        or may do either (the secant slope between runtime and exact value, anywhere in [0, 1])."""
         m = np.maximum(np.abs(lo), np.abs(hi))
         e = self.input_u * m + self.input_tiny
         e[m.max(axis=1, initial=0.0) >= FLOAT_MAX[self.dtype] / 2] = np.inf  # the input cast may overflow
@@ -140,9 +147,13 @@ class RoundingModel:
             fresh.append(new)
             e_z = e @ rl.abs_W.T + new
             e_z = np.where(np.isnan(e_z), np.inf, e_z)
-            if i == len(self.layers) - 1:
-                return e_z, fresh, slopes
             z_lo, z_hi = np.asarray(z_lo, dtype=np.float64), np.asarray(z_hi, dtype=np.float64)
+            last = i == len(self.layers) - 1
+            if net is not None and i > 0 and (last or per_layer):  # layer 0's Jacobian is its W: no gain
+                carried = _carried(net, i, fresh, slopes)
+                e_z = np.minimum(e_z, np.where(np.isnan(carried), np.inf, carried))
+            if last:
+                return e_z
             dead = z_hi + e_z < 0  # runtime and exact value both clamp to 0
             alive = z_lo - e_z > 0  # both pass through unchanged
             slopes.append((np.where(alive, 1.0, 0.0), np.where(dead, 0.0, 1.0)))
@@ -150,25 +161,27 @@ class RoundingModel:
             m = np.maximum(z_hi, 0.0) + e  # magnitude of the runtime's value (second-order term included)
         raise AssertionError("unreachable: a Network has at least one layer")
 
-    def _backward(
-        self, net: Network, fresh: list[FloatArray], slopes: list[tuple[FloatArray, FloatArray]]
-    ) -> FloatArray:
-        """Sum over layers of |J_l| fresh_l; J_l: interval Jacobian from layer l's output to the outputs."""
-        B = fresh[0].shape[0]
-        n_out = net.output_dim
-        Gc = np.broadcast_to(np.eye(n_out), (B, n_out, n_out)).copy()
-        Gr = np.zeros_like(Gc)
-        total = fresh[-1].copy()  # the last layer's own rounding reaches the outputs directly
-        for k in range(len(net.layers) - 1, -1, -1):
-            W = net.layers[k].W
-            Gc, Gr = Gc @ W, Gr @ np.abs(W)  # through layer k: now w.r.t. layer k's input
-            if k > 0:  # the ReLU in front of layer k: slope 1 (kept), 0 (dropped) or anywhere in [0, 1]
-                d_lo, d_hi = slopes[k - 1]
-                free = ((d_lo == 0) & (d_hi == 1))[:, None, :]
-                g_lo = np.where(free, np.minimum(Gc - Gr, 0.0), Gc - Gr)
-                g_hi = np.where(free, np.maximum(Gc + Gr, 0.0), Gc + Gr)
-                keep = d_hi[:, None, :]  # 0 where the neuron is off in both arithmetics
-                Gc, Gr = (g_lo + g_hi) / 2 * keep, (g_hi - g_lo) / 2 * keep
-            bound = np.abs(Gc) + Gr
-            total = total + np.einsum("boj,bj->bo", bound, fresh[k])
-        return total
+
+def _carried(
+    net: Network, top: int, fresh: list[FloatArray], slopes: list[tuple[FloatArray, FloatArray]]
+) -> FloatArray:
+    """Layer ``top``'s pre-activation error bound: the sum over steps k <= top of ``|J_k| fresh[k]``, ``J_k``
+    the interval Jacobian of ``net`` from step k to layer ``top`` (each ReLU's secant slope in ``slopes``):
+    errors that cancel through the weights are not counted twice."""
+    B = fresh[0].shape[0]
+    n = net.layers[top].out_dim
+    Gc = np.broadcast_to(np.eye(n), (B, n, n)).copy()
+    Gr = np.zeros_like(Gc)
+    total = fresh[top + 1].copy()  # layer top's own rounding
+    for k in range(top, -1, -1):
+        W = net.layers[k].W
+        Gc, Gr = Gc @ W, Gr @ np.abs(W)  # through layer k: now w.r.t. layer k's input
+        if k > 0:  # the ReLU in front of layer k: slope 1 (kept), 0 (dropped) or anywhere in [0, 1]
+            d_lo, d_hi = slopes[k - 1]
+            free = ((d_lo == 0) & (d_hi == 1))[:, None, :]
+            g_lo = np.where(free, np.minimum(Gc - Gr, 0.0), Gc - Gr)
+            g_hi = np.where(free, np.maximum(Gc + Gr, 0.0), Gc + Gr)
+            keep = d_hi[:, None, :]  # 0 where the neuron is off in both arithmetics
+            Gc, Gr = (g_lo + g_hi) / 2 * keep, (g_hi - g_lo) / 2 * keep
+        total = total + np.einsum("boj,bj->bo", np.abs(Gc) + Gr, fresh[k])
+    return total

@@ -95,7 +95,8 @@ def self_check(
     finite = np.isfinite(ours)
     assert model.rounding is not None
     with np.errstate(all="ignore"):
-        bound = model.rounding.output_error(net, X, X, _pre_activations(model, X))
+        # points: the phases are known, carrying to the outputs alone is as tight and far cheaper
+        bound = model.rounding.output_error(net, X, X, _pre_activations(model, X), per_layer=False)
         allowed = SLACK * bound + 1e-9 * (1.0 + np.abs(theirs))
         gap = np.abs(ours - theirs)
     # an infinite runtime output is the runtime's overflow only where the rounding model says it may overflow

@@ -361,15 +361,19 @@ def _optimised_rows(
     return zl, zh
 
 
-def _deployed(deployed: Any, lo: np.ndarray, hi: np.ndarray, relax: list[_Relax]) -> tuple[list, list]:
+def _deployed(
+    deployed: Any, lo: np.ndarray, hi: np.ndarray, relax: list[_Relax], layers: Layers | None = None
+) -> tuple[list, list]:
     """Per box: each step's own rounding error (the input cast, then every layer's chain) and each
     pre-activation's total error (runtime against exact value, hidden layers then the outputs), by the
-    forward error bound; inf where a value may overflow."""
+    forward error bound, and with ``layers`` also by the earlier steps' errors carried to each layer
+    through the interval Jacobian (``_output_error``), the smaller kept; inf where a value may overflow."""
     top = FLOAT_MAX[deployed.dtype]
     m = np.maximum(np.abs(lo), np.abs(hi))
     e = deployed.input_u * m + deployed.input_tiny
     e[m.max(axis=1) >= top / 2] = np.inf
-    fresh, total = [e * (1 + 1e-9)], []
+    fresh: list[np.ndarray] = [e * (1 + 1e-9)]
+    total: list[np.ndarray] = []
     m = m + e
     for i, rl in enumerate(deployed.layers):
         abs_W = np.asarray(rl.abs_W, dtype=np.float64)
@@ -378,6 +382,9 @@ def _deployed(deployed: Any, lo: np.ndarray, hi: np.ndarray, relax: list[_Relax]
         fresh.append(np.where(np.isnan(new), np.inf, new) * (1 + 1e-9))
         e_z = e @ abs_W.T + fresh[-1]
         e_z = np.where(np.isnan(e_z), np.inf, e_z) * (1 + 1e-9)
+        if layers is not None and i > 0:
+            carried = _output_error(layers, fresh, total, relax, top=i)
+            e_z = np.minimum(e_z, np.where(np.isnan(carried), np.inf, carried))
         total.append(e_z)
         if i == len(deployed.layers) - 1:
             return fresh, total
@@ -387,15 +394,19 @@ def _deployed(deployed: Any, lo: np.ndarray, hi: np.ndarray, relax: list[_Relax]
     raise Rejected("the deployed arithmetic has no layers")
 
 
-def _output_error(layers: Layers, fresh: list, total: list, base: list[_Relax]) -> np.ndarray:
-    """Per box and output, ``|runtime(x) - f(x)|`` bounded by each step's own error carried to the outputs
-    through an interval Jacobian: the weights, and per ReLU the slope of the secant between the exact and
-    the runtime value (1 where both are positive, 0 where both are negative, else anywhere in [0, 1])."""
-    B, m = fresh[-1].shape
+def _output_error(
+    layers: Layers, fresh: list, total: list, base: list[_Relax], top: int | None = None
+) -> np.ndarray:
+    """Per box and output (of layer ``top``: the last by default), ``|runtime(x) - f(x)|`` bounded by each
+    step's own error carried there through an interval Jacobian: the weights, and per ReLU the slope of
+    the secant between the exact and the runtime value (1 where both are positive, 0 where both are
+    negative, else anywhere in [0, 1]); ``total`` must bound the errors of the layers below ``top``."""
+    top = len(layers) - 1 if top is None else top
+    B, m = fresh[top + 1].shape
     Gc = np.broadcast_to(np.eye(m), (B, m, m)).copy()
     Gr = np.zeros_like(Gc)
-    err = fresh[-1].copy()
-    for k in range(len(layers) - 1, -1, -1):
+    err = fresh[top + 1].copy()
+    for k in range(top, -1, -1):
         W = layers[k][0]
         absW = np.abs(W)
         rounding = _gamma(W.shape[0]) * ((np.abs(Gc) + Gr) @ absW)
@@ -510,14 +521,20 @@ def _check_region(layers: Layers, deployed: Any, n_in: int, polys: list, proof: 
     widest = max(W.shape[0] * W.shape[1] for W, _ in layers)
     step = max(1, CHUNK_ELEMENTS // (2 * widest))
     bounds = np.empty((L, len(polys)))
-    # interval hidden bounds first (cheap); CROWN on the hidden rows only for the leaves that need it
+    # interval hidden bounds first (cheap); CROWN on the hidden rows only for the leaves that need it, then
+    # for those still not proved the rounding carried layer by layer (a backward pass per layer)
     todo = np.arange(L)
-    for refine in (False, True):
+    stages = [(False, False)]
+    if len(layers) >= 4:  # CROWN refines from the third hidden layer on
+        stages.append((True, False))
+    if len(layers) >= 3:  # carrying changes nothing below the second hidden layer
+        stages.append((stages[-1][0], True))
+    for refine, carry in stages:
         for s in range(0, todo.size, step):
             idx = todo[s : s + step]
-            bounds[idx] = _leaf_bounds(layers, deployed, proof, idx, polys, refine)
+            bounds[idx] = _leaf_bounds(layers, deployed, proof, idx, polys, refine, carry)
         todo = np.flatnonzero(~np.all(bounds < 0, axis=1))
-        if todo.size == 0 or len(layers) < 4:  # CROWN refines from the third hidden layer on
+        if todo.size == 0:
             break
     if todo.size:
         i, p = int(todo[0]), int(np.argmax(bounds[todo[0]]))
@@ -531,7 +548,7 @@ def _check_region(layers: Layers, deployed: Any, n_in: int, polys: list, proof: 
 
 
 def _leaf_bounds(
-    layers: Layers, deployed: Any, proof: RegionProof, idx: np.ndarray, polys, refine: bool
+    layers: Layers, deployed: Any, proof: RegionProof, idx: np.ndarray, polys, refine: bool, carry: bool
 ) -> np.ndarray:
     """Per leaf ``idx`` and polytope, the proved upper bound of ``lam . (b - A y)`` for the deployed model."""
     lo, hi = proof.lo[idx], proof.hi[idx]
@@ -540,7 +557,7 @@ def _leaf_bounds(
     empty = np.zeros(idx.size, dtype=bool)  # the phases leave no input: nothing to prove there
     for r in base:
         empty |= np.any(r.zl > r.zh, axis=1)
-    fresh, total = _deployed(deployed, lo, hi, base)
+    fresh, total = _deployed(deployed, lo, hi, base, layers if carry else None)
     finite = np.all(np.isfinite(np.concatenate(fresh, axis=1)), axis=1)
     fresh = [np.where(finite[:, None], f, 0.0) for f in fresh]
     total = [np.where(finite[:, None], e, 0.0) for e in total]
