@@ -25,6 +25,26 @@ _CONST_OP = 2.0
 chains ahead of time in the model's dtype (onnxruntime turns ``x / c`` into ``x * fl(1/c)``)."""
 
 
+FOLD_U = UNIT_ROUNDOFF["float64"]
+"""Unit roundoff of the fold itself: the Network's weights are the file's constant chain multiplied out in
+float64, so each folding step's own rounding is charged too (or a float64 model's chain of hundreds of
+constants hides an error the runtime's roundings alone do not cover)."""
+
+
+def chain_factor(g: float, *factors: float) -> float:
+    """The relative error factor of a chain with factor ``g`` followed by steps with ``factors``:
+    ``(1 + g) prod (1 + f) - 1`` (the product, not the sum: Higham's lemma 3.3)."""
+    out = 1.0 + g
+    for f in factors:
+        out *= 1.0 + f
+    return out - 1.0
+
+
+def _with_const_op(g: float, dtype: np.dtype) -> float:
+    """``g`` followed by an operation with a constant: the runtime's roundings and the fold's own."""
+    return chain_factor(g, _CONST_OP * UNIT_ROUNDOFF[dtype.name], FOLD_U)
+
+
 class TranslationError(Exception):
     """A construct that cannot be translated exactly; the frontend adds the file and node name."""
 
@@ -176,13 +196,14 @@ class AffineTracer:
             ax, ay = np.broadcast_to(x.abs, (d, *shape)), np.broadcast_to(y.abs, (d, *shape))
             dtype = np.promote_types(x.dtype, y.dtype)
             tiny = x.tiny + y.tiny  # a sum in the subnormal range is exact
-            return self._new(sx + sy, ax + ay, max(x.gamma, y.gamma) + UNIT_ROUNDOFF[dtype.name], dtype, tiny)
+            g = chain_factor(max(x.gamma, y.gamma), UNIT_ROUNDOFF[dtype.name], FOLD_U)
+            return self._new(sx + sy, ax + ay, g, dtype, tiny)
         c, stack, abs_ = self._with_constant(x, y)
         stack, abs_ = np.array(stack), np.array(abs_)
         stack[0] = stack[0] + c
         abs_[0] = abs_[0] + np.abs(c)
         exact = not np.any(c)
-        g = x.gamma + (0.0 if exact else _CONST_OP * UNIT_ROUNDOFF[x.dtype.name])
+        g = x.gamma if exact else _with_const_op(x.gamma, x.dtype)
         return self._new(stack, abs_, g, x.dtype, np.broadcast_to(x.tiny, stack.shape[1:]))
 
     def _with_constant(self, x: Sym, c: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -200,7 +221,9 @@ class AffineTracer:
         """``x * c`` for a constant ``c`` (broadcasting); ``extra_u``: relative error of ``c`` itself."""
         c, stack, abs_ = self._with_constant(x, c)
         stack, abs_ = stack * c, abs_ * np.abs(c)
-        g = x.gamma + extra_u + (0.0 if _is_exact_scale(c) else _CONST_OP * UNIT_ROUNDOFF[x.dtype.name])
+        g = chain_factor(x.gamma, extra_u)  # c's own error
+        if not _is_exact_scale(c):
+            g = _with_const_op(g, x.dtype)
         # even a power of two loses digits when the product is subnormal (x * 2**-140 * 2**140 != x)
         tiny = x.tiny * np.abs(c) + np.where(c != 0, _CONST_OP * SUBNORMAL[x.dtype.name], 0.0)
         return self._new(stack, abs_, g, x.dtype, tiny)
@@ -212,7 +235,7 @@ class AffineTracer:
             raise TranslationError("division by zero")
         c, stack, abs_ = self._with_constant(x, c)
         stack, abs_ = stack / c, abs_ * np.abs(1.0 / c)
-        g = x.gamma + (0.0 if _is_exact_scale(c) else _CONST_OP * UNIT_ROUNDOFF[x.dtype.name])
+        g = x.gamma if _is_exact_scale(c) else _with_const_op(x.gamma, x.dtype)
         tiny = x.tiny * np.abs(1.0 / c) + _CONST_OP * SUBNORMAL[x.dtype.name]
         return self._new(stack, abs_, g, x.dtype, tiny)
 
@@ -234,7 +257,8 @@ class AffineTracer:
             stack = np.matmul(x.stack, w)
             abs_ = np.matmul(x.abs, np.abs(w))
         tiny = np.matmul(x.tiny, np.abs(w)) + 2 * k * SUBNORMAL[x.dtype.name]  # each product may underflow
-        return self._new(stack, abs_, x.gamma + gamma(k, UNIT_ROUNDOFF[x.dtype.name]), x.dtype, tiny)
+        g = chain_factor(x.gamma, gamma(k, UNIT_ROUNDOFF[x.dtype.name]), gamma(k, FOLD_U))
+        return self._new(stack, abs_, g, x.dtype, tiny)
 
     def rmatmul(self, c: np.ndarray, x: Sym) -> Sym:
         """``c @ x`` (numpy/ONNX MatMul semantics) for a constant ``c``."""
@@ -264,7 +288,8 @@ class AffineTracer:
                 stack, abs_ = np.matmul(c, x.stack), np.matmul(np.abs(c), x.abs)
                 tiny = np.matmul(np.abs(c), x.tiny)
         tiny = tiny + 2 * k * SUBNORMAL[x.dtype.name]  # each product may underflow
-        return self._new(stack, abs_, x.gamma + gamma(k, UNIT_ROUNDOFF[x.dtype.name]), x.dtype, tiny)
+        g = chain_factor(x.gamma, gamma(k, UNIT_ROUNDOFF[x.dtype.name]), gamma(k, FOLD_U))
+        return self._new(stack, abs_, g, x.dtype, tiny)
 
     def cast(self, x: Sym, dtype: np.dtype) -> Sym:
         """Conversion to float32/float64 (narrowing rounds once); any other type is refused."""
@@ -273,7 +298,7 @@ class AffineTracer:
         if dtype not in FLOAT_DTYPES:
             raise TranslationError(f"cast of an input-dependent tensor to {dtype} is not supported")
         narrow = dtype.itemsize < x.dtype.itemsize
-        g = x.gamma + (UNIT_ROUNDOFF[dtype.name] if narrow else 0.0)
+        g = chain_factor(x.gamma, UNIT_ROUNDOFF[dtype.name]) if narrow else x.gamma
         return self._new(x.stack, x.abs, g, dtype, x.tiny + (SUBNORMAL[dtype.name] if narrow else 0.0))
 
     # ---- exact rearrangements -------------------------------------------------------------------

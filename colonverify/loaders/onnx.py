@@ -20,7 +20,7 @@ import numpy as np
 
 from colonverify.atomic import write_atomic
 from colonverify.errors import ModelLoadError, UnsupportedLayerError
-from colonverify.loaders.affine import FLOAT_DTYPES, AffineTracer, Sym, TranslationError
+from colonverify.loaders.affine import FLOAT_DTYPES, FOLD_U, AffineTracer, Sym, TranslationError, chain_factor
 from colonverify.loaders.model import Translation, first_line
 from colonverify.loaders.onnx_proto import attribute_value, np_dtype, parse_model, to_array
 from colonverify.network import Network
@@ -648,7 +648,7 @@ class _Converter:
             self._float_const(C)
             out = t.add(out, beta * np.asarray(C, dtype=np.float64))  # exact for beta == 1
             if beta != 1.0:
-                out.gamma += UNIT_ROUNDOFF[out.dtype.name]  # beta * C is rounded too
+                out.gamma = chain_factor(out.gamma, UNIT_ROUNDOFF[out.dtype.name], FOLD_U)  # beta * C rounds
         return [out]
 
     def _op_squeeze(self, s: _Step) -> list:
