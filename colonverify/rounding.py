@@ -149,7 +149,8 @@ class RoundingModel:
             e_z = np.where(np.isnan(e_z), np.inf, e_z)
             z_lo, z_hi = np.asarray(z_lo, dtype=np.float64), np.asarray(z_hi, dtype=np.float64)
             last = i == len(self.layers) - 1
-            if net is not None and i > 0 and (last or per_layer):  # layer 0's Jacobian is its W: no gain
+            # layer 0's Jacobian is its W: no gain there; a layer too wide to carry to keeps the crude bound
+            if net is not None and i > 0 and (last or (per_layer and carry_cost(net, i) <= CARRY_FLOPS)):
                 carried = _carried(net, i, fresh, slopes)
                 e_z = np.minimum(e_z, np.where(np.isnan(carried), np.inf, carried))
             if last:
@@ -160,6 +161,17 @@ class RoundingModel:
             e = np.where(dead, 0.0, e_z)
             m = np.maximum(z_hi, 0.0) + e  # magnitude of the runtime's value (second-order term included)
         raise AssertionError("unreachable: a Network has at least one layer")
+
+
+CARRY_FLOPS = 1 << 28
+"""Most multiply-adds per box for carrying the error to one hidden layer (a 784-256x6 net's layers fit, a
+2048-wide layer does not: it keeps the crude bound, as the checker does)."""
+
+
+def carry_cost(net: Network, top: int) -> int:
+    """Multiply-adds per box of the interval Jacobian pass from layer ``top`` down to the input."""
+    n = net.layers[top].out_dim
+    return sum(n * layer.in_dim * layer.out_dim for layer in net.layers[: top + 1])
 
 
 def _carried(

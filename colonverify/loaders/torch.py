@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import io
+import math
 import operator
 import re
 import shlex
@@ -190,6 +191,7 @@ class _JitFrontend:
         self.errors: list[tuple[str, TranslationError]] = []
         self._base: dict[int, int] = {}  # id(Sym) -> id of the tensor whose memory it views
         self._keep: list[Sym] = []  # keeps the ids in _base alive
+        self._state: set[int] = set()  # storages of the module's tensors (read through prim::GetAttr)
 
     # ---- helpers --------------------------------------------------------------------------------
     def _sym(self, x: Any, what: str = "this operand") -> Sym:
@@ -636,7 +638,11 @@ class _JitFrontend:
             return [v.clone() if isinstance(v, torch.Tensor) else v]
         if kind == "prim::GetAttr":
             v = getattr(values[0], node.s("name"))
-            return [v.detach().clone() if isinstance(v, torch.Tensor) else v]
+            if not isinstance(v, torch.Tensor):
+                return [v]
+            copy = v.detach().clone()
+            self._state.add(copy.untyped_storage().data_ptr())
+            return [copy]
         if kind in ("prim::ListConstruct", "prim::TupleConstruct"):
             return [list(values) if kind == "prim::ListConstruct" else tuple(values)]
         if kind in ("prim::ListUnpack", "prim::TupleUnpack"):
@@ -659,6 +665,14 @@ class _JitFrontend:
             return []
         ns, _, name = kind.partition("::")
         schema = torch._C.parse_schema(node.schema()) if node.schema() != "(no schema)" else None
+        if ns == "aten" and name.endswith("_") and not name.startswith("_"):
+            target = values[0] if values else None
+            if isinstance(target, torch.Tensor) and target.untyped_storage().data_ptr() in self._state:
+                # the module's own tensor changes on every call: its output is not one function
+                raise _Unsupported(f"in-place {kind} on a parameter or buffer of the module")
+        if kind == "aten::tensor" and values and _inexact_in_float32(values[0]):
+            # TorchScript builds a float literal tensor through float32: fl32(c), not c
+            raise _Unsupported("torch.tensor() inside forward of floats that float32 cannot hold exactly")
         if ns == "aten" and any(isinstance(v, Sym) for v in _leaves(values)):
             return [self._symbolic(node, name, schema, values)]
         if ns == "aten" and schema is not None:
@@ -697,8 +711,26 @@ class _JitFrontend:
         else:
             raise _Unsupported(f"aten::{name}")
         if inplace:
+            target = values[0]
+            dtype = target.dtype if isinstance(target, Sym) else _numpy_dtype(target)
+            if isinstance(result, Sym) and dtype is not None and result.dtype != dtype:
+                # an in-place result keeps its target's dtype: torch rounds the promoted value back
+                result = self.tracer.cast(result, dtype)
             self._inplace(next(iter(node.inputs())).unique(), result)
         return result
+
+
+def _inexact_in_float32(data: Any) -> bool:
+    """Whether a (nested list of) Python float(s) holds a value float32 cannot represent exactly."""
+    if isinstance(data, (list, tuple)):
+        return any(_inexact_in_float32(d) for d in data)
+    return isinstance(data, float) and math.isfinite(data) and float(np.float32(data)) != data
+
+
+def _numpy_dtype(t: Any) -> np.dtype | None:
+    """A torch tensor's float dtype as numpy's (None for anything else)."""
+    name = str(getattr(t, "dtype", "")).removeprefix("torch.")
+    return np.dtype(name) if name in ("float32", "float64") else None
 
 
 _JIT_OPS = {name for name in vars(_JitFrontend) if not name.startswith("_")}

@@ -30,6 +30,9 @@ U = 2.0**-53
 FLOAT_MAX = {"float32": float(np.finfo(np.float32).max), "float64": float(np.finfo(np.float64).max)}
 CHUNK_ELEMENTS = 1 << 22
 """Most float64 coefficients of one batch of leaves' backward pass (32 MiB)."""
+CARRY_FLOPS = 1 << 28
+"""Most multiply-adds per leaf and layer for carrying the rounding error to every hidden layer; a wider
+network is checked with the error carried to its outputs only."""
 
 Layers = Sequence[tuple[np.ndarray, np.ndarray]]
 Regions = Sequence[tuple[np.ndarray, np.ndarray, Sequence[tuple[np.ndarray, np.ndarray]]]]
@@ -394,6 +397,12 @@ def _deployed(
     raise Rejected("the deployed arithmetic has no layers")
 
 
+def _carry_cost(layers: Layers) -> int:
+    """Multiply-adds per leaf of the most expensive per-layer carrying pass (the top hidden layer's)."""
+    top = len(layers) - 2
+    return sum(layers[top][0].shape[0] * W.shape[0] * W.shape[1] for W, _ in layers[: top + 1])
+
+
 def _output_error(
     layers: Layers, fresh: list, total: list, base: list[_Relax], top: int | None = None
 ) -> np.ndarray:
@@ -527,7 +536,7 @@ def _check_region(layers: Layers, deployed: Any, n_in: int, polys: list, proof: 
     stages = [(False, False)]
     if len(layers) >= 4:  # CROWN refines from the third hidden layer on
         stages.append((True, False))
-    if len(layers) >= 3:  # carrying changes nothing below the second hidden layer
+    if len(layers) >= 3 and _carry_cost(layers) <= CARRY_FLOPS:  # no gain below the second hidden layer
         stages.append((stages[-1][0], True))
     for refine, carry in stages:
         for s in range(0, todo.size, step):

@@ -1,0 +1,84 @@
+"""TorchScript constructs that made the translated network differ from what the file computes (found by a
+red-team pass; each gave a wrong "holds"): refused, or translated with the rounding the runtime does."""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from colonverify.bounds import symbolic_bounds
+from colonverify.errors import ModelLoadError
+from colonverify.loaders import load_model
+
+torch = pytest.importorskip("torch")
+nn = torch.nn
+
+
+def _save(module, path):
+    torch.jit.save(torch.jit.script(module.eval()), str(path))
+    return path
+
+
+class _CountsCalls(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(2, 2)
+        self.register_buffer("calls", torch.zeros(1))
+
+    def forward(self, x):
+        self.calls.add_(1.0)  # the module's state changes on every call
+        return self.lin(x) + torch.relu(self.calls - 50.0) * 100.0
+
+
+class _TensorLiteral(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(1, 1).double()
+        self.c = 1.0 - 5e-10  # float32 holds 1.0: TorchScript's torch.tensor([c]) is 1.0, eager torch's is c
+
+    def forward(self, x):
+        t = self.lin(x)
+        return t * torch.tensor([self.c], dtype=torch.float64)
+
+
+_L = 2.0**-20  # the input, in [2**-20, 2**-20 + 1e-7]
+_G = Fraction(2) ** -31  # float32's spacing in [2**-8, 2**-7)
+_g = int(0.006 / float(_G)) * _G
+_C0 = float(_g + _G / 2 - Fraction(2) ** -40 - Fraction(_L))  # x + C0 just below a float32 midpoint
+_C1 = float(_g + 37 * _G - 2 * Fraction(_L))  # 2x + C1 on the float32 grid
+
+
+class _PromotingInPlace(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.register_buffer("unused", torch.zeros(1, 1))
+        self.c0, self.c1 = _C0, _C1
+
+    def forward(self, x):
+        y = torch.cat([x, x * 2.0], 1)
+        # computed in float64, stored back into float32 y: one float32 rounding the translation must keep
+        y += torch.cat([torch.full((1, 1), self.c0, dtype=torch.float64),
+                        torch.full((1, 1), self.c1, dtype=torch.float64)], 1)  # fmt: skip
+        return ((y[:, 0:1] - y[:, 1:2]) * 16384.0).double() + 10000.0
+
+
+@pytest.mark.parametrize(
+    "module, why",
+    [(_CountsCalls, "in-place aten::add_ on a parameter or buffer"), (_TensorLiteral, "torch.tensor()")],
+)
+def test_a_forward_whose_output_is_not_one_function_of_its_input_is_refused(tmp_path, module, why):
+    torch.manual_seed(0)
+    with pytest.raises(ModelLoadError, match=why):
+        load_model(_save(module(), tmp_path / "m.pt"))
+
+
+def test_an_in_place_result_keeps_its_target_s_float32_rounding(tmp_path):
+    model = load_model(_save(_PromotingInPlace(), tmp_path / "m.pt"))
+    net, layer = model.network, model.network.layers[0]
+    x = np.array([float(np.float32(_L + 1.5 * 2.0**-40))])
+    exact = Fraction(float(layer.W[0, 0])) * Fraction(float(x[0])) + Fraction(float(layer.b[0]))
+    deviation = float(abs(Fraction(float(model.runtime(x[None])[0, 0])) - exact))
+    bound = model.rounding.output_error(net, x, x, list(symbolic_bounds(net, x, x).pre))[0]
+    assert deviation <= bound  # the translation that typed y as float64 from there on: 620x over
