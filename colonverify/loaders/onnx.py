@@ -140,12 +140,21 @@ def _runtime_domains() -> frozenset[str]:
     return _RUNTIME_DOMAINS | found
 
 
+DEPLOYED_OPTIMISATION = "ORT_ENABLE_BASIC"
+"""onnxruntime's graph optimisation level of the deployed arithmetic: constant folding and the removal of
+redundant nodes, whose rounding the translation charges. The extended level's fusions regroup constants
+(MatMulScaleFusion runs ``Mul(s1) MatMul Mul(s2)`` as one alpha = fl(s1 s2), which can underflow where the
+graph as written does not), so verdicts do not cover a session run at that level."""
+
+
 def ort_session(model: bytes) -> Any:
-    """An onnxruntime CPU session on ``model``'s bytes, on one thread; its errors are exceptions, not logs."""
+    """An onnxruntime CPU session on ``model``'s bytes, on one thread, at ``DEPLOYED_OPTIMISATION``; its
+    errors are exceptions, not logs."""
     import onnxruntime as ort
 
     ort.set_default_logger_severity(4)
     opts = ort.SessionOptions()
+    opts.graph_optimization_level = getattr(ort.GraphOptimizationLevel, DEPLOYED_OPTIMISATION)
     opts.intra_op_num_threads = opts.inter_op_num_threads = 1
     opts.log_severity_level = 4  # 3 still prints ERROR lines, e.g. a failed batched run we retry by rows
     return ort.InferenceSession(model, sess_options=opts, providers=["CPUExecutionProvider"])
