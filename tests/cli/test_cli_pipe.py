@@ -75,7 +75,9 @@ def test_a_pipe_closed_after_the_first_line_exits_141_quietly(args, tmp_path):
             ["select", "models/pool8", "--json", "--workers", "0", "--store", "{tmp}/r.sqlite"],
             marks=pytest.mark.slow,
         ),
-        ["sim", "run", "--episodes", "1"],
+        pytest.param(
+            ["sim", "run", "--episodes", "1"], marks=pytest.mark.slow
+        ),  # a second of simulator start
         ["--version"],
         ["--help"],
     ],

@@ -64,7 +64,9 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
     )
 
 
-@pytest.mark.parametrize("make", [_shadowed_initializer, _batch_fixed_by_reshape])
+@pytest.mark.parametrize(
+    "make", [pytest.param(_shadowed_initializer, marks=pytest.mark.slow), _batch_fixed_by_reshape]
+)
 def test_one_error_line_and_no_runtime_log(tmp_path, make):
     model = make(tmp_path / "model.onnx")
     four = tmp_path / "four.vnnlib"  # fits the inputs, not the outputs: refused after the model loaded
