@@ -77,3 +77,21 @@ def torch_mlp(sizes: list[int], seed: int = 0):
         if i < len(sizes) - 2:
             mods.append(torch.nn.ReLU())
     return torch.nn.Sequential(*mods).eval()
+
+
+def onnx_chain(path: Path, nodes: list, inits: dict[str, np.ndarray], n_in: int, in_type: int = 1) -> Path:
+    """A one-output ONNX graph ``x (1, n_in) -> ... -> y (1, 1)`` from ``(op, inputs, output)`` triples."""
+    from onnx import TensorProto, helper, numpy_helper, save
+
+    graph = helper.make_graph(
+        [helper.make_node(op, ins, [out], **({"to": TensorProto.FLOAT} if op == "Cast" else {}))
+         for op, ins, out in nodes],
+        "g",
+        [helper.make_tensor_value_info("x", in_type, [1, n_in])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 1])],
+        [numpy_helper.from_array(v, k) for k, v in inits.items()],
+    )  # fmt: skip
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
+    model.ir_version = 8
+    save(model, str(path))
+    return path

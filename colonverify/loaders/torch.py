@@ -712,8 +712,8 @@ class _JitFrontend:
             raise _Unsupported(f"aten::{name}")
         if inplace:
             target = values[0]
-            dtype = target.dtype if isinstance(target, Sym) else _numpy_dtype(target)
-            if isinstance(result, Sym) and dtype is not None and result.dtype != dtype:
+            dtype = target.dtype if isinstance(target, Sym) else _np_dtype(target.dtype)
+            if isinstance(result, Sym) and result.dtype != dtype:
                 # an in-place result keeps its target's dtype: torch rounds the promoted value back
                 result = self.tracer.cast(result, dtype)
             self._inplace(next(iter(node.inputs())).unique(), result)
@@ -725,12 +725,6 @@ def _inexact_in_float32(data: Any) -> bool:
     if isinstance(data, (list, tuple)):
         return any(_inexact_in_float32(d) for d in data)
     return isinstance(data, float) and math.isfinite(data) and float(np.float32(data)) != data
-
-
-def _numpy_dtype(t: Any) -> np.dtype | None:
-    """A torch tensor's float dtype as numpy's (None for anything else)."""
-    name = str(getattr(t, "dtype", "")).removeprefix("torch.")
-    return np.dtype(name) if name in ("float32", "float64") else None
 
 
 _JIT_OPS = {name for name in vars(_JitFrontend) if not name.startswith("_")}

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import onnxruntime as ort
-from onnx import TensorProto, helper, numpy_helper, save
+from nets import onnx_chain
 
 from colonverify.loaders import load_model
 from colonverify.loaders.onnx import DEPLOYED_OPTIMISATION
@@ -29,16 +29,7 @@ def _fused_scale_model(path):
              ("Add", "z2 e", "z2b"), ("Relu", "z2b", "t"), ("Mul", "t s1", "a"), ("MatMul", "a W", "m"),
              ("Mul", "m s2", "c"), ("Relu", "c", "r"), ("Mul", "r big", "p"), ("Mul", "t K", "q"),
              ("Sub", "p q", "d"), ("MatMul", "x F", "fx"), ("Add", "fx d", "y")]  # fmt: skip
-    graph = helper.make_graph(
-        [helper.make_node(op, ins.split(), [out]) for op, ins, out in steps], "fused",
-        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 2])],
-        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 1])],
-        [numpy_helper.from_array(v, k) for k, v in inits.items()],
-    )  # fmt: skip
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
-    model.ir_version = 8
-    save(model, str(path))
-    return path
+    return onnx_chain(path, [(op, ins.split(), out) for op, ins, out in steps], inits, n_in=2)
 
 
 def test_the_replay_runs_the_graph_whose_rounding_is_bounded(tmp_path):

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from nets import picks_property, random_box, random_network
+from nets import onnx_chain, picks_property, random_box, random_network
 from suite import fast_and_slow
 from typer.testing import CliRunner
 
@@ -179,29 +179,11 @@ def test_rounding_bound_covers_the_float32_runtime_on_shipped_policies(path):
             assert max(gap) <= bound
 
 
-def _onnx_chain(path: Path, nodes: list, inits: dict[str, np.ndarray], n_in: int, in_type: int = 1) -> Path:
-    """A one-output ONNX graph ``x -> ... -> y`` from ``(op, inputs, output)`` triples (float32 constants)."""
-    from onnx import TensorProto, helper, numpy_helper, save
-
-    graph = helper.make_graph(
-        [helper.make_node(op, ins, [out], **({"to": TensorProto.FLOAT} if op == "Cast" else {}))
-         for op, ins, out in nodes],
-        "g",
-        [helper.make_tensor_value_info("x", in_type, [1, n_in])],
-        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 1])],
-        [numpy_helper.from_array(v, k) for k, v in inits.items()],
-    )  # fmt: skip
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
-    model.ir_version = 8
-    save(model, str(path))
-    return path
-
-
 def test_underflow_amplified_by_a_power_of_two_is_in_the_rounding_bound(tmp_path):
     """y = (h * 2^-140) * 2^100 * 2^40 - h is 0 exactly, but h * 2^-140 is subnormal in float32 and loses
     up to 2^-149 absolutely, which the exact scales bring back as up to 2^-9: no proof that y < 4e-4."""
     h = np.array([[1.0]], dtype=np.float32)
-    model = _onnx_chain(
+    model = onnx_chain(
         tmp_path / "m.onnx",
         [("MatMul", ["x", "w"], "z"), ("Relu", ["z"], "h"), ("Mul", ["h", "tiny"], "a"),
          ("Mul", ["a", "big"], "b"), ("Mul", ["b", "big2"], "c"), ("Sub", ["c", "h"], "y")],
@@ -222,7 +204,7 @@ def test_underflow_amplified_by_a_power_of_two_is_in_the_rounding_bound(tmp_path
 def test_float32_overflow_has_no_rounding_bound(tmp_path):
     """(relu(x - 3.5e8) * 1e30) * 1e-30 - x: about -x exactly, but the runtime overflows to inf
     beyond x = 3.5e8 + 3.4e8; the product's magnitude is checked per box, the input cast's too."""
-    model = _onnx_chain(
+    model = onnx_chain(
         tmp_path / "m.onnx",
         [("Sub", ["x", "c"], "z"), ("Relu", ["z"], "h"), ("Mul", ["h", "big"], "a"),
          ("Mul", ["a", "small"], "b"), ("Sub", ["b", "x"], "y")],
@@ -245,7 +227,7 @@ def test_a_float64_to_float32_cast_that_overflows_has_no_rounding_bound(tmp_path
     """y = float32(x * 1e30) * 1e-30 is x exactly, but the cast overflows to inf beyond x = 3.4e8."""
     from onnx import TensorProto
 
-    model = _onnx_chain(
+    model = onnx_chain(
         tmp_path / "m.onnx", [("Mul", ["x", "big"], "a"), ("Cast", ["a"], "b"), ("Mul", ["b", "small"], "y")],
         {"big": np.array([1e30], np.float64), "small": np.array([1e-30], np.float32)}, 1,
         in_type=TensorProto.DOUBLE,
