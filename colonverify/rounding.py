@@ -111,27 +111,37 @@ class RoundingModel:
 
         ``pre``: sound pre-activation bounds of ``net`` on the box(es) (``LayerBounds.pre``); ``lo``/``hi``
         one box (n,) or a batch (B, n). Per layer, the smaller of a crude forward bound (errors through
-        ``abs_W``) and every earlier step's fresh error carried to that layer through an interval Jacobian
-        of ``net`` (``tight=False``: the forward bound alone, several times cheaper). Carrying to every
-        hidden layer, not only to the outputs (``per_layer=False``: a backward pass per box instead of one
-        per layer), keeps the crude bound from declaring ReLU phases unknown on deep nets, which would make
-        the Jacobian as loose as the crude bound (benchmarks/rounding_bound.py).
+        ``abs_W``) and every earlier step's fresh error carried to that layer through the Jacobian of
+        ``net`` (``_carried``; ``tight=False``: the forward bound alone, several times cheaper). Carrying
+        to every hidden layer, not only to the outputs (``per_layer=False``: a backward pass per box
+        instead of one per layer), keeps the crude bound from declaring ReLU phases unknown on deep nets,
+        which would make the Jacobian as loose as the crude bound (benchmarks/rounding_bound.py).
         """
         lo = np.asarray(lo, dtype=np.float64)
-        hi = np.asarray(hi, dtype=np.float64)
         single = lo.ndim == 1
-        lo2, hi2 = np.atleast_2d(lo), np.atleast_2d(hi)
+        _, totals = self.layer_errors(net, lo, hi, pre, tight, per_layer)
+        return totals[-1][0] if single else totals[-1]
+
+    def layer_errors(
+        self, net: Network, lo: npt.ArrayLike, hi: npt.ArrayLike, pre: list[tuple[FloatArray, FloatArray]],
+        tight: bool = True, per_layer: bool = True,
+    ) -> tuple[list[FloatArray], list[FloatArray]]:  # fmt: skip
+        """``output_error``'s steps, per box (B, n) arrays: ``fresh`` (the input cast's error, then each
+        layer's own rounding: ``runtime z_k = W_k h_k' + b_k + delta_k``, ``|delta_k| <= fresh[k + 1]``) and
+        ``totals`` (each layer's ``|runtime z_k - exact z_k|``, the outputs last); NaN read as inf."""
+        lo2 = np.atleast_2d(np.asarray(lo, dtype=np.float64))
+        hi2 = np.atleast_2d(np.asarray(hi, dtype=np.float64))
         pre2 = [(np.atleast_2d(a), np.atleast_2d(b)) for a, b in pre]
         with np.errstate(over="ignore", invalid="ignore"):
-            out = self._forward(lo2, hi2, pre2, net if tight else None, per_layer)
-        out = np.where(np.isnan(out), np.inf, out)
-        return out[0] if single else out
+            fresh, totals = self._forward(lo2, hi2, pre2, net if tight else None, per_layer)
+        clean = [[np.where(np.isnan(v), np.inf, v) for v in vs] for vs in (fresh, totals)]
+        return clean[0], clean[1]
 
     def _forward(
         self, lo: FloatArray, hi: FloatArray, pre: list[tuple[FloatArray, FloatArray]], net: Network | None,
         per_layer: bool,
-    ) -> FloatArray:  # fmt: skip
-        """The output error, layer by layer: each step's fresh rounding error (input cast first), the
+    ) -> tuple[list[FloatArray], list[FloatArray]]:  # fmt: skip
+        """The errors, layer by layer: each step's fresh rounding error (input cast first), the
         pre-activation error it adds up to, and from that which ReLUs pass an error (slope 1), stop it (0)
         or may do either (the secant slope between runtime and exact value, anywhere in [0, 1])."""
         m = np.maximum(np.abs(lo), np.abs(hi))
@@ -140,6 +150,7 @@ class RoundingModel:
         fresh = [e]
         m = m + e
         slopes: list[tuple[FloatArray, FloatArray]] = []
+        totals: list[FloatArray] = []  # each hidden layer's pre-activation error bound
         for i, (rl, (z_lo, z_hi)) in enumerate(zip(self.layers, pre)):
             new = rl.gamma * (m @ rl.abs_W.T + rl.abs_b) + rl.tiny
             overflow = rl.peak[0] + rl.peak[1] * m.max(axis=1, initial=0.0) >= 0.5
@@ -151,10 +162,11 @@ class RoundingModel:
             last = i == len(self.layers) - 1
             # layer 0's Jacobian is its W: no gain there; a layer too wide to carry to keeps the crude bound
             if net is not None and i > 0 and (last or (per_layer and carry_cost(net, i) <= CARRY_FLOPS)):
-                carried = _carried(net, i, fresh, slopes)
+                carried = _carried(net, i, fresh, slopes, totals)
                 e_z = np.minimum(e_z, np.where(np.isnan(carried), np.inf, carried))
+            totals.append(e_z)
             if last:
-                return e_z
+                return fresh, totals
             dead = z_hi + e_z < 0  # runtime and exact value both clamp to 0
             alive = z_lo - e_z > 0  # both pass through unchanged
             slopes.append((np.where(alive, 1.0, 0.0), np.where(dead, 0.0, 1.0)))
@@ -175,25 +187,42 @@ def carry_cost(net: Network, top: int) -> int:
 
 
 def _carried(
-    net: Network, top: int, fresh: list[FloatArray], slopes: list[tuple[FloatArray, FloatArray]]
-) -> FloatArray:
-    """Layer ``top``'s pre-activation error bound: the sum over steps k <= top of ``|J_k| fresh[k]``, ``J_k``
-    the interval Jacobian of ``net`` from step k to layer ``top`` (each ReLU's secant slope in ``slopes``):
-    errors that cancel through the weights are not counted twice."""
+    net: Network, top: int, fresh: list[FloatArray], slopes: list[tuple[FloatArray, FloatArray]],
+    totals: list[FloatArray],
+) -> FloatArray:  # fmt: skip
+    """Layer ``top``'s pre-activation error bound: each step k <= top's fresh error carried to layer ``top``
+    through the weights, two ways, the smaller kept per neuron (errors that cancel through the weights are
+    not counted twice):
+
+    - an interval Jacobian, each ReLU's secant slope in ``slopes`` (1 or 0 where both arithmetics agree on
+      the phase, anywhere in [0, 1] else): keeps the correlation of paths through uncertain ReLUs (wide
+      boxes, where many are);
+    - a cut at each uncertain ReLU: its output moves by at most its input's error (``totals``, the bound
+      already proved for that layer), which enters there as a fresh error, and the exact Jacobian through
+      the ReLUs of known phase (leaf boxes and points of deep nets: no interval radius growing by ``|W|``
+      per layer behind a few uncertain ReLUs).
+    """
     B = fresh[0].shape[0]
     n = net.layers[top].out_dim
     Gc = np.broadcast_to(np.eye(n), (B, n, n)).copy()
     Gr = np.zeros_like(Gc)
-    total = fresh[top + 1].copy()  # layer top's own rounding
+    G = Gc.copy()  # the cut's exact Jacobian
+    by_interval = fresh[top + 1].copy()  # layer top's own rounding
+    by_cut = by_interval.copy()
     for k in range(top, -1, -1):
         W = net.layers[k].W
-        Gc, Gr = Gc @ W, Gr @ np.abs(W)  # through layer k: now w.r.t. layer k's input
+        Gc, Gr, G = Gc @ W, Gr @ np.abs(W), G @ W  # through layer k: now w.r.t. layer k's input
         if k > 0:  # the ReLU in front of layer k: slope 1 (kept), 0 (dropped) or anywhere in [0, 1]
             d_lo, d_hi = slopes[k - 1]
-            free = ((d_lo == 0) & (d_hi == 1))[:, None, :]
+            uncertain = (d_lo == 0) & (d_hi == 1)
+            free = uncertain[:, None, :]
             g_lo = np.where(free, np.minimum(Gc - Gr, 0.0), Gc - Gr)
             g_hi = np.where(free, np.maximum(Gc + Gr, 0.0), Gc + Gr)
             keep = d_hi[:, None, :]  # 0 where the neuron is off in both arithmetics
             Gc, Gr = (g_lo + g_hi) / 2 * keep, (g_hi - g_lo) / 2 * keep
-        total = total + np.einsum("boj,bj->bo", np.abs(Gc) + Gr, fresh[k])
-    return total
+            by_cut += np.einsum("boj,bj->bo", np.abs(G), np.where(uncertain, totals[k - 1], 0.0))
+            G = G * d_lo[:, None, :]  # only where both pass the value on
+        by_interval += np.einsum("boj,bj->bo", np.abs(Gc) + Gr, fresh[k])
+        by_cut += np.einsum("boj,bj->bo", np.abs(G), fresh[k])
+    # 0 * inf (an overflowing error where a path carries nothing) is NaN: read as unbounded
+    return np.minimum(*(np.where(np.isnan(v), np.inf, v) for v in (by_interval, by_cut)))

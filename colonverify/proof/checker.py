@@ -407,19 +407,26 @@ def _output_error(
     layers: Layers, fresh: list, total: list, base: list[_Relax], top: int | None = None
 ) -> np.ndarray:
     """Per box and output (of layer ``top``: the last by default), ``|runtime(x) - f(x)|`` bounded by each
-    step's own error carried there through an interval Jacobian: the weights, and per ReLU the slope of
-    the secant between the exact and the runtime value (1 where both are positive, 0 where both are
-    negative, else anywhere in [0, 1]); ``total`` must bound the errors of the layers below ``top``."""
+    step's own error carried there through the weights, the smaller of two bounds per output: (1) an
+    interval Jacobian, per ReLU the slope of the secant between the exact and the runtime value (1 where
+    both are positive, 0 where both are negative, else anywhere in [0, 1]); (2) the exact Jacobian through
+    the ReLUs where both values agree on the phase, each other ReLU's output moving by at most its input's
+    error (``total``), added there as a fresh error. ``total`` must bound the errors of the layers below
+    ``top``."""
     top = len(layers) - 1 if top is None else top
     B, m = fresh[top + 1].shape
     Gc = np.broadcast_to(np.eye(m), (B, m, m)).copy()
     Gr = np.zeros_like(Gc)
+    Jc, Jr = Gc.copy(), Gr.copy()  # (2): the Jacobian and the radius of this checker's own rounding
     err = fresh[top + 1].copy()
+    cut = err.copy()
     for k in range(top, -1, -1):
         W = layers[k][0]
         absW = np.abs(W)
         rounding = _gamma(W.shape[0]) * ((np.abs(Gc) + Gr) @ absW)
         Gc, Gr = Gc @ W, Gr @ absW + rounding
+        rounding = _gamma(W.shape[0]) * ((np.abs(Jc) + Jr) @ absW)
+        Jc, Jr = Jc @ W, Jr @ absW + rounding
         if k > 0:  # the ReLU in front of layer k
             r, e = base[k - 1], total[k - 1]
             alive = (r.zl - e > 0)[:, None, :]
@@ -429,8 +436,13 @@ def _output_error(
             g_hi = np.where(alive, g_hi, np.maximum(g_hi, 0.0))
             g_lo, g_hi = np.where(dead, 0.0, g_lo), np.where(dead, 0.0, g_hi)
             Gc, Gr = (g_lo + g_hi) / 2, (g_hi - g_lo) / 2 + 2 * U * (np.abs(g_lo) + np.abs(g_hi))
+            unsure = ~alive & ~dead
+            cut = cut + np.einsum("bon,bn->bo", np.abs(Jc) + Jr, np.where(unsure[:, 0, :], e, 0.0))
+            Jc, Jr = np.where(alive, Jc, 0.0), np.where(alive, Jr, 0.0)
         err = err + np.einsum("bon,bn->bo", np.abs(Gc) + Gr, fresh[k])
-    return err * (1 + 1e-9)
+        cut = cut + np.einsum("bon,bn->bo", np.abs(Jc) + Jr, fresh[k])
+    err, cut = (np.where(np.isnan(v), np.inf, v) for v in (err, cut))  # 0 * inf: unbounded
+    return np.minimum(err, cut) * (1 + 1e-9)
 
 
 def _coverage(
@@ -533,15 +545,23 @@ def _check_region(layers: Layers, deployed: Any, n_in: int, polys: list, proof: 
     # interval hidden bounds first (cheap); CROWN on the hidden rows only for the leaves that need it, then
     # for those still not proved the rounding carried layer by layer (a backward pass per layer)
     todo = np.arange(L)
-    stages = [(False, False)]
+    stages = [(False, False, False)]
     if len(layers) >= 4:  # CROWN refines from the third hidden layer on
-        stages.append((True, False))
+        stages.append((True, False, False))
     if len(layers) >= 3 and _carry_cost(layers) <= CARRY_FLOPS:  # no gain below the second hidden layer
-        stages.append((stages[-1][0], True))
-    for refine, carry in stages:
+        stages.append((stages[-1][0], True, False))
+    if len(layers) >= 3:  # the runtime's own hidden bounds on the leaves' hull, derived once
+        stages.append((stages[-1][0], stages[-1][1], True))
+    runtime = None
+    for refine, carry, on_hull in stages:
+        if on_hull:
+            hull_lo, hull_hi = proof.lo.min(axis=0)[None], proof.hi.max(axis=0)[None]
+            runtime = _runtime_hidden(layers, deployed, hull_lo, hull_hi, proof.rows)
+            if runtime is None:
+                break
         for s in range(0, todo.size, step):
             idx = todo[s : s + step]
-            bounds[idx] = _leaf_bounds(layers, deployed, proof, idx, polys, refine, carry)
+            bounds[idx] = _leaf_bounds(layers, deployed, proof, idx, polys, refine, carry, runtime)
         todo = np.flatnonzero(~np.all(bounds < 0, axis=1))
         if todo.size == 0:
             break
@@ -556,10 +576,44 @@ def _check_region(layers: Layers, deployed: Any, n_in: int, polys: list, proof: 
     return float(bounds.max(axis=1).max())
 
 
+def _runtime_hidden(
+    layers: Layers, deployed: Any, lo: np.ndarray, hi: np.ndarray, rows: tuple | None
+) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """Proved bounds of the runtime's hidden pre-activations on one box (1, n), per layer: the exact ones
+    widened by their error, each neuron still unstable then re-bounded by backward substitution of the
+    deployed computation (``_upper`` with every step's own error) on the layers below; None where a value
+    may overflow. They hold on every box within this one, whatever a leaf's phases (they bound the runtime's
+    values, not the exact network's)."""
+    base = _hidden(layers, lo, hi, True, None, rows)
+    fresh, total = _deployed(deployed, lo, hi, base, layers if _carry_cost(layers) <= CARRY_FLOPS else None)
+    if not all(np.all(np.isfinite(v)) for v in fresh + total):
+        return None
+    out: list[tuple[np.ndarray, np.ndarray]] = []
+    wide: list[_Relax] = []
+    for k in range(len(layers) - 1):
+        zl, zh = _down(base[k].zl - total[k]), _up(base[k].zh + total[k])
+        n = layers[k][0].shape[0]
+        todo = np.flatnonzero((zl[0] < 0) & (zh[0] > 0)) if k > 0 else np.zeros(0, dtype=np.int64)
+        for start in range(0, todo.size, 128):
+            j = todo[start : start + 128]
+            R = j.size
+            lam = np.zeros((1, 2 * R, n))
+            lam[0, np.arange(R), j] = 1.0
+            lam[0, R + np.arange(R), j] = -1.0
+            up = _upper(layers, k, lam, np.zeros((1, 2 * R)), wide, lo, hi, fresh)[0]
+            zh[0, j] = np.minimum(zh[0, j], up[:R])
+            zl[0, j] = np.maximum(zl[0, j], -up[R:])
+        out.append((zl, zh))
+        wide.append(_relax(zl, zh))
+    return out
+
+
 def _leaf_bounds(
-    layers: Layers, deployed: Any, proof: RegionProof, idx: np.ndarray, polys, refine: bool, carry: bool
-) -> np.ndarray:
-    """Per leaf ``idx`` and polytope, the proved upper bound of ``lam . (b - A y)`` for the deployed model."""
+    layers: Layers, deployed: Any, proof: RegionProof, idx: np.ndarray, polys, refine: bool, carry: bool,
+    runtime: list[tuple[np.ndarray, np.ndarray]] | None = None,
+) -> np.ndarray:  # fmt: skip
+    """Per leaf ``idx`` and polytope, the proved upper bound of ``lam . (b - A y)`` for the deployed model
+    (with ``runtime``, the runtime's hidden bounds on a box holding every leaf, ``_runtime_hidden``)."""
     lo, hi = proof.lo[idx], proof.hi[idx]
     sign = None if proof.sign is None else [np.asarray(sg[idx], dtype=np.float64) for sg in proof.sign]
     base = _hidden(layers, lo, hi, refine, sign, proof.rows)
@@ -578,10 +632,12 @@ def _leaf_bounds(
     total = total[:-1]
     # the deployed pre-activations lie within their error of the exact ones: the lines must hold there
     ok = finite[:, None]
-    wide = [
-        _relax(np.where(ok, _down(r.zl - e), -1.0), np.where(ok, _up(r.zh + e), 1.0))
-        for r, e in zip(base, total)
-    ]
+    wide_lo = [np.where(ok, _down(r.zl - e), -1.0) for r, e in zip(base, total)]
+    wide_hi = [np.where(ok, _up(r.zh + e), 1.0) for r, e in zip(base, total)]
+    if runtime is not None:
+        wide_lo = [np.maximum(w, r_lo) for w, (r_lo, _) in zip(wide_lo, runtime)]
+        wide_hi = [np.minimum(w, r_hi) for w, (_, r_hi) in zip(wide_hi, runtime)]
+    wide = [_relax(zl, zh) for zl, zh in zip(wide_lo, wide_hi)]
     W_L, b_L = layers[-1]
     top = len(layers) - 1
     h_lo, h_hi = (
@@ -598,12 +654,14 @@ def _leaf_bounds(
         row, row_const = c[:, None, :], const[:, None]
         slack = _gamma(A.shape[0]) * ((lam @ np.abs(A)) * ymag).sum(axis=1)
         slack += _gamma(A.shape[0]) * (lam @ np.abs(b)) + 4 * U * np.abs(const)
-        ub = _upper(layers, top, row, row_const, relax, lo, hi, fresh)[:, 0]
-        ub = np.minimum(ub, _row_interval(W_L, b_L, c, const, h_lo, h_hi, fresh[-1]))
-        exact = [r.with_slopes(a[idx]) for r, a in zip(base, alphas)]
         beta = None if sign is None or proof.beta is None else [
             sg * bt[idx] for sg, bt in zip(sign, proof.beta[p])
         ]  # fmt: skip
+        ub = _upper(layers, top, row, row_const, relax, lo, hi, fresh, beta)[:, 0]
+        if beta is not None:  # a phase holds for the exact value; the runtime's is within its error of it
+            ub = _up(ub + sum((np.abs(bt) * e).sum(axis=1) for bt, e in zip(beta, total)) * (1 + 1e-9))
+        ub = np.minimum(ub, _row_interval(W_L, b_L, c, const, h_lo, h_hi, fresh[-1]))
+        exact = [r.with_slopes(a[idx]) for r, a in zip(base, alphas)]
         ub_exact = _upper(layers, top, row, row_const, exact, lo, hi, None, beta)[:, 0]
         e_lo, e_hi = (np.maximum(base[-1].zl, 0.0), base[-1].amag) if base else (lo, hi)
         zero = np.zeros_like(fresh[-1])

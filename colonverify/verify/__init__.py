@@ -140,6 +140,10 @@ class _Query:
         if name == "split":  # bounds rounding per box itself (it shrinks with the boxes): the plain tolerance
             split: Callable[..., EngineResult] = engine("split")  # it also takes the deployed arithmetic
             return split(self.net, self.prop, self.options, budget, rounding=self.deployed)
+        if name == "relu-split":  # widens its tolerance itself; may prove its root in the deployed arithmetic
+            relu_split: Callable[..., EngineResult] = engine("relu-split")
+            r, deployed = self.rounding(), self.deployed
+            return relu_split(self.net, self.prop, self.options, budget, rounding=deployed, rounding_bound=r)
         options = engine_options(self.options, self.rounding())
         if not ENGINES[name].exact:
             return engine(name)(self.net, self.prop, options, budget)
@@ -164,8 +168,8 @@ class _Query:
         cex, reason, status = None, result.reason, result.status
         if witness is not None and witness[2] >= 0:
             cex, status, reason = Counterexample(*witness), Status.SAT, ""
-            if result.status is not Status.SAT:  # only the deployed arithmetic violates
-                exact = prop.margin(witness[0], net.forward(witness[0]))
+            exact = prop.margin(witness[0], net.forward(witness[0]))
+            if result.status is not Status.SAT and exact < 0:  # only the deployed arithmetic violates
                 reason = f"violated by the deployed model; the exact network's margin there is {exact:.3g}"
         elif status is Status.SAT:
             status = Status.UNKNOWN

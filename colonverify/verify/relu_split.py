@@ -9,18 +9,27 @@ The box stays whole; a domain fixes the phase of some ReLUs (Wang et al., "Beta-
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from colonverify.bounds.backward import Domains, backward, lambda_weights, optimise, tighten_intermediate
+from colonverify.bounds.backward import (
+    Domains,
+    backward,
+    lambda_weights,
+    optimise,
+    tighten_intermediate,
+)
+from colonverify.bounds.deployed import deployed_bound, runtime_bounds
 from colonverify.bounds.interval import affine_interval
 from colonverify.bounds.layer_bounds import LayerBounds
 from colonverify.bounds.symbolic import linear_output_bounds
 from colonverify.network import FloatArray, Network
 from colonverify.proof.certificate import RegionProof
 from colonverify.properties.property import Box, HalfSpaces, Property
+from colonverify.rounding import RoundingModel
 from colonverify.verify.attack import margins, sample_and_climb
-from colonverify.verify.common import Deadline, VerifyOptions
+from colonverify.verify.common import Deadline, VerifyOptions, engine_options, margin_rounding
 from colonverify.verify.encoding import highs, new_solver, piece_lp
 from colonverify.verify.engine_result import EngineResult, timeout_reason
 from colonverify.verify.milp import solve_polytope
@@ -62,6 +71,9 @@ class _Pair:
     MILP, whose answers are no checked proof)."""
     rows: list | None = None
     """The root's optimised hidden rows (``tighten_intermediate``'s ``record``)."""
+    deployed: float | None = None
+    """With "unsat" proved in the deployed arithmetic at the root: that proved bound on the deployed
+    margin (None: ``upper`` plus the rounding bound the tolerance was widened by)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -135,9 +147,21 @@ def _pair_proof(
     )
 
 
+class _Deployed(NamedTuple):
+    """The deployed arithmetic of a search whose tolerance was widened by ``rounding``."""
+
+    model: RoundingModel
+    """The deployed arithmetic plus this process's own float64."""
+    tolerance: float
+    """The plain tolerance: a bound on the deployed margin must be below ``-tolerance``."""
+    rounding: float
+    """The whole box's rounding bound the search's tolerance was widened by."""
+
+
 class _Tally:
     def __init__(self) -> None:
         self.domains = self.batches = self.splits = self.lps = self.fallbacks = self.intermediate_rows = 0
+        self.deployed_closed = 0  # domains closed by their bound in the deployed arithmetic
 
 
 def _scores(dom: Domains, mu: list[FloatArray]) -> list[FloatArray]:
@@ -246,11 +270,20 @@ class _PairSearch:
 
     def __init__(
         self, net: Network, box: Box, hs: HalfSpaces, options: VerifyOptions, deadline: Deadline,
-        config: ReluSplitConfig, tally: _Tally,
+        config: ReluSplitConfig, tally: _Tally, deployed: _Deployed | None = None,
     ) -> None:  # fmt: skip
         self.net, self.box, self.hs = net, box, hs
+        self.deployed = deployed  # the deployed arithmetic and the plain tolerance
+        self.root: list[tuple[FloatArray, FloatArray]] | None = None  # the root's hidden bounds
+        self.errors: tuple[list[FloatArray], list[FloatArray]] | None = None  # ``_runtime_errors``
+        self.runtime: list[tuple[FloatArray, FloatArray]] = []  # the runtime's hidden bounds on the box
+        self.r = 0.0 if deployed is None else deployed.rounding
+        self.closed_runtime = -np.inf  # the largest proved deployed margin bound of the domains closed
         self.options, self.deadline, self.config, self.tally = options, deadline, config, tally
         self.tol = options.tolerance
+        # a candidate violation is one past the plain tolerance (the facade replays it on the deployed model);
+        # the widened one is for proofs only
+        self.sat_tol = deployed.tolerance if deployed is not None else options.tolerance
         self.folded = net.then(-hs.A, hs.b)
         self.groups = (tuple(range(hs.n_constraints)),)
         self.x_lo, self.x_hi = box.lo[None, :], box.hi[None, :]
@@ -269,7 +302,7 @@ class _PairSearch:
         return _Pair(status, upper, self.best_x, self.best_m, leaves, rows)
 
     def violated(self) -> bool:
-        return self.best_m >= self.tol
+        return self.best_m >= self.sat_tol
 
     def consider(self, X: FloatArray) -> None:
         """Keep the row of ``X`` with the largest margin if it beats the best seen."""
@@ -314,9 +347,61 @@ class _PairSearch:
             return self.pair("sat", upper)
         if upper < -tol:
             return self.pair("unsat", upper, [_Leaves.of(dom, np.array([0]))], self.tightened)
+        self.root = [(lo[0].copy(), hi[0].copy()) for lo, hi in zip(dom.lo, dom.hi)]
+        proved = self._deployed_root(dom, upper)
+        if proved is not None:
+            return proved
         if _n_unstable(dom)[0] == 0:
             return self._one_lp(dom, upper)
         return self._branch_and_bound(dom, upper, last.mu)
+
+    def _runtime_errors(self) -> tuple[list[FloatArray], list[FloatArray]] | None:
+        """The deployed arithmetic's errors on the pair's box (``RoundingModel.layer_errors``, from the root's
+        hidden bounds: they hold in every domain), computed once; None where a value may overflow."""
+        if self.errors is None:
+            assert self.deployed is not None and self.root is not None
+            out = (np.full(self.net.output_dim, -np.inf), np.full(self.net.output_dim, np.inf))  # unused
+            box = self.box
+            fresh, totals = self.deployed.model.layer_errors(self.net, box.lo, box.hi, [*self.root, out])
+            finite = all(np.all(np.isfinite(v)) for v in fresh + totals)
+            self.errors = (fresh, totals[:-1]) if finite else ([], [])
+            if finite:  # the runtime's own hidden bounds on the box: tighter than the exact ones widened
+                pre = [(lo[None], hi[None]) for lo, hi in self.root]
+                self.runtime = runtime_bounds(self.net, self.x_lo, self.x_hi, pre, fresh, totals[:-1])
+        return self.errors if self.errors[0] else None
+
+    def _widened(self, dom: Domains) -> Domains | None:
+        """``dom`` with bounds that hold for the runtime's pre-activations: each widened by its error, within
+        the runtime's own bounds on the box."""
+        errors = self._runtime_errors()
+        if errors is None:
+            return None
+        wide = dom.take(np.arange(len(dom)))
+        wide.lo = [np.maximum(lo - e, r_lo) for lo, e, (r_lo, _) in zip(wide.lo, errors[1], self.runtime)]
+        wide.hi = [np.minimum(hi + e, r_hi) for hi, e, (_, r_hi) in zip(wide.hi, errors[1], self.runtime)]
+        return wide
+
+    def _deployed_bounds(self, wide: Domains) -> FloatArray:
+        """Per widened domain, a proved bound on the deployed model's margin (``deployed_bound``)."""
+        fresh, errors = self._runtime_errors() or ([], [])
+        return deployed_bound(self.folded, wide, self.x_lo, self.x_hi, fresh, errors, -self.hs.A)
+
+    def _deployed_root(self, dom: Domains, upper: float) -> _Pair | None:
+        """The root proved in the deployed arithmetic itself, when the tolerance widened by the whole box's
+        rounding bound blocks it: its slopes re-optimised on bounds widened by their errors (the lines must
+        hold for the runtime's values) and each layer's rounding entered through the bound's coefficient on
+        that layer (``bounds.deployed``). None if that does not prove it."""
+        if self.deployed is None or upper >= -self.deployed.tolerance or self.deadline.expired():
+            return None
+        wide = self._widened(dom)
+        if wide is None:
+            return None
+        optimise(self.folded, wide, self.x_lo, self.x_hi, steps=2 * self.config.steps, deadline=self.deadline)
+        bound = float(self._deployed_bounds(wide)[0])
+        if not bound < -self.deployed.tolerance:
+            return None
+        return _Pair("unsat", upper, self.best_x, self.best_m, [_Leaves.of(wide, np.array([0]))],
+                     self.tightened, deployed=max(upper, bound))  # fmt: skip
 
     def exact_leaf(self, d: Domains, i: int) -> float | None:
         """The exact margin bound of domain ``i`` (every phase fixed: an LP); ``None`` if unsolved."""
@@ -360,14 +445,17 @@ class _PairSearch:
         final = self.closed_upper if np.isfinite(self.closed_upper) else upper
         if self.undecided:
             return self.pair("undecided", final)
-        return self.pair("unsat", final, self.leaves, self.tightened)
+        done = self.pair("unsat", final, self.leaves, self.tightened)
+        if self.deployed is not None and np.isfinite(self.closed_runtime):
+            done.deployed = self.closed_runtime
+        return done
 
     def _milp_fallback(self, upper: float, open_bound: FloatArray) -> _Pair:
         """Too many open domains: the exact MILP decides the whole pair (no checked proof)."""
         tol = self.tol
         self.tally.fallbacks += 1
         state, x, primal, dual, _ = solve_polytope(
-            self.net, self.box, self.hs, self.deadline, self.options.seed, decide=(tol, -tol),
+            self.net, self.box, self.hs, self.deadline, self.options.seed, decide=(self.sat_tol, -tol),
             starts=self.best_x[None, :],
         )  # fmt: skip
         if x is not None:
@@ -402,9 +490,20 @@ class _PairSearch:
         self.consider(np.vstack([cand, last.x_star]))
         bound = np.minimum(bound, np.tile(open_bound[now], 2))  # a child's domain lies in its parent's
         keep = (~empty) & (bound >= -tol)
+        runtime = bound + self.r  # a proved bound on each child's deployed margin
+        if self.deployed is not None:  # closed in the deployed arithmetic where the widened tolerance blocks
+            blocked = np.flatnonzero(keep & (bound < -self.deployed.tolerance))
+            wide = self._widened(kids.take(blocked)) if blocked.size else None
+            if wide is not None:
+                on_runtime = self._deployed_bounds(wide)
+                won = on_runtime < -self.deployed.tolerance
+                keep[blocked[won]] = False
+                runtime[blocked[won]] = on_runtime[won]
+                tally.deployed_closed += int(won.sum())
         closed = (~empty) & ~keep
         if closed.any():
             self.closed_upper = max(self.closed_upper, float(bound[closed].max()))
+            self.closed_runtime = max(self.closed_runtime, float(runtime[closed].max()))
         if self.leaves is not None and (closed.any() or empty.any()):
             self.leaves.append(_Leaves.of(kids, np.flatnonzero(closed | empty)))
         self._close_exact(kids, keep, bound)
@@ -424,6 +523,7 @@ class _PairSearch:
             if dual is not None and dual < -tol:  # closed by its multipliers: a checked proof
                 keep[i], bound[i] = False, dual
                 self.closed_upper = max(self.closed_upper, dual)
+                self.closed_runtime = max(self.closed_runtime, dual + self.r)
                 if self.leaves is not None:
                     self.leaves.append(_Leaves.of(kids, np.array([i])))
                 continue
@@ -435,6 +535,7 @@ class _PairSearch:
             if value >= -tol:
                 self.undecided = True  # an exact margin in [-tol, tol): undecidable at this tolerance
             self.closed_upper = max(self.closed_upper, value)
+            self.closed_runtime = max(self.closed_runtime, value + self.r)
 
 
 def _root_upper(net: Network, box: Box, hs: HalfSpaces, deadline: Deadline) -> float:
@@ -448,16 +549,29 @@ def _root_upper(net: Network, box: Box, hs: HalfSpaces, deadline: Deadline) -> f
 
 def verify_relu_split(
     net: Network, prop: Property, options: VerifyOptions, deadline: Deadline,
-    config: ReluSplitConfig | None = None,
+    config: ReluSplitConfig | None = None, rounding: RoundingModel | None = None,
+    rounding_bound: float | None = None,
 ) -> EngineResult:  # fmt: skip
-    """Decide ``prop`` by ReLU-splitting branch and bound, one (region, polytope) pair at a time."""
+    """Decide ``prop`` by ReLU-splitting branch and bound, one (region, polytope) pair at a time.
+
+    With ``rounding`` (the deployed arithmetic), ``options.tolerance`` is the plain one: the search widens
+    it by ``rounding_bound`` (default: ``margin_rounding`` over each region box), and a root the widened
+    tolerance blocks may still be proved in the deployed arithmetic itself (``result.rounding`` then says
+    what the deployed arithmetic added to ``margin_upper``).
+    """
     config = config or ReluSplitConfig()
+    deployed = None
+    if rounding is not None:
+        r = margin_rounding(net, prop, rounding) if rounding_bound is None else rounding_bound
+        deployed = _Deployed(rounding.plus(RoundingModel.plain(net, "float64")), options.tolerance, r)
+        options = engine_options(options, r)
     if config.branching not in BRANCHING:
         raise ValueError(f"branching must be one of {BRANCHING}, got {config.branching!r}")
     rng = np.random.default_rng(options.seed)
     tally = _Tally()
     best_x, best_m = None, -np.inf
     uppers: list[float] = []  # a proved bound per (region, polytope) pair
+    on_runtime: list[float] = []  # with ``rounding``: the same for the deployed model
     status, reason = Status.UNSAT, ""
     pairs = [(region.box, hs) for region in prop.regions for hs in region.unsafe]
     where = [(r, p) for r, region in enumerate(prop.regions) for p in range(len(region.unsafe))]
@@ -477,7 +591,7 @@ def verify_relu_split(
     ]  # fmt: skip
 
     for X, m in attacked:
-        if m.max() >= options.tolerance:
+        if m.max() >= (options.tolerance if deployed is None else deployed.tolerance):
             uppers = [_root_upper(net, b, h, deadline) for b, h in pairs]
             return EngineResult(Status.SAT, X[int(np.argmax(m))], max(uppers), stats=Stats())
     for (box, hs), (X, _) in zip(pairs, attacked, strict=True):
@@ -486,7 +600,7 @@ def verify_relu_split(
                 status = Status.TIMEOUT  # final: its reason is written below
             uppers.append(_root_upper(net, box, hs, deadline))
             continue
-        pair = _PairSearch(net, box, hs, options, deadline, config, tally).run(X)
+        pair = _PairSearch(net, box, hs, options, deadline, config, tally, deployed).run(X)
         if pair.status == "unsat" and proofs is not None:
             r, p = where[len(uppers)]
             if pair.leaves is None:
@@ -496,6 +610,8 @@ def verify_relu_split(
         if pair.best_x is not None and pair.best_margin > best_m:
             best_x, best_m = pair.best_x, pair.best_margin
         uppers.append(pair.upper if pair.upper is not None else _root_upper(net, box, hs, deadline))
+        if deployed is not None:  # a proved bound on the pair's deployed margin
+            on_runtime.append(pair.deployed if pair.deployed is not None else uppers[-1] + r)
         if pair.status == "sat":
             status = Status.SAT
         elif pair.status == "timeout":
@@ -507,10 +623,11 @@ def verify_relu_split(
         boxes=tally.domains, bound_evals=tally.batches, solver_calls=tally.lps + tally.fallbacks,
         nodes=tally.splits, extra={
             "lp_leaves": tally.lps, "milp_fallbacks": tally.fallbacks,
-            "intermediate_rows": tally.intermediate_rows,
+            "intermediate_rows": tally.intermediate_rows, "deployed_closed": tally.deployed_closed,
         },
     )  # fmt: skip
-    if status is Status.UNSAT and margin_upper >= -options.tolerance:
+    proved = max(on_runtime) < -deployed.tolerance if deployed is not None and on_runtime else None
+    if status is Status.UNSAT and not (proved if proved is not None else margin_upper < -options.tolerance):
         status, reason = Status.UNKNOWN, "no proved bound below the tolerance"
     if status is Status.TIMEOUT:  # what was done: the domains bounded, the best bound left
         reached = [u for u in uppers if np.isfinite(u)]  # a pair not reached in time has no bound
@@ -518,4 +635,10 @@ def verify_relu_split(
         scope = scope if len(reached) < len(uppers) else ""
         reason = timeout_reason(tally.domains, "domain", max(reached, default=None), scope)
     proof = proofs if status is Status.UNSAT else None
-    return EngineResult(status, best_x, margin_upper, reason=reason, stats=stats, proof=proof)
+    added = None  # what the deployed arithmetic adds to margin_upper (every pair reached, else the box's)
+    if deployed is not None:
+        full = status is Status.UNSAT and len(on_runtime) == len(uppers)
+        added = max(0.0, max(on_runtime) - margin_upper) if full else r
+    result = EngineResult(status, best_x, margin_upper, reason=reason, stats=stats, proof=proof)
+    result.rounding = added
+    return result

@@ -58,7 +58,7 @@ def test_on_a_deep_net_carrying_per_layer_beats_the_crude_bound_by_orders(tmp_pa
     pre = list(symbolic_bounds(net, lo, hi).pre)
     tight = model.rounding.output_error(net, lo, hi, pre).max()
     crude = model.rounding.output_error(net, lo, hi, pre, tight=False).max()
-    assert tight < crude / 20
+    assert tight < crude / 500  # 2000x here: 1.6e-3 against 3.3 (the interval Jacobian alone: 340x)
 
 
 ACAS = SHARED / "acasxu"
@@ -72,3 +72,46 @@ def test_acas_1_1_property_5_is_proved_in_the_deployed_arithmetic():
     v = verify(model, load_property(ACAS / "vnnlib" / "prop_5.vnnlib"), VerifyOptions(timeout=60))
     assert v.status is Status.UNSAT and v.checked is not None and v.checked.accepted
     assert v.margin_upper + v.rounding_bound < 0
+
+
+def _perturbed(net, x, gamma, rng, toward_zero):
+    """The network run in an adversarial arithmetic that the rounding model below admits: each layer's
+    pre-activation moved by up to ``gamma (|W| |h| + |b|)`` (random signs, or towards zero to flip phases)."""
+    h = x
+    for i, layer in enumerate(net.layers):
+        z = h @ layer.W.T + layer.b
+        room = gamma * (np.abs(h) @ np.abs(layer.W).T + np.abs(layer.b))
+        sign = -np.sign(z) if toward_zero else rng.choice([-1.0, 1.0], size=z.shape)
+        z = z + sign * room * rng.uniform(0.5, 1.0, size=z.shape)
+        h = z if i == len(net.layers) - 1 else np.maximum(z, 0.0)
+    return h
+
+
+@pytest.mark.parametrize("sizes, seed", [([6, 24, 24, 24, 24, 3], 4), ([10, 40, 40, 40, 40, 40, 40, 4], 5)])
+@pytest.mark.parametrize("width", [0.0, 1e-3, 0.2])
+def test_the_bound_covers_an_adversarial_arithmetic_that_flips_phases(sizes, seed, width):
+    """A loud rounding model (gamma 1e-3 per layer): errors large enough to flip many ReLUs, so both ways of
+    carrying (the interval Jacobian and the cut at uncertain ReLUs) are exercised where they matter; the
+    library's bound and the checker's own must cover every perturbed run."""
+    from colonverify.rounding import LayerRounding, RoundingModel
+
+    rng = np.random.default_rng(seed)
+    net = random_network(rng, sizes, scale=1.2)
+    g = 1e-3
+    model = RoundingModel(
+        "float32", 0.0, tuple(LayerRounding(np.abs(a.W), np.abs(a.b), g) for a in net.layers)
+    )
+    for _ in range(3):
+        c = rng.uniform(-1, 1, sizes[0])
+        lo, hi = c - width / 2, c + width / 2
+        pre = list(symbolic_bounds(net, lo, hi).pre)
+        e = model.output_error(net, lo, hi, pre)
+        relax = checker._hidden(_layers(net), lo[None], hi[None], False, None, None)
+        fresh, total = checker._deployed(model, lo[None], hi[None], relax, _layers(net))
+        e_checker = np.minimum(total[-1][0], checker._output_error(_layers(net), fresh, total, relax)[0])
+        x = rng.uniform(lo, hi, (400, lo.size))
+        exact = net.forward(x)
+        for toward_zero in (False, True):
+            deviation = np.abs(_perturbed(net, x, g, rng, toward_zero) - exact).max(axis=0)
+            assert np.all(deviation <= e)
+            assert np.all(deviation <= e_checker)
