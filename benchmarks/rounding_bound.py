@@ -116,6 +116,7 @@ def measure(model_path: Path, prop: Property, samples: int, rng: np.random.Gener
         optimised = margin_deviation(region, model.runtime(Xo), net.forward(Xo))
         observed = float(max(sampled.max(), optimised.max()))
         leaf_proved, leaf_observed = _leaf(model, net, region, prop, Xo[:4], samples // 4, rng)
+        point_proved, point_observed = _point(model, net, region, prop, Xo[:4])
         rows.append(
             {
                 "model": model_path.name,
@@ -129,6 +130,9 @@ def measure(model_path: Path, prop: Property, samples: int, rng: np.random.Gener
                 "leaf_proved": leaf_proved,
                 "leaf_observed": leaf_observed,
                 "leaf_ratio": leaf_proved / leaf_observed if leaf_observed > 0 else float("inf"),
+                "point_proved": point_proved,
+                "point_observed": point_observed,
+                "point_ratio": point_proved / point_observed if point_observed > 0 else float("inf"),
             }
         )
     return rows
@@ -151,6 +155,18 @@ def _leaf(model, net, region, prop, centers, samples, rng) -> tuple[float, float
         )
         X = lo + (hi - lo) * rng.random((samples, lo.size))
         observed = max(observed, float(margin_deviation(leaf, model.runtime(X), net.forward(X)).max()))
+    return proved, observed
+
+
+def _point(model, net, region, prop, points) -> tuple[float, float]:  # noqa: ANN001
+    """The largest proved bound and observed deviation at single inputs: no box left, so what remains of the
+    ratio is the order-free worst case of the rounding analysis itself (``n u |W| |x|`` per layer)."""
+    proved, observed = 0.0, 0.0
+    for x in points:
+        one = Property(prop.name, (Region(Box(x, x), region.unsafe),), prop.n_outputs)
+        proved = max(proved, margin_rounding(net, one, model.rounding))
+        seen = margin_deviation(region, model.runtime(x[None]), net.forward(x[None]))
+        observed = max(observed, float(seen[0]))
     return proved, observed
 
 
@@ -206,20 +222,20 @@ def main() -> None:
                 rows += measure(path, prop, args.samples, rng)
             report[name] = rows
     print("bound on the margin's rounding / largest observed float32 deviation, per family")
-    print(f"{'':<22} {'':>3} {'whole region box':^29} {'leaf boxes (1/64 wide)':^29}")
-    head = f"{'proved':>9} {'observed':>9} {'ratio':>9}"
-    print(f"{'family':<22} {'n':>3} {head} {head}")
+    print(f"{'':<22} {'':>3} {'box':>7} {'leaf boxes (1/64 wide)':^23} {'point':>7}")
+    print(f"{'family':<22} {'n':>3} {'ratio':>7} {'proved':>7} {'observed':>7} {'ratio':>7} {'ratio':>7}")
     for name, rows in report.items():
-        cells = []
-        for key in ("", "leaf_"):
-            proved = statistics.median(r[f"{key}proved"] for r in rows)
-            seen = max(r[f"{key}observed"] if key else max(r["observed_sampled"], r["observed_optimised"])
-                       for r in rows)  # fmt: skip
-            ratios = [r[f"{key}ratio"] for r in rows if np.isfinite(r[f"{key}ratio"])]  # observed 0: no ratio
-            cells.append(f"{proved:>9.2g} {seen:>9.2g} {max(ratios, default=float('nan')):>9.2g}")
-        print(f"{name:<22} {len(rows):>3} {cells[0]} {cells[1]}")
+        ratios = {
+            key: max((r[f"{key}ratio"] for r in rows if np.isfinite(r[f"{key}ratio"])), default=float("nan"))
+            for key in ("", "leaf_", "point_")
+        }  # observed 0: no ratio
+        proved = statistics.median(r["leaf_proved"] for r in rows)
+        seen = max(r["leaf_observed"] for r in rows)
+        box, leaf, point = ratios[""], ratios["leaf_"], ratios["point_"]
+        print(f"{name:<22} {len(rows):>3} {box:>7.2g} {proved:>7.2g} {seen:>7.2g} {leaf:>7.2g} {point:>7.2g}")
     print("proved: median over instances; observed: largest; ratio: largest over the instances where the")
-    print("runtime deviated at all (on some leaf boxes float32 reproduces float64 exactly)")
+    print("runtime deviated at all (float32 sometimes reproduces float64 exactly); point: single inputs,")
+    print("no box left: the order-free worst case of the analysis itself")
     if args.json:
         args.json.write_text(json.dumps(report, indent=1))
 

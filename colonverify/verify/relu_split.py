@@ -93,7 +93,7 @@ class _Leaves:
         )  # fmt: skip
 
 
-def _lp_dual(folded: Network, dom: Domains, i: int, box: Box) -> float | None:
+def _lp_dual(folded: Network, dom: Domains, i: int, box: Box, deadline: Deadline) -> float | None:
     """Domain ``i`` with every ReLU's phase fixed is one LP in the inputs, ``max t  s.t.  t <= s_k(x),
     the split phases, the box``. Its optimal dual multipliers are the domain's ``lambda`` (on the slacks)
     and ``beta`` (on the split phases), written into ``dom``: with them the backward bound is the LP's
@@ -108,7 +108,7 @@ def _lp_dual(folded: Network, dom: Domains, i: int, box: Box) -> float | None:
     n_phases = len(where)
     # one thread, as every HiGHS of this process: a HiGHS thread pool started here would be broken in
     # the exact engines' forked children ("Not Set")
-    solver = new_solver(60.0)
+    solver = new_solver(max(deadline.left(), 1e-3))  # within the query's time
     solver.passModel(lp)
     solver.run()
     if solver.getModelStatus() != hp.HighsModelStatus.kOptimal:
@@ -519,11 +519,21 @@ class _PairSearch:
         tol = self.tol
         exact = keep & (_n_unstable(kids) == 0)
         for i in np.nonzero(exact)[0]:
-            dual = _lp_dual(self.folded, kids, int(i), self.box)  # every phase fixed: the domain is one LP
-            if dual is not None and dual < -tol:  # closed by its multipliers: a checked proof
-                keep[i], bound[i] = False, dual
+            if self.deadline.expired():
+                return  # the rest stay open: the deadline ends the search
+            dual = _lp_dual(self.folded, kids, int(i), self.box, self.deadline)  # all phases fixed: one LP
+            on_runtime = dual + self.r if dual is not None else None
+            if dual is not None and not dual < -tol and self.deployed is not None and dual < -self.sat_tol:
+                wide = self._widened(kids.take(np.array([i])))  # the LP's multipliers, in the deployed bound
+                on_runtime = float(self._deployed_bounds(wide)[0]) if wide is not None else None
+                if on_runtime is not None and on_runtime < -self.sat_tol:
+                    self.tally.deployed_closed += 1
+                else:
+                    on_runtime = None
+            if dual is not None and on_runtime is not None and (dual < -tol or on_runtime < -self.sat_tol):
+                keep[i], bound[i] = False, dual  # closed by its multipliers: a checked proof
                 self.closed_upper = max(self.closed_upper, dual)
-                self.closed_runtime = max(self.closed_runtime, dual + self.r)
+                self.closed_runtime = max(self.closed_runtime, on_runtime)
                 if self.leaves is not None:
                     self.leaves.append(_Leaves.of(kids, np.array([i])))
                 continue

@@ -156,3 +156,28 @@ def test_thousands_of_polytopes_keep_the_deadline(method):
     t0 = time.perf_counter()
     v = verify(net, prop, VerifyOptions(method=method, timeout=TIMEOUT))
     assert time.perf_counter() - t0 < TIMEOUT + SLACK, (method, v.status, v.reason)
+
+
+def test_relu_split_stops_closing_phase_fixed_domains_at_the_deadline(monkeypatch):
+    """A domain with every phase fixed is one LP; a batch can hold many: past the deadline the rest stay
+    open (an earlier loop solved every one of them, 47 s past a 30 s timeout on a 784-256x4 net)."""
+    import importlib
+
+    relu_split = importlib.import_module("colonverify.verify.relu_split")
+    real = relu_split._lp_dual
+
+    def slow(*args, **kwargs):
+        time.sleep(0.2)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(relu_split, "_lp_dual", slow)
+    # y = -(|x0| + |x1|): its maximum 0 is reached on the boundary of every one of the 16 phase domains,
+    # so none closes by its bound and each ends as an LP (near zero: undecided)
+    W = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    net = Network((Affine(W, np.zeros(4)), Affine(-np.ones((1, 4)), np.zeros(1))))
+    decl = "(declare-const X_0 Real)\n(declare-const X_1 Real)\n(declare-const Y_0 Real)\n"
+    box = "".join(f"(assert (>= X_{i} -1.0))\n(assert (<= X_{i} 1.0))\n" for i in range(2))
+    prop = parse_vnnlib(decl + box + "(assert (>= Y_0 0.0))\n", "touching")
+    start = time.perf_counter()
+    verify(net, prop, VerifyOptions(method="relu-split", timeout=0.5))
+    assert time.perf_counter() - start < 0.5 + 0.2 + 1.0
