@@ -206,12 +206,16 @@ def _carried(
     n = net.layers[top].out_dim
     Gc = np.broadcast_to(np.eye(n), (B, n, n)).copy()
     Gr = np.zeros_like(Gc)
-    G = Gc.copy()  # the cut's exact Jacobian
+    # with no uncertain ReLU the interval Jacobian is exact (no radius): the cut would repeat it
+    cut = any(np.any((d_lo == 0) & (d_hi == 1)) for d_lo, d_hi in slopes[:top])
+    G = Gc.copy() if cut else Gc  # the cut's exact Jacobian
     by_interval = fresh[top + 1].copy()  # layer top's own rounding
     by_cut = by_interval.copy()
     for k in range(top, -1, -1):
         W = net.layers[k].W
-        Gc, Gr, G = Gc @ W, Gr @ np.abs(W), G @ W  # through layer k: now w.r.t. layer k's input
+        Gc, Gr = Gc @ W, Gr @ np.abs(W)  # through layer k: now w.r.t. layer k's input
+        if cut:
+            G = G @ W
         if k > 0:  # the ReLU in front of layer k: slope 1 (kept), 0 (dropped) or anywhere in [0, 1]
             d_lo, d_hi = slopes[k - 1]
             uncertain = (d_lo == 0) & (d_hi == 1)
@@ -220,9 +224,13 @@ def _carried(
             g_hi = np.where(free, np.maximum(Gc + Gr, 0.0), Gc + Gr)
             keep = d_hi[:, None, :]  # 0 where the neuron is off in both arithmetics
             Gc, Gr = (g_lo + g_hi) / 2 * keep, (g_hi - g_lo) / 2 * keep
-            by_cut += np.einsum("boj,bj->bo", np.abs(G), np.where(uncertain, totals[k - 1], 0.0))
-            G = G * d_lo[:, None, :]  # only where both pass the value on
+            if cut:
+                by_cut += np.einsum("boj,bj->bo", np.abs(G), np.where(uncertain, totals[k - 1], 0.0))
+                G = G * d_lo[:, None, :]  # only where both pass the value on
         by_interval += np.einsum("boj,bj->bo", np.abs(Gc) + Gr, fresh[k])
-        by_cut += np.einsum("boj,bj->bo", np.abs(G), fresh[k])
+        if cut:
+            by_cut += np.einsum("boj,bj->bo", np.abs(G), fresh[k])
+    if not cut:
+        return np.where(np.isnan(by_interval), np.inf, by_interval)
     # 0 * inf (an overflowing error where a path carries nothing) is NaN: read as unbounded
     return np.minimum(*(np.where(np.isnan(v), np.inf, v) for v in (by_interval, by_cut)))

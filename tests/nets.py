@@ -95,3 +95,20 @@ def onnx_chain(path: Path, nodes: list, inits: dict[str, np.ndarray], n_in: int,
     model.ir_version = 8
     save(model, str(path))
     return path
+
+
+def admitted_run(
+    net: Network, x: np.ndarray, gamma: float, rng: np.random.Generator, toward_zero: bool,
+    input_u: float = 0.0,
+) -> np.ndarray:  # fmt: skip
+    """``net`` run in an adversarial arithmetic a rounding model with these ``gamma`` (per layer) and
+    ``input_u`` admits: the input and each layer's pre-activation moved by up to their allowed error,
+    ``input_u |x|`` and ``gamma (|W| |h| + |b|)`` (random signs, or towards zero to flip ReLU phases)."""
+    h = x + rng.choice([-1.0, 1.0], size=x.shape) * input_u * np.abs(x)
+    for i, layer in enumerate(net.layers):
+        z = h @ layer.W.T + layer.b
+        room = gamma * (np.abs(h) @ np.abs(layer.W).T + np.abs(layer.b))
+        sign = -np.sign(z) if toward_zero else rng.choice([-1.0, 1.0], size=z.shape)
+        z = z + sign * room * rng.uniform(0.5, 1.0, size=z.shape)
+        h = z if i == len(net.layers) - 1 else np.maximum(z, 0.0)
+    return h

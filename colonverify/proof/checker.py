@@ -420,13 +420,16 @@ def _output_error(
     Jc, Jr = Gc.copy(), Gr.copy()  # (2): the Jacobian and the radius of this checker's own rounding
     err = fresh[top + 1].copy()
     cut = err.copy()
+    # (2) equals (1) where every ReLU's side is known in both arithmetics: then only (1) is computed
+    unsure_any = any(np.any(~(base[k].zl - total[k] > 0) & ~(base[k].zh + total[k] < 0)) for k in range(top))
     for k in range(top, -1, -1):
         W = layers[k][0]
         absW = np.abs(W)
         rounding = _gamma(W.shape[0]) * ((np.abs(Gc) + Gr) @ absW)
         Gc, Gr = Gc @ W, Gr @ absW + rounding
-        rounding = _gamma(W.shape[0]) * ((np.abs(Jc) + Jr) @ absW)
-        Jc, Jr = Jc @ W, Jr @ absW + rounding
+        if unsure_any:
+            rounding = _gamma(W.shape[0]) * ((np.abs(Jc) + Jr) @ absW)
+            Jc, Jr = Jc @ W, Jr @ absW + rounding
         if k > 0:  # the ReLU in front of layer k
             r, e = base[k - 1], total[k - 1]
             alive = (r.zl - e > 0)[:, None, :]
@@ -436,11 +439,15 @@ def _output_error(
             g_hi = np.where(alive, g_hi, np.maximum(g_hi, 0.0))
             g_lo, g_hi = np.where(dead, 0.0, g_lo), np.where(dead, 0.0, g_hi)
             Gc, Gr = (g_lo + g_hi) / 2, (g_hi - g_lo) / 2 + 2 * U * (np.abs(g_lo) + np.abs(g_hi))
-            unsure = ~alive & ~dead
-            cut = cut + np.einsum("bon,bn->bo", np.abs(Jc) + Jr, np.where(unsure[:, 0, :], e, 0.0))
-            Jc, Jr = np.where(alive, Jc, 0.0), np.where(alive, Jr, 0.0)
+            if unsure_any:
+                unsure = ~alive & ~dead
+                cut = cut + np.einsum("bon,bn->bo", np.abs(Jc) + Jr, np.where(unsure[:, 0, :], e, 0.0))
+                Jc, Jr = np.where(alive, Jc, 0.0), np.where(alive, Jr, 0.0)
         err = err + np.einsum("bon,bn->bo", np.abs(Gc) + Gr, fresh[k])
-        cut = cut + np.einsum("bon,bn->bo", np.abs(Jc) + Jr, fresh[k])
+        if unsure_any:
+            cut = cut + np.einsum("bon,bn->bo", np.abs(Jc) + Jr, fresh[k])
+        else:
+            cut = err
     err, cut = (np.where(np.isnan(v), np.inf, v) for v in (err, cut))  # 0 * inf: unbounded
     return np.minimum(err, cut) * (1 + 1e-9)
 

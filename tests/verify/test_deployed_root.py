@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from nets import random_network
+from nets import admitted_run, random_network
 
 from colonverify.bounds.backward import Domains, optimise
 from colonverify.bounds.deployed import deployed_bound
@@ -31,16 +31,8 @@ def _loud(net: Network) -> RoundingModel:
 
 
 def _perturbed(net: Network, x: np.ndarray, rng: np.random.Generator, toward_zero: bool) -> np.ndarray:
-    """``net`` run in an arithmetic the loud model admits: the input and each layer's pre-activation moved by
-    up to their allowed error (random signs, or towards zero to flip ReLU phases)."""
-    h = x + rng.choice([-1.0, 1.0], size=x.shape) * INPUT_U * np.abs(x)
-    for i, layer in enumerate(net.layers):
-        z = h @ layer.W.T + layer.b
-        room = GAMMA * (np.abs(h) @ np.abs(layer.W).T + np.abs(layer.b))
-        sign = -np.sign(z) if toward_zero else rng.choice([-1.0, 1.0], size=z.shape)
-        z = z + sign * room * rng.uniform(0.5, 1.0, size=z.shape)
-        h = z if i == len(net.layers) - 1 else np.maximum(z, 0.0)
-    return h
+    """A run the loud model admits (``nets.admitted_run``)."""
+    return admitted_run(net, x, GAMMA, rng, toward_zero, INPUT_U)
 
 
 def _robustness(net: Network, rng: np.random.Generator, width: float) -> Property:

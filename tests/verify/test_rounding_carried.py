@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from nets import SHARED, random_network
+from nets import SHARED, admitted_run, random_network
 
 from colonverify.bounds import symbolic_bounds
 from colonverify.loaders import load_model
@@ -74,19 +74,6 @@ def test_acas_1_1_property_5_is_proved_in_the_deployed_arithmetic():
     assert v.margin_upper + v.rounding_bound < 0
 
 
-def _perturbed(net, x, gamma, rng, toward_zero):
-    """The network run in an adversarial arithmetic that the rounding model below admits: each layer's
-    pre-activation moved by up to ``gamma (|W| |h| + |b|)`` (random signs, or towards zero to flip phases)."""
-    h = x
-    for i, layer in enumerate(net.layers):
-        z = h @ layer.W.T + layer.b
-        room = gamma * (np.abs(h) @ np.abs(layer.W).T + np.abs(layer.b))
-        sign = -np.sign(z) if toward_zero else rng.choice([-1.0, 1.0], size=z.shape)
-        z = z + sign * room * rng.uniform(0.5, 1.0, size=z.shape)
-        h = z if i == len(net.layers) - 1 else np.maximum(z, 0.0)
-    return h
-
-
 @pytest.mark.parametrize("sizes, seed", [([6, 24, 24, 24, 24, 3], 4), ([10, 40, 40, 40, 40, 40, 40, 4], 5)])
 @pytest.mark.parametrize("width", [0.0, 1e-3, 0.2])
 def test_the_bound_covers_an_adversarial_arithmetic_that_flips_phases(sizes, seed, width):
@@ -112,6 +99,6 @@ def test_the_bound_covers_an_adversarial_arithmetic_that_flips_phases(sizes, see
         x = rng.uniform(lo, hi, (400, lo.size))
         exact = net.forward(x)
         for toward_zero in (False, True):
-            deviation = np.abs(_perturbed(net, x, g, rng, toward_zero) - exact).max(axis=0)
+            deviation = np.abs(admitted_run(net, x, g, rng, toward_zero) - exact).max(axis=0)
             assert np.all(deviation <= e)
             assert np.all(deviation <= e_checker)
