@@ -68,6 +68,9 @@ def load_model(path: str | Path, data: bytes | None = None, self_check: bool = T
 
         translated, module = read_torch(path, data)
         runtime = functools.partial(torch_runtime, path, module)
+    empty = [i for i, layer in enumerate(translated.network.layers) if 0 in layer.W.shape]
+    if empty:  # nothing to verify, and no bound is defined through a layer of no neurons
+        raise ModelLoadError(path, f"layer {empty[0]} of the network has no inputs or no outputs")
     digest = hashlib.sha256(data).hexdigest()
     model = LoadedModel(path, translated.network, runtime, rounding=translated.rounding, digest=digest)
     if self_check:

@@ -3,17 +3,23 @@
 The Network is the one whose argmax is ``predict(deterministic=True)``: ``action_net(policy_net(obs))``
 (PPO/A2C logits) or ``q_net(obs)`` (DQN). Only the readable copies SB3 writes beside each cloudpickle in
 ``data`` and ``policy.pth`` (``weights_only=True``) are read, with size limits; what they imply is checked
-against the tensors, and every tensor must be accounted for. ``VecNormalize`` is not applied.
+against the tensors, and every tensor must be accounted for. SB3 itself loads the cloudpickles, not the
+readable copies, so the classes each pickle names (read from its opcodes, never run) must be the ones the
+readable copy names; and the variables SB3 writes onto the model at load (``pytorch_variables.pth``) must
+be none. ``VecNormalize`` is not applied.
 """
 
 from __future__ import annotations
 
+import base64
+import binascii
 import io
 import json
+import pickletools
 import re
 import zipfile
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +29,7 @@ from colonverify.errors import ModelLoadError, UnsupportedLayerError
 from colonverify.loaders.model import Translation
 from colonverify.loaders.torch import _torch
 from colonverify.network import Affine, Network
-from colonverify.rounding import RoundingModel
+from colonverify.rounding import UNIT_ROUNDOFF, RoundingModel
 
 MAX_DATA_BYTES = 32 << 20
 """Largest ``data`` JSON member read (SB3 writes tens of kB)."""
@@ -79,6 +85,7 @@ _FIX_POLICY = (
 )
 
 _CLASS = re.compile(r"^<class '([\w.]+)'>$")
+_INDEX = re.compile(r"0|[1-9][0-9]{0,5}")
 _SPACE = re.compile(r"^<class '(?:gymnasium|gym)\.spaces\.\w+\.(\w+)'>$")
 _INIT = re.compile(r"^<function ([\w.]+)\.__init__ at ")
 
@@ -127,6 +134,8 @@ def _read_archive(path: Path, data: bytes) -> tuple[dict[str, Any], dict[str, An
     with archive:
         raw = _member(path, archive, "data", MAX_DATA_BYTES)
         weights = _member(path, archive, "policy.pth", MAX_POLICY_BYTES)
+        names = set(archive.namelist())
+        variables = {n: _member(path, archive, n, MAX_POLICY_BYTES) for n in _VARIABLES if n in names}
     try:
         meta = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
@@ -146,7 +155,134 @@ def _read_archive(path: Path, data: bytes) -> tuple[dict[str, Any], dict[str, An
         ) from None
     if not isinstance(state, dict) or not all(isinstance(k, str) for k in state):
         raise ModelLoadError(path, f"member 'policy.pth' holds a {type(state).__name__}, not a state dict")
+    for name, blob in variables.items():  # SB3's load sets each onto the model, after policy.pth
+        try:
+            held = torch.load(io.BytesIO(blob), map_location="cpu", weights_only=True)
+        except Exception as exc:
+            raise ModelLoadError(
+                path, f"member {name!r} is not a weights-only PyTorch file ({type(exc).__name__})"
+            ) from None
+        if held != {}:
+            what = ", ".join(sorted(map(str, held))[:4]) if isinstance(held, dict) else type(held).__name__
+            raise UnsupportedLayerError(
+                path,
+                f"member {name!r} holds variables SB3 writes onto the model when it loads ({what}); a PPO, "
+                "A2C or DQN model saves none, and colonverify would not see them",
+            )
     return meta, state
+
+
+_VARIABLES = ("pytorch_variables.pth", "tensors.pth")
+"""Members whose entries SB3's ``load`` sets onto the model after its state dicts (``tensors.pth``: the old
+name)."""
+
+_MARK = object()
+_STRINGS = {
+    "SHORT_BINUNICODE",
+    "BINUNICODE",
+    "BINUNICODE8",
+    "UNICODE",
+    "STRING",
+    "BINSTRING",
+    "SHORT_BINSTRING",
+}
+"""The pickle opcodes that push a string (where ``STACK_GLOBAL`` takes a module and a name from)."""
+
+
+def _pickle_globals(blob: bytes) -> set[tuple[str, str]]:
+    """The ``(module, name)`` of every class or function a pickle refers to, read from its opcodes (the
+    stack simulated for strings only, nothing constructed). Raises ValueError on a malformed pickle."""
+    stack: list[Any] = []
+    memo: dict[Any, Any] = {}
+    found: set[tuple[str, str]] = set()
+    try:
+        for op, arg, _ in pickletools.genops(blob):
+            name = op.name
+            if name == "MARK":
+                stack.append(_MARK)
+                continue
+            if name in ("GLOBAL", "INST"):
+                module, _, qualified = str(arg).partition(" ")
+                found.add((module, qualified))
+            if name == "STACK_GLOBAL":
+                qualified, module = stack.pop(), stack.pop()
+                if not isinstance(module, str) or not isinstance(qualified, str):
+                    raise ValueError("a global named by a value that is not a string")
+                found.add((module, qualified))
+                stack.append(None)
+                continue
+            if name == "MEMOIZE":
+                memo[len(memo)] = stack[-1]
+                continue
+            if name in ("PUT", "BINPUT", "LONG_BINPUT"):
+                memo[arg] = stack[-1]
+                continue
+            if name in ("GET", "BINGET", "LONG_BINGET"):
+                stack.append(memo[arg])
+                continue
+            before = op.stack_before
+            if pickletools.markobject in before:
+                while stack.pop() is not _MARK:
+                    pass
+                for _ in range(before.index(pickletools.markobject)):
+                    stack.pop()
+            else:
+                for _ in before:
+                    stack.pop()
+            stack.extend(arg if name in _STRINGS else None for _ in op.stack_after)
+    except (IndexError, KeyError, ValueError) as exc:
+        raise ValueError(str(exc) or type(exc).__name__) from None
+    return found
+
+
+def _serialized(path: Path, meta: dict[str, Any], key: str) -> set[tuple[str, str]] | None:
+    """The globals of ``meta[key]``'s cloudpickle (what SB3 loads), None if it has none."""
+    text = _field(meta, key).get(":serialized:")
+    if text is None:
+        return None
+    try:
+        return _pickle_globals(base64.b64decode(str(text), validate=True))
+    except (binascii.Error, ValueError) as exc:
+        raise ModelLoadError(path, f"data[{key!r}] has a damaged ':serialized:' pickle ({exc})") from None
+
+
+def _check_serialized(path: Path, meta: dict[str, Any], activation: str | None) -> None:
+    """Refuse a model whose pickles (what SB3 loads) name other classes than its readable copies do."""
+
+    def refuse(key: str, names: set[tuple[str, str]], readable: str) -> None:
+        listed = ", ".join(sorted(f"{m}.{n}" for m, n in names)) or "none"
+        raise UnsupportedLayerError(
+            path,
+            f"data[{key!r}]: its pickle, which SB3 loads, names {listed} where the readable copy says "
+            f"{readable}; the file is not what Stable-Baselines3 writes",
+        )
+
+    cls = _field(meta, "policy_class")
+    match = _INIT.match(str(cls.get("__init__", "")))
+    readable = f"{cls.get('__module__')}.{_short(match.group(1)) if match else '?'}"
+    found = _serialized(path, meta, "policy_class")
+    if found is not None and {f"{m}.{n}" for m, n in found} != {readable}:
+        refuse("policy_class", found, readable)
+    found = _serialized(path, meta, "policy_kwargs")
+    if found is not None:
+        acts = {(m, n) for m, n in found if m == "torch.nn.modules.activation"}
+        other = {
+            (m, n) for m, n in found
+            if m != "torch.nn.modules.activation" and not m.startswith("torch.optim.")
+            and f"{m}.{n}" != FLATTEN
+        }  # fmt: skip
+        want = set() if activation is None else {activation}
+        if other or {f"{m}.{n}" for m, n in acts} != want:
+            refuse("policy_kwargs", found, "activation_fn " + (activation or "not set (the default)"))
+    for key in ("observation_space", "action_space"):
+        found = _serialized(path, meta, key)
+        if found is None:
+            continue
+        space = _SPACE.match(str(_field(meta, key).get(":type:", "")))
+        spaces = {(m, n) for m, n in found if m.startswith(("gymnasium.spaces.", "gym.spaces."))}
+        other = {(m, n) for m, n in found - spaces if not m.split(".")[0] == "numpy"}
+        if other or space is None or {n for _, n in spaces} != {space.group(1)}:
+            refuse(key, found, space.group(1) if space else "no readable space")
 
 
 def _field(meta: dict[str, Any], key: str) -> dict[str, Any]:
@@ -212,9 +348,13 @@ def _check_spaces(meta: dict[str, Any]) -> tuple[int | None, int | None, list[st
         problems.append(f"the action space is {kind}; colonverify verifies Discrete-action policies")
     else:
         try:
-            n_out, start = int(str(act.get("n"))), int(str(act.get("start", 0)))
+            n_out = int(str(act.get("n")))
+            start = int(str(act.get("start", 0)))
         except ValueError:
-            problems.append(f"the Discrete action space has no readable size (n={act.get('n')!r})")
+            what = "size" if n_out is None else "start"
+            value = act.get("n") if n_out is None else act.get("start")
+            problems.append(f"the Discrete action space has no readable {what} ({value!r})")
+            n_out = None
         else:
             if start != 0:
                 problems.append(f"the Discrete action space starts at {start}; SB3 supports start=0 only")
@@ -260,15 +400,17 @@ def _linear(path: Path, name: str, params: dict[str, Any]) -> tuple[Any, Any]:
     for leaf, t in (("weight", W), ("bias", b)):
         if not isinstance(t, torch.Tensor) or t.layout != torch.strided or t.is_quantized:
             raise ModelLoadError(path, f"policy.pth: {name}.{leaf} is not a dense tensor")
+        if t.device.type != "cpu":  # a meta tensor has no values; map_location leaves it so
+            raise ModelLoadError(path, f"policy.pth: {name}.{leaf} has no values (device {t.device.type})")
         if t.dtype != torch.float32:
             raise ModelLoadError(
                 path, f"policy.pth: {name}.{leaf} is {str(t.dtype).removeprefix('torch.')}, SB3 saves float32"
             )
         if not bool(torch.isfinite(t).all()):
             raise ModelLoadError(path, f"policy.pth: {name}.{leaf} contains NaN or infinite values")
-    if W.ndim != 2 or tuple(b.shape) != (W.shape[0],):
+    if W.ndim != 2 or tuple(b.shape) != (W.shape[0],) or 0 in W.shape:
         shapes = f"weight {tuple(W.shape)} and bias {tuple(b.shape)}"
-        raise ModelLoadError(path, f"policy.pth: {name} has {shapes}, not a Linear layer")
+        raise ModelLoadError(path, f"policy.pth: {name} has {shapes}, not a Linear layer of nonzero width")
     return W.detach().clone().contiguous(), b.detach().clone().contiguous()
 
 
@@ -286,7 +428,8 @@ def _layers(path: Path, policy: _Policy, state: dict[str, Any]) -> list[tuple[An
             continue
         elif key.startswith(policy.hidden):
             index, _, leaf = key[len(policy.hidden) :].partition(".")
-            if not index.isdigit() or "." in leaf:
+            # a Sequential's own key: ASCII digits, no leading zero ("00" or "٢" is not one, SB3 would refuse)
+            if not _INDEX.fullmatch(index) or "." in leaf:
                 unexpected.append(key)
             else:
                 hidden.setdefault(int(index), {})[leaf] = value
@@ -309,6 +452,7 @@ def _layers(path: Path, policy: _Policy, state: dict[str, Any]) -> list[tuple[An
     indices = sorted(hidden)
     expected = list(range(0, 2 * len(indices), 2))  # Linear, act, Linear, act: Linears at 0, 2, 4, ...
     unexpected += [f"{policy.hidden}{i}" for i in indices if i not in expected]
+    unexpected = [k if len(k) <= 80 else k[:60] + "..." for k in unexpected]  # one line, whatever the keys
     if unexpected:
         raise UnsupportedLayerError(
             path,
@@ -348,6 +492,9 @@ def read_sb3(path: str | Path, data: bytes | None = None) -> tuple[Translation, 
     problems += _check_kwargs(policy, meta)
     if problems:
         raise UnsupportedLayerError(path, "; ".join(problems))
+    act = _field(meta, "policy_kwargs").get("activation_fn")
+    named = _CLASS.match(act) if isinstance(act, str) else None
+    _check_serialized(path, meta, named.group(1) if named else None)
     assert n_in is not None and n_out is not None
     layers = _layers(path, policy, state)
     widths = [int(W.shape[0]) for W, _ in layers]
@@ -366,7 +513,27 @@ def read_sb3(path: str | Path, data: bytes | None = None) -> tuple[Translation, 
         )
     net = Network(tuple(Affine(W.double().numpy(), b.double().numpy()) for W, b in layers))
     rounding = RoundingModel.plain(net, "float32")  # one float32 addmm per layer, as nn.Linear runs it
+    if policy.head is not None:
+        rounding = _with_softmax(rounding)
     return Translation(net, rounding, [None, n_in], np.dtype(np.float32)), layers
+
+
+def _with_softmax(rounding: RoundingModel) -> RoundingModel:
+    """``rounding`` with the deterministic action of a PPO/A2C policy: SB3 takes the argmax of
+    ``Categorical(logits).probs`` in float32, not of the logits, so logits closer than the probabilities'
+    rounding may pick another action. In log space each probability is off by at most
+    ``u (|y_i - lse| + n + 4)`` (normalising by logsumexp, the max subtracted, exp, the sum of n terms, the
+    division), ``|y_i - lse| <= 2 max |y| + log n``: the last layer's error grows by ``3 u`` times a bound
+    of ``max |y|`` (every row of ``abs_W`` and ``abs_b`` raised to their column maxima, still ``>= |W|``)
+    and ``(2 n + 8) u`` absolutely."""
+    last = rounding.layers[-1]
+    u = UNIT_ROUNDOFF["float32"]
+    n = last.abs_W.shape[0]
+    abs_W = np.broadcast_to(last.abs_W.max(axis=0), last.abs_W.shape).copy()
+    abs_b = np.full_like(last.abs_b, last.abs_b.max(initial=0.0))
+    tiny = np.asarray(last.tiny) + (2 * n + 8) * u
+    softmax = replace(last, abs_W=abs_W, abs_b=abs_b, gamma=last.gamma + 3 * u, tiny=tiny)
+    return replace(rounding, layers=(*rounding.layers[:-1], softmax))
 
 
 def sb3_runtime(layers: list[tuple[Any, Any]]) -> Callable[[np.ndarray], np.ndarray]:

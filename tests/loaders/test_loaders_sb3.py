@@ -258,7 +258,8 @@ def test_malicious_pickle_is_never_run(tmp_path):
     meta["policy_class"][":serialized:"] = __import__("base64").b64encode(pickle.dumps(Payload())).decode()
     members["data"] = json.dumps(meta).encode()
     path = _write(tmp_path / "evil_data.zip", members)
-    assert load_model(path).network.describe() == "16-16-16-5"  # the readable fields suffice
+    # read, not run: SB3 would run it, so a pickle naming other classes than the readable copy is refused
+    assert "pathlib.Path.touch" in _refusal(path)
     buf = io.BytesIO()
     torch.save({"action_net.weight": Payload()}, buf)
     members["policy.pth"] = buf.getvalue()
@@ -509,3 +510,93 @@ def test_live_refusals(tmp_path):
     for name, (reference, expected) in cases.items():
         reference.save(tmp_path / f"{name}.zip")
         assert expected in _refusal(tmp_path / f"{name}.zip"), name
+
+
+# What SB3's load applies beyond the readable copies (found by a red-team pass): each made a wrong holds or
+# a traceback before.
+
+
+def test_variables_sb3_writes_onto_the_model_at_load_are_refused(tmp_path):
+    """SB3 sets every entry of pytorch_variables.pth onto the model after policy.pth: here it would move
+    the action logits; an empty one (what PPO/A2C/DQN save) is fine."""
+    members = _members()
+    buf = io.BytesIO()
+    torch.save({"policy.action_net.bias": torch.tensor([0.0, 10.0, 0.0, 0.0, 0.0])}, buf)
+    members["pytorch_variables.pth"] = buf.getvalue()
+    message = _refusal(_write(tmp_path / "vars.zip", members))
+    assert "pytorch_variables.pth" in message and "policy.action_net.bias" in message
+    assert torch.load(io.BytesIO(_members()["pytorch_variables.pth"]), weights_only=True) == {}
+    assert load_model(DATA / "ppo_relu.zip").network.describe() == "16-16-16-5"
+
+
+def test_a_pickle_naming_another_activation_than_its_readable_copy_is_refused(tmp_path):
+    """SB3 builds the policy from the ':serialized:' cloudpickle, not from the readable activation_fn."""
+
+    def edit(meta):
+        kwargs = {"activation_fn": torch.nn.Tanh, "net_arch": [16, 16]}
+        meta["policy_kwargs"][":serialized:"] = __import__("base64").b64encode(pickle.dumps(kwargs)).decode()
+
+    message = _refusal(_patched(tmp_path, edit_meta=edit))
+    assert "torch.nn.modules.activation.Tanh" in message and "ReLU" in message
+
+
+def test_the_fixtures_pickles_name_what_their_readable_copies_say():
+    """The opcode reader on what SB3 really writes: the policy class, ReLU and its optimiser, the spaces."""
+    meta = json.loads(_members()["data"])
+    b64 = __import__("base64").b64decode
+    assert sb3_loader._pickle_globals(b64(meta["policy_class"][":serialized:"])) == {
+        ("stable_baselines3.common.policies", "ActorCriticPolicy")
+    }
+    kwargs = sb3_loader._pickle_globals(b64(meta["policy_kwargs"][":serialized:"]))
+    assert ("torch.nn.modules.activation", "ReLU") in kwargs
+    space = sb3_loader._pickle_globals(b64(meta["observation_space"][":serialized:"]))
+    assert ("gymnasium.spaces.box", "Box") in space
+
+
+@pytest.mark.parametrize("index", ["00", "\u0662", "\u00b2", "9" * 5000])
+def test_a_layer_index_a_sequential_cannot_have_is_refused(tmp_path, index):
+    """'00' would replace layer 0, an Arabic-Indic or superscript digit passed str.isdigit (the latter then
+    crashed int()), 5000 digits crashed int() too: all are keys SB3's strict load refuses."""
+
+    def edit(state):
+        state[f"mlp_extractor.policy_net.{index}.weight"] = state["mlp_extractor.policy_net.0.weight"].clone()
+        state[f"mlp_extractor.policy_net.{index}.bias"] = state["mlp_extractor.policy_net.0.bias"].clone()
+
+    message = _refusal(_patched(tmp_path, edit_state=edit))
+    assert "does not have" in message and len(message) < 400
+
+
+def test_a_tensor_without_values_and_a_layer_of_no_neurons_are_refused(tmp_path):
+    def meta_tensor(state):
+        state["action_net.bias"] = torch.empty(5, device="meta")
+
+    assert "no values" in _refusal(_patched(tmp_path, edit_state=meta_tensor))
+
+    def no_neurons(state):
+        state["mlp_extractor.policy_net.2.weight"] = torch.zeros(0, 16)
+        state["mlp_extractor.policy_net.2.bias"] = torch.zeros(0)
+        state["action_net.weight"] = torch.zeros(5, 0)
+
+    def no_arch(meta):
+        meta["policy_kwargs"].pop("net_arch", None)
+
+    assert "nonzero width" in _refusal(_patched(tmp_path, edit_meta=no_arch, edit_state=no_neurons))
+
+
+def test_logits_the_softmax_cannot_tell_apart_are_not_a_holds(tmp_path):
+    """SB3 picks argmax(Categorical(logits).probs): logits 2**-30 apart get equal float32 probabilities and
+    the lower index wins, so "never up" (action 1) must not hold although its logit is below action 2's,
+    even at a tolerance far below the probabilities' rounding."""
+
+    def tie(state):
+        for key in list(state):
+            if key.startswith(("mlp_extractor.policy_net", "action_net")):
+                state[key] = torch.zeros_like(state[key])
+        state["action_net.bias"] = torch.tensor([-100.0, 0.0, 2.0**-30, -100.0, -100.0])
+
+    model = load_model(_patched(tmp_path, edit_state=tie))
+    logits = torch.as_tensor(model.runtime(np.full((1, 16), 0.9)), dtype=torch.float32)
+    assert int(torch.distributions.Categorical(logits=logits).probs.argmax(1)) == 1  # SB3: up
+    prop = load_property(next(p for p in default_property_paths() if p.stem == "theta_up"))
+    verdict = verify(model, prop, VerifyOptions(tolerance=1e-12, timeout=10))
+    assert verdict.status is not Status.UNSAT
