@@ -93,11 +93,14 @@ class _Leaves:
         )  # fmt: skip
 
 
-def _lp_dual(folded: Network, dom: Domains, i: int, box: Box, deadline: Deadline) -> float | None:
+def _lp_dual(
+    folded: Network, dom: Domains, i: int, box: Box, deadline: Deadline
+) -> tuple[float, FloatArray] | None:
     """Domain ``i`` with every ReLU's phase fixed is one LP in the inputs, ``max t  s.t.  t <= s_k(x),
     the split phases, the box``. Its optimal dual multipliers are the domain's ``lambda`` (on the slacks)
     and ``beta`` (on the split phases), written into ``dom``: with them the backward bound is the LP's
-    optimum (strong duality), so the checker can re-derive it. Returns that optimum, or None."""
+    optimum (strong duality), so the checker can re-derive it. Returns that optimum and the LP's maximiser
+    (the domain's exact margin and where it is reached), or None."""
     hp = highs()
 
     def phases(k: int, W_z: FloatArray, b_z: FloatArray) -> tuple[np.ndarray, np.ndarray]:
@@ -120,7 +123,8 @@ def _lp_dual(folded: Network, dom: Domains, i: int, box: Box, deadline: Deadline
     dom.theta[i] = np.where(lam > 0, np.log(np.maximum(lam / lam.sum(), 1e-300)), -np.inf)
     for (k, j), y in zip(where, duals[:n_phases], strict=True):
         dom.beta[k][i, j] = y / lam.sum()
-    return float(solver.getInfo().objective_function_value)
+    x = box.clip(np.asarray(solver.getSolution().col_value[: box.lo.size], dtype=np.float64))
+    return float(solver.getInfo().objective_function_value), x
 
 
 def _pair_proof(
@@ -521,7 +525,10 @@ class _PairSearch:
         for i in np.nonzero(exact)[0]:
             if self.deadline.expired():
                 return  # the rest stay open: the deadline ends the search
-            dual = _lp_dual(self.folded, kids, int(i), self.box, self.deadline)  # all phases fixed: one LP
+            solved = _lp_dual(self.folded, kids, int(i), self.box, self.deadline)  # all phases fixed: one LP
+            dual = None if solved is None else solved[0]
+            if solved is not None:
+                self.consider(solved[1][None, :])
             on_runtime = dual + self.r if dual is not None else None
             if dual is not None and not dual < -tol and self.deployed is not None and dual < -self.sat_tol:
                 wide = self._widened(kids.take(np.array([i])))  # the LP's multipliers, in the deployed bound
@@ -537,7 +544,8 @@ class _PairSearch:
                 if self.leaves is not None:
                     self.leaves.append(_Leaves.of(kids, np.array([i])))
                 continue
-            value = self.exact_leaf(kids, int(i))
+            # the LP solved is the domain's exact margin already; the MILP's LP only when it was not
+            value = dual if dual is not None else self.exact_leaf(kids, int(i))
             if value is None:
                 continue  # stays open with its bound; the deadline or the fallback ends it
             keep[i], bound[i] = False, value
