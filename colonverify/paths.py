@@ -5,6 +5,7 @@ absolute otherwise, with ``/`` separators, so a path can be copied from any outp
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 
@@ -16,3 +17,14 @@ def display_path(path: str | os.PathLike[str]) -> str:
         return absolute.relative_to(cwd).as_posix()
     except ValueError:
         return absolute.as_posix()
+
+
+_UNSAFE = re.compile(r"[^\w.+\-\[\]()=,@]")
+
+
+def file_stem(name: str) -> str:
+    """``name`` (a property's, from its file) as one file name in a folder: every character that could
+    make it a path or a hidden file (a separator, ``..``, a leading dot, control characters) becomes
+    ``_``, so a certificate or an export is written where it was asked for."""
+    stem = _UNSAFE.sub("_", name)[:200]
+    return "_" + stem[1:] if stem[:1] in ("", ".") else stem

@@ -28,7 +28,7 @@ from colonverify.cli._output import Column, print_table, print_title, stderr_pro
 from colonverify.cli.app import app
 from colonverify.errors import UsageError
 from colonverify.numbers import format_margin, format_seconds
-from colonverify.paths import display_path
+from colonverify.paths import display_path, file_stem
 
 if TYPE_CHECKING:
     from colonverify.loaders import LoadedModel
@@ -115,7 +115,7 @@ def check(
         if certificate is not None:
             for _path, p, v in results:
                 if v.status.holds and v.certificate is not None:
-                    write_atomic(certificate / f"{p.name}.cert.npz", v.certificate.to_bytes())
+                    write_atomic(certificate / f"{file_stem(p.name)}.cert.npz", v.certificate.to_bytes())
         if as_json:
             doc = {
                 "model": display_path(model),

@@ -157,14 +157,14 @@ class Property:
         """A hash of the mathematical content (not the name or source), for caching verdicts."""
         h = hashlib.sha256()
         h.update(f"out={self.n_outputs};".encode())
-        for region in self.regions:
-            h.update(b"R")
-            h.update(region.box.lo.tobytes())
-            h.update(region.box.hi.tobytes())
+        for region in self.regions:  # every array's shape first: no two contents hash as one byte stream
+            h.update(f"R{region.box.lo.size},{len(region.unsafe)};".encode())
+            h.update(np.ascontiguousarray(region.box.lo, dtype=np.float64).tobytes())
+            h.update(np.ascontiguousarray(region.box.hi, dtype=np.float64).tobytes())
             for hs in region.unsafe:
-                h.update(b"H")
-                h.update(np.ascontiguousarray(hs.A).tobytes())
-                h.update(hs.b.tobytes())
+                h.update(f"H{hs.A.shape[0]}x{hs.A.shape[1]};".encode())
+                h.update(np.ascontiguousarray(hs.A, dtype=np.float64).tobytes())
+                h.update(np.ascontiguousarray(hs.b, dtype=np.float64).tobytes())
         return h.hexdigest()
 
     def same_as(self, other: Property) -> bool:

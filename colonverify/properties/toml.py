@@ -35,7 +35,10 @@ def _is_number(value: Any) -> bool:
 def _range(path: str, where: str, value: Any) -> tuple[float, float]:
     if not isinstance(value, list) or len(value) != 2 or not all(map(_is_number, value)):
         raise PropertyParseError(path, f"{where} must be a range [lo, hi] of two numbers, got {value!r}")
-    lo, hi = float(value[0]), float(value[1])
+    try:
+        lo, hi = float(value[0]), float(value[1])
+    except OverflowError:  # TOML integers have no size limit
+        raise PropertyParseError(path, f"{where} has a number too large for a float: {value!r}") from None
     if not (np.isfinite(lo) and np.isfinite(hi)):
         raise PropertyParseError(path, f"{where} must be finite, got {value!r}")
     if max(abs(lo), abs(hi)) > MAX_ABS_CONSTANT:  # as in VNN-LIB files

@@ -12,6 +12,7 @@ import gc
 import re
 import zlib
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 from typing import NamedTuple
 
@@ -29,7 +30,7 @@ MAX_ABS_CONSTANT = 1e15
 """Larger constants are refused: they cannot be verified meaningfully in float64 arithmetic."""
 MAX_DEPTH = 200
 """Deepest nesting of parentheses accepted (VNN-COMP files use fewer than 10)."""
-_IGNORED_COMMANDS = {"check-sat", "get-model", "set-logic", "set-info", "set-option", "exit"}
+_IGNORED_COMMANDS = {"check-sat", "get-model", "set-logic", "set-info", "set-option"}
 MAX_TEXT_BYTES = 64 << 20
 """Largest property text read (plain or decompressed); the largest VNN-COMP files are about 10 MB."""
 MAX_DNF_TERMS = 100_000
@@ -45,19 +46,24 @@ class _Tok(NamedTuple):
 
 @dataclass
 class _Linear:
-    """``sum coef[v] * v + const``; variables are ("X", i) or ("Y", j)."""
+    """``sum coef[v] * v + const``; variables are ("X", i) or ("Y", j). Exact rationals: a term that cancels
+    is 0 and a constant comparison is decided as written, not after float rounding (``1e15 * 49 * (Y/49)``
+    minus ``1e15 * Y`` is no ``0.125 Y``, ``0.1 + 0.2 <= 0.3`` is true); floats only in the Property."""
 
-    coef: dict[tuple[str, int], float]
-    const: float
+    coef: dict[tuple[str, int], Fraction]
+    const: Fraction
 
-    def scaled(self, c: float) -> _Linear:
+    def scaled(self, c: Fraction) -> _Linear:
         return _Linear({v: c * a for v, a in self.coef.items()}, c * self.const)
 
     def plus(self, other: _Linear) -> _Linear:
         coef = dict(self.coef)
         for v, a in other.coef.items():
-            coef[v] = coef.get(v, 0.0) + a
+            coef[v] = coef.get(v, _ZERO) + a
         return _Linear(coef, self.const + other.const)
+
+
+_ZERO, _ONE = Fraction(0), Fraction(1)
 
 
 @dataclass
@@ -136,11 +142,10 @@ class _Reader:
             raise self.error(tok.line, f"{tok.text} is not declared (file declares {count} {what}: {have})")
         return (kind, idx)
 
-    def number(self, tok: _Tok) -> float:
-        value = float(tok.text)
-        if not abs(value) <= MAX_ABS_CONSTANT:
+    def number(self, tok: _Tok) -> Fraction:
+        if not abs(float(tok.text)) <= MAX_ABS_CONSTANT:
             raise self.error(tok.line, f"constant {tok.text} is too large (|c| > {MAX_ABS_CONSTANT:g})")
-        return value
+        return Fraction(tok.text)  # the decimal as written, exactly
 
     def term(self, node: list | _Tok) -> _Linear:
         if isinstance(node, _Tok):
@@ -148,11 +153,11 @@ class _Reader:
                 return _Linear({}, self.number(node))
             if node.text.lstrip("+-").lower() in ("nan", "inf", "infinity") or node.text[:1].isdigit():
                 raise self.error(node.line, f"{node.text!r} is not a finite decimal number")
-            return _Linear({self.variable(node): 1.0}, 0.0)
+            return _Linear({self.variable(node): _ONE}, _ZERO)
         line, op, args = self.head(node, "an operator")
         rest = [self.term(a) for a in args[1:]]
         if op == "+":
-            out = _Linear({}, 0.0)
+            out = _Linear({}, _ZERO)
             for t in rest:
                 out = out.plus(t)
             return out
@@ -160,13 +165,13 @@ class _Reader:
             if not rest:
                 raise self.error(line, "'-' needs at least one argument")
             if len(rest) == 1:
-                return rest[0].scaled(-1.0)
+                return rest[0].scaled(-_ONE)
             out = rest[0]
             for t in rest[1:]:
-                out = out.plus(t.scaled(-1.0))
+                out = out.plus(t.scaled(-_ONE))
             return out
         if op == "*":
-            out = _Linear({}, 1.0)
+            out = _Linear({}, _ONE)
             for t in rest:
                 if t.coef and out.coef:
                     raise self.error(line, "product of two variables is not linear")
@@ -178,7 +183,7 @@ class _Reader:
         if op == "/":
             if len(rest) != 2 or rest[1].coef or rest[1].const == 0:
                 raise self.error(line, "'/' must divide by a nonzero constant")
-            return rest[0].scaled(1.0 / rest[1].const)
+            return rest[0].scaled(_ONE / rest[1].const)
         raise self.error(line, f"unsupported term operator {op!r} (use +, -, *, / with constants)")
 
     # --- formulas: DNF as a list of conjunctions of atoms ----------------------------------------------
@@ -211,11 +216,11 @@ class _Reader:
             terms = [self.term(a) for a in args[1:]]
             atoms: list[_Atom] = []
             for lhs, rhs in zip(terms, terms[1:]):
-                diff = lhs.plus(rhs.scaled(-1.0))  # lhs - rhs
+                diff = lhs.plus(rhs.scaled(-_ONE))  # lhs - rhs
                 if op in ("<=", "<", "="):
                     atoms.append(_Atom(diff, line))
                 if op in (">=", ">", "="):
-                    atoms.append(_Atom(diff.scaled(-1.0), line))
+                    atoms.append(_Atom(diff.scaled(-_ONE), line))
             return [atoms]
         if op == "not":
             raise self.error(line, "'not' is not supported; state the unsafe set with <=, >=, and, or")
@@ -239,11 +244,16 @@ class _Reader:
     def read(self, name: str) -> Property:
         exprs = self.parse_sexprs()
         asserted: list[list | _Tok] = []
+        exited: int | None = None
         for node in exprs:
             if isinstance(node, _Tok):
                 raise self.error(node.line, f"unexpected {node.text!r} outside parentheses")
             line, cmd, args = self.head(node, "a command")
-            if cmd == "declare-const":
+            if exited is not None:  # SMT-LIB reads nothing after (exit): a file that goes on means otherwise
+                raise self.error(line, f"({cmd} ...) after (exit) on line {exited}: nothing after it is read")
+            if cmd == "exit":
+                exited = line
+            elif cmd == "declare-const":
                 self._declare(args, line)
             elif cmd == "assert":
                 if len(args) != 2:
@@ -299,7 +309,8 @@ class _Reader:
             rhs: list[float] = []
             feasible = True
             for atom in conj:
-                kinds = {v[0] for v, a in atom.expr.coef.items() if a != 0.0}
+                terms_all = [(v, a) for v, a in atom.expr.coef.items() if a]  # a 0 * X_i is no term
+                kinds = {v[0] for v, _ in terms_all}
                 if not kinds:
                     if atom.expr.const > 0:  # constant atom "c <= 0" that is false
                         feasible = False
@@ -307,25 +318,28 @@ class _Reader:
                 if kinds == {"X", "Y"}:
                     raise self.error(atom.line, "a constraint mixing inputs and outputs is not supported")
                 if kinds == {"X"}:
-                    terms = [(v[1], a) for v, a in atom.expr.coef.items() if a != 0.0]
+                    terms = [(v[1], a) for v, a in terms_all]
                     if len(terms) != 1:
                         raise self.error(
                             atom.line, "only box constraints on inputs are supported (one X_i per atom)"
                         )
                     i, c = terms[0]
-                    bound = -atom.expr.const / c
+                    # to the nearest float: a decimal bound is the float written as it (format_vnnlib's
+                    # round trip), and the runtime sees float32 inputs, which that rounding keeps
+                    const = atom.expr.const
+                    bound = _as_float(-const if c == 1 else const if c == -1 else -const / c)
                     if not np.isfinite(bound):
                         raise self.error(atom.line, f"the bound on X_{i} is not finite")
-                    if c > 0 and bound < hi[i]:
+                    if c.numerator > 0 and bound < hi[i]:
                         hi[i], hi_line[i] = bound, atom.line
-                    elif c < 0 and bound > lo[i]:
+                    elif c.numerator < 0 and bound > lo[i]:
                         lo[i], lo_line[i] = bound, atom.line
                 else:
                     row = np.zeros(n_out)
-                    for v, a in atom.expr.coef.items():
-                        row[v[1]] += a
+                    for v, a in terms_all:
+                        row[v[1]] += float(a)
                     rows.append(row)
-                    rhs.append(-atom.expr.const)
+                    rhs.append(float(-atom.expr.const))
             if not feasible:
                 continue
             for i in range(n_in):
@@ -353,6 +367,14 @@ class _Reader:
         if not regions:
             raise self.error(None, "the asserted formula is unsatisfiable (no case survives)")
         return Property(name, tuple(Region(b, tuple(p)) for b, p in regions), n_out, source=self.path)
+
+
+def _as_float(value: Fraction) -> float:
+    """``value`` rounded to the nearest float (infinite beyond the float range)."""
+    try:
+        return float(value)
+    except OverflowError:
+        return float("inf") if value > 0 else float("-inf")
 
 
 def read_vnnlib(path: str | Path, name: str | None = None) -> Property:

@@ -18,6 +18,7 @@ from typing import Any
 from colonverify.atomic import write_atomic
 from colonverify.errors import UsageError
 from colonverify.loaders import load_model, read_model_bytes
+from colonverify.paths import file_stem
 from colonverify.properties.property import Property
 from colonverify.select.ranking import ModelResult
 from colonverify.verify import verify
@@ -71,7 +72,7 @@ def verified_bytes(m: ModelResult) -> bytes:
 
 
 def _files(stem: str, m: ModelResult) -> list[str]:
-    proofs = [f"{stem}.{r.property}.cert.npz" for r in m.results]
+    proofs = [f"{stem}.{file_stem(r.property)}.cert.npz" for r in m.results]
     return [f"{stem}{m.model.path.suffix}", f"{stem}.json", f"{stem}.certificate.json", *proofs]
 
 
@@ -132,7 +133,7 @@ def export_selected(
             write_atomic(out / f"{stem}.json", side.read_bytes())
         files = {}
         for name, cert in proof.items():
-            files[name] = f"{stem}.{name}.cert.npz"
+            files[name] = f"{stem}.{file_stem(name)}.cert.npz"
             write_atomic(out / files[name], cert)
         doc = certificate(m, props, options, files)
         write_atomic(out / f"{stem}.certificate.json", json.dumps(doc, indent=1))

@@ -277,6 +277,11 @@ class Store:
             return None
         if status not in DECIDED and stored_timeout < timeout:
             return None
+        assert verdict is not None
+        if verdict.status is Status.UNSAT and not (verdict.checked is not None and verdict.checked.accepted):
+            why = f"{self.path}: a stored holds without an accepted proof is verified again"
+            self._warn_once("unchecked", why)
+            return None  # a holds stands only with a checked proof (an edited or foreign row)
         return verdict
 
     def put(

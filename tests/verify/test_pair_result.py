@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -69,3 +70,18 @@ def test_the_store_keeps_the_typed_verdict(tmp_path: Path, verdicts: list[Verdic
             assert isinstance(back, Verdict) and back.to_json() == v.detached().to_json()
         error = Verdict(Status.ERROR, "split", 0.0, reason="failed")
         assert not store.put(StoreKey("e", "fp", "split", "1", "{}"), 30.0, error)  # errors are never stored
+
+
+def test_a_stored_holds_without_an_accepted_proof_is_not_reused(
+    tmp_path: Path, verdicts: list[Verdict]
+) -> None:
+    """A row edited to 'unsat' (or written by another tool) is verified again: a holds stands only with a
+    checked proof."""
+    proved = next(v for v in verdicts if v.status is Status.UNSAT and v.checked is not None)
+    bare = replace(proved, checked=None, certificate=None)
+    with Store(tmp_path / "results.sqlite", warn=lambda message: None) as store:
+        key = StoreKey("sha", "fp", "split", "1", "{}")
+        assert store.put(key, 30.0, bare)
+        assert store.lookup(key, 30.0) is None
+        assert store.put(key, 30.0, proved)
+        assert store.lookup(key, 30.0) is not None
