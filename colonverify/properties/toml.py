@@ -55,6 +55,13 @@ def _index(path: str, table: str, key: str, limit: int, prefix: str = "") -> int
     return int(text)
 
 
+def _once(source: str, table: str, key: str, k: int, seen: dict[int, str]) -> None:
+    """Refuse two keys of one table that name the same index (``x1`` and ``x01``): one would silently win."""
+    if k in seen:
+        raise PropertyParseError(source, f"{table}.{seen[k]} and {table}.{key} name the same entry")
+    seen[k] = key
+
+
 def parse_toml(data: dict[str, Any], source: str = "<toml>", default_name: str = "property") -> Property:
     """Turn a parsed TOML document into a Property; errors name ``source`` and the offending key."""
     unknown = sorted(set(data) - _KNOWN_KEYS)
@@ -91,15 +98,19 @@ def parse_toml(data: dict[str, Any], source: str = "<toml>", default_name: str =
         if not isinstance(entries, dict):
             raise PropertyParseError(source, f"[{table}] must be a table of index = [lo, hi]")
         limit = n_rows if table == "rows" else n_cols
+        seen: dict[int, str] = {}
         for key, value in entries.items():
             k = _index(source, table, key, limit)
+            _once(source, table, key, k, seen)
             r_lo, r_hi = _range(source, f"{table}.{key}", value)
             lo[cells_of(k)], hi[cells_of(k)] = r_lo, r_hi
     cells = data.get("cells", {})
     if not isinstance(cells, dict):
         raise PropertyParseError(source, "[cells] must be a table of xN = [lo, hi]")
+    seen_cells: dict[int, str] = {}
     for key, value in cells.items():
         k = _index(source, "cells", key, n_in, prefix="x")
+        _once(source, "cells", key, k, seen_cells)
         lo[k], hi[k] = _range(source, f"cells.{key}", value)
     forbidden = data.get("forbidden")
     if forbidden is None:

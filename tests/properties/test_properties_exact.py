@@ -73,3 +73,11 @@ def test_toml_numbers_past_the_float_range_are_refused():
 def test_a_property_name_is_one_file_name_where_it_names_a_file(name, stem):
     """A TOML ``name`` names certificate and export files: never a path out of the folder asked for."""
     assert file_stem(name) == stem and "/" not in file_stem(name) and not file_stem(name).startswith(".")
+
+
+def test_two_toml_keys_naming_one_cell_are_refused():
+    """``x1`` and ``x01`` are one cell (rows ``0`` and ``00`` one row): the later one used to win silently."""
+    with pytest.raises(PropertyParseError, match="name the same entry"):
+        parse_toml({"default": [0.0, 0.6], "forbidden": "up", "cells": {"x1": [0.8, 1.0], "x01": [0.0, 0.1]}})
+    with pytest.raises(PropertyParseError, match="name the same entry"):
+        parse_toml({"default": [0.0, 0.6], "forbidden": "up", "rows": {"0": [0.8, 1.0], "00": [0.0, 0.1]}})
