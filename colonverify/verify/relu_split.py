@@ -390,6 +390,17 @@ class _PairSearch:
         fresh, errors = self._runtime_errors() or ([], [])
         return deployed_bound(self.folded, wide, self.x_lo, self.x_hi, fresh, errors, -self.hs.A)
 
+    def _deployed_one(self, kids: Domains, i: int) -> float | None:
+        """Domain ``i``'s deployed bound if it proves the domain (counted), else None."""
+        if self.deployed is None:
+            return None
+        wide = self._widened(kids.take(np.array([i])))
+        bound = None if wide is None else float(self._deployed_bounds(wide)[0])
+        if bound is None or not bound < -self.sat_tol:
+            return None
+        self.tally.deployed_closed += 1
+        return bound
+
     def _deployed_root(self, dom: Domains, upper: float) -> _Pair | None:
         """The root proved in the deployed arithmetic itself, when the tolerance widened by the whole box's
         rounding bound blocks it: its slopes re-optimised on bounds widened by their errors (the lines must
@@ -529,15 +540,14 @@ class _PairSearch:
             dual = None if solved is None else solved[0]
             if solved is not None:
                 self.consider(solved[1][None, :])
-            on_runtime = dual + self.r if dual is not None else None
-            if dual is not None and not dual < -tol and self.deployed is not None and dual < -self.sat_tol:
-                wide = self._widened(kids.take(np.array([i])))  # the LP's multipliers, in the deployed bound
-                on_runtime = float(self._deployed_bounds(wide)[0]) if wide is not None else None
-                if on_runtime is not None and on_runtime < -self.sat_tol:
-                    self.tally.deployed_closed += 1
-                else:
-                    on_runtime = None
-            if dual is not None and on_runtime is not None and (dual < -tol or on_runtime < -self.sat_tol):
+            # a proved bound on the deployed margin: the LP's plus the box's rounding, or (where that does
+            # not prove it) the LP's multipliers in the deployed bound
+            on_runtime = None
+            if dual is not None and dual < -tol:
+                on_runtime = dual + self.r
+            elif dual is not None and dual < -self.sat_tol:
+                on_runtime = self._deployed_one(kids, int(i))
+            if dual is not None and on_runtime is not None:
                 keep[i], bound[i] = False, dual  # closed by its multipliers: a checked proof
                 self.closed_upper = max(self.closed_upper, dual)
                 self.closed_runtime = max(self.closed_runtime, on_runtime)
