@@ -17,6 +17,8 @@ import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import lru_cache
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -99,9 +101,27 @@ def options_key(options: dict[str, Any]) -> str:
     return json.dumps({k: v for k, v in options.items() if k not in ("timeout", "method")}, sort_keys=True)
 
 
+RUNTIMES = ("onnxruntime", "torch")
+"""The runtimes a verdict is about (ONNX files run on onnxruntime; TorchScript and SB3 files on torch)."""
+
+
+@lru_cache(maxsize=1)
+def runtime_versions() -> str:
+    """``onnxruntime 1.x torch 2.y``, read from the installed distributions' metadata (no import)."""
+    parts = []
+    for name in RUNTIMES:
+        try:
+            parts.append(f"{name} {metadata.version(name)}")
+        except metadata.PackageNotFoundError:
+            parts.append(f"{name} none")
+    return " ".join(parts)
+
+
 def engine_version(method: str) -> str:
-    """``colonverify <version> <method>``: a new release invalidates every stored verdict."""
-    return f"colonverify {__version__} {method}"
+    """``colonverify <version> <method> (<runtimes>)``: a new release, or another onnxruntime or torch (the
+    arithmetic a verdict is about, and the replay that checks its translation), invalidates every stored
+    verdict."""
+    return f"colonverify {__version__} {method} ({runtime_versions()})"
 
 
 def _is_corruption(exc: sqlite3.Error) -> bool:

@@ -172,3 +172,21 @@ def test_a_pickled_module_in_a_pool_gets_no_verdict_only_the_export_fix(tmp_path
     store = pool / ".colonverify" / "results.sqlite"
     assert all(status != "error" for _, status in stored_shas(store))  # errors are never stored
     assert len(stored_shas(store)) == 4  # the ONNX model's four verdicts only
+
+
+def test_another_runtime_gets_no_stored_verdict(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A verdict is about the arithmetic of the installed onnxruntime/torch (and its translation was replayed
+    on them): after an upgrade of either, select verifies again instead of reusing the stored answer."""
+    import colonverify.select.store as store_mod
+
+    monkeypatch.setattr(run, "_MODELS", {})
+    write_model(tmp_path / "pool" / "g", "m", 0, safe=True)
+    store = tmp_path / "results.sqlite"
+    _, doc, _ = select_json(tmp_path / "pool", store, 0)
+    assert doc["run"]["verified"] == 4
+    _, doc, _ = select_json(tmp_path / "pool", store, 0)
+    assert (doc["run"]["reused"], doc["run"]["verified"]) == (4, 0)
+    assert "onnxruntime " in store_mod.runtime_versions() and "torch " in store_mod.runtime_versions()
+    monkeypatch.setattr(store_mod, "runtime_versions", lambda: "onnxruntime 0.0.1 torch 0.0.1")
+    _, doc, _ = select_json(tmp_path / "pool", store, 0)
+    assert (doc["run"]["reused"], doc["run"]["verified"]) == (0, 4)
