@@ -9,6 +9,7 @@ The box stays whole; a domain fixes the phase of some ReLUs (Wang et al., "Beta-
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -162,6 +163,15 @@ class _Deployed(NamedTuple):
     """The whole box's rounding bound the search's tolerance was widened by."""
 
 
+class _RuntimeErrors(NamedTuple):
+    """The deployed arithmetic's errors on one box (``RoundingModel.layer_errors``)."""
+
+    fresh: list[FloatArray]
+    """The input cast's rounding, then each layer's own (``bounds.deployed``'s ``fresh``)."""
+    hidden: list[FloatArray]
+    """Per hidden layer, a bound on ``|runtime z_k - exact z_k|``."""
+
+
 class _Tally:
     def __init__(self) -> None:
         self.domains = self.batches = self.splits = self.lps = self.fallbacks = self.intermediate_rows = 0
@@ -279,7 +289,6 @@ class _PairSearch:
         self.net, self.box, self.hs = net, box, hs
         self.deployed = deployed  # the deployed arithmetic and the plain tolerance
         self.root: list[tuple[FloatArray, FloatArray]] | None = None  # the root's hidden bounds
-        self.errors: tuple[list[FloatArray], list[FloatArray]] | None = None  # ``_runtime_errors``
         self.runtime: list[tuple[FloatArray, FloatArray]] = []  # the runtime's hidden bounds on the box
         self.r = 0.0 if deployed is None else deployed.rounding
         self.closed_runtime = -np.inf  # the largest proved deployed margin bound of the domains closed
@@ -359,36 +368,39 @@ class _PairSearch:
             return self._one_lp(dom, upper)
         return self._branch_and_bound(dom, upper, last.mu)
 
-    def _runtime_errors(self) -> tuple[list[FloatArray], list[FloatArray]] | None:
+    @cached_property
+    def runtime_errors(self) -> _RuntimeErrors | None:
         """The deployed arithmetic's errors on the pair's box (``RoundingModel.layer_errors``, from the root's
-        hidden bounds: they hold in every domain), computed once; None where a value may overflow."""
-        if self.errors is None:
-            assert self.deployed is not None and self.root is not None
-            out = (np.full(self.net.output_dim, -np.inf), np.full(self.net.output_dim, np.inf))  # unused
-            box = self.box
-            fresh, totals = self.deployed.model.layer_errors(self.net, box.lo, box.hi, [*self.root, out])
-            finite = all(np.all(np.isfinite(v)) for v in fresh + totals)
-            self.errors = (fresh, totals[:-1]) if finite else ([], [])
-            if finite:  # the runtime's own hidden bounds on the box: tighter than the exact ones widened
-                pre = [(lo[None], hi[None]) for lo, hi in self.root]
-                self.runtime = runtime_bounds(self.net, self.x_lo, self.x_hi, pre, fresh, totals[:-1])
-        return self.errors if self.errors[0] else None
+        hidden bounds: they hold in every domain), computed once and with them ``runtime``, the runtime's own
+        hidden bounds on the box (tighter than the exact ones widened); None where a value may overflow."""
+        assert self.deployed is not None and self.root is not None
+        out = (np.full(self.net.output_dim, -np.inf), np.full(self.net.output_dim, np.inf))  # unused
+        box = self.box
+        fresh, totals = self.deployed.model.layer_errors(self.net, box.lo, box.hi, [*self.root, out])
+        if not all(np.all(np.isfinite(v)) for v in fresh + totals):
+            return None
+        pre = [(lo[None], hi[None]) for lo, hi in self.root]
+        self.runtime = runtime_bounds(self.net, self.x_lo, self.x_hi, pre, fresh, totals[:-1])
+        return _RuntimeErrors(fresh, totals[:-1])
 
     def _widened(self, dom: Domains) -> Domains | None:
         """``dom`` with bounds that hold for the runtime's pre-activations: each widened by its error, within
         the runtime's own bounds on the box."""
-        errors = self._runtime_errors()
+        errors = self.runtime_errors
         if errors is None:
             return None
         wide = dom.take(np.arange(len(dom)))
-        wide.lo = [np.maximum(lo - e, r_lo) for lo, e, (r_lo, _) in zip(wide.lo, errors[1], self.runtime)]
-        wide.hi = [np.minimum(hi + e, r_hi) for hi, e, (_, r_hi) in zip(wide.hi, errors[1], self.runtime)]
+        wide.lo = [np.maximum(lo - e, r_lo) for lo, e, (r_lo, _) in zip(wide.lo, errors.hidden, self.runtime)]
+        wide.hi = [np.minimum(hi + e, r_hi) for hi, e, (_, r_hi) in zip(wide.hi, errors.hidden, self.runtime)]
         return wide
 
     def _deployed_bounds(self, wide: Domains) -> FloatArray:
-        """Per widened domain, a proved bound on the deployed model's margin (``deployed_bound``)."""
-        fresh, errors = self._runtime_errors() or ([], [])
-        return deployed_bound(self.folded, wide, self.x_lo, self.x_hi, fresh, errors, -self.hs.A)
+        """Per widened domain (``_widened``: its errors exist), a proved bound on the deployed model's margin
+        (``deployed_bound``)."""
+        errors = self.runtime_errors
+        assert errors is not None
+        x_lo, x_hi = self.x_lo, self.x_hi
+        return deployed_bound(self.folded, wide, x_lo, x_hi, errors.fresh, errors.hidden, -self.hs.A)
 
     def _deployed_one(self, kids: Domains, i: int) -> float | None:
         """Domain ``i``'s deployed bound if it proves the domain (counted), else None."""
