@@ -144,6 +144,32 @@ def _dims(v: Any) -> list[int]:
 _JIT_METADATA = {"aten::size", "aten::dim", "aten::numel", "prim::dtype", "prim::device", "aten::len"}
 
 
+_TO_INT = ("aten::Int", "aten::IntImplicit", "aten::ScalarImplicit")
+
+
+class _BatchSize(int):
+    """The batch size read from an input-dependent tensor (``x.size(0)``, ``x.shape``, ``x.numel()``): 1 in
+    the translation, N at deployment, so it may only give a reshape its shape (``_BATCH_SIZE_USES``)."""
+
+
+_BATCH_SIZE_USES = {
+    "aten::view", "aten::reshape", "aten::expand", "prim::ListConstruct", "prim::ListUnpack",
+    "prim::TupleConstruct", "prim::TupleUnpack", "prim::TupleIndex", "aten::__getitem__", "aten::len",
+    "prim::NumToTensor", "aten::Int", "aten::IntImplicit", "aten::ScalarImplicit",
+}  # fmt: skip
+"""Operators a ``_BatchSize`` may reach: they give a one-sample translation the same function as a batch
+(a traced ``x.size(0)`` goes through a 0-d tensor, ``prim::NumToTensor`` then ``aten::Int``)."""
+
+_GLOBAL_STATE = {
+    "is_grad_enabled", "is_autocast_enabled", "is_autocast_cpu_enabled", "is_autocast_cache_enabled",
+    "get_autocast_dtype", "get_autocast_gpu_dtype", "get_autocast_cpu_dtype", "is_inference_mode_enabled",
+    "get_num_threads", "get_num_interop_threads", "is_anomaly_enabled", "_get_tracing_state",
+}  # fmt: skip
+"""aten operators that read the runtime's mode (grad, autocast, threads): ``module(x)`` would answer
+differently under another mode, so folding one value would verify one mode's function (any aten operator
+without arguments is refused too)."""
+
+
 def _jit_fold_python(name: str, args: list[Any], kwargs: dict[str, Any]) -> tuple[bool, Any]:
     """TorchScript builtins on lists/None/str that ``torch.ops`` cannot be called with from Python."""
     torch = _torch()
@@ -192,8 +218,12 @@ class _JitFrontend:
         self._base: dict[int, int] = {}  # id(Sym) -> id of the tensor whose memory it views
         self._keep: list[Sym] = []  # keeps the ids in _base alive
         self._state: set[int] = set()  # storages of the module's tensors (read through prim::GetAttr)
+        self._batch_tensors: dict[int, Any] = {}  # id -> a 0-d tensor holding the batch size (NumToTensor)
 
     # ---- helpers --------------------------------------------------------------------------------
+    def _is_batch_size(self, v: Any) -> bool:
+        return isinstance(v, _BatchSize) or id(v) in self._batch_tensors
+
     def _sym(self, x: Any, what: str = "this operand") -> Sym:
         if not isinstance(x, Sym):
             raise TranslationError(f"{what} must depend on the network input")
@@ -613,6 +643,11 @@ class _JitFrontend:
                 continue
             poisoned = [POISON] * len(list(node.outputs()))
             try:
+                if kind not in _BATCH_SIZE_USES and any(self._is_batch_size(v) for v in _leaves(values)):
+                    raise _Unsupported(
+                        f"{kind} on the batch size (x.size(0), x.shape[0] or x.numel()): it is 1 here and N "
+                        "in a batch, so only a reshape may use it"
+                    )
                 if kind.startswith("aten::") and _random_op(kind):
                     raise _Unsupported(f"random operator {kind} (a new draw on every call)")
                 if any(v is POISON for v in _leaves(values)):
@@ -660,13 +695,28 @@ class _JitFrontend:
         if kind == "prim::device" and isinstance(values[0], Sym):
             return [torch.device("cpu")]
         if kind == "prim::NumToTensor":
-            return [torch.scalar_tensor(values[0])]
+            t = torch.scalar_tensor(values[0])
+            if isinstance(values[0], _BatchSize):
+                self._batch_tensors[id(t)] = t
+            return [t]
+        if kind in _TO_INT and self._is_batch_size(values[0]):
+            v = values[0]
+            return [_BatchSize(int(v.item()) if isinstance(v, torch.Tensor) else v)]
         if kind == "aten::warn":
             return []
         ns, _, name = kind.partition("::")
         schema = torch._C.parse_schema(node.schema()) if node.schema() != "(no schema)" else None
-        if ns == "aten" and name.endswith("_") and not name.startswith("_"):
-            target = values[0] if values else None
+        if ns == "aten" and (name in _GLOBAL_STATE or (schema is not None and not schema.arguments)):
+            raise _Unsupported(f"{kind} (it reads the runtime's mode, so module(x) is not one function)")
+        written = [] if schema is None else [
+            i for i, a in enumerate(schema.arguments) if a.alias_info is not None and a.alias_info.is_write
+        ]  # fmt: skip
+        inplace = ns == "aten" and name.endswith("_") and not name.startswith("_")
+        if written and not (inplace and written == [0]):
+            where = ", ".join(repr(schema.arguments[i].name) for i in written)
+            raise _Unsupported(f"{kind} writing into its argument {where} (out= or another in-place form)")
+        for i in written:
+            target = values[i] if i < len(values) else None
             if isinstance(target, torch.Tensor) and target.untyped_storage().data_ptr() in self._state:
                 # the module's own tensor changes on every call: its output is not one function
                 raise _Unsupported(f"in-place {kind} on a parameter or buffer of the module")
@@ -689,12 +739,13 @@ class _JitFrontend:
     def _symbolic(self, node: Any, name: str, schema: Any, values: list[Any]) -> Any:
         torch = _torch()
         x = values[0]
-        if name == "size":
-            return list(x.shape) if len(values) == 1 else x.shape[self.tracer._axis(x, _as_int(values[1]))]
+        if name == "size":  # axis 0 is the batch's (the input is one sample of an (N, n) batch)
+            shape = [_BatchSize(d) if i == 0 else d for i, d in enumerate(x.shape)]
+            return shape if len(values) == 1 else shape[self.tracer._axis(x, _as_int(values[1]))]
         if name == "dim":
             return len(x.shape)
         if name == "numel":
-            return x.size
+            return _BatchSize(x.size)
         inplace = name.endswith("_") and not name.startswith("_")
         base = name[:-1] if inplace else name
         overload = schema.overload_name if schema is not None else ""
@@ -703,8 +754,10 @@ class _JitFrontend:
                 other = values[1]
                 target = other.dtype if isinstance(other, torch.Tensor) else _torch_of(other)
             else:
-                scalar = [v for v, a in zip(values[1:], schema.arguments[1:]) if "ScalarType" in str(a.type)]
-                target = next((v for v in scalar if v is not None), None)
+                # ``to.dtype``, ``to.device``, ``to.dtype_layout``, ``to.prim_dtype``...: the argument named
+                # dtype (its schema type prints as int: TorchScript passes ScalarType codes)
+                named = [v for v, a in zip(values[1:], schema.arguments[1:]) if a.name == "dtype"]
+                target = next((v for v in named if v is not None), None)
             result = x if target is None else self.to(x, target)
         elif base in _JIT_OPS:
             result = getattr(self, base)(*values)
@@ -860,7 +913,10 @@ def read_torch(path: str | Path, data: bytes | None = None) -> tuple[Translation
     if script is not None:
         _check_hooks(path, script)
         dtype = _check_dtypes(path, script)
-        return _JitFrontend(path)._translate(script, _input_width(path, script, dtype), dtype), script
+        # the dry run calls forward on a copy of its own: the translation and the replay get the module as
+        # the file holds it (a forward that changed some state on that call would be refused anyway)
+        width = _input_width(path, script_module(data), dtype)
+        return _JitFrontend(path)._translate(script, width, dtype), script
     try:
         obj = quiet_load(torch.load, data, weights_only=True)
     except Exception as exc:

@@ -82,3 +82,133 @@ def test_an_in_place_result_keeps_its_target_s_float32_rounding(tmp_path):
     deviation = float(abs(Fraction(float(model.runtime(x[None])[0, 0])) - exact))
     bound = model.rounding.output_error(net, x, x, list(symbolic_bounds(net, x, x).pre))[0]
     assert deviation <= bound  # the translation that typed y as float64 from there on: 620x over
+
+
+class _OutWrite(nn.Module):
+    """A buffer changed through an ``out=`` operator (no trailing ``_`` in its name)."""
+
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(2, 2)
+        self.register_buffer("calls", torch.zeros(1))
+
+    def forward(self, x):
+        torch.add(self.calls, 1.0, out=self.calls)
+        return self.lin(x) + torch.relu(self.calls - 50.0) * 100.0
+
+
+class _GradMode(nn.Module):
+    """Another function when called with grad enabled (as a plain ``module(x)`` is) than under no_grad."""
+
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(2, 2)
+
+    def forward(self, x):
+        y = self.lin(x)
+        if torch.is_grad_enabled():
+            y = y + 100.0
+        return y
+
+
+class _BatchBranch(nn.Module):
+    """One sample and a batch's rows get different functions."""
+
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(2, 2)
+
+    def forward(self, x):
+        y = self.lin(x)
+        if x.size(0) == 1:
+            return y
+        return y + 100.0
+
+
+class _BatchScale(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(2, 2)
+
+    def forward(self, x):
+        return self.lin(x) * x.shape[0]
+
+
+@pytest.mark.parametrize(
+    "module, why",
+    [
+        (_OutWrite, "aten::add writing into its argument 'out'"),
+        (_GradMode, "aten::is_grad_enabled"),
+        (_BatchBranch, "aten::eq on the batch size"),
+        (_BatchScale, "aten::mul on the batch size"),
+    ],
+)
+def test_state_mode_and_batch_size_are_refused(tmp_path, module, why):
+    """Each of these is a wrong holds where the translation (one sample, no_grad, the file's first state)
+    is not what ``torch.jit.load(f)(x)`` computes at deployment."""
+    torch.manual_seed(0)
+    with pytest.raises(ModelLoadError, match=why):
+        load_model(_save(module(), tmp_path / "m.pt"))
+
+
+class _Flatten(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(4, 2)
+
+    def forward(self, x):
+        return self.lin(x.view(x.size(0), -1).reshape(x.shape[0], 4))
+
+
+def test_the_batch_size_may_shape_a_reshape(tmp_path):
+    torch.manual_seed(0)
+    model = load_model(_save(_Flatten(), tmp_path / "m.pt"))
+    x = np.random.default_rng(0).uniform(0, 1, (5, 4))
+    assert np.allclose(model.network.forward(x), model.runtime(x), atol=1e-6)
+
+
+class _Casts(nn.Module):
+    """float64 weights, scores returned in float32: every cast rounds (``.float()`` is ``aten::to.dtype``)."""
+
+    def __init__(self, how):
+        super().__init__()
+        self.lin = nn.Linear(1, 2).double()
+        self.how = how
+        with torch.no_grad():
+            self.lin.weight.zero_()
+            self.lin.bias.copy_(torch.tensor([1.0, 1.0 + 1e-9], dtype=torch.float64))
+
+    def forward(self, x):
+        y = self.lin(x)
+        if self.how == "float":
+            return y.float()
+        if self.how == "to":
+            return y.to(torch.float32)
+        return y.to(dtype=torch.float32)
+
+
+@pytest.mark.parametrize("how", ["float", "to", "to_kw"])
+def test_a_cast_in_forward_is_translated_with_its_rounding(tmp_path, how):
+    """The two scores are 1 and 1 + 1e-9 in float64 and both 1.0 in float32 after the cast: a translation
+    that drops the cast keeps them apart by 1e-9 and its rounding bound does not cover the tie."""
+    model = load_model(_save(_Casts(how), tmp_path / "m.pt"))
+    x = np.zeros((1, 1))
+    y = model.runtime(x)[0]
+    assert y[0] == y[1]
+    net = model.network
+    bound = model.rounding.output_error(net, x[0], x[0], list(symbolic_bounds(net, x[0], x[0]).pre))
+    gap = net.forward(x)[0]
+    assert abs(gap[1] - gap[0]) <= bound[0] + bound[1]
+
+
+def test_a_cast_to_float16_in_forward_is_refused(tmp_path):
+    class Half(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.lin = nn.Linear(2, 2)
+
+        def forward(self, x):
+            return self.lin(x).half().float()
+
+    with pytest.raises(ModelLoadError, match="float16 is not supported"):
+        load_model(_save(Half(), tmp_path / "m.pt"))
