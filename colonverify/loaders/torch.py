@@ -708,12 +708,11 @@ class _JitFrontend:
         schema = torch._C.parse_schema(node.schema()) if node.schema() != "(no schema)" else None
         if ns == "aten" and (name in _GLOBAL_STATE or (schema is not None and not schema.arguments)):
             raise _Unsupported(f"{kind} (it reads the runtime's mode, so module(x) is not one function)")
-        written = [] if schema is None else [
-            i for i, a in enumerate(schema.arguments) if a.alias_info is not None and a.alias_info.is_write
-        ]  # fmt: skip
+        arguments = [] if schema is None else list(schema.arguments)
+        written = [i for i, a in enumerate(arguments) if a.alias_info is not None and a.alias_info.is_write]
         inplace = ns == "aten" and name.endswith("_") and not name.startswith("_")
         if written and not (inplace and written == [0]):
-            where = ", ".join(repr(schema.arguments[i].name) for i in written)
+            where = ", ".join(repr(arguments[i].name) for i in written)
             raise _Unsupported(f"{kind} writing into its argument {where} (out= or another in-place form)")
         for i in written:
             target = values[i] if i < len(values) else None
