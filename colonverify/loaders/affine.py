@@ -76,6 +76,13 @@ class Sym:
         return int(self.stack[0].size)
 
 
+def _spread(stack: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """A stack ``(d, *s)`` broadcast to ``(d, *shape)`` (a read-only view): new axes go in front of ``s``,
+    behind the stack axis (numpy would align the stack axis with a new one)."""
+    d, s = stack.shape[0], stack.shape[1:]
+    return np.broadcast_to(stack.reshape(d, *(1,) * (len(shape) - len(s)), *s), (d, *shape))
+
+
 def _is_exact_scale(c: np.ndarray) -> bool:
     """Multiplying by powers of two (and 0) rounds nothing away from under/overflow (``Sym.tiny`` and the
     tracer's ``peak`` account for those)."""
@@ -191,9 +198,8 @@ class AffineTracer:
         if isinstance(y, Sym):
             self._check(x, y)
             shape = np.broadcast_shapes(x.shape, y.shape)
-            d = x.stack.shape[0]
-            sx, sy = np.broadcast_to(x.stack, (d, *shape)), np.broadcast_to(y.stack, (d, *shape))
-            ax, ay = np.broadcast_to(x.abs, (d, *shape)), np.broadcast_to(y.abs, (d, *shape))
+            sx, sy = _spread(x.stack, shape), _spread(y.stack, shape)
+            ax, ay = _spread(x.abs, shape), _spread(y.abs, shape)
             dtype = np.promote_types(x.dtype, y.dtype)
             tiny = x.tiny + y.tiny  # a sum in the subnormal range is exact
             g = chain_factor(max(x.gamma, y.gamma), UNIT_ROUNDOFF[dtype.name], FOLD_U)
@@ -214,8 +220,7 @@ class AffineTracer:
             shape = np.broadcast_shapes(x.shape, c.shape)
         except ValueError:
             raise TranslationError(f"constant of shape {c.shape} does not broadcast to {x.shape}") from None
-        d = x.stack.shape[0]
-        return c, np.broadcast_to(x.stack, (d, *shape)), np.broadcast_to(x.abs, (d, *shape))
+        return c, _spread(x.stack, shape), _spread(x.abs, shape)
 
     def mul(self, x: Sym, c: np.ndarray, extra_u: float = 0.0) -> Sym:
         """``x * c`` for a constant ``c`` (broadcasting); ``extra_u``: relative error of ``c`` itself."""
@@ -248,9 +253,12 @@ class AffineTracer:
         k = w.shape[0] if w.ndim == 1 else w.shape[-2]
         if x.shape[-1] != k:
             raise TranslationError(f"MatMul shapes {x.shape} and {w.shape} do not match")
+        if len(x.shape) == 1 and w.ndim > 2:  # numpy: a 1-D x is a row (1, k), its axis removed after
+            out = self.matmul(self.reshape(x, (1, k)), w)
+            return self.reshape(out, out.shape[:-2] + out.shape[-1:])
         if w.ndim > 2 and w.ndim > len(x.shape):
             x = self.reshape(x, (1,) * (w.ndim - len(x.shape)) + x.shape)
-        if len(x.shape) == 1 and w.ndim == 2:  # a batched w has made x batched above
+        if len(x.shape) == 1 and w.ndim == 2:
             stack = np.matmul(x.stack[:, None, :], w)[..., 0, :]
             abs_ = np.matmul(x.abs[:, None, :], np.abs(w))[..., 0, :]
         else:
@@ -337,7 +345,8 @@ class AffineTracer:
         return self._new(stack, abs_, x.gamma, x.dtype, np.take(x.tiny, idx, axis=axis))
 
     def slice(self, x: Sym, axis: int, start: int | None, stop: int | None, step: int) -> Sym:
-        """Python slicing ``[start:stop:step]`` along ``axis`` (clamped like ONNX Slice)."""
+        """Python slicing ``[start:stop:step]`` along ``axis`` (Python's clamping: ONNX's differs for negative
+        steps, ``onnx_slice_indices``)."""
         self._check(x)
         if step == 0:
             raise TranslationError("slice step must not be 0")
@@ -345,6 +354,22 @@ class AffineTracer:
         sl = [slice(None)] * (len(x.shape) + 1)
         sl[axis + 1] = slice(start, stop, step)
         return self._new(x.stack[tuple(sl)], x.abs[tuple(sl)], x.gamma, x.dtype, x.tiny[tuple(sl[1:])])
+
+    def onnx_slice(self, x: Sym, axis: int, start: int, end: int, step: int) -> Sym:
+        """ONNX ``Slice`` of one axis: ``start``/``end`` made non-negative, then clamped to ``[0, n]`` for a
+        positive step and to ``[0, n - 1]`` / ``[-1, n - 1]`` for a negative one (where Python slicing
+        clamps a start below ``-n`` to "before the first element", ONNX takes the first)."""
+        self._check(x)
+        if step == 0:
+            raise TranslationError("slice step must not be 0")
+        axis = self._axis(x, axis)
+        n = x.shape[axis]
+        start, end = (v + n if v < 0 else v for v in (start, end))
+        if step > 0:
+            start, end = min(max(start, 0), n), min(max(end, 0), n)
+        else:
+            start, end = min(max(start, 0), n - 1), min(max(end, -1), n - 1)
+        return self.take(x, np.arange(start, end, step, dtype=np.int64), axis)
 
     def concat(self, xs: Sequence[Sym | np.ndarray], axis: int) -> Sym:
         """Concatenate Syms and constants along ``axis``."""
@@ -371,9 +396,7 @@ class AffineTracer:
             out = np.broadcast_shapes(x.shape, tuple(shape))
         except ValueError:
             raise TranslationError(f"cannot broadcast {x.shape} to {tuple(shape)}") from None
-        d = x.stack.shape[0]
-        stack = np.array(np.broadcast_to(x.stack, (d, *out)))
-        abs_ = np.array(np.broadcast_to(x.abs, (d, *out)))
+        stack, abs_ = np.array(_spread(x.stack, out)), np.array(_spread(x.abs, out))
         return self._new(stack, abs_, x.gamma, x.dtype, np.broadcast_to(x.tiny, out))
 
     def _axis(self, x: Sym, axis: int) -> int:

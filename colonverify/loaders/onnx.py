@@ -43,6 +43,53 @@ _RANDOM_OPS = {
 }  # fmt: skip
 
 
+_ELEMENTWISE = {
+    "Add", "Sub", "Mul", "Div", "Neg", "Sum", "Max", "Min", "Relu", "LeakyRelu", "Clip", "Identity", "Cast",
+    "Abs", "Exp", "Log", "Sqrt", "Tanh", "Sigmoid",
+}  # fmt: skip
+"""Operators that compute each element from the same element of their operands (numpy broadcasting)."""
+
+
+def _constant_taint(
+    node: Any, derived: set[str], shaped: set[str], values: dict[str, Any], cond: Any = None
+) -> str | None:
+    """What a node computing constants makes of shape-dependent operands (``_Converter._track_shapes``):
+    ``"derived"``, ``"shaped"`` or None. A constant ``If`` is followed into the branch onnxruntime takes;
+    any other subgraph that reads one gives ``"derived"``."""
+    reads = [n for n in node.input if n]
+    if node.op_type in ("Shape", "Size"):
+        src = values.get(reads[0]) if reads else None
+        return "derived" if isinstance(src, Sym) or (reads and reads[0] in derived | shaped) else None
+    if node.op_type == "If" and cond is not None and not isinstance(cond, Sym):
+        branch = _branch_graph(
+            node, "then_branch" if bool(np.asarray(cond).reshape(-1)[0]) else "else_branch"
+        )
+        inner_d, inner_s = set(derived), set(shaped)
+        for n in branch.node:
+            taint = _constant_taint(n, inner_d, inner_s, values)
+            if taint is not None:
+                (inner_d if taint == "derived" else inner_s).update(o for o in n.output if o)
+        outs = [o.name for o in branch.output]
+        if any(o in inner_d for o in outs):
+            return "derived"
+        return "shaped" if any(o in inner_s for o in outs) else None
+    hit = {n for n in reads if n in derived}, {n for n in reads if n in shaped}
+    if _subgraphs(node) and (_implicit_inputs(node) & (derived | shaped)):
+        return "derived"
+    if not hit[0] and not hit[1]:
+        return None
+    if node.op_type == "ConstantOfShape" and not hit[1]:
+        return "shaped"
+    if node.op_type in _ELEMENTWISE and not hit[0]:
+        return "shaped"
+    return "derived"
+
+
+def _branch_graph(node: Any, name: str) -> Any:
+    """The subgraph attribute ``name`` of ``node``."""
+    return next(a.g for a in node.attribute if a.name == name)
+
+
 def _attrs(node: Any) -> dict[str, Any]:
     return {a.name: attribute_value(a) for a in node.attribute}
 
@@ -187,6 +234,8 @@ class _Converter:
         self.last_use: dict[str, int] = {}
         self.feed: tuple[str, tuple[int, ...], np.dtype] | None = None  # the input onnxruntime is run on
         self.runtime_constants: dict[str, np.ndarray] | None = None
+        self.shape_derived: set[str] = set()  # constants computed from the shape of an input-dependent tensor
+        self.batch_shaped: set[str] = set()  # constants of such a shape (``_track_shapes``)
 
     def fail(self, node: Any, message: str) -> ModelLoadError:
         return ModelLoadError(self.path, f"node {node.name or node.op_type!r} ({node.op_type}): {message}")
@@ -238,6 +287,12 @@ class _Converter:
             )
         for f in functions:
             self._opsets(f.opset_import, f"function {f.domain}.{f.name}")
+            if len(f.attribute_proto):  # onnx's inliner drops them where a call omits the attribute
+                raise UnsupportedLayerError(
+                    self.path,
+                    f"model-local function {f.domain}.{f.name} declares attribute defaults, which the "
+                    "inlining would not apply as onnxruntime does: give every attribute at each call",
+                )
         try:
             from onnx.inliner import inline_local_functions
         except ImportError:
@@ -263,7 +318,7 @@ class _Converter:
 
     def _check_domains(self) -> None:
         """List every node outside the default domain (contrib and custom operators are not translated)."""
-        bad = [n for n in self.graph.node if _domain(n.domain) != ""]
+        bad = [n for n in _all_nodes(self.graph) if _domain(n.domain) != ""]
         if bad:
             listed = ", ".join(f"{n.name or n.op_type!r} ({n.domain}.{n.op_type})" for n in bad)
             raise UnsupportedLayerError(
@@ -349,7 +404,41 @@ class _Converter:
             raise self.fail(node, str(exc)) from None
         except (ValueError, IndexError, TypeError, KeyError, ArithmeticError) as exc:
             raise self.fail(node, f"cannot be evaluated ({type(exc).__name__}: {exc})") from None
+        self._track_shapes(i, node, outs)
         self.values.update((name, val) for name, val in zip(node.output, outs) if name)
+
+    def _track_shapes(self, i: int, node: Any, outs: Sequence[np.ndarray | Sym | None]) -> None:
+        """Refuse what a shape with the batch fixed to 1 would compute differently at batch N.
+
+        A Shape/Size of an input-dependent tensor, and constants computed from it, are ``shape_derived``:
+        their values hold the batch (1 here, N at deployment, or what onnxruntime folds from a declared
+        ``value_info``), so they may only be a Reshape/Expand target or a ``ConstantOfShape`` size. A
+        ``ConstantOfShape`` of one is ``batch_shaped``: one value per element, right for each row only through
+        elementwise operations. Anything else is refused."""
+        if not any(isinstance(v, Sym) for v in outs):
+            cond = self.values.get(node.input[0]) if node.op_type == "If" else None
+            taint = _constant_taint(node, self.shape_derived, self.batch_shaped, self.values, cond)
+            if taint is not None:
+                (self.shape_derived if taint == "derived" else self.batch_shaped).update(
+                    o for o in node.output
+                )
+            return
+        read = self._reads(i, node)
+        derived = [n for n in read if n in self.shape_derived]
+        shaped = [n for n in read if n in self.batch_shaped]
+        target = len(node.input) > 1 and derived == [node.input[1]] and node.input[0] != node.input[1]
+        if not derived and not shaped:
+            return
+        if node.op_type in ("Reshape", "Expand") and target and not shaped:
+            return
+        if node.op_type in _ELEMENTWISE and not derived:
+            return
+        raise self.fail(
+            node,
+            "uses the shape of an input-dependent tensor (Shape/Size, whose batch is 1 here and N at "
+            "deployment) other than as a Reshape/Expand target or an elementwise ConstantOfShape, so "
+            "the translation would compute another function than onnxruntime",
+        )
 
     def _graph_output(self, out_name: str) -> Sym:
         """The graph output's value, checked: computed, input-dependent, of its declared shape and type."""
@@ -467,8 +556,11 @@ class _Converter:
                 raise self.fail(node, f"its subgraph reads {n!r}, which is not defined before it")
             if isinstance(self.values[n], Sym):
                 raise TranslationError(f"its subgraph reads the input-dependent tensor {n!r}")
-        if node.op_type in _RANDOM_OPS:
-            raise TranslationError("random operators cannot be verified")
+        nested = [n for sub in _subgraphs(node) for n in _all_nodes(sub)]  # folded by onnxruntime, once
+        if node.op_type in _RANDOM_OPS or any(n.op_type in _RANDOM_OPS for n in nested):
+            raise TranslationError("random operators cannot be verified (a new draw on every run)")
+        if any(n.op_type == "Dropout" and len(n.input) > 2 and n.input[2] for n in nested):
+            raise TranslationError("a Dropout with a training_mode input in a subgraph cannot be verified")
         if not any(isinstance(v, Sym) for v in ins):
             if node.op_type == "Dropout":
                 self._op_dropout(_Step(index, node, ins, _attrs(node)))
@@ -663,10 +755,10 @@ class _Converter:
     def _op_squeeze(self, s: _Step) -> list:
         """``Squeeze`` and ``Unsqueeze``: axes as an attribute (older opsets) or as input 1."""
         axes = s.a.get("axes")
-        if axes is None and len(s.node.input) > 1:
+        if axes is None and len(s.node.input) > 1 and s.node.input[1]:
             axes = self._ints(s.node, 1)
         shape, op = list(s.x.shape), s.node.op_type
-        if axes is None and op == "Squeeze":
+        if not axes and op == "Squeeze":  # no axes, or an empty list of them: every dimension of size 1
             return [self.tracer.reshape(s.x, [d for d in shape if d != 1])]
         if axes is None:
             raise TranslationError("Unsqueeze needs axes")
@@ -701,7 +793,7 @@ class _Converter:
         for start, end, ax, step in zip(starts, ends, axes, steps):
             if not -rank <= ax < rank:
                 raise TranslationError(f"Slice axis {ax} out of range for rank {rank}")
-            out = self.tracer.slice(out, ax, start, end, step)
+            out = self.tracer.onnx_slice(out, ax, int(start), int(end), int(step))
         return [out]
 
     def _op_batchnormalization(self, s: _Step) -> list:

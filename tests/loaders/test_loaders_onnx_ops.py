@@ -296,3 +296,132 @@ def test_model_that_onnxruntime_cannot_run_is_a_load_error(tmp_path, rng):
 def test_every_variable_operator_has_exactly_one_rule() -> None:
     """The converter's table of per-operator rules covers ``VARIABLE_OPS`` and nothing else."""
     assert set(_RULES) == VARIABLE_OPS
+
+
+# ---- constructs a red-team pass translated wrongly (each a wrong holds with a sliver counterexample) ----
+def _through(rng, construct, inits, width=8):
+    """x -> Gemm -> z (1, 8) -> ``construct`` -> t -> Flatten -> Relu -> Gemm -> y."""
+    nodes, w0 = _dense(rng, "a", 8, N_IN, "x", "z")
+    more, w1 = _dense(rng, "o", 3, width, "h", "y")
+    flat = [helper.make_node("Flatten", ["t"], ["tf"], axis=1), helper.make_node("Relu", ["tf"], ["h"])]
+    return nodes + construct + flat + more, w0 + inits + w1
+
+
+_D = N_IN + 1  # the first layer's stack depth (offset + one coefficient per input)
+_CONSTRUCTS = {
+    # a negative step's start below -n is clamped to 0 (one element), not to "before the first"
+    "slice_negative_step": ([
+        helper.make_node("Slice", ["z", "st", "en", "ax", "sp"], ["t"]),
+    ], [_init("st", [-10], np.int64), _init("en", [-100], np.int64), _init("ax", [1], np.int64),
+        _init("sp", [-1], np.int64)], 1),
+    # a 1-D operand times a 3-D one: (k,) @ (2, k, 3) is (2, 3)
+    "matmul_1d_by_3d": ([
+        helper.make_node("Reshape", ["z", "s8"], ["z8"]),
+        helper.make_node("MatMul", ["z8", "w3"], ["t0"]),
+        helper.make_node("Transpose", ["t0"], ["t1"], perm=[1, 0]),
+        helper.make_node("Reshape", ["t1", "s16"], ["t"]),
+    ], [_init("s8", [8], np.int64), _init("w3", np.arange(48).reshape(2, 8, 3) / 48.0),
+        _init("s16", [1, 6], np.int64)], 6),
+    # broadcasting to a higher rank whose new leading size equals the stack's depth
+    "add_to_higher_rank": ([
+        helper.make_node("Add", ["z", "zeros"], ["t0"]),
+        helper.make_node("Slice", ["t0", "three", "four", "zero"], ["t"]),
+    ], [_init("zeros", np.zeros((_D, 1, 8))), _init("three", [3], np.int64), _init("four", [4], np.int64),
+        _init("zero", [0], np.int64)], 8),
+    "mul_to_higher_rank": ([
+        helper.make_node("Mul", ["z", "ones"], ["t0"]),
+        helper.make_node("Slice", ["t0", "three", "four", "zero"], ["t"]),
+    ], [_init("ones", np.ones((_D, 1, 8))), _init("three", [3], np.int64), _init("four", [4], np.int64),
+        _init("zero", [0], np.int64)], 8),
+    "expand_to_higher_rank": ([
+        helper.make_node("Expand", ["z", "shp"], ["t0"]),
+        helper.make_node("Slice", ["t0", "three", "four", "zero"], ["t"]),
+    ], [_init("shp", [_D, 1, 8], np.int64), _init("three", [3], np.int64), _init("four", [4], np.int64),
+        _init("zero", [0], np.int64)], 8),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("name", sorted(_CONSTRUCTS))
+def test_shape_semantics_match_onnxruntime(tmp_path, name):
+    construct, inits, width = _CONSTRUCTS[name]
+    nodes, all_inits = _through(np.random.default_rng(3), construct, inits, width)
+    _agrees(_model(tmp_path, nodes, all_inits))
+
+
+def test_a_shape_used_as_a_value_is_refused(tmp_path):
+    """Shape(z)[0] is the batch: 1 in the translation, N at deployment (or onnxruntime's folding of a declared
+    value_info): only a Reshape/Expand target may use it."""
+    construct = [
+        helper.make_node("Shape", ["z"], ["sh"]),
+        helper.make_node("Gather", ["sh", "zero"], ["n"]),
+        helper.make_node("Cast", ["n"], ["nf"], to=TensorProto.FLOAT),
+        helper.make_node("Mul", ["z", "nf"], ["t"]),
+    ]
+    nodes, inits = _through(np.random.default_rng(3), construct, [_init("zero", 0, np.int64)])
+    with pytest.raises(ModelLoadError, match="uses the shape of an input-dependent tensor"):
+        load_model(_model(tmp_path, nodes, inits, in_shape=("N", N_IN), out_shape=["N", 3]))
+
+
+def test_a_random_operator_inside_a_branch_is_refused(tmp_path):
+    then = helper.make_graph(
+        [helper.make_node("RandomUniform", [], ["r"], shape=[1, 8], seed=1.0)],
+        "then", [], [helper.make_tensor_value_info("r", TensorProto.FLOAT, [1, 8])],
+    )  # fmt: skip
+    other = helper.make_graph(
+        [helper.make_node("Identity", ["k"], ["r2"])],
+        "else", [], [helper.make_tensor_value_info("r2", TensorProto.FLOAT, [1, 8])],
+    )  # fmt: skip
+    construct = [
+        helper.make_node("If", ["yes"], ["noise"], then_branch=then, else_branch=other),
+        helper.make_node("Add", ["z", "noise"], ["t"]),
+    ]
+    inits = [_init("yes", True, np.bool_), _init("k", np.zeros((1, 8)))]
+    nodes, all_inits = _through(np.random.default_rng(3), construct, inits)
+    with pytest.raises(ModelLoadError, match="random operators"):
+        load_model(_model(tmp_path, nodes, all_inits))
+
+
+def test_a_function_with_attribute_defaults_is_refused(tmp_path):
+    """onnx's inliner drops a default that a call omits (Gemm beta=@b with b=0 becomes beta=1)."""
+    ref = helper.make_attribute_ref("beta", onnx.AttributeProto.FLOAT)
+    ref.ref_attr_name = "b"
+    gemm = helper.make_node("Gemm", ["X", "W", "C"], ["Y"])
+    gemm.attribute.append(ref)
+    fn = helper.make_function("my", "F", ["X", "W", "C"], ["Y"], [gemm], [helper.make_opsetid("", 17)])
+    fn.attribute_proto.append(helper.make_attribute("b", 0.0))
+    rng = np.random.default_rng(0)
+    graph = helper.make_graph(
+        [helper.make_node("F", ["x", "W", "C"], ["y"], domain="my")],
+        "g",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, N_IN])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 3])],
+        initializer=[_init("W", rng.normal(size=(N_IN, 3))), _init("C", np.ones(3))],
+    )
+    model = helper.make_model(
+        graph, opset_imports=[helper.make_opsetid("", 17), helper.make_opsetid("my", 1)], functions=[fn]
+    )
+    model.ir_version = 9
+    path = tmp_path / "m.onnx"
+    onnx.save(model, str(path))
+    with pytest.raises(ModelLoadError, match="attribute defaults"):
+        load_model(path)
+
+
+def test_a_batch_shaped_constant_is_fine_elementwise_but_not_reduced(tmp_path):
+    """ConstantOfShape(Shape(z)) is one value per element: z + it is right for every row at any batch size,
+    but its sum over the batch is N times the one-row sum."""
+    grow = [
+        helper.make_node("Shape", ["z"], ["sh"]),
+        helper.make_node("ConstantOfShape", ["sh"], ["c"], value=_init("v", [0.25])),
+    ]
+    fine = [*grow, helper.make_node("Add", ["z", "c"], ["t"])]
+    nodes, inits = _through(np.random.default_rng(3), fine, [])
+    _agrees(_model(tmp_path, nodes, inits, in_shape=("N", N_IN), out_shape=["N", 3]))
+    reduced = [
+        *grow,
+        helper.make_node("ReduceSum", ["c"], ["s"], keepdims=0),
+        helper.make_node("Mul", ["z", "s"], ["t"]),
+    ]
+    nodes, inits = _through(np.random.default_rng(3), reduced, [])
+    with pytest.raises(ModelLoadError, match="uses the shape of an input-dependent tensor"):
+        load_model(_model(tmp_path, nodes, inits, in_shape=("N", N_IN), out_shape=["N", 3]))
