@@ -15,6 +15,13 @@ from colonverify.loaders.model import LoadedModel
 from colonverify.network import Network
 
 MODEL_SUFFIXES = (".onnx", ".pt", ".pth", ".zip")
+MODEL_FORMATS = {".onnx": "onnx", ".pt": "torchscript", ".pth": "torchscript", ".zip": "sb3"}
+"""How ``load_model`` reads a file of each suffix: the same bytes under another suffix are another model."""
+
+
+def model_format(path: str | Path) -> str:
+    """The format ``load_model`` reads ``path`` in (by its suffix; ``"unknown"`` for any other)."""
+    return MODEL_FORMATS.get(Path(path).suffix.lower(), "unknown")
 
 
 def file_sha256(path: str | Path) -> str:

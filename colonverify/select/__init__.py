@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from colonverify.loaders import file_sha256
+from colonverify.loaders import file_sha256, model_format
 from colonverify.paths import display_path
 from colonverify.pool import PoolModel, discover
 from colonverify.properties.property import Property
@@ -101,7 +101,6 @@ class _Selection:
         self.models, self.properties, self.options = models, properties, options
         self.reuse, self.store, self.stats, self.count, self.on_done = reuse, store, stats, count, on_done
         self.engine, self.version = options.method, engine_version(options.method)
-        self.opts = options_key(dataclasses.asdict(options))
         self.count_opts = None
         if count is not None:
             fields = {k: v for k, v in dataclasses.asdict(count).items() if k != "timeout"}
@@ -124,13 +123,15 @@ class _Selection:
                     self.answers[mi, pi] = failed(self.engine, reason), None
                 continue
             self.shas.append(sha)
+            fmt = model_format(model.path)  # the same bytes read as another format are another model
+            opts = options_key({**dataclasses.asdict(self.options), "model_format": fmt})
             for pi, (_, prop) in enumerate(self.properties):
-                content = (sha, prop.fingerprint())
-                if content in self.by_content:  # the same bytes and property: verified once
+                content = (f"{fmt}:{sha}", prop.fingerprint())
+                if content in self.by_content:  # the same bytes, format and property: verified once
                     self.by_content[content].append((mi, pi))
                     continue
                 self.by_content[content] = [(mi, pi)]
-                task = self._task(mi, pi, StoreKey(sha, content[1], self.engine, self.version, self.opts))
+                task = self._task(mi, pi, StoreKey(sha, content[1], self.engine, self.version, opts), content)
                 if task is not None:
                     tasks.append(task)
         for first, *rest in self.by_content.values():  # duplicates of cached pairs are cached too
@@ -143,10 +144,10 @@ class _Selection:
         self.stats.reused = reused + sum(len(self.by_content[c]) for c in self.stored)
         return tasks
 
-    def _task(self, mi: int, pi: int, key: StoreKey) -> Task | None:
-        """The task of one pair, or None when the store answers it (verdict, and rate if one is asked for)."""
+    def _task(self, mi: int, pi: int, key: StoreKey, content: tuple[str, str]) -> Task | None:
+        """The task of one pair, or None when the store answers it (verdict, and rate if one is asked for);
+        ``content``: the pair's key in ``by_content``."""
         model, prop, count = self.models[mi], self.properties[pi][1], self.count
-        content = (key.model_sha256, key.property_fingerprint)
         cached = None if self.reuse is None else self.reuse.lookup(key, self.options.timeout)
         rate = None
         if count is not None and self.count_opts is not None and cached is not None:

@@ -55,33 +55,44 @@ class Answer:
 
 
 _MODELS: dict[str, Any] = {}
-"""Per worker process: SHA-256 of the bytes a model was loaded from -> LoadedModel (or the load error)."""
+"""Per worker process: ``format:SHA-256`` of the bytes a model was loaded from -> LoadedModel (or the load
+error)."""
 
 
 def _load_bytes(path: str, data: bytes) -> tuple[Any, str]:
-    """The cached model of ``data`` (loading it on a miss) and the SHA-256 of ``data``."""
+    """The cached model of ``data`` read in ``path``'s format (loading it on a miss) and the SHA-256 of
+    ``data``."""
     from colonverify.loaders import load_model
 
     digest = hashlib.sha256(data).hexdigest()
-    if digest not in _MODELS:
+    key = _cache_key(path, digest)
+    if key not in _MODELS:
         if len(_MODELS) > 64:
             _MODELS.clear()
         try:
             model = load_model(path, data=data)
             assert model.sha256() == digest, "the loader verified other bytes than it was given"
-            _MODELS[digest] = model
+            _MODELS[key] = model
         except ColonverifyError as exc:
-            _MODELS[digest] = str(exc)
+            _MODELS[key] = str(exc)
         except Exception as exc:  # a corrupt file must fail its own tasks, not the pool
-            _MODELS[digest] = f"{path}: cannot load model ({type(exc).__name__}: {exc})"
-    return _MODELS[digest], digest
+            _MODELS[key] = f"{path}: cannot load model ({type(exc).__name__}: {exc})"
+    return _MODELS[key], digest
+
+
+def _cache_key(path: str, digest: str) -> str:
+    """The worker cache's key: the bytes' hash in the format the file's name says (``loaders.model_format``:
+    ONNX bytes named ``.pt`` are not the ``.onnx`` file's model)."""
+    from colonverify.loaders import model_format
+
+    return f"{model_format(path)}:{digest}"
 
 
 def _loaded(path: str, sha: str) -> tuple[Any, str | None]:
     """The model the driver hashed as ``sha``, from the cache (keyed by the bytes' hash), else from the file
     as it is now, with that file's own hash (which differs from ``sha`` if the file changed)."""
-    if sha in _MODELS:
-        return _MODELS[sha], sha
+    if _cache_key(path, sha) in _MODELS:
+        return _MODELS[_cache_key(path, sha)], sha
     try:
         data = read_model_bytes(path)
     except ColonverifyError as exc:

@@ -190,3 +190,21 @@ def test_another_runtime_gets_no_stored_verdict(tmp_path: Path, monkeypatch: pyt
     monkeypatch.setattr(store_mod, "runtime_versions", lambda: "onnxruntime 0.0.1 torch 0.0.1")
     _, doc, _ = select_json(tmp_path / "pool", store, 0)
     assert (doc["run"]["reused"], doc["run"]["verified"]) == (0, 4)
+
+
+def test_the_same_bytes_under_another_format_are_another_model(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A proved ``a.onnx`` copied to ``b.pt`` is not a TorchScript file: ``check b.pt`` refuses it, and select
+    neither shares a.onnx's verdict with it (by content or from the store) nor selects it."""
+    monkeypatch.setattr(run, "_MODELS", {})
+    pool = tmp_path / "pool" / "g"
+    data = write_model(pool, "a", 0, safe=True).read_bytes()
+    (pool / "b.pt").write_bytes(data)
+    store = tmp_path / "results.sqlite"
+    for _ in range(2):  # a fresh store, then the store of the first run
+        code, doc, _ = select_json(tmp_path / "pool", store, 0)
+        by_name = {Path(m["path"]).name: m for m in doc["models"]}
+        assert by_name["a.onnx"]["safe"] and not by_name["b.pt"]["safe"]
+        assert all(r["status"] == "error" for r in by_name["b.pt"]["results"])
+        assert [Path(p).name for p in doc["selected"]] == ["a.onnx"]
