@@ -194,7 +194,9 @@ def export_module(path: Path, module: Any) -> bytes:
         tdtype = getattr(torch, dtype.name)
         rng = np.random.default_rng(0)
         x = np.concatenate([rng.uniform(0, 1, (POINTS, width)), rng.uniform(-10, 10, (POINTS, width))])
+        before = _state(module)
         ref = _deployed(path, module, x, tdtype)
+        _check_unchanged(path, before, _state(module))
         with torch.random.fork_rng():
             torch.manual_seed(1)  # not the seed _deployed ran with: a random forward answers differently
             again = _run(path, module, x, tdtype)
@@ -207,6 +209,44 @@ def export_module(path: Path, module: Any) -> bytes:
         onnx_bytes = _trace(path, module, width, tdtype)
         _agree(path, module, onnx_bytes, x, ref, tdtype)
         return onnx_bytes
+
+
+def _state(module: Any) -> dict[str, Any]:
+    """What a call of ``module`` could change: every submodule's tensors (copied) and, pickled, its other
+    attributes (an attribute pickle cannot hold is left out)."""
+    import pickle
+
+    state: dict[str, Any] = {}
+    for name, m in module.named_modules():
+        for key, value in vars(m).items():
+            if key in ("_parameters", "_buffers", "_modules") or key.endswith("_hooks"):
+                continue
+            try:
+                state[f"{name}.{key}"] = pickle.dumps(value)
+            except Exception:  # noqa: BLE001, S110 -- not comparable by its bytes: not checked
+                pass
+        for key, t in [*m._parameters.items(), *m._buffers.items()]:
+            state[f"{name}.{key}"] = None if t is None else t.detach().clone()
+    return state
+
+
+def _check_unchanged(path: Path, before: dict[str, Any], after: dict[str, Any]) -> None:
+    """Refuse a forward that changed the module (a call counter, a cache, a buffer written in place): the
+    trace would record one call's function, deployment runs others."""
+    torch = _torch()
+    for key in sorted(set(before) | set(after)):
+        a, b = before.get(key), after.get(key)
+        same = (
+            torch.equal(a, b)
+            if isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor) and a.shape == b.shape
+            else a == b
+        )
+        if not same:
+            raise UnsupportedLayerError(
+                path,
+                f"forward() changes the module's state ({key.lstrip('.') or key}), so each call may compute "
+                "another function: make forward() free of side effects",
+            )
 
 
 def _check_batch_statistics(path: Path, module: Any) -> None:
@@ -314,20 +354,25 @@ def _trace(path: Path, module: Any, width: int, tdtype: Any) -> bytes:
     example = torch.rand(2, width, generator=torch.Generator().manual_seed(0)).to(tdtype)
     buf = io.BytesIO()
     try:
-        with torch.no_grad(), torch.random.fork_rng(), warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            # as torch.jit does: a tracer warning raised inside torch itself (not torch.jit) is torch's noise
-            warnings.filterwarnings("ignore", category=torch.jit.TracerWarning, module="torch.(?!jit)")
-            torch.onnx.export(
-                module,
-                (example,),
-                buf,
-                dynamo=False,
-                opset_version=OPSET,
-                input_names=["x"],
-                output_names=["y"],
-                dynamic_axes={"x": {0: "N"}, "y": {0: "N"}},
-            )
+        with torch.no_grad(), torch.random.fork_rng():
+            # traced first, outside the ONNX exporter: a forward that reads the exporter's own state
+            # (torch.onnx's GLOBALS) is traced as deployment runs it; every tracer warning counts, wherever
+            # torch raises it (a forward's np.asarray(x) warns from inside torch/_tensor.py)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                traced = torch.jit.trace(module, (example,), check_trace=False)
+            with warnings.catch_warnings():  # the exporter converts the traced graph; no Python forward runs
+                warnings.simplefilter("ignore")
+                torch.onnx.export(
+                    traced,
+                    (example,),
+                    buf,
+                    dynamo=False,
+                    opset_version=OPSET,
+                    input_names=["x"],
+                    output_names=["y"],
+                    dynamic_axes={"x": {0: "N"}, "y": {0: "N"}},
+                )
     except Exception as exc:
         raise UnsupportedLayerError(
             path, f"cannot export forward() to ONNX ({type(exc).__name__}: {first_line(exc)})"

@@ -338,3 +338,55 @@ def test_export_refusal_through_the_cli_names_the_file(tmp_path):
     assert code == 2 and len(err) == 1, err
     assert err[0].startswith(f"error: {tmp_path / 'm.pt'}: forward() has data-dependent control flow")
     assert not (tmp_path / "m.onnx").exists()
+
+
+class ViaNumpy(_Base):
+    def forward(self, x):
+        if float(np.asarray(x[:, :1]).max()) > 0.999:  # the tracer warns from inside torch/_tensor.py
+            return -self.net(x)
+        return self.net(x)
+
+
+class CountsCalls(_Base):
+    def __init__(self):
+        super().__init__()
+        self.calls = 0
+
+    def forward(self, x):
+        self.calls += 1  # Python state: the first calls (those export makes) differ from the later ones
+        bump = 100.0 if self.calls <= 3 else 0.0
+        return self.net(x) + bump * torch.relu(x[:, :1] - 0.999)
+
+
+@pytest.mark.parametrize(
+    "module, why",
+    [
+        (ViaNumpy, "Converting a tensor to a NumPy array"),
+        (CountsCalls, r"changes the module's state \(calls\)"),
+    ],
+)
+def test_what_export_cannot_trace_faithfully_is_refused(tmp_path, module, why):
+    torch.save(module(), tmp_path / "m.pt")
+    with pytest.raises(UnsupportedLayerError, match=why):
+        export_onnx(tmp_path / "m.pt", tmp_path / "m.onnx")
+    assert not (tmp_path / "m.onnx").exists()
+
+
+class ReadsExporterState(_Base):
+    def forward(self, x):
+        from torch.onnx._internal.torchscript_exporter._globals import GLOBALS
+
+        if GLOBALS.in_onnx_export:  # read as an attribute: no call to watch
+            return self.net(x)
+        return self.net(x) + 100 * torch.relu(x[:, :1] - 0.999)
+
+
+def test_a_forward_reading_the_exporter_s_state_is_traced_as_deployed(tmp_path):
+    """The trace runs outside the ONNX exporter, so it records the function deployment runs."""
+    pytest.importorskip("torch.onnx._internal.torchscript_exporter._globals")
+    module = ReadsExporterState()
+    torch.save(module, tmp_path / "m.pt")
+    model = load_model(export_onnx(tmp_path / "m.pt", tmp_path / "m.onnx"))
+    x = np.zeros((1, N_IN))
+    x[0, 0] = 0.9999
+    np.testing.assert_allclose(model.runtime(x), _deployed(module, x), rtol=1e-5, atol=1e-5)
