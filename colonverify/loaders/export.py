@@ -361,8 +361,8 @@ def _trace(path: Path, module: Any, width: int, tdtype: Any) -> bytes:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
                 traced = torch.jit.trace(module, (example,), check_trace=False)
-            with warnings.catch_warnings():  # the exporter converts the traced graph; no Python forward runs
-                warnings.simplefilter("ignore")
+                # the exporter's note that a traced module has no Python signature is about the exporter
+                warnings.filterwarnings("ignore", message="no signature found for", category=UserWarning)
                 torch.onnx.export(
                     traced,
                     (example,),

@@ -570,19 +570,27 @@ class _AliasThenInplace(nn.Module):
         return self.fc2(g) + self.fc3(h)
 
 
-@pytest.mark.parametrize("how", ["export", "script"])
-def test_an_alias_changed_by_a_later_in_place_op_is_refused_and_a_clone_is_not(tmp_path, how):
-    """The ONNX exporter gets the detach alias wrong (fc2 of h before relu_): its self-check refuses it."""
-    match = "view or alias is used later" if how == "script" else "differ by up to"
-    with pytest.raises(UnsupportedLayerError, match=match):
-        load_model(_save(_AliasThenInplace("detach").eval(), tmp_path / "a.pt", how))
-    assert not (tmp_path / "a.onnx").exists()
-    module = _AliasThenInplace("clone").eval()
-    model = load_model(_save(module, tmp_path / "c.pt", how))
+def _agrees_with(model, module) -> None:
     x = _x()
     with torch.no_grad():
         ref = module(torch.as_tensor(x, dtype=torch.float32)).double().numpy()
     np.testing.assert_allclose(model.network.forward(x), ref, rtol=1e-5, atol=1e-5)
+
+
+def test_an_alias_changed_by_a_later_in_place_op_is_refused_and_a_clone_is_not(tmp_path):
+    """TorchScript: the translation cannot follow the detach alias through relu_, so it refuses."""
+    with pytest.raises(UnsupportedLayerError, match="view or alias is used later"):
+        load_model(_save(_AliasThenInplace("detach").eval(), tmp_path / "a.pt", "script"))
+    module = _AliasThenInplace("clone").eval()
+    _agrees_with(load_model(_save(module, tmp_path / "c.pt", "script")), module)
+
+
+@pytest.mark.parametrize("alias", ["detach", "clone"])
+def test_an_alias_changed_by_a_later_in_place_op_is_exported_as_module_x_computes_it(tmp_path, alias):
+    """Traced by torch.jit.trace (outside the ONNX exporter, which got the detach alias wrong: fc2 of h
+    before relu_), the export computes module(x); the export's own self-check would refuse it otherwise."""
+    module = _AliasThenInplace(alias).eval()
+    _agrees_with(load_model(_save(module, tmp_path / "a.pt", "export")), module)
 
 
 class _RareNoise(nn.Module):
