@@ -83,7 +83,7 @@ def check(
     """
     with user_errors(), quiet_numpy():
         from colonverify.loaders import load_model
-        from colonverify.properties import check_fits, load_properties
+        from colonverify.properties import check_distinct_names, check_fits, load_properties
         from colonverify.verify.pair import PairResult
         from colonverify.verify.parallel import verify_parallel
         from colonverify.verify.verdict_text import exit_code, vnncomp_result
@@ -92,6 +92,12 @@ def check(
         counting = count_options(count, count_method, count_timeout, timeout, seed)
         if certificate is not None and certificate.exists() and not certificate.is_dir():
             raise UsageError(f"--certificate {certificate} is not a folder")
+        if certificate is not None:  # writable (or creatable) before any work
+            try:
+                check_output_path(certificate / "x.cert.npz", "--certificate", create=False)
+            except UsageError as exc:
+                why = str(exc).rpartition(": ")[2] if ": " in str(exc) else "cannot be written"
+                raise UsageError(f"--certificate {certificate}: {why}") from None
         given = [*(properties or []), *(prop or [])]
         if result_file is not None:
             check_output_path(result_file, "--result-file", create=False)  # folders: when it is written
@@ -99,6 +105,7 @@ def check(
         loaded = load_model(model)
         # default: the shipped four for the model's input size (16: 4x4, 64: properties/grid8/)
         props = load_properties(given or None, loaded.network.input_dim, model=model)
+        check_distinct_names(props)
         for _, p in props:
             check_fits(p, loaded.network.input_dim, loaded.network.output_dim, model)
         if result_file is not None and len(props) != 1:
@@ -114,8 +121,11 @@ def check(
             write_atomic(result_file, vnncomp_result(results[0][2]))
         if certificate is not None:
             for _path, p, v in results:
+                cert = certificate / f"{file_stem(p.name)}.cert.npz"
                 if v.status.holds and v.certificate is not None:
-                    write_atomic(certificate / f"{file_stem(p.name)}.cert.npz", v.certificate.to_bytes())
+                    write_atomic(cert, v.certificate.to_bytes())
+                else:  # an earlier run's proof under this name is not this model's: it must not read as one
+                    cert.unlink(missing_ok=True)
         if as_json:
             doc = {
                 "model": display_path(model),

@@ -63,12 +63,22 @@ def repair(
         check_choice("--strategy", strategy, METHODS)
         if not math.isfinite(band):
             raise UsageError(f"--band must be finite, got {band}")
+        from colonverify.loaders import read_model_bytes
+
         refuse_inputs(output, "--output", [model, *(prop or [])])
-        check_output_path(output, "--output")
+        sidecar = output.with_suffix(".json")
+        if sidecar.resolve() == model.with_suffix(".json").resolve() and output.resolve() != model.resolve():
+            raise UsageError(
+                f"--output {output} would replace {sidecar}, the sidecar of the input {model}; write to "
+                "another path"
+            )
+        check_output_path(output, "--output", create=False)  # no folder made before the inputs are read
         one_colon(colon)
         props = [p for _, p in load_properties(prop)]
         for p in props:
             check_fits(p, 16, 5)
+        read_model_bytes(model)  # a missing or unreadable model: exit 2, nothing created
+        check_output_path(output, "--output")
         try:
             with sigterm_interrupts():  # ``kill`` acts as Ctrl-C
                 doc = repair_model(

@@ -109,7 +109,7 @@ def select(
     (a pool none of whose models could be verified included), 130 interrupted.
     """
     with user_errors(), quiet_numpy():
-        from colonverify.properties import load_properties
+        from colonverify.properties import check_distinct_names, load_properties
         from colonverify.select import discover
 
         options = verify_options(method, timeout, seed)
@@ -120,6 +120,7 @@ def select(
         models = discover(pool)
         models, props = (models, load_properties(prop)) if prop else _default_selection(pool, models)
         props = _unique_properties(props)
+        check_distinct_names(props)
         n_workers = workers if workers is not None else os.cpu_count() or 1
         results, db, stats = _verify_pool(
             pool, models, props, options, store, rebuild=rebuild, workers=n_workers,

@@ -103,6 +103,22 @@ def load_properties(
     return loaded
 
 
+def check_distinct_names(props: list[tuple[Path, Property]]) -> None:
+    """PropertyParseError if two different properties share a name (as a file name: ``paths.file_stem``):
+    the name keys the tables, the certificate files and the exports, so one would hide the other."""
+    from colonverify.paths import file_stem
+
+    seen: dict[str, tuple[Path, Property]] = {}
+    for path, prop in props:
+        first = seen.setdefault(file_stem(prop.name), (path, prop))
+        if first[1] is not prop and first[1].fingerprint() != prop.fingerprint():
+            raise PropertyParseError(
+                path,
+                f"property {prop.name!r} has the name of another property, {first[0]}: rename one (the name "
+                "keys the results, certificates and exports)",
+            )
+
+
 def _shipped_root() -> Path:
     """The folder of the shipped default properties (``data/properties``, all grids below it)."""
     return Path(__file__).resolve().parent.parent / "data" / "properties"

@@ -131,6 +131,9 @@ def finish_member(
             progress(channel, done, steps, None)
 
     onnx_path = out / f"{name}.onnx"
+    # a sidecar left by an earlier run (``--force``) goes first: killed between the new file and its new
+    # sidecar, the member must read as unfinished, not as the old model's metrics beside the new bytes
+    (out / f"{name}.json").unlink(missing_ok=True)
     net = export_onnx(result.agent.actor, onnx_path)
     certification = None
     if config.certify is not None:
