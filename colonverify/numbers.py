@@ -27,6 +27,25 @@ def significant(value: float, digits: int = 3) -> str:
     return text
 
 
+SHARES = ("success_rate", "normalized_distance")
+"""Metrics that are fractions in [0, 1] (``fixed(..., share=True)``)."""
+
+
+def fixed(value: float, digits: int, share: bool = False) -> str:
+    """``value`` with ``digits`` decimals, never shown as a round number it is not: a positive value as
+    ``<0.001`` rather than ``0.000``, and a ``share`` (a fraction in [0, 1]) below 1 rounded down, so
+    0.99971 is ``0.999``, not ``1.000`` (the end reached, every episode a success)."""
+    if not math.isfinite(value):
+        return f"{value}"
+    step = 10.0**-digits
+    text = f"{value:.{digits}f}"
+    if 0 < value < step / 2:
+        return f"<{step:.{digits}f}"
+    if share and value < 1 and float(text) >= 1:
+        return f"{math.floor(value / step) * step:.{digits}f}"
+    return text
+
+
 def percent_floor(value: float) -> str:
     """A lower bound on a fraction as a percentage, never rounded up: 0.99971 -> ``99.971%`` (not 100%),
     0.00002 -> ``0.002%`` (not 0%); exactly 0 and 1 are ``0%`` and ``100%``."""

@@ -165,3 +165,13 @@ def test_a_command_that_runs_in_one_colon_says_so_for_a_list(args, tmp_path):
         "error: --colon takes one colon here, got 'colon0,colon1' (eval runs several)"
     ]
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_share_is_never_shown_as_a_round_number_it_is_not() -> None:
+    """0.99971 of the way to the colon's end is not 1.000 (the end reached); a positive count is not 0."""
+    from colonverify.numbers import fixed
+
+    assert fixed(0.99971, 3, share=True) == "0.999"
+    assert fixed(1.0, 3, share=True) == "1.000"
+    assert fixed(0.0004, 3) == "<0.001" and fixed(0.0, 3) == "0.000"
+    assert fixed(12.34, 1) == "12.3"

@@ -43,7 +43,7 @@ from colonverify.cli._output import (
 )
 from colonverify.cli.app import app
 from colonverify.errors import ColonverifyError, UsageError
-from colonverify.numbers import format_seconds
+from colonverify.numbers import SHARES, fixed, format_seconds
 from colonverify.paths import display_path
 from colonverify.version import __version__
 
@@ -352,10 +352,10 @@ def _document(
     return doc
 
 
-def _fmt(v: Any, digits: int = 3) -> str:
+def _fmt(v: Any, digits: int = 3, share: bool = False) -> str:
     if v is None:
         return "-"
-    return f"{v:.{digits}f}" if isinstance(v, float) else str(v)
+    return fixed(v, digits, share) if isinstance(v, float) else str(v)
 
 
 def _print_tables(results: list, doc: dict, names: list[str], top: int | None) -> None:
@@ -415,7 +415,7 @@ def _print_safe(console: Any, results: list, top: int | None, name_of: dict[int,
     columns += [Column(METRIC_LABELS[k].replace(" ", "\n"), justify="right") for k in METRICS]
     rows = []
     for i, m, values in shown:
-        cells = [_fmt(v, METRIC_DIGITS.get(k, 3)) for k, v in zip(METRICS, values, strict=True)]
+        cells = [_fmt(v, METRIC_DIGITS.get(k, 3), k in SHARES) for k, v in zip(METRICS, values, strict=True)]
         rows.append([str(i), plain(name_of[id(m)]), plain(m.model.group), *cells])
     print_table(console, title, columns, rows)
 

@@ -34,7 +34,7 @@ from colonverify.cli._common import (
 from colonverify.cli._output import Column, print_table, print_title, stderr_progress, stdout_console
 from colonverify.cli.app import app
 from colonverify.errors import UsageError
-from colonverify.numbers import format_seconds
+from colonverify.numbers import SHARES, fixed, format_seconds
 from colonverify.paths import display_path
 from colonverify.train.seeds import DEFAULT_POPULATION  # no torch: the pool module imports it lazily
 
@@ -261,8 +261,8 @@ def _summary_row(outcome: Any) -> dict[str, Any]:
 def _print_summary(console: Any, title: str, rows: list[dict[str, Any]]) -> None:
     """``train``'s table, one row per seed; the certify columns when some seed went through ``--certify``."""
 
-    def number(value: Any, digits: int | None = None) -> str:
-        return "-" if value is None else str(value) if digits is None else f"{value:.{digits}f}"
+    def number(value: Any, digits: int | None = None, share: bool = False) -> str:
+        return "-" if value is None else str(value) if digits is None else fixed(value, digits, share)
 
     metrics = [METRIC_LABELS[k] for k in ("success_rate", "mean_contacts", "normalized_distance")]
     columns = [Column("name", key=True), Column("status")]
@@ -274,8 +274,9 @@ def _print_summary(console: Any, title: str, rows: list[dict[str, Any]]) -> None
         columns += [Column(h, justify="right") for h in ("repair\nrounds", "patches", "certify s")]
     cells = []
     for r in rows:
-        row = [plain(r["name"]), plain(r["status"]), number(r["success_rate"], 3)]
-        row += [number(r["mean_contacts"], 2), number(r["normalized_distance"], 3), number(r["env_steps"])]
+        row = [plain(r["name"]), plain(r["status"]), number(r["success_rate"], 3, share=True)]
+        row += [number(r["mean_contacts"], 2), number(r["normalized_distance"], 3, share=True)]
+        row.append(number(r["env_steps"]))
         row.append(format_seconds(r["wall_time_s"]))
         if certify:
             proved = r["certified"]
@@ -415,8 +416,8 @@ def _metric_cells(entry: dict[str, Any], summary: bool = False) -> list[str]:
         if value is None:
             cells.append("-")
             continue
-        text = f"{value:.{spread if summary else one}f}"
+        text = fixed(value, spread if summary else one, share=key in SHARES)
         if summary and entry["models"] > 1:
-            text += f" ± {entry[key + '_std']:.{spread}f}"
+            text += f" ± {fixed(entry[key + '_std'], spread)}"
         cells.append(text)
     return cells

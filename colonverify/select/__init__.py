@@ -59,7 +59,7 @@ class RunStats:
     """Seconds of the whole run."""
 
     def to_json(self) -> dict[str, Any]:
-        return {**dataclasses.asdict(self), "wall_s": round(self.wall_s, 3)}
+        return {**dataclasses.asdict(self), "wall_s": round(self.wall_s, 6)}  # never 0 for a run that ran
 
 
 def select_pool(

@@ -16,7 +16,7 @@ import numpy as np
 from colonverify.atomic import write_atomic
 from colonverify.figures import ACTION_ARROWS, OUTLINE_COLOUR, constrained_cells, showing_note, text_colour_on
 from colonverify.loaders import load_network
-from colonverify.numbers import significant
+from colonverify.numbers import format_seconds, significant
 from colonverify.observation import ACTION_NAMES, grid_side
 from colonverify.paths import display_path
 from colonverify.pool_figures import curves_figure, png_bytes, pyplot
@@ -316,7 +316,7 @@ def _heading(results: list[ModelResult], names: list[str], run: dict[str, Any]) 
         f"<h1>colonverify model selection</h1><p>{len(results)} models x {len(names)} properties, method "
         f"<b>{html.escape(run['method'])}</b>, timeout {run['timeout']:g}s, colonverify {run['version']}, "
         f"{time.strftime('%Y-%m-%d %H:%M')}. {run['reused']} answers from the store, {run['verified']} "
-        f"verified in {run['wall_s']:.1f}s.</p>"
+        f"verified in {format_seconds(run['wall_s'])} s.</p>"
     )
 
 
