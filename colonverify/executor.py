@@ -315,7 +315,10 @@ class Display:
         columns += [rp.TimeElapsedColumn(), rp.TextColumn("ETA"), rp.TimeRemainingColumn()]
         console = Console(stderr=True)
         self.lines = not console.is_interactive
-        self.progress = rp.Progress(*columns, rp.TextColumn("{task.fields[note]}"), console=console)
+        # off a terminal (a log file) the plain lines of ``_log`` are the progress; no bar is drawn at all
+        self.progress = rp.Progress(
+            *columns, rp.TextColumn("{task.fields[note]}"), console=console, disable=self.lines
+        )
         self.progress.start()
         self.overall = self.progress.add_task(self.description, total=total, note="")
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -111,12 +112,16 @@ def check(
         if result_file is not None and len(props) != 1:
             raise UsageError(f"--result-file needs exactly one property, got {len(props)} (pick one with -p)")
         quiet = as_json or no_progress  # no progress bars on stderr
-        results: Checked = [
-            (path, p, verify_parallel(loaded, p, options, jobs)) for path, p in _progress(props, quiet)
-        ]
-        rates: list[dict[str, Any] | None] = [None] * len(results)
-        if counting is not None:
-            rates = _rates(loaded, results, counting, quiet)
+        try:
+            results: Checked = [
+                (path, p, verify_parallel(loaded, p, options, jobs)) for path, p in _progress(props, quiet)
+            ]
+            rates: list[dict[str, Any] | None] = [None] * len(results)
+            if counting is not None:
+                rates = _rates(loaded, results, counting, quiet)
+        except KeyboardInterrupt:  # here, not in main(): Typer turns it into a silent exit 130
+            sys.stderr.write("interrupted: no verdict was printed and nothing was written\n")
+            raise typer.Exit(code=130) from None
         if result_file is not None:
             write_atomic(result_file, vnncomp_result(results[0][2]))
         if certificate is not None:
