@@ -129,9 +129,16 @@ def select(
         )  # fmt: skip
         names = list(dict.fromkeys(p.name for _, p in props))
         doc = _document(results, names, top, stats, db, options, counting)
-        report_path = _write_outputs(
-            results, props, options, doc, top, export_safe, csv_path, report, eval_csv
-        )
+        try:
+            report_path = _write_outputs(
+                results, props, options, doc, top, export_safe, csv_path, report, eval_csv
+            )
+        except KeyboardInterrupt:  # here, not in main(): Typer turns it into a silent exit 130
+            sys.stderr.write(
+                "interrupted while writing the outputs: every verdict is in the store, and each output is "
+                "whole or as it was; re-run to write them\n"
+            )
+            raise typer.Exit(code=130) from None
         if as_json:
             typer.echo(json.dumps(doc, indent=1))
         else:

@@ -7,6 +7,10 @@ from __future__ import annotations
 
 import base64
 import html
+import os
+import re
+import shutil
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -292,6 +296,34 @@ def write_report(
     ``MAX_ADVERSARIAL`` counterexample figures are drawn (the largest margins); the page says how many."""
     path, folder = report_paths(out)  # folder None: the figures are embedded only
     path.parent.mkdir(parents=True, exist_ok=True)
+    if folder is None:
+        return _write_page(path, None, results, props, doc, eval_csv)
+    # built in a sibling folder, then moved in with report.html last: an interrupted run leaves the earlier
+    # report as it was, and a finished one keeps none of the earlier run's figures
+    stage = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
+    try:
+        _write_page(stage / path.name, stage, results, props, doc, eval_csv)
+        for old in folder.iterdir():
+            if _written_by_report(old.name) and old.is_file():
+                old.unlink()
+        for new in sorted(stage.iterdir(), key=lambda f: f.name == path.name):
+            os.replace(new, folder / new.name)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return path
+
+
+def _written_by_report(name: str) -> bool:
+    """Whether a file of a report folder is one ``write_report`` writes (the user's own files stay)."""
+    fixed = ("report.html", "table1.csv", "table2.csv", "violations.png", "learning_curves.png")
+    return name in fixed or re.fullmatch(r"adversarial_\d+\.png", name) is not None
+
+
+def _write_page(
+    path: Path, folder: Path | None, results: list[ModelResult], props: list[tuple[Path, Property]],
+    doc: dict[str, Any], eval_csv: Path | None,
+) -> Path:  # fmt: skip
+    """The page at ``path`` and, with a ``folder``, its PNGs and CSVs there."""
     names = doc["properties"]
     by_name = {p.name: p for _, p in props}
     run = doc["run"]

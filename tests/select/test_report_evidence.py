@@ -77,3 +77,21 @@ def test_titles_and_tables_name_a_model_file_the_same_way(report_page: str) -> N
 )  # fmt: skip
 def test_significant_never_rounds_a_nonzero_to_zero(value: float, shown: str) -> None:
     assert report.significant(value) == shown
+
+
+def test_a_report_folder_keeps_no_figure_of_an_earlier_run_and_none_of_the_user_s_files_go(tmp_path) -> None:
+    """select --report DIR twice: the second pool has no violation, so no counterexample figure may be left
+    from the first; a file the report does not write stays."""
+    out = tmp_path / "rep"
+    unsafe, safe = tmp_path / "u" / "g", tmp_path / "s" / "g"
+    write_model(unsafe, "m", 0, safe=False)
+    write_model(safe, "m", 10, safe=True)
+    args = ["--workers", "0", "--no-progress", "--report", str(out)]
+    runner.invoke(app, ["select", str(unsafe.parent), "--store", str(tmp_path / "a.sqlite"), *args])
+    assert list(out.glob("adversarial_*.png"))
+    (out / "notes.txt").write_text("mine")
+    result = runner.invoke(app, ["select", str(safe.parent), "--store", str(tmp_path / "b.sqlite"), *args])
+    assert result.exit_code == 0, result.output
+    assert not list(out.glob("adversarial_*.png")) and (out / "report.html").is_file()
+    assert (out / "notes.txt").read_text() == "mine"
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".rep.")]  # no staging folder left
