@@ -110,7 +110,12 @@ class Certificate:
         Path(path).write_bytes(self.to_bytes())
 
     @staticmethod
-    def load(path: str | Path) -> Certificate:
+    def from_bytes(data: bytes) -> Certificate:
+        """The certificate ``to_bytes`` wrote; raises ``CertificateError`` naming what is wrong."""
+        return Certificate.load(io.BytesIO(data))
+
+    @staticmethod
+    def load(path: str | Path | io.BytesIO) -> Certificate:
         """Read a certificate file; raises ``CertificateError`` naming what is wrong."""
         try:
             with np.load(path, allow_pickle=False) as z:

@@ -155,6 +155,10 @@ class _Selection:
                 rate = proved_holds(count.timeout).to_json()
             elif self.reuse is not None:
                 rate = self.reuse.lookup_rate(_rate_key(key, self.count_opts), count.timeout)
+        if cached is not None and cached.status is Status.UNSAT:  # reused once its proof passes again
+            self.stored[content] = cached
+            return Task((key, content), str(model.path), key.model_sha256, prop, self.options, count,
+                        Status.UNSAT, recheck=cached.certificate)  # fmt: skip
         if cached is not None and (count is None or rate is not None):
             self.answers[mi, pi] = cached, rate
             return None
@@ -168,9 +172,16 @@ class _Selection:
         key, content = task.key
         pairs = self.by_content[content]
         rate = answer.rate
-        # a counting-only task: the stored verdict stands, whatever happened
-        verdict = answer.verdict if task.known is None else self.stored[content]
-        if task.known is not None and answer.model_sha256 != key.model_sha256:
+        # verified in this run: no stored verdict, or a stored holds whose certificate the checker rejected
+        # on the model (the worker then verified it again); else the stored verdict stands
+        fresh = task.known is None or (task.recheck is not None and answer.verdict is not None)
+        verdict = answer.verdict if fresh else self.stored[content]
+        if task.recheck is not None and fresh:
+            self.stats.reused -= len(pairs)  # counted as reused by the plan; verified instead
+        rechecked = task.recheck is not None and not fresh
+        if rechecked and self.count is not None and answer.model_sha256 == key.model_sha256:
+            rate = proved_holds(self.count.timeout).to_json()  # a proved holds's rate, not a measured one
+        if not fresh and answer.model_sha256 != key.model_sha256:
             rate = None
         if verdict is None:  # pragma: no cover - a verifying task always answers with a verdict
             verdict = failed(self.engine, "worker gave no verdict")
@@ -181,13 +192,14 @@ class _Selection:
             if rate is not None and self.count_opts is not None:
                 budget = task.count.timeout if task.count else 0.0
                 self.store.put_rate(_rate_key(verified, self.count_opts), budget, rate)
-            if task.known is None and not _error(verdict):
+            if fresh and not _error(verdict):
                 mi, pi = pairs[0]
                 name = self.properties[pi][1].name
+                proved = dataclasses.replace(verdict, certificate=answer.certificate)
                 self.stats.stored += self.store.put(
-                    verified, self.options.timeout, verdict, self.models[mi].rel, name
+                    verified, self.options.timeout, proved, self.models[mi].rel, name
                 )
-        if task.known is None and verified is not None and verified != key:
+        if fresh and verified is not None and verified != key:
             # the verdict is about other bytes than the ones hashed at discovery: not this run's answer
             changed = f"{task.model_path}: model file changed during the run; run select again"
             verdict, rate = failed(self.engine, changed), None
@@ -195,8 +207,8 @@ class _Selection:
             rate = None
         for mi, pi in pairs:
             self.answers[mi, pi] = verdict, rate
-            self.stats.verified += task.known is None
-            self.stats.counted += rate is not None
+            self.stats.verified += fresh
+            self.stats.counted += rate is not None and not rechecked
             self.stats.errors += _error(verdict)
             if self.on_done is not None:
                 self.on_done(self.models[mi], verdict)

@@ -16,6 +16,7 @@ from typing import Any
 from colonverify.errors import ColonverifyError
 from colonverify.executor import Failure, Job, Shared, run_jobs
 from colonverify.loaders import read_model_bytes
+from colonverify.proof.certificate import Certificate
 from colonverify.properties.property import Property
 from colonverify.verify.common import VerifyOptions
 from colonverify.verify.count import CountOptions
@@ -34,7 +35,11 @@ class Task:
     count: CountOptions | None = None
     """Also measure the violation rate (after the verdict, ``colonverify.verify.count``)."""
     known: Status | None = None
-    """The stored verdict's status when only the rate is missing: the pair is counted, not verified."""
+    """The stored verdict's status when only the rate is missing (the pair is counted, not verified), or
+    UNSAT for a stored holds whose ``recheck`` certificate must pass the checker again on the model."""
+    recheck: Certificate | None = None
+    """A stored holds's certificate: accepted on the model's bytes, the holds is reused; rejected, the
+    pair is verified again."""
 
 
 def failed(method: str, message: str) -> Verdict:
@@ -52,6 +57,8 @@ class Answer:
     """SHA-256 of the bytes that were loaded and verified; None when the file could not be read."""
     rate: dict[str, Any] | None = None
     """The measured violation rate (``ViolationRate.to_json()``) when the task asked for one."""
+    certificate: Certificate | None = None
+    """A holds's checked certificate (the store keeps it, to re-check the holds when it is reused)."""
 
 
 _MODELS: dict[str, Any] = {}
@@ -102,23 +109,30 @@ def _loaded(path: str, sha: str) -> tuple[Any, str | None]:
 
 def _verify_loaded(
     model: Any, sha: str | None, prop: Property, options: VerifyOptions, count: CountOptions | None = None,
-    known: Status | None = None, jobs: int = 1,
+    known: Status | None = None, jobs: int = 1, recheck: Certificate | None = None,
 ) -> Answer:  # fmt: skip
     """Verify (unless the status is ``known``; a hard query on ``jobs`` processes: ``verify.parallel``),
-    then measure the rate when ``count`` asks for it."""
+    then measure the rate when ``count`` asks for it. A stored holds's ``recheck`` certificate is checked
+    on the model first: rejected, the pair is verified as if nothing were stored."""
+    from colonverify.proof import check
     from colonverify.verify.count import measure_rate
     from colonverify.verify.parallel import verify_parallel
 
     if isinstance(model, str):
         return Answer(failed(options.method, model), sha)
-    verdict = None
+    if recheck is not None:
+        if check(model.network, model.rounding, prop, recheck).accepted:
+            return Answer(None, sha)  # the stored holds stands (and so does its rate: proved)
+        known = None
+    verdict = certificate = None
     if known is None:
         try:
-            verdict = verify_parallel(model, prop, options, jobs).detached()
+            full = verify_parallel(model, prop, options, jobs)
         except ColonverifyError as exc:
             return Answer(failed(options.method, str(exc)), sha)
         except Exception as exc:
             return Answer(failed(options.method, f"engine failed: {type(exc).__name__}: {exc}"), sha)
+        verdict, certificate = full.detached(), full.certificate if full.status is Status.UNSAT else None
     rate = None
     if count is not None:
         status = known if known is not None else verdict.status if verdict is not None else Status.UNKNOWN
@@ -126,17 +140,18 @@ def _verify_loaded(
             rate = measure_rate(model, prop, status, count).to_json()
         except Exception:  # a rate that could not be measured is absent; the verdict stands
             rate = None
-    return Answer(verdict, sha, rate)
+    return Answer(verdict, sha, rate, certificate)
 
 
 def verify_task(
     model_path: str, model_sha256: str, prop: Property, options: VerifyOptions,
     count: CountOptions | None = None, known: Status | None = None, jobs: int = 1,
+    recheck: Certificate | None = None,
 ) -> Answer:  # fmt: skip
     """Verify (and count) one pair in this process (a hard one on ``jobs`` processes); never raises for a
     bad model or a failing engine. The answer carries the hash of the bytes verified."""
     model, sha = _loaded(model_path, model_sha256)
-    return _verify_loaded(model, sha, prop, options, count, known, jobs)
+    return _verify_loaded(model, sha, prop, options, count, known, jobs, recheck)
 
 
 def query_jobs(jobs: int, workers: int, tasks: int) -> int:
@@ -158,8 +173,8 @@ def run_tasks(
     def job(t: Task) -> Job:
         # on Ray the model's bytes travel with the task (read once per hash), so nodes need no shared disk
         data = Shared(t.model_sha256, functools.partial(read_model_bytes, t.model_path))
-        args = (t.model_path, t.model_sha256, t.prop, t.options, t.count, t.known, per_task)
-        remote = (_ray_verify, (t.model_path, data, t.prop, t.options, t.count, t.known))
+        args = (t.model_path, t.model_sha256, t.prop, t.options, t.count, t.known, per_task, t.recheck)
+        remote = (_ray_verify, (t.model_path, data, t.prop, t.options, t.count, t.known, t.recheck))
         return Job(t, verify_task, args, remote=remote)
 
     def lost(j: Job, failure: Failure) -> None:
@@ -178,8 +193,8 @@ def run_tasks(
 
 def _ray_verify(
     name: str, data: bytes, prop: Property, options: VerifyOptions, count: CountOptions | None = None,
-    known: Status | None = None,
+    known: Status | None = None, recheck: Certificate | None = None,
 ) -> Answer:  # fmt: skip
     """Verify one pair on a Ray node from the model's shipped bytes (``name``: format and messages only)."""
     model, sha = _load_bytes(name, data)
-    return _verify_loaded(model, sha, prop, options, count, known)
+    return _verify_loaded(model, sha, prop, options, count, known, recheck=recheck)

@@ -10,6 +10,7 @@ keep every finished result of a killed run. The user's view: docs/selection.md.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import sqlite3
@@ -23,10 +24,12 @@ from pathlib import Path
 from typing import Any
 
 from colonverify.errors import UsageError
+from colonverify.proof.certificate import Certificate, CertificateError
 from colonverify.verify.verdict import Status, Verdict
 from colonverify.version import __version__
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""2: ``results.certificate`` keeps each holds's checked proof, re-checked whenever the holds is reused."""
 DECIDED = (Status.SAT.value, Status.UNSAT.value)
 STORED = {s.value for s in Status if s is not Status.ERROR}
 """Statuses a stored verdict may have (errors are never stored)."""
@@ -51,6 +54,7 @@ CREATE TABLE IF NOT EXISTS results (
     model_path TEXT,
     property_name TEXT,
     created_at REAL NOT NULL,
+    certificate BLOB,
     PRIMARY KEY (model_sha256, property_fingerprint, engine, engine_version, options_json)
 );
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -275,13 +279,13 @@ class Store:
         """The stored verdict for ``key`` if it may be reused at ``timeout``: a decided one (sat / unsat) at
         any timeout, an undecided one only if it had a timeout at least as large. Invalid JSON is a miss."""
         row = self._one(
-            "SELECT status, timeout, verdict_json FROM results WHERE model_sha256=?"
+            "SELECT status, timeout, verdict_json, certificate FROM results WHERE model_sha256=?"
             " AND property_fingerprint=? AND engine=? AND engine_version=? AND options_json=?",
             _key(key),
         )
         if row is None:
             return None
-        status, stored_timeout, verdict_json = row
+        status, stored_timeout, verdict_json, certificate = row
         try:
             doc = json.loads(verdict_json)
             valid = isinstance(doc, dict) and doc.get("status") in STORED
@@ -298,10 +302,17 @@ class Store:
         if status not in DECIDED and stored_timeout < timeout:
             return None
         assert verdict is not None
-        if verdict.status is Status.UNSAT and not (verdict.checked is not None and verdict.checked.accepted):
-            why = f"{self.path}: a stored holds without an accepted proof is verified again"
-            self._warn_once("unchecked", why)
-            return None  # a holds stands only with a checked proof (an edited or foreign row)
+        if verdict.status is Status.UNSAT:
+            cert = None
+            if verdict.checked is not None and verdict.checked.accepted and isinstance(certificate, bytes):
+                with contextlib.suppress(CertificateError):
+                    cert = Certificate.from_bytes(certificate)
+            if cert is None:
+                why = f"{self.path}: a stored holds without its certificate is verified again"
+                self._warn_once("unchecked", why)
+                return None  # a holds stands only with a checked proof (an edited or foreign row)
+            # the caller re-checks it on the model before the holds is reused (``select.run``)
+            verdict = dataclasses.replace(verdict, certificate=cert)
         return verdict
 
     def put(
@@ -311,11 +322,12 @@ class Store:
         if verdict.status.value not in STORED or self.broken:
             return False
         doc = verdict.detached().to_json()
+        cert = verdict.certificate.to_bytes() if verdict.certificate is not None else None
         return self._write(
             "results",
             (*_key(key), float(timeout), verdict.status.value, json.dumps(doc), doc["margin"],
              None,  # the engine's volume bookkeeping is no measured rate (those: ``rates``)
-             float(verdict.time_s), model_path, property_name, time.time()),
+             float(verdict.time_s), model_path, property_name, time.time(), cert),
         )  # fmt: skip
 
     def lookup_rate(self, key: StoreKey, budget: float) -> dict[str, Any] | None:

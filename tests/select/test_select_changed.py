@@ -208,3 +208,30 @@ def test_the_same_bytes_under_another_format_are_another_model(
         assert by_name["a.onnx"]["safe"] and not by_name["b.pt"]["safe"]
         assert all(r["status"] == "error" for r in by_name["b.pt"]["results"])
         assert [Path(p).name for p in doc["selected"]] == ["a.onnx"]
+
+
+def test_a_stored_holds_is_reused_only_once_its_certificate_passes_the_checker_again(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A hand-edited store row (a violated pair turned into holds with another pair's verdict and certificate)
+    does not make a model safe: the certificate is checked on the model before the holds is reused."""
+    monkeypatch.setattr(run, "_MODELS", {})
+    pool = tmp_path / "pool" / "g"
+    write_model(pool, "m", 0, safe=False)
+    store = tmp_path / "results.sqlite"
+    code, doc, _ = select_json(tmp_path / "pool", store, 0)
+    assert code == 1 and doc["selected"] == []
+    with sqlite3.connect(store) as conn:
+        verdict, cert = conn.execute(
+            "SELECT verdict_json, certificate FROM results WHERE status='unsat'"
+        ).fetchone()
+        assert cert  # every stored holds keeps its certificate
+        conn.execute(
+            "UPDATE results SET status='unsat', verdict_json=?, certificate=? WHERE status='sat'",
+            (verdict, cert),
+        )
+    code, doc, _ = select_json(tmp_path / "pool", store, 0)
+    assert code == 1 and doc["selected"] == []
+    assert doc["run"]["verified"] == 2 and doc["run"]["reused"] == 2  # the forged rows verified again
+    _, doc, _ = select_json(tmp_path / "pool", store, 0)
+    assert (doc["run"]["verified"], doc["run"]["reused"]) == (0, 4)  # the honest rows: re-checked, reused
