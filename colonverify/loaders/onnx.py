@@ -50,6 +50,11 @@ _ELEMENTWISE = {
 """Operators that compute each element from the same element of their operands (numpy broadcasting)."""
 
 
+def _is_constant(value: Any) -> bool:
+    """Whether a ``values`` entry is a constant (an array, or None for an absent optional output)."""
+    return not (isinstance(value, Sym) or value is Sym)
+
+
 def _constant_taint(
     node: Any, derived: set[str], shaped: set[str], values: dict[str, Any], cond: Any = None
 ) -> str | None:
@@ -60,6 +65,8 @@ def _constant_taint(
     if node.op_type in ("Shape", "Size"):
         src = values.get(reads[0]) if reads else None
         return "derived" if isinstance(src, Sym) or (reads and reads[0] in derived | shaped) else None
+    if node.op_type == "If" and reads and reads[0] in derived | shaped:
+        return "derived"  # the branch taken depends on the batch
     if node.op_type == "If" and cond is not None and not isinstance(cond, Sym):
         branch = _branch_graph(
             node, "then_branch" if bool(np.asarray(cond).reshape(-1)[0]) else "else_branch"
@@ -462,7 +469,8 @@ class _Converter:
 
     def _variable_names(self) -> set[str]:
         """The tensors that depend on the input's values (a Shape or Size of one does not)."""
-        variable = {i.name for i in self.graph.input if i.name not in self.values}
+        # the graph inputs that no initializer gives (the translation's input is already a Sym in ``values``)
+        variable = {i.name for i in self.graph.input if not _is_constant(self.values.get(i.name, Sym))}
         for i, node in enumerate(self.graph.node):
             if any(n in variable for n in self._reads(i, node)) and node.op_type not in ("Shape", "Size"):
                 variable.update(o for o in node.output if o)

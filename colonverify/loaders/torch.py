@@ -156,7 +156,15 @@ _BATCH_SIZE_USES = {
     "aten::view", "aten::reshape", "aten::expand", "prim::ListConstruct", "prim::ListUnpack",
     "prim::TupleConstruct", "prim::TupleUnpack", "prim::TupleIndex", "aten::__getitem__", "aten::len",
     "prim::NumToTensor", "aten::Int", "aten::IntImplicit", "aten::ScalarImplicit",
+    "aten::zeros", "aten::ones", "aten::full", "aten::new_zeros", "aten::new_ones", "aten::new_full",
 }  # fmt: skip
+_BATCH_SHAPED_USES = {
+    "aten::add", "aten::sub", "aten::rsub", "aten::mul", "aten::div", "aten::neg", "aten::relu",
+    "aten::clamp", "aten::to", "aten::contiguous", "aten::clone", "aten::detach", "prim::ListConstruct",
+    "prim::TupleConstruct", "prim::ListUnpack", "prim::TupleUnpack", "prim::TupleIndex", "aten::__getitem__",
+}  # fmt: skip
+"""Operators a constant with a batch-sized axis may reach (``zeros(x.size(0), m)``, ``zeros_like(h)``): each
+element from the same element of its operands, so one row is the same at any batch size."""
 """Operators a ``_BatchSize`` may reach: they give a one-sample translation the same function as a batch
 (a traced ``x.size(0)`` goes through a 0-d tensor, ``prim::NumToTensor`` then ``aten::Int``)."""
 
@@ -219,8 +227,17 @@ class _JitFrontend:
         self._keep: list[Sym] = []  # keeps the ids in _base alive
         self._state: set[int] = set()  # storages of the module's tensors (read through prim::GetAttr)
         self._batch_tensors: dict[int, Any] = {}  # id -> a 0-d tensor holding the batch size (NumToTensor)
+        self._batch_shaped: dict[int, Any] = {}  # id -> a constant with a batch-sized axis
 
     # ---- helpers --------------------------------------------------------------------------------
+    def _state_copy(self, v: Any) -> Any:
+        """A copy of one of the module's tensors, its storage recorded as state (anything else as it is)."""
+        if not isinstance(v, _torch().Tensor):
+            return v
+        copy = v.detach().clone()
+        self._state.add(copy.untyped_storage().data_ptr())
+        return copy
+
     def _is_batch_size(self, v: Any) -> bool:
         return isinstance(v, _BatchSize) or id(v) in self._batch_tensors
 
@@ -515,6 +532,28 @@ class _JitFrontend:
 
     concat = concatenate = cat
 
+    def zeros_like(self, input: Any, *_: Any) -> Any:
+        """Zeros of an input-dependent tensor's shape: a constant with the batch in its shape."""
+        return self._filled(input, 0.0)
+
+    def ones_like(self, input: Any, *_: Any) -> Any:
+        """Ones of an input-dependent tensor's shape (see ``zeros_like``)."""
+        return self._filled(input, 1.0)
+
+    def new_zeros(self, input: Any, size: Any, *_: Any) -> Any:
+        """``x.new_zeros(size)``: a constant of ``x``'s dtype (marked when the batch size shapes it)."""
+        return _torch().zeros(_dims(size), dtype=_torch_of(self._sym(input)))
+
+    def new_ones(self, input: Any, size: Any, *_: Any) -> Any:
+        """``x.new_ones(size)`` (see ``new_zeros``)."""
+        return _torch().ones(_dims(size), dtype=_torch_of(self._sym(input)))
+
+    def _filled(self, input: Any, value: float) -> Any:
+        x = self._sym(input)
+        t = _torch().full(x.shape, value, dtype=_torch_of(x))
+        self._batch_shaped[id(t)] = t
+        return t
+
     @_viewing
     def to(self, x: Sym, dtype: Any) -> Sym:
         """Conversion to another float dtype."""
@@ -540,17 +579,25 @@ class _JitFrontend:
     def _inplace(self, key: Any, result: Any) -> None:
         """Apply an in-place result: the tensor of env key ``key`` now holds ``result``."""
         old = self.env.get(key)
-        if isinstance(old, Sym):
-            base = self._base.get(id(old), id(old))
+        torch = _torch()
+        if isinstance(old, Sym | torch.Tensor):
+            base = self._memory(old)
             for k, v in self.env.items():
                 if k == key or self.last_use.get(k, -1) <= self.pos:
                     continue
                 for leaf in _leaves(v):
                     # another name for the same tensor (``h.detach()``, ``nn.Identity``, ``.to(same dtype)``
-                    # return it, sharing its storage) or a view of it, still used: it would change too
-                    if isinstance(leaf, Sym) and self._base.get(id(leaf), id(leaf)) == base:
+                    # return it, sharing its storage) or a view of it, still used: it would change too (a
+                    # constant's view would keep the constant where torch sees the input-dependent result)
+                    if isinstance(leaf, Sym | torch.Tensor) and self._memory(leaf) == base:
                         raise _Unsupported("in-place operation on a tensor whose view or alias is used later")
         self.env[key] = result
+
+    def _memory(self, v: Any) -> tuple[str, int]:
+        """What a tensor's memory is, to tell aliases: a Sym's base (``_view``), a torch tensor's storage."""
+        if isinstance(v, Sym):
+            return ("sym", self._base.get(id(v), id(v)))
+        return ("torch", v.untyped_storage().data_ptr())
 
     # ---- the walk and its errors ----------------------------------------------------------------
     def _fail(self) -> None:
@@ -643,6 +690,12 @@ class _JitFrontend:
                 continue
             poisoned = [POISON] * len(list(node.outputs()))
             try:
+                shaped = any(id(v) in self._batch_shaped for v in _leaves(values))
+                if shaped and kind not in _BATCH_SHAPED_USES:
+                    raise _Unsupported(
+                        f"{kind} on a constant shaped by the batch size (zeros(x.size(0), m), "
+                        "zeros_like(h)): only elementwise operations give each row what it would get alone"
+                    )
                 if kind not in _BATCH_SIZE_USES and any(self._is_batch_size(v) for v in _leaves(values)):
                     raise _Unsupported(
                         f"{kind} on the batch size (x.size(0), x.shape[0] or x.numel()): it is 1 here and N "
@@ -663,21 +716,19 @@ class _JitFrontend:
                     exc = TranslationError(f"{kind}: {type(exc).__name__}: {str(exc).splitlines()[0]}")
                 self.errors.append((self._where(node), exc))
                 results = poisoned
+            sized = shaped or any(self._is_batch_size(v) for v in _leaves(values))
             for out, r in zip(node.outputs(), results):
+                if sized and isinstance(r, _torch().Tensor) and kind not in ("prim::NumToTensor",):
+                    self._batch_shaped[id(r)] = r  # a constant with the batch in its shape
                 self.env[out.unique()] = r
 
     def _eval(self, node: Any, kind: str, values: list[Any]) -> list[Any]:
         torch = _torch()
-        if kind == "prim::Constant":
-            v = node.output().toIValue()
-            return [v.clone() if isinstance(v, torch.Tensor) else v]
-        if kind == "prim::GetAttr":
-            v = getattr(values[0], node.s("name"))
-            if not isinstance(v, torch.Tensor):
-                return [v]
-            copy = v.detach().clone()
-            self._state.add(copy.untyped_storage().data_ptr())
-            return [copy]
+        if kind in ("prim::Constant", "prim::GetAttr"):
+            # the module's own tensors (attributes, also inside lists and dicts, and the constants a trace
+            # captured) as copies whose storages are recorded: a write into one would change every later call
+            v = node.output().toIValue() if kind == "prim::Constant" else getattr(values[0], node.s("name"))
+            return [_map_leaves(v, self._state_copy)]
         if kind in ("prim::ListConstruct", "prim::TupleConstruct"):
             return [list(values) if kind == "prim::ListConstruct" else tuple(values)]
         if kind in ("prim::ListUnpack", "prim::TupleUnpack"):
@@ -718,7 +769,7 @@ class _JitFrontend:
             target = values[i] if i < len(values) else None
             if isinstance(target, torch.Tensor) and target.untyped_storage().data_ptr() in self._state:
                 # the module's own tensor changes on every call: its output is not one function
-                raise _Unsupported(f"in-place {kind} on a parameter or buffer of the module")
+                raise _Unsupported(f"in-place {kind} on a parameter, buffer or constant of the module")
         if kind == "aten::tensor" and values and _inexact_in_float32(values[0]):
             # TorchScript builds a float literal tensor through float32: fl32(c), not c
             raise _Unsupported("torch.tensor() inside forward of floats that float32 cannot hold exactly")
@@ -738,8 +789,8 @@ class _JitFrontend:
     def _symbolic(self, node: Any, name: str, schema: Any, values: list[Any]) -> Any:
         torch = _torch()
         x = values[0]
-        if name == "size":  # axis 0 is the batch's (the input is one sample of an (N, n) batch)
-            shape = [_BatchSize(d) if i == 0 else d for i, d in enumerate(x.shape)]
+        if name == "size":  # any axis of size 1 may be the batch's (after a transpose or an unsqueeze too)
+            shape = [_BatchSize(d) if d == 1 else d for d in x.shape]
             return shape if len(values) == 1 else shape[self.tracer._axis(x, _as_int(values[1]))]
         if name == "dim":
             return len(x.shape)

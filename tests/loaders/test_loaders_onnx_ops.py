@@ -425,3 +425,40 @@ def test_a_batch_shaped_constant_is_fine_elementwise_but_not_reduced(tmp_path):
     nodes, inits = _through(np.random.default_rng(3), reduced, [])
     with pytest.raises(ModelLoadError, match="uses the shape of an input-dependent tensor"):
         load_model(_model(tmp_path, nodes, inits, in_shape=("N", N_IN), out_shape=["N", 3]))
+
+
+def test_the_constants_run_exposes_no_input_dependent_tensor(tmp_path):
+    """onnxruntime folds the constants in a copy of the model whose extra outputs are the constant nodes'
+    alone: an input-dependent tensor exposed there (with a declared value_info) could run otherwise than in
+    the deployed session."""
+    from colonverify.loaders.onnx import _Converter
+
+    construct = [helper.make_node("Identity", ["z"], ["zi"]), helper.make_node("Relu", ["zi"], ["t"])]
+    nodes, inits = _through(np.random.default_rng(3), construct, [])
+    path = _model(tmp_path, nodes, inits, in_shape=("N", N_IN), out_shape=["N", 3])
+    conv = _Converter(str(path), onnx.load(str(path)))
+    conv.run()
+    assert {"x", "z", "zi", "t", "y"} <= conv._variable_names()
+
+
+def test_a_branch_chosen_by_the_batch_size_is_refused(tmp_path):
+    then = helper.make_graph(
+        [helper.make_node("Identity", ["one8"], ["r"])], "then", [],
+        [helper.make_tensor_value_info("r", TensorProto.FLOAT, [1, 8])],
+    )  # fmt: skip
+    other = helper.make_graph(
+        [helper.make_node("Identity", ["two8"], ["r2"])], "else", [],
+        [helper.make_tensor_value_info("r2", TensorProto.FLOAT, [1, 8])],
+    )  # fmt: skip
+    construct = [
+        helper.make_node("Shape", ["z"], ["sh"]),
+        helper.make_node("Gather", ["sh", "zero"], ["n"]),
+        helper.make_node("Equal", ["n", "one"], ["single"]),
+        helper.make_node("If", ["single"], ["scale"], then_branch=then, else_branch=other),
+        helper.make_node("Mul", ["z", "scale"], ["t"]),
+    ]
+    inits = [_init("zero", 0, np.int64), _init("one", 1, np.int64), _init("one8", np.ones((1, 8))),
+             _init("two8", 2 * np.ones((1, 8)))]  # fmt: skip
+    nodes, all_inits = _through(np.random.default_rng(3), construct, inits)
+    with pytest.raises(ModelLoadError, match="uses the shape of an input-dependent tensor"):
+        load_model(_model(tmp_path, nodes, all_inits, in_shape=("N", N_IN), out_shape=["N", 3]))

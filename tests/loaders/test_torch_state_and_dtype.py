@@ -66,7 +66,10 @@ class _PromotingInPlace(nn.Module):
 
 @pytest.mark.parametrize(
     "module, why",
-    [(_CountsCalls, "in-place aten::add_ on a parameter or buffer"), (_TensorLiteral, "torch.tensor()")],
+    [
+        (_CountsCalls, "in-place aten::add_ on a parameter, buffer or constant"),
+        (_TensorLiteral, "torch.tensor()"),
+    ],
 )
 def test_a_forward_whose_output_is_not_one_function_of_its_input_is_refused(tmp_path, module, why):
     torch.manual_seed(0)
@@ -212,3 +215,107 @@ def test_a_cast_to_float16_in_forward_is_refused(tmp_path):
 
     with pytest.raises(ModelLoadError, match="float16 is not supported"):
         load_model(_save(Half(), tmp_path / "m.pt"))
+
+
+class _WriteThroughAlias(nn.Module):
+    """z is a constant; z.add_(h) makes it input-dependent, and its view w (or a list holding it) too."""
+
+    def __init__(self, hold: str):
+        super().__init__()
+        self.lin = nn.Linear(2, 2)
+        self.hold = hold
+
+    def forward(self, x):
+        z = torch.zeros(1, 2).expand(x.size(0), 2).contiguous()
+        w = z[:, :]
+        held = [z]
+        z.add_(self.lin(x))
+        return w + 1.0 if self.hold == "view" else held[0] + 1.0
+
+
+class _ListCounter(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(2, 2)
+        self.kept = [torch.zeros(1)]
+
+    def forward(self, x):
+        g = self.kept[0]
+        g.add_(1.0)  # a tensor inside a list attribute: the module's state all the same
+        return self.lin(x) * g
+
+
+class _TransposedBatch(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(2, 2)
+
+    def forward(self, x):
+        return self.lin(x) * x.t().size(1)  # the batch size, read on another axis
+
+
+class _BatchShapedSum(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(2, 2)
+
+    def forward(self, x):
+        return self.lin(x) * torch.ones(x.size(0), 1).sum()  # N at deployment, 1 here
+
+
+@pytest.mark.parametrize(
+    "make, why",
+    [
+        (lambda: _WriteThroughAlias("view"), "view or alias is used later|shaped by the batch size"),
+        (lambda: _WriteThroughAlias("list"), "view or alias is used later|shaped by the batch size"),
+        (_ListCounter, "in-place aten::add_ on a parameter, buffer or constant"),
+        (_TransposedBatch, "on the batch size"),
+        (_BatchShapedSum, "on a constant shaped by the batch size"),
+    ],
+)
+def test_writes_through_aliases_state_in_containers_and_batch_reads_are_refused(tmp_path, make, why):
+    torch.manual_seed(0)
+    with pytest.raises(ModelLoadError, match=why):
+        load_model(_save(make(), tmp_path / "m.pt"))
+
+
+def test_a_traced_constant_written_in_place_is_state(tmp_path):
+    counter = torch.zeros(1)
+
+    class Traced(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.lin = nn.Linear(2, 2)
+
+        def forward(self, x):
+            counter.add_(1.0)  # the trace captures the global as a constant, written on every call
+            return self.lin(x) * counter
+
+    traced = torch.jit.trace(Traced().eval(), (torch.rand(2, 2),), check_trace=False)
+    torch.jit.save(traced, str(tmp_path / "m.pt"))
+    with pytest.raises(ModelLoadError, match="on a parameter, buffer or constant"):
+        load_model(tmp_path / "m.pt")
+
+
+class _ZerosIdioms(nn.Module):
+    def __init__(self, how):
+        super().__init__()
+        self.lin, self.how = nn.Linear(2, 3), how
+
+    def forward(self, x):
+        h = self.lin(x)
+        if self.how == "zeros":
+            z = torch.zeros(x.size(0), 3)
+        elif self.how == "new_zeros":
+            z = x.new_zeros(x.size(0), 3)
+        else:
+            z = torch.zeros_like(h)
+        return torch.relu(h + z + 0.5)
+
+
+@pytest.mark.parametrize("how", ["zeros", "new_zeros", "zeros_like"])
+def test_a_batch_shaped_constant_used_elementwise_is_translated(tmp_path, how):
+    torch.manual_seed(0)
+    model = load_model(_save(_ZerosIdioms(how), tmp_path / "m.pt"))
+    x = np.random.default_rng(0).uniform(-1, 1, (7, 2))
+    np.testing.assert_allclose(model.network.forward(x), model.runtime(x), atol=1e-6)
