@@ -56,3 +56,24 @@ class LoadedModel:
 def first_line(exc: BaseException, default: str = "") -> str:
     """The first line of ``exc``'s message, at most 200 characters (``default`` when it has none)."""
     return (str(exc).strip().splitlines() or [default])[0][:200]
+
+
+ROWS_CHECKED = 2
+"""The batch a model with a symbolic batch is translated for a second time (``rows_mixed``)."""
+
+
+def rows_mixed(wide: Network, input_shape: tuple[int, ...], batch_axis: int) -> bool:
+    """Whether the translation ``wide`` of a batch of ``ROWS_CHECKED`` inputs (``input_shape``, the batch on
+    ``batch_axis``; outputs ``(ROWS_CHECKED, m)`` flattened) lets one row's outputs depend on another row's
+    inputs. The verdict is about one input; a model that gathers, reshapes or transposes across the batch
+    would compute another function of a row inside a batch, which the one-input translation cannot see."""
+    rows_in = np.indices(input_shape)[batch_axis].reshape(-1)
+    if rows_in.size != wide.input_dim or wide.output_dim % ROWS_CHECKED:
+        return True
+    reach = np.eye(ROWS_CHECKED, dtype=np.int64)[rows_in]  # (inputs, rows): which rows each value reads
+    for layer in wide.layers:
+        reach = (((layer.W != 0).astype(np.int64) @ reach) > 0).astype(np.int64)
+    rows_out = np.repeat(np.arange(ROWS_CHECKED), wide.output_dim // ROWS_CHECKED)
+    other = np.ones_like(reach, dtype=bool)
+    other[np.arange(rows_out.size), rows_out] = False
+    return bool(np.any(reach.astype(bool) & other))

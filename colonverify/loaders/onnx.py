@@ -21,7 +21,7 @@ import numpy as np
 from colonverify.atomic import write_atomic
 from colonverify.errors import ModelLoadError, UnsupportedLayerError
 from colonverify.loaders.affine import FLOAT_DTYPES, FOLD_U, AffineTracer, Sym, TranslationError, chain_factor
-from colonverify.loaders.model import Translation, first_line
+from colonverify.loaders.model import ROWS_CHECKED, Translation, first_line, rows_mixed
 from colonverify.loaders.onnx_proto import attribute_value, np_dtype, parse_model, to_array
 from colonverify.network import Network
 from colonverify.rounding import UNIT_ROUNDOFF
@@ -106,11 +106,12 @@ def _static_shape(value_info: Any) -> list[int | None]:
     return [d.dim_value if d.HasField("dim_value") and d.dim_value > 0 else None for d in dims]
 
 
-def _conflicts(declared: list[int | None], shape: tuple[int, ...]) -> bool:
-    """Whether a declared shape (``None``: symbolic) cannot describe a computed one (batch fixed to 1)."""
+def _conflicts(declared: list[int | None], shape: tuple[int, ...], batch: int = 1) -> bool:
+    """Whether a declared shape (``None``: symbolic) cannot describe a computed one (batch fixed to
+    ``batch``)."""
     if len(declared) == len(shape):
         return any(
-            d is not None and d != s and not (i == 0 and s == 1)
+            d is not None and d != s and not (i == 0 and s == batch)
             for i, (d, s) in enumerate(zip(declared, shape))
         )
     static = [d for d in declared if d is not None]
@@ -230,8 +231,9 @@ class _Step:
 
 
 class _Converter:
-    def __init__(self, path: str, model: Any) -> None:
+    def __init__(self, path: str, model: Any, batch: int = 1) -> None:
         self.path = path
+        self.batch = batch  # the size given to a symbolic batch dimension
         self.model = model
         self.graph = model.graph
         self.opset = 0  # the default domain's, set by run()
@@ -396,7 +398,7 @@ class _Converter:
                 f"input {inp.name!r} has type {dtype or 'unknown'}: only float32 and float64 models are "
                 "verified (their rounding is bounded); export the model with a float32 input",
             )
-        shape = tuple(1 if d is None else d for d in dims)
+        shape = tuple(self.batch if d is None else d for d in dims)
         if any(d < 1 for d in shape):
             raise ModelLoadError(self.path, f"input {inp.name!r} has an empty dimension: shape {tuple(dims)}")
         if math.prod(shape) > 100_000:  # Python integers: a dimension of 2**62 must not wrap around
@@ -455,7 +457,7 @@ class _Converter:
         if not isinstance(out, Sym):
             raise ModelLoadError(self.path, "the graph output does not depend on the input")
         declared = _static_shape(self.graph.output[0])
-        if declared and _conflicts(declared, out.shape):
+        if declared and _conflicts(declared, out.shape, self.batch):
             shown = ", ".join("N" if d is None else str(d) for d in declared)
             raise ModelLoadError(
                 self.path, f"graph output is declared with shape ({shown}) but computes shape {out.shape}"
@@ -865,7 +867,37 @@ def read_onnx(path: str | Path, data: bytes | None = None) -> Translation:
         raise ModelLoadError(path, f"not a readable ONNX model ({exc.__class__.__name__})") from None
     if not model.graph.node and not model.graph.input:
         raise ModelLoadError(path, "empty ONNX graph (is this really an ONNX model?)")
-    return _Converter(str(path), model).run()
+    translation = _Converter(str(path), model).run()
+    if None in translation.input_dims:  # a symbolic batch: each row must be computed on its own
+        axis = translation.input_dims.index(None)
+        shape = tuple(ROWS_CHECKED if d is None else d for d in translation.input_dims)
+        try:
+            wide = _Converter(str(path), model, batch=ROWS_CHECKED).run().network
+        except ModelLoadError as exc:
+            if not _runs_batched(model, shape, translation.input_dtype):
+                wide = None  # the graph fixes its batch somewhere: onnxruntime runs one input at a time
+            else:
+                why = str(exc).removeprefix(f"{path}: ")
+                raise UnsupportedLayerError(
+                    path, f"onnxruntime runs a batch of {ROWS_CHECKED}, but its translation fails ({why})"
+                ) from None
+        if wide is not None and rows_mixed(wide, shape, axis):
+            raise UnsupportedLayerError(
+                path,
+                "in a batch, one input's outputs depend on another input (a Gather, Reshape or Transpose "
+                "across the batch): the verdict is about one input, so such a model is refused",
+            )
+    return translation
+
+
+def _runs_batched(model: Any, shape: tuple[int, ...], dtype: np.dtype) -> bool:
+    """Whether onnxruntime runs the model on an input of ``shape`` (a batch of several inputs)."""
+    try:
+        session = ort_session(model.SerializeToString())
+        session.run(None, {session.get_inputs()[0].name: np.zeros(shape, dtype=dtype)})
+    except Exception:  # noqa: BLE001 -- any failure: it cannot run such a batch
+        return False
+    return True
 
 
 def onnx_runtime(

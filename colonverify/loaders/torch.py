@@ -24,7 +24,7 @@ import numpy as np
 
 from colonverify.errors import ModelLoadError, UnsupportedLayerError
 from colonverify.loaders.affine import AffineTracer, Sym, TranslationError
-from colonverify.loaders.model import Translation
+from colonverify.loaders.model import ROWS_CHECKED, Translation, rows_mixed
 from colonverify.rounding import UNIT_ROUNDOFF
 
 
@@ -216,8 +216,9 @@ class _JitFrontend:
     be a ``Sym`` or a constant (a torch tensor or Python number), with at least one tensor operand a ``Sym``.
     """
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, batch: int = 1) -> None:
         self.path = path
+        self.batch = batch  # rows of the input: 1 for the verdict's translation, more for ``rows_mixed``
         self.tracer = AffineTracer()
         self.env: dict[Any, Any] = {}
         self.last_use: dict[Any, int] = {}
@@ -623,7 +624,7 @@ class _JitFrontend:
             )
         entries, _ = self._index_block(graph, 0)
         self.env[inputs[0].unique()] = module
-        self.env[inputs[1].unique()] = self.tracer.input((1, width), dtype)
+        self.env[inputs[1].unique()] = self.tracer.input((self.batch, width), dtype)
         self._run_block(entries)
         outs = [self.env.get(v.unique(), POISON) for v in graph.outputs()]
         self._fail()
@@ -632,7 +633,7 @@ class _JitFrontend:
             raise ModelLoadError(self.path, f"forward() returns {len(out)} values; expected one tensor")
         if not isinstance(out, Sym):
             raise ModelLoadError(self.path, "the model's output does not depend on its input")
-        if not out.shape or out.shape[0] != 1:
+        if not out.shape or out.shape[0] != self.batch:
             raise ModelLoadError(
                 self.path,
                 f"forward() turns one sample (1, {width}) into shape {out.shape}, not (1, m): the model "
@@ -790,7 +791,8 @@ class _JitFrontend:
         torch = _torch()
         x = values[0]
         if name == "size":  # any axis of size 1 may be the batch's (after a transpose or an unsqueeze too)
-            shape = [_BatchSize(d) if d == 1 else d for d in x.shape]
+            # (the translation of several rows, for ``rows_mixed`` alone, reads them as plain sizes)
+            shape = [_BatchSize(d) if d == 1 and self.batch == 1 else d for d in x.shape]
             return shape if len(values) == 1 else shape[self.tracer._axis(x, _as_int(values[1]))]
         if name == "dim":
             return len(x.shape)
@@ -966,7 +968,21 @@ def read_torch(path: str | Path, data: bytes | None = None) -> tuple[Translation
         # the dry run calls forward on a copy of its own: the translation and the replay get the module as
         # the file holds it (a forward that changed some state on that call would be refused anyway)
         width = _input_width(path, script_module(data), dtype)
-        return _JitFrontend(path)._translate(script, width, dtype), script
+        translation = _JitFrontend(path)._translate(script, width, dtype)
+        try:  # the dry run has run it on a batch: each row must be computed on its own
+            wide = _JitFrontend(path, batch=ROWS_CHECKED)._translate(script, width, dtype).network
+        except ModelLoadError as exc:
+            why = str(exc).removeprefix(f"{path}: ")
+            raise UnsupportedLayerError(
+                path, f"forward() runs on a batch of {ROWS_CHECKED}, but its translation fails ({why})"
+            ) from None
+        if rows_mixed(wide, (ROWS_CHECKED, width), 0):
+            raise UnsupportedLayerError(
+                path,
+                "in a batch, one input's outputs depend on another input (indexing, reshaping or "
+                "transposing across the batch): the verdict is about one input, so such a model is refused",
+            )
+        return translation, script
     try:
         obj = quiet_load(torch.load, data, weights_only=True)
     except Exception as exc:

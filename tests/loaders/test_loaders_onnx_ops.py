@@ -462,3 +462,12 @@ def test_a_branch_chosen_by_the_batch_size_is_refused(tmp_path):
     nodes, all_inits = _through(np.random.default_rng(3), construct, inits)
     with pytest.raises(ModelLoadError, match="uses the shape of an input-dependent tensor"):
         load_model(_model(tmp_path, nodes, all_inits, in_shape=("N", N_IN), out_shape=["N", 3]))
+
+
+def test_a_model_that_mixes_the_rows_of_a_batch_is_refused(tmp_path):
+    """Gather(z, 0) on the batch axis gives every row row 0's scores: right for one input, not in a batch."""
+    construct = [helper.make_node("Gather", ["z", "zero"], ["t"], axis=0)]
+    nodes, inits = _through(np.random.default_rng(3), construct, [_init("zero", [0], np.int64)])
+    with pytest.raises(ModelLoadError, match="one input's outputs depend on another input"):
+        load_model(_model(tmp_path, nodes, inits, in_shape=("N", N_IN), out_shape=["N", 3]))
+    _agrees(_model(tmp_path, nodes, inits, in_shape=(1, N_IN)))  # a fixed batch of one: nothing to mix

@@ -319,3 +319,18 @@ def test_a_batch_shaped_constant_used_elementwise_is_translated(tmp_path, how):
     model = load_model(_save(_ZerosIdioms(how), tmp_path / "m.pt"))
     x = np.random.default_rng(0).uniform(-1, 1, (7, 2))
     np.testing.assert_allclose(model.network.forward(x), model.runtime(x), atol=1e-6)
+
+
+class _FirstRow(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(2, 2)
+
+    def forward(self, x):
+        return self.lin(x) + self.lin(x[0:1])  # every row gets row 0's scores too
+
+
+def test_a_model_that_mixes_the_rows_of_a_batch_is_refused(tmp_path):
+    torch.manual_seed(0)
+    with pytest.raises(ModelLoadError, match="one input's outputs depend on another input"):
+        load_model(_save(_FirstRow(), tmp_path / "m.pt"))
