@@ -8,6 +8,7 @@ the written bytes must agree with ``module(x)`` under onnxruntime. What is refus
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import io
 import sys
@@ -227,7 +228,48 @@ def _state(module: Any) -> dict[str, Any]:
                 pass
         for key, t in [*m._parameters.items(), *m._buffers.items()]:
             state[f"{name}.{key}"] = None if t is None else t.detach().clone()
+        state.update(_outside_state(type(m)))
     return state
+
+
+def _outside_state(cls: type) -> dict[str, Any]:
+    """Pickled, what a forward can keep outside its module: its class's plain attributes, the globals its
+    code names (and the closure cells of the functions among them), its own closure cells."""
+    import inspect
+    import pickle
+    import types
+
+    torch = _torch()
+    found: dict[str, Any] = {}
+
+    def keep(key: str, value: Any) -> None:
+        if isinstance(value, types.ModuleType | type) or callable(value):
+            return
+        try:
+            found[key] = pickle.dumps(value)
+        except Exception:  # noqa: BLE001, S110 -- not comparable by its bytes: not checked
+            pass
+
+    for klass in inspect.getmro(cls):
+        if klass is torch.nn.Module or klass is object:
+            break
+        for key, value in vars(klass).items():
+            if not key.startswith("__") and not isinstance(value, property | staticmethod | classmethod):
+                keep(f"{klass.__name__}.{key}", value)
+    forward: Any = getattr(cls, "forward", None)
+    code = getattr(forward, "__code__", None)
+    if code is None:
+        return found
+    names = set(code.co_names)
+    names.update(n for c in code.co_consts if isinstance(c, types.CodeType) for n in c.co_names)
+    for fn in [forward, *(forward.__globals__.get(n) for n in names)]:
+        for i, cell in enumerate(getattr(fn, "__closure__", None) or ()):
+            with contextlib.suppress(ValueError):  # an empty cell
+                keep(f"{getattr(fn, '__name__', '?')} closure {i}", cell.cell_contents)
+    for n in sorted(names):
+        if n in forward.__globals__:
+            keep(f"global {n}", forward.__globals__[n])
+    return found
 
 
 def _check_unchanged(path: Path, before: dict[str, Any], after: dict[str, Any]) -> None:

@@ -390,3 +390,30 @@ def test_a_forward_reading_the_exporter_s_state_is_traced_as_deployed(tmp_path):
     x = np.zeros((1, N_IN))
     x[0, 0] = 0.9999
     np.testing.assert_allclose(model.runtime(x), _deployed(module, x), rtol=1e-5, atol=1e-5)
+
+
+CALLS = 0
+
+
+class GlobalCounter(_Base):
+    def forward(self, x):
+        global CALLS
+        CALLS += 1  # state in the module's globals, not in the nn.Module
+        return self.net(x) * (1.0 + float(CALLS > 100))
+
+
+class ClassCounter(_Base):
+    calls = 0
+
+    def forward(self, x):
+        type(self).calls += 1  # state in the class
+        return self.net(x) * (1.0 + float(type(self).calls > 100))
+
+
+@pytest.mark.parametrize(
+    "module, where", [(GlobalCounter, "global CALLS"), (ClassCounter, "ClassCounter.calls")]
+)
+def test_state_kept_outside_the_module_is_seen_too(tmp_path, module, where):
+    torch.save(module(), tmp_path / "m.pt")
+    with pytest.raises(UnsupportedLayerError, match=f"changes the module's state \\({where}\\)"):
+        export_onnx(tmp_path / "m.pt", tmp_path / "m.onnx")
