@@ -601,6 +601,7 @@ def verify_relu_split(
     """
     config = config or ReluSplitConfig()
     deployed = None
+    r = 0.0  # the whole box's rounding bound (with ``rounding``)
     if rounding is not None:
         r = margin_rounding(net, prop, rounding) if rounding_bound is None else rounding_bound
         deployed = _Deployed(rounding.plus(RoundingModel.plain(net, "float64")), options.tolerance, r)
@@ -642,11 +643,11 @@ def verify_relu_split(
             continue
         pair = _PairSearch(net, box, hs, options, deadline, config, tally, deployed).run(X)
         if pair.status == "unsat" and proofs is not None:
-            r, p = where[len(uppers)]
+            ri, pi = where[len(uppers)]  # (region, polytope): not ``r``, the rounding bound
             if pair.leaves is None:
                 proofs = None
             else:
-                proofs = [*proofs, _pair_proof(box, pair.leaves, r, p, pair.rows or [], net.hidden_sizes)]
+                proofs = [*proofs, _pair_proof(box, pair.leaves, ri, pi, pair.rows or [], net.hidden_sizes)]
         if pair.best_x is not None and pair.best_margin > best_m:
             best_x, best_m = pair.best_x, pair.best_margin
         uppers.append(pair.upper if pair.upper is not None else _root_upper(net, box, hs, deadline))
