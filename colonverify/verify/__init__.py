@@ -273,4 +273,10 @@ class _Query:
         exact = self.run("milp", self.deadline)
         exact.stats = Stats.summed([first.stats, exact.stats], {**first.stats.extra, **exact.stats.extra})
         exact.violation = exact.violation or first.violation
-        return self.finish([first, exact], "milp")
+        verdict = self.finish([first, exact], "milp")
+        if verdict.status in (Status.SAT, Status.UNSAT) or self.deadline.expired() or name == "split":
+            return verdict
+        # both stopped early, e.g. blocked by the whole box's rounding bound: input splitting bounds the
+        # rounding per box, so it may still prove what they could not, in the time left
+        again = self.finish([self.run("split", self.deadline)], "split")
+        return again if again.status in (Status.SAT, Status.UNSAT) else verdict
