@@ -21,6 +21,7 @@ from colonverify.cli._common import (
     SeedOption,
     count_options,
     plain,
+    print_warning,
     quiet_numpy,
     user_errors,
     verify_options,
@@ -165,7 +166,7 @@ def _rates(
     """Each property's violation rate (JSON), measured after every verdict, with a progress bar on stderr."""
     from rich.progress import BarColumn, TaskID, TextColumn, TimeElapsedColumn
 
-    from colonverify.verify.count import measure_rate
+    from colonverify.verify.count import RateUndefined, measure_rate
 
     rates: list[dict[str, Any] | None] = []
     columns = (TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn())
@@ -176,7 +177,11 @@ def _rates(
             def moved(fraction: float, task: TaskID = task) -> None:
                 progress.update(task, completed=fraction)
 
-            rates.append(measure_rate(loaded, p, v.status, counting, moved).to_json())
+            try:
+                rates.append(measure_rate(loaded, p, v.status, counting, moved).to_json())
+            except RateUndefined as exc:  # the verdict stands; the rate is not defined for it
+                print_warning(str(exc))
+                rates.append(None)
             progress.remove_task(task)
     return rates
 

@@ -179,6 +179,21 @@ class Property:
         return True
 
 
+def uncountable(prop: Property) -> str | None:
+    """Why ``prop``'s violating share of the precondition volume is not the regions' shares added up
+    (``region_weights``): regions that overlap (a point would count twice, and be safe for one region's
+    polytopes while another's violate) or that span different inputs (a line next to a square has no
+    share of its volume); None when it is."""
+    free = [tuple(np.flatnonzero(r.box.hi > r.box.lo)) for r in prop.regions]
+    if len(set(free)) > 1:
+        return "its input regions span different inputs"
+    for i, a in enumerate(prop.regions):
+        for b in prop.regions[i + 1 :]:
+            if np.all(np.minimum(a.box.hi, b.box.hi) > np.maximum(a.box.lo, b.box.lo)):
+                return "its input regions overlap"
+    return None
+
+
 def region_weights(prop: Property) -> list[float]:
     """Each region's share of the precondition volume (over its non-degenerate inputs), from log-volumes
     (a product of hundreds of widths would underflow)."""

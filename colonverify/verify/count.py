@@ -19,7 +19,7 @@ import numpy as np
 from colonverify.loaders import LoadedModel
 from colonverify.network import FloatArray, Network
 from colonverify.numbers import percent_floor
-from colonverify.properties.property import Property, Region, region_weights
+from colonverify.properties.property import Property, Region, region_weights, uncountable
 from colonverify.rounding import RoundingModel
 from colonverify.verify.common import Deadline, VerifyOptions
 from colonverify.verify.split import verify_split
@@ -57,6 +57,10 @@ class CountOptions:
     """``auto``: seconds (at most a quarter of the budget) given to the exact bookkeeping first."""
     resolution: float = 1e-3
     """``auto``: the exact bookkeeping settles the rate when at most this fraction stays undecided."""
+
+
+class RateUndefined(ValueError):
+    """A property whose violating share of the volume is not measured (``property.uncountable``)."""
 
 
 @dataclass(frozen=True)
@@ -251,6 +255,9 @@ def measure_rate(
     """
     net = model.network if isinstance(model, LoadedModel) else model
     rounding = model.rounding if isinstance(model, LoadedModel) else None
+    why = uncountable(prop)
+    if why is not None and status is not Status.UNSAT:
+        raise RateUndefined(f"{prop.name}: no violation rate is measured, as {why}")
     if status is Status.UNSAT:
         if progress is not None:
             progress(1.0)

@@ -1,6 +1,7 @@
-"""relu-split on a property of several input regions, in the deployed arithmetic (a red-team pass found the
-rounding bound overwritten by the region index: an easy proof of the second region came out unknown, and
-every relu-split holds reported a rounding bound of 0)."""
+"""What a red-team pass of the engines found (no wrong verdict; answers missed or misstated): relu-split's
+rounding bound overwritten by the region index (an easy proof of a second region came out unknown, every
+relu-split holds reported a rounding bound of 0), ``auto`` giving up where input splitting proves, and a
+violation rate added up over overlapping regions."""
 
 from __future__ import annotations
 
@@ -52,3 +53,24 @@ def test_auto_tries_input_splitting_where_the_whole_box_rounding_blocks_the_othe
     assert verify(model, prop, VerifyOptions(method="relu-split", timeout=15)).status.value == "unknown"
     v = verify(model, prop, VerifyOptions(timeout=15))
     assert v.status.value == "unsat", v.reason
+
+
+def test_no_violation_rate_is_claimed_for_overlapping_regions(tmp_path):
+    """Region A's unsafe set is never met, region B (inside A) always: adding the regions' shares up gave
+    "violated 0.50, holds 0.50" as exact bounds, where 0.999 of the precondition violates."""
+    import pytest
+
+    from colonverify.verify.count import CountOptions, RateUndefined, measure_rate
+
+    eye = Affine(np.eye(2), np.zeros(2))
+    save_onnx(Network((eye, eye)), tmp_path / "id.onnx")
+    (tmp_path / "p.vnnlib").write_text(
+        "(declare-const X_0 Real)(declare-const X_1 Real)(declare-const Y_0 Real)(declare-const Y_1 Real)\n"
+        "(assert (or (and (>= X_0 0) (<= X_0 1) (>= X_1 0) (<= X_1 1) (>= Y_0 5))"
+        " (and (>= X_0 0) (<= X_0 1) (>= X_1 0) (<= X_1 0.999) (>= Y_1 -1))))\n"
+    )
+    model, prop = load_model(tmp_path / "id.onnx"), load_property(tmp_path / "p.vnnlib")
+    v = verify(model, prop, VerifyOptions(timeout=15))
+    assert v.status.value == "sat"
+    with pytest.raises(RateUndefined, match="overlap"):
+        measure_rate(model, prop, v.status, CountOptions(timeout=5))
