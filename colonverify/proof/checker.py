@@ -580,7 +580,10 @@ def _check_region(layers: Layers, deployed: Any, n_in: int, polys: list, proof: 
             else f"its bound is {bounds[i, p]:.3g}"
         )
         raise Rejected(f"leaf {i} is not proved for unsafe set {p}: {why}, not below 0")
-    return float(bounds.max(axis=1).max())
+    # in margin units: a bound on ``lam . s`` over the sum of the weights bounds the smallest slack (any
+    # positive scale of ``lam`` proves the same, and would scale the number reported)
+    weight = np.stack([lam.sum(axis=1) for lam in proof.lam], axis=1)
+    return float(np.where(weight > 0, bounds / np.where(weight > 0, weight, 1.0), bounds).max())
 
 
 def _runtime_hidden(
