@@ -111,7 +111,14 @@ class AffineTracer:
     def _new(
         self, stack: np.ndarray, abs_: np.ndarray, g: float, dtype: np.dtype, tiny: np.ndarray | None = None
     ) -> Sym:
-        """A new tensor of this layer; its magnitudes raise the layer's ``peak`` (overflow check)."""
+        """A new tensor of this layer; its magnitudes raise the layer's ``peak`` (overflow check). An empty
+        one is refused: an input-dependent tensor with no elements (a slice past the batch of one, such as
+        ``x[2:]``) would hold rows in a larger batch that the translation never sees."""
+        if 0 in stack.shape[1:]:
+            raise TranslationError(
+                f"an input-dependent tensor of shape {tuple(stack.shape[1:])} has no elements (a slice past "
+                "the batch of one, whose rows a larger batch would have)"
+            )
         dtype = np.dtype(dtype)
         if dtype in FLOAT_DTYPES and abs_.size:
             top = float(FLOAT_MAX[dtype.name])

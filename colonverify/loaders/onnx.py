@@ -48,6 +48,11 @@ _ELEMENTWISE = {
     "Abs", "Exp", "Log", "Sqrt", "Tanh", "Sigmoid",
 }  # fmt: skip
 """Operators that compute each element from the same element of their operands (numpy broadcasting)."""
+_FILL_KEEPING = _ELEMENTWISE | {
+    "Concat", "Slice", "Gather", "Reshape", "Transpose", "Squeeze", "Unsqueeze", "Flatten", "Expand",
+}  # fmt: skip
+"""Operators after which a ``batch_shaped`` constant (one fill value everywhere) still holds that value in
+every element, whatever the batch: only the shape may change, which a batch run would see."""
 
 
 def _is_constant(value: Any) -> bool:
@@ -87,7 +92,7 @@ def _constant_taint(
         return None
     if node.op_type == "ConstantOfShape" and not hit[1]:
         return "shaped"
-    if node.op_type in _ELEMENTWISE and not hit[0]:
+    if node.op_type in _FILL_KEEPING and not hit[0]:
         return "shaped"
     return "derived"
 
@@ -440,7 +445,7 @@ class _Converter:
             return
         if node.op_type in ("Reshape", "Expand") and target and not shaped:
             return
-        if node.op_type in _ELEMENTWISE and not derived:
+        if node.op_type in _FILL_KEEPING and not derived:  # e.g. x concatenated with zeros of its shape
             return
         raise self.fail(
             node,

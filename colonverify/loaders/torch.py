@@ -162,9 +162,12 @@ _BATCH_SHAPED_USES = {
     "aten::add", "aten::sub", "aten::rsub", "aten::mul", "aten::div", "aten::neg", "aten::relu",
     "aten::clamp", "aten::to", "aten::contiguous", "aten::clone", "aten::detach", "prim::ListConstruct",
     "prim::TupleConstruct", "prim::ListUnpack", "prim::TupleUnpack", "prim::TupleIndex", "aten::__getitem__",
+    "aten::cat", "aten::concat", "aten::view", "aten::reshape", "aten::flatten", "aten::unsqueeze",
+    "aten::squeeze", "aten::transpose", "aten::permute", "aten::t", "aten::expand",
 }  # fmt: skip
 """Operators a constant with a batch-sized axis may reach (``zeros(x.size(0), m)``, ``zeros_like(h)``): each
-element from the same element of its operands, so one row is the same at any batch size."""
+element from the same element of its operands, or rearranged (``cat([x, zeros(x.size(0), 2)], 1)``), so one
+row is the same at any batch size; a sum over one is not."""
 """Operators a ``_BatchSize`` may reach: they give a one-sample translation the same function as a batch
 (a traced ``x.size(0)`` goes through a 0-d tensor, ``prim::NumToTensor`` then ``aten::Int``)."""
 

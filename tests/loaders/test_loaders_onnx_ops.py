@@ -471,3 +471,24 @@ def test_a_model_that_mixes_the_rows_of_a_batch_is_refused(tmp_path):
     with pytest.raises(ModelLoadError, match="one input's outputs depend on another input"):
         load_model(_model(tmp_path, nodes, inits, in_shape=("N", N_IN), out_shape=["N", 3]))
     _agrees(_model(tmp_path, nodes, inits, in_shape=(1, N_IN)))  # a fixed batch of one: nothing to mix
+
+
+def test_a_slice_past_the_batch_of_one_is_refused(tmp_path):
+    """z[2:] on the batch axis is empty for one input (and for two) and holds rows in a batch of three,
+    where a Concat can hand them another row's values: the translation never sees them."""
+    construct = [helper.make_node("Slice", ["z", "two", "big", "zero"], ["t"])]
+    inits = [_init("two", [2], np.int64), _init("big", [1 << 30], np.int64), _init("zero", [0], np.int64)]
+    nodes, all_inits = _through(np.random.default_rng(3), construct, inits)
+    with pytest.raises(ModelLoadError, match="has no elements"):
+        load_model(_model(tmp_path, nodes, all_inits, in_shape=("N", N_IN), out_shape=["N", 3]))
+
+
+def test_zeros_of_the_input_s_shape_may_be_concatenated(tmp_path):
+    """cat([z, zeros_like(z)], 1), as torch.onnx.export writes it: one fill value, whatever the batch."""
+    construct = [
+        helper.make_node("Shape", ["z"], ["sh"]),
+        helper.make_node("ConstantOfShape", ["sh"], ["c"], value=_init("v", [0.0])),
+        helper.make_node("Concat", ["z", "c"], ["t"], axis=1),
+    ]
+    nodes, inits = _through(np.random.default_rng(3), construct, [], width=16)
+    _agrees(_model(tmp_path, nodes, inits, in_shape=("N", N_IN), out_shape=["N", 3]))

@@ -334,3 +334,19 @@ def test_a_model_that_mixes_the_rows_of_a_batch_is_refused(tmp_path):
     torch.manual_seed(0)
     with pytest.raises(ModelLoadError, match="one input's outputs depend on another input"):
         load_model(_save(_FirstRow(), tmp_path / "m.pt"))
+
+
+class _TailRows(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(2, 2)
+
+    def forward(self, x):
+        h = self.lin(x)
+        return torch.cat([h[:2], h[2:] + h[:1]], 0)  # rows from the third on get row 0 added
+
+
+def test_a_slice_past_the_batch_of_one_is_refused(tmp_path):
+    torch.manual_seed(0)
+    with pytest.raises(ModelLoadError, match="has no elements"):
+        load_model(_save(_TailRows(), tmp_path / "m.pt"))
