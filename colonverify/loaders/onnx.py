@@ -433,6 +433,12 @@ class _Converter:
             cond = self.values.get(node.input[0]) if node.op_type == "If" else None
             taint = _constant_taint(node, self.shape_derived, self.batch_shaped, self.values, cond)
             if taint is not None:
+                if any(isinstance(v, np.ndarray) and v.size == 0 for v in outs):
+                    raise self.fail(
+                        node,
+                        "a constant computed from the batch's shape has no elements here (a slice past the "
+                        "batch of one, whose rows a larger batch would have)",
+                    )
                 (self.shape_derived if taint == "derived" else self.batch_shaped).update(
                     o for o in node.output
                 )

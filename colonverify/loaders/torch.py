@@ -774,8 +774,11 @@ class _JitFrontend:
             if isinstance(target, torch.Tensor) and target.untyped_storage().data_ptr() in self._state:
                 # the module's own tensor changes on every call: its output is not one function
                 raise _Unsupported(f"in-place {kind} on a parameter, buffer or constant of the module")
-        if kind == "aten::tensor" and values and _inexact_in_float32(values[0]):
-            # TorchScript builds a float literal tensor through float32: fl32(c), not c
+        asked = [v for a, v in zip(arguments, values) if a.name == "dtype" and v is not None]
+        wide = any(_torch_dtype(v) == torch.float64 for v in asked)
+        if kind == "aten::tensor" and wide and _inexact_in_float32(values[0]):
+            # TorchScript builds a float literal tensor through float32: fl32(c), not c (a float32 tensor
+            # is fl32(c) either way, as the fold makes it)
             raise _Unsupported("torch.tensor() inside forward of floats that float32 cannot hold exactly")
         if ns == "aten" and any(isinstance(v, Sym) for v in _leaves(values)):
             return [self._symbolic(node, name, schema, values)]
@@ -908,15 +911,18 @@ def _input_width(path: Path, module: Any, dtype: np.dtype) -> int:
     candidates += [int(p.shape[1]) for p in matrices]  # nn.Linear's (out, in) and F.linear
     candidates += [int(p.shape[0]) for p in matrices]  # raw ``x @ W`` with W of shape (in, out)
     tried, last = [], ""
-    for n in dict.fromkeys(candidates):
+    # then every smaller width: an input padded or concatenated before its first Linear (cat([x, zeros]))
+    fallback = range(1, max(candidates, default=0))
+    for n in dict.fromkeys([*candidates, *fallback]):
         try:
             with torch.no_grad(), warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 module(torch.zeros(2, n, dtype=getattr(torch, dtype.name)))
             return n
         except Exception as exc:  # noqa: PERF203  -- any failure means "not this width"
-            tried.append(str(n))
-            last = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+            if n in candidates:
+                tried.append(str(n))
+                last = last or f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
     if not tried:
         raise ModelLoadError(path, "cannot infer the input width: the model has no Linear layer")
     raise ModelLoadError(

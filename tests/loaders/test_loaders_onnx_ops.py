@@ -492,3 +492,17 @@ def test_zeros_of_the_input_s_shape_may_be_concatenated(tmp_path):
     ]
     nodes, inits = _through(np.random.default_rng(3), construct, [], width=16)
     _agrees(_model(tmp_path, nodes, inits, in_shape=("N", N_IN), out_shape=["N", 3]))
+
+
+def test_an_empty_constant_of_the_batch_s_shape_is_refused(tmp_path):
+    """Slice(ConstantOfShape(Shape(z)), 2:) is empty for one input and holds rows in a batch of three."""
+    construct = [
+        helper.make_node("Shape", ["z"], ["sh"]),
+        helper.make_node("ConstantOfShape", ["sh"], ["c"], value=_init("v", [1.0])),
+        helper.make_node("Slice", ["c", "two", "big", "zero"], ["tail"]),
+        helper.make_node("Concat", ["tail", "z"], ["t"], axis=0),
+    ]
+    inits = [_init("two", [2], np.int64), _init("big", [1 << 30], np.int64), _init("zero", [0], np.int64)]
+    nodes, all_inits = _through(np.random.default_rng(3), construct, inits)
+    with pytest.raises(ModelLoadError, match="has no elements"):
+        load_model(_model(tmp_path, nodes, all_inits, in_shape=("N", N_IN), out_shape=["N", 3]))

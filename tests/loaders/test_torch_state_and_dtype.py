@@ -350,3 +350,24 @@ def test_a_slice_past_the_batch_of_one_is_refused(tmp_path):
     torch.manual_seed(0)
     with pytest.raises(ModelLoadError, match="has no elements"):
         load_model(_save(_TailRows(), tmp_path / "m.pt"))
+
+
+class _Padded(nn.Module):
+    """The input padded with zeros before the first Linear: no layer's width is the input's (16)."""
+
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(20, 5)
+        self.scale = 0.3
+
+    def forward(self, x):
+        h = torch.cat([x, torch.zeros(x.size(0), 4)], 1)
+        return torch.relu(self.lin(h)) * torch.tensor(self.scale)  # a float32 literal: fl32(0.3) in both
+
+
+def test_a_padded_input_s_width_is_found_and_a_float32_literal_is_translated(tmp_path):
+    torch.manual_seed(0)
+    model = load_model(_save(_Padded(), tmp_path / "m.pt"))
+    assert model.network.input_dim == 16
+    x = np.random.default_rng(0).uniform(0, 1, (7, 16))
+    np.testing.assert_allclose(model.network.forward(x), model.runtime(x), atol=1e-6)
