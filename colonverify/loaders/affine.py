@@ -362,6 +362,26 @@ class AffineTracer:
         sl[axis + 1] = slice(start, stop, step)
         return self._new(x.stack[tuple(sl)], x.abs[tuple(sl)], x.gamma, x.dtype, x.tiny[tuple(sl[1:])])
 
+    def reduce(self, x: Sym, axes: Sequence[int] | None, keepdims: bool, mean: bool) -> Sym:
+        """The sum (or mean) over ``axes`` (None: all), as one sum of all the reduced elements: the axes are
+        moved last and joined, then multiplied by ones (``matmul``: the rounding of a K-term sum in any
+        order, not of sums of sums), then divided by K for a mean (``div``: one more rounding)."""
+        self._check(x)
+        rank = len(x.shape)
+        picked = sorted({self._axis(x, a) for a in axes}) if axes is not None else list(range(rank))
+        kept = [a for a in range(rank) if a not in picked]
+        count = int(np.prod([x.shape[a] for a in picked]))
+        if count == 0:
+            raise TranslationError("a reduction over no elements")
+        moved = self.transpose(x, kept + picked) if picked != list(range(rank - len(picked), rank)) else x
+        joined = self.reshape(moved, tuple(x.shape[a] for a in kept) + (count,))
+        out = self.matmul(joined, np.ones(count))  # (..., K) @ (K,): the kept axes
+        if mean:
+            out = self.div(out, np.asarray(float(count)))
+        if keepdims:
+            out = self.reshape(out, tuple(1 if a in picked else d for a, d in enumerate(x.shape)))
+        return out
+
     def onnx_slice(self, x: Sym, axis: int, start: int, end: int, step: int) -> Sym:
         """ONNX ``Slice`` of one axis: ``start``/``end`` made non-negative, then clamped to ``[0, n]`` for a
         positive step and to ``[0, n - 1]`` / ``[-1, n - 1]`` for a negative one (where Python slicing

@@ -660,6 +660,19 @@ class _Converter:
             acc = self.tracer.add(acc, v)
         return [acc]
 
+    def _op_reduce(self, s: _Step) -> list:
+        """``ReduceSum`` and ``ReduceMean``: axes as an attribute (older opsets) or as input 1; none given
+        reduces every axis (unless ``noop_with_empty_axes``)."""
+        axes = s.a.get("axes")
+        if axes is None and len(s.node.input) > 1 and s.node.input[1]:
+            axes = self._ints(s.node, 1)
+        if not axes:
+            if s.a.get("noop_with_empty_axes", 0):
+                return [s.x]
+            axes = None
+        mean = s.node.op_type == "ReduceMean"
+        return [self.tracer.reduce(s.x, axes, bool(s.a.get("keepdims", 1)), mean)]
+
     def _op_neg(self, s: _Step) -> list:
         return [self.tracer.neg(s.x)]
 
@@ -852,6 +865,7 @@ _RULES: dict[str, Callable[[_Converter, _Step], list[np.ndarray | Sym | None]]] 
     **dict.fromkeys(("Add", "Sub"), _Converter._op_add_sub),
     **dict.fromkeys(("Mul", "Div", "MatMul"), _Converter._op_product),
     **dict.fromkeys(("Squeeze", "Unsqueeze"), _Converter._op_squeeze),
+    **dict.fromkeys(("ReduceSum", "ReduceMean"), _Converter._op_reduce),
     **{op: getattr(_Converter, f"_op_{op.lower()}") for op in (
         "Identity", "Dropout", "Shape", "Size", "Sum", "Neg", "Gemm", "Flatten", "Reshape", "Transpose",
         "Expand", "Gather", "Concat", "Slice", "Cast", "BatchNormalization",

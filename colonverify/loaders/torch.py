@@ -536,6 +536,21 @@ class _JitFrontend:
 
     concat = concatenate = cat
 
+    def sum(self, input: Any, dim: Any = None, keepdim: Any = False, dtype: Any = None) -> Sym:
+        """``x.sum(dim, keepdim)`` over the given axes (all without ``dim``), in ``x``'s dtype."""
+        return self._reduce(input, dim, keepdim, dtype, mean=False)
+
+    def mean(self, input: Any, dim: Any = None, keepdim: Any = False, dtype: Any = None) -> Sym:
+        """``x.mean(dim, keepdim)`` (see ``sum``)."""
+        return self._reduce(input, dim, keepdim, dtype, mean=True)
+
+    def _reduce(self, input: Any, dim: Any, keepdim: Any, dtype: Any, mean: bool) -> Sym:
+        x = self._sym(input)
+        if dtype is not None and _np_dtype(dtype) != x.dtype:
+            raise TranslationError("a reduction into another dtype is not supported")
+        axes = None if dim is None or dim == [] else _dims(dim)
+        return self.tracer.reduce(x, axes, bool(keepdim), mean)
+
     def zeros_like(self, input: Any, *_: Any) -> Any:
         """Zeros of an input-dependent tensor's shape: a constant with the batch in its shape."""
         return self._filled(input, 0.0)
@@ -817,6 +832,8 @@ class _JitFrontend:
                 named = [v for v, a in zip(values[1:], schema.arguments[1:]) if a.name == "dtype"]
                 target = next((v for v in named if v is not None), None)
             result = x if target is None else self.to(x, target)
+        elif base in ("sum", "mean") and overload in ("", "default"):  # sum(x, *, dtype): every axis
+            result = getattr(self, base)(values[0], None, False, *values[1:])
         elif base in _JIT_OPS:
             result = getattr(self, base)(*values)
         else:

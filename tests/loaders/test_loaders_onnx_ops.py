@@ -147,6 +147,16 @@ def _case(op: str, rng):
             _init("mu", rng.normal(size=8)),
             _init("var", rng.uniform(0.1, 2.0, size=8)),
         ]
+    elif op in ("ReduceSum", "ReduceMean"):  # a dueling head: z - mean(z) per group of 4
+        nodes.append(helper.make_node("Reshape", ["z", "s3"], ["z3"]))
+        if op == "ReduceSum":  # opset 13+: the axes as input 1
+            nodes.append(helper.make_node("ReduceSum", ["z3", "ax"], ["m"], keepdims=1))
+            inits.append(_init("ax", [2], i64))
+        else:  # before opset 18: the axes as an attribute
+            nodes.append(helper.make_node("ReduceMean", ["z3"], ["m"], axes=[-1], keepdims=1))
+        nodes.append(helper.make_node("Sub", ["z3", "m"], ["d"]))
+        nodes.append(helper.make_node("Reshape", ["d", "s2"], ["t"]))
+        inits += [_init("s3", [1, 2, 4], i64), _init("s2", [1, 8], i64)]
     else:
         raise AssertionError(f"no test case for {op}")
     more, w = _dense(rng, "o", 3, width, "h", "y")

@@ -371,3 +371,34 @@ def test_a_padded_input_s_width_is_found_and_a_float32_literal_is_translated(tmp
     assert model.network.input_dim == 16
     x = np.random.default_rng(0).uniform(0, 1, (7, 16))
     np.testing.assert_allclose(model.network.forward(x), model.runtime(x), atol=1e-6)
+
+
+class _Dueling(nn.Module):
+    """A dueling Q head: value plus advantage minus the advantage's mean over the actions."""
+
+    def __init__(self):
+        super().__init__()
+        self.trunk, self.v, self.a = nn.Linear(16, 8), nn.Linear(8, 1), nn.Linear(8, 5)
+
+    def forward(self, x):
+        h = torch.relu(self.trunk(x))
+        a = self.a(h)
+        return self.v(h) + a - a.mean(1, keepdim=True) + 1e-3 * a.sum()
+
+
+def test_a_mean_over_the_actions_is_translated(tmp_path):
+    torch.manual_seed(0)
+    module = _Dueling()
+    with pytest.raises(ModelLoadError, match="one input's outputs depend on another input"):
+        load_model(_save(module, tmp_path / "all.pt"))  # a.sum() over every axis, the batch's included
+    torch.manual_seed(0)
+    model = load_model(_save(_DuelingMean(), tmp_path / "m.pt"))
+    x = np.random.default_rng(0).uniform(0, 1, (7, 16))
+    np.testing.assert_allclose(model.network.forward(x), model.runtime(x), atol=1e-6)
+
+
+class _DuelingMean(_Dueling):
+    def forward(self, x):
+        h = torch.relu(self.trunk(x))
+        a = self.a(h)
+        return self.v(h) + a - a.mean(1, keepdim=True)
