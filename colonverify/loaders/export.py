@@ -278,11 +278,11 @@ def _check_unchanged(path: Path, before: dict[str, Any], after: dict[str, Any]) 
     torch = _torch()
     for key in sorted(set(before) | set(after)):
         a, b = before.get(key), after.get(key)
-        same = (
-            torch.equal(a, b)
-            if isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor) and a.shape == b.shape
-            else a == b
-        )
+        if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
+            same = isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor) and a.shape == b.shape
+            same = same and torch.equal(a, b)
+        else:
+            same = a == b
         if not same:
             raise UnsupportedLayerError(
                 path,

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from colonverify.errors import UnsupportedLayerError
 from colonverify.network import Network
 from colonverify.rounding import RoundingModel
 
@@ -60,6 +61,16 @@ def first_line(exc: BaseException, default: str = "") -> str:
 
 ROWS_CHECKED = 2
 """The batch a model with a symbolic batch is translated for a second time (``rows_mixed``)."""
+
+
+def refuse_mixed_rows(path: str | Path, wide: Network, input_shape: tuple[int, ...], batch_axis: int) -> None:
+    """UnsupportedLayerError (naming ``path``) if ``rows_mixed``: the loaders' one refusal of such a model."""
+    if rows_mixed(wide, input_shape, batch_axis):
+        raise UnsupportedLayerError(
+            path,
+            "in a batch, one input's outputs depend on another input (indexing, gathering, reshaping or "
+            "transposing across the batch): the verdict is about one input, so such a model is refused",
+        )
 
 
 def rows_mixed(wide: Network, input_shape: tuple[int, ...], batch_axis: int) -> bool:

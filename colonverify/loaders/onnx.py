@@ -21,7 +21,7 @@ import numpy as np
 from colonverify.atomic import write_atomic
 from colonverify.errors import ModelLoadError, UnsupportedLayerError
 from colonverify.loaders.affine import FLOAT_DTYPES, FOLD_U, AffineTracer, Sym, TranslationError, chain_factor
-from colonverify.loaders.model import ROWS_CHECKED, Translation, first_line, rows_mixed
+from colonverify.loaders.model import ROWS_CHECKED, Translation, first_line, refuse_mixed_rows
 from colonverify.loaders.onnx_proto import attribute_value, np_dtype, parse_model, to_array
 from colonverify.network import Network
 from colonverify.rounding import UNIT_ROUNDOFF
@@ -53,11 +53,6 @@ _FILL_KEEPING = _ELEMENTWISE | {
 }  # fmt: skip
 """Operators after which a ``batch_shaped`` constant (one fill value everywhere) still holds that value in
 every element, whatever the batch: only the shape may change, which a batch run would see."""
-
-
-def _is_constant(value: Any) -> bool:
-    """Whether a ``values`` entry is a constant (an array, or None for an absent optional output)."""
-    return not (isinstance(value, Sym) or value is Sym)
 
 
 def _constant_taint(
@@ -427,8 +422,9 @@ class _Converter:
         A Shape/Size of an input-dependent tensor, and constants computed from it, are ``shape_derived``:
         their values hold the batch (1 here, N at deployment, or what onnxruntime folds from a declared
         ``value_info``), so they may only be a Reshape/Expand target or a ``ConstantOfShape`` size. A
-        ``ConstantOfShape`` of one is ``batch_shaped``: one value per element, right for each row only through
-        elementwise operations. Anything else is refused."""
+        ``ConstantOfShape`` of one is ``batch_shaped``: one fill value everywhere, right for each row through
+        the operators that keep it (``_FILL_KEEPING``), not through a reduction. An empty one is refused (a
+        slice past the batch of one). Anything else is refused."""
         if not any(isinstance(v, Sym) for v in outs):
             cond = self.values.get(node.input[0]) if node.op_type == "If" else None
             taint = _constant_taint(node, self.shape_derived, self.batch_shaped, self.values, cond)
@@ -456,8 +452,8 @@ class _Converter:
         raise self.fail(
             node,
             "uses the shape of an input-dependent tensor (Shape/Size, whose batch is 1 here and N at "
-            "deployment) other than as a Reshape/Expand target or an elementwise ConstantOfShape, so "
-            "the translation would compute another function than onnxruntime",
+            "deployment) other than as a Reshape/Expand target or the size of a ConstantOfShape used "
+            "elementwise or rearranged, so the translation would compute another function than onnxruntime",
         )
 
     def _graph_output(self, out_name: str) -> Sym:
@@ -480,10 +476,14 @@ class _Converter:
             )
         return out
 
+    def _real_inputs(self) -> set[str]:
+        """The graph inputs no initializer gives (whatever ``values`` holds for them by now)."""
+        given = {t.name for t in self.graph.initializer}
+        return {i.name for i in self.graph.input if i.name not in given}
+
     def _variable_names(self) -> set[str]:
         """The tensors that depend on the input's values (a Shape or Size of one does not)."""
-        # the graph inputs that no initializer gives (the translation's input is already a Sym in ``values``)
-        variable = {i.name for i in self.graph.input if not _is_constant(self.values.get(i.name, Sym))}
+        variable = self._real_inputs()
         for i, node in enumerate(self.graph.node):
             if any(n in variable for n in self._reads(i, node)) and node.op_type not in ("Shape", "Size"):
                 variable.update(o for o in node.output if o)
@@ -491,7 +491,7 @@ class _Converter:
 
     def _check_supported(self) -> None:
         """List every operator that would act on an input-dependent tensor but is not translated."""
-        variable = {i.name for i in self.graph.input if i.name not in self.values}
+        variable = self._real_inputs()
         bad = []
         for i, node in enumerate(self.graph.node):
             if any(n in variable for n in self._reads(i, node)):
@@ -906,12 +906,8 @@ def read_onnx(path: str | Path, data: bytes | None = None) -> Translation:
                 raise UnsupportedLayerError(
                     path, f"onnxruntime runs a batch of {ROWS_CHECKED}, but its translation fails ({why})"
                 ) from None
-        if wide is not None and rows_mixed(wide, shape, axis):
-            raise UnsupportedLayerError(
-                path,
-                "in a batch, one input's outputs depend on another input (a Gather, Reshape or Transpose "
-                "across the batch): the verdict is about one input, so such a model is refused",
-            )
+        if wide is not None:
+            refuse_mixed_rows(path, wide, shape, axis)
     return translation
 
 

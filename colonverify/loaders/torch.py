@@ -24,7 +24,7 @@ import numpy as np
 
 from colonverify.errors import ModelLoadError, UnsupportedLayerError
 from colonverify.loaders.affine import AffineTracer, Sym, TranslationError
-from colonverify.loaders.model import ROWS_CHECKED, Translation, rows_mixed
+from colonverify.loaders.model import ROWS_CHECKED, Translation, refuse_mixed_rows
 from colonverify.rounding import UNIT_ROUNDOFF
 
 
@@ -149,15 +149,18 @@ _TO_INT = ("aten::Int", "aten::IntImplicit", "aten::ScalarImplicit")
 
 class _BatchSize(int):
     """The batch size read from an input-dependent tensor (``x.size(0)``, ``x.shape``, ``x.numel()``): 1 in
-    the translation, N at deployment, so it may only give a reshape its shape (``_BATCH_SIZE_USES``)."""
+    the translation, N at deployment, so it may only shape a reshape or a constant (``_BATCH_SIZE_USES``)."""
 
 
 _BATCH_SIZE_USES = {
     "aten::view", "aten::reshape", "aten::expand", "prim::ListConstruct", "prim::ListUnpack",
     "prim::TupleConstruct", "prim::TupleUnpack", "prim::TupleIndex", "aten::__getitem__", "aten::len",
-    "prim::NumToTensor", "aten::Int", "aten::IntImplicit", "aten::ScalarImplicit",
+    "prim::NumToTensor", *_TO_INT,
     "aten::zeros", "aten::ones", "aten::full", "aten::new_zeros", "aten::new_ones", "aten::new_full",
 }  # fmt: skip
+"""Operators a ``_BatchSize`` may reach: a reshape, or a constant it shapes (then ``_BATCH_SHAPED_USES``);
+a traced ``x.size(0)`` goes through a 0-d tensor, ``prim::NumToTensor`` then ``aten::Int``."""
+
 _BATCH_SHAPED_USES = {
     "aten::add", "aten::sub", "aten::rsub", "aten::mul", "aten::div", "aten::neg", "aten::relu",
     "aten::clamp", "aten::to", "aten::contiguous", "aten::clone", "aten::detach", "prim::ListConstruct",
@@ -168,8 +171,6 @@ _BATCH_SHAPED_USES = {
 """Operators a constant with a batch-sized axis may reach (``zeros(x.size(0), m)``, ``zeros_like(h)``): each
 element from the same element of its operands, or rearranged (``cat([x, zeros(x.size(0), 2)], 1)``), so one
 row is the same at any batch size; a sum over one is not."""
-"""Operators a ``_BatchSize`` may reach: they give a one-sample translation the same function as a batch
-(a traced ``x.size(0)`` goes through a 0-d tensor, ``prim::NumToTensor`` then ``aten::Int``)."""
 
 _GLOBAL_STATE = {
     "is_grad_enabled", "is_autocast_enabled", "is_autocast_cpu_enabled", "is_autocast_cache_enabled",
@@ -654,8 +655,9 @@ class _JitFrontend:
         if not out.shape or out.shape[0] != self.batch:
             raise ModelLoadError(
                 self.path,
-                f"forward() turns one sample (1, {width}) into shape {out.shape}, not (1, m): the model "
-                "must map a batch (N, n) to (N, m) without mixing or selecting samples",
+                f"forward() turns a batch ({self.batch}, {width}) into shape {out.shape}, not "
+                f"({self.batch}, m): the model must map a batch (N, n) to (N, m) without mixing or "
+                "selecting samples",
             )
         try:
             net, rounding = self.tracer.finish(out)
@@ -718,7 +720,7 @@ class _JitFrontend:
                 if kind not in _BATCH_SIZE_USES and any(self._is_batch_size(v) for v in _leaves(values)):
                     raise _Unsupported(
                         f"{kind} on the batch size (x.size(0), x.shape[0] or x.numel()): it is 1 here and N "
-                        "in a batch, so only a reshape may use it"
+                        "in a batch, so only a reshape or a constant's shape may use it"
                     )
                 if kind.startswith("aten::") and _random_op(kind):
                     raise _Unsupported(f"random operator {kind} (a new draw on every call)")
@@ -818,7 +820,7 @@ class _JitFrontend:
         if name == "dim":
             return len(x.shape)
         if name == "numel":
-            return _BatchSize(x.size)
+            return _BatchSize(x.size) if self.batch == 1 else x.size
         inplace = name.endswith("_") and not name.startswith("_")
         base = name[:-1] if inplace else name
         overload = schema.overload_name if schema is not None else ""
@@ -1002,12 +1004,7 @@ def read_torch(path: str | Path, data: bytes | None = None) -> tuple[Translation
             raise UnsupportedLayerError(
                 path, f"forward() runs on a batch of {ROWS_CHECKED}, but its translation fails ({why})"
             ) from None
-        if rows_mixed(wide, (ROWS_CHECKED, width), 0):
-            raise UnsupportedLayerError(
-                path,
-                "in a batch, one input's outputs depend on another input (indexing, reshaping or "
-                "transposing across the batch): the verdict is about one input, so such a model is refused",
-            )
+        refuse_mixed_rows(path, wide, (ROWS_CHECKED, width), 0)
         return translation, script
     try:
         obj = quiet_load(torch.load, data, weights_only=True)

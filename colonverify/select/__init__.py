@@ -149,16 +149,18 @@ class _Selection:
         ``content``: the pair's key in ``by_content``."""
         model, prop, count = self.models[mi], self.properties[pi][1], self.count
         cached = None if self.reuse is None else self.reuse.lookup(key, self.options.timeout)
-        rate = None
-        if count is not None and self.count_opts is not None and cached is not None:
-            if cached.status is Status.UNSAT:
-                rate = proved_holds(count.timeout).to_json()
-            elif self.reuse is not None:
-                rate = self.reuse.lookup_rate(_rate_key(key, self.count_opts), count.timeout)
         if cached is not None and cached.status is Status.UNSAT:  # reused once its proof passes again
             self.stored[content] = cached
             return Task((key, content), str(model.path), key.model_sha256, prop, self.options, count,
                         Status.UNSAT, recheck=cached.certificate)  # fmt: skip
+        rate = None
+        if (
+            count is not None
+            and self.count_opts is not None
+            and cached is not None
+            and self.reuse is not None
+        ):
+            rate = self.reuse.lookup_rate(_rate_key(key, self.count_opts), count.timeout)
         if cached is not None and (count is None or rate is not None):
             self.answers[mi, pi] = cached, rate
             return None
@@ -189,7 +191,7 @@ class _Selection:
         verified = None if sha is None else dataclasses.replace(key, model_sha256=sha)
         # stored under the hash of the bytes the worker verified, the driver's unless the file changed
         if self.store is not None and verified is not None:
-            if rate is not None and self.count_opts is not None:
+            if rate is not None and self.count_opts is not None and not rechecked:  # a measured rate
                 budget = task.count.timeout if task.count else 0.0
                 self.store.put_rate(_rate_key(verified, self.count_opts), budget, rate)
             if fresh and not _error(verdict):
